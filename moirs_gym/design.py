@@ -1,0 +1,216 @@
+"""Compositions: genes, designs, the paper's notation and design vector, and the assembly rules."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+from moirs_gym.library import Library, load_library
+
+
+class DesignError(ValueError):
+    """A composition that breaks the notation or an assembly rule.
+
+    Attributes:
+        rule: short name of the broken rule (e.g. ``"first-variant"``, ``"link"``).
+        index: 1-based index of the offending module, or None when the rule concerns the whole arm.
+    """
+
+    def __init__(self, rule: str, message: str, index: int | None = None):
+        where = f"module {index}: " if index is not None else ""
+        super().__init__(f"{where}{message} [rule: {rule}]")
+        self.rule = rule
+        self.index = index
+
+
+@dataclass(frozen=True, order=True)
+class Gene:
+    """One joint module: variant (H/L), modular unit (1-4), twist angle in degrees, link or None."""
+
+    variant: str
+    unit: int
+    twist: int = 0
+    link: str | None = None
+
+    def format(self) -> str:
+        args = [str(self.twist)] if self.twist != 0 else []
+        if self.link is not None:
+            args.append(self.link)
+        return f"{self.variant}{self.unit}" + (f"({','.join(args)})" if args else "")
+
+
+_GENE_RE = re.compile(r"^(?P<v>[A-Za-z]+)(?P<u>\d+)(?:\((?P<args>[^()]*)\))?$")
+
+
+def _parse_gene(token: str, index: int) -> Gene:
+    m = _GENE_RE.match(token.strip())
+    if not m:
+        raise DesignError("syntax", f"cannot read {token!r}; expected e.g. H1, H4(-45,S2), L3(S1)", index)
+    twist, link = 0, None
+    for arg in (a.strip() for a in (m["args"] or "").split(",") if a.strip()):
+        if re.fullmatch(r"[+-]?\d+", arg):
+            twist = int(arg)
+        elif link is None and re.fullmatch(r"[A-Za-z]\w*", arg):
+            link = arg.upper()
+        else:
+            raise DesignError("syntax", f"cannot read argument {arg!r} of {token!r}", index)
+    return Gene(variant=m["v"].upper(), unit=int(m["u"]), twist=twist, link=link)
+
+
+@dataclass(frozen=True)
+class Design:
+    """A composition: a sequence of genes, base first. Immutable and hashable (used as a cache key)."""
+
+    genes: tuple[Gene, ...]
+
+    @property
+    def dof(self) -> int:
+        return len(self.genes)
+
+    @classmethod
+    def parse(cls, text: str, validate: bool = True, conventional_only: bool = False) -> Design:
+        """Read the paper's notation extended with links, e.g. ``H1-H4(-45,S2)-H3(45,C2)``."""
+        if not isinstance(text, str) or not text.strip():
+            raise DesignError("syntax", f"empty composition {text!r}")
+        # Split on the dashes between modules, not on the minus sign of a twist inside brackets.
+        tokens, depth, current = [], 0, ""
+        for ch in text.strip():
+            depth += ch == "("
+            depth -= ch == ")"
+            if ch == "-" and depth == 0:
+                tokens.append(current)
+                current = ""
+            else:
+                current += ch
+        tokens.append(current)
+        design = cls(tuple(_parse_gene(t, i + 1) for i, t in enumerate(tokens)))
+        if validate:
+            design.validate(conventional_only=conventional_only)
+        return design
+
+    def format(self) -> str:
+        return "-".join(g.format() for g in self.genes)
+
+    def __str__(self) -> str:
+        return self.format()
+
+    def to_vector(self, library: Library | None = None) -> list[int]:
+        """The paper's design vector x = [n, {v, u, alpha, l}_1 ... {v, u, alpha, l}_n].
+
+        Codes: v is the variant's index in the rules' order (H=0, L=1), u the unit number, alpha the
+        twist in degrees, l 0 for no link or 1 + the link's index in the library (S1=1 ... C2=4).
+        """
+        lib = library or load_library()
+        variants, links = list(lib.rules.order), list(lib.links)
+        x = [self.dof]
+        for g in self.genes:
+            x += [variants.index(g.variant), g.unit, g.twist, 0 if g.link is None else 1 + links.index(g.link)]
+        return x
+
+    @classmethod
+    def from_vector(cls, x: Sequence[int], library: Library | None = None, validate: bool = True) -> Design:
+        """Inverse of :meth:`to_vector`; trailing inactive gene slots (past n) are ignored."""
+        lib = library or load_library()
+        variants, links = list(lib.rules.order), list(lib.links)
+        if len(x) < 1:
+            raise DesignError("vector", "empty design vector")
+        n = int(x[0])
+        if not lib.rules.dof_min <= n <= lib.rules.dof_max or len(x) < 1 + 4 * n:
+            raise DesignError("vector", f"n = {n} does not fit a vector of length {len(x)}")
+        genes = []
+        for i in range(n):
+            v, u, a, lk = (int(c) for c in x[1 + 4 * i : 5 + 4 * i])
+            if not 0 <= v < len(variants):
+                raise DesignError("vector", f"variant code {v} not in 0..{len(variants) - 1}", i + 1)
+            if not 0 <= lk <= len(links):
+                raise DesignError("vector", f"link code {lk} not in 0..{len(links)}", i + 1)
+            genes.append(Gene(variants[v], u, a, None if lk == 0 else links[lk - 1]))
+        design = cls(tuple(genes))
+        if validate:
+            design.validate(library=lib)
+        return design
+
+    def validate(self, conventional_only: bool = False, library: Library | None = None) -> Design:
+        """Raise :class:`DesignError` naming the first broken rule; return self when valid."""
+        lib = library or load_library()
+        for i in range(self.dof):
+            check_gene(self.genes[:i], self.genes[i], conventional_only, lib)
+        check_complete(self.genes, lib)
+        return self
+
+    def is_valid(self, conventional_only: bool = False) -> bool:
+        try:
+            self.validate(conventional_only)
+        except DesignError:
+            return False
+        return True
+
+
+def check_gene(prefix: Sequence[Gene], gene: Gene, conventional_only: bool = False, library: Library | None = None) -> None:
+    """Raise :class:`DesignError` if ``gene`` may not be appended to the modules ``prefix``.
+
+    These are the rules a partial design can already break; the environment's action mask uses them.
+    """
+    lib = library or load_library()
+    rules, index = lib.rules, len(prefix) + 1
+    if gene.variant not in lib.variants:
+        raise DesignError("variant", f"unknown variant {gene.variant!r}; expected one of {sorted(lib.variants)}", index)
+    if gene.unit not in lib.units:
+        raise DesignError("unit", f"unit {gene.unit} not in {sorted(lib.units)}", index)
+    if gene.twist not in lib.twist_angles_deg:
+        raise DesignError("twist", f"twist {gene.twist} deg not in {list(lib.twist_angles_deg)}", index)
+    if conventional_only and gene.twist != 0:
+        raise DesignError("conventional-only", f"twist {gene.twist} deg but only 0 is allowed", index)
+    unit = lib.units[gene.unit]
+    if unit.has_link and gene.link is None:
+        raise DesignError("link", f"unit {gene.unit} carries a link; give one of {list(lib.links)}", index)
+    if not unit.has_link and gene.link is not None:
+        raise DesignError("link", f"unit {gene.unit} carries no link, got {gene.link!r}", index)
+    if gene.link is not None and gene.link not in lib.links:
+        raise DesignError("link", f"unknown link {gene.link!r}; expected one of {list(lib.links)}", index)
+    if index > rules.dof_max:
+        raise DesignError("dof", f"more than {rules.dof_max} modules", index)
+    if index == 1 and gene.variant != rules.first_variant:
+        raise DesignError("first-variant", f"the first module must be {rules.first_variant}, got {gene.variant}", index)
+    if prefix and rules.order.index(gene.variant) < rules.order.index(prefix[-1].variant):
+        raise DesignError("variant-order", f"{gene.variant} may not follow {prefix[-1].variant}", index)
+    count = 1 + sum(g.variant == gene.variant for g in prefix)
+    if count > lib.variants[gene.variant].max_count:
+        raise DesignError(
+            "max-count", f"more than {lib.variants[gene.variant].max_count} modules of variant {gene.variant}", index
+        )
+
+
+def check_complete(genes: Sequence[Gene], library: Library | None = None) -> None:
+    """Raise :class:`DesignError` if a design with these (individually valid) genes may not stop here."""
+    rules = (library or load_library()).rules
+    n = len(genes)
+    if not rules.dof_min <= n <= rules.dof_max:
+        raise DesignError("dof", f"{n} modules; DoF must be in {rules.dof_min}..{rules.dof_max}")
+    if n > rules.last_variant_above_dof and genes[-1].variant != rules.last_variant:
+        raise DesignError(
+            "last-variant", f"with more than {rules.last_variant_above_dof} DoF the last module must be {rules.last_variant}", n
+        )
+
+
+def all_genes(conventional_only: bool = False, library: Library | None = None) -> list[Gene]:
+    """Every gene the library allows in isolation, in a fixed order (the environment's action table)."""
+    lib = library or load_library()
+    genes = []
+    for v in lib.rules.order:
+        for u, unit in lib.units.items():
+            for a in lib.twist_angles_deg:
+                if conventional_only and a != 0:
+                    continue
+                for link in list(lib.links) if unit.has_link else [None]:
+                    genes.append(Gene(v, u, a, link))
+    return genes
+
+
+def can_stop(genes: Iterable[Gene], library: Library | None = None) -> bool:
+    try:
+        check_complete(list(genes), library)
+    except DesignError:
+        return False
+    return True

@@ -1,0 +1,219 @@
+"""The SPEC §2 frame equations: the one source of the robot's geometry, batched in numpy.
+
+A module i maps its input-port frame ``In_i`` to its parts and its output:
+``J_i = In_i · P(port, α) · Trans(0, 0, d)`` (joint frame, rigid with the input side: the casing),
+``F_i = J_i · Rz(q_i)`` (the flange, which a link rides), ``In_{i+1} = F_i · Link`` with
+``Link = Trans(port) · RotY(90°)`` or the identity, and ``tool0 = In_{n+1}``.
+The URDF generator and the numpy IK both read these frames, so they cannot disagree.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from moirs_gym.design import Design
+from moirs_gym.geometry import part_inertial
+from moirs_gym.library import Library, load_library
+
+GRAVITY = 9.81  # m/s^2, along -z (as PyBullet's setGravity(0, 0, -9.81))
+
+
+def trans(x: float, y: float, z: float) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, 3] = (x, y, z)
+    return t
+
+
+def rot_x(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    t = np.eye(4)
+    t[1:3, 1:3] = [[c, -s], [s, c]]
+    return t
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    t = np.eye(4)
+    t[0, 0], t[0, 2], t[2, 0], t[2, 2] = c, s, -s, c
+    return t
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    t = np.eye(4)
+    t[:2, :2] = [[c, -s], [s, c]]
+    return t
+
+
+def rpy_matrix(rpy: tuple[float, float, float] | np.ndarray) -> np.ndarray:
+    """Rotation matrix of XYZ Euler angles in radians, R = Rx(r) · Ry(p) · Rz(y) (the paper's 'XYZ')."""
+    r, p, y = rpy
+    return (rot_x(r) @ rot_y(p) @ rot_z(y))[:3, :3]
+
+
+def pivot_transform(port: str, alpha_deg: float, library: Library | None = None) -> np.ndarray:
+    """Input-port frame -> pivot frame (twist₂) for a port and an intersecting twist α."""
+    p = (library or load_library()).ports[port]
+    return trans(*p.pivot_offset) @ rot_y(np.radians(p.pivot_rotation_deg + alpha_deg))
+
+
+def joint_transform(port: str, alpha_deg: float, library: Library | None = None) -> np.ndarray:
+    """Input-port frame -> joint frame (on the actuator axis, at the flange)."""
+    lib = library or load_library()
+    return pivot_transform(port, alpha_deg, lib) @ trans(0.0, 0.0, lib.ports[port].joint_offset)
+
+
+def twist_unit_transform(port: str, library: Library | None = None) -> np.ndarray:
+    """Input-port frame -> the twist unit's own frame (its Ip1 frame), whatever port is used."""
+    lib = library or load_library()
+    return pivot_transform(port, 0.0, lib) @ np.linalg.inv(pivot_transform("Ip1", 0.0, lib))
+
+
+def link_transform(link: str | None, library: Library | None = None) -> np.ndarray:
+    """Flange frame -> the link's output port frame (identity with no link)."""
+    if link is None:
+        return np.eye(4)
+    return trans(*(library or load_library()).links[link].port) @ rot_y(np.pi / 2)
+
+
+@dataclass(frozen=True)
+class Part:
+    """A rigid part of a built robot: which module, what it is, where it rides, its mass and COM."""
+
+    module: int  # 0-based
+    name: str  # twist_unit, casing, or a link name
+    frame: str  # "twist" (twist-unit frame), "joint" (J_i) or "flange" (F_i)
+    mass: float
+    com: np.ndarray  # in the part frame
+
+
+@dataclass(frozen=True)
+class Chain:
+    """A design's kinematic chain, precomputed once (cached per design)."""
+
+    design: Design
+    joint_fixed: np.ndarray  # (n, 4, 4) In_i -> J_i
+    twist_fixed: np.ndarray  # (n, 4, 4) In_i -> twist-unit frame
+    link_fixed: np.ndarray  # (n, 4, 4) F_i -> In_{i+1}
+    parts: tuple[Part, ...]
+    torque_nominal: np.ndarray  # (n,)
+    torque_peak: np.ndarray  # (n,)
+    velocity_limit: np.ndarray  # (n,) rad/s
+    joint_limit: float
+
+    @property
+    def dof(self) -> int:
+        return self.design.dof
+
+
+@functools.lru_cache(maxsize=4096)
+def build_chain(design: Design) -> Chain:
+    """Precompute the fixed transforms, parts and actuator limits of a design."""
+    lib = load_library()
+    jf, tf, lf, parts = [], [], [], []
+    for i, g in enumerate(design.genes):
+        port = lib.units[g.unit].port
+        jf.append(joint_transform(port, g.twist, lib))
+        tf.append(twist_unit_transform(port, lib))
+        lf.append(link_transform(g.link, lib))
+        for name, frame, variant in (("twist_unit", "twist", None), ("casing", "joint", g.variant)):
+            inertial = part_inertial(name, variant)
+            parts.append(Part(i, name, frame, inertial.mass, np.asarray(inertial.com)))
+        if g.link is not None:
+            inertial = part_inertial(g.link)
+            parts.append(Part(i, g.link, "flange", inertial.mass, np.asarray(inertial.com)))
+    variants = [lib.variants[g.variant] for g in design.genes]
+    return Chain(
+        design=design,
+        joint_fixed=np.array(jf),
+        twist_fixed=np.array(tf),
+        link_fixed=np.array(lf),
+        parts=tuple(parts),
+        torque_nominal=np.array([v.torque_nominal for v in variants]),
+        torque_peak=np.array([v.torque_peak for v in variants]),
+        velocity_limit=np.array([v.velocity_limit for v in variants]),
+        joint_limit=lib.joint_limit,
+    )
+
+
+@dataclass
+class Frames:
+    """Forward kinematics of a batch of configurations; every array has the batch shape in front."""
+
+    inputs: np.ndarray  # (..., n, 4, 4) input-port frames In_i
+    joints: np.ndarray  # (..., n, 4, 4) joint frames J_i (before the joint turns)
+    flanges: np.ndarray  # (..., n, 4, 4) F_i
+    tool: np.ndarray  # (..., 4, 4) tool0
+
+    def part_frame(self, part: Part, chain: Chain) -> np.ndarray:
+        if part.frame == "twist":
+            return self.inputs[..., part.module, :, :] @ chain.twist_fixed[part.module]
+        if part.frame == "joint":
+            return self.joints[..., part.module, :, :]
+        return self.flanges[..., part.module, :, :]
+
+
+def _rz_batch(q: np.ndarray) -> np.ndarray:
+    c, s = np.cos(q), np.sin(q)
+    r = np.zeros(q.shape + (4, 4))
+    r[..., 0, 0], r[..., 0, 1], r[..., 1, 0], r[..., 1, 1] = c, -s, s, c
+    r[..., 2, 2] = r[..., 3, 3] = 1.0
+    return r
+
+
+def forward(chain: Chain, q: np.ndarray, base: np.ndarray | None = None) -> Frames:
+    """Frames of every module at joint angles ``q`` of shape (..., n); ``base`` is the world pose of In_1."""
+    q = np.asarray(q, dtype=float)
+    batch = q.shape[:-1]
+    rz = _rz_batch(q)
+    current = np.broadcast_to(np.eye(4) if base is None else base, batch + (4, 4))
+    inputs, joints, flanges = [], [], []
+    for i in range(chain.dof):
+        inputs.append(current)
+        j = current @ chain.joint_fixed[i]
+        f = j @ rz[..., i, :, :]
+        joints.append(j)
+        flanges.append(f)
+        current = f @ chain.link_fixed[i]
+    return Frames(np.stack(inputs, -3), np.stack(joints, -3), np.stack(flanges, -3), current)
+
+
+def jacobian(frames: Frames) -> np.ndarray:
+    """Geometric Jacobian of tool0, shape (..., 6, n): linear rows then angular rows (world frame)."""
+    z = frames.joints[..., :3, 2]
+    p = frames.joints[..., :3, 3]
+    tip = frames.tool[..., None, :3, 3]
+    jv = np.cross(z, tip - p)
+    return np.concatenate([np.swapaxes(jv, -1, -2), np.swapaxes(z, -1, -2)], axis=-2)
+
+
+def gravity_torques(chain: Chain, frames: Frames, payload_kg: float = 0.0) -> np.ndarray:
+    """Static joint torques (Nm) holding the arm against gravity, shape (..., n).
+
+    Written by hand because it is the evaluator's hot path: a closed form over the parts' COMs is
+    ~100x cheaper than a PyBullet round trip per configuration; tests hold it to PyBullet's
+    ``calculateInverseDynamics`` at zero velocity and acceleration.
+    """
+    n = chain.dof
+    masses, coms, owners = [], [], []
+    for part in chain.parts:
+        t = frames.part_frame(part, chain)
+        coms.append(t[..., :3, :3] @ part.com + t[..., :3, 3])
+        masses.append(part.mass)
+        # A part moves with joint i when it rides flange i, or belongs to a later module.
+        owners.append(part.module if part.frame == "flange" else part.module - 1)
+    if payload_kg > 0.0:
+        coms.append(frames.tool[..., :3, 3])
+        masses.append(payload_kg)
+        owners.append(n - 1)
+    coms_a = np.stack(coms, -2)  # (..., K, 3)
+    m = np.asarray(masses)
+    distal = (np.asarray(owners)[None, :] >= np.arange(n)[:, None]).astype(float) * m  # (n, K)
+    moment = distal @ coms_a  # (..., n, 3): sum of m_k c_k over parts distal to joint i
+    total = distal.sum(axis=1)[:, None]  # (n, 1)
+    r = moment - total * frames.joints[..., :3, 3]
+    z = frames.joints[..., :3, 2]
+    return GRAVITY * (z[..., 0] * r[..., 1] - z[..., 1] * r[..., 0])
