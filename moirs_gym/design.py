@@ -147,7 +147,9 @@ class Design:
         return True
 
 
-def check_gene(prefix: Sequence[Gene], gene: Gene, conventional_only: bool = False, library: Library | None = None) -> None:
+def check_gene(
+    prefix: Sequence[Gene], gene: Gene, conventional_only: bool = False, library: Library | None = None
+) -> None:
     """Raise :class:`DesignError` if ``gene`` may not be appended to the modules ``prefix``.
 
     These are the rules a partial design can already break; the environment's action mask uses them.
@@ -190,7 +192,9 @@ def check_complete(genes: Sequence[Gene], library: Library | None = None) -> Non
         raise DesignError("dof", f"{n} modules; DoF must be in {rules.dof_min}..{rules.dof_max}")
     if n > rules.last_variant_above_dof and genes[-1].variant != rules.last_variant:
         raise DesignError(
-            "last-variant", f"with more than {rules.last_variant_above_dof} DoF the last module must be {rules.last_variant}", n
+            "last-variant",
+            f"with more than {rules.last_variant_above_dof} DoF the last module must be {rules.last_variant}",
+            n,
         )
 
 

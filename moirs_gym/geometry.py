@@ -94,7 +94,7 @@ def primitive_mesh(p: Primitive):
     return mesh
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def part_mesh(part: str):
     """The part's solid as one watertight trimesh mesh (the union of its primitives)."""
     import trimesh
@@ -103,7 +103,7 @@ def part_mesh(part: str):
     return meshes[0] if len(meshes) == 1 else trimesh.boolean.union(meshes)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def part_inertial(part: str, variant: str | None = None) -> Inertial:
     """Inertial of a part: mass from the library at the solid's centroid, the solid's inertia scaled."""
     lib = load_library()

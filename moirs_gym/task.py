@@ -96,9 +96,7 @@ class Task:
             "payload_kg": self.payload_kg,
             "floor": self.floor,
             "conventional_only": self.conventional_only,
-            "tsls": [
-                {"position": list(t.position), "rpy_deg": list(t.rpy_deg), "mode": t.mode} for t in self.tsls
-            ],
+            "tsls": [{"position": list(t.position), "rpy_deg": list(t.rpy_deg), "mode": t.mode} for t in self.tsls],
             "obstacles": [obstacle(o) for o in self.obstacles],
         }
         if self.extra:
@@ -243,4 +241,3 @@ def load_task(path: str | Path) -> Task:
 
 def save_task(task: Task, path: str | Path) -> None:
     Path(path).write_text(yaml.safe_dump(task.to_dict(), sort_keys=False))
-
