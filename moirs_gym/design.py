@@ -6,6 +6,8 @@ import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from moirs_gym.library import Library, load_library
 
 
@@ -218,3 +220,30 @@ def can_stop(genes: Iterable[Gene], library: Library | None = None) -> bool:
     except DesignError:
         return False
     return True
+
+
+def random_design(
+    rng: np.random.Generator,
+    dof: int | None = None,
+    conventional_only: bool = False,
+    library: Library | None = None,
+) -> Design:
+    """A uniformly drawn valid composition: DoF, then the H/L split, then each gene's unit, twist, link."""
+    lib = library or load_library()
+    rules = lib.rules
+    n = int(rng.integers(rules.dof_min, rules.dof_max + 1)) if dof is None else dof
+    first, last = rules.order[0], rules.order[-1]
+    max_first, max_last = lib.variants[first].max_count, lib.variants[last].max_count
+    # Number of modules of the first variant: at least one, and leave room for the rules on the last.
+    lo = max(1, n - max_last)
+    hi = min(max_first, n - 1 if n > rules.last_variant_above_dof else n)
+    if lo > hi:
+        raise DesignError("dof", f"no valid composition has {n} modules")
+    n_first = int(rng.integers(lo, hi + 1))
+    twists = [0] if conventional_only else list(lib.twist_angles_deg)
+    genes = []
+    for i in range(n):
+        unit = int(rng.choice(list(lib.units)))
+        link = str(rng.choice(list(lib.links))) if lib.units[unit].has_link else None
+        genes.append(Gene(first if i < n_first else last, unit, int(rng.choice(twists)), link))
+    return Design(tuple(genes)).validate(conventional_only, lib)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from moirs_gym.design import Design
-from moirs_gym.geometry import part_inertial
+from moirs_gym.geometry import Primitive, part_inertial, part_primitives
 from moirs_gym.library import Library, load_library
 
 GRAVITY = 9.81  # m/s^2, along -z (as PyBullet's setGravity(0, 0, -9.81))
@@ -81,61 +81,91 @@ def link_transform(link: str | None, library: Library | None = None) -> np.ndarr
 
 @dataclass(frozen=True)
 class Part:
-    """A rigid part of a built robot: which module, what it is, where it rides, its mass and COM."""
+    """A rigid part of a robot: where it rides, its placement there, geometry and inertial.
+
+    ``frame`` names the module frame it is rigid with: ``"input"`` (In_i: the twist unit),
+    ``"joint"`` (J_i: the casing and actuator) or ``"flange"`` (F_i: a link module);
+    ``local`` places the part's own frame in it. ``com`` and ``inertia`` are in the part frame.
+    """
 
     module: int  # 0-based
-    name: str  # twist_unit, casing, or a link name
-    frame: str  # "twist" (twist-unit frame), "joint" (J_i) or "flange" (F_i)
+    name: str  # twist_unit, casing, a link name, or a baseline robot's part name
+    frame: str
+    local: np.ndarray
     mass: float
-    com: np.ndarray  # in the part frame
+    com: np.ndarray
+    inertia: np.ndarray
+    primitives: tuple[Primitive, ...]
+    mesh: str | None = None  # file stem under assets/meshes, for visuals
+
+    @property
+    def moves_with(self) -> int:
+        """Index of the last joint this part moves with (-1: the fixed base)."""
+        return self.module if self.frame == "flange" else self.module - 1
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Chain:
-    """A design's kinematic chain, precomputed once (cached per design)."""
+    """A serial robot's kinematic chain and parts, precomputed once (cached per design)."""
 
-    design: Design
+    name: str
+    design: Design | None  # None for robots that are not library compositions (UR10, Gen3)
     joint_fixed: np.ndarray  # (n, 4, 4) In_i -> J_i
-    twist_fixed: np.ndarray  # (n, 4, 4) In_i -> twist-unit frame
     link_fixed: np.ndarray  # (n, 4, 4) F_i -> In_{i+1}
     parts: tuple[Part, ...]
     torque_nominal: np.ndarray  # (n,)
     torque_peak: np.ndarray  # (n,)
     velocity_limit: np.ndarray  # (n,) rad/s
-    joint_limit: float
+    joint_lower: np.ndarray  # (n,) rad
+    joint_upper: np.ndarray  # (n,) rad
 
     @property
     def dof(self) -> int:
-        return self.design.dof
+        return len(self.joint_fixed)
+
+
+def library_part(module: int, name: str, frame: str, local: np.ndarray, variant: str | None = None) -> Part:
+    """A part of the modular library, its geometry and inertial from :mod:`moirs_gym.geometry`."""
+    inertial = part_inertial(name, variant)
+    return Part(
+        module=module,
+        name=name,
+        frame=frame,
+        local=local,
+        mass=inertial.mass,
+        com=np.asarray(inertial.com),
+        inertia=np.asarray(inertial.inertia),
+        primitives=part_primitives(name),
+        mesh=name,
+    )
 
 
 @functools.lru_cache(maxsize=4096)
 def build_chain(design: Design) -> Chain:
-    """Precompute the fixed transforms, parts and actuator limits of a design."""
+    """Precompute the fixed transforms, parts and actuator limits of a composition."""
     lib = load_library()
-    jf, tf, lf, parts = [], [], [], []
+    jf, lf, parts = [], [], []
     for i, g in enumerate(design.genes):
         port = lib.units[g.unit].port
         jf.append(joint_transform(port, g.twist, lib))
-        tf.append(twist_unit_transform(port, lib))
         lf.append(link_transform(g.link, lib))
-        for name, frame, variant in (("twist_unit", "twist", None), ("casing", "joint", g.variant)):
-            inertial = part_inertial(name, variant)
-            parts.append(Part(i, name, frame, inertial.mass, np.asarray(inertial.com)))
+        parts.append(library_part(i, "twist_unit", "input", twist_unit_transform(port, lib)))
+        parts.append(library_part(i, "casing", "joint", np.eye(4), g.variant))
         if g.link is not None:
-            inertial = part_inertial(g.link)
-            parts.append(Part(i, g.link, "flange", inertial.mass, np.asarray(inertial.com)))
+            parts.append(library_part(i, g.link, "flange", np.eye(4)))
     variants = [lib.variants[g.variant] for g in design.genes]
+    n = design.dof
     return Chain(
+        name=design.format(),
         design=design,
         joint_fixed=np.array(jf),
-        twist_fixed=np.array(tf),
         link_fixed=np.array(lf),
         parts=tuple(parts),
         torque_nominal=np.array([v.torque_nominal for v in variants]),
         torque_peak=np.array([v.torque_peak for v in variants]),
         velocity_limit=np.array([v.velocity_limit for v in variants]),
-        joint_limit=lib.joint_limit,
+        joint_lower=np.full(n, -lib.joint_limit),
+        joint_upper=np.full(n, lib.joint_limit),
     )
 
 
@@ -148,12 +178,10 @@ class Frames:
     flanges: np.ndarray  # (..., n, 4, 4) F_i
     tool: np.ndarray  # (..., 4, 4) tool0
 
-    def part_frame(self, part: Part, chain: Chain) -> np.ndarray:
-        if part.frame == "twist":
-            return self.inputs[..., part.module, :, :] @ chain.twist_fixed[part.module]
-        if part.frame == "joint":
-            return self.joints[..., part.module, :, :]
-        return self.flanges[..., part.module, :, :]
+    def part_frame(self, part: Part) -> np.ndarray:
+        """World pose of a part's own frame, shape (..., 4, 4)."""
+        base = {"input": self.inputs, "joint": self.joints, "flange": self.flanges}[part.frame]
+        return base[..., part.module, :, :] @ part.local
 
 
 def _rz_batch(q: np.ndarray) -> np.ndarray:
@@ -200,11 +228,10 @@ def gravity_torques(chain: Chain, frames: Frames, payload_kg: float = 0.0) -> np
     n = chain.dof
     masses, coms, owners = [], [], []
     for part in chain.parts:
-        t = frames.part_frame(part, chain)
+        t = frames.part_frame(part)
         coms.append(t[..., :3, :3] @ part.com + t[..., :3, 3])
         masses.append(part.mass)
-        # A part moves with joint i when it rides flange i, or belongs to a later module.
-        owners.append(part.module if part.frame == "flange" else part.module - 1)
+        owners.append(part.moves_with)
     if payload_kg > 0.0:
         coms.append(frames.tool[..., :3, 3])
         masses.append(payload_kg)
