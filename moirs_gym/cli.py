@@ -1,0 +1,115 @@
+"""The ``moirs-gym`` command line: one function per subcommand, registered in :data:`COMMANDS`.
+
+To add a subcommand, write ``_args_NAME(parser)`` and ``cmd_NAME(args) -> int`` and add a row to
+:data:`COMMANDS`. Bad input (a composition, a task file, an argument value) is reported as one
+``moirs-gym: error: ...`` line on stderr with exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from moirs_gym.design import Design
+from moirs_gym.task import load_task
+
+PROG = "moirs-gym"
+EXIT_USAGE = 2  # argparse's status for bad usage; bad input values get the same
+
+
+class CLIError(ValueError):
+    """A bad argument value found after parsing (reported like an argparse error)."""
+
+
+def _composition(text: str) -> Design:
+    return Design.parse(text)
+
+
+def _joint_angles(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise CLIError(f"--q {text!r}: expected comma-separated joint angles in radians, e.g. 0,0.5,-1.2") from None
+
+
+def _args_urdf(p: argparse.ArgumentParser) -> None:
+    p.add_argument("composition", help='e.g. "H1-H4(-45,S2)-H3(45,C2)"')
+    p.add_argument("--out", required=True, type=Path, help="output folder (robot.urdf and meshes/, or the package)")
+    p.add_argument("--ros-package", metavar="NAME", help="write a ROS package NAME at --out instead")
+
+
+def cmd_urdf(args: argparse.Namespace) -> int:
+    """Write a composition's URDF (with meshes), or a ROS package; print the URDF's path."""
+    from moirs_gym.urdf import write_ros_package, write_urdf
+
+    design = _composition(args.composition)
+    print(write_ros_package(design, args.out, args.ros_package) if args.ros_package else write_urdf(design, args.out))
+    return 0
+
+
+def _args_render(p: argparse.ArgumentParser) -> None:
+    p.add_argument("composition", help='e.g. "H1-H4(-45,S2)-H3(45,C2)"')
+    p.add_argument("--task", type=Path, help="task file (YAML/JSON): obstacles and TSLs to draw")
+    p.add_argument(
+        "--q",
+        action="append",
+        default=[],
+        metavar="Q1,Q2,...",
+        help="joint angles in radians (write --q=-0.5,1,0 when the first is negative); repeat to overlay poses",
+    )
+    p.add_argument("--out", required=True, type=Path, help="PNG file to write")
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    """Render a composition (in a task's cell, at the given poses) to a PNG; print its path."""
+    from moirs_gym.render import render_scene, save_png
+
+    design = _composition(args.composition)
+    task = load_task(args.task) if args.task else None
+    qs = [_joint_angles(q) for q in args.q]
+    for q in qs:
+        if len(q) != design.dof:
+            raise CLIError(f"--q {','.join(map(str, q))}: {design.format()} has {design.dof} joints, not {len(q)}")
+    if args.width <= 0 or args.height <= 0:
+        raise CLIError(f"--width/--height must be positive, got {args.width} x {args.height}")
+    print(save_png(render_scene(design, task, qs or None, args.width, args.height), args.out))
+    return 0
+
+
+# name -> (help, add the arguments, run); other modules' commands are added here the same way.
+COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]] = {
+    "urdf": ("write the URDF (+ meshes, or a ROS package) of a composition", _args_urdf, cmd_urdf),
+    "render": ("render a composition, optionally in a task's work-cell, to a PNG", _args_render, cmd_render),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG, description="Design modular manipulators from the MOIRs Mark-2 library."
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (help_text, add_args, run) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        add_args(p)
+        p.set_defaults(run=run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; return the exit status (0 ok, 2 bad usage or input)."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except (ValueError, OSError) as e:
+        # DesignError, TaskError and CLIError are ValueErrors, as is a library's complaint about an
+        # argument (e.g. a bad ROS package name); one line, so multi-line messages are joined.
+        print(f"{PROG}: error: {' '.join(str(e).split())}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

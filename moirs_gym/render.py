@@ -1,0 +1,241 @@
+"""Headless pictures of a robot in its work-cell (PyBullet DIRECT + TinyRenderer, no display needed).
+
+The arm is drawn at one or several joint configurations (overlaid), with the task's obstacles as
+coloured primitives, its TSLs as small spheres (with their z axis, or all three axes, when the TSL
+constrains orientation) and a floor; the camera frames whatever is drawn.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import math
+import os
+import sys
+import tempfile
+import uuid
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from moirs_gym.design import Design
+from moirs_gym.kinematics import Chain, rpy_matrix
+from moirs_gym.task import Obstacle, Task
+from moirs_gym.urdf import as_chain, matrix_to_rpy, write_urdf
+
+DEFAULT_CAMERA = {"azimuth": -50.0, "elevation": 25.0, "fov": 40.0}  # degrees
+_OBSTACLE_RGBA = [0.55, 0.62, 0.70, 1.0]
+_FLOOR_RGBA = [0.93, 0.93, 0.90, 1.0]
+_TSL_RGBA = [0.85, 0.10, 0.15, 1.0]
+_AXIS_RGBA = ([0.9, 0.1, 0.1, 1.0], [0.1, 0.7, 0.1, 1.0], [0.1, 0.2, 0.9, 1.0])  # x, y, z
+_TSL_RADIUS = 0.015  # metres: visible at cell scale without hiding the tool
+_AXIS_LENGTH, _AXIS_RADIUS = 0.08, 0.004
+_MARGIN = 1.2  # room around the framed content
+_SKY_TOP, _SKY_BOTTOM = (0.78, 0.85, 0.95), (0.98, 0.98, 1.0)  # background gradient, top to bottom
+
+
+@contextlib.contextmanager
+def capture_c_output() -> Iterator[list[str]]:
+    """Capture what C code prints to file descriptors 1 and 2 (PyBullet's warnings bypass ``sys.stdout``).
+
+    Yields a list that holds the captured lines once the block exits.
+    """
+    lines: list[str] = []
+    libc = ctypes.CDLL(None)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    with tempfile.TemporaryFile() as tmp:
+        try:
+            libc.fflush(None)
+            for fd in (1, 2):
+                os.dup2(tmp.fileno(), fd)
+            yield lines
+        finally:
+            # C stdio buffers output to a file: flush it into the temp file before switching back.
+            libc.fflush(None)
+            for fd, old in zip((1, 2), saved, strict=True):
+                os.dup2(old, fd)
+                os.close(old)
+            tmp.seek(0)
+            lines.extend(tmp.read().decode(errors="replace").splitlines())
+
+
+def _quaternion(client, rotation: np.ndarray) -> Sequence[float]:
+    return client.getQuaternionFromEuler(matrix_to_rpy(rotation))
+
+
+def _obstacle_shape(client, o: Obstacle) -> int:
+    import pybullet as p
+
+    if o.type == "box":
+        return client.createVisualShape(p.GEOM_BOX, halfExtents=[s / 2 for s in o.size], rgbaColor=_OBSTACLE_RGBA)
+    if o.type == "sphere":
+        return client.createVisualShape(p.GEOM_SPHERE, radius=o.radius, rgbaColor=_OBSTACLE_RGBA)
+    return client.createVisualShape(p.GEOM_CYLINDER, radius=o.radius, length=o.length, rgbaColor=_OBSTACLE_RGBA)
+
+
+def _obstacle_radius(o: Obstacle) -> float:
+    """Radius of a sphere about the centre that bounds the obstacle (for framing)."""
+    if o.type == "box":
+        return 0.5 * math.dist((0, 0, 0), o.size)
+    if o.type == "sphere":
+        return o.radius
+    return math.hypot(o.radius, o.length / 2)
+
+
+def _visual_body(client, shape: int, position: Sequence[float], rotation: np.ndarray | None = None) -> int:
+    """A static, visual-only body (no collision shape: the picture needs none)."""
+    orientation = (0, 0, 0, 1) if rotation is None else _quaternion(client, rotation)
+    return client.createMultiBody(
+        baseMass=0, baseVisualShapeIndex=shape, basePosition=list(position), baseOrientation=orientation
+    )
+
+
+def _add_tsl(client, position: np.ndarray, rotation: np.ndarray, mode: str) -> None:
+    import pybullet as p
+
+    _visual_body(client, client.createVisualShape(p.GEOM_SPHERE, radius=_TSL_RADIUS, rgbaColor=_TSL_RGBA), position)
+    axes = {"position": (), "axis": (2,), "pose": (0, 1, 2)}[mode]
+    for k in axes:
+        # A cylinder along the TSL's axis k: rotate the cylinder's own z onto it, centre it half way out.
+        align = {0: rpy_matrix((0, math.pi / 2, 0)), 1: rpy_matrix((-math.pi / 2, 0, 0)), 2: np.eye(3)}[k]
+        shape = client.createVisualShape(
+            p.GEOM_CYLINDER, radius=_AXIS_RADIUS, length=_AXIS_LENGTH, rgbaColor=_AXIS_RGBA[k]
+        )
+        _visual_body(client, shape, position + rotation[:, k] * _AXIS_LENGTH / 2, rotation @ align)
+
+
+def _camera_matrices(points: np.ndarray, width: int, height: int, camera: dict) -> tuple[list, list]:
+    """View and projection matrices that frame ``points`` (N x 3) from the camera's direction."""
+    az, el = math.radians(camera["azimuth"]), math.radians(camera["elevation"])
+    fov_v = math.radians(camera["fov"])
+    aspect = width / height
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    target = np.asarray(camera.get("target", (lo + hi) / 2), dtype=float)
+    back = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])  # target -> eye
+    forward = -back
+    right = np.cross(forward, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    if "distance" in camera:
+        distance = float(camera["distance"])
+    else:
+        # The smallest distance at which every point lies inside both half-angles of the view.
+        rel = points - target
+        depth = rel @ forward
+        tan_v = math.tan(fov_v / 2)
+        need = np.maximum(np.abs(rel @ right) / (tan_v * aspect), np.abs(rel @ up) / tan_v) * _MARGIN - depth
+        distance = max(float(need.max()), 0.1)
+    eye = target + back * distance
+    extent = float(np.linalg.norm(hi - lo)) + distance
+    import pybullet as p
+
+    view = p.computeViewMatrix(eye.tolist(), target.tolist(), up.tolist())
+    projection = p.computeProjectionMatrixFOV(math.degrees(fov_v), aspect, 0.01, 2.0 * extent)
+    return view, projection
+
+
+def render_scene(
+    chain: Chain | Design | str,
+    task: Task | None = None,
+    qs: Sequence[Sequence[float]] | None = None,
+    width: int = 640,
+    height: int = 480,
+    camera: dict | None = None,
+) -> np.ndarray:
+    """Render the robot (at each configuration in ``qs``, overlaid; default the zero pose) in the task's cell.
+
+    Args:
+        chain: the robot, as a chain, a design or a composition string.
+        task: obstacles, TSLs and base pose to draw; None draws the robot on a floor only.
+        qs: joint configurations (radians), one arm drawn per configuration.
+        width, height: image size in pixels.
+        camera: overrides of ``DEFAULT_CAMERA`` (``azimuth``, ``elevation``, ``fov`` in degrees) and
+            optionally ``target`` (xyz) and ``distance`` (metres); by default it frames the scene.
+
+    Returns:
+        The image, uint8 of shape (height, width, 3).
+    """
+    if width <= 0 or height <= 0:
+        raise ValueError(f"image size must be positive, got {width} x {height}")
+    chain = as_chain(chain)
+    qs = [np.zeros(chain.dof)] if qs is None or len(qs) == 0 else [np.asarray(q, dtype=float) for q in qs]
+    for q in qs:
+        if q.shape != (chain.dof,):
+            raise ValueError(f"a configuration of {chain.name} has {chain.dof} joint angles, got {q.tolist()}")
+    cam = {**DEFAULT_CAMERA, **(camera or {})}
+    base = np.eye(4) if task is None else task.base_matrix()
+    with capture_c_output():  # PyBullet prints its build time and argv on import and connect
+        import pybullet as p
+        from pybullet_utils.bullet_client import BulletClient
+
+        client = BulletClient(connection_mode=p.DIRECT)
+    try:
+        # URDFs are cached by file name; the name below is unique, and caching is off besides.
+        client.setPhysicsEngineParameter(enableFileCaching=0)
+        points = [base[:3, 3]]
+        with tempfile.TemporaryDirectory(prefix="moirs_render_") as tmp:
+            urdf = write_urdf(chain, tmp, filename=f"robot_{uuid.uuid4().hex}.urdf")
+            for q in qs:
+                body = client.loadURDF(
+                    str(urdf), base[:3, 3].tolist(), _quaternion(client, base[:3, :3]), useFixedBase=True
+                )
+                revolute = [
+                    j for j in range(client.getNumJoints(body)) if client.getJointInfo(body, j)[2] != p.JOINT_FIXED
+                ]
+                for j, angle in zip(revolute, q, strict=True):
+                    client.resetJointState(body, j, float(angle))
+                for link in range(-1, client.getNumJoints(body)):
+                    points.extend(client.getAABB(body, link))
+        for o in task.obstacles if task else ():
+            rotation = rpy_matrix(np.radians(o.rpy_deg))
+            _visual_body(client, _obstacle_shape(client, o), o.center, rotation)
+            points.extend(np.asarray(o.center) + s * _obstacle_radius(o) for s in (-1.0, 1.0))
+        for t in task.tsls if task else ():
+            position = np.asarray(t.position, dtype=float)
+            _add_tsl(client, position, t.rotation(), t.mode)
+            points.append(position)
+        points = np.asarray(points, dtype=float)
+        # The floor spans the content with a border; it is not framed (it would only shrink the arm).
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        half = np.maximum((hi - lo)[:2] / 2 + 0.15, 0.2)
+        floor = client.createVisualShape(p.GEOM_BOX, halfExtents=[*half, 0.002], rgbaColor=_FLOOR_RGBA)
+        _visual_body(client, floor, [*((lo + hi)[:2] / 2), -0.002])
+        view, projection = _camera_matrices(points, width, height, cam)
+        _, _, rgba, _, seg = client.getCameraImage(
+            width,
+            height,
+            viewMatrix=view,
+            projectionMatrix=projection,
+            renderer=p.ER_TINY_RENDERER,
+            lightDirection=[0.6, -0.4, 1.0],
+            shadow=1,
+        )
+    finally:
+        client.disconnect()
+    img = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
+    # TinyRenderer clears to a flat colour; a soft sky gradient behind the scene reads better.
+    background = np.asarray(seg).reshape(height, width) < 0
+    t = np.linspace(0.0, 1.0, height)[:, None]
+    sky = 255.0 * ((1 - t) * np.asarray(_SKY_TOP) + t * np.asarray(_SKY_BOTTOM))
+    img[background] = np.broadcast_to(sky[:, None, :], (height, width, 3))[background].astype(np.uint8)
+    return img
+
+
+def save_png(img: np.ndarray, path: str | Path) -> Path:
+    """Write an image as PNG atomically (a temp file beside it, then a rename), so readers never see half a file."""
+    from PIL import Image
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            Image.fromarray(np.asarray(img, dtype=np.uint8)).save(f, format="PNG")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
