@@ -49,10 +49,10 @@ def _parse_gene(token: str, index: int) -> Gene:
     m = _GENE_RE.match(token.strip())
     if not m:
         raise DesignError("syntax", f"cannot read {token!r}; expected e.g. H1, H4(-45,S2), L3(S1)", index)
-    twist, link = 0, None
+    twist, link, seen_twist = 0, None, False
     for arg in (a.strip() for a in (m["args"] or "").split(",") if a.strip()):
-        if re.fullmatch(r"[+-]?\d+", arg):
-            twist = int(arg)
+        if not seen_twist and re.fullmatch(r"[+-]?\d+", arg):
+            twist, seen_twist = int(arg), True
         elif link is None and re.fullmatch(r"[A-Za-z]\w*", arg):
             link = arg.upper()
         else:

@@ -104,9 +104,13 @@ class Task:
         return out
 
     def key(self) -> str:
-        """A stable hash of the task's content (cache keys, task ids)."""
-        content = {k: v for k, v in self.to_dict().items() if k not in ("description", "extra")}
-        return hashlib.sha1(json.dumps(content, sort_keys=True).encode()).hexdigest()[:16]
+        """A stable hash of the task's content (cache keys, task ids); computed once per task."""
+        cached = self.__dict__.get("_key")
+        if cached is None:
+            content = {k: v for k, v in self.to_dict().items() if k not in ("description", "extra")}
+            cached = hashlib.sha1(json.dumps(content, sort_keys=True).encode()).hexdigest()[:16]
+            object.__setattr__(self, "_key", cached)
+        return cached
 
     def base_matrix(self) -> np.ndarray:
         from moirs_gym.kinematics import rpy_matrix
@@ -119,10 +123,12 @@ class Task:
 
 def _check_keys(d: Any, allowed: set[str], where: str, required: set[str] = frozenset()) -> dict:
     if not isinstance(d, dict):
-        raise TaskError(where, f"expected a mapping, got {d!r}")
-    unknown = sorted(set(d) - allowed)
+        raise TaskError(where or "task", f"expected a mapping, got {d!r}")
+    unknown = sorted(set(d) - allowed, key=str)
     if unknown:
-        raise TaskError(f"{where}.{unknown[0]}" if where else unknown[0], f"unknown key (allowed: {sorted(allowed)})")
+        raise TaskError(
+            f"{where}.{unknown[0]}" if where else str(unknown[0]), f"unknown key (allowed: {sorted(allowed)})"
+        )
     for key in sorted(required):
         if key not in d:
             raise TaskError(f"{where}.{key}" if where else key, "required field is missing")

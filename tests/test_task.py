@@ -1,0 +1,244 @@
+"""Task files (SPEC §4): validation errors name the field and the value; the case studies load."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from moirs_gym.task import Task, TaskError, load_task, save_task, task_from_dict
+
+ENVS = Path(__file__).resolve().parents[1] / "envs"
+CASES = ["case_I_A", "case_I_B", "case_II_A", "case_II_B", "case_III"]
+
+GOOD: dict[str, Any] = {
+    "name": "t",
+    "tsls": [
+        {"position": [0.1, 0.6, 0.5]},
+        {"position": [0.3, 0.0, 0.55], "rpy_deg": [0, 90, 0], "mode": "axis"},
+    ],
+    "obstacles": [
+        {"type": "box", "center": [0.3, 0.3, 0.05], "size": [0.1, 0.1, 0.1]},
+        {"type": "sphere", "center": [0.5, 0.0, 0.4], "radius": 0.05},
+        {"type": "cylinder", "center": [0.2, -0.3, 0.3], "radius": 0.04, "length": 0.6},
+    ],
+}
+
+
+DELETE = object()  # marker: remove the item
+
+
+def _set(d: dict, path: tuple, value: Any) -> dict:
+    """A deep copy of ``d`` with the item at ``path`` set to ``value`` (or deleted when value is DELETE)."""
+    out = copy.deepcopy(d)
+    node = out
+    for key in path[:-1]:
+        node = node[key]
+    if value is DELETE:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return out
+
+
+# (id, path to change, new value, field named in the error, text the message must contain)
+BAD_FIELDS = [
+    ("missing-name", ("name",), DELETE, "name", "required"),
+    ("empty-name", ("name",), "  ", "name", "'  '"),
+    ("name-not-string", ("name",), 42, "name", "42"),
+    ("missing-tsls", ("tsls",), DELETE, "tsls", "required"),
+    ("empty-tsls", ("tsls",), [], "tsls", "[]"),
+    ("tsls-not-list", ("tsls",), "abc", "tsls", "'abc'"),
+    ("unknown-top-key", ("speed",), 3, "speed", "unknown key"),
+    ("description-not-string", ("description",), ["a"], "description", "['a']"),
+    ("unknown-tsl-key", ("tsls", 0, "orientation"), [0, 0, 0], "tsls[0].orientation", "unknown key"),
+    ("tsl-not-mapping", ("tsls", 1), [0.1, 0.2, 0.3], "tsls[1]", "[0.1, 0.2, 0.3]"),
+    ("tsl-missing-position", ("tsls", 0, "position"), DELETE, "tsls[0].position", "required"),
+    ("bad-mode", ("tsls", 1, "mode"), "full", "tsls[1].mode", "'full'"),
+    ("axis-without-rpy", ("tsls", 1, "rpy_deg"), DELETE, "tsls[1].rpy_deg", "'axis'"),
+    ("position-two-numbers", ("tsls", 0, "position"), [0.1, 0.2], "tsls[0].position", "[0.1, 0.2]"),
+    ("position-four-numbers", ("tsls", 0, "position"), [0, 0, 0, 0], "tsls[0].position", "[0, 0, 0, 0]"),
+    ("position-nan", ("tsls", 0, "position", 1), float("nan"), "tsls[0].position[1]", "nan"),
+    ("position-inf", ("tsls", 0, "position", 2), float("inf"), "tsls[0].position[2]", "inf"),
+    ("position-string", ("tsls", 0, "position", 0), "0.1", "tsls[0].position[0]", "'0.1'"),
+    ("position-bool", ("tsls", 0, "position", 0), True, "tsls[0].position[0]", "True"),
+    ("rpy-string", ("tsls", 1, "rpy_deg"), "0 90 0", "tsls[1].rpy_deg", "'0 90 0'"),
+    ("negative-safety-margin", ("safety_margin",), -0.01, "safety_margin", "-0.01"),
+    ("negative-payload", ("payload_kg",), -1, "payload_kg", "-1"),
+    ("tolerance-position-zero", ("tolerance",), {"position": 0}, "tolerance.position", "0"),
+    ("tolerance-angle-negative", ("tolerance",), {"angle_deg": -3}, "tolerance.angle_deg", "-3"),
+    ("tolerance-unknown-key", ("tolerance",), {"orientation": 3}, "tolerance.orientation", "unknown key"),
+    ("base-unknown-key", ("base",), {"pos": [0, 0, 0]}, "base.pos", "unknown key"),
+    ("base-position-short", ("base",), {"position": [0, 0]}, "base.position", "[0, 0]"),
+    ("base-not-mapping", ("base",), [0, 0, 0], "base", "[0, 0, 0]"),
+    ("floor-not-bool", ("floor",), "yes", "floor", "'yes'"),
+    ("floor-int", ("floor",), 1, "floor", "1"),
+    ("conventional-not-bool", ("conventional_only",), "true", "conventional_only", "'true'"),
+    ("obstacles-not-list", ("obstacles",), {"type": "box"}, "obstacles", "{'type': 'box'}"),
+    ("obstacle-not-mapping", ("obstacles", 0), "box", "obstacles[0]", "'box'"),
+    ("box-without-size", ("obstacles", 0, "size"), DELETE, "obstacles[0].size", "required"),
+    ("box-size-negative", ("obstacles", 0, "size"), [0.1, -0.1, 0.1], "obstacles[0].size[1]", "-0.1"),
+    ("box-size-zero", ("obstacles", 0, "size"), [0.1, 0.1, 0], "obstacles[0].size[2]", "0"),
+    ("box-with-radius", ("obstacles", 0, "radius"), 0.1, "obstacles[0].radius", "unknown key"),
+    ("box-without-center", ("obstacles", 0, "center"), DELETE, "obstacles[0].center", "required"),
+    ("sphere-radius-zero", ("obstacles", 1, "radius"), 0, "obstacles[1].radius", "0"),
+    ("sphere-with-rpy", ("obstacles", 1, "rpy_deg"), [0, 0, 0], "obstacles[1].rpy_deg", "unknown key"),
+    ("cylinder-without-length", ("obstacles", 2, "length"), DELETE, "obstacles[2].length", "required"),
+    ("cylinder-length-negative", ("obstacles", 2, "length"), -0.6, "obstacles[2].length", "-0.6"),
+    ("unknown-obstacle-type", ("obstacles", 1, "type"), "cone", "obstacles[1].type", "'cone'"),
+    ("missing-obstacle-type", ("obstacles", 1, "type"), DELETE, "obstacles[1].type", "None"),
+    ("unknown-obstacle-key", ("obstacles", 0, "colour"), "red", "obstacles[0].colour", "unknown key"),
+    ("extra-not-mapping", ("extra",), [1, 2], "extra", "[1, 2]"),
+]
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "field", "text"), [b[1:] for b in BAD_FIELDS], ids=[b[0] for b in BAD_FIELDS]
+)
+def test_bad_task_field_names_field_and_value(path: tuple, value: Any, field: str, text: str):
+    bad = _set(GOOD, path, value)
+    with pytest.raises(TaskError) as err:
+        task_from_dict(bad)
+    assert err.value.field == field, str(err.value)
+    assert str(err.value).startswith(f"{field}: "), str(err.value)
+    assert text in str(err.value), str(err.value)
+
+
+def test_good_task_is_accepted_with_spec_defaults():
+    t = task_from_dict(GOOD)
+    assert t.tolerance_position == 0.005 and t.tolerance_angle_deg == 3.0
+    assert t.safety_margin == 0.01 and t.payload_kg == 0.0
+    assert t.floor is True and t.conventional_only is False
+    assert t.base_position == (0.0, 0.0, 0.0)
+    assert [s.mode for s in t.tsls] == ["position", "axis"]
+    assert [o.type for o in t.obstacles] == ["box", "sphere", "cylinder"]
+    # rpy (0, 90, 0): the TSL's z axis is the world +x.
+    assert np.allclose(t.tsls[1].rotation()[:, 2], [1.0, 0.0, 0.0])
+
+
+def test_not_a_mapping_names_the_task():
+    with pytest.raises(TaskError) as err:
+        task_from_dict([GOOD])
+    assert err.value.field == "task"
+
+
+BAD_FILES = [
+    # (file name, content or None for no file, field named, text the message must contain)
+    ("nope.yaml", None, "file", "nope.yaml"),
+    ("bad.yaml", "name: t\ntsls: [{position: [0, 0\n", "file", "not valid YAML"),
+    ("empty.yaml", "", "task", "None"),
+    ("list.yaml", "- name: t\n", "task", "[{'name': 't'}]"),
+    ("scalar.json", "42", "task", "42"),
+]
+
+
+@pytest.mark.parametrize(("name", "content", "field", "text"), BAD_FILES, ids=[b[0] for b in BAD_FILES])
+def test_bad_task_file(tmp_path: Path, name: str, content: str | None, field: str, text: str):
+    p = tmp_path / name
+    if content is not None:
+        p.write_text(content)
+    with pytest.raises(TaskError) as err:
+        load_task(p)
+    assert err.value.field == field and text in str(err.value), str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("text", "field", "value"), [(".nan", "[1]", "nan"), (".inf", "[1]", "inf"), ("-.inf", "[1]", "-inf")]
+)
+def test_yaml_nan_and_inf_positions(tmp_path: Path, text: str, field: str, value: str):
+    p = tmp_path / "nan.yaml"
+    p.write_text(f"name: t\ntsls:\n  - {{position: [0.1, {text}, 0.2]}}\n")
+    with pytest.raises(TaskError) as err:
+        load_task(p)
+    assert err.value.field == f"tsls[0].position{field}" and value in str(err.value)
+
+
+def test_unknown_non_string_key(tmp_path: Path):
+    p = tmp_path / "keys.yaml"
+    p.write_text("name: t\ntsls: [{position: [0, 0, 1]}]\n1: x\nzz: y\n")
+    with pytest.raises(TaskError) as err:
+        load_task(p)
+    assert "unknown key" in str(err.value) and err.value.field in ("1", "zz")
+
+
+def test_json_task_file(tmp_path: Path):
+    p = tmp_path / "t.json"
+    p.write_text(json.dumps(GOOD))
+    assert load_task(p) == task_from_dict(GOOD)
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_case_files_load(case: str):
+    t = load_task(ENVS / f"{case}.yaml")
+    assert t.name == case.replace("_", "-")
+    assert t.description
+    assert t.tolerance_position == 0.005 and t.safety_margin == 0.01 and t.payload_kg == 0.0
+    assert t.base_position == (0.0, 0.0, 0.0)
+    assert t.obstacles
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_case_round_trips(case: str, tmp_path: Path):
+    t = load_task(ENVS / f"{case}.yaml")
+    again = task_from_dict(t.to_dict())
+    assert again == t and again.extra == t.extra and again.key() == t.key()
+    save_task(t, tmp_path / "t.yaml")
+    assert load_task(tmp_path / "t.yaml") == t
+
+
+def _box_distance(p: np.ndarray, o) -> float:
+    return float(np.linalg.norm(np.maximum(np.abs(p - np.asarray(o.center)) - np.asarray(o.size) / 2, 0.0)))
+
+
+def _cyl_distance(p: np.ndarray, o) -> float:
+    d = p - np.asarray(o.center)
+    return math.hypot(max(math.hypot(d[0], d[1]) - o.radius, 0.0), max(abs(d[2]) - o.length / 2, 0.0))
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_case_tsls_are_clear_of_obstacles(case: str):
+    t = load_task(ENVS / f"{case}.yaml")
+    points = [s.position for s in t.tsls] + [s["position"] for s in t.extra.get("verify_tsls", [])]
+    for p in map(np.asarray, points):
+        for o in t.obstacles:
+            assert o.rpy_deg == (0.0, 0.0, 0.0)
+            dist = _box_distance(p, o) if o.type == "box" else _cyl_distance(p, o)
+            assert dist >= 0.05, (case, p, o)
+
+
+def test_case_I_A_and_I_B_share_the_cell_and_II_B_and_III_the_farm():
+    a, b = load_task(ENVS / "case_I_A.yaml"), load_task(ENVS / "case_I_B.yaml")
+    assert a.obstacles == b.obstacles
+    assert [s.position for s in a.tsls] == [(0.1, 0.6, 0.5), (0.4, 0.6, 0.4), (0.6, -0.1, 0.3), (0.4, -0.2, 0.1)]
+    assert all(s.mode == "position" for s in a.tsls)
+    assert [s.position for s in b.tsls] == [(0.3, 0.0, 0.55), (0.4, 0.2, 0.3)]
+    assert all(s.mode == "axis" and s.rpy_deg == (0, 90, 0) for s in b.tsls)
+    assert all(o.type == "box" and o.size == (0.1, 0.1, 0.1) for o in a.obstacles)
+    farm_a, farm_b, iii = (load_task(ENVS / f"{c}.yaml") for c in ("case_II_A", "case_II_B", "case_III"))
+    assert farm_a.obstacles == farm_b.obstacles == iii.obstacles
+    assert iii.tsls == farm_b.tsls and iii.conventional_only and not farm_b.conventional_only
+    assert len(farm_a.tsls) == 2 and len(farm_a.extra["verify_tsls"]) == 4
+    assert len(farm_b.tsls) == 3 and all(s.mode == "axis" for s in farm_b.tsls)
+
+
+def test_task_dict_round_trip_and_key():
+    t = task_from_dict(GOOD)
+    assert task_from_dict(t.to_dict()) == t
+    assert t.key() == task_from_dict(yaml.safe_load(yaml.safe_dump(t.to_dict()))).key()
+    moved = task_from_dict(_set(GOOD, ("tsls", 0, "position"), [0.1, 0.6, 0.51]))
+    assert moved.key() != t.key()
+    assert task_from_dict({**GOOD, "description": "other"}).key() == t.key()
+
+
+def test_task_is_hashable_and_frozen():
+    t = task_from_dict(GOOD)
+    assert isinstance(hash(t), int)
+    with pytest.raises(AttributeError):
+        t.name = "x"  # type: ignore[misc]
+    assert isinstance(t, Task)
