@@ -24,12 +24,12 @@ from moirs_gym.kinematics import Chain, rpy_matrix
 from moirs_gym.task import Obstacle, Task
 from moirs_gym.urdf import as_chain, matrix_to_rpy, write_urdf
 
-DEFAULT_CAMERA = {"azimuth": -50.0, "elevation": 25.0, "fov": 40.0}  # degrees
+DEFAULT_CAMERA = {"azimuth": -50.0, "elevation": 35.0, "fov": 40.0}  # degrees
 _OBSTACLE_RGBA = [0.55, 0.62, 0.70, 1.0]
 _FLOOR_RGBA = [0.93, 0.93, 0.90, 1.0]
 _TSL_RGBA = [0.85, 0.10, 0.15, 1.0]
 _AXIS_RGBA = ([0.9, 0.1, 0.1, 1.0], [0.1, 0.7, 0.1, 1.0], [0.1, 0.2, 0.9, 1.0])  # x, y, z
-_TSL_RADIUS = 0.015  # metres: visible at cell scale without hiding the tool
+_TSL_RADIUS = 0.02  # metres: visible at cell scale without hiding the tool
 _AXIS_LENGTH, _AXIS_RADIUS = 0.08, 0.004
 _MARGIN = 1.2  # room around the framed content
 _SKY_TOP, _SKY_BOTTOM = (0.78, 0.85, 0.95), (0.98, 0.98, 1.0)  # background gradient, top to bottom
@@ -119,15 +119,25 @@ def _camera_matrices(points: np.ndarray, width: int, height: int, camera: dict) 
     right = np.cross(forward, (0.0, 0.0, 1.0))
     right /= np.linalg.norm(right)
     up = np.cross(right, forward)
-    if "distance" in camera:
-        distance = float(camera["distance"])
-    else:
+    tan_v = math.tan(fov_v / 2)
+    tan_h = tan_v * aspect
+
+    def fit(target: np.ndarray) -> float:
         # The smallest distance at which every point lies inside both half-angles of the view.
         rel = points - target
-        depth = rel @ forward
-        tan_v = math.tan(fov_v / 2)
-        need = np.maximum(np.abs(rel @ right) / (tan_v * aspect), np.abs(rel @ up) / tan_v) * _MARGIN - depth
-        distance = max(float(need.max()), 0.1)
+        lateral = np.maximum(np.abs(rel @ right) / tan_h, np.abs(rel @ up) / tan_v)
+        return max(float((lateral * _MARGIN - rel @ forward).max()), 0.1)
+
+    distance = camera.get("distance")
+    if "target" not in camera:
+        # Centre the content's projection, not its 3-D box (perspective makes the two differ).
+        for _ in range(3):
+            d = fit(target) if distance is None else float(distance)
+            rel = points - target
+            depth = np.maximum(d + rel @ forward, 1e-6)
+            u, v = (rel @ right) / depth, (rel @ up) / depth
+            target = target + d * (right * (u.max() + u.min()) / 2 + up * (v.max() + v.min()) / 2)
+    distance = fit(target) if distance is None else float(distance)
     eye = target + back * distance
     extent = float(np.linalg.norm(hi - lo)) + distance
     import pybullet as p
