@@ -1,0 +1,297 @@
+"""Evaluation of a design on a task (SPEC §5): reachability, collision, torques and the objective.
+
+``evaluate(design, task)`` runs multi-start IK for every TSL, computes the static torques of every
+solution, and per TSL keeps the collision-free, torque-feasible solution of least torque (the paper
+asks for the constraints to hold "for all possible inverse kinematic solutions", so any one that
+works is chosen). Infeasible designs keep partial figures so rewards and penalties can be graded.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import multiprocessing as mp
+import time
+from collections import OrderedDict
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from moirs_gym.design import Design
+from moirs_gym.ik import Targets, solve
+from moirs_gym.kinematics import Chain, build_chain, forward, gravity_torques
+from moirs_gym.sim import Sim
+from moirs_gym.task import Task
+
+DISTANCE_CAP_EXTRA = 0.05  # distances are measured up to safety margin + this, then reported as that cap
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Evaluator knobs; part of the cache key."""
+
+    seeds: int = 16  # IK starts per TSL
+    enough: int = 4  # a TSL stops after this many converged starts
+    max_iterations: int = 60
+
+
+@dataclass
+class TSLResult:
+    index: int
+    reached: bool
+    position_error: float  # m
+    angle_error_deg: float
+    q: list[float]  # rad
+    min_distance: float  # m, over obstacles, floor and self (capped)
+    min_obstacle_distance: float
+    min_floor_distance: float
+    min_self_distance: float
+    collision_free: bool
+    torques: list[float]  # Nm
+    within_torque: bool
+    solutions: int  # converged IK solutions found
+
+
+@dataclass
+class Evaluation:
+    """All parts of one evaluation; ``to_dict`` is the JSON of ``moirs-gym evaluate --json``."""
+
+    composition: str
+    dof: int
+    task: str
+    seed: int
+    feasible: bool
+    objective: float | None  # sum over joints of the rms torque over the TSLs (chosen solutions)
+    constraints: dict[str, bool]
+    tsls: list[TSLResult]
+    reached: int
+    worst_position_error: float
+    worst_angle_error_deg: float
+    worst_penetration: float  # max over TSLs of (safety margin - min distance), >= 0
+    max_torque_ratio: float  # max |tau| / tau_nom over joints and reached TSLs
+    eval_seconds: float
+    distance_cap: float
+    settings: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _seed_for(robot: str, task_key: str, seed: int) -> np.random.Generator:
+    """An RNG that depends only on (robot, task, seed): results do not depend on evaluation order."""
+    digest = hashlib.sha256(f"{robot}|{task_key}|{seed}".encode()).digest()
+    return np.random.default_rng(int.from_bytes(digest[:8], "little"))
+
+
+class Evaluator:
+    """Evaluates designs on tasks with one PyBullet client and an LRU cache by (design, task, seed)."""
+
+    def __init__(self, settings: Settings | None = None, cache_size: int = 20000):
+        self.settings = settings or Settings()
+        self._sim: Sim | None = None
+        self._cache: OrderedDict[tuple, Evaluation] = OrderedDict()
+        self.cache_size = cache_size
+        self.calls = 0
+        self.cache_hits = 0
+
+    @property
+    def sim(self) -> Sim:
+        if self._sim is None:
+            self._sim = Sim()
+        return self._sim
+
+    def close(self) -> None:
+        if self._sim is not None:
+            self._sim.close()
+            self._sim = None
+
+    def evaluate(self, design: Design | Chain, task: Task, seed: int = 0) -> Evaluation:
+        """Evaluate a design (or a prebuilt chain, e.g. an industrial baseline) on a task."""
+        self.calls += 1
+        chain = design if isinstance(design, Chain) else build_chain(design)
+        key = (chain.name, task.key(), seed, self.settings)
+        hit = self._cache.get(key)
+        if hit is not None:
+            self.cache_hits += 1
+            self._cache.move_to_end(key)
+            return hit
+        result = self._evaluate(chain, task, seed)
+        self._cache[key] = result
+        if len(self._cache) > self.cache_size:
+            self._cache.popitem(last=False)
+        return result
+
+    def _evaluate(self, chain: Chain, task: Task, seed: int) -> Evaluation:
+        start = time.perf_counter()
+        s = self.settings
+        rng = _seed_for(chain.name, task.key(), seed)
+        targets = Targets.from_task(task)
+        base = task.base_matrix()
+        tol_angle = np.radians(task.tolerance_angle_deg)
+        ik = solve(
+            chain,
+            targets,
+            rng,
+            seeds=s.seeds,
+            enough=s.enough,
+            tol_position=task.tolerance_position,
+            tol_angle=tol_angle,
+            max_iterations=s.max_iterations,
+            base=base,
+        )
+        cap = task.safety_margin + DISTANCE_CAP_EXTRA
+        sim = self.sim
+        sim.set_task(task)
+        # When a TSL is out of reach the design is infeasible whatever else holds: grade the rest
+        # from each TSL's least-torque solution instead of searching for a collision-free one.
+        search = bool(ik.converged.any(axis=1).all())
+        results = [self._choose(chain, task, ik, t, base, cap, sim, search) for t in range(len(targets))]
+        return self._summarise(chain, task, seed, results, cap, time.perf_counter() - start)
+
+    def _choose(self, chain, task, ik, t, base, cap, sim, search) -> TSLResult:
+        """Pick the TSL's solution: collision-free and within torque limits, least torque first."""
+        conv = np.flatnonzero(ik.converged[t])
+        reached = conv.size > 0
+        if reached:
+            cand = conv
+        else:
+            # Unreached: report the closest attempt, so that partial figures stay graded.
+            score = ik.position_error[t] + 0.3 * ik.angle_error[t]
+            cand = np.array([int(np.argmin(np.where(np.isfinite(score), score, np.inf)))])
+        qs = ik.q[t, cand]
+        frames = forward(chain, qs, base)
+        tau = gravity_torques(chain, frames, task.payload_kg)
+        within = (np.abs(tau) <= chain.torque_nominal).all(-1)
+        order = np.lexsort(((tau**2).sum(-1), ~within))
+        chosen, clr = order[0], None
+        if search:
+            for k in order:
+                one = forward(chain, qs[k : k + 1], base)
+                c = sim.clearance(chain, one, cap, stop_below=task.safety_margin)
+                if c.minimum[0] >= task.safety_margin and within[k]:
+                    chosen, clr = k, c
+                    break
+        if clr is None:
+            clr = sim.clearance(chain, forward(chain, qs[chosen : chosen + 1], base), cap)
+        i = cand[chosen]
+        dmin = float(clr.minimum[0])
+        return TSLResult(
+            index=t,
+            reached=bool(reached),
+            position_error=float(ik.position_error[t, i]),
+            angle_error_deg=float(np.degrees(ik.angle_error[t, i])),
+            q=[float(v) for v in qs[chosen]],
+            min_distance=dmin,
+            min_obstacle_distance=float(clr.obstacles[0]),
+            min_floor_distance=float(clr.floor[0]),
+            min_self_distance=float(clr.self[0]),
+            collision_free=dmin >= task.safety_margin,
+            torques=[float(v) for v in tau[chosen]],
+            within_torque=bool(within[chosen]),
+            solutions=int(conv.size),
+        )
+
+    def _summarise(self, chain, task, seed, results, cap, seconds) -> Evaluation:
+        reached = [r for r in results if r.reached]
+        reach_ok = len(reached) == len(results)
+        collision_ok = all(r.collision_free for r in results)
+        torque_ok = all(r.within_torque for r in results)
+        objective = None
+        if reached:
+            tau = np.array([r.torques for r in reached])
+            objective = float(np.sqrt((tau**2).mean(axis=0)).sum())
+        ratio = max((float((np.abs(r.torques) / chain.torque_nominal).max()) for r in reached), default=0.0)
+        return Evaluation(
+            composition=chain.name,
+            dof=chain.dof,
+            task=task.name,
+            seed=seed,
+            feasible=bool(reach_ok and collision_ok and torque_ok),
+            objective=objective,
+            constraints={"reachability": reach_ok, "collision": collision_ok, "torque": torque_ok},
+            tsls=results,
+            reached=len(reached),
+            worst_position_error=max(r.position_error for r in results),
+            worst_angle_error_deg=max(r.angle_error_deg for r in results),
+            worst_penetration=max(max(0.0, task.safety_margin - r.min_distance) for r in results),
+            max_torque_ratio=float(ratio),
+            eval_seconds=seconds,
+            distance_cap=cap,
+            settings=asdict(self.settings),
+        )
+
+
+_DEFAULT: Evaluator | None = None
+
+
+def default_evaluator() -> Evaluator:
+    global _DEFAULT
+    if _DEFAULT is None:
+        _DEFAULT = Evaluator()
+    return _DEFAULT
+
+
+def evaluate(design: Design | Chain | str, task: Task, seed: int = 0) -> Evaluation:
+    """Evaluate one design on one task with the process's shared evaluator (cached)."""
+    if isinstance(design, str):
+        design = Design.parse(design, conventional_only=task.conventional_only)
+    return default_evaluator().evaluate(design, task, seed)
+
+
+# -- batch evaluation in a process pool ----------------------------------------------------------
+_WORKER: Evaluator | None = None
+
+
+def _init_worker(settings: Settings) -> None:
+    global _WORKER
+    _WORKER = Evaluator(settings)
+
+
+def _work(args: tuple[Design, Task, int]) -> Evaluation:
+    design, task, seed = args
+    return _WORKER.evaluate(design, task, seed)
+
+
+class EvaluatorPool:
+    """Evaluate many designs with ``workers`` processes, one PyBullet client each.
+
+    With ``workers=1`` everything runs in this process. Results come back in input order and do not
+    depend on the number of workers (each evaluation seeds itself from (design, task, seed)).
+    """
+
+    def __init__(self, workers: int = 1, settings: Settings | None = None):
+        self.workers = max(1, int(workers))
+        self.settings = settings or Settings()
+        self._local = Evaluator(self.settings) if self.workers == 1 else None
+        self._pool = None
+        if self.workers > 1:
+            ctx = mp.get_context("spawn")
+            self._pool = ctx.Pool(self.workers, initializer=_init_worker, initargs=(self.settings,))
+
+    def map(self, designs: Sequence[Design], task: Task, seed: int = 0) -> list[Evaluation]:
+        if self._local is not None:
+            return [self._local.evaluate(d, task, seed) for d in designs]
+        chunk = max(1, len(designs) // (4 * self.workers))
+        return self._pool.map(_work, [(d, task, seed) for d in designs], chunksize=chunk)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.close()
+            self._pool.join()
+            self._pool = None
+        if self._local is not None:
+            self._local.close()
+
+    def __enter__(self) -> EvaluatorPool:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def evaluate_many(
+    designs: Iterable[Design], task: Task, seed: int = 0, workers: int = 1, settings: Settings | None = None
+) -> list[Evaluation]:
+    """Evaluate designs in a short-lived pool (keep an :class:`EvaluatorPool` to reuse processes)."""
+    with EvaluatorPool(workers, settings) as pool:
+        return pool.map(list(designs), task, seed)

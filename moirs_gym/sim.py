@@ -1,0 +1,300 @@
+"""One thin PyBullet wrapper that owns its client: obstacles as one body, robot parts, distances.
+
+The evaluator poses robot parts from numpy forward kinematics instead of loading a URDF per design:
+building a PyBullet multibody costs ~3 ms (and ``removeBody`` reuse corrupts PyBullet's dynamics
+queries), while re-posing pooled single-part bodies costs microseconds. Dynamics queries (inverse
+dynamics along a path) load the real URDF in a client reset for each robot: see
+:func:`inverse_dynamics`.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+from pybullet_utils.bullet_client import BulletClient
+
+from moirs_gym.geometry import Primitive
+from moirs_gym.kinematics import Chain, Frames, rpy_matrix
+from moirs_gym.task import Obstacle, Task
+
+FLOOR_THICKNESS = 0.1
+FLOOR_HALF_SIZE = 5.0
+
+
+def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) -> quaternions (..., 4) as PyBullet's (x, y, z, w)."""
+    r = np.asarray(r, dtype=float)
+    m00, m11, m22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
+    w = np.sqrt(np.maximum(0.0, 1.0 + m00 + m11 + m22)) / 2
+    x = np.sqrt(np.maximum(0.0, 1.0 + m00 - m11 - m22)) / 2
+    y = np.sqrt(np.maximum(0.0, 1.0 - m00 + m11 - m22)) / 2
+    z = np.sqrt(np.maximum(0.0, 1.0 - m00 - m11 + m22)) / 2
+    x = np.copysign(x, r[..., 2, 1] - r[..., 1, 2])
+    y = np.copysign(y, r[..., 0, 2] - r[..., 2, 0])
+    z = np.copysign(z, r[..., 1, 0] - r[..., 0, 1])
+    return np.stack([x, y, z, w], axis=-1)
+
+
+def covering_spheres(primitives: tuple[Primitive, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres (centres (S, 3) in the part frame, radii (S,)) that cover a part's primitives.
+
+    Long primitives are cut into near-cubic pieces first, so the broad phase stays tight for links.
+    """
+    centers, radii = [], []
+    for prim in primitives:
+        half = (
+            np.asarray(prim.size) / 2 if prim.kind == "box" else np.array([prim.radius, prim.radius, prim.length / 2])
+        )
+        axis = int(np.argmax(half))
+        pieces = max(1, int(np.ceil(half[axis] / max(np.sort(half)[1], 1e-9))))
+        piece = half.copy()
+        piece[axis] = half[axis] / pieces
+        for k in range(pieces):
+            c = np.asarray(prim.origin, dtype=float).copy()
+            c[axis] += -half[axis] + (2 * k + 1) * piece[axis]
+            centers.append(c)
+            radii.append(float(np.linalg.norm(piece)))
+    return np.array(centers), np.array(radii)
+
+
+def _shape_args(prims: list[tuple[str, dict]]) -> dict:
+    """Arguments of ``createCollisionShapeArray`` for (kind, params) primitives."""
+    kinds = {"box": p.GEOM_BOX, "sphere": p.GEOM_SPHERE, "cylinder": p.GEOM_CYLINDER}
+    return {
+        "shapeTypes": [kinds[k] for k, _ in prims],
+        "halfExtents": [list(np.asarray(d.get("size", (0, 0, 0))) / 2) for _, d in prims],
+        "radii": [d.get("radius", 0.0) for _, d in prims],
+        "lengths": [d.get("length", 0.0) for _, d in prims],
+        "collisionFramePositions": [list(d["origin"]) for _, d in prims],
+        "collisionFrameOrientations": [list(d.get("quat", (0, 0, 0, 1))) for _, d in prims],
+    }
+
+
+def obstacle_quaternion(o: Obstacle) -> list[float]:
+    return list(matrix_to_quaternion(rpy_matrix(np.radians(o.rpy_deg))))
+
+
+def obstacle_aabb(o: Obstacle) -> np.ndarray:
+    """World axis-aligned bounds of an obstacle, shape (2, 3): lower and upper corners."""
+    if o.type == "sphere":
+        half = np.full(3, o.radius)
+    else:
+        local = np.asarray(o.size) / 2 if o.type == "box" else np.array([o.radius, o.radius, o.length / 2])
+        half = np.abs(rpy_matrix(np.radians(o.rpy_deg))) @ local
+    return np.array([np.asarray(o.center) - half, np.asarray(o.center) + half])
+
+
+@dataclass
+class Clearance:
+    """Signed distances (m, capped at ``cap``) of each configuration: to obstacles, floor and itself."""
+
+    obstacles: np.ndarray  # (B,)
+    floor: np.ndarray  # (B,)
+    self: np.ndarray  # (B,)
+    cap: float
+
+    @property
+    def minimum(self) -> np.ndarray:
+        return np.minimum(np.minimum(self.obstacles, self.floor), self.self)
+
+
+class Sim:
+    """A PyBullet DIRECT client holding a task's obstacles and a pool of robot-part bodies."""
+
+    def __init__(self) -> None:
+        self.client = BulletClient(connection_mode=p.DIRECT)
+        self._shapes: dict[tuple, int] = {}
+        self._pool: dict[int, list[int]] = {}
+        self._robots: dict[str, _Robot] = {}
+        self._task_key: str | None = None
+        self.obstacle_body: int | None = None
+        self.floor_link: int | None = None
+        self._obstacle_boxes = np.zeros((0, 2, 3))
+
+    def close(self) -> None:
+        self.client.disconnect()
+
+    # -- obstacles -------------------------------------------------------------------------------
+    def set_task(self, task: Task) -> None:
+        """Build the task's obstacles (and floor) as one static multibody; no-op for the same task."""
+        key = task.key()
+        if key == self._task_key:
+            return
+        if self.obstacle_body is not None:
+            self.client.removeBody(self.obstacle_body)
+        links, boxes = [], []
+        for o in task.obstacles:
+            params = {"origin": (0, 0, 0)}
+            if o.type == "box":
+                params["size"] = o.size
+            else:
+                params["radius"] = o.radius
+            if o.type == "cylinder":
+                params["length"] = o.length
+            boxes.append(obstacle_aabb(o))
+            links.append(([(o.type, params)], o.center, obstacle_quaternion(o)))
+        self.floor_link = None
+        if task.floor:
+            floor = {"origin": (0, 0, 0), "size": (2 * FLOOR_HALF_SIZE, 2 * FLOOR_HALF_SIZE, FLOOR_THICKNESS)}
+            self.floor_link = len(links)
+            links.append(([("box", floor)], (0.0, 0.0, -FLOOR_THICKNESS / 2), [0, 0, 0, 1]))
+        self._obstacle_boxes = np.array(boxes).reshape(-1, 2, 3)
+        if not links:
+            self.obstacle_body = None
+        else:
+            shapes = [self.client.createCollisionShapeArray(**_shape_args(prims)) for prims, _, _ in links]
+            k = len(links)
+            self.obstacle_body = self.client.createMultiBody(
+                baseMass=0,
+                baseCollisionShapeIndex=-1,
+                linkMasses=[0] * k,
+                linkCollisionShapeIndices=shapes,
+                linkVisualShapeIndices=[-1] * k,
+                linkPositions=[list(c) for _, c, _ in links],
+                linkOrientations=[q for _, _, q in links],
+                linkInertialFramePositions=[[0, 0, 0]] * k,
+                linkInertialFrameOrientations=[[0, 0, 0, 1]] * k,
+                linkParentIndices=[0] * k,
+                linkJointTypes=[p.JOINT_FIXED] * k,
+                linkJointAxis=[[0, 0, 1]] * k,
+            )
+        self._task_key = key
+
+    # -- robot parts -----------------------------------------------------------------------------
+    def _shape(self, prims: tuple[Primitive, ...]) -> int:
+        if prims not in self._shapes:
+            spec = [
+                (pr.kind, {"origin": pr.origin, "size": pr.size, "radius": pr.radius, "length": pr.length})
+                for pr in prims
+            ]
+            self._shapes[prims] = self.client.createCollisionShapeArray(**_shape_args(spec))
+        return self._shapes[prims]
+
+    def _robot(self, chain: Chain) -> _Robot:
+        """Pooled bodies, spheres and checked pairs of a chain (cached by the chain's name)."""
+        robot = self._robots.get(chain.name)
+        if robot is not None:
+            return robot
+        taken: dict[int, int] = {}
+        bodies, sphere_c, sphere_r, owner = [], [], [], []
+        for k, part in enumerate(chain.parts):
+            shape = self._shape(part.primitives)
+            pool = self._pool.setdefault(shape, [])
+            i = taken.get(shape, 0)
+            if i == len(pool):
+                pool.append(self.client.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape))
+            taken[shape] = i + 1
+            bodies.append(pool[i])
+            c, r = covering_spheres(part.primitives)
+            sphere_c.append(c)
+            sphere_r.append(r)
+            owner += [k] * len(r)
+        pairs = self_pairs(chain)
+        robot = _Robot(
+            bodies=bodies,
+            movable=np.array([part.moves_with >= 0 for part in chain.parts]),
+            sphere_centers=np.concatenate(sphere_c),
+            sphere_radii=np.concatenate(sphere_r),
+            sphere_owner=np.array(owner),
+            sphere_member=np.eye(len(chain.parts))[owner],
+            pairs=np.array(pairs, dtype=int).reshape(-1, 2),
+        )
+        if len(self._robots) > 256:
+            self._robots.clear()
+        self._robots[chain.name] = robot
+        return robot
+
+    def clearance(self, chain: Chain, frames: Frames, cap: float, stop_below: float | None = None) -> Clearance:
+        """Distances of every configuration in ``frames`` (batch of shape (B,)), each capped at ``cap``.
+
+        The first module's fixed parts sit on the floor and are not checked against it. With
+        ``stop_below``, a configuration's checks stop at the first distance under it (the figures
+        are then upper bounds): enough to reject a candidate cheaply.
+        """
+        cid = self.client._client
+        robot = self._robot(chain)
+        parts = chain.parts
+        poses = np.stack([frames.part_frame(part) for part in parts], axis=-3)  # (B, K, 4, 4)
+        batch, n_parts = poses.shape[:2]
+        quats = matrix_to_quaternion(poses[..., :3, :3])
+        # Broad phase in numpy: covering spheres against obstacle AABBs, the floor and each other.
+        owner = robot.sphere_owner
+        sphere_poses = poses[:, owner]  # (B, S, 4, 4)
+        centers = np.einsum("bsij,sj->bsi", sphere_poses[..., :3, :3], robot.sphere_centers) + sphere_poses[..., :3, 3]
+        radii, member = robot.sphere_radii, robot.sphere_member  # member: (S, K) one-hot
+        near_obstacle = np.zeros((batch, n_parts), dtype=bool)
+        if len(self._obstacle_boxes):
+            lo, hi = self._obstacle_boxes[:, 0], self._obstacle_boxes[:, 1]
+            gap = np.maximum(0.0, np.maximum(lo - centers[..., None, :], centers[..., None, :] - hi))
+            close = ((np.linalg.norm(gap, axis=-1) - radii[:, None]) < cap).any(-1)  # (B, S)
+            near_obstacle = close @ member > 0
+        near_floor = np.zeros((batch, n_parts), dtype=bool)
+        if self.floor_link is not None:
+            near_floor = ((centers[..., 2] - radii < cap) @ member > 0) & robot.movable
+        pa, pb = robot.pairs[:, 0], robot.pairs[:, 1]
+        near_pair = np.zeros((batch, len(pa)), dtype=bool)
+        if len(pa):
+            d = np.linalg.norm(centers[:, :, None] - centers[:, None, :], axis=-1) - radii[:, None] - radii[None, :]
+            part_close = member.T @ (d < cap).astype(float) @ member > 0
+            near_pair = part_close[:, pa, pb]
+        out_obs = np.full(batch, cap)
+        out_floor = np.full(batch, cap)
+        out_self = np.full(batch, cap)
+        bodies, obstacle, floor = robot.bodies, self.obstacle_body, self.floor_link
+        stop = -np.inf if stop_below is None else stop_below
+        for b in range(batch):
+            need = near_obstacle[b] | near_floor[b]
+            need_pairs = np.flatnonzero(near_pair[b])
+            placed = need.copy()
+            placed[pa[need_pairs]] = True
+            placed[pb[need_pairs]] = True
+            for k in np.flatnonzero(placed):
+                p.resetBasePositionAndOrientation(bodies[k], poses[b, k, :3, 3], quats[b, k], physicsClientId=cid)
+            lowest = cap
+            for k in np.flatnonzero(need):
+                for pt in p.getClosestPoints(bodies[k], obstacle, cap, physicsClientId=cid):
+                    if pt[4] == floor:
+                        if robot.movable[k]:
+                            out_floor[b] = min(out_floor[b], pt[8])
+                    else:
+                        out_obs[b] = min(out_obs[b], pt[8])
+                lowest = min(out_obs[b], out_floor[b])
+                if lowest < stop:
+                    break
+            if lowest < stop:
+                continue
+            for i in need_pairs:
+                for pt in p.getClosestPoints(bodies[pa[i]], bodies[pb[i]], cap, physicsClientId=cid):
+                    out_self[b] = min(out_self[b], pt[8])
+                if out_self[b] < stop:
+                    break
+        return Clearance(out_obs, out_floor, out_self, cap)
+
+
+@dataclass
+class _Robot:
+    bodies: list[int]
+    movable: np.ndarray
+    sphere_centers: np.ndarray  # (S, 3) in the owning part's frame
+    sphere_radii: np.ndarray
+    sphere_owner: np.ndarray
+    sphere_member: np.ndarray
+    pairs: np.ndarray
+
+
+def self_pairs(chain: Chain) -> list[tuple[int, int]]:
+    """Part pairs checked for self-collision: parts of different modules, except the pair bolted
+    together (the last part of module i and the twist unit of module i + 1)."""
+    parts = chain.parts
+    last_of = {part.module: k for k, part in enumerate(parts)}
+    pairs = []
+    for a, b in itertools.combinations(range(len(parts)), 2):
+        if parts[a].module == parts[b].module:
+            continue
+        if parts[b].module == parts[a].module + 1 and a == last_of[parts[a].module] and parts[b].frame == "input":
+            continue
+        pairs.append((a, b))
+    return pairs
