@@ -80,10 +80,61 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _args_evaluate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("composition", help='e.g. "H1-H4(-45,S2)-H3(45,C2)"')
+    p.add_argument("--task", required=True, type=Path, help="task file (YAML/JSON)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the multi-start IK (default 0)")
+    p.add_argument("--json", action="store_true", help="print exactly one JSON object")
+    p.add_argument("--urdf-out", type=Path, metavar="DIR", help="also write the evaluated URDF (as `urdf` does)")
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """Evaluate a composition on a task: reachability, collision, torques and the objective."""
+    import json
+
+    from moirs_gym.evaluator import evaluate
+
+    task = load_task(args.task)
+    design = Design.parse(args.composition, conventional_only=task.conventional_only)
+    result = evaluate(design, task, seed=args.seed)
+    if args.urdf_out:
+        from moirs_gym.urdf import write_urdf
+
+        write_urdf(design, args.urdf_out)
+    if args.json:
+        print(json.dumps(result.to_dict()))
+        return 0
+    print(format_evaluation(result))
+    return 0
+
+
+def format_evaluation(e) -> str:
+    """A short human-readable report of an :class:`~moirs_gym.evaluator.Evaluation`."""
+    objective = "n/a" if e.objective is None else f"{e.objective:.3f} Nm"
+    lines = [
+        f"{e.composition} ({e.dof} DoF) on {e.task}: {'FEASIBLE' if e.feasible else 'infeasible'}, "
+        f"objective (sum of rms torques) {objective}",
+        "constraints: " + ", ".join(f"{k} {'ok' if v else 'FAILS'}" for k, v in e.constraints.items()),
+    ]
+    for t in e.tsls:
+        lines.append(
+            f"  TSL {t.index + 1}: {'reached' if t.reached else 'NOT reached'} "
+            f"(err {t.position_error * 1000:.1f} mm, {t.angle_error_deg:.1f} deg), "
+            f"min distance {t.min_distance * 1000:.1f} mm, torques [{', '.join(f'{v:.2f}' for v in t.torques)}] Nm"
+        )
+    lines.append(f"evaluated in {e.eval_seconds * 1000:.1f} ms")
+    return "\n".join(lines)
+
+
 # name -> (help, add the arguments, run); other modules' commands are added here the same way.
 COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]] = {
     "urdf": ("write the URDF (+ meshes, or a ROS package) of a composition", _args_urdf, cmd_urdf),
     "render": ("render a composition, optionally in a task's work-cell, to a PNG", _args_render, cmd_render),
+    "evaluate": (
+        "evaluate a composition on a task (reach, collision, torques, objective)",
+        _args_evaluate,
+        cmd_evaluate,
+    ),
 }
 
 

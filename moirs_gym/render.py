@@ -7,18 +7,16 @@ constrains orientation) and a floor; the camera frames whatever is drawn.
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import math
 import os
-import sys
 import tempfile
 import uuid
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from moirs_gym.bullet import capture_c_output
 from moirs_gym.design import Design
 from moirs_gym.kinematics import Chain, rpy_matrix
 from moirs_gym.task import Obstacle, Task
@@ -33,33 +31,6 @@ _TSL_RADIUS = 0.02  # metres: visible at cell scale without hiding the tool
 _AXIS_LENGTH, _AXIS_RADIUS = 0.08, 0.004
 _MARGIN = 1.2  # room around the framed content
 _SKY_TOP, _SKY_BOTTOM = (0.78, 0.85, 0.95), (0.98, 0.98, 1.0)  # background gradient, top to bottom
-
-
-@contextlib.contextmanager
-def capture_c_output() -> Iterator[list[str]]:
-    """Capture what C code prints to file descriptors 1 and 2 (PyBullet's warnings bypass ``sys.stdout``).
-
-    Yields a list that holds the captured lines once the block exits.
-    """
-    lines: list[str] = []
-    libc = ctypes.CDLL(None)
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = [os.dup(1), os.dup(2)]
-    with tempfile.TemporaryFile() as tmp:
-        try:
-            libc.fflush(None)
-            for fd in (1, 2):
-                os.dup2(tmp.fileno(), fd)
-            yield lines
-        finally:
-            # C stdio buffers output to a file: flush it into the temp file before switching back.
-            libc.fflush(None)
-            for fd, old in zip((1, 2), saved, strict=True):
-                os.dup2(old, fd)
-                os.close(old)
-            tmp.seek(0)
-            lines.extend(tmp.read().decode(errors="replace").splitlines())
 
 
 def _quaternion(client, rotation: np.ndarray) -> Sequence[float]:

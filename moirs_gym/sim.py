@@ -13,9 +13,9 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
-from pybullet_utils.bullet_client import BulletClient
 
+from moirs_gym.bullet import BulletClient, capture_c_output
+from moirs_gym.bullet import pybullet as p
 from moirs_gym.geometry import Primitive
 from moirs_gym.kinematics import Chain, Frames, rpy_matrix
 from moirs_gym.task import Obstacle, Task
@@ -105,7 +105,8 @@ class Sim:
     """A PyBullet DIRECT client holding a task's obstacles and a pool of robot-part bodies."""
 
     def __init__(self) -> None:
-        self.client = BulletClient(connection_mode=p.DIRECT)
+        with capture_c_output():  # connect prints "argv[0]=" from C
+            self.client = BulletClient(connection_mode=p.DIRECT)
         self._shapes: dict[tuple, int] = {}
         self._pool: dict[int, list[int]] = {}
         self._robots: dict[str, _Robot] = {}

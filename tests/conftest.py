@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from moirs_gym.render import capture_c_output
+from moirs_gym.bullet import capture_c_output
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,44 @@
+"""PyBullet, imported once and quietly: its C banner would otherwise corrupt ``--json`` output."""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import sys
+import tempfile
+from collections.abc import Iterator
+
+
+@contextlib.contextmanager
+def capture_c_output() -> Iterator[list[str]]:
+    """Capture what C code prints to file descriptors 1 and 2 (PyBullet's warnings bypass ``sys.stdout``).
+
+    Yields a list that holds the captured lines once the block exits.
+    """
+    lines: list[str] = []
+    libc = ctypes.CDLL(None)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    with tempfile.TemporaryFile() as tmp:
+        try:
+            libc.fflush(None)
+            for fd in (1, 2):
+                os.dup2(tmp.fileno(), fd)
+            yield lines
+        finally:
+            # C stdio buffers output to a file: flush it into the temp file before switching back.
+            libc.fflush(None)
+            for fd, old in zip((1, 2), saved, strict=True):
+                os.dup2(old, fd)
+                os.close(old)
+            tmp.seek(0)
+            lines.extend(tmp.read().decode(errors="replace").splitlines())
+
+
+with capture_c_output():
+    import pybullet
+    from pybullet_utils.bullet_client import BulletClient
+
+__all__ = ["BulletClient", "capture_c_output", "pybullet"]
