@@ -287,15 +287,22 @@ class _Robot:
 
 
 def self_pairs(chain: Chain) -> list[tuple[int, int]]:
-    """Part pairs checked for self-collision: parts of different modules, except the pair bolted
-    together (the last part of module i and the twist unit of module i + 1)."""
+    """Part pairs checked for self-collision.
+
+    Skipped: parts rigid with each other (same moving body), whose distance never changes; a
+    joint's casing, coaxial with the joint, against the parts riding that joint's flange, whose
+    distance is fixed by the assembly too; and parts of the same module, which the module's design
+    keeps clear at every twist slot and joint angle (our box/cylinder envelopes over-approximate the
+    nested twist unit, casing and link clamp there). Every other pair of parts is checked.
+    """
     parts = chain.parts
-    last_of = {part.module: k for k, part in enumerate(parts)}
     pairs = []
     for a, b in itertools.combinations(range(len(parts)), 2):
-        if parts[a].module == parts[b].module:
+        pa, pb = parts[a], parts[b]
+        if pa.moves_with == pb.moves_with or pa.module == pb.module:
             continue
-        if parts[b].module == parts[a].module + 1 and a == last_of[parts[a].module] and parts[b].frame == "input":
+        lo, hi = (pa, pb) if pa.moves_with < pb.moves_with else (pb, pa)
+        if lo.frame == "joint" and lo.module == hi.moves_with:
             continue
         pairs.append((a, b))
     return pairs
