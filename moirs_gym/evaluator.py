@@ -126,6 +126,9 @@ class Evaluator:
         s = self.settings
         rng = _seed_for(chain.name, task.key(), seed)
         targets = Targets.from_task(task)
+        for i, t in enumerate(task.tsls):
+            if not np.isfinite(np.r_[t.position, t.rpy_deg]).all():
+                raise ValueError(f"tsls[{i}]: position {t.position} / rpy_deg {t.rpy_deg} must be finite")
         base = task.base_matrix()
         tol_angle = np.radians(task.tolerance_angle_deg)
         ik = solve(

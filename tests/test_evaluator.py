@@ -1,0 +1,353 @@
+"""The evaluator against independent recomputation: yourdfpy FK, a fresh PyBullet client, the URDF's inertials."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yourdfpy
+
+from moirs_gym.bullet import BulletClient, capture_c_output, pybullet
+from moirs_gym.design import random_design
+from moirs_gym.evaluator import Evaluator, EvaluatorPool, Settings, evaluate
+from moirs_gym.ik import Targets, solve
+from moirs_gym.kinematics import build_chain, forward, rpy_matrix
+from moirs_gym.task import task_from_dict
+from moirs_gym.urdf import write_urdf
+
+G = 9.81
+
+
+def clutter_task(rng: np.random.Generator, n_boxes: int = 12, n_tsls: int = 3, mode: str = "position") -> dict:
+    """A task dict with random boxes and TSLs in a 0.8 m cube in front of the robot."""
+    tsls = [
+        {"position": [float(v) for v in rng.uniform([0.1, -0.5, 0.1], [0.6, 0.5, 0.6])], "mode": mode}
+        | ({"rpy_deg": [float(v) for v in rng.uniform(-180, 180, 3)]} if mode != "position" else {})
+        for _ in range(n_tsls)
+    ]
+    boxes = [
+        {
+            "type": "box",
+            "center": [float(v) for v in rng.uniform([-0.7, -0.7, 0.05], [0.7, 0.7, 0.7])],
+            "size": [float(v) for v in rng.uniform(0.05, 0.15, 3)],
+            "rpy_deg": [0.0, 0.0, float(rng.uniform(0, 90))],
+        }
+        for _ in range(n_boxes)
+    ]
+    return {"name": f"clutter-{rng.integers(1 << 30)}", "tsls": tsls, "obstacles": boxes}
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory):
+    """Evaluations of random designs on random cluttered tasks, with each design's URDF."""
+    rng = np.random.default_rng(7)
+    ev = Evaluator()
+    out = []
+    for i in range(24):
+        task = task_from_dict(clutter_task(rng, mode=["position", "axis"][i % 2]))
+        design = random_design(rng, dof=int(rng.integers(3, 7)))
+        e = ev.evaluate(design, task)
+        urdf = write_urdf(design, tmp_path_factory.mktemp(f"robot{i}"), filename=f"robot_{i}.urdf")
+        out.append((design, task, e, urdf))
+    return out
+
+
+def _pose(urdf_model: yourdfpy.URDF, q: list[float], link: str) -> np.ndarray:
+    urdf_model.update_cfg(np.asarray(q))
+    return urdf_model.get_transform(link, urdf_model.base_link)
+
+
+def test_tool0_at_reported_q_matches_yourdfpy(evaluated):
+    checked = 0
+    for _design, task, e, urdf in evaluated:
+        model = yourdfpy.URDF.load(str(urdf), load_meshes=False, build_collision_scene_graph=False)
+        for t, tsl in zip(e.tsls, task.tsls, strict=True):
+            tool = _pose(model, t.q, "tool0")
+            err = np.linalg.norm(tool[:3, 3] - np.asarray(tsl.position))
+            assert err == pytest.approx(t.position_error, abs=1e-6)
+            if tsl.mode == "axis":
+                cos = np.clip(tool[:3, 2] @ tsl.rotation()[:, 2], -1, 1)
+                assert np.degrees(np.arccos(cos)) == pytest.approx(t.angle_error_deg, abs=1e-4)
+            if t.reached:
+                assert err <= task.tolerance_position
+                checked += 1
+    assert checked > 10
+
+
+def _link_graph(model: yourdfpy.URDF) -> dict:
+    """For each link: its rigid body (the nearest revolute joint above it) and its module prefix."""
+    parent_joint = {j.child: j for j in model.robot.joints}
+    body = {}
+    for link in model.link_map:
+        name, joint = link, parent_joint.get(link)
+        while joint is not None and joint.type == "fixed":
+            name = joint.parent
+            joint = parent_joint.get(name)
+        body[link] = joint.name if joint is not None else "base"
+    return {"body": body, "parent_joint": parent_joint}
+
+
+def _fresh_distances(urdf, q, task, cap):
+    """Obstacle, floor and self distances from a new PyBullet client loading the URDF (independent of sim.py)."""
+    with capture_c_output():
+        c = BulletClient(connection_mode=pybullet.DIRECT)
+    try:
+        c.setPhysicsEngineParameter(enableFileCaching=0)
+        robot = c.loadURDF(str(urdf), useFixedBase=True, flags=pybullet.URDF_USE_IMPLICIT_CYLINDER)
+        revolute = [j for j in range(c.getNumJoints(robot)) if c.getJointInfo(robot, j)[2] == pybullet.JOINT_REVOLUTE]
+        for j, v in zip(revolute, q, strict=True):
+            c.resetJointState(robot, j, v)
+        obstacles = []
+        for o in task.obstacles:
+            shape = c.createCollisionShape(pybullet.GEOM_BOX, halfExtents=[s / 2 for s in o.size])
+            quat = c.getQuaternionFromEuler([0, 0, 0])
+            rot = rpy_matrix(np.radians(o.rpy_deg))
+            # A quaternion from the XYZ rotation matrix (pybullet's Euler helper uses another order).
+            w = np.sqrt(max(0.0, 1 + np.trace(rot))) / 2
+            quat = [
+                (rot[2, 1] - rot[1, 2]) / (4 * w),
+                (rot[0, 2] - rot[2, 0]) / (4 * w),
+                (rot[1, 0] - rot[0, 1]) / (4 * w),
+                w,
+            ]
+            obstacles.append(c.createMultiBody(0, shape, basePosition=o.center, baseOrientation=quat))
+        floor = c.createMultiBody(
+            0, c.createCollisionShape(pybullet.GEOM_BOX, halfExtents=[5, 5, 0.05]), basePosition=[0, 0, -0.05]
+        )
+        model = yourdfpy.URDF.load(str(urdf), load_meshes=False, build_collision_scene_graph=False)
+        graph = _link_graph(model)
+        names = {c.getJointInfo(robot, j)[12].decode(): j for j in range(c.getNumJoints(robot))}
+        parts = [n for n in names if n.startswith("m") and "_flange" not in n and model.link_map[n].collisions]
+        d_obs = d_floor = d_self = cap
+        for n in parts:
+            for ob in obstacles:
+                for pt in c.getClosestPoints(robot, ob, cap, linkIndexA=names[n]):
+                    d_obs = min(d_obs, pt[8])
+            if graph["body"][n] != "base":  # the first module's fixed parts stand on the floor
+                for pt in c.getClosestPoints(robot, floor, cap, linkIndexA=names[n]):
+                    d_floor = min(d_floor, pt[8])
+        joints = {j.name: j for j in model.robot.joints}
+        for a, b in itertools.combinations(parts, 2):
+            ba, bb = graph["body"][a], graph["body"][b]
+            if ba == bb or a.split("_")[0] == b.split("_")[0]:
+                continue  # rigid together, or within one module
+            casing_of = {joints[x].parent: x for x in (ba, bb) if x != "base"}
+            if casing_of.get(a) == bb or casing_of.get(b) == ba:
+                continue  # a joint's casing against the parts riding its flange
+            for pt in c.getClosestPoints(robot, robot, cap, linkIndexA=names[a], linkIndexB=names[b]):
+                d_self = min(d_self, pt[8])
+        return d_obs, d_floor, d_self
+    finally:
+        c.disconnect()
+
+
+def test_distances_match_a_fresh_pybullet_client(evaluated):
+    compared = 0
+    for _design, task, e, urdf in evaluated[:12]:
+        for t in e.tsls:
+            d_obs, d_floor, d_self = _fresh_distances(urdf, t.q, task, e.distance_cap)
+            assert t.min_obstacle_distance == pytest.approx(d_obs, abs=2e-4)
+            assert t.min_floor_distance == pytest.approx(d_floor, abs=2e-4)
+            assert t.min_self_distance == pytest.approx(d_self, abs=2e-4)
+            assert t.collision_free == (min(d_obs, d_floor, d_self) >= task.safety_margin)
+            compared += min(d_obs, d_floor, d_self) < e.distance_cap
+    assert compared > 5  # enough configurations actually near something
+
+
+def _gravity_from_urdf(model: yourdfpy.URDF, q: list[float]) -> np.ndarray:
+    """Static torques from the URDF's inertials alone: tau_i = z_i . sum_k (c_k - p_i) x m_k g."""
+    model.update_cfg(np.asarray(q))
+    revolute = [j for j in model.robot.joints if j.type == "revolute"]
+    below = {}  # links downstream of each joint
+    children = {}
+    for j in model.robot.joints:
+        children.setdefault(j.parent, []).append(j)
+    for joint in revolute:
+        stack, links = [joint.child], []
+        while stack:
+            link = stack.pop()
+            links.append(link)
+            stack += [j.child for j in children.get(link, [])]
+        below[joint.name] = links
+    tau = []
+    for joint in revolute:
+        frame = model.get_transform(joint.child, model.base_link)
+        p, z = frame[:3, 3], frame[:3, :3] @ np.asarray(joint.axis)
+        total = np.zeros(3)
+        for link in below[joint.name]:
+            inertial = model.link_map[link].inertial
+            origin = np.eye(4) if inertial.origin is None else inertial.origin
+            world = model.get_transform(link, model.base_link) @ origin
+            total += np.cross(world[:3, 3] - p, inertial.mass * np.array([0, 0, G]))
+        tau.append(z @ total)
+    return np.array(tau)
+
+
+def test_torques_match_the_urdf_inertials_and_pybullet(evaluated):
+    with capture_c_output():
+        c = BulletClient(connection_mode=pybullet.DIRECT)
+    c.setPhysicsEngineParameter(enableFileCaching=0)
+    c.setGravity(0, 0, -G)
+    try:
+        for _design, _task, e, urdf in evaluated:
+            model = yourdfpy.URDF.load(str(urdf), load_meshes=False, build_collision_scene_graph=False)
+            c.resetSimulation()  # removeBody reuse corrupts PyBullet's inverse dynamics
+            c.setGravity(0, 0, -G)
+            robot = c.loadURDF(str(urdf), useFixedBase=True, flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
+            movable = [j for j in range(c.getNumJoints(robot)) if c.getJointInfo(robot, j)[2] != pybullet.JOINT_FIXED]
+            for t in e.tsls:
+                by_hand = _gravity_from_urdf(model, t.q)
+                zeros = [0.0] * len(movable)
+                bullet = np.array(c.calculateInverseDynamics(robot, list(t.q), zeros, zeros))
+                # The URDF's frames carry a tiny explicit mass (1e-6 kg), hence the tolerance.
+                np.testing.assert_allclose(t.torques, by_hand, atol=1e-4)
+                np.testing.assert_allclose(t.torques, bullet, atol=1e-3)
+                assert t.within_torque == bool((np.abs(t.torques) <= build_chain(_design).torque_nominal).all())
+    finally:
+        c.disconnect()
+
+
+def test_objective_is_the_sum_of_rms_torques(evaluated):
+    for _design, _task, e, _urdf in evaluated:
+        reached = [t for t in e.tsls if t.reached]
+        if not reached:
+            assert e.objective is None
+            continue
+        tau = np.array([t.torques for t in reached])
+        assert e.objective == pytest.approx(np.sqrt((tau**2).mean(axis=0)).sum())
+        assert e.feasible == (e.constraints["reachability"] and e.constraints["collision"] and e.constraints["torque"])
+
+
+@pytest.mark.parametrize("mode", [0, 1])
+def test_ik_reaches_fk_targets(mode):
+    """>= 99 % of 500 targets made by forward kinematics of the same design (no obstacles)."""
+    rng = np.random.default_rng(100 + mode)
+    s = Settings()
+    hits = 0
+    for _ in range(500):
+        chain = build_chain(random_design(rng, dof=int(rng.integers(2, 7))))
+        tool = forward(chain, rng.uniform(chain.joint_lower, chain.joint_upper, (1, chain.dof))).tool
+        targets = Targets(tool[:, :3, 3], tool[:, :3, :3], np.array([mode]))
+        r = solve(chain, targets, rng, seeds=s.seeds, enough=s.enough, max_iterations=s.max_iterations)
+        hits += bool(r.converged.any())
+    assert hits / 500 >= 0.99
+
+
+def test_deterministic_for_a_seed_and_cached():
+    rng = np.random.default_rng(3)
+    task = task_from_dict(clutter_task(rng))
+    design = random_design(rng, dof=4)
+    a = Evaluator().evaluate(design, task, seed=5).to_dict()
+    ev = Evaluator()
+    b = ev.evaluate(design, task, seed=5)
+    assert ev.evaluate(design, task, seed=5) is b and ev.cache_hits == 1
+    b = b.to_dict()
+    for d in (a, b):
+        d.pop("eval_seconds")
+    assert a == b
+
+
+def test_pool_matches_one_process():
+    rng = np.random.default_rng(11)
+    task = task_from_dict(clutter_task(rng))
+    designs = [random_design(rng) for _ in range(16)]
+    with EvaluatorPool(1) as one, EvaluatorPool(2) as two:
+        a, b = one.map(designs, task), two.map(designs, task)
+    strip = [{k: v for k, v in e.to_dict().items() if k != "eval_seconds"} for e in a]
+    assert strip == [{k: v for k, v in e.to_dict().items() if k != "eval_seconds"} for e in b]
+
+
+def test_unreachable_and_blocked_tsls_give_clear_results():
+    task = task_from_dict(
+        {
+            "name": "odd",
+            "tsls": [{"position": [3.0, 0.0, 0.5]}, {"position": [0.3, 0.0, 0.3]}],
+            "obstacles": [{"type": "box", "center": [0.3, 0.0, 0.3], "size": [0.2, 0.2, 0.2]}],
+        }
+    )
+    e = evaluate("H1-H2-L3(S2)-L4(C2)", task)
+    assert not e.feasible and not e.constraints["reachability"]
+    assert not e.tsls[0].reached and e.tsls[0].position_error > 1.0
+    assert e.tsls[1].min_obstacle_distance < 0  # inside the box, whatever it reaches
+    assert e.worst_penetration > 0.01
+
+
+def test_non_finite_targets_raise():
+    task = task_from_dict({"name": "nan", "tsls": [{"position": [0.3, 0.0, 0.3]}]})
+    bad = type(task.tsls[0])(position=(float("nan"), 0.0, 0.3))
+    task = type(task)(name="nan", tsls=(bad,))
+    with pytest.raises(ValueError, match=r"tsls\[0\]"):
+        evaluate("H1-H2-L3(S2)", task)
+
+
+def test_cli_json_has_the_documented_keys(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "moirs_gym.cli", "evaluate", "H1-H4(-45,S2)-H3(45,S2)", "--task", "envs/case_I_A.yaml",
+         "--json", "--urdf-out", str(tmp_path / "u")],
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    d = json.loads(out.stdout)  # exactly one JSON object, nothing else on stdout
+    for key in ("composition", "dof", "feasible", "objective", "constraints", "tsls", "eval_seconds"):
+        assert key in d
+    assert set(d["constraints"]) == {"reachability", "collision", "torque"}
+    for t in d["tsls"]:
+        for key in ("index", "reached", "position_error", "angle_error_deg", "q", "min_distance", "torques"):
+            assert key in t
+    assert (tmp_path / "u" / "robot.urdf").is_file()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["H1-L1-H1", "--task", "envs/case_I_A.yaml"], "variant-order"),
+        (["H1-H2", "--task", "missing.yaml"], "no such task file"),
+        (["H1-H2(15)", "--task", "envs/case_III.yaml"], "conventional-only"),
+    ],
+)
+def test_cli_bad_input(args, message):
+    out = subprocess.run([sys.executable, "-m", "moirs_gym.cli", "evaluate", *args], capture_output=True, text=True)
+    assert out.returncode == 2
+    assert message in out.stderr and "Traceback" not in out.stderr
+
+
+def _rss_kb() -> int:
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS"))
+
+
+@pytest.mark.slow
+def test_5000_evaluations_match_fresh_processes_and_memory_stays_flat(tmp_path):
+    rng = np.random.default_rng(2024)
+    task_dict = clutter_task(rng, n_boxes=20, n_tsls=4)
+    task = task_from_dict(task_dict)
+    designs = [random_design(rng) for _ in range(5000)]
+    ev = Evaluator(cache_size=0)  # measure the simulator, not the cache
+    for d in designs[:500]:
+        ev.evaluate(d, task)
+    before = _rss_kb()
+    results = [ev.evaluate(d, task) for d in designs]
+    after = _rss_kb()
+    print(f"RSS before {before / 1024:.1f} MiB, after {after / 1024:.1f} MiB")
+    assert after - before < 20 * 1024
+    sample = list(range(0, 5000, 125))
+    (tmp_path / "task.json").write_text(json.dumps(task_dict))
+    (tmp_path / "designs.json").write_text(json.dumps([designs[i].format() for i in sample]))
+    script = (
+        "import json,sys; from moirs_gym.design import Design; from moirs_gym.evaluator import Evaluator;"
+        "from moirs_gym.task import load_task; t=load_task(sys.argv[1]);"
+        "print(json.dumps([Evaluator().evaluate(Design.parse(s), t).to_dict() for s in json.load(open(sys.argv[2]))]))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script, str(tmp_path / "task.json"), str(tmp_path / "designs.json")],
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    fresh = json.loads(out.stdout)
+    for i, f in zip(sample, fresh, strict=True):
+        mine = results[i].to_dict()
+        mine.pop("eval_seconds")
+        f.pop("eval_seconds")
+        assert mine == f
