@@ -1,0 +1,34 @@
+"""moirs-gym: design custom modular manipulators (MOIRs Mark-2) for cluttered work-cells.
+
+Importing the package registers the Gymnasium environments listed in :data:`ENV_IDS` (only the
+registry entries: the environment module, the simulator and the evaluator load on ``gymnasium.make``).
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register
+
+MAX_EPISODE_STEPS = 7  # at most 6 genes and STOP: the episode always ends before the limit
+
+# id -> task argument of moirs_gym.env.DesignEnv (a distribution or a case study)
+_ENV_TASKS = {
+    "moirs/Design-v0": "random-clutter",
+    "moirs/DesignFarm-v0": "random-farm",
+    "moirs/CaseIA-v0": "case-I-A",
+    "moirs/CaseIB-v0": "case-I-B",
+    "moirs/CaseIIA-v0": "case-II-A",
+    "moirs/CaseIIB-v0": "case-II-B",
+    "moirs/CaseIII-v0": "case-III",
+}
+
+ENV_IDS: list[str] = []
+for _env_id, _task in _ENV_TASKS.items():
+    register(
+        id=_env_id,
+        entry_point="moirs_gym.env:DesignEnv",
+        kwargs={"task": _task},
+        max_episode_steps=MAX_EPISODE_STEPS,
+    )
+    ENV_IDS.append(_env_id)
+
+__all__ = ["ENV_IDS", "MAX_EPISODE_STEPS"]

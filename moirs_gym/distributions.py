@@ -1,0 +1,282 @@
+"""Seeded task distributions for the design environment: random cluttered cells and vertical farms.
+
+Every task is a pure function of (distribution, split, index): its RNG comes from a
+``numpy.random.SeedSequence`` whose spawn key holds the split's code and the index, so the train and
+test splits draw from disjoint streams and never share a task, and a held-out task can be rebuilt
+anywhere with :func:`task_by_index`. ``random-clutter`` tasks are solvable by construction: their TSLs
+are forward kinematics of a random valid design at collision-free, torque-feasible configurations,
+their boxes are kept only when clear of that design there, and the evaluator confirms it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import numpy as np
+
+from moirs_gym.design import Design, random_design
+from moirs_gym.evaluator import Evaluator
+from moirs_gym.kinematics import build_chain, forward, gravity_torques
+from moirs_gym.task import TSL, Obstacle, Task
+
+DISTRIBUTIONS = ("random-clutter", "random-farm")
+SPLITS = ("train", "test")
+SPLIT_SIZES = {"train": 2**31, "test": 1000}  # indices 0 .. size-1 of each split
+_SPLIT_CODES = {"train": 0, "test": 1}
+_ENTROPY = {"random-clutter": 0x4D4F4952_01, "random-farm": 0x4D4F4952_02}  # "MOIR" + distribution
+
+# random-clutter: the region the TSLs and boxes are drawn in (base frame, metres). It lies inside the
+# environment's normalised observation range (|x|, |y| <= 1, 0 <= z <= 1).
+CLUTTER_XY = 0.9
+CLUTTER_Z = (0.05, 0.9)
+CLUTTER_MAX_BOXES = 20
+CLUTTER_BOX_SIZE = (0.05, 0.15)
+CLUTTER_TSL_SPREAD = 0.15  # m, least distance between two TSLs of a task
+CLUTTER_CLEAR_EXTRA = 0.02  # m, generating design's clearance beyond the safety margin (floor, self, boxes)
+CLUTTER_TORQUE_SHARE = 0.9  # generating configurations keep |tau| <= this share of tau_nom
+_Q_BATCH = 64
+
+
+def _generator(name: str, split: str, index: int) -> np.random.Generator:
+    if name not in DISTRIBUTIONS:
+        raise ValueError(f"unknown task distribution {name!r}; expected one of {list(DISTRIBUTIONS)}")
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; expected one of {list(SPLITS)}")
+    size = SPLIT_SIZES[split]
+    if not 0 <= int(index) < size:
+        raise ValueError(f"index {index} outside the {split} split of {name} (0..{size - 1})")
+    seq = np.random.SeedSequence(_ENTROPY[name], spawn_key=(_SPLIT_CODES[split], int(index)))
+    return np.random.default_rng(seq)
+
+
+def matrix_to_xyz_euler(r: np.ndarray) -> tuple[float, float, float]:
+    """Degrees (r, p, y) with R = Rx(r) · Ry(p) · Rz(y), the TSL convention of :func:`rpy_matrix`."""
+    sp = float(np.clip(r[0, 2], -1.0, 1.0))
+    if abs(sp) < 1.0 - 1e-9:
+        roll, yaw = math.atan2(-r[1, 2], r[2, 2]), math.atan2(-r[0, 1], r[0, 0])
+    else:  # gimbal lock: only roll ± yaw is defined; put it all in roll
+        roll, yaw = math.atan2(r[2, 1], r[1, 1]), 0.0
+    return tuple(float(math.degrees(a)) for a in (roll, math.asin(sp), yaw))
+
+
+# -- random-clutter --------------------------------------------------------------------------------
+def _clutter_configurations(
+    design: Design, n_tsls: int, rng: np.random.Generator, evaluator: Evaluator, margin: float
+) -> np.ndarray | None:
+    """Joint configurations whose tool points are spread, in the region and above the floor, with the
+    design clear of the floor and itself and within torque; None when a batch yields too few."""
+    chain = build_chain(design)
+    q = rng.uniform(chain.joint_lower, chain.joint_upper, size=(_Q_BATCH, chain.dof))
+    frames = forward(chain, q)
+    tool = frames.tool[:, :3, 3]
+    tau = gravity_torques(chain, frames, 0.0)
+    ok = (np.abs(tau) <= CLUTTER_TORQUE_SHARE * chain.torque_nominal).all(-1)
+    ok &= (np.abs(tool[:, :2]) <= CLUTTER_XY).all(-1) & (tool[:, 2] >= CLUTTER_Z[0]) & (tool[:, 2] <= CLUTTER_Z[1])
+    sim = evaluator.sim
+    sim.set_task(Task(name="clutter-floor", tsls=(TSL((0.0, 0.0, 0.0)),)))  # the floor only
+    chosen: list[int] = []
+    for i in np.flatnonzero(ok):
+        if any(np.linalg.norm(tool[i] - tool[j]) < CLUTTER_TSL_SPREAD for j in chosen):
+            continue
+        one = forward(chain, q[i : i + 1])
+        if sim.clearance(chain, one, margin + 0.05, stop_below=margin).minimum[0] >= margin:
+            chosen.append(i)
+            if len(chosen) == n_tsls:
+                return q[chosen]
+    return None
+
+
+def _clear_boxes(design: Design, q: np.ndarray, boxes: list[Obstacle], evaluator: Evaluator, margin: float) -> list:
+    """The boxes whose distance to the design's parts at every configuration in ``q`` is >= margin."""
+    chain = build_chain(design)
+    frames = forward(chain, q)
+    sim, kept = evaluator.sim, []
+    for k, box in enumerate(boxes):
+        sim.set_task(Task(name=f"clutter-box-{k}", tsls=(TSL((0.0, 0.0, 0.0)),), obstacles=(box,), floor=False))
+        if (sim.clearance(chain, frames, margin + 0.05, stop_below=margin).obstacles >= margin).all():
+            kept.append(box)
+    return kept
+
+
+def _random_boxes(rng: np.random.Generator, count: int) -> list[Obstacle]:
+    """Axis-aligned boxes in the clutter region, resting anywhere from the floor up (not through it)."""
+    boxes = []
+    for _ in range(count):
+        size = rng.uniform(*CLUTTER_BOX_SIZE, size=3)
+        xy = rng.uniform(-CLUTTER_XY, CLUTTER_XY, size=2)
+        z = rng.uniform(size[2] / 2, CLUTTER_Z[1])
+        boxes.append(Obstacle(type="box", center=(float(xy[0]), float(xy[1]), float(z)), size=tuple(map(float, size))))
+    return boxes
+
+
+def _clutter_task(rng: np.random.Generator, name: str, evaluator: Evaluator) -> Task:
+    safety_margin = 0.01
+    margin = safety_margin + CLUTTER_CLEAR_EXTRA
+    while True:  # each attempt succeeds often; a failed one draws everything anew
+        design = random_design(rng)
+        n_tsls = int(rng.integers(2, 5))
+        q = _clutter_configurations(design, n_tsls, rng, evaluator, margin)
+        if q is None:
+            continue
+        tool = forward(build_chain(design), q).tool
+        modes = rng.choice(["position", "axis"], size=n_tsls)
+        tsls = tuple(
+            TSL(
+                position=tuple(float(v) for v in np.round(tool[i, :3, 3], 6)),
+                rpy_deg=matrix_to_xyz_euler(tool[i, :3, :3]) if modes[i] == "axis" else (0.0, 0.0, 0.0),
+                mode=str(modes[i]),
+            )
+            for i in range(n_tsls)
+        )
+        boxes = _clear_boxes(
+            design, q, _random_boxes(rng, int(rng.integers(0, 2 * CLUTTER_MAX_BOXES + 1))), evaluator, margin
+        )
+        extra = {"generator": {"distribution": "random-clutter", "design": design.format(), "q": q.round(9).tolist()}}
+        task = Task(
+            name=name,
+            description="Random cluttered cell; TSLs are forward kinematics of the generating design in extra.",
+            tsls=tsls,
+            obstacles=tuple(boxes[:CLUTTER_MAX_BOXES]),
+            safety_margin=safety_margin,
+            extra=extra,
+        )
+        # The evaluator's IK may pick other solutions than the generating ones; a box in their way,
+        # or a TSL its seeds miss, would make the task unsolvable for the evaluator: drop those boxes.
+        for _ in range(3):
+            ev = evaluator.evaluate(design, task)
+            if ev.feasible:
+                return task
+            if not ev.constraints["reachability"] or not ev.constraints["torque"]:
+                break
+            blocked = _blocking_boxes(design, task, [r.q for r in ev.tsls], evaluator)
+            if not blocked:
+                break
+            task = dataclasses.replace(task, obstacles=tuple(o for o in task.obstacles if o not in blocked))
+
+
+def _blocking_boxes(design: Design, task: Task, qs: list, evaluator: Evaluator) -> set[Obstacle]:
+    chain = build_chain(design)
+    frames = forward(chain, np.asarray(qs, dtype=float), task.base_matrix())
+    sim, cap, blocked = evaluator.sim, task.safety_margin + 0.05, set()
+    for k, box in enumerate(task.obstacles):
+        sim.set_task(Task(name=f"clutter-box-{k}", tsls=task.tsls, obstacles=(box,), floor=False))
+        if (sim.clearance(chain, frames, cap).obstacles < task.safety_margin).any():
+            blocked.add(box)
+    return blocked
+
+
+# -- random-farm -----------------------------------------------------------------------------------
+def _farm_task(rng: np.random.Generator, name: str) -> Task:
+    """A vertical-farm cell like case II: posts, back panel, 2-3 shelves of pots, a tray beside the robot."""
+    u = rng.uniform
+    front, depth, width, y0 = u(0.18, 0.30), u(0.45, 0.60), u(0.45, 0.60), u(-0.10, 0.10)
+    n_shelves = int(rng.integers(2, 4))
+    first_top, spacing = u(0.10, 0.22), u(0.22, 0.30)
+    tops = [first_top + k * spacing for k in range(n_shelves)]
+    pot_r, pot_h = u(0.030, 0.040), u(0.06, 0.08)
+    height = tops[-1] + pot_h + u(0.02, 0.08)
+    back = front + depth
+    post, thick = 0.03, 0.02
+    obstacles: list[Obstacle] = []
+
+    def box(center, size) -> None:
+        obstacles.append(Obstacle(type="box", center=tuple(map(float, center)), size=tuple(map(float, size))))
+
+    for x in (front + post / 2, back - post / 2):
+        for y in (y0 - width / 2 + post / 2, y0 + width / 2 - post / 2):
+            box((x, y, height / 2), (post, post, height))
+    box((back - 0.01, y0, height / 2), (0.02, width, height))
+    for top in tops:
+        box(((front + back) / 2, y0, top - thick / 2), (depth, width, thick))
+    cols = int(rng.integers(3, 6))
+    ys = y0 + np.linspace(-1, 1, cols) * (width / 2 - post - pot_r - 0.02)
+    rows_first = int(rng.integers(1, 4))
+    xs = front + post + pot_r + 0.02 + np.arange(3) * min(0.14, (depth - 2 * post - 2 * pot_r - 0.04) / 2)
+    pots: list[tuple[int, float, float]] = []  # (shelf, x, y) of every pot
+    for s, top in enumerate(tops):
+        for x in xs[: rows_first if s == 0 else 1]:
+            for y in ys:
+                pots.append((s, float(x), float(y)))
+                obstacles.append(
+                    Obstacle(type="cylinder", center=(float(x), float(y), top + pot_h / 2), radius=pot_r, length=pot_h)
+                )
+    # The tray beside the robot, left or right, clear of the base module and of the cell.
+    tray = (u(0.25, 0.35), u(0.25, 0.35), u(0.08, 0.12))
+    side = 1.0 if rng.random() < 0.5 else -1.0
+    tray_x = u(-0.10, front - tray[0] / 2 - 0.02)  # wholly in front of the cell
+    tray_y = side * (0.12 + tray[1] / 2 + u(0.0, 0.05))  # its near edge >= 0.12 m from the base axis
+    box((tray_x, tray_y, tray[2] / 2), tray)
+    # TSLs: pick above the tray, then 1-3 front-row pots; all position (II-A) or all axis (II-B).
+    axis = rng.random() < 0.5
+    tsls = [
+        TSL(
+            position=(
+                float(tray_x + u(-0.05, 0.05)),
+                float(tray_y + u(-0.05, 0.05)),
+                float(tray[2] + 0.06),
+            ),
+            rpy_deg=(180.0, 0.0, 0.0) if axis else (0.0, 0.0, 0.0),
+            mode="axis" if axis else "position",
+        )
+    ]
+    front_pots = [p for p in pots if p[1] == float(xs[0])]
+    for k in rng.choice(len(front_pots), size=int(rng.integers(1, 4)), replace=False):
+        s, x, y = front_pots[int(k)]
+        tsls.append(
+            TSL(
+                position=(x, y, float(tops[s] + pot_h + 0.06)),
+                rpy_deg=(0.0, 90.0, 0.0) if axis else (0.0, 0.0, 0.0),
+                mode="axis" if axis else "position",
+            )
+        )
+    return Task(
+        name=name,
+        description="Randomised vertical-farm cell (case II layout); not guaranteed solvable.",
+        tsls=tuple(tsls),
+        obstacles=tuple(obstacles),
+        extra={"generator": {"distribution": "random-farm", "shelf_tops": [round(t, 6) for t in tops]}},
+    )
+
+
+# -- public API ------------------------------------------------------------------------------------
+_EVALUATOR: Evaluator | None = None
+
+
+def _shared_evaluator() -> Evaluator:
+    global _EVALUATOR
+    if _EVALUATOR is None:
+        _EVALUATOR = Evaluator()
+    return _EVALUATOR
+
+
+@functools.lru_cache(maxsize=2048)
+def _cached(name: str, split: str, index: int) -> Task:
+    rng = _generator(name, split, index)
+    task_name = f"{name}/{split}/{index}"
+    if name == "random-clutter":
+        return _clutter_task(rng, task_name, _shared_evaluator())
+    return _farm_task(rng, task_name)
+
+
+def task_by_index(name: str, split: str, index: int) -> Task:
+    """The task ``index`` of a split of a distribution (reproducible anywhere; cached per process).
+
+    Args:
+        name: ``"random-clutter"`` or ``"random-farm"``.
+        split: ``"train"`` or ``"test"``; the two never share a task.
+        index: 0 .. ``SPLIT_SIZES[split] - 1``.
+    """
+    return _cached(name, split, int(index))
+
+
+def sample_task(name: str, rng: np.random.Generator, split: str = "train", num_tasks: int | None = None) -> Task:
+    """A task of the split drawn with ``rng``: a uniform index among the first ``num_tasks`` (default all)."""
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; expected one of {list(SPLITS)}")
+    size = SPLIT_SIZES[split]
+    limit = size if num_tasks is None else int(num_tasks)
+    if not 1 <= limit <= size:
+        raise ValueError(f"num_tasks {num_tasks} must be in 1..{size} for the {split} split")
+    return task_by_index(name, split, int(rng.integers(limit)))

@@ -1,0 +1,363 @@
+"""The Gymnasium design environment (SPEC §6): build a modular manipulator one gene per step.
+
+Each step appends one gene (variant, unit, twist, link) or STOP, drawn from one flat ``Discrete``
+action table; :meth:`DesignEnv.action_masks` (read by sb3-contrib's MaskablePPO) and
+``info["action_mask"]`` mark the actions the assembly rules allow. At the end of an episode the
+design is evaluated on the episode's task and the reward is computed from the evaluation. The
+observation encoding, limits and reward formula are documented in ``docs/env.md``.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from moirs_gym.design import Design, DesignError, Gene, all_genes, can_stop, check_gene
+from moirs_gym.distributions import DISTRIBUTIONS, SPLITS, sample_task
+from moirs_gym.evaluator import Evaluation, Evaluator
+from moirs_gym.kinematics import build_chain, rpy_matrix
+from moirs_gym.library import ASSETS_DIR, load_library
+from moirs_gym.task import MODES, OBSTACLE_TYPES, Task, load_task
+
+ENVS_DIR = ASSETS_DIR.parent / "envs"
+CASE_TASKS = {
+    "case-I-A": "case_I_A.yaml",
+    "case-I-B": "case_I_B.yaml",
+    "case-II-A": "case_II_A.yaml",
+    "case-II-B": "case_II_B.yaml",
+    "case-III": "case_III.yaml",
+}
+
+# Observation limits and scales.
+MAX_MODULES = load_library().rules.dof_max
+MAX_TSLS = 4
+MAX_OBSTACLES = 48  # the case-II/III farms have 34 obstacles; the random farms at most 34
+WORKSPACE_SCALE = 1.0  # m: base-frame positions are divided by this and clipped to [-1, 1]
+GRID_SHAPE = (16, 16, 8)  # occupancy cells over x, y in [-1, 1] m and z in [0, 1] m of the base frame
+PAYLOAD_SCALE = 5.0  # kg
+MARGIN_SCALE = 0.1  # m
+TOLERANCE_SCALE = 0.05  # m
+
+# Reward (docs/env.md): weights and scales of the terms.
+W_REACH, W_ERROR, W_COLLISION, W_TORQUE, W_OBJECTIVE = 1.0, 0.5, 0.5, 0.5, 0.5
+ERROR_SCALE = 0.25  # m of worst position error for the full error penalty
+PENETRATION_SCALE = 0.05  # m of worst penetration (below the safety margin) for the full collision penalty
+SUCCESS_BONUS = 2.0
+INVALID_ACTION_PENALTY = -3.0  # below the worst reward a completed design can get (-2)
+
+
+def _library_tables() -> dict[str, Any]:
+    lib = load_library()
+    tau_max_sum = sum(v.max_count * v.torque_nominal for v in lib.variants.values())
+    return {
+        "variants": list(lib.rules.order),
+        "units": list(lib.units),
+        "twists": list(lib.twist_angles_deg),
+        "links": [None, *lib.links],
+        "tau_nominal_max_sum": float(tau_max_sum),
+    }
+
+
+_LIB = _library_tables()
+DESIGN_FEATURES = len(_LIB["variants"]) + len(_LIB["units"]) + len(_LIB["twists"]) + len(_LIB["links"]) + 1
+TSL_FEATURES = 3 + len(MODES) + 3 + 3 + 1  # position, mode one-hot, z axis, x axis, valid
+OBSTACLE_FEATURES = len(OBSTACLE_TYPES) + 3 + 3 + 1  # type one-hot, centre, AABB half-extents, valid
+TASK_FEATURES = 4  # conventional_only, payload, safety margin, position tolerance
+TAU_NOMINAL_MAX_SUM = _LIB["tau_nominal_max_sum"]  # Nm: the largest sum of tau_nom a valid design can have
+
+
+# The action table: every gene in isolation (conventional-only tasks mask the twisted ones), then STOP.
+ACTION_GENES: tuple[Gene, ...] = tuple(all_genes(conventional_only=False))
+STOP = len(ACTION_GENES)
+
+
+@functools.lru_cache(maxsize=65536)
+def _gene_mask(prefix: tuple[Gene, ...], conventional_only: bool) -> np.ndarray:
+    """Which genes of the action table may follow ``prefix`` (the rules of :func:`check_gene`)."""
+    mask = np.zeros(len(ACTION_GENES), dtype=bool)
+    for i, gene in enumerate(ACTION_GENES):
+        try:
+            check_gene(prefix, gene, conventional_only)
+        except DesignError:
+            continue
+        mask[i] = True
+    mask.flags.writeable = False
+    return mask
+
+
+
+def resolve_task(task: Task | str | Path) -> Task | str:
+    """A Task, a distribution name (kept as the name), a case name (``case-II-A``) or a task file."""
+    if isinstance(task, Task):
+        return task
+    if isinstance(task, str) and task in DISTRIBUTIONS:
+        return task
+    if isinstance(task, str) and task in CASE_TASKS:
+        return load_task(ENVS_DIR / CASE_TASKS[task])
+    if isinstance(task, (str, Path)):
+        return load_task(task)
+    raise TypeError(f"task must be a Task, a path, a case name or one of {list(DISTRIBUTIONS)}, got {task!r}")
+
+
+def _to_base(task: Task) -> tuple[np.ndarray, np.ndarray]:
+    base = task.base_matrix()
+    return base[:3, :3].T, base[:3, 3]
+
+
+def encode_task(task: Task) -> dict[str, np.ndarray]:
+    """The task part of the observation (``tsls``, ``obstacles``, ``occupancy``, ``task``), base frame.
+
+    Raises:
+        ValueError: the task has more TSLs than MAX_TSLS or more obstacles than MAX_OBSTACLES.
+    """
+    if len(task.tsls) > MAX_TSLS:
+        raise ValueError(f"task {task.name!r} has {len(task.tsls)} TSLs; the environment's MAX_TSLS is {MAX_TSLS}")
+    if len(task.obstacles) > MAX_OBSTACLES:
+        raise ValueError(
+            f"task {task.name!r} has {len(task.obstacles)} obstacles; "
+            f"the environment's MAX_OBSTACLES is {MAX_OBSTACLES}"
+        )
+    r_inv, t = _to_base(task)
+    tsls = np.zeros((MAX_TSLS, TSL_FEATURES), dtype=np.float32)
+    for i, tsl in enumerate(task.tsls):
+        rot = r_inv @ tsl.rotation()
+        mode = MODES.index(tsl.mode)
+        z = rot[:, 2] if tsl.mode in ("axis", "pose") else np.zeros(3)
+        x = rot[:, 0] if tsl.mode == "pose" else np.zeros(3)
+        pos = np.clip(r_inv @ (np.asarray(tsl.position) - t) / WORKSPACE_SCALE, -1, 1)
+        tsls[i] = [*pos, *np.eye(len(MODES))[mode], *z, *x, 1.0]
+    obstacles = np.zeros((MAX_OBSTACLES, OBSTACLE_FEATURES), dtype=np.float32)
+    lo_hi = np.zeros((len(task.obstacles), 2, 3))
+    for i, o in enumerate(task.obstacles):
+        if o.type == "sphere":
+            local = np.full(3, o.radius)
+        else:
+            local = np.asarray(o.size) / 2 if o.type == "box" else np.array([o.radius, o.radius, o.length / 2])
+        half = np.abs(r_inv @ rpy_matrix(np.radians(o.rpy_deg))) @ local
+        centre = r_inv @ (np.asarray(o.center) - t)
+        lo_hi[i] = centre - half, centre + half
+        obstacles[i] = [
+            *np.eye(len(OBSTACLE_TYPES))[OBSTACLE_TYPES.index(o.type)],
+            *np.clip(centre / WORKSPACE_SCALE, -1, 1),
+            *np.clip(half / WORKSPACE_SCALE, 0, 1),
+            1.0,
+        ]
+    flags = [
+        float(task.conventional_only),
+        min(task.payload_kg / PAYLOAD_SCALE, 1.0),
+        min(task.safety_margin / MARGIN_SCALE, 1.0),
+        min(task.tolerance_position / TOLERANCE_SCALE, 1.0),
+    ]
+    return {
+        "tsls": tsls.ravel(),
+        "obstacles": obstacles.ravel(),
+        "occupancy": occupancy_grid(lo_hi).ravel(),
+        "task": np.asarray(flags, dtype=np.float32),
+    }
+
+
+def occupancy_grid(boxes: np.ndarray) -> np.ndarray:
+    """Cells of GRID_SHAPE (over x, y in [-1, 1] m, z in [0, 1] m, scaled) touched by any AABB (N, 2, 3)."""
+    lo = np.array([-1.0, -1.0, 0.0]) * WORKSPACE_SCALE
+    cell = np.array([2.0, 2.0, 1.0]) * WORKSPACE_SCALE / np.array(GRID_SHAPE)
+    grid = np.zeros(GRID_SHAPE, dtype=np.float32)
+    for box_lo, box_hi in boxes:
+        a = np.clip(np.floor((box_lo - lo) / cell).astype(int), 0, np.array(GRID_SHAPE))
+        b = np.clip(np.ceil((box_hi - lo) / cell).astype(int), 0, np.array(GRID_SHAPE))
+        grid[a[0] : b[0], a[1] : b[1], a[2] : b[2]] = 1.0
+    return grid
+
+
+def encode_design(genes: tuple[Gene, ...]) -> np.ndarray:
+    """MAX_MODULES slots of one-hots (variant, unit, twist, link incl. none) and a valid flag, flattened."""
+    out = np.zeros((MAX_MODULES, DESIGN_FEATURES), dtype=np.float32)
+    for i, g in enumerate(genes):
+        idx, offset = [], 0
+        for table, value in (
+            (_LIB["variants"], g.variant),
+            (_LIB["units"], g.unit),
+            (_LIB["twists"], g.twist),
+            (_LIB["links"], g.link),
+        ):
+            idx.append(offset + table.index(value))
+            offset += len(table)
+        out[i, idx] = 1.0
+        out[i, -1] = 1.0
+    return out.ravel()
+
+
+def reward_terms(evaluation: Evaluation) -> dict[str, float]:
+    """The weighted terms of the end-of-episode reward (they sum to the reward; docs/env.md)."""
+    e = evaluation
+    n = max(len(e.tsls), 1)
+    objective = 1.0 if e.objective is None else min(e.objective / TAU_NOMINAL_MAX_SUM, 1.0)
+    return {
+        "reach": W_REACH * e.reached / n,
+        "position_error": -W_ERROR * min(e.worst_position_error / ERROR_SCALE, 1.0),
+        "collision": -W_COLLISION * min(e.worst_penetration / PENETRATION_SCALE, 1.0),
+        "torque": -W_TORQUE * min(max(e.max_torque_ratio - 1.0, 0.0), 1.0),
+        "objective": -W_OBJECTIVE * objective,
+        "success": SUCCESS_BONUS if e.feasible else 0.0,
+    }
+
+
+class DesignEnv(gym.Env):
+    """Design a MOIRs Mark-2 manipulator for a task, one gene per step.
+
+    Args:
+        task: ``"random-clutter"`` or ``"random-farm"`` (a task drawn at each reset), a case name
+            (``"case-II-A"``), a task file path or a :class:`Task` (fixed).
+        split: ``"train"`` or ``"test"`` split of a random distribution (fixed tasks ignore it).
+        num_tasks: draw only among the first ``num_tasks`` tasks of the split (default: all).
+        render_mode: None or ``"rgb_array"``.
+        eval_seed: the evaluator's seed (evaluations are deterministic in (design, task, seed)).
+        render_size: (width, height) of rendered frames.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
+
+    def __init__(
+        self,
+        task: Task | str | Path = "random-clutter",
+        split: str = "train",
+        num_tasks: int | None = None,
+        render_mode: str | None = None,
+        eval_seed: int = 0,
+        render_size: tuple[int, int] = (320, 240),
+    ):
+        if split not in SPLITS:
+            raise ValueError(f"split must be one of {list(SPLITS)}, got {split!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.source = resolve_task(task)
+        self.split = split
+        self.num_tasks = num_tasks
+        self.render_mode = render_mode
+        self.eval_seed = int(eval_seed)
+        self.render_size = tuple(render_size)
+        self.action_space = spaces.Discrete(STOP + 1)
+        self.observation_space = spaces.Dict(
+            {
+                "design": spaces.Box(0.0, 1.0, (MAX_MODULES * DESIGN_FEATURES,), np.float32),
+                "tsls": spaces.Box(-1.0, 1.0, (MAX_TSLS * TSL_FEATURES,), np.float32),
+                "obstacles": spaces.Box(-1.0, 1.0, (MAX_OBSTACLES * OBSTACLE_FEATURES,), np.float32),
+                "occupancy": spaces.Box(0.0, 1.0, (int(np.prod(GRID_SHAPE)),), np.float32),
+                "task": spaces.Box(0.0, 1.0, (TASK_FEATURES,), np.float32),
+            }
+        )
+        self._evaluator: Evaluator | None = None
+        self.task: Task | None = None
+        self.genes: tuple[Gene, ...] = ()
+        self.evaluation: Evaluation | None = None
+        self._task_obs: dict[str, np.ndarray] = {}
+        self._done = False
+
+    # -- Gymnasium API ---------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        super().reset(seed=seed)
+        pinned = (options or {}).get("task")
+        if pinned is not None:
+            task = resolve_task(pinned)
+            if isinstance(task, str):
+                raise ValueError(f"options['task'] must be a Task or a task file, got the distribution {task!r}")
+        elif isinstance(self.source, Task):
+            task = self.source
+        else:
+            task = sample_task(self.source, self.np_random, self.split, self.num_tasks)
+        self._task_obs = encode_task(task)
+        self.task = task
+        self.genes, self.evaluation, self._done = (), None, False
+        return self._obs(), self._info()
+
+    def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
+        if self._done or self.task is None:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        mask = self.action_masks()
+        try:
+            a = int(action)
+        except (TypeError, ValueError):
+            a = -1
+        if not 0 <= a < len(mask) or not mask[a]:
+            self._done = True
+            info = self._info(invalid_action=True, is_success=False)
+            return self._obs(), INVALID_ACTION_PENALTY, True, False, info
+        if a != STOP:
+            self.genes = (*self.genes, ACTION_GENES[a])
+            # The episode also ends when nothing but STOP is left (e.g. at the maximum DoF).
+            if self._gene_mask().any():
+                return self._obs(), 0.0, False, False, self._info()
+        self._done = True
+        evaluation = self.evaluator.evaluate(Design(self.genes), self.task, self.eval_seed)
+        self.evaluation = evaluation
+        terms = reward_terms(evaluation)
+        info = self._info(
+            invalid_action=False,
+            is_success=bool(evaluation.feasible),
+            reward_terms=terms,
+            evaluation=evaluation.to_dict(),
+        )
+        return self._obs(), float(sum(terms.values())), True, False, info
+
+    def action_masks(self) -> np.ndarray:
+        """Bool mask over the action table (genes, then STOP) of what the assembly rules allow now."""
+        mask = np.zeros(STOP + 1, dtype=bool)
+        if self._done or self.task is None:
+            return mask
+        mask[:STOP] = self._gene_mask()
+        mask[STOP] = can_stop(self.genes)
+        return mask
+
+    def render(self) -> np.ndarray | None:
+        """The current design in the task's cell: at its evaluated TSL solutions, else at the zero pose."""
+        if self.render_mode != "rgb_array" or self.task is None:
+            return None
+        from moirs_gym.render import render_scene  # loads PyBullet; only when rendering
+
+        qs = None
+        if self.evaluation is not None and self.genes:
+            qs = [r.q for r in self.evaluation.tsls]
+        width, height = self.render_size
+        return render_scene(build_chain(Design(self.genes)), self.task, qs=qs, width=width, height=height)
+
+    def close(self) -> None:
+        if self._evaluator is not None:
+            self._evaluator.close()
+            self._evaluator = None
+
+    # -- helpers ---------------------------------------------------------------------------------
+    @property
+    def evaluator(self) -> Evaluator:
+        """This env's evaluator, created on first use (its PyBullet client stays in this process)."""
+        if self._evaluator is None:
+            self._evaluator = Evaluator()
+        return self._evaluator
+
+    @property
+    def design(self) -> Design:
+        return Design(self.genes)
+
+    def _gene_mask(self) -> np.ndarray:
+        return _gene_mask(self.genes, self.task.conventional_only)
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        return {"design": encode_design(self.genes), **{k: v.copy() for k, v in self._task_obs.items()}}
+
+    def _info(self, **extra: Any) -> dict[str, Any]:
+        return {
+            "action_mask": self.action_masks(),
+            "design": Design(self.genes).format(),
+            "task_id": self.task.name,
+            "task_key": self.task.key(),
+            **extra,
+        }
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The evaluator owns a PyBullet client, which does not pickle; a copy makes its own.
+        state = self.__dict__.copy()
+        state["_evaluator"] = None
+        return state
