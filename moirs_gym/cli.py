@@ -126,6 +126,54 @@ def format_evaluation(e) -> str:
     return "\n".join(lines)
 
 
+def _args_design(p: argparse.ArgumentParser) -> None:
+    from moirs_gym.design_run import AGENTS, DEFAULT_BUDGET
+
+    p.add_argument("--task", required=True, type=Path, help="task file (YAML/JSON)")
+    p.add_argument("--agent", required=True, choices=sorted(AGENTS), help="the designer")
+    p.add_argument("--budget", type=int, default=DEFAULT_BUDGET, help=f"unique evaluations (default {DEFAULT_BUDGET})")
+    p.add_argument("--seed", type=int, default=0, help="seed of the designer (default 0)")
+    p.add_argument("--workers", type=int, default=1, help="evaluator processes (default 1)")
+    p.add_argument("--population", type=int, help="population / batch size (default: the agent's)")
+    p.add_argument("--generations", type=int, help="GA generations at most (default: the agent's)")
+    p.add_argument("--no-verify", action="store_true", help="skip the motion-planning verification of the result")
+    p.add_argument("--out", required=True, type=Path, help="output folder (replaced atomically when the run ends)")
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    """Design a composition for a task with a designer; write design.json, robot/, history, plots."""
+    from tqdm import tqdm
+
+    from moirs_gym.design_run import finish_run, run_agent
+
+    task = load_task(args.task)
+    options = {k: getattr(args, k) for k in ("population", "generations") if getattr(args, k) is not None}
+    for k, v in {"budget": args.budget, "workers": args.workers, **options}.items():
+        if v < 1:
+            raise CLIError(f"--{k} must be at least 1, got {v}")
+    with tqdm(total=args.budget, unit="eval", desc=f"{args.agent} {task.name}", dynamic_ncols=True) as bar:
+
+        def progress(done: int, status: str) -> None:
+            bar.update(done - bar.n)
+            bar.set_postfix_str(status, refresh=False)
+
+        try:
+            result = run_agent(args.agent, task, args.budget, args.seed, args.workers, progress, **options)
+            out = finish_run(result, task, args.out, verify=not args.no_verify, workers=args.workers)
+        except KeyboardInterrupt:
+            # Outputs are staged and renamed into place at the end, so nothing partial is left behind.
+            print(f"{PROG}: interrupted; {args.out} not written", file=sys.stderr)
+            return 130
+    e = result.evaluation
+    if e.feasible:
+        print(f"best design: {e.composition} ({e.dof} DoF), feasible, objective {e.objective:.3f} Nm")
+    else:
+        failing = ", ".join(k for k, ok in e.constraints.items() if not ok)
+        print(f"no feasible design found; best infeasible: {e.composition} ({e.dof} DoF), fails {failing}")
+    print(f"{result.evaluations} evaluations in {result.seconds:.1f} s; outputs in {out}")
+    return 0
+
+
 # name -> (help, add the arguments, run); other modules' commands are added here the same way.
 COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]] = {
     "urdf": ("write the URDF (+ meshes, or a ROS package) of a composition", _args_urdf, cmd_urdf),
@@ -135,6 +183,7 @@ COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callab
         _args_evaluate,
         cmd_evaluate,
     ),
+    "design": ("design a composition for a task with the GA or random search", _args_design, cmd_design),
 }
 
 

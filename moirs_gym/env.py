@@ -90,7 +90,6 @@ def _gene_mask(prefix: tuple[Gene, ...], conventional_only: bool) -> np.ndarray:
     return mask
 
 
-
 def resolve_task(task: Task | str | Path) -> Task | str:
     """A Task, a distribution name (kept as the name), a case name (``case-II-A``) or a task file."""
     if isinstance(task, Task):

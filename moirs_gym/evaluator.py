@@ -88,7 +88,7 @@ class Evaluator:
 
     def __init__(self, settings: Settings | None = None, cache_size: int = 20000):
         self.settings = settings or Settings()
-        self._sim: Sim | None = None
+        self._sim: Sim | None = None  # created on first use: importing costs no simulator
         self._cache: OrderedDict[tuple, Evaluation] = OrderedDict()
         self.cache_size = cache_size
         self.calls = 0
@@ -143,56 +143,77 @@ class Evaluator:
             base=base,
         )
         cap = task.safety_margin + DISTANCE_CAP_EXTRA
-        sim = self.sim
-        sim.set_task(task)
-        # When a TSL is out of reach the design is infeasible whatever else holds: grade the rest
-        # from each TSL's least-torque solution instead of searching for a collision-free one.
-        search = bool(ik.converged.any(axis=1).all())
-        results = [self._choose(chain, task, ik, t, base, cap, sim, search) for t in range(len(targets))]
+        self.sim.set_task(task)
+        results = self._choose(chain, task, ik, base, cap)
         return self._summarise(chain, task, seed, results, cap, time.perf_counter() - start)
 
-    def _choose(self, chain, task, ik, t, base, cap, sim, search) -> TSLResult:
-        """Pick the TSL's solution: collision-free and within torque limits, least torque first."""
-        conv = np.flatnonzero(ik.converged[t])
-        reached = conv.size > 0
-        if reached:
-            cand = conv
-        else:
-            # Unreached: report the closest attempt, so that partial figures stay graded.
-            score = ik.position_error[t] + 0.3 * ik.angle_error[t]
-            cand = np.array([int(np.argmin(np.where(np.isfinite(score), score, np.inf)))])
-        qs = ik.q[t, cand]
+    def _choose(self, chain: Chain, task: Task, ik, base: np.ndarray, cap: float) -> list[TSLResult]:
+        """Per TSL, the solution that is collision-free and within torque limits, least torque first.
+
+        The candidates of all TSLs are checked in rounds (one batched clearance call per round). When a
+        TSL is out of reach the design is infeasible whatever else holds: then each TSL's least-torque
+        solution is graded as it is, without a search for a collision-free one.
+        """
+        n_tsl = ik.converged.shape[0]
+        cands = []
+        for t in range(n_tsl):
+            conv = np.flatnonzero(ik.converged[t])
+            if conv.size == 0:
+                # Unreached: report the closest attempt, so that partial figures stay graded.
+                score = ik.position_error[t] + 0.3 * ik.angle_error[t]
+                conv = np.array([int(np.argmin(np.where(np.isfinite(score), score, np.inf)))])
+            cands.append(conv)
+        rows = np.concatenate([[(t, i) for i in c] for t, c in enumerate(cands)]).astype(int)
+        qs = ik.q[rows[:, 0], rows[:, 1]]
         frames = forward(chain, qs, base)
         tau = gravity_torques(chain, frames, task.payload_kg)
         within = (np.abs(tau) <= chain.torque_nominal).all(-1)
-        order = np.lexsort(((tau**2).sum(-1), ~within))
-        chosen, clr = order[0], None
-        if search:
-            for k in order:
-                one = forward(chain, qs[k : k + 1], base)
-                c = sim.clearance(chain, one, cap, stop_below=task.safety_margin)
-                if c.minimum[0] >= task.safety_margin and within[k]:
-                    chosen, clr = k, c
+        starts = np.cumsum([0] + [len(c) for c in cands])
+        orders = [
+            starts[t] + np.lexsort(((tau[starts[t] : starts[t + 1]] ** 2).sum(-1), ~within[starts[t] : starts[t + 1]]))
+            for t in range(n_tsl)
+        ]
+        margin = task.safety_margin
+        chosen = {}  # TSL -> (row, distances)
+        if ik.converged.any(axis=1).all():
+            for r in range(max(len(o) for o in orders)):
+                pending = [t for t in range(n_tsl) if t not in chosen and r < len(orders[t])]
+                if not pending:
                     break
-        if clr is None:
-            clr = sim.clearance(chain, forward(chain, qs[chosen : chosen + 1], base), cap)
-        i = cand[chosen]
-        dmin = float(clr.minimum[0])
-        return TSLResult(
-            index=t,
-            reached=bool(reached),
-            position_error=float(ik.position_error[t, i]),
-            angle_error_deg=float(np.degrees(ik.angle_error[t, i])),
-            q=[float(v) for v in qs[chosen]],
-            min_distance=dmin,
-            min_obstacle_distance=float(clr.obstacles[0]),
-            min_floor_distance=float(clr.floor[0]),
-            min_self_distance=float(clr.self[0]),
-            collision_free=dmin >= task.safety_margin,
-            torques=[float(v) for v in tau[chosen]],
-            within_torque=bool(within[chosen]),
-            solutions=int(conv.size),
-        )
+                picks = np.array([orders[t][r] for t in pending])
+                clr = self.sim.clearance(chain, frames.take(picks), cap, stop_below=margin)
+                for j, t in enumerate(pending):
+                    if clr.minimum[j] >= margin and within[picks[j]]:
+                        chosen[t] = (picks[j], clr.row(j))
+        rest = [t for t in range(n_tsl) if t not in chosen]
+        if rest:
+            picks = np.array([orders[t][0] for t in rest])
+            clr = self.sim.clearance(chain, frames.take(picks), cap)
+            for j, t in enumerate(rest):
+                chosen[t] = (picks[j], clr.row(j))
+        results = []
+        for t in range(n_tsl):
+            k, (d_obs, d_floor, d_self) = chosen[t]
+            i = rows[k, 1]
+            dmin = min(d_obs, d_floor, d_self)
+            results.append(
+                TSLResult(
+                    index=t,
+                    reached=bool(ik.converged[t].any()),
+                    position_error=float(ik.position_error[t, i]),
+                    angle_error_deg=float(np.degrees(ik.angle_error[t, i])),
+                    q=[float(v) for v in qs[k]],
+                    min_distance=dmin,
+                    min_obstacle_distance=d_obs,
+                    min_floor_distance=d_floor,
+                    min_self_distance=d_self,
+                    collision_free=dmin >= margin,
+                    torques=[float(v) for v in tau[k]],
+                    within_torque=bool(within[k]),
+                    solutions=int(ik.converged[t].sum()),
+                )
+            )
+        return results
 
     def _summarise(self, chain, task, seed, results, cap, seconds) -> Evaluation:
         reached = [r for r in results if r.reached]

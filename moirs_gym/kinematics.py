@@ -140,7 +140,7 @@ def library_part(module: int, name: str, frame: str, local: np.ndarray, variant:
     )
 
 
-@functools.lru_cache(maxsize=4096)
+@functools.lru_cache(maxsize=512)
 def build_chain(design: Design) -> Chain:
     """Precompute the fixed transforms, parts and actuator limits of a composition."""
     lib = load_library()
@@ -182,6 +182,33 @@ class Frames:
         """World pose of a part's own frame, shape (..., 4, 4)."""
         base = {"input": self.inputs, "joint": self.joints, "flange": self.flanges}[part.frame]
         return base[..., part.module, :, :] @ part.local
+
+    def part_frames(self, chain: Chain) -> np.ndarray:
+        """World poses of all the chain's parts at once, shape (..., K, 4, 4)."""
+        index, local = _part_index(chain)
+        stacked = np.concatenate([self.inputs, self.joints, self.flanges], axis=-3)
+        return stacked[..., index, :, :] @ local
+
+    def take(self, rows: np.ndarray) -> Frames:
+        """The configurations ``rows`` of a batch of shape (B,)."""
+        return Frames(self.inputs[rows], self.joints[rows], self.flanges[rows], self.tool[rows])
+
+
+_FRAME_ORDER = {"input": 0, "joint": 1, "flange": 2}
+
+
+@functools.lru_cache(maxsize=512)
+def _mass_table(chain: Chain) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Masses (K,), local COMs (K, 3) and the last joint each part moves with (K,)."""
+    parts = chain.parts
+    return np.array([p.mass for p in parts]), np.array([p.com for p in parts]), np.array([p.moves_with for p in parts])
+
+
+@functools.lru_cache(maxsize=512)
+def _part_index(chain: Chain) -> tuple[np.ndarray, np.ndarray]:
+    """Where each part's frame sits in [inputs, joints, flanges] stacked, and its local placement."""
+    index = np.array([_FRAME_ORDER[p.frame] * chain.dof + p.module for p in chain.parts])
+    return index, np.array([p.local for p in chain.parts])
 
 
 def _rz_batch(q: np.ndarray) -> np.ndarray:
@@ -226,20 +253,14 @@ def gravity_torques(chain: Chain, frames: Frames, payload_kg: float = 0.0) -> np
     ``calculateInverseDynamics`` at zero velocity and acceleration.
     """
     n = chain.dof
-    masses, coms, owners = [], [], []
-    for part in chain.parts:
-        t = frames.part_frame(part)
-        coms.append(t[..., :3, :3] @ part.com + t[..., :3, 3])
-        masses.append(part.mass)
-        owners.append(part.moves_with)
+    masses, local_coms, owners = _mass_table(chain)
+    poses = frames.part_frames(chain)
+    coms = np.einsum("...kij,kj->...ki", poses[..., :3, :3], local_coms) + poses[..., :3, 3]  # (..., K, 3)
     if payload_kg > 0.0:
-        coms.append(frames.tool[..., :3, 3])
-        masses.append(payload_kg)
-        owners.append(n - 1)
-    coms_a = np.stack(coms, -2)  # (..., K, 3)
-    m = np.asarray(masses)
-    distal = (np.asarray(owners)[None, :] >= np.arange(n)[:, None]).astype(float) * m  # (n, K)
-    moment = distal @ coms_a  # (..., n, 3): sum of m_k c_k over parts distal to joint i
+        coms = np.concatenate([coms, frames.tool[..., None, :3, 3]], axis=-2)
+        masses, owners = np.append(masses, payload_kg), np.append(owners, n - 1)
+    distal = (owners[None, :] >= np.arange(n)[:, None]) * masses  # (n, K)
+    moment = distal @ coms  # (..., n, 3): sum of m_k c_k over parts distal to joint i
     total = distal.sum(axis=1)[:, None]  # (n, 1)
     r = moment - total * frames.joints[..., :3, 3]
     z = frames.joints[..., :3, 2]

@@ -9,6 +9,7 @@ dynamics along a path) load the real URDF in a client reset for each robot: see
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass
 
@@ -38,6 +39,7 @@ def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
     return np.stack([x, y, z, w], axis=-1)
 
 
+@functools.lru_cache(maxsize=256)
 def covering_spheres(primitives: tuple[Primitive, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Spheres (centres (S, 3) in the part frame, radii (S,)) that cover a part's primitives.
 
@@ -99,6 +101,10 @@ class Clearance:
     @property
     def minimum(self) -> np.ndarray:
         return np.minimum(np.minimum(self.obstacles, self.floor), self.self)
+
+    def row(self, b: int) -> tuple[float, float, float]:
+        """The obstacle, floor and self distances of configuration ``b``."""
+        return float(self.obstacles[b]), float(self.floor[b]), float(self.self[b])
 
 
 class Sim:
@@ -217,8 +223,7 @@ class Sim:
         """
         cid = self.client._client
         robot = self._robot(chain)
-        parts = chain.parts
-        poses = np.stack([frames.part_frame(part) for part in parts], axis=-3)  # (B, K, 4, 4)
+        poses = frames.part_frames(chain)  # (B, K, 4, 4)
         batch, n_parts = poses.shape[:2]
         quats = matrix_to_quaternion(poses[..., :3, :3])
         # Broad phase in numpy: covering spheres against obstacle AABBs, the floor and each other.

@@ -325,15 +325,19 @@ def test_5000_evaluations_match_fresh_processes_and_memory_stays_flat(tmp_path):
     task_dict = clutter_task(rng, n_boxes=20, n_tsls=4)
     task = task_from_dict(task_dict)
     designs = [random_design(rng) for _ in range(5000)]
-    ev = Evaluator(cache_size=0)  # measure the simulator, not the cache
-    for d in designs[:500]:
-        ev.evaluate(d, task)
+    ev = Evaluator(cache_size=0)  # measure the simulator, not the evaluation cache
+    for _ in range(1000):  # fill the bounded chain caches first
+        ev.evaluate(random_design(rng), task)
+    sample = list(range(0, 5000, 125))
     before = _rss_kb()
-    results = [ev.evaluate(d, task) for d in designs]
+    results = {}
+    for i, d in enumerate(designs):
+        e = ev.evaluate(d, task)
+        if i in sample:
+            results[i] = e
     after = _rss_kb()
     print(f"RSS before {before / 1024:.1f} MiB, after {after / 1024:.1f} MiB")
-    assert after - before < 20 * 1024
-    sample = list(range(0, 5000, 125))
+    assert after - before < 10 * 1024
     (tmp_path / "task.json").write_text(json.dumps(task_dict))
     (tmp_path / "designs.json").write_text(json.dumps([designs[i].format() for i in sample]))
     script = (

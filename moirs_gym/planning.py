@@ -1,0 +1,428 @@
+"""Verification of a final design (SPEC §8): plan between the TSLs, time it, and check the torques.
+
+Starting from the evaluator's chosen IK solution at each TSL, RRT-Connect (OMPL) plans a joint-space
+path between consecutive TSLs; a state is valid when the robot keeps the task's safety margin δ from
+the obstacles, the floor and itself (the evaluator's own PyBullet clearance). The path is simplified,
+interpolated at the validity-checking resolution, time-parametrised within the actuators' speeds and
+an acceleration limit, and the joint torques along it come from PyBullet's inverse dynamics on the
+robot's real URDF, with velocities and accelerations.
+
+Checking resolution: OMPL checks a motion at states ``resolution × extent`` apart (Euclidean in joint
+space). We pick it so that no point of the arm moves more than δ between two checked states (a point
+at lever arm ≤ R moves ≤ R·√n·|Δq|), so a path valid at every checked state with margin δ is also
+collision-free in between: about 0.1–0.3 % of the extent for the library's arms (OMPL's default is
+1 %, which would let the tool jump several centimetres between checks).
+
+Time law: the path stops at each simplified vertex; each straight piece between vertices follows a
+synchronised trapezoidal profile, every joint within ``speed_scale × velocity_limit`` and an
+acceleration limit ``velocity_limit × speed_scale / accel_time`` (``accel_time`` = 0.25 s by default:
+full speed is reached in a quarter of a second).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tempfile
+import time
+import uuid
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from moirs_gym.bullet import BulletClient, capture_c_output
+from moirs_gym.bullet import pybullet as p
+from moirs_gym.design import Design
+from moirs_gym.evaluator import Evaluation, evaluate
+from moirs_gym.kinematics import Chain, forward
+from moirs_gym.sim import Sim
+from moirs_gym.task import Task
+from moirs_gym.urdf import as_chain, write_urdf
+
+CAP_EXTRA = 0.005  # the validity checker measures distances only up to δ + this (enough to decide)
+
+
+@dataclass
+class SegmentResult:
+    """One planned motion, from the solution at TSL ``start_tsl`` to that at ``goal_tsl`` (0-based)."""
+
+    index: int
+    start_tsl: int
+    goal_tsl: int
+    success: bool
+    status: str  # "ok", "start invalid", "goal invalid", "no path within the time limit"
+    planning_seconds: float
+    simplify_seconds: float
+    waypoints: list[list[float]]  # simplified path vertices (rad), start and goal included
+    times: list[float]  # s, when each waypoint is reached (the trajectory stops there)
+    states: int  # interpolated states at the checking resolution
+    path: np.ndarray | None = field(default=None, repr=False)  # (states, n) interpolated path
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d.pop("path")
+        return d
+
+
+@dataclass
+class Trajectory:
+    """The timed path sampled for inverse dynamics (all arrays share the first axis)."""
+
+    t: np.ndarray  # (T,) s
+    q: np.ndarray  # (T, n) rad
+    qd: np.ndarray  # (T, n) rad/s
+    qdd: np.ndarray  # (T, n) rad/s^2
+    tau: np.ndarray  # (T, n) Nm
+    tool: np.ndarray  # (T, 3) tool0 position, m
+    vertex: np.ndarray  # (T,) bool: the sample is a waypoint (the arm is at rest there)
+
+
+@dataclass
+class PlanResult:
+    """The verification of one design on one task; ``to_dict`` is ``path.json`` (without the samples)."""
+
+    composition: str
+    task: str
+    seed: int
+    success: bool
+    reason: str  # "" on success, else what failed and where
+    failed_segment: int | None
+    failed_tsl: int | None
+    segments: list[SegmentResult]
+    max_torque: list[float]  # per joint, max |tau| along the path, Nm
+    torque_nominal: list[float]
+    torque_peak: list[float]
+    within_nominal: bool
+    max_torque_ratio: float
+    duration: float  # s, the whole timed path
+    settings: dict
+    qs: list[list[float]]  # the TSL solutions the path joins
+    trajectory: Trajectory | None = field(default=None, repr=False)
+
+    def to_dict(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "trajectory"}
+        d["segments"] = [s.to_dict() for s in self.segments]
+        d["joints"] = [
+            {"joint": i + 1, "max_abs_torque": m, "torque_nominal": t, "torque_peak": pk}
+            for i, (m, t, pk) in enumerate(zip(self.max_torque, self.torque_nominal, self.torque_peak, strict=True))
+        ]
+        return d
+
+
+def lever_arm(chain: Chain) -> float:
+    """An upper bound (m) on any arm point's distance from any joint axis, in every configuration."""
+    reach = sum(
+        np.linalg.norm(chain.joint_fixed[i, :3, 3]) + np.linalg.norm(chain.link_fixed[i, :3, 3])
+        for i in range(chain.dof)
+    )
+    extent = 0.0
+    for part in chain.parts:
+        for pr in part.primitives:
+            half = np.asarray(pr.size) / 2 if pr.kind == "box" else np.array([pr.radius, pr.radius, pr.length / 2])
+            extent = max(
+                extent, float(np.linalg.norm(part.local[:3, 3]) + np.linalg.norm(pr.origin) + np.linalg.norm(half))
+            )
+    return float(reach + extent)
+
+
+def checking_resolution(chain: Chain, margin: float) -> float:
+    """OMPL's validity-checking resolution (fraction of the space extent) for margin ``margin``: see module doc."""
+    step = 2.0 * max(margin, 1e-3) / (lever_arm(chain) * math.sqrt(chain.dof))
+    extent = float(np.linalg.norm(chain.joint_upper - chain.joint_lower))
+    return min(0.01, step / extent)
+
+
+def _first_failure(e: Evaluation, margin: float) -> tuple[int, str] | None:
+    for t in e.tsls:
+        if not t.reached:
+            return t.index, f"TSL {t.index + 1} not reached (error {t.position_error * 1000:.1f} mm)"
+        if not t.collision_free:
+            return t.index, f"TSL {t.index + 1} in collision (min distance {t.min_distance * 1000:.1f} mm < δ)"
+        if not t.within_torque:
+            return t.index, f"TSL {t.index + 1} over the nominal torque"
+    return None
+
+
+class _Planner:
+    """OMPL RRT-Connect in a chain's joint space, with the PyBullet clearance as validity checker."""
+
+    def __init__(self, chain: Chain, task: Task, sim: Sim, resolution: float):
+        from ompl import base as ob
+        from ompl import geometric as og
+        from ompl import util as ou
+
+        ou.setLogLevel(ou.LOG_ERROR)  # OMPL's Info lines would go to stdout (CLI --json, tests)
+        self.ob, self.og = ob, og
+        self.chain, self.task, self.sim = chain, task, sim
+        self.n = chain.dof
+        self.base = task.base_matrix()
+        self.margin = task.safety_margin
+        self.space = ob.RealVectorStateSpace(self.n)
+        bounds = ob.RealVectorBounds(self.n)
+        for i in range(self.n):
+            bounds.setLow(i, float(chain.joint_lower[i]))
+            bounds.setHigh(i, float(chain.joint_upper[i]))
+        self.space.setBounds(bounds)
+        self.resolution = resolution
+        self.checks = 0
+
+    def valid_q(self, q: np.ndarray) -> bool:
+        self.checks += 1
+        if np.any(q < self.chain.joint_lower) or np.any(q > self.chain.joint_upper):
+            return False
+        frames = forward(self.chain, q[None], self.base)
+        c = self.sim.clearance(self.chain, frames, self.margin + CAP_EXTRA, stop_below=self.margin)
+        return bool(c.minimum[0] >= self.margin)
+
+    def _state(self, q: np.ndarray):
+        s = self.space.allocState()
+        s[0 : self.n] = [float(v) for v in q]
+        return s
+
+    def plan(
+        self, index: int, start_tsl: int, goal_tsl: int, qa, qb, time_limit: float, simplify_time: float
+    ) -> SegmentResult:
+        qa, qb = np.asarray(qa, float), np.asarray(qb, float)
+
+        def fail(status: str, seconds: float = 0.0) -> SegmentResult:
+            return SegmentResult(index, start_tsl, goal_tsl, False, status, seconds, 0.0, [], [], 0)
+
+        if not self.valid_q(qa):
+            return fail("start invalid")
+        if not self.valid_q(qb):
+            return fail("goal invalid")
+        ob, og = self.ob, self.og
+        ss = og.SimpleSetup(self.space)
+        n = self.n
+        ss.setStateValidityChecker(lambda s: self.valid_q(np.array([s[i] for i in range(n)])))
+        si = ss.getSpaceInformation()
+        si.setStateValidityCheckingResolution(self.resolution)
+        ss.setStartAndGoalStates(self._state(qa), self._state(qb))
+        ss.setPlanner(og.RRTConnect(si))
+        start = time.perf_counter()
+        status = ss.solve(float(time_limit))
+        planning = time.perf_counter() - start
+        if not ss.haveExactSolutionPath() or status.getStatus() != ob.PlannerStatus.EXACT_SOLUTION:
+            return fail("no path within the time limit", planning)
+        start = time.perf_counter()
+        path = ss.getSolutionPath()
+        # Not SimpleSetup.simplifySolution: it finishes a whole pass whatever the budget (7 s seen for 1 s).
+        simplifier = og.PathSimplifier(si)
+        simplifier.reduceVertices(path)  # greedy shortcuts between vertices: most of the gain, cheaply
+        left = float(simplify_time) - (time.perf_counter() - start)
+        if left > 0:
+            simplifier.simplify(path, left, False)
+        simplify = time.perf_counter() - start
+        vertices = np.array([path.getState(i)[0:n] for i in range(path.getStateCount())])
+        path.interpolate()  # insert the states the motion validator checked
+        dense = np.array([path.getState(i)[0:n] for i in range(path.getStateCount())])
+        return SegmentResult(
+            index, start_tsl, goal_tsl, True, "ok", planning, simplify, vertices.tolist(), [], len(dense), dense
+        )
+
+
+def _trapezoid(distance: float, v: float, a: float) -> tuple[float, float, float]:
+    """(duration, acceleration time, peak speed) of a rest-to-rest trapezoid over ``distance``."""
+    if distance * a >= v * v:
+        return distance / v + v / a, v / a, v
+    ta = math.sqrt(distance / a)
+    return 2 * ta, ta, a * ta
+
+
+def time_parametrise(
+    vertices: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, dt: float, t0: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[float]]:
+    """Sample a rest-to-rest, joint-synchronised trapezoidal profile along each straight piece.
+
+    Returns (t, q, qd, qdd, vertex flags, arrival time of each vertex).
+    """
+    ts, qs, qds, qdds, flags = [np.array([t0])], [vertices[:1]], [np.zeros((1, vertices.shape[1]))], [], [[True]]
+    qdds.append(np.zeros((1, vertices.shape[1])))
+    arrivals, t_now = [t0], t0
+    for a_q, b_q in zip(vertices[:-1], vertices[1:], strict=True):
+        delta = b_q - a_q
+        moving = np.abs(delta) > 1e-12
+        if not moving.any():
+            arrivals.append(t_now)
+            continue
+        # The normalised coordinate s in [0, 1]: every joint j moves delta_j * s within its limits.
+        vs = float(np.min(v_max[moving] / np.abs(delta[moving])))
+        acc = float(np.min(a_max[moving] / np.abs(delta[moving])))
+        duration, ta, vp = _trapezoid(1.0, vs, acc)
+        k = max(2, int(math.ceil(duration / dt)))
+        tt = np.linspace(0.0, duration, k + 1)[1:]
+        s = np.where(
+            tt < ta,
+            0.5 * acc * tt**2,
+            np.where(tt <= duration - ta, 0.5 * acc * ta**2 + vp * (tt - ta), 1.0 - 0.5 * acc * (duration - tt) ** 2),
+        )
+        sd = np.where(tt < ta, acc * tt, np.where(tt <= duration - ta, vp, acc * (duration - tt)))
+        sdd = np.where(tt < ta, acc, np.where(tt <= duration - ta, 0.0, -acc))
+        s[-1], sd[-1] = 1.0, 0.0
+        ts.append(t_now + tt)
+        qs.append(a_q + s[:, None] * delta)
+        qds.append(sd[:, None] * delta)
+        qdds.append(sdd[:, None] * delta)
+        f = np.zeros(k, dtype=bool)
+        f[-1] = True
+        flags.append(f)
+        t_now += duration
+        arrivals.append(t_now)
+    return (
+        np.concatenate(ts),
+        np.concatenate(qs),
+        np.concatenate(qds),
+        np.concatenate(qdds),
+        np.concatenate(flags),
+        arrivals,
+    )
+
+
+def inverse_dynamics(
+    chain: Chain, task: Task, q: np.ndarray, qd: np.ndarray | None = None, qdd: np.ndarray | None = None
+) -> np.ndarray:
+    """Joint torques (T, n) from PyBullet's inverse dynamics on the chain's URDF (payload at tool0).
+
+    A fresh client, reset before the robot is loaded from a uniquely named file: PyBullet's dynamics
+    queries go wrong after ``removeBody`` reuse, and it caches URDFs by file name.
+    """
+    q = np.atleast_2d(np.asarray(q, float))
+    qd = np.zeros_like(q) if qd is None else np.atleast_2d(np.asarray(qd, float))
+    qdd = np.zeros_like(q) if qdd is None else np.atleast_2d(np.asarray(qdd, float))
+    base = task.base_matrix()
+    from moirs_gym.sim import matrix_to_quaternion
+
+    with capture_c_output():
+        client = BulletClient(connection_mode=p.DIRECT)
+    try:
+        client.resetSimulation()
+        client.setPhysicsEngineParameter(enableFileCaching=0)
+        client.setGravity(0, 0, -9.81)
+        with tempfile.TemporaryDirectory(prefix="moirs_id_") as tmp:
+            urdf = write_urdf(chain, tmp, filename=f"robot_{uuid.uuid4().hex}.urdf", visuals=False)
+            with capture_c_output():
+                body = client.loadURDF(
+                    str(urdf),
+                    base[:3, 3].tolist(),
+                    matrix_to_quaternion(base[:3, :3]).tolist(),
+                    useFixedBase=True,
+                    flags=p.URDF_USE_INERTIA_FROM_FILE,
+                )
+        names = {client.getJointInfo(body, j)[12].decode(): j for j in range(client.getNumJoints(body))}
+        if task.payload_kg > 0:
+            tool = names["tool0"]
+            mass = client.getDynamicsInfo(body, tool)[0]
+            client.changeDynamics(body, tool, mass=mass + task.payload_kg)
+        out = np.empty_like(q)
+        for k in range(len(q)):
+            out[k] = client.calculateInverseDynamics(body, q[k].tolist(), qd[k].tolist(), qdd[k].tolist())
+        return out
+    finally:
+        client.disconnect()
+
+
+def verify(
+    design_or_chain: Design | Chain | str,
+    task: Task,
+    evaluation: Evaluation | None = None,
+    seed: int = 0,
+    time_limit: float = 2.0,
+    simplify_time: float = 1.0,
+    resolution: float | None = None,
+    speed_scale: float = 1.0,
+    accel_time: float = 0.25,
+    dt: float = 0.01,
+) -> PlanResult:
+    """Plan, time and check the torques of a design's motion through the task's TSLs (SPEC §8).
+
+    Args:
+        design_or_chain: a composition (string or Design) or a prebuilt chain (e.g. a UR10).
+        task: the task; its TSLs are visited in order.
+        evaluation: the design's evaluation on ``task`` (run with ``seed`` if None); it gives the TSL
+            solutions the path joins.
+        seed: the evaluation's seed and the planner's.
+        time_limit: RRT-Connect's time per segment (s); a segment without a path by then fails.
+        simplify_time: path simplification budget per segment (s).
+        resolution: validity-checking resolution (fraction of the space extent); None: see module doc.
+        speed_scale: fraction of each actuator's speed limit the trajectory uses.
+        accel_time: seconds to full speed, which sets the acceleration limit.
+        dt: sampling step of the trajectory for inverse dynamics (s).
+    """
+    if isinstance(design_or_chain, str):
+        design_or_chain = Design.parse(design_or_chain, conventional_only=task.conventional_only)
+    chain = as_chain(design_or_chain)
+    if time_limit <= 0 or simplify_time < 0 or speed_scale <= 0 or accel_time <= 0 or dt <= 0:
+        raise ValueError("time_limit, speed_scale, accel_time and dt must be positive, simplify_time >= 0")
+    if evaluation is None:
+        evaluation = evaluate(chain if chain.design is None else chain.design, task, seed=seed)
+    res = checking_resolution(chain, task.safety_margin) if resolution is None else float(resolution)
+    settings = {
+        "time_limit": time_limit,
+        "simplify_time": simplify_time,
+        "resolution": res,
+        "speed_scale": speed_scale,
+        "accel_time": accel_time,
+        "dt": dt,
+        "planner": "RRTConnect",
+        "safety_margin": task.safety_margin,
+    }
+    qs = [list(t.q) for t in evaluation.tsls]
+    nominal, peak = chain.torque_nominal.tolist(), chain.torque_peak.tolist()
+
+    def result(success: bool, reason: str, segments, seg=None, tsl=None, traj=None) -> PlanResult:
+        max_tau = np.abs(traj.tau).max(axis=0).tolist() if traj is not None else [0.0] * chain.dof
+        ratio = float(np.max(np.asarray(max_tau) / chain.torque_nominal)) if traj is not None else 0.0
+        return PlanResult(
+            composition=chain.name,
+            task=task.name,
+            seed=seed,
+            success=success,
+            reason=reason,
+            failed_segment=seg,
+            failed_tsl=tsl,
+            segments=segments,
+            max_torque=max_tau,
+            torque_nominal=nominal,
+            torque_peak=peak,
+            within_nominal=bool(traj is not None and ratio <= 1.0),
+            max_torque_ratio=ratio,
+            duration=float(traj.t[-1]) if traj is not None else 0.0,
+            settings=settings,
+            qs=qs,
+            trajectory=traj,
+        )
+
+    failure = _first_failure(evaluation, task.safety_margin)
+    if failure is not None:
+        return result(False, f"design not feasible: {failure[1]}", [], tsl=failure[0])
+    sim = Sim()
+    try:
+        sim.set_task(task)
+        planner = _Planner(chain, task, sim, res)
+        segments = []
+        for k in range(len(qs) - 1):
+            seg = planner.plan(k, k, k + 1, qs[k], qs[k + 1], time_limit, simplify_time)
+            segments.append(seg)
+            if not seg.success:
+                reason = f"segment {k + 1} (TSL {k + 1} -> TSL {k + 2}): {seg.status}"
+                return result(False, reason, segments, seg=k)
+    finally:
+        sim.close()
+    v_max = chain.velocity_limit * speed_scale
+    a_max = v_max / accel_time
+    parts, t0 = [], 0.0
+    # With a single TSL the "path" is holding that pose.
+    segments_vertices = [np.asarray(s.waypoints) for s in segments] if segments else [np.array([qs[0]])]
+    for seg, vertices in zip(segments or [None], segments_vertices, strict=True):
+        t, q, qd, qdd, flags, arrivals = time_parametrise(vertices, v_max, a_max, dt, t0)
+        if seg is not None:
+            seg.times = arrivals
+        if parts:  # the segment starts where the previous one stopped: drop the repeated sample
+            t, q, qd, qdd, flags = t[1:], q[1:], qd[1:], qdd[1:], flags[1:]
+        parts.append((t, q, qd, qdd, flags))
+        t0 = arrivals[-1]
+    t, q, qd, qdd, flags = (np.concatenate(x) for x in zip(*parts, strict=True))
+    tau = inverse_dynamics(chain, task, q, qd, qdd)
+    tool = forward(chain, q, task.base_matrix()).tool[:, :3, 3]
+    traj = Trajectory(t, q, qd, qdd, tau, tool, flags)
+    return result(True, "", segments, traj=traj)
