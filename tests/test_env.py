@@ -1,0 +1,334 @@
+"""The design environment against Gymnasium's and SB3's conventions, for every registered id."""
+
+from __future__ import annotations
+
+import pickle
+import warnings
+from dataclasses import replace
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from gymnasium.wrappers import RecordEpisodeStatistics, TimeLimit
+from sb3_contrib.common.maskable.utils import get_action_masks
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+import moirs_gym
+from moirs_gym.design import Design, can_stop, check_gene
+from moirs_gym.distributions import task_by_index
+from moirs_gym.env import (
+    ACTION_GENES,
+    INVALID_ACTION_PENALTY,
+    MAX_OBSTACLES,
+    MAX_TSLS,
+    STOP,
+    SUCCESS_BONUS,
+    DesignEnv,
+)
+from moirs_gym.task import TSL, Obstacle, load_task
+
+RANDOM_IDS = {"moirs/Design-v0", "moirs/DesignFarm-v0"}
+FEW_TASKS = 4  # random ids in the quick tests draw among this many tasks, so generation stays cached
+
+
+def make(env_id: str, **kwargs) -> gym.Env:
+    if env_id in RANDOM_IDS:
+        kwargs.setdefault("num_tasks", FEW_TASKS)
+    return gym.make(env_id, **kwargs)
+
+
+def masked_episode(env: gym.Env, rng: np.random.Generator, seed: int | None = None) -> tuple[list, dict]:
+    """One episode of a uniform random policy over the allowed actions; returns the steps and the last info."""
+    obs, info = env.reset(seed=seed)
+    steps = [(obs, None, info)]
+    while True:
+        action = int(rng.choice(np.flatnonzero(info["action_mask"])))
+        obs, reward, terminated, truncated, info = env.step(action)
+        steps.append((obs, reward, info))
+        if terminated or truncated:
+            return steps, info
+
+
+def comparable(info: dict) -> dict:
+    """An info without the evaluation's wall-clock time (the only part that may differ between runs)."""
+    out = dict(info)
+    if "evaluation" in out:
+        out["evaluation"] = {k: v for k, v in out["evaluation"].items() if k != "eval_seconds"}
+    return out
+
+
+def assert_same(a, b) -> None:
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert_same(a[k], b[k])
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b)
+        for x, y in zip(a, b, strict=True):
+            assert_same(x, y)
+    elif isinstance(a, np.ndarray):
+        np.testing.assert_array_equal(a, b)
+    else:
+        assert a == b
+
+
+def test_ids_are_registered_and_cheap_to_import():
+    assert moirs_gym.ENV_IDS == [
+        "moirs/Design-v0",
+        "moirs/DesignFarm-v0",
+        "moirs/CaseIA-v0",
+        "moirs/CaseIB-v0",
+        "moirs/CaseIIA-v0",
+        "moirs/CaseIIB-v0",
+        "moirs/CaseIII-v0",
+    ]
+    for env_id in moirs_gym.ENV_IDS:
+        assert gym.spec(env_id).entry_point == "moirs_gym.env:DesignEnv"
+
+
+@pytest.mark.parametrize("env_id", moirs_gym.ENV_IDS)
+def test_check_env(env_id):
+    env = make(env_id)
+    gym_check_env(env.unwrapped)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sb3_check_env(env.unwrapped, warn=True)
+    assert [str(w.message) for w in caught if "stable_baselines3" in w.filename] == []
+    assert isinstance(env.observation_space, gym.spaces.Dict)
+    for space in env.observation_space.values():
+        assert space.dtype == np.float32 and len(space.shape) == 1
+        assert space.low.min() >= -1 and space.high.max() <= 1
+
+
+@pytest.mark.parametrize("env_id", moirs_gym.ENV_IDS)
+def test_episodes_are_deterministic_for_a_seed(env_id):
+    runs = []
+    for _ in range(2):
+        env, rng = make(env_id), np.random.default_rng(7)
+        runs.append([masked_episode(env, rng, seed=123 + k)[0] for k in range(3)])
+    for ep_a, ep_b in zip(*runs, strict=True):
+        for (obs_a, r_a, info_a), (obs_b, r_b, info_b) in zip(ep_a, ep_b, strict=True):
+            assert_same(obs_a, obs_b)
+            assert r_a == r_b
+            assert_same(comparable(info_a), comparable(info_b))
+
+
+def test_random_distributions_draw_different_tasks_per_seed():
+    env = gym.make("moirs/DesignFarm-v0")
+    ids = {env.reset(seed=s)[1]["task_id"] for s in range(20)}
+    assert len(ids) >= 18
+    assert all(i.startswith("random-farm/train/") for i in ids)
+    test_env = gym.make("moirs/DesignFarm-v0", split="test")
+    assert test_env.reset(seed=0)[1]["task_id"].startswith("random-farm/test/")
+
+
+def _check_random_episodes(env_id: str, episodes: int, **kwargs) -> None:
+    env, rng = make(env_id, **kwargs), np.random.default_rng(0)
+    env.reset(seed=0)
+    conventional = env.unwrapped.task.conventional_only
+    completed = 0
+    for _ in range(episodes):
+        steps, info = masked_episode(env, rng)
+        assert not info["invalid_action"]
+        assert len(steps) - 1 <= moirs_gym.MAX_EPISODE_STEPS
+        design = Design.parse(info["design"], validate=False)
+        design.validate(conventional_only=conventional)
+        assert info["is_success"] == info["evaluation"]["feasible"]
+        assert info["evaluation"]["composition"] == info["design"]
+        completed += 1
+    assert completed == episodes
+
+
+@pytest.mark.parametrize("env_id", moirs_gym.ENV_IDS)
+def test_200_random_masked_episodes_complete_valid_designs(env_id):
+    _check_random_episodes(env_id, 200)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", moirs_gym.ENV_IDS)
+def test_1000_random_masked_episodes_every_id_full_splits(env_id):
+    kwargs = {"num_tasks": None} if env_id in RANDOM_IDS else {}
+    _check_random_episodes(env_id, 1000, **kwargs)
+
+
+@pytest.mark.parametrize("env_id", moirs_gym.ENV_IDS)
+def test_invalid_actions_end_the_episode_with_the_penalty(env_id):
+    env = make(env_id)
+    first_masked_gene = int(np.flatnonzero(~env.reset(seed=1)[1]["action_mask"])[0])  # an L gene
+    for bad in (STOP, first_masked_gene, STOP + 5, -1):  # STOP is masked before 2 modules
+        obs, info = env.reset(seed=1)
+        obs, reward, terminated, truncated, info = env.step(bad)
+        assert (reward, terminated, truncated, info["invalid_action"]) == (INVALID_ACTION_PENALTY, True, False, True)
+        assert info["is_success"] is False and "evaluation" not in info
+        assert env.observation_space.contains(obs)
+        assert not env.unwrapped.action_masks().any()
+
+
+def test_mask_encodes_the_assembly_rules():
+    env = DesignEnv("case-II-A")
+    _, info = env.reset(seed=0)
+    mask = info["action_mask"]
+    assert not mask[STOP]  # fewer than 2 modules
+    assert all(mask[i] == (g.variant == "H") for i, g in enumerate(ACTION_GENES))  # the first module is H
+    lone_l = next(i for i, g in enumerate(ACTION_GENES) if g.variant == "L" and g.unit == 1 and g.twist == 0)
+    h = next(i for i, g in enumerate(ACTION_GENES) if g.variant == "H" and g.unit == 1 and g.twist == 0)
+    for _ in range(3):
+        _, _, _, _, info = env.step(h)
+    mask = info["action_mask"]
+    assert mask[STOP]  # 3 DoF may end on H
+    assert not any(mask[i] for i, g in enumerate(ACTION_GENES) if g.variant == "H")  # at most 3 H
+    _, _, _, _, info = env.step(lone_l)
+    assert info["action_mask"][STOP] and not any(
+        info["action_mask"][i] for i, g in enumerate(ACTION_GENES) if g.variant == "H"
+    )
+    # The mask agrees with the rule checks gene by gene.
+    genes = env.genes
+    for i, g in enumerate(ACTION_GENES):
+        try:
+            check_gene(genes, g)
+            allowed = True
+        except ValueError:
+            allowed = False
+        assert info["action_mask"][i] == allowed
+    assert info["action_mask"][STOP] == can_stop(genes)
+
+
+def test_conventional_only_allows_twist_zero_only():
+    env = gym.make("moirs/CaseIII-v0")
+    _, info = env.reset(seed=0)
+    allowed = [ACTION_GENES[i] for i in np.flatnonzero(info["action_mask"][:STOP])]
+    assert allowed and all(g.twist == 0 for g in allowed)
+    _, info = gym.make("moirs/CaseIIB-v0").reset(seed=0)
+    assert any(ACTION_GENES[i].twist != 0 for i in np.flatnonzero(info["action_mask"][:STOP]))
+
+
+def test_episode_ends_when_only_stop_is_left():
+    env = DesignEnv("case-I-A")
+    env.reset(seed=0)
+    design = Design.parse("H1-H2-H3(S1)-L1-L2-L4(C1)")
+    for k, gene in enumerate(design.genes):
+        _, reward, terminated, _, info = env.step(ACTION_GENES.index(gene))
+        assert terminated == (k == 5)
+    assert info["design"] == design.format() and "evaluation" in info
+    assert reward == pytest.approx(sum(info["reward_terms"].values()))
+
+
+def test_generating_design_solves_its_clutter_task_through_the_env():
+    task = task_by_index("random-clutter", "test", 3)
+    design = Design.parse(task.extra["generator"]["design"])
+    env = gym.make("moirs/Design-v0", split="test")
+    _, info = env.reset(seed=0, options={"task": task})
+    assert info["task_id"] == "random-clutter/test/3"
+    for gene in design.genes:
+        _, reward, terminated, _, info = env.step(ACTION_GENES.index(gene))
+        if terminated:
+            break
+    if not terminated:
+        _, reward, terminated, _, info = env.step(STOP)
+    assert terminated and info["is_success"] and info["reward_terms"]["success"] == SUCCESS_BONUS
+    assert info["reward_terms"]["reach"] == 1.0 and info["reward_terms"]["collision"] == 0.0
+    assert reward == pytest.approx(sum(info["reward_terms"].values())) and reward > SUCCESS_BONUS
+
+
+def test_options_pin_a_task_and_limits_raise():
+    env = gym.make("moirs/Design-v0", num_tasks=FEW_TASKS)
+    path = moirs_gym.env.ENVS_DIR / "case_II_B.yaml"
+    assert env.reset(seed=0, options={"task": str(path)})[1]["task_id"] == "case-II-B"
+    task = load_task(path)
+    assert env.reset(seed=0, options={"task": task})[1]["task_key"] == task.key()
+    assert env.reset(seed=0)[1]["task_id"].startswith("random-clutter/train/")  # back to the distribution
+    too_many_tsls = replace(task, tsls=tuple(TSL((0.3, 0.0, 0.1 * k)) for k in range(MAX_TSLS + 1)))
+    with pytest.raises(ValueError, match="MAX_TSLS"):
+        env.reset(options={"task": too_many_tsls})
+    box = Obstacle(type="box", center=(0.5, 0.5, 0.5), size=(0.1, 0.1, 0.1))
+    with pytest.raises(ValueError, match="MAX_OBSTACLES"):
+        env.reset(options={"task": replace(task, obstacles=(box,) * (MAX_OBSTACLES + 1))})
+
+
+@pytest.mark.parametrize("env_id", moirs_gym.ENV_IDS)
+def test_env_pickles_and_still_steps(env_id):
+    env, rng = make(env_id), np.random.default_rng(3)
+    _, info = env.reset(seed=5)
+    env.step(int(rng.choice(np.flatnonzero(info["action_mask"]))))
+    copy = pickle.loads(pickle.dumps(env))
+    mask = env.unwrapped.action_masks()
+    np.testing.assert_array_equal(copy.unwrapped.action_masks(), mask)
+    while True:
+        action = int(rng.choice(np.flatnonzero(env.unwrapped.action_masks())))
+        a, b = env.step(action), copy.step(action)
+        assert_same(a[0], b[0])
+        assert a[1:4] == b[1:4]
+        if a[2]:
+            break
+    assert a[4]["design"] == b[4]["design"] and "evaluation" in b[4]
+
+
+@pytest.mark.parametrize("env_id", moirs_gym.ENV_IDS)
+def test_action_masks_through_wrappers(env_id):
+    env = RecordEpisodeStatistics(TimeLimit(make(env_id), max_episode_steps=10))
+    _, info = env.reset(seed=2)
+    np.testing.assert_array_equal(env.get_wrapper_attr("action_masks")(), info["action_mask"])
+    vec = DummyVecEnv([lambda: make(env_id)])
+    vec.seed(2)
+    vec.reset()
+    masks = get_action_masks(vec)
+    assert masks.shape == (1, STOP + 1) and masks.dtype == bool and masks[0].any()
+
+
+@pytest.mark.parametrize("env_id", moirs_gym.ENV_IDS)
+def test_sync_vector_env_runs(env_id):
+    vec = gym.vector.SyncVectorEnv([lambda: make(env_id) for _ in range(2)])
+    vec.reset(seed=0)
+    rng, ends = np.random.default_rng(0), 0
+    for _ in range(20):
+        masks = np.stack(vec.call("action_masks"))
+        # After an episode ends the next step resets that env and ignores its action (its mask is empty).
+        actions = np.array([rng.choice(np.flatnonzero(m)) if m.any() else 0 for m in masks])
+        _, rewards, terminated, truncated, infos = vec.step(actions)
+        ends += int(terminated.sum())
+        assert not infos.get("invalid_action", np.zeros(2, bool)).any()
+    assert ends >= 2
+
+
+@pytest.mark.parametrize("env_id", moirs_gym.ENV_IDS)
+def test_sb3_subproc_vec_env_runs(env_id):
+    # fork keeps the test quick (spawned workers re-import torch and numba); the benchmark uses the default.
+    vec = SubprocVecEnv([lambda: make(env_id) for _ in range(2)], start_method="fork")
+    try:
+        vec.seed(0)
+        vec.reset()
+        rng, ends = np.random.default_rng(0), 0
+        for _ in range(16):
+            masks = get_action_masks(vec)
+            assert masks.shape == (2, STOP + 1) and masks.any(axis=1).all()  # SB3 resets finished envs at once
+            _, _, dones, infos = vec.step(np.array([rng.choice(np.flatnonzero(m)) for m in masks]))
+            ends += int(dones.sum())
+            assert not any(i.get("invalid_action", False) for i in infos)
+        assert ends >= 2
+    finally:
+        vec.close()
+
+
+def test_maskable_ppo_trains_a_few_steps():
+    from sb3_contrib import MaskablePPO
+
+    vec = DummyVecEnv([lambda: make("moirs/Design-v0") for _ in range(2)])
+    model = MaskablePPO("MultiInputPolicy", vec, n_steps=16, batch_size=16, n_epochs=1, seed=0, device="cpu")
+    model.learn(32)
+    obs = vec.reset()
+    action, _ = model.predict(obs, action_masks=get_action_masks(vec), deterministic=True)
+    assert get_action_masks(vec)[np.arange(2), action].all()
+
+
+@pytest.mark.parametrize("env_id", moirs_gym.ENV_IDS)
+def test_render_rgb_array(env_id):
+    env = make(env_id, render_mode="rgb_array", render_size=(96, 72))
+    _, info = env.reset(seed=0)
+    empty = env.render()  # no module yet: the scene alone
+    assert empty.shape == (72, 96, 3) and empty.dtype == np.uint8
+    masked_episode(env, np.random.default_rng(0))
+    full = env.render()
+    assert full.shape == (72, 96, 3) and full.dtype == np.uint8
+    assert (full != empty).any()
