@@ -1,0 +1,218 @@
+"""What every designer shares: the evaluation archive with its budget, the fitness, history rows, results.
+
+A designer (GA, random search, later PPO) is a callable ``agent(task, *, budget, seed, workers,
+progress, **params) -> DesignResult``. It spends its budget through an :class:`Archive`, which
+evaluates each distinct design once (duplicates are dictionary look-ups and cost nothing) and
+refuses to go past the budget, so every designer is compared at the same number of evaluations.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from moirs_gym.design import Design
+from moirs_gym.evaluator import Evaluation, EvaluatorPool, Settings
+from moirs_gym.library import load_library
+from moirs_gym.task import Task
+
+# Called with (unique evaluations so far, short status text) after each batch; the CLI drives tqdm with it.
+Progress = Callable[[int, str], None]
+
+
+def _max_objective() -> float:
+    """An upper bound of any feasible objective: every |tau| <= tau_nom, so f <= the largest sum of tau_nom."""
+    lib = load_library()
+    return float(sum(v.torque_nominal * v.max_count for v in lib.variants.values()))
+
+
+# Infeasible fitness starts here; a feasible objective can never reach it (see _max_objective).
+PENALTY_BASE = 10.0 * math.ceil(_max_objective() / 10.0 + 1.0)
+
+
+def fitness(e: Evaluation) -> float:
+    """Lower is better. Feasible: the objective. Infeasible: PENALTY_BASE plus a graded penalty.
+
+    The penalty grades how far the design is from feasible so a search can climb towards it:
+    10 per unreached TSL (reach dominates, as nothing else counts without it), the worst position
+    error in units of 5 cm, the worst angle error in units of 15 degrees, the worst penetration of
+    the safety margin in centimetres, and 5 per unit of torque ratio over 1.
+    """
+    if e.feasible:
+        return float(e.objective)
+    unreached = len(e.tsls) - e.reached
+    return float(
+        PENALTY_BASE
+        + 10.0 * unreached
+        + e.worst_position_error / 0.05
+        + e.worst_angle_error_deg / 15.0
+        + e.worst_penetration / 0.01
+        + 5.0 * max(0.0, e.max_torque_ratio - 1.0)
+    )
+
+
+class BudgetExhausted(Exception):
+    """Raised by :meth:`Archive.require` when no evaluation is left."""
+
+
+class Archive:
+    """Every evaluation of a run, by design, with the budget of unique evaluations.
+
+    One :class:`EvaluatorPool` is created per archive (i.e. per run) and reused for every batch.
+    Batches are evaluated in the order given and the pool keeps that order, so the run does not
+    depend on the number of workers.
+    """
+
+    def __init__(
+        self,
+        task: Task,
+        budget: int,
+        workers: int = 1,
+        eval_seed: int = 0,
+        settings: Settings | None = None,
+        progress: Progress | None = None,
+    ):
+        if budget < 1:
+            raise ValueError(f"budget must be at least 1, got {budget}")
+        self.task, self.budget, self.eval_seed = task, int(budget), eval_seed
+        self.pool = EvaluatorPool(workers, settings)
+        self.progress = progress
+        self.evaluations: dict[Design, Evaluation] = {}
+        self.order: list[Design] = []  # designs in the order they were first evaluated
+        self.start = time.perf_counter()
+        self.best: Design | None = None
+
+    @property
+    def used(self) -> int:
+        return len(self.evaluations)
+
+    @property
+    def remaining(self) -> int:
+        return self.budget - self.used
+
+    @property
+    def seconds(self) -> float:
+        return time.perf_counter() - self.start
+
+    def evaluate(self, designs: Sequence[Design]) -> list[Evaluation | None]:
+        """Evaluations of ``designs`` in order; new designs past the budget get None (not evaluated)."""
+        new: list[Design] = []
+        seen = set()
+        for d in designs:
+            if d not in self.evaluations and d not in seen and len(new) < self.remaining:
+                new.append(d)
+                seen.add(d)
+        if new:
+            for d, e in zip(new, self.pool.map(new, self.task, self.eval_seed), strict=True):
+                self.evaluations[d] = e
+                self.order.append(d)
+                if self.best is None or fitness(e) < fitness(self.evaluations[self.best]):
+                    self.best = d
+            if self.progress is not None:
+                self.progress(self.used, self.status())
+        return [self.evaluations.get(d) for d in designs]
+
+    def status(self) -> str:
+        if self.best is None:
+            return ""
+        e = self.evaluations[self.best]
+        return f"best {e.composition} " + (f"f={e.objective:.3f}" if e.feasible else "infeasible")
+
+    def best_feasible_objective(self) -> float | None:
+        if self.best is None or not self.evaluations[self.best].feasible:
+            return None
+        return self.evaluations[self.best].objective
+
+    def close(self, error: bool = False) -> None:
+        """Shut the pool down; after an error (e.g. Ctrl-C) terminate it instead of waiting.
+
+        A Ctrl-C reaches the workers too and kills them mid-task, so a graceful close would wait
+        forever for results that never come; EvaluatorPool has no terminate of its own yet.
+        """
+        mp_pool = getattr(self.pool, "_pool", None)
+        if error and mp_pool is not None:
+            mp_pool.terminate()
+        self.pool.close()
+
+    def __enter__(self) -> Archive:
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        self.close(error=exc_type is not None)
+
+
+HISTORY_COLUMNS = (
+    "generation",
+    "best_objective",
+    "mean_objective",
+    "best_dof",
+    "feasible_fraction",
+    "evaluations",
+    "seconds",
+    "best_fitness",
+    "best_composition",
+    "phase",
+)
+
+
+def history_row(generation: int, archive: Archive, population: Sequence[Evaluation], phase: str) -> dict:
+    """One history row: the run's best so far, and the feasible share and mean objective of ``population``."""
+    feasible = [e.objective for e in population if e.feasible]
+    best = archive.evaluations[archive.best]
+    return {
+        "generation": generation,
+        "best_objective": archive.best_feasible_objective(),
+        "mean_objective": sum(feasible) / len(feasible) if feasible else None,
+        "best_dof": best.dof,
+        "feasible_fraction": len(feasible) / len(population) if population else 0.0,
+        "evaluations": archive.used,
+        "seconds": round(archive.seconds, 3),
+        "best_fitness": fitness(best),
+        "best_composition": best.composition,
+        "phase": phase,
+    }
+
+
+@dataclass
+class DesignResult:
+    """What a designer returns: its best design, that design's evaluation, and how it got there."""
+
+    agent: str
+    design: Design
+    evaluation: Evaluation
+    history: list[dict]
+    evaluations: int  # unique designs evaluated (<= budget)
+    budget: int
+    seed: int
+    seconds: float
+    params: dict = field(default_factory=dict)
+    # DoF -> (composition, objective) of the best feasible design of that DoF the run evaluated.
+    best_by_dof: dict[int, tuple[str, float]] = field(default_factory=dict)
+
+    @property
+    def feasible(self) -> bool:
+        return self.evaluation.feasible
+
+
+def result_from(agent: str, archive: Archive, history: list[dict], seed: int, params: dict) -> DesignResult:
+    """The result of a finished run: the archive's best design (least fitness, first found on ties)."""
+    best = archive.best
+    by_dof: dict[int, tuple[str, float]] = {}
+    for d in archive.order:
+        e = archive.evaluations[d]
+        if e.feasible and (e.dof not in by_dof or e.objective < by_dof[e.dof][1]):
+            by_dof[e.dof] = (e.composition, e.objective)
+    return DesignResult(
+        agent=agent,
+        design=best,
+        evaluation=archive.evaluations[best],
+        history=history,
+        evaluations=archive.used,
+        budget=archive.budget,
+        seed=seed,
+        seconds=archive.seconds,
+        params=params,
+        best_by_dof=dict(sorted(by_dof.items())),
+    )

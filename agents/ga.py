@@ -1,0 +1,360 @@
+"""The genetic algorithm of the paper (its design method), as the baseline every designer must beat.
+
+Chromosome: the paper's design vector as integers, ``[n, (v, u, a, l) x 6]``: DoF n, then six gene
+slots of variant code v (0 = H, 1 = L), unit u (1..4), twist index a (into the library's twist
+angles) and link code l (1..4 = S1, S2, C1, C2). Slots past n are inactive but kept, and so is the
+link code of a unit that carries no link: they are latent material that a DoF or unit mutation
+expresses again (the paper's variable-length vector, kept at a fixed length so crossover lines up).
+
+Assembly rules are enforced by **repair**, not by penalties. The paper allows "valid assemblies
+only ... otherwise penalties"; with penalties most offspring of a variable-DoF vector break a rule
+(first module H, H before L, at most 3 of each, last L above 3 DoF, links on units 3/4 only) and
+each of them would spend an evaluation to learn nothing. Repair maps every chromosome to the
+nearest valid design (see :func:`repair`) and writes it back (Lamarckian), so every evaluation in
+the budget is spent on a buildable arm. Penalties are kept for what only the evaluator can tell:
+reach, collision and torque (:func:`agents.common.fitness`).
+
+Operators: tournament selection, uniform (or one-point) crossover over gene slots, per-slot
+mutation (unit, twist by 1-2 slots, link, variant) and DoF +-1, elitism, children that repeat an
+evaluated design are mutated again (duplicates cost no budget but waste a population slot), and a
+final best-improvement hill climb of the best design over its single-gene neighbours with a
+reserved share of the budget. Everything is drawn from one ``numpy`` generator seeded by ``seed``,
+and batches are evaluated in a fixed order, so a seed gives the same run with any number of workers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from agents.common import Archive, DesignResult, Progress, fitness, history_row, result_from
+from moirs_gym.design import Design, Gene, random_design
+from moirs_gym.evaluator import Evaluation, Settings
+from moirs_gym.library import Library, load_library
+from moirs_gym.task import Task
+
+SLOT = 4  # v, u, a, l
+
+
+def chromosome_length(library: Library | None = None) -> int:
+    return 1 + SLOT * (library or load_library()).rules.dof_max
+
+
+def _variant_split(n: int, lib: Library) -> tuple[int, int]:
+    """The allowed range of the number of first-variant (H) modules in an n-module arm."""
+    rules = lib.rules
+    first, last = rules.order[0], rules.order[-1]
+    lo = max(1, n - lib.variants[last].max_count)
+    hi = min(lib.variants[first].max_count, n - 1 if n > rules.last_variant_above_dof else n)
+    return lo, hi
+
+
+def repair(
+    x: Sequence[int], conventional_only: bool = False, library: Library | None = None
+) -> tuple[np.ndarray, Design]:
+    """Map any integer chromosome to a valid design; return the repaired chromosome and the design.
+
+    Steps: n is clipped to the DoF range; out-of-range codes are clipped; the active variants are
+    sorted H before L (never H after L), and the number of H modules is clipped so that the first
+    module is H, neither variant exceeds its max count and, above 3 DoF, the last module is L; a
+    unit that carries a link gets its link code (0 becomes S1), one that carries none drops it
+    (the code stays latent); conventional-only tasks get every twist 0.
+    """
+    lib = library or load_library()
+    rules = lib.rules
+    if len(rules.order) != 2 or rules.first_variant != rules.order[0] or rules.last_variant != rules.order[-1]:
+        raise ValueError("repair expects two variants, first variant first in the order and last variant last")
+    x = np.asarray(x, dtype=np.int64).copy()
+    if x.shape != (chromosome_length(lib),):
+        raise ValueError(f"a chromosome has {chromosome_length(lib)} integers, got shape {x.shape}")
+    units, twists, links = sorted(lib.units), list(lib.twist_angles_deg), list(lib.links)
+    n = int(np.clip(x[0], rules.dof_min, rules.dof_max))
+    x[0] = n
+    slots = x[1:].reshape(rules.dof_max, SLOT)  # a view: edits repair x in place
+    slots[:, 0] = np.clip(slots[:, 0], 0, 1)
+    slots[:, 1] = np.clip(slots[:, 1], units[0], units[-1])
+    slots[:, 2] = np.clip(slots[:, 2], 0, len(twists) - 1)
+    slots[:, 3] = np.clip(slots[:, 3], 1, len(links))  # 0 ("no link") becomes S1; dropped below if unused
+    lo, hi = _variant_split(n, lib)
+    n_first = int(np.clip(int((slots[:n, 0] == 0).sum()), lo, hi))
+    slots[:n, 0] = np.arange(n) >= n_first
+    if conventional_only:
+        slots[:, 2] = twists.index(0)
+    genes = []
+    for v, u, a, lk in slots[:n]:
+        link = links[lk - 1] if lib.units[int(u)].has_link else None
+        genes.append(Gene(rules.order[int(v)], int(u), int(twists[a]), link))
+    return x, Design(tuple(genes)).validate(conventional_only, lib)
+
+
+def encode(design: Design, rng: np.random.Generator, library: Library | None = None) -> np.ndarray:
+    """A chromosome that repairs to ``design``; its latent parts (inactive slots, unused links) are random."""
+    lib = library or load_library()
+    units, twists, links = sorted(lib.units), list(lib.twist_angles_deg), list(lib.links)
+    x = np.zeros(chromosome_length(lib), dtype=np.int64)
+    x[0] = design.dof
+    slots = x[1:].reshape(lib.rules.dof_max, SLOT)
+    slots[:, 0] = rng.integers(0, 2, lib.rules.dof_max)
+    slots[:, 1] = rng.integers(units[0], units[-1] + 1, lib.rules.dof_max)
+    slots[:, 2] = rng.integers(0, len(twists), lib.rules.dof_max)
+    slots[:, 3] = rng.integers(1, len(links) + 1, lib.rules.dof_max)
+    for i, g in enumerate(design.genes):
+        slots[i, :3] = lib.rules.order.index(g.variant), g.unit, twists.index(g.twist)
+        if g.link is not None:
+            slots[i, 3] = 1 + links.index(g.link)
+    return x
+
+
+def neighbours(design: Design, conventional_only: bool = False, library: Library | None = None) -> list[Design]:
+    """Every distinct valid design one gene change away: unit, twist +-1/+-2 slots, link, variant, DoF +-1.
+
+    Removing a module shifts the later ones down; adding one appends the next (latent) slot. The
+    candidates are repaired, so the list holds valid designs only, in a fixed order.
+    """
+    lib = library or load_library()
+    dof_max = lib.rules.dof_max
+    # Latent parts from a fixed generator: the neighbourhood depends on the design only.
+    base = encode(design, np.random.default_rng(0), lib)
+    candidates = []
+    n, n_twist, n_link = design.dof, len(lib.twist_angles_deg), len(lib.links)
+
+    def changed(index: int, value: int) -> None:
+        x = base.copy()
+        x[index] = value
+        candidates.append(x)
+
+    for i in range(n):
+        s = 1 + SLOT * i
+        for u in sorted(lib.units):
+            if u != base[s + 1]:
+                changed(s + 1, u)
+        if not conventional_only:
+            for step in (-2, -1, 1, 2):
+                if 0 <= base[s + 2] + step < n_twist:
+                    changed(s + 2, base[s + 2] + step)
+        if lib.units[int(base[s + 1])].has_link:
+            for k in range(1, n_link + 1):
+                if k != base[s + 3]:
+                    changed(s + 3, k)
+        changed(s, 1 - base[s])
+        if n > lib.rules.dof_min:
+            slots = base[1:].reshape(dof_max, SLOT)
+            x = base.copy()
+            x[0] = n - 1
+            x[1:] = np.vstack([np.delete(slots, i, axis=0), slots[i : i + 1]]).ravel()
+            candidates.append(x)
+    if n < dof_max:
+        changed(0, n + 1)
+    out = dict.fromkeys(repair(x, conventional_only, lib)[1] for x in candidates)
+    out.pop(design, None)
+    return list(out)
+
+
+class GA:
+    """One GA run on one task; see the module docstring. Use :func:`run_ga` for the agent interface."""
+
+    def __init__(
+        self,
+        task: Task,
+        archive: Archive,
+        rng: np.random.Generator,
+        population: int = 40,
+        generations: int = 200,
+        elite: int = 2,
+        tournament: int = 3,
+        crossover: str = "uniform",
+        crossover_rate: float = 0.9,
+        mutation_rate: float | None = None,
+        dof_mutation_rate: float = 0.15,
+        local_fraction: float = 0.1,
+        library: Library | None = None,
+    ):
+        if population < 2:
+            raise ValueError(f"population must be at least 2, got {population}")
+        if crossover not in ("uniform", "one-point"):
+            raise ValueError(f"crossover must be 'uniform' or 'one-point', got {crossover!r}")
+        self.task, self.archive, self.rng = task, archive, rng
+        self.lib = library or load_library()
+        self.population, self.generations = int(population), int(generations)
+        self.elite, self.tournament = min(int(elite), population - 1), int(tournament)
+        self.crossover, self.crossover_rate = crossover, crossover_rate
+        self.mutation_rate = mutation_rate  # per active slot; None: 1 / n
+        self.dof_mutation_rate = dof_mutation_rate
+        # Evaluations kept back for the final hill climb (the GA phase stops when only these are left).
+        self.reserve = int(round(local_fraction * archive.budget))
+        self.conventional = task.conventional_only
+        self.history: list[dict] = []
+
+    # -- operators ---------------------------------------------------------------------------------
+    def _repair(self, x: np.ndarray) -> tuple[np.ndarray, Design]:
+        return repair(x, self.conventional, self.lib)
+
+    def _select(self, fit: np.ndarray) -> int:
+        contenders = self.rng.choice(len(fit), size=min(self.tournament, len(fit)), replace=False)
+        return int(contenders[np.argmin(fit[contenders])])
+
+    def _cross(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        dof_max = self.lib.rules.dof_max
+        if self.crossover == "uniform":
+            take_b = self.rng.random(dof_max) < 0.5
+        else:
+            take_b = np.arange(dof_max) >= self.rng.integers(1, dof_max)
+        child = a.copy()
+        child[0] = b[0] if self.rng.random() < 0.5 else a[0]
+        cs, bs = child[1:].reshape(dof_max, SLOT), b[1:].reshape(dof_max, SLOT)
+        cs[take_b] = bs[take_b]
+        return child
+
+    def _mutate(self, x: np.ndarray) -> np.ndarray:
+        rng, lib = self.rng, self.lib
+        x = x.copy()
+        rules = lib.rules
+        if rng.random() < self.dof_mutation_rate:
+            x[0] = int(np.clip(x[0] + rng.choice((-1, 1)), rules.dof_min, rules.dof_max))
+        n = int(x[0])
+        slots = x[1:].reshape(rules.dof_max, SLOT)
+        rate = self.mutation_rate if self.mutation_rate is not None else 1.0 / n
+        ops = ["unit", "link", "variant"] + ([] if self.conventional else ["twist", "twist"])
+        units, n_twist, n_link = sorted(lib.units), len(lib.twist_angles_deg), len(lib.links)
+        for i in range(n):
+            if rng.random() >= rate:
+                continue
+            op = ops[int(rng.integers(len(ops)))]
+            if op == "unit":
+                slots[i, 1] = rng.choice([u for u in units if u != slots[i, 1]])
+            elif op == "twist":
+                step = int(rng.choice((-2, -1, 1, 2)))
+                slots[i, 2] = int(np.clip(slots[i, 2] + step, 0, n_twist - 1))
+            elif op == "link":
+                slots[i, 3] = rng.choice([k for k in range(1, n_link + 1) if k != slots[i, 3]])
+            else:
+                slots[i, 0] = 1 - slots[i, 0]
+        return x
+
+    def _offspring(self, xs: list[np.ndarray], fit: np.ndarray, taken: set[Design]) -> tuple[np.ndarray, Design]:
+        a = xs[self._select(fit)]
+        child = self._cross(a, xs[self._select(fit)]) if self.rng.random() < self.crossover_rate else a.copy()
+        child, design = self._repair(self._mutate(child))
+        # A repeat costs no budget but wastes a slot of the population: mutate it again a few times.
+        for _ in range(8):
+            if design not in taken and design not in self.archive.evaluations:
+                break
+            child, design = self._repair(self._mutate(child))
+        return child, design
+
+    # -- run ---------------------------------------------------------------------------------------
+    def _initial(self) -> tuple[list[np.ndarray], list[Design]]:
+        xs, designs, taken = [], [], set()
+        for _ in range(20 * self.population):
+            if len(xs) == self.population:
+                break
+            d = random_design(self.rng, conventional_only=self.conventional, library=self.lib)
+            if d not in taken:
+                taken.add(d)
+                x, d = self._repair(encode(d, self.rng, self.lib))
+                xs.append(x)
+                designs.append(d)
+        return xs, designs
+
+    def _keep(self, xs, designs, evals) -> tuple[list[np.ndarray], list[Design], list[Evaluation]]:
+        """Drop the members the budget left unevaluated."""
+        kept = [(x, d, e) for x, d, e in zip(xs, designs, evals, strict=True) if e is not None]
+        return [k[0] for k in kept], [k[1] for k in kept], [k[2] for k in kept]
+
+    def run(self) -> None:
+        xs, designs = self._initial()
+        xs, designs, evals = self._keep(xs, designs, self.archive.evaluate(designs))
+        self.history.append(history_row(0, self.archive, evals, "ga"))
+        generation = 0
+        while generation < self.generations and self.archive.remaining > self.reserve:
+            generation += 1
+            fit = np.array([fitness(e) for e in evals])
+            order = np.argsort(fit, kind="stable")
+            # Elites: the best distinct designs, carried over unchanged.
+            elite_idx, seen = [], set()
+            for i in order:
+                if designs[i] not in seen and len(elite_idx) < self.elite:
+                    elite_idx.append(int(i))
+                    seen.add(designs[i])
+            children, child_designs, taken = [], [], set(seen)
+            while len(children) < self.population - len(elite_idx):
+                x, d = self._offspring(xs, fit, taken)
+                children.append(x)
+                child_designs.append(d)
+                taken.add(d)
+            # Only the GA's share of the budget: the reserve stays for the hill climb.
+            share = self.archive.remaining - self.reserve
+            new = [d for d in dict.fromkeys(child_designs) if d not in self.archive.evaluations]
+            if len(new) > share:
+                cut = set(new[share:])
+                keep = [i for i, d in enumerate(child_designs) if d not in cut]
+                children, child_designs = [children[i] for i in keep], [child_designs[i] for i in keep]
+            cx, cd, ce = self._keep(children, child_designs, self.archive.evaluate(child_designs))
+            xs = [xs[i] for i in elite_idx] + cx
+            designs = [designs[i] for i in elite_idx] + cd
+            evals = [evals[i] for i in elite_idx] + ce
+            self.history.append(history_row(generation, self.archive, evals, "ga"))
+        self.hill_climb(generation)
+
+    def hill_climb(self, generation: int) -> None:
+        """Best-improvement descent over :func:`neighbours` until the budget is spent.
+
+        It starts from the best design; at a local optimum it restarts from the best evaluated design
+        not yet climbed from, so the reserve is used in full (random search also spends all of it).
+        """
+        climbed: set[Design] = set()
+        while self.archive.remaining > 0:
+            ranked = sorted(self.archive.order, key=lambda d: fitness(self.archive.evaluations[d]))
+            current = next((d for d in ranked if d not in climbed), None)
+            if current is None:
+                return
+            while self.archive.remaining > 0:
+                climbed.add(current)
+                neigh = neighbours(current, self.conventional, self.lib)
+                scored = [(fitness(e), i) for i, e in enumerate(self.archive.evaluate(neigh)) if e is not None]
+                if not scored:
+                    return
+                generation += 1
+                self.history.append(
+                    history_row(
+                        generation, self.archive, [self.archive.evaluations[neigh[i]] for _, i in scored], "local"
+                    )
+                )
+                best_fit, best_i = min(scored)
+                if best_fit >= fitness(self.archive.evaluations[current]):
+                    break
+                current = neigh[best_i]
+
+
+def run_ga(
+    task: Task,
+    *,
+    budget: int = 3000,
+    seed: int = 0,
+    workers: int = 1,
+    progress: Progress | None = None,
+    population: int = 40,
+    generations: int = 200,
+    eval_seed: int = 0,
+    settings: Settings | None = None,
+    **params,
+) -> DesignResult:
+    """Run the GA on ``task`` until ``generations`` or ``budget`` unique evaluations; return the best design.
+
+    Args:
+        task: the task (its ``conventional_only`` restricts every twist to 0).
+        budget: unique designs evaluated at most (duplicates are looked up, not counted).
+        seed: seeds the GA's random generator; the same seed gives the same run with any ``workers``.
+        workers: evaluator processes (one pool for the whole run).
+        progress: called after each batch with (evaluations so far, status).
+        population, generations: GA sizes; the run stops at whichever of budget/generations comes first.
+        eval_seed: the evaluator's IK seed (0, as ``moirs-gym evaluate``), the same for every GA seed.
+        settings: evaluator settings (default :class:`~moirs_gym.evaluator.Settings`).
+        **params: further :class:`GA` options (elite, tournament, crossover, mutation_rate, ...).
+    """
+    with Archive(task, budget, workers, eval_seed, settings, progress) as archive:
+        ga = GA(task, archive, np.random.default_rng(seed), population, generations, **params)
+        ga.run()
+        used = {"population": population, "generations": generations, "eval_seed": eval_seed, **params}
+        return result_from("ga", archive, ga.history, seed, used)

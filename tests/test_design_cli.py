@@ -1,0 +1,137 @@
+"""`moirs-gym design`: a tiny run writes every output; interrupted runs leave complete folders or none."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+from moirs_gym.cli import main
+
+ENVS = Path(__file__).resolve().parents[1] / "envs"
+EVALUATE_KEYS = {
+    "composition",
+    "dof",
+    "task",
+    "seed",
+    "feasible",
+    "objective",
+    "constraints",
+    "tsls",
+    "reached",
+    "worst_position_error",
+    "worst_angle_error_deg",
+    "worst_penetration",
+    "max_torque_ratio",
+    "eval_seconds",
+    "distance_cap",
+    "settings",
+}
+
+
+def _assert_complete(out: Path, agent: str, budget: int) -> dict:
+    design = json.loads((out / "design.json").read_text())
+    assert set(design) >= EVALUATE_KEYS
+    assert design["run"]["agent"] == agent and design["run"]["budget"] == budget
+    assert design["run"]["evaluations"] <= budget
+    with open(out / "history.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert rows and int(rows[-1]["evaluations"]) == design["run"]["evaluations"]
+    for name in ("convergence.png", "render.png"):
+        with Image.open(out / name) as img:
+            img.load()
+            assert img.size[0] > 100 and img.size[1] > 100
+    assert (out / "robot" / "package.xml").is_file()
+    assert (out / "robot" / "urdf" / "moirs_robot.urdf").is_file()
+    return design
+
+
+def test_tiny_design_run_writes_every_file_and_replaces_the_folder(tmp_path, capsys):
+    task = ENVS / "case_II_A.yaml"
+    out = tmp_path / "run"
+    assert (
+        main(
+            ["design", "--task", str(task), "--agent", "ga", "--budget", "40", "--population", "10"]
+            + ["--out", str(out)]
+        )
+        == 0
+    )
+    first = _assert_complete(out, "ga", 40)
+    printed = capsys.readouterr().out
+    assert first["composition"] in printed
+    assert ("no feasible design found" in printed) != first["feasible"]
+    # design.json is the `evaluate --json` object of that design (except the time it took).
+    assert main(["evaluate", first["composition"], "--task", str(task), "--json"]) == 0
+    evaluated = json.loads(capsys.readouterr().out)
+    assert {k: v for k, v in evaluated.items() if k != "eval_seconds"} == {
+        k: v for k, v in first.items() if k not in ("eval_seconds", "run")
+    }
+    # A second run into the same folder replaces it whole, and leaves no staging folder behind.
+    assert (
+        main(["design", "--task", str(task), "--agent", "random", "--budget", "12", "--out", str(out), "--no-verify"])
+        == 0
+    )
+    _assert_complete(out, "random", 12)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_design_rejects_bad_arguments(tmp_path, capsys):
+    task = str(ENVS / "case_II_A.yaml")
+    assert main(["design", "--task", task, "--agent", "ga", "--budget", "0", "--out", str(tmp_path / "a")]) == 2
+    assert "--budget" in capsys.readouterr().err
+    assert (
+        main(["design", "--task", task, "--agent", "random", "--generations", "3", "--out", str(tmp_path / "b")]) == 2
+    )
+    assert "generations" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
+def _start(task: Path, out: Path, log: Path, workers: int) -> subprocess.Popen:
+    """A long design run in its own process group (so a signal reaches the workers too, like Ctrl-C)."""
+    cmd = [sys.executable, "-m", "moirs_gym.cli", "design", "--task", str(task), "--agent", "ga"]
+    cmd += ["--budget", "1000000", "--workers", str(workers), "--out", str(out)]
+    with open(log, "w") as err:
+        return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+
+
+def _interrupt(out: Path, sig: signal.Signals, workers: int) -> int:
+    """Start a long run into ``out``, send ``sig`` to its group once it is evaluating; return its status."""
+    log = out.parent / f"{out.name}.log"
+    proc = _start(ENVS / "case_I_B.yaml", out, log, workers)
+    deadline = time.monotonic() + 120.0
+    while "best " not in log.read_text():  # the bar's status appears after the first evaluated batch
+        if time.monotonic() > deadline or proc.poll() is not None:
+            proc.kill()
+            pytest.fail(f"no progress: {log.read_text()[-500:]}")
+        time.sleep(0.2)
+    os.killpg(proc.pid, sig)
+    code = proc.wait(timeout=60)
+    log.unlink()
+    return code
+
+
+def test_ctrl_c_with_two_workers_leaves_no_folder(tmp_path):
+    out = tmp_path / "fresh"
+    assert _interrupt(out, signal.SIGINT, workers=2) == 130  # no hang on the pool, a clean exit
+    assert not any(tmp_path.iterdir())  # neither the folder nor its staging folder
+
+
+def test_killed_run_leaves_the_previous_complete_folder(tmp_path):
+    out = tmp_path / "existing"
+    assert (
+        main(
+            ["design", "--task", str(ENVS / "case_I_B.yaml"), "--agent", "random", "--budget", "8"]
+            + ["--out", str(out)]
+        )
+        == 0
+    )
+    assert _interrupt(out, signal.SIGKILL, workers=1) == -signal.SIGKILL
+    _assert_complete(out, "random", 8)  # the earlier complete run is still there, untouched
