@@ -91,6 +91,7 @@ class Evaluator:
         self._sim: Sim | None = None  # created on first use: importing costs no simulator
         self._cache: OrderedDict[tuple, Evaluation] = OrderedDict()
         self.cache_size = cache_size
+        self._tasks: dict[str, tuple[Targets, np.ndarray]] = {}
         self.calls = 0
         self.cache_hits = 0
 
@@ -125,11 +126,7 @@ class Evaluator:
         start = time.perf_counter()
         s = self.settings
         rng = _seed_for(chain.name, task.key(), seed)
-        targets = Targets.from_task(task)
-        for i, t in enumerate(task.tsls):
-            if not np.isfinite(np.r_[t.position, t.rpy_deg]).all():
-                raise ValueError(f"tsls[{i}]: position {t.position} / rpy_deg {t.rpy_deg} must be finite")
-        base = task.base_matrix()
+        targets, base = self._task_arrays(task)
         tol_angle = np.radians(task.tolerance_angle_deg)
         ik = solve(
             chain,
@@ -146,6 +143,18 @@ class Evaluator:
         self.sim.set_task(task)
         results = self._choose(chain, task, ik, base, cap)
         return self._summarise(chain, task, seed, results, cap, time.perf_counter() - start)
+
+    def _task_arrays(self, task: Task) -> tuple[Targets, np.ndarray]:
+        """The task's TSLs as arrays and its base pose, computed once per task."""
+        key = task.key()
+        if key not in self._tasks:
+            for i, t in enumerate(task.tsls):
+                if not np.isfinite(np.r_[t.position, t.rpy_deg]).all():
+                    raise ValueError(f"tsls[{i}]: position {t.position} / rpy_deg {t.rpy_deg} must be finite")
+            if len(self._tasks) > 64:
+                self._tasks.clear()
+            self._tasks[key] = (Targets.from_task(task), task.base_matrix())
+        return self._tasks[key]
 
     def _choose(self, chain: Chain, task: Task, ik, base: np.ndarray, cap: float) -> list[TSLResult]:
         """Per TSL, the solution that is collision-free and within torque limits, least torque first.
@@ -174,7 +183,7 @@ class Evaluator:
             for t in range(n_tsl)
         ]
         margin = task.safety_margin
-        chosen = {}  # TSL -> (row, distances)
+        chosen = {}  # TSL -> row
         if ik.converged.any(axis=1).all():
             for r in range(max(len(o) for o in orders)):
                 pending = [t for t in range(n_tsl) if t not in chosen and r < len(orders[t])]
@@ -184,16 +193,15 @@ class Evaluator:
                 clr = self.sim.clearance(chain, frames.take(picks), cap, stop_below=margin)
                 for j, t in enumerate(pending):
                     if clr.minimum[j] >= margin and within[picks[j]]:
-                        chosen[t] = (picks[j], clr.row(j))
-        rest = [t for t in range(n_tsl) if t not in chosen]
-        if rest:
-            picks = np.array([orders[t][0] for t in rest])
-            clr = self.sim.clearance(chain, frames.take(picks), cap)
-            for j, t in enumerate(rest):
-                chosen[t] = (picks[j], clr.row(j))
+                        chosen[t] = picks[j]
+        for t in range(n_tsl):
+            chosen.setdefault(t, orders[t][0])
+        # Measure the chosen solutions' distances in full (the search above only checked them).
+        picks = np.array([chosen[t] for t in range(n_tsl)])
+        clr = self.sim.clearance(chain, frames.take(picks), cap)
         results = []
         for t in range(n_tsl):
-            k, (d_obs, d_floor, d_self) = chosen[t]
+            k, (d_obs, d_floor, d_self) = picks[t], clr.row(t)
             i = rows[k, 1]
             dmin = min(d_obs, d_floor, d_self)
             results.append(

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from moirs_gym.kinematics import Chain
+from moirs_gym.kinematics import Chain, reach_bound
 
 MODE_CODES = {"position": 0, "axis": 1, "pose": 2}
 
@@ -98,8 +98,11 @@ def _cross(a0, a1, a2, b0, b1, b2):
 
 
 @numba.njit(cache=True)
-def _solve_batch(jf, lf, base, pos_t, rot_t, modes, q0, lo, hi, tol_p, tol_a, max_iter, damping, w, max_step, enough):
-    """Every seed of every TSL in turn; a TSL stops once ``enough`` seeds have converged."""
+def _solve_batch(
+    jf, lf, base, pos_t, rot_t, modes, q0, starts, lo, hi, tol_p, tol_a, max_iter, damping, w, max_step, enough
+):
+    """Every start of every TSL in turn (at most ``starts[t]`` for TSL t); a TSL stops once ``enough``
+    starts have converged, and once one TSL has failed the others stop at their first success."""
     n_t, n_s, n = q0.shape
     q_out = q0.copy()
     perr_out = np.full((n_t, n_s), np.inf)
@@ -113,11 +116,13 @@ def _solve_batch(jf, lf, base, pos_t, rot_t, modes, q0, lo, hi, tol_p, tol_a, ma
     a = np.empty((n, n))
     g = np.empty(n)
     lam2 = damping * damping
+    failed = False
     for ti in range(n_t):
         found = 0
         mode = modes[ti]
-        for si in range(n_s):
-            if found >= enough:
+        need = 1 if failed else enough
+        for si in range(starts[ti]):
+            if found >= need:
                 break
             q = q_out[ti, si]
             best = np.inf
@@ -209,6 +214,7 @@ def _solve_batch(jf, lf, base, pos_t, rot_t, modes, q0, lo, hi, tol_p, tol_a, ma
                         # A joint whose range is the whole circle: wrap, as the joint itself does.
                         v = lo[r] + (v - lo[r]) % (2.0 * np.pi)
                     q[r] = min(hi[r], max(lo[r], v))
+        failed = failed or found == 0
     return q_out, perr_out, aerr_out, iters
 
 
@@ -229,13 +235,20 @@ def solve(
     """Damped least squares from up to ``seeds`` random starts per TSL.
 
     A TSL stops once ``enough`` starts have converged (default: all of them may run); a start stops
-    when within tolerance or after 6 steps without improvement, so an unreachable TSL is cheap.
+    when within tolerance or after 6 steps without improvement, so an unreachable TSL is cheap. Once a
+    TSL has failed (the design is then infeasible), later TSLs stop at their first success, and TSLs
+    farther than the arm can reach get a single start.
     """
     n = chain.dof
     q0 = rng.uniform(chain.joint_lower, chain.joint_upper, size=(len(targets), seeds, n))
+    base = np.eye(4) if base is None else np.asarray(base, dtype=float)
+    # A TSL beyond the arm's reach gets a single start: enough for a graded "closest attempt".
+    first_joint = (base @ chain.joint_fixed[0])[:3, 3]
+    far = np.linalg.norm(targets.positions - first_joint, axis=1) > reach_bound(chain) + tol_position
+    starts = np.where(far, 1, seeds).astype(np.int64)
     q, perr, aerr, iters = _solve_batch(
-        chain.joint_fixed, chain.link_fixed, np.eye(4) if base is None else np.asarray(base, dtype=float),
-        targets.positions, targets.rotations, targets.modes.astype(np.int64), q0,
+        chain.joint_fixed, chain.link_fixed, base,
+        targets.positions, targets.rotations, targets.modes.astype(np.int64), q0, starts,
         chain.joint_lower, chain.joint_upper, tol_position, tol_angle, max_iterations, damping,
         ang_weight, max_step, seeds if enough is None else enough,
     )  # fmt: skip

@@ -169,6 +169,19 @@ def build_chain(design: Design) -> Chain:
     )
 
 
+@functools.lru_cache(maxsize=512)
+def reach_bound(chain: Chain) -> float:
+    """An upper bound of tool0's distance from the first joint's origin over all configurations.
+
+    Consecutive joint origins (and the last one and tool0) are a fixed distance apart whatever the
+    joint angles, so their sum bounds the reach (triangle inequality): farther TSLs are unreachable.
+    """
+    n = chain.dof
+    hops = [(chain.link_fixed[i] @ chain.joint_fixed[i + 1])[:3, 3] for i in range(n - 1)]
+    hops.append(chain.link_fixed[n - 1][:3, 3])
+    return float(sum(np.linalg.norm(h) for h in hops))
+
+
 @dataclass
 class Frames:
     """Forward kinematics of a batch of configurations; every array has the batch shape in front."""

@@ -218,13 +218,15 @@ class Sim:
         """Distances of every configuration in ``frames`` (batch of shape (B,)), each capped at ``cap``.
 
         The first module's fixed parts sit on the floor and are not checked against it. With
-        ``stop_below``, a configuration's checks stop at the first distance under it (the figures
-        are then upper bounds): enough to reject a candidate cheaply.
+        ``stop_below`` (a yes/no check, e.g. against the safety margin) only distances under it are
+        resolved and a configuration's checks stop at the first one: a configuration that passes
+        reports ``cap`` everywhere, one that fails an upper bound of its distances.
         """
         cid = self.client._client
         robot = self._robot(chain)
         poses = frames.part_frames(chain)  # (B, K, 4, 4)
         batch, n_parts = poses.shape[:2]
+        reach = cap if stop_below is None else min(cap, stop_below)  # how far distances are resolved
         quats = matrix_to_quaternion(poses[..., :3, :3])
         # Broad phase in numpy: covering spheres against obstacle AABBs, the floor and each other.
         owner = robot.sphere_owner
@@ -235,16 +237,16 @@ class Sim:
         if len(self._obstacle_boxes):
             lo, hi = self._obstacle_boxes[:, 0], self._obstacle_boxes[:, 1]
             gap = np.maximum(0.0, np.maximum(lo - centers[..., None, :], centers[..., None, :] - hi))
-            close = ((np.linalg.norm(gap, axis=-1) - radii[:, None]) < cap).any(-1)  # (B, S)
+            close = ((np.linalg.norm(gap, axis=-1) - radii[:, None]) < reach).any(-1)  # (B, S)
             near_obstacle = close @ member > 0
         near_floor = np.zeros((batch, n_parts), dtype=bool)
         if self.floor_link is not None:
-            near_floor = ((centers[..., 2] - radii < cap) @ member > 0) & robot.movable
+            near_floor = ((centers[..., 2] - radii < reach) @ member > 0) & robot.movable
         pa, pb = robot.pairs[:, 0], robot.pairs[:, 1]
         near_pair = np.zeros((batch, len(pa)), dtype=bool)
         if len(pa):
             d = np.linalg.norm(centers[:, :, None] - centers[:, None, :], axis=-1) - radii[:, None] - radii[None, :]
-            part_close = member.T @ (d < cap).astype(float) @ member > 0
+            part_close = member.T @ (d < reach).astype(float) @ member > 0
             near_pair = part_close[:, pa, pb]
         out_obs = np.full(batch, cap)
         out_floor = np.full(batch, cap)
@@ -261,7 +263,7 @@ class Sim:
                 p.resetBasePositionAndOrientation(bodies[k], poses[b, k, :3, 3], quats[b, k], physicsClientId=cid)
             lowest = cap
             for k in np.flatnonzero(need):
-                for pt in p.getClosestPoints(bodies[k], obstacle, cap, physicsClientId=cid):
+                for pt in p.getClosestPoints(bodies[k], obstacle, reach, physicsClientId=cid):
                     if pt[4] == floor:
                         if robot.movable[k]:
                             out_floor[b] = min(out_floor[b], pt[8])
@@ -273,7 +275,7 @@ class Sim:
             if lowest < stop:
                 continue
             for i in need_pairs:
-                for pt in p.getClosestPoints(bodies[pa[i]], bodies[pb[i]], cap, physicsClientId=cid):
+                for pt in p.getClosestPoints(bodies[pa[i]], bodies[pb[i]], reach, physicsClientId=cid):
                     out_self[b] = min(out_self[b], pt[8])
                 if out_self[b] < stop:
                     break

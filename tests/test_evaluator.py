@@ -15,7 +15,7 @@ from moirs_gym.bullet import BulletClient, capture_c_output, pybullet
 from moirs_gym.design import random_design
 from moirs_gym.evaluator import Evaluator, EvaluatorPool, Settings, evaluate
 from moirs_gym.ik import Targets, solve
-from moirs_gym.kinematics import build_chain, forward, rpy_matrix
+from moirs_gym.kinematics import build_chain, forward, reach_bound, rpy_matrix
 from moirs_gym.task import task_from_dict
 from moirs_gym.urdf import write_urdf
 
@@ -235,6 +235,15 @@ def test_ik_reaches_fk_targets(mode):
         r = solve(chain, targets, rng, seeds=s.seeds, enough=s.enough, max_iterations=s.max_iterations)
         hits += bool(r.converged.any())
     assert hits / 500 >= 0.99
+
+
+def test_reach_bound_bounds_forward_kinematics():
+    rng = np.random.default_rng(8)
+    for _ in range(200):
+        chain = build_chain(random_design(rng))
+        f = forward(chain, rng.uniform(-np.pi, np.pi, (50, chain.dof)))
+        reach = np.linalg.norm(f.tool[:, :3, 3] - chain.joint_fixed[0][:3, 3], axis=1)
+        assert reach.max() <= reach_bound(chain) + 1e-9
 
 
 def test_deterministic_for_a_seed_and_cached():
