@@ -199,15 +199,26 @@ class Sim:
             sphere_c.append(c)
             sphere_r.append(r)
             owner += [k] * len(r)
-        pairs = self_pairs(chain)
+        pairs = np.array(self_pairs(chain), dtype=int).reshape(-1, 2)
+        owner = np.array(owner)
+        # Every sphere pair of every checked part pair, and which part pair it belongs to.
+        sa, sb, sp = [], [], []
+        for i, (a, b) in enumerate(pairs):
+            ia, ib = np.flatnonzero(owner == a), np.flatnonzero(owner == b)
+            sa.append(np.repeat(ia, len(ib)))
+            sb.append(np.tile(ib, len(ia)))
+            sp.append(np.full(len(ia) * len(ib), i))
+        sp_pair = np.concatenate(sp) if sp else np.zeros(0, dtype=int)
         robot = _Robot(
             bodies=bodies,
             movable=np.array([part.moves_with >= 0 for part in chain.parts]),
             sphere_centers=np.concatenate(sphere_c),
             sphere_radii=np.concatenate(sphere_r),
-            sphere_owner=np.array(owner),
+            sphere_owner=owner,
             sphere_member=np.eye(len(chain.parts))[owner],
-            pairs=np.array(pairs, dtype=int).reshape(-1, 2),
+            pairs=pairs,
+            sphere_pairs=(np.concatenate(sa), np.concatenate(sb)) if sa else (sp_pair, sp_pair),
+            sphere_pair_member=np.eye(len(pairs))[sp_pair],
         )
         if len(self._robots) > 256:
             self._robots.clear()
@@ -245,13 +256,14 @@ class Sim:
         pa, pb = robot.pairs[:, 0], robot.pairs[:, 1]
         near_pair = np.zeros((batch, len(pa)), dtype=bool)
         if len(pa):
-            d = np.linalg.norm(centers[:, :, None] - centers[:, None, :], axis=-1) - radii[:, None] - radii[None, :]
-            part_close = member.T @ (d < reach).astype(float) @ member > 0
-            near_pair = part_close[:, pa, pb]
+            sa, sb = robot.sphere_pairs
+            d = np.linalg.norm(centers[:, sa] - centers[:, sb], axis=-1) - radii[sa] - radii[sb]
+            near_pair = (d < reach) @ robot.sphere_pair_member > 0
         out_obs = np.full(batch, cap)
         out_floor = np.full(batch, cap)
         out_self = np.full(batch, cap)
         bodies, obstacle, floor = robot.bodies, self.obstacle_body, self.floor_link
+        positions, orientations = poses[..., :3, 3].tolist(), quats.tolist()  # PyBullet parses lists fastest
         stop = -np.inf if stop_below is None else stop_below
         for b in range(batch):
             need = near_obstacle[b] | near_floor[b]
@@ -260,7 +272,7 @@ class Sim:
             placed[pa[need_pairs]] = True
             placed[pb[need_pairs]] = True
             for k in np.flatnonzero(placed):
-                p.resetBasePositionAndOrientation(bodies[k], poses[b, k, :3, 3], quats[b, k], physicsClientId=cid)
+                p.resetBasePositionAndOrientation(bodies[k], positions[b][k], orientations[b][k], physicsClientId=cid)
             lowest = cap
             for k in np.flatnonzero(need):
                 for pt in p.getClosestPoints(bodies[k], obstacle, reach, physicsClientId=cid):
@@ -290,7 +302,9 @@ class _Robot:
     sphere_radii: np.ndarray
     sphere_owner: np.ndarray
     sphere_member: np.ndarray
-    pairs: np.ndarray
+    pairs: np.ndarray  # (P, 2) part pairs checked for self-collision
+    sphere_pairs: tuple[np.ndarray, np.ndarray]  # sphere indices of every sphere pair of those part pairs
+    sphere_pair_member: np.ndarray  # (SP, P) one-hot: which part pair a sphere pair belongs to
 
 
 def self_pairs(chain: Chain) -> list[tuple[int, int]]:
