@@ -118,6 +118,19 @@ def _camera_matrices(points: np.ndarray, width: int, height: int, camera: dict) 
     return view, projection
 
 
+def _auto_azimuth(task: Task | None, base: np.ndarray) -> float:
+    """A camera azimuth (degrees) on the robot's side of the cell, looking past the robot into it.
+
+    From the default view a cell standing beyond the robot (a vertical farm) would hide the arm.
+    """
+    if task is None or not task.obstacles:
+        return DEFAULT_CAMERA["azimuth"]
+    away = base[:2, 3] - np.mean([o.center for o in task.obstacles], axis=0)[:2]
+    if np.linalg.norm(away) < 0.1:
+        return DEFAULT_CAMERA["azimuth"]
+    return math.degrees(math.atan2(away[1], away[0])) + 35.0
+
+
 def render_scene(
     chain: Chain | Design | str,
     task: Task | None = None,
@@ -146,8 +159,8 @@ def render_scene(
     for q in qs:
         if q.shape != (chain.dof,):
             raise ValueError(f"a configuration of {chain.name} has {chain.dof} joint angles, got {q.tolist()}")
-    cam = {**DEFAULT_CAMERA, **(camera or {})}
     base = np.eye(4) if task is None else task.base_matrix()
+    cam = {**DEFAULT_CAMERA, "azimuth": _auto_azimuth(task, base), **(camera or {})}
     with capture_c_output():  # PyBullet prints its build time and argv on import and connect
         import pybullet as p
         from pybullet_utils.bullet_client import BulletClient
