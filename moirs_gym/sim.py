@@ -186,8 +186,8 @@ class Sim:
         if robot is not None:
             return robot
         taken: dict[int, int] = {}
-        bodies, sphere_c, sphere_r, owner = [], [], [], []
-        for k, part in enumerate(chain.parts):
+        bodies, spheres = [], []
+        for part in chain.parts:
             shape = self._shape(part.primitives)
             pool = self._pool.setdefault(shape, [])
             i = taken.get(shape, 0)
@@ -195,30 +195,29 @@ class Sim:
                 pool.append(self.client.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape))
             taken[shape] = i + 1
             bodies.append(pool[i])
-            c, r = covering_spheres(part.primitives)
-            sphere_c.append(c)
-            sphere_r.append(r)
-            owner += [k] * len(r)
+            spheres.append(covering_spheres(part.primitives))
+        n_parts = len(chain.parts)
+        owner = np.repeat(np.arange(n_parts), [len(r) for _, r in spheres])
+        checked = np.zeros((n_parts, n_parts), dtype=bool)
         pairs = np.array(self_pairs(chain), dtype=int).reshape(-1, 2)
-        owner = np.array(owner)
-        # Every sphere pair of every checked part pair, and which part pair it belongs to.
-        sa, sb, sp = [], [], []
-        for i, (a, b) in enumerate(pairs):
-            ia, ib = np.flatnonzero(owner == a), np.flatnonzero(owner == b)
-            sa.append(np.repeat(ia, len(ib)))
-            sb.append(np.tile(ib, len(ia)))
-            sp.append(np.full(len(ia) * len(ib), i))
-        sp_pair = np.concatenate(sp) if sp else np.zeros(0, dtype=int)
+        checked[pairs[:, 0], pairs[:, 1]] = True
+        # Every sphere pair of every checked part pair, grouped by part pair for a reduceat.
+        sa, sb = np.nonzero(checked[owner][:, owner])
+        pair_id = np.full((n_parts, n_parts), -1)
+        pair_id[pairs[:, 0], pairs[:, 1]] = np.arange(len(pairs))
+        order = np.argsort(pair_id[owner[sa], owner[sb]], kind="stable")
+        sa, sb = sa[order], sb[order]
+        group_starts = np.searchsorted(pair_id[owner[sa], owner[sb]], np.arange(len(pairs)))
         robot = _Robot(
             bodies=bodies,
             movable=np.array([part.moves_with >= 0 for part in chain.parts]),
-            sphere_centers=np.concatenate(sphere_c),
-            sphere_radii=np.concatenate(sphere_r),
+            sphere_centers=np.concatenate([c for c, _ in spheres]),
+            sphere_radii=np.concatenate([r for _, r in spheres]),
             sphere_owner=owner,
-            sphere_member=np.eye(len(chain.parts))[owner],
+            sphere_member=np.eye(n_parts)[owner],
             pairs=pairs,
-            sphere_pairs=(np.concatenate(sa), np.concatenate(sb)) if sa else (sp_pair, sp_pair),
-            sphere_pair_member=np.eye(len(pairs))[sp_pair],
+            sphere_pairs=(sa, sb),
+            sphere_pair_starts=group_starts,
         )
         if len(self._robots) > 256:
             self._robots.clear()
@@ -258,7 +257,7 @@ class Sim:
         if len(pa):
             sa, sb = robot.sphere_pairs
             d = np.linalg.norm(centers[:, sa] - centers[:, sb], axis=-1) - radii[sa] - radii[sb]
-            near_pair = (d < reach) @ robot.sphere_pair_member > 0
+            near_pair = np.maximum.reduceat(d < reach, robot.sphere_pair_starts, axis=1)
         out_obs = np.full(batch, cap)
         out_floor = np.full(batch, cap)
         out_self = np.full(batch, cap)
@@ -304,7 +303,7 @@ class _Robot:
     sphere_member: np.ndarray
     pairs: np.ndarray  # (P, 2) part pairs checked for self-collision
     sphere_pairs: tuple[np.ndarray, np.ndarray]  # sphere indices of every sphere pair of those part pairs
-    sphere_pair_member: np.ndarray  # (SP, P) one-hot: which part pair a sphere pair belongs to
+    sphere_pair_starts: np.ndarray  # (P,) where each part pair's sphere pairs start
 
 
 def self_pairs(chain: Chain) -> list[tuple[int, int]]:
