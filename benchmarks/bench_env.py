@@ -1,0 +1,86 @@
+"""Throughput of the design environment under a random masked policy: episodes/s and steps/s.
+
+Runs each env id in one process (a plain env) and in SB3's SubprocVecEnv with 2 workers (masks
+through ``env_method("action_masks")``), and prints a table. Usage:
+
+    python benchmarks/bench_env.py [--episodes 300] [--ids moirs/Design-v0 moirs/CaseIIA-v0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env import SubprocVecEnv
+from tqdm import tqdm
+
+import moirs_gym
+
+DEFAULT_IDS = ["moirs/Design-v0", "moirs/DesignFarm-v0", "moirs/CaseIA-v0", "moirs/CaseIIB-v0"]
+
+
+def _make(env_id: str, num_tasks: int | None):
+    kwargs = {"num_tasks": num_tasks} if num_tasks else {}
+    return lambda: gym.make(env_id, **kwargs)
+
+
+def bench_single(env_id: str, episodes: int, num_tasks: int | None, seed: int = 0) -> tuple[float, float]:
+    env, rng = _make(env_id, num_tasks)(), np.random.default_rng(seed)
+    env.reset(seed=seed)
+    steps, start = 0, time.perf_counter()
+    for _ in tqdm(range(episodes), desc=f"{env_id} x1", leave=False):
+        _, info = env.reset()
+        done = False
+        while not done:
+            _, _, terminated, truncated, info = env.step(int(rng.choice(np.flatnonzero(info["action_mask"]))))
+            steps += 1
+            done = terminated or truncated
+    seconds = time.perf_counter() - start
+    env.close()
+    return episodes / seconds, steps / seconds
+
+
+def bench_subproc(env_id: str, episodes: int, num_tasks: int | None, workers: int = 2, seed: int = 0):
+    vec = SubprocVecEnv([_make(env_id, num_tasks) for _ in range(workers)])
+    try:
+        rng = np.random.default_rng(seed)
+        vec.seed(seed)
+        vec.reset()
+        done_episodes, steps = 0, 0
+        bar = tqdm(total=episodes, desc=f"{env_id} x{workers}", leave=False)
+        start = time.perf_counter()
+        while done_episodes < episodes:
+            masks = np.stack(vec.env_method("action_masks"))
+            _, _, dones, _ = vec.step(np.array([rng.choice(np.flatnonzero(m)) for m in masks]))
+            steps += workers
+            done_episodes += int(dones.sum())
+            bar.update(int(dones.sum()))
+        seconds = time.perf_counter() - start
+        bar.close()
+    finally:
+        vec.close()
+    return done_episodes / seconds, steps / seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=300, help="episodes per configuration")
+    parser.add_argument("--ids", nargs="+", default=DEFAULT_IDS, choices=moirs_gym.ENV_IDS)
+    parser.add_argument("--num-tasks", type=int, default=None, help="random ids: draw among this many tasks")
+    args = parser.parse_args()
+    rows = []
+    for env_id in args.ids:
+        n_tasks = args.num_tasks if env_id in ("moirs/Design-v0", "moirs/DesignFarm-v0") else None
+        rows.append((env_id, "1 process", *bench_single(env_id, args.episodes, n_tasks)))
+        rows.append((env_id, "SubprocVecEnv(2)", *bench_subproc(env_id, args.episodes, n_tasks)))
+    print(f"random masked policy, {args.episodes} episodes per row, num_tasks={args.num_tasks}")
+    print(f"| {'env id':<22} | {'runner':<16} | {'episodes/s':>10} | {'steps/s':>8} |")
+    print(f"|{'-' * 24}|{'-' * 18}|{'-' * 12}|{'-' * 10}|")
+    for env_id, runner, eps, sps in rows:
+        print(f"| {env_id:<22} | {runner:<16} | {eps:>10.1f} | {sps:>8.1f} |")
+
+
+if __name__ == "__main__":
+    main()
