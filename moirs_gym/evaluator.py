@@ -139,9 +139,8 @@ class Evaluator:
             max_iterations=s.max_iterations,
             base=base,
         )
-        cap = task.safety_margin + DISTANCE_CAP_EXTRA
         self.sim.set_task(task)
-        results = self._choose(chain, task, ik, base, cap)
+        results, cap = self._choose(chain, task, ik, base)
         return self._summarise(chain, task, seed, results, cap, time.perf_counter() - start)
 
     def _task_arrays(self, task: Task) -> tuple[Targets, np.ndarray]:
@@ -156,12 +155,14 @@ class Evaluator:
             self._tasks[key] = (Targets.from_task(task), task.base_matrix())
         return self._tasks[key]
 
-    def _choose(self, chain: Chain, task: Task, ik, base: np.ndarray, cap: float) -> list[TSLResult]:
+    def _choose(self, chain: Chain, task: Task, ik, base: np.ndarray) -> tuple[list[TSLResult], float]:
         """Per TSL, the solution that is collision-free and within torque limits, least torque first.
 
         The candidates of all TSLs are checked in rounds (one batched clearance call per round). When a
         TSL is out of reach the design is infeasible whatever else holds: then each TSL's least-torque
-        solution is graded as it is, without a search for a collision-free one.
+        solution is graded as it is, without a search for a collision-free one, and its distances are
+        resolved only below the safety margin (exact penetrations, "at least the margin" otherwise).
+        Returns the results and the distance cap they were measured to.
         """
         n_tsl = ik.converged.shape[0]
         cands = []
@@ -184,7 +185,9 @@ class Evaluator:
         ]
         margin = task.safety_margin
         chosen = {}  # TSL -> row
-        if ik.converged.any(axis=1).all():
+        search = bool(ik.converged.any(axis=1).all())
+        cap = margin + DISTANCE_CAP_EXTRA if search else margin
+        if search:
             for r in range(max(len(o) for o in orders)):
                 pending = [t for t in range(n_tsl) if t not in chosen and r < len(orders[t])]
                 if not pending:
@@ -221,7 +224,7 @@ class Evaluator:
                     solutions=int(ik.converged[t].sum()),
                 )
             )
-        return results
+        return results, cap
 
     def _summarise(self, chain, task, seed, results, cap, seconds) -> Evaluation:
         reached = [r for r in results if r.reached]

@@ -91,7 +91,8 @@ def obstacle_aabb(o: Obstacle) -> np.ndarray:
 
 @dataclass
 class Clearance:
-    """Signed distances (m, capped at ``cap``) of each configuration: to obstacles, floor and itself."""
+    """Signed distances (m) of each configuration to obstacles, floor and itself; exact below ``cap``,
+    and ``cap`` where nothing is nearer than that."""
 
     obstacles: np.ndarray  # (B,)
     floor: np.ndarray  # (B,)
@@ -230,7 +231,7 @@ class Sim:
         The first module's fixed parts sit on the floor and are not checked against it. With
         ``stop_below`` (a yes/no check, e.g. against the safety margin) only distances under it are
         resolved and a configuration's checks stop at the first one: a configuration that passes
-        reports ``cap`` everywhere, one that fails an upper bound of its distances.
+        reports ``stop_below`` everywhere, one that fails an upper bound of its distances.
         """
         cid = self.client._client
         robot = self._robot(chain)
@@ -258,9 +259,9 @@ class Sim:
             sa, sb = robot.sphere_pairs
             d = np.linalg.norm(centers[:, sa] - centers[:, sb], axis=-1) - radii[sa] - radii[sb]
             near_pair = np.maximum.reduceat(d < reach, robot.sphere_pair_starts, axis=1)
-        out_obs = np.full(batch, cap)
-        out_floor = np.full(batch, cap)
-        out_self = np.full(batch, cap)
+        out_obs = np.full(batch, reach)
+        out_floor = np.full(batch, reach)
+        out_self = np.full(batch, reach)
         bodies, obstacle, floor = robot.bodies, self.obstacle_body, self.floor_link
         positions, orientations = poses[..., :3, 3].tolist(), quats.tolist()  # PyBullet parses lists fastest
         stop = -np.inf if stop_below is None else stop_below
@@ -272,7 +273,7 @@ class Sim:
             placed[pb[need_pairs]] = True
             for k in np.flatnonzero(placed):
                 p.resetBasePositionAndOrientation(bodies[k], positions[b][k], orientations[b][k], physicsClientId=cid)
-            lowest = cap
+            lowest = reach
             for k in np.flatnonzero(need):
                 for pt in p.getClosestPoints(bodies[k], obstacle, reach, physicsClientId=cid):
                     if pt[4] == floor:
@@ -290,7 +291,7 @@ class Sim:
                     out_self[b] = min(out_self[b], pt[8])
                 if out_self[b] < stop:
                     break
-        return Clearance(out_obs, out_floor, out_self, cap)
+        return Clearance(out_obs, out_floor, out_self, reach)
 
 
 @dataclass
