@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from moirs_gym.design import Design
+from moirs_gym.design import Design, Gene
 from moirs_gym.geometry import Primitive, part_inertial, part_primitives
 from moirs_gym.library import Library, load_library
 
@@ -140,19 +140,30 @@ def library_part(module: int, name: str, frame: str, local: np.ndarray, variant:
     )
 
 
+@functools.lru_cache(maxsize=1024)
+def _module(gene: Gene, index: int) -> tuple[np.ndarray, np.ndarray, tuple[Part, ...]]:
+    """A module's fixed transforms and parts (few distinct ones: cached, as design evaluation is hot)."""
+    lib = load_library()
+    port = lib.units[gene.unit].port
+    parts = [
+        library_part(index, "twist_unit", "input", twist_unit_transform(port, lib)),
+        library_part(index, "casing", "joint", np.eye(4), gene.variant),
+    ]
+    if gene.link is not None:
+        parts.append(library_part(index, gene.link, "flange", np.eye(4)))
+    return joint_transform(port, gene.twist, lib), link_transform(gene.link, lib), tuple(parts)
+
+
 @functools.lru_cache(maxsize=512)
 def build_chain(design: Design) -> Chain:
     """Precompute the fixed transforms, parts and actuator limits of a composition."""
     lib = load_library()
     jf, lf, parts = [], [], []
     for i, g in enumerate(design.genes):
-        port = lib.units[g.unit].port
-        jf.append(joint_transform(port, g.twist, lib))
-        lf.append(link_transform(g.link, lib))
-        parts.append(library_part(i, "twist_unit", "input", twist_unit_transform(port, lib)))
-        parts.append(library_part(i, "casing", "joint", np.eye(4), g.variant))
-        if g.link is not None:
-            parts.append(library_part(i, g.link, "flange", np.eye(4)))
+        j, link, module_parts = _module(g, i)
+        jf.append(j)
+        lf.append(link)
+        parts.extend(module_parts)
     variants = [lib.variants[g.variant] for g in design.genes]
     n = design.dof
     return Chain(
