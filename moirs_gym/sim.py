@@ -13,6 +13,7 @@ import functools
 import itertools
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from moirs_gym.bullet import BulletClient, capture_c_output
@@ -202,23 +203,19 @@ class Sim:
         checked = np.zeros((n_parts, n_parts), dtype=bool)
         pairs = np.array(self_pairs(chain), dtype=int).reshape(-1, 2)
         checked[pairs[:, 0], pairs[:, 1]] = True
-        # Every sphere pair of every checked part pair, grouped by part pair for a reduceat.
+        # Every sphere pair of every checked part pair, and which part pair it belongs to.
         sa, sb = np.nonzero(checked[owner][:, owner])
         pair_id = np.full((n_parts, n_parts), -1)
         pair_id[pairs[:, 0], pairs[:, 1]] = np.arange(len(pairs))
-        order = np.argsort(pair_id[owner[sa], owner[sb]], kind="stable")
-        sa, sb = sa[order], sb[order]
-        group_starts = np.searchsorted(pair_id[owner[sa], owner[sb]], np.arange(len(pairs)))
         robot = _Robot(
             bodies=bodies,
             movable=np.array([part.moves_with >= 0 for part in chain.parts]),
             sphere_centers=np.concatenate([c for c, _ in spheres]),
             sphere_radii=np.concatenate([r for _, r in spheres]),
             sphere_owner=owner,
-            sphere_member=np.eye(n_parts)[owner],
             pairs=pairs,
             sphere_pairs=(sa, sb),
-            sphere_pair_starts=group_starts,
+            sphere_pair_id=pair_id[owner[sa], owner[sb]],
         )
         if len(self._robots) > 256:
             self._robots.clear()
@@ -239,26 +236,21 @@ class Sim:
         batch, n_parts = poses.shape[:2]
         reach = cap if stop_below is None else min(cap, stop_below)  # how far distances are resolved
         quats = matrix_to_quaternion(poses[..., :3, :3])
-        # Broad phase in numpy: covering spheres against obstacle AABBs, the floor and each other.
-        owner = robot.sphere_owner
-        sphere_poses = poses[:, owner]  # (B, S, 4, 4)
-        centers = np.einsum("bsij,sj->bsi", sphere_poses[..., :3, :3], robot.sphere_centers) + sphere_poses[..., :3, 3]
-        radii, member = robot.sphere_radii, robot.sphere_member  # member: (S, K) one-hot
-        near_obstacle = np.zeros((batch, n_parts), dtype=bool)
-        if len(self._obstacle_boxes):
-            lo, hi = self._obstacle_boxes[:, 0], self._obstacle_boxes[:, 1]
-            gap = np.maximum(0.0, np.maximum(lo - centers[..., None, :], centers[..., None, :] - hi))
-            close = ((np.linalg.norm(gap, axis=-1) - radii[:, None]) < reach).any(-1)  # (B, S)
-            near_obstacle = close @ member > 0
-        near_floor = np.zeros((batch, n_parts), dtype=bool)
-        if self.floor_link is not None:
-            near_floor = ((centers[..., 2] - radii < reach) @ member > 0) & robot.movable
         pa, pb = robot.pairs[:, 0], robot.pairs[:, 1]
-        near_pair = np.zeros((batch, len(pa)), dtype=bool)
-        if len(pa):
-            sa, sb = robot.sphere_pairs
-            d = np.linalg.norm(centers[:, sa] - centers[:, sb], axis=-1) - radii[sa] - radii[sb]
-            near_pair = np.maximum.reduceat(d < reach, robot.sphere_pair_starts, axis=1)
+        near_obstacle, near_floor, near_pair = _broad_phase(
+            np.ascontiguousarray(poses),
+            robot.sphere_centers,
+            robot.sphere_radii,
+            robot.sphere_owner,
+            self._obstacle_boxes,
+            self.floor_link is not None,
+            robot.movable,
+            robot.sphere_pairs[0],
+            robot.sphere_pairs[1],
+            robot.sphere_pair_id,
+            len(pa),
+            reach,
+        )
         out_obs = np.full(batch, reach)
         out_floor = np.full(batch, reach)
         out_self = np.full(batch, reach)
@@ -294,6 +286,53 @@ class Sim:
         return Clearance(out_obs, out_floor, out_self, reach)
 
 
+@numba.njit(cache=True)
+def _broad_phase(poses, s_centers, s_radii, s_owner, boxes, floor, movable, sa, sb, s_pair, n_pairs, reach):
+    """Which parts may be within ``reach`` of an obstacle (AABBs) or the floor, and which checked part
+    pairs may be within ``reach`` of each other, from spheres covering each part (compiled: it runs
+    for every candidate configuration, and its arrays are too small for numpy to pay off)."""
+    n_b, n_k = poses.shape[0], poses.shape[1]
+    n_s, n_o = s_centers.shape[0], boxes.shape[0]
+    near_obs = np.zeros((n_b, n_k), dtype=np.bool_)
+    near_floor = np.zeros((n_b, n_k), dtype=np.bool_)
+    near_pair = np.zeros((n_b, n_pairs), dtype=np.bool_)
+    centers = np.empty((n_s, 3))
+    for b in range(n_b):
+        for s in range(n_s):
+            k = s_owner[s]
+            for r in range(3):
+                centers[s, r] = (
+                    poses[b, k, r, 0] * s_centers[s, 0]
+                    + poses[b, k, r, 1] * s_centers[s, 1]
+                    + poses[b, k, r, 2] * s_centers[s, 2]
+                    + poses[b, k, r, 3]
+                )
+            rad = s_radii[s] + reach
+            if floor and movable[k] and centers[s, 2] < rad:
+                near_floor[b, k] = True
+            if not near_obs[b, k]:
+                for o in range(n_o):
+                    d2 = 0.0
+                    for r in range(3):
+                        g = max(0.0, boxes[o, 0, r] - centers[s, r], centers[s, r] - boxes[o, 1, r])
+                        d2 += g * g
+                    if d2 < rad * rad:
+                        near_obs[b, k] = True
+                        break
+        for i in range(sa.shape[0]):
+            pid = s_pair[i]
+            if near_pair[b, pid]:
+                continue
+            d2 = 0.0
+            for r in range(3):
+                g = centers[sa[i], r] - centers[sb[i], r]
+                d2 += g * g
+            lim = s_radii[sa[i]] + s_radii[sb[i]] + reach
+            if d2 < lim * lim:
+                near_pair[b, pid] = True
+    return near_obs, near_floor, near_pair
+
+
 @dataclass
 class _Robot:
     bodies: list[int]
@@ -301,10 +340,9 @@ class _Robot:
     sphere_centers: np.ndarray  # (S, 3) in the owning part's frame
     sphere_radii: np.ndarray
     sphere_owner: np.ndarray
-    sphere_member: np.ndarray
     pairs: np.ndarray  # (P, 2) part pairs checked for self-collision
     sphere_pairs: tuple[np.ndarray, np.ndarray]  # sphere indices of every sphere pair of those part pairs
-    sphere_pair_starts: np.ndarray  # (P,) where each part pair's sphere pairs start
+    sphere_pair_id: np.ndarray  # (SP,) the part pair each sphere pair belongs to
 
 
 def self_pairs(chain: Chain) -> list[tuple[int, int]]:
