@@ -9,6 +9,8 @@ refuses to go past the budget, so every designer is compared at the same number 
 from __future__ import annotations
 
 import math
+import signal
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -53,8 +55,19 @@ def fitness(e: Evaluation) -> float:
     )
 
 
-class BudgetExhausted(Exception):
-    """Raised by :meth:`Archive.require` when no evaluation is left."""
+def _quiet_pool(workers: int, settings: Settings | None) -> EvaluatorPool:
+    """An EvaluatorPool whose worker processes ignore SIGINT (they inherit SIG_IGN at start).
+
+    A Ctrl-C then interrupts only this process, which terminates the pool. A worker killed by it
+    instead could die holding the pool's task-queue lock, and terminating the pool would hang.
+    """
+    if workers <= 1 or threading.current_thread() is not threading.main_thread():
+        return EvaluatorPool(workers, settings)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        return EvaluatorPool(workers, settings)
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 class Archive:
@@ -77,7 +90,7 @@ class Archive:
         if budget < 1:
             raise ValueError(f"budget must be at least 1, got {budget}")
         self.task, self.budget, self.eval_seed = task, int(budget), eval_seed
-        self.pool = EvaluatorPool(workers, settings)
+        self.pool = _quiet_pool(workers, settings)
         self.progress = progress
         self.evaluations: dict[Design, Evaluation] = {}
         self.order: list[Design] = []  # designs in the order they were first evaluated
@@ -128,8 +141,8 @@ class Archive:
     def close(self, error: bool = False) -> None:
         """Shut the pool down; after an error (e.g. Ctrl-C) terminate it instead of waiting.
 
-        A Ctrl-C reaches the workers too and kills them mid-task, so a graceful close would wait
-        forever for results that never come; EvaluatorPool has no terminate of its own yet.
+        After an interrupt the pending batch is of no use, and a graceful close would wait for it;
+        EvaluatorPool has no terminate of its own yet.
         """
         mp_pool = getattr(self.pool, "_pool", None)
         if error and mp_pool is not None:
