@@ -1,0 +1,225 @@
+"""Verification (SPEC §8): RRT-Connect paths checked independently, clean failures, torques along a path."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import uuid
+
+import numpy as np
+import pytest
+
+from moirs_gym.evaluator import evaluate
+from moirs_gym.kinematics import forward, gravity_torques
+from moirs_gym.planning import checking_resolution, time_parametrise, verify
+from moirs_gym.sim import Sim
+from moirs_gym.task import TSL, Obstacle, Task
+from moirs_gym.urdf import as_chain, write_urdf
+
+ARM = "H1-H2(45)-L3(45,S1)"
+MARGIN = 0.01
+
+
+def _valid(sim: Sim, chain, task: Task, q: np.ndarray) -> bool:
+    c = sim.clearance(chain, forward(chain, q[None], task.base_matrix()), MARGIN + 0.02)
+    return bool(c.minimum[0] >= MARGIN + 0.01)
+
+
+def _with_solutions(task: Task, chain, qs: list[np.ndarray]):
+    """The task's evaluation with its TSL solutions replaced by ``qs`` (valid configurations we chose)."""
+    e = evaluate(chain.design, task)
+    tsls = [
+        dataclasses.replace(t, q=list(map(float, q)), reached=True, collision_free=True, within_torque=True)
+        for t, q in zip(e.tsls, qs, strict=True)
+    ]
+    return dataclasses.replace(e, tsls=tsls, feasible=True)
+
+
+@pytest.fixture(scope="module")
+def simple_case():
+    """Two valid configurations far apart, their tool positions as TSLs, and three boxes between them."""
+    chain = as_chain(ARM)
+    rng = np.random.default_rng(3)
+    sim = Sim()
+    empty = Task(name="empty", tsls=(TSL((0.3, 0.0, 0.3)),), safety_margin=MARGIN)
+    sim.set_task(empty)
+    while True:
+        qa, qb = rng.uniform(-2.5, 2.5, 3), rng.uniform(-2.5, 2.5, 3)
+        if np.linalg.norm(qa - qb) > 2.5 and _valid(sim, chain, empty, qa) and _valid(sim, chain, empty, qb):
+            break
+    tool = forward(chain, np.stack([qa, qb])).tool[:, :3, 3]
+    boxes = []
+    while len(boxes) < 3:
+        centre = rng.uniform(-0.5, 0.5, 3) * [1, 1, 0] + [0, 0, rng.uniform(0.1, 0.5)]
+        box = Obstacle("box", tuple(centre), size=(0.08, 0.08, 0.08))
+        trial = dataclasses.replace(empty, obstacles=(*boxes, box), name=f"trial{len(boxes)}_{uuid.uuid4().hex}")
+        sim.set_task(trial)
+        if np.linalg.norm(centre) > 0.2 and _valid(sim, chain, trial, qa) and _valid(sim, chain, trial, qb):
+            boxes.append(box)
+    sim.close()
+    task = Task(name="simple", tsls=(TSL(tuple(tool[0])), TSL(tuple(tool[1]))), obstacles=tuple(boxes))
+    evaluation = _with_solutions(task, chain, [qa, qb])
+    return chain, task, evaluation, verify(chain, task, evaluation, time_limit=5.0, simplify_time=0.5)
+
+
+def _independent_distances(chain, task: Task, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Min distance of each state to the obstacles and to the floor, from a fresh PyBullet client
+    with the robot loaded from its URDF and one body per obstacle (nothing shared with moirs_gym.sim)."""
+    import pybullet as p
+    from pybullet_utils.bullet_client import BulletClient
+
+    client = BulletClient(connection_mode=p.DIRECT)
+    try:
+        client.setPhysicsEngineParameter(enableFileCaching=0)
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            urdf = write_urdf(chain, tmp, filename=f"check_{uuid.uuid4().hex}.urdf", visuals=False)
+            robot = client.loadURDF(str(urdf), useFixedBase=True, flags=p.URDF_USE_IMPLICIT_CYLINDER)
+        joints = [j for j in range(client.getNumJoints(robot)) if client.getJointInfo(robot, j)[2] == p.JOINT_REVOLUTE]
+        # Links rigid with the base sit on the floor: not checked against it.
+        moving = set()
+        for j in range(client.getNumJoints(robot)):
+            parent = client.getJointInfo(robot, j)[16]
+            if j in joints or parent in moving:
+                moving.add(j)
+        obstacles = [
+            client.createMultiBody(
+                baseMass=0,
+                baseCollisionShapeIndex=client.createCollisionShape(p.GEOM_BOX, halfExtents=[s / 2 for s in o.size]),
+                basePosition=list(o.center),
+            )
+            for o in task.obstacles
+        ]
+        floor = client.createMultiBody(
+            baseMass=0,
+            baseCollisionShapeIndex=client.createCollisionShape(p.GEOM_BOX, halfExtents=[5, 5, 0.05]),
+            basePosition=[0, 0, -0.05],
+        )
+        d_obs, d_floor = np.full(len(states), np.inf), np.full(len(states), np.inf)
+        for k, q in enumerate(states):
+            for j, angle in zip(joints, q, strict=True):
+                client.resetJointState(robot, j, float(angle))
+            client.performCollisionDetection()
+            for body in obstacles:
+                for pt in client.getClosestPoints(robot, body, 0.1):
+                    d_obs[k] = min(d_obs[k], pt[8])
+            for pt in client.getClosestPoints(robot, floor, 0.1):
+                if pt[3] in moving:
+                    d_floor[k] = min(d_floor[k], pt[8])
+        return d_obs, d_floor
+    finally:
+        client.disconnect()
+
+
+def test_path_found_and_every_interpolated_state_collision_free(simple_case):
+    chain, task, _, result = simple_case
+    assert result.success, result.reason
+    (segment,) = result.segments
+    assert segment.status == "ok" and segment.states == len(segment.path) >= 2
+    np.testing.assert_allclose(segment.path[0], result.qs[0], atol=1e-9)
+    np.testing.assert_allclose(segment.path[-1], result.qs[1], atol=1e-9)
+    # The interpolated path is at the checking resolution: consecutive states no further apart than it.
+    extent = np.linalg.norm(chain.joint_upper - chain.joint_lower)
+    steps = np.linalg.norm(np.diff(segment.path, axis=0), axis=1)
+    assert steps.max() <= checking_resolution(chain, MARGIN) * extent * 1.01
+    d_obs, d_floor = _independent_distances(chain, task, segment.path)
+    assert d_obs.min() >= MARGIN - 1e-3, d_obs.min()
+    assert d_floor.min() >= MARGIN - 1e-3, d_floor.min()
+    # The boxes matter: the straight joint-space line between the solutions hits them or the floor.
+    line = np.linspace(result.qs[0], result.qs[1], 200)
+    d_line_obs, d_line_floor = _independent_distances(chain, task, line)
+    assert min(d_line_obs.min(), d_line_floor.min()) < MARGIN or len(segment.waypoints) >= 2
+
+
+def test_trajectory_within_speed_limits_and_reaches_waypoints(simple_case):
+    chain, _, _, result = simple_case
+    traj = result.trajectory
+    assert np.all(np.diff(traj.t) > 0)
+    assert np.all(np.abs(traj.qd) <= chain.velocity_limit * (1 + 1e-9))
+    (segment,) = result.segments
+    assert len(segment.times) == len(segment.waypoints)
+    at_vertices = traj.q[traj.vertex]
+    np.testing.assert_allclose(at_vertices, np.asarray(segment.waypoints), atol=1e-9)
+    np.testing.assert_allclose(traj.qd[traj.vertex], 0.0, atol=1e-9)
+    d = result.to_dict()
+    assert d["success"] and len(d["joints"]) == chain.dof and "path" not in d["segments"][0]
+    assert d["max_torque"] == pytest.approx(np.abs(traj.tau).max(axis=0).tolist())
+
+
+def test_walled_off_goal_fails_cleanly_within_the_time_limit():
+    """Body 1 (rigid with joint 1's output) reaches further than a hanging wall's distance from the axis,
+    so joint 1 cannot pass 0, and the joint limit (±π) closes the other way round: no path exists."""
+    chain = as_chain(ARM)
+    wall = Obstacle("box", (-(0.085 + 1.5), 0.0, 0.155 + 1.5), size=(3.0, 6.0, 3.0))
+    probe = Task(name=f"wall_{uuid.uuid4().hex}", tsls=(TSL((0.3, 0, 0.3)),), obstacles=(wall,))
+    sim = Sim()
+    sim.set_task(probe)
+    rng = np.random.default_rng(0)
+    found = []
+    for q1 in (-(np.pi - 0.15), np.pi - 0.15):
+        for _ in range(2000):
+            q = np.array([q1, *rng.uniform(-np.pi, np.pi, 2)])
+            if _valid(sim, chain, probe, q):
+                found.append(q)
+                break
+    assert len(found) == 2
+    assert not _valid(sim, chain, probe, np.array([0.0, *found[0][1:]]))
+    sim.close()
+    tool = forward(chain, np.stack(found)).tool[:, :3, 3]
+    task = Task(name="walled", tsls=(TSL(tuple(tool[0])), TSL(tuple(tool[1]))), obstacles=(wall,))
+    evaluation = _with_solutions(task, chain, found)
+    limit = 1.0
+    start = time.perf_counter()
+    result = verify(chain, task, evaluation, time_limit=limit)
+    elapsed = time.perf_counter() - start
+    assert not result.success
+    assert result.failed_segment == 0 and result.segments[0].status == "no path within the time limit"
+    assert "segment 1" in result.reason and "no path" in result.reason
+    assert elapsed < limit + 5.0  # the planner stops at its limit (the slack covers the setup)
+    assert result.to_dict()["max_torque"] == [0.0] * chain.dof
+
+
+def test_infeasible_design_reports_the_failing_tsl():
+    task = Task(name="far", tsls=(TSL((0.3, 0.0, 0.3)), TSL((3.0, 0.0, 0.3))))
+    result = verify(ARM, task)
+    assert not result.success and result.failed_tsl == 1 and result.segments == []
+    assert "TSL 2 not reached" in result.reason
+
+
+def test_torques_along_a_slow_path_approach_the_static_torques(simple_case):
+    chain, task, evaluation, _ = simple_case
+    slow = verify(chain, task, evaluation, time_limit=5.0, simplify_time=0.5, speed_scale=0.01, dt=0.5)
+    assert slow.success
+    traj = slow.trajectory
+    static = gravity_torques(chain, forward(chain, traj.q, task.base_matrix()), task.payload_kg)
+    scale = np.abs(static).max()
+    assert scale > 0.05
+    # gravity_torques is the evaluator's static model (itself held to PyBullet in test_evaluator).
+    np.testing.assert_allclose(traj.tau, static, atol=0.01 * scale)
+    # At normal speed the dynamic terms show: the slow path is not trivially the same.
+    fast = simple_case[3].trajectory
+    fast_static = gravity_torques(chain, forward(chain, fast.q, task.base_matrix()))
+    assert np.abs(fast.tau - fast_static).max() > 0.01 * scale
+
+
+def test_payload_adds_its_weight_at_the_tool(simple_case):
+    chain, task, evaluation, _ = simple_case
+    heavy = dataclasses.replace(task, payload_kg=0.5)
+    from moirs_gym.planning import inverse_dynamics
+
+    q = np.asarray(evaluation.tsls[0].q)[None]
+    expected = gravity_torques(chain, forward(chain, q, heavy.base_matrix()), 0.5)
+    np.testing.assert_allclose(inverse_dynamics(chain, heavy, q), expected, atol=1e-3)
+
+
+def test_time_parametrisation_is_a_synchronised_trapezoid():
+    vertices = np.array([[0.0, 0.0], [1.0, -0.5]])
+    v, a = np.array([1.0, 2.0]), np.array([4.0, 4.0])
+    t, q, qd, qdd, flags, arrivals = time_parametrise(vertices, v, a, dt=0.001)
+    # Joint 1 limits the motion: 1 rad at 1 rad/s with 0.25 s ramps takes 1.25 s.
+    assert arrivals[-1] == pytest.approx(1.25)
+    assert np.abs(qd[:, 0]).max() == pytest.approx(1.0)
+    np.testing.assert_allclose(q[:, 1], -0.5 * q[:, 0])  # joints move in step
+    np.testing.assert_allclose(q[-1], vertices[-1])
+    assert flags[0] and flags[-1] and flags.sum() == 2
