@@ -136,6 +136,8 @@ def _args_design(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=1, help="evaluator processes (default 1)")
     p.add_argument("--population", type=int, help="population / batch size (default: the agent's)")
     p.add_argument("--generations", type=int, help="GA generations at most (default: the agent's)")
+    p.add_argument("--model", type=Path, help="ppo: trained policy zip (generalist with --samples, else warm start)")
+    p.add_argument("--samples", type=int, help="ppo: best of K policy episodes (1 = zero-shot, deterministic)")
     p.add_argument("--no-verify", action="store_true", help="skip the motion-planning verification of the result")
     p.add_argument("--out", required=True, type=Path, help="output folder (replaced atomically when the run ends)")
 
@@ -147,11 +149,15 @@ def cmd_design(args: argparse.Namespace) -> int:
     from moirs_gym.design_run import finish_run, run_agent
 
     task = load_task(args.task)
-    options = {k: getattr(args, k) for k in ("population", "generations") if getattr(args, k) is not None}
-    for k, v in {"budget": args.budget, "workers": args.workers, **options}.items():
+    counts = {k: getattr(args, k) for k in ("population", "generations", "samples") if getattr(args, k) is not None}
+    for k, v in {"budget": args.budget, "workers": args.workers, **counts}.items():
         if v < 1:
             raise CLIError(f"--{k} must be at least 1, got {v}")
-    with tqdm(total=args.budget, unit="eval", desc=f"{args.agent} {task.name}", dynamic_ncols=True) as bar:
+    options = {**counts, **({"model": args.model} if args.model is not None else {})}
+    if args.model is not None and not args.model.is_file():
+        raise CLIError(f"--model {args.model}: no such file")
+    total = min(args.budget, args.samples) if args.samples else args.budget
+    with tqdm(total=total, unit="eval", desc=f"{args.agent} {task.name}", dynamic_ncols=True) as bar:
 
         def progress(done: int, status: str) -> None:
             bar.update(done - bar.n)
@@ -183,7 +189,7 @@ COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callab
         _args_evaluate,
         cmd_evaluate,
     ),
-    "design": ("design a composition for a task with the GA or random search", _args_design, cmd_design),
+    "design": ("design a composition for a task with the GA, random search or PPO", _args_design, cmd_design),
 }
 
 

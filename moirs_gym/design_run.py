@@ -1,7 +1,7 @@
 """A design run: run a designer on a task, then write its outputs atomically (``moirs-gym design``).
 
 A designer is an :class:`Agent`: a callable returning :class:`agents.common.DesignResult`, plus the
-CLI options it accepts. :data:`AGENTS` is the registry (``ga``, ``random``; others add theirs).
+CLI options it accepts. :data:`AGENTS` is the registry (``ga``, ``random``, ``ppo``; others add theirs).
 :func:`finish_run` writes the output folder through a staging folder next to it, renamed into place
 at the end, so an interrupted run leaves the complete folder or none:
 
@@ -56,9 +56,17 @@ def _random(task: Task, **kw) -> DesignResult:
     return run_random(task, **kw)
 
 
+def _ppo(task: Task, **kw) -> DesignResult:
+    from agents.ppo import run_ppo
+
+    return run_ppo(task, **kw)
+
+
 AGENTS: dict[str, Agent] = {
     "ga": Agent("ga", _ga, frozenset({"population", "generations"})),
     "random": Agent("random", _random, frozenset({"population"})),
+    # model: a trained policy zip (warm start, or the generalist with samples); samples: best-of-K episodes
+    "ppo": Agent("ppo", _ppo, frozenset({"model", "samples"})),
 }
 
 

@@ -1,0 +1,32 @@
+# MaskablePPO on moirs/Design-v0 (train.py) and the per-task search (agents/ppo.py run_search).
+# Episodes are 2-7 steps with one terminal reward, so gamma = 1 (no discounting of the only reward)
+# and a short GAE horizon; rollouts of 256 steps x n_envs hold ~100 episodes per env; ent_coef keeps
+# the policy exploring the (masked) 201-action table instead of collapsing on one design early.
+ppo:                      # keyword arguments of sb3_contrib.MaskablePPO
+  learning_rate: 0.0005
+  n_steps: 256            # per env
+  batch_size: 128
+  n_epochs: 5
+  gamma: 1.0
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+policy:
+  net_arch: [128, 128]    # the MultiInputPolicy concatenates the Dict observation (2716 values)
+  activation: tanh
+env:                      # keyword arguments of gym.make(env_id, ...) for training
+  split: train
+  num_tasks: 1024         # a pool of training tasks: generated once per process (0.1-0.3 s each), then cached
+eval:                     # held-out evaluation during training: one deterministic episode per test task
+  split: test
+  n_tasks: 50
+  freq: 5000              # total env steps between evaluations
+checkpoint:
+  freq: 5000              # total env steps between checkpoints
+search:                   # overrides for the short per-task search (run_search), also when warm-started
+  n_steps: 64
+  batch_size: 32
+  n_epochs: 4
+  learning_rate: 0.0003

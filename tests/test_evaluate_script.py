@@ -1,0 +1,99 @@
+"""evaluate.py's agent mode: the three result files and the plot, on case studies and a test split."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+from PIL import Image
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # evaluate.py is a top-level script
+
+import evaluate  # noqa: E402
+
+POLICY = ROOT / "assets" / "policies" / "ppo_design_v0.zip"
+CASES = [str(ROOT / "envs" / "case_I_A.yaml"), str(ROOT / "envs" / "case_I_B.yaml")]
+
+
+def _read(out: Path) -> tuple[list[dict], dict, str]:
+    for name in ("results.csv", "results.json", "results.md", "success.png"):
+        assert (out / name).is_file(), name
+    assert Image.open(out / "success.png").size[0] > 100
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left
+    with open(out / "results.csv") as f:
+        rows = list(csv.DictReader(f))
+    return rows, json.loads((out / "results.json").read_text()), (out / "results.md").read_text()
+
+
+def test_case_studies_every_agent(tmp_path):
+    out = tmp_path / "cases"
+    argv = ["--agents", "ga,random,ppo,ppo-search", "--model", str(POLICY), "--tasks", *CASES]
+    assert evaluate.main([*argv, "--budget", "2,4", "--out", str(out)]) == 0
+    rows, record, md = _read(out)
+    # 2 tasks x (ga 2 budgets + random 2 + ppo zero-shot + best-of-2 + best-of-4 + ppo-search 2)
+    assert len(rows) == 2 * 9 == len(record["runs"])
+    assert {r["task"] for r in rows} == {"case-I-A", "case-I-B"}
+    for r in rows:
+        assert 1 <= int(r["evaluations"]) <= int(r["budget"])
+        assert (r["objective"] != "") == (r["feasible"] == "True")
+    zero = [r for r in rows if r["mode"] == "zero-shot"]
+    assert len(zero) == 2 and all(r["evaluations"] == "1" and r["budget"] == "1" for r in zero)
+    labels = {(s["agent"], s["budget"]) for s in record["summary"]}
+    assert labels == {
+        ("ga", 2),
+        ("ga", 4),
+        ("random", 2),
+        ("random", 4),
+        ("ppo zero-shot", 1),
+        ("ppo best-of-k", 2),
+        ("ppo best-of-k", 4),
+        ("ppo-search", 2),
+        ("ppo-search", 4),
+    }
+    for s in record["summary"]:
+        assert 0.0 <= s["success_rate"] <= 1.0 and s["runs"] == 2
+    assert "| ppo zero-shot | 1 | 2 |" in md and "success rate" in md
+
+
+def test_test_split_and_folder_of_tasks(tmp_path):
+    out = tmp_path / "split"
+    argv = ["--agents", "random,ppo", "--model", str(POLICY), "--distribution", "random-clutter"]
+    assert evaluate.main([*argv, "--split", "test", "--n-tasks", "2", "--budget", "3", "--out", str(out)]) == 0
+    rows, record, _ = _read(out)
+    assert {r["task"] for r in rows} == {"random-clutter/test/0", "random-clutter/test/1"}
+    assert len(rows) == 2 * (1 + 2)  # random B=3, ppo zero-shot and best-of-3
+    # The same arguments give the same designs (seeded designers, deterministic evaluations).
+    again = tmp_path / "again"
+    assert evaluate.main([*argv, "--split", "test", "--n-tasks", "2", "--budget", "3", "--out", str(again)]) == 0
+    assert [r["composition"] for r in _read(again)[0]] == [r["composition"] for r in rows]
+
+    folder = tmp_path / "tasks"
+    folder.mkdir()
+    (folder / "a.yaml").write_text(Path(CASES[0]).read_text())
+    out2 = tmp_path / "folder"
+    assert evaluate.main(["--agents", "ga", "--tasks", str(folder), "--budget", "2", "--out", str(out2)]) == 0
+    assert [r["task"] for r in _read(out2)[0]] == ["case-I-A"]
+
+
+def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
+    out = str(tmp_path / "x")
+    bad = [
+        ["--agents", "ga,nope", "--tasks", CASES[0], "--out", out],
+        ["--agents", "ppo", "--tasks", CASES[0], "--out", out],
+        ["--agents", "ga", "--tasks", CASES[0], "--budget", "0", "--out", out],
+        ["--agents", "ga", "--tasks", CASES[0], "--budget", "a,b", "--out", out],
+        ["--agents", "ga", "--tasks", "missing.yaml", "--out", out],
+        ["--agents", "ga", "--out", out],
+        ["--agents", "ga", "--tasks", CASES[0], "--distribution", "random-clutter", "--out", out],
+        ["--agents", "ga", "--distribution", "nope", "--out", out],
+        ["--agents", "ga", "--distribution", "random-clutter", "--n-tasks", "5000", "--out", out],
+        ["--agents", "ga", "--tasks", CASES[0]],
+    ]
+    for argv in bad:
+        assert evaluate.main(argv) == 2, argv
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == len(bad) and all(line.startswith("evaluate.py: error:") for line in lines)
+    assert not (tmp_path / "x").exists()

@@ -1,0 +1,171 @@
+"""The PPO designer: real (tiny) MaskablePPO trainings, resume, the generalist and the per-task search."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # train.py and evaluate.py are top-level scripts
+
+import train  # noqa: E402
+from agents.common import fitness  # noqa: E402
+from agents.ppo import (  # noqa: E402
+    ArchiveEnv,
+    load_config,
+    load_model,
+    new_model,
+    run_generalist,
+    run_search,
+)
+from moirs_gym.cli import main as cli_main  # noqa: E402
+from moirs_gym.design import Design  # noqa: E402
+from moirs_gym.env import ACTION_GENES, STOP  # noqa: E402
+from moirs_gym.task import load_task  # noqa: E402
+
+POLICY = ROOT / "assets" / "policies" / "ppo_design_v0.zip"
+CASE_I_A = load_task(ROOT / "envs" / "case_I_A.yaml")
+
+
+def tiny_config(tmp_path: Path, eval_tasks: int = 1, freq: int = 64) -> Path:
+    """The shipped config with rollouts, evaluations and checkpoints shrunk to a few hundred steps."""
+    cfg = load_config()
+    cfg["ppo"].update(n_steps=32, batch_size=16, n_epochs=2)
+    cfg["env"] = {"num_tasks": 4} if eval_tasks > 1 else {}
+    cfg["eval"] = {"split": "test", "n_tasks": eval_tasks, "freq": freq}
+    cfg["checkpoint"] = {"freq": freq}
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def params(model) -> np.ndarray:
+    return np.concatenate([p.detach().cpu().numpy().ravel() for p in model.policy.parameters()])
+
+
+def test_tiny_training_learns_saves_reloads_designs_and_resumes(tmp_path):
+    out = tmp_path / "run"
+    config = tiny_config(tmp_path)
+    args = ["--env", "moirs/CaseIA-v0", "--seed", "3", "--n-envs", "1", "--out", str(out), "--config", str(config)]
+    assert train.main([*args, "--timesteps", "128"]) == 0
+    for name in ("model.zip", "config.yaml", "eval.csv", "learning_curve.png"):
+        assert (out / name).is_file(), name
+    assert (out / "checkpoints" / "ppo_64_steps.zip").is_file()
+    assert (out / "checkpoints" / "ppo_128_steps.zip").is_file()
+    record = yaml.safe_load((out / "config.yaml").read_text())
+    assert record["config"]["ppo"]["n_steps"] == 32 and record["args"]["seed"] == 3
+    assert {"torch", "stable_baselines3", "sb3_contrib", "gymnasium"} <= set(record["versions"])
+    assert any(p.name.startswith("events.out.tfevents") for p in (out / "tb").rglob("*"))
+
+    model = load_model(out / "model.zip")
+    assert model.num_timesteps == 128
+    # The same seed builds the same initial network: training must have moved it.
+    from moirs_gym.env import DesignEnv
+
+    fresh = new_model(DesignEnv(task="case-I-A"), load_config(config), seed=3)
+    assert params(fresh).shape == params(model).shape
+    assert not np.allclose(params(fresh), params(model))
+
+    result = run_generalist(CASE_I_A, model=model, samples=1)
+    assert result.evaluations == 1 and result.agent == "ppo" and result.params["mode"] == "zero-shot"
+    assert result.design.is_valid() and result.evaluation.composition == result.design.format()
+
+    # Resume from the first checkpoint: the step count continues (no reset) up to the new total.
+    ckpt = out / "checkpoints" / "ppo_64_steps.zip"
+    resumed = tmp_path / "resumed"
+    rargs = [a if a != str(out) else str(resumed) for a in args]
+    assert train.main([*rargs, "--timesteps", "192", "--resume", str(ckpt)]) == 0
+    again = load_model(resumed / "model.zip")
+    assert again.num_timesteps == 192
+    assert yaml.safe_load((resumed / "config.yaml").read_text())["started_at_timesteps"] == 64
+    assert (resumed / "checkpoints" / "ppo_128_steps.zip").is_file()
+    assert not (resumed / "checkpoints" / "ppo_64_steps.zip").exists()  # counting went on from 64
+
+
+def test_train_bad_arguments_exit_2(tmp_path, capsys):
+    assert train.main(["--env", "moirs/Nope-v0", "--timesteps", "10", "--out", str(tmp_path / "x")]) == 2
+    assert train.main(["--timesteps", "0", "--out", str(tmp_path / "x")]) == 2
+    assert train.main(["--timesteps", "10", "--out", str(tmp_path / "x"), "--resume", "missing.zip"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 3 and all(line.startswith("train.py: error:") for line in lines)
+
+
+def test_generalist_best_of_k_is_seeded_and_keeps_the_best():
+    model = load_model(POLICY)
+    a = run_generalist(CASE_I_A, model=model, samples=6, seed=1)
+    b = run_generalist(CASE_I_A, model=model, samples=6, seed=1)
+    assert a.design == b.design and a.evaluations == b.evaluations
+    assert 1 <= a.evaluations <= 6 and a.params == {"mode": "best-of-k", "samples": 6, "eval_seed": 0}
+    # The result is the best episode by the GA's fitness (feasible first, then the least objective).
+    assert fitness(a.evaluation) == min(row["best_fitness"] for row in a.history)
+    assert a.evaluation.composition == a.history[-1]["best_composition"]
+    zero = run_generalist(CASE_I_A, model=model, samples=1, seed=0)
+    assert zero.design == run_generalist(CASE_I_A, model=model, samples=1, seed=9).design  # deterministic
+
+
+def test_search_spends_exactly_its_budget_and_returns_its_best():
+    result = run_search(CASE_I_A, budget=12, seed=0)
+    assert result.evaluations == 12 and result.budget == 12 and result.params["mode"] == "search"
+    assert len({row["best_composition"] for row in result.history}) >= 1
+    assert result.history[-1]["evaluations"] == 12
+    warm = run_search(CASE_I_A, budget=5, seed=0, model=POLICY)
+    assert warm.evaluations == 5 and warm.params["model"] == str(POLICY)
+
+
+def _play(env: ArchiveEnv, design: Design) -> None:
+    env.reset()
+    done = False
+    for gene in design.genes:
+        _, _, done, _, _ = env.step(ACTION_GENES.index(gene))
+    if not done:
+        env.step(STOP)
+
+
+def test_archive_env_counts_unique_designs_and_refuses_past_the_budget():
+    from agents.common import Archive
+
+    a, b = Design.parse("H1-L1"), Design.parse("H2-L2")
+    with Archive(CASE_I_A, budget=1) as archive:
+        env = ArchiveEnv(archive)
+        _play(env, a)
+        _play(env, a)  # a repeat is a look-up: no budget spent
+        assert archive.used == 1 and archive.order == [a]
+        with pytest.raises(RuntimeError, match="budget"):
+            _play(env, b)
+
+
+def test_design_cli_ppo_generalist_writes_the_design_files(tmp_path):
+    out = tmp_path / "d"
+    argv = ["design", "--agent", "ppo", "--model", str(POLICY), "--task", str(ROOT / "envs" / "case_II_A.yaml")]
+    assert cli_main([*argv, "--samples", "4", "--no-verify", "--out", str(out)]) == 0
+    for name in ("design.json", "history.csv", "convergence.png", "render.png", "robot/package.xml"):
+        assert (out / name).is_file(), name
+    run = json.loads((out / "design.json").read_text())["run"]
+    assert run["agent"] == "ppo" and run["params"]["samples"] == 4 and 1 <= run["evaluations"] <= 4
+
+
+def test_design_cli_ppo_bad_options_exit_2(tmp_path, capsys):
+    task = str(ROOT / "envs" / "case_I_A.yaml")
+    assert cli_main(["design", "--agent", "ppo", "--task", task, "--samples", "2", "--out", str(tmp_path / "a")]) == 2
+    assert cli_main(["design", "--agent", "ga", "--task", task, "--samples", "2", "--out", str(tmp_path / "b")]) == 2
+    model = ["--model", str(POLICY)]
+    assert cli_main(["design", "--agent", "ppo", *model, "--task", task, "--samples", "0", "--out", "c"]) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("moirs-gym: error:")]
+    assert len(errors) == 3
+
+
+@pytest.mark.slow
+def test_training_on_the_distribution_with_subprocesses(tmp_path):
+    """A few thousand steps on moirs/Design-v0 with 2 subprocess envs and held-out evaluation."""
+    out = tmp_path / "dist"
+    config = tiny_config(tmp_path, eval_tasks=3, freq=1024)
+    argv = ["--env", "moirs/Design-v0", "--timesteps", "2048", "--n-envs", "2", "--out", str(out)]
+    assert train.main([*argv, "--config", str(config)]) == 0
+    rows = (out / "eval.csv").read_text().strip().splitlines()
+    assert rows[0].startswith("timesteps,success_rate") and len(rows) >= 3
+    assert load_model(out / "model.zip").num_timesteps >= 2048

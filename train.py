@@ -1,0 +1,276 @@
+"""Train the generalist designer: MaskablePPO on a design environment (docs/ppo.md).
+
+    python train.py --env moirs/Design-v0 --timesteps 150000 --seed 0 --n-envs 2 --out runs/NAME \
+        [--config agents/configs/ppo.yaml] [--resume runs/NAME/checkpoints/ppo_20000_steps.zip]
+
+Writes into ``--out``: ``model.zip`` (the final policy), ``config.yaml`` (the config, the CLI
+arguments, versions, steps and wall time), ``checkpoints/ppo_<steps>_steps.zip``, ``eval.csv`` and
+TensorBoard logs (``tb/``) of the held-out evaluation (success rate, mean objective of feasible
+designs, mean reward, mean DoF), and ``learning_curve.png``. ``--timesteps`` is the total step count
+of the run: a resumed run loads the checkpoint (weights, optimiser state, step count) and trains on
+to that total without resetting the step counter.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+import moirs_gym
+from agents.ppo import DEFAULT_CONFIG, evaluate_policy_on, load_config, load_model, new_model
+
+PROG = "train.py"
+EVAL_COLUMNS = ("timesteps", "success_rate", "mean_objective", "mean_reward", "mean_dof", "seconds")
+
+
+class UsageError(ValueError):
+    """A bad command-line argument: one line on stderr, exit status 2."""
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog=PROG, description="Train MaskablePPO on a moirs-gym design environment.")
+    p.add_argument("--env", default="moirs/Design-v0", help="a registered id (moirs_gym.ENV_IDS)")
+    p.add_argument("--timesteps", type=int, required=True, help="total environment steps of the run")
+    p.add_argument("--seed", type=int, default=0, help="seed of PPO and of the environments (default 0)")
+    p.add_argument("--n-envs", type=int, default=2, help="environments; >= 2 run in subprocesses (default 2)")
+    p.add_argument("--out", type=Path, required=True, help="run folder")
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="PPO config YAML")
+    p.add_argument("--resume", type=Path, help="checkpoint zip to continue from (its step count is kept)")
+    return p.parse_args(argv)
+
+
+def check_args(args: argparse.Namespace) -> None:
+    if args.env not in moirs_gym.ENV_IDS:
+        raise UsageError(f"--env {args.env}: not a registered id; expected one of {', '.join(moirs_gym.ENV_IDS)}")
+    if args.timesteps < 1:
+        raise UsageError(f"--timesteps must be at least 1, got {args.timesteps}")
+    if args.n_envs < 1:
+        raise UsageError(f"--n-envs must be at least 1, got {args.n_envs}")
+    if not args.config.is_file():
+        raise UsageError(f"--config {args.config}: no such file")
+    if args.resume is not None and not args.resume.is_file():
+        raise UsageError(f"--resume {args.resume}: no such file")
+
+
+def make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any]):
+    """``n_envs`` monitored envs: SubprocVecEnv for 2 or more (one evaluator per process), else DummyVecEnv."""
+    import gymnasium as gym
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    def make(rank: int):
+        def thunk():
+            import moirs_gym  # noqa: F401  (registers the ids in a spawned subprocess)
+
+            env = Monitor(gym.make(env_id, **env_kwargs), info_keywords=("is_success",))
+            env.reset(seed=seed + rank)
+            return env
+
+        return thunk
+
+    fns = [make(i) for i in range(n_envs)]
+    vec = SubprocVecEnv(fns, start_method="forkserver") if n_envs >= 2 else DummyVecEnv(fns)
+    vec.seed(seed)
+    return vec
+
+
+def held_out_tasks(env_id: str, split: str, n_tasks: int) -> list:
+    """The first ``n_tasks`` tasks of ``split`` of the env's distribution (its fixed task for a case id)."""
+    import gymnasium as gym
+
+    from moirs_gym.distributions import DISTRIBUTIONS, task_by_index
+
+    env = gym.make(env_id)
+    source = env.unwrapped.source
+    env.close()
+    if isinstance(source, str) and source in DISTRIBUTIONS:
+        return [task_by_index(source, split, i) for i in range(n_tasks)]
+    return [source]
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def atomic_save_model(model: Any, path: Path) -> None:
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.zip")
+    model.save(tmp)
+    os.replace(tmp, path)
+
+
+def versions() -> dict[str, str]:
+    import gymnasium
+    import numpy
+    import sb3_contrib
+    import stable_baselines3
+    import torch
+
+    return {
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+        "torch": str(torch.__version__),
+        "gymnasium": gymnasium.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "sb3_contrib": sb3_contrib.__version__,
+        "moirs_gym": getattr(moirs_gym, "__version__", "dev"),
+    }
+
+
+def make_callbacks(model: Any, args: argparse.Namespace, config: dict[str, Any], tasks: list, total: int):
+    """Held-out evaluation (TensorBoard + eval.csv), checkpoints with the step count, a tqdm progress bar."""
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+    from tqdm import tqdm
+
+    from moirs_gym.env import DesignEnv
+
+    out: Path = args.out
+    eval_cfg, ckpt_cfg = config.get("eval") or {}, config.get("checkpoint") or {}
+    eval_every, ckpt_every = int(eval_cfg.get("freq", 10000)), int(ckpt_cfg.get("freq", 10000))
+
+    class HeldOutEval(BaseCallback):
+        """Every ``eval_every`` steps: one deterministic masked episode per held-out task."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.next_at = (model.num_timesteps // eval_every + 1) * eval_every
+            self.start = time.perf_counter()
+            self.env = DesignEnv(task=tasks[0])
+
+        def run(self) -> None:
+            stats = evaluate_policy_on(self.model, tasks, deterministic=True, env=self.env)
+            for k, v in stats.items():
+                self.logger.record(f"eval/{k}", v)
+            self.logger.dump(self.num_timesteps)
+            path = out / "eval.csv"
+            new = not path.exists()
+            with open(path, "a", newline="") as f:  # a log, appended row by row (survives an interrupt)
+                w = csv.DictWriter(f, fieldnames=list(EVAL_COLUMNS))
+                if new:
+                    w.writeheader()
+                row = {"timesteps": self.num_timesteps, "seconds": round(time.perf_counter() - self.start, 1)}
+                w.writerow({**row, **{k: round(v, 4) for k, v in stats.items()}})
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self.next_at:
+                self.next_at += eval_every
+                self.run()
+            return True
+
+        def _on_training_end(self) -> None:
+            self.run()
+            self.env.close()
+
+    class Progress(BaseCallback):
+        """A tqdm bar over the run's total steps (SB3's own bar needs rich, which is not a dependency)."""
+
+        def _on_training_start(self) -> None:
+            self.bar = tqdm(total=total, initial=self.model.num_timesteps, unit="step", desc=PROG, dynamic_ncols=True)
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.model.num_timesteps - self.bar.n)
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    checkpoints = CheckpointCallback(
+        save_freq=max(ckpt_every // args.n_envs, 1), save_path=str(out / "checkpoints"), name_prefix="ppo"
+    )
+    return CallbackList([checkpoints, HeldOutEval(), Progress()])
+
+
+def plot_learning_curve(csv_path: Path, png_path: Path, title: str) -> None:
+    """Held-out success rate and mean reward against training steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(csv_path) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return
+    steps = [int(r["timesteps"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+    try:
+        ax.plot(steps, [float(r["success_rate"]) for r in rows], "-o", ms=3, color="tab:green", label="success")
+        ax.set_ylim(0, 1)
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("held-out success rate (zero-shot)", color="tab:green")
+        ax2 = ax.twinx()
+        ax2.plot(steps, [float(r["mean_reward"]) for r in rows], "--", color="tab:blue", label="mean reward")
+        ax2.set_ylabel("mean episode reward", color="tab:blue")
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        tmp = png_path.with_name(f".{png_path.stem}.tmp-{os.getpid()}.png")
+        fig.savefig(tmp)
+        os.replace(tmp, png_path)
+    finally:
+        plt.close(fig)
+
+
+def train(args: argparse.Namespace) -> Path:
+    """Run (or resume) a training run; return the path of the final model."""
+    config = load_config(args.config)
+    args.out.mkdir(parents=True, exist_ok=True)
+    env_kwargs = dict(config.get("env") or {})
+    vec = make_vec_env(args.env, args.n_envs, args.seed, env_kwargs)
+    eval_cfg = config.get("eval") or {}
+    tasks = held_out_tasks(args.env, eval_cfg.get("split", "test"), int(eval_cfg.get("n_tasks", 100)))
+    start = time.perf_counter()
+    try:
+        if args.resume is not None:
+            model = load_model(args.resume, env=vec, tensorboard_log=str(args.out / "tb"))
+        else:
+            model = new_model(vec, config, args.seed, tensorboard_log=str(args.out / "tb"))
+        remaining = max(args.timesteps - model.num_timesteps, 0)
+        record = {
+            "config": config,
+            "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+            "command": " ".join([Path(sys.executable).name, *sys.argv]),
+            "versions": versions(),
+            "started_at_timesteps": int(model.num_timesteps),
+        }
+        atomic_write_text(args.out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
+        callbacks = make_callbacks(model, args, config, tasks, args.timesteps)
+        # reset_num_timesteps=False keeps the checkpoint's count (and its schedule position) on resume.
+        model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name="ppo")
+        final = args.out / "model.zip"
+        atomic_save_model(model, final)
+        record.update(timesteps=int(model.num_timesteps), seconds=round(time.perf_counter() - start, 1))
+        atomic_write_text(args.out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
+    finally:
+        vec.close()
+    if (args.out / "eval.csv").exists():
+        plot_learning_curve(args.out / "eval.csv", args.out / "learning_curve.png", f"MaskablePPO on {args.env}")
+    return final
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        check_args(args)
+        final = train(args)
+    except (UsageError, FileNotFoundError, ValueError) as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted; resume from the last checkpoint in {args.out / 'checkpoints'}", file=sys.stderr)
+        return 130
+    print(f"model: {final}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
