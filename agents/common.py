@@ -9,8 +9,6 @@ refuses to go past the budget, so every designer is compared at the same number 
 from __future__ import annotations
 
 import math
-import signal
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -55,21 +53,6 @@ def fitness(e: Evaluation) -> float:
     )
 
 
-def _quiet_pool(workers: int, settings: Settings | None) -> EvaluatorPool:
-    """An EvaluatorPool whose worker processes ignore SIGINT (they inherit SIG_IGN at start).
-
-    A Ctrl-C then interrupts only this process, which terminates the pool. A worker killed by it
-    instead could die holding the pool's task-queue lock, and terminating the pool would hang.
-    """
-    if workers <= 1 or threading.current_thread() is not threading.main_thread():
-        return EvaluatorPool(workers, settings)
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        return EvaluatorPool(workers, settings)
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
 class Archive:
     """Every evaluation of a run, by design, with the budget of unique evaluations.
 
@@ -90,7 +73,7 @@ class Archive:
         if budget < 1:
             raise ValueError(f"budget must be at least 1, got {budget}")
         self.task, self.budget, self.eval_seed = task, int(budget), eval_seed
-        self.pool = _quiet_pool(workers, settings)
+        self.pool = EvaluatorPool(workers, settings)
         self.progress = progress
         self.evaluations: dict[Design, Evaluation] = {}
         self.order: list[Design] = []  # designs in the order they were first evaluated
@@ -139,15 +122,8 @@ class Archive:
         return self.evaluations[self.best].objective
 
     def close(self, error: bool = False) -> None:
-        """Shut the pool down; after an error (e.g. Ctrl-C) terminate it instead of waiting.
-
-        After an interrupt the pending batch is of no use, and a graceful close would wait for it;
-        EvaluatorPool has no terminate of its own yet.
-        """
-        mp_pool = getattr(self.pool, "_pool", None)
-        if error and mp_pool is not None:
-            mp_pool.terminate()
-        self.pool.close()
+        """Shut the pool down; after an error (e.g. Ctrl-C) terminate it instead of waiting."""
+        self.pool.close(terminate=error)
 
     def __enter__(self) -> Archive:
         return self

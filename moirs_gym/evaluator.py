@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import hashlib
 import multiprocessing as mp
+import signal
+import threading
 import time
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
@@ -300,8 +302,17 @@ class EvaluatorPool:
         self._local = Evaluator(self.settings) if self.workers == 1 else None
         self._pool = None
         if self.workers > 1:
-            ctx = mp.get_context("spawn")
-            self._pool = ctx.Pool(self.workers, initializer=_init_worker, initargs=(self.settings,))
+            # Workers start with SIGINT ignored (a spawned process keeps an ignored signal): Ctrl-C is
+            # for this process, which terminates the pool. A worker killed by it mid-task could die
+            # holding the pool's task-queue lock and hang the shutdown.
+            main = threading.current_thread() is threading.main_thread()
+            previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+            try:
+                ctx = mp.get_context("spawn")
+                self._pool = ctx.Pool(self.workers, initializer=_init_worker, initargs=(self.settings,))
+            finally:
+                if main:
+                    signal.signal(signal.SIGINT, previous)
 
     def map(self, designs: Sequence[Design], task: Task, seed: int = 0) -> list[Evaluation]:
         if self._local is not None:
@@ -309,9 +320,13 @@ class EvaluatorPool:
         chunk = max(1, len(designs) // (4 * self.workers))
         return self._pool.map(_work, [(d, task, seed) for d in designs], chunksize=chunk)
 
-    def close(self) -> None:
+    def close(self, terminate: bool = False) -> None:
+        """Shut the workers down: wait for them, or (after an error or interrupt) terminate them."""
         if self._pool is not None:
-            self._pool.close()
+            if terminate:
+                self._pool.terminate()
+            else:
+                self._pool.close()
             self._pool.join()
             self._pool = None
         if self._local is not None:
@@ -320,8 +335,8 @@ class EvaluatorPool:
     def __enter__(self) -> EvaluatorPool:
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc) -> None:
+        self.close(terminate=exc_type is not None)
 
 
 def evaluate_many(

@@ -99,7 +99,15 @@ def _start(task: Path, out: Path, log: Path, workers: int) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "moirs_gym.cli", "design", "--task", str(task), "--agent", "ga"]
     cmd += ["--budget", "1000000", "--workers", str(workers), "--out", str(out)]
     with open(log, "w") as err:
-        return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+        # A shell starts background jobs with SIGINT ignored, and exec keeps that: give the run the
+        # default disposition back, as an interactive terminal would.
+        return subprocess.Popen(
+            cmd,
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+            start_new_session=True,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )
 
 
 def _interrupt(out: Path, sig: signal.Signals, workers: int) -> int:
