@@ -80,8 +80,26 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _robot_names() -> tuple[str, ...]:
+    from moirs_gym.baselines import ROBOTS
+
+    return tuple(ROBOTS)
+
+
+def _design_or_robot(args: argparse.Namespace, task):
+    """The composition argument, or the industrial robot of ``--robot`` (exactly one of them)."""
+    if (args.composition is None) == (args.robot is None):
+        raise CLIError("give a COMPOSITION or --robot, not both" if args.robot else "give a COMPOSITION or --robot")
+    if args.robot is not None:
+        from moirs_gym.baselines import robot_chain
+
+        return robot_chain(args.robot)
+    return Design.parse(args.composition, conventional_only=task.conventional_only)
+
+
 def _args_evaluate(p: argparse.ArgumentParser) -> None:
-    p.add_argument("composition", help='e.g. "H1-H4(-45,S2)-H3(45,C2)"')
+    p.add_argument("composition", nargs="?", help='e.g. "H1-H4(-45,S2)-H3(45,C2)" (or --robot)')
+    p.add_argument("--robot", choices=_robot_names(), help="evaluate an industrial arm instead of a composition")
     p.add_argument("--task", required=True, type=Path, help="task file (YAML/JSON)")
     p.add_argument("--seed", type=int, default=0, help="seed of the multi-start IK (default 0)")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object")
@@ -95,7 +113,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from moirs_gym.evaluator import evaluate
 
     task = load_task(args.task)
-    design = Design.parse(args.composition, conventional_only=task.conventional_only)
+    design = _design_or_robot(args, task)
     result = evaluate(design, task, seed=args.seed)
     if args.urdf_out:
         from moirs_gym.urdf import write_urdf
@@ -106,6 +124,37 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         return 0
     print(format_evaluation(result))
     return 0
+
+
+def _args_verify(p: argparse.ArgumentParser) -> None:
+    p.add_argument("composition", nargs="?", help='e.g. "H1-H2(45)-L3(45,S1)" (or --robot)')
+    p.add_argument("--robot", choices=_robot_names(), help="verify an industrial arm instead of a composition")
+    p.add_argument("--task", required=True, type=Path, help="task file (YAML/JSON)")
+    p.add_argument("--out", required=True, type=Path, help="folder for path.json, torques.png, path.png, report.md")
+    p.add_argument("--seed", type=int, default=0, help="seed of the evaluation (default 0)")
+    p.add_argument("--time-limit", type=float, default=2.0, help="RRT-Connect seconds per segment (default 2)")
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    """Plan the motion through the TSLs (OMPL), time it, check the torques along it; write the report.
+
+    Exit status 0 when a path was found, 1 when the design fails verification (the files say why).
+    """
+    from moirs_gym.report import verify_and_write
+
+    if args.time_limit <= 0:
+        raise CLIError(f"--time-limit must be positive, got {args.time_limit}")
+    task = load_task(args.task)
+    result = verify_and_write(_design_or_robot(args, task), task, args.out, seed=args.seed, time_limit=args.time_limit)
+    if result.success:
+        print(
+            f"{result.composition} on {result.task}: path found ({len(result.segments)} segments, "
+            f"{result.duration:.1f} s), max |tau|/tau_nom {result.max_torque_ratio:.2f}"
+        )
+    else:
+        print(f"{result.composition} on {result.task}: verification FAILED: {result.reason}")
+    print(f"outputs in {args.out}")
+    return 0 if result.success else 1
 
 
 def format_evaluation(e) -> str:
@@ -188,6 +237,11 @@ COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callab
         "evaluate a composition on a task (reach, collision, torques, objective)",
         _args_evaluate,
         cmd_evaluate,
+    ),
+    "verify": (
+        "plan a composition's motion through a task's TSLs (OMPL) and check the torques along it",
+        _args_verify,
+        cmd_verify,
     ),
     "design": ("design a composition for a task with the GA, random search or PPO", _args_design, cmd_design),
 }

@@ -1,0 +1,208 @@
+"""The verification's files: path.json, torques.png, path.png and report.md (all written atomically)."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from moirs_gym.kinematics import Chain, forward
+from moirs_gym.planning import PlanResult
+from moirs_gym.render import DEFAULT_CAMERA, render_scene, save_png
+from moirs_gym.task import Task
+
+_PATH_RGB = (230, 60, 20)  # the tool's path: orange-red, distinct from the grey cell and blue arm
+
+
+def write_atomic(path: str | Path, data: str | bytes) -> Path:
+    """Write a file through a temp file in its folder and a rename, so readers never see half of it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data.encode() if isinstance(data, str) else data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def torque_figure(result: PlanResult, path: str | Path) -> Path:
+    """Each joint's torque along the timed path with ±τ_nom dashed (like the paper's torque figures)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    traj = result.trajectory
+    n = len(result.max_torque)
+    fig, axes = plt.subplots(n, 1, figsize=(7.0, 1.3 + 1.2 * n), sharex=True, squeeze=False)
+    arrivals = [s.times[-1] for s in result.segments if s.times][:-1]
+    for j, ax in enumerate(axes[:, 0]):
+        ax.plot(traj.t, traj.tau[:, j], color="C0", lw=1.2, label=f"τ{j + 1}")
+        nom = result.torque_nominal[j]
+        for sign in (1, -1):
+            ax.axhline(sign * nom, color="C3", ls="--", lw=1.0, label="±τ_nom" if sign > 0 else None)
+        for t in arrivals:
+            ax.axvline(t, color="0.6", ls=":", lw=0.8)
+        peak = max(result.max_torque[j], 1e-6)
+        # Nominal limits far above the path's torques would flatten the curve: show both when they fit.
+        span = nom * 1.15 if nom < 6 * peak else peak * 1.4
+        ax.set_ylim(-span, span)
+        ax.set_ylabel(f"joint {j + 1}\n[Nm]")
+        ax.text(
+            0.99,
+            0.92,
+            f"max |τ| {result.max_torque[j]:.3f} / τ_nom {nom:g}",
+            transform=ax.transAxes,
+            ha="right",
+            va="top",
+            fontsize=8,
+        )
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="upper left", fontsize=8, ncol=2)
+    axes[-1, 0].set_xlabel("time [s]   (dotted: arrival at a TSL)")
+    fig.suptitle(f"{result.composition} on {result.task}: joint torques along the path", fontsize=10)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return write_atomic(path, buf.getvalue())
+
+
+def _view(points: np.ndarray, width: int, height: int, camera: dict) -> tuple[dict, callable]:
+    """A camera (target, distance) framing ``points`` and the projection of world points to pixels,
+    the same pinhole model render_scene's PyBullet camera uses for that target and distance."""
+    az, el = math.radians(camera["azimuth"]), math.radians(camera["elevation"])
+    tan_v = math.tan(math.radians(camera["fov"]) / 2)
+    tan_h = tan_v * width / height
+    back = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    forward_ = -back
+    right = np.cross(forward_, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward_)
+    target = (points.min(axis=0) + points.max(axis=0)) / 2
+    rel = points - target
+    lateral = np.maximum(np.abs(rel @ right) / tan_h, np.abs(rel @ up) / tan_v)
+    distance = max(float((lateral * 1.15 - rel @ forward_).max()), 0.2)
+    eye = target + back * distance
+
+    def project(x: np.ndarray) -> np.ndarray:
+        r = np.atleast_2d(x) - eye
+        depth = np.maximum(r @ forward_, 1e-6)
+        u = (r @ right) / (depth * tan_h)
+        v = (r @ up) / (depth * tan_v)
+        return np.stack([(u + 1) / 2 * width, (1 - v) / 2 * height], axis=-1)
+
+    return {"target": target.tolist(), "distance": distance}, project
+
+
+def path_figure(chain: Chain, task: Task, result: PlanResult, path: str | Path, width: int = 800, height: int = 600):
+    """The robot at every TSL in the cell with tool0's path drawn over it as a polyline (TSLs marked)."""
+    from PIL import Image, ImageDraw
+
+    qs = [np.asarray(q) for q in result.qs]
+    base = task.base_matrix()
+    tool = (
+        result.trajectory.tool if result.trajectory is not None else forward(chain, np.array(qs), base).tool[:, :3, 3]
+    )
+    joints = forward(chain, np.array(qs), base).joints[..., :3, 3].reshape(-1, 3)
+    obstacles = np.array([o.center for o in task.obstacles]).reshape(-1, 3)
+    tsls = np.array([t.position for t in task.tsls])
+    points = np.concatenate([tool, joints, tsls, obstacles, base[None, :3, 3]])
+    camera, project = _view(points, width, height, DEFAULT_CAMERA)
+    img = Image.fromarray(render_scene(chain, task, qs, width, height, {**DEFAULT_CAMERA, **camera}))
+    draw = ImageDraw.Draw(img)
+    xy = project(tool)
+    draw.line([tuple(p) for p in xy], fill=_PATH_RGB, width=3, joint="curve")
+    for k, p in enumerate(project(tsls)):
+        draw.ellipse([p[0] - 5, p[1] - 5, p[0] + 5, p[1] + 5], outline=(20, 20, 20), width=2)
+        draw.text((p[0] + 8, p[1] - 14), f"TSL {k + 1}", fill=(20, 20, 20))
+    status = "path found" if result.success else f"NO PATH: {result.reason}"
+    draw.text((10, 10), f"{result.composition} on {result.task}: {status}", fill=(20, 20, 20))
+    return save_png(np.asarray(img), path)
+
+
+def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) -> str:
+    """report.md: what was checked, the outcome per segment and per joint, and the figures."""
+    s = result.settings
+    lines = [
+        f"# Verification of {result.composition} on {result.task}",
+        "",
+        f"**Result: {'path found, ' if result.success else 'FAILED, '}"
+        + (
+            f"max |τ|/τ_nom {result.max_torque_ratio:.2f} ({'within' if result.within_nominal else 'OVER'} nominal)"
+            if result.success
+            else result.reason
+        )
+        + "**",
+        "",
+        "What was checked:",
+        f"- the evaluator's solutions at the {len(task.tsls)} TSLs (seed {result.seed}): feasible = "
+        f"{evaluation.feasible} ({', '.join(f'{k} {v}' for k, v in evaluation.constraints.items())});",
+        f"- RRT-Connect (OMPL) in joint space between consecutive TSL solutions, {s['time_limit']:g} s per segment; "
+        f"a state is valid when the robot keeps δ = {s['safety_margin']:g} m from the obstacles, the floor and "
+        f"itself; states checked every {s['resolution'] * 100:.3f} % of the joint-space extent (no arm point "
+        "moves more than 2δ between checks);",
+        f"- the path simplified ({s['simplify_time']:g} s budget), then timed: rest at each waypoint, a synchronised "
+        f"trapezoid between waypoints at ≤ {s['speed_scale']:g} × the actuators' speed limits with full speed "
+        f"reached in {s['accel_time']:g} s;",
+        f"- joint torques along the timed path (sampled every {s['dt']:g} s) from PyBullet's inverse dynamics "
+        f"on the robot's URDF, with velocities and accelerations (payload {task.payload_kg:g} kg at tool0).",
+        "",
+    ]
+    if result.segments:
+        lines += [
+            "| segment | from → to | status | planning [s] | simplify [s] | waypoints | states checked on path | "
+            "duration [s] |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for seg in result.segments:
+            duration = seg.times[-1] - seg.times[0] if seg.times else 0.0
+            lines.append(
+                f"| {seg.index + 1} | TSL {seg.start_tsl + 1} → TSL {seg.goal_tsl + 1} | {seg.status} | "
+                f"{seg.planning_seconds:.2f} | {seg.simplify_seconds:.2f} | {len(seg.waypoints)} | {seg.states} | "
+                f"{duration:.2f} |"
+            )
+        lines.append("")
+    if result.success:
+        lines += ["| joint | max \\|τ\\| [Nm] | τ_nom [Nm] | ratio |", "|---|---|---|---|"]
+        for j, (m, nom) in enumerate(zip(result.max_torque, result.torque_nominal, strict=True)):
+            lines.append(f"| {j + 1} | {m:.3f} | {nom:g} | {m / nom:.2f} |")
+        lines += ["", f"Path duration {result.duration:.2f} s.", "", "![torques](torques.png)", ""]
+    lines += ["![path](path.png)", ""]
+    return "\n".join(lines)
+
+
+def write_verification(chain: Chain, task: Task, result: PlanResult, evaluation, out_dir: str | Path) -> dict:
+    """Write path.json, torques.png (when a path exists), path.png and report.md into ``out_dir``."""
+    out = Path(out_dir)
+    files = {"path.json": write_atomic(out / "path.json", json.dumps(result.to_dict(), indent=1) + "\n")}
+    if result.trajectory is not None:
+        files["torques.png"] = torque_figure(result, out / "torques.png")
+    files["path.png"] = path_figure(chain, task, result, out / "path.png")
+    files["report.md"] = write_atomic(out / "report.md", report_markdown(chain, task, result, evaluation))
+    return files
+
+
+def verify_and_write(
+    design_or_chain, task: Task, out_dir: str | Path, evaluation=None, seed: int = 0, time_limit: float = 2.0, **kw
+) -> PlanResult:
+    """Verify a design (:func:`moirs_gym.planning.verify`) and write its files into ``out_dir``."""
+    from moirs_gym.evaluator import evaluate
+    from moirs_gym.planning import verify
+    from moirs_gym.urdf import as_chain
+
+    chain = as_chain(design_or_chain)
+    if evaluation is None:
+        evaluation = evaluate(chain if chain.design is None else chain.design, task, seed=seed)
+    result = verify(chain, task, evaluation, seed=seed, time_limit=time_limit, **kw)
+    write_verification(chain, task, result, evaluation, out_dir)
+    return result
