@@ -197,10 +197,14 @@ def write_outputs(result: DesignResult, task: Task, folder: Path, workers: int) 
 def finish_run(result: DesignResult, task: Task, out_dir: str | Path, verify: bool = True, workers: int = 1) -> Path:
     """Write a run's outputs into ``out_dir`` atomically and return it.
 
-    ``verify``: the OMPL verification stage (SPEC §8, ``moirs_gym.planning``) belongs here, writing
-    its files into the same staging folder before it is renamed into place; until it exists the flag
-    is accepted and nothing more is done.
+    ``verify``: also run the OMPL verification (SPEC §8, :func:`moirs_gym.report.verify_and_write`)
+    of the best design, writing path.json, torques.png, path.png and report.md into the same staging
+    folder before it is renamed into place.
     """
     with staged_dir(out_dir) as stage:
         write_outputs(result, task, stage, workers)
+        if verify:
+            from moirs_gym.report import verify_and_write
+
+            verify_and_write(result.design, task, stage, evaluation=result.evaluation, seed=result.evaluation.seed)
     return Path(out_dir)
