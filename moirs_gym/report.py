@@ -117,8 +117,14 @@ def path_figure(chain: Chain, task: Task, result: PlanResult, path: str | Path, 
     obstacles = np.array([o.center for o in task.obstacles]).reshape(-1, 3)
     tsls = np.array([t.position for t in task.tsls])
     points = np.concatenate([tool, joints, tsls, obstacles, base[None, :3, 3]])
-    camera, project = _view(points, width, height, DEFAULT_CAMERA)
-    img = Image.fromarray(render_scene(chain, task, qs, width, height, {**DEFAULT_CAMERA, **camera}))
+    view = dict(DEFAULT_CAMERA)
+    if len(obstacles):
+        # Look from the side away from the clutter's bulk (e.g. the farm's open front), not through it.
+        away = base[:2, 3] - obstacles[:, :2].mean(axis=0)
+        if np.linalg.norm(away) > 0.1:
+            view["azimuth"] = math.degrees(math.atan2(away[1], away[0])) + 35.0
+    camera, project = _view(points, width, height, view)
+    img = Image.fromarray(render_scene(chain, task, qs, width, height, {**view, **camera}))
     draw = ImageDraw.Draw(img)
     xy = project(tool)
     draw.line([tuple(p) for p in xy], fill=_PATH_RGB, width=3, joint="curve")

@@ -51,13 +51,15 @@ def simple_case():
     boxes = []
     while len(boxes) < 3:
         centre = rng.uniform(-0.5, 0.5, 3) * [1, 1, 0] + [0, 0, rng.uniform(0.1, 0.5)]
-        box = Obstacle("box", tuple(centre), size=(0.08, 0.08, 0.08))
+        box = Obstacle("box", tuple(map(float, centre)), size=(0.08, 0.08, 0.08))
         trial = dataclasses.replace(empty, obstacles=(*boxes, box), name=f"trial{len(boxes)}_{uuid.uuid4().hex}")
         sim.set_task(trial)
         if np.linalg.norm(centre) > 0.2 and _valid(sim, chain, trial, qa) and _valid(sim, chain, trial, qb):
             boxes.append(box)
     sim.close()
-    task = Task(name="simple", tsls=(TSL(tuple(tool[0])), TSL(tuple(tool[1]))), obstacles=tuple(boxes))
+    task = Task(
+        name="simple", tsls=(TSL(tuple(map(float, tool[0]))), TSL(tuple(map(float, tool[1])))), obstacles=tuple(boxes)
+    )
     evaluation = _with_solutions(task, chain, [qa, qb])
     return chain, task, evaluation, verify(chain, task, evaluation, time_limit=5.0, simplify_time=0.5)
 
@@ -223,3 +225,33 @@ def test_time_parametrisation_is_a_synchronised_trapezoid():
     np.testing.assert_allclose(q[:, 1], -0.5 * q[:, 0])  # joints move in step
     np.testing.assert_allclose(q[-1], vertices[-1])
     assert flags[0] and flags[-1] and flags.sum() == 2
+
+
+def test_cli_verify_writes_the_report(simple_case, tmp_path, capsys):
+    import json
+
+    from moirs_gym.cli import main
+    from moirs_gym.task import save_task
+
+    _, task, _, _ = simple_case
+    save_task(task, tmp_path / "task.yaml")
+    status = main(
+        ["verify", ARM, "--task", str(tmp_path / "task.yaml"), "--out", str(tmp_path / "v"), "--time-limit", "5"]
+    )
+    out = json.loads((tmp_path / "v" / "path.json").read_text())
+    assert {p.name for p in (tmp_path / "v").iterdir()} >= {"path.json", "torques.png", "path.png", "report.md"}
+    assert status == (0 if out["success"] else 1)
+    assert len(out["joints"]) == 3 and out["joints"][0]["torque_nominal"] > 0
+    assert "![torques](torques.png)" in (tmp_path / "v" / "report.md").read_text() or not out["success"]
+    assert main(["verify", "--task", str(tmp_path / "task.yaml"), "--out", str(tmp_path / "w")]) == 2
+    assert "COMPOSITION or --robot" in capsys.readouterr().err
+
+
+def test_cli_evaluate_an_industrial_robot(capsys):
+    import json
+
+    from moirs_gym.cli import main
+
+    assert main(["evaluate", "--robot", "ur10", "--task", "envs/case_II_B.yaml", "--json"]) == 0
+    e = json.loads(capsys.readouterr().out)
+    assert e["composition"] == "ur10" and e["dof"] == 6 and e["constraints"]["reachability"]
