@@ -1,0 +1,375 @@
+"""The paper's case studies reproduced (SPEC §9): GA designs, OMPL verification, baselines, claims.
+
+:func:`reproduce` runs the GA on I-A, I-B, II-A, II-B and III (fixed seed and budget), verifies each
+design, checks the II-A design on the neighbouring TSLs 3–6, evaluates the UR10 and the Gen3 on II-B
+and conventional 3-DoF arms on I-A, and writes ``OUT/<case>/`` (design.json, path.json, torques.png,
+path.png, report.md), ``OUT/summary.json`` and the section "## The paper reproduced" of
+``docs/results.md`` (pictures copied to ``docs/images/``). ``python evaluate.py --paper --out DIR``
+is the command.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from moirs_gym.design import Design, random_design
+from moirs_gym.evaluator import Evaluation, EvaluatorPool, evaluate
+from moirs_gym.report import verify_and_write, write_atomic
+from moirs_gym.task import TSL, Task, load_task
+
+ROOT = Path(__file__).resolve().parent.parent
+SECTION = "## The paper reproduced"
+
+
+@dataclass(frozen=True)
+class PaperCase:
+    """A case study and what the paper reports for it (SPEC §9; None where the paper gives no figure)."""
+
+    key: str
+    file: str
+    composition: str
+    dof: int
+    torque_sum: float | None
+    max_torque: float | None
+    note: str
+
+
+CASES = (
+    PaperCase("I-A", "case_I_A.yaml", "H1-H4(-45,S2)-H3(45,C2)", 3, None, 4.0, "max torque ≈ 4 Nm along the path"),
+    PaperCase("I-B", "case_I_B.yaml", "H1-H2(15)-L2-L1(-45)-L2(60)", 5, None, 3.5, "max torque ≈ 3.5 Nm"),
+    PaperCase("II-A", "case_II_A.yaml", "H1-H2(45)-L3(45,S1)", 3, None, 0.6, "max torque ≈ 0.6 Nm"),
+    PaperCase("II-B", "case_II_B.yaml", "H1-H1(45)-L2-L1(60)-L2(15)", 5, 4.12, None, "torque sum 4.12"),
+    PaperCase("III", "case_III.yaml", "H1-H2-H4(S1)-L4(S1)-L1", 5, 6.076, None, "torque sum 6.076, ≥ 0.05 m error"),
+)
+
+
+def _fmt(x: float | None, digits: int = 2) -> str:
+    return "–" if x is None else f"{x:.{digits}f}"
+
+
+def _design_json(evaluation: Evaluation, run: dict | None = None) -> str:
+    d = evaluation.to_dict()
+    if run is not None:
+        d["run"] = run
+    return json.dumps(d, indent=1) + "\n"
+
+
+def _neighbour_task(task: Task) -> Task:
+    """II-A's drop TSL followed by the neighbouring pots (extra.verify_tsls): the paper's TSLs 2–6."""
+    extra = [
+        TSL(tuple(t["position"]), tuple(t.get("rpy_deg", (0, 0, 0))), t.get("mode", "position"))
+        for t in task.extra["verify_tsls"]
+    ]
+    return dataclasses.replace(task, name=f"{task.name}-neighbours", tsls=(task.tsls[1], *extra))
+
+
+def _summary_row(key: str, evaluation: Evaluation, plan, seconds: float | None = None) -> dict:
+    return {
+        "case": key,
+        "composition": evaluation.composition,
+        "dof": evaluation.dof,
+        "feasible": evaluation.feasible,
+        "constraints": evaluation.constraints,
+        "torque_sum": evaluation.objective,
+        "worst_position_error": evaluation.worst_position_error,
+        "path_found": None if plan is None else plan.success,
+        "path_reason": None if plan is None else plan.reason,
+        "max_torque_path": None if plan is None or not plan.success else max(plan.max_torque),
+        "max_torque_ratio_path": None if plan is None or not plan.success else plan.max_torque_ratio,
+        "seconds": seconds,
+    }
+
+
+def conventional_arms(task: Task, samples: int, seed: int, workers: int) -> dict:
+    """Random conventional (all twists 0) 3-DoF arms on ``task``: how many reach, and how many are free."""
+    rng = np.random.default_rng(seed)
+    designs = list(dict.fromkeys(random_design(rng, dof=3, conventional_only=True) for _ in range(samples)))
+    with EvaluatorPool(workers) as pool:
+        evals = pool.map(designs, task, 0)
+    reach = [e for e in evals if e.constraints["reachability"]]
+    free = [e for e in reach if e.constraints["collision"]]
+    best = min(reach, key=lambda e: e.worst_penetration, default=None)
+    return {
+        "sampled": len(designs),
+        "reach_all": len(reach),
+        "reach_and_collision_free": len(free),
+        "feasible": sum(e.feasible for e in evals),
+        "least_colliding": None if best is None else best.composition,
+        "least_penetration": None if best is None else best.worst_penetration,
+    }
+
+
+def reproduce(
+    out_dir: str | Path,
+    budget: int = 4000,
+    seed: int = 0,
+    workers: int = 2,
+    docs: bool = True,
+    time_limit: float = 20.0,
+    conventional_samples: int = 2000,
+    progress=print,
+) -> dict:
+    """Run the whole reproduction; return the summary (also ``OUT/summary.json``)."""
+    from agents.ga import run_ga
+    from moirs_gym.baselines import robot_chain
+    from moirs_gym.render import render_scene, save_png
+
+    out = Path(out_dir)
+    start = time.perf_counter()
+    summary: dict = {"budget": budget, "seed": seed, "workers": workers, "cases": [], "extra": {}}
+    designs: dict[str, Evaluation] = {}
+    for case in CASES:
+        task = load_task(ROOT / "envs" / case.file)
+        t0 = time.perf_counter()
+        result = run_ga(task, budget=budget, seed=seed, workers=workers)
+        ga_seconds = time.perf_counter() - t0
+        e = result.evaluation
+        folder = out / case.key
+        run = {
+            "agent": "ga",
+            "budget": budget,
+            "seed": seed,
+            "evaluations": result.evaluations,
+            "seconds": round(ga_seconds, 2),
+        }
+        write_atomic(folder / "design.json", _design_json(e, run))
+        plan = verify_and_write(result.design, task, folder, evaluation=e, time_limit=time_limit)
+        paper_eval = evaluate(Design.parse(case.composition, conventional_only=task.conventional_only), task)
+        row = _summary_row(case.key, e, plan, ga_seconds)
+        row["paper"] = dataclasses.asdict(case)
+        row["paper_composition_on_our_cell"] = {
+            "feasible": paper_eval.feasible,
+            "constraints": paper_eval.constraints,
+            "torque_sum": paper_eval.objective,
+        }
+        summary["cases"].append(row)
+        designs[case.key] = e
+        progress(
+            f"{case.key}: {e.composition} feasible={e.feasible} objective={_fmt(e.objective, 3)} "
+            f"path={plan.success} ({time.perf_counter() - start:.0f} s)"
+        )
+        if case.key == "II-A":
+            ntask = _neighbour_task(task)
+            ne = evaluate(result.design, ntask)
+            nplan = verify_and_write(result.design, ntask, folder / "neighbours", evaluation=ne, time_limit=time_limit)
+            summary["extra"]["II-A neighbours"] = _summary_row("II-A TSLs 2-6", ne, nplan)
+            paper_design = Design.parse(case.composition)
+            pe = evaluate(paper_design, ntask)
+            pplan = verify_and_write(
+                paper_design, ntask, folder / "neighbours_paper_composition", evaluation=pe, time_limit=time_limit
+            )
+            summary["extra"]["II-A neighbours, paper composition"] = _summary_row("II-A TSLs 2-6", pe, pplan)
+            progress(
+                f"II-A neighbours: ours feasible={ne.feasible} path={nplan.success}; "
+                f"paper's feasible={pe.feasible} path={pplan.success}"
+            )
+    ii_b = load_task(ROOT / "envs" / "case_II_B.yaml")
+    for name in ("ur10", "gen3"):
+        chain = robot_chain(name)
+        e = evaluate(chain, ii_b)
+        folder = out / f"II-B-{name}"
+        write_atomic(folder / "design.json", _design_json(e))
+        save_png(render_scene(chain, ii_b, [t.q for t in e.tsls]), folder / "render.png")
+        summary["extra"][name] = _summary_row(f"II-B {name}", e, None)
+        progress(f"{name} on II-B: reach={e.constraints['reachability']} collision-free={e.constraints['collision']}")
+    i_a = load_task(ROOT / "envs" / "case_I_A.yaml")
+    conv = conventional_arms(i_a, conventional_samples, seed, workers)
+    if conv["least_colliding"]:
+        arm = Design.parse(conv["least_colliding"])
+        e = evaluate(arm, i_a)
+        save_png(render_scene(arm, i_a, [t.q for t in e.tsls]), out / "I-A-conventional" / "render.png")
+        write_atomic(out / "I-A-conventional" / "design.json", _design_json(e))
+    summary["extra"]["I-A conventional 3-DoF"] = conv
+    progress(f"I-A conventional 3-DoF arms: {conv}")
+    summary["claims"] = claims(summary)
+    summary["seconds"] = round(time.perf_counter() - start, 1)
+    write_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
+    if docs:
+        write_docs(summary, out)
+    return summary
+
+
+def claims(summary: dict) -> list[dict]:
+    """The paper's claims, each checked against our numbers."""
+    cases = {r["case"]: r for r in summary["cases"]}
+    x = summary["extra"]
+    ii_b, iii = cases["II-B"], cases["III"]
+    better = ii_b["feasible"] and (not iii["feasible"] or (ii_b["torque_sum"] or 1e9) < (iii["torque_sum"] or 1e9))
+    conv = x["I-A conventional 3-DoF"]
+    return [
+        {
+            "claim": "unconventional modules beat conventional-only on II-B (III)",
+            "holds": bool(better),
+            "ours": f"II-B {ii_b['composition']} torque sum {_fmt(ii_b['torque_sum'], 3)} (feasible "
+            f"{ii_b['feasible']}) vs III {iii['composition']} {_fmt(iii['torque_sum'], 3)} "
+            f"(feasible {iii['feasible']})",
+        },
+        {
+            "claim": "the UR10 reaches the II-B TSLs but collides",
+            "holds": bool(x["ur10"]["constraints"]["reachability"] and not x["ur10"]["constraints"]["collision"]),
+            "ours": f"reach {x['ur10']['constraints']['reachability']}, "
+            f"collision-free {x['ur10']['constraints']['collision']}",
+        },
+        {
+            "claim": "the Kinova Gen3 does not reach the II-B TSLs",
+            "holds": bool(not x["gen3"]["constraints"]["reachability"]),
+            "ours": f"reach {x['gen3']['constraints']['reachability']} (worst position error "
+            f"{x['gen3']['worst_position_error'] * 1000:.0f} mm)",
+        },
+        {
+            "claim": "a standard (conventional) 3-DoF arm reaches the I-A TSLs but collides",
+            "holds": bool(conv["reach_all"] > 0 and conv["reach_and_collision_free"] == 0),
+            "ours": f"{conv['reach_all']} of {conv['sampled']} random conventional 3-DoF arms reach all TSLs, "
+            f"{conv['reach_and_collision_free']} of them collision-free",
+        },
+    ]
+
+
+def _copy_image(src: Path, name: str) -> str:
+    images = ROOT / "docs" / "images"
+    images.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(src, images / name)
+    return f"images/{name}"
+
+
+def write_docs(summary: dict, out: Path) -> Path:
+    """Replace (or add) the section "## The paper reproduced" of docs/results.md; copy the pictures."""
+    lines = [
+        SECTION,
+        "",
+        f"`python evaluate.py --paper --out {out}` (GA seed {summary['seed']}, budget {summary['budget']} "
+        f"unique evaluations per case, {summary['workers']} workers; {summary['seconds']:.0f} s in all on 2 cores). "
+        "Each GA design is verified with RRT-Connect (OMPL) between its TSL solutions and its torques are taken "
+        "along the timed path (inverse dynamics with velocities and accelerations). Our cells are our reading of "
+        "the paper's (see `envs/README.md`), so the compositions differ; the behaviour is what is compared.",
+        "",
+        "| case | | composition | DoF | torque sum [Nm] | max \\|τ\\| on path [Nm] | feasible | path found |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in summary["cases"]:
+        p = r["paper"]
+        pc = r["paper_composition_on_our_cell"]
+        lines.append(
+            f"| {r['case']} | paper | `{p['composition']}` | {p['dof']} | {_fmt(p['torque_sum'], 3)} | "
+            f"{_fmt(p['max_torque'], 1)} | yes | yes |"
+        )
+        lines.append(
+            f"| | ours | `{r['composition']}` | {r['dof']} | {_fmt(r['torque_sum'], 3)} | "
+            f"{_fmt(r['max_torque_path'], 3)} | {'yes' if r['feasible'] else 'no'} | "
+            f"{'yes' if r['path_found'] else 'no'} |"
+        )
+        lines.append(
+            f"| | paper's composition in our cell | | | {_fmt(pc['torque_sum'], 3)} | | "
+            f"{'yes' if pc['feasible'] else 'no: ' + ', '.join(k for k, v in pc['constraints'].items() if not v)} | |"
+        )
+    lines.append("")
+    for label, key in (("our II-A design", "II-A neighbours"), ("the paper's", "II-A neighbours, paper composition")):
+        n = summary["extra"][key]
+        lines.append(
+            f"- II-A neighbouring TSLs (the paper's TSLs 2–6), {label} `{n['composition']}`: feasible "
+            f"{n['feasible']}, path found {n['path_found']}"
+            + (f" ({n['path_reason']})" if n["path_reason"] else "")
+            + "."
+        )
+    lines += [
+        "",
+        "### Where ours differs from the paper, and why",
+        "",
+        "- **Compositions.** Our cells are reconstructions (the paper gives no obstacle coordinates), and our "
+        "module geometry is not the authors' exactly. The paper's compositions mostly do not fit our cells "
+        "(row \"paper's composition in our cell\"), and the GA finds others. Only II-A's works in both.",
+        "- **DoF.** The GA minimises the torque sum (SPEC §5); it does not minimise DoF. Where a lighter arm "
+        "with one more module exists, it wins, e.g. II-A (4 DoF, while the paper's 3-DoF composition is also "
+        "feasible here at a similar torque sum), and I-B, II-B and III (6 DoF against the paper's 5).",
+        "- **Torques.** Ours are smaller: 0.1–2 Nm sums against the paper's 4–7. Our inertials come "
+        "from our part solids and the library's masses (assets/library.yaml), and the GA's designs keep "
+        "their links short. The max torque along the path is above the static TSL torques because the "
+        "path passes through higher-torque poses and adds the accelerations.",
+        "- **Paths.** A segment joins the evaluator's least-torque IK solutions. In the tight clutter two "
+        "such solutions can lie in different free regions of the joint space. Then RRT-Connect finds no "
+        "path in its 20 s, even though other IK solutions could be joined. We report this as a failure, "
+        "and do not search further (docs/verification.md). Planning is time-limited and OMPL's sampler is "
+        'unseeded, so "path found" and the max |τ| on the path can change from run to run. The GA '
+        "designs and the evaluations do not change.",
+        "- **Conventional 3-DoF arm in I-A.** The paper shows one standard arm. We check every conventional "
+        "3-DoF composition in a random sample instead: the ones that reach all four TSLs all collide.",
+        "",
+        "### The paper's claims",
+        "",
+        "| claim | holds here | our numbers |",
+        "|---|---|---|",
+    ]
+    for c in summary["claims"]:
+        lines.append(f"| {c['claim']} | {'yes' if c['holds'] else 'NO'} | {c['ours']} |")
+    lines += ["", "### Pictures", ""]
+    for r in summary["cases"]:
+        key = r["case"]
+        slug = re.sub(r"[^A-Za-z0-9]+", "_", key)
+        folder = out / key
+        if (folder / "path.png").exists():
+            lines.append(f"**{key}** `{r['composition']}`: tool path and torques along it")
+            lines.append("")
+            lines.append(f"![{key} path]({_copy_image(folder / 'path.png', f'paper_{slug}_path.png')})")
+            if (folder / "torques.png").exists():
+                lines.append(f"![{key} torques]({_copy_image(folder / 'torques.png', f'paper_{slug}_torques.png')})")
+            lines.append("")
+    for name in ("ur10", "gen3"):
+        src = out / f"II-B-{name}" / "render.png"
+        if src.exists():
+            lines += [
+                f"**{name} on II-B** (at its best IK solution of each TSL)",
+                "",
+                f"![{name}]({_copy_image(src, f'paper_II_B_{name}.png')})",
+                "",
+            ]
+    src = out / "I-A-conventional" / "render.png"
+    if src.exists():
+        conv = summary["extra"]["I-A conventional 3-DoF"]
+        lines += [
+            f"**conventional 3-DoF arm on I-A** `{conv['least_colliding']}` (the least colliding that "
+            "reaches every TSL)",
+            "",
+            f"![conventional]({_copy_image(src, 'paper_I_A_conventional.png')})",
+            "",
+        ]
+    section = "\n".join(lines) + "\n"
+    path = ROOT / "docs" / "results.md"
+    text = path.read_text() if path.exists() else "# Results\n\n"
+    if SECTION in text:
+        before, rest = text.split(SECTION, 1)
+        nxt = re.search(r"^## ", rest, flags=re.M)
+        after = rest[nxt.start() :] if nxt else ""
+        text = before + section + ("\n" + after if after else "")
+    else:
+        text = text.rstrip("\n") + "\n\n" + section
+    return write_atomic(path, text)
+
+
+PAPER_BUDGET = 4000  # GA unique evaluations per case: the whole reproduction stays well under 15 min on 2 cores
+AGENT_MODE_DEFAULT_BUDGET = "16,200"  # evaluate.py's --budget default (its agent mode's), not meant for --paper
+
+
+def main(args) -> int:
+    """``python evaluate.py --paper --out DIR [--budget N] [--seeds S] [--jobs W]`` (evaluate.py's parser).
+
+    ``--budget`` is the GA budget per case (default 4000; with a list, its last value), ``--seeds``'s
+    first value the GA seed, ``--jobs`` the evaluator processes (at least 2).
+    """
+    if args.out is None:
+        raise ValueError("--paper needs --out DIR")
+    text = str(args.budget)
+    budget = PAPER_BUDGET if text == AGENT_MODE_DEFAULT_BUDGET else int(text.split(",")[-1])
+    seed = int(str(args.seeds).split(",")[0])
+    summary = reproduce(args.out, budget=budget, seed=seed, workers=max(2, int(args.jobs)))
+    for claim in summary["claims"]:
+        print(f"{'holds' if claim['holds'] else 'DOES NOT HOLD'}: {claim['claim']} ({claim['ours']})")
+    print(f"done in {summary['seconds']:.0f} s; outputs in {args.out}")
+    return 0
