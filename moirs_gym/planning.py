@@ -143,15 +143,30 @@ def _first_failure(e: Evaluation, margin: float) -> tuple[int, str] | None:
     return None
 
 
+_OMPL_SEEDED = False
+
+
+def _seed_ompl(seed: int) -> None:
+    """Seed OMPL's samplers, once per process: OMPL takes its seed before its first RNG exists and
+    ignores (with a warning) any later one, so only a process's first verification is seeded."""
+    global _OMPL_SEEDED
+    if not _OMPL_SEEDED:
+        from ompl import util as ou
+
+        ou.RNG.setSeed(int(seed) + 1)  # OMPL reads 0 as "pick a seed"
+        _OMPL_SEEDED = True
+
+
 class _Planner:
     """OMPL RRT-Connect in a chain's joint space, with the PyBullet clearance as validity checker."""
 
-    def __init__(self, chain: Chain, task: Task, sim: Sim, resolution: float):
+    def __init__(self, chain: Chain, task: Task, sim: Sim, resolution: float, seed: int = 0):
         from ompl import base as ob
         from ompl import geometric as og
         from ompl import util as ou
 
         ou.setLogLevel(ou.LOG_ERROR)  # OMPL's Info lines would go to stdout (CLI --json, tests)
+        _seed_ompl(seed)
         self.ob, self.og = ob, og
         self.chain, self.task, self.sim = chain, task, sim
         self.n = chain.dof
@@ -398,7 +413,7 @@ def verify(
     sim = Sim()
     try:
         sim.set_task(task)
-        planner = _Planner(chain, task, sim, res)
+        planner = _Planner(chain, task, sim, res, seed)
         segments = []
         for k in range(len(qs) - 1):
             seg = planner.plan(k, k, k + 1, qs[k], qs[k + 1], time_limit, simplify_time)
