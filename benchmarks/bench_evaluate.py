@@ -5,13 +5,14 @@ case study; in one process and with a pool of 2 workers.
 
 Every design is distinct, so the cache never answers; numba's compile is warmed up first. ``--profile``
 prints the top lines of cProfile for (a) in one process. Profile of (a) when this docstring was written
-(tottime, 2,000 designs; functions below 0.2 s omitted):
+(tottime, 2,000 designs, 6.2 s in all under cProfile):
 
-    clearance (sim.py)            0.80 s   the PyBullet narrow phase and its numpy broad phase
-    getClosestPoints (pybullet)   0.55 s
-    _solve_batch (ik.py, numba)   0.46 s   multi-start IK, 4 TSLs x up to 16 seeds
-    forward (kinematics.py)       0.33 s
-    gravity_torques               0.22 s
+    _solve_batch (ik.py, numba)        0.96 s   multi-start IK, 4 TSLs x up to 16 starts
+    getClosestPoints (pybullet)        0.81 s   78,000 narrow-phase queries
+    clearance (sim.py)                 0.41 s   its Python, around the numba broad phase
+    _choose (evaluator.py)             0.26 s   ordering the IK solutions, batching the checks
+    resetBasePositionAndOrientation    0.24 s   posing the pooled part bodies
+    _robot (sim.py)                    0.20 s   per-design set-up of bodies and checked pairs
 """
 
 from __future__ import annotations
