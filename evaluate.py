@@ -335,11 +335,9 @@ def run_agents(args: argparse.Namespace) -> int:
 
 
 def run_paper(args: argparse.Namespace) -> int:
-    """``--paper``: owned by the paper-reproduction module (moirs_gym.paper) when it exists."""
-    try:
-        from moirs_gym import paper
-    except ImportError:
-        raise UsageError("--paper: moirs_gym.paper is not available yet") from None
+    """``--paper``: the paper reproduction (:mod:`moirs_gym.paper`)."""
+    from moirs_gym import paper
+
     return paper.main(args)
 
 
