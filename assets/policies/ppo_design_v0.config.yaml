@@ -31,14 +31,14 @@ config:
     learning_rate: 0.0003
 args:
   env: moirs/Design-v0
-  timesteps: 60000
+  timesteps: 300000
   seed: 0
   n_envs: 2
-  out: runs/ppo-design-v0
+  out: runs/ppo-design-v0-300k
   config: /work/main/agents/configs/ppo.yaml
-  resume: null
-command: python train.py --env moirs/Design-v0 --timesteps 60000 --seed 0 --n-envs
-  2 --out runs/ppo-design-v0
+  resume: runs/ppo-design-v0-long/model.zip
+command: python train.py --env moirs/Design-v0 --timesteps 300000 --seed 0 --n-envs
+  2 --out runs/ppo-design-v0-300k --resume runs/ppo-design-v0-long/model.zip
 versions:
   python: 3.11.7
   numpy: 2.4.6
@@ -47,6 +47,6 @@ versions:
   stable_baselines3: 2.9.2
   sb3_contrib: 2.9.2
   moirs_gym: dev
-started_at_timesteps: 0
-timesteps: 60416
-seconds: 2924.1
+started_at_timesteps: 160352
+timesteps: 300128
+seconds: 434.4
