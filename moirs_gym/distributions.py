@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from moirs_gym.design import Design, random_design
-from moirs_gym.evaluator import Evaluator
+from moirs_gym.evaluator import Evaluator, default_evaluator
 from moirs_gym.kinematics import build_chain, forward, gravity_torques
 from moirs_gym.task import TSL, Obstacle, Task
 
@@ -241,22 +241,12 @@ def _farm_task(rng: np.random.Generator, name: str) -> Task:
 
 
 # -- public API ------------------------------------------------------------------------------------
-_EVALUATOR: Evaluator | None = None
-
-
-def _shared_evaluator() -> Evaluator:
-    global _EVALUATOR
-    if _EVALUATOR is None:
-        _EVALUATOR = Evaluator()
-    return _EVALUATOR
-
-
 @functools.lru_cache(maxsize=2048)
 def _cached(name: str, split: str, index: int) -> Task:
     rng = _generator(name, split, index)
     task_name = f"{name}/{split}/{index}"
     if name == "random-clutter":
-        return _clutter_task(rng, task_name, _shared_evaluator())
+        return _clutter_task(rng, task_name, default_evaluator())
     return _farm_task(rng, task_name)
 
 

@@ -104,7 +104,6 @@ def _fresh_distances(urdf, q, task, cap):
         obstacles = []
         for o in task.obstacles:
             shape = c.createCollisionShape(pybullet.GEOM_BOX, halfExtents=[s / 2 for s in o.size])
-            quat = c.getQuaternionFromEuler([0, 0, 0])
             rot = rpy_matrix(np.radians(o.rpy_deg))
             # A quaternion from the XYZ rotation matrix (pybullet's Euler helper uses another order).
             w = np.sqrt(max(0.0, 1 + np.trace(rot))) / 2
