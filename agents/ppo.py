@@ -27,7 +27,7 @@ import yaml
 from agents.common import Archive, DesignResult, Progress, history_row, result_from
 from moirs_gym import MAX_EPISODE_STEPS
 from moirs_gym.design import Design
-from moirs_gym.env import DesignEnv
+from moirs_gym.env import TAU_NOMINAL_MAX_SUM, DesignEnv
 from moirs_gym.evaluator import Evaluation, Settings
 from moirs_gym.task import Task
 
@@ -123,15 +123,31 @@ class _ArchiveEvaluator:
 
 
 class ArchiveEnv(DesignEnv):
-    """A :class:`DesignEnv` on one fixed task whose end-of-episode evaluations go through ``archive``."""
+    """A :class:`DesignEnv` on one fixed task whose end-of-episode evaluations go through ``archive``.
 
-    def __init__(self, archive: Archive):
+    ``objective_weight`` > 0 adds ``objective_weight * ln(TAU_NOMINAL_MAX_SUM / objective)`` to the
+    reward of a feasible design (``reward_terms["search_objective"]``): the env's own objective term
+    moves the reward by only ~0.01 per Nm, too little for a per-task search to tell good feasible
+    designs from poor ones; the log keeps the push equal per halving of the objective.
+    """
+
+    def __init__(self, archive: Archive, objective_weight: float = 0.0):
         super().__init__(task=archive.task, eval_seed=archive.eval_seed)
         self._archive_evaluator = _ArchiveEvaluator(archive)
+        self.objective_weight = float(objective_weight)
 
     @property
     def evaluator(self) -> _ArchiveEvaluator:  # type: ignore[override]
         return self._archive_evaluator
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        e = self.evaluation if terminated and "reward_terms" in info else None
+        if self.objective_weight > 0 and e is not None and e.feasible and e.objective:
+            bonus = self.objective_weight * float(np.log(TAU_NOMINAL_MAX_SUM / max(e.objective, 1e-6)))
+            info["reward_terms"] = {**info["reward_terms"], "search_objective": bonus}
+            reward += bonus
+        return obs, reward, terminated, truncated, info
 
 
 def rollout(model: Any, env: DesignEnv, deterministic: bool, options: dict | None = None) -> tuple[float, dict]:
@@ -222,10 +238,11 @@ def run_search(
 
     cfg = config if isinstance(config, dict) else load_config(config)
     search = dict(cfg.get("search") or {})
+    objective_weight = float(search.pop("objective_weight", 0.0))
     history: list[dict] = []
 
     with Archive(task, budget, workers, eval_seed, settings, progress) as archive:
-        env = ArchiveEnv(archive)
+        env = ArchiveEnv(archive, objective_weight)
         if model is not None:
             policy = load_model(model, env=env, **search)
             policy.set_random_seed(seed)
@@ -249,7 +266,7 @@ def run_search(
 
         steps = MAX_EPISODES_PER_EVALUATION * budget * MAX_EPISODE_STEPS  # an upper bound: the callback stops first
         policy.learn(total_timesteps=steps, callback=_Budget(), reset_num_timesteps=True)
-        params = {"mode": "search", "eval_seed": eval_seed, **search}
+        params = {"mode": "search", "eval_seed": eval_seed, "objective_weight": objective_weight, **search}
         if model is not None:
             params["model"] = str(model)
         return result_from("ppo", archive, history, seed, params)

@@ -241,7 +241,8 @@ def _farm_task(rng: np.random.Generator, name: str) -> Task:
 
 
 # -- public API ------------------------------------------------------------------------------------
-@functools.lru_cache(maxsize=2048)
+# Large enough for a training pool of 8192 tasks per process (a task is a few kB).
+@functools.lru_cache(maxsize=16384)
 def _cached(name: str, split: str, index: int) -> Task:
     rng = _generator(name, split, index)
     task_name = f"{name}/{split}/{index}"

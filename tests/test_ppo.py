@@ -139,6 +139,33 @@ def test_archive_env_counts_unique_designs_and_refuses_past_the_budget():
             _play(env, b)
 
 
+def _episode_reward(env: ArchiveEnv, design: Design) -> tuple[float, dict]:
+    env.reset()
+    total, done, info = 0.0, False, {}
+    for action in [*(ACTION_GENES.index(g) for g in design.genes), STOP]:
+        _, reward, done, _, info = env.step(action)
+        total += reward
+        if done:
+            break
+    return total, info
+
+
+def test_search_objective_bonus_rewards_lower_objectives_of_feasible_designs_only():
+    from agents.common import Archive
+    from moirs_gym.env import TAU_NOMINAL_MAX_SUM
+
+    feasible, infeasible = Design.parse("H3(S1)-H2(30)-H3(45,S2)"), Design.parse("H1-L1")
+    with Archive(CASE_I_A, budget=2) as archive:
+        plain, boosted = ArchiveEnv(archive), ArchiveEnv(archive, objective_weight=2.0)
+        base, _ = _episode_reward(plain, feasible)
+        bonus, info = _episode_reward(boosted, feasible)
+        e = archive.evaluations[feasible]
+        assert e.feasible
+        assert bonus - base == pytest.approx(2.0 * np.log(TAU_NOMINAL_MAX_SUM / e.objective))
+        assert sum(info["reward_terms"].values()) == pytest.approx(bonus)
+        assert _episode_reward(boosted, infeasible)[0] == pytest.approx(_episode_reward(plain, infeasible)[0])
+
+
 def test_design_cli_ppo_generalist_writes_the_design_files(tmp_path):
     out = tmp_path / "d"
     argv = ["design", "--agent", "ppo", "--model", str(POLICY), "--task", str(ROOT / "envs" / "case_II_A.yaml")]

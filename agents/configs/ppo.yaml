@@ -18,15 +18,16 @@ policy:
   activation: tanh
 env:                      # keyword arguments of gym.make(env_id, ...) for training
   split: train
-  num_tasks: 1024         # a pool of training tasks: generated once per process (0.1-0.3 s each), then cached
+  num_tasks: 8192         # a pool of training tasks: each generated on first draw (~0.04 s), then cached per process
 eval:                     # held-out evaluation during training: one deterministic episode per test task
   split: test
-  n_tasks: 50
-  freq: 5000              # total env steps between evaluations
+  n_tasks: 100
+  freq: 10000             # total env steps between evaluations
 checkpoint:
-  freq: 5000              # total env steps between checkpoints
+  freq: 20000             # total env steps between checkpoints
 search:                   # overrides for the short per-task search (run_search), also when warm-started
   n_steps: 64
   batch_size: 32
   n_epochs: 4
   learning_rate: 0.0003
+  objective_weight: 1.0    # reward + 1.0 * ln(46.8 Nm / objective) for a feasible design (agents.ppo.ArchiveEnv)
