@@ -1,0 +1,143 @@
+"""Task-blind baselines for the learned designer: the best fixed arm and the best fixed portfolio.
+
+A designer that ignores the task can still solve many random-clutter tasks with one well-chosen
+arm. This script measures how many, so that a learned designer's zero-shot and best-of-K success
+can be read against what needs no look at the task at all:
+
+1. candidates: the generating designs of training tasks ``0 .. --candidates - 1`` (each solves its
+   own task by construction, so they span the arms the distribution asks for), and ``--also COMP``;
+2. every candidate is evaluated on training tasks ``0 .. --fit-tasks - 1``;
+3. **fixed arm**: the candidate feasible on the most of those tasks (ties: lower mean objective);
+   **fixed portfolio of K**: K candidates chosen greedily for the most training tasks covered;
+4. both are evaluated on test tasks ``0 .. --test-tasks - 1`` (never used to choose them): a task is
+   solved by the portfolio if one of its K arms is feasible on it (K evaluations, like best-of-K).
+
+    python scripts/fixed_arm.py --workers 2 --out results/fixed_arm.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from moirs_gym.design import Design  # noqa: E402
+from moirs_gym.distributions import task_by_index  # noqa: E402
+from moirs_gym.evaluator import EvaluatorPool  # noqa: E402
+
+DISTRIBUTION = "random-clutter"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="fixed_arm.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--candidates", type=int, default=300, help="generating designs of training tasks to try")
+    p.add_argument("--fit-tasks", type=int, default=200, help="training tasks the choice is made on")
+    p.add_argument("--test-tasks", type=int, default=200, help="held-out test tasks it is scored on")
+    p.add_argument("--portfolio", type=int, default=16, help="K arms of the fixed portfolio")
+    p.add_argument("--also", action="append", default=[], metavar="COMP", help="another candidate (repeatable)")
+    p.add_argument("--workers", type=int, default=1, help="evaluator processes")
+    p.add_argument("--out", type=Path, default=None, help="write the result as JSON here (atomic)")
+    args = p.parse_args(argv)
+    for name in ("candidates", "fit_tasks", "test_tasks", "portfolio", "workers"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
+    if args.portfolio > args.candidates:
+        p.error(f"--portfolio {args.portfolio} exceeds --candidates {args.candidates}")
+    return args
+
+
+def feasibility(pool: EvaluatorPool, designs: list[Design], split: str, n_tasks: int) -> tuple[np.ndarray, np.ndarray]:
+    """(feasible, objective) matrices of shape (designs, tasks); objective is NaN where infeasible."""
+    feasible = np.zeros((len(designs), n_tasks), dtype=bool)
+    objective = np.full((len(designs), n_tasks), np.nan)
+    for j in tqdm(range(n_tasks), desc=f"{split} tasks", unit="task"):
+        for i, e in enumerate(pool.map(designs, task_by_index(DISTRIBUTION, split, j))):
+            feasible[i, j] = e.feasible
+            if e.feasible:
+                objective[i, j] = e.objective
+    return feasible, objective
+
+
+def greedy_portfolio(feasible: np.ndarray, k: int) -> list[int]:
+    """K rows that together cover the most columns, picked greedily (max coverage is NP-hard)."""
+    chosen: list[int] = []
+    covered = np.zeros(feasible.shape[1], dtype=bool)
+    for _ in range(k):
+        gain = (feasible & ~covered).sum(axis=1)
+        gain[chosen] = -1
+        best = int(np.argmax(gain + feasible.sum(axis=1) / (feasible.shape[1] + 1)))  # ties: the broader arm
+        chosen.append(best)
+        covered |= feasible[best]
+    return chosen
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    start = time.perf_counter()
+    designs = list(
+        dict.fromkeys(
+            Design.parse(task_by_index(DISTRIBUTION, "train", i).extra["generator"]["design"])
+            for i in tqdm(range(args.candidates), desc="candidates", unit="task")
+        )
+    )
+    for comp in args.also:
+        try:
+            design = Design.parse(comp)
+        except ValueError as e:
+            print(f"fixed_arm.py: error: --also {comp!r}: {e}", file=sys.stderr)
+            return 2
+        if design not in designs:
+            designs.append(design)
+    with EvaluatorPool(args.workers) as pool:
+        fit_ok, fit_obj = feasibility(pool, designs, "train", args.fit_tasks)
+        rate = fit_ok.mean(axis=1)
+        solved = fit_ok.sum(axis=1)
+        mean_obj = np.where(solved > 0, np.nansum(fit_obj, axis=1) / np.maximum(solved, 1), np.inf)
+        best = int(np.lexsort((mean_obj, -rate))[0])
+        portfolio = greedy_portfolio(fit_ok, min(args.portfolio, len(designs)))
+        chosen = [designs[best], *(designs[i] for i in portfolio)]
+        test_ok, test_obj = feasibility(pool, chosen, "test", args.test_tasks)
+    arm_ok, port_ok = test_ok[0], test_ok[1:].any(axis=0)
+    port_obj = np.nanmin(np.where(test_ok[1:], test_obj[1:], np.nan), axis=0, initial=np.inf)
+    result = {
+        "command": " ".join(["python", *sys.argv]),
+        "candidates": len(designs),
+        "fit_tasks": args.fit_tasks,
+        "test_tasks": args.test_tasks,
+        "fixed_arm": {
+            "design": designs[best].format(),
+            "dof": designs[best].dof,
+            "train_success": float(rate[best]),
+            "test_success": float(arm_ok.mean()),
+            "test_mean_objective": float(np.nanmean(test_obj[0])) if arm_ok.any() else None,
+        },
+        "fixed_portfolio": {
+            "k": len(portfolio),
+            "designs": [designs[i].format() for i in portfolio],
+            "train_success": float(fit_ok[portfolio].any(axis=0).mean()),
+            "test_success": float(port_ok.mean()),
+            "test_mean_objective": float(port_obj[port_ok].mean()) if port_ok.any() else None,
+        },
+        "seconds": round(time.perf_counter() - start, 1),
+    }
+    text = json.dumps(result, indent=2)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.out.with_name(f".{args.out.name}.tmp-{os.getpid()}")
+        tmp.write_text(text + "\n")
+        os.replace(tmp, args.out)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
