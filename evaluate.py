@@ -15,6 +15,8 @@ and one GA fitness call are each one evaluation. Writes ``results.csv`` (one row
 ``results.json`` (runs and summary), ``results.md`` (the summary table: per agent and budget,
 success rate = share of feasible designs, mean objective of the feasible ones, mean DoF, evaluations
 used, wall time) and ``success.png`` (success rate against evaluations used), all atomically.
+``--combine DIR ... --out DIR`` merges the runs of earlier output folders into one set of files (a
+study run in pieces: one table and one plot).
 """
 
 from __future__ import annotations
@@ -65,6 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--budget", default="16,200", help="comma-separated evaluation budgets (default 16,200)")
     p.add_argument("--seeds", default="0", help="comma-separated designer seeds (default 0)")
     p.add_argument("--jobs", type=int, default=1, help="runs in parallel processes (default 1)")
+    p.add_argument("--combine", nargs="+", type=Path, metavar="DIR", help="merge the runs of earlier --out folders")
     p.add_argument("--out", type=Path, help="output folder")
     return p
 
@@ -307,21 +310,67 @@ def plot_success(summary: list[dict[str, Any]], path: Path, title: str) -> None:
     _atomic_write(path, buf.getvalue())
 
 
-def write_results(rows: list[dict], args: argparse.Namespace, seconds: float) -> list[dict]:
+def write_results(
+    rows: list[dict], args: argparse.Namespace, seconds: float, sources: list[str] | None = None
+) -> list[dict]:
+    """The three result files and the plot in ``args.out``; ``sources``: the commands of combined runs."""
     summary = summarize(rows)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     command = " ".join(["python", PROG, *sys.argv[1:]]) if sys.argv[0].endswith(PROG) else None
     _atomic_write(out / "results.csv", _csv_text(rows, RUN_COLUMNS))
     record = {"command": command, "seconds": round(seconds, 1), "summary": summary, "runs": rows}
+    if sources is not None:
+        record["combined"] = sources
     _atomic_write(out / "results.json", json.dumps(record, indent=1) + "\n")
     header = f"# Designer comparison\n\n`{command}` ({seconds:.0f} s)\n\n" if command else "# Designer comparison\n\n"
+    if sources:
+        header += "Runs of:\n\n" + "".join(f"- `{c}`\n" for c in sources) + "\n"
     _atomic_write(out / "results.md", header + markdown_table(summary))
-    source = (
-        args.distribution and f"{args.distribution}/{args.split} x {args.n_tasks}" or f"{len(rows)} runs on task files"
-    )
+    if args.distribution:
+        source = f"{args.distribution}/{args.split} x {args.n_tasks}"
+    else:
+        source = f"{len({r['task'] for r in rows})} tasks"
     plot_success(summary, out / "success.png", f"success rate against evaluations: {source}")
     return summary
+
+
+def combine_runs(dirs: Sequence[Path]) -> tuple[list[dict], list[str], float]:
+    """The runs, commands and summed seconds of earlier result folders; a run in two of them is an error."""
+    rows: list[dict] = []
+    sources: list[str] = []
+    seconds = 0.0
+    seen: dict[tuple, Path] = {}
+    for d in dirs:
+        path = d / "results.json"
+        try:
+            record = json.loads(path.read_text())
+            runs = record["runs"]
+        except FileNotFoundError:
+            raise UsageError(f"--combine {d}: no results.json in it") from None
+        except (ValueError, KeyError, TypeError) as e:
+            raise UsageError(f"--combine {d}: results.json is not an evaluate.py record ({e})") from None
+        for r in runs:
+            key = (r["agent"], r["mode"], r["budget"], r["task"], r["seed"])
+            if key in seen:
+                raise UsageError(f"--combine {d}: run {key} is also in {seen[key]}")
+            seen[key] = d
+        rows += runs
+        sources.append(record.get("command") or str(d))
+        seconds += float(record.get("seconds") or 0.0)
+    return rows, sources, seconds
+
+
+def run_combine(args: argparse.Namespace) -> int:
+    if args.out is None:
+        raise UsageError("--out is required")
+    if args.agents:
+        raise UsageError("--combine merges earlier runs: give it without --agents")
+    rows, sources, seconds = combine_runs(args.combine)
+    summary = write_results(rows, args, seconds, sources)
+    print(markdown_table(summary), end="")
+    print(f"results in {args.out}")
+    return 0
 
 
 def run_agents(args: argparse.Namespace) -> int:
@@ -346,6 +395,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.paper:
             return run_paper(args)
+        if args.combine:
+            return run_combine(args)
         return run_agents(args)
     except UsageError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)

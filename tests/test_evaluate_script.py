@@ -77,6 +77,21 @@ def test_test_split_and_folder_of_tasks(tmp_path):
     assert evaluate.main(["--agents", "ga", "--tasks", str(folder), "--budget", "2", "--out", str(out2)]) == 0
     assert [r["task"] for r in _read(out2)[0]] == ["case-I-A"]
 
+    # --combine: one table and plot of both studies; a run present twice is refused.
+    merged = tmp_path / "merged"
+    assert evaluate.main(["--combine", str(out), str(out2), "--out", str(merged)]) == 0
+    rows_m, record_m, md_m = _read(merged)
+    assert rows_m == rows + _read(out2)[0]
+    assert {(s["agent"], s["budget"]) for s in record_m["summary"]} == {
+        ("random", 3),
+        ("ppo zero-shot", 1),
+        ("ppo best-of-k", 3),
+        ("ga", 2),
+    }
+    assert record_m["combined"] == [str(out), str(out2)] and f"- `{out}`" in md_m  # commands when run as a script
+    assert evaluate.main(["--combine", str(out), str(again), "--out", str(tmp_path / "dup")]) == 2
+    assert not (tmp_path / "dup").exists()
+
 
 def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
     out = str(tmp_path / "x")
@@ -91,6 +106,8 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
         ["--agents", "ga", "--distribution", "nope", "--out", out],
         ["--agents", "ga", "--distribution", "random-clutter", "--n-tasks", "5000", "--out", out],
         ["--agents", "ga", "--tasks", CASES[0]],
+        ["--combine", str(tmp_path / "none"), "--out", out],
+        ["--combine", str(tmp_path), "--agents", "ga", "--out", out],
     ]
     for argv in bad:
         assert evaluate.main(argv) == 2, argv
