@@ -60,10 +60,30 @@ def policy_kwargs(config: dict[str, Any]) -> dict[str, Any]:
     return kwargs
 
 
+def learning_rate(value: Any) -> float | Any:
+    """The config's ``ppo.learning_rate``: a number, or ``{initial: a, final: b}`` for a linear decay.
+
+    The decay runs over the whole ``--timesteps`` of a run (SB3's progress, which a resumed run
+    continues), so the last updates are small and the final policy is not a noisy late one.
+    """
+    from stable_baselines3.common.utils import get_linear_fn
+
+    if isinstance(value, dict):
+        if set(value) != {"initial", "final"}:
+            raise ValueError(f"ppo.learning_rate: expected a number or {{initial, final}}, got keys {sorted(value)}")
+        return get_linear_fn(float(value["initial"]), float(value["final"]), 1.0)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
+        raise ValueError(f"ppo.learning_rate: expected a positive number or {{initial, final}}, got {value!r}")
+    return float(value)
+
+
 def new_model(env: Any, config: dict[str, Any], seed: int, tensorboard_log: str | None = None, verbose: int = 0):
     """A fresh MaskablePPO with the config's hyper-parameters on ``env`` (a Gymnasium env or a VecEnv)."""
     from sb3_contrib import MaskablePPO
 
+    ppo = dict(config["ppo"])
+    if "learning_rate" in ppo:
+        ppo["learning_rate"] = learning_rate(ppo["learning_rate"])
     return MaskablePPO(
         "MultiInputPolicy",
         env,
@@ -72,7 +92,7 @@ def new_model(env: Any, config: dict[str, Any], seed: int, tensorboard_log: str 
         tensorboard_log=tensorboard_log,
         verbose=verbose,
         policy_kwargs=policy_kwargs(config),
-        **config["ppo"],
+        **ppo,
     )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import sys
 from pathlib import Path
@@ -17,6 +18,7 @@ import train  # noqa: E402
 from agents.common import fitness  # noqa: E402
 from agents.ppo import (  # noqa: E402
     ArchiveEnv,
+    learning_rate,
     load_config,
     load_model,
     new_model,
@@ -85,6 +87,17 @@ def test_tiny_training_learns_saves_reloads_designs_and_resumes(tmp_path):
     assert yaml.safe_load((resumed / "config.yaml").read_text())["started_at_timesteps"] == 64
     assert (resumed / "checkpoints" / "ppo_128_steps.zip").is_file()
     assert not (resumed / "checkpoints" / "ppo_64_steps.zip").exists()  # counting went on from 64
+    assert again.lr_schedule(0.5) == pytest.approx(0.5 * load_config()["ppo"]["learning_rate"]["initial"])
+
+    # Checkpoint choice on validation tasks (training-split tasks beyond any pool), never the test split.
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import select_checkpoint
+
+    assert select_checkpoint.main([str(resumed), "--tasks", "2", "--from-step", "100"]) == 0
+    with open(resumed / "validation.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["steps"]) for r in rows] == [128, 192]
+    assert all(0.0 <= float(r["success_rate"]) <= 1.0 for r in rows)
 
 
 def test_train_bad_arguments_exit_2(tmp_path, capsys):
@@ -115,6 +128,15 @@ def test_search_spends_exactly_its_budget_and_returns_its_best():
     assert result.history[-1]["evaluations"] == 12
     warm = run_search(CASE_I_A, budget=5, seed=0, model=POLICY)
     assert warm.evaluations == 5 and warm.params["model"] == str(POLICY)
+
+
+def test_learning_rate_is_constant_or_a_linear_decay_and_bad_values_name_the_field():
+    assert learning_rate(3e-4) == 3e-4
+    decay = learning_rate({"initial": 5e-4, "final": 1e-4})
+    assert decay(1.0) == pytest.approx(5e-4) and decay(0.5) == pytest.approx(3e-4) and decay(0.0) == pytest.approx(1e-4)
+    for bad in ({"initial": 1e-3}, {"start": 1, "final": 0}, -1.0, "fast", True):
+        with pytest.raises(ValueError, match="ppo.learning_rate"):
+            learning_rate(bad)
 
 
 def _play(env: ArchiveEnv, design: Design) -> None:

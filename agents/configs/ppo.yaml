@@ -3,7 +3,9 @@
 # and a short GAE horizon; rollouts of 256 steps x n_envs hold ~100 episodes per env; ent_coef keeps
 # the policy exploring the (masked) 201-action table instead of collapsing on one design early.
 ppo:                      # keyword arguments of sb3_contrib.MaskablePPO
-  learning_rate: 0.0005
+  learning_rate:          # linear decay over the run's --timesteps (a number: constant)
+    initial: 0.0005
+    final: 0.0
   n_steps: 256            # per env
   batch_size: 128
   n_epochs: 5

@@ -1,0 +1,86 @@
+"""Pick a training run's checkpoint by its success on validation tasks, never on the test split.
+
+Validation tasks are training-split tasks far beyond any training pool (indices from
+``--first``, default 1,000,000; a run's pool is the first ``env.num_tasks`` indices), so they are
+unseen in training, and choosing on them leaves the test split for the final, unbiased figures.
+Every checkpoint from ``--from-step`` on, plus the final ``model.zip``, plays one deterministic
+episode per validation task; ``validation.csv`` (steps, success rate, mean objective) is written
+into the run folder and the best checkpoint (ties: the later one) is printed.
+
+    python scripts/select_checkpoint.py runs/ppo-design-v1 --from-step 100000 --tasks 200
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import os
+import re
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from agents.ppo import evaluate_policy_on, load_model  # noqa: E402
+from moirs_gym.distributions import task_by_index  # noqa: E402
+from moirs_gym.env import DesignEnv  # noqa: E402
+
+
+def checkpoints(run: Path, from_step: int) -> list[tuple[int, Path]]:
+    """(steps, path) of the run's checkpoints from ``from_step`` on and its final model, by steps.
+
+    The final model is left out when a checkpoint has its step count (the same weights).
+    """
+    found: dict[int, Path] = {}
+    for path in (run / "checkpoints").glob("ppo_*_steps.zip"):
+        match = re.fullmatch(r"ppo_(\d+)_steps\.zip", path.name)
+        if match and int(match.group(1)) >= from_step:
+            found[int(match.group(1))] = path
+    if (run / "model.zip").is_file():
+        found.setdefault(int(load_model(run / "model.zip").num_timesteps), run / "model.zip")
+    return sorted(found.items())
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="select_checkpoint.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("run", type=Path, help="a train.py output folder")
+    p.add_argument("--from-step", type=int, default=0, help="skip earlier checkpoints")
+    p.add_argument("--tasks", type=int, default=200, help="validation tasks")
+    p.add_argument("--first", type=int, default=1_000_000, help="index of the first validation task (train split)")
+    p.add_argument("--distribution", default="random-clutter")
+    args = p.parse_args(argv)
+    if args.tasks < 1:
+        p.error(f"--tasks must be at least 1, got {args.tasks}")
+    found = checkpoints(args.run, args.from_step)
+    if not found:
+        p.error(f"{args.run}: no checkpoints from step {args.from_step} and no model.zip")
+    tasks = [task_by_index(args.distribution, "train", args.first + i) for i in range(args.tasks)]
+    env = DesignEnv(task=tasks[0])
+    rows = []
+    try:
+        for steps, path in tqdm(found, desc="checkpoints", unit="ckpt"):
+            stats = evaluate_policy_on(load_model(path), tasks, env=env)
+            rows.append({"steps": steps, "path": str(path), **stats})
+    finally:
+        env.close()
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    out = args.run / "validation.csv"
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    tmp.write_text(buf.getvalue())
+    os.replace(tmp, out)
+    for r in rows:
+        print(f"{r['steps']:>8}  success {r['success_rate']:.3f}  objective {r['mean_objective']:.3f}")
+    best = max(rows, key=lambda r: (r["success_rate"], r["steps"]))
+    print(f"best: {best['path']} ({best['steps']} steps, validation success {best['success_rate']:.3f})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
