@@ -15,6 +15,8 @@ and one GA fitness call are each one evaluation. Writes ``results.csv`` (one row
 ``results.json`` (runs and summary), ``results.md`` (the summary table: per agent and budget,
 success rate = share of feasible designs, mean objective of the feasible ones, mean DoF, evaluations
 used, wall time) and ``success.png`` (success rate against evaluations used), all atomically.
+Each finished run is appended to ``OUT/runs.partial.jsonl`` (removed when the files are written):
+rerunning the same command after a crash or Ctrl-C runs only the missing runs.
 ``--combine DIR ... --out DIR`` merges the runs of earlier output folders into one set of files (a
 study run in pieces: one table and one plot).
 """
@@ -34,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 PROG = "evaluate.py"
+JOURNAL = "runs.partial.jsonl"  # finished runs of a study still going (or interrupted), one JSON line each
 AGENT_NAMES = ("ga", "random", "ppo", "ppo-search")
 RUN_COLUMNS = (
     "agent",
@@ -201,26 +204,50 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
     return jobs
 
 
-def run_jobs(jobs: list[Job], n_jobs: int) -> list[dict[str, Any]]:
-    """Run every job (in ``n_jobs`` spawned processes if > 1) under a progress bar; rows in job order."""
+def run_jobs(jobs: list[Job], n_jobs: int, on_row: Any = None) -> list[dict[str, Any]]:
+    """Run every job (in ``n_jobs`` spawned processes if > 1) under a progress bar; rows in job order.
+
+    ``on_row(job, row)`` is called as each run finishes (the journal of :func:`run_agents`).
+    """
     from tqdm import tqdm
 
+    rows = []
     with tqdm(total=len(jobs), unit="run", desc=PROG, dynamic_ncols=True) as bar:
         if n_jobs == 1:
-            rows = []
-            for job in jobs:
-                bar.set_postfix_str(f"{job.agent} {job.mode} B={job.budget}", refresh=False)
-                rows.append(run_job(job))
-                bar.update()
-            return rows
-        import multiprocessing as mp
+            results = map(run_job, jobs)
+        else:
+            import multiprocessing as mp
 
-        with mp.get_context("spawn").Pool(n_jobs) as pool:
-            rows = []
-            for row in pool.imap(run_job, jobs):
+            pool = mp.get_context("spawn").Pool(n_jobs)
+            results = pool.imap(run_job, jobs)
+        try:
+            for job, row in zip(jobs, results, strict=True):
                 rows.append(row)
+                if on_row is not None:
+                    on_row(job, row)
+                bar.set_postfix_str(f"{job.agent} {job.mode} B={job.budget}", refresh=False)
                 bar.update()
-            return rows
+        finally:
+            if n_jobs > 1:
+                pool.terminate()
+    return rows
+
+
+def _job_key(job: Job) -> str:
+    return json.dumps([job.agent, job.mode, job.budget, list(job.task_ref), job.seed, job.model])
+
+
+def read_journal(path: Path) -> dict[str, dict[str, Any]]:
+    """Finished runs of an interrupted study (``JOURNAL`` in its --out), by job; a torn last line is dropped."""
+    done: dict[str, dict[str, Any]] = {}
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                entry = json.loads(line)
+                done[json.dumps(entry["job"])] = entry["row"]
+            except (ValueError, KeyError, TypeError):
+                continue
+    return done
 
 
 def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -374,10 +401,26 @@ def run_combine(args: argparse.Namespace) -> int:
 
 
 def run_agents(args: argparse.Namespace) -> int:
+    """Run the study; every finished run is journalled in --out, so a rerun after a crash skips it."""
     jobs = make_jobs(args)
     start = time.perf_counter()
-    rows = run_jobs(jobs, args.jobs)
+    args.out.mkdir(parents=True, exist_ok=True)
+    journal = args.out / JOURNAL
+    done = read_journal(journal)
+    todo = [j for j in jobs if _job_key(j) not in done]
+    if len(todo) < len(jobs):
+        print(f"{PROG}: reusing {len(jobs) - len(todo)} finished runs from {journal}", file=sys.stderr)
+    with open(journal, "a") as f:
+
+        def record(job: Job, row: dict[str, Any]) -> None:
+            f.write(json.dumps({"job": json.loads(_job_key(job)), "row": row}) + "\n")
+            f.flush()
+            done[_job_key(job)] = row
+
+        run_jobs(todo, args.jobs, on_row=record)
+    rows = [done[_job_key(j)] for j in jobs]
     summary = write_results(rows, args, time.perf_counter() - start)
+    journal.unlink()
     print(markdown_table(summary), end="")
     print(f"results in {args.out}")
     return 0
@@ -402,7 +445,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; nothing written", file=sys.stderr)
+        print(f"{PROG}: interrupted; rerun the same command to finish (finished runs are kept)", file=sys.stderr)
         return 130
 
 

@@ -114,3 +114,20 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == len(bad) and all(line.startswith("evaluate.py: error:") for line in lines)
     assert not (tmp_path / "x").exists()
+
+
+def test_a_rerun_after_a_crash_reuses_the_journalled_runs(tmp_path):
+    out = tmp_path / "study"
+    argv = ["--agents", "random", "--tasks", *CASES, "--budget", "3", "--out", str(out)]
+    assert evaluate.main(argv) == 0
+    first = json.loads((out / "results.json").read_text())["runs"]
+    assert not (out / evaluate.JOURNAL).exists()  # removed once the files are written
+    # As if the study had crashed after its first run: that run journalled (marked), then a torn line.
+    job = ["random", "random", 3, ["file", CASES[0]], 0, None]
+    marked = {**first[0], "seconds": 12345.0}
+    (out / evaluate.JOURNAL).write_text(json.dumps({"job": job, "row": marked}) + '\n{"job": ["ga"')
+    assert evaluate.main(argv) == 0
+    rows = json.loads((out / "results.json").read_text())["runs"]
+    assert rows[0] == marked  # reused, not rerun
+    assert rows[1] == {**first[1], "seconds": rows[1]["seconds"]}  # rerun: the same design again
+    assert not (out / evaluate.JOURNAL).exists()
