@@ -2,10 +2,10 @@
 
 Agent mode (docs/ppo.md)::
 
-    python evaluate.py --agents ga,ppo,random --model assets/policies/ppo_design_v0.zip \
+    python evaluate.py --agents ga,ppo,random --model assets/policies/ppo_design_v1.zip \
         --distribution random-clutter --split test --n-tasks 200 --budget 16,200 --seeds 0 --out results/cmp
 
-    python evaluate.py --agents ga,ppo-search,ppo --model assets/policies/ppo_design_v0.zip \
+    python evaluate.py --agents ga,ppo-search,ppo --model assets/policies/ppo_design_v1.zip \
         --tasks envs --budget 200 --seeds 0,1,2 --out results/cases
 
 Agents: ``ga``, ``random`` (the budget is their unique-evaluation budget), ``ppo`` (the generalist

@@ -30,7 +30,7 @@ from moirs_gym.design import Design  # noqa: E402
 from moirs_gym.env import ACTION_GENES, STOP  # noqa: E402
 from moirs_gym.task import load_task  # noqa: E402
 
-POLICY = ROOT / "assets" / "policies" / "ppo_design_v0.zip"
+POLICY = ROOT / "assets" / "policies" / "ppo_design_v1.zip"
 CASE_I_A = load_task(ROOT / "envs" / "case_I_A.yaml")
 
 

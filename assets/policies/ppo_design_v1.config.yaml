@@ -1,6 +1,8 @@
 config:
   ppo:
-    learning_rate: 0.0005
+    learning_rate:
+      initial: 0.0005
+      final: 0.0
     n_steps: 256
     batch_size: 128
     n_epochs: 5
@@ -17,28 +19,29 @@ config:
     activation: tanh
   env:
     split: train
-    num_tasks: 1024
+    num_tasks: 8192
   eval:
     split: test
-    n_tasks: 50
-    freq: 5000
+    n_tasks: 100
+    freq: 10000
   checkpoint:
-    freq: 5000
+    freq: 20000
   search:
     n_steps: 64
     batch_size: 32
     n_epochs: 4
     learning_rate: 0.0003
+    objective_weight: 1.0
 args:
   env: moirs/Design-v0
-  timesteps: 300000
+  timesteps: 400000
   seed: 0
   n_envs: 2
-  out: runs/ppo-design-v0-300k
-  config: /work/main/agents/configs/ppo.yaml
-  resume: runs/ppo-design-v0-long/model.zip
-command: python train.py --env moirs/Design-v0 --timesteps 300000 --seed 0 --n-envs
-  2 --out runs/ppo-design-v0-300k --resume runs/ppo-design-v0-long/model.zip
+  out: runs/ppo-design-v2
+  config: agents/configs/ppo.yaml
+  resume: null
+command: python train.py --env moirs/Design-v0 --timesteps 400000 --seed 0 --n-envs
+  2 --out runs/ppo-design-v2
 versions:
   python: 3.11.7
   numpy: 2.4.6
@@ -47,6 +50,6 @@ versions:
   stable_baselines3: 2.9.2
   sb3_contrib: 2.9.2
   moirs_gym: dev
-started_at_timesteps: 160352
-timesteps: 300128
-seconds: 434.4
+started_at_timesteps: 0
+timesteps: 400384
+seconds: 1808.5
