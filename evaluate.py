@@ -27,13 +27,14 @@ import argparse
 import csv
 import io
 import json
-import os
 import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from moirs_gym.files import write_atomic
 
 PROG = "evaluate.py"
 JOURNAL = "runs.partial.jsonl"  # finished runs of a study still going (or interrupted), one JSON line each
@@ -276,12 +277,6 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def _atomic_write(path: Path, data: str | bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(data.encode() if isinstance(data, str) else data)
-    os.replace(tmp, path)
-
-
 def _csv_text(rows: list[dict], columns: Sequence[str]) -> str:
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
@@ -334,7 +329,7 @@ def plot_success(summary: list[dict[str, Any]], path: Path, title: str) -> None:
         fig.savefig(buf, format="png")
     finally:
         plt.close(fig)
-    _atomic_write(path, buf.getvalue())
+    write_atomic(path, buf.getvalue())
 
 
 def write_results(
@@ -345,15 +340,15 @@ def write_results(
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     command = " ".join(["python", PROG, *sys.argv[1:]]) if sys.argv[0].endswith(PROG) else None
-    _atomic_write(out / "results.csv", _csv_text(rows, RUN_COLUMNS))
+    write_atomic(out / "results.csv", _csv_text(rows, RUN_COLUMNS))
     record = {"command": command, "seconds": round(seconds, 1), "summary": summary, "runs": rows}
     if sources is not None:
         record["combined"] = sources
-    _atomic_write(out / "results.json", json.dumps(record, indent=1) + "\n")
+    write_atomic(out / "results.json", json.dumps(record, indent=1) + "\n")
     header = f"# Designer comparison\n\n`{command}` ({seconds:.0f} s)\n\n" if command else "# Designer comparison\n\n"
     if sources:
         header += "Runs of:\n\n" + "".join(f"- `{c}`\n" for c in sources) + "\n"
-    _atomic_write(out / "results.md", header + markdown_table(summary))
+    write_atomic(out / "results.md", header + markdown_table(summary))
     if args.distribution:
         source = f"{args.distribution}/{args.split} x {args.n_tasks}"
     else:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
+import io
 import platform
 import sys
 import time
@@ -25,7 +25,8 @@ from typing import Any
 import yaml
 
 import moirs_gym
-from agents.ppo import DEFAULT_CONFIG, evaluate_policy_on, load_config, load_model, new_model
+from agents.ppo import DEFAULT_CONFIG, evaluate_policy_on, load_config, load_model, new_model, save_model
+from moirs_gym.files import write_atomic
 
 PROG = "train.py"
 EVAL_COLUMNS = ("timesteps", "success_rate", "mean_objective", "mean_reward", "mean_dof", "seconds")
@@ -94,18 +95,6 @@ def held_out_tasks(env_id: str, split: str, n_tasks: int) -> list:
     if isinstance(source, str) and source in DISTRIBUTIONS:
         return [task_by_index(source, split, i) for i in range(n_tasks)]
     return [source]
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def atomic_save_model(model: Any, path: Path) -> None:
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.zip")
-    model.save(tmp)
-    os.replace(tmp, path)
 
 
 def versions() -> dict[str, str]:
@@ -213,9 +202,9 @@ def plot_learning_curve(csv_path: Path, png_path: Path, title: str) -> None:
         ax.set_title(title, fontsize=9)
         ax.grid(alpha=0.3)
         fig.tight_layout()
-        tmp = png_path.with_name(f".{png_path.stem}.tmp-{os.getpid()}.png")
-        fig.savefig(tmp)
-        os.replace(tmp, png_path)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
+        write_atomic(png_path, buf.getvalue())
     finally:
         plt.close(fig)
 
@@ -242,14 +231,14 @@ def train(args: argparse.Namespace) -> Path:
             "versions": versions(),
             "started_at_timesteps": int(model.num_timesteps),
         }
-        atomic_write_text(args.out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
+        write_atomic(args.out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
         callbacks = make_callbacks(model, args, config, tasks, args.timesteps)
         # reset_num_timesteps=False keeps the checkpoint's count (and its schedule position) on resume.
         model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name="ppo")
         final = args.out / "model.zip"
-        atomic_save_model(model, final)
+        save_model(model, final)
         record.update(timesteps=int(model.num_timesteps), seconds=round(time.perf_counter() - start, 1))
-        atomic_write_text(args.out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
+        write_atomic(args.out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
     finally:
         vec.close()
     if (args.out / "eval.csv").exists():

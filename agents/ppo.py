@@ -17,6 +17,7 @@ reward PPO learns from and the result come from the same evaluations.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -106,22 +107,25 @@ def load_model(path: str | Path, env: Any = None, **overrides: Any):
     return MaskablePPO.load(path, env=env, device="cpu", **overrides)
 
 
+def save_model(model: Any, path: str | Path) -> Path:
+    """Save a model zip atomically (SB3 writes to a path, so through a temp zip beside it and a rename)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.zip")
+    model.save(tmp)
+    os.replace(tmp, path)
+    return path
+
+
 def export_policy(src: str | Path, dst: str | Path) -> Path:
     """Copy a trained model with a fresh optimiser state: the zip to ship (a third of a checkpoint's size).
 
     The Adam moments are only needed to resume training exactly (``train.py --resume`` takes a
     checkpoint); designing with the policy, or warm-starting a per-task search, does not use them.
     """
-    import os
-
     model = load_model(src)
     p = model.policy
     p.optimizer = p.optimizer_class(p.parameters(), lr=model.lr_schedule(1.0), **p.optimizer_kwargs)
-    dst = Path(dst)
-    tmp = dst.with_name(f".{dst.stem}.tmp-{os.getpid()}.zip")
-    model.save(tmp)
-    os.replace(tmp, dst)
-    return dst
+    return save_model(model, dst)
 
 
 class _ArchiveEvaluator:

@@ -191,7 +191,6 @@ def write_outputs(result: DesignResult, task: Task, folder: Path, workers: int) 
         f"{result.agent} on {task.name} (seed {result.seed}): {e.composition}, {status}",
     )
     save_png(render_scene(result.design, task, [t.q for t in e.tsls]), folder / "render.png")
-    os.chmod(folder / "render.png", 0o644)  # save_png's temp file is private (0600); results are for sharing
 
 
 def finish_run(result: DesignResult, task: Task, out_dir: str | Path, verify: bool = True, workers: int = 1) -> Path:

@@ -22,7 +22,8 @@ import numpy as np
 
 from moirs_gym.design import Design, random_design
 from moirs_gym.evaluator import Evaluation, EvaluatorPool, evaluate
-from moirs_gym.report import verify_and_write, write_atomic
+from moirs_gym.files import write_atomic
+from moirs_gym.report import verify_and_write
 from moirs_gym.task import TSL, Task, load_task
 
 ROOT = Path(__file__).resolve().parent.parent

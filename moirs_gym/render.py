@@ -7,8 +7,8 @@ constrains orientation) and a floor; the camera frames whatever is drawn.
 
 from __future__ import annotations
 
+import io
 import math
-import os
 import tempfile
 import uuid
 from collections.abc import Sequence
@@ -18,6 +18,7 @@ import numpy as np
 
 from moirs_gym.bullet import capture_c_output
 from moirs_gym.design import Design
+from moirs_gym.files import write_atomic
 from moirs_gym.kinematics import Chain, rpy_matrix
 from moirs_gym.task import Obstacle, Task
 from moirs_gym.urdf import as_chain, matrix_to_rpy, write_urdf
@@ -219,17 +220,9 @@ def render_scene(
 
 
 def save_png(img: np.ndarray, path: str | Path) -> Path:
-    """Write an image as PNG atomically (a temp file beside it, then a rename), so readers never see half a file."""
+    """Write an image as PNG atomically (:func:`moirs_gym.files.write_atomic`)."""
     from PIL import Image
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            Image.fromarray(np.asarray(img, dtype=np.uint8)).save(f, format="PNG")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(img, dtype=np.uint8)).save(buf, format="PNG")
+    return write_atomic(path, buf.getvalue())

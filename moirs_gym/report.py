@@ -5,33 +5,17 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from moirs_gym.files import write_atomic
 from moirs_gym.kinematics import Chain, forward
 from moirs_gym.planning import PlanResult
 from moirs_gym.render import DEFAULT_CAMERA, render_scene, save_png
 from moirs_gym.task import Task
 
 _PATH_RGB = (230, 60, 20)  # the tool's path: orange-red, distinct from the grey cell and blue arm
-
-
-def write_atomic(path: str | Path, data: str | bytes) -> Path:
-    """Write a file through a temp file in its folder and a rename, so readers never see half of it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.encode() if isinstance(data, str) else data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def torque_figure(result: PlanResult, path: str | Path) -> Path:

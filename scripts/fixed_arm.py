@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -33,6 +32,7 @@ sys.path.insert(0, str(ROOT))
 from moirs_gym.design import Design  # noqa: E402
 from moirs_gym.distributions import task_by_index  # noqa: E402
 from moirs_gym.evaluator import EvaluatorPool  # noqa: E402
+from moirs_gym.files import write_atomic  # noqa: E402
 
 DISTRIBUTION = "random-clutter"
 
@@ -131,10 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     text = json.dumps(result, indent=2)
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_name(f".{args.out.name}.tmp-{os.getpid()}")
-        tmp.write_text(text + "\n")
-        os.replace(tmp, args.out)
+        write_atomic(args.out, text + "\n")
     print(text)
     return 0
 

@@ -14,10 +14,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -27,6 +25,7 @@ sys.path.insert(0, str(ROOT))
 from agents.common import fitness  # noqa: E402
 from moirs_gym.design_run import DEFAULT_BUDGET, run_agent  # noqa: E402
 from moirs_gym.evaluator import evaluate  # noqa: E402
+from moirs_gym.files import write_atomic  # noqa: E402
 from moirs_gym.task import load_task  # noqa: E402
 
 HEADING = "## Genetic algorithm and random search on the case studies"
@@ -39,18 +38,6 @@ CASES = {
     "II-B": ("case_II_B.yaml", "H1-H1(45)-L2-L1(60)-L2(15)", "5 DoF, no links, torque sum 4.12"),
     "III": ("case_III.yaml", "H1-H2-H4(S1)-L4(S1)-L1", "5 DoF conventional, torque sum 6.076, error ≥ 0.05 m"),
 }
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _record(case: str, agent: str, seed: int, budget: int, workers: int) -> dict:
@@ -185,7 +172,7 @@ def write_section(path: Path, tables: str) -> None:
         text = text[: text.index(BEGIN)] + block + text[text.index(END) + len(END) :]
     else:
         text = text.rstrip("\n") + f"\n\n{HEADING}\n\n{block}\n"
-    _atomic_write(path, text)
+    write_atomic(path, text)
 
 
 def main() -> None:
@@ -213,7 +200,7 @@ def main() -> None:
                         flush=True,
                     )
                     records.append(rec)
-                    _atomic_write(args.records, json.dumps(records, indent=1))
+                    write_atomic(args.records, json.dumps(records, indent=1))
     papers = {case: _paper(case) for case in CASES}
     write_section(args.out, table(records, papers, args.budget, args.seeds, args.workers))
     print(f"wrote {args.out}")

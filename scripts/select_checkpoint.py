@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import os
 import re
 import sys
 from pathlib import Path
@@ -28,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 from agents.ppo import evaluate_policy_on, load_model  # noqa: E402
 from moirs_gym.distributions import task_by_index  # noqa: E402
 from moirs_gym.env import DesignEnv  # noqa: E402
+from moirs_gym.files import write_atomic  # noqa: E402
 
 
 def checkpoints(run: Path, from_step: int) -> list[tuple[int, Path]]:
@@ -71,10 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
-    out = args.run / "validation.csv"
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    tmp.write_text(buf.getvalue())
-    os.replace(tmp, out)
+    write_atomic(args.run / "validation.csv", buf.getvalue())
     for r in rows:
         print(f"{r['steps']:>8}  success {r['success_rate']:.3f}  objective {r['mean_objective']:.3f}")
     best = max(rows, key=lambda r: (r["success_rate"], r["steps"]))
