@@ -234,8 +234,13 @@ def run_jobs(jobs: list[Job], n_jobs: int, on_row: Any = None) -> list[dict[str,
     return rows
 
 
+def _job_fields(job: Job) -> list:
+    """A job as the journal stores it; ``json.dumps`` of it is the job's key."""
+    return [job.agent, job.mode, job.budget, list(job.task_ref), job.seed, job.model]
+
+
 def _job_key(job: Job) -> str:
-    return json.dumps([job.agent, job.mode, job.budget, list(job.task_ref), job.seed, job.model])
+    return json.dumps(_job_fields(job))
 
 
 def read_journal(path: Path) -> dict[str, dict[str, Any]]:
@@ -408,7 +413,7 @@ def run_agents(args: argparse.Namespace) -> int:
     with open(journal, "a") as f:
 
         def record(job: Job, row: dict[str, Any]) -> None:
-            f.write(json.dumps({"job": json.loads(_job_key(job)), "row": row}) + "\n")
+            f.write(json.dumps({"job": _job_fields(job), "row": row}) + "\n")
             f.flush()
             done[_job_key(job)] = row
 
