@@ -5,7 +5,8 @@ Validation tasks are training-split tasks far beyond any training pool (indices 
 unseen in training, and choosing on them leaves the test split for the final, unbiased figures.
 Every checkpoint from ``--from-step`` on, plus the final ``model.zip``, plays one deterministic
 episode per validation task; ``validation.csv`` (steps, success rate, mean objective) is written
-into the run folder and the best checkpoint (ties: the later one) is printed.
+into the run folder and the best checkpoint (ties: the later one) is printed. ``--split test``
+measures a chosen model on other test tasks; never choose a checkpoint with it.
 
     python scripts/select_checkpoint.py runs/ppo-design-v1 --from-step 100000 --tasks 200
 """
@@ -50,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("run", type=Path, help="a train.py output folder")
     p.add_argument("--from-step", type=int, default=0, help="skip earlier checkpoints")
     p.add_argument("--tasks", type=int, default=200, help="validation tasks")
-    p.add_argument("--first", type=int, default=1_000_000, help="index of the first validation task (train split)")
+    p.add_argument("--first", type=int, default=1_000_000, help="index of the first validation task")
+    p.add_argument("--split", default="train", choices=["train", "test"], help="test: to measure only, never to choose")
     p.add_argument("--distribution", default="random-clutter")
     args = p.parse_args(argv)
     if args.tasks < 1:
@@ -58,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     found = checkpoints(args.run, args.from_step)
     if not found:
         p.error(f"{args.run}: no checkpoints from step {args.from_step} and no model.zip")
-    tasks = [task_by_index(args.distribution, "train", args.first + i) for i in range(args.tasks)]
+    tasks = [task_by_index(args.distribution, args.split, args.first + i) for i in range(args.tasks)]
     env = DesignEnv(task=tasks[0])
     rows = []
     try:
