@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from moirs_gym.errors import InputError
 from moirs_gym.files import write_atomic
 
 PROG = "evaluate.py"
@@ -55,7 +56,7 @@ RUN_COLUMNS = (
 SUMMARY_COLUMNS = ("agent", "budget", "runs", "success_rate", "mean_objective", "mean_dof", "evaluations", "seconds")
 
 
-class UsageError(ValueError):
+class UsageError(InputError):
     """A bad command-line argument: one line on stderr, exit status 2."""
 
 

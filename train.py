@@ -26,13 +26,14 @@ import yaml
 
 import moirs_gym
 from agents.ppo import DEFAULT_CONFIG, evaluate_policy_on, load_config, load_model, new_model, save_model
+from moirs_gym.errors import InputError
 from moirs_gym.files import write_atomic
 
 PROG = "train.py"
 EVAL_COLUMNS = ("timesteps", "success_rate", "mean_objective", "mean_reward", "mean_dof", "seconds")
 
 
-class UsageError(ValueError):
+class UsageError(InputError):
     """A bad command-line argument: one line on stderr, exit status 2."""
 
 

@@ -6,7 +6,14 @@ registry entries: the environment module, the simulator and the evaluator load o
 
 from __future__ import annotations
 
+from importlib.metadata import PackageNotFoundError, version
+
 from gymnasium.envs.registration import register
+
+try:
+    __version__ = version("moirs-gym")
+except PackageNotFoundError:  # running from a checkout that was never installed
+    __version__ = "0.0.0+unknown"
 
 MAX_EPISODE_STEPS = 7  # at most 6 genes and STOP: the episode always ends before the limit
 
@@ -31,4 +38,4 @@ for _env_id, _task in _ENV_TASKS.items():
     )
     ENV_IDS.append(_env_id)
 
-__all__ = ["ENV_IDS", "MAX_EPISODE_STEPS"]
+__all__ = ["ENV_IDS", "MAX_EPISODE_STEPS", "__version__"]

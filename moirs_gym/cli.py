@@ -13,13 +13,14 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from moirs_gym.design import Design
+from moirs_gym.errors import InputError
 from moirs_gym.task import load_task
 
 PROG = "moirs-gym"
 EXIT_USAGE = 2  # argparse's status for bad usage; bad input values get the same
 
 
-class CLIError(ValueError):
+class CLIError(InputError):
     """A bad argument value found after parsing (reported like an argparse error)."""
 
 

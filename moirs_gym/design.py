@@ -8,10 +8,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from moirs_gym.errors import InputError
 from moirs_gym.library import Library, load_library
 
 
-class DesignError(ValueError):
+class DesignError(InputError):
     """A composition that breaks the notation or an assembly rule.
 
     Attributes:

@@ -16,11 +16,13 @@ from typing import Any
 import numpy as np
 import yaml
 
+from moirs_gym.errors import InputError
+
 MODES = ("position", "axis", "pose")
 OBSTACLE_TYPES = ("box", "sphere", "cylinder")
 
 
-class TaskError(ValueError):
+class TaskError(InputError):
     """A bad task file or task field; the message names the field (a dotted path) and the value."""
 
     def __init__(self, field_path: str, message: str):
