@@ -128,12 +128,26 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _args_verify(p: argparse.ArgumentParser) -> None:
+    from moirs_gym.planning import DEFAULT_PLANNING_CHECKS, DEFAULT_TIME_LIMIT
+
     p.add_argument("composition", nargs="?", help='e.g. "H1-H2(45)-L3(45,S1)" (or --robot)')
     p.add_argument("--robot", choices=_robot_names(), help="verify an industrial arm instead of a composition")
     p.add_argument("--task", required=True, type=Path, help="task file (YAML/JSON)")
     p.add_argument("--out", required=True, type=Path, help="folder for path.json, torques.png, path.png, report.md")
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation (default 0)")
-    p.add_argument("--time-limit", type=float, default=2.0, help="RRT-Connect seconds per segment (default 2)")
+    p.add_argument(
+        "--planning-checks",
+        type=int,
+        default=DEFAULT_PLANNING_CHECKS,
+        help=f"RRT-Connect's budget per segment in validity checks (default {DEFAULT_PLANNING_CHECKS}): "
+        "the verdict does not depend on the machine's speed",
+    )
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=DEFAULT_TIME_LIMIT,
+        help=f"wall-clock safety net per segment in seconds (default {DEFAULT_TIME_LIMIT:g}), reported as such",
+    )
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
@@ -145,8 +159,12 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
     if args.time_limit <= 0:
         raise CLIError(f"--time-limit must be positive, got {args.time_limit}")
+    if args.planning_checks < 1:
+        raise CLIError(f"--planning-checks must be at least 1, got {args.planning_checks}")
     task = load_task(args.task)
-    result = verify_and_write(_design_or_robot(args, task), task, args.out, seed=args.seed, time_limit=args.time_limit)
+    design = _design_or_robot(args, task)
+    settings = {"time_limit": args.time_limit, "planning_checks": args.planning_checks}
+    result = verify_and_write(design, task, args.out, seed=args.seed, **settings)
     if result.success:
         print(
             f"{result.composition} on {result.task}: path found ({len(result.segments)} segments, "

@@ -23,6 +23,7 @@ import numpy as np
 from moirs_gym.design import Design, random_design
 from moirs_gym.evaluator import Evaluation, EvaluatorPool, evaluate
 from moirs_gym.files import write_atomic
+from moirs_gym.planning import DEFAULT_TIME_LIMIT
 from moirs_gym.report import verify_and_write
 from moirs_gym.task import TSL, Task, load_task
 
@@ -114,7 +115,7 @@ def reproduce(
     seed: int = 0,
     workers: int = 2,
     docs: bool = True,
-    time_limit: float = 20.0,
+    time_limit: float = DEFAULT_TIME_LIMIT,
     conventional_samples: int = 2000,
     progress=print,
 ) -> dict:

@@ -13,6 +13,11 @@ at lever arm ≤ R moves ≤ R·√n·|Δq|), so a path valid at every checked s
 collision-free in between: about 0.1–0.3 % of the extent for the library's arms (OMPL's default is
 1 %, which would let the tool jump several centimetres between checks).
 
+Budget: planning and simplification stop after a number of state validity checks (OMPL termination
+conditions built from a callable that reads our checker's count), with a wall-clock limit only as a
+safety net, so the same command gives the same verdict and the same path on a quiet or a busy
+machine (OMPL's samplers are seeded). The wall-clock times are recorded beside the counts.
+
 Time law: the path stops at each simplified vertex; each straight piece between vertices follows a
 synchronised trapezoidal profile, every joint within ``speed_scale × velocity_limit`` and an
 acceleration limit ``velocity_limit × speed_scale / accel_time`` (``accel_time`` = 0.25 s by default:
@@ -40,6 +45,12 @@ from moirs_gym.task import Task
 from moirs_gym.urdf import as_chain, write_urdf
 
 CAP_EXTRA = 0.005  # the validity checker measures distances only up to δ + this (enough to decide)
+# Planning budget per segment, in validity checks: case I-A's hardest segment needs ~16,000.
+DEFAULT_PLANNING_CHECKS = 100_000
+DEFAULT_SIMPLIFY_CHECKS = 20_000
+DEFAULT_TIME_LIMIT = 600.0  # s per segment: a safety net against a stuck run, not the budget
+NO_PATH = "no path within the planning budget"
+NOT_PLANNED_IN_TIME = "stopped by the wall-clock safety limit"
 
 
 @dataclass
@@ -50,12 +61,13 @@ class SegmentResult:
     start_tsl: int
     goal_tsl: int
     success: bool
-    status: str  # "ok", "start invalid", "goal invalid", "no path within the time limit"
-    planning_seconds: float
+    status: str  # "ok", "start invalid", "goal invalid", NO_PATH ..., NOT_PLANNED_IN_TIME ...
+    planning_seconds: float  # wall-clock, for information: the verdict depends on the checks only
     simplify_seconds: float
     waypoints: list[list[float]]  # simplified path vertices (rad), start and goal included
     times: list[float]  # s, when each waypoint is reached (the trajectory stops there)
     states: int  # interpolated states at the checking resolution
+    planning_checks: int  # validity checks RRT-Connect used (the budget's unit)
     path: np.ndarray | None = field(default=None, repr=False)  # (states, n) interpolated path
 
     def to_dict(self) -> dict:
@@ -194,13 +206,28 @@ class _Planner:
         s[0 : self.n] = [float(v) for v in q]
         return s
 
+    def _budget(self, checks: int, seconds: float):
+        """Stop after ``checks`` more validity checks (the budget), or ``seconds`` (only a safety net)."""
+        ob, first = self.ob, self.checks
+        work = ob.PlannerTerminationCondition(lambda: self.checks - first >= checks)
+        clock = ob.timedPlannerTerminationCondition(float(seconds))
+        return ob.plannerOrTerminationCondition(work, clock), work, clock  # keep the parts alive
+
     def plan(
-        self, index: int, start_tsl: int, goal_tsl: int, qa, qb, time_limit: float, simplify_time: float
+        self,
+        index: int,
+        start_tsl: int,
+        goal_tsl: int,
+        qa,
+        qb,
+        planning_checks: int,
+        simplify_checks: int,
+        time_limit: float,
     ) -> SegmentResult:
         qa, qb = np.asarray(qa, float), np.asarray(qb, float)
 
-        def fail(status: str, seconds: float = 0.0) -> SegmentResult:
-            return SegmentResult(index, start_tsl, goal_tsl, False, status, seconds, 0.0, [], [], 0)
+        def fail(status: str, seconds: float = 0.0, checks: int = 0) -> SegmentResult:
+            return SegmentResult(index, start_tsl, goal_tsl, False, status, seconds, 0.0, [], [], 0, checks)
 
         if not self.valid_q(qa):
             return fail("start invalid")
@@ -214,25 +241,40 @@ class _Planner:
         si.setStateValidityCheckingResolution(self.resolution)
         ss.setStartAndGoalStates(self._state(qa), self._state(qb))
         ss.setPlanner(og.RRTConnect(si))
-        start = time.perf_counter()
-        status = ss.solve(float(time_limit))
-        planning = time.perf_counter() - start
+        start, first = time.perf_counter(), self.checks
+        ptc, *_parts = self._budget(planning_checks, time_limit)
+        status = ss.solve(ptc)
+        planning, used = time.perf_counter() - start, self.checks - first
         if not ss.haveExactSolutionPath() or status.getStatus() != ob.PlannerStatus.EXACT_SOLUTION:
-            return fail("no path within the time limit", planning)
+            if used < planning_checks:
+                return fail(
+                    f"{NOT_PLANNED_IN_TIME} ({time_limit:g} s) after {used} of {planning_checks} checks", planning, used
+                )
+            return fail(f"{NO_PATH} of {planning_checks} validity checks", planning, used)
         start = time.perf_counter()
         path = ss.getSolutionPath()
         # Not SimpleSetup.simplifySolution: it finishes a whole pass whatever the budget (7 s seen for 1 s).
         simplifier = og.PathSimplifier(si)
         simplifier.reduceVertices(path)  # greedy shortcuts between vertices: most of the gain, cheaply
-        left = float(simplify_time) - (time.perf_counter() - start)
-        if left > 0:
-            simplifier.simplify(path, left, False)
+        ptc, *_parts = self._budget(simplify_checks, time_limit)
+        simplifier.simplify(path, ptc, False)
         simplify = time.perf_counter() - start
         vertices = np.array([path.getState(i)[0:n] for i in range(path.getStateCount())])
         path.interpolate()  # insert the states the motion validator checked
         dense = np.array([path.getState(i)[0:n] for i in range(path.getStateCount())])
         return SegmentResult(
-            index, start_tsl, goal_tsl, True, "ok", planning, simplify, vertices.tolist(), [], len(dense), dense
+            index,
+            start_tsl,
+            goal_tsl,
+            True,
+            "ok",
+            planning,
+            simplify,
+            vertices.tolist(),
+            [],
+            len(dense),
+            used,
+            dense,
         )
 
 
@@ -341,8 +383,9 @@ def verify(
     task: Task,
     evaluation: Evaluation | None = None,
     seed: int = 0,
-    time_limit: float = 2.0,
-    simplify_time: float = 1.0,
+    planning_checks: int = DEFAULT_PLANNING_CHECKS,
+    simplify_checks: int = DEFAULT_SIMPLIFY_CHECKS,
+    time_limit: float = DEFAULT_TIME_LIMIT,
     resolution: float | None = None,
     speed_scale: float = 1.0,
     accel_time: float = 0.25,
@@ -356,8 +399,12 @@ def verify(
         evaluation: the design's evaluation on ``task`` (run with ``seed`` if None); it gives the TSL
             solutions the path joins.
         seed: the evaluation's seed and the planner's.
-        time_limit: RRT-Connect's time per segment (s); a segment without a path by then fails.
-        simplify_time: path simplification budget per segment (s).
+        planning_checks: RRT-Connect's budget per segment, in state validity checks; a segment
+            without a path by then fails with :data:`NO_PATH`. Counted in work, so the verdict and
+            the path do not depend on the machine's speed or load.
+        simplify_checks: the path simplifier's budget per segment, in validity checks.
+        time_limit: wall-clock safety net per planning or simplification call (s); a segment stopped
+            by it fails with :data:`NOT_PLANNED_IN_TIME` (which says nothing about whether a path exists).
         resolution: validity-checking resolution (fraction of the space extent); None: see module doc.
         speed_scale: fraction of each actuator's speed limit the trajectory uses.
         accel_time: seconds to full speed, which sets the acceleration limit.
@@ -366,14 +413,19 @@ def verify(
     if isinstance(design_or_chain, str):
         design_or_chain = Design.parse(design_or_chain, conventional_only=task.conventional_only)
     chain = as_chain(design_or_chain)
-    if time_limit <= 0 or simplify_time < 0 or speed_scale <= 0 or accel_time <= 0 or dt <= 0:
-        raise ValueError("time_limit, speed_scale, accel_time and dt must be positive, simplify_time >= 0")
+    if planning_checks < 1 or simplify_checks < 0:
+        raise ValueError(
+            f"planning_checks must be >= 1 and simplify_checks >= 0, got {planning_checks}, {simplify_checks}"
+        )
+    if not (time_limit > 0 and speed_scale > 0 and accel_time > 0 and dt > 0):
+        raise ValueError("time_limit, speed_scale, accel_time and dt must be positive")
     if evaluation is None:
         evaluation = evaluate(chain if chain.design is None else chain.design, task, seed=seed)
     res = checking_resolution(chain, task.safety_margin) if resolution is None else float(resolution)
     settings = {
+        "planning_checks": planning_checks,
+        "simplify_checks": simplify_checks,
         "time_limit": time_limit,
-        "simplify_time": simplify_time,
         "resolution": res,
         "speed_scale": speed_scale,
         "accel_time": accel_time,
@@ -416,7 +468,7 @@ def verify(
         planner = _Planner(chain, task, sim, res, seed)
         segments = []
         for k in range(len(qs) - 1):
-            seg = planner.plan(k, k, k + 1, qs[k], qs[k + 1], time_limit, simplify_time)
+            seg = planner.plan(k, k, k + 1, qs[k], qs[k + 1], planning_checks, simplify_checks, time_limit)
             segments.append(seg)
             if not seg.success:
                 reason = f"segment {k + 1} (TSL {k + 1} -> TSL {k + 2}): {seg.status}"

@@ -137,11 +137,12 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
         "What was checked:",
         f"- the evaluator's solutions at the {len(task.tsls)} TSLs (seed {result.seed}): feasible = "
         f"{evaluation.feasible} ({', '.join(f'{k} {v}' for k, v in evaluation.constraints.items())});",
-        f"- RRT-Connect (OMPL) in joint space between consecutive TSL solutions, {s['time_limit']:g} s per segment; "
+        f"- RRT-Connect (OMPL) in joint space between consecutive TSL solutions, a budget of "
+        f"{s['planning_checks']} validity checks per segment (a safety net of {s['time_limit']:g} s); "
         f"a state is valid when the robot keeps δ = {s['safety_margin']:g} m from the obstacles, the floor and "
         f"itself; states checked every {s['resolution'] * 100:.3f} % of the joint-space extent (no arm point "
         "moves more than 2δ between checks);",
-        f"- the path simplified ({s['simplify_time']:g} s budget), then timed: rest at each waypoint, a synchronised "
+        f"- the path simplified ({s['simplify_checks']} checks), then timed: rest at each waypoint, a synchronised "
         f"trapezoid between waypoints at ≤ {s['speed_scale']:g} × the actuators' speed limits with full speed "
         f"reached in {s['accel_time']:g} s;",
         f"- joint torques along the timed path (sampled every {s['dt']:g} s) from PyBullet's inverse dynamics "
@@ -183,9 +184,9 @@ def write_verification(chain: Chain, task: Task, result: PlanResult, evaluation,
 
 
 def verify_and_write(
-    design_or_chain, task: Task, out_dir: str | Path, evaluation=None, seed: int = 0, time_limit: float = 2.0, **kw
+    design_or_chain, task: Task, out_dir: str | Path, evaluation=None, seed: int = 0, **kw
 ) -> PlanResult:
-    """Verify a design (:func:`moirs_gym.planning.verify`) and write its files into ``out_dir``."""
+    """Verify a design (:func:`moirs_gym.planning.verify`, ``kw`` its settings); write its files into ``out_dir``."""
     from moirs_gym.evaluator import evaluate
     from moirs_gym.planning import verify
     from moirs_gym.urdf import as_chain
@@ -193,6 +194,6 @@ def verify_and_write(
     chain = as_chain(design_or_chain)
     if evaluation is None:
         evaluation = evaluate(chain if chain.design is None else chain.design, task, seed=seed)
-    result = verify(chain, task, evaluation, seed=seed, time_limit=time_limit, **kw)
+    result = verify(chain, task, evaluation, seed=seed, **kw)
     write_verification(chain, task, result, evaluation, out_dir)
     return result

@@ -1,17 +1,17 @@
-"""Verification (SPEC §8): RRT-Connect paths checked independently, clean failures, torques along a path."""
+"""Verification: RRT-Connect paths checked independently, clean failures, torques along a path, repeatability."""
 
 from __future__ import annotations
 
 import dataclasses
-import time
 import uuid
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from moirs_gym.evaluator import evaluate
 from moirs_gym.kinematics import forward, gravity_torques
-from moirs_gym.planning import checking_resolution, time_parametrise, verify
+from moirs_gym.planning import NO_PATH, NOT_PLANNED_IN_TIME, checking_resolution, time_parametrise, verify
 from moirs_gym.sim import Sim
 from moirs_gym.task import TSL, Obstacle, Task
 from moirs_gym.urdf import as_chain, write_urdf
@@ -61,7 +61,7 @@ def simple_case():
         name="simple", tsls=(TSL(tuple(map(float, tool[0]))), TSL(tuple(map(float, tool[1])))), obstacles=tuple(boxes)
     )
     evaluation = _with_solutions(task, chain, [qa, qb])
-    return chain, task, evaluation, verify(chain, task, evaluation, time_limit=5.0, simplify_time=0.5)
+    return chain, task, evaluation, verify(chain, task, evaluation, simplify_checks=2000)
 
 
 def _independent_distances(chain, task: Task, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -149,7 +149,7 @@ def test_trajectory_within_speed_limits_and_reaches_waypoints(simple_case):
     assert d["max_torque"] == pytest.approx(np.abs(traj.tau).max(axis=0).tolist())
 
 
-def test_walled_off_goal_fails_cleanly_within_the_time_limit():
+def test_walled_off_goal_fails_cleanly_within_the_planning_budget():
     """Body 1 (rigid with joint 1's output) reaches further than a hanging wall's distance from the axis,
     so joint 1 cannot pass 0, and the joint limit (±π) closes the other way round: no path exists."""
     chain = as_chain(ARM)
@@ -171,15 +171,16 @@ def test_walled_off_goal_fails_cleanly_within_the_time_limit():
     tool = forward(chain, np.stack(found)).tool[:, :3, 3]
     task = Task(name="walled", tsls=(TSL(tuple(tool[0])), TSL(tuple(tool[1]))), obstacles=(wall,))
     evaluation = _with_solutions(task, chain, found)
-    limit = 1.0
-    start = time.perf_counter()
-    result = verify(chain, task, evaluation, time_limit=limit)
-    elapsed = time.perf_counter() - start
+    result = verify(chain, task, evaluation, planning_checks=3000)
     assert not result.success
-    assert result.failed_segment == 0 and result.segments[0].status == "no path within the time limit"
+    seg = result.segments[0]
+    assert result.failed_segment == 0 and seg.status == f"{NO_PATH} of 3000 validity checks"
+    assert 3000 <= seg.planning_checks < 3100  # stopped by the count, within one planner iteration
     assert "segment 1" in result.reason and "no path" in result.reason
-    assert elapsed < limit + 5.0  # the planner stops at its limit (the slack covers the setup)
     assert result.to_dict()["max_torque"] == [0.0] * chain.dof
+    # A wall-clock stop before the budget is spent says so, and never claims that no path exists.
+    timed = verify(chain, task, evaluation, planning_checks=10**9, time_limit=0.05)
+    assert timed.segments[0].status.startswith(NOT_PLANNED_IN_TIME) and "no path" not in timed.reason
 
 
 def test_infeasible_design_reports_the_failing_tsl():
@@ -191,7 +192,7 @@ def test_infeasible_design_reports_the_failing_tsl():
 
 def test_torques_along_a_slow_path_approach_the_static_torques(simple_case):
     chain, task, evaluation, _ = simple_case
-    slow = verify(chain, task, evaluation, time_limit=5.0, simplify_time=0.5, speed_scale=0.01, dt=0.5)
+    slow = verify(chain, task, evaluation, simplify_checks=2000, speed_scale=0.01, dt=0.5)
     assert slow.success
     traj = slow.trajectory
     static = gravity_torques(chain, forward(chain, traj.q, task.base_matrix()), task.payload_kg)
@@ -255,3 +256,31 @@ def test_cli_evaluate_an_industrial_robot(capsys):
     assert main(["evaluate", "--robot", "ur10", "--task", "envs/case_II_B.yaml", "--json"]) == 0
     e = json.loads(capsys.readouterr().out)
     assert e["composition"] == "ur10" and e["dof"] == 6 and e["constraints"]["reachability"]
+
+
+def _verify_in_a_fresh_process(out, burners: int = 0) -> dict:
+    """``moirs-gym verify`` of the README's I-A design in a new process, beside ``burners`` busy loops."""
+    import json
+    import subprocess
+    import sys
+
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(burners)]
+    try:
+        task = Path(__file__).resolve().parent.parent / "envs" / "case_I_A.yaml"
+        cmd = [sys.executable, "-m", "moirs_gym.cli", "verify", "H3(S1)-H2(30)-H3(45,S2)", "--task", str(task)]
+        subprocess.run([*cmd, "--out", str(out)], check=True, capture_output=True, timeout=900)
+    finally:
+        for b in busy:
+            b.kill()
+            b.wait()
+    return json.loads((out / "path.json").read_text())
+
+
+@pytest.mark.slow
+def test_the_same_verification_gives_the_same_path_on_a_busy_machine(tmp_path):
+    """The budget is counted in validity checks, so CPU load changes the planning time, not the path."""
+    quiet = _verify_in_a_fresh_process(tmp_path / "quiet")
+    busy = _verify_in_a_fresh_process(tmp_path / "busy", burners=2)
+    assert quiet["success"] and busy["success"]
+    for a, b in zip(quiet["segments"], busy["segments"], strict=True):
+        assert a["planning_checks"] == b["planning_checks"] and a["waypoints"] == b["waypoints"]
