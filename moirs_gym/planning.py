@@ -48,6 +48,11 @@ CAP_EXTRA = 0.005  # the validity checker measures distances only up to δ + thi
 # Planning budget per segment, in validity checks: case I-A's hardest segment needs ~16,000.
 DEFAULT_PLANNING_CHECKS = 100_000
 DEFAULT_SIMPLIFY_CHECKS = 20_000
+TIMINGS = ("toppra", "trapezoid")
+# toppra's torque bound as a share of tau_nom: the constraints hold at its grid points, the headroom
+# covers the samples in between (the time-optimal path runs at its bound)
+TORQUE_SHARE = 0.95
+TOPPRA_GRIDPOINTS = 400  # toppra's discretisation of each segment's path (its constraints hold there)
 DEFAULT_TIME_LIMIT = 600.0  # s per segment: a safety net against a stuck run, not the budget
 NO_PATH = "no path within the planning budget"
 NOT_PLANNED_IN_TIME = "stopped by the wall-clock safety limit"
@@ -68,6 +73,8 @@ class SegmentResult:
     times: list[float]  # s, when each waypoint is reached (the trajectory stops there)
     states: int  # interpolated states at the checking resolution
     planning_checks: int  # validity checks RRT-Connect used (the budget's unit)
+    timing: str = ""  # how the segment was timed: "toppra (tau_nominal)", "trapezoid", ...
+    duration: float = 0.0  # s, the segment's cycle time
     path: np.ndarray | None = field(default=None, repr=False)  # (states, n) interpolated path
 
     def to_dict(self) -> dict:
@@ -274,7 +281,7 @@ class _Planner:
             [],
             len(dense),
             used,
-            dense,
+            path=dense,
         )
 
 
@@ -335,47 +342,145 @@ def time_parametrise(
     )
 
 
-def inverse_dynamics(
-    chain: Chain, task: Task, q: np.ndarray, qd: np.ndarray | None = None, qdd: np.ndarray | None = None
-) -> np.ndarray:
-    """Joint torques (T, n) from PyBullet's inverse dynamics on the chain's URDF (payload at tool0).
+class InverseDynamics:
+    """PyBullet inverse dynamics on a chain's real URDF (payload at tool0), loaded once for many queries.
 
     A fresh client, reset before the robot is loaded from a uniquely named file: PyBullet's dynamics
     queries go wrong after ``removeBody`` reuse, and it caches URDFs by file name.
     """
-    q = np.atleast_2d(np.asarray(q, float))
-    qd = np.zeros_like(q) if qd is None else np.atleast_2d(np.asarray(qd, float))
-    qdd = np.zeros_like(q) if qdd is None else np.atleast_2d(np.asarray(qdd, float))
-    base = task.base_matrix()
-    from moirs_gym.sim import matrix_to_quaternion
 
-    with capture_c_output():
-        client = BulletClient(connection_mode=p.DIRECT)
-    try:
-        client.resetSimulation()
-        client.setPhysicsEngineParameter(enableFileCaching=0)
-        client.setGravity(0, 0, -9.81)
-        with tempfile.TemporaryDirectory(prefix="moirs_id_") as tmp:
-            urdf = write_urdf(chain, tmp, filename=f"robot_{uuid.uuid4().hex}.urdf", visuals=False)
-            with capture_c_output():
-                body = client.loadURDF(
-                    str(urdf),
-                    base[:3, 3].tolist(),
-                    matrix_to_quaternion(base[:3, :3]).tolist(),
-                    useFixedBase=True,
-                    flags=p.URDF_USE_INERTIA_FROM_FILE,
-                )
-        names = {client.getJointInfo(body, j)[12].decode(): j for j in range(client.getNumJoints(body))}
-        if task.payload_kg > 0:
-            tool = names["tool0"]
-            mass = client.getDynamicsInfo(body, tool)[0]
-            client.changeDynamics(body, tool, mass=mass + task.payload_kg)
+    def __init__(self, chain: Chain, task: Task):
+        from moirs_gym.sim import matrix_to_quaternion
+
+        base = task.base_matrix()
+        with capture_c_output():
+            self.client = BulletClient(connection_mode=p.DIRECT)
+        client = self.client
+        try:
+            client.resetSimulation()
+            client.setPhysicsEngineParameter(enableFileCaching=0)
+            client.setGravity(0, 0, -9.81)
+            with tempfile.TemporaryDirectory(prefix="moirs_id_") as tmp:
+                urdf = write_urdf(chain, tmp, filename=f"robot_{uuid.uuid4().hex}.urdf", visuals=False)
+                with capture_c_output():
+                    self.body = client.loadURDF(
+                        str(urdf),
+                        base[:3, 3].tolist(),
+                        matrix_to_quaternion(base[:3, :3]).tolist(),
+                        useFixedBase=True,
+                        flags=p.URDF_USE_INERTIA_FROM_FILE,
+                    )
+            names = {client.getJointInfo(self.body, j)[12].decode(): j for j in range(client.getNumJoints(self.body))}
+            if task.payload_kg > 0:
+                tool = names["tool0"]
+                mass = client.getDynamicsInfo(self.body, tool)[0]
+                client.changeDynamics(self.body, tool, mass=mass + task.payload_kg)
+        except BaseException:
+            client.disconnect()
+            raise
+
+    def __call__(self, q, qd=None, qdd=None) -> np.ndarray:
+        """Torques (T, n) for rows of q, qd, qdd (zeros where None); a single row gives shape (n,)."""
+        single = np.ndim(q) == 1
+        q = np.atleast_2d(np.asarray(q, float))
+        qd = np.zeros_like(q) if qd is None else np.atleast_2d(np.asarray(qd, float))
+        qdd = np.zeros_like(q) if qdd is None else np.atleast_2d(np.asarray(qdd, float))
         out = np.empty_like(q)
         for k in range(len(q)):
-            out[k] = client.calculateInverseDynamics(body, q[k].tolist(), qd[k].tolist(), qdd[k].tolist())
-        return out
-    finally:
-        client.disconnect()
+            out[k] = self.client.calculateInverseDynamics(self.body, q[k].tolist(), qd[k].tolist(), qdd[k].tolist())
+        return out[0] if single else out
+
+    def close(self) -> None:
+        self.client.disconnect()
+
+    def __enter__(self) -> InverseDynamics:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def inverse_dynamics(
+    chain: Chain, task: Task, q: np.ndarray, qd: np.ndarray | None = None, qdd: np.ndarray | None = None
+) -> np.ndarray:
+    """Joint torques (T, n) from PyBullet's inverse dynamics on the chain's URDF (payload at tool0)."""
+    with InverseDynamics(chain, task) as dynamics:
+        return dynamics(np.atleast_2d(q), qd, qdd)
+
+
+def time_optimal(
+    waypoints: np.ndarray,
+    v_max: np.ndarray,
+    tau_max: np.ndarray,
+    dynamics: InverseDynamics,
+    dt: float,
+    t0: float = 0.0,
+    check_step: float | None = None,
+    gridpoints: int = TOPPRA_GRIDPOINTS,
+):
+    """Time-optimal, rest-to-rest timing (toppra's TOPP-RA) along a cubic spline through ``waypoints``
+    (a straight line for two), within |q̇| ≤ v_max and |τ| ≤ tau_max, τ from ``dynamics`` (gravity,
+    inertia and Coriolis terms all count).
+
+    Returns (t, q, qd, qdd, checks): the trajectory sampled every ``dt`` from ``t0``, and the spline at
+    most ``check_step`` apart in joint space (for the caller's collision check; empty if None); or
+    None when toppra finds no parametrisation (a static torque over ``tau_max`` on the path).
+    """
+    import toppra as ta
+    import toppra.algorithm as algo
+    import toppra.constraint as constraint
+
+    ta.setup_logging("WARNING")
+    chords = np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
+    keep = np.concatenate([[True], chords > 1e-9])  # the spline needs strictly increasing knots
+    waypoints, length = waypoints[keep], float(chords.sum())
+    if len(waypoints) < 2:
+        return None
+    ss = np.concatenate([[0.0], np.cumsum(chords[chords > 1e-9])]) / length
+    path = ta.SplineInterpolator(ss, waypoints, bc_type="clamped" if len(waypoints) > 2 else "not-a-knot")
+    velocity = constraint.JointVelocityConstraint(np.stack([-v_max, v_max], axis=1))
+    torque = constraint.JointTorqueConstraint(
+        lambda q, qd, qdd: dynamics(q, qd, qdd),
+        np.stack([-tau_max, tau_max], axis=1),
+        np.zeros(len(v_max)),
+        discretization_scheme=constraint.DiscretizationType.Interpolation,
+    )
+    grid = np.union1d(ss, np.linspace(0.0, 1.0, max(gridpoints, 3)))
+    instance = algo.TOPPRA([velocity, torque], path, gridpoints=grid, parametrizer="ParametrizeConstAccel")
+    trajectory = instance.compute_trajectory(0.0, 0.0)
+    if trajectory is None:
+        return None
+    duration = float(trajectory.duration)
+    t = np.linspace(0.0, duration, max(2, int(math.ceil(duration / dt)) + 1))
+    q, qd, qdd = trajectory(t), trajectory(t, 1), trajectory(t, 2)
+    q[0], q[-1], qd[0], qd[-1] = waypoints[0], waypoints[-1], 0.0, 0.0
+    if check_step is None:
+        checks = np.empty((0, waypoints.shape[1]))
+    else:  # the spline's arc is at most ~1.6 x its chords here; sample it finer than the step
+        checks = path(np.linspace(0.0, 1.0, int(math.ceil(2.0 * length / check_step)) + 2))
+    return t0 + t, q, qd, qdd, checks
+
+
+def _toppra_segment(seg: SegmentResult, chain: Chain, v_max, share: float, dynamics, planner, dt: float, t0: float):
+    """toppra timing of a planned segment: a spline through its waypoints if that stays collision-free
+    (checked at the planner's resolution), else the checked polyline with a stop at each waypoint;
+    within τ_nom, else τ_peak. Returns (t, q, qd, qdd) or None, and how it was timed."""
+    vertices = np.asarray(seg.waypoints)
+    step = float(np.median(np.linalg.norm(np.diff(seg.path, axis=0), axis=1)))
+    for name, limit in (("nominal", share * chain.torque_nominal), ("peak", share * chain.torque_peak)):
+        timed = time_optimal(vertices, v_max, limit, dynamics, dt, t0, check_step=step)
+        if timed is not None and all(planner.valid_q(q) for q in timed[4]):
+            return timed[:4], f"toppra spline (tau_{name})"
+        pieces, start = [], t0
+        for a, b in zip(vertices[:-1], vertices[1:], strict=True):
+            piece = time_optimal(np.stack([a, b]), v_max, limit, dynamics, dt, start)
+            if piece is None:
+                break
+            pieces.append(piece[:4] if not pieces else tuple(x[1:] for x in piece[:4]))
+            start = float(piece[0][-1])
+        else:
+            return tuple(np.concatenate(x) for x in zip(*pieces, strict=True)), f"toppra stop at waypoints (tau_{name})"
+    return None, "trapezoid (toppra: no timing within the peak torques)"
 
 
 def verify(
@@ -390,6 +495,8 @@ def verify(
     speed_scale: float = 1.0,
     accel_time: float = 0.25,
     dt: float = 0.01,
+    timing: str = "toppra",
+    torque_share: float = TORQUE_SHARE,
 ) -> PlanResult:
     """Plan, time and check the torques of a design's motion through the task's TSLs (SPEC §8).
 
@@ -409,7 +516,15 @@ def verify(
         speed_scale: fraction of each actuator's speed limit the trajectory uses.
         accel_time: seconds to full speed, which sets the acceleration limit.
         dt: sampling step of the trajectory for inverse dynamics (s).
+        timing: ``"toppra"``: time-optimal within the actuators' speeds and nominal torques
+            (:func:`time_optimal`; a segment it cannot time falls back to trapezoids, and says so
+            in its ``timing``); ``"trapezoid"``: rest at every waypoint, trapezoids between them.
+        torque_share: toppra keeps |τ| within this share of τ_nom (τ_peak if τ_nom is impossible).
     """
+    if not 0 < torque_share <= 1:
+        raise ValueError(f"torque_share must be in (0, 1], got {torque_share}")
+    if timing not in TIMINGS:
+        raise ValueError(f"timing must be one of {list(TIMINGS)}, got {timing!r}")
     if isinstance(design_or_chain, str):
         design_or_chain = Design.parse(design_or_chain, conventional_only=task.conventional_only)
     chain = as_chain(design_or_chain)
@@ -431,6 +546,8 @@ def verify(
         "accel_time": accel_time,
         "dt": dt,
         "planner": "RRTConnect",
+        "timing": timing,
+        "torque_share": torque_share,
         "safety_margin": task.safety_margin,
     }
     qs = [list(t.q) for t in evaluation.tsls]
@@ -463,6 +580,7 @@ def verify(
     if failure is not None:
         return result(False, f"design not feasible: {failure[1]}", [], tsl=failure[0])
     sim = Sim()
+    dynamics = None
     try:
         sim.set_task(task)
         planner = _Planner(chain, task, sim, res, seed)
@@ -473,23 +591,39 @@ def verify(
             if not seg.success:
                 reason = f"segment {k + 1} (TSL {k + 1} -> TSL {k + 2}): {seg.status}"
                 return result(False, reason, segments, seg=k)
+        dynamics = InverseDynamics(chain, task)
+        v_max = chain.velocity_limit * speed_scale
+        a_max = v_max / accel_time
+        parts, t0 = [], 0.0
+        # With a single TSL the "path" is holding that pose.
+        for seg in segments or [None]:
+            vertices = np.asarray(seg.waypoints) if seg is not None else np.array([qs[0]])
+            timed = None
+            if timing == "toppra" and seg is not None:
+                timed, seg.timing = _toppra_segment(seg, chain, v_max, torque_share, dynamics, planner, dt, t0)
+            if timed is None:
+                if seg is not None and not seg.timing:
+                    seg.timing = "trapezoid"
+                t, q, qd, qdd, flags, arrivals = time_parametrise(vertices, v_max, a_max, dt, t0)
+            else:
+                t, q, qd, qdd = timed
+                flags = np.linalg.norm(qd, axis=1) < 1e-12  # at rest: the TSLs, and waypoints if it stops
+                gaps = np.linalg.norm(q[None, :, :] - vertices[:, None, :], axis=2)
+                arrivals = [float(t[i]) for i in gaps.argmin(axis=1)]
+                arrivals[0], arrivals[-1] = float(t[0]), float(t[-1])
+            if seg is not None:
+                seg.times = arrivals
+                seg.duration = arrivals[-1] - arrivals[0]
+            if parts:  # the segment starts where the previous one stopped: drop the repeated sample
+                t, q, qd, qdd, flags = t[1:], q[1:], qd[1:], qdd[1:], flags[1:]
+            parts.append((t, q, qd, qdd, flags))
+            t0 = arrivals[-1]
+        t, q, qd, qdd, flags = (np.concatenate(x) for x in zip(*parts, strict=True))
+        tau = dynamics(q, qd, qdd)
     finally:
         sim.close()
-    v_max = chain.velocity_limit * speed_scale
-    a_max = v_max / accel_time
-    parts, t0 = [], 0.0
-    # With a single TSL the "path" is holding that pose.
-    segments_vertices = [np.asarray(s.waypoints) for s in segments] if segments else [np.array([qs[0]])]
-    for seg, vertices in zip(segments or [None], segments_vertices, strict=True):
-        t, q, qd, qdd, flags, arrivals = time_parametrise(vertices, v_max, a_max, dt, t0)
-        if seg is not None:
-            seg.times = arrivals
-        if parts:  # the segment starts where the previous one stopped: drop the repeated sample
-            t, q, qd, qdd, flags = t[1:], q[1:], qd[1:], qdd[1:], flags[1:]
-        parts.append((t, q, qd, qdd, flags))
-        t0 = arrivals[-1]
-    t, q, qd, qdd, flags = (np.concatenate(x) for x in zip(*parts, strict=True))
-    tau = inverse_dynamics(chain, task, q, qd, qdd)
+        if dynamics is not None:
+            dynamics.close()
     tool = forward(chain, q, task.base_matrix()).tool[:, :3, 3]
     traj = Trajectory(t, q, qd, qdd, tau, tool, flags)
     return result(True, "", segments, traj=traj)

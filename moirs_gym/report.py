@@ -142,32 +142,43 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
         f"a state is valid when the robot keeps δ = {s['safety_margin']:g} m from the obstacles, the floor and "
         f"itself; states checked every {s['resolution'] * 100:.3f} % of the joint-space extent (no arm point "
         "moves more than 2δ between checks);",
-        f"- the path simplified ({s['simplify_checks']} checks), then timed: rest at each waypoint, a synchronised "
-        f"trapezoid between waypoints at ≤ {s['speed_scale']:g} × the actuators' speed limits with full speed "
-        f"reached in {s['accel_time']:g} s;",
+        f"- the path simplified ({s['simplify_checks']} checks), then timed "
+        + (
+            f"time-optimally (toppra) within {s['speed_scale']:g} × the actuators' speed limits and "
+            f"{s['torque_share']:g} × τ_nom: along a spline through the waypoints where it stays collision-free, "
+            "else stopping at each waypoint;"
+            if s["timing"] == "toppra"
+            else f"with a rest at each waypoint and a synchronised trapezoid between waypoints at ≤ "
+            f"{s['speed_scale']:g} × the actuators' speed limits, full speed reached in {s['accel_time']:g} s;"
+        ),
         f"- joint torques along the timed path (sampled every {s['dt']:g} s) from PyBullet's inverse dynamics "
         f"on the robot's URDF, with velocities and accelerations (payload {task.payload_kg:g} kg at tool0).",
         "",
     ]
     if result.segments:
         lines += [
-            "| segment | from → to | status | planning [s] | simplify [s] | waypoints | states checked on path | "
-            "duration [s] |",
-            "|---|---|---|---|---|---|---|---|",
+            "| segment | from → to | status | planning checks | planning [s] | simplify [s] | waypoints | "
+            "states checked on path | timing | cycle time [s] |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for seg in result.segments:
-            duration = seg.times[-1] - seg.times[0] if seg.times else 0.0
             lines.append(
                 f"| {seg.index + 1} | TSL {seg.start_tsl + 1} → TSL {seg.goal_tsl + 1} | {seg.status} | "
-                f"{seg.planning_seconds:.2f} | {seg.simplify_seconds:.2f} | {len(seg.waypoints)} | {seg.states} | "
-                f"{duration:.2f} |"
+                f"{seg.planning_checks} | {seg.planning_seconds:.2f} | {seg.simplify_seconds:.2f} | "
+                f"{len(seg.waypoints)} | {seg.states} | {seg.timing or '-'} | {seg.duration:.2f} |"
             )
         lines.append("")
     if result.success:
         lines += ["| joint | max \\|τ\\| [Nm] | τ_nom [Nm] | ratio |", "|---|---|---|---|"]
         for j, (m, nom) in enumerate(zip(result.max_torque, result.torque_nominal, strict=True)):
             lines.append(f"| {j + 1} | {m:.3f} | {nom:g} | {m / nom:.2f} |")
-        lines += ["", f"Path duration {result.duration:.2f} s.", "", "![torques](torques.png)", ""]
+        lines += [
+            "",
+            f"Cycle time {result.duration:.2f} s; peak |τ|/τ_nom along the timed path {result.max_torque_ratio:.2f}.",
+            "",
+            "![torques](torques.png)",
+            "",
+        ]
     lines += ["![path](path.png)", ""]
     return "\n".join(lines)
 

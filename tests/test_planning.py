@@ -134,19 +134,51 @@ def test_path_found_and_every_interpolated_state_collision_free(simple_case):
     assert min(d_line_obs.min(), d_line_floor.min()) < MARGIN or len(segment.waypoints) >= 2
 
 
-def test_trajectory_within_speed_limits_and_reaches_waypoints(simple_case):
-    chain, _, _, result = simple_case
+def test_time_optimal_trajectory_within_speed_and_torque_limits_at_rest_at_the_tsls(simple_case):
+    chain, _, evaluation, result = simple_case
     traj = result.trajectory
-    assert np.all(np.diff(traj.t) > 0)
-    assert np.all(np.abs(traj.qd) <= chain.velocity_limit * (1 + 1e-9))
     (segment,) = result.segments
-    assert len(segment.times) == len(segment.waypoints)
-    at_vertices = traj.q[traj.vertex]
-    np.testing.assert_allclose(at_vertices, np.asarray(segment.waypoints), atol=1e-9)
-    np.testing.assert_allclose(traj.qd[traj.vertex], 0.0, atol=1e-9)
+    assert segment.timing.startswith("toppra")
+    assert np.all(np.diff(traj.t) > 0)
+    # toppra's constraints hold at its grid points; between them the samples may exceed by a hair.
+    assert np.all(np.abs(traj.qd) <= chain.velocity_limit * 1.02)
+    assert np.all(np.abs(traj.tau) <= chain.torque_nominal) and result.within_nominal
+    np.testing.assert_allclose(traj.q[[0, -1]], [evaluation.tsls[0].q, evaluation.tsls[1].q], atol=1e-9)
+    np.testing.assert_allclose(traj.qd[[0, -1]], 0.0, atol=1e-9)
+    assert len(segment.times) == len(segment.waypoints) and segment.times == sorted(segment.times)
+    assert segment.duration == pytest.approx(result.duration)
     d = result.to_dict()
     assert d["success"] and len(d["joints"]) == chain.dof and "path" not in d["segments"][0]
     assert d["max_torque"] == pytest.approx(np.abs(traj.tau).max(axis=0).tolist())
+
+
+def test_trapezoid_timing_rests_at_every_waypoint(simple_case):
+    chain, task, evaluation, _ = simple_case
+    result = verify(chain, task, evaluation, simplify_checks=2000, timing="trapezoid")
+    traj = result.trajectory
+    assert np.all(np.abs(traj.qd) <= chain.velocity_limit * (1 + 1e-9))
+    (segment,) = result.segments
+    assert len(segment.times) == len(segment.waypoints)
+    np.testing.assert_allclose(traj.q[traj.vertex], np.asarray(segment.waypoints), atol=1e-9)
+    np.testing.assert_allclose(traj.qd[traj.vertex], 0.0, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_toppra_on_a_case_path_is_faster_than_trapezoids_and_within_nominal_torque():
+    """Case I-A with the README's design: the time-optimal timing keeps every |τ| ≤ τ_nom on a path
+    that the trapezoids (rest at every waypoint) take longer over."""
+    from moirs_gym.task import load_task
+
+    task = load_task(Path(__file__).resolve().parent.parent / "envs" / "case_I_A.yaml")
+    design = "H3(S1)-H2(30)-H3(45,S2)"
+    evaluation = evaluate(design, task)
+    fast = verify(design, task, evaluation)
+    assert fast.success and all(s.timing.startswith("toppra") for s in fast.segments)
+    assert np.all(np.abs(fast.trajectory.tau) <= np.asarray(fast.torque_nominal)) and fast.within_nominal
+    # The trapezoids over the same waypoints (verify's defaults: full speed, 0.25 s to reach it).
+    v = as_chain(design).velocity_limit
+    trapezoids = sum(time_parametrise(np.asarray(s.waypoints), v, v / 0.25, dt=0.01)[5][-1] for s in fast.segments)
+    assert fast.duration < trapezoids
 
 
 def test_walled_off_goal_fails_cleanly_within_the_planning_budget():
