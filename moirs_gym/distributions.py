@@ -21,11 +21,15 @@ from moirs_gym.evaluator import Evaluator, default_evaluator
 from moirs_gym.kinematics import build_chain, forward, gravity_torques
 from moirs_gym.task import TSL, Obstacle, Task
 
-DISTRIBUTIONS = ("random-clutter", "random-farm")
+DISTRIBUTIONS = ("random-clutter", "random-farm", "random-dense")
 SPLITS = ("train", "test")
 SPLIT_SIZES = {"train": 2**31, "test": 1000}  # indices 0 .. size-1 of each split
 _SPLIT_CODES = {"train": 0, "test": 1}
-_ENTROPY = {"random-clutter": 0x4D4F4952_01, "random-farm": 0x4D4F4952_02}  # "MOIR" + distribution
+_ENTROPY = {
+    "random-clutter": 0x4D4F4952_01,
+    "random-farm": 0x4D4F4952_02,
+    "random-dense": 0x4D4F4952_03,
+}  # "MOIR" + family
 
 # random-clutter: the region the TSLs and boxes are drawn in (base frame, metres). It lies inside the
 # environment's normalised observation range (|x|, |y| <= 1, 0 <= z <= 1).
@@ -244,10 +248,24 @@ def _farm_task(rng: np.random.Generator, name: str) -> Task:
 # Large enough for a training pool of 8192 tasks per process (a task is a few kB).
 @functools.lru_cache(maxsize=16384)
 def _cached(name: str, split: str, index: int) -> Task:
+    from moirs_gym.suite import has_task, load_suite
+
+    if has_task(name, split, index):  # pre-generated (moirs_gym.suite): a file read, not a generation
+        _generator(name, split, index)  # the same checks of the name, split and index
+        return load_suite().task(name, split, index)
+    return generate_task(name, split, index)
+
+
+def generate_task(name: str, split: str, index: int) -> Task:
+    """Task ``index`` of a split drawn by its generator (what the suite file stores; not cached)."""
     rng = _generator(name, split, index)
     task_name = f"{name}/{split}/{index}"
     if name == "random-clutter":
         return _clutter_task(rng, task_name, default_evaluator())
+    if name == "random-dense":
+        from moirs_gym.dense import dense_task
+
+        return dense_task(rng, task_name, default_evaluator())
     return _farm_task(rng, task_name)
 
 

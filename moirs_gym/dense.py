@@ -1,0 +1,174 @@
+"""The ``random-dense`` task family (Design-v1): cells whose free space hugs one arm's shape.
+
+A random valid *generating* design is posed at 2–4 spread, collision-free, torque-feasible
+configurations in one TSL region of the cell (near or far, low or high); their tool frames become
+the TSLs (position or axis, mixed). Then many candidate boxes (0.04–0.2 m) are drawn across the whole
+cell and kept only where they clear the generating arm at all its configurations by the safety
+margin + 2 cm, preferring boxes near the arm, up to :data:`DENSE_MAX_BOXES`. The cell is therefore
+solvable by construction (and the evaluator confirms it), while an arm of another shape, one fixed
+arm for every cell above all, meets boxes wherever the generating arm does not go.
+
+The clearance test is geometric (numpy): each robot part is covered by the evaluator's broad-phase
+spheres (:func:`moirs_gym.sim.covering_spheres`), and a box is kept when every sphere is far enough
+from it. The spheres contain the parts, so the test is conservative, and it is vectorised over
+hundreds of candidate boxes at once, where building a PyBullet body per candidate would cost
+milliseconds each.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from moirs_gym.design import Design, random_design
+from moirs_gym.evaluator import Evaluator
+from moirs_gym.kinematics import build_chain, forward, gravity_torques
+from moirs_gym.sim import covering_spheres
+from moirs_gym.task import TSL, Obstacle, Task
+
+DENSE_MAX_BOXES = 48  # the environment's MAX_OBSTACLES
+DENSE_CANDIDATES = 600  # candidate boxes drawn per task
+DENSE_BOX_SIZE = (0.04, 0.2)  # m, edge lengths
+DENSE_CELL_XY = 1.0  # m, candidate box centres in |x|, |y| <= this
+DENSE_CELL_TOP = 1.0  # m, candidate box centres up to this height
+DENSE_CLEAR_EXTRA = 0.02  # m beyond the safety margin between the generating arm and every box
+DENSE_NEAR_SCALE = 0.08  # m: a box's chance to be kept falls by e per this much distance from the arm
+DENSE_TSL_SPREAD = 0.15  # m, least distance between two TSLs of a task
+DENSE_TORQUE_SHARE = 0.9  # generating configurations keep |tau| <= this share of tau_nom
+SAFETY_MARGIN = 0.01
+# TSL regions (base frame): radial distance of the tool from the base axis and its height, in metres.
+REGIONS = {
+    "near-low": ((0.2, 0.55), (0.05, 0.4)),
+    "near-high": ((0.2, 0.55), (0.4, 0.9)),
+    "far-low": ((0.5, 0.95), (0.05, 0.4)),
+    "far-high": ((0.5, 0.95), (0.4, 0.9)),
+}
+_Q_BATCH = 96
+_ROUND = 4  # decimals of the positions and sizes stored in the task (0.1 mm), so the suite file holds it exactly
+
+
+def arm_spheres(design: Design, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World centres (M, 3) and radii (M,) of spheres covering every part of the arm at every row of ``q``."""
+    chain = build_chain(design)
+    poses = forward(chain, np.atleast_2d(q)).part_frames(chain)  # (B, K, 4, 4)
+    centers, radii = [], []
+    for k, part in enumerate(chain.parts):
+        c, r = covering_spheres(part.primitives)
+        world = poses[:, k, None, :3, :3] @ c[None, :, :, None]
+        centers.append((world[..., 0] + poses[:, k, None, :3, 3]).reshape(-1, 3))
+        radii.append(np.tile(r, len(poses)))
+    return np.concatenate(centers), np.concatenate(radii)
+
+
+def box_distances(lo: np.ndarray, hi: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Lower bounds (N,) on the distance from each axis-aligned box [lo, hi] to the union of spheres."""
+    gap = np.maximum(np.maximum(lo[:, None, :] - centers[None], centers[None] - hi[:, None, :]), 0.0)
+    return (np.linalg.norm(gap, axis=2) - radii[None]).min(axis=1)
+
+
+def _configurations(design: Design, n_tsls: int, region: str, rng: np.random.Generator, evaluator: Evaluator):
+    """``n_tsls`` spread configurations with the tool in ``region``, clear of floor and self, within torque."""
+    chain = build_chain(design)
+    (r_lo, r_hi), (z_lo, z_hi) = REGIONS[region]
+    q = rng.uniform(chain.joint_lower, chain.joint_upper, size=(_Q_BATCH, chain.dof))
+    frames = forward(chain, q)
+    tool = frames.tool[:, :3, 3]
+    radial = np.linalg.norm(tool[:, :2], axis=1)
+    ok = (np.abs(gravity_torques(chain, frames, 0.0)) <= DENSE_TORQUE_SHARE * chain.torque_nominal).all(-1)
+    ok &= (radial >= r_lo) & (radial <= r_hi) & (tool[:, 2] >= z_lo) & (tool[:, 2] <= z_hi)
+    sim = evaluator.sim
+    sim.set_task(Task(name="dense-floor", tsls=(TSL((0.0, 0.0, 0.0)),)))  # the floor only
+    margin = SAFETY_MARGIN + DENSE_CLEAR_EXTRA
+    chosen: list[int] = []
+    for i in np.flatnonzero(ok):
+        if any(np.linalg.norm(tool[i] - tool[j]) < DENSE_TSL_SPREAD for j in chosen):
+            continue
+        if sim.clearance(chain, forward(chain, q[i : i + 1]), margin + 0.05, stop_below=margin).minimum[0] >= margin:
+            chosen.append(i)
+            if len(chosen) == n_tsls:
+                return q[chosen]
+    return None
+
+
+def _candidate_boxes(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Centres and sizes (N, 3) of candidate boxes across the cell, resting anywhere from the floor up."""
+    size = rng.uniform(*DENSE_BOX_SIZE, size=(DENSE_CANDIDATES, 3))
+    xy = rng.uniform(-DENSE_CELL_XY, DENSE_CELL_XY, size=(DENSE_CANDIDATES, 2))
+    z = rng.uniform(size[:, 2] / 2, DENSE_CELL_TOP)
+    return np.round(np.column_stack([xy, z]), _ROUND), np.round(size, _ROUND)
+
+
+def dense_task(rng: np.random.Generator, name: str, evaluator: Evaluator) -> Task:
+    """One ``random-dense`` task drawn with ``rng`` (see the module doc); solvable, checked by ``evaluator``."""
+    margin = SAFETY_MARGIN + DENSE_CLEAR_EXTRA
+    while True:  # an attempt fails only when a batch of configurations yields too few; draw anew
+        design = random_design(rng)
+        n_tsls = int(rng.integers(2, 5))
+        region = str(rng.choice(list(REGIONS)))
+        q = _configurations(design, n_tsls, region, rng, evaluator)
+        if q is None:
+            continue
+        tool = forward(build_chain(design), q).tool
+        modes = rng.choice(["position", "axis"], size=n_tsls)
+        tsls = tuple(
+            TSL(
+                position=tuple(float(v) for v in np.round(tool[i, :3, 3], _ROUND)),
+                rpy_deg=_rpy(tool[i, :3, :3]) if modes[i] == "axis" else (0.0, 0.0, 0.0),
+                mode=str(modes[i]),
+            )
+            for i in range(n_tsls)
+        )
+        centers, sizes = _candidate_boxes(rng)
+        lo, hi = centers - sizes / 2, centers + sizes / 2
+        distance = box_distances(lo, hi, *arm_spheres(design, q))
+        clear = np.flatnonzero(distance >= margin)
+        # Prefer the boxes near the arm, so the free space hugs its shape.
+        weight = np.exp(-(distance[clear] - margin) / DENSE_NEAR_SCALE)
+        take = min(DENSE_MAX_BOXES, len(clear))
+        picked = np.sort(rng.choice(clear, size=take, replace=False, p=weight / weight.sum())) if take else clear
+        boxes = tuple(
+            Obstacle(type="box", center=tuple(map(float, centers[i])), size=tuple(map(float, sizes[i]))) for i in picked
+        )
+        extra = {
+            "generator": {
+                "distribution": "random-dense",
+                "design": design.format(),
+                "region": region,
+                "q": q.round(9).tolist(),
+            }
+        }
+        task = Task(
+            name=name,
+            description=task_description(),
+            tsls=tsls,
+            obstacles=boxes,
+            safety_margin=SAFETY_MARGIN,
+            extra=extra,
+        )
+        # The evaluator's IK may choose other configurations than the generating ones: a box in
+        # their way would leave the task solvable only in principle, so drop the boxes those touch.
+        for _ in range(3):
+            ev = evaluator.evaluate(design, task)
+            if ev.feasible:
+                return task
+            if not ev.constraints["reachability"] or not ev.constraints["torque"]:
+                break
+            spheres = arm_spheres(design, np.array([t.q for t in ev.tsls]))
+            b_lo = np.array([np.subtract(o.center, np.divide(o.size, 2)) for o in task.obstacles])
+            b_hi = np.array([np.add(o.center, np.divide(o.size, 2)) for o in task.obstacles])
+            near = box_distances(b_lo, b_hi, *spheres) < task.safety_margin
+            if not near.any():
+                break
+            kept = tuple(o for o, n in zip(task.obstacles, near, strict=True) if not n)
+            task = dataclasses.replace(task, obstacles=kept)
+
+
+def task_description() -> str:
+    return "Random dense cell hugging the generating design in extra; solvable by construction."
+
+
+def _rpy(r: np.ndarray) -> tuple[float, float, float]:
+    from moirs_gym.distributions import matrix_to_xyz_euler
+
+    return tuple(round(a, 2) for a in matrix_to_xyz_euler(r))

@@ -1,0 +1,172 @@
+"""Recompute the Design-v1 reference objectives (``moirs_gym.references``): the GA on every test task.
+
+    python scripts/make_references.py --workers 2 --out results/references
+    python scripts/make_references.py --improve results/cmp/results.json --out results/references
+
+For each test task of the suite and each of the five case studies, the GA at ``--budget`` (2000)
+unique evaluations with seeds ``--seeds`` (0,1,2); the best feasible design of all runs is the
+reference, and tasks no run solves are listed with ``objective: null``. Runs are spread over
+``--workers`` processes (one GA per process: a GA population of 40 is faster in one process than
+split over two). Each finished run is journalled in ``OUT/references.partial.jsonl``, so rerunning the
+same command after a crash runs only the missing ones. ``--improve FILE`` (evaluate.py's
+``results.json``, repeatable) re-evaluates the feasible designs found there and keeps those better
+than the current references (``--references``, default the shipped file). Writes
+``OUT/design_v1.references.json``; copy it to ``assets/suites/`` to ship it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from moirs_gym.errors import InputError, run_main  # noqa: E402
+from moirs_gym.files import write_atomic  # noqa: E402
+from moirs_gym.references import task_by_name as task_named  # noqa: E402
+
+PROG = "make_references.py"
+JOURNAL = "references.partial.jsonl"
+OUTPUT = "design_v1.references.json"
+CASES = ("case-I-A", "case-I-B", "case-II-A", "case-II-B", "case-III")
+
+
+def _run(job: tuple[str, int, int]) -> dict:
+    from agents.ga import run_ga
+
+    name, seed, budget = job
+    result = run_ga(task_named(name), budget=budget, seed=seed)
+    e = result.evaluation
+    return {
+        "task": name,
+        "seed": seed,
+        "budget": budget,
+        "feasible": bool(e.feasible),
+        "objective": e.objective if e.feasible else None,
+        "composition": e.composition,
+        "evaluations": result.evaluations,
+    }
+
+
+def _journal(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except ValueError:  # a torn last line from a crash
+            continue
+    return rows
+
+
+def _best(rows: list[dict], names: list[str]) -> list[dict]:
+    out = []
+    for name in names:
+        feasible = [r for r in rows if r["task"] == name and r["feasible"]]
+        best = min(feasible, key=lambda r: r["objective"]) if feasible else None
+        out.append(
+            {
+                "task": name,
+                "key": task_named(name).key(),
+                "objective": None if best is None else best["objective"],
+                "composition": None if best is None else best["composition"],
+                "found_by": "none of the runs" if best is None else best["found_by"],
+            }
+        )
+    return out
+
+
+def _improve(refs: list[dict], files: list[Path]) -> int:
+    """Replace references by better feasible designs of evaluate.py results (re-evaluated here)."""
+    from moirs_gym.design import Design
+    from moirs_gym.evaluator import evaluate
+
+    by_name, better = {r["task"]: r for r in refs}, 0
+    for f in files:
+        try:
+            runs = json.loads(f.read_text())["runs"]
+        except (OSError, ValueError, KeyError) as e:
+            raise InputError(f"--improve {f}: not an evaluate.py results.json ({e})") from None
+        for run in runs:
+            ref = by_name.get(run.get("task"))
+            if ref is None or not run.get("feasible"):
+                continue
+            if ref["objective"] is not None and run["objective"] >= ref["objective"]:
+                continue
+            task = task_named(ref["task"])
+            e = evaluate(Design.parse(run["composition"], conventional_only=task.conventional_only), task)
+            if e.feasible and (ref["objective"] is None or e.objective < ref["objective"]):
+                ref.update(objective=e.objective, composition=e.composition, found_by=f"{run['agent']} ({f})")
+                better += 1
+    return better
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, required=True, help="output folder (journal and the reference file)")
+    p.add_argument("--workers", type=int, default=1, help="GA runs in parallel processes (default 1)")
+    p.add_argument("--budget", type=int, default=2000, help="unique evaluations per GA run (default 2000)")
+    p.add_argument("--seeds", default="0,1,2", help="GA seeds (default 0,1,2)")
+    p.add_argument("--test-tasks", type=int, default=None, help="test tasks 0..N-1 of each family (default: all)")
+    p.add_argument("--improve", type=Path, action="append", default=[], metavar="RESULTS_JSON")
+    p.add_argument("--references", type=Path, help="references to improve (default: the shipped file)")
+    args = p.parse_args(argv)
+
+    def body() -> int:
+        from tqdm import tqdm
+
+        from moirs_gym.outdir import claim_output
+        from moirs_gym.references import REFERENCE_FILE
+        from moirs_gym.suite import SUITE_FAMILIES, SUITE_SIZES, SUITE_VERSION
+
+        if not 1 <= args.workers <= 64:
+            raise InputError(f"--workers must be in 1..64, got {args.workers}")
+        if args.budget < 1:
+            raise InputError(f"--budget must be at least 1, got {args.budget}")
+        try:
+            seeds = sorted({int(s) for s in args.seeds.split(",") if s.strip()})
+        except ValueError:
+            raise InputError(f"--seeds {args.seeds!r}: expected comma-separated integers") from None
+        n_test = SUITE_SIZES["test"] if args.test_tasks is None else args.test_tasks
+        if not 0 <= n_test <= SUITE_SIZES["test"]:
+            raise InputError(f"--test-tasks must be in 0..{SUITE_SIZES['test']}, got {n_test}")
+        names = [f"{f}/test/{i}" for f in SUITE_FAMILIES for i in range(n_test)] + list(CASES)
+        with claim_output(args.out, PROG, staged=False, resume=True, owns=[JOURNAL, OUTPUT]) as claim:
+            if args.improve:
+                source = args.references or REFERENCE_FILE
+                try:
+                    refs = json.loads(Path(source).read_text())["tasks"]
+                except (OSError, ValueError, KeyError) as e:
+                    raise InputError(f"--references {source}: not a reference file ({e})") from None
+                print(f"{_improve(refs, args.improve)} references improved")
+            else:
+                journal = claim.path / JOURNAL
+                rows = _journal(journal)
+                done = {(r["task"], r["seed"], r["budget"]) for r in rows}
+                jobs = [(n, s, args.budget) for n in names for s in seeds if (n, s, args.budget) not in done]
+                with ProcessPoolExecutor(args.workers) as pool, open(journal, "a") as log:
+                    futures = [pool.submit(_run, job) for job in jobs]
+                    for fut in tqdm(as_completed(futures), total=len(futures), desc="GA runs", unit="run"):
+                        row = fut.result()
+                        log.write(json.dumps(row) + "\n")
+                        log.flush()
+                        rows.append(row)
+                for r in rows:
+                    r.setdefault("found_by", f"ga budget {r['budget']} seed {r['seed']}")
+                refs = _best([r for r in rows if r["budget"] == args.budget], names)
+            record = {"suite_version": SUITE_VERSION, "budget": args.budget, "seeds": seeds, "tasks": refs}
+            out = write_atomic(claim.path / OUTPUT, json.dumps(record, indent=1) + "\n")
+            solved = sum(r["objective"] is not None for r in refs)
+            print(f"{solved}/{len(refs)} tasks solved; references in {out}")
+        return 0
+
+    return run_main(PROG, body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
