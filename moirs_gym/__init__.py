@@ -17,23 +17,25 @@ except PackageNotFoundError:  # running from a checkout that was never installed
 
 MAX_EPISODE_STEPS = 7  # at most 6 genes and STOP: the episode always ends before the limit
 
-# id -> task argument of moirs_gym.env.DesignEnv (a distribution or a case study)
-_ENV_TASKS = {
-    "moirs/Design-v0": "random-clutter",
-    "moirs/DesignFarm-v0": "random-farm",
-    "moirs/CaseIA-v0": "case-I-A",
-    "moirs/CaseIB-v0": "case-I-B",
-    "moirs/CaseIIA-v0": "case-II-A",
-    "moirs/CaseIIB-v0": "case-II-B",
-    "moirs/CaseIII-v0": "case-III",
+# id -> keyword arguments of moirs_gym.env.DesignEnv (a task distribution or a case study)
+_ENV_KWARGS = {
+    "moirs/Design-v0": {"task": "random-clutter"},
+    # v1: the random-dense family, trained on the suite's pool (moirs_gym.suite), scored in info["score"]
+    "moirs/Design-v1": {"task": "random-dense", "num_tasks": "suite"},
+    "moirs/DesignFarm-v0": {"task": "random-farm"},
+    "moirs/CaseIA-v0": {"task": "case-I-A"},
+    "moirs/CaseIB-v0": {"task": "case-I-B"},
+    "moirs/CaseIIA-v0": {"task": "case-II-A"},
+    "moirs/CaseIIB-v0": {"task": "case-II-B"},
+    "moirs/CaseIII-v0": {"task": "case-III"},
 }
 
 ENV_IDS: list[str] = []
-for _env_id, _task in _ENV_TASKS.items():
+for _env_id, _kwargs in _ENV_KWARGS.items():
     register(
         id=_env_id,
         entry_point="moirs_gym.env:DesignEnv",
-        kwargs={"task": _task},
+        kwargs=dict(_kwargs),
         max_episode_steps=MAX_EPISODE_STEPS,
     )
     ENV_IDS.append(_env_id)

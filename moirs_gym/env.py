@@ -205,6 +205,19 @@ def reward_terms(evaluation: Evaluation) -> dict[str, float]:
     }
 
 
+def benchmark_score(evaluation: Evaluation, task: Task) -> dict[str, float | None]:
+    """``score`` and ``reference_objective`` of a design on a task with a Design-v1 reference, else {}."""
+    from moirs_gym.references import reference_for, score
+
+    ref = reference_for(task)
+    if ref is None:
+        return {}
+    return {
+        "reference_objective": ref.objective,
+        "score": score(evaluation.feasible, evaluation.objective, ref.objective),
+    }
+
+
 class DesignEnv(gym.Env):
     """Design a MOIRs Mark-2 manipulator for a task, one gene per step.
 
@@ -212,7 +225,8 @@ class DesignEnv(gym.Env):
         task: ``"random-clutter"`` or ``"random-farm"`` (a task drawn at each reset), a case name
             (``"case-II-A"``), a task file path or a :class:`Task` (fixed).
         split: ``"train"`` or ``"test"`` split of a random distribution (fixed tasks ignore it).
-        num_tasks: draw only among the first ``num_tasks`` tasks of the split (default: all).
+        num_tasks: draw only among the first ``num_tasks`` tasks of the split (default: all);
+            ``"suite"``: the tasks of the split that the shipped suite holds (:mod:`moirs_gym.suite`).
         render_mode: None or ``"rgb_array"``.
         eval_seed: the evaluator's seed (evaluations are deterministic in (design, task, seed)).
         render_size: (width, height) of rendered frames.
@@ -224,7 +238,7 @@ class DesignEnv(gym.Env):
         self,
         task: Task | str | Path = "random-clutter",
         split: str = "train",
-        num_tasks: int | None = None,
+        num_tasks: int | str | None = None,
         render_mode: str | None = None,
         eval_seed: int = 0,
         render_size: tuple[int, int] = (320, 240),
@@ -235,6 +249,12 @@ class DesignEnv(gym.Env):
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.source = resolve_task(task)
         self.split = split
+        if num_tasks == "suite":
+            from moirs_gym.suite import SUITE_FAMILIES, SUITE_SIZES
+
+            if self.source not in SUITE_FAMILIES:
+                raise ValueError(f"num_tasks='suite' needs a suite family {list(SUITE_FAMILIES)}, got {task!r}")
+            num_tasks = SUITE_SIZES[split]
         self.num_tasks = num_tasks
         self.render_mode = render_mode
         self.eval_seed = int(eval_seed)
@@ -299,6 +319,7 @@ class DesignEnv(gym.Env):
             is_success=bool(evaluation.feasible),
             reward_terms=terms,
             evaluation=evaluation.to_dict(),
+            **benchmark_score(evaluation, self.task),
         )
         return self._obs(), float(sum(terms.values())), True, False, info
 

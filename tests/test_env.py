@@ -29,7 +29,7 @@ from moirs_gym.env import (
 )
 from moirs_gym.task import TSL, Obstacle, load_task
 
-RANDOM_IDS = {"moirs/Design-v0", "moirs/DesignFarm-v0"}
+RANDOM_IDS = {"moirs/Design-v0", "moirs/Design-v1", "moirs/DesignFarm-v0"}
 FEW_TASKS = 4  # random ids in the quick tests draw among this many tasks, so generation stays cached
 
 
@@ -77,6 +77,7 @@ def assert_same(a, b) -> None:
 def test_ids_are_registered_and_cheap_to_import():
     assert moirs_gym.ENV_IDS == [
         "moirs/Design-v0",
+        "moirs/Design-v1",
         "moirs/DesignFarm-v0",
         "moirs/CaseIA-v0",
         "moirs/CaseIB-v0",
