@@ -25,6 +25,10 @@ class DesignError(InputError):
         super().__init__(f"{where}{message} [rule: {rule}]")
         self.rule = rule
         self.index = index
+        self.message = message
+
+    def __reduce__(self):  # picklable, so a worker process can report it
+        return type(self), (self.rule, self.message, self.index)
 
 
 @dataclass(frozen=True, order=True)

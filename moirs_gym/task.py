@@ -1,7 +1,10 @@
 """Tasks: task-space locations (TSLs) and a work-cell of primitive obstacles; loading and validation.
 
 The file format is SPEC §4 (YAML, or JSON). Every error names the field and the value, and unknown
-keys are errors, so a typo never silently changes a task.
+keys are errors, so a typo never silently changes a task. A task file is read with a loader that
+refuses anchors and aliases (a few hundred bytes of nested aliases expand to gigabytes), duplicate
+keys and merge keys, and bounds the file's size, nesting and node count; numbers must be finite and
+within the physical ranges below, checked before any work (docs/task-format.md "Limits").
 """
 
 from __future__ import annotations
@@ -17,9 +20,25 @@ import numpy as np
 import yaml
 
 from moirs_gym.errors import InputError
+from moirs_gym.limits import shown
 
 MODES = ("position", "axis", "pose")
 OBSTACLE_TYPES = ("box", "sphere", "cylinder")
+
+# Limits of a task (docs/task-format.md "Limits"). The case files are under 5 kB, with at most 6 TSLs and 34 obstacles.
+MAX_TASK_BYTES = 1 << 20  # a task file's size (1 MiB)
+MAX_YAML_DEPTH = 32  # nesting of mappings and lists in a task file
+MAX_YAML_NODES = 20_000  # scalars, mappings and lists in a task file (parsing them takes about 1 s)
+MAX_TASK_TSLS = 32  # an evaluation's cost grows with the TSLs (IK starts per TSL)
+MAX_TASK_OBSTACLES = 256  # and with the obstacles (one PyBullet link each)
+MAX_NAME_CHARS = 200
+MAX_COORDINATE = 100.0  # m: |x|, |y|, |z| of TSL positions, obstacle centres and the base
+MAX_ANGLE_DEG = 360.0  # |roll|, |pitch|, |yaw|
+MAX_TOLERANCE_POSITION = 0.1  # m
+MAX_TOLERANCE_ANGLE_DEG = 180.0
+MAX_SAFETY_MARGIN = 1.0  # m
+MAX_OBSTACLE_SIZE = 100.0  # m: box sizes, radii, cylinder lengths
+MAX_PAYLOAD_KG = 100.0
 
 
 class TaskError(InputError):
@@ -28,6 +47,10 @@ class TaskError(InputError):
     def __init__(self, field_path: str, message: str):
         super().__init__(f"{field_path}: {message}")
         self.field = field_path
+        self.message = message
+
+    def __reduce__(self):  # picklable, so a worker process can report it
+        return type(self), (self.field, self.message)
 
 
 @dataclass(frozen=True)
@@ -125,40 +148,46 @@ class Task:
 
 def _check_keys(d: Any, allowed: set[str], where: str, required: set[str] = frozenset()) -> dict:
     if not isinstance(d, dict):
-        raise TaskError(where or "task", f"expected a mapping, got {d!r}")
+        raise TaskError(where or "task", f"expected a mapping, got {shown(d)}")
     unknown = sorted(set(d) - allowed, key=str)
     if unknown:
-        raise TaskError(
-            f"{where}.{unknown[0]}" if where else str(unknown[0]), f"unknown key (allowed: {sorted(allowed)})"
-        )
+        key = shown(unknown[0]) if not isinstance(unknown[0], str) else unknown[0][:MAX_NAME_CHARS]
+        raise TaskError(f"{where}.{key}" if where else key, f"unknown key (allowed: {sorted(allowed)})")
     for key in sorted(required):
         if key not in d:
             raise TaskError(f"{where}.{key}" if where else key, "required field is missing")
     return d
 
 
-def _number(v: Any, where: str, positive: bool = False, nonnegative: bool = False) -> float:
+def _number(v: Any, where: str, bound: float, positive: bool = False, nonnegative: bool = False) -> float:
+    """A finite number within ``bound``: |x| <= bound, or 0 < x <= bound (``positive``), or 0 <= x <= bound."""
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise TaskError(where, f"expected a number, got {v!r}")
-    x = float(v)
+        raise TaskError(where, f"expected a number, got {shown(v)}")
+    span = f"at most {bound:g}" if positive or nonnegative else f"within ±{bound:g}"
+    try:
+        x = float(v)
+    except OverflowError:  # an integer of hundreds of digits
+        raise TaskError(where, f"must be {span}, got {shown(v)}") from None
     if not math.isfinite(x):
-        raise TaskError(where, f"expected a finite number, got {v!r}")
+        raise TaskError(where, f"expected a finite number, got {shown(v)}")
     if positive and x <= 0:
-        raise TaskError(where, f"must be > 0, got {v!r}")
+        raise TaskError(where, f"must be > 0, got {shown(v)}")
     if nonnegative and x < 0:
-        raise TaskError(where, f"must be >= 0, got {v!r}")
+        raise TaskError(where, f"must be >= 0, got {shown(v)}")
+    if abs(x) > bound:
+        raise TaskError(where, f"must be {span}, got {shown(v)}")
     return x
 
 
-def _vec3(v: Any, where: str, positive: bool = False) -> tuple[float, float, float]:
+def _vec3(v: Any, where: str, bound: float, positive: bool = False) -> tuple[float, float, float]:
     if not isinstance(v, (list, tuple)) or len(v) != 3:
-        raise TaskError(where, f"expected a list of 3 numbers, got {v!r}")
-    return tuple(_number(x, f"{where}[{i}]", positive=positive) for i, x in enumerate(v))
+        raise TaskError(where, f"expected a list of 3 numbers, got {shown(v)}")
+    return tuple(_number(x, f"{where}[{i}]", bound, positive=positive) for i, x in enumerate(v))
 
 
 def _bool(v: Any, where: str) -> bool:
     if not isinstance(v, bool):
-        raise TaskError(where, f"expected true or false, got {v!r}")
+        raise TaskError(where, f"expected true or false, got {shown(v)}")
     return v
 
 
@@ -166,29 +195,31 @@ def _tsl(d: Any, where: str) -> TSL:
     _check_keys(d, {"position", "rpy_deg", "mode"}, where, {"position"})
     mode = d.get("mode", "position")
     if mode not in MODES:
-        raise TaskError(f"{where}.mode", f"expected one of {list(MODES)}, got {mode!r}")
+        raise TaskError(f"{where}.mode", f"expected one of {list(MODES)}, got {shown(mode)}")
     if mode != "position" and "rpy_deg" not in d:
         raise TaskError(f"{where}.rpy_deg", f"required with mode {mode!r}")
-    rpy = _vec3(d["rpy_deg"], f"{where}.rpy_deg") if "rpy_deg" in d else (0.0, 0.0, 0.0)
-    return TSL(position=_vec3(d["position"], f"{where}.position"), rpy_deg=rpy, mode=mode)
+    rpy = _vec3(d["rpy_deg"], f"{where}.rpy_deg", MAX_ANGLE_DEG) if "rpy_deg" in d else (0.0, 0.0, 0.0)
+    return TSL(position=_vec3(d["position"], f"{where}.position", MAX_COORDINATE), rpy_deg=rpy, mode=mode)
 
 
 def _obstacle(d: Any, where: str) -> Obstacle:
     if not isinstance(d, dict):
-        raise TaskError(where, f"expected a mapping, got {d!r}")
+        raise TaskError(where, f"expected a mapping, got {shown(d)}")
     kind = d.get("type")
     if kind not in OBSTACLE_TYPES:
-        raise TaskError(f"{where}.type", f"expected one of {list(OBSTACLE_TYPES)}, got {kind!r}")
+        raise TaskError(f"{where}.type", f"expected one of {list(OBSTACLE_TYPES)}, got {shown(kind)}")
     fields = {"box": {"size", "rpy_deg"}, "sphere": {"radius"}, "cylinder": {"radius", "length", "rpy_deg"}}[kind]
     required = fields - {"rpy_deg"}
     _check_keys(d, {"type", "center"} | fields, where, {"center"} | required)
     return Obstacle(
         type=kind,
-        center=_vec3(d["center"], f"{where}.center"),
-        size=_vec3(d["size"], f"{where}.size", positive=True) if kind == "box" else None,
-        radius=_number(d["radius"], f"{where}.radius", positive=True) if kind != "box" else None,
-        length=_number(d["length"], f"{where}.length", positive=True) if kind == "cylinder" else None,
-        rpy_deg=_vec3(d["rpy_deg"], f"{where}.rpy_deg") if "rpy_deg" in d else (0.0, 0.0, 0.0),
+        center=_vec3(d["center"], f"{where}.center", MAX_COORDINATE),
+        size=_vec3(d["size"], f"{where}.size", MAX_OBSTACLE_SIZE, positive=True) if kind == "box" else None,
+        radius=_number(d["radius"], f"{where}.radius", MAX_OBSTACLE_SIZE, positive=True) if kind != "box" else None,
+        length=_number(d["length"], f"{where}.length", MAX_OBSTACLE_SIZE, positive=True)
+        if kind == "cylinder"
+        else None,
+        rpy_deg=_vec3(d["rpy_deg"], f"{where}.rpy_deg", MAX_ANGLE_DEG) if "rpy_deg" in d else (0.0, 0.0, 0.0),
     )
 
 
@@ -203,30 +234,41 @@ def task_from_dict(d: Any) -> Task:
     _check_keys(d, TOP_KEYS, "", {"name", "tsls"})
     name = d["name"]
     if not isinstance(name, str) or not name.strip():
-        raise TaskError("name", f"expected a non-empty string, got {name!r}")
+        raise TaskError("name", f"expected a non-empty string, got {shown(name)}")
+    if len(name) > MAX_NAME_CHARS or not name.isprintable():
+        raise TaskError("name", f"expected one line of at most {MAX_NAME_CHARS} characters, got {shown(name)}")
     description = d.get("description", "")
     if not isinstance(description, str):
-        raise TaskError("description", f"expected a string, got {description!r}")
+        raise TaskError("description", f"expected a string, got {shown(description)}")
     base = _check_keys(d.get("base", {}), {"position", "rpy_deg"}, "base")
     tol = _check_keys(d.get("tolerance", {}), {"position", "angle_deg"}, "tolerance")
     tsls = d["tsls"]
     if not isinstance(tsls, list) or not tsls:
-        raise TaskError("tsls", f"expected a non-empty list of TSLs, got {tsls!r}")
+        raise TaskError("tsls", f"expected a non-empty list of TSLs, got {shown(tsls)}")
+    if len(tsls) > MAX_TASK_TSLS:
+        raise TaskError("tsls", f"{len(tsls)} TSLs; a task has at most {MAX_TASK_TSLS}")
     obstacles = d.get("obstacles", []) or []
     if not isinstance(obstacles, list):
-        raise TaskError("obstacles", f"expected a list, got {obstacles!r}")
+        raise TaskError("obstacles", f"expected a list, got {shown(obstacles)}")
+    if len(obstacles) > MAX_TASK_OBSTACLES:
+        raise TaskError("obstacles", f"{len(obstacles)} obstacles; a task has at most {MAX_TASK_OBSTACLES}")
     extra = d.get("extra", {}) or {}
     if not isinstance(extra, dict):
-        raise TaskError("extra", f"expected a mapping, got {extra!r}")
+        raise TaskError("extra", f"expected a mapping, got {shown(extra)}")
+    position = _vec3(base["position"], "base.position", MAX_COORDINATE) if "position" in base else (0.0, 0.0, 0.0)
     return Task(
         name=name,
         description=description,
-        base_position=_vec3(base["position"], "base.position") if "position" in base else (0.0, 0.0, 0.0),
-        base_rpy_deg=_vec3(base["rpy_deg"], "base.rpy_deg") if "rpy_deg" in base else (0.0, 0.0, 0.0),
-        tolerance_position=_number(tol.get("position", 0.005), "tolerance.position", positive=True),
-        tolerance_angle_deg=_number(tol.get("angle_deg", 3.0), "tolerance.angle_deg", positive=True),
-        safety_margin=_number(d.get("safety_margin", 0.01), "safety_margin", nonnegative=True),
-        payload_kg=_number(d.get("payload_kg", 0.0), "payload_kg", nonnegative=True),
+        base_position=position,
+        base_rpy_deg=_vec3(base["rpy_deg"], "base.rpy_deg", MAX_ANGLE_DEG) if "rpy_deg" in base else (0.0, 0.0, 0.0),
+        tolerance_position=_number(
+            tol.get("position", 0.005), "tolerance.position", MAX_TOLERANCE_POSITION, positive=True
+        ),
+        tolerance_angle_deg=_number(
+            tol.get("angle_deg", 3.0), "tolerance.angle_deg", MAX_TOLERANCE_ANGLE_DEG, positive=True
+        ),
+        safety_margin=_number(d.get("safety_margin", 0.01), "safety_margin", MAX_SAFETY_MARGIN, nonnegative=True),
+        payload_kg=_number(d.get("payload_kg", 0.0), "payload_kg", MAX_PAYLOAD_KG, nonnegative=True),
         floor=_bool(d.get("floor", True), "floor"),
         conventional_only=_bool(d.get("conventional_only", False), "conventional_only"),
         tsls=tuple(_tsl(t, f"tsls[{i}]") for i, t in enumerate(tsls)),
@@ -235,16 +277,99 @@ def task_from_dict(d: Any) -> Task:
     )
 
 
+class _Refused(yaml.YAMLError):
+    """YAML that parses but that a task file may not contain (aliases, duplicate keys, too many nodes)."""
+
+    def __init__(self, mark: yaml.Mark | None, message: str):
+        super().__init__(f"line {mark.line + 1}: {message}" if mark is not None else message)
+
+
+class TaskLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` for task files: no anchors, aliases, merge or duplicate keys; bounded depth and nodes.
+
+    Aliases are refused outright rather than counted: a task file never needs them, and refusing them
+    is the only way an expansion ("billion laughs") can never start.
+    """
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+        self._nodes = 0
+
+    def compose_node(self, parent, index):
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+            raise _Refused(event.start_mark, "YAML anchors and aliases (& and *) are not allowed in a task file")
+        self._nodes += 1
+        if self._nodes > MAX_YAML_NODES:
+            raise _Refused(event.start_mark, f"more than {MAX_YAML_NODES} YAML nodes (values, lists, mappings)")
+        self._depth += 1
+        if self._depth > MAX_YAML_DEPTH:
+            raise _Refused(event.start_mark, f"lists and mappings nested more than {MAX_YAML_DEPTH} deep")
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_int(self, node):
+        try:
+            return self.construct_yaml_int(node)
+        except ValueError:  # Python reads at most 4300 digits
+            raise _Refused(node.start_mark, "an integer too long to read") from None
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                raise _Refused(key_node.start_mark, "YAML merge keys (<<) are not allowed in a task file")
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                duplicate = key in seen
+            except TypeError:  # an unhashable key: the base class reports it
+                break
+            if duplicate:
+                raise _Refused(key_node.start_mark, f"duplicate key {shown(key)}")
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+TaskLoader.add_constructor("tag:yaml.org,2002:int", TaskLoader.construct_int)
+
+
+def parse_task_text(text: str, source: str = "task") -> Any:
+    """The YAML/JSON document of a task file's text, read with :class:`TaskLoader` (raises TaskError)."""
+    if len(text) > MAX_TASK_BYTES:
+        raise TaskError("file", f"{shown(source)} is larger than the task-file limit of {MAX_TASK_BYTES} bytes")
+    try:
+        loader = TaskLoader(text)  # its reader already refuses control characters
+        try:
+            return loader.get_single_data()
+        finally:
+            loader.dispose()
+    except _Refused as e:
+        raise TaskError("file", f"{shown(source)}: {e}") from None
+    except yaml.YAMLError as e:
+        raise TaskError("file", f"{shown(source)} is not valid YAML/JSON: {e}") from None
+
+
 def load_task(path: str | Path) -> Task:
-    """Load and validate a task file (YAML or JSON)."""
+    """Load and validate a task file (YAML or JSON, UTF-8, at most :data:`MAX_TASK_BYTES`)."""
     p = Path(path)
     if not p.is_file():
-        raise TaskError("file", f"no such task file: {str(p)!r}")
+        what = "not a regular file" if p.exists() else "no such task file"
+        raise TaskError("file", f"{what}: {shown(str(p))}")
     try:
-        raw = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        raise TaskError("file", f"{str(p)!r} is not valid YAML/JSON: {e}") from None
-    return task_from_dict(raw)
+        with open(p, "rb") as f:
+            data = f.read(MAX_TASK_BYTES + 1)  # never more than the limit, whatever the file claims
+    except OSError as e:
+        raise TaskError("file", f"cannot read {shown(str(p))}: {e.strerror}") from None
+    if len(data) > MAX_TASK_BYTES:
+        raise TaskError("file", f"{shown(str(p))} is larger than the task-file limit of {MAX_TASK_BYTES} bytes")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise TaskError("file", f"{shown(str(p))} is not UTF-8 text (byte {e.start} is {data[e.start]:#04x})") from None
+    return task_from_dict(parse_task_text(text, str(p)))
 
 
 def save_task(task: Task, path: str | Path) -> None:

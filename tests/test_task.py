@@ -95,7 +95,21 @@ BAD_FIELDS = [
     ("missing-obstacle-type", ("obstacles", 1, "type"), DELETE, "obstacles[1].type", "None"),
     ("unknown-obstacle-key", ("obstacles", 0, "colour"), "red", "obstacles[0].colour", "unknown key"),
     ("extra-not-mapping", ("extra",), [1, 2], "extra", "[1, 2]"),
-]
+    # physical ranges and counts (docs/task-format.md "Limits")
+    ("tolerance-1e308", ("tolerance",), {"position": 1e308}, "tolerance.position", "at most 0.1, got 1e+308"),
+    ("angle-tolerance-over-180", ("tolerance",), {"angle_deg": 181}, "tolerance.angle_deg", "at most 180"),
+    ("margin-400-digits", ("safety_margin",), 10**400, "safety_margin", "must be at most 1, got 1000"),
+    ("payload-a-tonne", ("payload_kg",), 1000, "payload_kg", "at most 100"),
+    ("position-far-away", ("tsls", 0, "position", 0), -101.0, "tsls[0].position[0]", "within ±100, got -101.0"),
+    ("rpy-over-360", ("tsls", 1, "rpy_deg", 1), 400, "tsls[1].rpy_deg[1]", "within ±360"),
+    ("box-kilometre", ("obstacles", 0, "size", 0), 1000, "obstacles[0].size[0]", "at most 100"),
+    ("too-many-tsls", ("tsls",), [{"position": [0, 0, 0.5]}] * 33, "tsls", "33 TSLs; a task has at most 32"),
+    ("too-many-obstacles", ("obstacles",), [{"type": "sphere", "center": [2, 2, 2], "radius": 0.1}] * 257,
+     "obstacles", "at most 256"),
+    ("name-two-lines", ("name",), "a\nb", "name", "one line"),
+    ("name-too-long", ("name",), "n" * 201, "name", "at most 200 characters"),
+    ("huge-value-cut-short", ("tsls",), "x" * 100_000, "tsls", "'xxxxx"),
+]  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -108,6 +122,7 @@ def test_bad_task_field_names_field_and_value(path: tuple, value: Any, field: st
     assert err.value.field == field, str(err.value)
     assert str(err.value).startswith(f"{field}: "), str(err.value)
     assert text in str(err.value), str(err.value)
+    assert len(str(err.value)) < 300  # a huge value is quoted cut short
 
 
 def test_good_task_is_accepted_with_spec_defaults():
@@ -135,6 +150,14 @@ BAD_FILES = [
     ("empty.yaml", "", "task", "None"),
     ("list.yaml", "- name: t\n", "task", "[{'name': 't'}]"),
     ("scalar.json", "42", "task", "42"),
+    ("anchor.yaml", "name: &n t\ntsls: [{position: [0, 0, 1]}]\n", "file", "line 1: YAML anchors and aliases"),
+    ("alias.yaml", "p: &p [0, 0, 1]\nname: t\ntsls: [{position: *p}]\n", "file", "aliases (& and *) are not"),
+    ("merge.yaml", "name: t\ntsls: [{<<: {position: [0, 0, 1]}}]\n", "file", "line 2: YAML merge keys"),
+    ("duplicate.yaml", "name: t\ntsls: [{position: [0, 0, 1]}]\nname: u\n", "file", "line 3: duplicate key 'name'"),
+    ("deep.yaml", "[" * 40 + "]" * 40, "file", "nested more than 32 deep"),
+    ("nodes.yaml", "[" + "0, " * 20_000 + "0]", "file", "more than 20000 YAML nodes"),
+    ("large.yaml", "name: t\n" + "#" * (1 << 20), "file", "larger than the task-file limit of 1048576 bytes"),
+    ("control.yaml", "name: t\x07\n", "file", "not valid YAML"),
 ]
 
 
@@ -157,6 +180,13 @@ def test_yaml_nan_and_inf_positions(tmp_path: Path, text: str, field: str, value
     with pytest.raises(TaskError) as err:
         load_task(p)
     assert err.value.field == f"tsls[0].position{field}" and value in str(err.value)
+
+
+def test_a_file_not_in_utf8_names_the_byte(tmp_path: Path):
+    p = tmp_path / "latin1.yaml"
+    p.write_bytes("name: caf\xe9\ntsls: [{position: [0, 0, 1]}]\n".encode("latin-1"))
+    with pytest.raises(TaskError, match=r"is not UTF-8 text \(byte 9 is 0xe9\)"):
+        load_task(p)
 
 
 def test_unknown_non_string_key(tmp_path: Path):

@@ -1,0 +1,122 @@
+"""The documented caps on what a command may be asked for, and the argparse types that enforce them.
+
+Every entry point (``moirs-gym``, ``train.py``, ``evaluate.py``, ``scripts/``) checks its flags with
+these before any work, so an absurd value is a one-line error instead of a hang, a crash or a
+meaningless result. README "Limits" lists them; the task file's own limits are in :mod:`moirs_gym.task`
+(docs/task-format.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import reprlib
+from collections.abc import Callable
+from pathlib import Path
+
+from moirs_gym.errors import InputError
+
+SEED_LIMIT = 2**32  # seeds are 0 <= seed < 2**32: numpy's legacy seeding and OMPL take 32 bits
+MAX_BUDGET = 1_000_000  # unique evaluations of one design run (a GA run of 3000 takes minutes)
+MAX_POPULATION = 1000  # GA population / random-search block
+MAX_GENERATIONS = 100_000
+MAX_SAMPLES = 100_000  # best-of-K policy episodes
+MAX_N_TASKS = 10_000  # tasks of a distribution in one study (evaluate.py --n-tasks)
+MAX_TIMESTEPS = 10**9  # train.py --timesteps
+MAX_IMAGE_SIZE = 4096  # render --width / --height, pixels
+MAX_POSES = 64  # render --q overlays
+MAX_TIME_LIMIT = 3600.0  # verify --time-limit, seconds per segment
+MAX_FORCED_WORKERS = 256  # worker processes even with --force-workers (each holds an evaluator, ~250 MB)
+MAX_SHOWN = 80  # characters of a bad value quoted in an error message
+
+
+class _BoundedRepr(reprlib.Repr):
+    """A few items and levels of a container, never the whole of it; any integer."""
+
+    def repr_int(self, x: int, level: int) -> str:
+        if x.bit_length() > 12_000:  # Python refuses to print more than 4300 digits
+            return f"<an integer of {x.bit_length()} bits>"
+        return super().repr_int(x, level)
+
+
+_REPR = _BoundedRepr()
+_REPR.maxstring = _REPR.maxother = _REPR.maxlong = MAX_SHOWN
+
+
+def shown(value: object) -> str:
+    """``repr(value)`` cut to about :data:`MAX_SHOWN` characters: an error message never prints a huge value.
+
+    Cheap for any value (a deeply nested list, a list of millions), unlike ``repr``.
+    """
+    text = _REPR.repr(value)
+    return text if len(text) <= MAX_SHOWN else text[: MAX_SHOWN - 3] + "..."
+
+
+def int_range(lo: int, hi: int) -> Callable[[str], int]:
+    """An argparse type: an integer in ``lo..hi``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {shown(text)}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"expected an integer in {lo}..{hi}, got {shown(text)}")
+        return value
+
+    return parse
+
+
+def parse_finite(text: str) -> float:
+    """A finite float from ``text`` (raises ValueError for nan, inf and non-numbers)."""
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(text)
+    return value
+
+
+def finite_float(text: str) -> float:
+    """An argparse type: any finite number (nan and inf are refused)."""
+    try:
+        return parse_finite(text)
+    except (ValueError, OverflowError):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {shown(text)}") from None
+
+
+def float_range(lo: float, hi: float) -> Callable[[str], float]:
+    """An argparse type: a finite number in the interval (``lo``, ``hi``]."""
+
+    def parse(text: str) -> float:
+        value = finite_float(text)
+        if not lo < value <= hi:
+            raise argparse.ArgumentTypeError(f"expected a number in ({lo:g}, {hi:g}], got {shown(text)}")
+        return value
+
+    return parse
+
+
+seed = int_range(0, SEED_LIMIT - 1)  # the argparse type of every --seed
+
+
+def check_workers(workers: int, flag: str, force: bool) -> None:
+    """Refuse more worker processes than cores unless forced (each holds a simulator, ~250 MB)."""
+    cores = os.cpu_count() or 1
+    if workers > cores and not force:
+        raise InputError(f"{flag} {workers}: more than this machine's {cores} cores; add --force-workers to insist")
+
+
+def add_force_workers(parser: argparse.ArgumentParser, flag: str) -> None:
+    """The ``--force-workers`` flag of a tool whose ``flag`` starts worker processes."""
+    parser.add_argument(
+        "--force-workers", action="store_true", help=f"allow {flag} above the number of cores (at most 256)"
+    )
+
+
+def readable_file(path: Path, flag: str) -> Path:
+    """``path`` if it is a readable file, else an :class:`InputError` naming ``flag``."""
+    if not path.is_file():
+        raise InputError(f"{flag} {path}: no such file")
+    if not os.access(path, os.R_OK):
+        raise InputError(f"{flag} {path}: not readable")
+    return path
