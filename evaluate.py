@@ -19,6 +19,10 @@ Each finished run is appended to ``OUT/runs.partial.jsonl`` (removed when the fi
 rerunning the same command after a crash or Ctrl-C runs only the missing runs.
 ``--combine DIR ... --out DIR`` merges the runs of earlier output folders into one set of files (a
 study run in pieces: one table and one plot).
+
+Bad input (a flag, a task file, a policy file) is one ``evaluate.py: error:`` line, exit 2, found
+before any run starts; options of one mode given to another (``--paper --agents ga``) are errors.
+The caps on budgets, seeds, tasks, jobs and runs are in README "Limits".
 """
 
 from __future__ import annotations
@@ -34,7 +38,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from moirs_gym.errors import InputError
+from moirs_gym import limits
+from moirs_gym.errors import InputError, run_main
 from moirs_gym.files import write_atomic
 
 PROG = "evaluate.py"
@@ -54,6 +59,10 @@ RUN_COLUMNS = (
     "seconds",
 )
 SUMMARY_COLUMNS = ("agent", "budget", "runs", "success_rate", "mean_objective", "mean_dof", "evaluations", "seconds")
+DEFAULT_BUDGETS, DEFAULT_SPLIT, DEFAULT_N_TASKS = "16,200", "test", 20  # agent mode's
+MAX_RUNS = 100_000  # runs of one study (agents x seeds x tasks x budgets)
+MAX_LIST = 100  # values of --budget / --seeds
+AGENT_MODE_OPTIONS = ("agents", "model", "tasks", "distribution", "split", "n_tasks")
 
 
 class UsageError(InputError):
@@ -67,24 +76,48 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", type=Path, help="trained policy zip (ppo; warm start of ppo-search)")
     p.add_argument("--tasks", nargs="+", type=Path, help="task files or folders of them (*.yaml, *.yml, *.json)")
     p.add_argument("--distribution", help="a task distribution (random-clutter, random-farm)")
-    p.add_argument("--split", default="test", help="split of the distribution (default test)")
-    p.add_argument("--n-tasks", type=int, default=20, help="tasks 0..N-1 of the split (default 20)")
-    p.add_argument("--budget", default="16,200", help="comma-separated evaluation budgets (default 16,200)")
-    p.add_argument("--seeds", default="0", help="comma-separated designer seeds (default 0)")
-    p.add_argument("--jobs", type=int, default=1, help="runs in parallel processes (default 1)")
+    p.add_argument("--split", help=f"split of the distribution (default {DEFAULT_SPLIT})")
+    p.add_argument(
+        "--n-tasks",
+        type=limits.int_range(1, limits.MAX_N_TASKS),
+        help=f"tasks 0..N-1 of the split (default {DEFAULT_N_TASKS})",
+    )
+    p.add_argument("--budget", help=f"comma-separated evaluation budgets (default {DEFAULT_BUDGETS}; --paper: 4000)")
+    p.add_argument("--seeds", help="comma-separated designer seeds (default 0)")
+    workers = limits.int_range(1, limits.MAX_FORCED_WORKERS)
+    p.add_argument("--jobs", type=workers, default=1, help="runs in parallel processes, at most the cores (default 1)")
+    limits.add_force_workers(p, "--jobs")
     p.add_argument("--combine", nargs="+", type=Path, metavar="DIR", help="merge the runs of earlier --out folders")
     p.add_argument("--out", type=Path, help="output folder")
     return p
 
 
-def _ints(text: str, flag: str, minimum: int) -> list[int]:
+def _ints(text: str, flag: str, minimum: int, maximum: int) -> list[int]:
+    shown = limits.shown(text)
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise UsageError(f"{flag} {text}: expected comma-separated integers") from None
-    if not values or min(values) < minimum:
-        raise UsageError(f"{flag} {text}: expected integers >= {minimum}")
+        raise UsageError(f"{flag} {shown}: expected comma-separated integers") from None
+    if not values or min(values) < minimum or max(values) > maximum:
+        raise UsageError(f"{flag} {shown}: expected integers in {minimum}..{maximum}")
+    if len(values) > MAX_LIST:
+        raise UsageError(f"{flag}: {len(values)} values; at most {MAX_LIST}")
     return sorted(dict.fromkeys(values))
+
+
+def _budgets(args: argparse.Namespace, default: str) -> list[int]:
+    return _ints(args.budget if args.budget is not None else default, "--budget", 1, limits.MAX_BUDGET)
+
+
+def _seeds(args: argparse.Namespace) -> list[int]:
+    return _ints("0" if args.seeds is None else args.seeds, "--seeds", 0, limits.SEED_LIMIT - 1)
+
+
+def _refuse_options(args: argparse.Namespace, mode: str, names: Sequence[str]) -> None:
+    """Options of another mode are an error, not silently ignored."""
+    given = [f"--{n.replace('_', '-')}" for n in names if getattr(args, n) is not None]
+    if given:
+        raise UsageError(f"{mode} does not take {', '.join(given)}")
 
 
 def _task_files(paths: Sequence[Path]) -> list[Path]:
@@ -124,6 +157,14 @@ def load_job_task(ref: tuple[str, ...]):
 _MODELS: dict[str, Any] = {}  # per process: a policy is loaded once and reused by every run
 
 
+def _policy(path: str) -> Any:
+    from agents.ppo import load_model
+
+    if path not in _MODELS:
+        _MODELS[path] = load_model(path)
+    return _MODELS[path]
+
+
 def run_job(job: Job) -> dict[str, Any]:
     """Run one job and return its results.csv row."""
     task = load_job_task(job.task_ref)
@@ -132,12 +173,10 @@ def run_job(job: Job) -> dict[str, Any]:
 
         result = run_agent(job.agent, task, budget=job.budget, seed=job.seed)
     elif job.agent == "ppo":
-        from agents.ppo import load_model, run_generalist
+        from agents.ppo import run_generalist
 
-        if job.model not in _MODELS:
-            _MODELS[job.model] = load_model(job.model)
         samples = 1 if job.mode == "zero-shot" else job.budget
-        result = run_generalist(task, model=_MODELS[job.model], samples=samples, seed=job.seed)
+        result = run_generalist(task, model=_policy(job.model), samples=samples, seed=job.seed)
     else:
         from agents.ppo import run_search
 
@@ -172,26 +211,40 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
         )
     if "ppo" in agents and args.model is None:
         raise UsageError("--agents ppo needs a trained policy: --model PATH")
-    if args.model is not None and not args.model.is_file():
-        raise UsageError(f"--model {args.model}: no such file")
-    budgets = _ints(args.budget, "--budget", 1)
-    seeds = _ints(args.seeds, "--seeds", 0)
-    if args.jobs < 1:
-        raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
+    if args.model is not None and not {"ppo", "ppo-search"} & set(agents):
+        raise UsageError(f"--model is for the agents ppo and ppo-search, not {args.agents}")
+    budgets = _budgets(args, DEFAULT_BUDGETS)
+    seeds = _seeds(args)
+    limits.check_workers(args.jobs, "--jobs", args.force_workers)
     if (args.tasks is None) == (args.distribution is None):
         raise UsageError("give either --tasks DIR_OR_FILES or --distribution NAME")
     if args.tasks is not None:
+        if args.split is not None or args.n_tasks is not None:
+            raise UsageError("--split and --n-tasks choose tasks of a --distribution, not of --tasks")
         refs = [("file", str(f)) for f in _task_files(args.tasks)]
     else:
         from moirs_gym.distributions import DISTRIBUTIONS, SPLIT_SIZES
 
+        args.split = DEFAULT_SPLIT if args.split is None else args.split
+        args.n_tasks = DEFAULT_N_TASKS if args.n_tasks is None else args.n_tasks
         if args.distribution not in DISTRIBUTIONS:
-            raise UsageError(f"--distribution {args.distribution}: expected one of {', '.join(DISTRIBUTIONS)}")
+            raise UsageError(
+                f"--distribution {limits.shown(args.distribution)}: expected one of {', '.join(DISTRIBUTIONS)}"
+            )
         if args.split not in SPLIT_SIZES:
-            raise UsageError(f"--split {args.split}: expected one of {', '.join(SPLIT_SIZES)}")
+            raise UsageError(f"--split {limits.shown(args.split)}: expected one of {', '.join(SPLIT_SIZES)}")
         if not 1 <= args.n_tasks <= SPLIT_SIZES[args.split]:
             raise UsageError(f"--n-tasks must be in 1..{SPLIT_SIZES[args.split]}, got {args.n_tasks}")
         refs = [("dist", args.distribution, args.split, str(i)) for i in range(args.n_tasks)]
+    per_ref = sum(1 + sum(b > 1 for b in budgets) if a == "ppo" else len(budgets) for a in agents)
+    if per_ref * len(seeds) * len(refs) > MAX_RUNS:
+        raise UsageError(f"{per_ref * len(seeds) * len(refs)} runs; a study has at most {MAX_RUNS}")
+    if args.tasks is not None:  # every task file is checked before the first run
+        for ref in refs:
+            load_job_task(ref)
+    if args.model is not None:  # and the policy file: one that cannot load fails here, not in a worker
+        limits.readable_file(args.model, "--model")
+        _policy(str(args.model))
     model = str(args.model) if args.model is not None else None
     jobs = []
     for agent in agents:
@@ -392,8 +445,7 @@ def combine_runs(dirs: Sequence[Path]) -> tuple[list[dict], list[str], float]:
 def run_combine(args: argparse.Namespace) -> int:
     if args.out is None:
         raise UsageError("--out is required")
-    if args.agents:
-        raise UsageError("--combine merges earlier runs: give it without --agents")
+    _refuse_options(args, "--combine (it merges earlier runs)", (*AGENT_MODE_OPTIONS, "budget", "seeds"))
     rows, sources, seconds = combine_runs(args.combine)
     summary = write_results(rows, args, seconds, sources)
     print(markdown_table(summary), end="")
@@ -431,23 +483,35 @@ def run_paper(args: argparse.Namespace) -> int:
     """``--paper``: the paper reproduction (:mod:`moirs_gym.paper`)."""
     from moirs_gym import paper
 
+    _refuse_options(args, "--paper", (*AGENT_MODE_OPTIONS, "combine"))
+    if args.out is None:
+        raise UsageError("--paper needs --out DIR")
+    # paper.main takes the budget list's last value and the seed list's first, as given
+    if args.budget is not None:
+        _budgets(args, "")
+        args.budget = [v for v in args.budget.split(",") if v.strip()][-1]
+    _seeds(args)
+    args.seeds = "0" if args.seeds is None else [v for v in args.seeds.split(",") if v.strip()][0]
+    limits.check_workers(args.jobs, "--jobs", args.force_workers)
     return paper.main(args)
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def _body(args: argparse.Namespace) -> int:
     try:
         if args.paper:
             return run_paper(args)
         if args.combine:
             return run_combine(args)
         return run_agents(args)
-    except UsageError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; rerun the same command to finish (finished runs are kept)", file=sys.stderr)
         return 130
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run evaluate.py; bad input (any InputError or OSError about a path) is one error line and exit 2."""
+    args = build_parser().parse_args(argv)
+    return run_main(PROG, lambda: _body(args))
 
 
 if __name__ == "__main__":

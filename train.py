@@ -9,6 +9,9 @@ TensorBoard logs (``tb/``) of the held-out evaluation (success rate, mean object
 designs, mean reward, mean DoF), and ``learning_curve.png``. ``--timesteps`` is the total step count
 of the run: a resumed run loads the checkpoint (weights, optimiser state, step count) and trains on
 to that total without resetting the step counter.
+
+Bad input (a flag, the config, the checkpoint) is one ``train.py: error:`` line, exit 2, found before
+training starts. The caps on ``--timesteps``, ``--seed`` and ``--n-envs`` are in README "Limits".
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ import yaml
 
 import moirs_gym
 from agents.ppo import DEFAULT_CONFIG, evaluate_policy_on, load_config, load_model, new_model, save_model
-from moirs_gym.errors import InputError
+from moirs_gym import limits
+from moirs_gym.errors import InputError, run_main
 from moirs_gym.files import write_atomic
 
 PROG = "train.py"
@@ -40,9 +44,20 @@ class UsageError(InputError):
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog=PROG, description="Train MaskablePPO on a moirs-gym design environment.")
     p.add_argument("--env", default="moirs/Design-v0", help="a registered id (moirs_gym.ENV_IDS)")
-    p.add_argument("--timesteps", type=int, required=True, help="total environment steps of the run")
-    p.add_argument("--seed", type=int, default=0, help="seed of PPO and of the environments (default 0)")
-    p.add_argument("--n-envs", type=int, default=2, help="environments; >= 2 run in subprocesses (default 2)")
+    p.add_argument(
+        "--timesteps",
+        type=limits.int_range(1, limits.MAX_TIMESTEPS),
+        required=True,
+        help="total environment steps of the run",
+    )
+    p.add_argument("--seed", type=limits.seed, default=0, help="seed of PPO and of the environments (default 0)")
+    p.add_argument(
+        "--n-envs",
+        type=limits.int_range(1, limits.MAX_FORCED_WORKERS),
+        default=2,
+        help="environments; >= 2 run in subprocesses, at most the cores (default 2)",
+    )
+    limits.add_force_workers(p, "--n-envs")
     p.add_argument("--out", type=Path, required=True, help="run folder")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="PPO config YAML")
     p.add_argument("--resume", type=Path, help="checkpoint zip to continue from (its step count is kept)")
@@ -50,16 +65,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def check_args(args: argparse.Namespace) -> None:
+    """Check the arguments and the config file before any work (raises InputError)."""
     if args.env not in moirs_gym.ENV_IDS:
-        raise UsageError(f"--env {args.env}: not a registered id; expected one of {', '.join(moirs_gym.ENV_IDS)}")
-    if args.timesteps < 1:
-        raise UsageError(f"--timesteps must be at least 1, got {args.timesteps}")
-    if args.n_envs < 1:
-        raise UsageError(f"--n-envs must be at least 1, got {args.n_envs}")
-    if not args.config.is_file():
-        raise UsageError(f"--config {args.config}: no such file")
-    if args.resume is not None and not args.resume.is_file():
-        raise UsageError(f"--resume {args.resume}: no such file")
+        raise UsageError(
+            f"--env {limits.shown(args.env)}: not a registered id; expected one of {', '.join(moirs_gym.ENV_IDS)}"
+        )
+    limits.check_workers(args.n_envs, "--n-envs", args.force_workers)
+    load_config(limits.readable_file(args.config, "--config"))
+    if args.resume is not None:
+        limits.readable_file(args.resume, "--resume")
 
 
 def make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any]):
@@ -247,19 +261,21 @@ def train(args: argparse.Namespace) -> Path:
     return final
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
+def _body(args: argparse.Namespace) -> int:
+    check_args(args)
     try:
-        check_args(args)
         final = train(args)
-    except (UsageError, FileNotFoundError, ValueError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; resume from the last checkpoint in {args.out / 'checkpoints'}", file=sys.stderr)
         return 130
     print(f"model: {final}")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run train.py; bad input (any InputError or OSError about a path) is one error line and exit 2."""
+    args = parse_args(argv)
+    return run_main(PROG, lambda: _body(args))
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ import numpy as np
 
 from agents.common import Archive, DesignResult, Progress, fitness, history_row, result_from
 from moirs_gym.design import Design, Gene, random_design
+from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluation, Settings
 from moirs_gym.library import Library, load_library
 from moirs_gym.task import Task
@@ -171,7 +172,7 @@ class GA:
         library: Library | None = None,
     ):
         if population < 2:
-            raise ValueError(f"population must be at least 2, got {population}")
+            raise InputError(f"population must be at least 2, got {population}")
         if crossover not in ("uniform", "one-point"):
             raise ValueError(f"crossover must be 'uniform' or 'one-point', got {crossover!r}")
         self.task, self.archive, self.rng = task, archive, rng

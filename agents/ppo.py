@@ -18,6 +18,7 @@ reward PPO learns from and the result come from the same evaluations.
 from __future__ import annotations
 
 import os
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,7 @@ from agents.common import Archive, DesignResult, Progress, history_row, result_f
 from moirs_gym import MAX_EPISODE_STEPS
 from moirs_gym.design import Design
 from moirs_gym.env import TAU_NOMINAL_MAX_SUM, DesignEnv
+from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluation, Settings
 from moirs_gym.task import Task
 
@@ -39,12 +41,19 @@ DEFAULT_CONFIG = ROOT / "agents" / "configs" / "ppo.yaml"
 MAX_EPISODES_PER_EVALUATION = 10
 
 
+class ConfigError(InputError):
+    """A bad PPO config file or value."""
+
+
 def load_config(path: str | Path | None = None) -> dict[str, Any]:
     """The PPO config (``agents/configs/ppo.yaml`` by default): ``ppo``, ``policy``, ``env``, ``eval``, ... ."""
-    with open(path or DEFAULT_CONFIG) as f:
-        config = yaml.safe_load(f)
-    if not isinstance(config, dict) or "ppo" not in config:
-        raise ValueError(f"{path or DEFAULT_CONFIG}: a PPO config needs a 'ppo' mapping")
+    try:
+        with open(path or DEFAULT_CONFIG, encoding="utf-8") as f:
+            config = yaml.safe_load(f)
+    except (yaml.YAMLError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path or DEFAULT_CONFIG}: not a valid YAML config: {e}") from None
+    if not isinstance(config, dict) or not isinstance(config.get("ppo"), dict):
+        raise ConfigError(f"{path or DEFAULT_CONFIG}: a PPO config needs a 'ppo' mapping")
     return config
 
 
@@ -71,10 +80,10 @@ def learning_rate(value: Any) -> float | Any:
 
     if isinstance(value, dict):
         if set(value) != {"initial", "final"}:
-            raise ValueError(f"ppo.learning_rate: expected a number or {{initial, final}}, got keys {sorted(value)}")
+            raise ConfigError(f"ppo.learning_rate: expected a number or {{initial, final}}, got keys {sorted(value)}")
         return get_linear_fn(float(value["initial"]), float(value["final"]), 1.0)
     if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
-        raise ValueError(f"ppo.learning_rate: expected a positive number or {{initial, final}}, got {value!r}")
+        raise ConfigError(f"ppo.learning_rate: expected a positive number or {{initial, final}}, got {value!r}")
     return float(value)
 
 
@@ -104,6 +113,8 @@ def load_model(path: str | Path, env: Any = None, **overrides: Any):
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no policy file {path}")
+    if not zipfile.is_zipfile(path):
+        raise InputError(f"{path}: not a policy zip")
     return MaskablePPO.load(path, env=env, device="cpu", **overrides)
 
 
@@ -310,7 +321,7 @@ def run_ppo(
     """``moirs-gym design --agent ppo``: best-of-``samples`` with ``model`` if ``samples`` is given, else search."""
     if samples is not None:
         if model is None:
-            raise ValueError("--samples needs a trained policy (--model PATH)")
+            raise InputError("--samples needs a trained policy (--model PATH)")
         return run_generalist(
             task, model=model, samples=samples, seed=seed, workers=workers, progress=progress, budget=budget, **kw
         )

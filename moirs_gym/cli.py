@@ -2,7 +2,8 @@
 
 To add a subcommand, write ``_args_NAME(parser)`` and ``cmd_NAME(args) -> int`` and add a row to
 :data:`COMMANDS`. Bad input (a composition, a task file, an argument value) is reported as one
-``moirs-gym: error: ...`` line on stderr with exit status 2, never a traceback.
+``moirs-gym: error: ...`` line on stderr with exit status 2, never a traceback; flags are checked
+against the caps of :mod:`moirs_gym.limits` before any work (README "Limits").
 """
 
 from __future__ import annotations
@@ -12,12 +13,12 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from moirs_gym import limits
 from moirs_gym.design import Design
-from moirs_gym.errors import InputError
+from moirs_gym.errors import InputError, run_main
 from moirs_gym.task import load_task
 
 PROG = "moirs-gym"
-EXIT_USAGE = 2  # argparse's status for bad usage; bad input values get the same
 
 
 class CLIError(InputError):
@@ -30,9 +31,11 @@ def _composition(text: str) -> Design:
 
 def _joint_angles(text: str) -> list[float]:
     try:
-        return [float(v) for v in text.split(",")]
-    except ValueError:
-        raise CLIError(f"--q {text!r}: expected comma-separated joint angles in radians, e.g. 0,0.5,-1.2") from None
+        return [limits.parse_finite(v) for v in text.split(",")]
+    except (ValueError, OverflowError):
+        raise CLIError(
+            f"--q {limits.shown(text)}: expected comma-separated finite joint angles in radians, e.g. 0,0.5,-1.2"
+        ) from None
 
 
 def _args_urdf(p: argparse.ArgumentParser) -> None:
@@ -46,7 +49,10 @@ def cmd_urdf(args: argparse.Namespace) -> int:
     from moirs_gym.urdf import write_ros_package, write_urdf
 
     design = _composition(args.composition)
-    print(write_ros_package(design, args.out, args.ros_package) if args.ros_package else write_urdf(design, args.out))
+    if args.ros_package is not None:  # "" is a bad name, not "no package"
+        print(write_ros_package(design, args.out, args.ros_package))
+    else:
+        print(write_urdf(design, args.out))
     return 0
 
 
@@ -61,22 +67,25 @@ def _args_render(p: argparse.ArgumentParser) -> None:
         help="joint angles in radians (write --q=-0.5,1,0 when the first is negative); repeat to overlay poses",
     )
     p.add_argument("--out", required=True, type=Path, help="PNG file to write")
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
+    size = limits.int_range(1, limits.MAX_IMAGE_SIZE)
+    p.add_argument("--width", type=size, default=640, help=f"pixels, at most {limits.MAX_IMAGE_SIZE} (default 640)")
+    p.add_argument("--height", type=size, default=480, help=f"pixels, at most {limits.MAX_IMAGE_SIZE} (default 480)")
 
 
 def cmd_render(args: argparse.Namespace) -> int:
     """Render a composition (in a task's cell, at the given poses) to a PNG; print its path."""
     from moirs_gym.render import render_scene, save_png
 
+    if len(args.q) > limits.MAX_POSES:
+        raise CLIError(f"--q given {len(args.q)} times; at most {limits.MAX_POSES} poses")
     design = _composition(args.composition)
     task = load_task(args.task) if args.task else None
     qs = [_joint_angles(q) for q in args.q]
     for q in qs:
         if len(q) != design.dof:
-            raise CLIError(f"--q {','.join(map(str, q))}: {design.format()} has {design.dof} joints, not {len(q)}")
-    if args.width <= 0 or args.height <= 0:
-        raise CLIError(f"--width/--height must be positive, got {args.width} x {args.height}")
+            raise CLIError(
+                f"--q {limits.shown(','.join(map(str, q)))}: {design.format()} has {design.dof} joints, not {len(q)}"
+            )
     print(save_png(render_scene(design, task, qs or None, args.width, args.height), args.out))
     return 0
 
@@ -102,16 +111,15 @@ def _args_evaluate(p: argparse.ArgumentParser) -> None:
     p.add_argument("composition", nargs="?", help='e.g. "H1-H4(-45,S2)-H3(45,C2)" (or --robot)')
     p.add_argument("--robot", choices=_robot_names(), help="evaluate an industrial arm instead of a composition")
     p.add_argument("--task", required=True, type=Path, help="task file (YAML/JSON)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the multi-start IK (default 0)")
-    p.add_argument("--json", action="store_true", help="print exactly one JSON object")
+    p.add_argument("--seed", type=limits.seed, default=0, help="seed of the multi-start IK (default 0)")
+    p.add_argument("--json", action="store_true", help="print exactly one JSON object (non-finite numbers as null)")
     p.add_argument("--urdf-out", type=Path, metavar="DIR", help="also write the evaluated URDF (as `urdf` does)")
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """Evaluate a composition on a task: reachability, collision, torques and the objective."""
-    import json
-
     from moirs_gym.evaluator import evaluate
+    from moirs_gym.files import json_text
 
     task = load_task(args.task)
     design = _design_or_robot(args, task)
@@ -121,7 +129,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
         write_urdf(design, args.urdf_out)
     if args.json:
-        print(json.dumps(result.to_dict()))
+        print(json_text(result.to_dict()))
         return 0
     print(format_evaluation(result))
     return 0
@@ -132,8 +140,13 @@ def _args_verify(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", choices=_robot_names(), help="verify an industrial arm instead of a composition")
     p.add_argument("--task", required=True, type=Path, help="task file (YAML/JSON)")
     p.add_argument("--out", required=True, type=Path, help="folder for path.json, torques.png, path.png, report.md")
-    p.add_argument("--seed", type=int, default=0, help="seed of the evaluation (default 0)")
-    p.add_argument("--time-limit", type=float, default=2.0, help="RRT-Connect seconds per segment (default 2)")
+    p.add_argument("--seed", type=limits.seed, default=0, help="seed of the evaluation (default 0)")
+    p.add_argument(
+        "--time-limit",
+        type=limits.float_range(0.0, limits.MAX_TIME_LIMIT),
+        default=2.0,
+        help=f"RRT-Connect seconds per segment, at most {limits.MAX_TIME_LIMIT:g} (default 2)",
+    )
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
@@ -143,8 +156,6 @@ def cmd_verify(args: argparse.Namespace) -> int:
     """
     from moirs_gym.report import verify_and_write
 
-    if args.time_limit <= 0:
-        raise CLIError(f"--time-limit must be positive, got {args.time_limit}")
     task = load_task(args.task)
     result = verify_and_write(_design_or_robot(args, task), task, args.out, seed=args.seed, time_limit=args.time_limit)
     if result.success:
@@ -181,13 +192,31 @@ def _args_design(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--task", required=True, type=Path, help="task file (YAML/JSON)")
     p.add_argument("--agent", required=True, choices=sorted(AGENTS), help="the designer")
-    p.add_argument("--budget", type=int, default=DEFAULT_BUDGET, help=f"unique evaluations (default {DEFAULT_BUDGET})")
-    p.add_argument("--seed", type=int, default=0, help="seed of the designer (default 0)")
-    p.add_argument("--workers", type=int, default=1, help="evaluator processes (default 1)")
-    p.add_argument("--population", type=int, help="population / batch size (default: the agent's)")
-    p.add_argument("--generations", type=int, help="GA generations at most (default: the agent's)")
+    p.add_argument(
+        "--budget",
+        type=limits.int_range(1, limits.MAX_BUDGET),
+        help=f"unique evaluations, at most {limits.MAX_BUDGET} (default {DEFAULT_BUDGET}; not with --samples)",
+    )
+    p.add_argument("--seed", type=limits.seed, default=0, help="seed of the designer (default 0)")
+    workers = limits.int_range(1, limits.MAX_FORCED_WORKERS)
+    p.add_argument("--workers", type=workers, default=1, help="evaluator processes, at most the cores (default 1)")
+    limits.add_force_workers(p, "--workers")
+    p.add_argument(
+        "--population",
+        type=limits.int_range(1, limits.MAX_POPULATION),
+        help=f"population / batch size, at most {limits.MAX_POPULATION} (default: the agent's)",
+    )
+    p.add_argument(
+        "--generations",
+        type=limits.int_range(1, limits.MAX_GENERATIONS),
+        help=f"GA generations at most, up to {limits.MAX_GENERATIONS} (default: the agent's)",
+    )
     p.add_argument("--model", type=Path, help="ppo: trained policy zip (generalist with --samples, else warm start)")
-    p.add_argument("--samples", type=int, help="ppo: best of K policy episodes (1 = zero-shot, deterministic)")
+    p.add_argument(
+        "--samples",
+        type=limits.int_range(1, limits.MAX_SAMPLES),
+        help="ppo: best of K policy episodes, K evaluations (1 = zero-shot, deterministic)",
+    )
     p.add_argument("--no-verify", action="store_true", help="skip the motion-planning verification of the result")
     p.add_argument("--out", required=True, type=Path, help="output folder (replaced atomically when the run ends)")
 
@@ -196,16 +225,19 @@ def cmd_design(args: argparse.Namespace) -> int:
     """Design a composition for a task with a designer; write design.json, robot/, history, plots."""
     from tqdm import tqdm
 
-    from moirs_gym.design_run import finish_run, run_agent
+    from moirs_gym.design_run import DEFAULT_BUDGET, check_run, finish_run, run_agent
 
+    limits.check_workers(args.workers, "--workers", args.force_workers)
+    if args.samples is not None and args.budget is not None:
+        raise CLIError("--samples K spends K evaluations: give --samples or --budget, not both")
+    if args.budget is None:
+        args.budget = args.samples if args.samples is not None else DEFAULT_BUDGET
+    if args.model is not None:
+        limits.readable_file(args.model, "--model")
     task = load_task(args.task)
     counts = {k: getattr(args, k) for k in ("population", "generations", "samples") if getattr(args, k) is not None}
-    for k, v in {"budget": args.budget, "workers": args.workers, **counts}.items():
-        if v < 1:
-            raise CLIError(f"--{k} must be at least 1, got {v}")
     options = {**counts, **({"model": args.model} if args.model is not None else {})}
-    if args.model is not None and not args.model.is_file():
-        raise CLIError(f"--model {args.model}: no such file")
+    check_run(args.agent, args.budget, args.workers, **options)
     total = min(args.budget, args.samples) if args.samples else args.budget
     with tqdm(total=total, unit="eval", desc=f"{args.agent} {task.name}", dynamic_ncols=True) as bar:
 
@@ -261,15 +293,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; return the exit status (0 ok, 2 bad usage or input)."""
+    """Run the command line; return the exit status (0 ok, 2 bad usage or input).
+
+    Only the project's own :class:`~moirs_gym.errors.InputError` (and OSError about a path) becomes
+    one ``moirs-gym: error:`` line; anything else is a bug and keeps its traceback.
+    """
     args = build_parser().parse_args(argv)
-    try:
-        return args.run(args)
-    except (ValueError, OSError) as e:
-        # DesignError, TaskError and CLIError are ValueErrors, as is a library's complaint about an
-        # argument (e.g. a bad ROS package name); one line, so multi-line messages are joined.
-        print(f"{PROG}: error: {' '.join(str(e).split())}", file=sys.stderr)
-        return EXIT_USAGE
+    return run_main(PROG, lambda: args.run(args))
 
 
 if __name__ == "__main__":

@@ -16,7 +16,6 @@ at the end, so an interrupted run leaves the complete folder or none:
 from __future__ import annotations
 
 import csv
-import json
 import os
 import shutil
 import uuid
@@ -26,22 +25,30 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from agents.common import HISTORY_COLUMNS, DesignResult, Progress
+from moirs_gym.errors import InputError
+from moirs_gym.files import json_text
 from moirs_gym.task import Task
 
 ROS_PACKAGE = "moirs_robot"
 DEFAULT_BUDGET = 3000
 
 
+class AgentError(InputError):
+    """A bad designer name, option or budget."""
+
+
 @dataclass(frozen=True)
 class Agent:
     """A designer: ``run(task, budget=, seed=, workers=, progress=, **options) -> DesignResult``.
 
-    ``options`` names the optional CLI parameters it takes (e.g. ``population``).
+    ``options`` names the optional CLI parameters it takes (e.g. ``population``); ``check(options)``
+    raises :class:`AgentError` for values it cannot run with, before any work.
     """
 
     name: str
     run: Callable[..., DesignResult]
     options: frozenset[str]
+    check: Callable[[dict], None] | None = None
 
 
 def _ga(task: Task, **kw) -> DesignResult:
@@ -62,11 +69,21 @@ def _ppo(task: Task, **kw) -> DesignResult:
     return run_ppo(task, **kw)
 
 
+def _check_ga(options: dict) -> None:
+    if options.get("population", 2) < 2:
+        raise AgentError(f"agent 'ga': population must be at least 2, got {options['population']}")
+
+
+def _check_ppo(options: dict) -> None:
+    if "samples" in options and options.get("model") is None:
+        raise AgentError("agent 'ppo': samples (best of K episodes) needs a trained policy (--model PATH)")
+
+
 AGENTS: dict[str, Agent] = {
-    "ga": Agent("ga", _ga, frozenset({"population", "generations"})),
+    "ga": Agent("ga", _ga, frozenset({"population", "generations"}), _check_ga),
     "random": Agent("random", _random, frozenset({"population"})),
     # model: a trained policy zip (warm start, or the generalist with samples); samples: best-of-K episodes
-    "ppo": Agent("ppo", _ppo, frozenset({"model", "samples"})),
+    "ppo": Agent("ppo", _ppo, frozenset({"model", "samples"}), _check_ppo),
 }
 
 
@@ -80,17 +97,24 @@ def run_agent(
     **options,
 ) -> DesignResult:
     """Run the registered designer ``agent`` on ``task``; options it does not take are an error."""
+    check_run(agent, budget, workers, **options)
+    return AGENTS[agent].run(task, budget=budget, seed=seed, workers=workers, progress=progress, **options)
+
+
+def check_run(agent: str, budget: int = DEFAULT_BUDGET, workers: int = 1, **options) -> None:
+    """Raise :class:`AgentError` for a run :func:`run_agent` cannot start (the CLI calls it before any work)."""
     if agent not in AGENTS:
-        raise ValueError(f"unknown agent {agent!r}; expected one of {sorted(AGENTS)}")
+        raise AgentError(f"unknown agent {agent!r}; expected one of {sorted(AGENTS)}")
     a = AGENTS[agent]
     unknown = set(options) - a.options
     if unknown:
-        raise ValueError(f"agent {agent!r} takes no option {', '.join(sorted(unknown))}")
+        raise AgentError(f"agent {agent!r} takes no option {', '.join(sorted(unknown))}")
     if budget < 1:
-        raise ValueError(f"budget must be at least 1, got {budget}")
+        raise AgentError(f"budget must be at least 1, got {budget}")
     if workers < 1:
-        raise ValueError(f"workers must be at least 1, got {workers}")
-    return a.run(task, budget=budget, seed=seed, workers=workers, progress=progress, **options)
+        raise AgentError(f"workers must be at least 1, got {workers}")
+    if a.check is not None:
+        a.check(options)
 
 
 @contextmanager
@@ -180,7 +204,7 @@ def write_outputs(result: DesignResult, task: Task, folder: Path, workers: int) 
     from moirs_gym.render import render_scene, save_png
     from moirs_gym.urdf import write_ros_package
 
-    (folder / "design.json").write_text(json.dumps(design_json(result, workers), indent=1) + "\n")
+    (folder / "design.json").write_text(json_text(design_json(result, workers), indent=1) + "\n")
     write_ros_package(result.design, folder / "robot", ROS_PACKAGE)
     write_history(result.history, folder / "history.csv")
     e = result.evaluation

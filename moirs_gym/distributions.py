@@ -17,6 +17,7 @@ import math
 import numpy as np
 
 from moirs_gym.design import Design, random_design
+from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluator, default_evaluator
 from moirs_gym.kinematics import build_chain, forward, gravity_torques
 from moirs_gym.task import TSL, Obstacle, Task
@@ -39,14 +40,18 @@ CLUTTER_TORQUE_SHARE = 0.9  # generating configurations keep |tau| <= this share
 _Q_BATCH = 64
 
 
+class DistributionError(InputError):
+    """An unknown distribution or split, or an index outside its split."""
+
+
 def _generator(name: str, split: str, index: int) -> np.random.Generator:
     if name not in DISTRIBUTIONS:
-        raise ValueError(f"unknown task distribution {name!r}; expected one of {list(DISTRIBUTIONS)}")
+        raise DistributionError(f"unknown task distribution {name!r}; expected one of {list(DISTRIBUTIONS)}")
     if split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; expected one of {list(SPLITS)}")
+        raise DistributionError(f"unknown split {split!r}; expected one of {list(SPLITS)}")
     size = SPLIT_SIZES[split]
     if not 0 <= int(index) < size:
-        raise ValueError(f"index {index} outside the {split} split of {name} (0..{size - 1})")
+        raise DistributionError(f"index {index} outside the {split} split of {name} (0..{size - 1})")
     seq = np.random.SeedSequence(_ENTROPY[name], spawn_key=(_SPLIT_CODES[split], int(index)))
     return np.random.default_rng(seq)
 
@@ -265,9 +270,9 @@ def task_by_index(name: str, split: str, index: int) -> Task:
 def sample_task(name: str, rng: np.random.Generator, split: str = "train", num_tasks: int | None = None) -> Task:
     """A task of the split drawn with ``rng``: a uniform index among the first ``num_tasks`` (default all)."""
     if split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; expected one of {list(SPLITS)}")
+        raise DistributionError(f"unknown split {split!r}; expected one of {list(SPLITS)}")
     size = SPLIT_SIZES[split]
     limit = size if num_tasks is None else int(num_tasks)
     if not 1 <= limit <= size:
-        raise ValueError(f"num_tasks {num_tasks} must be in 1..{size} for the {split} split")
+        raise DistributionError(f"num_tasks {num_tasks} must be in 1..{size} for the {split} split")
     return task_by_index(name, split, int(rng.integers(limit)))

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from moirs_gym.design import Design, random_design
+from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluation, EvaluatorPool, evaluate
 from moirs_gym.files import write_atomic
 from moirs_gym.report import verify_and_write
@@ -355,19 +356,18 @@ def write_docs(summary: dict, out: Path) -> Path:
 
 
 PAPER_BUDGET = 4000  # GA unique evaluations per case: the whole reproduction stays well under 15 min on 2 cores
-AGENT_MODE_DEFAULT_BUDGET = "16,200"  # evaluate.py's --budget default (its agent mode's), not meant for --paper
 
 
 def main(args) -> int:
     """``python evaluate.py --paper --out DIR [--budget N] [--seeds S] [--jobs W]`` (evaluate.py's parser).
 
     ``--budget`` is the GA budget per case (default 4000; with a list, its last value), ``--seeds``'s
-    first value the GA seed, ``--jobs`` the evaluator processes (at least 2).
+    first value the GA seed, ``--jobs`` the evaluator processes (at least 2). evaluate.py has
+    checked the values (and refused its agent-mode options) before this runs.
     """
     if args.out is None:
-        raise ValueError("--paper needs --out DIR")
-    text = str(args.budget)
-    budget = PAPER_BUDGET if text == AGENT_MODE_DEFAULT_BUDGET else int(text.split(",")[-1])
+        raise InputError("--paper needs --out DIR")
+    budget = PAPER_BUDGET if args.budget is None else int(str(args.budget).split(",")[-1])
     seed = int(str(args.seeds).split(",")[0])
     summary = reproduce(args.out, budget=budget, seed=seed, workers=max(2, int(args.jobs)))
     for claim in summary["claims"]:

@@ -18,8 +18,10 @@ import numpy as np
 
 from moirs_gym.bullet import capture_c_output
 from moirs_gym.design import Design
+from moirs_gym.errors import InputError
 from moirs_gym.files import write_atomic
 from moirs_gym.kinematics import Chain, rpy_matrix
+from moirs_gym.limits import MAX_IMAGE_SIZE
 from moirs_gym.task import Obstacle, Task
 from moirs_gym.urdf import as_chain, matrix_to_rpy, write_urdf
 
@@ -153,8 +155,8 @@ def render_scene(
     Returns:
         The image, uint8 of shape (height, width, 3).
     """
-    if width <= 0 or height <= 0:
-        raise ValueError(f"image size must be positive, got {width} x {height}")
+    if not (0 < width <= MAX_IMAGE_SIZE and 0 < height <= MAX_IMAGE_SIZE):
+        raise InputError(f"image size must be 1..{MAX_IMAGE_SIZE} pixels a side, got {width} x {height}")
     chain = as_chain(chain)
     qs = [np.zeros(chain.dof)] if qs is None or len(qs) == 0 else [np.asarray(q, dtype=float) for q in qs]
     for q in qs:

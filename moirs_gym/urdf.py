@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from moirs_gym.design import Design
+from moirs_gym.errors import InputError
 from moirs_gym.kinematics import Chain, Part, build_chain
 from moirs_gym.library import ASSETS_DIR, load_library
 
@@ -268,7 +269,7 @@ endif()
 def write_ros_package(design_or_chain: Design | Chain | str, out_dir: str | Path, name: str) -> Path:
     """Write a ROS package at ``out_dir``: package.xml, CMakeLists.txt, urdf/NAME.urdf, meshes/; return the URDF."""
     if not _PACKAGE_NAME_RE.match(name):
-        raise ValueError(f"ROS package name {name!r} must be lower-case letters, digits and _, from a letter")
+        raise InputError(f"ROS package name {name!r} must be lower-case letters, digits and _, from a letter")
     chain, out_dir = as_chain(design_or_chain), Path(out_dir)
     _copy_meshes(chain, out_dir)
     _write(out_dir / "package.xml", _PACKAGE_XML.format(name=name, robot=chain.name))

@@ -25,7 +25,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from moirs_gym import limits  # noqa: E402
 from moirs_gym.design import Design, random_design  # noqa: E402
+from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.kinematics import build_chain, forward, jacobian  # noqa: E402
 from moirs_gym.task import Obstacle, Task, load_task  # noqa: E402
 
@@ -218,15 +220,27 @@ def verify_task(task: Task) -> Task | None:
     return task_from_dict(d)
 
 
+def case_stem(name: str) -> str:
+    """The envs/ file stem of a case given by stem (``case_I_A``) or by the name the table prints (``case-I-A``)."""
+    stem = name.replace("-", "_")
+    if stem not in CASES:
+        raise InputError(f"unknown case {limits.shown(name)}; expected one of {', '.join(CASES)} (or with - for _)")
+    return stem
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("cases", nargs="*", default=list(CASES), help="case file stems under envs/")
-    ap.add_argument("--samples", type=int, default=3000, help="random compositions per case")
-    ap.add_argument("--restarts", type=int, default=8, help="IK seeds per TSL")
-    ap.add_argument("--seed", type=int, default=0)
+    ap = argparse.ArgumentParser(prog="check_layouts.py", description=__doc__.splitlines()[0])
+    ap.add_argument("cases", nargs="*", default=list(CASES), help="case file stems under envs/, or the case names")
+    ap.add_argument("--samples", type=limits.int_range(1, 100_000), default=3000, help="random compositions per case")
+    ap.add_argument("--restarts", type=limits.int_range(1, 1000), default=8, help="IK seeds per TSL")
+    ap.add_argument("--seed", type=limits.seed, default=0)
     args = ap.parse_args(argv)
+    return run_main("check_layouts.py", lambda: run([case_stem(c) for c in args.cases], args))
+
+
+def run(stems: list[str], args: argparse.Namespace) -> int:
     rows, bad = [], 0
-    for stem in args.cases:
+    for stem in stems:
         t0 = time.perf_counter()
         task = load_task(ROOT / "envs" / f"{stem}.yaml")
         spec, rng = CASES[stem], np.random.default_rng(args.seed)

@@ -29,8 +29,10 @@ from tqdm import tqdm
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from moirs_gym.design import Design  # noqa: E402
-from moirs_gym.distributions import task_by_index  # noqa: E402
+from moirs_gym import limits  # noqa: E402
+from moirs_gym.design import Design, DesignError  # noqa: E402
+from moirs_gym.distributions import SPLIT_SIZES, task_by_index  # noqa: E402
+from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.evaluator import EvaluatorPool  # noqa: E402
 from moirs_gym.files import write_atomic  # noqa: E402
 
@@ -39,17 +41,18 @@ DISTRIBUTION = "random-clutter"
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="fixed_arm.py", description=__doc__.split("\n\n")[0])
-    p.add_argument("--candidates", type=int, default=300, help="generating designs of training tasks to try")
-    p.add_argument("--fit-tasks", type=int, default=200, help="training tasks the choice is made on")
-    p.add_argument("--test-tasks", type=int, default=200, help="held-out test tasks it is scored on")
-    p.add_argument("--portfolio", type=int, default=16, help="K arms of the fixed portfolio")
+    tasks = limits.int_range(1, limits.MAX_N_TASKS)
+    p.add_argument("--candidates", type=tasks, default=300, help="generating designs of training tasks to try")
+    p.add_argument("--fit-tasks", type=tasks, default=200, help="training tasks the choice is made on")
+    test_tasks = limits.int_range(1, SPLIT_SIZES["test"])
+    p.add_argument("--test-tasks", type=test_tasks, default=200, help="held-out test tasks it is scored on")
+    p.add_argument("--portfolio", type=tasks, default=16, help="K arms of the fixed portfolio")
     p.add_argument("--also", action="append", default=[], metavar="COMP", help="another candidate (repeatable)")
-    p.add_argument("--workers", type=int, default=1, help="evaluator processes")
+    workers = limits.int_range(1, limits.MAX_FORCED_WORKERS)
+    p.add_argument("--workers", type=workers, default=1, help="evaluator processes, at most the cores")
+    limits.add_force_workers(p, "--workers")
     p.add_argument("--out", type=Path, default=None, help="write the result as JSON here (atomic)")
     args = p.parse_args(argv)
-    for name in ("candidates", "fit_tasks", "test_tasks", "portfolio", "workers"):
-        if getattr(args, name) < 1:
-            p.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     if args.portfolio > args.candidates:
         p.error(f"--portfolio {args.portfolio} exceeds --candidates {args.candidates}")
     return args
@@ -82,6 +85,17 @@ def greedy_portfolio(feasible: np.ndarray, k: int) -> list[int]:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    return run_main("fixed_arm.py", lambda: run(args))
+
+
+def run(args: argparse.Namespace) -> int:
+    limits.check_workers(args.workers, "--workers", args.force_workers)
+    also = []
+    for comp in args.also:  # checked before the candidates are generated
+        try:
+            also.append(Design.parse(comp))
+        except DesignError as e:
+            raise InputError(f"--also {limits.shown(comp)}: {e}") from None
     start = time.perf_counter()
     designs = list(
         dict.fromkeys(
@@ -89,12 +103,7 @@ def main(argv: list[str] | None = None) -> int:
             for i in tqdm(range(args.candidates), desc="candidates", unit="task")
         )
     )
-    for comp in args.also:
-        try:
-            design = Design.parse(comp)
-        except ValueError as e:
-            print(f"fixed_arm.py: error: --also {comp!r}: {e}", file=sys.stderr)
-            return 2
+    for design in also:
         if design not in designs:
             designs.append(design)
     with EvaluatorPool(args.workers) as pool:

@@ -23,7 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agents.common import fitness  # noqa: E402
+from moirs_gym import limits  # noqa: E402
 from moirs_gym.design_run import DEFAULT_BUDGET, run_agent  # noqa: E402
+from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.evaluator import evaluate  # noqa: E402
 from moirs_gym.files import write_atomic  # noqa: E402
 from moirs_gym.task import load_task  # noqa: E402
@@ -175,18 +177,27 @@ def write_section(path: Path, tables: str) -> None:
     write_atomic(path, text)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--budget", type=int, default=DEFAULT_BUDGET)
-    ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--workers", type=int, default=2)
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="ga_results.py", description=__doc__.splitlines()[0])
+    ap.add_argument("--budget", type=limits.int_range(1, limits.MAX_BUDGET), default=DEFAULT_BUDGET)
+    ap.add_argument("--seeds", type=limits.int_range(1, 100), default=5, help="seeds 0..N-1")
+    ap.add_argument("--workers", type=limits.int_range(1, limits.MAX_FORCED_WORKERS), default=2)
+    limits.add_force_workers(ap, "--workers")
     ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     ap.add_argument("--records", type=Path, default=ROOT / "results" / "ga_results.json")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results.md")
     ap.add_argument("--table-only", action="store_true", help="only rewrite the section from the records")
-    args = ap.parse_args()
-    records = json.loads(args.records.read_text()) if args.records.exists() else []
-    records = [r for r in records if r["budget"] == args.budget]
+    args = ap.parse_args(argv)
+    return run_main("ga_results.py", lambda: run(args))
+
+
+def run(args: argparse.Namespace) -> int:
+    limits.check_workers(args.workers, "--workers", args.force_workers)
+    try:
+        records = json.loads(args.records.read_text()) if args.records.exists() else []
+        records = [r for r in records if r["budget"] == args.budget]
+    except (ValueError, KeyError, TypeError) as e:
+        raise InputError(f"--records {args.records}: not a ga_results.py record ({e})") from None
     if not args.table_only:
         for case in args.cases:
             for agent in ("ga", "random"):
@@ -204,7 +215,8 @@ def main() -> None:
     papers = {case: _paper(case) for case in CASES}
     write_section(args.out, table(records, papers, args.budget, args.seeds, args.workers))
     print(f"wrote {args.out}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

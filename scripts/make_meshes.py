@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from moirs_gym.errors import run_main
 from moirs_gym.geometry import part_mesh, part_names
 from moirs_gym.urdf import MESH_DIR
 
@@ -24,12 +25,18 @@ def make_meshes(out_dir: Path = MESH_DIR) -> list[Path]:
     return paths
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="make_meshes.py", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=MESH_DIR, help="output folder (default: assets/meshes)")
-    for path in make_meshes(parser.parse_args().out):
-        print(path)
+    out = parser.parse_args(argv).out
+
+    def run() -> int:
+        for path in make_meshes(out):
+            print(path)
+        return 0
+
+    return run_main("make_meshes.py", run)
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -26,8 +26,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agents.ppo import evaluate_policy_on, load_model  # noqa: E402
-from moirs_gym.distributions import task_by_index  # noqa: E402
+from moirs_gym import limits  # noqa: E402
+from moirs_gym.distributions import DISTRIBUTIONS, SPLIT_SIZES, task_by_index  # noqa: E402
 from moirs_gym.env import DesignEnv  # noqa: E402
+from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.files import write_atomic  # noqa: E402
 
 
@@ -49,17 +51,24 @@ def checkpoints(run: Path, from_step: int) -> list[tuple[int, Path]]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="select_checkpoint.py", description=__doc__.split("\n\n")[0])
     p.add_argument("run", type=Path, help="a train.py output folder")
-    p.add_argument("--from-step", type=int, default=0, help="skip earlier checkpoints")
-    p.add_argument("--tasks", type=int, default=200, help="validation tasks")
-    p.add_argument("--first", type=int, default=1_000_000, help="index of the first validation task")
+    p.add_argument("--from-step", type=limits.int_range(0, limits.MAX_TIMESTEPS), default=0, help="skip earlier ones")
+    p.add_argument("--tasks", type=limits.int_range(1, limits.MAX_N_TASKS), default=200, help="validation tasks")
+    first = limits.int_range(0, SPLIT_SIZES["train"] - 1)
+    p.add_argument("--first", type=first, default=1_000_000, help="index of the first validation task")
     p.add_argument("--split", default="train", choices=["train", "test"], help="test: to measure only, never to choose")
-    p.add_argument("--distribution", default="random-clutter")
+    p.add_argument("--distribution", default="random-clutter", choices=DISTRIBUTIONS)
     args = p.parse_args(argv)
-    if args.tasks < 1:
-        p.error(f"--tasks must be at least 1, got {args.tasks}")
+    return run_main("select_checkpoint.py", lambda: run(args))
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.first + args.tasks > SPLIT_SIZES[args.split]:
+        raise InputError(
+            f"--first {args.first} --tasks {args.tasks}: past the {args.split} split's {SPLIT_SIZES[args.split]} tasks"
+        )
     found = checkpoints(args.run, args.from_step)
     if not found:
-        p.error(f"{args.run}: no checkpoints from step {args.from_step} and no model.zip")
+        raise InputError(f"{args.run}: no checkpoints from step {args.from_step} and no model.zip")
     tasks = [task_by_index(args.distribution, args.split, args.first + i) for i in range(args.tasks)]
     env = DesignEnv(task=tasks[0])
     rows = []

@@ -85,8 +85,9 @@ def test_tiny_design_run_writes_every_file_and_replaces_the_folder(tmp_path, cap
 
 def test_design_rejects_bad_arguments(tmp_path, capsys):
     task = str(ENVS / "case_II_A.yaml")
-    assert main(["design", "--task", task, "--agent", "ga", "--budget", "0", "--out", str(tmp_path / "a")]) == 2
-    assert "--budget" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # a value out of range is argparse's error
+        main(["design", "--task", task, "--agent", "ga", "--budget", "0", "--out", str(tmp_path / "a")])
+    assert exit_.value.code == 2 and "--budget: expected an integer in 1..1000000, got '0'" in capsys.readouterr().err
     assert (
         main(["design", "--task", task, "--agent", "random", "--generations", "3", "--out", str(tmp_path / "b")]) == 2
     )

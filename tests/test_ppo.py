@@ -102,10 +102,13 @@ def test_tiny_training_learns_saves_reloads_designs_and_resumes(tmp_path):
 
 def test_train_bad_arguments_exit_2(tmp_path, capsys):
     assert train.main(["--env", "moirs/Nope-v0", "--timesteps", "10", "--out", str(tmp_path / "x")]) == 2
-    assert train.main(["--timesteps", "0", "--out", str(tmp_path / "x")]) == 2
     assert train.main(["--timesteps", "10", "--out", str(tmp_path / "x"), "--resume", "missing.zip"]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
-    assert len(lines) == 3 and all(line.startswith("train.py: error:") for line in lines)
+    assert len(lines) == 2 and all(line.startswith("train.py: error:") for line in lines)
+    with pytest.raises(SystemExit) as exit_:  # a value out of range is argparse's error
+        train.main(["--timesteps", "0", "--out", str(tmp_path / "x")])
+    assert exit_.value.code == 2 and "--timesteps: expected an integer in 1..1000000000" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
 
 
 def test_generalist_best_of_k_is_seeded_and_keeps_the_best():
@@ -202,10 +205,13 @@ def test_design_cli_ppo_bad_options_exit_2(tmp_path, capsys):
     task = str(ROOT / "envs" / "case_I_A.yaml")
     assert cli_main(["design", "--agent", "ppo", "--task", task, "--samples", "2", "--out", str(tmp_path / "a")]) == 2
     assert cli_main(["design", "--agent", "ga", "--task", task, "--samples", "2", "--out", str(tmp_path / "b")]) == 2
-    model = ["--model", str(POLICY)]
-    assert cli_main(["design", "--agent", "ppo", *model, "--task", task, "--samples", "0", "--out", "c"]) == 2
+    ppo = ["design", "--agent", "ppo", "--model", str(POLICY), "--task", task, "--out", str(tmp_path / "c")]
+    assert cli_main([*ppo, "--samples", "4", "--budget", "9"]) == 2
     errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("moirs-gym: error:")]
-    assert len(errors) == 3
+    assert len(errors) == 3 and "not both" in errors[-1]
+    with pytest.raises(SystemExit):  # argparse's range check
+        cli_main([*ppo, "--samples", "0"])
+    assert not any(tmp_path.iterdir())
 
 
 @pytest.mark.slow
