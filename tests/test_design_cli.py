@@ -98,7 +98,7 @@ def test_design_rejects_bad_arguments(tmp_path, capsys):
 def _start(task: Path, out: Path, log: Path, workers: int) -> subprocess.Popen:
     """A long design run in its own process group (so a signal reaches the workers too, like Ctrl-C)."""
     cmd = [sys.executable, "-m", "moirs_gym.cli", "design", "--task", str(task), "--agent", "ga"]
-    cmd += ["--budget", "1000000", "--workers", str(workers), "--out", str(out)]
+    cmd += ["--budget", "1000000", "--workers", str(workers), "--force-workers", "--out", str(out)]  # any machine
     with open(log, "w") as err:
         # A shell starts background jobs with SIGINT ignored, and exec keeps that: give the run the
         # default disposition back, as an interactive terminal would.

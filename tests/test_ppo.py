@@ -219,7 +219,7 @@ def test_training_on_the_distribution_with_subprocesses(tmp_path):
     """A few thousand steps on moirs/Design-v0 with 2 subprocess envs and held-out evaluation."""
     out = tmp_path / "dist"
     config = tiny_config(tmp_path, eval_tasks=3, freq=1024)
-    argv = ["--env", "moirs/Design-v0", "--timesteps", "2048", "--n-envs", "2", "--out", str(out)]
+    argv = ["--env", "moirs/Design-v0", "--timesteps", "2048", "--n-envs", "2", "--force-workers", "--out", str(out)]
     assert train.main([*argv, "--config", str(config)]) == 0
     rows = (out / "eval.csv").read_text().strip().splitlines()
     assert rows[0].startswith("timesteps,success_rate") and len(rows) >= 3
