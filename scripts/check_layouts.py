@@ -9,7 +9,8 @@ check of the reaching solutions: every part primitive of the arm as an oriented 
 their bounding box), every obstacle as an oriented box inflated by the safety margin, the floor,
 no self-collision. A design counts as "reach+free" when every TSL has some IK solution that passes.
 
-Usage: ``python scripts/check_layouts.py [--samples 3000] [--restarts 8] [--seed 0] [CASE ...]``
+Usage: ``python scripts/check_layouts.py [--samples 3000] [--restarts 8] [--seed 0] [CASE ...]``, a CASE
+being a file stem (``case_I_A``) or the name the table prints (``case-I-A``).
 """
 
 from __future__ import annotations
