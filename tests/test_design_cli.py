@@ -85,8 +85,9 @@ def test_tiny_design_run_writes_every_file_and_replaces_the_folder(tmp_path, cap
 
 def test_design_rejects_bad_arguments(tmp_path, capsys):
     task = str(ENVS / "case_II_A.yaml")
-    assert main(["design", "--task", task, "--agent", "ga", "--budget", "0", "--out", str(tmp_path / "a")]) == 2
-    assert "--budget" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # a value out of range is argparse's error
+        main(["design", "--task", task, "--agent", "ga", "--budget", "0", "--out", str(tmp_path / "a")])
+    assert exit_.value.code == 2 and "--budget: expected an integer in 1..1000000, got '0'" in capsys.readouterr().err
     assert (
         main(["design", "--task", task, "--agent", "random", "--generations", "3", "--out", str(tmp_path / "b")]) == 2
     )
@@ -97,7 +98,7 @@ def test_design_rejects_bad_arguments(tmp_path, capsys):
 def _start(task: Path, out: Path, log: Path, workers: int) -> subprocess.Popen:
     """A long design run in its own process group (so a signal reaches the workers too, like Ctrl-C)."""
     cmd = [sys.executable, "-m", "moirs_gym.cli", "design", "--task", str(task), "--agent", "ga"]
-    cmd += ["--budget", "1000000", "--workers", str(workers), "--out", str(out)]
+    cmd += ["--budget", "1000000", "--workers", str(workers), "--force-workers", "--out", str(out)]  # any machine
     with open(log, "w") as err:
         # A shell starts background jobs with SIGINT ignored, and exec keeps that: give the run the
         # default disposition back, as an interactive terminal would.
