@@ -75,6 +75,11 @@ TAU_NOMINAL_MAX_SUM = _LIB["tau_nominal_max_sum"]  # Nm: the largest sum of tau_
 ACTION_GENES: tuple[Gene, ...] = tuple(all_genes(conventional_only=False))
 STOP = len(ACTION_GENES)
 
+# The version of the observation and action layout (the spaces, the encodings, the action table):
+# policy files record it and an env with another version refuses them. Bump it with any change to
+# either (docs/env.md), or a trained policy would silently read the new observations wrongly.
+LAYOUT_VERSION = 1
+
 
 @functools.lru_cache(maxsize=65536)
 def _gene_mask(prefix: tuple[Gene, ...], conventional_only: bool) -> np.ndarray:
