@@ -2,19 +2,21 @@
 
 Agent mode (docs/ppo.md)::
 
-    python evaluate.py --agents ga,ppo,random --model assets/policies/ppo_design_v1.zip \
+    python evaluate.py --agents ga,ppo,random --model assets/policies/ppo_design_v1.policy.zip \
         --distribution random-clutter --split test --n-tasks 200 --budget 16,200 --seeds 0 --out results/cmp
 
-    python evaluate.py --agents ga,ppo-search,ppo --model assets/policies/ppo_design_v1.zip \
+    python evaluate.py --agents ga,ppo-search,ppo --model assets/policies/ppo_design_v1.policy.zip \
         --tasks envs --budget 200 --seeds 0,1,2 --out results/cases
 
 Agents: ``ga``, ``random`` (the budget is their unique-evaluation budget), ``ppo`` (the generalist
 policy of ``--model``: zero-shot = 1 evaluation, plus best-of-K with K = each budget) and
-``ppo-search`` (per-task PPO for the budget, warm-started from ``--model`` if given). One PPO episode
-and one GA fitness call are each one evaluation. Writes ``results.csv`` (one row per run),
-``results.json`` (runs and summary), ``results.md`` (the summary table: per agent and budget,
-success rate = share of feasible designs, mean objective of the feasible ones, mean DoF, evaluations
-used, wall time) and ``success.png`` (success rate against evaluations used), all atomically.
+``ppo-search`` (per-task PPO for the budget, warm-started from ``--model`` if given). ``--model`` is
+a policy file (``*.policy.zip``); a stable-baselines3 zip only with ``--trust-model`` (loading one
+runs the code pickled in it). One PPO episode and one GA fitness call are each one evaluation.
+Writes ``results.csv`` (one row per run), ``results.json`` (runs and summary), ``results.md`` (the
+summary table: per agent and budget, success rate = share of feasible designs, mean objective of
+the feasible ones, mean DoF, evaluations used, wall time) and ``success.png`` (success rate against
+evaluations used), all atomically.
 Each finished run is appended to ``OUT/runs.partial.jsonl`` (removed when the files are written):
 rerunning the same command after a crash or Ctrl-C runs only the missing runs.
 ``--combine DIR ... --out DIR`` merges the runs of earlier output folders into one set of files (a
@@ -64,7 +66,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Compare designers on task sets, or reproduce the paper.")
     p.add_argument("--paper", action="store_true", help="reproduce the paper's tables (moirs_gym.paper)")
     p.add_argument("--agents", help=f"comma-separated designers among {', '.join(AGENT_NAMES)}")
-    p.add_argument("--model", type=Path, help="trained policy zip (ppo; warm start of ppo-search)")
+    p.add_argument("--model", type=Path, help="policy file, *.policy.zip (ppo; warm start of ppo-search)")
+    p.add_argument(
+        "--trust-model",
+        action="store_true",
+        help="let --model be a stable-baselines3 zip: loading one runs the code pickled in it, so only for a file "
+        "whose source you trust",
+    )
     p.add_argument("--tasks", nargs="+", type=Path, help="task files or folders of them (*.yaml, *.yml, *.json)")
     p.add_argument("--distribution", help="a task distribution (random-clutter, random-farm)")
     p.add_argument("--split", default="test", help="split of the distribution (default test)")
@@ -112,6 +120,7 @@ class Job:
     task_ref: tuple[str, ...]  # ("file", path) or ("dist", name, split, index)
     seed: int
     model: str | None
+    trust_model: bool = False  # --model may be a stable-baselines3 zip (not part of the run's identity)
 
 
 def load_job_task(ref: tuple[str, ...]):
@@ -135,13 +144,13 @@ def run_job(job: Job) -> dict[str, Any]:
         from agents.ppo import load_model, run_generalist
 
         if job.model not in _MODELS:
-            _MODELS[job.model] = load_model(job.model)
+            _MODELS[job.model] = load_model(job.model, trust_model=job.trust_model)
         samples = 1 if job.mode == "zero-shot" else job.budget
         result = run_generalist(task, model=_MODELS[job.model], samples=samples, seed=job.seed)
     else:
         from agents.ppo import run_search
 
-        result = run_search(task, budget=job.budget, seed=job.seed, model=job.model)
+        result = run_search(task, budget=job.budget, seed=job.seed, model=job.model, trust_model=job.trust_model)
     e = result.evaluation
     return {
         "agent": job.agent,
@@ -174,6 +183,13 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
         raise UsageError("--agents ppo needs a trained policy: --model PATH")
     if args.model is not None and not args.model.is_file():
         raise UsageError(f"--model {args.model}: no such file")
+    if args.model is not None:
+        from agents.ppo import check_policy
+
+        try:
+            check_policy(args.model, args.trust_model)
+        except InputError as e:
+            raise UsageError(f"--model: {e}") from None
     budgets = _ints(args.budget, "--budget", 1)
     seeds = _ints(args.seeds, "--seeds", 0)
     if args.jobs < 1:
@@ -193,16 +209,17 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
             raise UsageError(f"--n-tasks must be in 1..{SPLIT_SIZES[args.split]}, got {args.n_tasks}")
         refs = [("dist", args.distribution, args.split, str(i)) for i in range(args.n_tasks)]
     model = str(args.model) if args.model is not None else None
+    trust = bool(args.trust_model)
     jobs = []
     for agent in agents:
         for seed in seeds:
             for ref in refs:
                 if agent == "ppo":
-                    jobs.append(Job(agent, "zero-shot", 1, ref, seed, model))
-                    jobs += [Job(agent, "best-of-k", b, ref, seed, model) for b in budgets if b > 1]
+                    jobs.append(Job(agent, "zero-shot", 1, ref, seed, model, trust))
+                    jobs += [Job(agent, "best-of-k", b, ref, seed, model, trust) for b in budgets if b > 1]
                 else:
                     mode = "search" if agent == "ppo-search" else agent
-                    jobs += [Job(agent, mode, b, ref, seed, model) for b in budgets]
+                    jobs += [Job(agent, mode, b, ref, seed, model, trust) for b in budgets]
     return jobs
 
 

@@ -1,14 +1,17 @@
 """Train the generalist designer: MaskablePPO on a design environment (docs/ppo.md).
 
     python train.py --env moirs/Design-v0 --timesteps 150000 --seed 0 --n-envs 2 --out runs/NAME \
-        [--config agents/configs/ppo.yaml] [--resume runs/NAME/checkpoints/ppo_20000_steps.zip]
+        [--config agents/configs/ppo.yaml] [--resume runs/NAME/checkpoints/ppo_20000_steps.policy.zip]
 
-Writes into ``--out``: ``model.zip`` (the final policy), ``config.yaml`` (the config, the CLI
-arguments, versions, steps and wall time), ``checkpoints/ppo_<steps>_steps.zip``, ``eval.csv`` and
-TensorBoard logs (``tb/``) of the held-out evaluation (success rate, mean objective of feasible
-designs, mean reward, mean DoF), and ``learning_curve.png``. ``--timesteps`` is the total step count
-of the run: a resumed run loads the checkpoint (weights, optimiser state, step count) and trains on
-to that total without resetting the step counter.
+Writes into ``--out``: ``model.policy.zip`` (the final policy, what ``moirs-gym design --model``
+takes), ``config.yaml`` (the config, the CLI arguments, versions, steps and wall time),
+``checkpoints/ppo_<steps>_steps.policy.zip``, ``eval.csv`` and TensorBoard logs (``tb/``) of the
+held-out evaluation (success rate, mean objective of feasible designs, mean reward, mean DoF), and
+``learning_curve.png``. Policies and checkpoints are moirs-gym policy files (:mod:`agents.policy_file`:
+data only, loading them runs no code); both hold the optimiser state and the update count.
+``--timesteps`` is the total step count of the run: a resumed run loads the checkpoint (weights,
+optimiser state, step count) and trains on to that total without resetting the step counter. It
+needs the run's config; a stable-baselines3 zip is resumed only with ``--trust-model``.
 """
 
 from __future__ import annotations
@@ -16,7 +19,6 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import platform
 import sys
 import time
 from pathlib import Path
@@ -25,7 +27,17 @@ from typing import Any
 import yaml
 
 import moirs_gym
-from agents.ppo import DEFAULT_CONFIG, evaluate_policy_on, load_config, load_model, new_model, save_model
+from agents import policy_file
+from agents.ppo import (
+    DEFAULT_CONFIG,
+    check_policy,
+    evaluate_policy_on,
+    load_config,
+    load_model,
+    new_model,
+    save_model,
+    versions,
+)
 from moirs_gym.errors import InputError
 from moirs_gym.files import write_atomic
 
@@ -45,7 +57,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--n-envs", type=int, default=2, help="environments; >= 2 run in subprocesses (default 2)")
     p.add_argument("--out", type=Path, required=True, help="run folder")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="PPO config YAML")
-    p.add_argument("--resume", type=Path, help="checkpoint zip to continue from (its step count is kept)")
+    p.add_argument("--resume", type=Path, help="checkpoint (*.policy.zip) to continue from (its step count is kept)")
+    p.add_argument(
+        "--trust-model",
+        action="store_true",
+        help="let --resume read a stable-baselines3 zip: loading one runs the code pickled in it, so only for a "
+        "file whose source you trust",
+    )
     return p.parse_args(argv)
 
 
@@ -60,6 +78,33 @@ def check_args(args: argparse.Namespace) -> None:
         raise UsageError(f"--config {args.config}: no such file")
     if args.resume is not None and not args.resume.is_file():
         raise UsageError(f"--resume {args.resume}: no such file")
+    if args.resume is not None:
+        check_resume(args.resume, args.config, args.trust_model)
+
+
+def check_resume(path: Path, config_path: Path, trust_model: bool) -> None:
+    """A checkpoint to resume: a policy file with its optimiser state, trained with ``--config``'s settings.
+
+    Resuming continues with the checkpoint's hyper-parameters, so a different ``--config`` would make
+    the run's ``config.yaml`` record settings that did not run.
+    """
+    try:
+        made = check_policy(path, trust_model)
+    except InputError as e:
+        raise UsageError(f"--resume: {e}") from None
+    if made is None:  # a trusted stable-baselines3 zip: SB3 restores its own settings
+        return
+    if made.get("training") is None:
+        raise UsageError(f"--resume {path}: holds no optimiser state (an exported policy); give a checkpoint")
+    config = load_config(config_path)
+    for section in ("ppo", "policy"):
+        theirs, ours = made["config"].get(section) or {}, config.get(section) or {}
+        for key in sorted(set(theirs) | set(ours)):
+            if theirs.get(key) != ours.get(key):
+                raise UsageError(
+                    f"--resume {path} was trained with {section}.{key} = {theirs.get(key)!r}, --config "
+                    f"{config_path} has {ours.get(key)!r}: resume with the run's config"
+                )
 
 
 def make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any]):
@@ -98,27 +143,9 @@ def held_out_tasks(env_id: str, split: str, n_tasks: int) -> list:
     return [source]
 
 
-def versions() -> dict[str, str]:
-    import gymnasium
-    import numpy
-    import sb3_contrib
-    import stable_baselines3
-    import torch
-
-    return {
-        "python": platform.python_version(),
-        "numpy": numpy.__version__,
-        "torch": str(torch.__version__),
-        "gymnasium": gymnasium.__version__,
-        "stable_baselines3": stable_baselines3.__version__,
-        "sb3_contrib": sb3_contrib.__version__,
-        "moirs_gym": getattr(moirs_gym, "__version__", "dev"),
-    }
-
-
 def make_callbacks(model: Any, args: argparse.Namespace, config: dict[str, Any], tasks: list, total: int):
     """Held-out evaluation (TensorBoard + eval.csv), checkpoints with the step count, a tqdm progress bar."""
-    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
     from tqdm import tqdm
 
     from moirs_gym.env import DesignEnv
@@ -173,10 +200,16 @@ def make_callbacks(model: Any, args: argparse.Namespace, config: dict[str, Any],
         def _on_training_end(self) -> None:
             self.bar.close()
 
-    checkpoints = CheckpointCallback(
-        save_freq=max(ckpt_every // args.n_envs, 1), save_path=str(out / "checkpoints"), name_prefix="ppo"
-    )
-    return CallbackList([checkpoints, HeldOutEval(), Progress()])
+    class Checkpoints(BaseCallback):
+        """Every ``ckpt_every`` steps (as SB3's CheckpointCallback counts them): a policy file to resume from."""
+
+        def _on_step(self) -> bool:
+            if self.n_calls % max(ckpt_every // args.n_envs, 1) == 0:
+                name = f"ppo_{self.num_timesteps}_steps{policy_file.SUFFIX}"
+                save_model(self.model, out / "checkpoints" / name, env_id=args.env, config=config)
+            return True
+
+    return CallbackList([Checkpoints(), HeldOutEval(), Progress()])
 
 
 def plot_learning_curve(csv_path: Path, png_path: Path, title: str) -> None:
@@ -221,7 +254,14 @@ def train(args: argparse.Namespace) -> Path:
     start = time.perf_counter()
     try:
         if args.resume is not None:
-            model = load_model(args.resume, env=vec, tensorboard_log=str(args.out / "tb"))
+            model = load_model(
+                args.resume,
+                env=vec,
+                trust_model=args.trust_model,
+                training=True,
+                seed=args.seed,
+                tensorboard_log=str(args.out / "tb"),
+            )
         else:
             model = new_model(vec, config, args.seed, tensorboard_log=str(args.out / "tb"))
         remaining = max(args.timesteps - model.num_timesteps, 0)
@@ -236,8 +276,7 @@ def train(args: argparse.Namespace) -> Path:
         callbacks = make_callbacks(model, args, config, tasks, args.timesteps)
         # reset_num_timesteps=False keeps the checkpoint's count (and its schedule position) on resume.
         model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name="ppo")
-        final = args.out / "model.zip"
-        save_model(model, final)
+        final = save_model(model, args.out / f"model{policy_file.SUFFIX}", env_id=args.env, config=config)
         record.update(timesteps=int(model.num_timesteps), seconds=round(time.perf_counter() - start, 1))
         write_atomic(args.out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
     finally:

@@ -17,7 +17,6 @@ reward PPO learns from and the result come from the same evaluations.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -25,10 +24,13 @@ from typing import Any
 import numpy as np
 import yaml
 
+from agents import policy_file
 from agents.common import Archive, DesignResult, Progress, history_row, result_from
+from agents.policy_file import POLICY_CLASS, PolicyFileError
 from moirs_gym import MAX_EPISODE_STEPS
 from moirs_gym.design import Design
-from moirs_gym.env import TAU_NOMINAL_MAX_SUM, DesignEnv
+from moirs_gym.env import LAYOUT_VERSION, TAU_NOMINAL_MAX_SUM, DesignEnv
+from moirs_gym.errors import InputError, one_line
 from moirs_gym.evaluator import Evaluation, Settings
 from moirs_gym.task import Task
 
@@ -39,46 +41,113 @@ DEFAULT_CONFIG = ROOT / "agents" / "configs" / "ppo.yaml"
 MAX_EPISODES_PER_EVALUATION = 10
 
 
+# MaskablePPO keyword arguments a config (or a policy file's description) may set, with their checks;
+# nothing else reaches the constructor (no paths, devices or classes).
+_INT_SETTINGS = {"n_steps": 1 << 16, "batch_size": 1 << 16, "n_epochs": 1000, "stats_window_size": 1 << 16}
+_NUMBER_SETTINGS = {"gamma", "gae_lambda", "clip_range", "ent_coef", "vf_coef", "max_grad_norm", "objective_weight"}
+_OPTIONAL_NUMBER_SETTINGS = {"clip_range_vf", "target_kl"}
+PPO_SETTINGS = frozenset(
+    {"learning_rate", "normalize_advantage", *_INT_SETTINGS, *_NUMBER_SETTINGS, *_OPTIONAL_NUMBER_SETTINGS}
+    - {"objective_weight"}
+)
+ACTIVATIONS = {"tanh": "Tanh", "relu": "ReLU"}  # config name -> torch.nn class
+MAX_LAYERS, MAX_UNITS = 16, 4096
+
+
 def load_config(path: str | Path | None = None) -> dict[str, Any]:
     """The PPO config (``agents/configs/ppo.yaml`` by default): ``ppo``, ``policy``, ``env``, ``eval``, ... ."""
     with open(path or DEFAULT_CONFIG) as f:
         config = yaml.safe_load(f)
-    if not isinstance(config, dict) or "ppo" not in config:
-        raise ValueError(f"{path or DEFAULT_CONFIG}: a PPO config needs a 'ppo' mapping")
+    return check_config(config, str(path or DEFAULT_CONFIG))
+
+
+def check_config(config: Any, where: str) -> dict[str, Any]:
+    """``config`` if its ``ppo``, ``search`` and ``policy`` sections hold only known, well-typed settings."""
+    if not isinstance(config, dict) or not isinstance(config.get("ppo"), dict):
+        raise InputError(f"{where}: a PPO config needs a 'ppo' mapping")
+    for section, allowed in (("ppo", PPO_SETTINGS), ("search", PPO_SETTINGS | {"objective_weight"})):
+        values = config.get(section) or {}
+        if not isinstance(values, dict):
+            raise InputError(f"{where}: '{section}' should be a mapping, got {values!r}")
+        for key, value in values.items():
+            if key not in allowed:
+                raise InputError(
+                    f"{where}: {section}.{key} is not a setting; expected one of {', '.join(sorted(allowed))}"
+                )
+            _check_setting(f"{section}.{key}", value, where)
+    policy_kwargs(config.get("policy") or {}, where)
     return config
 
 
-def policy_kwargs(config: dict[str, Any]) -> dict[str, Any]:
-    """``policy_kwargs`` for MaskablePPO from the config's ``policy`` section (net_arch, activation)."""
+def _check_setting(name: str, value: Any, where: str) -> None:
+    key = name.split(".")[-1]
+    number = isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
+    if key == "learning_rate":
+        try:
+            learning_rate(value, name)
+        except InputError as e:
+            raise InputError(f"{where}: {e}") from None
+    elif key in _INT_SETTINGS:
+        if not (isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= _INT_SETTINGS[key]):
+            raise InputError(f"{where}: {name}: expected an integer in 1..{_INT_SETTINGS[key]}, got {value!r}")
+    elif key == "normalize_advantage":
+        if not isinstance(value, bool):
+            raise InputError(f"{where}: {name}: expected true or false, got {value!r}")
+    elif not (number or (value is None and key in _OPTIONAL_NUMBER_SETTINGS)):
+        raise InputError(f"{where}: {name}: expected a number, got {value!r}")
+
+
+def policy_kwargs(policy: Any, where: str = "config") -> dict[str, Any]:
+    """MaskablePPO's ``policy_kwargs`` from a config's ``policy`` section (``net_arch``, ``activation``)."""
     import torch
 
-    policy = dict(config.get("policy") or {})
+    if not isinstance(policy, dict) or set(policy) - {"net_arch", "activation"}:
+        raise InputError(f"{where}: policy: expected a mapping of net_arch and activation, got {policy!r}")
     kwargs: dict[str, Any] = {}
     if "net_arch" in policy:
-        kwargs["net_arch"] = policy["net_arch"]
+        arch = policy["net_arch"]
+        nets = list(arch.values()) if isinstance(arch, dict) and set(arch) == {"pi", "vf"} else [arch]
+        for net in nets:
+            if not (
+                isinstance(net, list)
+                and len(net) <= MAX_LAYERS
+                and all(isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= MAX_UNITS for n in net)
+            ):
+                raise InputError(
+                    f"{where}: policy.net_arch: expected up to {MAX_LAYERS} layer sizes in 1..{MAX_UNITS} "
+                    f"(or {{pi: [...], vf: [...]}}), got {arch!r}"
+                )
+        kwargs["net_arch"] = arch
     if "activation" in policy:
-        kwargs["activation_fn"] = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[policy["activation"]]
+        if policy["activation"] not in ACTIVATIONS:
+            raise InputError(
+                f"{where}: policy.activation: expected one of {', '.join(ACTIVATIONS)}, got {policy['activation']!r}"
+            )
+        kwargs["activation_fn"] = getattr(torch.nn, ACTIVATIONS[policy["activation"]])
     return kwargs
 
 
-def learning_rate(value: Any) -> float | Any:
+def learning_rate(value: Any, name: str = "ppo.learning_rate") -> float | Any:
     """The config's ``ppo.learning_rate``: a number, or ``{initial: a, final: b}`` for a linear decay.
 
     The decay runs over the whole ``--timesteps`` of a run (SB3's progress, which a resumed run
     continues), so the last updates are small and the final policy is not a noisy late one.
     """
-    from stable_baselines3.common.utils import get_linear_fn
+    from stable_baselines3.common.utils import LinearSchedule
 
     if isinstance(value, dict):
         if set(value) != {"initial", "final"}:
-            raise ValueError(f"ppo.learning_rate: expected a number or {{initial, final}}, got keys {sorted(value)}")
-        return get_linear_fn(float(value["initial"]), float(value["final"]), 1.0)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
-        raise ValueError(f"ppo.learning_rate: expected a positive number or {{initial, final}}, got {value!r}")
+            raise InputError(f"{name}: expected a number or {{initial, final}}, got keys {sorted(value)}")
+        ends = [value["initial"], value["final"]]
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v < float("inf") for v in ends):
+            raise InputError(f"{name}: initial and final should be numbers >= 0, got {ends}")
+        return LinearSchedule(float(value["initial"]), float(value["final"]), 1.0)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < float("inf"):
+        raise InputError(f"{name}: expected a positive number or {{initial, final}}, got {value!r}")
     return float(value)
 
 
-def new_model(env: Any, config: dict[str, Any], seed: int, tensorboard_log: str | None = None, verbose: int = 0):
+def new_model(env: Any, config: dict[str, Any], seed: int | None, tensorboard_log: str | None = None, verbose: int = 0):
     """A fresh MaskablePPO with the config's hyper-parameters on ``env`` (a Gymnasium env or a VecEnv)."""
     from sb3_contrib import MaskablePPO
 
@@ -86,46 +155,190 @@ def new_model(env: Any, config: dict[str, Any], seed: int, tensorboard_log: str 
     if "learning_rate" in ppo:
         ppo["learning_rate"] = learning_rate(ppo["learning_rate"])
     return MaskablePPO(
-        "MultiInputPolicy",
+        POLICY_CLASS,
         env,
         seed=seed,
         device="cpu",
         tensorboard_log=tensorboard_log,
         verbose=verbose,
-        policy_kwargs=policy_kwargs(config),
+        policy_kwargs=policy_kwargs(config.get("policy") or {}),
         **ppo,
     )
 
 
-def load_model(path: str | Path, env: Any = None, **overrides: Any):
-    """Load a MaskablePPO zip (CPU); ``overrides`` replace saved attributes (e.g. ``n_steps``)."""
-    from sb3_contrib import MaskablePPO
+def versions() -> dict[str, str]:
+    """The versions a run or a policy file records: Python and the packages that shape a policy."""
+    import platform
 
+    import gymnasium
+    import sb3_contrib
+    import stable_baselines3
+    import torch
+
+    import moirs_gym
+
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "torch": str(torch.__version__),
+        "gymnasium": gymnasium.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "sb3_contrib": sb3_contrib.__version__,
+        "moirs_gym": moirs_gym.__version__,
+    }
+
+
+def check_policy(path: str | Path, trust_model: bool = False) -> dict[str, Any] | None:
+    """Check ``--model`` before any work: its description, layout and config (not its tensors).
+
+    Returns the description, or None for a stable-baselines3 zip (allowed only with ``trust_model``).
+    """
+    if policy_file.check_safe(path, trust_model) == "sb3":
+        return None
+    description = policy_file.read_description(path)
+    env = DesignEnv()
+    policy_file.check_layout(path, description, env.observation_space, env.action_space)
+    _rebuild_config(description, path)
+    return description
+
+
+def _rebuild_config(description: dict[str, Any], path: str | Path) -> dict[str, Any]:
+    """The config a policy file's model is rebuilt from: its training config with its network."""
+    return check_config({**description["config"], "policy": description["policy_kwargs"]}, f"policy file {path}")
+
+
+def load_model(
+    path: str | Path,
+    env: Any = None,
+    *,
+    trust_model: bool = False,
+    training: bool = False,
+    seed: int | None = None,
+    tensorboard_log: str | None = None,
+    **ppo: Any,
+):
+    """Rebuild a MaskablePPO (CPU) from a policy file (:mod:`agents.policy_file`); an SB3 zip only if trusted.
+
+    Args:
+        path: a policy file, or with ``trust_model`` a stable-baselines3 zip.
+        env: the env or VecEnv it will run on (default: a :class:`DesignEnv`, enough to design with);
+            a policy made for another observation layout is refused.
+        trust_model: read a stable-baselines3 zip; that unpickles its entries, which runs any code
+            they hold, so only for files whose source is trusted.
+        training: also restore the optimiser state and the update count (``train.py --resume``); a
+            file without them (an exported policy) is refused.
+        seed: seeds PPO as :func:`new_model` does (None: no seeding).
+        tensorboard_log: as for :func:`new_model`.
+        ppo: hyper-parameters that replace the file's (e.g. the per-task search's ``n_steps``).
+    """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no policy file {path}")
-    return MaskablePPO.load(path, env=env, device="cpu", **overrides)
+    if policy_file.check_safe(path, trust_model) == "sb3":
+        from sb3_contrib import MaskablePPO
+
+        return MaskablePPO.load(path, env=env, device="cpu", tensorboard_log=tensorboard_log, **ppo)
+    pf = policy_file.read(path, optimizer=training)
+    d, where = pf.description, f"policy file {path}"
+    if training and pf.optimizer is None:
+        raise PolicyFileError(f"{where} holds no optimiser state (an exported policy); resuming needs a checkpoint")
+    config = _rebuild_config(d, path)
+    env = DesignEnv() if env is None else env
+    policy_file.check_layout(path, d, env.observation_space, env.action_space)
+    model = new_model(env, {**config, "ppo": {**config["ppo"], **ppo}}, seed, tensorboard_log)
+    try:
+        model.policy.load_state_dict(pf.weights, strict=True)
+    except RuntimeError as e:
+        raise PolicyFileError(
+            f"{where}: its weights do not fit the network it describes ({one_line(e)[:300]})"
+        ) from None
+    if pf.optimizer is not None:
+        _load_optimizer(model.policy, pf.optimizer, where)
+        model._n_updates = d["training"]["n_updates"]
+    model.num_timesteps = d["num_timesteps"]
+    return model
 
 
-def save_model(model: Any, path: str | Path) -> Path:
-    """Save a model zip atomically (SB3 writes to a path, so through a temp zip beside it and a rename)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.zip")
-    model.save(tmp)
-    os.replace(tmp, path)
-    return path
+def _load_optimizer(policy: Any, state: dict[str, Any], where: str) -> None:
+    """Restore the optimiser state; its Adam moments must have the shapes of the parameters they follow."""
+    params = list(policy.parameters())
+    moments = state["state"]
+    fits = isinstance(moments, dict) and all(
+        isinstance(i, int)
+        and 0 <= i < len(params)
+        and isinstance(m, dict)
+        and all(tuple(getattr(m[k], "shape", ())) == params[i].shape for k in ("exp_avg", "exp_avg_sq") if k in m)
+        for i, m in moments.items()
+    )
+    try:
+        if not fits:
+            raise ValueError("moments of other shapes than the parameters")
+        policy.optimizer.load_state_dict(state)
+    except (ValueError, KeyError, TypeError) as e:  # torch's complaints about the file's optimiser state
+        raise PolicyFileError(f"{where}: its optimiser state does not fit the network ({one_line(e)[:300]})") from None
 
 
-def export_policy(src: str | Path, dst: str | Path) -> Path:
-    """Copy a trained model with a fresh optimiser state: the zip to ship (a third of a checkpoint's size).
+def save_model(model: Any, path: str | Path, *, env_id: str, config: dict[str, Any], training: bool = True) -> Path:
+    """Write ``model`` as a policy file trained on ``env_id`` with ``config``, atomically.
+
+    ``training``: also the optimiser state and the update count, so ``train.py --resume`` continues
+    exactly (a checkpoint, three times the size); without them it is a policy to design with.
+    """
+    p = model.policy
+    names = {cls: name for name, cls in ACTIVATIONS.items()}
+    if p.activation_fn.__name__ not in names:
+        raise ValueError(f"save_model: activation {p.activation_fn.__name__} is none of {', '.join(ACTIVATIONS)}")
+    description = {
+        "format": policy_file.FORMAT,
+        "format_version": policy_file.FORMAT_VERSION,
+        "algorithm": policy_file.ALGORITHM,
+        "policy_class": POLICY_CLASS,
+        "env_id": env_id,
+        "layout_version": LAYOUT_VERSION,
+        **policy_file.space_layout(model.observation_space, model.action_space),
+        "policy_kwargs": {"net_arch": p.net_arch, "activation": names[p.activation_fn.__name__]},
+        "config": config,
+        "num_timesteps": int(model.num_timesteps),
+        "versions": versions(),
+    }
+    if training:
+        description["training"] = {"n_updates": int(model._n_updates)}
+    return policy_file.write(path, description, p.state_dict(), p.optimizer.state_dict() if training else None)
+
+
+def export_policy(src: str | Path, dst: str | Path, *, trust_model: bool = False, record: str | Path | None = None):
+    """Write ``src``'s policy without its optimiser state: the file to ship (Adam's moments are 2/3 of a checkpoint).
 
     The Adam moments are only needed to resume training exactly (``train.py --resume`` takes a
     checkpoint); designing with the policy, or warm-starting a per-task search, does not use them.
+    With ``trust_model``, ``src`` may be a stable-baselines3 zip (loading it runs the code pickled
+    in it): it is converted, and ``record``, the ``config.yaml`` train.py wrote beside it, gives the
+    env id and the config it was trained with (a zip does not say).
     """
-    model = load_model(src)
-    p = model.policy
-    p.optimizer = p.optimizer_class(p.parameters(), lr=model.lr_schedule(1.0), **p.optimizer_kwargs)
-    return save_model(model, dst)
+    if policy_file.check_safe(src, trust_model) == "policy":
+        pf = policy_file.read(src)
+        description = {k: v for k, v in pf.description.items() if k != "training"}
+        return policy_file.write(dst, description, pf.weights)
+    if record is None:
+        raise InputError(
+            f"export_policy {src}: converting a stable-baselines3 zip needs record= (its run's config.yaml)"
+        )
+    with open(record) as f:
+        run = yaml.safe_load(f)
+    if not isinstance(run, dict) or not isinstance(run.get("args"), dict) or "env" not in run["args"]:
+        raise InputError(f"export_policy record {record}: not a train.py config.yaml (no args.env)")
+    config = check_config(run.get("config"), f"{record} config")
+    model = load_model(src, trust_model=True)
+    differ = {
+        k: (getattr(model, k), v)
+        for k, v in config["ppo"].items()
+        if isinstance(getattr(model, k, None), (int, float)) and getattr(model, k) != v
+    }
+    if differ:
+        raise InputError(f"export_policy: {src} was not trained with {record}'s config (model, config: {differ})")
+    made = {"env_id": run["args"]["env"], "layout_version": LAYOUT_VERSION}
+    made.update(policy_file.space_layout(model.observation_space, model.action_space))
+    fresh = DesignEnv()
+    policy_file.check_layout(src, made, fresh.observation_space, fresh.action_space)
+    return save_model(model, dst, env_id=run["args"]["env"], config=config, training=False)
 
 
 class _ArchiveEvaluator:
@@ -197,24 +410,26 @@ def run_generalist(
     eval_seed: int = 0,
     settings: Settings | None = None,
     budget: int | None = None,
+    trust_model: bool = False,
 ) -> DesignResult:
     """Design for ``task`` with a trained policy: zero-shot (``samples=1``, deterministic) or best-of-K.
 
     Args:
         task: the new task.
-        model: a MaskablePPO policy or the path of its zip.
+        model: a MaskablePPO model or the path of its policy file (:func:`load_model`).
         samples: K episodes; 1 = one deterministic episode, K > 1 = K stochastic episodes (seeded by ``seed``).
         seed: seeds the sampling (torch's generator) of best-of-K.
         workers: evaluator processes (a single episode at a time: 1 is the sensible value).
         progress: called after each new evaluation with (evaluations so far, status).
         eval_seed, settings: the evaluator's seed and settings.
         budget: if given, caps the unique evaluations (default: ``samples``).
+        trust_model: ``model`` may be a stable-baselines3 zip (loading it runs the code it holds).
     """
     import torch
 
     if samples < 1:
         raise ValueError(f"samples must be at least 1, got {samples}")
-    policy = load_model(model) if isinstance(model, (str, Path)) else model
+    policy = load_model(model, trust_model=trust_model) if isinstance(model, (str, Path)) else model
     torch.manual_seed(seed)
     history: list[dict] = []
     with Archive(task, min(samples, budget or samples), workers, eval_seed, settings, progress) as archive:
@@ -244,6 +459,7 @@ def run_search(
     config: str | Path | dict | None = None,
     eval_seed: int = 0,
     settings: Settings | None = None,
+    trust_model: bool = False,
 ) -> DesignResult:
     """Per-task search: train PPO on ``task`` until ``budget`` unique designs are evaluated; return the best.
 
@@ -253,10 +469,11 @@ def run_search(
         seed: seeds PPO (network init, sampling).
         workers: evaluator processes (episodes run one at a time: 1 is the sensible value).
         progress: called after each new evaluation.
-        model: warm start from this generalist policy (its weights; the config's ``search`` section
-            sets the rollout and learning-rate values for the short per-task run).
+        model: warm start from this generalist's policy file (its weights and hyper-parameters; the
+            config's ``search`` section sets the rollout and learning-rate values for the short run).
         config: the PPO config (path or dict; default ``agents/configs/ppo.yaml``).
         eval_seed, settings: the evaluator's seed and settings.
+        trust_model: ``model`` may be a stable-baselines3 zip (loading it runs the code it holds).
     """
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -268,7 +485,7 @@ def run_search(
     with Archive(task, budget, workers, eval_seed, settings, progress) as archive:
         env = ArchiveEnv(archive, objective_weight)
         if model is not None:
-            policy = load_model(model, env=env, **search)
+            policy = load_model(model, env=env, trust_model=trust_model, **search)
             policy.set_random_seed(seed)
         else:
             policy = new_model(env, {**cfg, "ppo": {**cfg["ppo"], **search}}, seed)

@@ -186,7 +186,13 @@ def _args_design(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=1, help="evaluator processes (default 1)")
     p.add_argument("--population", type=int, help="population / batch size (default: the agent's)")
     p.add_argument("--generations", type=int, help="GA generations at most (default: the agent's)")
-    p.add_argument("--model", type=Path, help="ppo: trained policy zip (generalist with --samples, else warm start)")
+    p.add_argument("--model", type=Path, help="ppo: policy file (generalist with --samples, else warm start)")
+    p.add_argument(
+        "--trust-model",
+        action="store_true",
+        help="ppo: let --model be a stable-baselines3 zip; loading one runs the code pickled in it, so only for a "
+        "file whose source you trust",
+    )
     p.add_argument("--samples", type=int, help="ppo: best of K policy episodes (1 = zero-shot, deterministic)")
     p.add_argument("--no-verify", action="store_true", help="skip the motion-planning verification of the result")
     p.add_argument("--out", required=True, type=Path, help="output folder (replaced atomically when the run ends)")
@@ -203,9 +209,13 @@ def cmd_design(args: argparse.Namespace) -> int:
     for k, v in {"budget": args.budget, "workers": args.workers, **counts}.items():
         if v < 1:
             raise CLIError(f"--{k} must be at least 1, got {v}")
-    options = {**counts, **({"model": args.model} if args.model is not None else {})}
+    options = {**counts, **({"model": args.model, "trust_model": args.trust_model} if args.model is not None else {})}
     if args.model is not None and not args.model.is_file():
         raise CLIError(f"--model {args.model}: no such file")
+    if args.model is not None:  # before any work: an SB3 zip without --trust-model, a damaged file
+        from agents.ppo import check_policy
+
+        check_policy(args.model, args.trust_model)
     total = min(args.budget, args.samples) if args.samples else args.budget
     with tqdm(total=total, unit="eval", desc=f"{args.agent} {task.name}", dynamic_ncols=True) as bar:
 

@@ -65,8 +65,9 @@ def _ppo(task: Task, **kw) -> DesignResult:
 AGENTS: dict[str, Agent] = {
     "ga": Agent("ga", _ga, frozenset({"population", "generations"})),
     "random": Agent("random", _random, frozenset({"population"})),
-    # model: a trained policy zip (warm start, or the generalist with samples); samples: best-of-K episodes
-    "ppo": Agent("ppo", _ppo, frozenset({"model", "samples"})),
+    # model: a policy file (warm start, or the generalist with samples), trust_model: it may be an SB3 zip;
+    # samples: best-of-K episodes
+    "ppo": Agent("ppo", _ppo, frozenset({"model", "trust_model", "samples"})),
 }
 
 

@@ -3,7 +3,7 @@
 Validation tasks are training-split tasks far beyond any training pool (indices from
 ``--first``, default 1,000,000; a run's pool is the first ``env.num_tasks`` indices), so they are
 unseen in training, and choosing on them leaves the test split for the final, unbiased figures.
-Every checkpoint from ``--from-step`` on, plus the final ``model.zip``, plays one deterministic
+Every checkpoint from ``--from-step`` on, plus the final ``model.policy.zip``, plays one deterministic
 episode per validation task; ``validation.csv`` (steps, success rate, mean objective) is written
 into the run folder and the best checkpoint (ties: the later one) is printed. ``--split test``
 measures a chosen model on other test tasks; never choose a checkpoint with it.
@@ -25,6 +25,7 @@ from tqdm import tqdm
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from agents.policy_file import SUFFIX, read_description  # noqa: E402
 from agents.ppo import evaluate_policy_on, load_model  # noqa: E402
 from moirs_gym.distributions import task_by_index  # noqa: E402
 from moirs_gym.env import DesignEnv  # noqa: E402
@@ -37,12 +38,13 @@ def checkpoints(run: Path, from_step: int) -> list[tuple[int, Path]]:
     The final model is left out when a checkpoint has its step count (the same weights).
     """
     found: dict[int, Path] = {}
-    for path in (run / "checkpoints").glob("ppo_*_steps.zip"):
-        match = re.fullmatch(r"ppo_(\d+)_steps\.zip", path.name)
+    for path in (run / "checkpoints").glob(f"ppo_*_steps{SUFFIX}"):
+        match = re.fullmatch(rf"ppo_(\d+)_steps{re.escape(SUFFIX)}", path.name)
         if match and int(match.group(1)) >= from_step:
             found[int(match.group(1))] = path
-    if (run / "model.zip").is_file():
-        found.setdefault(int(load_model(run / "model.zip").num_timesteps), run / "model.zip")
+    final = run / f"model{SUFFIX}"
+    if final.is_file():
+        found.setdefault(read_description(final)["num_timesteps"], final)
     return sorted(found.items())
 
 
@@ -59,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--tasks must be at least 1, got {args.tasks}")
     found = checkpoints(args.run, args.from_step)
     if not found:
-        p.error(f"{args.run}: no checkpoints from step {args.from_step} and no model.zip")
+        p.error(f"{args.run}: no checkpoints (*{SUFFIX}) from step {args.from_step} and no model{SUFFIX}")
     tasks = [task_by_index(args.distribution, args.split, args.first + i) for i in range(args.tasks)]
     env = DesignEnv(task=tasks[0])
     rows = []

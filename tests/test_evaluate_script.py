@@ -14,7 +14,7 @@ sys.path.insert(0, str(ROOT))  # evaluate.py is a top-level script
 
 import evaluate  # noqa: E402
 
-POLICY = ROOT / "assets" / "policies" / "ppo_design_v1.zip"
+POLICY = ROOT / "assets" / "policies" / "ppo_design_v1.policy.zip"
 CASES = [str(ROOT / "envs" / "case_I_A.yaml"), str(ROOT / "envs" / "case_I_B.yaml")]
 
 

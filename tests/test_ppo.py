@@ -30,7 +30,7 @@ from moirs_gym.design import Design  # noqa: E402
 from moirs_gym.env import ACTION_GENES, STOP  # noqa: E402
 from moirs_gym.task import load_task  # noqa: E402
 
-POLICY = ROOT / "assets" / "policies" / "ppo_design_v1.zip"
+POLICY = ROOT / "assets" / "policies" / "ppo_design_v1.policy.zip"
 CASE_I_A = load_task(ROOT / "envs" / "case_I_A.yaml")
 
 
@@ -55,16 +55,16 @@ def test_tiny_training_learns_saves_reloads_designs_and_resumes(tmp_path):
     config = tiny_config(tmp_path)
     args = ["--env", "moirs/CaseIA-v0", "--seed", "3", "--n-envs", "1", "--out", str(out), "--config", str(config)]
     assert train.main([*args, "--timesteps", "128"]) == 0
-    for name in ("model.zip", "config.yaml", "eval.csv", "learning_curve.png"):
+    for name in ("model.policy.zip", "config.yaml", "eval.csv", "learning_curve.png"):
         assert (out / name).is_file(), name
-    assert (out / "checkpoints" / "ppo_64_steps.zip").is_file()
-    assert (out / "checkpoints" / "ppo_128_steps.zip").is_file()
+    assert (out / "checkpoints" / "ppo_64_steps.policy.zip").is_file()
+    assert (out / "checkpoints" / "ppo_128_steps.policy.zip").is_file()
     record = yaml.safe_load((out / "config.yaml").read_text())
     assert record["config"]["ppo"]["n_steps"] == 32 and record["args"]["seed"] == 3
     assert {"torch", "stable_baselines3", "sb3_contrib", "gymnasium"} <= set(record["versions"])
     assert any(p.name.startswith("events.out.tfevents") for p in (out / "tb").rglob("*"))
 
-    model = load_model(out / "model.zip")
+    model = load_model(out / "model.policy.zip")
     assert model.num_timesteps == 128
     # The same seed builds the same initial network: training must have moved it.
     from moirs_gym.env import DesignEnv
@@ -76,17 +76,21 @@ def test_tiny_training_learns_saves_reloads_designs_and_resumes(tmp_path):
     result = run_generalist(CASE_I_A, model=model, samples=1)
     assert result.evaluations == 1 and result.agent == "ppo" and result.params["mode"] == "zero-shot"
     assert result.design.is_valid() and result.evaluation.composition == result.design.format()
+    # The final policy file is what `moirs-gym design --model` takes: the same zero-shot design.
+    argv = ["design", "--agent", "ppo", "--model", str(out / "model.policy.zip"), "--samples", "1", "--no-verify"]
+    assert cli_main([*argv, "--task", str(ROOT / "envs" / "case_I_A.yaml"), "--out", str(tmp_path / "d")]) == 0
+    assert json.loads((tmp_path / "d" / "design.json").read_text())["composition"] == result.design.format()
 
     # Resume from the first checkpoint: the step count continues (no reset) up to the new total.
-    ckpt = out / "checkpoints" / "ppo_64_steps.zip"
+    ckpt = out / "checkpoints" / "ppo_64_steps.policy.zip"
     resumed = tmp_path / "resumed"
     rargs = [a if a != str(out) else str(resumed) for a in args]
     assert train.main([*rargs, "--timesteps", "192", "--resume", str(ckpt)]) == 0
-    again = load_model(resumed / "model.zip")
-    assert again.num_timesteps == 192
+    again = load_model(resumed / "model.policy.zip", training=True)
+    assert again.num_timesteps == 192 and again._n_updates > load_model(ckpt, training=True)._n_updates
     assert yaml.safe_load((resumed / "config.yaml").read_text())["started_at_timesteps"] == 64
-    assert (resumed / "checkpoints" / "ppo_128_steps.zip").is_file()
-    assert not (resumed / "checkpoints" / "ppo_64_steps.zip").exists()  # counting went on from 64
+    assert (resumed / "checkpoints" / "ppo_128_steps.policy.zip").is_file()
+    assert not (resumed / "checkpoints" / "ppo_64_steps.policy.zip").exists()  # counting went on from 64
     assert again.lr_schedule(0.5) == pytest.approx(0.5 * load_config()["ppo"]["learning_rate"]["initial"])
 
     # Checkpoint choice on validation tasks (training-split tasks beyond any pool), never the test split.
@@ -121,13 +125,15 @@ def test_generalist_best_of_k_is_seeded_and_keeps_the_best():
     assert zero.design == run_generalist(CASE_I_A, model=model, samples=1, seed=9).design  # deterministic
 
 
-def test_search_spends_exactly_its_budget_and_returns_its_best():
+def test_search_spends_exactly_its_budget_and_returns_its_best(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # a search writes nothing (no TensorBoard logs) where it runs
     result = run_search(CASE_I_A, budget=12, seed=0)
     assert result.evaluations == 12 and result.budget == 12 and result.params["mode"] == "search"
     assert len({row["best_composition"] for row in result.history}) >= 1
     assert result.history[-1]["evaluations"] == 12
     warm = run_search(CASE_I_A, budget=5, seed=0, model=POLICY)
     assert warm.evaluations == 5 and warm.params["model"] == str(POLICY)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_learning_rate_is_constant_or_a_linear_decay_and_bad_values_name_the_field():
@@ -217,4 +223,4 @@ def test_training_on_the_distribution_with_subprocesses(tmp_path):
     assert train.main([*argv, "--config", str(config)]) == 0
     rows = (out / "eval.csv").read_text().strip().splitlines()
     assert rows[0].startswith("timesteps,success_rate") and len(rows) >= 3
-    assert load_model(out / "model.zip").num_timesteps >= 2048
+    assert load_model(out / "model.policy.zip").num_timesteps >= 2048
