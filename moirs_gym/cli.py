@@ -223,7 +223,13 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         type=limits.int_range(1, limits.MAX_GENERATIONS),
         help=f"GA generations at most, up to {limits.MAX_GENERATIONS} (default: the agent's)",
     )
-    p.add_argument("--model", type=Path, help="ppo: trained policy zip (generalist with --samples, else warm start)")
+    p.add_argument("--model", type=Path, help="ppo: policy file (generalist with --samples, else warm start)")
+    p.add_argument(
+        "--trust-model",
+        action="store_true",
+        help="ppo: let --model be a stable-baselines3 zip; loading one runs the code pickled in it, so only for a "
+        "file whose source you trust",
+    )
     p.add_argument(
         "--samples",
         type=limits.int_range(1, limits.MAX_SAMPLES),
@@ -248,8 +254,12 @@ def cmd_design(args: argparse.Namespace) -> int:
         limits.readable_file(args.model, "--model")
     task = load_task(args.task)
     counts = {k: getattr(args, k) for k in ("population", "generations", "samples") if getattr(args, k) is not None}
-    options = {**counts, **({"model": args.model} if args.model is not None else {})}
+    options = {**counts, **({"model": args.model, "trust_model": args.trust_model} if args.model is not None else {})}
     check_run(args.agent, args.budget, args.workers, **options)
+    if args.model is not None:  # before any work: an SB3 zip without --trust-model, a damaged file
+        from agents.ppo import check_policy
+
+        check_policy(args.model, args.trust_model)
     total = min(args.budget, args.samples) if args.samples else args.budget
     with tqdm(total=total, unit="eval", desc=f"{args.agent} {task.name}", dynamic_ncols=True) as bar:
 

@@ -82,8 +82,9 @@ def _check_ppo(options: dict) -> None:
 AGENTS: dict[str, Agent] = {
     "ga": Agent("ga", _ga, frozenset({"population", "generations"}), _check_ga),
     "random": Agent("random", _random, frozenset({"population"})),
-    # model: a trained policy zip (warm start, or the generalist with samples); samples: best-of-K episodes
-    "ppo": Agent("ppo", _ppo, frozenset({"model", "samples"}), _check_ppo),
+    # model: a policy file (warm start, or the generalist with samples), trust_model: it may be an SB3 zip;
+    # samples: best-of-K episodes
+    "ppo": Agent("ppo", _ppo, frozenset({"model", "trust_model", "samples"}), _check_ppo),
 }
 
 
