@@ -1,19 +1,31 @@
-"""Atomic file writes: every result file of the package and its scripts goes through here."""
+"""File-system helpers: the one atomic writer, ``flock`` locks, and private scratch folders.
+
+Every result file of the package and its scripts goes through :func:`write_atomic`; every temporary
+folder (a URDF for PyBullet to load) through :func:`scratch_dir`, so none outlives a killed process.
+"""
 
 from __future__ import annotations
 
+import fcntl
 import os
+import shutil
 import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
+SCRATCH_LOCK = ".lock"
+_UNLOCKED_GRACE = 60.0  # seconds: a scratch folder without its lock file yet is being created, unless older
 
 
 def write_atomic(path: str | Path, data: str | bytes) -> Path:
     """Write a file through a temp file in its folder and a rename, so readers never see half of it.
 
-    The file gets the permissions a plain ``open`` would give (mkstemp's temp file is private).
+    The file gets the permissions a plain ``open`` would give (mkstemp's temp file is private). The
+    temp file is ``.NAME.XXXXXXXX.tmp``; on any error (a full disk) it is removed and ``path`` is as it was.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -27,3 +39,66 @@ def write_atomic(path: str | Path, data: str | bytes) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def try_lock(path: str | Path) -> int | None:
+    """An exclusive, non-blocking ``flock`` on ``path`` (created): its descriptor, or None if another holds it.
+
+    The kernel releases the lock when its process dies, so a killed run never leaves a folder locked.
+    A lock file unlinked by its holder between our open and our flock is retried on the new file.
+    """
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            return None
+        try:
+            if os.fstat(fd).st_ino == os.stat(path).st_ino:
+                return fd
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+
+
+def _remove_if_stale(folder: Path) -> None:
+    """Remove a scratch folder of ours whose process is gone (its lock is free)."""
+    try:
+        st = folder.lstat()
+    except FileNotFoundError:
+        return
+    if not folder.is_dir() or folder.is_symlink() or st.st_uid != os.getuid():
+        return
+    lock = folder / SCRATCH_LOCK
+    if not lock.exists():
+        if time.time() - st.st_mtime > _UNLOCKED_GRACE:
+            shutil.rmtree(folder, ignore_errors=True)
+        return
+    try:
+        fd = try_lock(lock)
+    except OSError:
+        return
+    if fd is not None:
+        shutil.rmtree(folder, ignore_errors=True)
+        os.close(fd)
+
+
+@contextmanager
+def scratch_dir(prefix: str) -> Iterator[Path]:
+    """A private folder in the system temp dir, removed on exit.
+
+    It holds a locked file while in use; folders with ``prefix`` whose lock is free (left by a killed
+    process, which cannot clean up) are removed first, so a SIGKILL leaves nothing behind for long.
+    """
+    root = Path(tempfile.gettempdir())
+    for old in root.glob(f"{prefix}*"):
+        _remove_if_stale(old)
+    path = Path(tempfile.mkdtemp(prefix=prefix, dir=root))
+    fd = try_lock(path / SCRATCH_LOCK)
+    try:
+        yield path
+    finally:
+        shutil.rmtree(path, ignore_errors=True)
+        if fd is not None:
+            os.close(fd)

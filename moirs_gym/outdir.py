@@ -6,21 +6,23 @@ The rule: a command writes into ``--out`` only what it owns, and deletes nothing
   (:data:`MANIFEST`) of an earlier run of the same tool *and* the caller allows it (``overwrite``
   for a run that replaces it, ``resume`` for a study that continues it); a folder with any file the
   manifest does not list is never replaced. Everything else is a one-line :class:`OutputError`.
-- The folder (or its staging sibling) is created and written before any work starts, so an
-  unwritable ``--out`` fails at once.
+- The folder (or its staging sibling) is created, written and locked before any work starts, so an
+  unwritable ``--out`` fails at once, and a second run into the same ``--out`` is refused while the
+  first runs (``flock``: a killed run's lock is released by the kernel).
 - Staged runs (:meth:`OutputClaim.staged`) write into a hidden sibling ``.NAME.tmp-PID-XXXX`` that is
-  renamed into place at the end: an interrupted run leaves the old folder, the new one, or none.
-  A staged folder left by a killed run (its lock no longer held) is removed by the next run into the
-  same ``--out``.
-- Two runs into one folder: the second is refused while the first holds its lock (``flock``, so a
-  killed run's lock is released by the kernel).
+  renamed into place at the end: an interrupted run (or a full disk) leaves the old folder, the new
+  one, or none. A staging folder left by a killed run is removed by the next run into the same ``--out``.
+- Unstaged runs (a journalled study, a training run) write into the folder itself; its manifest,
+  written when it is claimed, lists what they may write, so an interrupted run can be resumed.
 """
 
 from __future__ import annotations
 
-import fcntl
+import argparse
+import glob
 import json
 import os
+import re
 import shutil
 import time
 import uuid
@@ -30,14 +32,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from moirs_gym.errors import InputError
-from moirs_gym.files import write_atomic
+from moirs_gym.files import try_lock, write_atomic
 
 MANIFEST = ".moirs-gym.json"
 LOCK = ".moirs-gym.lock"
+_UNLOCKED_GRACE = 60.0  # seconds: a staging folder without its lock yet is a run starting, unless older
+_DEBRIS = re.compile(r"^\.(.+)\.[^./]+\.tmp$")  # write_atomic's temp file of NAME, left by a killed write
 
 
 class OutputError(InputError):
     """An ``--out`` that cannot be used without losing or mixing files."""
+
+
+def out_path(text: str) -> Path:
+    """The argparse ``type`` of an ``--out``: refuses "", which ``Path("")`` would make the current folder."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"{text!r}: empty path (an unset variable?); name a folder or file")
+    return Path(text)
 
 
 def _listing(folder: Path) -> set[str]:
@@ -56,56 +67,85 @@ def read_manifest(folder: Path) -> dict | None:
     return data
 
 
-def _foreign(folder: Path, manifest: dict) -> list[str]:
-    """Paths below ``folder`` that the manifest does not own (an entry ending in ``/`` owns its subtree)."""
+def _owned(manifest: dict) -> tuple[set[str], tuple[str, ...]]:
+    """The paths a manifest owns, and its owned subtrees (an entry ending in ``/``)."""
     names = [str(f) for f in manifest["files"]]
-    trees = tuple(n for n in names if n.endswith("/"))
     owned = {MANIFEST, LOCK} | {n.rstrip("/") for n in names}
     for n in names:  # the folders that hold owned files
         parts = Path(n).parts
         owned |= {"/".join(parts[: i + 1]) for i in range(len(parts) - 1)}
-    return sorted(p for p in _listing(folder) if p not in owned and not p.startswith(trees))
+    return owned, tuple(n for n in names if n.endswith("/"))
 
 
-def _lock(path: Path) -> int | None:
-    """An exclusive, non-blocking ``flock`` on ``path`` (created); None if another process holds it."""
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+def _debris(path: str, owned: set[str]) -> bool:
+    """Whether ``path`` is the temp file of an owned file (left by a write that was killed)."""
+    folder, _, name = path.rpartition("/")
+    match = _DEBRIS.match(name)
+    return bool(match) and "/".join(filter(None, (folder, match.group(1)))) in owned
+
+
+def _foreign(folder: Path, manifest: dict) -> list[str]:
+    """Paths below ``folder`` that the manifest does not own."""
+    owned, trees = _owned(manifest)
+    return sorted(p for p in _listing(folder) if p not in owned and not p.startswith(trees) and not _debris(p, owned))
+
+
+def _content(folder: Path) -> set[str]:
+    """What a folder holds besides a manifest and a lock (a claimed folder nothing was written into is empty)."""
+    return _listing(folder) - {MANIFEST, LOCK}
+
+
+def _age(path: Path) -> float:
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        os.close(fd)
-        return None
-    return fd
+        return time.time() - path.stat().st_mtime
+    except FileNotFoundError:
+        return 0.0
 
 
-def _unlock(fd: int | None) -> None:
-    if fd is not None:
-        os.close(fd)
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        path.unlink()
 
 
-def _stages(out: Path) -> list[Path]:
-    return sorted(out.parent.glob(f".{out.name}.tmp-*"))
+def _remove_old(old: Path) -> None:
+    """Remove a replaced run's folder, its manifest last, so that an interrupted removal is still recognised."""
+    for child in old.iterdir():
+        if child.name != MANIFEST:
+            _remove(child)
+    (old / MANIFEST).unlink(missing_ok=True)
+    old.rmdir()
 
 
-def _check_path(out_arg: str | Path, flag: str) -> Path:
+def _check_path(out_arg: str | Path, flag: str, staged: bool) -> Path:
     text = str(out_arg)
     if not text.strip():
         raise OutputError(f"{flag} {text!r}: empty path (an unset variable?); name a folder")
-    out = Path(os.path.abspath(os.path.expanduser(text)))
+    out = Path(os.path.realpath(os.path.expanduser(text)))  # a symlinked --out: its target is the folder
     if out == Path(out.anchor):
         raise OutputError(f"{flag} {text}: the file-system root cannot be an output folder")
     if out.exists() and not out.is_dir():
         raise OutputError(f"{flag} {text}: exists and is not a folder")
+    cwd = Path.cwd()
+    if staged and (out == cwd or out in cwd.parents):
+        raise OutputError(f"{flag} {text}: is the current folder or holds it; name a new sub-folder")
     return out
 
 
 @dataclass
 class OutputClaim:
-    """An output folder claimed for one run of ``tool``; release it with :meth:`close` (or ``with``)."""
+    """An output folder claimed for one run of ``tool``; release it with :meth:`close` (or ``with``).
+
+    ``stage``: for a staged claim, the hidden sibling the run writes (see :meth:`staged`).
+    ``replaces``: ``path`` held an earlier run of ``tool`` when it was claimed.
+    """
 
     path: Path
     tool: str
     flag: str = "--out"
+    stage: Path | None = None
+    replaces: bool = False
     _fds: list[int] = field(default_factory=list, repr=False)
 
     def __enter__(self) -> OutputClaim:
@@ -115,11 +155,14 @@ class OutputClaim:
         self.close()
 
     def close(self) -> None:
+        """Release the claim: an unused staging folder is removed, the lock is released."""
+        if self.stage is not None and self.stage.exists():
+            shutil.rmtree(self.stage, ignore_errors=True)
+        if self._fds and self.stage is None:
+            (self.path / LOCK).unlink(missing_ok=True)  # while still holding it: see files.try_lock
         for fd in self._fds:
-            _unlock(fd)
+            os.close(fd)
         self._fds.clear()
-        if (self.path / LOCK).exists() and read_manifest(self.path) is not None:
-            (self.path / LOCK).unlink(missing_ok=True)
 
     def write_manifest(self, files: Iterable[str] | None = None, folder: Path | None = None, **extra) -> None:
         """Record the run's files (default: everything in the folder except the lock) in the manifest."""
@@ -131,40 +174,73 @@ class OutputClaim:
 
     @contextmanager
     def staged(self) -> Iterator[Path]:
-        """An empty staging folder beside ``path``; on success it replaces ``path`` (with a manifest).
+        """The staging folder (empty); on success it replaces ``path``, with a manifest of what it holds.
 
-        On error or interruption the staging folder is removed and ``path`` is as it was.
+        On an error (a full disk included) or an interruption the staging folder is removed and
+        ``path`` is as it was; a file-system error is reported as one :class:`OutputError` naming ``path``.
         """
-        out = self.path
-        stage = out.parent / f".{out.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-        stage.mkdir()
-        fd = _lock(stage / LOCK)
-        self._fds.append(fd)
+        if self.stage is None:
+            raise RuntimeError(f"{self.path} was claimed unstaged")
         try:
-            yield stage
-            self.write_manifest(folder=stage)
-            if out.exists():
-                manifest = read_manifest(out)
-                if _listing(out) and (manifest is None or _foreign(out, manifest)):
-                    raise OutputError(f"{self.flag} {out}: files appeared in it during the run; not replacing them")
-                old = out.parent / f".{out.name}.old-{stage.name.rsplit('-', 1)[-1]}"
-                out.rename(old)
-                stage.rename(out)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                stage.rename(out)
-            (out / LOCK).unlink(missing_ok=True)
+            yield self.stage
+            self.write_manifest(folder=self.stage)
+            self._move_into_place()
+        except OSError as e:
+            inside = e.filename is None or str(e.filename).startswith(str(self.stage))
+            what = f"{e.strerror or e}" if inside else f"{e.filename}: {e.strerror or e}"
+            kept = "it was left as it was" if self.path.exists() else "nothing was written"
+            raise OutputError(f"{self.flag} {self.path}: writing it failed ({what}); {kept}") from None
         finally:
-            self._fds.remove(fd)
-            _unlock(fd)
-            if stage.exists():
-                shutil.rmtree(stage, ignore_errors=True)
+            self.close()
+
+    def _move_into_place(self) -> None:
+        out, stage = self.path, self.stage
+        if out.exists():
+            manifest = read_manifest(out)
+            if _content(out) and (
+                not self.replaces or manifest is None or manifest["tool"] != self.tool or _foreign(out, manifest)
+            ):
+                raise OutputError(f"{self.flag} {out}: files appeared in it during the run; not replacing them")
+            old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
+            out.rename(old)
+            stage.rename(out)
+            _remove_old(old)
+        else:
+            stage.rename(out)
+        (out / LOCK).unlink(missing_ok=True)
+        for fd in self._fds:
+            os.close(fd)
+        self._fds.clear()
 
 
 def _version() -> str:
     from moirs_gym import __version__
 
     return __version__
+
+
+def _clear_leftovers(out: Path, flag: str, out_arg) -> None:
+    """Remove what killed runs into ``out`` left beside it; refuse if a run into it is still going."""
+    pattern = glob.escape(out.name)
+    for stage in out.parent.glob(f".{pattern}.tmp-*"):
+        lock = stage / LOCK
+        if not lock.exists():
+            if _age(stage) < _UNLOCKED_GRACE:
+                raise OutputError(f"{flag} {out_arg}: another run is starting into it now ({stage.name})")
+            shutil.rmtree(stage, ignore_errors=True)
+            continue
+        fd = try_lock(lock)
+        if fd is None:
+            raise OutputError(f"{flag} {out_arg}: another run is writing it now ({stage.name})")
+        shutil.rmtree(stage, ignore_errors=True)  # left by a killed run
+        os.close(fd)
+    for old in out.parent.glob(f".{pattern}.old-*"):  # a run killed while replacing an earlier one
+        if read_manifest(old) is None:
+            continue
+        if out.exists():
+            _remove_old(old)
+        else:
+            old.rename(out)  # killed between its two renames: the earlier run comes back
 
 
 def claim_output(
@@ -176,26 +252,30 @@ def claim_output(
     staged: bool = True,
     owns: Iterable[str] = (),
     flag: str = "--out",
+    hint: str = "pass --overwrite to replace it",
 ) -> OutputClaim:
-    """Check and claim ``out_arg`` for a run of ``tool`` before any work starts.
+    """Check, create and lock ``out_arg`` for a run of ``tool`` before any work starts.
 
     Args:
         out_arg: the folder the user named.
         tool: the command's name, recorded in the manifest (``design``, ``evaluate.py``, ...).
-        overwrite: replace an earlier run of the same tool (``--overwrite``).
+        overwrite: replace an earlier run of the same tool (``--overwrite``); an unstaged run's
+            earlier files are removed now (they are all the tool's own: foreign files are refused).
         resume: continue an earlier run of the same tool in place (a journalled study, a training run).
         staged: the run writes through :meth:`OutputClaim.staged` (else directly into the folder,
             which is created now and locked for the run).
         owns: for an unstaged run, the files it may write (``name/`` for a whole subfolder), recorded
             in the manifest now so that a run interrupted half way can be resumed.
         flag: the option's name, for messages.
+        hint: how to go on from an earlier run, for the message that refuses it.
 
     Raises:
         OutputError: the folder holds files this tool did not write, an earlier run it may not
             replace, or another run is writing it; or it cannot be created or written.
     """
-    out = _check_path(out_arg, flag)
-    if out.is_dir() and _listing(out) - {LOCK}:
+    out = _check_path(out_arg, flag, staged)
+    replaces = False
+    if out.is_dir() and _content(out):
         manifest = read_manifest(out)
         if manifest is None:
             raise OutputError(
@@ -204,32 +284,45 @@ def claim_output(
         if manifest["tool"] != tool:
             raise OutputError(f"{flag} {out_arg}: holds the output of {manifest['tool']}, not {tool}; choose another")
         if not (overwrite or resume):
-            hint = "--overwrite to replace it" if staged else "the same command to resume it"
-            raise OutputError(f"{flag} {out_arg}: holds an earlier {tool} run; choose a new folder or pass {hint}")
+            raise OutputError(f"{flag} {out_arg}: holds an earlier {tool} run; choose a new folder or {hint}")
         foreign = _foreign(out, manifest)
         if foreign:
-            raise OutputError(f"{flag} {out_arg}: holds {foreign[0]!r}, which {tool} did not write; not replacing it")
-    claim = OutputClaim(out, tool, flag)
+            raise OutputError(f"{flag} {out_arg}: holds {foreign[0]!r}, which {tool} did not write; not using it")
+        replaces = True
+    claim = OutputClaim(out, tool, flag, replaces=replaces)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        for stage in _stages(out):
-            fd = _lock(stage / LOCK) if (stage / LOCK).exists() else None
-            if fd is None and (stage / LOCK).exists():
-                raise OutputError(f"{flag} {out_arg}: another run is writing it now ({stage.name})")
-            _unlock(fd)
-            shutil.rmtree(stage, ignore_errors=True)  # left by a killed run
-        if staged:
-            probe = out.parent / f".{out.name}.probe-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-            probe.mkdir()
-            probe.rmdir()
-        else:
-            out.mkdir(exist_ok=True)
-            fd = _lock(out / LOCK)
+        if (out / LOCK).exists():  # an unstaged run writing the folder itself
+            fd = try_lock(out / LOCK)
             if fd is None:
                 raise OutputError(f"{flag} {out_arg}: another run is writing it now")
             claim._fds.append(fd)
-            if read_manifest(out) is None:
-                claim.write_manifest(files=owns)
+        _clear_leftovers(out, flag, out_arg)
+        if staged:
+            for fd in claim._fds:  # the staging folder's lock is the one that counts
+                os.close(fd)
+            claim._fds.clear()
+            stage = out.parent / f".{out.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+            stage.mkdir()
+            claim.stage = stage
+            claim._fds.append(try_lock(stage / LOCK))
+        else:
+            out.mkdir(exist_ok=True)
+            if not claim._fds:
+                fd = try_lock(out / LOCK)
+                if fd is None:
+                    raise OutputError(f"{flag} {out_arg}: another run is writing it now")
+                claim._fds.append(fd)
+            if replaces and overwrite:
+                for child in out.iterdir():
+                    if child.name != LOCK:
+                        _remove(child)
+            else:
+                owned = _owned(read_manifest(out) or {"files": []})[0]
+                for p in sorted(_listing(out)):
+                    if _debris(p, owned):
+                        (out / p).unlink(missing_ok=True)
+            claim.write_manifest(files=owns)
     except OSError as e:
         claim.close()
         raise OutputError(f"{flag} {out_arg}: cannot write there ({e.strerror or e})") from None
@@ -251,7 +344,8 @@ def claim_file(
         raise OutputError(f"{flag} {text!r}: empty path (an unset variable?); name a file")
     path = Path(os.path.abspath(os.path.expanduser(text)))
     if path.is_dir() or text.endswith(os.sep):
-        raise OutputError(f"{flag} {text}: is a folder; name a file, e.g. {Path(text) / 'picture.png'}")
+        example = Path(text) / f"out{suffixes[0] if suffixes else ''}"
+        raise OutputError(f"{flag} {text}: is a folder; name a file in it, e.g. {example}")
     if suffixes and path.suffix.lower() not in suffixes:
         raise OutputError(f"{flag} {text}: expected a file ending in {' or '.join(suffixes)}")
     if path.exists() and not overwrite:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tempfile
 import time
 import uuid
 from dataclasses import asdict, dataclass, field
@@ -34,6 +33,7 @@ from moirs_gym.bullet import BulletClient, capture_c_output
 from moirs_gym.bullet import pybullet as p
 from moirs_gym.design import Design
 from moirs_gym.evaluator import Evaluation, evaluate
+from moirs_gym.files import scratch_dir
 from moirs_gym.kinematics import Chain, forward
 from moirs_gym.sim import Sim
 from moirs_gym.task import Task
@@ -313,7 +313,7 @@ def inverse_dynamics(
         client.resetSimulation()
         client.setPhysicsEngineParameter(enableFileCaching=0)
         client.setGravity(0, 0, -9.81)
-        with tempfile.TemporaryDirectory(prefix="moirs_id_") as tmp:
+        with scratch_dir("moirs_id_") as tmp:
             urdf = write_urdf(chain, tmp, filename=f"robot_{uuid.uuid4().hex}.urdf", visuals=False)
             with capture_c_output():
                 body = client.loadURDF(

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import io
 import math
-import tempfile
 import uuid
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,7 +17,7 @@ import numpy as np
 
 from moirs_gym.bullet import capture_c_output
 from moirs_gym.design import Design
-from moirs_gym.files import write_atomic
+from moirs_gym.files import scratch_dir, write_atomic
 from moirs_gym.kinematics import Chain, rpy_matrix
 from moirs_gym.task import Obstacle, Task
 from moirs_gym.urdf import as_chain, matrix_to_rpy, write_urdf
@@ -171,7 +170,7 @@ def render_scene(
         # URDFs are cached by file name; the name below is unique, and caching is off besides.
         client.setPhysicsEngineParameter(enableFileCaching=0)
         points = [base[:3, 3]]
-        with tempfile.TemporaryDirectory(prefix="moirs_render_") as tmp:
+        with scratch_dir("moirs_render_") as tmp:
             urdf = write_urdf(chain, tmp, filename=f"robot_{uuid.uuid4().hex}.urdf")
             for q in qs:
                 body = client.loadURDF(
@@ -219,10 +218,25 @@ def render_scene(
     return img
 
 
-def save_png(img: np.ndarray, path: str | Path) -> Path:
-    """Write an image as PNG atomically (:func:`moirs_gym.files.write_atomic`)."""
+IMAGE_FORMATS = {".png": "PNG", ".jpg": "JPEG", ".jpeg": "JPEG"}  # file suffix -> Pillow format
+
+
+def _encode(img: np.ndarray, fmt: str) -> bytes:
     from PIL import Image
 
     buf = io.BytesIO()
-    Image.fromarray(np.asarray(img, dtype=np.uint8)).save(buf, format="PNG")
-    return write_atomic(path, buf.getvalue())
+    Image.fromarray(np.asarray(img, dtype=np.uint8)).save(buf, format=fmt, **({"quality": 92} if fmt == "JPEG" else {}))
+    return buf.getvalue()
+
+
+def save_image(img: np.ndarray, path: str | Path) -> Path:
+    """Write an image atomically in the format its suffix names: PNG, or JPEG (quality 92) for .jpg/.jpeg."""
+    fmt = IMAGE_FORMATS.get(Path(path).suffix.lower())
+    if fmt is None:
+        raise ValueError(f"{path}: expected a file ending in {', '.join(IMAGE_FORMATS)}")
+    return write_atomic(path, _encode(img, fmt))
+
+
+def save_png(img: np.ndarray, path: str | Path) -> Path:
+    """Write an image as PNG atomically (:func:`moirs_gym.files.write_atomic`): the package's own figures."""
+    return write_atomic(path, _encode(img, "PNG"))

@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import math
 import re
-import shutil
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 
 from moirs_gym.design import Design
+from moirs_gym.files import write_atomic
 from moirs_gym.kinematics import Chain, Part, build_chain
 from moirs_gym.library import ASSETS_DIR, load_library
 
@@ -210,16 +210,9 @@ def urdf_string(chain: Chain, mesh_uri: str | None = None, visuals: bool = True)
     return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding="unicode") + "\n"
 
 
-def _write(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text)
-    return path
-
-
 def _copy_meshes(chain: Chain, out_dir: Path) -> None:
-    (out_dir / "meshes").mkdir(parents=True, exist_ok=True)
     for src in mesh_files(chain):
-        shutil.copyfile(src, out_dir / "meshes" / src.name)
+        write_atomic(out_dir / "meshes" / src.name, src.read_bytes())
 
 
 def write_urdf(
@@ -227,11 +220,12 @@ def write_urdf(
 ) -> Path:
     """Write ``out_dir/filename`` with mesh visuals copied to ``out_dir/meshes/``; return the URDF's path.
 
-    Loaders that cache by file name (PyBullet) want a fresh ``filename`` per robot.
+    Loaders that cache by file name (PyBullet) want a fresh ``filename`` per robot. Each file is
+    written atomically (no half file on a full disk); ``moirs-gym urdf`` stages the whole folder.
     """
     chain, out_dir = as_chain(design_or_chain), Path(out_dir)
     _copy_meshes(chain, out_dir)
-    return _write(out_dir / filename, urdf_string(chain, mesh_uri="relative", visuals=visuals))
+    return write_atomic(out_dir / filename, urdf_string(chain, mesh_uri="relative", visuals=visuals))
 
 
 _PACKAGE_XML = """<?xml version="1.0"?>
@@ -265,12 +259,18 @@ endif()
 """
 
 
-def write_ros_package(design_or_chain: Design | Chain | str, out_dir: str | Path, name: str) -> Path:
-    """Write a ROS package at ``out_dir``: package.xml, CMakeLists.txt, urdf/NAME.urdf, meshes/; return the URDF."""
+def check_package_name(name: str) -> str:
+    """``name`` if it is a valid ROS package name, else a ValueError naming it."""
     if not _PACKAGE_NAME_RE.match(name):
         raise ValueError(f"ROS package name {name!r} must be lower-case letters, digits and _, from a letter")
+    return name
+
+
+def write_ros_package(design_or_chain: Design | Chain | str, out_dir: str | Path, name: str) -> Path:
+    """Write a ROS package at ``out_dir``: package.xml, CMakeLists.txt, urdf/NAME.urdf, meshes/; return the URDF."""
+    check_package_name(name)
     chain, out_dir = as_chain(design_or_chain), Path(out_dir)
     _copy_meshes(chain, out_dir)
-    _write(out_dir / "package.xml", _PACKAGE_XML.format(name=name, robot=chain.name))
-    _write(out_dir / "CMakeLists.txt", _CMAKELISTS.format(name=name))
-    return _write(out_dir / "urdf" / f"{name}.urdf", urdf_string(chain, mesh_uri=f"package://{name}"))
+    write_atomic(out_dir / "package.xml", _PACKAGE_XML.format(name=name, robot=chain.name))
+    write_atomic(out_dir / "CMakeLists.txt", _CMAKELISTS.format(name=name))
+    return write_atomic(out_dir / "urdf" / f"{name}.urdf", urdf_string(chain, mesh_uri=f"package://{name}"))
