@@ -10,10 +10,12 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+from contextlib import nullcontext
 from pathlib import Path
 
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError
+from moirs_gym.outdir import claim_file, claim_output, out_path
 from moirs_gym.task import load_task
 
 PROG = "moirs-gym"
@@ -35,18 +37,36 @@ def _joint_angles(text: str) -> list[float]:
         raise CLIError(f"--q {text!r}: expected comma-separated joint angles in radians, e.g. 0,0.5,-1.2") from None
 
 
+_OVERWRITE_HELP = "replace --out when it holds an earlier run of this command (never files it did not write)"
+
+
 def _args_urdf(p: argparse.ArgumentParser) -> None:
     p.add_argument("composition", help='e.g. "H1-H4(-45,S2)-H3(45,C2)"')
-    p.add_argument("--out", required=True, type=Path, help="output folder (robot.urdf and meshes/, or the package)")
+    p.add_argument(
+        "--out", required=True, type=out_path, help="new output folder (robot.urdf and meshes/, or the package)"
+    )
     p.add_argument("--ros-package", metavar="NAME", help="write a ROS package NAME at --out instead")
+    p.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
+
+
+def _write_urdf_folder(design: Design, claim, ros_package: str | None = None) -> Path:
+    """The URDF (+ meshes) or ROS package of ``design``, staged into the claimed folder; the URDF's path."""
+    from moirs_gym.urdf import write_ros_package, write_urdf
+
+    with claim.staged() as stage:
+        urdf = write_ros_package(design, stage, ros_package) if ros_package else write_urdf(design, stage)
+    return claim.path / urdf.relative_to(stage)
 
 
 def cmd_urdf(args: argparse.Namespace) -> int:
     """Write a composition's URDF (with meshes), or a ROS package; print the URDF's path."""
-    from moirs_gym.urdf import write_ros_package, write_urdf
+    from moirs_gym.urdf import check_package_name
 
     design = _composition(args.composition)
-    print(write_ros_package(design, args.out, args.ros_package) if args.ros_package else write_urdf(design, args.out))
+    if args.ros_package:
+        check_package_name(args.ros_package)
+    with claim_output(args.out, "urdf", overwrite=args.overwrite) as claim:
+        print(_write_urdf_folder(design, claim, args.ros_package))
     return 0
 
 
@@ -60,14 +80,15 @@ def _args_render(p: argparse.ArgumentParser) -> None:
         metavar="Q1,Q2,...",
         help="joint angles in radians (write --q=-0.5,1,0 when the first is negative); repeat to overlay poses",
     )
-    p.add_argument("--out", required=True, type=Path, help="PNG file to write")
+    p.add_argument("--out", required=True, type=out_path, help="image file to write: .png, or .jpg/.jpeg (JPEG)")
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
+    p.add_argument("--overwrite", action="store_true", help="replace --out if the file exists")
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    """Render a composition (in a task's cell, at the given poses) to a PNG; print its path."""
-    from moirs_gym.render import render_scene, save_png
+    """Render a composition (in a task's cell, at the given poses) to a PNG or JPEG; print its path."""
+    from moirs_gym.render import IMAGE_FORMATS, render_scene, save_image
 
     design = _composition(args.composition)
     task = load_task(args.task) if args.task else None
@@ -77,7 +98,8 @@ def cmd_render(args: argparse.Namespace) -> int:
             raise CLIError(f"--q {','.join(map(str, q))}: {design.format()} has {design.dof} joints, not {len(q)}")
     if args.width <= 0 or args.height <= 0:
         raise CLIError(f"--width/--height must be positive, got {args.width} x {args.height}")
-    print(save_png(render_scene(design, task, qs or None, args.width, args.height), args.out))
+    out = claim_file(args.out, overwrite=args.overwrite, suffixes=tuple(IMAGE_FORMATS))
+    print(save_image(render_scene(design, task, qs or None, args.width, args.height), out))
     return 0
 
 
@@ -104,7 +126,10 @@ def _args_evaluate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", required=True, type=Path, help="task file (YAML/JSON)")
     p.add_argument("--seed", type=int, default=0, help="seed of the multi-start IK (default 0)")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object")
-    p.add_argument("--urdf-out", type=Path, metavar="DIR", help="also write the evaluated URDF (as `urdf` does)")
+    p.add_argument(
+        "--urdf-out", type=out_path, metavar="DIR", help="also write the evaluated URDF into a new folder (as `urdf`)"
+    )
+    p.add_argument("--overwrite", action="store_true", help="replace --urdf-out when it holds an earlier `urdf`")
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -115,11 +140,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     task = load_task(args.task)
     design = _design_or_robot(args, task)
-    result = evaluate(design, task, seed=args.seed)
-    if args.urdf_out:
-        from moirs_gym.urdf import write_urdf
-
-        write_urdf(design, args.urdf_out)
+    claim = claim_output(args.urdf_out, "urdf", overwrite=args.overwrite, flag="--urdf-out") if args.urdf_out else None
+    with claim or nullcontext():
+        result = evaluate(design, task, seed=args.seed)
+        if claim:
+            _write_urdf_folder(design, claim)
     if args.json:
         print(json.dumps(result.to_dict()))
         return 0
@@ -131,9 +156,12 @@ def _args_verify(p: argparse.ArgumentParser) -> None:
     p.add_argument("composition", nargs="?", help='e.g. "H1-H2(45)-L3(45,S1)" (or --robot)')
     p.add_argument("--robot", choices=_robot_names(), help="verify an industrial arm instead of a composition")
     p.add_argument("--task", required=True, type=Path, help="task file (YAML/JSON)")
-    p.add_argument("--out", required=True, type=Path, help="folder for path.json, torques.png, path.png, report.md")
+    p.add_argument(
+        "--out", required=True, type=out_path, help="new folder for path.json, torques.png, path.png, report.md"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the evaluation (default 0)")
     p.add_argument("--time-limit", type=float, default=2.0, help="RRT-Connect seconds per segment (default 2)")
+    p.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
@@ -146,7 +174,9 @@ def cmd_verify(args: argparse.Namespace) -> int:
     if args.time_limit <= 0:
         raise CLIError(f"--time-limit must be positive, got {args.time_limit}")
     task = load_task(args.task)
-    result = verify_and_write(_design_or_robot(args, task), task, args.out, seed=args.seed, time_limit=args.time_limit)
+    design = _design_or_robot(args, task)
+    with claim_output(args.out, "verify", overwrite=args.overwrite) as claim, claim.staged() as stage:
+        result = verify_and_write(design, task, stage, seed=args.seed, time_limit=args.time_limit)
     if result.success:
         print(
             f"{result.composition} on {result.task}: path found ({len(result.segments)} segments, "
@@ -189,7 +219,8 @@ def _args_design(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", type=Path, help="ppo: trained policy zip (generalist with --samples, else warm start)")
     p.add_argument("--samples", type=int, help="ppo: best of K policy episodes (1 = zero-shot, deterministic)")
     p.add_argument("--no-verify", action="store_true", help="skip the motion-planning verification of the result")
-    p.add_argument("--out", required=True, type=Path, help="output folder (replaced atomically when the run ends)")
+    p.add_argument("--out", required=True, type=out_path, help="new output folder (written when the run ends)")
+    p.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
 
 
 def cmd_design(args: argparse.Namespace) -> int:
@@ -206,8 +237,9 @@ def cmd_design(args: argparse.Namespace) -> int:
     options = {**counts, **({"model": args.model} if args.model is not None else {})}
     if args.model is not None and not args.model.is_file():
         raise CLIError(f"--model {args.model}: no such file")
+    claim = claim_output(args.out, "design", overwrite=args.overwrite)  # before the run: a bad --out fails now
     total = min(args.budget, args.samples) if args.samples else args.budget
-    with tqdm(total=total, unit="eval", desc=f"{args.agent} {task.name}", dynamic_ncols=True) as bar:
+    with claim, tqdm(total=total, unit="eval", desc=f"{args.agent} {task.name}", dynamic_ncols=True) as bar:
 
         def progress(done: int, status: str) -> None:
             bar.update(done - bar.n)
@@ -215,10 +247,10 @@ def cmd_design(args: argparse.Namespace) -> int:
 
         try:
             result = run_agent(args.agent, task, args.budget, args.seed, args.workers, progress, **options)
-            out = finish_run(result, task, args.out, verify=not args.no_verify, workers=args.workers)
+            out = finish_run(result, task, claim, verify=not args.no_verify, workers=args.workers)
         except KeyboardInterrupt:
             # Outputs are staged and renamed into place at the end, so nothing partial is left behind.
-            print(f"{PROG}: interrupted; {args.out} not written", file=sys.stderr)
+            print(f"{PROG}: interrupted; {args.out} left as it was", file=sys.stderr)
             return 130
     e = result.evaluation
     if e.feasible:

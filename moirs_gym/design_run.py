@@ -2,8 +2,9 @@
 
 A designer is an :class:`Agent`: a callable returning :class:`agents.common.DesignResult`, plus the
 CLI options it accepts. :data:`AGENTS` is the registry (``ga``, ``random``, ``ppo``; others add theirs).
-:func:`finish_run` writes the output folder through a staging folder next to it, renamed into place
-at the end, so an interrupted run leaves the complete folder or none:
+:func:`finish_run` writes the output folder, claimed before the run (:func:`moirs_gym.outdir.claim_output`),
+through its staging folder renamed into place at the end, so an interrupted run leaves the complete
+folder or none (and the manifest ``.moirs-gym.json`` that lets ``--overwrite`` replace it later):
 
 - ``design.json``: the JSON of ``moirs-gym evaluate --json`` of the best design, plus a ``run`` object
   (agent, budget, seed, evaluations, seconds, workers, parameters, feasible);
@@ -17,15 +18,12 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import shutil
-import uuid
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from agents.common import HISTORY_COLUMNS, DesignResult, Progress
+from moirs_gym.outdir import OutputClaim
 from moirs_gym.task import Task
 
 ROS_PACKAGE = "moirs_robot"
@@ -91,32 +89,6 @@ def run_agent(
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
     return a.run(task, budget=budget, seed=seed, workers=workers, progress=progress, **options)
-
-
-@contextmanager
-def staged_dir(out_dir: str | Path) -> Iterator[Path]:
-    """Yield an empty folder beside ``out_dir``; on success it replaces ``out_dir``, on error it is removed.
-
-    The only moment ``out_dir`` is missing is between two renames (an old folder is moved aside first,
-    then deleted), so readers and interruptions see either the old complete folder, the new one, or none.
-    """
-    out = Path(out_dir).absolute()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tag = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    stage = out.parent / f".{out.name}.tmp-{tag}"
-    stage.mkdir()
-    try:
-        yield stage
-        if out.exists():
-            old = out.parent / f".{out.name}.old-{tag}"
-            out.rename(old)
-            stage.rename(out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            stage.rename(out)
-    finally:
-        if stage.exists():
-            shutil.rmtree(stage, ignore_errors=True)
 
 
 def design_json(result: DesignResult, workers: int) -> dict:
@@ -193,17 +165,17 @@ def write_outputs(result: DesignResult, task: Task, folder: Path, workers: int) 
     save_png(render_scene(result.design, task, [t.q for t in e.tsls]), folder / "render.png")
 
 
-def finish_run(result: DesignResult, task: Task, out_dir: str | Path, verify: bool = True, workers: int = 1) -> Path:
-    """Write a run's outputs into ``out_dir`` atomically and return it.
+def finish_run(result: DesignResult, task: Task, claim: OutputClaim, verify: bool = True, workers: int = 1) -> Path:
+    """Write a run's outputs into the claimed folder atomically and return its path.
 
     ``verify``: also run the OMPL verification (SPEC §8, :func:`moirs_gym.report.verify_and_write`)
     of the best design, writing path.json, torques.png, path.png and report.md into the same staging
     folder before it is renamed into place.
     """
-    with staged_dir(out_dir) as stage:
+    with claim.staged() as stage:
         write_outputs(result, task, stage, workers)
         if verify:
             from moirs_gym.report import verify_and_write
 
             verify_and_write(result.design, task, stage, evaluation=result.evaluation, seed=result.evaluation.seed)
-    return Path(out_dir)
+    return claim.path

@@ -74,12 +74,14 @@ def test_tiny_design_run_writes_every_file_and_replaces_the_folder(tmp_path, cap
     assert {k: v for k, v in evaluated.items() if k != "eval_seconds"} == {
         k: v for k, v in first.items() if k not in ("eval_seconds", "run")
     }
-    # A second run into the same folder replaces it whole, and leaves no staging folder behind.
-    assert (
-        main(["design", "--task", str(task), "--agent", "random", "--budget", "12", "--out", str(out), "--no-verify"])
-        == 0
-    )
+    # A second run into the same folder is refused, unless it may replace the earlier run: then it
+    # replaces it whole (no file of the first run is left), and leaves no staging folder behind.
+    again = ["design", "--task", str(task), "--agent", "random", "--budget", "12", "--out", str(out), "--no-verify"]
+    assert main(again) == 2
+    assert "earlier design run" in capsys.readouterr().err
+    assert main([*again, "--overwrite"]) == 0
     _assert_complete(out, "random", 12)
+    assert not (out / "report.md").exists()  # the first run's verification is gone with it
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
 
@@ -97,7 +99,7 @@ def test_design_rejects_bad_arguments(tmp_path, capsys):
 def _start(task: Path, out: Path, log: Path, workers: int) -> subprocess.Popen:
     """A long design run in its own process group (so a signal reaches the workers too, like Ctrl-C)."""
     cmd = [sys.executable, "-m", "moirs_gym.cli", "design", "--task", str(task), "--agent", "ga"]
-    cmd += ["--budget", "1000000", "--workers", str(workers), "--out", str(out)]
+    cmd += ["--budget", "1000000", "--workers", str(workers), "--out", str(out), "--overwrite"]
     with open(log, "w") as err:
         # A shell starts background jobs with SIGINT ignored, and exec keeps that: give the run the
         # default disposition back, as an interactive terminal would.
