@@ -19,6 +19,10 @@ Each finished run is appended to ``OUT/runs.partial.jsonl`` (removed when the fi
 rerunning the same command after a crash or Ctrl-C runs only the missing runs.
 ``--combine DIR ... --out DIR`` merges the runs of earlier output folders into one set of files (a
 study run in pieces: one table and one plot).
+
+``--out`` follows :mod:`moirs_gym.outdir`: a new or empty folder, or one holding an earlier run of
+evaluate.py (its manifest ``.moirs-gym.json``) with ``--overwrite``; the agent mode writes into the
+folder as it goes (so an interrupted study resumes), ``--combine`` and ``--paper`` stage theirs.
 """
 
 from __future__ import annotations
@@ -34,8 +38,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from moirs_gym.errors import InputError
+from moirs_gym.errors import InputError, one_line
 from moirs_gym.files import write_atomic
+from moirs_gym.outdir import claim_output, out_path
 
 PROG = "evaluate.py"
 JOURNAL = "runs.partial.jsonl"  # finished runs of a study still going (or interrupted), one JSON line each
@@ -54,6 +59,7 @@ RUN_COLUMNS = (
     "seconds",
 )
 SUMMARY_COLUMNS = ("agent", "budget", "runs", "success_rate", "mean_objective", "mean_dof", "evaluations", "seconds")
+RESULT_FILES = ("results.csv", "results.json", "results.md", "success.png")
 
 
 class UsageError(InputError):
@@ -73,7 +79,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", default="0", help="comma-separated designer seeds (default 0)")
     p.add_argument("--jobs", type=int, default=1, help="runs in parallel processes (default 1)")
     p.add_argument("--combine", nargs="+", type=Path, metavar="DIR", help="merge the runs of earlier --out folders")
-    p.add_argument("--out", type=Path, help="output folder")
+    p.add_argument("--out", type=out_path, help="new output folder (or the folder of an interrupted study: resumes it)")
+    p.add_argument("--overwrite", action="store_true", help="replace --out when it holds an earlier evaluate.py run")
+    p.add_argument(
+        "--update-docs",
+        action="store_true",
+        help="--paper, for maintainers: also rewrite docs/results.md's paper section and docs/images/paper_*.png",
+    )
     return p
 
 
@@ -339,12 +351,10 @@ def plot_success(summary: list[dict[str, Any]], path: Path, title: str) -> None:
 
 
 def write_results(
-    rows: list[dict], args: argparse.Namespace, seconds: float, sources: list[str] | None = None
+    rows: list[dict], args: argparse.Namespace, out: Path, seconds: float, sources: list[str] | None = None
 ) -> list[dict]:
-    """The three result files and the plot in ``args.out``; ``sources``: the commands of combined runs."""
+    """The result files (:data:`RESULT_FILES`) in ``out``; ``sources``: the commands of combined runs."""
     summary = summarize(rows)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     command = " ".join(["python", PROG, *sys.argv[1:]]) if sys.argv[0].endswith(PROG) else None
     write_atomic(out / "results.csv", _csv_text(rows, RUN_COLUMNS))
     record = {"command": command, "seconds": round(seconds, 1), "summary": summary, "runs": rows}
@@ -395,7 +405,8 @@ def run_combine(args: argparse.Namespace) -> int:
     if args.agents:
         raise UsageError("--combine merges earlier runs: give it without --agents")
     rows, sources, seconds = combine_runs(args.combine)
-    summary = write_results(rows, args, seconds, sources)
+    with claim_output(args.out, PROG, overwrite=args.overwrite) as claim, claim.staged() as stage:
+        summary = write_results(rows, args, stage, seconds, sources)
     print(markdown_table(summary), end="")
     print(f"results in {args.out}")
     return 0
@@ -405,23 +416,26 @@ def run_agents(args: argparse.Namespace) -> int:
     """Run the study; every finished run is journalled in --out, so a rerun after a crash skips it."""
     jobs = make_jobs(args)
     start = time.perf_counter()
-    args.out.mkdir(parents=True, exist_ok=True)
-    journal = args.out / JOURNAL
-    done = read_journal(journal)
-    todo = [j for j in jobs if _job_key(j) not in done]
-    if len(todo) < len(jobs):
-        print(f"{PROG}: reusing {len(jobs) - len(todo)} finished runs from {journal}", file=sys.stderr)
-    with open(journal, "a") as f:
+    resume = (args.out.expanduser() / JOURNAL).is_file()  # an interrupted study: the same command resumes it
+    with claim_output(
+        args.out, PROG, overwrite=args.overwrite, resume=resume, staged=False, owns=(*RESULT_FILES, JOURNAL)
+    ) as claim:
+        journal = claim.path / JOURNAL
+        done = read_journal(journal)
+        todo = [j for j in jobs if _job_key(j) not in done]
+        if len(todo) < len(jobs):
+            print(f"{PROG}: reusing {len(jobs) - len(todo)} finished runs from {journal}", file=sys.stderr)
+        with open(journal, "a") as f:
 
-        def record(job: Job, row: dict[str, Any]) -> None:
-            f.write(json.dumps({"job": _job_fields(job), "row": row}) + "\n")
-            f.flush()
-            done[_job_key(job)] = row
+            def record(job: Job, row: dict[str, Any]) -> None:
+                f.write(json.dumps({"job": _job_fields(job), "row": row}) + "\n")
+                f.flush()
+                done[_job_key(job)] = row
 
-        run_jobs(todo, args.jobs, on_row=record)
-    rows = [done[_job_key(j)] for j in jobs]
-    summary = write_results(rows, args, time.perf_counter() - start)
-    journal.unlink()
+            run_jobs(todo, args.jobs, on_row=record)
+        rows = [done[_job_key(j)] for j in jobs]
+        summary = write_results(rows, args, claim.path, time.perf_counter() - start)
+        journal.unlink()
     print(markdown_table(summary), end="")
     print(f"results in {args.out}")
     return 0
@@ -437,13 +451,15 @@ def run_paper(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if args.update_docs and not args.paper:
+            raise UsageError("--update-docs goes with --paper (it writes the paper section of the docs)")
         if args.paper:
             return run_paper(args)
         if args.combine:
             return run_combine(args)
         return run_agents(args)
-    except UsageError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
+    except InputError as e:  # UsageError, and an --out refused by moirs_gym.outdir
+        print(f"{PROG}: error: {one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; rerun the same command to finish (finished runs are kept)", file=sys.stderr)

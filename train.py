@@ -9,6 +9,9 @@ TensorBoard logs (``tb/``) of the held-out evaluation (success rate, mean object
 designs, mean reward, mean DoF), and ``learning_curve.png``. ``--timesteps`` is the total step count
 of the run: a resumed run loads the checkpoint (weights, optimiser state, step count) and trains on
 to that total without resetting the step counter.
+
+``--out`` follows :mod:`moirs_gym.outdir`: a new or empty folder; an earlier train.py run folder is
+continued in place with ``--resume`` or replaced with ``--overwrite``; nothing else is written into.
 """
 
 from __future__ import annotations
@@ -28,9 +31,11 @@ import moirs_gym
 from agents.ppo import DEFAULT_CONFIG, evaluate_policy_on, load_config, load_model, new_model, save_model
 from moirs_gym.errors import InputError
 from moirs_gym.files import write_atomic
+from moirs_gym.outdir import claim_output, out_path
 
 PROG = "train.py"
 EVAL_COLUMNS = ("timesteps", "success_rate", "mean_objective", "mean_reward", "mean_dof", "seconds")
+RUN_FILES = ("model.zip", "config.yaml", "eval.csv", "learning_curve.png", "checkpoints/", "tb/")  # what a run writes
 
 
 class UsageError(InputError):
@@ -43,9 +48,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--timesteps", type=int, required=True, help="total environment steps of the run")
     p.add_argument("--seed", type=int, default=0, help="seed of PPO and of the environments (default 0)")
     p.add_argument("--n-envs", type=int, default=2, help="environments; >= 2 run in subprocesses (default 2)")
-    p.add_argument("--out", type=Path, required=True, help="run folder")
+    p.add_argument("--out", type=out_path, required=True, help="new run folder (or the run to continue: --resume)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="PPO config YAML")
     p.add_argument("--resume", type=Path, help="checkpoint zip to continue from (its step count is kept)")
+    p.add_argument("--overwrite", action="store_true", help="replace --out when it holds an earlier train.py run")
     return p.parse_args(argv)
 
 
@@ -116,14 +122,13 @@ def versions() -> dict[str, str]:
     }
 
 
-def make_callbacks(model: Any, args: argparse.Namespace, config: dict[str, Any], tasks: list, total: int):
+def make_callbacks(model: Any, args: argparse.Namespace, out: Path, config: dict[str, Any], tasks: list, total: int):
     """Held-out evaluation (TensorBoard + eval.csv), checkpoints with the step count, a tqdm progress bar."""
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
     from tqdm import tqdm
 
     from moirs_gym.env import DesignEnv
 
-    out: Path = args.out
     eval_cfg, ckpt_cfg = config.get("eval") or {}, config.get("checkpoint") or {}
     eval_every, ckpt_every = int(eval_cfg.get("freq", 10000)), int(ckpt_cfg.get("freq", 10000))
 
@@ -213,7 +218,15 @@ def plot_learning_curve(csv_path: Path, png_path: Path, title: str) -> None:
 def train(args: argparse.Namespace) -> Path:
     """Run (or resume) a training run; return the path of the final model."""
     config = load_config(args.config)
-    args.out.mkdir(parents=True, exist_ok=True)
+    hint = "pass --overwrite to replace it or --resume CHECKPOINT to continue it"
+    resume = args.resume is not None
+    with claim_output(
+        args.out, PROG, overwrite=args.overwrite, resume=resume, staged=False, owns=RUN_FILES, hint=hint
+    ) as claim:
+        return _train(args, config, claim.path)
+
+
+def _train(args: argparse.Namespace, config: dict[str, Any], out: Path) -> Path:
     env_kwargs = dict(config.get("env") or {})
     vec = make_vec_env(args.env, args.n_envs, args.seed, env_kwargs)
     eval_cfg = config.get("eval") or {}
@@ -221,9 +234,9 @@ def train(args: argparse.Namespace) -> Path:
     start = time.perf_counter()
     try:
         if args.resume is not None:
-            model = load_model(args.resume, env=vec, tensorboard_log=str(args.out / "tb"))
+            model = load_model(args.resume, env=vec, tensorboard_log=str(out / "tb"))
         else:
-            model = new_model(vec, config, args.seed, tensorboard_log=str(args.out / "tb"))
+            model = new_model(vec, config, args.seed, tensorboard_log=str(out / "tb"))
         remaining = max(args.timesteps - model.num_timesteps, 0)
         record = {
             "config": config,
@@ -232,18 +245,18 @@ def train(args: argparse.Namespace) -> Path:
             "versions": versions(),
             "started_at_timesteps": int(model.num_timesteps),
         }
-        write_atomic(args.out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
-        callbacks = make_callbacks(model, args, config, tasks, args.timesteps)
+        write_atomic(out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
+        callbacks = make_callbacks(model, args, out, config, tasks, args.timesteps)
         # reset_num_timesteps=False keeps the checkpoint's count (and its schedule position) on resume.
         model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name="ppo")
-        final = args.out / "model.zip"
+        final = out / "model.zip"
         save_model(model, final)
         record.update(timesteps=int(model.num_timesteps), seconds=round(time.perf_counter() - start, 1))
-        write_atomic(args.out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
+        write_atomic(out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
     finally:
         vec.close()
-    if (args.out / "eval.csv").exists():
-        plot_learning_curve(args.out / "eval.csv", args.out / "learning_curve.png", f"MaskablePPO on {args.env}")
+    if (out / "eval.csv").exists():
+        plot_learning_curve(out / "eval.csv", out / "learning_curve.png", f"MaskablePPO on {args.env}")
     return final
 
 

@@ -98,21 +98,32 @@ def new_model(env: Any, config: dict[str, Any], seed: int, tensorboard_log: str 
 
 
 def load_model(path: str | Path, env: Any = None, **overrides: Any):
-    """Load a MaskablePPO zip (CPU); ``overrides`` replace saved attributes (e.g. ``n_steps``)."""
+    """Load a MaskablePPO zip (CPU); ``overrides`` replace saved attributes (e.g. ``n_steps``).
+
+    The zip's TensorBoard folder (where it was trained, e.g. ``runs/NAME/tb``, relative) is dropped
+    unless ``tensorboard_log`` is given: a warm-started search would otherwise log into the current folder.
+    """
     from sb3_contrib import MaskablePPO
 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no policy file {path}")
-    return MaskablePPO.load(path, env=env, device="cpu", **overrides)
+    return MaskablePPO.load(path, env=env, device="cpu", **{"tensorboard_log": None, **overrides})
 
 
 def save_model(model: Any, path: str | Path) -> Path:
-    """Save a model zip atomically (SB3 writes to a path, so through a temp zip beside it and a rename)."""
+    """Save a model zip atomically (SB3 writes to a path, so through a temp file beside it and a rename).
+
+    The temp file is named as :func:`moirs_gym.files.write_atomic`'s, which output folders know as debris.
+    """
     path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.zip")
-    model.save(tmp)
-    os.replace(tmp, path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        model.save(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 

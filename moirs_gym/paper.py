@@ -3,9 +3,10 @@
 :func:`reproduce` runs the GA on I-A, I-B, II-A, II-B and III (fixed seed and budget), verifies each
 design, checks the II-A design on the neighbouring TSLs 3–6, evaluates the UR10 and the Gen3 on II-B
 and conventional 3-DoF arms on I-A, and writes ``OUT/<case>/`` (design.json, path.json, torques.png,
-path.png, report.md), ``OUT/summary.json`` and the section "## The paper reproduced" of
-``docs/results.md`` (pictures copied to ``docs/images/``). ``python evaluate.py --paper --out DIR``
-is the command.
+path.png, report.md) and ``OUT/summary.json``; ``python evaluate.py --paper --out DIR`` is the command,
+and writes nothing outside ``DIR``. :func:`write_docs` puts the section "## The paper reproduced" into
+``docs/results.md`` (pictures copied to ``docs/images/``) only when a maintainer asks for it with
+``--update-docs``; its text names the portable command (:func:`paper_command`), never a local path.
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,13 +21,17 @@ from pathlib import Path
 import numpy as np
 
 from moirs_gym.design import Design, random_design
+from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluation, EvaluatorPool, evaluate
 from moirs_gym.files import write_atomic
+from moirs_gym.outdir import claim_output
 from moirs_gym.report import verify_and_write
 from moirs_gym.task import TSL, Task, load_task
 
 ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"  # the checkout's docs: written only by --update-docs
 SECTION = "## The paper reproduced"
+TOOL = "evaluate.py --paper"  # the manifest's tool: a paper folder is not an agent-mode one
 
 
 @dataclass(frozen=True)
@@ -113,12 +117,11 @@ def reproduce(
     budget: int = 4000,
     seed: int = 0,
     workers: int = 2,
-    docs: bool = True,
     time_limit: float = 20.0,
     conventional_samples: int = 2000,
     progress=print,
 ) -> dict:
-    """Run the whole reproduction; return the summary (also ``OUT/summary.json``)."""
+    """Run the whole reproduction into ``out_dir``; return the summary (also ``OUT/summary.json``)."""
     from agents.ga import run_ga
     from moirs_gym.baselines import robot_chain
     from moirs_gym.render import render_scene, save_png
@@ -193,8 +196,6 @@ def reproduce(
     summary["claims"] = claims(summary)
     summary["seconds"] = round(time.perf_counter() - start, 1)
     write_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
-    if docs:
-        write_docs(summary, out)
     return summary
 
 
@@ -234,19 +235,28 @@ def claims(summary: dict) -> list[dict]:
     ]
 
 
-def _copy_image(src: Path, name: str) -> str:
-    images = ROOT / "docs" / "images"
-    images.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(src, images / name)
-    return f"images/{name}"
+def paper_command(summary: dict) -> str:
+    """The command that reproduces ``summary``, portable (relative, the defaults left out): for the docs."""
+    options = [("--budget", summary["budget"], PAPER_BUDGET), ("--seeds", summary["seed"], 0)]
+    options.append(("--jobs", summary["workers"], 2))
+    extra = "".join(f" {flag} {value}" for flag, value, default in options if value != default)
+    return f"python evaluate.py --paper{extra} --out results/paper"
 
 
-def write_docs(summary: dict, out: Path) -> Path:
-    """Replace (or add) the section "## The paper reproduced" of docs/results.md; copy the pictures."""
+def write_docs(summary: dict, out: Path, docs: Path = DOCS) -> Path:
+    """Replace (or add) the section "## The paper reproduced" of ``docs/results.md``; copy the pictures.
+
+    ``out`` is the reproduction's folder (the pictures' source); the text never names it.
+    """
+
+    def copy_image(src: Path, name: str) -> str:
+        write_atomic(docs / "images" / name, src.read_bytes())
+        return f"images/{name}"
+
     lines = [
         SECTION,
         "",
-        f"`python evaluate.py --paper --out {out}` (GA seed {summary['seed']}, budget {summary['budget']} "
+        f"`{paper_command(summary)}` (GA seed {summary['seed']}, budget {summary['budget']} "
         f"unique evaluations per case, {summary['workers']} workers; {summary['seconds']:.0f} s in all on 2 cores). "
         "Each GA design is verified with RRT-Connect (OMPL) between its TSL solutions and its torques are taken "
         "along the timed path (inverse dynamics with velocities and accelerations). Our cells are our reading of "
@@ -318,9 +328,9 @@ def write_docs(summary: dict, out: Path) -> Path:
         if (folder / "path.png").exists():
             lines.append(f"**{key}** `{r['composition']}`: tool path and torques along it")
             lines.append("")
-            lines.append(f"![{key} path]({_copy_image(folder / 'path.png', f'paper_{slug}_path.png')})")
+            lines.append(f"![{key} path]({copy_image(folder / 'path.png', f'paper_{slug}_path.png')})")
             if (folder / "torques.png").exists():
-                lines.append(f"![{key} torques]({_copy_image(folder / 'torques.png', f'paper_{slug}_torques.png')})")
+                lines.append(f"![{key} torques]({copy_image(folder / 'torques.png', f'paper_{slug}_torques.png')})")
             lines.append("")
     for name in ("ur10", "gen3"):
         src = out / f"II-B-{name}" / "render.png"
@@ -328,7 +338,7 @@ def write_docs(summary: dict, out: Path) -> Path:
             lines += [
                 f"**{name} on II-B** (at its best IK solution of each TSL)",
                 "",
-                f"![{name}]({_copy_image(src, f'paper_II_B_{name}.png')})",
+                f"![{name}]({copy_image(src, f'paper_II_B_{name}.png')})",
                 "",
             ]
     src = out / "I-A-conventional" / "render.png"
@@ -338,11 +348,11 @@ def write_docs(summary: dict, out: Path) -> Path:
             f"**conventional 3-DoF arm on I-A** `{conv['least_colliding']}` (the least colliding that "
             "reaches every TSL)",
             "",
-            f"![conventional]({_copy_image(src, 'paper_I_A_conventional.png')})",
+            f"![conventional]({copy_image(src, 'paper_I_A_conventional.png')})",
             "",
         ]
     section = "\n".join(lines) + "\n"
-    path = ROOT / "docs" / "results.md"
+    path = docs / "results.md"
     text = path.read_text() if path.exists() else "# Results\n\n"
     if SECTION in text:
         before, rest = text.split(SECTION, 1)
@@ -359,18 +369,25 @@ AGENT_MODE_DEFAULT_BUDGET = "16,200"  # evaluate.py's --budget default (its agen
 
 
 def main(args) -> int:
-    """``python evaluate.py --paper --out DIR [--budget N] [--seeds S] [--jobs W]`` (evaluate.py's parser).
+    """``python evaluate.py --paper --out DIR [--budget N] [--seeds S] [--jobs W] [--overwrite] [--update-docs]``.
 
     ``--budget`` is the GA budget per case (default 4000; with a list, its last value), ``--seeds``'s
-    first value the GA seed, ``--jobs`` the evaluator processes (at least 2).
+    first value the GA seed, ``--jobs`` the evaluator processes (at least 2). The outputs are staged
+    into ``--out`` (:mod:`moirs_gym.outdir`); ``--update-docs`` then rewrites the docs from them.
     """
     if args.out is None:
-        raise ValueError("--paper needs --out DIR")
+        raise InputError("--paper needs --out DIR")
+    if args.update_docs and not (DOCS / "results.md").is_file():
+        raise InputError(f"--update-docs: no {DOCS / 'results.md'}; it updates a source checkout's docs")
     text = str(args.budget)
     budget = PAPER_BUDGET if text == AGENT_MODE_DEFAULT_BUDGET else int(text.split(",")[-1])
     seed = int(str(args.seeds).split(",")[0])
-    summary = reproduce(args.out, budget=budget, seed=seed, workers=max(2, int(args.jobs)))
-    for claim in summary["claims"]:
-        print(f"{'holds' if claim['holds'] else 'DOES NOT HOLD'}: {claim['claim']} ({claim['ours']})")
+    with claim_output(args.out, TOOL, overwrite=args.overwrite) as claim:
+        with claim.staged() as stage:
+            summary = reproduce(stage, budget=budget, seed=seed, workers=max(2, int(args.jobs)))
+        if args.update_docs:
+            print(f"updated {write_docs(summary, claim.path)}")
+    for c in summary["claims"]:
+        print(f"{'holds' if c['holds'] else 'DOES NOT HOLD'}: {c['claim']} ({c['ours']})")
     print(f"done in {summary['seconds']:.0f} s; outputs in {args.out}")
     return 0

@@ -13,6 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # evaluate.py is a top-level script
 
 import evaluate  # noqa: E402
+from moirs_gym.outdir import MANIFEST  # noqa: E402
 
 POLICY = ROOT / "assets" / "policies" / "ppo_design_v1.zip"
 CASES = [str(ROOT / "envs" / "case_I_A.yaml"), str(ROOT / "envs" / "case_I_B.yaml")]
@@ -22,7 +23,8 @@ def _read(out: Path) -> tuple[list[dict], dict, str]:
     for name in ("results.csv", "results.json", "results.md", "success.png"):
         assert (out / name).is_file(), name
     assert Image.open(out / "success.png").size[0] > 100
-    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left
+    # no temp files or lock left: only the manifest that lets --overwrite recognise the folder
+    assert [p.name for p in out.iterdir() if p.name.startswith(".")] == [MANIFEST]
     with open(out / "results.csv") as f:
         rows = list(csv.DictReader(f))
     return rows, json.loads((out / "results.json").read_text()), (out / "results.md").read_text()

@@ -93,8 +93,10 @@ def test_tiny_training_learns_saves_reloads_designs_and_resumes(tmp_path):
     sys.path.insert(0, str(ROOT / "scripts"))
     import select_checkpoint
 
-    assert select_checkpoint.main([str(resumed), "--tasks", "2", "--from-step", "100"]) == 0
-    with open(resumed / "validation.csv") as f:
+    scores = tmp_path / "validation.csv"
+    assert select_checkpoint.main([str(resumed), "--tasks", "2", "--from-step", "100", "--out", str(scores)]) == 0
+    assert not (resumed / "validation.csv").exists()  # the run folder is train.py's: left alone
+    with open(scores) as f:
         rows = list(csv.DictReader(f))
     assert [int(r["steps"]) for r in rows] == [128, 192]
     assert all(0.0 <= float(r["success_rate"]) <= 1.0 for r in rows)
