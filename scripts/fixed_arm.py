@@ -29,23 +29,27 @@ from tqdm import tqdm
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from moirs_gym.design import Design  # noqa: E402
+from moirs_gym.design import Design, DesignError  # noqa: E402
 from moirs_gym.distributions import task_by_index  # noqa: E402
+from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.evaluator import EvaluatorPool  # noqa: E402
 from moirs_gym.files import write_atomic  # noqa: E402
+from moirs_gym.outdir import claim_file, out_path  # noqa: E402
 
+PROG = "fixed_arm.py"
 DISTRIBUTION = "random-clutter"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="fixed_arm.py", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     p.add_argument("--candidates", type=int, default=300, help="generating designs of training tasks to try")
     p.add_argument("--fit-tasks", type=int, default=200, help="training tasks the choice is made on")
     p.add_argument("--test-tasks", type=int, default=200, help="held-out test tasks it is scored on")
     p.add_argument("--portfolio", type=int, default=16, help="K arms of the fixed portfolio")
     p.add_argument("--also", action="append", default=[], metavar="COMP", help="another candidate (repeatable)")
     p.add_argument("--workers", type=int, default=1, help="evaluator processes")
-    p.add_argument("--out", type=Path, default=None, help="write the result as JSON here (atomic)")
+    p.add_argument("--out", type=out_path, default=None, help="write the result as JSON here (a new .json file)")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if the file exists")
     args = p.parse_args(argv)
     for name in ("candidates", "fit_tasks", "test_tasks", "portfolio", "workers"):
         if getattr(args, name) < 1:
@@ -82,21 +86,26 @@ def greedy_portfolio(feasible: np.ndarray, k: int) -> list[int]:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    return run_main(PROG, lambda: run(args))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Choose the fixed arm and portfolio, score them, print (and with --out write) the JSON."""
     start = time.perf_counter()
+    also = []
+    for comp in args.also:
+        try:
+            also.append(Design.parse(comp))
+        except DesignError as e:
+            raise InputError(f"--also {comp!r}: {e}") from None
+    out = claim_file(args.out, overwrite=args.overwrite, suffixes=(".json",)) if args.out is not None else None
     designs = list(
         dict.fromkeys(
             Design.parse(task_by_index(DISTRIBUTION, "train", i).extra["generator"]["design"])
             for i in tqdm(range(args.candidates), desc="candidates", unit="task")
         )
     )
-    for comp in args.also:
-        try:
-            design = Design.parse(comp)
-        except ValueError as e:
-            print(f"fixed_arm.py: error: --also {comp!r}: {e}", file=sys.stderr)
-            return 2
-        if design not in designs:
-            designs.append(design)
+    designs += [d for d in dict.fromkeys(also) if d not in designs]
     with EvaluatorPool(args.workers) as pool:
         fit_ok, fit_obj = feasibility(pool, designs, "train", args.fit_tasks)
         rate = fit_ok.mean(axis=1)
@@ -130,8 +139,8 @@ def main(argv: list[str] | None = None) -> int:
         "seconds": round(time.perf_counter() - start, 1),
     }
     text = json.dumps(result, indent=2)
-    if args.out is not None:
-        write_atomic(args.out, text + "\n")
+    if out is not None:
+        write_atomic(out, text + "\n")
     print(text)
     return 0
 

@@ -1,13 +1,16 @@
-"""Run the GA and random search on the paper's case studies and write the table into docs/results.md.
+"""Run the GA and random search on the paper's case studies and tabulate them (docs/results.md).
 
 For every case (envs/case_*.yaml) and seed, both designers run with the same budget (the CLI's
 default) and workers, as ``moirs-gym design`` does; the paper's own compositions are evaluated with
-our evaluator beside them. Raw per-run records go to ``results/ga_results.json`` (reused on a rerun
-with the same budget, so an interrupted study resumes); the markdown section "Genetic algorithm and
-random search on the case studies" of docs/results.md is replaced, other sections are kept.
+our evaluator beside them. Everything goes into ``--out`` (:mod:`moirs_gym.outdir`): the per-run
+records ``ga_results.json`` (reused on a rerun with the same budget, so an interrupted study
+resumes) and the tables ``ga_results.md``. ``--update-docs`` (for maintainers) also replaces the
+tables of docs/results.md's section "Genetic algorithm and random search on the case studies" (the
+text around them is kept). A table is only written from complete records: ``--table-only`` with
+records missing is an error, never an emptied table.
 
-    python scripts/ga_results.py --workers 2            # 5 cases x 5 seeds x {ga, random}
-    python scripts/ga_results.py --table-only           # rewrite the section from the records
+    python scripts/ga_results.py --workers 2 --out results/ga              # 5 cases x 5 seeds x {ga, random}
+    python scripts/ga_results.py --table-only --out results/ga --update-docs  # the docs' tables from the records
 """
 
 from __future__ import annotations
@@ -24,11 +27,17 @@ sys.path.insert(0, str(ROOT))
 
 from agents.common import fitness  # noqa: E402
 from moirs_gym.design_run import DEFAULT_BUDGET, run_agent  # noqa: E402
+from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.evaluator import evaluate  # noqa: E402
 from moirs_gym.files import write_atomic  # noqa: E402
+from moirs_gym.outdir import claim_output, out_path  # noqa: E402
 from moirs_gym.task import load_task  # noqa: E402
 
+PROG = "ga_results.py"
 HEADING = "## Genetic algorithm and random search on the case studies"
+RECORDS, TABLES = "ga_results.json", "ga_results.md"  # in --out
+DOCS = ROOT / "docs" / "results.md"  # written only with --update-docs
+AGENTS = ("ga", "random")
 
 # SPEC §9: the paper's result per case. III's units 4 carry links the paper does not name: S1 here.
 CASES = {
@@ -87,7 +96,7 @@ def _spread(values: list[float]) -> str:
     return f"{statistics.median(values):.3f} [{min(values):.3f}–{max(values):.3f}]"
 
 
-def table(records: list[dict], papers: dict, budget: int, seeds: int, workers: int) -> str:
+def table(records: list[dict], papers: dict, budget: int, seeds: int, workers: int | str) -> str:
     """The markdown section: the main table, the paper's compositions in our evaluator, behaviour checks."""
     lines = [
         f"Budget {budget} unique evaluations per run, {seeds} seeds (0–{seeds - 1}) per case and designer, "
@@ -175,36 +184,74 @@ def write_section(path: Path, tables: str) -> None:
     write_atomic(path, text)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     ap.add_argument("--budget", type=int, default=DEFAULT_BUDGET)
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
-    ap.add_argument("--records", type=Path, default=ROOT / "results" / "ga_results.json")
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results.md")
-    ap.add_argument("--table-only", action="store_true", help="only rewrite the section from the records")
-    args = ap.parse_args()
-    records = json.loads(args.records.read_text()) if args.records.exists() else []
-    records = [r for r in records if r["budget"] == args.budget]
-    if not args.table_only:
-        for case in args.cases:
-            for agent in ("ga", "random"):
-                for seed in range(args.seeds):
-                    if any(r["case"] == case and r["agent"] == agent and r["seed"] == seed for r in records):
-                        continue
-                    rec = _record(case, agent, seed, args.budget, args.workers)
-                    print(
-                        f"{case} {agent} seed {seed}: {rec['composition']} feasible={rec['feasible']} "
-                        f"objective={_fmt(rec['objective'])} {rec['seconds']:.1f}s",
-                        flush=True,
-                    )
-                    records.append(rec)
-                    write_atomic(args.records, json.dumps(records, indent=1))
-    papers = {case: _paper(case) for case in CASES}
-    write_section(args.out, table(records, papers, args.budget, args.seeds, args.workers))
-    print(f"wrote {args.out}")
+    ap.add_argument("--out", type=out_path, required=True, help=f"study folder ({RECORDS}, {TABLES}); reruns resume")
+    ap.add_argument("--overwrite", action="store_true", help="discard the records of an earlier study in --out")
+    ap.add_argument("--table-only", action="store_true", help="only rebuild the tables from the records in --out")
+    ap.add_argument("--update-docs", action="store_true", help="maintainers: also rewrite docs/results.md's tables")
+    return ap.parse_args(argv)
+
+
+def missing(records: list[dict], cases: list[str], seeds: int) -> list[tuple[str, str, int]]:
+    """The (case, agent, seed) runs of the study that have no record."""
+    have = {(r["case"], r["agent"], r["seed"]) for r in records}
+    return [(c, a, s) for c in cases for a in AGENTS for s in range(seeds) if (c, a, s) not in have]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the missing records (unless --table-only), then write the tables (and, if asked, the docs')."""
+    if args.table_only and args.overwrite:
+        raise InputError("--table-only rebuilds the tables from the records: --overwrite would discard them")
+    if args.update_docs and set(args.cases) != set(CASES):
+        raise InputError("--update-docs rewrites the tables of every case: leave out --cases")
+    if args.update_docs and not DOCS.is_file():
+        raise InputError(f"--update-docs: no {DOCS}; it updates a source checkout's docs")
+    if args.table_only and not (args.out.expanduser() / RECORDS).is_file():
+        raise InputError(f"--table-only: no {RECORDS} in --out {args.out}; run the study first")
+    with claim_output(
+        args.out, PROG, overwrite=args.overwrite, resume=True, staged=False, owns=(RECORDS, TABLES)
+    ) as claim:
+        path = claim.path / RECORDS
+        every = json.loads(path.read_text()) if path.is_file() else []  # all budgets: each is kept
+        records = [r for r in every if r["budget"] == args.budget]
+        if not args.table_only:
+            for case, agent, seed in missing(records, args.cases, args.seeds):
+                rec = _record(case, agent, seed, args.budget, args.workers)
+                print(
+                    f"{case} {agent} seed {seed}: {rec['composition']} feasible={rec['feasible']} "
+                    f"objective={_fmt(rec['objective'])} {rec['seconds']:.1f}s",
+                    flush=True,
+                )
+                records.append(rec)
+                every.append(rec)
+                write_atomic(path, json.dumps(every, indent=1))
+        gaps = missing(records, args.cases, args.seeds)
+        if gaps:
+            raise InputError(
+                f"--table-only: {len(gaps)} runs of the study have no record at budget {args.budget} in {path} "
+                f"(e.g. {' '.join(map(str, gaps[0]))}); run it without --table-only first"
+            )
+        records = [r for r in records if r["case"] in args.cases and r["seed"] < args.seeds]
+        workers = "/".join(sorted({str(r["workers"]) for r in records}))
+        papers = {case: _paper(case) for case in CASES}
+        tables = table(records, papers, args.budget, args.seeds, workers)
+        write_atomic(claim.path / TABLES, f"{HEADING}\n\n{tables}")
+        print(f"wrote {claim.path / TABLES}")
+        if args.update_docs:
+            write_section(DOCS, tables)
+            print(f"updated {DOCS}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    return run_main(PROG, lambda: run(args))
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
