@@ -274,6 +274,10 @@ def claim_output(
             replace, or another run is writing it; or it cannot be created or written.
     """
     out = _check_path(out_arg, flag, staged)
+    try:
+        _clear_leftovers(out, flag, out_arg)
+    except OSError as e:
+        raise OutputError(f"{flag} {out_arg}: cannot write there ({e.strerror or e})") from None
     replaces = False
     if out.is_dir() and _content(out):
         manifest = read_manifest(out)
@@ -297,7 +301,6 @@ def claim_output(
             if fd is None:
                 raise OutputError(f"{flag} {out_arg}: another run is writing it now")
             claim._fds.append(fd)
-        _clear_leftovers(out, flag, out_arg)
         if staged:
             for fd in claim._fds:  # the staging folder's lock is the one that counts
                 os.close(fd)
