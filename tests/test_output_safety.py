@@ -1,0 +1,468 @@
+"""Never lose a user's files (issue 14): every ``--out`` takes only what its command owns.
+
+Every command and script that writes an ``--out`` is pointed at a folder of the user's own files, at
+the current folder, at "", at an unwritable path, at a home folder and at the parent of a git
+checkout: each must refuse in one line (exit 2) and leave every file as it was. Then the rules for
+earlier runs (``--overwrite``, resume, the lock of a running run, what killed runs leave) are run for
+real, and the checkout (docs/ included) must come out of it all unchanged.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from PIL import Image
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # evaluate.py and train.py are top-level scripts
+sys.path.insert(0, str(ROOT / "scripts"))
+
+import fixed_arm  # noqa: E402
+import ga_results  # noqa: E402
+import make_meshes  # noqa: E402
+import select_checkpoint  # noqa: E402
+
+import evaluate  # noqa: E402
+import train  # noqa: E402
+from agents.ppo import load_config  # noqa: E402
+from moirs_gym import paper  # noqa: E402
+from moirs_gym.cli import main as cli_main  # noqa: E402
+from moirs_gym.files import scratch_dir  # noqa: E402
+from moirs_gym.outdir import LOCK, MANIFEST, claim_output  # noqa: E402
+
+TASK = str(ROOT / "envs" / "case_I_A.yaml")
+COMP = "H1-H4(-45,S2)-H3(45,C2)"
+POLICY = ROOT / "assets" / "policies" / "ppo_design_v1.zip"
+ENV = {**os.environ, "PYTHONPATH": str(ROOT)}  # subprocesses run this tree's code
+
+
+def call(main, argv: list[str]) -> int:
+    """An entry point's exit status (argparse exits with SystemExit)."""
+    try:
+        return main(argv)
+    except SystemExit as e:
+        return e.code
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    """Every path below ``folder`` with its content's hash ("dir" for folders, a symlink's target)."""
+    out = {}
+    for p in sorted(folder.rglob("*")):
+        key = p.relative_to(folder).as_posix()
+        if p.is_symlink():
+            out[key] = f"-> {os.readlink(p)}"
+        elif p.is_dir():
+            out[key] = "dir"
+        else:
+            out[key] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def checkout_state() -> tuple[str, dict[str, str]]:
+    """The checkout's git status and its docs/ (which no command may touch without --update-docs)."""
+    status = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain"], capture_output=True, text=True)
+    return status.stdout, snapshot(ROOT / "docs")
+
+
+def error_lines(capsys) -> list[str]:
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return [line for line in err.splitlines() if "error:" in line]
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory) -> Path:
+    """A real (tiny) evaluate.py study: the input of --combine."""
+    out = tmp_path_factory.mktemp("study") / "s"
+    assert evaluate.main(["--agents", "random", "--tasks", TASK, "--budget", "2", "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def train_run(tmp_path_factory) -> Path:
+    """A train.py-like run folder holding only a policy: the input of select_checkpoint.py."""
+    run = tmp_path_factory.mktemp("trained") / "run"
+    run.mkdir()
+    shutil.copyfile(POLICY, run / "model.zip")
+    return run
+
+
+# name -> (entry point, argv for an --out, suffix of an output file or None for a folder)
+TOOLS = {
+    "design": (cli_main, lambda o, d: ["design", "--task", TASK, "--agent", "ga", "--budget", "8", "--out", o], None),
+    "verify": (cli_main, lambda o, d: ["verify", COMP, "--task", TASK, "--time-limit", "0.2", "--out", o], None),
+    "urdf": (cli_main, lambda o, d: ["urdf", COMP, "--out", o], None),
+    "urdf --ros-package": (cli_main, lambda o, d: ["urdf", COMP, "--ros-package", "arm", "--out", o], None),
+    "evaluate --urdf-out": (cli_main, lambda o, d: ["evaluate", COMP, "--task", TASK, "--urdf-out", o], None),
+    "render": (cli_main, lambda o, d: ["render", COMP, "--width", "64", "--height", "48", "--out", o], ".png"),
+    "evaluate.py": (
+        evaluate.main,
+        lambda o, d: ["--agents", "random", "--tasks", TASK, "--budget", "2", "--out", o],
+        None,
+    ),
+    "evaluate.py --combine": (evaluate.main, lambda o, d: ["--combine", str(d["study"]), "--out", o], None),
+    "evaluate.py --paper": (
+        evaluate.main,
+        lambda o, d: ["--paper", "--budget", "4", "--update-docs", "--out", o],
+        None,
+    ),
+    "train.py": (
+        train.main,
+        lambda o, d: ["--env", "moirs/CaseIA-v0", "--timesteps", "64", "--n-envs", "1", "--out", o],
+        None,
+    ),
+    "ga_results.py": (
+        ga_results.main,
+        lambda o, d: ["--budget", "2", "--seeds", "1", "--cases", "I-A", "--workers", "1", "--out", o],
+        None,
+    ),
+    "make_meshes.py": (make_meshes.main, lambda o, d: ["--out", o], None),
+    "fixed_arm.py": (
+        fixed_arm.main,
+        lambda o, d: ["--candidates", "1", "--fit-tasks", "1", "--test-tasks", "1", "--portfolio", "1", "--out", o],
+        ".json",
+    ),
+    "select_checkpoint.py": (select_checkpoint.main, lambda o, d: [str(d["run"]), "--tasks", "1", "--out", o], ".csv"),
+}
+TARGETS = ("user folder", "user file", "current folder", "empty", "unwritable", "home", "checkout parent")
+
+
+@pytest.mark.parametrize("target", TARGETS)
+@pytest.mark.parametrize("tool", TOOLS)
+def test_every_out_refuses_what_it_does_not_own(tool, target, tmp_path, monkeypatch, capsys, study, train_run):
+    main, argv, suffix = TOOLS[tool]
+    if target == "user file" and suffix is None:
+        pytest.skip("a folder command: a file as --out is refused like any non-folder")
+    # The user's world: files in the current folder, a folder of their own, a home, a git checkout.
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "todo.txt").write_text("the user's\n")
+    (tmp_path / "mine" / "data").mkdir(parents=True)
+    (tmp_path / "mine" / "notes.txt").write_text("keep me\n")
+    (tmp_path / "mine" / "data" / "raw.csv").write_text("1,2\n")
+    (tmp_path / "mine" / f"picture{suffix or '.txt'}").write_text("the user's own file\n")
+    home = tmp_path / "home"
+    (home / ".ssh").mkdir(parents=True)
+    (home / ".ssh" / "id_ed25519").write_text("secret\n")
+    monkeypatch.setenv("HOME", str(home))
+    repo = tmp_path / "src" / "repo"
+    repo.mkdir(parents=True)
+    (repo / "main.py").write_text("print('hi')\n")
+    git = ["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@t"]
+    for cmd in (["init", "-q"], ["add", "main.py"], ["commit", "-qm", "first"]):
+        subprocess.run([*git, *cmd], check=True, capture_output=True)
+    out = {
+        "user folder": "mine",
+        "user file": f"mine/picture{suffix}",
+        "current folder": ".",
+        "empty": "",
+        "unwritable": f"/proc/x{suffix or ''}",
+        "home": "~",
+        "checkout parent": str(tmp_path / "src"),
+    }[target]
+    before, checkout = snapshot(tmp_path), checkout_state()
+
+    assert call(main, argv(out, {"study": study, "run": train_run})) == 2
+    assert len(error_lines(capsys)) == 1
+    assert snapshot(tmp_path) == before  # nothing deleted, changed or added, in the cwd or anywhere
+    assert checkout_state() == checkout
+    assert not Path("/proc/x").exists()
+
+
+def _design(out: str, *extra: str) -> list[str]:
+    return ["design", "--task", TASK, "--agent", "random", "--budget", "8", "--no-verify", "--out", out, *extra]
+
+
+def test_design_earlier_run_overwrite_and_a_users_file(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert cli_main(_design("run", "--seed", "1")) == 0
+    assert json.loads(Path("run/design.json").read_text())["run"]["seed"] == 1
+    manifest = json.loads(Path("run", MANIFEST).read_text())
+    assert manifest["tool"] == "design" and "design.json" in manifest["files"]
+    first = snapshot(tmp_path)
+    assert cli_main(_design("run", "--seed", "2")) == 2  # an earlier run: not without --overwrite
+    assert "earlier design run" in error_lines(capsys)[0] and snapshot(tmp_path) == first
+    assert cli_main(_design("run", "--seed", "2", "--overwrite")) == 0
+    assert json.loads(Path("run/design.json").read_text())["run"]["seed"] == 2
+    replaced = snapshot(tmp_path)
+    Path("run/my_notes.md").write_text("the user's notes on this run\n")
+    assert cli_main(_design("run", "--seed", "3", "--overwrite")) == 2  # never replaces a file it did not write
+    assert "my_notes.md" in error_lines(capsys)[0]
+    assert snapshot(tmp_path) == {**replaced, "run/my_notes.md": snapshot(tmp_path)["run/my_notes.md"]}
+    assert sorted(os.listdir(tmp_path)) == ["run"]  # no staging folder, nothing else in the cwd
+
+
+def test_design_refused_while_another_run_writes_and_cleaned_after_it_is_killed(tmp_path, capsys):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "moirs_gym.cli", *_design(str(out))]
+    cmd[cmd.index("8")] = "1000000"  # runs until killed
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while not list(tmp_path.glob(".run.tmp-*/" + LOCK)):  # claimed (and locked) before any work
+            assert proc.poll() is None and time.monotonic() < deadline, "the first run did not start"
+            time.sleep(0.1)
+        assert cli_main(_design(str(out))) == 2
+        assert "another run is writing it now" in error_lines(capsys)[0]
+        assert cli_main(_design(str(out), "--overwrite")) == 2  # not even with --overwrite
+        error_lines(capsys)
+    finally:
+        proc.kill()
+        proc.wait()
+    [stage] = tmp_path.glob(".run.tmp-*")  # what the killed run leaves: removed by the next run
+    assert cli_main(_design(str(out))) == 0
+    assert not stage.exists() and sorted(os.listdir(tmp_path)) == ["run"]
+
+
+def test_verify_earlier_run_and_overwrite(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    argv = ["verify", "H1-H2(45)-L3(45,S1)", "--task", str(ROOT / "envs" / "case_II_A.yaml"), "--out", "v"]
+    argv += ["--time-limit", "0.3"]
+    assert cli_main(argv) in (0, 1)  # 1: no path in the time (the files say so)
+    assert {"path.json", "path.png", "report.md", MANIFEST} <= set(os.listdir("v"))
+    assert cli_main(argv) == 2 and "earlier verify run" in error_lines(capsys)[0]
+    assert cli_main(["urdf", COMP, "--out", "v", "--overwrite"]) == 2  # another command's folder
+    assert "holds the output of verify" in error_lines(capsys)[0]
+    assert cli_main([*argv, "--overwrite"]) in (0, 1)
+    assert sorted(os.listdir(tmp_path)) == ["v"]
+
+
+def test_urdf_earlier_run_overwrite_and_ros_package(tmp_path, capsys):
+    out = tmp_path / "robot"
+    assert cli_main(["urdf", COMP, "--out", str(out)]) == 0
+    assert capsys.readouterr().out.strip() == str(out / "robot.urdf")
+    assert cli_main(["urdf", COMP, "--out", str(out)]) == 2
+    assert "--overwrite" in error_lines(capsys)[0]
+    assert cli_main(["urdf", COMP, "--out", str(out), "--ros-package", "arm", "--overwrite"]) == 0
+    assert capsys.readouterr().out.strip() == str(out / "urdf" / "arm.urdf")
+    assert not (out / "robot.urdf").exists()  # replaced whole: nothing of the earlier run is left
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["robot"]
+
+
+def _limited(limit: int):
+    def preexec() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG instead
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return preexec
+
+
+@pytest.mark.parametrize("ros", [False, True])
+def test_urdf_on_a_full_disk_leaves_no_half_folder_and_keeps_the_earlier_run(tmp_path, ros):
+    """A real write failure (RLIMIT_FSIZE: no file may grow past 5 kB, like a disk that fills up)."""
+    out = tmp_path / "robot"
+    extra = ["--ros-package", "arm"] if ros else []
+    cmd = [sys.executable, "-m", "moirs_gym.cli", "urdf", COMP, "--out", str(out), *extra]
+    full = subprocess.run(cmd, cwd=tmp_path, env=ENV, capture_output=True, text=True, preexec_fn=_limited(5000))
+    assert full.returncode == 2 and full.stderr.count("\n") == 1 and "File too large" in full.stderr
+    assert not any(tmp_path.iterdir())  # no folder, no half folder, no 0-byte mesh, no staging folder
+    # An earlier run in --out is kept whole when its replacement fails.
+    assert subprocess.run(cmd, cwd=tmp_path, env=ENV, capture_output=True).returncode == 0
+    before = snapshot(tmp_path)
+    again = subprocess.run([*cmd, "--overwrite"], cwd=tmp_path, env=ENV, capture_output=True, preexec_fn=_limited(5000))
+    assert again.returncode == 2 and snapshot(tmp_path) == before
+
+
+def test_render_file_rules_and_jpeg(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    argv = ["render", COMP, "--width", "80", "--height", "60", "--out"]
+    assert cli_main([*argv, "pic.png"]) == 0
+    assert Image.open("pic.png").format == "PNG"
+    assert cli_main([*argv, "pic.png"]) == 2 and "--overwrite" in error_lines(capsys)[0]
+    assert cli_main([*argv, "pic.png", "--overwrite"]) == 0
+    assert cli_main([*argv, "pic.jpg"]) == 0
+    with Image.open("pic.jpg") as img:
+        assert img.format == "JPEG" and img.size == (80, 60)  # real JPEG bytes, not a PNG named .jpg
+    Path("out").mkdir()
+    assert cli_main([*argv, "out"]) == 2  # a folder: named in the message, not a temp file's name
+    assert cli_main([*argv, "pic.gif"]) == 2
+    errors = error_lines(capsys)
+    assert "out: is a folder" in errors[0] and ".png" in errors[1] and ".tmp" not in " ".join(errors)
+    assert sorted(os.listdir(tmp_path)) == ["out", "pic.jpg", "pic.png"]
+
+
+def test_render_removes_the_temp_folders_of_killed_renders(tmp_path, monkeypatch):
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**ENV, "TMPDIR": str(tmp)}
+    # A process killed while its temporary URDF folder exists, as a render killed half way.
+    killed = "import os, signal\nfrom moirs_gym.files import scratch_dir\n"
+    killed += "with scratch_dir('moirs_render_'):\n    os.kill(os.getpid(), signal.SIGKILL)\n"
+    assert subprocess.run([sys.executable, "-c", killed], env=env).returncode == -signal.SIGKILL
+    [stale] = tmp.glob("moirs_render_*")
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    with scratch_dir("moirs_render_") as live:  # a render running now: its folder is kept
+        cmd = [sys.executable, "-m", "moirs_gym.cli", "render", COMP, "--width", "64", "--height", "48"]
+        done = subprocess.run([*cmd, "--out", str(tmp_path / "p.png")], cwd=tmp_path, env=env, capture_output=True)
+        assert done.returncode == 0, done.stderr
+        assert not stale.exists() and live.is_dir()
+    assert not any(tmp.iterdir())
+    assert sorted(os.listdir(tmp_path)) == ["p.png", "tmp"]
+
+
+def test_evaluate_study_earlier_run_resume_overwrite_and_lock(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    argv = ["--agents", "random", "--tasks", TASK, "--budget", "2", "--out", "study"]
+    assert evaluate.main(argv) == 0
+    done = snapshot(tmp_path)
+    assert evaluate.main(argv) == 2 and "--overwrite" in error_lines(capsys)[0]  # finished: not rerun into
+    assert snapshot(tmp_path) == done
+    # Interrupted (its journal is there): the same command resumes it, as documented.
+    (tmp_path / "study" / evaluate.JOURNAL).write_text("")
+    assert evaluate.main(argv) == 0 and not (tmp_path / "study" / evaluate.JOURNAL).exists()
+    assert evaluate.main([*argv, "--overwrite"]) == 0
+    # A second run while one writes the folder (holds its lock) is refused.
+    with claim_output("study", evaluate.PROG, resume=True, staged=False, owns=evaluate.RESULT_FILES):
+        assert evaluate.main([*argv, "--overwrite"]) == 2
+        assert "another run is writing it now" in error_lines(capsys)[0]
+    (tmp_path / "study" / "notes.md").write_text("the user's\n")
+    before = snapshot(tmp_path)
+    assert evaluate.main([*argv, "--overwrite"]) == 2 and "notes.md" in error_lines(capsys)[0]
+    assert evaluate.main(["--combine", "study", "--out", "study", "--overwrite"]) == 2
+    assert evaluate.main([*argv[:-2], "--out", "other", "--update-docs"]) == 2  # --update-docs is --paper's
+    error_lines(capsys)
+    assert snapshot(tmp_path) == before
+    assert sorted(os.listdir(tmp_path)) == ["study"]
+
+
+def test_combine_is_staged_and_replaces_only_with_overwrite(tmp_path, monkeypatch, capsys, study):
+    monkeypatch.chdir(tmp_path)
+    assert evaluate.main(["--combine", str(study), "--out", "all"]) == 0
+    assert json.loads(Path("all", MANIFEST).read_text())["tool"] == evaluate.PROG
+    assert evaluate.main(["--combine", str(study), "--out", "all"]) == 2
+    assert evaluate.main(["--combine", str(study), "--out", "all", "--overwrite"]) == 0
+    assert len(error_lines(capsys)) == 1
+    assert sorted(os.listdir(tmp_path)) == ["all"]
+
+
+def _tiny_config(folder: Path) -> Path:
+    cfg = load_config()
+    cfg["ppo"].update(n_steps=32, batch_size=16, n_epochs=1)
+    cfg.update(env={}, eval={"split": "test", "n_tasks": 1, "freq": 32}, checkpoint={"freq": 32})
+    path = folder / "tiny.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def test_train_refuses_an_earlier_run_and_keeps_tensorboard_under_out(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    config = _tiny_config(tmp_path)
+    argv = ["--env", "moirs/CaseIA-v0", "--timesteps", "32", "--n-envs", "1", "--config", str(config), "--out", "run"]
+    assert train.main(argv) == 0
+    assert any((tmp_path / "run" / "tb").rglob("events.out.tfevents*"))  # TensorBoard under --out only
+    trained = snapshot(tmp_path)
+    assert train.main(argv) == 2
+    assert "--resume" in error_lines(capsys)[0] and snapshot(tmp_path) == trained
+    assert sorted(os.listdir(tmp_path)) == ["run", "tiny.yaml"]
+
+
+@pytest.mark.slow
+def test_train_overwrite_replaces_and_resume_continues_in_place(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    config = _tiny_config(tmp_path)
+    argv = ["--env", "moirs/CaseIA-v0", "--n-envs", "1", "--config", str(config), "--out", "run"]
+    assert train.main([*argv, "--timesteps", "64"]) == 0
+    assert train.main([*argv, "--timesteps", "32", "--overwrite"]) == 0
+    rows = Path("run/eval.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["32", "32"]  # the earlier run's rows are gone with it
+    assert not Path("run/checkpoints/ppo_64_steps.zip").exists()
+    ckpt = "run/checkpoints/ppo_32_steps.zip"
+    assert train.main([*argv, "--timesteps", "64", "--resume", ckpt]) == 0  # continues in place
+    assert Path("run/checkpoints/ppo_64_steps.zip").is_file()
+    Path("run/mine.txt").write_text("the user's\n")
+    assert train.main([*argv, "--timesteps", "96", "--resume", ckpt]) == 2
+    assert train.main([*argv, "--timesteps", "32", "--overwrite"]) == 2
+    assert all("mine.txt" in line for line in error_lines(capsys))
+    assert Path("run/mine.txt").read_text() == "the user's\n"
+
+
+def test_ga_results_writes_only_under_out_and_never_empties_a_table(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    checkout = checkout_state()
+    assert ga_results.main(["--table-only", "--out", "fresh"]) == 2  # a fresh clone has no records
+    assert "no ga_results.json" in error_lines(capsys)[0] and not Path("fresh").exists()
+    study = ["--budget", "3", "--seeds", "1", "--cases", "I-A", "--workers", "1", "--out", "ga"]
+    assert ga_results.main(study) == 0
+    records = json.loads(Path("ga", ga_results.RECORDS).read_text())
+    assert {(r["case"], r["agent"]) for r in records} == {("I-A", "ga"), ("I-A", "random")}
+    tables = Path("ga", ga_results.TABLES).read_text()
+    assert tables.startswith(ga_results.HEADING) and "| I-A |" in tables and str(tmp_path) not in tables
+    assert ga_results.main([*study, "--table-only"]) == 0  # rebuilt from the records
+    assert Path("ga", ga_results.TABLES).read_text() == tables
+    more = [*study[:-6], "--cases", "I-A", "II-A", "--table-only", "--out", "ga"]
+    assert ga_results.main(more) == 2  # II-A has no records: an error, not a table without it
+    assert "no record" in error_lines(capsys)[0] and Path("ga", ga_results.TABLES).read_text() == tables
+    assert sorted(os.listdir(tmp_path)) == ["ga"] and checkout_state() == checkout
+
+
+def test_design_with_a_warm_started_policy_leaves_nothing_in_the_cwd(tmp_path, monkeypatch):
+    """The shipped policy was trained with TensorBoard in runs/ppo-design-v2/tb: a search from it logs nowhere."""
+    monkeypatch.chdir(tmp_path)
+    argv = ["design", "--task", TASK, "--agent", "ppo", "--model", str(POLICY), "--budget", "2", "--no-verify"]
+    assert cli_main([*argv, "--out", "d"]) == 0
+    assert sorted(os.listdir(tmp_path)) == ["d"]  # no runs/ppo-design-v2/tb from the policy's own training
+
+
+def test_the_paper_command_in_the_docs_is_portable():
+    summary = {"budget": paper.PAPER_BUDGET, "seed": 0, "workers": 2}
+    assert paper.paper_command(summary) == "python evaluate.py --paper --out results/paper"
+    summary = {"budget": 8, "seed": 3, "workers": 2}
+    assert paper.paper_command(summary) == "python evaluate.py --paper --budget 8 --seeds 3 --out results/paper"
+
+
+@pytest.mark.slow
+def test_paper_reproduction_writes_only_its_out_and_docs_only_when_asked(tmp_path, monkeypatch):
+    """A real (tiny) reproduction, then the docs writer on a copy of docs/: no local path in its text."""
+    monkeypatch.chdir(tmp_path)
+    checkout = checkout_state()
+    with claim_output("paper", paper.TOOL) as claim, claim.staged() as stage:
+        summary = paper.reproduce(stage, budget=4, workers=2, time_limit=0.2, conventional_samples=6)
+    assert (tmp_path / "paper" / "summary.json").is_file() and (tmp_path / "paper" / "I-A" / "design.json").is_file()
+    assert checkout_state() == checkout  # the reproduction wrote nothing outside its --out
+    docs = tmp_path / "docs"
+    shutil.copytree(ROOT / "docs", docs)
+    page = paper.write_docs(summary, tmp_path / "paper", docs)
+    text = page.read_text()
+    assert "python evaluate.py --paper --budget 4 --out results/paper" in text
+    assert str(tmp_path) not in text and str(ROOT) not in text
+    assert text.count(paper.SECTION) == 1 and "## Learned designer" in text  # the other sections are kept
+    assert checkout_state() == checkout
+    assert sorted(os.listdir(tmp_path)) == ["docs", "paper"]
+
+
+def test_what_killed_runs_leave_is_cleaned_up_or_restored(tmp_path):
+    """A killed write's temp file, a run killed between its two renames, a staging folder of a dead run."""
+    with claim_output(tmp_path / "study", "t", staged=False, owns=["results.json"]):
+        pass
+    debris = tmp_path / "study" / ".results.json.k2j4x9.tmp"  # write_atomic's, left by a SIGKILL
+    debris.write_text("half")
+    with claim_output(tmp_path / "study", "t", resume=True, staged=False, owns=["results.json"]):
+        assert not debris.exists()  # ours: removed; a file of the user's would have been refused
+    # Killed after moving the earlier run aside, before moving the new one in: the earlier run comes back.
+    with claim_output(tmp_path / "run", "t") as claim, claim.staged() as stage:
+        (stage / "a.txt").write_text("earlier")
+    (tmp_path / "run").rename(tmp_path / ".run.old-1234abcd")
+    with claim_output(tmp_path / "run", "t", overwrite=True) as claim:
+        assert (tmp_path / "run" / "a.txt").read_text() == "earlier" and claim.replaces
+    assert sorted(os.listdir(tmp_path)) == ["run", "study"]
+
+
+def test_a_symlinked_out_is_written_through_and_kept(tmp_path):
+    target = tmp_path / "disk" / "run"
+    target.parent.mkdir()
+    (tmp_path / "run").symlink_to(target)
+    for overwrite in (False, True):
+        assert cli_main(["urdf", COMP, "--out", str(tmp_path / "run"), *(["--overwrite"] if overwrite else [])]) == 0
+    assert (tmp_path / "run").is_symlink() and (target / "robot.urdf").is_file()
+    assert sorted(os.listdir(target.parent)) == ["run"]
