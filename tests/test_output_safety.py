@@ -137,14 +137,12 @@ TOOLS = {
     "select_checkpoint.py": (select_checkpoint.main, lambda o, d: [str(d["run"]), "--tasks", "1", "--out", o], ".csv"),
 }
 TARGETS = ("user folder", "user file", "current folder", "empty", "unwritable", "home", "checkout parent")
+CASES = [(tool, t) for tool, (_, _, suffix) in TOOLS.items() for t in TARGETS if suffix or t != "user file"]
 
 
-@pytest.mark.parametrize("target", TARGETS)
-@pytest.mark.parametrize("tool", TOOLS)
+@pytest.mark.parametrize("tool, target", CASES)
 def test_every_out_refuses_what_it_does_not_own(tool, target, tmp_path, monkeypatch, capsys, study, train_run):
     main, argv, suffix = TOOLS[tool]
-    if target == "user file" and suffix is None:
-        pytest.skip("a folder command: a file as --out is refused like any non-folder")
     # The user's world: files in the current folder, a folder of their own, a home, a git checkout.
     monkeypatch.chdir(tmp_path)
     (tmp_path / "todo.txt").write_text("the user's\n")
