@@ -15,7 +15,7 @@ from pathlib import Path
 
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError
-from moirs_gym.outdir import claim_file, claim_output, out_path
+from moirs_gym.outdir import OutputClaim, claim_file, claim_output, out_path
 from moirs_gym.task import load_task
 
 PROG = "moirs-gym"
@@ -49,7 +49,7 @@ def _args_urdf(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
 
 
-def _write_urdf_folder(design: Design, claim, ros_package: str | None = None) -> Path:
+def _write_urdf_folder(design: Design, claim: OutputClaim, ros_package: str | None = None) -> Path:
     """The URDF (+ meshes) or ROS package of ``design``, staged into the claimed folder; the URDF's path."""
     from moirs_gym.urdf import write_ros_package, write_urdf
 
