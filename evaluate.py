@@ -25,6 +25,9 @@ study run in pieces: one table and one plot).
 Bad input (a flag, a task file, a policy file) is one ``evaluate.py: error:`` line, exit 2, found
 before any run starts; options of one mode given to another (``--paper --agents ga``) are errors.
 The caps on budgets, seeds, tasks, jobs and runs are in README "Limits".
+``--out`` follows :mod:`moirs_gym.outdir`: a new or empty folder, or one holding an earlier run of
+evaluate.py (its manifest ``.moirs-gym.json``) with ``--overwrite``; the agent mode writes into the
+folder as it goes (so an interrupted study resumes), ``--combine`` and ``--paper`` stage theirs.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ from typing import Any
 from moirs_gym import limits
 from moirs_gym.errors import InputError, run_main
 from moirs_gym.files import write_atomic
+from moirs_gym.outdir import claim_output, out_path
 
 PROG = "evaluate.py"
 JOURNAL = "runs.partial.jsonl"  # finished runs of a study still going (or interrupted), one JSON line each
@@ -65,6 +69,7 @@ DEFAULT_BUDGETS, DEFAULT_SPLIT, DEFAULT_N_TASKS = "16,200", "test", 20  # agent 
 MAX_RUNS = 100_000  # runs of one study (agents x seeds x tasks x budgets)
 MAX_LIST = 100  # values of --budget / --seeds
 AGENT_MODE_OPTIONS = ("agents", "model", "tasks", "distribution", "split", "n_tasks")
+RESULT_FILES = ("results.csv", "results.json", "results.md", "success.png")
 
 
 class UsageError(InputError):
@@ -96,7 +101,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=workers, default=1, help="runs in parallel processes, at most the cores (default 1)")
     limits.add_force_workers(p, "--jobs")
     p.add_argument("--combine", nargs="+", type=Path, metavar="DIR", help="merge the runs of earlier --out folders")
-    p.add_argument("--out", type=Path, help="output folder")
+    p.add_argument("--out", type=out_path, help="new output folder (or the folder of an interrupted study: resumes it)")
+    p.add_argument("--overwrite", action="store_true", help="replace --out when it holds an earlier evaluate.py run")
+    p.add_argument(
+        "--update-docs",
+        action="store_true",
+        help="--paper, for maintainers: also rewrite docs/results.md's paper section and docs/images/paper_*.png",
+    )
     return p
 
 
@@ -409,12 +420,10 @@ def plot_success(summary: list[dict[str, Any]], path: Path, title: str) -> None:
 
 
 def write_results(
-    rows: list[dict], args: argparse.Namespace, seconds: float, sources: list[str] | None = None
+    rows: list[dict], args: argparse.Namespace, out: Path, seconds: float, sources: list[str] | None = None
 ) -> list[dict]:
-    """The three result files and the plot in ``args.out``; ``sources``: the commands of combined runs."""
+    """The result files (:data:`RESULT_FILES`) in ``out``; ``sources``: the commands of combined runs."""
     summary = summarize(rows)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     command = " ".join(["python", PROG, *sys.argv[1:]]) if sys.argv[0].endswith(PROG) else None
     write_atomic(out / "results.csv", _csv_text(rows, RUN_COLUMNS))
     record = {"command": command, "seconds": round(seconds, 1), "summary": summary, "runs": rows}
@@ -464,7 +473,8 @@ def run_combine(args: argparse.Namespace) -> int:
         raise UsageError("--out is required")
     _refuse_options(args, "--combine (it merges earlier runs)", (*AGENT_MODE_OPTIONS, "budget", "seeds"))
     rows, sources, seconds = combine_runs(args.combine)
-    summary = write_results(rows, args, seconds, sources)
+    with claim_output(args.out, PROG, overwrite=args.overwrite) as claim, claim.staged() as stage:
+        summary = write_results(rows, args, stage, seconds, sources)
     print(markdown_table(summary), end="")
     print(f"results in {args.out}")
     return 0
@@ -474,23 +484,26 @@ def run_agents(args: argparse.Namespace) -> int:
     """Run the study; every finished run is journalled in --out, so a rerun after a crash skips it."""
     jobs = make_jobs(args)
     start = time.perf_counter()
-    args.out.mkdir(parents=True, exist_ok=True)
-    journal = args.out / JOURNAL
-    done = read_journal(journal)
-    todo = [j for j in jobs if _job_key(j) not in done]
-    if len(todo) < len(jobs):
-        print(f"{PROG}: reusing {len(jobs) - len(todo)} finished runs from {journal}", file=sys.stderr)
-    with open(journal, "a") as f:
+    resume = (args.out.expanduser() / JOURNAL).is_file()  # an interrupted study: the same command resumes it
+    with claim_output(
+        args.out, PROG, overwrite=args.overwrite, resume=resume, staged=False, owns=(*RESULT_FILES, JOURNAL)
+    ) as claim:
+        journal = claim.path / JOURNAL
+        done = read_journal(journal)
+        todo = [j for j in jobs if _job_key(j) not in done]
+        if len(todo) < len(jobs):
+            print(f"{PROG}: reusing {len(jobs) - len(todo)} finished runs from {journal}", file=sys.stderr)
+        with open(journal, "a") as f:
 
-        def record(job: Job, row: dict[str, Any]) -> None:
-            f.write(json.dumps({"job": _job_fields(job), "row": row}) + "\n")
-            f.flush()
-            done[_job_key(job)] = row
+            def record(job: Job, row: dict[str, Any]) -> None:
+                f.write(json.dumps({"job": _job_fields(job), "row": row}) + "\n")
+                f.flush()
+                done[_job_key(job)] = row
 
-        run_jobs(todo, args.jobs, on_row=record)
-    rows = [done[_job_key(j)] for j in jobs]
-    summary = write_results(rows, args, time.perf_counter() - start)
-    journal.unlink()
+            run_jobs(todo, args.jobs, on_row=record)
+        rows = [done[_job_key(j)] for j in jobs]
+        summary = write_results(rows, args, claim.path, time.perf_counter() - start)
+        journal.unlink()
     print(markdown_table(summary), end="")
     print(f"results in {args.out}")
     return 0
@@ -515,6 +528,8 @@ def run_paper(args: argparse.Namespace) -> int:
 
 def _body(args: argparse.Namespace) -> int:
     try:
+        if args.update_docs and not args.paper:
+            raise UsageError("--update-docs goes with --paper (it writes the paper section of the docs)")
         if args.paper:
             return run_paper(args)
         if args.combine:

@@ -13,6 +13,9 @@ data only, loading them runs no code); both hold the optimiser state and the upd
 optimiser state, step count) and trains on to that total without resetting the step counter. It
 needs the run's config; a stable-baselines3 zip is resumed only with ``--trust-model``.
 
+``--out`` follows :mod:`moirs_gym.outdir`: a new or empty folder; an earlier train.py run folder is
+continued in place with ``--resume`` or replaced with ``--overwrite``; nothing else is written into.
+
 Bad input (a flag, the config, the checkpoint) is one ``train.py: error:`` line, exit 2, found before
 training starts. The caps on ``--timesteps``, ``--seed`` and ``--n-envs`` are in README "Limits".
 """
@@ -44,9 +47,12 @@ from agents.ppo import (
 from moirs_gym import limits
 from moirs_gym.errors import InputError, run_main
 from moirs_gym.files import write_atomic
+from moirs_gym.outdir import claim_output, out_path
 
 PROG = "train.py"
 EVAL_COLUMNS = ("timesteps", "success_rate", "mean_objective", "mean_reward", "mean_dof", "seconds")
+# what a run writes (its manifest)
+RUN_FILES = ("model.policy.zip", "config.yaml", "eval.csv", "learning_curve.png", "checkpoints/", "tb/")
 
 
 class UsageError(InputError):
@@ -70,7 +76,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="environments; >= 2 run in subprocesses, at most the cores (default 2)",
     )
     limits.add_force_workers(p, "--n-envs")
-    p.add_argument("--out", type=Path, required=True, help="run folder")
+    p.add_argument("--out", type=out_path, required=True, help="new run folder (or the run to continue: --resume)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="PPO config YAML")
     p.add_argument("--resume", type=Path, help="checkpoint (*.policy.zip) to continue from (its step count is kept)")
     p.add_argument(
@@ -79,6 +85,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="let --resume read a stable-baselines3 zip: loading one runs the code pickled in it, so only for a "
         "file whose source you trust",
     )
+    p.add_argument("--overwrite", action="store_true", help="replace --out when it holds an earlier train.py run")
     return p.parse_args(argv)
 
 
@@ -156,14 +163,13 @@ def held_out_tasks(env_id: str, split: str, n_tasks: int) -> list:
     return [source]
 
 
-def make_callbacks(model: Any, args: argparse.Namespace, config: dict[str, Any], tasks: list, total: int):
+def make_callbacks(model: Any, args: argparse.Namespace, out: Path, config: dict[str, Any], tasks: list, total: int):
     """Held-out evaluation (TensorBoard + eval.csv), checkpoints with the step count, a tqdm progress bar."""
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
     from tqdm import tqdm
 
     from moirs_gym.env import DesignEnv
 
-    out: Path = args.out
     eval_cfg, ckpt_cfg = config.get("eval") or {}, config.get("checkpoint") or {}
     eval_every, ckpt_every = int(eval_cfg.get("freq", 10000)), int(ckpt_cfg.get("freq", 10000))
 
@@ -259,7 +265,15 @@ def plot_learning_curve(csv_path: Path, png_path: Path, title: str) -> None:
 def train(args: argparse.Namespace) -> Path:
     """Run (or resume) a training run; return the path of the final model."""
     config = load_config(args.config)
-    args.out.mkdir(parents=True, exist_ok=True)
+    hint = "pass --overwrite to replace it or --resume CHECKPOINT to continue it"
+    resume = args.resume is not None
+    with claim_output(
+        args.out, PROG, overwrite=args.overwrite, resume=resume, staged=False, owns=RUN_FILES, hint=hint
+    ) as claim:
+        return _train(args, config, claim.path)
+
+
+def _train(args: argparse.Namespace, config: dict[str, Any], out: Path) -> Path:
     env_kwargs = dict(config.get("env") or {})
     vec = make_vec_env(args.env, args.n_envs, args.seed, env_kwargs)
     eval_cfg = config.get("eval") or {}
@@ -273,10 +287,10 @@ def train(args: argparse.Namespace) -> Path:
                 trust_model=args.trust_model,
                 training=True,
                 seed=args.seed,
-                tensorboard_log=str(args.out / "tb"),
+                tensorboard_log=str(out / "tb"),
             )
         else:
-            model = new_model(vec, config, args.seed, tensorboard_log=str(args.out / "tb"))
+            model = new_model(vec, config, args.seed, tensorboard_log=str(out / "tb"))
         remaining = max(args.timesteps - model.num_timesteps, 0)
         record = {
             "config": config,
@@ -285,17 +299,17 @@ def train(args: argparse.Namespace) -> Path:
             "versions": versions(),
             "started_at_timesteps": int(model.num_timesteps),
         }
-        write_atomic(args.out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
-        callbacks = make_callbacks(model, args, config, tasks, args.timesteps)
+        write_atomic(out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
+        callbacks = make_callbacks(model, args, out, config, tasks, args.timesteps)
         # reset_num_timesteps=False keeps the checkpoint's count (and its schedule position) on resume.
         model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name="ppo")
-        final = save_model(model, args.out / f"model{policy_file.SUFFIX}", env_id=args.env, config=config)
+        final = save_model(model, out / f"model{policy_file.SUFFIX}", env_id=args.env, config=config)
         record.update(timesteps=int(model.num_timesteps), seconds=round(time.perf_counter() - start, 1))
-        write_atomic(args.out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
+        write_atomic(out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
     finally:
         vec.close()
-    if (args.out / "eval.csv").exists():
-        plot_learning_curve(args.out / "eval.csv", args.out / "learning_curve.png", f"MaskablePPO on {args.env}")
+    if (out / "eval.csv").exists():
+        plot_learning_curve(out / "eval.csv", out / "learning_curve.png", f"MaskablePPO on {args.env}")
     return final
 
 

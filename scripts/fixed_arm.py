@@ -35,12 +35,14 @@ from moirs_gym.distributions import SPLIT_SIZES, task_by_index  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.evaluator import EvaluatorPool  # noqa: E402
 from moirs_gym.files import write_atomic  # noqa: E402
+from moirs_gym.outdir import claim_file, out_path  # noqa: E402
 
+PROG = "fixed_arm.py"
 DISTRIBUTION = "random-clutter"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="fixed_arm.py", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     tasks = limits.int_range(1, limits.MAX_N_TASKS)
     p.add_argument("--candidates", type=tasks, default=300, help="generating designs of training tasks to try")
     p.add_argument("--fit-tasks", type=tasks, default=200, help="training tasks the choice is made on")
@@ -51,7 +53,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     workers = limits.int_range(1, limits.MAX_FORCED_WORKERS)
     p.add_argument("--workers", type=workers, default=1, help="evaluator processes, at most the cores")
     limits.add_force_workers(p, "--workers")
-    p.add_argument("--out", type=Path, default=None, help="write the result as JSON here (atomic)")
+    p.add_argument("--out", type=out_path, default=None, help="write the result as JSON here (a new .json file)")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if the file exists")
     args = p.parse_args(argv)
     if args.portfolio > args.candidates:
         p.error(f"--portfolio {args.portfolio} exceeds --candidates {args.candidates}")
@@ -85,10 +88,11 @@ def greedy_portfolio(feasible: np.ndarray, k: int) -> list[int]:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    return run_main("fixed_arm.py", lambda: run(args))
+    return run_main(PROG, lambda: run(args))
 
 
 def run(args: argparse.Namespace) -> int:
+    """Choose the fixed arm and portfolio, score them, print (and with --out write) the JSON."""
     limits.check_workers(args.workers, "--workers", args.force_workers)
     also = []
     for comp in args.also:  # checked before the candidates are generated
@@ -97,15 +101,14 @@ def run(args: argparse.Namespace) -> int:
         except DesignError as e:
             raise InputError(f"--also {limits.shown(comp)}: {e}") from None
     start = time.perf_counter()
+    out = claim_file(args.out, overwrite=args.overwrite, suffixes=(".json",)) if args.out is not None else None
     designs = list(
         dict.fromkeys(
             Design.parse(task_by_index(DISTRIBUTION, "train", i).extra["generator"]["design"])
             for i in tqdm(range(args.candidates), desc="candidates", unit="task")
         )
     )
-    for design in also:
-        if design not in designs:
-            designs.append(design)
+    designs += [d for d in dict.fromkeys(also) if d not in designs]
     with EvaluatorPool(args.workers) as pool:
         fit_ok, fit_obj = feasibility(pool, designs, "train", args.fit_tasks)
         rate = fit_ok.mean(axis=1)
@@ -139,8 +142,8 @@ def run(args: argparse.Namespace) -> int:
         "seconds": round(time.perf_counter() - start, 1),
     }
     text = json.dumps(result, indent=2)
-    if args.out is not None:
-        write_atomic(args.out, text + "\n")
+    if out is not None:
+        write_atomic(out, text + "\n")
     print(text)
     return 0
 
