@@ -43,6 +43,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from moirs_gym import limits
 from moirs_gym.errors import InputError, run_main
 from moirs_gym.files import write_atomic
@@ -50,7 +52,8 @@ from moirs_gym.outdir import claim_output, out_path
 
 PROG = "evaluate.py"
 JOURNAL = "runs.partial.jsonl"  # finished runs of a study still going (or interrupted), one JSON line each
-AGENT_NAMES = ("ga", "random", "ppo", "ppo-search")
+AGENT_NAMES = ("ga", "random", "tpe", "ppo", "ppo-search", "fixed-arm", "fixed-portfolio")
+FIXED_AGENTS = ("fixed-arm", "fixed-portfolio")  # task-blind: scripts/fixed_arm.py chose them on training tasks
 RUN_COLUMNS = (
     "agent",
     "mode",
@@ -63,8 +66,13 @@ RUN_COLUMNS = (
     "composition",
     "evaluations",
     "seconds",
+    "reference_objective",
+    "score",
 )
-SUMMARY_COLUMNS = ("agent", "budget", "runs", "success_rate", "mean_objective", "mean_dof", "evaluations", "seconds")
+SUMMARY_COLUMNS = (
+    "agent", "budget", "runs", "score", "score_low", "score_high", "iqm", "iqm_low", "iqm_high",
+    "success_rate", "success_low", "success_high", "mean_objective", "mean_dof", "evaluations", "seconds",
+)  # fmt: skip
 DEFAULT_BUDGETS, DEFAULT_SPLIT, DEFAULT_N_TASKS = "16,200", "test", 20  # agent mode's
 MAX_RUNS = 100_000  # runs of one study (agents x seeds x tasks x budgets)
 MAX_LIST = 100  # values of --budget / --seeds
@@ -87,8 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="let --model be a stable-baselines3 zip: loading one runs the code pickled in it, so only for a file "
         "whose source you trust",
     )
+    p.add_argument("--fixed", type=Path, help="fixed-arm, fixed-portfolio: the JSON of scripts/fixed_arm.py")
     p.add_argument("--tasks", nargs="+", type=Path, help="task files or folders of them (*.yaml, *.yml, *.json)")
-    p.add_argument("--distribution", help="a task distribution (random-clutter, random-farm)")
+    p.add_argument("--distribution", help="a task distribution (random-clutter, random-farm, random-dense)")
     p.add_argument("--split", help=f"split of the distribution (default {DEFAULT_SPLIT})")
     p.add_argument(
         "--n-tasks",
@@ -165,6 +174,7 @@ class Job:
     seed: int
     model: str | None
     trust_model: bool = False  # --model may be a stable-baselines3 zip (not part of the run's identity)
+    fixed: str | None = None  # fixed-arm, fixed-portfolio: the scripts/fixed_arm.py result they come from
 
 
 def load_job_task(ref: tuple[str, ...]):
@@ -188,10 +198,14 @@ def _policy(path: str, trust_model: bool = False) -> Any:
 def run_job(job: Job) -> dict[str, Any]:
     """Run one job and return its results.csv row."""
     task = load_job_task(job.task_ref)
-    if job.agent in ("ga", "random"):
+    if job.agent in ("ga", "random", "tpe"):
         from moirs_gym.design_run import run_agent
 
         result = run_agent(job.agent, task, budget=job.budget, seed=job.seed)
+    elif job.agent in FIXED_AGENTS:
+        from agents.fixed import load_fixed, run_fixed
+
+        result = run_fixed(task, load_fixed(job.fixed, job.agent), name=job.agent)
     elif job.agent == "ppo":
         from agents.ppo import run_generalist
 
@@ -201,19 +215,25 @@ def run_job(job: Job) -> dict[str, Any]:
         from agents.ppo import run_search
 
         result = run_search(task, budget=job.budget, seed=job.seed, model=job.model, trust_model=job.trust_model)
+    from moirs_gym.references import reference_for, score
+
     e = result.evaluation
+    feasible = bool(e.feasible) and result.design.is_valid(task.conventional_only)
+    ref = reference_for(task)
     return {
         "agent": job.agent,
         "mode": job.mode,
         "budget": job.budget,
         "task": task.name,
         "seed": job.seed,
-        "feasible": bool(e.feasible),
-        "objective": round(e.objective, 4) if e.feasible else None,
+        "feasible": feasible,
+        "objective": round(e.objective, 4) if feasible else None,
         "dof": e.dof,
         "composition": e.composition,
         "evaluations": result.evaluations,
         "seconds": round(result.seconds, 3),
+        "reference_objective": None if ref is None else ref.objective,
+        "score": None if ref is None else score(feasible, e.objective, ref.objective),
     }
 
 
@@ -233,6 +253,16 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
         raise UsageError("--agents ppo needs a trained policy: --model PATH")
     if args.model is not None and not {"ppo", "ppo-search"} & set(agents):
         raise UsageError(f"--model is for the agents ppo and ppo-search, not {args.agents}")
+    fixed = [a for a in agents if a in FIXED_AGENTS]
+    if fixed and args.fixed is None:
+        raise UsageError(f"--agents {','.join(fixed)} needs the result of scripts/fixed_arm.py: --fixed FILE")
+    if args.fixed is not None and not fixed:
+        raise UsageError(f"--fixed is for the agents {' and '.join(FIXED_AGENTS)}, not {args.agents}")
+    if args.fixed is not None:
+        from agents.fixed import load_fixed
+
+        for kind in fixed:
+            load_fixed(limits.readable_file(args.fixed, "--fixed"), kind)
     if args.model is not None:
         from agents.ppo import check_policy
 
@@ -264,7 +294,8 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
         if not 1 <= args.n_tasks <= SPLIT_SIZES[args.split]:
             raise UsageError(f"--n-tasks must be in 1..{SPLIT_SIZES[args.split]}, got {args.n_tasks}")
         refs = [("dist", args.distribution, args.split, str(i)) for i in range(args.n_tasks)]
-    per_ref = sum(1 + sum(b > 1 for b in budgets) if a == "ppo" else len(budgets) for a in agents)
+    runs_of = {"ppo": 1 + sum(b > 1 for b in budgets), **dict.fromkeys(FIXED_AGENTS, 1)}
+    per_ref = sum(runs_of.get(a, len(budgets)) for a in agents)
     if per_ref * len(seeds) * len(refs) > MAX_RUNS:
         raise UsageError(f"{per_ref * len(seeds) * len(refs)} runs; a study has at most {MAX_RUNS}")
     if args.tasks is not None:  # every task file is checked before the first run
@@ -278,7 +309,12 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
     for agent in agents:
         for seed in seeds:
             for ref in refs:
-                if agent == "ppo":
+                if agent in FIXED_AGENTS:  # task-blind: one run, its budget the number of arms
+                    from agents.fixed import load_fixed
+
+                    k = len(load_fixed(args.fixed, agent))
+                    jobs.append(Job(agent, agent, k, ref, seed, None, False, str(args.fixed)))
+                elif agent == "ppo":
                     jobs.append(Job(agent, "zero-shot", 1, ref, seed, model, trust))
                     jobs += [Job(agent, "best-of-k", b, ref, seed, model, trust) for b in budgets if b > 1]
                 else:
@@ -318,7 +354,8 @@ def run_jobs(jobs: list[Job], n_jobs: int, on_row: Any = None) -> list[dict[str,
 
 def _job_fields(job: Job) -> list:
     """A job as the journal stores it; ``json.dumps`` of it is the job's key."""
-    return [job.agent, job.mode, job.budget, list(job.task_ref), job.seed, job.model]
+    fields = [job.agent, job.mode, job.budget, list(job.task_ref), job.seed, job.model]
+    return fields if job.fixed is None else [*fields, job.fixed]
 
 
 def _job_key(job: Job) -> str:
@@ -339,7 +376,14 @@ def read_journal(path: Path) -> dict[str, dict[str, Any]]:
 
 
 def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per (agent label, budget): runs, success rate, mean objective (feasible), mean DoF, evaluations, seconds."""
+    """Per (agent label, budget): runs, success rate, mean objective (feasible), mean DoF, evaluations, seconds.
+
+    With 95 % bootstrap intervals over tasks (:mod:`moirs_gym.stats`) of the success rate and, where
+    the tasks have reference objectives (Design-v1), of the mean score; with 3 or more seeds also the
+    interquartile mean of the scores over seeds x tasks with a stratified bootstrap interval.
+    """
+    from moirs_gym.stats import iqm_ci, mean_ci
+
     groups: dict[tuple[str, int], list[dict]] = {}
     for r in rows:
         label = (
@@ -349,18 +393,31 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     out = []
     for (label, budget), rs in groups.items():
         feasible = [r["objective"] for r in rs if r["feasible"]]
-        out.append(
-            {
-                "agent": label,
-                "budget": budget,
-                "runs": len(rs),
-                "success_rate": round(len(feasible) / len(rs), 4),
-                "mean_objective": round(sum(feasible) / len(feasible), 4) if feasible else None,
-                "mean_dof": round(sum(r["dof"] for r in rs) / len(rs), 3),
-                "evaluations": round(sum(r["evaluations"] for r in rs) / len(rs), 2),
-                "seconds": round(sum(r["seconds"] for r in rs) / len(rs), 3),
-            }
-        )
+        tasks = sorted({r["task"] for r in rs})
+        by_task = {t: [r for r in rs if r["task"] == t] for t in tasks}
+        success = mean_ci([np.mean([r["feasible"] for r in by_task[t]]) for t in tasks])
+        row = {
+            "agent": label,
+            "budget": budget,
+            "runs": len(rs),
+            "success_rate": round(len(feasible) / len(rs), 4),
+            "success_low": round(success.low, 4),
+            "success_high": round(success.high, 4),
+            "mean_objective": round(sum(feasible) / len(feasible), 4) if feasible else None,
+            "mean_dof": round(sum(r["dof"] for r in rs) / len(rs), 3),
+            "evaluations": round(sum(r["evaluations"] for r in rs) / len(rs), 2),
+            "seconds": round(sum(r["seconds"] for r in rs) / len(rs), 3),
+        }
+        if all(r.get("score") is not None for r in rs):
+            score = mean_ci([np.mean([r["score"] for r in by_task[t]]) for t in tasks])
+            row.update(score=round(score.value, 4), score_low=round(score.low, 4), score_high=round(score.high, 4))
+            seeds = sorted({r["seed"] for r in rs})
+            cells = {(r["seed"], r["task"]): r["score"] for r in rs}
+            if len(seeds) >= 3 and len(cells) == len(seeds) * len(tasks):
+                matrix = np.array([[cells[(sd, t)] for t in tasks] for sd in seeds])
+                e = iqm_ci(matrix)
+                row.update(iqm=round(e.value, 4), iqm_low=round(e.low, 4), iqm_high=round(e.high, 4))
+        out.append(row)
     return out
 
 
@@ -374,43 +431,60 @@ def _csv_text(rows: list[dict], columns: Sequence[str]) -> str:
 
 
 def markdown_table(summary: list[dict[str, Any]]) -> str:
-    lines = [
-        "| agent | budget | runs | success rate | mean objective (feasible) [Nm] | mean DoF | evaluations | "
-        "wall time [s] |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
-    ]
+    """The summary as a Markdown table; the score columns only when the tasks have references."""
+    scored = any("score" in s for s in summary)
+    iqm = any("iqm" in s for s in summary)
+    head = "| agent | budget | runs |"
+    head += " mean score [95 % CI] |" if scored else ""
+    head += " IQM score over seeds [95 % CI] |" if iqm else ""
+    head += " success rate [95 % CI] | mean objective (feasible) [Nm] | mean DoF | evaluations | wall time [s] |"
+    lines = [head, "|---|---:|---:|" + "---:|" * (scored + iqm) + "---:|---:|---:|---:|---:|"]
     for s in summary:
         obj = "—" if s["mean_objective"] is None else f"{s['mean_objective']:.3f}"
-        lines.append(
-            f"| {s['agent']} | {s['budget']} | {s['runs']} | {100 * s['success_rate']:.1f} % | {obj} | "
-            f"{s['mean_dof']:.2f} | {s['evaluations']:.1f} | {s['seconds']:.2f} |"
+        cells = f"| {s['agent']} | {s['budget']} | {s['runs']} |"
+        if scored:
+            cells += f" {s['score']:.3f} [{s['score_low']:.3f}, {s['score_high']:.3f}] |" if "score" in s else " — |"
+        if iqm:
+            cells += f" {s['iqm']:.3f} [{s['iqm_low']:.3f}, {s['iqm_high']:.3f}] |" if "iqm" in s else " — |"
+        cells += (
+            f" {100 * s['success_rate']:.1f} % [{100 * s.get('success_low', s['success_rate']):.1f}, "
+            f"{100 * s.get('success_high', s['success_rate']):.1f}] | {obj} | {s['mean_dof']:.2f} | "
+            f"{s['evaluations']:.1f} | {s['seconds']:.2f} |"
         )
+        lines.append(cells)
     return "\n".join(lines) + "\n"
 
 
 def plot_success(summary: list[dict[str, Any]], path: Path, title: str) -> None:
-    """Success rate against the mean evaluations used, one line per agent (PPO's two modes as one line)."""
+    """Mean score (where the tasks have references, else the success rate) against the mean evaluations
+    used, log x, one line per agent with its 95 % interval as a band (PPO's two modes as one line)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    lines: dict[str, list[tuple[float, float]]] = {}
+    scored = all("score" in s for s in summary)
+    key = "score" if scored else "success_rate"
+    lo, hi = ("score_low", "score_high") if scored else ("success_low", "success_high")
+    lines: dict[str, list[tuple[float, float, float, float]]] = {}
     for s in summary:
         name = "ppo (generalist)" if s["agent"].startswith("ppo ") else s["agent"]
-        lines.setdefault(name, []).append((max(s["evaluations"], 1.0), s["success_rate"]))
+        point = (max(s["evaluations"], 1.0), s[key], s.get(lo, s[key]), s.get(hi, s[key]))
+        lines.setdefault(name, []).append(point)
     fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
     try:
         for name, pts in sorted(lines.items()):
             pts.sort()
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], "-o", ms=4, label=name)
+            x = [p[0] for p in pts]
+            (line,) = ax.plot(x, [p[1] for p in pts], "-o", ms=4, label=name)
+            ax.fill_between(x, [p[2] for p in pts], [p[3] for p in pts], color=line.get_color(), alpha=0.15, lw=0)
         ax.set_xscale("log")
         ax.set_ylim(-0.02, 1.02)
         ax.set_xlabel("evaluations used (one episode / one fitness call each)")
-        ax.set_ylabel("success rate (feasible designs)")
-        ax.set_title(title, fontsize=9)
+        ax.set_ylabel("mean score (1 = reference objective)" if scored else "success rate (feasible designs)")
+        ax.set_title(title + " (bands: 95 % bootstrap CI over tasks)", fontsize=9)
         ax.grid(alpha=0.3, which="both")
-        ax.legend()
+        ax.legend(fontsize=8)
         fig.tight_layout()
         buf = io.BytesIO()
         fig.savefig(buf, format="png")

@@ -12,6 +12,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from moirs_gym.design import Design
 from moirs_gym.evaluator import Evaluation, EvaluatorPool, Settings
@@ -20,6 +21,19 @@ from moirs_gym.task import Task
 
 # Called with (unique evaluations so far, short status text) after each batch; the CLI drives tqdm with it.
 Progress = Callable[[int, str], None]
+
+
+class Designer(Protocol):
+    """The one interface of every designer: a task in, a :class:`DesignResult` out.
+
+    It spends at most ``budget`` unique evaluations, all through one :class:`Archive`
+    (``with Archive(task, budget, workers, progress=progress) as archive: ... archive.evaluate(designs)``),
+    and returns :func:`result_from` of that archive, so every designer is compared on the same count.
+    """
+
+    def __call__(
+        self, task: Task, *, budget: int, seed: int, workers: int = 1, progress: Progress | None = None, **options
+    ) -> DesignResult: ...
 
 
 def _max_objective() -> float:

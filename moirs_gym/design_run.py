@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from agents.common import HISTORY_COLUMNS, DesignResult, Progress
+from agents.common import HISTORY_COLUMNS, Designer, DesignResult, Progress
 from moirs_gym.errors import InputError
 from moirs_gym.files import json_text
 from moirs_gym.outdir import OutputClaim
@@ -37,14 +37,14 @@ class AgentError(InputError):
 
 @dataclass(frozen=True)
 class Agent:
-    """A designer: ``run(task, budget=, seed=, workers=, progress=, **options) -> DesignResult``.
+    """A registered designer: ``run`` is an :class:`agents.common.Designer`.
 
     ``options`` names the optional CLI parameters it takes (e.g. ``population``); ``check(options)``
     raises :class:`AgentError` for values it cannot run with, before any work.
     """
 
     name: str
-    run: Callable[..., DesignResult]
+    run: Designer
     options: frozenset[str]
     check: Callable[[dict], None] | None = None
 
@@ -59,6 +59,12 @@ def _random(task: Task, **kw) -> DesignResult:
     from agents.random_search import run_random
 
     return run_random(task, **kw)
+
+
+def _tpe(task: Task, **kw) -> DesignResult:
+    from agents.tpe import run_tpe
+
+    return run_tpe(task, **kw)
 
 
 def _ppo(task: Task, **kw) -> DesignResult:
@@ -80,6 +86,7 @@ def _check_ppo(options: dict) -> None:
 AGENTS: dict[str, Agent] = {
     "ga": Agent("ga", _ga, frozenset({"population", "generations"}), _check_ga),
     "random": Agent("random", _random, frozenset({"population"})),
+    "tpe": Agent("tpe", _tpe, frozenset({"population"})),  # Optuna's TPE over the GA's repaired vector
     # model: a policy file (warm start, or the generalist with samples), trust_model: it may be an SB3 zip;
     # samples: best-of-K episodes
     "ppo": Agent("ppo", _ppo, frozenset({"model", "trust_model", "samples"}), _check_ppo),

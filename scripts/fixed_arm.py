@@ -13,6 +13,9 @@ can be read against what needs no look at the task at all:
    solved by the portfolio if one of its K arms is feasible on it (K evaluations, like best-of-K).
 
     python scripts/fixed_arm.py --workers 2 --out results/fixed_arm.json
+    python scripts/fixed_arm.py --distribution random-dense --out results/fixed_arm_dense.json
+
+The JSON it writes is also what ``evaluate.py --agents fixed-arm,fixed-portfolio --fixed FILE`` runs.
 """
 
 from __future__ import annotations
@@ -31,19 +34,19 @@ sys.path.insert(0, str(ROOT))
 
 from moirs_gym import limits  # noqa: E402
 from moirs_gym.design import Design, DesignError  # noqa: E402
-from moirs_gym.distributions import SPLIT_SIZES, task_by_index  # noqa: E402
+from moirs_gym.distributions import DISTRIBUTIONS, SPLIT_SIZES, task_by_index  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.evaluator import EvaluatorPool  # noqa: E402
 from moirs_gym.files import write_atomic  # noqa: E402
 from moirs_gym.outdir import claim_file, out_path  # noqa: E402
 
 PROG = "fixed_arm.py"
-DISTRIBUTION = "random-clutter"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     tasks = limits.int_range(1, limits.MAX_N_TASKS)
+    p.add_argument("--distribution", default="random-clutter", choices=DISTRIBUTIONS, help="the task family")
     p.add_argument("--candidates", type=tasks, default=300, help="generating designs of training tasks to try")
     p.add_argument("--fit-tasks", type=tasks, default=200, help="training tasks the choice is made on")
     test_tasks = limits.int_range(1, SPLIT_SIZES["test"])
@@ -61,12 +64,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def feasibility(pool: EvaluatorPool, designs: list[Design], split: str, n_tasks: int) -> tuple[np.ndarray, np.ndarray]:
+def feasibility(
+    pool: EvaluatorPool, designs: list[Design], distribution: str, split: str, n_tasks: int
+) -> tuple[np.ndarray, np.ndarray]:
     """(feasible, objective) matrices of shape (designs, tasks); objective is NaN where infeasible."""
     feasible = np.zeros((len(designs), n_tasks), dtype=bool)
     objective = np.full((len(designs), n_tasks), np.nan)
     for j in tqdm(range(n_tasks), desc=f"{split} tasks", unit="task"):
-        for i, e in enumerate(pool.map(designs, task_by_index(DISTRIBUTION, split, j))):
+        for i, e in enumerate(pool.map(designs, task_by_index(distribution, split, j))):
             feasible[i, j] = e.feasible
             if e.feasible:
                 objective[i, j] = e.objective
@@ -104,24 +109,25 @@ def run(args: argparse.Namespace) -> int:
     out = claim_file(args.out, overwrite=args.overwrite, suffixes=(".json",)) if args.out is not None else None
     designs = list(
         dict.fromkeys(
-            Design.parse(task_by_index(DISTRIBUTION, "train", i).extra["generator"]["design"])
+            Design.parse(task_by_index(args.distribution, "train", i).extra["generator"]["design"])
             for i in tqdm(range(args.candidates), desc="candidates", unit="task")
         )
     )
     designs += [d for d in dict.fromkeys(also) if d not in designs]
     with EvaluatorPool(args.workers) as pool:
-        fit_ok, fit_obj = feasibility(pool, designs, "train", args.fit_tasks)
+        fit_ok, fit_obj = feasibility(pool, designs, args.distribution, "train", args.fit_tasks)
         rate = fit_ok.mean(axis=1)
         solved = fit_ok.sum(axis=1)
         mean_obj = np.where(solved > 0, np.nansum(fit_obj, axis=1) / np.maximum(solved, 1), np.inf)
         best = int(np.lexsort((mean_obj, -rate))[0])
         portfolio = greedy_portfolio(fit_ok, min(args.portfolio, len(designs)))
         chosen = [designs[best], *(designs[i] for i in portfolio)]
-        test_ok, test_obj = feasibility(pool, chosen, "test", args.test_tasks)
+        test_ok, test_obj = feasibility(pool, chosen, args.distribution, "test", args.test_tasks)
     arm_ok, port_ok = test_ok[0], test_ok[1:].any(axis=0)
     port_obj = np.nanmin(np.where(test_ok[1:], test_obj[1:], np.nan), axis=0, initial=np.inf)
     result = {
         "command": " ".join(["python", *sys.argv]),
+        "distribution": args.distribution,
         "candidates": len(designs),
         "fit_tasks": args.fit_tasks,
         "test_tasks": args.test_tasks,

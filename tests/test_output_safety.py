@@ -44,7 +44,7 @@ from moirs_gym.outdir import LOCK, MANIFEST, claim_output  # noqa: E402
 
 TASK = str(ROOT / "envs" / "case_I_A.yaml")
 COMP = "H1-H4(-45,S2)-H3(45,C2)"
-POLICY = ROOT / "assets" / "policies" / "ppo_design_v1.zip"
+POLICY = ROOT / "assets" / "policies" / "ppo_design_v1.policy.zip"
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}  # subprocesses run this tree's code
 
 
@@ -95,7 +95,7 @@ def train_run(tmp_path_factory) -> Path:
     """A train.py-like run folder holding only a policy: the input of select_checkpoint.py."""
     run = tmp_path_factory.mktemp("trained") / "run"
     run.mkdir()
-    shutil.copyfile(POLICY, run / "model.zip")
+    shutil.copyfile(POLICY, run / "model.policy.zip")
     return run
 
 

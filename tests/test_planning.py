@@ -207,7 +207,7 @@ def test_walled_off_goal_fails_cleanly_within_the_planning_budget():
     assert not result.success
     seg = result.segments[0]
     assert result.failed_segment == 0 and seg.status == f"{NO_PATH} of 3000 validity checks"
-    assert 3000 <= seg.planning_checks < 3100  # stopped by the count, within one planner iteration
+    assert 3000 <= seg.planning_checks < 4000  # stopped by the count, within one extension's motion check
     assert "segment 1" in result.reason and "no path" in result.reason
     assert result.to_dict()["max_torque"] == [0.0] * chain.dof
     # A wall-clock stop before the budget is spent says so, and never claims that no path exists.
