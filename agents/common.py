@@ -67,6 +67,9 @@ def fitness(e: Evaluation) -> float:
     )
 
 
+RANKED = 50  # feasible designs a result keeps, ranked by objective
+
+
 class Archive:
     """Every evaluation of a run, by design, with the budget of unique evaluations.
 
@@ -193,6 +196,9 @@ class DesignResult:
     params: dict = field(default_factory=dict)
     # DoF -> (composition, objective) of the best feasible design of that DoF the run evaluated.
     best_by_dof: dict[int, tuple[str, float]] = field(default_factory=dict)
+    # The run's distinct feasible designs, least objective first (at most RANKED): what a path check
+    # falls back on when the best design has no path.
+    ranked: list[tuple[Design, float]] = field(default_factory=list)
 
     @property
     def feasible(self) -> bool:
@@ -207,6 +213,8 @@ def result_from(agent: str, archive: Archive, history: list[dict], seed: int, pa
         e = archive.evaluations[d]
         if e.feasible and (e.dof not in by_dof or e.objective < by_dof[e.dof][1]):
             by_dof[e.dof] = (e.composition, e.objective)
+    feasible = [(d, archive.evaluations[d].objective) for d in archive.order if archive.evaluations[d].feasible]
+    ranked = sorted(feasible, key=lambda x: x[1])[:RANKED]
     return DesignResult(
         agent=agent,
         design=best,
@@ -218,4 +226,5 @@ def result_from(agent: str, archive: Archive, history: list[dict], seed: int, pa
         seconds=archive.seconds,
         params=params,
         best_by_dof=dict(sorted(by_dof.items())),
+        ranked=ranked,
     )

@@ -226,7 +226,7 @@ def format_evaluation(e) -> str:
 
 
 def _args_design(p: argparse.ArgumentParser) -> None:
-    from moirs_gym.design_run import AGENTS, DEFAULT_BUDGET
+    from moirs_gym.design_run import AGENTS, DEFAULT_BUDGET, DEFAULT_VERIFY_TOP
 
     p.add_argument("--task", required=True, type=Path, help="task file (YAML/JSON)")
     p.add_argument("--agent", required=True, choices=sorted(AGENTS), help="the designer")
@@ -261,13 +261,28 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         type=limits.int_range(1, limits.MAX_SAMPLES),
         help="ppo: best of K policy episodes, K evaluations (1 = zero-shot, deterministic)",
     )
-    p.add_argument("--no-verify", action="store_true", help="skip the motion-planning verification of the result")
+    p.add_argument(
+        "--no-verify",
+        action="store_true",
+        help="skip the motion-planning check of the result (then the exit status is 3: not verified)",
+    )
+    p.add_argument(
+        "--verify-top",
+        type=limits.int_range(1, limits.MAX_VERIFY_TOP),
+        default=DEFAULT_VERIFY_TOP,
+        help=f"check the paths of up to K best distinct feasible designs until one has a path (default "
+        f"{DEFAULT_VERIFY_TOP})",
+    )
     p.add_argument("--out", required=True, type=out_path, help="new output folder (written when the run ends)")
     p.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
 
 
 def cmd_design(args: argparse.Namespace) -> int:
-    """Design a composition for a task with a designer; write design.json, robot/, history, plots."""
+    """Design a composition for a task with a designer; write design.json, robot/, history, plots.
+
+    Exit status 0 when the design's path was verified, 3 when a feasible design was found but no
+    path was verified (or --no-verify), 4 when no feasible design was found, 2 for bad input.
+    """
     from tqdm import tqdm
 
     from moirs_gym.design_run import DEFAULT_BUDGET, check_run, finish_run, run_agent
@@ -289,27 +304,41 @@ def cmd_design(args: argparse.Namespace) -> int:
         check_policy(args.model, args.trust_model)
     claim = claim_output(args.out, "design", overwrite=args.overwrite)  # before the run: a bad --out fails now
     total = min(args.budget, args.samples) if args.samples else args.budget
-    with claim, tqdm(total=total, unit="eval", desc=f"{args.agent} {task.name}", dynamic_ncols=True) as bar:
-
-        def progress(done: int, status: str) -> None:
-            bar.update(done - bar.n)
-            bar.set_postfix_str(status, refresh=False)
-
+    with claim:
         try:
-            result = run_agent(args.agent, task, args.budget, args.seed, args.workers, progress, **options)
-            out = finish_run(result, task, claim, verify=not args.no_verify, workers=args.workers)
+            with tqdm(total=total, unit="eval", desc=f"{args.agent} {task.name}", dynamic_ncols=True) as bar:
+
+                def progress(done: int, status: str) -> None:
+                    bar.update(done - bar.n)
+                    bar.set_postfix_str(status, refresh=False)
+
+                result = run_agent(args.agent, task, args.budget, args.seed, args.workers, progress, **options)
+            outcome = finish_run(
+                result, task, claim, verify=not args.no_verify, workers=args.workers, verify_top=args.verify_top
+            )
         except KeyboardInterrupt:
             # Outputs are staged and renamed into place at the end, so nothing partial is left behind.
             print(f"{PROG}: interrupted; {args.out} left as it was", file=sys.stderr)
             return 130
-    e = result.evaluation
-    if e.feasible:
-        print(f"best design: {e.composition} ({e.dof} DoF), feasible, objective {e.objective:.3f} Nm")
-    else:
+    print(design_summary(outcome))
+    print(f"{result.evaluations} evaluations in {result.seconds:.1f} s; outputs in {outcome.path}")
+    return outcome.exit_code
+
+
+def design_summary(outcome) -> str:
+    """One line: the returned design and its verdict (feasible, path verified or why not)."""
+    e = outcome.result.evaluation
+    if outcome.status == "no feasible design":
         failing = ", ".join(k for k, ok in e.constraints.items() if not ok)
-        print(f"no feasible design found; best infeasible: {e.composition} ({e.dof} DoF), fails {failing}")
-    print(f"{result.evaluations} evaluations in {result.seconds:.1f} s; outputs in {out}")
-    return 0
+        return f"no feasible design found; best infeasible: {e.composition} ({e.dof} DoF), fails {failing}"
+    head = f"design: {e.composition} ({e.dof} DoF), feasible, objective {e.objective:.3f} Nm"
+    if outcome.status == "not checked":
+        return f"{head}; path not checked (--no-verify)"
+    last = outcome.tried[-1]
+    if outcome.status == "verified":
+        fallback = f", after {len(outcome.tried) - 1} better design(s) without a path" if len(outcome.tried) > 1 else ""
+        return f"{head}; path verified, cycle time {last['cycle_time']:.1f} s{fallback}"
+    return f"{head}; NO path verified for the {len(outcome.tried)} best designs (first: {outcome.tried[0]['reason']})"
 
 
 # name -> (help, add the arguments, run); other modules' commands are added here the same way.

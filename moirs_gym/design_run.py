@@ -17,6 +17,8 @@ folder or none (and the manifest ``.moirs-gym.json`` that lets ``--overwrite`` r
 from __future__ import annotations
 
 import csv
+import dataclasses
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -179,12 +181,13 @@ def plot_convergence(rows: list[dict], path: Path, title: str) -> None:
         plt.close(fig)
 
 
-def write_outputs(result: DesignResult, task: Task, folder: Path, workers: int) -> None:
+def write_outputs(result: DesignResult, task: Task, folder: Path, workers: int, verification: dict) -> None:
     """Write every output file of a run into ``folder`` (a staging folder)."""
     from moirs_gym.render import render_scene, save_png
     from moirs_gym.urdf import write_ros_package
 
-    (folder / "design.json").write_text(json_text(design_json(result, workers), indent=1) + "\n")
+    record = {**design_json(result, workers), "verification": verification}
+    (folder / "design.json").write_text(json_text(record, indent=1) + "\n")
     write_ros_package(result.design, folder / "robot", ROS_PACKAGE)
     write_history(result.history, folder / "history.csv")
     e = result.evaluation
@@ -197,17 +200,94 @@ def write_outputs(result: DesignResult, task: Task, folder: Path, workers: int) 
     save_png(render_scene(result.design, task, [t.q for t in e.tsls]), folder / "render.png")
 
 
-def finish_run(result: DesignResult, task: Task, claim: OutputClaim, verify: bool = True, workers: int = 1) -> Path:
-    """Write a run's outputs into the claimed folder atomically and return its path.
+EXIT_VERIFIED = 0  # a feasible design with a verified path
+EXIT_NOT_VERIFIED = 3  # a feasible design, but no path was verified (or --no-verify: not checked)
+EXIT_NO_DESIGN = 4  # no feasible design within the budget
+DEFAULT_VERIFY_TOP = 10
 
-    ``verify``: also run the OMPL verification (SPEC §8, :func:`moirs_gym.report.verify_and_write`)
-    of the best design, writing path.json, torques.png, path.png and report.md into the same staging
-    folder before it is renamed into place.
+
+@dataclass
+class RunOutcome:
+    """What a design run wrote: the folder, the result (its design the one returned) and the verdict."""
+
+    path: Path
+    result: DesignResult
+    status: str  # "verified", "no verified path", "not checked", "no feasible design"
+    tried: list[dict]  # every design whose path was checked, in order, with the outcome
+
+    @property
+    def exit_code(self) -> int:
+        if self.status == "verified":
+            return EXIT_VERIFIED
+        return EXIT_NO_DESIGN if self.status == "no feasible design" else EXIT_NOT_VERIFIED
+
+
+def _say(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def verified_design(result: DesignResult, task: Task, top: int, say=_say):
+    """Check the paths of the run's best distinct feasible designs in order, up to ``top`` of them;
+    return (the result for the first verified one, or the best if none verified, its plan, every try)."""
+    from moirs_gym.evaluator import evaluate
+    from moirs_gym.planning import verify
+
+    seed = result.evaluation.seed
+    tried, first = [], None
+    candidates = result.ranked[:top] or [(result.design, result.evaluation.objective)]
+    for k, (design, objective) in enumerate(candidates):
+        say(f"verifying design {k + 1}/{len(candidates)}: {design.format()} ({objective:.3f} Nm), planning the path")
+        e = result.evaluation if design == result.design else evaluate(design, task, seed=seed)
+        plan = verify(design, task, e, seed=seed)
+        tried.append(
+            {
+                "composition": design.format(),
+                "dof": design.dof,
+                "objective": e.objective,
+                "verified": plan.success,
+                "reason": plan.reason,
+                "cycle_time": round(plan.duration, 3) if plan.success else None,
+            }
+        )
+        say(f"  {'path verified' if plan.success else 'no path: ' + plan.reason}")
+        chosen = dataclasses.replace(result, design=design, evaluation=e)
+        if first is None:
+            first = (chosen, plan, e)
+        if plan.success:
+            return chosen, plan, e, tried
+    return (*first, tried)
+
+
+def finish_run(
+    result: DesignResult,
+    task: Task,
+    claim: OutputClaim,
+    verify: bool = True,
+    workers: int = 1,
+    verify_top: int = DEFAULT_VERIFY_TOP,
+    say=_say,
+) -> RunOutcome:
+    """Write a run's outputs into the claimed folder atomically; return what was written.
+
+    ``verify``: also check the motion (OMPL, :func:`moirs_gym.planning.verify`) of the best design;
+    when it has no path, of the next-best distinct feasible designs of the run, up to ``verify_top``
+    in all, and return the first verified one. path.json, torques.png, path.png and report.md are
+    those of the returned design (of the best one when none verified); design.json and report.md
+    list every design tried and why each failed.
     """
-    with claim.staged() as stage:
-        write_outputs(result, task, stage, workers)
-        if verify:
-            from moirs_gym.report import verify_and_write
+    from moirs_gym.report import write_verification
+    from moirs_gym.urdf import as_chain
 
-            verify_and_write(result.design, task, stage, evaluation=result.evaluation, seed=result.evaluation.seed)
-    return claim.path
+    plan, tried = None, []
+    if not result.feasible:
+        status = "no feasible design"
+    elif not verify:
+        status = "not checked"
+    else:
+        result, plan, evaluation, tried = verified_design(result, task, verify_top, say)
+        status = "verified" if plan.success else "no verified path"
+    with claim.staged() as stage:
+        write_outputs(result, task, stage, workers, {"status": status, "tried": tried})
+        if plan is not None:
+            write_verification(as_chain(result.design), task, plan, evaluation, stage, tried=tried)
+    return RunOutcome(claim.path, result, status, tried)

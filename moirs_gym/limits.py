@@ -27,6 +27,7 @@ MAX_TIMESTEPS = 10**9  # train.py --timesteps
 MAX_IMAGE_SIZE = 4096  # render --width / --height, pixels
 MAX_POSES = 64  # render --q overlays
 MAX_TIME_LIMIT = 3600.0  # verify --time-limit, seconds per segment
+MAX_VERIFY_TOP = 50  # design --verify-top: the designs a result keeps ranked (agents.common.RANKED)
 MAX_PLANNING_CHECKS = 10**8  # verify --planning-checks, validity checks per segment (hours of planning)
 MAX_FORCED_WORKERS = 256  # worker processes even with --force-workers (each holds an evaluator, ~250 MB)
 MAX_SHOWN = 80  # characters of a bad value quoted in an error message

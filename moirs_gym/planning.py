@@ -436,7 +436,8 @@ def time_optimal(
     waypoints, length = waypoints[keep], float(chords.sum())
     if len(waypoints) < 2:
         return None
-    ss = np.concatenate([[0.0], np.cumsum(chords[chords > 1e-9])]) / length
+    ss = np.concatenate([[0.0], np.cumsum(chords[chords > 1e-9])])
+    ss /= ss[-1]  # exactly [0, 1]: toppra refuses grid points past the path's own interval
     path = ta.SplineInterpolator(ss, waypoints, bc_type="clamped" if len(waypoints) > 2 else "not-a-knot")
     velocity = constraint.JointVelocityConstraint(np.stack([-v_max, v_max], axis=1))
     torque = constraint.JointTorqueConstraint(
@@ -446,6 +447,8 @@ def time_optimal(
         discretization_scheme=constraint.DiscretizationType.Interpolation,
     )
     grid = np.union1d(ss, np.linspace(0.0, 1.0, max(gridpoints, 3)))
+    grid = grid[np.concatenate([[True], np.diff(grid) > 1e-9])]  # no near-duplicates from the union
+    grid[-1] = 1.0
     instance = algo.TOPPRA([velocity, torque], path, gridpoints=grid, parametrizer="ParametrizeConstAccel")
     trajectory = instance.compute_trajectory(0.0, 0.0)
     if trajectory is None:

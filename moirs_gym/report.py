@@ -183,15 +183,38 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
     return "\n".join(lines)
 
 
-def write_verification(chain: Chain, task: Task, result: PlanResult, evaluation, out_dir: str | Path) -> dict:
-    """Write path.json, torques.png (when a path exists), path.png and report.md into ``out_dir``."""
+def write_verification(
+    chain: Chain, task: Task, result: PlanResult, evaluation, out_dir: str | Path, tried: list[dict] | None = None
+) -> dict:
+    """Write path.json, torques.png (when a path exists), path.png and report.md into ``out_dir``.
+
+    ``tried``: the designs a design run checked before (and including) this one, listed in report.md.
+    """
     out = Path(out_dir)
     files = {"path.json": write_atomic(out / "path.json", json.dumps(result.to_dict(), indent=1) + "\n")}
     if result.trajectory is not None:
         files["torques.png"] = torque_figure(result, out / "torques.png")
     files["path.png"] = path_figure(chain, task, result, out / "path.png")
-    files["report.md"] = write_atomic(out / "report.md", report_markdown(chain, task, result, evaluation))
+    text = report_markdown(chain, task, result, evaluation) + (tried_markdown(tried) if tried else "")
+    files["report.md"] = write_atomic(out / "report.md", text)
     return files
+
+
+def tried_markdown(tried: list[dict]) -> str:
+    """The designs a design run checked, in order, and how each fared (a section of report.md)."""
+    lines = [
+        "",
+        "## Designs checked",
+        "",
+        "The run's best distinct feasible designs, least objective first, until one had a path:",
+        "",
+        "| # | composition | DoF | objective [Nm] | path | why not |",
+        "|---|---|---:|---:|---|---|",
+    ]
+    for k, t in enumerate(tried):
+        ok = "verified" if t["verified"] else "no"
+        lines.append(f"| {k + 1} | {t['composition']} | {t['dof']} | {t['objective']:.3f} | {ok} | {t['reason']} |")
+    return "\n".join(lines) + "\n"
 
 
 def verify_and_write(

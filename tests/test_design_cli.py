@@ -15,6 +15,7 @@ import pytest
 from PIL import Image
 
 from moirs_gym.cli import main
+from moirs_gym.design_run import EXIT_NO_DESIGN, EXIT_NOT_VERIFIED, EXIT_VERIFIED
 
 ENVS = Path(__file__).resolve().parents[1] / "envs"
 EVALUATE_KEYS = {
@@ -37,6 +38,9 @@ EVALUATE_KEYS = {
 }
 
 
+DESIGN_DONE = (EXIT_VERIFIED, EXIT_NOT_VERIFIED, EXIT_NO_DESIGN)  # a run that finished
+
+
 def _assert_complete(out: Path, agent: str, budget: int) -> dict:
     design = json.loads((out / "design.json").read_text())
     assert set(design) >= EVALUATE_KEYS
@@ -57,14 +61,14 @@ def _assert_complete(out: Path, agent: str, budget: int) -> dict:
 def test_tiny_design_run_writes_every_file_and_replaces_the_folder(tmp_path, capsys):
     task = ENVS / "case_II_A.yaml"
     out = tmp_path / "run"
-    assert (
-        main(
-            ["design", "--task", str(task), "--agent", "ga", "--budget", "40", "--population", "10"]
-            + ["--out", str(out)]
-        )
-        == 0
+    code = main(
+        ["design", "--task", str(task), "--agent", "ga", "--budget", "40", "--population", "10", "--out", str(out)]
     )
     first = _assert_complete(out, "ga", 40)
+    # The exit status says the verdict design.json records (0 verified, 3 feasible only, 4 infeasible).
+    status = first["verification"]["status"]
+    assert code == {"verified": 0, "no verified path": 3, "no feasible design": 4}[status]
+    assert (status == "no feasible design") != first["feasible"]
     printed = capsys.readouterr().out
     assert first["composition"] in printed
     assert ("no feasible design found" in printed) != first["feasible"]
@@ -72,14 +76,14 @@ def test_tiny_design_run_writes_every_file_and_replaces_the_folder(tmp_path, cap
     assert main(["evaluate", first["composition"], "--task", str(task), "--json"]) == 0
     evaluated = json.loads(capsys.readouterr().out)
     assert {k: v for k, v in evaluated.items() if k != "eval_seconds"} == {
-        k: v for k, v in first.items() if k not in ("eval_seconds", "run")
+        k: v for k, v in first.items() if k not in ("eval_seconds", "run", "verification")
     }
     # A second run into the same folder is refused, unless it may replace the earlier run: then it
     # replaces it whole (no file of the first run is left), and leaves no staging folder behind.
     again = ["design", "--task", str(task), "--agent", "random", "--budget", "12", "--out", str(out), "--no-verify"]
     assert main(again) == 2
     assert "earlier design run" in capsys.readouterr().err
-    assert main([*again, "--overwrite"]) == 0
+    assert main([*again, "--overwrite"]) in (EXIT_NOT_VERIFIED, EXIT_NO_DESIGN)  # --no-verify
     _assert_complete(out, "random", 12)
     assert not (out / "report.md").exists()  # the first run's verification is gone with it
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
@@ -137,12 +141,42 @@ def test_ctrl_c_with_two_workers_leaves_no_folder(tmp_path):
 
 def test_killed_run_leaves_the_previous_complete_folder(tmp_path):
     out = tmp_path / "existing"
-    assert (
-        main(
-            ["design", "--task", str(ENVS / "case_I_B.yaml"), "--agent", "random", "--budget", "8"]
-            + ["--out", str(out)]
-        )
-        == 0
-    )
+    argv = ["design", "--task", str(ENVS / "case_I_B.yaml"), "--agent", "random", "--budget", "8"]
+    assert main([*argv, "--out", str(out)]) in DESIGN_DONE
     assert _interrupt(out, signal.SIGKILL, workers=1) == -signal.SIGKILL
     _assert_complete(out, "random", 8)  # the earlier complete run is still there, untouched
+
+
+@pytest.mark.slow
+def test_a_best_design_without_a_path_falls_back_to_a_verified_one(tmp_path):
+    """Case I-A, GA seed 0 at 300 evaluations: its best design has no RRT-Connect path within the
+    budget, the next-best one has one. A fresh process (OMPL is seeded once per process)."""
+    task = str(ENVS / "case_I_A.yaml")
+    argv = [sys.executable, "-m", "moirs_gym.cli", "design", "--task", task, "--agent", "ga", "--budget", "300"]
+    run = subprocess.run([*argv, "--out", str(tmp_path / "a")], capture_output=True, text=True, timeout=900)
+    assert run.returncode == EXIT_VERIFIED, run.stderr[-2000:]
+    record = json.loads((tmp_path / "a" / "design.json").read_text())
+    tried = record["verification"]["tried"]
+    assert record["verification"]["status"] == "verified" and len(tried) >= 2
+    assert not tried[0]["verified"] and "no path" in tried[0]["reason"] and tried[-1]["verified"]
+    assert record["composition"] == tried[-1]["composition"] != tried[0]["composition"]
+    assert tried[0]["objective"] <= tried[-1]["objective"]  # the best first, then the next best
+    assert json.loads((tmp_path / "a" / "path.json").read_text())["composition"] == record["composition"]
+    assert "## Designs checked" in (tmp_path / "a" / "report.md").read_text()
+    assert "after 1 better design(s) without a path" in run.stdout or len(tried) > 2
+    # Allowed to check only the best one, the same run ends unverified, with the documented status.
+    only = subprocess.run([*argv, "--verify-top", "1", "--out", str(tmp_path / "b")], capture_output=True, text=True)
+    assert only.returncode == EXIT_NOT_VERIFIED
+    assert json.loads((tmp_path / "b" / "design.json").read_text())["verification"]["status"] == "no verified path"
+    assert "NO path verified" in only.stdout
+
+
+def test_no_verify_and_bad_verify_top_have_their_statuses(tmp_path, capsys):
+    argv = ["design", "--task", str(ENVS / "case_I_B.yaml"), "--agent", "random", "--budget", "8"]
+    with pytest.raises(SystemExit) as bad:  # argparse: usage and one error line
+        main([*argv, "--verify-top", "0", "--out", str(tmp_path / "x")])
+    assert bad.value.code == 2 and "--verify-top" in capsys.readouterr().err
+    code = main([*argv, "--no-verify", "--out", str(tmp_path / "a")])
+    record = json.loads((tmp_path / "a" / "design.json").read_text())
+    assert code == (EXIT_NOT_VERIFIED if record["feasible"] else EXIT_NO_DESIGN)
+    assert record["verification"]["tried"] == [] and not (tmp_path / "a" / "path.json").exists()

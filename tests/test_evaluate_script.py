@@ -133,3 +133,45 @@ def test_a_rerun_after_a_crash_reuses_the_journalled_runs(tmp_path):
     assert rows[0] == marked  # reused, not rerun
     assert rows[1] == {**first[1], "seconds": rows[1]["seconds"]}  # rerun: the same design again
     assert not (out / evaluate.JOURNAL).exists()
+
+
+def test_design_v1_rows_are_scored_with_intervals_and_an_iqm_over_seeds(tmp_path):
+    """random-dense test tasks have references: every run gets its score, the summary its CIs and IQM."""
+    from moirs_gym.references import reference_for, score
+    from moirs_gym.suite import load_suite
+
+    suite = load_suite()
+    tasks = [suite.task("random-dense", "test", i) for i in range(3)]
+    # A "fixed" baseline file in scripts/fixed_arm.py's format: two tasks' generating arms.
+    arms = [t.extra["generator"]["design"] for t in tasks[:2]]
+    fixed = tmp_path / "fixed.json"
+    fixed.write_text(json.dumps({"fixed_arm": {"design": arms[0]}, "fixed_portfolio": {"designs": arms}}))
+    out = tmp_path / "v1"
+    argv = ["--agents", "random,tpe,fixed-arm,fixed-portfolio", "--fixed", str(fixed)]
+    argv += ["--distribution", "random-dense", "--n-tasks", "3", "--budget", "4", "--seeds", "0,1,2"]
+    assert evaluate.main([*argv, "--out", str(out)]) == 0
+    rows, record, md = _read(out)
+    assert len(record["runs"]) == 4 * 3 * 3
+    for r in record["runs"]:
+        ref = reference_for(next(t for t in tasks if t.name == r["task"]))
+        assert r["reference_objective"] == ref.objective
+        assert r["score"] == score(r["feasible"], r["objective"], ref.objective)
+    # The fixed arm is task 0's generating arm: feasible there, so it scores > 0 on task 0.
+    own = [r for r in record["runs"] if r["agent"] == "fixed-arm" and r["task"] == tasks[0].name]
+    assert all(r["feasible"] and r["score"] > 0 and r["evaluations"] == 1 for r in own)
+    assert {r["evaluations"] for r in record["runs"] if r["agent"] == "fixed-portfolio"} == {2}
+    for s in record["summary"]:
+        assert s["score_low"] <= s["score"] <= s["score_high"]
+        assert s["success_low"] <= s["success_rate"] <= s["success_high"]
+        assert s["iqm_low"] <= s["iqm"] <= s["iqm_high"]
+    assert "mean score [95 % CI]" in md and "IQM score over seeds" in md
+
+
+def test_fixed_agents_need_their_file(tmp_path, capsys):
+    argv = ["--agents", "fixed-arm", "--distribution", "random-dense", "--out", str(tmp_path / "x")]
+    assert evaluate.main(argv) == 2
+    assert "--fixed FILE" in capsys.readouterr().err
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    assert evaluate.main([*argv, "--fixed", str(bad)]) == 2
+    assert "not a fixed_arm.py result" in capsys.readouterr().err

@@ -39,11 +39,13 @@ import train  # noqa: E402
 from agents.ppo import load_config  # noqa: E402
 from moirs_gym import paper  # noqa: E402
 from moirs_gym.cli import main as cli_main  # noqa: E402
+from moirs_gym.design_run import EXIT_NO_DESIGN, EXIT_NOT_VERIFIED, EXIT_VERIFIED  # noqa: E402
 from moirs_gym.files import scratch_dir  # noqa: E402
 from moirs_gym.outdir import LOCK, MANIFEST, claim_output  # noqa: E402
 
 TASK = str(ROOT / "envs" / "case_I_A.yaml")
 COMP = "H1-H4(-45,S2)-H3(45,C2)"
+DESIGN_DONE = (EXIT_VERIFIED, EXIT_NOT_VERIFIED, EXIT_NO_DESIGN)  # a design run that finished
 POLICY = ROOT / "assets" / "policies" / "ppo_design_v1.policy.zip"
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}  # subprocesses run this tree's code
 
@@ -184,14 +186,14 @@ def _design(out: str, *extra: str) -> list[str]:
 
 def test_design_earlier_run_overwrite_and_a_users_file(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    assert cli_main(_design("run", "--seed", "1")) == 0
+    assert cli_main(_design("run", "--seed", "1")) in DESIGN_DONE
     assert json.loads(Path("run/design.json").read_text())["run"]["seed"] == 1
     manifest = json.loads(Path("run", MANIFEST).read_text())
     assert manifest["tool"] == "design" and "design.json" in manifest["files"]
     first = snapshot(tmp_path)
     assert cli_main(_design("run", "--seed", "2")) == 2  # an earlier run: not without --overwrite
     assert "earlier design run" in error_lines(capsys)[0] and snapshot(tmp_path) == first
-    assert cli_main(_design("run", "--seed", "2", "--overwrite")) == 0
+    assert cli_main(_design("run", "--seed", "2", "--overwrite")) in DESIGN_DONE
     assert json.loads(Path("run/design.json").read_text())["run"]["seed"] == 2
     replaced = snapshot(tmp_path)
     Path("run/my_notes.md").write_text("the user's notes on this run\n")
@@ -219,7 +221,7 @@ def test_design_refused_while_another_run_writes_and_cleaned_after_it_is_killed(
         proc.kill()
         proc.wait()
     [stage] = tmp_path.glob(".run.tmp-*")  # what the killed run leaves: removed by the next run
-    assert cli_main(_design(str(out))) == 0
+    assert cli_main(_design(str(out))) in DESIGN_DONE
     assert not stage.exists() and sorted(os.listdir(tmp_path)) == ["run"]
 
 
@@ -408,7 +410,7 @@ def test_design_with_a_warm_started_policy_leaves_nothing_in_the_cwd(tmp_path, m
     """The shipped policy was trained with TensorBoard in runs/ppo-design-v2/tb: a search from it logs nowhere."""
     monkeypatch.chdir(tmp_path)
     argv = ["design", "--task", TASK, "--agent", "ppo", "--model", str(POLICY), "--budget", "2", "--no-verify"]
-    assert cli_main([*argv, "--out", "d"]) == 0
+    assert cli_main([*argv, "--out", "d"]) in (EXIT_NOT_VERIFIED, EXIT_NO_DESIGN)  # --no-verify
     assert sorted(os.listdir(tmp_path)) == ["d"]  # no runs/ppo-design-v2/tb from the policy's own training
 
 

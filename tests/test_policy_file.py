@@ -24,6 +24,7 @@ from agents import policy_file  # noqa: E402
 from agents.policy_file import PolicyFileError  # noqa: E402
 from agents.ppo import check_config, export_policy, load_config, load_model, new_model, save_model  # noqa: E402
 from moirs_gym.cli import main as cli_main  # noqa: E402
+from moirs_gym.design_run import EXIT_NO_DESIGN, EXIT_NOT_VERIFIED  # noqa: E402
 from moirs_gym.distributions import task_by_index  # noqa: E402
 from moirs_gym.env import LAYOUT_VERSION, DesignEnv  # noqa: E402
 from moirs_gym.errors import InputError  # noqa: E402
@@ -118,7 +119,7 @@ def test_trust_model_reads_an_sb3_zip_and_so_runs_its_code(crafted, tmp_path, ca
     path, marker = crafted
     marker.unlink(missing_ok=True)
     design = ["design", "--agent", "ppo", "--model", str(path), "--trust-model", "--task", CASE, "--no-verify"]
-    assert cli_main([*design, "--samples", "1", "--out", str(tmp_path / "d")]) == 0
+    assert cli_main([*design, "--samples", "1", "--out", str(tmp_path / "d")]) in (EXIT_NOT_VERIFIED, EXIT_NO_DESIGN)
     assert marker.exists() and (tmp_path / "d" / "design.json").is_file()
     marker.unlink()
     argv = ["--agents", "ppo", "--model", str(path), "--trust-model", "--tasks", CASE, "--budget", "1"]

@@ -27,6 +27,7 @@ from agents.ppo import (  # noqa: E402
 )
 from moirs_gym.cli import main as cli_main  # noqa: E402
 from moirs_gym.design import Design  # noqa: E402
+from moirs_gym.design_run import EXIT_NO_DESIGN, EXIT_NOT_VERIFIED  # noqa: E402
 from moirs_gym.env import ACTION_GENES, STOP  # noqa: E402
 from moirs_gym.task import load_task  # noqa: E402
 
@@ -78,7 +79,8 @@ def test_tiny_training_learns_saves_reloads_designs_and_resumes(tmp_path):
     assert result.design.is_valid() and result.evaluation.composition == result.design.format()
     # The final policy file is what `moirs-gym design --model` takes: the same zero-shot design.
     argv = ["design", "--agent", "ppo", "--model", str(out / "model.policy.zip"), "--samples", "1", "--no-verify"]
-    assert cli_main([*argv, "--task", str(ROOT / "envs" / "case_I_A.yaml"), "--out", str(tmp_path / "d")]) == 0
+    task = str(ROOT / "envs" / "case_I_A.yaml")
+    assert cli_main([*argv, "--task", task, "--out", str(tmp_path / "d")]) in (EXIT_NOT_VERIFIED, EXIT_NO_DESIGN)
     assert json.loads((tmp_path / "d" / "design.json").read_text())["composition"] == result.design.format()
 
     # Resume from the first checkpoint: the step count continues (no reset) up to the new total.
@@ -202,7 +204,7 @@ def test_search_objective_bonus_rewards_lower_objectives_of_feasible_designs_onl
 def test_design_cli_ppo_generalist_writes_the_design_files(tmp_path):
     out = tmp_path / "d"
     argv = ["design", "--agent", "ppo", "--model", str(POLICY), "--task", str(ROOT / "envs" / "case_II_A.yaml")]
-    assert cli_main([*argv, "--samples", "4", "--no-verify", "--out", str(out)]) == 0
+    assert cli_main([*argv, "--samples", "4", "--no-verify", "--out", str(out)]) in (EXIT_NOT_VERIFIED, EXIT_NO_DESIGN)
     for name in ("design.json", "history.csv", "convergence.png", "render.png", "robot/package.xml"):
         assert (out / name).is_file(), name
     run = json.loads((out / "design.json").read_text())["run"]
