@@ -307,9 +307,10 @@ def write_docs(summary: dict, out: Path, docs: Path = DOCS) -> Path:
         "path passes through higher-torque poses and adds the accelerations.",
         "- **Paths.** A segment joins the evaluator's least-torque IK solutions. In the tight clutter two "
         "such solutions can lie in different free regions of the joint space. Then RRT-Connect finds no "
-        "path in its 20 s, even though other IK solutions could be joined. We report this as a failure, "
-        "and do not search further (docs/verification.md). Planning is time-limited and OMPL's sampler is "
-        'unseeded, so "path found" and the max |τ| on the path can change from run to run. The GA '
+        "path within its budget of validity checks, even though other IK solutions could be joined. We "
+        "report this as a failure, and do not search further (docs/verification.md). Planning is budgeted in "
+        "validity checks and OMPL is seeded once per process, so a fresh process repeats its first "
+        'verification; later ones in the same process (and so "path found") may differ. The GA '
         "designs and the evaluations do not change.",
         "- **Conventional 3-DoF arm in I-A.** The paper shows one standard arm. We check every conventional "
         "3-DoF composition in a random sample instead: the ones that reach all four TSLs all collide.",
