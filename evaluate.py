@@ -59,6 +59,7 @@ RUN_COLUMNS = (
     "mode",
     "budget",
     "task",
+    "task_key",
     "seed",
     "feasible",
     "objective",
@@ -215,16 +216,14 @@ def run_job(job: Job) -> dict[str, Any]:
         from agents.ppo import run_search
 
         result = run_search(task, budget=job.budget, seed=job.seed, model=job.model, trust_model=job.trust_model)
-    from moirs_gym.references import reference_for, score
-
     e = result.evaluation
     feasible = bool(e.feasible) and result.design.is_valid(task.conventional_only)
-    ref = reference_for(task)
     return {
         "agent": job.agent,
         "mode": job.mode,
         "budget": job.budget,
         "task": task.name,
+        "task_key": task.key(),
         "seed": job.seed,
         "feasible": feasible,
         "objective": round(e.objective, 4) if feasible else None,
@@ -232,8 +231,6 @@ def run_job(job: Job) -> dict[str, Any]:
         "composition": e.composition,
         "evaluations": result.evaluations,
         "seconds": round(result.seconds, 3),
-        "reference_objective": None if ref is None else ref.objective,
-        "score": None if ref is None else score(feasible, e.objective, ref.objective),
     }
 
 
@@ -406,7 +403,7 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "mean_objective": round(sum(feasible) / len(feasible), 4) if feasible else None,
             "mean_dof": round(sum(r["dof"] for r in rs) / len(rs), 3),
             "evaluations": round(sum(r["evaluations"] for r in rs) / len(rs), 2),
-            "seconds": round(sum(r["seconds"] for r in rs) / len(rs), 3),
+            "seconds": _mean_or_none([r["seconds"] for r in rs], 3),
         }
         if all(r.get("score") is not None for r in rs):
             score = mean_ci([np.mean([r["score"] for r in by_task[t]]) for t in tasks])
@@ -419,6 +416,12 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 row.update(iqm=round(e.value, 4), iqm_low=round(e.low, 4), iqm_high=round(e.high, 4))
         out.append(row)
     return out
+
+
+def _mean_or_none(values: list, digits: int) -> float | None:
+    """The mean of the values that were measured (runs imported from elsewhere may lack a wall time)."""
+    known = [v for v in values if v is not None]
+    return round(sum(known) / len(known), digits) if known else None
 
 
 def _csv_text(rows: list[dict], columns: Sequence[str]) -> str:
@@ -449,7 +452,7 @@ def markdown_table(summary: list[dict[str, Any]]) -> str:
         cells += (
             f" {100 * s['success_rate']:.1f} % [{100 * s.get('success_low', s['success_rate']):.1f}, "
             f"{100 * s.get('success_high', s['success_rate']):.1f}] | {obj} | {s['mean_dof']:.2f} | "
-            f"{s['evaluations']:.1f} | {s['seconds']:.2f} |"
+            f"{s['evaluations']:.1f} | {'—' if s['seconds'] is None else format(s['seconds'], '.2f')} |"
         )
         lines.append(cells)
     return "\n".join(lines) + "\n"
@@ -493,10 +496,33 @@ def plot_success(summary: list[dict[str, Any]], path: Path, title: str) -> None:
     write_atomic(path, buf.getvalue())
 
 
+def scored(rows: list[dict]) -> list[dict]:
+    """The rows with ``reference_objective`` and ``score`` (None where the task has no reference)."""
+    from moirs_gym.references import REFERENCE_FILE, load_references, score
+
+    refs = load_references() if REFERENCE_FILE.is_file() else {}  # by task key: the content, not the name
+    out = []
+    for r in rows:
+        ref = refs.get(r.get("task_key"))
+        out.append(
+            {
+                **r,
+                "reference_objective": None if ref is None else ref.objective,
+                "score": None if ref is None else score(r["feasible"], r["objective"], ref.objective),
+            }
+        )
+    return out
+
+
 def write_results(
     rows: list[dict], args: argparse.Namespace, out: Path, seconds: float, sources: list[str] | None = None
 ) -> list[dict]:
-    """The result files (:data:`RESULT_FILES`) in ``out``; ``sources``: the commands of combined runs."""
+    """The result files (:data:`RESULT_FILES`) in ``out``; ``sources``: the commands of combined runs.
+
+    Every run on a task with a reference objective is scored against the current reference file
+    here, not when it ran, so combined studies and improved references give one consistent table.
+    """
+    rows = scored(rows)
     summary = summarize(rows)
     command = " ".join(["python", PROG, *sys.argv[1:]]) if sys.argv[0].endswith(PROG) else None
     write_atomic(out / "results.csv", _csv_text(rows, RUN_COLUMNS))

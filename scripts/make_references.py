@@ -11,7 +11,9 @@ split over two). Each finished run is journalled in ``OUT/references.partial.jso
 same command after a crash runs only the missing ones. ``--improve FILE`` (evaluate.py's
 ``results.json``, repeatable) re-evaluates the feasible designs found there and keeps those better
 than the current references (``--references``, default the shipped file). Writes
-``OUT/design_v1.references.json``; copy it to ``assets/suites/`` to ship it.
+``OUT/design_v1.references.json`` (copy it to ``assets/suites/`` to ship it) and ``OUT/results.json``:
+the GA runs as an evaluate.py record, scored against those references, so that
+``evaluate.py --combine OUT ...`` puts "GA at 2000" in the leaderboard without running it again.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from moirs_gym.references import task_by_name as task_named  # noqa: E402
 PROG = "make_references.py"
 JOURNAL = "references.partial.jsonl"
 OUTPUT = "design_v1.references.json"
+RUNS = "results.json"  # the GA runs as an evaluate.py record, for `evaluate.py --combine`
 CASES = ("case-I-A", "case-I-B", "case-II-A", "case-II-B", "case-III")
 
 
@@ -48,7 +51,9 @@ def _run(job: tuple[str, int, int]) -> dict:
         "feasible": bool(e.feasible),
         "objective": e.objective if e.feasible else None,
         "composition": e.composition,
+        "dof": e.dof,
         "evaluations": result.evaluations,
+        "seconds": round(result.seconds, 3),
     }
 
 
@@ -79,6 +84,34 @@ def _best(rows: list[dict], names: list[str]) -> list[dict]:
             }
         )
     return out
+
+
+def _as_evaluate_runs(rows: list[dict], refs: list[dict]) -> list[dict]:
+    """The GA runs in evaluate.py's results.json format, each scored against the references."""
+    from moirs_gym.design import Design
+    from moirs_gym.references import score
+
+    best = {r["task"]: r["objective"] for r in refs}
+    keys = {r["task"]: r["key"] for r in refs}
+    return [
+        {
+            "agent": "ga",
+            "mode": "ga",
+            "budget": r["budget"],
+            "task": r["task"],
+            "task_key": keys[r["task"]],
+            "seed": r["seed"],
+            "feasible": r["feasible"],
+            "objective": None if r["objective"] is None else round(r["objective"], 4),
+            "dof": r.get("dof") or Design.parse(r["composition"], validate=False).dof,
+            "composition": r["composition"],
+            "evaluations": r["evaluations"],
+            "seconds": r.get("seconds"),
+            "reference_objective": best[r["task"]],
+            "score": score(r["feasible"], r["objective"], best[r["task"]]),
+        }
+        for r in sorted(rows, key=lambda r: (r["task"], r["seed"]))
+    ]
 
 
 def _improve(refs: list[dict], files: list[Path]) -> int:
@@ -136,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         if not 0 <= n_test <= SUITE_SIZES["test"]:
             raise InputError(f"--test-tasks must be in 0..{SUITE_SIZES['test']}, got {n_test}")
         names = [f"{f}/test/{i}" for f in SUITE_FAMILIES for i in range(n_test)] + list(CASES)
-        with claim_output(args.out, PROG, staged=False, resume=True, owns=[JOURNAL, OUTPUT]) as claim:
+        with claim_output(args.out, PROG, staged=False, resume=True, owns=[JOURNAL, OUTPUT, RUNS]) as claim:
             if args.improve:
                 source = args.references or REFERENCE_FILE
                 try:
@@ -161,6 +194,10 @@ def main(argv: list[str] | None = None) -> int:
                 refs = _best([r for r in rows if r["budget"] == args.budget], names)
             record = {"suite_version": SUITE_VERSION, "budget": args.budget, "seeds": seeds, "tasks": refs}
             out = write_atomic(claim.path / OUTPUT, json.dumps(record, indent=1) + "\n")
+            if not args.improve:
+                runs = _as_evaluate_runs([r for r in rows if r["budget"] == args.budget], refs)
+                command = " ".join(["python", "scripts/make_references.py", *sys.argv[1:]])
+                write_atomic(claim.path / RUNS, json.dumps({"command": command, "runs": runs}, indent=1) + "\n")
             solved = sum(r["objective"] is not None for r in refs)
             print(f"{solved}/{len(refs)} tasks solved; references in {out}")
         return 0
