@@ -90,12 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--paper", action="store_true", help="reproduce the paper's tables (moirs_gym.paper)")
     p.add_argument("--agents", help=f"comma-separated designers among {', '.join(AGENT_NAMES)}")
     p.add_argument("--model", type=Path, help="policy file, *.policy.zip (ppo; warm start of ppo-search)")
-    p.add_argument(
-        "--trust-model",
-        action="store_true",
-        help="let --model be a stable-baselines3 zip: loading one runs the code pickled in it, so only for a file "
-        "whose source you trust",
-    )
+    limits.add_trust_model(p, "--model")
     p.add_argument("--fixed", type=Path, help="fixed-arm, fixed-portfolio: the JSON of scripts/fixed_arm.py")
     p.add_argument("--tasks", nargs="+", type=Path, help="task files or folders of them (*.yaml, *.yml, *.json)")
     p.add_argument("--distribution", help="a task distribution (random-clutter, random-farm, random-dense)")

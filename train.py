@@ -79,12 +79,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", type=out_path, required=True, help="new run folder (or the run to continue: --resume)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="PPO config YAML")
     p.add_argument("--resume", type=Path, help="checkpoint (*.policy.zip) to continue from (its step count is kept)")
-    p.add_argument(
-        "--trust-model",
-        action="store_true",
-        help="let --resume read a stable-baselines3 zip: loading one runs the code pickled in it, so only for a "
-        "file whose source you trust",
-    )
+    limits.add_trust_model(p, "--resume")
     p.add_argument("--overwrite", action="store_true", help="replace --out when it holds an earlier train.py run")
     return p.parse_args(argv)
 

@@ -250,12 +250,7 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         help=f"GA generations at most, up to {limits.MAX_GENERATIONS} (default: the agent's)",
     )
     p.add_argument("--model", type=Path, help="ppo: policy file (generalist with --samples, else warm start)")
-    p.add_argument(
-        "--trust-model",
-        action="store_true",
-        help="ppo: let --model be a stable-baselines3 zip; loading one runs the code pickled in it, so only for a "
-        "file whose source you trust",
-    )
+    limits.add_trust_model(p, "--model")
     p.add_argument(
         "--samples",
         type=limits.int_range(1, limits.MAX_SAMPLES),

@@ -17,11 +17,10 @@ milliseconds each.
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 from moirs_gym.design import Design, random_design
+from moirs_gym.distributions import confirm_task, matrix_to_xyz_euler
 from moirs_gym.evaluator import Evaluator
 from moirs_gym.kinematics import build_chain, forward, gravity_torques
 from moirs_gym.sim import covering_spheres
@@ -146,22 +145,18 @@ def dense_task(rng: np.random.Generator, name: str, evaluator: Evaluator) -> Tas
             safety_margin=SAFETY_MARGIN,
             extra=extra,
         )
-        # The evaluator's IK may choose other configurations than the generating ones: a box in
-        # their way would leave the task solvable only in principle, so drop the boxes those touch.
-        for _ in range(3):
-            ev = evaluator.evaluate(design, task)
-            if ev.feasible:
-                return task
-            if not ev.constraints["reachability"] or not ev.constraints["torque"]:
-                break
-            spheres = arm_spheres(design, np.array([t.q for t in ev.tsls]))
-            b_lo = np.array([np.subtract(o.center, np.divide(o.size, 2)) for o in task.obstacles])
-            b_hi = np.array([np.add(o.center, np.divide(o.size, 2)) for o in task.obstacles])
-            near = box_distances(b_lo, b_hi, *spheres) < task.safety_margin
-            if not near.any():
-                break
-            kept = tuple(o for o, n in zip(task.obstacles, near, strict=True) if not n)
-            task = dataclasses.replace(task, obstacles=kept)
+        confirmed = confirm_task(design, task, evaluator, _blocking)
+        if confirmed is not None:
+            return confirmed
+
+
+def _blocking(design: Design, task: Task, qs: list) -> set[Obstacle]:
+    """The boxes within the safety margin of the generating arm at the evaluator's solutions ``qs``."""
+    spheres = arm_spheres(design, np.asarray(qs, dtype=float))
+    lo = np.array([np.subtract(o.center, np.divide(o.size, 2)) for o in task.obstacles]).reshape(-1, 3)
+    hi = np.array([np.add(o.center, np.divide(o.size, 2)) for o in task.obstacles]).reshape(-1, 3)
+    near = box_distances(lo, hi, *spheres) < task.safety_margin
+    return {o for o, n in zip(task.obstacles, near, strict=True) if n}
 
 
 def task_description() -> str:
@@ -169,6 +164,4 @@ def task_description() -> str:
 
 
 def _rpy(r: np.ndarray) -> tuple[float, float, float]:
-    from moirs_gym.distributions import matrix_to_xyz_euler
-
     return tuple(round(a, 2) for a in matrix_to_xyz_euler(r))

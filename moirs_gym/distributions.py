@@ -151,18 +151,30 @@ def _clutter_task(rng: np.random.Generator, name: str, evaluator: Evaluator) -> 
             safety_margin=safety_margin,
             extra=extra,
         )
-        # The evaluator's IK may pick other solutions than the generating ones; a box in their way,
-        # or a TSL its seeds miss, would make the task unsolvable for the evaluator: drop those boxes.
-        for _ in range(3):
-            ev = evaluator.evaluate(design, task)
-            if ev.feasible:
-                return task
-            if not ev.constraints["reachability"] or not ev.constraints["torque"]:
-                break
-            blocked = _blocking_boxes(design, task, [r.q for r in ev.tsls], evaluator)
-            if not blocked:
-                break
-            task = dataclasses.replace(task, obstacles=tuple(o for o in task.obstacles if o not in blocked))
+        confirmed = confirm_task(design, task, evaluator, functools.partial(_blocking_boxes, evaluator=evaluator))
+        if confirmed is not None:
+            return confirmed
+
+
+def confirm_task(design: Design, task: Task, evaluator: Evaluator, blocking) -> Task | None:
+    """``task`` once its generating ``design`` is feasible on it under the evaluator, else None.
+
+    The evaluator's IK may pick other solutions than the generating ones; a box in their way would
+    make the task unsolvable for the evaluator, so the boxes ``blocking(design, task, qs)`` names at its
+    solutions ``qs`` are dropped and the check repeats (3 evaluations at most). A TSL its seeds miss,
+    or a torque over the limit, gives None: the caller draws anew.
+    """
+    for _ in range(3):
+        ev = evaluator.evaluate(design, task)
+        if ev.feasible:
+            return task
+        if not ev.constraints["reachability"] or not ev.constraints["torque"]:
+            return None
+        blocked = blocking(design, task, [r.q for r in ev.tsls])
+        if not blocked:
+            return None
+        task = dataclasses.replace(task, obstacles=tuple(o for o in task.obstacles if o not in blocked))
+    return None
 
 
 def _blocking_boxes(design: Design, task: Task, qs: list, evaluator: Evaluator) -> set[Obstacle]:

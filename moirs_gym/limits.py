@@ -115,6 +115,16 @@ def add_force_workers(parser: argparse.ArgumentParser, flag: str) -> None:
     )
 
 
+def add_trust_model(parser: argparse.ArgumentParser, flag: str) -> None:
+    """The ``--trust-model`` flag of a tool that reads a policy file from ``flag``."""
+    parser.add_argument(
+        "--trust-model",
+        action="store_true",
+        help=f"let {flag} be a stable-baselines3 zip: loading one runs the code pickled in it, so only for a file "
+        "whose source you trust",
+    )
+
+
 def readable_file(path: Path, flag: str) -> Path:
     """``path`` if it is a readable file, else an :class:`InputError` naming ``flag``."""
     if not path.is_file():

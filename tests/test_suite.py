@@ -113,3 +113,36 @@ def test_bad_suite_and_reference_files_are_one_line_errors(tmp_path):
     refs.write_text("{")
     with pytest.raises(SuiteError, match="not a readable reference file"):
         load_references(refs)
+
+
+def test_make_references_runs_resumes_and_improves(tmp_path):
+    """A tiny real recomputation: 1 test task and the 5 cases, GA at 20 evaluations, seed 0."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "refs"
+    cmd = [sys.executable, str(root / "scripts" / "make_references.py"), "--test-tasks", "1", "--seeds", "0"]
+    cmd += ["--budget", "20", "--out", str(out)]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=600)
+    journal = (out / "references.partial.jsonl").read_text().splitlines()
+    refs = json.loads((out / "design_v1.references.json").read_text())
+    assert len(journal) == 6 and [r["task"] for r in refs["tasks"]][0] == "random-dense/test/0"
+    runs = json.loads((out / "results.json").read_text())["runs"]  # for evaluate.py --combine
+    assert len(runs) == 6 and all(r["budget"] == 20 and "task_key" in r for r in runs)
+    subprocess.run(cmd, check=True, capture_output=True, timeout=600)  # a rerun resumes: nothing runs again
+    assert (out / "references.partial.jsonl").read_text().splitlines() == journal
+    # --improve: the shipped reference design of test task 0 is at least as good as GA at 20.
+    shipped = next(r for r in load_references().values() if r.task == "random-dense/test/0")
+    before = next(r for r in refs["tasks"] if r["task"] == shipped.task)["objective"]
+    fake = tmp_path / "found.json"
+    run = {"agent": "mine", "task": shipped.task, "feasible": True, "objective": shipped.objective}
+    fake.write_text(json.dumps({"runs": [{**run, "composition": shipped.composition}]}))
+    improve = [sys.executable, str(root / "scripts" / "make_references.py"), "--improve", str(fake)]
+    improve += ["--references", str(out / "design_v1.references.json"), "--out", str(out)]
+    subprocess.run(improve, check=True, capture_output=True, timeout=600)
+    after = next(
+        r for r in json.loads((out / "design_v1.references.json").read_text())["tasks"] if r["task"] == shipped.task
+    )
+    assert after["objective"] == pytest.approx(min(x for x in (before, shipped.objective) if x is not None))
