@@ -4,6 +4,7 @@ Runs each env id in one process (a plain env) and in SB3's SubprocVecEnv with 2 
 through ``env_method("action_masks")``), and prints a table. Usage:
 
     python benchmarks/bench_env.py [--episodes 300] [--ids moirs/Design-v0 moirs/CaseIIA-v0]
+    python benchmarks/bench_env.py --episodes 300 --ids moirs/Design-v1 moirs/CaseIA-v0   # the v1 ratio
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from tqdm import tqdm
 
 import moirs_gym
 
-DEFAULT_IDS = ["moirs/Design-v0", "moirs/DesignFarm-v0", "moirs/CaseIA-v0", "moirs/CaseIIB-v0"]
+DEFAULT_IDS = ["moirs/Design-v0", "moirs/Design-v1", "moirs/DesignFarm-v0", "moirs/CaseIA-v0", "moirs/CaseIIB-v0"]
 
 
 def _make(env_id: str, num_tasks: int | None):
@@ -72,7 +73,7 @@ def main() -> None:
     args = parser.parse_args()
     rows = []
     for env_id in args.ids:
-        n_tasks = args.num_tasks if env_id in ("moirs/Design-v0", "moirs/DesignFarm-v0") else None
+        n_tasks = args.num_tasks if env_id in ("moirs/Design-v0", "moirs/Design-v1", "moirs/DesignFarm-v0") else None
         rows.append((env_id, "1 process", *bench_single(env_id, args.episodes, n_tasks)))
         rows.append((env_id, "SubprocVecEnv(2)", *bench_subproc(env_id, args.episodes, n_tasks)))
     print(f"random masked policy, {args.episodes} episodes per row, num_tasks={args.num_tasks}")
@@ -80,6 +81,11 @@ def main() -> None:
     print(f"|{'-' * 24}|{'-' * 18}|{'-' * 12}|{'-' * 10}|")
     for env_id, runner, eps, sps in rows:
         print(f"| {env_id:<22} | {runner:<16} | {eps:>10.1f} | {sps:>8.1f} |")
+    base = {r[0]: r[3] for r in rows if r[1] == "1 process"}.get("moirs/CaseIA-v0")
+    if base:  # the Design-v1 target: a random id within 80 % of a fixed case's steps/s, in the same run
+        for env_id, runner, _, sps in rows:
+            if runner == "1 process":
+                print(f"{env_id}: {sps / base:.2f} x moirs/CaseIA-v0's steps/s (1 process)")
 
 
 if __name__ == "__main__":

@@ -51,6 +51,8 @@ def rot_z(a: float) -> np.ndarray:
 def rpy_matrix(rpy: tuple[float, float, float] | np.ndarray) -> np.ndarray:
     """Rotation matrix of XYZ Euler angles in radians, R = Rx(r) · Ry(p) · Rz(y) (the paper's 'XYZ')."""
     r, p, y = rpy
+    if r == 0 and p == 0 and y == 0:  # most obstacles and TSLs: skip three matrix products
+        return np.eye(3)
     return (rot_x(r) @ rot_y(p) @ rot_z(y))[:3, :3]
 
 
