@@ -270,4 +270,17 @@ def sample_task(name: str, rng: np.random.Generator, split: str = "train", num_t
     limit = size if num_tasks is None else int(num_tasks)
     if not 1 <= limit <= size:
         raise ValueError(f"num_tasks {num_tasks} must be in 1..{size} for the {split} split")
-    return task_by_index(name, split, int(rng.integers(limit)))
+    index = int(rng.integers(limit))
+    if not draws_repeat(split, num_tasks):
+        return _cached.__wrapped__(name, split, index)  # a fresh task: caching it would only fill memory
+    return task_by_index(name, split, index)
+
+
+def draws_repeat(split: str, num_tasks: int | None) -> bool:
+    """Whether :func:`sample_task` draws from a pool that fits the task cache (so tasks recur and are cached).
+
+    A larger pool (the whole train split by default: 2**31 tasks) gives a new task at nearly every
+    draw; those are generated without being cached (a task holds ~10 kB).
+    """
+    limit = SPLIT_SIZES[split] if num_tasks is None else int(num_tasks)
+    return limit <= _cached.cache_parameters()["maxsize"]

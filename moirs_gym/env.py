@@ -18,7 +18,7 @@ import numpy as np
 from gymnasium import spaces
 
 from moirs_gym.design import Design, DesignError, Gene, all_genes, can_stop, check_gene
-from moirs_gym.distributions import DISTRIBUTIONS, SPLITS, sample_task
+from moirs_gym.distributions import DISTRIBUTIONS, SPLITS, draws_repeat, sample_task
 from moirs_gym.evaluator import Evaluation, Evaluator
 from moirs_gym.kinematics import build_chain, rpy_matrix
 from moirs_gym.library import ASSETS_DIR, load_library
@@ -333,7 +333,9 @@ class DesignEnv(gym.Env):
     def evaluator(self) -> Evaluator:
         """This env's evaluator, created on first use (its PyBullet client stays in this process)."""
         if self._evaluator is None:
-            self._evaluator = Evaluator()
+            # Fresh tasks at every reset never repeat a (design, task) pair: nothing worth caching.
+            fresh = isinstance(self.source, str) and not draws_repeat(self.split, self.num_tasks)
+            self._evaluator = Evaluator(cache_size=0) if fresh else Evaluator()
         return self._evaluator
 
     @property

@@ -264,7 +264,8 @@ _DEFAULT: Evaluator | None = None
 def default_evaluator() -> Evaluator:
     global _DEFAULT
     if _DEFAULT is None:
-        _DEFAULT = Evaluator()
+        # Serves one-off evaluations and task generation, whose (design, task) pairs rarely recur.
+        _DEFAULT = Evaluator(cache_size=1024)
     return _DEFAULT
 
 

@@ -24,6 +24,10 @@ from moirs_gym.task import Obstacle, Task
 
 FLOOR_THICKNESS = 0.1
 FLOOR_HALF_SIZE = 5.0
+# PyBullet never frees a collision shape (``removeCollisionShape`` only warns "TODO: dealloc"), so each
+# task switch leaves its obstacle shapes behind, ~4 kB each. Past this many the client is reset, which
+# frees them all: native memory stays within a few MB however many tasks a process sees.
+MAX_DEAD_SHAPES = 1024
 
 
 def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
@@ -115,13 +119,20 @@ class Sim:
     def __init__(self) -> None:
         with capture_c_output():  # connect prints "argv[0]=" from C
             self.client = BulletClient(connection_mode=p.DIRECT)
+        self._forget_bodies()
+        self._task_key: str | None = None
+        self.floor_link: int | None = None
+        self._obstacle_boxes = np.zeros((0, 2, 3))
+        self.resets = 0  # client resets that freed dead shapes (see MAX_DEAD_SHAPES)
+
+    def _forget_bodies(self) -> None:
+        """Drop every cached body and shape id (the client holds none after a reset)."""
         self._shapes: dict[tuple, int] = {}
         self._pool: dict[int, list[int]] = {}
         self._robots: dict[str, _Robot] = {}
-        self._task_key: str | None = None
         self.obstacle_body: int | None = None
-        self.floor_link: int | None = None
-        self._obstacle_boxes = np.zeros((0, 2, 3))
+        self._obstacle_shapes = 0  # collision shapes of the current obstacle body
+        self._dead_shapes = 0  # shapes of removed obstacle bodies, still held by PyBullet
 
     def close(self) -> None:
         self.client.disconnect()
@@ -134,6 +145,13 @@ class Sim:
             return
         if self.obstacle_body is not None:
             self.client.removeBody(self.obstacle_body)
+            self.obstacle_body = None
+            self._dead_shapes += self._obstacle_shapes
+        if self._dead_shapes > MAX_DEAD_SHAPES:
+            # Robot parts are rebuilt on demand; distances do not depend on body ids.
+            self.client.resetSimulation()
+            self._forget_bodies()
+            self.resets += 1
         links, boxes = [], []
         for o in task.obstacles:
             params = {"origin": (0, 0, 0)}
@@ -151,9 +169,8 @@ class Sim:
             self.floor_link = len(links)
             links.append(([("box", floor)], (0.0, 0.0, -FLOOR_THICKNESS / 2), [0, 0, 0, 1]))
         self._obstacle_boxes = np.array(boxes).reshape(-1, 2, 3)
-        if not links:
-            self.obstacle_body = None
-        else:
+        self._obstacle_shapes = len(links)
+        if links:
             shapes = [self.client.createCollisionShapeArray(**_shape_args(prims)) for prims, _, _ in links]
             k = len(links)
             self.obstacle_body = self.client.createMultiBody(
