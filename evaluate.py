@@ -218,9 +218,11 @@ def run_jobs(jobs: list[Job], n_jobs: int, on_row: Any = None) -> list[dict[str,
         if n_jobs == 1:
             results = map(run_job, jobs)
         else:
-            import multiprocessing as mp
+            from moirs_gym.jit import warm_up
+            from moirs_gym.workers import pool as worker_pool
 
-            pool = mp.get_context("spawn").Pool(n_jobs)
+            warm_up()  # compile the kernels here once, not in every worker at once
+            pool = worker_pool(n_jobs)  # workers ignore Ctrl-C and die with this process
             results = pool.imap(run_job, jobs)
         try:
             for job, row in zip(jobs, results, strict=True):

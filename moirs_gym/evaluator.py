@@ -9,9 +9,6 @@ works is chosen). Infeasible designs keep partial figures so rewards and penalti
 from __future__ import annotations
 
 import hashlib
-import multiprocessing as mp
-import signal
-import threading
 import time
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
@@ -21,9 +18,11 @@ import numpy as np
 
 from moirs_gym.design import Design
 from moirs_gym.ik import Targets, solve
+from moirs_gym.jit import warm_up
 from moirs_gym.kinematics import Chain, build_chain, forward, gravity_torques
 from moirs_gym.sim import Sim
 from moirs_gym.task import Task
+from moirs_gym.workers import pool as worker_pool
 
 DISTANCE_CAP_EXTRA = 0.05  # distances are measured up to safety margin + this, then reported as that cap
 
@@ -303,17 +302,9 @@ class EvaluatorPool:
         self._local = Evaluator(self.settings) if self.workers == 1 else None
         self._pool = None
         if self.workers > 1:
-            # Workers start with SIGINT ignored (a spawned process keeps an ignored signal): Ctrl-C is
-            # for this process, which terminates the pool. A worker killed by it mid-task could die
-            # holding the pool's task-queue lock and hang the shutdown.
-            main = threading.current_thread() is threading.main_thread()
-            previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
-            try:
-                ctx = mp.get_context("spawn")
-                self._pool = ctx.Pool(self.workers, initializer=_init_worker, initargs=(self.settings,))
-            finally:
-                if main:
-                    signal.signal(signal.SIGINT, previous)
+            warm_up()  # compile here once (saying so), so the workers load the kernels from the cache
+            # Workers ignore Ctrl-C (this process terminates them) and die with this process.
+            self._pool = worker_pool(self.workers, initializer=_init_worker, initargs=(self.settings,))
 
     def map(self, designs: Sequence[Design], task: Task, seed: int = 0) -> list[Evaluation]:
         if self._local is not None:

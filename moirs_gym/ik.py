@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
+from moirs_gym.jit import kernel
 from moirs_gym.kinematics import Chain, reach_bound
 
 MODE_CODES = {"position": 0, "axis": 1, "pose": 2}
@@ -48,7 +48,7 @@ class IKResult:
     iterations: int
 
 
-@numba.njit(cache=True, fastmath=False)
+@kernel
 def _fk_tool(jf, lf, base, q, zs, ps, tool):
     """tool0 (4x4 into ``tool``) and each joint's axis z_i and origin p_i (into ``zs``, ``ps``)."""
     n = q.shape[0]
@@ -75,7 +75,7 @@ def _fk_tool(jf, lf, base, q, zs, ps, tool):
     tool[:, :] = t
 
 
-@numba.njit(cache=True)
+@kernel
 def _measure_one(tool, pos_t, rot_t, mode):
     dx, dy, dz = pos_t[0] - tool[0, 3], pos_t[1] - tool[1, 3], pos_t[2] - tool[2, 3]
     perr = np.sqrt(dx * dx + dy * dy + dz * dz)
@@ -92,12 +92,12 @@ def _measure_one(tool, pos_t, rot_t, mode):
     return perr, aerr
 
 
-@numba.njit(cache=True)
+@kernel
 def _cross(a0, a1, a2, b0, b1, b2):
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
-@numba.njit(cache=True)
+@kernel
 def _solve_batch(
     jf, lf, base, pos_t, rot_t, modes, q0, starts, lo, hi, tol_p, tol_a, max_iter, damping, w, max_step, enough
 ):

@@ -13,12 +13,12 @@ import functools
 import itertools
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from moirs_gym.bullet import BulletClient, capture_c_output
 from moirs_gym.bullet import pybullet as p
 from moirs_gym.geometry import Primitive
+from moirs_gym.jit import kernel
 from moirs_gym.kinematics import Chain, Frames, rpy_matrix
 from moirs_gym.task import Obstacle, Task
 
@@ -303,7 +303,7 @@ class Sim:
         return Clearance(out_obs, out_floor, out_self, reach)
 
 
-@numba.njit(cache=True)
+@kernel
 def _broad_phase(poses, s_centers, s_radii, s_owner, boxes, floor, movable, sa, sb, s_pair, n_pairs, reach):
     """Which parts may be within ``reach`` of an obstacle (AABBs) or the floor, and which checked part
     pairs may be within ``reach`` of each other, from spheres covering each part (compiled: it runs
