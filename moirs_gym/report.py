@@ -19,46 +19,69 @@ _PATH_RGB = (230, 60, 20)  # the tool's path: orange-red, distinct from the grey
 
 
 def torque_figure(result: PlanResult, path: str | Path) -> Path:
-    """Each joint's torque along the timed path with ±τ_nom dashed (like the paper's torque figures)."""
+    """Write :func:`torque_plot` as a PNG."""
+    import matplotlib.pyplot as plt
+
+    fig = torque_plot(result)
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format="png", dpi=110)
+    finally:
+        plt.close(fig)
+    return write_atomic(path, buf.getvalue())
+
+
+def torque_plot(result: PlanResult):
+    """Each joint's torque along the timed path with ±τ_nom dashed (like the paper's torque figures).
+
+    A joint whose τ_nom is far above its torques gets an axis scaled to the torques, without the
+    ±τ_nom lines (its label says "off-scale"); the legend lists only lines drawn in the figure.
+    Returns the matplotlib figure (the caller closes it).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     traj = result.trajectory
     n = len(result.max_torque)
-    fig, axes = plt.subplots(n, 1, figsize=(7.0, 1.3 + 1.2 * n), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(n, 1, figsize=(7.0, 1.5 + 1.2 * n), sharex=True, squeeze=False)
     arrivals = [s.times[-1] for s in result.segments if s.times][:-1]
+    nominal_drawn = False
     for j, ax in enumerate(axes[:, 0]):
-        ax.plot(traj.t, traj.tau[:, j], color="C0", lw=1.2, label=f"τ{j + 1}")
+        ax.plot(traj.t, traj.tau[:, j], color="C0", lw=1.2)
         nom = result.torque_nominal[j]
-        for sign in (1, -1):
-            ax.axhline(sign * nom, color="C3", ls="--", lw=1.0, label="±τ_nom" if sign > 0 else None)
-        for t in arrivals:
-            ax.axvline(t, color="0.6", ls=":", lw=0.8)
         peak = max(result.max_torque[j], 1e-6)
         # Nominal limits far above the path's torques would flatten the curve: show both when they fit.
-        span = nom * 1.15 if nom < 6 * peak else peak * 1.4
+        fits = nom < 6 * peak
+        if fits:
+            for sign in (1, -1):
+                ax.axhline(sign * nom, color="C3", ls="--", lw=1.0)
+            nominal_drawn = True
+        span = nom * 1.15 if fits else peak * 1.4
         ax.set_ylim(-span, span)
+        for t in arrivals:
+            ax.axvline(t, color="0.6", ls=":", lw=0.8)
         ax.set_ylabel(f"joint {j + 1}\n[Nm]")
         ax.text(
             0.99,
             0.92,
-            f"max |τ| {result.max_torque[j]:.3f} / τ_nom {nom:g}",
+            f"max |τ| {result.max_torque[j]:.3f} / τ_nom {nom:g}" + ("" if fits else " (off-scale)"),
             transform=ax.transAxes,
             ha="right",
             va="top",
             fontsize=8,
         )
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(loc="upper left", fontsize=8, ncol=2)
+    handles = [Line2D([], [], color="C0", lw=1.2, label="τ along the path")]
+    if nominal_drawn:
+        handles.append(Line2D([], [], color="C3", ls="--", lw=1.0, label="±τ_nom"))
     axes[-1, 0].set_xlabel("time [s]   (dotted: arrival at a TSL)")
     fig.suptitle(f"{result.composition} on {result.task}: joint torques along the path", fontsize=10)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return write_atomic(path, buf.getvalue())
+    fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.96), ncol=2, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    return fig
 
 
 def _view(points: np.ndarray, width: int, height: int, camera: dict) -> tuple[dict, callable]:

@@ -1,0 +1,84 @@
+"""The verification's torque figure: its legend lists only lines that are drawn within the axes."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+
+from moirs_gym.evaluator import evaluate
+from moirs_gym.kinematics import forward
+from moirs_gym.planning import verify
+from moirs_gym.report import torque_figure, torque_plot
+from moirs_gym.task import TSL, Task
+from moirs_gym.urdf import as_chain
+
+ARM = "H1-H2(45)-L3(45,S1)"
+
+
+@pytest.fixture(scope="module")
+def plan():
+    """A real verified path of a 3-joint arm between two poses in an empty cell."""
+    chain = as_chain(ARM)
+    qs = np.array([[0.4, 0.6, -0.8], [1.6, 0.9, -0.4]])
+    tool = forward(chain, qs).tool[:, :3, 3]
+    task = Task(name="two poses", tsls=tuple(TSL(tuple(map(float, p))) for p in tool))
+    e = evaluate(chain.design, task)
+    tsls = [
+        dataclasses.replace(t, q=list(map(float, q)), reached=True, collision_free=True, within_torque=True)
+        for t, q in zip(e.tsls, qs, strict=True)
+    ]
+    result = verify(chain, task, dataclasses.replace(e, tsls=tsls, feasible=True), time_limit=5.0)
+    assert result.success and result.trajectory is not None
+    return result
+
+
+def _nominal_lines(ax) -> list[float]:
+    return sorted(line.get_ydata()[0] for line in ax.get_lines() if line.get_linestyle() == "--")
+
+
+def _figure(result):
+    fig = torque_plot(result)
+    axes = [ax for ax in fig.axes if ax.get_ylabel().startswith("joint")]
+    legend = [t.get_text() for lg in fig.legends for t in lg.get_texts()]
+    legend += [t.get_text() for ax in axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+    boxes = [" ".join(t.get_text() for t in ax.texts) for ax in axes]
+    lines = [_nominal_lines(ax) for ax in axes]
+    limits = [ax.get_ylim() for ax in axes]
+    plt.close(fig)
+    return legend, boxes, lines, limits
+
+
+def test_nominal_lines_only_where_they_fit_and_the_legend_follows(plan):
+    peaks = np.asarray(plan.max_torque)
+    fitting = dataclasses.replace(plan, torque_nominal=list(2 * peaks))
+    legend, boxes, lines, limits = _figure(fitting)
+    assert "±τ_nom" in legend
+    for nom, drawn, (lo, hi), box in zip(2 * peaks, lines, limits, boxes, strict=True):
+        assert drawn == pytest.approx([-nom, nom]) and lo < -nom and nom < hi and "off-scale" not in box
+
+    far = dataclasses.replace(plan, torque_nominal=list(100 * peaks))
+    legend, boxes, lines, limits = _figure(far)
+    assert "±τ_nom" not in legend and legend  # the torque curve is still explained
+    assert all(drawn == [] for drawn in lines)
+    assert all("off-scale" in box for box in boxes)
+
+    # Mixed: joint 1 fits, the others do not; the legend names the line that joint 1's axis shows.
+    mixed = dataclasses.replace(plan, torque_nominal=[2 * peaks[0], *(100 * peaks[1:])])
+    legend, boxes, lines, limits = _figure(mixed)
+    assert "±τ_nom" in legend and len(lines[0]) == 2 and all(drawn == [] for drawn in lines[1:])
+    assert "off-scale" not in boxes[0] and all("off-scale" in b for b in boxes[1:])
+
+
+def test_real_nominal_limits_in_the_written_figure(plan, tmp_path):
+    legend, boxes, lines, limits = _figure(plan)
+    for nom, drawn, (lo, hi), box in zip(plan.torque_nominal, lines, limits, boxes, strict=True):
+        if drawn:
+            assert lo < -nom and nom < hi and "off-scale" not in box
+        else:
+            assert "off-scale" in box and hi < nom
+    assert ("±τ_nom" in legend) == any(lines)
+    path = torque_figure(plan, tmp_path / "torques.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
