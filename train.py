@@ -17,6 +17,7 @@ import argparse
 import csv
 import io
 import platform
+import re
 import sys
 import time
 from pathlib import Path
@@ -28,6 +29,7 @@ import moirs_gym
 from agents.ppo import DEFAULT_CONFIG, evaluate_policy_on, load_config, load_model, new_model, save_model
 from moirs_gym.errors import InputError
 from moirs_gym.files import write_atomic
+from moirs_gym.jit import warm_up
 
 PROG = "train.py"
 EVAL_COLUMNS = ("timesteps", "success_rate", "mean_objective", "mean_reward", "mean_dof", "seconds")
@@ -60,6 +62,35 @@ def check_args(args: argparse.Namespace) -> None:
         raise UsageError(f"--config {args.config}: no such file")
     if args.resume is not None and not args.resume.is_file():
         raise UsageError(f"--resume {args.resume}: no such file")
+
+
+def check_train_extra() -> None:
+    """The ``train`` extra is installed: SB3 logs the training to TensorBoard (checked before any file is written)."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter  # noqa: F401  (what SB3 imports for tensorboard_log)
+    except ImportError as e:
+        raise UsageError(
+            f"TensorBoard is not installed ({e}); install the train extra: pip install 'moirs-gym[train]'"
+        ) from None
+
+
+def interrupted(out: Path) -> str:
+    """The Ctrl-C line: the checkpoint to resume from, or that there is none yet and what --out holds."""
+    steps = {}
+    for path in out.glob("checkpoints/ppo_*_steps*.zip"):
+        match = re.fullmatch(r"ppo_(\d+)_steps.*", path.name)
+        if match:
+            steps[path] = int(match.group(1))
+    if steps:
+        last = max(steps, key=steps.get)
+        return f"{PROG}: interrupted; resume from the last checkpoint ({steps[last]} steps): --resume {last}"
+
+    def entry(p: Path) -> str:
+        return p.name if not p.is_dir() else p.name + ("/" if any(p.iterdir()) else "/ (empty)")
+
+    kept = [entry(p) for p in sorted(out.iterdir())] if out.is_dir() else []
+    left = f"{out} holds {', '.join(kept)}" if kept else f"nothing was written to {out}"
+    return f"{PROG}: interrupted before the first checkpoint, so there is none to resume from; {left}"
 
 
 def make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any]):
@@ -215,6 +246,7 @@ def train(args: argparse.Namespace) -> Path:
     config = load_config(args.config)
     args.out.mkdir(parents=True, exist_ok=True)
     env_kwargs = dict(config.get("env") or {})
+    warm_up()  # compile the kernels here once, not in every env process at once
     vec = make_vec_env(args.env, args.n_envs, args.seed, env_kwargs)
     eval_cfg = config.get("eval") or {}
     tasks = held_out_tasks(args.env, eval_cfg.get("split", "test"), int(eval_cfg.get("n_tasks", 100)))
@@ -251,12 +283,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
         check_args(args)
+        check_train_extra()
         final = train(args)
     except (UsageError, FileNotFoundError, ValueError) as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; resume from the last checkpoint in {args.out / 'checkpoints'}", file=sys.stderr)
+        from tqdm import tqdm
+
+        tqdm.write(interrupted(args.out), sys.stderr)  # on a line of its own, above the progress bar
         return 130
     print(f"model: {final}")
     return 0

@@ -217,6 +217,7 @@ def cmd_design(args: argparse.Namespace) -> int:
             result = run_agent(args.agent, task, args.budget, args.seed, args.workers, progress, **options)
             out = finish_run(result, task, args.out, verify=not args.no_verify, workers=args.workers)
         except KeyboardInterrupt:
+            bar.close()  # ends the bar's line, so the message gets a line of its own
             # Outputs are staged and renamed into place at the end, so nothing partial is left behind.
             print(f"{PROG}: interrupted; {args.out} not written", file=sys.stderr)
             return 130

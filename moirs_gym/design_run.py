@@ -19,6 +19,7 @@ import csv
 import json
 import os
 import shutil
+import sys
 import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -203,7 +204,15 @@ def finish_run(result: DesignResult, task: Task, out_dir: str | Path, verify: bo
     with staged_dir(out_dir) as stage:
         write_outputs(result, task, stage, workers)
         if verify:
-            from moirs_gym.report import verify_and_write
+            from tqdm import tqdm
 
-            verify_and_write(result.design, task, stage, evaluation=result.evaluation, seed=result.evaluation.seed)
+            from moirs_gym.report import plan_summary, verify_and_write
+
+            # Planning takes seconds to minutes after the designer's bar has filled: say what runs.
+            name = f"{result.evaluation.composition} on {task.name}"
+            tqdm.write(f"moirs-gym: verifying {name}: planning a path through the TSLs (OMPL) ...", sys.stderr)
+            plan = verify_and_write(
+                result.design, task, stage, evaluation=result.evaluation, seed=result.evaluation.seed
+            )
+            tqdm.write(f"moirs-gym: {plan_summary(plan)}", sys.stderr)
     return Path(out_dir)

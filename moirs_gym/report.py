@@ -205,6 +205,16 @@ def write_verification(chain: Chain, task: Task, result: PlanResult, evaluation,
     return files
 
 
+def plan_summary(result: PlanResult) -> str:
+    """One line: path found (segments, duration, torque ratio), or why the verification failed."""
+    if not result.success:
+        return f"{result.composition} on {result.task}: verification FAILED: {result.reason}"
+    return (
+        f"{result.composition} on {result.task}: path found ({len(result.segments)} segments, "
+        f"{result.duration:.1f} s), max |tau|/tau_nom {result.max_torque_ratio:.2f}"
+    )
+
+
 def verify_and_write(
     design_or_chain, task: Task, out_dir: str | Path, evaluation=None, seed: int = 0, time_limit: float = 2.0, **kw
 ) -> PlanResult:

@@ -1,0 +1,61 @@
+"""What long commands say while they work: the path verification of ``moirs-gym design``, train.py's
+missing-extra error and its Ctrl-C line."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from moirs_gym.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # train.py is a top-level script
+
+import train  # noqa: E402
+
+
+def test_design_says_when_the_path_verification_starts_and_how_it_ended(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["design", "--task", str(ROOT / "envs" / "case_I_B.yaml"), "--agent", "random", "--budget", "6"]
+    assert main([*argv, "--out", str(out)]) == 0
+    err = [line.split("\r")[-1] for line in capsys.readouterr().err.splitlines()]
+    path = json.loads((out / "path.json").read_text())
+    name = f"{path['composition']} on {path['task']}"
+    starts = [i for i, line in enumerate(err) if line.startswith(f"moirs-gym: verifying {name}: ")]
+    ends = [i for i, line in enumerate(err) if line.startswith(f"moirs-gym: {name}: ")]
+    assert len(starts) == 1 and len(ends) == 1 and starts[0] < ends[0], err
+    verdict = err[ends[0]]
+    if path["success"]:
+        assert "path found" in verdict and f"{path['max_torque_ratio']:.2f}" in verdict
+    else:
+        assert f"verification FAILED: {path['reason']}" in verdict
+    # Without verification there is nothing to announce.
+    assert main([*argv, "--out", str(tmp_path / "quiet"), "--no-verify"]) == 0
+    assert "verif" not in capsys.readouterr().err
+
+
+def test_train_without_tensorboard_is_one_line_before_any_file(tmp_path, monkeypatch, capsys):
+    # What an environment without the `train` extra looks like to an import.
+    monkeypatch.setitem(sys.modules, "tensorboard", None)
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)
+    out = tmp_path / "run"
+    assert train.main(["--env", "moirs/CaseIA-v0", "--timesteps", "64", "--n-envs", "1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("train.py: error: TensorBoard is not installed"), err
+    assert "pip install 'moirs-gym[train]'" in err[0]
+    assert not out.exists()
+
+
+def test_train_interrupt_line_names_the_last_checkpoint_or_what_is_left(tmp_path):
+    out = tmp_path / "run"
+    none = "train.py: interrupted before the first checkpoint, so there is none to resume from"
+    assert train.interrupted(out) == f"{none}; nothing was written to {out}"
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "config.yaml").write_text("{}\n")
+    assert train.interrupted(out) == f"{none}; {out} holds checkpoints/ (empty), config.yaml"
+    for steps in (128, 1024, 256):
+        (out / "checkpoints" / f"ppo_{steps}_steps.zip").write_bytes(b"")
+    last = out / "checkpoints" / "ppo_1024_steps.zip"
+    resume = f"resume from the last checkpoint (1024 steps): --resume {last}"
+    assert train.interrupted(out) == f"train.py: interrupted; {resume}"
