@@ -36,8 +36,16 @@ class Run:
     def __init__(self, argv: list[str], cwd: Path):
         self.err_path = cwd / f"stderr-{time.monotonic_ns()}.txt"
         with open(self.err_path, "wb") as err:  # the child keeps its own descriptor
+            # A shell starts background jobs with SIGINT ignored, and exec keeps that: give the run the
+            # default disposition back, as an interactive terminal would.
             self.proc = subprocess.Popen(
-                argv, cwd=cwd, env=_env(), stdout=subprocess.DEVNULL, stderr=err, start_new_session=True
+                argv,
+                cwd=cwd,
+                env=_env(),
+                stdout=subprocess.DEVNULL,
+                stderr=err,
+                start_new_session=True,
+                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
             )
         self.seen: dict[int, str] = {}  # descendant pid -> its start time (tells a reused pid apart)
 
