@@ -18,7 +18,9 @@ import csv
 import io
 import platform
 import re
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -103,6 +105,9 @@ def make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any]
         def thunk():
             import moirs_gym  # noqa: F401  (registers the ids in a spawned subprocess)
 
+            if n_envs >= 2:  # an env process: Ctrl-C is for train.py, which stops it (stop_envs)
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
+
             env = Monitor(gym.make(env_id, **env_kwargs), info_keywords=("is_success",))
             env.reset(seed=seed + rank)
             return env
@@ -113,6 +118,63 @@ def make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any]
     vec = SubprocVecEnv(fns, start_method="forkserver") if n_envs >= 2 else DummyVecEnv(fns)
     vec.seed(seed)
     return vec
+
+
+class CtrlCAtStep:
+    """While training: a Ctrl-C takes effect at the next environment step (a second one at once).
+
+    Raised from inside a checkpoint being written, KeyboardInterrupt could leave a torn zip or turn
+    into another error on the way out; the step callback (:meth:`callback`) comes before the
+    checkpoint's. Only the main thread can catch signals; elsewhere Ctrl-C stays as it is.
+    """
+
+    def __init__(self) -> None:
+        self.pending = False
+        self._previous = None
+
+    def _handler(self, signum, frame) -> None:
+        if self.pending:  # asked twice: at once
+            raise KeyboardInterrupt
+        self.pending = True
+
+    def __enter__(self) -> CtrlCAtStep:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+        if self.pending and exc_type is None:
+            raise KeyboardInterrupt
+
+    def callback(self):
+        """The SB3 callback that raises the pending Ctrl-C."""
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        owner = self
+
+        class RaiseCtrlC(BaseCallback):
+            def _on_step(self) -> bool:
+                if owner.pending:
+                    raise KeyboardInterrupt
+                return True
+
+        return RaiseCtrlC()
+
+
+def stop_envs(vec) -> None:
+    """Stop the env processes without SubprocVecEnv's close protocol: after Ctrl-C or an error a
+    message to them may be half sent, and ``close()`` would then wait or fail."""
+    processes = getattr(vec, "processes", None)
+    if processes is None:  # a DummyVecEnv: the envs are in this process
+        vec.close()
+        return
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        process.join()
+    vec.closed = True
 
 
 def held_out_tasks(env_id: str, split: str, n_tasks: int) -> list:
@@ -266,14 +328,22 @@ def train(args: argparse.Namespace) -> Path:
         }
         write_atomic(args.out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
         callbacks = make_callbacks(model, args, config, tasks, args.timesteps)
-        # reset_num_timesteps=False keeps the checkpoint's count (and its schedule position) on resume.
-        model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name="ppo")
+        with CtrlCAtStep() as ctrl_c:
+            # reset_num_timesteps=False keeps the checkpoint's count (and its schedule position) on resume.
+            model.learn(
+                total_timesteps=remaining,
+                callback=[ctrl_c.callback(), callbacks],
+                reset_num_timesteps=False,
+                tb_log_name="ppo",
+            )
         final = args.out / "model.zip"
         save_model(model, final)
         record.update(timesteps=int(model.num_timesteps), seconds=round(time.perf_counter() - start, 1))
         write_atomic(args.out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
-    finally:
-        vec.close()
+    except BaseException:
+        stop_envs(vec)
+        raise
+    vec.close()
     if (args.out / "eval.csv").exists():
         plot_learning_curve(args.out / "eval.csv", args.out / "learning_curve.png", f"MaskablePPO on {args.env}")
     return final
