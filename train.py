@@ -25,7 +25,10 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import re
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -47,6 +50,7 @@ from agents.ppo import (
 from moirs_gym import limits
 from moirs_gym.errors import InputError, run_main
 from moirs_gym.files import write_atomic
+from moirs_gym.jit import warm_up
 from moirs_gym.outdir import claim_output, out_path
 
 PROG = "train.py"
@@ -122,6 +126,35 @@ def check_resume(path: Path, config_path: Path, trust_model: bool) -> None:
                 )
 
 
+def check_train_extra() -> None:
+    """The ``train`` extra is installed: SB3 logs the training to TensorBoard (checked before any file is written)."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter  # noqa: F401  (what SB3 imports for tensorboard_log)
+    except ImportError as e:
+        raise UsageError(
+            f"TensorBoard is not installed ({e}); install the train extra: pip install 'moirs-gym[train]'"
+        ) from None
+
+
+def interrupted(out: Path) -> str:
+    """The Ctrl-C line: the checkpoint to resume from, or that there is none yet and what --out holds."""
+    steps = {}
+    for path in out.glob("checkpoints/ppo_*_steps*.zip"):
+        match = re.fullmatch(r"ppo_(\d+)_steps.*", path.name)
+        if match:
+            steps[path] = int(match.group(1))
+    if steps:
+        last = max(steps, key=steps.get)
+        return f"{PROG}: interrupted; resume from the last checkpoint ({steps[last]} steps): --resume {last}"
+
+    def entry(p: Path) -> str:
+        return p.name if not p.is_dir() else p.name + ("/" if any(p.iterdir()) else "/ (empty)")
+
+    kept = [entry(p) for p in sorted(out.iterdir())] if out.is_dir() else []
+    left = f"{out} holds {', '.join(kept)}" if kept else f"nothing was written to {out}"
+    return f"{PROG}: interrupted before the first checkpoint, so there is none to resume from; {left}"
+
+
 def make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any]):
     """``n_envs`` monitored envs: SubprocVecEnv for 2 or more (one evaluator per process), else DummyVecEnv."""
     import gymnasium as gym
@@ -131,6 +164,9 @@ def make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any]
     def make(rank: int):
         def thunk():
             import moirs_gym  # noqa: F401  (registers the ids in a spawned subprocess)
+
+            if n_envs >= 2:  # an env process: Ctrl-C is for train.py, which stops it (stop_envs)
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
 
             env = Monitor(gym.make(env_id, **env_kwargs), info_keywords=("is_success",))
             env.reset(seed=seed + rank)
@@ -142,6 +178,63 @@ def make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any]
     vec = SubprocVecEnv(fns, start_method="forkserver") if n_envs >= 2 else DummyVecEnv(fns)
     vec.seed(seed)
     return vec
+
+
+class CtrlCAtStep:
+    """While training: a Ctrl-C takes effect at the next environment step (a second one at once).
+
+    Raised from inside a checkpoint being written, KeyboardInterrupt could leave a torn zip or turn
+    into another error on the way out; the step callback (:meth:`callback`) comes before the
+    checkpoint's. Only the main thread can catch signals; elsewhere Ctrl-C stays as it is.
+    """
+
+    def __init__(self) -> None:
+        self.pending = False
+        self._previous = None
+
+    def _handler(self, signum, frame) -> None:
+        if self.pending:  # asked twice: at once
+            raise KeyboardInterrupt
+        self.pending = True
+
+    def __enter__(self) -> CtrlCAtStep:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+        if self.pending and exc_type is None:
+            raise KeyboardInterrupt
+
+    def callback(self):
+        """The SB3 callback that raises the pending Ctrl-C."""
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        owner = self
+
+        class RaiseCtrlC(BaseCallback):
+            def _on_step(self) -> bool:
+                if owner.pending:
+                    raise KeyboardInterrupt
+                return True
+
+        return RaiseCtrlC()
+
+
+def stop_envs(vec) -> None:
+    """Stop the env processes without SubprocVecEnv's close protocol: after Ctrl-C or an error a
+    message to them may be half sent, and ``close()`` would then wait or fail."""
+    processes = getattr(vec, "processes", None)
+    if processes is None:  # a DummyVecEnv: the envs are in this process
+        vec.close()
+        return
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        process.join()
+    vec.closed = True
 
 
 def held_out_tasks(env_id: str, split: str, n_tasks: int) -> list:
@@ -270,6 +363,7 @@ def train(args: argparse.Namespace) -> Path:
 
 def _train(args: argparse.Namespace, config: dict[str, Any], out: Path) -> Path:
     env_kwargs = dict(config.get("env") or {})
+    warm_up()  # compile the kernels here once, not in every env process at once
     vec = make_vec_env(args.env, args.n_envs, args.seed, env_kwargs)
     eval_cfg = config.get("eval") or {}
     tasks = held_out_tasks(args.env, eval_cfg.get("split", "test"), int(eval_cfg.get("n_tasks", 100)))
@@ -296,13 +390,21 @@ def _train(args: argparse.Namespace, config: dict[str, Any], out: Path) -> Path:
         }
         write_atomic(out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
         callbacks = make_callbacks(model, args, out, config, tasks, args.timesteps)
-        # reset_num_timesteps=False keeps the checkpoint's count (and its schedule position) on resume.
-        model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=False, tb_log_name="ppo")
+        with CtrlCAtStep() as ctrl_c:
+            # reset_num_timesteps=False keeps the checkpoint's count (and its schedule position) on resume.
+            model.learn(
+                total_timesteps=remaining,
+                callback=[ctrl_c.callback(), callbacks],
+                reset_num_timesteps=False,
+                tb_log_name="ppo",
+            )
         final = save_model(model, out / f"model{policy_file.SUFFIX}", env_id=args.env, config=config)
         record.update(timesteps=int(model.num_timesteps), seconds=round(time.perf_counter() - start, 1))
         write_atomic(out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
-    finally:
-        vec.close()
+    except BaseException:
+        stop_envs(vec)
+        raise
+    vec.close()
     if (out / "eval.csv").exists():
         plot_learning_curve(out / "eval.csv", out / "learning_curve.png", f"MaskablePPO on {args.env}")
     return final
@@ -311,9 +413,12 @@ def _train(args: argparse.Namespace, config: dict[str, Any], out: Path) -> Path:
 def _body(args: argparse.Namespace) -> int:
     check_args(args)
     try:
+        check_train_extra()
         final = train(args)
     except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; resume from the last checkpoint in {args.out / 'checkpoints'}", file=sys.stderr)
+        from tqdm import tqdm
+
+        tqdm.write(interrupted(args.out), sys.stderr)  # on a line of its own, above the progress bar
         return 130
     print(f"model: {final}")
     return 0

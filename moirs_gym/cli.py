@@ -312,6 +312,7 @@ def cmd_design(args: argparse.Namespace) -> int:
                 result, task, claim, verify=not args.no_verify, workers=args.workers, verify_top=args.verify_top
             )
         except KeyboardInterrupt:
+            bar.close()  # ends the bar's line, so the message gets a line of its own
             # Outputs are staged and renamed into place at the end, so nothing partial is left behind.
             print(f"{PROG}: interrupted; {args.out} left as it was", file=sys.stderr)
             return 130
