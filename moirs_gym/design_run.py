@@ -231,12 +231,16 @@ def verified_design(result: DesignResult, task: Task, top: int, say=_say):
     return (the result for the first verified one, or the best if none verified, its plan, every try)."""
     from moirs_gym.evaluator import evaluate
     from moirs_gym.planning import verify
+    from moirs_gym.report import plan_summary
 
     seed = result.evaluation.seed
     tried, first = [], None
     candidates = result.ranked[:top] or [(result.design, result.evaluation.objective)]
     for k, (design, objective) in enumerate(candidates):
-        say(f"verifying design {k + 1}/{len(candidates)}: {design.format()} ({objective:.3f} Nm), planning the path")
+        say(
+            f"moirs-gym: verifying {design.format()} on {task.name}: planning a path through the TSLs (OMPL), "
+            f"design {k + 1} of at most {len(candidates)} ({objective:.3f} Nm) ..."
+        )
         e = result.evaluation if design == result.design else evaluate(design, task, seed=seed)
         plan = verify(design, task, e, seed=seed)
         tried.append(
@@ -249,7 +253,7 @@ def verified_design(result: DesignResult, task: Task, top: int, say=_say):
                 "cycle_time": round(plan.duration, 3) if plan.success else None,
             }
         )
-        say(f"  {'path verified' if plan.success else 'no path: ' + plan.reason}")
+        say(f"moirs-gym: {plan_summary(plan)}")
         chosen = dataclasses.replace(result, design=design, evaluation=e)
         if first is None:
             first = (chosen, plan, e)

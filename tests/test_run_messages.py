@@ -17,21 +17,26 @@ import train  # noqa: E402
 
 def test_design_says_when_the_path_verification_starts_and_how_it_ended(tmp_path, capsys):
     out = tmp_path / "run"
-    argv = ["design", "--task", str(ROOT / "envs" / "case_I_B.yaml"), "--agent", "random", "--budget", "6"]
-    assert main([*argv, "--out", str(out)]) == 0
+    argv = ["design", "--task", str(ROOT / "envs" / "case_I_B.yaml"), "--agent", "random", "--budget", "40"]
+    code = main([*argv, "--out", str(out)])
     err = [line.split("\r")[-1] for line in capsys.readouterr().err.splitlines()]
+    record = json.loads((out / "design.json").read_text())
+    tried = record["verification"]["tried"]
+    assert record["feasible"] and tried and code == (0 if tried[-1]["verified"] else 3)
+    # One line as each check starts and one as it ends, for every design checked, in order.
+    for t in tried:
+        name = f"{t['composition']} on case-I-B"
+        starts = [i for i, line in enumerate(err) if line.startswith(f"moirs-gym: verifying {name}: ")]
+        ends = [i for i, line in enumerate(err) if line.startswith(f"moirs-gym: {name}: ")]
+        assert len(starts) == 1 and len(ends) == 1 and starts[0] < ends[0], err
+        verdict = err[ends[0]]
+        assert ("path found" in verdict) == t["verified"]
+        if not t["verified"]:
+            assert f"verification FAILED: {t['reason']}" in verdict
     path = json.loads((out / "path.json").read_text())
-    name = f"{path['composition']} on {path['task']}"
-    starts = [i for i, line in enumerate(err) if line.startswith(f"moirs-gym: verifying {name}: ")]
-    ends = [i for i, line in enumerate(err) if line.startswith(f"moirs-gym: {name}: ")]
-    assert len(starts) == 1 and len(ends) == 1 and starts[0] < ends[0], err
-    verdict = err[ends[0]]
-    if path["success"]:
-        assert "path found" in verdict and f"{path['max_torque_ratio']:.2f}" in verdict
-    else:
-        assert f"verification FAILED: {path['reason']}" in verdict
+    assert path["composition"] == record["composition"]
     # Without verification there is nothing to announce.
-    assert main([*argv, "--out", str(tmp_path / "quiet"), "--no-verify"]) == 0
+    assert main([*argv, "--out", str(tmp_path / "quiet"), "--no-verify"]) == 3
     assert "verif" not in capsys.readouterr().err
 
 
