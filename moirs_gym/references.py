@@ -39,12 +39,13 @@ class Reference:
     found_by: str  # e.g. "ga budget 2000 seed 1"
 
 
-def score(feasible: bool, objective: float | None, reference: float | None) -> float | None:
-    """The task score of a design (module doc); None when the task has no reference objective."""
-    if reference is None:
-        return None
+def score(feasible: bool, objective: float | None, reference: float | None) -> float:
+    """The task score of a design (module doc); ``reference`` None: no run solved the task, so any
+    feasible design is the best known (1), else 0."""
     if not feasible or objective is None:
         return 0.0
+    if reference is None:
+        return 1.0
     if objective <= 0:
         return 1.0
     return float(min(max(1.0 - math.log(objective / reference) / math.log(SCORE_RANGE), 0.0), 1.0))

@@ -134,7 +134,7 @@ def _improve(refs: list[dict], files: list[Path]) -> int:
             task = task_named(ref["task"])
             e = evaluate(Design.parse(run["composition"], conventional_only=task.conventional_only), task)
             if e.feasible and (ref["objective"] is None or e.objective < ref["objective"]):
-                ref.update(objective=e.objective, composition=e.composition, found_by=f"{run['agent']} ({f})")
+                ref.update(objective=e.objective, composition=e.composition, found_by=f"{run['agent']} ({f.name})")
                 better += 1
     return better
 

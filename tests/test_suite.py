@@ -70,7 +70,7 @@ def test_score_is_one_at_the_reference_half_at_ten_times_zero_at_a_hundred():
     assert score(True, 5.0, 0.5) == pytest.approx(0.5)
     assert score(True, 50.0, 0.5) == pytest.approx(0.0, abs=1e-12)
     assert score(True, 500.0, 0.5) == 0.0 and score(True, 0.1, 0.5) == 1.0
-    assert score(False, 0.5, 0.5) == 0.0 and score(True, 1.0, None) is None
+    assert score(False, 0.5, 0.5) == 0.0 and score(True, 1.0, None) == 1.0 and score(False, None, None) == 0.0
     assert score(True, 1.0, 0.1) == pytest.approx(1 - math.log(10) / math.log(100))
 
 
