@@ -535,7 +535,8 @@ def write_results(
         source = f"{args.distribution}/{args.split} x {args.n_tasks}"
     else:
         source = f"{len({r['task'] for r in rows})} tasks"
-    plot_success(summary, out / "success.png", f"success rate against evaluations: {source}")
+    measure = "mean score" if all("score" in row for row in summary) else "success rate"
+    plot_success(summary, out / "success.png", f"{measure} against evaluations: {source}")
     return summary
 
 

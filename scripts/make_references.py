@@ -87,7 +87,7 @@ def _best(rows: list[dict], names: list[str]) -> list[dict]:
 
 
 def _as_evaluate_runs(rows: list[dict], refs: list[dict]) -> list[dict]:
-    """The GA runs in evaluate.py's results.json format, each scored against the references."""
+    """The GA runs on the suite's test tasks in evaluate.py's results.json format, scored against the references."""
     from moirs_gym.design import Design
     from moirs_gym.references import score
 
@@ -111,6 +111,7 @@ def _as_evaluate_runs(rows: list[dict], refs: list[dict]) -> list[dict]:
             "score": score(r["feasible"], r["objective"], best[r["task"]]),
         }
         for r in sorted(rows, key=lambda r: (r["task"], r["seed"]))
+        if r["task"] not in CASES  # the leaderboard is over the suite's test tasks
     ]
 
 
