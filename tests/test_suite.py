@@ -129,8 +129,8 @@ def test_make_references_runs_resumes_and_improves(tmp_path):
     journal = (out / "references.partial.jsonl").read_text().splitlines()
     refs = json.loads((out / "design_v1.references.json").read_text())
     assert len(journal) == 6 and [r["task"] for r in refs["tasks"]][0] == "random-dense/test/0"
-    runs = json.loads((out / "results.json").read_text())["runs"]  # for evaluate.py --combine
-    assert len(runs) == 6 and all(r["budget"] == 20 and "task_key" in r for r in runs)
+    runs = json.loads((out / "results.json").read_text())["runs"]  # for evaluate.py --combine: test tasks only
+    assert [r["task"] for r in runs] == ["random-dense/test/0"] and runs[0]["budget"] == 20 and "task_key" in runs[0]
     subprocess.run(cmd, check=True, capture_output=True, timeout=600)  # a rerun resumes: nothing runs again
     assert (out / "references.partial.jsonl").read_text().splitlines() == journal
     # --improve: the shipped reference design of test task 0 is at least as good as GA at 20.
