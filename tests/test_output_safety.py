@@ -376,10 +376,10 @@ def test_train_overwrite_replaces_and_resume_continues_in_place(tmp_path, monkey
     assert train.main([*argv, "--timesteps", "32", "--overwrite"]) == 0
     rows = Path("run/eval.csv").read_text().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["32", "32"]  # the earlier run's rows are gone with it
-    assert not Path("run/checkpoints/ppo_64_steps.zip").exists()
-    ckpt = "run/checkpoints/ppo_32_steps.zip"
+    assert not Path("run/checkpoints/ppo_64_steps.policy.zip").exists()
+    ckpt = "run/checkpoints/ppo_32_steps.policy.zip"
     assert train.main([*argv, "--timesteps", "64", "--resume", ckpt]) == 0  # continues in place
-    assert Path("run/checkpoints/ppo_64_steps.zip").is_file()
+    assert Path("run/checkpoints/ppo_64_steps.policy.zip").is_file()
     Path("run/mine.txt").write_text("the user's\n")
     assert train.main([*argv, "--timesteps", "96", "--resume", ckpt]) == 2
     assert train.main([*argv, "--timesteps", "32", "--overwrite"]) == 2
