@@ -20,9 +20,9 @@ from __future__ import annotations
 import numpy as np
 
 from moirs_gym.design import Design, random_design
-from moirs_gym.distributions import confirm_task, matrix_to_xyz_euler
+from moirs_gym.distributions import confirm_task, matrix_to_xyz_euler, spread_configurations
 from moirs_gym.evaluator import Evaluator
-from moirs_gym.kinematics import build_chain, forward, gravity_torques
+from moirs_gym.kinematics import build_chain, forward
 from moirs_gym.sim import covering_spheres
 from moirs_gym.task import TSL, Obstacle, Task
 
@@ -66,28 +66,15 @@ def box_distances(lo: np.ndarray, hi: np.ndarray, centers: np.ndarray, radii: np
     return (np.linalg.norm(gap, axis=2) - radii[None]).min(axis=1)
 
 
-def _configurations(design: Design, n_tsls: int, region: str, rng: np.random.Generator, evaluator: Evaluator):
-    """``n_tsls`` spread configurations with the tool in ``region``, clear of floor and self, within torque."""
-    chain = build_chain(design)
+def _in_region(region: str):
+    """A mask of tool positions (B, 3) inside a TSL region (radial distance from the base axis, height)."""
     (r_lo, r_hi), (z_lo, z_hi) = REGIONS[region]
-    q = rng.uniform(chain.joint_lower, chain.joint_upper, size=(_Q_BATCH, chain.dof))
-    frames = forward(chain, q)
-    tool = frames.tool[:, :3, 3]
-    radial = np.linalg.norm(tool[:, :2], axis=1)
-    ok = (np.abs(gravity_torques(chain, frames, 0.0)) <= DENSE_TORQUE_SHARE * chain.torque_nominal).all(-1)
-    ok &= (radial >= r_lo) & (radial <= r_hi) & (tool[:, 2] >= z_lo) & (tool[:, 2] <= z_hi)
-    sim = evaluator.sim
-    sim.set_task(Task(name="dense-floor", tsls=(TSL((0.0, 0.0, 0.0)),)))  # the floor only
-    margin = SAFETY_MARGIN + DENSE_CLEAR_EXTRA
-    chosen: list[int] = []
-    for i in np.flatnonzero(ok):
-        if any(np.linalg.norm(tool[i] - tool[j]) < DENSE_TSL_SPREAD for j in chosen):
-            continue
-        if sim.clearance(chain, forward(chain, q[i : i + 1]), margin + 0.05, stop_below=margin).minimum[0] >= margin:
-            chosen.append(i)
-            if len(chosen) == n_tsls:
-                return q[chosen]
-    return None
+
+    def inside(tool: np.ndarray) -> np.ndarray:
+        radial = np.linalg.norm(tool[:, :2], axis=1)
+        return (radial >= r_lo) & (radial <= r_hi) & (tool[:, 2] >= z_lo) & (tool[:, 2] <= z_hi)
+
+    return inside
 
 
 def _candidate_boxes(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -105,7 +92,17 @@ def dense_task(rng: np.random.Generator, name: str, evaluator: Evaluator) -> Tas
         design = random_design(rng)
         n_tsls = int(rng.integers(2, 5))
         region = str(rng.choice(list(REGIONS)))
-        q = _configurations(design, n_tsls, region, rng, evaluator)
+        q = spread_configurations(
+            design,
+            n_tsls,
+            rng,
+            evaluator,
+            margin,
+            _in_region(region),
+            _Q_BATCH,
+            DENSE_TSL_SPREAD,
+            DENSE_TORQUE_SHARE,
+        )
         if q is None:
             continue
         tool = forward(build_chain(design), q).tool

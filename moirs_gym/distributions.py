@@ -71,23 +71,31 @@ def matrix_to_xyz_euler(r: np.ndarray) -> tuple[float, float, float]:
 
 
 # -- random-clutter --------------------------------------------------------------------------------
-def _clutter_configurations(
-    design: Design, n_tsls: int, rng: np.random.Generator, evaluator: Evaluator, margin: float
+def spread_configurations(
+    design: Design,
+    n_tsls: int,
+    rng: np.random.Generator,
+    evaluator: Evaluator,
+    margin: float,
+    in_region,
+    batch: int,
+    spread: float,
+    torque_share: float,
 ) -> np.ndarray | None:
-    """Joint configurations whose tool points are spread, in the region and above the floor, with the
-    design clear of the floor and itself and within torque; None when a batch yields too few."""
+    """``n_tsls`` joint configurations of a batch of ``batch`` random ones whose tool points are at least
+    ``spread`` apart and ``in_region`` (a mask of the (B, 3) tool positions), with the design clear of
+    the floor and itself by ``margin`` and within ``torque_share`` of tau_nom; None when too few."""
     chain = build_chain(design)
-    q = rng.uniform(chain.joint_lower, chain.joint_upper, size=(_Q_BATCH, chain.dof))
+    q = rng.uniform(chain.joint_lower, chain.joint_upper, size=(batch, chain.dof))
     frames = forward(chain, q)
     tool = frames.tool[:, :3, 3]
     tau = gravity_torques(chain, frames, 0.0)
-    ok = (np.abs(tau) <= CLUTTER_TORQUE_SHARE * chain.torque_nominal).all(-1)
-    ok &= (np.abs(tool[:, :2]) <= CLUTTER_XY).all(-1) & (tool[:, 2] >= CLUTTER_Z[0]) & (tool[:, 2] <= CLUTTER_Z[1])
+    ok = (np.abs(tau) <= torque_share * chain.torque_nominal).all(-1) & in_region(tool)
     sim = evaluator.sim
-    sim.set_task(Task(name="clutter-floor", tsls=(TSL((0.0, 0.0, 0.0)),)))  # the floor only
+    sim.set_task(Task(name="floor-only", tsls=(TSL((0.0, 0.0, 0.0)),)))
     chosen: list[int] = []
     for i in np.flatnonzero(ok):
-        if any(np.linalg.norm(tool[i] - tool[j]) < CLUTTER_TSL_SPREAD for j in chosen):
+        if any(np.linalg.norm(tool[i] - tool[j]) < spread for j in chosen):
             continue
         one = forward(chain, q[i : i + 1])
         if sim.clearance(chain, one, margin + 0.05, stop_below=margin).minimum[0] >= margin:
@@ -95,6 +103,10 @@ def _clutter_configurations(
             if len(chosen) == n_tsls:
                 return q[chosen]
     return None
+
+
+def _in_clutter_region(tool: np.ndarray) -> np.ndarray:
+    return (np.abs(tool[:, :2]) <= CLUTTER_XY).all(-1) & (tool[:, 2] >= CLUTTER_Z[0]) & (tool[:, 2] <= CLUTTER_Z[1])
 
 
 def _clear_boxes(design: Design, q: np.ndarray, boxes: list[Obstacle], evaluator: Evaluator, margin: float) -> list:
@@ -126,7 +138,17 @@ def _clutter_task(rng: np.random.Generator, name: str, evaluator: Evaluator) -> 
     while True:  # each attempt succeeds often; a failed one draws everything anew
         design = random_design(rng)
         n_tsls = int(rng.integers(2, 5))
-        q = _clutter_configurations(design, n_tsls, rng, evaluator, margin)
+        q = spread_configurations(
+            design,
+            n_tsls,
+            rng,
+            evaluator,
+            margin,
+            _in_clutter_region,
+            _Q_BATCH,
+            CLUTTER_TSL_SPREAD,
+            CLUTTER_TORQUE_SHARE,
+        )
         if q is None:
             continue
         tool = forward(build_chain(design), q).tool
