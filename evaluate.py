@@ -70,10 +70,6 @@ RUN_COLUMNS = (
     "reference_objective",
     "score",
 )
-SUMMARY_COLUMNS = (
-    "agent", "budget", "runs", "score", "score_low", "score_high", "iqm", "iqm_low", "iqm_high",
-    "success_rate", "success_low", "success_high", "mean_objective", "mean_dof", "evaluations", "seconds",
-)  # fmt: skip
 DEFAULT_BUDGETS, DEFAULT_SPLIT, DEFAULT_N_TASKS = "16,200", "test", 20  # agent mode's
 MAX_RUNS = 100_000  # runs of one study (agents x seeds x tasks x budgets)
 MAX_LIST = 100  # values of --budget / --seeds
