@@ -472,3 +472,26 @@ def run_ga(
         ga.run()
         used = {"population": population, "generations": generations, "eval_seed": eval_seed, **params}
         return result_from("ga", archive, ga.history, seed, used)
+
+
+def run_record(job: tuple[str, int, int]) -> dict:
+    """One GA run at the defaults on a named task (``family/split/index`` or a case), as a study's record.
+
+    ``job`` is (task name, seed, budget); module level, so a process pool can run it.
+    """
+    from moirs_gym.references import task_by_name
+
+    name, seed, budget = job
+    result = run_ga(task_by_name(name), budget=budget, seed=seed)
+    e = result.evaluation
+    return {
+        "task": name,
+        "seed": seed,
+        "budget": budget,
+        "feasible": bool(e.feasible),
+        "objective": e.objective if e.feasible else None,
+        "composition": e.composition,
+        "dof": e.dof,
+        "evaluations": result.evaluations,
+        "seconds": round(result.seconds, 3),
+    }

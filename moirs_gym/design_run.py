@@ -166,7 +166,10 @@ def check_run(agent: str, budget: int = DEFAULT_BUDGET, workers: int = 1, **opti
 
 
 def design_json(result: DesignResult, workers: int) -> dict:
-    """The ``evaluate --json`` object of the best design plus the ``run`` object describing the run."""
+    """The ``evaluate --json`` object of the best design plus the ``run`` object describing the run
+    (with the backend the evaluators ran on: the one in use, :func:`moirs_gym.backends.current`)."""
+    from moirs_gym.backends import current
+
     return {
         **result.evaluation.to_dict(),
         "run": {
@@ -176,6 +179,7 @@ def design_json(result: DesignResult, workers: int) -> dict:
             "evaluations": result.evaluations,
             "seconds": round(result.seconds, 3),
             "workers": workers,
+            "backend": current().name,
             "params": result.params,
             "feasible": result.feasible,
             "moirs_gym": __version__,

@@ -29,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from moirs_gym import backends, limits  # noqa: E402
+from moirs_gym.agents.ga import run_record  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.files import write_atomic  # noqa: E402
 from moirs_gym.references import task_by_name as task_named  # noqa: E402
@@ -38,25 +39,6 @@ JOURNAL = "references.partial.jsonl"
 OUTPUT = "design_v1.references.json"
 RUNS = "results.json"  # the GA runs as an evaluate.py record, for `evaluate.py --combine`
 CASES = ("case-I-A", "case-I-B", "case-II-A", "case-II-B", "case-III")
-
-
-def _run(job: tuple[str, int, int]) -> dict:
-    from moirs_gym.agents.ga import run_ga
-
-    name, seed, budget = job
-    result = run_ga(task_named(name), budget=budget, seed=seed)
-    e = result.evaluation
-    return {
-        "task": name,
-        "seed": seed,
-        "budget": budget,
-        "feasible": bool(e.feasible),
-        "objective": e.objective if e.feasible else None,
-        "composition": e.composition,
-        "dof": e.dof,
-        "evaluations": result.evaluations,
-        "seconds": round(result.seconds, 3),
-    }
 
 
 def _journal(path: Path) -> list[dict]:
@@ -190,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
                 done = {(r["task"], r["seed"], r["budget"]) for r in rows}
                 jobs = [(n, s, args.budget) for n in names for s in seeds if (n, s, args.budget) not in done]
                 with backend.pool(args.workers) as pool, open(journal, "a") as log:
-                    done_runs = pool.as_completed(_run, jobs)
+                    done_runs = pool.as_completed(run_record, jobs)
                     for _, row in tqdm(done_runs, total=len(jobs), desc="GA runs", unit="run"):
                         log.write(json.dumps(row) + "\n")
                         log.flush()

@@ -231,6 +231,7 @@ def test_design_on_ray_returns_the_local_design(local_ray, tmp_path, capsys):
     for key in ("composition", "objective", "feasible", "constraints"):
         assert a[key] == b[key], key
     assert a["run"]["evaluations"] == b["run"]["evaluations"] == 60
+    assert (a["run"]["backend"], b["run"]["backend"]) == ("local", "ray")
     capsys.readouterr()
     assert cli_main([*argv, "--workers", "3", "--backend", "ray", "--out", str(tmp_path / "x")]) == 2
     assert "--workers 3: more than the Ray cluster's 2 CPUs" in _error_line(capsys)

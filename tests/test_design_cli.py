@@ -46,6 +46,7 @@ def _assert_complete(out: Path, agent: str, budget: int) -> dict:
     design = json.loads((out / "design.json").read_text())
     assert set(design) >= EVALUATE_KEYS
     assert design["run"]["agent"] == agent and design["run"]["budget"] == budget
+    assert design["run"]["backend"] == "local"
     assert design["run"]["evaluations"] <= budget
     with open(out / "history.csv") as f:
         rows = list(csv.DictReader(f))

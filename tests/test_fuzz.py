@@ -27,6 +27,8 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # train.py and evaluate.py are top-level scripts
 
+from edits import DELETE, with_item  # noqa: E402
+
 import evaluate  # noqa: E402
 import train  # noqa: E402
 from moirs_gym import limits  # noqa: E402
@@ -60,7 +62,6 @@ GOOD: dict[str, Any] = {
     ],
     "extra": {"note": "kept as is"},
 }
-DELETE = object()
 
 
 def _nested(depth: int) -> list:
@@ -73,15 +74,7 @@ def _nested(depth: int) -> list:
 
 
 def _set(path: tuple, value: Any) -> dict:
-    out = copy.deepcopy(GOOD)
-    node = out
-    for key in path[:-1]:
-        node = node[key]
-    if value is DELETE:
-        del node[path[-1]]
-    else:
-        node[path[-1]] = value
-    return out
+    return with_item(GOOD, path, value)
 
 
 # -- task mutations ---------------------------------------------------------------------------------

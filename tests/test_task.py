@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 from pathlib import Path
@@ -11,6 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
+from edits import DELETE, with_item
 
 from moirs_gym.task import Task, TaskError, load_task, save_task, task_from_dict
 
@@ -29,22 +29,6 @@ GOOD: dict[str, Any] = {
         {"type": "cylinder", "center": [0.2, -0.3, 0.3], "radius": 0.04, "length": 0.6},
     ],
 }
-
-
-DELETE = object()  # marker: remove the item
-
-
-def _set(d: dict, path: tuple, value: Any) -> dict:
-    """A deep copy of ``d`` with the item at ``path`` set to ``value`` (or deleted when value is DELETE)."""
-    out = copy.deepcopy(d)
-    node = out
-    for key in path[:-1]:
-        node = node[key]
-    if value is DELETE:
-        del node[path[-1]]
-    else:
-        node[path[-1]] = value
-    return out
 
 
 # (id, path to change, new value, field named in the error, text the message must contain)
@@ -116,7 +100,7 @@ BAD_FIELDS = [
     ("path", "value", "field", "text"), [b[1:] for b in BAD_FIELDS], ids=[b[0] for b in BAD_FIELDS]
 )
 def test_bad_task_field_names_field_and_value(path: tuple, value: Any, field: str, text: str):
-    bad = _set(GOOD, path, value)
+    bad = with_item(GOOD, path, value)
     with pytest.raises(TaskError) as err:
         task_from_dict(bad)
     assert err.value.field == field, str(err.value)
@@ -275,7 +259,7 @@ def test_task_dict_round_trip_and_key():
     t = task_from_dict(GOOD)
     assert task_from_dict(t.to_dict()) == t
     assert t.key() == task_from_dict(yaml.safe_load(yaml.safe_dump(t.to_dict()))).key()
-    moved = task_from_dict(_set(GOOD, ("tsls", 0, "position"), [0.1, 0.6, 0.51]))
+    moved = task_from_dict(with_item(GOOD, ("tsls", 0, "position"), [0.1, 0.6, 0.51]))
     assert moved.key() != t.key()
     assert task_from_dict({**GOOD, "description": "other"}).key() == t.key()
 

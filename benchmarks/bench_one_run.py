@@ -1,0 +1,149 @@
+"""How near one GA run at the default budget lands to the best known design, per task.
+
+For each task (the first ``--tasks`` test tasks of each random family, and the five case studies):
+one GA run at ``--budget`` (seed 0), and ``--runs`` GA runs at ``--factor`` × the budget (seeds
+1..runs), each a separate run of the GA at its defaults, as ``moirs-gym design --agent ga`` makes
+it (one evaluator each, runs spread over ``--workers`` processes). Per task it reports the ratio of
+the single run's objective to
+
+- the best of the longer runs (the issue's measure), and
+- the best known objective: the least of every run here and the shipped reference
+  (``assets/suites/design_v1.references.json``; Design-v1 test tasks and the cases only).
+
+An infeasible single run counts as an infinite ratio; a task no run solves is left out (and counted).
+Prints, per family and over all: the median and 90th percentile of the ratios and the share within
+1.2×. Records go to ``--out/records.json`` after each run, so a rerun with the same ``--out``
+resumes; nothing is written outside ``--out``.
+
+    nice python benchmarks/bench_one_run.py --out results/one-run                     # 50+50+5 tasks, 5 runs at 3x
+    nice python benchmarks/bench_one_run.py --tasks 10 --runs 2 --out results/one-run-small
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from moirs_gym import backends, limits  # noqa: E402
+from moirs_gym.agents.ga import run_record  # noqa: E402
+from moirs_gym.data import CASE_TASKS  # noqa: E402
+from moirs_gym.design_run import DEFAULT_BUDGET  # noqa: E402
+from moirs_gym.errors import InputError, run_main  # noqa: E402
+from moirs_gym.files import write_atomic  # noqa: E402
+from moirs_gym.outdir import claim_output, out_path  # noqa: E402
+from moirs_gym.references import reference_for, task_by_name  # noqa: E402
+
+PROG = "bench_one_run.py"
+RECORDS = "records.json"
+FAMILIES = ("random-clutter", "random-dense")
+NEAR = 1.2  # the issue's "near-best" factor
+
+
+def task_names(tasks: int) -> list[str]:
+    return [f"{f}/test/{i}" for f in FAMILIES for i in range(tasks)] + list(CASE_TASKS)
+
+
+def family(name: str) -> str:
+    return name.split("/")[0] if "/" in name else "cases"
+
+
+def ratios(records: list[dict], names: list[str], budget: int, factor: int, runs: int) -> list[dict]:
+    """Per task with all its runs recorded: the single run's ratio to the longer runs' best and to the best known."""
+    by = {(r["task"], r["seed"], r["budget"]): r for r in records}
+    rows = []
+    for name in names:
+        single = by.get((name, 0, budget))
+        longer = [by.get((name, s, budget * factor)) for s in range(1, runs + 1)]
+        if single is None or None in longer:
+            continue
+        best_long = min((r["objective"] for r in longer if r["feasible"]), default=None)
+        ref = reference_for(task_by_name(name))
+        known = [x for x in (best_long, single["objective"], ref.objective if ref and ref.objective else None) if x]
+        best_known = min(known, default=None)
+        rows.append({"task": name, "to_longer": _ratio(single, best_long), "to_known": _ratio(single, best_known)})
+    return rows
+
+
+def _ratio(single: dict, best: float | None) -> float | None:
+    """The single run's objective over ``best``; None when nothing solved the task (no measure of the run)."""
+    if best is None:
+        return None
+    return single["objective"] / best if single["feasible"] else math.inf
+
+
+def summary(rows: list[dict], key: str) -> str:
+    values = np.array([r[key] for r in rows if r[key] is not None], dtype=float)
+    unsolved = sum(r[key] is None for r in rows)
+    if not len(values):
+        return f"no solved task ({unsolved} unsolved)"
+    finite = np.where(np.isfinite(values), values, np.inf)
+    return (
+        f"median {np.median(finite):.2f}x, p90 {np.quantile(finite, 0.9, method='higher'):.2f}x, "
+        f"within {NEAR}x on {np.mean(finite <= NEAR):.0%} ({int(np.sum(finite <= NEAR))}/{len(values)}; "
+        f"{int(np.sum(~np.isfinite(values)))} single runs infeasible; {unsolved} tasks unsolved)"
+    )
+
+
+def report(rows: list[dict]) -> None:
+    for fam in (*FAMILIES, "cases", "all"):
+        sel = [r for r in rows if fam == "all" or family(r["task"]) == fam]
+        if sel:
+            print(f"{fam} ({len(sel)} tasks)")
+            print(f"  one run / best of the longer runs: {summary(sel, 'to_longer')}")
+            print(f"  one run / best known:              {summary(sel, 'to_known')}")
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", type=limits.int_range(0, 200), default=50, help="test tasks 0..N-1 of each family")
+    ap.add_argument("--budget", type=limits.int_range(1, limits.MAX_BUDGET), default=DEFAULT_BUDGET)
+    ap.add_argument("--runs", type=limits.int_range(1, 20), default=5, help="longer runs per task (seeds 1..N)")
+    ap.add_argument("--factor", type=limits.int_range(1, 10), default=3, help="their budget: this × --budget")
+    ap.add_argument("--no-cases", action="store_true", help="leave out the five case studies")
+    ap.add_argument("--workers", type=limits.int_range(1, limits.MAX_FORCED_WORKERS), default=2)
+    limits.add_force_workers(ap, "--workers")
+    ap.add_argument("--out", type=out_path, required=True, help=f"folder of {RECORDS}; a rerun resumes")
+    return ap.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
+    limits.check_workers(args.workers, "--workers", args.force_workers)
+    if args.budget * args.factor > limits.MAX_BUDGET:
+        raise InputError(f"--budget × --factor = {args.budget * args.factor} exceeds {limits.MAX_BUDGET}")
+    names = [n for n in task_names(args.tasks) if not (args.no_cases and family(n) == "cases")]
+    with claim_output(args.out, PROG, resume=True, staged=False, owns=(RECORDS,)) as claim:
+        path = claim.path / RECORDS
+        records = json.loads(path.read_text()) if path.is_file() else []
+        done = {(r["task"], r["seed"], r["budget"]) for r in records}
+        jobs = [(n, 0, args.budget) for n in names]
+        jobs += [(n, s, args.budget * args.factor) for n in names for s in range(1, args.runs + 1)]
+        jobs = sorted((j for j in jobs if j not in done), key=lambda j: -j[2])  # long runs first: fewer idle workers
+        with backends.get("local").pool(args.workers) as pool:
+            for k, (_, rec) in enumerate(pool.as_completed(run_record, jobs), 1):
+                records.append(rec)
+                write_atomic(path, json.dumps(records, indent=1))
+                print(
+                    f"[{k}/{len(jobs)}] {rec['task']} seed {rec['seed']} budget {rec['budget']}: "
+                    f"{rec['composition']} {rec['objective']} ({rec['seconds']:.0f} s)",
+                    flush=True,
+                )
+    print(f"one GA run at {args.budget} vs {args.runs} runs at {args.factor}x ({args.budget * args.factor})")
+    report(ratios(records, names, args.budget, args.factor, args.runs))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    return run_main(PROG, lambda: run(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,43 @@
+"""benchmarks/bench_one_run.py's ratios: one GA run against the longer runs and the best known design."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("bench_one_run", ROOT / "benchmarks" / "bench_one_run.py")
+bench = importlib.util.module_from_spec(spec)
+sys.modules["bench_one_run"] = bench
+spec.loader.exec_module(bench)
+
+
+def _rec(task: str, seed: int, budget: int, objective: float | None) -> dict:
+    return {"task": task, "seed": seed, "budget": budget, "feasible": objective is not None, "objective": objective}
+
+
+def test_ratios_against_the_longer_runs_and_the_best_known():
+    names = ["random-clutter/test/0", "random-clutter/test/1", "random-clutter/test/2", "random-clutter/test/3"]
+    records = [
+        _rec(names[0], 0, 10, 2.0), _rec(names[0], 1, 30, 1.0), _rec(names[0], 2, 30, None),  # 2x the best
+        _rec(names[1], 0, 10, None), _rec(names[1], 1, 30, 1.0), _rec(names[1], 2, 30, 3.0),  # single infeasible
+        _rec(names[2], 0, 10, None), _rec(names[2], 1, 30, None), _rec(names[2], 2, 30, None),  # nobody solved it
+        _rec(names[3], 0, 10, 1.0), _rec(names[3], 1, 30, None),  # a longer run missing: left out
+    ]  # fmt: skip
+    rows = {r["task"]: r for r in bench.ratios(records, names, budget=10, factor=3, runs=2)}
+    assert set(rows) == set(names[:3])
+    assert rows[names[0]]["to_longer"] == rows[names[0]]["to_known"] == 2.0
+    assert math.isinf(rows[names[1]]["to_longer"])
+    assert rows[names[2]]["to_longer"] is None and rows[names[2]]["to_known"] is None
+    line = bench.summary(list(rows.values()), "to_longer")
+    assert "within 1.2x on 0% (0/2; 1 single runs infeasible; 1 tasks unsolved)" in line
+
+
+def test_the_best_known_includes_the_shipped_reference():
+    name = "random-dense/test/0"
+    ref = bench.reference_for(bench.task_by_name(name)).objective
+    records = [_rec(name, 0, 10, 4 * ref), _rec(name, 1, 30, 8 * ref)]
+    (row,) = bench.ratios(records, [name], budget=10, factor=3, runs=1)
+    assert row["to_longer"] == 0.5 and math.isclose(row["to_known"], 4.0)
