@@ -474,20 +474,23 @@ def run_ga(
         return result_from("ga", archive, ga.history, seed, used)
 
 
-def run_record(job: tuple[str, int, int]) -> dict:
-    """One GA run at the defaults on a named task (``family/split/index`` or a case), as a study's record.
+def run_record(job: tuple) -> dict:
+    """One GA run on a named task (``family/split/index`` or a case), as a study's record.
 
-    ``job`` is (task name, seed, budget); module level, so a process pool can run it.
+    ``job`` is (task name, seed, budget), or with a fourth item, :func:`run_ga` options (at the defaults
+    otherwise); module level, so a process pool can run it.
     """
     from moirs_gym.references import task_by_name
 
-    name, seed, budget = job
-    result = run_ga(task_by_name(name), budget=budget, seed=seed)
+    name, seed, budget, *rest = job
+    params = rest[0] if rest else {}
+    result = run_ga(task_by_name(name), budget=budget, seed=seed, **params)
     e = result.evaluation
     return {
         "task": name,
         "seed": seed,
         "budget": budget,
+        "params": params,
         "feasible": bool(e.feasible),
         "objective": e.objective if e.feasible else None,
         "composition": e.composition,

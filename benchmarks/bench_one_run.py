@@ -7,21 +7,28 @@ it (one evaluator each, runs spread over ``--workers`` processes). Per task it r
 the single run's objective to
 
 - the best of the longer runs (the issue's measure), and
-- the best known objective: the least of every run here and the shipped reference
-  (``assets/suites/design_v1.references.json``; Design-v1 test tasks and the cases only).
+- the best known objective: the least of every run recorded here (other ``--single`` settings
+  included) and the shipped reference (``assets/suites/design_v1.references.json``; Design-v1 test
+  tasks and the cases only).
 
-An infeasible single run counts as an infinite ratio; a task no run solves is left out (and counted).
+``--single KEY=VALUE`` runs the single runs with other GA options (e.g. ``population=80``), against
+the same longer runs at the defaults, to see whether a setting lands nearer in one run.
+
+An infeasible single run counts as an infinite ratio; a task no run solves is left out (and counted);
+objectives under ``OBJECTIVE_FLOOR`` (arms of ~0 torque) count as the floor.
 Prints, per family and over all: the median and 90th percentile of the ratios and the share within
 1.2×. Records go to ``--out/records.json`` after each run, so a rerun with the same ``--out``
 resumes; nothing is written outside ``--out``.
 
     nice python benchmarks/bench_one_run.py --out results/one-run                     # 50+50+5 tasks, 5 runs at 3x
     nice python benchmarks/bench_one_run.py --tasks 10 --runs 2 --out results/one-run-small
+    nice python benchmarks/bench_one_run.py --tasks 10 --runs 2 --single population=80 --out results/one-run-small
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import sys
@@ -33,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from moirs_gym import backends, limits  # noqa: E402
-from moirs_gym.agents.ga import run_record  # noqa: E402
+from moirs_gym.agents.ga import GA, run_record  # noqa: E402
 from moirs_gym.data import CASE_TASKS  # noqa: E402
 from moirs_gym.design_run import DEFAULT_BUDGET  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
@@ -45,6 +52,9 @@ PROG = "bench_one_run.py"
 RECORDS = "records.json"
 FAMILIES = ("random-clutter", "random-dense")
 NEAR = 1.2  # the issue's "near-best" factor
+# Nm: objectives below this count as this. Some cells have arms of ~0 torque (1e-17 Nm, 1e-35 Nm: rounding
+# noise around zero), whose ratios would say nothing.
+OBJECTIVE_FLOOR = 1e-6
 
 
 def task_names(tasks: int) -> list[str]:
@@ -55,18 +65,30 @@ def family(name: str) -> str:
     return name.split("/")[0] if "/" in name else "cases"
 
 
-def ratios(records: list[dict], names: list[str], budget: int, factor: int, runs: int) -> list[dict]:
-    """Per task with all its runs recorded: the single run's ratio to the longer runs' best and to the best known."""
-    by = {(r["task"], r["seed"], r["budget"]): r for r in records}
+def _key(task: str, seed: int, budget: int, params: dict) -> tuple:
+    return task, seed, budget, json.dumps(params, sort_keys=True)
+
+
+def _record_key(r: dict) -> tuple:
+    return _key(r["task"], r["seed"], r["budget"], r.get("params", {}))
+
+
+def ratios(
+    records: list[dict], names: list[str], budget: int, factor: int, runs: int, single_params: dict | None = None
+) -> list[dict]:
+    """Per task with all its runs recorded: the single run's (with GA options ``single_params``) ratio to the
+    longer runs' best and to the best known (every run recorded for the task, and its reference)."""
+    by = {_record_key(r): r for r in records}
     rows = []
     for name in names:
-        single = by.get((name, 0, budget))
-        longer = [by.get((name, s, budget * factor)) for s in range(1, runs + 1)]
+        single = by.get(_key(name, 0, budget, single_params or {}))
+        longer = [by.get(_key(name, s, budget * factor, {})) for s in range(1, runs + 1)]
         if single is None or None in longer:
             continue
         best_long = min((r["objective"] for r in longer if r["feasible"]), default=None)
         ref = reference_for(task_by_name(name))
-        known = [x for x in (best_long, single["objective"], ref.objective if ref and ref.objective else None) if x]
+        known = [r["objective"] for r in records if r["task"] == name and r["feasible"]]
+        known += [ref.objective] if ref and ref.objective is not None else []
         best_known = min(known, default=None)
         rows.append({"task": name, "to_longer": _ratio(single, best_long), "to_known": _ratio(single, best_known)})
     return rows
@@ -76,7 +98,9 @@ def _ratio(single: dict, best: float | None) -> float | None:
     """The single run's objective over ``best``; None when nothing solved the task (no measure of the run)."""
     if best is None:
         return None
-    return single["objective"] / best if single["feasible"] else math.inf
+    if not single["feasible"]:
+        return math.inf
+    return max(single["objective"], OBJECTIVE_FLOOR) / max(best, OBJECTIVE_FLOOR)
 
 
 def summary(rows: list[dict], key: str) -> str:
@@ -101,6 +125,18 @@ def report(rows: list[dict]) -> None:
             print(f"  one run / best known:              {summary(sel, 'to_known')}")
 
 
+def _ga_option(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` as a GA option (the value read as JSON, so numbers are numbers)."""
+    key, sep, value = text.partition("=")
+    options = set(inspect.signature(GA).parameters) - {"task", "archive", "rng", "library", "initial"}
+    if not sep or key not in options:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected KEY=VALUE with KEY one of {sorted(options)}")
+    try:
+        return key, json.loads(value)
+    except ValueError:
+        return key, value
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", type=limits.int_range(0, 200), default=50, help="test tasks 0..N-1 of each family")
@@ -108,6 +144,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--runs", type=limits.int_range(1, 20), default=5, help="longer runs per task (seeds 1..N)")
     ap.add_argument("--factor", type=limits.int_range(1, 10), default=3, help="their budget: this × --budget")
     ap.add_argument("--no-cases", action="store_true", help="leave out the five case studies")
+    ap.add_argument(
+        "--single",
+        metavar="KEY=VALUE",
+        action="append",
+        type=_ga_option,
+        default=[],
+        help="a GA option of the single runs (repeatable, e.g. population=80): does it land nearer?",
+    )
     ap.add_argument("--workers", type=limits.int_range(1, limits.MAX_FORCED_WORKERS), default=2)
     limits.add_force_workers(ap, "--workers")
     ap.add_argument("--out", type=out_path, required=True, help=f"folder of {RECORDS}; a rerun resumes")
@@ -122,10 +166,12 @@ def run(args: argparse.Namespace) -> int:
     with claim_output(args.out, PROG, resume=True, staged=False, owns=(RECORDS,)) as claim:
         path = claim.path / RECORDS
         records = json.loads(path.read_text()) if path.is_file() else []
-        done = {(r["task"], r["seed"], r["budget"]) for r in records}
-        jobs = [(n, 0, args.budget) for n in names]
-        jobs += [(n, s, args.budget * args.factor) for n in names for s in range(1, args.runs + 1)]
-        jobs = sorted((j for j in jobs if j not in done), key=lambda j: -j[2])  # long runs first: fewer idle workers
+        done = {_record_key(r) for r in records}
+        single = dict(args.single)
+        jobs = [(n, 0, args.budget, single) for n in names]
+        jobs += [(n, s, args.budget * args.factor, {}) for n in names for s in range(1, args.runs + 1)]
+        # Long runs first: fewer idle workers at the end.
+        jobs = sorted((j for j in jobs if _key(*j) not in done), key=lambda j: -j[2])
         with backends.get("local").pool(args.workers) as pool:
             for k, (_, rec) in enumerate(pool.as_completed(run_record, jobs), 1):
                 records.append(rec)
@@ -135,8 +181,10 @@ def run(args: argparse.Namespace) -> int:
                     f"{rec['composition']} {rec['objective']} ({rec['seconds']:.0f} s)",
                     flush=True,
                 )
-    print(f"one GA run at {args.budget} vs {args.runs} runs at {args.factor}x ({args.budget * args.factor})")
-    report(ratios(records, names, args.budget, args.factor, args.runs))
+    options = " ".join(f"{k}={v}" for k, v in single.items()) or "defaults"
+    longer = f"{args.runs} runs at {args.factor}x ({args.budget * args.factor})"
+    print(f"one GA run at {args.budget} ({options}) vs {longer}")
+    report(ratios(records, names, args.budget, args.factor, args.runs, single))
     return 0
 
 

@@ -41,3 +41,21 @@ def test_the_best_known_includes_the_shipped_reference():
     records = [_rec(name, 0, 10, 4 * ref), _rec(name, 1, 30, 8 * ref)]
     (row,) = bench.ratios(records, [name], budget=10, factor=3, runs=1)
     assert row["to_longer"] == 0.5 and math.isclose(row["to_known"], 4.0)
+
+
+def test_arms_of_about_zero_torque_count_as_equal():
+    name = "random-clutter/test/6"  # a cell with arms of ~0 torque (1e-17 and 1e-35 Nm in GA runs)
+    records = [_rec(name, 0, 10, 7e-17), _rec(name, 1, 30, 3e-35)]
+    (row,) = bench.ratios(records, [name], budget=10, factor=3, runs=1)
+    assert row["to_longer"] == row["to_known"] == 1.0
+
+
+def test_single_runs_with_other_ga_options_are_measured_against_the_same_longer_runs():
+    name = "random-clutter/test/0"
+    variant = {"population": 80}
+    records = [_rec(name, 0, 10, 3.0), {**_rec(name, 0, 10, 1.5), "params": variant}, _rec(name, 1, 30, 2.0)]
+    (default,) = bench.ratios(records, [name], budget=10, factor=3, runs=1)
+    (other,) = bench.ratios(records, [name], budget=10, factor=3, runs=1, single_params=variant)
+    assert (default["to_longer"], default["to_known"]) == (1.5, 2.0)  # the variant's 1.5 is the best known
+    assert (other["to_longer"], other["to_known"]) == (0.75, 1.0)
+    assert bench.parse_args(["--single", "population=80", "--out", "x"]).single == [("population", 80)]
