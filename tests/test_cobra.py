@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 import trimesh
-from test_task import DELETE, _set  # the same deep-copy-and-edit helper as the task loader's tests
+from edits import DELETE, with_item
 
 from moirs_gym.cli import main as cli_main
 from moirs_gym.cobra import cobra_to_task, import_task, task_to_cobra
@@ -163,7 +163,7 @@ def test_an_unsupported_goal_type_is_one_error_line_naming_the_goal(tmp_path, ca
 
 
 def _with(path: tuple, value: Any, doc: dict | None = None) -> dict:
-    return _set(CELL if doc is None else doc, path, value)
+    return with_item(CELL if doc is None else doc, path, value)
 
 
 GOAL = ("goals", 0, "goalPose")
