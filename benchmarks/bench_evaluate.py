@@ -1,42 +1,50 @@
 """Design evaluations per second: (a) random valid designs on a random task (4 TSLs, 20 boxes), (b) each
-case study; in one process and with a pool of 2 workers.
+case study; in one process and with a pool of 2 workers, or against another revision in the same run.
 
     python benchmarks/bench_evaluate.py [--designs N] [--profile]
+    python benchmarks/bench_evaluate.py --compare REV [--designs N]
 
 Every design is distinct, so the cache never answers; numba's compile is warmed up first. ``--profile``
-prints the top lines of cProfile for (a) in one process. Profile of (a) when this docstring was written
-(tottime, 2,000 designs, 6.2 s in all under cProfile):
+prints the top lines of cProfile for (a) in one process.
 
-    _solve_batch (ik.py, numba)        0.96 s   multi-start IK, 4 TSLs x up to 16 starts
-    getClosestPoints (pybullet)        0.81 s   78,000 narrow-phase queries
-    clearance (sim.py)                 0.41 s   its Python, around the numba broad phase
-    _choose (evaluator.py)             0.26 s   ordering the IK solutions, batching the checks
-    resetBasePositionAndOrientation    0.24 s   posing the pooled part bodies
-    _robot (sim.py)                    0.20 s   per-design set-up of bodies and checked pairs
+``--compare REV`` extracts the git revision REV (``git archive``) into a temporary folder and times its
+evaluator against this tree's, one process each, on the same designs: the batches alternate between
+the two (A B, then B A, ...), so both see the same machine load, and each process times only its own
+evaluations. It prints evaluations/s of each, their ratio (this tree / REV), and whether the two gave
+the same results (feasibility and objective of every design). Absolute figures on a shared machine
+vary from run to run; the ratio is what to quote.
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import json
+import os
 import pstats
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+# ``--serve TREE`` (the other end of --compare) imports moirs_gym from TREE, which must come first.
+TREE = Path(sys.argv[sys.argv.index("--serve") + 1]) if "--serve" in sys.argv[:-1] else ROOT
+sys.path.insert(0, str(TREE))
 
-from moirs_gym.design import random_design  # noqa: E402
+from moirs_gym.design import Design, random_design  # noqa: E402
 from moirs_gym.evaluator import Evaluator, EvaluatorPool  # noqa: E402
 from moirs_gym.task import load_task, task_from_dict  # noqa: E402
 
 CASES = ["case_I_A", "case_I_B", "case_II_A", "case_II_B", "case_III"]
+RANDOM = "random (4 TSLs, 20 boxes)"
+REPLY = "@@ "  # marks the server's replies on its stdout (C code may print there too)
 
 
-def random_task(rng: np.random.Generator, n_tsls: int = 4, n_boxes: int = 20):
+def random_task_dict(rng: np.random.Generator, n_tsls: int = 4, n_boxes: int = 20) -> dict:
     """TSLs anywhere in a 1.4 m wide cell in front of the robot, boxes of 0.05-0.15 m around them."""
     tsls = [{"position": rng.uniform([-0.6, -0.6, 0.05], [0.7, 0.6, 0.8]).tolist()} for _ in range(n_tsls)]
     boxes = []
@@ -46,7 +54,17 @@ def random_task(rng: np.random.Generator, n_tsls: int = 4, n_boxes: int = 20):
         if np.linalg.norm(center[:2]) < 0.2 or any(np.linalg.norm(center - t["position"]) < 0.15 for t in tsls):
             continue  # keep the base and the TSLs themselves clear
         boxes.append({"type": "box", "center": center.tolist(), "size": size.tolist()})
-    return task_from_dict({"name": "bench-random", "tsls": tsls, "obstacles": boxes})
+    return {"name": "bench-random", "tsls": tsls, "obstacles": boxes}
+
+
+def task_specs(rng: np.random.Generator) -> dict[str, dict]:
+    """The benchmark's tasks as specs both ends of --compare can load: a task mapping or a file path."""
+    specs = {RANDOM: {"dict": random_task_dict(rng)}}
+    return specs | {name: {"path": str(ROOT / "envs" / f"{name}.yaml")} for name in CASES}
+
+
+def load_spec(spec: dict):
+    return task_from_dict(spec["dict"]) if "dict" in spec else load_task(spec["path"])
 
 
 def rate(pool: EvaluatorPool, designs, task) -> tuple[float, int]:
@@ -55,17 +73,140 @@ def rate(pool: EvaluatorPool, designs, task) -> tuple[float, int]:
     return len(designs) / (time.perf_counter() - start), sum(r.feasible for r in results)
 
 
+# -- --compare: one server process per tree ------------------------------------------------------
+def serve() -> None:
+    """Evaluate batches sent as JSON lines on stdin with TREE's evaluator; reply with seconds and results."""
+    tasks, pool = {}, EvaluatorPool(1)
+    for line in sys.stdin:
+        msg = json.loads(line)
+        if msg["cmd"] == "task":
+            tasks[msg["name"]] = load_spec(msg["spec"])
+            reply: dict = {}
+        else:
+            task = tasks[msg["task"]]
+            designs = [Design.parse(s, conventional_only=task.conventional_only) for s in msg["designs"]]
+            start = time.perf_counter()
+            results = pool.map(designs, task)
+            seconds = time.perf_counter() - start
+            reply = {"seconds": seconds, "results": [[r.feasible, r.objective] for r in results]}
+        print(REPLY + json.dumps(reply), flush=True)
+
+
+class Server:
+    """A ``--serve`` process evaluating with the moirs_gym of ``tree``."""
+
+    def __init__(self, tree: Path):
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--serve", str(tree)]
+        env = {**os.environ, "PYTHONPATH": str(tree)}  # its subprocesses (if any) import the same tree
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+
+    def ask(self, **msg) -> dict:
+        self.proc.stdin.write(json.dumps(msg) + "\n")
+        self.proc.stdin.flush()
+        for line in self.proc.stdout:
+            if line.startswith(REPLY):
+                return json.loads(line[len(REPLY) :])
+        raise RuntimeError(f"the --serve process ended (exit status {self.proc.wait()})")
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait()
+
+
+def extract(rev: str, into: Path) -> str:
+    """Write git revision ``rev`` of this repository into ``into``; its full commit id."""
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(ROOT), "rev-parse", "--verify", "--quiet", f"{rev}^{{commit}}"],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
+    except subprocess.CalledProcessError:
+        sys.exit(f"bench_evaluate.py: error: --compare {rev}: not a revision of {ROOT}")
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit], check=True, capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
+    return commit
+
+
+def same(a: list, b: list) -> bool:
+    """Same feasibility and (to rounding) the same objective."""
+    if a[0] != b[0] or (a[1] is None) != (b[1] is None):
+        return False
+    return a[1] is None or abs(a[1] - b[1]) <= 1e-9 * max(1.0, abs(a[1]))
+
+
+def compare(rev: str, n_designs: int, batch: int) -> None:
+    rng = np.random.default_rng(0)
+    specs = task_specs(rng)
+    with tempfile.TemporaryDirectory(prefix="bench-compare-") as tmp:
+        commit = extract(rev, Path(tmp))
+        print(f"this tree ({ROOT}) against {rev} ({commit[:10]}), {n_designs} designs a task, batches of {batch}")
+        print("starting both evaluators (a cold numba cache compiles, ~20 s) ...", flush=True)
+        servers = {"rev": Server(Path(tmp)), "this": Server(ROOT)}
+        try:
+            for name, spec in specs.items():
+                for s in servers.values():
+                    s.ask(cmd="task", name=name, spec=spec)
+            for name, spec in specs.items():  # compile (or load) the kernels, build obstacles and part bodies
+                conventional = load_spec(spec).conventional_only
+                warm = [random_design(rng, conventional_only=conventional).format() for _ in range(50)]
+                for s in servers.values():
+                    s.ask(cmd="run", task=name, designs=warm)
+            print(f"{'task':28s} {rev[:12]:>12s} {'this tree':>12s} {'ratio':>7s} {'same results':>14s}")
+            totals = {k: 0.0 for k in servers}
+            count = 0
+            for name, spec in specs.items():
+                conventional = load_spec(spec).conventional_only
+                drawn = (random_design(rng, conventional_only=conventional).format() for _ in range(n_designs))
+                designs = list(dict.fromkeys(drawn))
+                seconds, agree = alternate(servers, name, designs, batch)
+                _row(name, seconds, len(designs), f"{agree:7d}/{len(designs)}")
+                totals = {k: totals[k] + seconds[k] for k in servers}
+                count += len(designs)
+            _row("all tasks", totals, count, "")
+        finally:
+            for s in servers.values():
+                s.close()
+
+
+def alternate(servers: dict[str, Server], task: str, designs: list[str], batch: int) -> tuple[dict, int]:
+    """Each server's seconds over ``designs`` in batches taken in turn (A B, B A, ...); designs they agree on."""
+    seconds = dict.fromkeys(servers, 0.0)
+    agree = 0
+    for i in range(0, len(designs), batch):
+        order = list(servers) if (i // batch) % 2 == 0 else list(servers)[::-1]
+        replies = {k: servers[k].ask(cmd="run", task=task, designs=designs[i : i + batch]) for k in order}
+        for k in servers:
+            seconds[k] += replies[k]["seconds"]
+        agree += sum(map(same, replies["rev"]["results"], replies["this"]["results"]))
+    return seconds, agree
+
+
+def _row(label: str, seconds: dict[str, float], n: int, tail: str) -> None:
+    rev, this = n / seconds["rev"], n / seconds["this"]
+    print(f"{label:28s} {rev:10.0f}/s {this:10.0f}/s {this / rev:6.2f}x {tail}", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--designs", type=int, default=2000, help="designs per row (default 2000)")
     parser.add_argument("--profile", action="store_true")
+    parser.add_argument("--compare", metavar="REV", help="time this tree against git revision REV in the same run")
+    parser.add_argument("--batch", type=int, default=100, help="--compare: designs per alternating batch (default 100)")
+    parser.add_argument("--serve", metavar="TREE", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.serve:
+        serve()
+        return
+    if args.compare:
+        compare(args.compare, args.designs, args.batch)
+        return
     rng = np.random.default_rng(0)
-    tasks = {"random (4 TSLs, 20 boxes)": random_task(rng)}
-    tasks |= {name: load_task(ROOT / "envs" / f"{name}.yaml") for name in CASES}
+    tasks = {name: load_spec(spec) for name, spec in task_specs(rng).items()}
     if args.profile:
         ev = Evaluator()
-        task = tasks["random (4 TSLs, 20 boxes)"]
+        task = tasks[RANDOM]
         for d in [random_design(rng) for _ in range(200)]:
             ev.evaluate(d, task)
         designs = [random_design(rng) for _ in range(args.designs)]
@@ -76,7 +217,7 @@ def main() -> None:
     print(f"{'task':28s} {'workers':>7s} {'evaluations/s':>14s} {'feasible':>9s}")
     for workers in (1, 2):
         with EvaluatorPool(workers) as pool:
-            pool.map([random_design(rng) for _ in range(100 * workers)], tasks["random (4 TSLs, 20 boxes)"])  # warm-up
+            pool.map([random_design(rng) for _ in range(100 * workers)], tasks[RANDOM])  # warm-up
             for name, task in tasks.items():
                 designs = [random_design(rng, conventional_only=task.conventional_only) for _ in range(args.designs)]
                 per_s, feasible = rate(pool, designs, task)
