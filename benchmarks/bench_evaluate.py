@@ -10,9 +10,10 @@ prints the top lines of cProfile for (a) in one process.
 ``--compare REV`` extracts the git revision REV (``git archive``) into a temporary folder and times its
 evaluator against this tree's, one process each, on the same designs: the batches alternate between
 the two (A B, then B A, ...), so both see the same machine load, and each process times only its own
-evaluations. It prints evaluations/s of each, their ratio (this tree / REV), and whether the two gave
-the same results (feasibility and objective of every design). Absolute figures on a shared machine
-vary from run to run; the ratio is what to quote.
+evaluations. It prints evaluations/s of each and their ratio (this tree / REV), the ratio of CPU
+seconds too (which a busy machine disturbs less), and on how many designs the two agree: the choices
+(verdicts, objective, per TSL the chosen joint angles and their torques) and the distances, to 1e-9.
+Absolute figures on a shared machine vary from run to run; the ratio is what to quote.
 """
 
 from __future__ import annotations
@@ -85,10 +86,10 @@ def serve() -> None:
         else:
             task = tasks[msg["task"]]
             designs = [Design.parse(s, conventional_only=task.conventional_only) for s in msg["designs"]]
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             results = pool.map(designs, task)
-            seconds = time.perf_counter() - start
-            reply = {"seconds": seconds, "results": [[r.feasible, r.objective] for r in results]}
+            seconds = [time.perf_counter() - start, time.process_time() - cpu]
+            reply = {"seconds": seconds, "results": [fingerprint(r) for r in results]}
         print(REPLY + json.dumps(reply), flush=True)
 
 
@@ -129,14 +130,30 @@ def extract(rev: str, into: Path) -> str:
     return commit
 
 
+def fingerprint(e) -> list[list]:
+    """What two pipelines should agree on: the choices (verdicts, objective, per TSL the chosen joint angles
+    and their torques), and the distances of those solutions."""
+    choices = [e.feasible, e.reached, *e.constraints.values(), e.objective, e.max_torque_ratio]
+    choices += [v for t in e.tsls for v in (t.collision_free, t.within_torque, *t.q, *t.torques)]
+    distances = [e.worst_penetration]
+    distances += [v for t in e.tsls for v in (t.min_obstacle_distance, t.min_floor_distance, t.min_self_distance)]
+    return [choices, distances]
+
+
 def same(a: list, b: list) -> bool:
-    """Same feasibility and (to rounding) the same objective."""
-    if a[0] != b[0] or (a[1] is None) != (b[1] is None):
+    """The same values, to rounding (1e-9 in m, rad, Nm)."""
+    if len(a) != len(b):
         return False
-    return a[1] is None or abs(a[1] - b[1]) <= 1e-9 * max(1.0, abs(a[1]))
+    for x, y in zip(a, b, strict=True):
+        if isinstance(x, float) and isinstance(y, float):
+            if not abs(x - y) <= 1e-9 * max(1.0, abs(x)):
+                return False
+        elif x != y:
+            return False
+    return True
 
 
-def compare(rev: str, n_designs: int, batch: int) -> None:
+def compare(rev: str, n_designs: int, batch: int, show: int) -> None:
     rng = np.random.default_rng(0)
     specs = task_specs(rng)
     with tempfile.TemporaryDirectory(prefix="bench-compare-") as tmp:
@@ -153,15 +170,18 @@ def compare(rev: str, n_designs: int, batch: int) -> None:
                 warm = [random_design(rng, conventional_only=conventional).format() for _ in range(50)]
                 for s in servers.values():
                     s.ask(cmd="run", task=name, designs=warm)
-            print(f"{'task':28s} {rev[:12]:>12s} {'this tree':>12s} {'ratio':>7s} {'same results':>14s}")
-            totals = {k: 0.0 for k in servers}
+            head = f"{'task':28s} {rev[:12]:>12s} {'this tree':>12s} {'ratio':>7s} {'cpu':>7s}"
+            print(f"{head} {'same choices, distances':>24s}")
+            totals = {k: np.zeros(2) for k in servers}
             count = 0
             for name, spec in specs.items():
                 conventional = load_spec(spec).conventional_only
                 drawn = (random_design(rng, conventional_only=conventional).format() for _ in range(n_designs))
                 designs = list(dict.fromkeys(drawn))
-                seconds, agree = alternate(servers, name, designs, batch)
-                _row(name, seconds, len(designs), f"{agree:7d}/{len(designs)}")
+                seconds, agree, differ = alternate(servers, name, designs, batch)
+                _row(name, seconds, len(designs), f"{agree[0]:7d} {agree[1]:7d} /{len(designs)}")
+                for d, a, b in differ[:show]:
+                    print(f"  differs: {d}\n    {rev}: {a}\n    this: {b}")
                 totals = {k: totals[k] + seconds[k] for k in servers}
                 count += len(designs)
             _row("all tasks", totals, count, "")
@@ -170,22 +190,31 @@ def compare(rev: str, n_designs: int, batch: int) -> None:
                 s.close()
 
 
-def alternate(servers: dict[str, Server], task: str, designs: list[str], batch: int) -> tuple[dict, int]:
-    """Each server's seconds over ``designs`` in batches taken in turn (A B, B A, ...); designs they agree on."""
-    seconds = dict.fromkeys(servers, 0.0)
-    agree = 0
+def alternate(servers: dict[str, Server], task: str, designs: list[str], batch: int) -> tuple[dict, list, list]:
+    """Each server's seconds over ``designs`` in batches taken in turn (A B, B A, ...), how many designs they
+    agree on (choices, distances), and the designs whose results differ (with both fingerprints)."""
+    seconds = {k: np.zeros(2) for k in servers}
+    agree, differ = [0, 0], []
     for i in range(0, len(designs), batch):
         order = list(servers) if (i // batch) % 2 == 0 else list(servers)[::-1]
         replies = {k: servers[k].ask(cmd="run", task=task, designs=designs[i : i + batch]) for k in order}
         for k in servers:
             seconds[k] += replies[k]["seconds"]
-        agree += sum(map(same, replies["rev"]["results"], replies["this"]["results"]))
-    return seconds, agree
+        for d, a, b in zip(designs[i : i + batch], replies["rev"]["results"], replies["this"]["results"], strict=True):
+            agreed = [same(x, y) for x, y in zip(a, b, strict=True)]
+            agree = [n + ok for n, ok in zip(agree, agreed, strict=True)]
+            if not all(agreed):
+                differ.append((d, a, b))
+    return seconds, agree, differ
 
 
-def _row(label: str, seconds: dict[str, float], n: int, tail: str) -> None:
+def _row(label: str, seconds: dict[str, np.ndarray], n: int, tail: str) -> None:
+    """Evaluations per (wall-clock) second of each, the ratio of those and the ratio of CPU seconds."""
     rev, this = n / seconds["rev"], n / seconds["this"]
-    print(f"{label:28s} {rev:10.0f}/s {this:10.0f}/s {this / rev:6.2f}x {tail}", flush=True)
+    print(
+        f"{label:28s} {rev[0]:10.0f}/s {this[0]:10.0f}/s {this[0] / rev[0]:6.2f}x {this[1] / rev[1]:6.2f}x {tail}",
+        flush=True,
+    )
 
 
 def main() -> None:
@@ -194,13 +223,20 @@ def main() -> None:
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--compare", metavar="REV", help="time this tree against git revision REV in the same run")
     parser.add_argument("--batch", type=int, default=100, help="--compare: designs per alternating batch (default 100)")
+    parser.add_argument(
+        "--show-differences",
+        type=int,
+        default=0,
+        metavar="N",
+        help="--compare: print N designs a task whose results differ",
+    )
     parser.add_argument("--serve", metavar="TREE", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.serve:
         serve()
         return
     if args.compare:
-        compare(args.compare, args.designs, args.batch)
+        compare(args.compare, args.designs, args.batch, args.show_differences)
         return
     rng = np.random.default_rng(0)
     tasks = {name: load_spec(spec) for name, spec in task_specs(rng).items()}
