@@ -32,20 +32,56 @@ SHAPES_PER_COMPOUND = 16  # createCollisionShapeArray silently drops shapes past
 # Mesh shapes are kept for reuse by content (a task switch back to a mesh cell costs nothing); past
 # this many triangles held, the next task switch resets the client, which frees them.
 MAX_HELD_MESH_TRIANGLES = 1_000_000
+# Below this w a rotation is near a half turn, where 4wx = m21 - m12 (etc.) no longer gives x's sign.
+HALF_TURN_W = 1e-3
 
 
 def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) -> quaternions (..., 4) as PyBullet's (x, y, z, w)."""
+    """Rotation matrices (..., 3, 3) -> quaternions (..., 4) as PyBullet's (x, y, z, w), w >= 0."""
     r = np.asarray(r, dtype=float)
-    m00, m11, m22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
-    w = np.sqrt(np.maximum(0.0, 1.0 + m00 + m11 + m22)) / 2
-    x = np.sqrt(np.maximum(0.0, 1.0 + m00 - m11 - m22)) / 2
-    y = np.sqrt(np.maximum(0.0, 1.0 - m00 + m11 - m22)) / 2
-    z = np.sqrt(np.maximum(0.0, 1.0 - m00 - m11 + m22)) / 2
-    x = np.copysign(x, r[..., 2, 1] - r[..., 1, 2])
-    y = np.copysign(y, r[..., 0, 2] - r[..., 2, 0])
-    z = np.copysign(z, r[..., 1, 0] - r[..., 0, 1])
-    return np.stack([x, y, z, w], axis=-1)
+    return _quaternions(np.ascontiguousarray(r.reshape(-1, 3, 3))).reshape(r.shape[:-2] + (4,))
+
+
+@kernel
+def _quaternions(rotations):
+    out = np.empty((rotations.shape[0], 4))
+    for i in range(rotations.shape[0]):
+        _quaternion(rotations[i], out[i])
+    return out
+
+
+@kernel
+def _quaternion(m, out):
+    """The quaternion of rotation matrix ``m`` (its top-left 3x3) into ``out`` (x, y, z, w).
+
+    Each component's size comes from the diagonal, its sign from the off-diagonal terms: those of x,
+    y and z from 4wx = m21 - m12 and so on while w is not near zero. Near a half turn those terms are
+    rounding noise, so the signs come from the largest of x, y, z and the sums 4xy = m01 + m10 etc.
+    """
+    m00, m11, m22 = m[0, 0], m[1, 1], m[2, 2]
+    w = np.sqrt(max(0.0, 1.0 + m00 + m11 + m22)) / 2
+    x = np.sqrt(max(0.0, 1.0 + m00 - m11 - m22)) / 2
+    y = np.sqrt(max(0.0, 1.0 - m00 + m11 - m22)) / 2
+    z = np.sqrt(max(0.0, 1.0 - m00 - m11 + m22)) / 2
+    if w > HALF_TURN_W:
+        x = np.copysign(x, m[2, 1] - m[1, 2])
+        y = np.copysign(y, m[0, 2] - m[2, 0])
+        z = np.copysign(z, m[1, 0] - m[0, 1])
+    elif x >= y and x >= z:
+        y = np.copysign(y, m[0, 1] + m[1, 0])
+        z = np.copysign(z, m[0, 2] + m[2, 0])
+        w = np.copysign(w, m[2, 1] - m[1, 2])
+    elif y >= z:
+        x = np.copysign(x, m[0, 1] + m[1, 0])
+        z = np.copysign(z, m[1, 2] + m[2, 1])
+        w = np.copysign(w, m[0, 2] - m[2, 0])
+    else:
+        x = np.copysign(x, m[0, 2] + m[2, 0])
+        y = np.copysign(y, m[1, 2] + m[2, 1])
+        w = np.copysign(w, m[1, 0] - m[0, 1])
+    if w < 0.0:  # q and -q are the same rotation: keep w >= 0
+        x, y, z, w = -x, -y, -z, -w
+    out[0], out[1], out[2], out[3] = x, y, z, w
 
 
 @functools.lru_cache(maxsize=256)
