@@ -159,7 +159,7 @@ def compare(rev: str, n_designs: int, batch: int, show: int) -> None:
     with tempfile.TemporaryDirectory(prefix="bench-compare-") as tmp:
         commit = extract(rev, Path(tmp))
         print(f"this tree ({ROOT}) against {rev} ({commit[:10]}), {n_designs} designs a task, batches of {batch}")
-        print("starting both evaluators (a cold numba cache compiles, ~20 s) ...", flush=True)
+        print("starting both evaluators (a cold numba cache compiles, ~30 s) ...", flush=True)
         servers = {"rev": Server(Path(tmp)), "this": Server(ROOT)}
         try:
             for name, spec in specs.items():

@@ -16,9 +16,10 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from moirs_gym.compiled import candidates
 from moirs_gym.design import Design
 from moirs_gym.ik import Targets, solve
-from moirs_gym.kinematics import Chain, build_chain, forward, gravity_torques
+from moirs_gym.kinematics import Chain, build_chain
 from moirs_gym.sim import Sim
 from moirs_gym.task import Task
 
@@ -121,6 +122,15 @@ class Evaluator:
             self._cache.popitem(last=False)
         return result
 
+    def evaluate_many(self, designs: Iterable[Design | Chain], task: Task, seed: int = 0) -> list[Evaluation]:
+        """Evaluate designs on one task, in order; each result is :meth:`evaluate`'s (cache included).
+
+        The batch entry point of :class:`EvaluatorPool` (a GA population, a random-search block). The
+        per-task set-up is already done once (the task's arrays and obstacles are cached); what remains is
+        per design (docs/evaluator.md, "Speed").
+        """
+        return [self.evaluate(d, task, seed) for d in designs]
+
     def _evaluate(self, chain: Chain, task: Task, seed: int) -> Evaluation:
         start = time.perf_counter()
         s = self.settings
@@ -163,64 +173,57 @@ class Evaluator:
         resolved only below the safety margin (exact penetrations, "at least the margin" otherwise).
         Returns the results and the distance cap they were measured to.
         """
-        n_tsl = ik.converged.shape[0]
-        cands = []
-        for t in range(n_tsl):
-            conv = np.flatnonzero(ik.converged[t])
-            if conv.size == 0:
-                # Unreached: report the closest attempt, so that partial figures stay graded.
-                score = ik.position_error[t] + 0.3 * ik.angle_error[t]
-                conv = np.array([int(np.argmin(np.where(np.isfinite(score), score, np.inf)))])
-            cands.append(conv)
-        rows = np.concatenate([[(t, i) for i in c] for t, c in enumerate(cands)]).astype(int)
-        qs = ik.q[rows[:, 0], rows[:, 1]]
-        frames = forward(chain, qs, base)
-        tau = gravity_torques(chain, frames, task.payload_kg)
-        within = (np.abs(tau) <= chain.torque_nominal).all(-1)
-        starts = np.cumsum([0] + [len(c) for c in cands])
-        orders = [
-            starts[t] + np.lexsort(((tau[starts[t] : starts[t + 1]] ** 2).sum(-1), ~within[starts[t] : starts[t + 1]]))
-            for t in range(n_tsl)
-        ]
+        rows, start, poses, tau, within, order = candidates(chain, ik, base, task.payload_kg)
+        n_tsl = len(start) - 1
+        start, within, order = start.tolist(), within.tolist(), order.tolist()
+        reached = ik.converged.any(axis=1).tolist()
         margin = task.safety_margin
-        chosen = {}  # TSL -> row
-        search = bool(ik.converged.any(axis=1).all())
+        chosen = [-1] * n_tsl  # TSL -> candidate
+        search = all(reached)
         cap = margin + DISTANCE_CAP_EXTRA if search else margin
         if search:
-            for r in range(max(len(o) for o in orders)):
-                pending = [t for t in range(n_tsl) if t not in chosen and r < len(orders[t])]
+            for r in range(max(start[t + 1] - start[t] for t in range(n_tsl))):
+                # A TSL's candidates come within torque limits first: past those none can be chosen.
+                pending = [
+                    t
+                    for t in range(n_tsl)
+                    if chosen[t] < 0 and start[t] + r < start[t + 1] and within[order[start[t] + r]]
+                ]
                 if not pending:
                     break
-                picks = np.array([orders[t][r] for t in pending])
-                clr = self.sim.clearance(chain, frames.take(picks), cap, stop_below=margin)
-                for j, t in enumerate(pending):
-                    if clr.minimum[j] >= margin and within[picks[j]]:
-                        chosen[t] = picks[j]
-        for t in range(n_tsl):
-            chosen.setdefault(t, orders[t][0])
+                picks = [order[start[t] + r] for t in pending]
+                clr = self.sim.measure(chain, poses[picks], margin, stop_below=margin).minimum.tolist()
+                for t, pick, d in zip(pending, picks, clr, strict=True):
+                    if d >= margin:
+                        chosen[t] = pick
+        picks = [c if c >= 0 else order[start[t]] for t, c in enumerate(chosen)]
         # Measure the chosen solutions' distances in full (the search above only checked them).
-        picks = np.array([chosen[t] for t in range(n_tsl)])
-        clr = self.sim.clearance(chain, frames.take(picks), cap)
+        clr = self.sim.measure(chain, poses[picks], cap)
+        starts = rows[picks]
+        tsl = np.arange(n_tsl)
+        position_error = ik.position_error[tsl, starts].tolist()
+        angle_error = np.degrees(ik.angle_error[tsl, starts]).tolist()
+        solutions = ik.converged.sum(axis=1).tolist()
+        qs, torques = ik.q[tsl, starts].tolist(), tau[picks].tolist()
+        obstacles, floor, self_ = clr.obstacles.tolist(), clr.floor.tolist(), clr.self.tolist()
         results = []
-        for t in range(n_tsl):
-            k, (d_obs, d_floor, d_self) = picks[t], clr.row(t)
-            i = rows[k, 1]
-            dmin = min(d_obs, d_floor, d_self)
+        for t, k in enumerate(picks):
+            dmin = min(obstacles[t], floor[t], self_[t])
             results.append(
                 TSLResult(
                     index=t,
-                    reached=bool(ik.converged[t].any()),
-                    position_error=float(ik.position_error[t, i]),
-                    angle_error_deg=float(np.degrees(ik.angle_error[t, i])),
-                    q=[float(v) for v in qs[k]],
+                    reached=reached[t],
+                    position_error=position_error[t],
+                    angle_error_deg=angle_error[t],
+                    q=qs[t],
                     min_distance=dmin,
-                    min_obstacle_distance=d_obs,
-                    min_floor_distance=d_floor,
-                    min_self_distance=d_self,
+                    min_obstacle_distance=obstacles[t],
+                    min_floor_distance=floor[t],
+                    min_self_distance=self_[t],
                     collision_free=dmin >= margin,
-                    torques=[float(v) for v in tau[k]],
-                    within_torque=bool(within[k]),
-                    solutions=int(ik.converged[t].sum()),
+                    torques=torques[t],
+                    within_torque=within[k],
+                    solutions=solutions[t],
                 )
             )
         return results, cap
@@ -231,10 +234,11 @@ class Evaluator:
         collision_ok = all(r.collision_free for r in results)
         torque_ok = all(r.within_torque for r in results)
         objective = None
+        ratio = 0.0
         if reached:
             tau = np.array([r.torques for r in reached])
             objective = float(np.sqrt((tau**2).mean(axis=0)).sum())
-        ratio = max((float((np.abs(r.torques) / chain.torque_nominal).max()) for r in reached), default=0.0)
+            ratio = float((np.abs(tau) / chain.torque_nominal).max())
         return Evaluation(
             composition=chain.name,
             dof=chain.dof,
@@ -248,10 +252,10 @@ class Evaluator:
             worst_position_error=max(r.position_error for r in results),
             worst_angle_error_deg=max(r.angle_error_deg for r in results),
             worst_penetration=max(max(0.0, task.safety_margin - r.min_distance) for r in results),
-            max_torque_ratio=float(ratio),
+            max_torque_ratio=ratio,
             eval_seconds=seconds,
             distance_cap=cap,
-            settings=asdict(self.settings),
+            settings=dict(vars(self.settings)),  # asdict's deep copy costs more than the rest here
         )
 
 
@@ -309,7 +313,7 @@ class EvaluatorPool:
 
     def map(self, designs: Sequence[Design], task: Task, seed: int = 0) -> list[Evaluation]:
         if self._local is not None:
-            return [self._local.evaluate(d, task, seed) for d in designs]
+            return self._local.evaluate_many(designs, task, seed)
         return self._pool.map(_work, [(d, task, seed) for d in designs])
 
     def close(self, terminate: bool = False) -> None:

@@ -30,7 +30,7 @@ class Targets:
         return cls(
             positions=np.array([t.position for t in task.tsls], dtype=float),
             rotations=np.array([t.rotation() for t in task.tsls], dtype=float),
-            modes=np.array([MODE_CODES[t.mode] for t in task.tsls]),
+            modes=np.array([MODE_CODES[t.mode] for t in task.tsls], dtype=np.int64),
         )
 
     def __len__(self) -> int:
@@ -99,12 +99,32 @@ def _cross(a0, a1, a2, b0, b1, b2):
 
 @kernel
 def _solve_batch(
-    jf, lf, base, pos_t, rot_t, modes, q0, starts, lo, hi, tol_p, tol_a, max_iter, damping, w, max_step, enough
+    jf,
+    lf,
+    base,
+    pos_t,
+    rot_t,
+    modes,
+    q0,
+    first_joint,
+    reach,
+    lo,
+    hi,
+    tol_p,
+    tol_a,
+    max_iter,
+    damping,
+    w,
+    max_step,
+    enough,
 ):
-    """Every start of every TSL in turn (at most ``starts[t]`` for TSL t); a TSL stops once ``enough``
-    starts have converged, and once one TSL has failed the others stop at their first success."""
+    """Every start of every TSL in turn; a TSL stops once ``enough`` starts have converged, and once one TSL
+    has failed the others stop at their first success. A TSL farther than ``reach`` from ``first_joint``
+    (the first joint's origin) gets a single start. Returns q, the errors, whether each start converged
+    and the iterations run."""
     n_t, n_s, n = q0.shape
     q_out = q0.copy()
+    converged = np.zeros((n_t, n_s), dtype=np.bool_)
     perr_out = np.full((n_t, n_s), np.inf)
     aerr_out = np.full((n_t, n_s), np.inf)
     iters = 0
@@ -121,7 +141,8 @@ def _solve_batch(
         found = 0
         mode = modes[ti]
         need = 1 if failed else enough
-        for si in range(starts[ti]):
+        dx, dy, dz = pos_t[ti, 0] - first_joint[0], pos_t[ti, 1] - first_joint[1], pos_t[ti, 2] - first_joint[2]
+        for si in range(1 if np.sqrt(dx * dx + dy * dy + dz * dz) > reach else n_s):
             if found >= need:
                 break
             q = q_out[ti, si]
@@ -133,6 +154,7 @@ def _solve_batch(
                 perr, aerr = _measure_one(tool, pos_t[ti], rot_t[ti], mode)
                 perr_out[ti, si], aerr_out[ti, si] = perr, aerr
                 if perr <= tol_p and aerr <= tol_a:
+                    converged[ti, si] = True
                     found += 1
                     break
                 score = perr + w * aerr
@@ -215,7 +237,7 @@ def _solve_batch(
                         v = lo[r] + (v - lo[r]) % (2.0 * np.pi)
                     q[r] = min(hi[r], max(lo[r], v))
         failed = failed or found == 0
-    return q_out, perr_out, aerr_out, iters
+    return q_out, perr_out, aerr_out, converged, iters
 
 
 def solve(
@@ -240,17 +262,17 @@ def solve(
     farther than the arm can reach get a single start.
     """
     n = chain.dof
-    q0 = rng.uniform(chain.joint_lower, chain.joint_upper, size=(len(targets), seeds, n))
+    # rng.uniform(lower, upper, size), draw for draw, without its broadcasting overhead
+    span = chain.joint_upper - chain.joint_lower
+    q0 = chain.joint_lower + span * rng.random((len(targets), seeds, n))
     base = np.eye(4) if base is None else np.asarray(base, dtype=float)
     # A TSL beyond the arm's reach gets a single start: enough for a graded "closest attempt".
-    first_joint = (base @ chain.joint_fixed[0])[:3, 3]
-    far = np.linalg.norm(targets.positions - first_joint, axis=1) > reach_bound(chain) + tol_position
-    starts = np.where(far, 1, seeds).astype(np.int64)
-    q, perr, aerr, iters = _solve_batch(
+    first_joint, reach = (base @ chain.joint_fixed[0])[:3, 3], reach_bound(chain) + tol_position
+    modes = np.asarray(targets.modes, dtype=np.int64)
+    q, perr, aerr, converged, iters = _solve_batch(
         chain.joint_fixed, chain.link_fixed, base,
-        targets.positions, targets.rotations, targets.modes.astype(np.int64), q0, starts,
+        targets.positions, targets.rotations, modes, q0, first_joint, reach,
         chain.joint_lower, chain.joint_upper, tol_position, tol_angle, max_iterations, damping,
         ang_weight, max_step, seeds if enough is None else enough,
     )  # fmt: skip
-    converged = (perr <= tol_position) & (aerr <= tol_angle)
     return IKResult(q=q, position_error=perr, angle_error=aerr, converged=converged, iterations=int(iters))

@@ -17,7 +17,7 @@ import sys
 import numba
 from numba.core import event
 
-NOTICE = "moirs-gym: compiling the IK/collision kernels (first run only, ~20 s) ..."
+NOTICE = "moirs-gym: compiling the IK/collision kernels (first run only, ~30 s) ..."
 
 _KERNELS: set = set()  # the dispatchers made by kernel()
 _noticed = False

@@ -10,6 +10,7 @@ The URDF generator and the numpy IK both read these frames, so they cannot disag
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -143,8 +144,9 @@ def library_part(module: int, name: str, frame: str, local: np.ndarray, variant:
 
 
 @functools.lru_cache(maxsize=1024)
-def _module(gene: Gene, index: int) -> tuple[np.ndarray, np.ndarray, tuple[Part, ...]]:
-    """A module's fixed transforms and parts (few distinct ones: cached, as design evaluation is hot)."""
+def _module(gene: Gene, index: int) -> tuple[np.ndarray, np.ndarray, tuple[Part, ...], tuple[float, float, float], str]:
+    """A module's fixed transforms, parts, actuator limits (nominal and peak torque, velocity) and its
+    text in the notation (few distinct ones: cached, as design evaluation is hot)."""
     lib = load_library()
     port = lib.units[gene.unit].port
     parts = [
@@ -153,30 +155,27 @@ def _module(gene: Gene, index: int) -> tuple[np.ndarray, np.ndarray, tuple[Part,
     ]
     if gene.link is not None:
         parts.append(library_part(index, gene.link, "flange", np.eye(4)))
-    return joint_transform(port, gene.twist, lib), link_transform(gene.link, lib), tuple(parts)
+    v = lib.variants[gene.variant]
+    limits = (v.torque_nominal, v.torque_peak, v.velocity_limit)
+    return joint_transform(port, gene.twist, lib), link_transform(gene.link, lib), tuple(parts), limits, gene.format()
 
 
 @functools.lru_cache(maxsize=512)
 def build_chain(design: Design) -> Chain:
     """Precompute the fixed transforms, parts and actuator limits of a composition."""
     lib = load_library()
-    jf, lf, parts = [], [], []
-    for i, g in enumerate(design.genes):
-        j, link, module_parts = _module(g, i)
-        jf.append(j)
-        lf.append(link)
-        parts.extend(module_parts)
-    variants = [lib.variants[g.variant] for g in design.genes]
+    modules = [_module(g, i) for i, g in enumerate(design.genes)]
+    limits = np.array([m[3] for m in modules], dtype=float).reshape(-1, 3).T.copy()  # nominal, peak torque, velocity
     n = design.dof
     return Chain(
-        name=design.format(),
+        name="-".join(m[4] for m in modules),  # design.format()
         design=design,
-        joint_fixed=np.array(jf),
-        link_fixed=np.array(lf),
-        parts=tuple(parts),
-        torque_nominal=np.array([v.torque_nominal for v in variants]),
-        torque_peak=np.array([v.torque_peak for v in variants]),
-        velocity_limit=np.array([v.velocity_limit for v in variants]),
+        joint_fixed=np.array([m[0] for m in modules]),
+        link_fixed=np.array([m[1] for m in modules]),
+        parts=tuple(part for m in modules for part in m[2]),
+        torque_nominal=limits[0],
+        torque_peak=limits[1],
+        velocity_limit=limits[2],
         joint_lower=np.full(n, -lib.joint_limit),
         joint_upper=np.full(n, lib.joint_limit),
     )
@@ -189,10 +188,8 @@ def reach_bound(chain: Chain) -> float:
     Consecutive joint origins (and the last one and tool0) are a fixed distance apart whatever the
     joint angles, so their sum bounds the reach (triangle inequality): farther TSLs are unreachable.
     """
-    n = chain.dof
-    hops = [(chain.link_fixed[i] @ chain.joint_fixed[i + 1])[:3, 3] for i in range(n - 1)]
-    hops.append(chain.link_fixed[n - 1][:3, 3])
-    return float(sum(np.linalg.norm(h) for h in hops))
+    hops = [*np.matmul(chain.link_fixed[:-1], chain.joint_fixed[1:])[:, :3, 3], chain.link_fixed[-1][:3, 3]]
+    return float(sum(math.sqrt(h @ h) for h in hops))  # np.linalg.norm's sum, without its overhead
 
 
 @dataclass

@@ -10,7 +10,6 @@ dynamics along a path) load the real URDF in a client reset for each robot: see
 from __future__ import annotations
 
 import functools
-import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,7 +18,7 @@ from moirs_gym.bullet import BulletClient, capture_c_output
 from moirs_gym.bullet import pybullet as p
 from moirs_gym.geometry import Primitive
 from moirs_gym.jit import kernel
-from moirs_gym.kinematics import Chain, Frames, rpy_matrix
+from moirs_gym.kinematics import Chain, Frames, Part, rpy_matrix
 from moirs_gym.task import MESH, Obstacle, Task
 
 FLOOR_THICKNESS = 0.1
@@ -32,6 +31,10 @@ SHAPES_PER_COMPOUND = 16  # createCollisionShapeArray silently drops shapes past
 # Mesh shapes are kept for reuse by content (a task switch back to a mesh cell costs nothing); past
 # this many triangles held, the next task switch resets the client, which frees them.
 MAX_HELD_MESH_TRIANGLES = 1_000_000
+BOX, CYLINDER = 0, 1  # primitive kinds of the broad phase
+# m: the broad phase skips a query only when its lower bound shows this much more than the distance
+# resolved, far above PyBullet's own error, so that no skipped query could have found a point.
+BROAD_PHASE_SLACK = 1e-3
 # Below this w a rotation is near a half turn, where 4wx = m21 - m12 (etc.) no longer gives x's sign.
 HALF_TURN_W = 1e-3
 
@@ -142,6 +145,28 @@ def obstacle_aabbs(obstacles: tuple[Obstacle, ...]) -> np.ndarray:
     return np.array([obstacle_aabb(o) for o in obstacles]).reshape(-1, 2, 3)
 
 
+def compact_groups(centers: np.ndarray, size: int) -> list[np.ndarray]:
+    """Indices of points ``centers`` (N, 3) in ceil(N / size) groups of at most ``size``, near each other.
+
+    Recursive median splits along the longest extent of the points' centres (a k-d tree cut into
+    groups of near-equal size): the obstacles of a compound link then lie close together, so that the
+    broad phase can rule the whole link out more often. Deterministic, whatever the task.
+    """
+
+    def split(idx: np.ndarray, k: int) -> list[np.ndarray]:
+        if k == 1:
+            return [idx]
+        pts = centers[idx]
+        axis = int(np.argmax(pts.max(axis=0) - pts.min(axis=0)))
+        idx = idx[np.argsort(pts[:, axis], kind="stable")]
+        left = k // 2
+        cut = len(idx) * left // k  # each side holds at most size times its groups
+        return split(idx[:cut], left) + split(idx[cut:], k - left)
+
+    n = len(centers)
+    return split(np.arange(n), -(-n // size)) if n else []
+
+
 @dataclass
 class Clearance:
     """Signed distances (m) of each configuration to obstacles, floor and itself; exact below ``cap``,
@@ -170,12 +195,19 @@ class Sim:
         self._forget_bodies()
         self._task_key: str | None = None
         self.floor = False  # whether the current task has a floor
-        self._obstacle_boxes = np.zeros((0, 2, 3))
+        # The broad phase's query targets (see set_task): each one (body, link) of PyBullet's, the
+        # bounding boxes of its obstacles (target t's are _boxes[_target_start[t]:_target_start[t + 1]])
+        # and of all of them together.
+        self._targets: list[tuple[int, int]] = []
+        self._boxes = np.zeros((0, 2, 3))
+        self._target_start = np.zeros(1, dtype=np.int64)
+        self._target_boxes = np.zeros((0, 2, 3))
         self.resets = 0  # client resets that freed dead shapes (see MAX_DEAD_SHAPES)
 
     def _forget_bodies(self) -> None:
         """Drop every cached body and shape id (the client holds none after a reset)."""
         self._shapes: dict[tuple, int] = {}
+        self._shape_ids: dict[int, tuple[tuple, int]] = {}  # id(primitives) -> (primitives, shape)
         self._pool: dict[int, list[int]] = {}
         self._robots: dict[str, _Robot] = {}
         self.obstacle_body: int | None = None
@@ -196,7 +228,9 @@ class Sim:
 
         Compound shapes of up to 16 obstacles, not one link per obstacle: building and removing a
         49-link multibody took ~3 ms a task, which dominated environments that switch cells every
-        episode.
+        episode. The obstacles of a link are near each other (:func:`compact_groups`), so that the
+        broad phase can often tell a whole link out of reach. Each link, mesh body and the floor is
+        one query target of the broad phase.
         """
         key = task.key()
         if key == self._task_key:
@@ -213,11 +247,13 @@ class Sim:
             self.client.resetSimulation()
             self._forget_bodies()
             self.resets += 1
+        boxes = obstacle_aabbs(task.obstacles)
+        meshes = [i for i, o in enumerate(task.obstacles) if o.type == MESH]
+        solids = np.array([i for i, o in enumerate(task.obstacles) if o.type != MESH], dtype=np.int64)
+        groups = compact_groups(boxes[solids].mean(axis=1), SHAPES_PER_COMPOUND) if solids.size else []
         prims = []
-        for o in task.obstacles:
-            if o.type == MESH:
-                self.mesh_bodies.append(self._mesh_body(o))
-                continue
+        for i in (i for g in groups for i in solids[g]):
+            o = task.obstacles[i]
             params = {"origin": o.center, "quat": obstacle_quaternion(o)}
             if o.type == "box":
                 params["size"] = o.size
@@ -226,13 +262,13 @@ class Sim:
             if o.type == "cylinder":
                 params["length"] = o.length
             prims.append((o.type, params))
-        self._obstacle_boxes = obstacle_aabbs(task.obstacles)
         self._obstacle_shapes = len(prims)
         if prims:
-            # createCollisionShapeArray keeps only its first 16 shapes: one compound link per 16 obstacles.
+            # createCollisionShapeArray keeps only its first 16 shapes: one compound link per group.
+            sizes = np.cumsum([0] + [len(g) for g in groups])
             shapes = [
-                self.client.createCollisionShapeArray(**_shape_args(prims[i : i + SHAPES_PER_COMPOUND]))
-                for i in range(0, len(prims), SHAPES_PER_COMPOUND)
+                self.client.createCollisionShapeArray(**_shape_args(prims[a:b]))
+                for a, b in zip(sizes[:-1], sizes[1:], strict=True)
             ]
             k = len(shapes) - 1
             self.obstacle_body = self.client.createMultiBody(
@@ -249,6 +285,7 @@ class Sim:
                 linkJointTypes=[p.JOINT_FIXED] * k,
                 linkJointAxis=[[0, 0, 1]] * k,
             )
+        self.mesh_bodies = [self._mesh_body(task.obstacles[i]) for i in meshes]
         self.floor = task.floor
         if task.floor and self.floor_body is None:
             size = (2 * FLOOR_HALF_SIZE, 2 * FLOOR_HALF_SIZE, FLOOR_THICKNESS)
@@ -256,6 +293,14 @@ class Sim:
             self.floor_body = self.client.createMultiBody(
                 baseMass=0, baseCollisionShapeIndex=shape, basePosition=(0.0, 0.0, -FLOOR_THICKNESS / 2)
             )
+        # The broad phase's targets: the obstacle body's links (the base is link -1), then the mesh bodies.
+        members = [solids[g] for g in groups] + [np.array([i]) for i in meshes]
+        self._targets = [(self.obstacle_body, link) for link in range(-1, len(groups) - 1)]
+        self._targets += [(body, -1) for body in self.mesh_bodies]
+        self._boxes = np.ascontiguousarray(boxes[np.concatenate(members)] if members else boxes)
+        self._target_start = np.cumsum([0] + [len(m) for m in members]).astype(np.int64)
+        self._target_boxes = np.array([[boxes[m, 0].min(axis=0), boxes[m, 1].max(axis=0)] for m in members])
+        self._target_boxes = self._target_boxes.reshape(-1, 2, 3)
         self._task_key = key
 
     def _mesh_body(self, o: Obstacle) -> int:
@@ -299,42 +344,38 @@ class Sim:
         return self._shapes[prims]
 
     def _robot(self, chain: Chain) -> _Robot:
-        """Pooled bodies, spheres and checked pairs of a chain (cached by the chain's name)."""
+        """Pooled bodies and broad-phase geometry of a chain (cached by the chain's name)."""
         robot = self._robots.get(chain.name)
         if robot is not None:
             return robot
+        rows = [part_row(part) for part in chain.parts]
         taken: dict[int, int] = {}
-        bodies, spheres = [], []
+        bodies = []
         for part in chain.parts:
-            shape = self._shape(part.primitives)
-            pool = self._pool.setdefault(shape, [])
-            i = taken.get(shape, 0)
+            # Shapes by the primitives' identity first: hashing them costs more than the rest of a design's set-up.
+            shape = self._shape_ids.get(id(part.primitives))
+            if shape is None or shape[0] is not part.primitives:
+                shape = self._shape_ids[id(part.primitives)] = (part.primitives, self._shape(part.primitives))
+            pool = self._pool.setdefault(shape[1], [])
+            i = taken.get(shape[1], 0)
             if i == len(pool):
-                pool.append(self.client.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape))
-            taken[shape] = i + 1
+                pool.append(self.client.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape[1]))
+            taken[shape[1]] = i + 1
             bodies.append(pool[i])
-            spheres.append(covering_spheres(part.primitives))
-        n_parts = len(chain.parts)
-        owner = np.repeat(np.arange(n_parts), [len(r) for _, r in spheres])
-        checked = np.zeros((n_parts, n_parts), dtype=bool)
-        pairs = np.array(self_pairs(chain), dtype=int).reshape(-1, 2)
-        checked[pairs[:, 0], pairs[:, 1]] = True
-        # Every sphere pair of every checked part pair, and which part pair it belongs to.
-        sa, sb = np.nonzero(checked[owner][:, owner])
-        pair_id = np.full((n_parts, n_parts), -1)
-        pair_id[pairs[:, 0], pairs[:, 1]] = np.arange(len(pairs))
+        geometry = [row.geometry for row in rows]
         robot = _Robot(
             bodies=bodies,
-            movable=np.array([part.moves_with >= 0 for part in chain.parts]),
-            sphere_centers=np.concatenate([c for c, _ in spheres]),
-            sphere_radii=np.concatenate([r for _, r in spheres]),
-            sphere_owner=owner,
-            pairs=pairs,
-            sphere_pairs=(sa, sb),
-            sphere_pair_id=pair_id[owner[sa], owner[sb]],
+            joints=np.array([(row.moves, row.module, row.casing) for row in rows], dtype=np.int64),
+            spheres=np.concatenate([g.spheres for g in geometry]),
+            sphere_start=np.cumsum([0] + [len(g.spheres) for g in geometry]),
+            primitives=np.concatenate([g.primitives for g in geometry]),
+            primitive_start=np.cumsum([0] + [len(g.primitives) for g in geometry]),
+            hulls=np.array([g.hull for g in geometry]),
         )
         if len(self._robots) > 256:
             self._robots.clear()
+        if len(self._shape_ids) > 4096:
+            self._shape_ids.clear()
         self._robots[chain.name] = robot
         return robot
 
@@ -346,127 +387,420 @@ class Sim:
         resolved and a configuration's checks stop at the first one: a configuration that passes
         reports ``stop_below`` everywhere, one that fails an upper bound of its distances.
         """
+        reach = cap if stop_below is None else min(cap, stop_below)
+        return self.measure(chain, frames.part_frames(chain), reach, stop_below)
+
+    def measure(self, chain: Chain, poses: np.ndarray, reach: float, stop_below: float | None = None) -> Clearance:
+        """Distances of the part poses ``poses`` (B, K, 4, 4), resolved up to ``reach`` (reported as ``reach``
+        beyond it); a configuration's checks stop at its first distance under ``stop_below``.
+
+        A configuration none of whose distances is under ``stop_below`` is thus measured in full (to
+        ``reach``), and one that has such a distance reports an upper bound of its distances.
+        """
         cid = self.client._client
         robot = self._robot(chain)
-        poses = frames.part_frames(chain)  # (B, K, 4, 4)
-        batch, n_parts = poses.shape[:2]
-        reach = cap if stop_below is None else min(cap, stop_below)  # how far distances are resolved
-        quats = matrix_to_quaternion(poses[..., :3, :3])
-        pa, pb = robot.pairs[:, 0], robot.pairs[:, 1]
-        near_obstacle, near_floor, near_pair = _broad_phase(
-            np.ascontiguousarray(poses),
-            robot.sphere_centers,
-            robot.sphere_radii,
-            robot.sphere_owner,
-            self._obstacle_boxes,
+        poses = np.ascontiguousarray(poses, dtype=float)
+        batch = poses.shape[0]
+        plan = _broad_phase(
+            poses,
+            robot.spheres,
+            robot.sphere_start,
+            robot.primitives,
+            robot.primitive_start,
+            robot.hulls,
+            self._boxes,
+            self._target_start,
+            self._target_boxes,
             self.floor,
-            robot.movable,
-            robot.sphere_pairs[0],
-            robot.sphere_pairs[1],
-            robot.sphere_pair_id,
-            len(pa),
+            robot.joints,
             reach,
+            BROAD_PHASE_SLACK,
+            stop_below is None,
         )
-        out_obs = np.full(batch, reach)
-        out_floor = np.full(batch, reach)
-        out_self = np.full(batch, reach)
-        bodies, floor = robot.bodies, self.floor_body
-        obstacle_bodies = [b for b in (self.obstacle_body, *self.mesh_bodies) if b is not None]
-        positions, orientations = poses[..., :3, 3].tolist(), quats.tolist()  # PyBullet parses lists fastest
-        stop = -np.inf if stop_below is None else stop_below
+        # PyBullet parses lists fastest; the plan is walked in plain Python, one call per pose and query.
+        quats, near, near_bound, near_start, pairs, pair_bound, pair_start = (a.tolist() for a in plan)
+        positions = poses[:, :, :3, 3].tolist()
+        bodies, floor = robot.bodies, len(self._targets)  # the floor's target comes after the others
+        targets = [*self._targets, (self.floor_body, -1)]
+        closest, place = p.getClosestPoints, p.resetBasePositionAndOrientation
+        full = stop_below is None
+        stop = -np.inf if full else stop_below
+        out_obs, out_floor, out_self = [reach] * batch, [reach] * batch, [reach] * batch
+        posed = [-1] * len(bodies)  # the configuration each part's body was last posed for
         for b in range(batch):
-            # The broad phase is conservative: a part it does not flag has nothing within reach.
-            on_obstacle, on_floor = near_obstacle[b], near_floor[b] & robot.movable
-            need = on_obstacle | on_floor
-            need_pairs = np.flatnonzero(near_pair[b])
-            placed = need.copy()
-            placed[pa[need_pairs]] = True
-            placed[pb[need_pairs]] = True
-            for k in np.flatnonzero(placed):
-                p.resetBasePositionAndOrientation(bodies[k], positions[b][k], orientations[b][k], physicsClientId=cid)
-            lowest = reach
-            for k in np.flatnonzero(need):
-                if on_obstacle[k]:
-                    for obstacle in obstacle_bodies:
-                        for pt in p.getClosestPoints(bodies[k], obstacle, reach, physicsClientId=cid):
-                            out_obs[b] = min(out_obs[b], pt[8])
-                if on_floor[k]:
-                    for pt in p.getClosestPoints(bodies[k], floor, reach, physicsClientId=cid):
-                        out_floor[b] = min(out_floor[b], pt[8])
-                lowest = min(out_obs[b], out_floor[b])
-                if lowest < stop:
-                    break
+            at, turn = positions[b], quats[b]
+            d_obs = d_floor = lowest = reach
+            part = -1
+            for j in range(near_start[b], near_start[b + 1]):
+                k, t = near[j]
+                if not full and k != part:  # a part's obstacles are all checked before stopping
+                    lowest = min(d_obs, d_floor)
+                    if lowest < stop:
+                        break
+                    part = k
+                if near_bound[j] >= (d_floor if t == floor else d_obs):
+                    continue  # nothing nearer than what was found already
+                if posed[k] != b:
+                    place(bodies[k], at[k], turn[k], cid)
+                    posed[k] = b
+                body, link = targets[t]
+                for pt in closest(bodies[k], body, reach, linkIndexB=link, physicsClientId=cid):
+                    if t == floor:
+                        d_floor = min(d_floor, pt[8])
+                    else:
+                        d_obs = min(d_obs, pt[8])
+            lowest = min(d_obs, d_floor)
+            out_obs[b], out_floor[b] = d_obs, d_floor
             if lowest < stop:
                 continue
-            for i in need_pairs:
-                for pt in p.getClosestPoints(bodies[pa[i]], bodies[pb[i]], reach, physicsClientId=cid):
-                    out_self[b] = min(out_self[b], pt[8])
-                if out_self[b] < stop:
+            d_self = reach
+            for j in range(pair_start[b], pair_start[b + 1]):
+                if pair_bound[j] >= d_self:
+                    if full:
+                        break  # the pairs come nearest first: none of the rest can be nearer
+                    continue
+                ka, kb = pairs[j]
+                for k in (ka, kb):
+                    if posed[k] != b:
+                        place(bodies[k], at[k], turn[k], cid)
+                        posed[k] = b
+                for pt in closest(bodies[ka], bodies[kb], reach, physicsClientId=cid):
+                    d_self = min(d_self, pt[8])
+                if d_self < stop:
                     break
-        return Clearance(out_obs, out_floor, out_self, reach)
+            out_self[b] = d_self
+        return Clearance(np.array(out_obs), np.array(out_floor), np.array(out_self), reach)
 
 
 @kernel
-def _broad_phase(poses, s_centers, s_radii, s_owner, boxes, floor, movable, sa, sb, s_pair, n_pairs, reach):
-    """Which parts may be within ``reach`` of an obstacle (AABBs) or the floor, and which checked part
-    pairs may be within ``reach`` of each other, from spheres covering each part (compiled: it runs
-    for every candidate configuration, and its arrays are too small for numpy to pay off)."""
-    n_b, n_k = poses.shape[0], poses.shape[1]
-    n_s, n_o = s_centers.shape[0], boxes.shape[0]
-    near_obs = np.zeros((n_b, n_k), dtype=np.bool_)
-    near_floor = np.zeros((n_b, n_k), dtype=np.bool_)
-    near_pair = np.zeros((n_b, n_pairs), dtype=np.bool_)
-    centers = np.empty((n_s, 3))
-    for b in range(n_b):
-        for s in range(n_s):
-            k = s_owner[s]
-            for r in range(3):
-                centers[s, r] = (
-                    poses[b, k, r, 0] * s_centers[s, 0]
-                    + poses[b, k, r, 1] * s_centers[s, 1]
-                    + poses[b, k, r, 2] * s_centers[s, 2]
-                    + poses[b, k, r, 3]
-                )
-            rad = s_radii[s] + reach
-            if floor and movable[k] and centers[s, 2] < rad:
-                near_floor[b, k] = True
-            if not near_obs[b, k]:
-                for o in range(n_o):
-                    d2 = 0.0
-                    for r in range(3):
-                        g = max(0.0, boxes[o, 0, r] - centers[s, r], centers[s, r] - boxes[o, 1, r])
-                        d2 += g * g
-                    if d2 < rad * rad:
-                        near_obs[b, k] = True
-                        break
-        for i in range(sa.shape[0]):
-            pid = s_pair[i]
-            if near_pair[b, pid]:
+def _gap(ca, ra, kind_a, half_a, cb, rb, kind_b, half_b, enough):
+    """A lower bound of the signed distance between two primitives (centres, rotations, kinds, half
+    extents): the largest gap between their projections onto the line of centres, the 3 + 3 axes of
+    their frames and the 9 cross products of those axes (separating axes: the signed distance of two
+    convex solids is the largest such gap over all directions). Stops once a gap reaches ``enough``."""
+    d0, d1, d2 = cb[0] - ca[0], cb[1] - ca[1], cb[2] - ca[2]
+    norm = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    best = -np.inf
+    for axis in range(16):
+        if axis == 0:
+            if norm < 1e-12:
                 continue
-            d2 = 0.0
+            u0, u1, u2 = d0 / norm, d1 / norm, d2 / norm
+        elif axis < 4:
+            u0, u1, u2 = ra[0, axis - 1], ra[1, axis - 1], ra[2, axis - 1]
+        elif axis < 7:
+            u0, u1, u2 = rb[0, axis - 4], rb[1, axis - 4], rb[2, axis - 4]
+        else:
+            i, j = (axis - 7) // 3, (axis - 7) % 3
+            u0 = ra[1, i] * rb[2, j] - ra[2, i] * rb[1, j]
+            u1 = ra[2, i] * rb[0, j] - ra[0, i] * rb[2, j]
+            u2 = ra[0, i] * rb[1, j] - ra[1, i] * rb[0, j]
+            n = np.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+            if n < 1e-6:
+                continue  # parallel axes: the face axes cover them
+            u0, u1, u2 = u0 / n, u1 / n, u2 / n
+        reach_a = _support(ra, kind_a, half_a, u0, u1, u2)
+        reach_b = _support(rb, kind_b, half_b, u0, u1, u2)
+        gap = abs(u0 * d0 + u1 * d1 + u2 * d2) - reach_a - reach_b
+        if gap > best:
+            best = gap
+            if best >= enough:
+                break
+    return best
+
+
+@kernel
+def _by_bound(rows, bounds, first, last):
+    """Sort ``rows[first:last]`` and ``bounds[first:last]`` in place, least bound first."""
+    if last - first > 1:
+        order = first + np.argsort(bounds[first:last])
+        rows[first:last] = rows[order]
+        bounds[first:last] = bounds[order]
+
+
+@kernel
+def _box_gap2(box, c):
+    """The squared distance from point ``c`` to the axis-aligned box ``box`` (lower and upper corners)."""
+    d2 = 0.0
+    for r in range(3):
+        g = max(0.0, box[0, r] - c[r], c[r] - box[1, r])
+        d2 += g * g
+    return d2
+
+
+@kernel
+def _separated(bound):
+    """``bound`` where it shows the two sides apart, else -inf: in penetration PyBullet reports its own
+    contact depths, which no geometric bound holds (they can exceed the true penetration depth)."""
+    return bound if bound >= 0.0 else -np.inf
+
+
+@kernel
+def _support(r, kind, half, u0, u1, u2):
+    """Half the width of a primitive (rotation ``r``, half extents) along the unit vector ``u``."""
+    x = r[0, 0] * u0 + r[1, 0] * u1 + r[2, 0] * u2
+    y = r[0, 1] * u0 + r[1, 1] * u1 + r[2, 1] * u2
+    z = r[0, 2] * u0 + r[1, 2] * u1 + r[2, 2] * u2
+    if kind == CYLINDER:  # a z-axis cylinder: half[0] is its radius, half[2] half its length
+        return half[2] * abs(z) + half[0] * np.sqrt(max(0.0, 1.0 - z * z))
+    return half[0] * abs(x) + half[1] * abs(y) + half[2] * abs(z)
+
+
+@kernel
+def _broad_phase(
+    poses,
+    spheres,
+    s_start,
+    prims,
+    p_start,
+    hulls,
+    boxes,
+    t_start,
+    t_boxes,
+    floor,
+    joints,
+    reach,
+    slack,
+    nearest_first,
+):
+    """The plan of a clearance call: per configuration, the (part, target) queries against the
+    obstacles and floor and the checked part pairs to query against each other, each with a lower bound
+    of the distances its query can find, and every part's orientation as a PyBullet quaternion.
+
+    A target is one PyBullet (body, link) holding obstacles ``boxes[t_start[t]:t_start[t + 1]]``
+    (bounding boxes; ``t_boxes[t]`` holds them all), and target ``len(t_boxes)`` is the floor; a
+    target's bound is the least of its obstacles'. The bounds come from spheres covering each part
+    (against the obstacles' bounding boxes, the floor and each other) and from separating axes of the
+    parts' primitives (and their height above the floor). They bound PyBullet's distances from below
+    (its shapes, rounded by their collision margin, lie inside ours) wherever those are apart;
+    ``slack`` is taken off them, far more than PyBullet's own error, so a query is skipped only when
+    its two sides are apart and it cannot find anything nearer than ``reach`` or than a distance
+    already found.
+    With ``nearest_first`` the queries of a configuration come in order of their bounds (so that the
+    caller can stop early), else in the order of the parts and pairs. Compiled: it runs for every
+    candidate configuration, on arrays too small for numpy to pay off.
+    """
+    n_b, n_k = poses.shape[0], poses.shape[1]
+    n_s, n_t, n_prim = spheres.shape[0], t_boxes.shape[0], prims.shape[0]
+    n_p = n_k * (n_k - 1) // 2
+    quats = np.empty((n_b, n_k, 4))
+    near = np.empty((n_b * n_k * (n_t + 1), 2), dtype=np.int64)  # (part, target) queries
+    near_bound = np.empty(n_b * n_k * (n_t + 1))
+    near_start = np.zeros(n_b + 1, dtype=np.int64)
+    pairs = np.empty((n_b * n_p, 2), dtype=np.int64)
+    pair_bound = np.empty(n_b * n_p)
+    pair_start = np.zeros(n_b + 1, dtype=np.int64)
+    centers = np.empty((n_s, 3))  # world centres of the spheres
+    p_centers = np.empty((n_prim, 3))  # and of the primitives
+    h_centers = np.empty((n_k, 3))  # and of the parts' hulls
+    box_center = np.empty(3)
+    box_half = np.empty(3)
+    eye = np.eye(3)  # the obstacle boxes' axes
+    lim = reach + slack
+    n_near = n_pairs = 0
+    for b in range(n_b):
+        for k in range(n_k):
+            m = poses[b, k]
+            _quaternion(m, quats[b, k])
+            for s in range(s_start[k], s_start[k + 1]):
+                for r in range(3):
+                    centers[s, r] = (
+                        m[r, 0] * spheres[s, 0] + m[r, 1] * spheres[s, 1] + m[r, 2] * spheres[s, 2] + m[r, 3]
+                    )
+            for q in range(p_start[k], p_start[k + 1]):
+                for r in range(3):
+                    p_centers[q, r] = m[r, 0] * prims[q, 1] + m[r, 1] * prims[q, 2] + m[r, 2] * prims[q, 3] + m[r, 3]
             for r in range(3):
-                g = centers[sa[i], r] - centers[sb[i], r]
-                d2 += g * g
-            lim = s_radii[sa[i]] + s_radii[sb[i]] + reach
-            if d2 < lim * lim:
-                near_pair[b, pid] = True
-    return near_obs, near_floor, near_pair
+                h_centers[k, r] = m[r, 0] * hulls[k, 0] + m[r, 1] * hulls[k, 1] + m[r, 2] * hulls[k, 2] + m[r, 3]
+        first = n_near
+        for k in range(n_k):
+            m = poses[b, k]
+            for t in range(n_t + 1):
+                if t == n_t:  # the floor, for a part that moves: its primitives' lowest point is their distance
+                    if not floor or joints[k, 0] < 0:
+                        continue
+                    bound = np.inf
+                    for q in range(p_start[k], p_start[k + 1]):
+                        bound = min(bound, p_centers[q, 2] - _support(m, prims[q, 0], prims[q, 4:], 0.0, 0.0, 1.0))
+                else:
+                    if _box_gap2(t_boxes[t], h_centers[k]) >= (hulls[k, 3] + lim) ** 2:
+                        continue  # the whole part is far from all of the target's obstacles
+                    bound = np.inf  # the least of its obstacles' bounds
+                    for o in range(t_start[t], t_start[t + 1]):
+                        enough = min(lim, bound)  # an obstacle's bound matters only below this
+                        if _box_gap2(boxes[o], h_centers[k]) >= (hulls[k, 3] + enough) ** 2:
+                            continue
+                        by_spheres = np.inf
+                        for s in range(s_start[k], s_start[k + 1]):
+                            d2 = _box_gap2(boxes[o], centers[s])
+                            if d2 < (spheres[s, 3] + enough) ** 2:
+                                by_spheres = min(by_spheres, np.sqrt(d2) - spheres[s, 3])
+                        if by_spheres >= enough:
+                            continue
+                        for r in range(3):
+                            box_center[r] = (boxes[o, 0, r] + boxes[o, 1, r]) / 2
+                            box_half[r] = (boxes[o, 1, r] - boxes[o, 0, r]) / 2
+                        by_axes = np.inf
+                        for q in range(p_start[k], p_start[k + 1]):
+                            gap = _gap(
+                                p_centers[q],
+                                m,
+                                prims[q, 0],
+                                prims[q, 4:],
+                                box_center,
+                                eye,
+                                float(BOX),
+                                box_half,
+                                enough,
+                            )
+                            by_axes = min(by_axes, gap)
+                        bound = min(bound, max(by_spheres, by_axes))
+                        if bound < slack:
+                            break  # the query runs whatever the other obstacles' bounds (see _separated)
+                if bound < lim:
+                    near[n_near, 0], near[n_near, 1] = k, t
+                    near_bound[n_near] = _separated(bound - slack)
+                    n_near += 1
+        if nearest_first:
+            _by_bound(near, near_bound, first, n_near)
+        near_start[b + 1] = n_near
+        first = n_pairs
+        for ka in range(n_k):
+            for kb in range(ka + 1, n_k):
+                if not _checked(joints, ka, kb):
+                    continue
+                d2 = 0.0
+                for r in range(3):
+                    g = h_centers[ka, r] - h_centers[kb, r]
+                    d2 += g * g
+                if d2 >= (hulls[ka, 3] + hulls[kb, 3] + lim) ** 2:
+                    continue  # the two parts are far apart
+                by_spheres = np.inf
+                for s in range(s_start[ka], s_start[ka + 1]):
+                    for t in range(s_start[kb], s_start[kb + 1]):
+                        d2 = 0.0
+                        for r in range(3):
+                            g = centers[s, r] - centers[t, r]
+                            d2 += g * g
+                        if d2 < (spheres[s, 3] + spheres[t, 3] + lim) ** 2:
+                            by_spheres = min(by_spheres, np.sqrt(d2) - spheres[s, 3] - spheres[t, 3])
+                if by_spheres >= lim:
+                    continue
+                by_axes = np.inf
+                for q in range(p_start[ka], p_start[ka + 1]):
+                    for w in range(p_start[kb], p_start[kb + 1]):
+                        ra, rb = poses[b, ka], poses[b, kb]
+                        gap = _gap(
+                            p_centers[q],
+                            ra,
+                            prims[q, 0],
+                            prims[q, 4:],
+                            p_centers[w],
+                            rb,
+                            prims[w, 0],
+                            prims[w, 4:],
+                            lim,
+                        )
+                        by_axes = min(by_axes, gap)
+                bound = max(by_spheres, by_axes)
+                if bound < lim:
+                    pairs[n_pairs, 0], pairs[n_pairs, 1] = ka, kb
+                    pair_bound[n_pairs] = _separated(bound - slack)
+                    n_pairs += 1
+        if nearest_first:
+            _by_bound(pairs, pair_bound, first, n_pairs)
+        pair_start[b + 1] = n_pairs
+    return (
+        quats,
+        near[:n_near],
+        near_bound[:n_near],
+        near_start,
+        pairs[:n_pairs],
+        pair_bound[:n_pairs],
+        pair_start,
+    )
+
+
+@dataclass(frozen=True)
+class PartGeometry:
+    """A part's primitives as arrays for the broad phase, in the part's frame."""
+
+    spheres: np.ndarray  # (S, 4): centre and radius of spheres covering the part
+    primitives: np.ndarray  # (P, 7): kind (BOX or CYLINDER), origin, half extents ((r, r, half length) of a cylinder)
+    hull: np.ndarray  # (4,): a sphere holding all of them, the broad phase's first test
+
+
+@functools.lru_cache(maxsize=256)
+def _part_geometry(primitives: tuple[Primitive, ...]) -> PartGeometry:
+    centers, radii = covering_spheres(primitives)
+    rows = [
+        (CYLINDER if pr.kind == "cylinder" else BOX, *pr.origin)
+        + (tuple(np.asarray(pr.size) / 2) if pr.kind == "box" else (pr.radius, pr.radius, pr.length / 2))
+        for pr in primitives
+    ]
+    middle = (centers.min(axis=0) + centers.max(axis=0)) / 2
+    hull = np.append(middle, (np.linalg.norm(centers - middle, axis=1) + radii).max())
+    return PartGeometry(np.column_stack([centers, radii]), np.array(rows, dtype=float).reshape(-1, 7), hull)
+
+
+_GEOMETRY: dict[int, tuple[tuple[Primitive, ...], PartGeometry]] = {}
+
+
+def part_geometry(primitives: tuple[Primitive, ...]) -> PartGeometry:
+    """The broad-phase geometry of a part's primitives, looked up by the tuple's identity first.
+
+    Hashing the primitives costs more than the rest of a new design's set-up; a part's tuple lives as
+    long as its chain's cached modules, and the entry keeps it alive, so its id is not reused meanwhile.
+    """
+    hit = _GEOMETRY.get(id(primitives))
+    if hit is not None and hit[0] is primitives:
+        return hit[1]
+    if len(_GEOMETRY) > 4096:
+        _GEOMETRY.clear()
+    geometry = _part_geometry(primitives)
+    _GEOMETRY[id(primitives)] = (primitives, geometry)
+    return geometry
+
+
+@dataclass(frozen=True)
+class PartRow:
+    """What the broad phase needs of a part: its geometry and where it sits in the chain."""
+
+    geometry: PartGeometry
+    moves: int  # the last joint it moves with (-1: the fixed base)
+    module: int
+    casing: bool  # rigid with its module's joint frame (the casing and actuator)
+
+
+_ROWS: dict[int, tuple[Part, PartRow]] = {}
+
+
+def part_row(part: Part) -> PartRow:
+    """A part's :class:`PartRow`, looked up by the part's identity (the entry keeps the part alive)."""
+    hit = _ROWS.get(id(part))
+    if hit is not None and hit[0] is part:
+        return hit[1]
+    if len(_ROWS) > 4096:
+        _ROWS.clear()
+    row = PartRow(part_geometry(part.primitives), part.moves_with, part.module, part.frame == "joint")
+    _ROWS[id(part)] = (part, row)
+    return row
 
 
 @dataclass
 class _Robot:
     bodies: list[int]
-    movable: np.ndarray
-    sphere_centers: np.ndarray  # (S, 3) in the owning part's frame
-    sphere_radii: np.ndarray
-    sphere_owner: np.ndarray
-    pairs: np.ndarray  # (P, 2) part pairs checked for self-collision
-    sphere_pairs: tuple[np.ndarray, np.ndarray]  # sphere indices of every sphere pair of those part pairs
-    sphere_pair_id: np.ndarray  # (SP,) the part pair each sphere pair belongs to
+    joints: np.ndarray  # (K, 3) per part: the last joint it moves with, its module, whether it is a casing
+    spheres: np.ndarray  # (S, 4) PartGeometry.spheres, part after part
+    sphere_start: np.ndarray  # (K + 1,) part k's spheres are sphere_start[k]:sphere_start[k + 1]
+    primitives: np.ndarray  # (P, 7) PartGeometry.primitives likewise
+    primitive_start: np.ndarray  # (K + 1,)
+    hulls: np.ndarray  # (K, 4) PartGeometry.hull of each part
 
 
-def self_pairs(chain: Chain) -> list[tuple[int, int]]:
-    """Part pairs checked for self-collision.
+@kernel
+def _checked(joints, a, b):
+    """Whether parts ``a`` and ``b`` (rows of :class:`_Robot` ``joints``) are checked for self-collision.
 
     Skipped: parts rigid with each other (same moving body), whose distance never changes; a
     joint's casing, coaxial with the joint, against the parts riding that joint's flange, whose
@@ -474,14 +808,7 @@ def self_pairs(chain: Chain) -> list[tuple[int, int]]:
     keeps clear at every twist slot and joint angle (our box/cylinder envelopes over-approximate the
     nested twist unit, casing and link clamp there). Every other pair of parts is checked.
     """
-    parts = chain.parts
-    pairs = []
-    for a, b in itertools.combinations(range(len(parts)), 2):
-        pa, pb = parts[a], parts[b]
-        if pa.moves_with == pb.moves_with or pa.module == pb.module:
-            continue
-        lo, hi = (pa, pb) if pa.moves_with < pb.moves_with else (pb, pa)
-        if lo.frame == "joint" and lo.module == hi.moves_with:
-            continue
-        pairs.append((a, b))
-    return pairs
+    if joints[a, 0] == joints[b, 0] or joints[a, 1] == joints[b, 1]:
+        return False
+    lo, hi = (a, b) if joints[a, 0] < joints[b, 0] else (b, a)  # lo: the part nearer the base
+    return not (joints[lo, 2] and joints[lo, 1] == joints[hi, 0])
