@@ -45,12 +45,16 @@ from moirs_gym import limits
 from moirs_gym.agents import policy_file
 from moirs_gym.agents.ppo import (
     DEFAULT_CONFIG,
+    MAX_TORCH_THREADS,
+    TORCH_THREADS_VARIABLE,
     check_policy,
     evaluate_policy_on,
     load_config,
     load_model,
     new_model,
     save_model,
+    set_torch_threads,
+    torch_thread_count,
     versions,
 )
 from moirs_gym.errors import InputError, run_main
@@ -88,6 +92,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="environments; >= 2 run in subprocesses, at most the cores (default 2)",
     )
     limits.add_force_workers(p, "--n-envs")
+    p.add_argument(
+        "--torch-threads",
+        type=limits.int_range(1, MAX_TORCH_THREADS),
+        help=f"torch threads of this process and of each env process (default ${TORCH_THREADS_VARIABLE}, else 1: "
+        "measured fastest, docs/ppo.md)",
+    )
     p.add_argument("--out", type=out_path, required=True, help="new run folder (or the run to continue: --resume)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="PPO config YAML")
     p.add_argument("--resume", type=Path, help="checkpoint (*.policy.zip) to continue from (its step count is kept)")
@@ -113,6 +123,7 @@ def check_args(args: argparse.Namespace) -> None:
     args.seed = 0 if args.seed is None else args.seed
     if args.backend != "ray":  # on Ray, a node's CPUs count (train_seeds)
         limits.check_workers(args.n_envs, "--n-envs", args.force_workers)
+    args.torch_threads = torch_thread_count(args.torch_threads)
     load_config(limits.readable_file(args.config, "--config"))
     if args.resume is not None:
         limits.readable_file(args.resume, "--resume")
@@ -187,8 +198,9 @@ def interrupted(out: Path, run: str = "") -> str:
     return f"{PROG}: {run}interrupted before the first checkpoint, so there is none to resume from; {left}"
 
 
-def make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any]):
-    """``n_envs`` monitored envs: SubprocVecEnv for 2 or more (one evaluator per process), else DummyVecEnv."""
+def make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any], torch_threads: int = 1):
+    """``n_envs`` monitored envs: SubprocVecEnv for 2 or more (one evaluator per process, with ``torch_threads``
+    torch threads), else DummyVecEnv."""
     import gymnasium as gym
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
@@ -199,6 +211,7 @@ def make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any]
 
             if n_envs >= 2:  # an env process: Ctrl-C is for train.py, which stops it (stop_envs)
                 signal.signal(signal.SIGINT, signal.SIG_IGN)
+                set_torch_threads(torch_threads)
 
             env = Monitor(gym.make(env_id, **env_kwargs), info_keywords=("is_success",))
             env.reset(seed=seed + rank)
@@ -449,7 +462,8 @@ def train_seeds(args: argparse.Namespace) -> list[Path]:
 def _train(args: argparse.Namespace, config: dict[str, Any], out: Path, command: str) -> Path:
     env_kwargs = dict(config.get("env") or {})
     warm_up()  # compile the kernels here once, not in every env process at once
-    vec = make_vec_env(args.env, args.n_envs, args.seed, env_kwargs)
+    set_torch_threads(args.torch_threads)
+    vec = make_vec_env(args.env, args.n_envs, args.seed, env_kwargs, args.torch_threads)
     eval_cfg = config.get("eval") or {}
     tasks = held_out_tasks(
         args.env, eval_cfg.get("split", "test"), int(eval_cfg.get("n_tasks", 100)), int(eval_cfg.get("first", 0))
