@@ -82,7 +82,7 @@ class Archive:
         self,
         task: Task,
         budget: int,
-        workers: int = 1,
+        workers: int | str = 1,
         eval_seed: int = 0,
         settings: Settings | None = None,
         progress: Progress | None = None,
@@ -90,7 +90,7 @@ class Archive:
         if budget < 1:
             raise ValueError(f"budget must be at least 1, got {budget}")
         self.task, self.budget, self.eval_seed = task, int(budget), eval_seed
-        self.pool = EvaluatorPool(workers, settings)
+        self.pool = EvaluatorPool(workers, settings, evaluations=self.budget)  # the budget: for workers=auto
         self.progress = progress
         self.evaluations: dict[Design, Evaluation] = {}
         self.order: list[Design] = []  # designs in the order they were first evaluated

@@ -230,8 +230,8 @@ class Backend:
         """CPUs of the largest machine: one task that asks for more can never start."""
         return self.cpus()
 
-    def check_workers(self, workers: int, flag: str, force: bool) -> None:
-        """Refuse more workers than :meth:`cpus` unless forced (each holds a simulator, ~250 MB)."""
+    def check_workers(self, workers: int | str, flag: str, force: bool) -> None:
+        """Refuse more workers than :meth:`cpus` unless forced (each holds a simulator, ~250 MB; auto never does)."""
         from moirs_gym.limits import check_workers
 
         check_workers(workers, flag, force)
@@ -256,9 +256,9 @@ class RayBackend(Backend):
 
         return int(max((n["Resources"].get("CPU", 0) for n in ray.nodes() if n["Alive"]), default=0))
 
-    def check_workers(self, workers: int, flag: str, force: bool) -> None:
+    def check_workers(self, workers: int | str, flag: str, force: bool) -> None:
         cpus = self.cpus()
-        if workers > cpus and not force:
+        if isinstance(workers, int) and workers > cpus and not force:  # auto: the cluster's CPUs
             raise BackendError(
                 f"{flag} {workers}: more than the Ray cluster's {cpus} CPUs; add --force-workers to insist"
             )

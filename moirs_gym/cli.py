@@ -245,8 +245,13 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         "35 min at the default",
     )
     p.add_argument("--seed", type=limits.seed, default=0, help="seed of the designer (default 0)")
-    workers = limits.int_range(1, limits.MAX_FORCED_WORKERS)
-    p.add_argument("--workers", type=workers, default=1, help="evaluator processes, at most the cores (default 1)")
+    p.add_argument(
+        "--workers",
+        type=limits.workers,
+        default="auto",
+        help="evaluator processes, at most the cores; auto (default): as many as pay for the designer's batches "
+        "(one for a GA population of 40 on 2 cores)",
+    )
     limits.add_force_workers(p, "--workers")
     limits.add_backend(p, "the evaluators (--workers)")
     p.add_argument(

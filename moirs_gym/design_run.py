@@ -38,6 +38,7 @@ from moirs_gym.errors import InputError
 from moirs_gym.files import json_text
 from moirs_gym.outdir import OutputClaim
 from moirs_gym.task import Task
+from moirs_gym.workers import AUTO
 
 if TYPE_CHECKING:
     from moirs_gym.evaluator import Evaluation
@@ -140,7 +141,7 @@ def run_agent(
     task: Task,
     budget: int = DEFAULT_BUDGET,
     seed: int = 0,
-    workers: int = 1,
+    workers: int | str = 1,
     progress: Progress | None = None,
     **options,
 ) -> DesignResult:
@@ -149,7 +150,7 @@ def run_agent(
     return AGENTS[agent].run(task, budget=budget, seed=seed, workers=workers, progress=progress, **options)
 
 
-def check_run(agent: str, budget: int = DEFAULT_BUDGET, workers: int = 1, **options) -> None:
+def check_run(agent: str, budget: int = DEFAULT_BUDGET, workers: int | str = 1, **options) -> None:
     """Raise :class:`AgentError` for a run :func:`run_agent` cannot start (the CLI calls it before any work)."""
     if agent not in AGENTS:
         raise AgentError(f"unknown agent {agent!r}; expected one of {sorted(AGENTS)}")
@@ -159,13 +160,13 @@ def check_run(agent: str, budget: int = DEFAULT_BUDGET, workers: int = 1, **opti
         raise AgentError(f"agent {agent!r} takes no option {', '.join(sorted(unknown))}")
     if budget < 1:
         raise AgentError(f"budget must be at least 1, got {budget}")
-    if workers < 1:
-        raise AgentError(f"workers must be at least 1, got {workers}")
+    if workers != AUTO and workers < 1:
+        raise AgentError(f"workers must be auto or at least 1, got {workers}")
     if a.check is not None:
         a.check(options)
 
 
-def design_json(result: DesignResult, workers: int) -> dict:
+def design_json(result: DesignResult, workers: int | str) -> dict:
     """The ``evaluate --json`` object of the best design plus the ``run`` object describing the run
     (with the backend the evaluators ran on: the one in use, :func:`moirs_gym.backends.current`)."""
     from moirs_gym.backends import current
@@ -304,7 +305,7 @@ def write_outputs(
     result: DesignResult,
     task: Task,
     folder: Path,
-    workers: int,
+    workers: int | str,
     verification: dict,
     front: list[FrontEntry] = (),
     chosen: FrontEntry | None = None,
@@ -520,7 +521,7 @@ def finish_run(
     task: Task,
     claim: OutputClaim,
     verify: bool = True,
-    workers: int = 1,
+    workers: int | str = 1,
     verify_top: int = DEFAULT_VERIFY_TOP,
     prefer: str = DEFAULT_PREFER,
     min_dof_factor: float = MIN_DOF_FACTOR,

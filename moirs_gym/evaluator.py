@@ -22,6 +22,7 @@ from moirs_gym.ik import Targets, solve
 from moirs_gym.kinematics import Chain, build_chain
 from moirs_gym.sim import Sim
 from moirs_gym.task import Task
+from moirs_gym.workers import AUTO, auto_workers
 
 DISTANCE_CAP_EXTRA = 0.05  # distances are measured up to safety margin + this, then reported as that cap
 
@@ -296,23 +297,41 @@ class EvaluatorPool:
 
     The processes are those of the backend in use (:func:`moirs_gym.backends.current`: this
     machine's, or Ray actors). With ``workers=1`` on the local backend everything runs in this
-    process. Results come back in input order and do not depend on the number of workers or the
-    backend (each evaluation seeds itself from (design, task, seed)).
+    process. With ``workers="auto"`` on the local backend each batch goes to as many processes as pay
+    for its size, the free cores and the run's ``evaluations`` if known
+    (:func:`moirs_gym.workers.auto_workers`: one process, this one, for a GA population of 40 or a run
+    of 3000 evaluations), the pool starting at the first batch that asks for more than one; on Ray,
+    ``auto`` is one actor per CPU of the cluster (Ray is asked for to spread the work out). Results
+    come back in input order and do not depend on the number of workers or the backend (each
+    evaluation seeds itself from (design, task, seed)).
     """
 
-    def __init__(self, workers: int = 1, settings: Settings | None = None):
+    def __init__(self, workers: int | str = 1, settings: Settings | None = None, evaluations: int | None = None):
         from moirs_gym import backends
 
-        self.workers = max(1, int(workers))
+        self._backend = backends.current()
         self.settings = settings or Settings()
-        backend = backends.current()
-        here = backend.name == "local" and self.workers == 1
-        self._local = Evaluator(self.settings) if here else None
+        local = self._backend.name == "local"
+        self.auto, self.evaluations = workers == AUTO and local, evaluations
+        if workers == AUTO and not local:
+            workers = self._backend.cpus()
+        self.workers = 1 if self.auto else max(1, int(workers))  # the processes evaluating (so far, for auto)
+        here = local and self.workers == 1
+        self._local = Evaluator(self.settings) if here else None  # builds no simulator until it evaluates
+        self._pool = None
+        if not here:
+            self._start(self.workers)
+
+    def _start(self, workers: int) -> None:
         # Local workers ignore Ctrl-C (this process terminates them) and die with this process.
-        self._pool = None if here else backend.pool(self.workers, _init_worker, (self.settings,))
+        self._pool = self._backend.pool(workers, _init_worker, (self.settings,))
+        self.workers = workers
 
     def map(self, designs: Sequence[Design], task: Task, seed: int = 0) -> list[Evaluation]:
-        if self._local is not None:
+        wanted = auto_workers(len(designs), self.evaluations) if self.auto else self.workers
+        if wanted > 1 and self._pool is None:
+            self._start(wanted)
+        if self._local is not None and wanted == 1:  # for auto, also once a larger batch started the pool
             return self._local.evaluate_many(designs, task, seed)
         return self._pool.map(_work, [(d, task, seed) for d in designs])
 
@@ -332,7 +351,7 @@ class EvaluatorPool:
 
 
 def evaluate_many(
-    designs: Iterable[Design], task: Task, seed: int = 0, workers: int = 1, settings: Settings | None = None
+    designs: Iterable[Design], task: Task, seed: int = 0, workers: int | str = 1, settings: Settings | None = None
 ) -> list[Evaluation]:
     """Evaluate designs in a short-lived pool (keep an :class:`EvaluatorPool` to reuse processes)."""
     with EvaluatorPool(workers, settings) as pool:

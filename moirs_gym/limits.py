@@ -102,10 +102,28 @@ def float_range(lo: float, hi: float) -> Callable[[str], float]:
 seed = int_range(0, SEED_LIMIT - 1)  # the argparse type of every --seed
 
 
-def check_workers(workers: int, flag: str, force: bool) -> None:
-    """Refuse more worker processes than cores unless forced (each holds a simulator, ~250 MB)."""
+def workers(text: str) -> int | str:
+    """The argparse type of an evaluator ``--workers``: ``auto`` (as many as pay for each batch,
+    :func:`moirs_gym.workers.auto_workers`) or a process count in 1..:data:`MAX_FORCED_WORKERS`."""
+    from moirs_gym.workers import AUTO
+
+    if text.strip().lower() == AUTO:
+        return AUTO
+    try:
+        return int_range(1, MAX_FORCED_WORKERS)(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected auto or an integer in 1..{MAX_FORCED_WORKERS}, got {shown(text)}"
+        ) from None
+
+
+def check_workers(workers: int | str, flag: str, force: bool) -> None:
+    """Refuse more worker processes than cores unless forced (each holds a simulator, ~250 MB).
+
+    ``auto`` never asks for more than the cores.
+    """
     cores = os.cpu_count() or 1
-    if workers > cores and not force:
+    if isinstance(workers, int) and workers > cores and not force:
         raise InputError(f"{flag} {workers}: more than this machine's {cores} cores; add --force-workers to insist")
 
 

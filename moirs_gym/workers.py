@@ -1,4 +1,4 @@
-"""Worker process pools that leave nothing behind: Ctrl-C is the parent's, and workers die with it.
+"""Worker process pools that leave nothing behind, and how many workers pay (``--workers auto``).
 
 Every process pool of the package (the local backend of :mod:`moirs_gym.backends`: the evaluator's,
 ``evaluate.py --jobs``, ``make_references.py --workers``) comes from :func:`pool`:
@@ -23,6 +23,43 @@ import threading
 from collections.abc import Callable
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+AUTO = "auto"  # --workers auto: auto_workers() per batch
+# When a pool of evaluator processes pays (benchmarks/bench_workers.py; docs/evaluator.md, "Workers"):
+# a batch must hold this many designs per worker, or the pool's traffic per batch (pickled designs and
+# evaluations, ~5 kB each) costs more than a second core saves; ...
+DESIGNS_PER_WORKER = 100
+# ... and the run must hold this many evaluations, or the pool's start-up (~5 s: each worker imports
+# the package and loads the kernels) costs more than it can save (at most half of ~1 ms an evaluation).
+POOL_EVALUATIONS = 10_000
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity, else the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def free_cores(cores: int | None = None) -> int:
+    """The available cores that other processes leave idle (by the 1-minute load average, which
+    counts this process too), at least 1."""
+    cores = available_cores() if cores is None else cores
+    try:
+        load = os.getloadavg()[0]
+    except OSError:  # no load average here
+        return cores
+    return max(1, min(cores, round(cores + 1 - load)))
+
+
+def auto_workers(batch: int, evaluations: int | None = None, cores: int | None = None) -> int:
+    """The evaluator processes that evaluate a batch of ``batch`` designs fastest, in a run of about
+    ``evaluations`` (None: unknown, taken as enough): one per :data:`DESIGNS_PER_WORKER` designs of
+    the batch, at most the :func:`free_cores` (or ``cores``), and 1 for runs under :data:`POOL_EVALUATIONS`."""
+    if evaluations is not None and evaluations < POOL_EVALUATIONS:
+        return 1
+    cores = free_cores() if cores is None else cores
+    return max(1, min(cores, batch // DESIGNS_PER_WORKER))
 
 
 def die_with_parent(parent: int) -> None:

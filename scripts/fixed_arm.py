@@ -12,7 +12,7 @@ can be read against what needs no look at the task at all:
 4. both are evaluated on test tasks ``0 .. --test-tasks - 1`` (never used to choose them): a task is
    solved by the portfolio if one of its K arms is feasible on it (K evaluations, like best-of-K).
 
-    python scripts/fixed_arm.py --workers 2 --out results/fixed_arm.json
+    python scripts/fixed_arm.py --out results/fixed_arm.json
     python scripts/fixed_arm.py --distribution random-dense --out results/fixed_arm_dense.json
 
 The JSON it writes is also what ``evaluate.py --agents fixed-arm,fixed-portfolio --fixed FILE`` runs.
@@ -53,8 +53,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--test-tasks", type=test_tasks, default=200, help="held-out test tasks it is scored on")
     p.add_argument("--portfolio", type=tasks, default=16, help="K arms of the fixed portfolio")
     p.add_argument("--also", action="append", default=[], metavar="COMP", help="another candidate (repeatable)")
-    workers = limits.int_range(1, limits.MAX_FORCED_WORKERS)
-    p.add_argument("--workers", type=workers, default=1, help="evaluator processes, at most the cores")
+    p.add_argument(
+        "--workers", type=limits.workers, default="auto", help="evaluator processes, at most the cores (default auto)"
+    )
     limits.add_force_workers(p, "--workers")
     p.add_argument("--out", type=out_path, default=None, help="write the result as JSON here (a new .json file)")
     p.add_argument("--overwrite", action="store_true", help="replace --out if the file exists")

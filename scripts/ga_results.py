@@ -9,7 +9,7 @@ tables of docs/results.md's section "Genetic algorithm and random search on the 
 text around them is kept). A table is only written from complete records: ``--table-only`` with
 records missing is an error, never an emptied table.
 
-    python scripts/ga_results.py --workers 2 --out results/ga              # 5 cases x 5 seeds x {ga, random}
+    python scripts/ga_results.py --out results/ga              # 5 cases x 5 seeds x {ga, random}
     python scripts/ga_results.py --table-only --out results/ga --update-docs  # the docs' tables from the records
 """
 
@@ -190,7 +190,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     ap.add_argument("--budget", type=limits.int_range(1, limits.MAX_BUDGET), default=DEFAULT_BUDGET)
     ap.add_argument("--seeds", type=limits.int_range(1, 100), default=5, help="seeds 0..N-1")
-    ap.add_argument("--workers", type=limits.int_range(1, limits.MAX_FORCED_WORKERS), default=2)
+    ap.add_argument("--workers", type=limits.workers, default="auto", help="evaluator processes (default auto)")
     limits.add_force_workers(ap, "--workers")
     ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     ap.add_argument("--out", type=out_path, required=True, help=f"study folder ({RECORDS}, {TABLES}); reruns resume")
