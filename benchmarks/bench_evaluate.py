@@ -1,11 +1,12 @@
 """Design evaluations per second: (a) random valid designs on a random task (4 TSLs, 20 boxes), (b) each
 case study; in one process and with a pool of 2 workers, or against another revision in the same run.
 
-    python benchmarks/bench_evaluate.py [--designs N] [--profile]
-    python benchmarks/bench_evaluate.py --compare REV [--designs N]
+    python benchmarks/bench_evaluate.py [--designs N] [--profile] [--task NAME ...]
+    python benchmarks/bench_evaluate.py --compare REV [--designs N] [--task NAME ...]
 
 Every design is distinct, so the cache never answers; numba's compile is warmed up first. ``--profile``
-prints the top lines of cProfile for (a) in one process.
+prints the top lines of cProfile for the first task (a) in one process. ``--task design-v1`` adds a
+task of the Design-v1 suite (random-dense, 48 boxes, a floor).
 
 ``--compare REV`` extracts the git revision REV (``git archive``) into a temporary folder and times its
 evaluator against this tree's, one process each, on the same designs: the batches alternate between
@@ -42,6 +43,9 @@ from moirs_gym.task import load_task, task_from_dict  # noqa: E402
 
 CASES = ["case_I_A", "case_I_B", "case_II_A", "case_II_B", "case_III"]
 RANDOM = "random (4 TSLs, 20 boxes)"
+RANDOM_KEY = "random"
+DESIGN_V1 = "design-v1"  # random-dense test task 4 of the Design-v1 suite: 4 TSLs, 48 boxes, a floor
+TASKS = (RANDOM_KEY, *CASES, DESIGN_V1)  # --task choices
 REPLY = "@@ "  # marks the server's replies on its stdout (C code may print there too)
 
 
@@ -58,10 +62,17 @@ def random_task_dict(rng: np.random.Generator, n_tsls: int = 4, n_boxes: int = 2
     return {"name": "bench-random", "tsls": tsls, "obstacles": boxes}
 
 
-def task_specs(rng: np.random.Generator) -> dict[str, dict]:
-    """The benchmark's tasks as specs both ends of --compare can load: a task mapping or a file path."""
-    specs = {RANDOM: {"dict": random_task_dict(rng)}}
-    return specs | {name: {"path": str(ROOT / "envs" / f"{name}.yaml")} for name in CASES}
+def task_specs(rng: np.random.Generator, names: list[str] | None = None) -> dict[str, dict]:
+    """The benchmark's tasks (``names`` of :data:`TASKS`, default random and the cases) as specs both ends
+    of --compare can load: a task mapping or a file path."""
+    specs = {RANDOM: {"dict": random_task_dict(rng)}}  # drawn first, so that it is the same task whatever the names
+    specs |= {name: {"path": str(ROOT / "envs" / f"{name}.yaml")} for name in CASES}
+    if names is not None and DESIGN_V1 in names:
+        from moirs_gym.suite import load_suite  # this tree's suite, as a mapping: any revision can load it
+
+        specs[DESIGN_V1] = {"dict": load_suite().task("random-dense", "test", 4).to_dict()}
+    keys = {RANDOM_KEY: RANDOM} | {name: name for name in CASES} | {DESIGN_V1: DESIGN_V1}
+    return {keys[n]: specs[keys[n]] for n in (names or [RANDOM_KEY, *CASES])}
 
 
 def load_spec(spec: dict):
@@ -153,9 +164,9 @@ def same(a: list, b: list) -> bool:
     return True
 
 
-def compare(rev: str, n_designs: int, batch: int, show: int) -> None:
+def compare(rev: str, n_designs: int, batch: int, show: int, names: list[str] | None) -> None:
     rng = np.random.default_rng(0)
-    specs = task_specs(rng)
+    specs = task_specs(rng, names)
     with tempfile.TemporaryDirectory(prefix="bench-compare-") as tmp:
         commit = extract(rev, Path(tmp))
         print(f"this tree ({ROOT}) against {rev} ({commit[:10]}), {n_designs} designs a task, batches of {batch}")
@@ -230,19 +241,26 @@ def main() -> None:
         metavar="N",
         help="--compare: print N designs a task whose results differ",
     )
+    parser.add_argument(
+        "--task",
+        action="append",
+        choices=TASKS,
+        help=f"a task to time (repeatable; default: random and the five cases; {DESIGN_V1}: a Design-v1 suite task, "
+        "48 boxes)",
+    )
     parser.add_argument("--serve", metavar="TREE", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.serve:
         serve()
         return
     if args.compare:
-        compare(args.compare, args.designs, args.batch, args.show_differences)
+        compare(args.compare, args.designs, args.batch, args.show_differences, args.task)
         return
     rng = np.random.default_rng(0)
-    tasks = {name: load_spec(spec) for name, spec in task_specs(rng).items()}
+    tasks = {name: load_spec(spec) for name, spec in task_specs(rng, args.task).items()}
     if args.profile:
         ev = Evaluator()
-        task = tasks[RANDOM]
+        task = next(iter(tasks.values()))
         for d in [random_design(rng) for _ in range(200)]:
             ev.evaluate(d, task)
         designs = [random_design(rng) for _ in range(args.designs)]
@@ -253,7 +271,7 @@ def main() -> None:
     print(f"{'task':28s} {'workers':>7s} {'evaluations/s':>14s} {'feasible':>9s}")
     for workers in (1, 2):
         with EvaluatorPool(workers) as pool:
-            pool.map([random_design(rng) for _ in range(100 * workers)], tasks[RANDOM])  # warm-up
+            pool.map([random_design(rng) for _ in range(100 * workers)], next(iter(tasks.values())))  # warm-up
             for name, task in tasks.items():
                 designs = [random_design(rng, conventional_only=task.conventional_only) for _ in range(args.designs)]
                 per_s, feasible = rate(pool, designs, task)

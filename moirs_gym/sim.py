@@ -145,28 +145,6 @@ def obstacle_aabbs(obstacles: tuple[Obstacle, ...]) -> np.ndarray:
     return np.array([obstacle_aabb(o) for o in obstacles]).reshape(-1, 2, 3)
 
 
-def compact_groups(centers: np.ndarray, size: int) -> list[np.ndarray]:
-    """Indices of points ``centers`` (N, 3) in ceil(N / size) groups of at most ``size``, near each other.
-
-    Recursive median splits along the longest extent of the points' centres (a k-d tree cut into
-    groups of near-equal size): the obstacles of a compound link then lie close together, so that the
-    broad phase can rule the whole link out more often. Deterministic, whatever the task.
-    """
-
-    def split(idx: np.ndarray, k: int) -> list[np.ndarray]:
-        if k == 1:
-            return [idx]
-        pts = centers[idx]
-        axis = int(np.argmax(pts.max(axis=0) - pts.min(axis=0)))
-        idx = idx[np.argsort(pts[:, axis], kind="stable")]
-        left = k // 2
-        cut = len(idx) * left // k  # each side holds at most size times its groups
-        return split(idx[:cut], left) + split(idx[cut:], k - left)
-
-    n = len(centers)
-    return split(np.arange(n), -(-n // size)) if n else []
-
-
 @dataclass
 class Clearance:
     """Signed distances (m) of each configuration to obstacles, floor and itself; exact below ``cap``,
@@ -228,9 +206,7 @@ class Sim:
 
         Compound shapes of up to 16 obstacles, not one link per obstacle: building and removing a
         49-link multibody took ~3 ms a task, which dominated environments that switch cells every
-        episode. The obstacles of a link are near each other (:func:`compact_groups`), so that the
-        broad phase can often tell a whole link out of reach. Each link, mesh body and the floor is
-        one query target of the broad phase.
+        episode. Each link, mesh body and the floor is one query target of the broad phase.
         """
         key = task.key()
         if key == self._task_key:
@@ -247,13 +223,13 @@ class Sim:
             self.client.resetSimulation()
             self._forget_bodies()
             self.resets += 1
-        boxes = obstacle_aabbs(task.obstacles)
-        meshes = [i for i, o in enumerate(task.obstacles) if o.type == MESH]
-        solids = np.array([i for i, o in enumerate(task.obstacles) if o.type != MESH], dtype=np.int64)
-        groups = compact_groups(boxes[solids].mean(axis=1), SHAPES_PER_COMPOUND) if solids.size else []
-        prims = []
-        for i in (i for g in groups for i in solids[g]):
-            o = task.obstacles[i]
+        prims, solids, meshes = [], [], []  # and the indices of each kind's obstacles
+        for i, o in enumerate(task.obstacles):
+            if o.type == MESH:
+                self.mesh_bodies.append(self._mesh_body(o))
+                meshes.append(i)
+                continue
+            solids.append(i)
             params = {"origin": o.center, "quat": obstacle_quaternion(o)}
             if o.type == "box":
                 params["size"] = o.size
@@ -264,11 +240,10 @@ class Sim:
             prims.append((o.type, params))
         self._obstacle_shapes = len(prims)
         if prims:
-            # createCollisionShapeArray keeps only its first 16 shapes: one compound link per group.
-            sizes = np.cumsum([0] + [len(g) for g in groups])
+            # createCollisionShapeArray keeps only its first 16 shapes: one compound link per 16 obstacles.
             shapes = [
-                self.client.createCollisionShapeArray(**_shape_args(prims[a:b]))
-                for a, b in zip(sizes[:-1], sizes[1:], strict=True)
+                self.client.createCollisionShapeArray(**_shape_args(prims[i : i + SHAPES_PER_COMPOUND]))
+                for i in range(0, len(prims), SHAPES_PER_COMPOUND)
             ]
             k = len(shapes) - 1
             self.obstacle_body = self.client.createMultiBody(
@@ -285,7 +260,6 @@ class Sim:
                 linkJointTypes=[p.JOINT_FIXED] * k,
                 linkJointAxis=[[0, 0, 1]] * k,
             )
-        self.mesh_bodies = [self._mesh_body(task.obstacles[i]) for i in meshes]
         self.floor = task.floor
         if task.floor and self.floor_body is None:
             size = (2 * FLOOR_HALF_SIZE, 2 * FLOOR_HALF_SIZE, FLOOR_THICKNESS)
@@ -294,9 +268,11 @@ class Sim:
                 baseMass=0, baseCollisionShapeIndex=shape, basePosition=(0.0, 0.0, -FLOOR_THICKNESS / 2)
             )
         # The broad phase's targets: the obstacle body's links (the base is link -1), then the mesh bodies.
-        members = [solids[g] for g in groups] + [np.array([i]) for i in meshes]
-        self._targets = [(self.obstacle_body, link) for link in range(-1, len(groups) - 1)]
+        links = [solids[i : i + SHAPES_PER_COMPOUND] for i in range(0, len(solids), SHAPES_PER_COMPOUND)]
+        members = [*links, *([i] for i in meshes)]
+        self._targets = [(self.obstacle_body, link) for link in range(-1, len(links) - 1)]
         self._targets += [(body, -1) for body in self.mesh_bodies]
+        boxes = obstacle_aabbs(task.obstacles)
         self._boxes = np.ascontiguousarray(boxes[np.concatenate(members)] if members else boxes)
         self._target_start = np.cumsum([0] + [len(m) for m in members]).astype(np.int64)
         self._target_boxes = np.array([[boxes[m, 0].min(axis=0), boxes[m, 1].max(axis=0)] for m in members])
