@@ -23,7 +23,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from agents.ppo import load_config, new_model  # noqa: E402
+from moirs_gym.agents.ppo import load_config, new_model  # noqa: E402
 from train import make_vec_env  # noqa: E402
 
 
