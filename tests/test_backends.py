@@ -221,6 +221,27 @@ def test_evaluator_pool_on_ray_gives_the_local_evaluations(local_ray):
 
 
 @pytest.mark.slow
+def test_auto_workers_on_ray_are_one_actor_per_cluster_cpu(local_ray):
+    """``--workers auto`` on Ray: the cluster's CPUs (auto_workers knows only this machine's cores)."""
+    import numpy as np
+
+    from moirs_gym.design import random_design
+    from moirs_gym.evaluator import EvaluatorPool
+    from moirs_gym.task import load_task
+
+    task = load_task(CASE)
+    design = random_design(np.random.default_rng(4), conventional_only=task.conventional_only)
+    with EvaluatorPool(1) as one:
+        local = one.map([design], task)[0].to_dict()
+    with backends.using(backends.get("ray")), EvaluatorPool("auto") as pool:
+        assert isinstance(pool._pool, backends.RayPool) and pool.workers == backends.current().cpus() >= 1
+        on_ray = pool.map([design], task)[0].to_dict()
+    assert {k: v for k, v in on_ray.items() if k != "eval_seconds"} == {
+        k: v for k, v in local.items() if k != "eval_seconds"
+    }
+
+
+@pytest.mark.slow
 def test_design_on_ray_returns_the_local_design(local_ray, tmp_path, capsys):
     argv = ["design", "--task", CASE, "--agent", "ga", "--budget", "60", "--population", "12", "--seed", "4"]
     argv += ["--no-verify"]
