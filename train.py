@@ -61,7 +61,8 @@ from moirs_gym.outdir import claim_output, out_path
 PROG = "train.py"
 EVAL_COLUMNS = ("timesteps", "success_rate", "mean_objective", "mean_reward", "mean_dof", "mean_score", "seconds")
 # what a run writes (its manifest)
-RUN_FILES = ("model.policy.zip", "config.yaml", "eval.csv", "learning_curve.png", "checkpoints/", "tb/")
+RUN_FILES = ("model.policy.zip", "config.yaml", "eval.csv", "learning_curve.png", "checkpoints/", "tb/", "pretrain.csv")
+PRETRAIN_COLUMNS = ("epoch", "loss", "log_likelihood", "accuracy")
 MAX_SEEDS = 100  # runs of one --seeds
 
 
@@ -113,7 +114,11 @@ def check_args(args: argparse.Namespace) -> None:
     args.seed = 0 if args.seed is None else args.seed
     if args.backend != "ray":  # on Ray, a node's CPUs count (train_seeds)
         limits.check_workers(args.n_envs, "--n-envs", args.force_workers)
-    load_config(limits.readable_file(args.config, "--config"))
+    config = load_config(limits.readable_file(args.config, "--config"))
+    if config.get("pretrain") is not None and args.resume is None:
+        from moirs_gym.agents.imitation import check_source
+
+        check_source(config["pretrain"], args.env)
     if args.resume is not None:
         limits.readable_file(args.resume, "--resume")
         check_resume(args.resume, args.config, args.trust_model)
@@ -322,6 +327,10 @@ def make_callbacks(model: Any, args: argparse.Namespace, out: Path, config: dict
                 row = {"timesteps": self.num_timesteps, "seconds": round(time.perf_counter() - self.start, 1)}
                 w.writerow({**row, **{k: round(v, 4) for k, v in stats.items()}})
 
+        def _on_training_start(self) -> None:
+            if config.get("pretrain") is not None and self.num_timesteps == 0:  # the behaviour-cloned policy
+                self.run()
+
         def _on_step(self) -> bool:
             if self.num_timesteps >= self.next_at:
                 self.next_at += eval_every
@@ -455,6 +464,7 @@ def _train(args: argparse.Namespace, config: dict[str, Any], out: Path, command:
         args.env, eval_cfg.get("split", "test"), int(eval_cfg.get("n_tasks", 100)), int(eval_cfg.get("first", 0))
     )
     start = time.perf_counter()
+    pretrained = None
     try:
         if args.resume is not None:
             model = load_model(
@@ -467,6 +477,8 @@ def _train(args: argparse.Namespace, config: dict[str, Any], out: Path, command:
             )
         else:
             model = new_model(vec, config, args.seed, tensorboard_log=str(out / "tb"))
+            if config.get("pretrain") is not None:
+                pretrained = behaviour_clone(model, args, config, out)
         remaining = max(args.timesteps - model.num_timesteps, 0)
         record = {
             "config": config,
@@ -475,6 +487,8 @@ def _train(args: argparse.Namespace, config: dict[str, Any], out: Path, command:
             "versions": versions(),
             "started_at_timesteps": int(model.num_timesteps),
         }
+        if pretrained is not None:
+            record["pretrain"] = pretrained
         write_atomic(out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
         callbacks = make_callbacks(model, args, out, config, tasks, args.timesteps)
         with CtrlCAtStep() as ctrl_c:
@@ -495,6 +509,32 @@ def _train(args: argparse.Namespace, config: dict[str, Any], out: Path, command:
     if (out / "eval.csv").exists():
         plot_learning_curve(out / "eval.csv", out / "learning_curve.png", f"MaskablePPO on {args.env}")
     return final
+
+
+def behaviour_clone(model: Any, args: argparse.Namespace, config: dict[str, Any], out: Path) -> dict[str, Any]:
+    """The config's ``pretrain`` step (:mod:`moirs_gym.agents.imitation`) on a fresh model, before PPO.
+
+    Writes ``pretrain.csv`` (one row per epoch) and the cloned policy as the 0-step checkpoint, so
+    validation can choose it too; returns the summary for ``config.yaml`` (without the epoch rows).
+    """
+    from tqdm import tqdm
+
+    from moirs_gym.agents.imitation import pretrain
+
+    def log(row: dict[str, float]) -> None:
+        tqdm.write(
+            f"{PROG}: pretrain epoch {row['epoch']}: loss {row['loss']:.4f}, expert actions' "
+            f"log-likelihood {row['log_likelihood']:.4f}, greedy accuracy {row['accuracy']:.3f}"
+        )
+
+    summary = pretrain(model, args.env, config["pretrain"], args.seed, log=log)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(PRETRAIN_COLUMNS), lineterminator="\n")
+    w.writeheader()
+    w.writerows({k: round(v, 5) if isinstance(v, float) else v for k, v in r.items()} for r in summary["epochs"])
+    write_atomic(out / "pretrain.csv", buf.getvalue())
+    save_model(model, out / "checkpoints" / f"ppo_0_steps{policy_file.SUFFIX}", env_id=args.env, config=config)
+    return {k: v for k, v in summary.items() if k != "epochs"}
 
 
 def _body(args: argparse.Namespace) -> int:

@@ -70,7 +70,7 @@ def load_config(path: str | Path | None = None) -> dict[str, Any]:
 
 
 def check_config(config: Any, where: str) -> dict[str, Any]:
-    """``config`` if its ``ppo``, ``search`` and ``policy`` sections hold only known, well-typed settings."""
+    """``config`` if its ``ppo``, ``search``, ``policy`` and ``pretrain`` sections hold known, well-typed values."""
     if not isinstance(config, dict) or not isinstance(config.get("ppo"), dict):
         raise InputError(f"{where}: a PPO config needs a 'ppo' mapping")
     for section, allowed in (("ppo", PPO_SETTINGS), ("search", PPO_SETTINGS | {"objective_weight"})):
@@ -84,6 +84,10 @@ def check_config(config: Any, where: str) -> dict[str, Any]:
                 )
             _check_setting(f"{section}.{key}", value, where)
     policy_kwargs(config.get("policy") or {}, where)
+    if config.get("pretrain") is not None:
+        from moirs_gym.agents.imitation import check_pretrain
+
+        check_pretrain(config["pretrain"], where)
     return config
 
 
