@@ -119,3 +119,19 @@ def test_train_clones_before_ppo_and_keeps_the_cloned_policy(tmp_path, capsys):
     bad = _tiny(tmp_path, epochs=0)
     assert train.main([*argv[:-1], str(bad), "--out", str(tmp_path / "y")]) == 2
     assert "pretrain.epochs: expected an integer" in capsys.readouterr().err
+
+
+def test_validate_v1_scores_policies_on_validation_cells_only(capsys):
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import validate_v1
+
+    from moirs_gym.data import DENSE_POLICY
+
+    assert validate_v1.main([str(DENSE_POLICY), "--tasks", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "random-dense/train/8192.." in out
+    rows = [line.split("|")[2:5] for line in out.splitlines() if line.startswith(f"| {DENSE_POLICY}")]
+    assert [r[0].strip() for r in rows] == ["zero-shot 1", "best-of 16"]
+    assert all(0.0 <= float(v) <= 1.0 for r in rows for v in r[1:])
+    with pytest.raises(SystemExit):  # validation cells start past the suite's training pool
+        validate_v1.main([str(DENSE_POLICY), "--first", "100"])

@@ -1,0 +1,92 @@
+"""Score Design-v1 policies on validation cells, never on the test tasks (docs/ppo.md).
+
+    python scripts/validate_v1.py MODEL.policy.zip [MODEL ...] [--tasks 100] [--first 8192] [--ga] [--seed 0]
+
+Validation cells are ``random-dense`` train-split tasks from ``--first`` (8192: past the suite's
+training pool, so no policy trained on them). They have no reference objective, so each design is
+scored against the cell's generating design (feasible by construction, evaluated here): the
+benchmark's ``clip(1 - log(objective / ref) / log(100), 0, 1)`` with that design's objective as
+``ref``. That reads higher than the test score (the GA's references are lighter than most
+generators) and serves to compare policies, not as a leaderboard figure. Per model it prints
+success and mean score of zero-shot (1 evaluation), best-of-16 distinct (16) and, with ``--ga``,
+the policy-seeded GA at 200 evaluations; ``ga`` as a MODEL gives the plain GA at 200.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from moirs_gym import limits  # noqa: E402
+from moirs_gym.errors import run_main  # noqa: E402
+
+PROG = "validate_v1.py"
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog=PROG, description="Score Design-v1 policies on validation cells.")
+    p.add_argument("models", nargs="+", help="policy files (*.policy.zip), or 'ga' for the plain GA at 200")
+    p.add_argument("--tasks", type=limits.int_range(1, 10_000), default=100, help="validation cells (default 100)")
+    p.add_argument("--first", type=limits.int_range(8192, 1 << 30), default=8192, help="first cell's index (8192)")
+    p.add_argument("--ga", action="store_true", help="also the policy-seeded GA at 200 evaluations")
+    p.add_argument("--seed", type=limits.seed, default=0, help="sampling and GA seed (default 0)")
+    return p.parse_args(argv)
+
+
+def rows(model: str, tasks: list, refs: list[float], ga: bool, seed: int) -> list[tuple[str, float, float]]:
+    """(mode, success, mean score) of one model (or 'ga') on the cells."""
+    from moirs_gym.agents.ga import run_ga
+    from moirs_gym.agents.ppo import load_model, run_generalist, run_ppo_ga
+    from moirs_gym.references import score
+
+    def summary(mode: str, results: list) -> tuple[str, float, float]:
+        e = [r.evaluation for r in results]
+        scores = [score(x.feasible, x.objective, ref) for x, ref in zip(e, refs, strict=True)]
+        return mode, float(np.mean([x.feasible for x in e])), float(np.mean(scores))
+
+    if model == "ga":
+        return [summary("ga 200", [run_ga(t, budget=200, seed=seed) for t in tasks])]
+    policy = load_model(model)
+    out = [
+        summary(f"{m} {k}", [run_generalist(t, model=policy, samples=k, seed=seed) for t in tasks])
+        for m, k in (("zero-shot", 1), ("best-of", 16))
+    ]
+    if ga:
+        out.append(summary("ppo-ga 200", [run_ppo_ga(t, model=policy, budget=200, seed=seed) for t in tasks]))
+    return out
+
+
+def _body(args: argparse.Namespace) -> int:
+    from moirs_gym.agents.ppo import check_policy
+    from moirs_gym.design import Design
+    from moirs_gym.distributions import task_by_index
+    from moirs_gym.evaluator import Evaluator
+
+    for m in args.models:
+        if m != "ga":
+            check_policy(limits.readable_file(Path(m), "MODEL"))
+    tasks = [task_by_index("random-dense", "train", i) for i in range(args.first, args.first + args.tasks)]
+    evaluator = Evaluator()
+    refs = [evaluator.evaluate(Design.parse(t.extra["generator"]["design"]), t).objective for t in tasks]
+    evaluator.close()
+    print(f"{len(tasks)} validation cells random-dense/train/{args.first}..; score against the generating design")
+    print("| model | designer | success | mean score |\n|---|---|---:|---:|")
+    for m in args.models:
+        for mode, success, mean in rows(m, tasks, refs, args.ga, args.seed):
+            print(f"| {m} | {mode} | {success:.3f} | {mean:.4f} |", flush=True)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    return run_main(PROG, lambda: _body(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
