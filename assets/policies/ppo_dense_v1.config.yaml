@@ -1,7 +1,13 @@
 config:
+  pretrain:
+    source: suite-generators
+    tasks: 8192
+    epochs: 6
+    batch_size: 256
+    learning_rate: 0.001
   ppo:
     learning_rate:
-      initial: 0.0005
+      initial: 0.0002
       final: 0.0
     n_steps: 256
     batch_size: 128
@@ -25,9 +31,9 @@ config:
     split: train
     first: 8192
     n_tasks: 100
-    freq: 10000
+    freq: 5000
   checkpoint:
-    freq: 10000
+    freq: 5000
   search:
     n_steps: 64
     batch_size: 32
@@ -36,17 +42,19 @@ config:
     objective_weight: 1.0
 args:
   env: moirs/Design-v1
-  timesteps: 100000
-  seed: 0
+  timesteps: 30000
+  seed: 2
+  seeds: null
+  backend: null
   n_envs: 1
   force_workers: false
-  out: runs/v1-flatten-s0
-  config: agents/configs/ppo_v1.yaml
+  out: /work/wt-bc-runs/bc-s2
+  config: agents/configs/ppo_v1_bc.yaml
   resume: null
   trust_model: false
   overwrite: false
-command: python train.py --env moirs/Design-v1 --config agents/configs/ppo_v1.yaml
-  --timesteps 100000 --seed 0 --n-envs 1 --out runs/v1-flatten-s0
+command: python train.py --env moirs/Design-v1 --config agents/configs/ppo_v1_bc.yaml
+  --timesteps 30000 --seed 2 --n-envs 1 --out /work/wt-bc-runs/bc-s2
 versions:
   python: 3.11.7
   numpy: 2.4.6
@@ -56,3 +64,10 @@ versions:
   sb3_contrib: 2.9.2
   moirs_gym: 0.1.0
 started_at_timesteps: 0
+pretrain:
+  tasks: 8192
+  steps: 32727
+  skipped: 0
+  skipped_tasks: []
+timesteps: 30208
+seconds: 537.2
