@@ -1,5 +1,6 @@
 # MaskablePPO on moirs/Design-v0 (train.py) and the per-task search (agents/ppo.py run_search).
-# Design-v1 (the adaptation benchmark) has its own recipe: ppo_v1.yaml.
+# Design-v1 (the adaptation benchmark) has its own recipes: ppo_v1.yaml (PPO only) and ppo_v1_bc.yaml (shipped:
+# behaviour cloning on the suite's generating designs, then PPO).
 # Episodes are 2-7 steps with one terminal reward, so gamma = 1 (no discounting of the only reward)
 # and a short GAE horizon; rollouts of 256 steps x n_envs hold ~100 episodes per env; ent_coef keeps
 # the policy exploring the (masked) 201-action table instead of collapsing on one design early.
