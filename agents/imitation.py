@@ -6,14 +6,14 @@ environment (:data:`moirs_gym.env.ACTION_GENES`, then STOP where the episode doe
 itself), it is a demonstration of "fit the arm to the cell": an observation, its action mask and
 the expert's action at each step. :func:`clone` fits the MaskablePPO policy's masked action
 distribution to them by cross-entropy (the policy's own ``evaluate_actions``, one Adam optimiser),
-so PPO starts from an arm builder that reads the cell instead of from a uniform policy.
+so PPO starts from the generator's prior over arms, given the cell, instead of from a uniform policy.
 
 The config section (``train.py --config``)::
 
     pretrain:
       source: suite-generators   # the only source: the generating designs of the env's suite pool
       tasks: 8192                # the first N tasks of the suite's training pool
-      epochs: 20
+      epochs: 6                  # validation log-likelihood is best at 5-10 (docs/ppo.md)
       batch_size: 256
       learning_rate: 0.001
 """
@@ -41,7 +41,7 @@ def check_pretrain(section: Any, where: str) -> dict[str, Any]:
     """The config's ``pretrain`` section with its defaults, if every value is known and well typed."""
     from moirs_gym.suite import SUITE_SIZES
 
-    defaults = {"source": SOURCES[0], "tasks": SUITE_SIZES["train"], "epochs": 20, "batch_size": 256}
+    defaults = {"source": SOURCES[0], "tasks": SUITE_SIZES["train"], "epochs": 6, "batch_size": 256}
     if not isinstance(section, dict):
         raise InputError(f"{where}: pretrain: expected a mapping, got {section!r}")
     unknown = set(section) - {*defaults, "learning_rate"}
@@ -164,7 +164,7 @@ def demonstrations(tasks: Sequence[Task]) -> Demonstrations:
     )
 
 
-def _batch(policy: Any, demos: Demonstrations, index: np.ndarray):
+def _batch(demos: Demonstrations, index: np.ndarray):
     import torch
 
     obs = {k: torch.as_tensor(v) for k, v in demos.observations(index).items()}
@@ -178,7 +178,7 @@ def log_likelihood(policy: Any, demos: Demonstrations, batch_size: int = 1024) -
     total, hits = 0.0, 0
     with torch.no_grad():
         for start in range(0, len(demos), batch_size):
-            obs, actions, masks = _batch(policy, demos, np.arange(start, min(start + batch_size, len(demos))))
+            obs, actions, masks = _batch(demos, np.arange(start, min(start + batch_size, len(demos))))
             dist = policy.get_distribution(obs, action_masks=masks)
             total += float(dist.log_prob(actions).sum())
             hits += int((dist.distribution.probs.argmax(dim=1) == actions).sum())
@@ -197,8 +197,8 @@ def clone(
 ) -> list[dict[str, float]]:
     """Fit ``policy``'s masked action distribution to ``demos`` by cross-entropy; one row per epoch.
 
-    Only the action path (features, policy MLP, action head) moves: the loss does not reach the value
-    head. A row: epoch, mean training loss, and the expert actions' log-likelihood and greedy accuracy.
+    The loss does not reach the value head's own layers (a shared features extractor moves with the
+    policy). A row: epoch, mean training loss, and the expert actions' log-likelihood and greedy accuracy.
     """
     import torch
 
@@ -209,7 +209,7 @@ def clone(
     for epoch in range(1, epochs + 1):
         order, losses = rng.permutation(len(demos)), []
         for start in range(0, len(order), batch_size):
-            obs, actions, masks = _batch(policy, demos, order[start : start + batch_size])
+            obs, actions, masks = _batch(demos, order[start : start + batch_size])
             _, log_prob, _ = policy.evaluate_actions(obs, actions, action_masks=masks)
             loss = -log_prob.mean()
             optimiser.zero_grad()
