@@ -76,7 +76,7 @@ LAYOUT_VERSION = 1
 
 
 @functools.lru_cache(maxsize=65536)
-def _gene_mask(prefix: tuple[Gene, ...], conventional_only: bool) -> np.ndarray:
+def gene_mask(prefix: tuple[Gene, ...], conventional_only: bool) -> np.ndarray:
     """Which genes of the action table may follow ``prefix`` (the rules of :func:`check_gene`)."""
     mask = np.zeros(len(ACTION_GENES), dtype=bool)
     for i, gene in enumerate(ACTION_GENES):
@@ -387,7 +387,7 @@ class DesignEnv(gym.Env):
         return Design(self.genes)
 
     def _gene_mask(self) -> np.ndarray:
-        return _gene_mask(self.genes, self.task.conventional_only)
+        return gene_mask(self.genes, self.task.conventional_only)
 
     def _obs(self) -> dict[str, np.ndarray]:
         return {"design": encode_design(self.genes), **{k: v.copy() for k, v in self._task_obs.items()}}
