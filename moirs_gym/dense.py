@@ -20,10 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 from moirs_gym.design import Design, random_design
-from moirs_gym.distributions import confirm_task, spread_configurations, tool_tsls
+from moirs_gym.distributions import arm_spheres, box_distances, confirm_task, spread_configurations, tool_tsls
 from moirs_gym.evaluator import Evaluator
-from moirs_gym.kinematics import build_chain, forward
-from moirs_gym.sim import covering_spheres
 from moirs_gym.task import Obstacle, Task
 
 DENSE_MAX_BOXES = 48  # the environment's MAX_OBSTACLES
@@ -45,25 +43,6 @@ REGIONS = {
 }
 _Q_BATCH = 96
 _ROUND = 4  # decimals of the positions and sizes stored in the task (0.1 mm), so the suite file holds it exactly
-
-
-def arm_spheres(design: Design, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World centres (M, 3) and radii (M,) of spheres covering every part of the arm at every row of ``q``."""
-    chain = build_chain(design)
-    poses = forward(chain, np.atleast_2d(q)).part_frames(chain)  # (B, K, 4, 4)
-    centers, radii = [], []
-    for k, part in enumerate(chain.parts):
-        c, r = covering_spheres(part.primitives)
-        world = poses[:, k, None, :3, :3] @ c[None, :, :, None]
-        centers.append((world[..., 0] + poses[:, k, None, :3, 3]).reshape(-1, 3))
-        radii.append(np.tile(r, len(poses)))
-    return np.concatenate(centers), np.concatenate(radii)
-
-
-def box_distances(lo: np.ndarray, hi: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """Lower bounds (N,) on the distance from each axis-aligned box [lo, hi] to the union of spheres."""
-    gap = np.maximum(np.maximum(lo[:, None, :] - centers[None], centers[None] - hi[:, None, :]), 0.0)
-    return (np.linalg.norm(gap, axis=2) - radii[None]).min(axis=1)
 
 
 def _in_region(region: str):

@@ -20,6 +20,7 @@ from moirs_gym.design import Design, random_design
 from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluator, default_evaluator
 from moirs_gym.kinematics import build_chain, forward, gravity_torques
+from moirs_gym.sim import BROAD_PHASE_SLACK, covering_spheres
 from moirs_gym.task import TSL, Obstacle, Task
 
 DISTRIBUTIONS = ("random-clutter", "random-farm", "random-dense")
@@ -42,6 +43,8 @@ CLUTTER_TSL_SPREAD = 0.15  # m, least distance between two TSLs of a task
 CLUTTER_CLEAR_EXTRA = 0.02  # m, generating design's clearance beyond the safety margin (floor, self, boxes)
 CLUTTER_TORQUE_SHARE = 0.9  # generating configurations keep |tau| <= this share of tau_nom
 _Q_BATCH = 64
+_CLEARANCE_CHUNK = 16  # candidate configurations measured per clearance call (see spread_configurations)
+_FLOOR_ONLY = Task(name="floor-only", tsls=(TSL((0.0, 0.0, 0.0)),))  # one object: its key is hashed once
 
 
 class DistributionError(InputError):
@@ -113,14 +116,30 @@ def spread_configurations(
     tool = frames.tool[:, :3, 3]
     tau = gravity_torques(chain, frames, 0.0)
     ok = (np.abs(tau) <= torque_share * chain.torque_nominal).all(-1) & in_region(tool)
+    candidates = np.flatnonzero(ok).tolist()
+    if len(candidates) < n_tsls:
+        return None
     sim = evaluator.sim
-    sim.set_task(Task(name="floor-only", tsls=(TSL((0.0, 0.0, 0.0)),)))
+    sim.set_task(_FLOOR_ONLY)
+    poses = frames.part_frames(chain)
     chosen: list[int] = []
-    for i in np.flatnonzero(ok):
-        if any(np.linalg.norm(tool[i] - tool[j]) < spread for j in chosen):
+    clear: dict[int, bool] = {}  # candidate -> clear of the floor and itself by the margin
+
+    def spread_out(i: int) -> bool:
+        return not any(np.linalg.norm(tool[i] - tool[j]) < spread for j in chosen)
+
+    # Greedy in index order: a candidate is taken when it is spread out from those taken and clear.
+    # Clearances are measured a chunk at a time (one call for the next candidates that may be taken):
+    # each configuration's distances are independent of the others', so the choice is the one-by-one
+    # greedy's, at a fraction of the calls.
+    for n, i in enumerate(candidates):
+        if not spread_out(i):
             continue
-        one = forward(chain, q[i : i + 1])
-        if sim.clearance(chain, one, margin + 0.05, stop_below=margin).minimum[0] >= margin:
+        if i not in clear:
+            chunk = [c for c in candidates[n:] if spread_out(c)][:_CLEARANCE_CHUNK]
+            measured = sim.measure(chain, poses[chunk], margin, stop_below=margin).minimum >= margin
+            clear.update(zip(chunk, measured.tolist(), strict=True))
+        if clear[i]:
             chosen.append(i)
             if len(chosen) == n_tsls:
                 return q[chosen]
@@ -132,15 +151,49 @@ def _in_clutter_region(tool: np.ndarray) -> np.ndarray:
 
 
 def _clear_boxes(design: Design, q: np.ndarray, boxes: list[Obstacle], evaluator: Evaluator, margin: float) -> list:
-    """The boxes whose distance to the design's parts at every configuration in ``q`` is >= margin."""
+    """The boxes whose distance to the design's parts at every configuration in ``q`` is >= margin.
+
+    A box whose distance to the spheres covering the parts (:func:`arm_spheres`) is at least the margin
+    plus the broad phase's slack is kept without a PyBullet query: the clearance call would skip every
+    query of it (its broad phase bounds by the same spheres) and report the margin. Only the boxes near
+    the arm, a few in ten, get an obstacle body and the call.
+    """
+    if not boxes:
+        return []
     chain = build_chain(design)
     frames = forward(chain, q)
+    lo = np.array([np.subtract(b.center, np.divide(b.size, 2)) for b in boxes])
+    hi = np.array([np.add(b.center, np.divide(b.size, 2)) for b in boxes])
+    # 1e-6 m: far above the rounding between this numpy bound and the compiled one.
+    far = box_distances(lo, hi, *arm_spheres(design, q)) >= margin + BROAD_PHASE_SLACK + 1e-6
     sim, kept = evaluator.sim, []
     for k, box in enumerate(boxes):
-        sim.set_task(Task(name=f"clutter-box-{k}", tsls=(TSL((0.0, 0.0, 0.0)),), obstacles=(box,), floor=False))
-        if (sim.clearance(chain, frames, margin + 0.05, stop_below=margin).obstacles >= margin).all():
-            kept.append(box)
+        if not far[k]:
+            task = Task(name=f"clutter-box-{k}", tsls=(TSL((0.0, 0.0, 0.0)),), obstacles=(box,), floor=False)
+            sim.set_task(task)
+            if not (sim.clearance(chain, frames, margin + 0.05, stop_below=margin).obstacles >= margin).all():
+                continue
+        kept.append(box)
     return kept
+
+
+def arm_spheres(design: Design, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World centres (M, 3) and radii (M,) of spheres covering every part of the arm at every row of ``q``."""
+    chain = build_chain(design)
+    poses = forward(chain, np.atleast_2d(q)).part_frames(chain)  # (B, K, 4, 4)
+    centers, radii = [], []
+    for k, part in enumerate(chain.parts):
+        c, r = covering_spheres(part.primitives)
+        world = poses[:, k, None, :3, :3] @ c[None, :, :, None]
+        centers.append((world[..., 0] + poses[:, k, None, :3, 3]).reshape(-1, 3))
+        radii.append(np.tile(r, len(poses)))
+    return np.concatenate(centers), np.concatenate(radii)
+
+
+def box_distances(lo: np.ndarray, hi: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Lower bounds (N,) on the distance from each axis-aligned box [lo, hi] to the union of spheres."""
+    gap = np.maximum(np.maximum(lo[:, None, :] - centers[None], centers[None] - hi[:, None, :]), 0.0)
+    return (np.linalg.norm(gap, axis=2) - radii[None]).min(axis=1)
 
 
 def _random_boxes(rng: np.random.Generator, count: int) -> list[Obstacle]:
