@@ -47,11 +47,12 @@ from typing import Any
 import numpy as np
 
 from moirs_gym import __version__, limits
-from moirs_gym.errors import InputError, run_main
+from moirs_gym.errors import InputError, program_name, run_main
 from moirs_gym.files import write_atomic
 from moirs_gym.outdir import claim_output, out_path
 
-PROG = "evaluate.py"
+TOOL = "evaluate.py"  # the tool --out manifests record, whichever name ran it
+PROG = program_name(TOOL, "moirs-gym-evaluate")  # the name in messages: the one the user typed
 JOURNAL = "runs.partial.jsonl"  # finished runs of a study still going (or interrupted), one JSON line each
 AGENT_NAMES = ("ga", "random", "tpe", "ppo", "ppo-search", "ppo-ga", "fixed-arm", "fixed-portfolio")
 FIXED_AGENTS = ("fixed-arm", "fixed-portfolio")  # task-blind: scripts/fixed_arm.py chose them on training tasks
@@ -529,7 +530,8 @@ def write_results(
     """
     rows = scored(rows)
     summary = summarize(rows)
-    command = " ".join(["python", PROG, *sys.argv[1:]]) if sys.argv[0].endswith(PROG) else None
+    ran = Path(sys.argv[0]).name  # the command as typed: "python evaluate.py ..." or "moirs-gym-evaluate ..."
+    command = " ".join([*(["python"] if ran == TOOL else []), ran, *sys.argv[1:]]) if ran == PROG else None
     write_atomic(out / "results.csv", _csv_text(rows, RUN_COLUMNS))
     record = {"command": command, "seconds": round(seconds, 1), "summary": summary, "runs": rows}
     record["moirs_gym"] = __version__  # the version that wrote the study
@@ -580,7 +582,7 @@ def run_combine(args: argparse.Namespace) -> int:
         raise UsageError("--out is required")
     _refuse_options(args, "--combine (it merges earlier runs)", (*AGENT_MODE_OPTIONS, "budget", "seeds", "backend"))
     rows, sources, seconds = combine_runs(args.combine)
-    with claim_output(args.out, PROG, overwrite=args.overwrite) as claim, claim.staged() as stage:
+    with claim_output(args.out, TOOL, overwrite=args.overwrite) as claim, claim.staged() as stage:
         summary = write_results(rows, args, stage, seconds, sources)
     print(markdown_table(summary), end="")
     print(f"results in {args.out}")
@@ -599,7 +601,7 @@ def run_agents(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     resume = (args.out.expanduser() / JOURNAL).is_file()  # an interrupted study: the same command resumes it
     with claim_output(
-        args.out, PROG, overwrite=args.overwrite, resume=resume, staged=False, owns=(*RESULT_FILES, JOURNAL)
+        args.out, TOOL, overwrite=args.overwrite, resume=resume, staged=False, owns=(*RESULT_FILES, JOURNAL)
     ) as claim:
         journal = claim.path / JOURNAL
         done = read_journal(journal)

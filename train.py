@@ -57,12 +57,13 @@ from moirs_gym.agents.ppo import (
     torch_thread_count,
     versions,
 )
-from moirs_gym.errors import InputError, run_main
+from moirs_gym.errors import InputError, program_name, run_main
 from moirs_gym.files import write_atomic
 from moirs_gym.jit import warm_up
 from moirs_gym.outdir import claim_output, out_path
 
-PROG = "train.py"
+TOOL = "train.py"  # the tool --out manifests record, whichever name ran it
+PROG = program_name(TOOL, "moirs-gym-train")  # the name in messages: the one the user typed
 EVAL_COLUMNS = ("timesteps", "success_rate", "mean_objective", "mean_reward", "mean_dof", "mean_score", "seconds")
 # what a run writes (its manifest)
 RUN_FILES = ("model.policy.zip", "config.yaml", "eval.csv", "learning_curve.png", "checkpoints/", "tb/")
@@ -410,7 +411,7 @@ def train(args: argparse.Namespace, command: str | None = None) -> Path:
     hint = "pass --overwrite to replace it or --resume CHECKPOINT to continue it"
     resume = args.resume is not None
     with claim_output(
-        args.out, PROG, overwrite=args.overwrite, resume=resume, staged=False, owns=RUN_FILES, hint=hint
+        args.out, TOOL, overwrite=args.overwrite, resume=resume, staged=False, owns=RUN_FILES, hint=hint
     ) as claim:
         return _train(args, config, claim.path, command or _command())
 
@@ -444,7 +445,7 @@ def train_seeds(args: argparse.Namespace) -> list[Path]:
                 "--force-workers to insist"
             )
     owns = [f"{seed_folder(Path(), s).name}/" for s in args.seeds]
-    with claim_output(args.out, PROG, overwrite=args.overwrite, staged=False, owns=owns) as claim:
+    with claim_output(args.out, TOOL, overwrite=args.overwrite, staged=False, owns=owns) as claim:
         runs = []
         for s in args.seeds:  # absolute paths: a Ray worker may start in another folder
             one = argparse.Namespace(**{**vars(args), "seed": s, "seeds": None, "backend": None, "overwrite": False})

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 EXIT_INPUT = 2  # argparse's status for bad usage; bad input values get the same
 EXIT_INTERRUPTED = 130
@@ -21,6 +22,12 @@ class InputError(ValueError):
 def one_line(error: BaseException) -> str:
     """The error's message on one line (multi-line messages are joined)."""
     return " ".join(str(error).split())
+
+
+def program_name(script: str, entry_point: str) -> str:
+    """The name a tool gives itself in messages: ``entry_point`` when the user ran that console script,
+    else ``script`` (``python train.py``, ``python -m ...``, a caller of ``main()``)."""
+    return entry_point if Path(sys.argv[0]).name == entry_point else script
 
 
 def run_main(prog: str, body: Callable[[], int]) -> int:

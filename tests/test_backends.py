@@ -262,7 +262,7 @@ def _interrupted_study(argv: list[str], out: str, finished: Path, k: int) -> Non
     """``out`` as a study of ``argv`` interrupted after its first ``k`` runs: the rows of ``finished``'s study."""
     jobs = evaluate.make_jobs(evaluate.build_parser().parse_args([*argv, "--out", out]))
     rows = json.loads((finished / "results.json").read_text())["runs"]
-    with claim_output(out, evaluate.PROG, staged=False, owns=(*evaluate.RESULT_FILES, evaluate.JOURNAL)) as claim:
+    with claim_output(out, evaluate.TOOL, staged=False, owns=(*evaluate.RESULT_FILES, evaluate.JOURNAL)) as claim:
         lines = [json.dumps({"job": evaluate._job_fields(j), "row": r}) for j, r in zip(jobs[:k], rows, strict=False)]
         (claim.path / evaluate.JOURNAL).write_text("".join(line + "\n" for line in lines))
 

@@ -335,7 +335,7 @@ def test_evaluate_study_earlier_run_resume_overwrite_and_lock(tmp_path, monkeypa
     assert evaluate.main(argv) == 0 and not (tmp_path / "study" / evaluate.JOURNAL).exists()
     assert evaluate.main([*argv, "--overwrite"]) == 0
     # A second run while one writes the folder (holds its lock) is refused.
-    with claim_output("study", evaluate.PROG, resume=True, staged=False, owns=evaluate.RESULT_FILES):
+    with claim_output("study", evaluate.TOOL, resume=True, staged=False, owns=evaluate.RESULT_FILES):
         assert evaluate.main([*argv, "--overwrite"]) == 2
         assert "another run is writing it now" in error_lines(capsys)[0]
     (tmp_path / "study" / "notes.md").write_text("the user's\n")
@@ -351,7 +351,7 @@ def test_evaluate_study_earlier_run_resume_overwrite_and_lock(tmp_path, monkeypa
 def test_combine_is_staged_and_replaces_only_with_overwrite(tmp_path, monkeypatch, capsys, study):
     monkeypatch.chdir(tmp_path)
     assert evaluate.main(["--combine", str(study), "--out", "all"]) == 0
-    assert json.loads(Path("all", MANIFEST).read_text())["tool"] == evaluate.PROG
+    assert json.loads(Path("all", MANIFEST).read_text())["tool"] == evaluate.TOOL
     assert evaluate.main(["--combine", str(study), "--out", "all"]) == 2
     assert evaluate.main(["--combine", str(study), "--out", "all", "--overwrite"]) == 0
     assert len(error_lines(capsys)) == 1

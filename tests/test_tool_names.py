@@ -1,0 +1,105 @@
+"""train.py and evaluate.py name themselves as the user typed them (the script or its console entry point) in
+errors, progress bars and hints, and record one tool in their ``--out`` manifests, so a folder made under
+one name resumes under the other."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+# pyproject.toml's [project.scripts] (test_packaging checks the wheel has them)
+ENTRY_POINTS = {"moirs-gym-train": "moirs_gym.tools.train:main", "moirs-gym-evaluate": "moirs_gym.tools.evaluate:main"}
+TASK = str(ROOT / "envs" / "case_I_A.yaml")
+ENV = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+
+
+def entry_point(tmp_path: Path, name: str) -> list[str]:
+    """The console script ``name`` as pip writes it (pyproject's target, imported and called), run with this
+    interpreter: its ``sys.argv[0]`` ends in ``name``, as the installed one's does."""
+    module, function = ENTRY_POINTS[name].split(":")
+    path = tmp_path / "bin" / name
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(f"import sys\nfrom {module} import {function}\nsys.exit({function}())\n")
+    return [sys.executable, str(path)]
+
+
+def script(name: str) -> list[str]:
+    return [sys.executable, str(ROOT / name)]
+
+
+def run(argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(argv, cwd=cwd, env=ENV, capture_output=True, text=True)
+
+
+# Per tool: a flag argparse refuses, and a value the tool itself refuses (one line through run_main).
+BAD = {
+    "train.py": (
+        ["--timesteps", "32", "--out", "o", "--no-such-flag"],
+        ["--timesteps", "32", "--out", "o", "--resume", "x.zip"],
+    ),
+    "evaluate.py": (["--tasks", TASK, "--no-such-flag"], ["--agents", "no-such-agent", "--tasks", TASK, "--out", "o"]),
+}
+
+
+@pytest.mark.parametrize(("name", "file"), [("moirs-gym-train", "train.py"), ("moirs-gym-evaluate", "evaluate.py")])
+def test_bad_input_names_the_command_typed(tmp_path, name, file):
+    unknown, refused = BAD[file]
+    typed = run([*entry_point(tmp_path, name), *unknown], tmp_path)
+    assert typed.returncode == 2 and f"{name}: error: unrecognized arguments: --no-such-flag" in typed.stderr
+    assert typed.stderr.startswith(f"usage: {name} ") and file not in typed.stderr
+    typed = run([*entry_point(tmp_path, name), *refused], tmp_path)
+    assert typed.returncode == 2 and typed.stderr.startswith(f"{name}: error: ") and file not in typed.stderr
+    assert len(typed.stderr.splitlines()) == 1
+    plain = run([*script(file), *refused], tmp_path)
+    assert plain.returncode == 2 and plain.stderr.startswith(f"{file}: error: ") and name not in plain.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bin"]  # nothing written
+
+
+def test_an_evaluate_study_resumes_and_is_refused_across_the_two_names(tmp_path):
+    argv = ["--agents", "random", "--tasks", TASK, "--budget", "2", "--out", "study"]
+    assert run([*script("evaluate.py"), *argv], tmp_path).returncode == 0
+    manifest = json.loads((tmp_path / "study" / ".moirs-gym.json").read_text())
+    assert manifest["tool"] == "evaluate.py"
+    finished = run([*entry_point(tmp_path, "moirs-gym-evaluate"), *argv], tmp_path)
+    # Refused as an earlier run of the same tool (not another tool's folder), under the name typed.
+    assert finished.returncode == 2 and finished.stderr.startswith("moirs-gym-evaluate: error: ")
+    assert "holds an earlier evaluate.py run" in finished.stderr and "--overwrite" in finished.stderr
+    (tmp_path / "study" / "runs.partial.jsonl").write_text("")  # as an interrupted study leaves it
+    resumed = run([*entry_point(tmp_path, "moirs-gym-evaluate"), *argv], tmp_path)
+    assert resumed.returncode == 0, resumed.stderr
+    assert "moirs-gym-evaluate: " in resumed.stderr and "evaluate.py" not in resumed.stderr  # the progress bar
+    assert not (tmp_path / "study" / "runs.partial.jsonl").exists()
+    assert json.loads((tmp_path / "study" / ".moirs-gym.json").read_text())["tool"] == "evaluate.py"
+    recorded = json.loads((tmp_path / "study" / "results.json").read_text())["command"]
+    assert recorded == " ".join(["moirs-gym-evaluate", *argv])
+    back = run([*script("evaluate.py"), *argv, "--overwrite"], tmp_path)  # and the other way round
+    assert back.returncode == 0, back.stderr
+    assert json.loads((tmp_path / "study" / "results.json").read_text())["command"] == " ".join(
+        ["python", "evaluate.py", *argv, "--overwrite"]
+    )
+
+
+@pytest.mark.slow
+def test_a_training_run_started_with_train_py_resumes_with_moirs_gym_train(tmp_path):
+    from moirs_gym.agents.ppo import load_config
+
+    cfg = load_config()
+    cfg["ppo"].update(n_steps=32, batch_size=16, n_epochs=1)
+    cfg.update(env={}, eval={"split": "test", "n_tasks": 1, "freq": 32}, checkpoint={"freq": 32})
+    (tmp_path / "tiny.yaml").write_text(yaml.safe_dump(cfg))
+    argv = ["--env", "moirs/CaseIA-v0", "--n-envs", "1", "--config", "tiny.yaml", "--out", "run"]
+    first = run([*script("train.py"), *argv, "--timesteps", "32"], tmp_path)
+    assert first.returncode == 0, first.stderr
+    ckpt = "run/checkpoints/ppo_32_steps.policy.zip"
+    resumed = run([*entry_point(tmp_path, "moirs-gym-train"), *argv, "--timesteps", "64", "--resume", ckpt], tmp_path)
+    assert resumed.returncode == 0, resumed.stderr
+    assert (tmp_path / "run" / "checkpoints" / "ppo_64_steps.policy.zip").is_file()
+    assert "moirs-gym-train: " in resumed.stderr and "train.py:" not in resumed.stderr  # the progress bar
+    assert json.loads((tmp_path / "run" / ".moirs-gym.json").read_text())["tool"] == "train.py"
