@@ -105,10 +105,10 @@ def serve() -> None:
 
 
 class Server:
-    """A ``--serve`` process evaluating with the moirs_gym of ``tree``."""
+    """A ``--serve`` process of ``script`` (default this benchmark, evaluating) with the moirs_gym of ``tree``."""
 
-    def __init__(self, tree: Path):
-        cmd = [sys.executable, str(Path(__file__).resolve()), "--serve", str(tree)]
+    def __init__(self, tree: Path, script: Path | None = None):
+        cmd = [sys.executable, str(script or Path(__file__).resolve()), "--serve", str(tree)]
         env = {**os.environ, "PYTHONPATH": str(tree)}  # its subprocesses (if any) import the same tree
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
 

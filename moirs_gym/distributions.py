@@ -114,8 +114,11 @@ def spread_configurations(
     q = rng.uniform(chain.joint_lower, chain.joint_upper, size=(batch, chain.dof))
     frames = forward(chain, q)
     tool = frames.tool[:, :3, 3]
+    inside = in_region(tool)
+    if np.count_nonzero(inside) < n_tsls:  # too few whatever the torques (often so in a small region)
+        return None
     tau = gravity_torques(chain, frames, 0.0)
-    ok = (np.abs(tau) <= torque_share * chain.torque_nominal).all(-1) & in_region(tool)
+    ok = (np.abs(tau) <= torque_share * chain.torque_nominal).all(-1) & inside
     candidates = np.flatnonzero(ok).tolist()
     if len(candidates) < n_tsls:
         return None
