@@ -43,7 +43,7 @@ CLUTTER_TSL_SPREAD = 0.15  # m, least distance between two TSLs of a task
 CLUTTER_CLEAR_EXTRA = 0.02  # m, generating design's clearance beyond the safety margin (floor, self, boxes)
 CLUTTER_TORQUE_SHARE = 0.9  # generating configurations keep |tau| <= this share of tau_nom
 _Q_BATCH = 64
-_CLEARANCE_CHUNK = 16  # candidate configurations measured per clearance call (see spread_configurations)
+_CLEARANCE_CHUNK = 8  # candidate configurations measured per clearance call (see spread_configurations)
 _FLOOR_ONLY = Task(name="floor-only", tsls=(TSL((0.0, 0.0, 0.0)),))  # one object: its key is hashed once
 
 
