@@ -63,7 +63,7 @@ def compare(rev: str, n_tasks: int, batch: int) -> None:
             for family in DISTRIBUTIONS:
                 for s in servers.values():
                     s.ask(family=family, indices=list(range(FIRST - WARM, FIRST)))
-            print(f"{'family':16s} {rev[:12]:>14s} {'this tree':>14s} {'speed-up':>9s} {'cpu':>7s} {'same tasks':>11s}")
+            print(f"{'family':16s} {rev[:12]:>17s} {'this tree':>17s} {'speed-up':>9s} {'cpu':>7s} {'same tasks':>11s}")
             for family in DISTRIBUTIONS:
                 seconds = {k: [0.0, 0.0] for k in servers}
                 same = 0

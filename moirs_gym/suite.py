@@ -1,12 +1,12 @@
 """The Design-v1 task suite: pre-generated tasks of the v1 families in one versioned, compact file.
 
-Generating a ``random-dense`` task costs ~0.05–0.1 s (configurations, clearance, a confirming
-evaluation); an environment that draws a new task every episode would spend most of its time
-there. The suite holds the test split (indices 0 .. ``SUITE_SIZES["test"] - 1``) and the training
-pool (0 .. ``SUITE_SIZES["train"] - 1``) of each family in :data:`SUITE_FILE`, written by
-``scripts/make_suite.py`` (which regenerates it bit-identically: the tasks are pure functions of
-their index, and the file is a zip with fixed timestamps). :func:`moirs_gym.distributions.task_by_index`
-reads tasks from it; indices beyond it are generated as before.
+Generating a ``random-dense`` task costs ~20–35 ms (configurations, clearance, a confirming
+evaluation; docs/env.md, "Generation speed"); an environment that draws a new task every episode
+would spend most of its time there. The suite holds the test split (indices 0 ..
+``SUITE_SIZES["test"] - 1``) and the training pool (0 .. ``SUITE_SIZES["train"] - 1``) of each family
+in :data:`SUITE_FILE`, written by ``scripts/make_suite.py`` (which regenerates it bit-identically: the
+tasks are pure functions of their index, and the file is a zip with fixed timestamps).
+:func:`moirs_gym.distributions.task_by_index` reads tasks from it; indices beyond it are generated as before.
 
 Layout (numpy arrays in an ``.npz``; positions and sizes in 0.1 mm, angles in 0.01°, so the file holds
 every task exactly as generated, since the generator rounds to those units):
