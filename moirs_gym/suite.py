@@ -4,9 +4,16 @@ Generating a ``random-dense`` task costs ~20–35 ms (configurations, clearance,
 evaluation; docs/env.md, "Generation speed"); an environment that draws a new task every episode
 would spend most of its time there. The suite holds the test split (indices 0 ..
 ``SUITE_SIZES["test"] - 1``) and the training pool (0 .. ``SUITE_SIZES["train"] - 1``) of each family
-in :data:`SUITE_FILE`, written by ``scripts/make_suite.py`` (which regenerates it bit-identically: the
-tasks are pure functions of their index, and the file is a zip with fixed timestamps).
+in :data:`SUITE_FILE`, written by ``scripts/make_suite.py`` (the tasks are pure functions of their
+index, and the file is a zip with fixed timestamps, so the script wrote the same bytes on every run).
 :func:`moirs_gym.distributions.task_by_index` reads tasks from it; indices beyond it are generated as before.
+
+The file, not the generator, defines the suite: the environments, the references and the leaderboard
+use the stored tasks. A generator that depends on the evaluator cannot stay bit-identical to it
+through a fix of the evaluator: since the quaternion fix (``sim.matrix_to_quaternion`` near half
+turns, which posed ~0.04 % of part bodies wrongly), the generator's confirming evaluation of a
+candidate arm comes out the other way at a few indices, and it draws another task there
+(:data:`REGENERATED_OTHERWISE`; of the training pool, about 1 % of the indices compared).
 
 Layout (numpy arrays in an ``.npz``; positions and sizes in 0.1 mm, angles in 0.01°, so the file holds
 every task exactly as generated, since the generator rounds to those units):
@@ -33,6 +40,8 @@ from moirs_gym.task import MODES, TSL, Obstacle, Task
 SUITE_VERSION = "design-v1.0"
 SUITE_FAMILIES = ("random-dense",)
 SUITE_SIZES = {"test": 200, "train": 8192}
+# Test-split indices whose regeneration no longer equals the stored task (module doc); the stored one counts.
+REGENERATED_OTHERWISE = {"random-dense": (142,)}
 MAX_TSLS, MAX_BOXES, MAX_DOF = 4, 48, 6
 # Stored integers per metre and per degree; division by these gives the generator's rounded floats exactly.
 _PER_M, _PER_DEG = 10_000, 100

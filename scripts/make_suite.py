@@ -1,9 +1,11 @@
-"""Generate the Design-v1 task suite file (``moirs_gym.suite``): bit-identical on every run.
+"""Generate the Design-v1 task suite file (``moirs_gym.suite``): the same bytes on every run.
 
-    python scripts/make_suite.py --workers 2 --out assets/suites/design_v1.npz
+    python scripts/make_suite.py --workers 2 --out /tmp/design_v1.npz
 
 Each task is a pure function of (family, split, index), so the file depends only on the generator's
-code; ``--check`` compares a few regenerated tasks with the shipped file instead of writing one.
+code, and the evaluator's that confirms its arms: since the shipped file was made, an evaluator fix
+changed a few tasks (``moirs_gym.suite.REGENERATED_OTHERWISE``), and the shipped file is kept as it is.
+``tests/test_suite.py`` compares the regenerated test split with it.
 """
 
 from __future__ import annotations

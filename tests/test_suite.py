@@ -15,7 +15,16 @@ from moirs_gym.distributions import generate_task, task_by_index
 from moirs_gym.env import ACTION_GENES, STOP
 from moirs_gym.evaluator import evaluate
 from moirs_gym.references import REFERENCE_FILE, load_references, reference_for, score, task_by_name
-from moirs_gym.suite import SUITE_FILE, SUITE_SIZES, SUITE_VERSION, SuiteError, encode_tasks, load_suite, write_suite
+from moirs_gym.suite import (
+    REGENERATED_OTHERWISE,
+    SUITE_FILE,
+    SUITE_SIZES,
+    SUITE_VERSION,
+    SuiteError,
+    encode_tasks,
+    load_suite,
+    write_suite,
+)
 
 
 def test_suite_holds_the_test_split_and_the_training_pool():
@@ -23,6 +32,16 @@ def test_suite_holds_the_test_split_and_the_training_pool():
     assert suite.version == SUITE_VERSION
     assert suite.size("random-dense", "test") == SUITE_SIZES["test"] >= 200
     assert suite.size("random-dense", "train") == SUITE_SIZES["train"] >= 8192
+
+
+def test_the_whole_test_split_matches_its_regeneration_but_where_listed():
+    suite = load_suite()
+    otherwise = [
+        i
+        for i in range(SUITE_SIZES["test"])
+        if generate_task("random-dense", "test", i) != suite.task("random-dense", "test", i)
+    ]
+    assert otherwise == list(REGENERATED_OTHERWISE["random-dense"])
 
 
 @pytest.mark.parametrize(("split", "index"), [("test", 0), ("test", 199), ("train", 0), ("train", 8191)])
