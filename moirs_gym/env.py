@@ -10,7 +10,7 @@ evaluation. The observation encoding, limits and reward formula are documented i
 
 from __future__ import annotations
 
-import functools
+import collections
 from pathlib import Path
 from typing import Any
 
@@ -75,9 +75,27 @@ STOP = len(ACTION_GENES)
 LAYOUT_VERSION = 1
 
 
-@functools.lru_cache(maxsize=65536)
 def gene_mask(prefix: tuple[Gene, ...], conventional_only: bool) -> np.ndarray:
-    """Which genes of the action table may follow ``prefix`` (the rules of :func:`check_gene`)."""
+    """Which genes of the action table may follow ``prefix`` (the rules of :func:`check_gene`), read-only.
+
+    :func:`check_gene` looks at a prefix only through its length, its last variant and its count of
+    each variant, so the masks are cached by those (a few dozen keys): computing one costs ~0.9 ms of
+    check_gene calls, and caching by the whole prefix missed on a fifth of the steps of random episodes.
+    tests/test_env.py checks the cache against :func:`_gene_mask_of` on random prefixes.
+    """
+    counts = tuple(sorted(collections.Counter(g.variant for g in prefix).items()))
+    key = (len(prefix), prefix[-1].variant if prefix else None, counts, bool(conventional_only))
+    mask = _MASKS.get(key)
+    if mask is None:
+        mask = _MASKS[key] = _gene_mask_of(prefix, conventional_only)
+    return mask
+
+
+_MASKS: dict[tuple, np.ndarray] = {}
+
+
+def _gene_mask_of(prefix: tuple[Gene, ...], conventional_only: bool) -> np.ndarray:
+    """:func:`gene_mask` computed, gene by gene."""
     mask = np.zeros(len(ACTION_GENES), dtype=bool)
     for i, gene in enumerate(ACTION_GENES):
         try:

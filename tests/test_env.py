@@ -28,6 +28,8 @@ from moirs_gym.env import (
     STOP,
     SUCCESS_BONUS,
     DesignEnv,
+    _gene_mask_of,
+    gene_mask,
 )
 from moirs_gym.task import TSL, Obstacle, load_task
 from moirs_gym.wrappers import ActionMaskObservation
@@ -225,6 +227,20 @@ def test_mask_is_stop_only_before_a_reset_and_after_the_end():
         env.step(STOP)
     logits = np.where(info["action_mask"], 0.0, -np.inf)  # a -inf masked sampler stays finite
     assert np.isfinite(np.exp(logits - logits.max()).sum())
+
+
+def test_cached_masks_equal_masks_computed_gene_by_gene():
+    """gene_mask caches by a summary of the prefix; every random prefix must get the computed mask."""
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        conventional = bool(rng.integers(2))
+        prefix: tuple = ()
+        for _ in range(int(rng.integers(0, 6))):
+            allowed = np.flatnonzero(_gene_mask_of(prefix, conventional))
+            if not len(allowed):
+                break
+            prefix = (*prefix, ACTION_GENES[int(rng.choice(allowed))])
+        assert np.array_equal(gene_mask(prefix, conventional), _gene_mask_of(prefix, conventional)), prefix
 
 
 def test_mask_encodes_the_assembly_rules():
