@@ -15,7 +15,7 @@ the single run's objective to
 the same longer runs at the defaults, to see whether a setting lands nearer in one run.
 
 An infeasible single run counts as an infinite ratio; a task no run solves is left out (and counted);
-objectives under ``OBJECTIVE_FLOOR`` (arms of ~0 torque) count as the floor.
+objectives under ``moirs_gym.env.MIN_OBJECTIVE`` (1e-6 Nm; arms of ~0 torque) count as it.
 Prints, per family and over all: the median and 90th percentile of the ratios and the share within
 1.2×. Records go to ``--out/records.json`` after each run, so a rerun with the same ``--out``
 resumes; nothing is written outside ``--out``.
@@ -43,6 +43,7 @@ from moirs_gym import backends, limits  # noqa: E402
 from moirs_gym.agents.ga import GA, run_record  # noqa: E402
 from moirs_gym.data import CASE_TASKS  # noqa: E402
 from moirs_gym.design_run import DEFAULT_BUDGET  # noqa: E402
+from moirs_gym.env import MIN_OBJECTIVE  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.files import write_atomic  # noqa: E402
 from moirs_gym.outdir import claim_output, out_path  # noqa: E402
@@ -52,9 +53,6 @@ PROG = "bench_one_run.py"
 RECORDS = "records.json"
 FAMILIES = ("random-clutter", "random-dense")
 NEAR = 1.2  # the "near-best" factor
-# Nm: objectives below this count as this. Some cells have arms of ~0 torque (1e-17 Nm, 1e-35 Nm: rounding
-# noise around zero), whose ratios would say nothing.
-OBJECTIVE_FLOOR = 1e-6
 
 
 def task_names(tasks: int) -> list[str]:
@@ -100,7 +98,8 @@ def _ratio(single: dict, best: float | None) -> float | None:
         return None
     if not single["feasible"]:
         return math.inf
-    return max(single["objective"], OBJECTIVE_FLOOR) / max(best, OBJECTIVE_FLOOR)
+    # Some cells have arms of ~0 torque (1e-17, 1e-35 Nm: rounding noise), whose ratios would say nothing.
+    return max(single["objective"], MIN_OBJECTIVE) / max(best, MIN_OBJECTIVE)
 
 
 def summary(rows: list[dict], key: str) -> str:
