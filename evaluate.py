@@ -75,7 +75,7 @@ RUN_COLUMNS = (
 DEFAULT_BUDGETS, DEFAULT_SPLIT, DEFAULT_N_TASKS = "16,200", "test", 20  # agent mode's
 MAX_RUNS = 100_000  # runs of one study (agents x seeds x tasks x budgets)
 MAX_LIST = 100  # values of --budget / --seeds
-AGENT_MODE_OPTIONS = ("agents", "model", "tasks", "distribution", "split", "n_tasks")
+AGENT_MODE_OPTIONS = ("agents", "model", "surrogate", "tasks", "distribution", "split", "n_tasks")
 RESULT_FILES = ("results.csv", "results.json", "results.md", "success.png")
 
 
@@ -90,6 +90,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", type=Path, help="policy file, *.policy.zip (ppo; warm start of ppo-search)")
     limits.add_trust_model(p, "--model")
     p.add_argument("--fixed", type=Path, help="fixed-arm, fixed-portfolio: the JSON of scripts/fixed_arm.py")
+    p.add_argument(
+        "--surrogate",
+        type=Path,
+        help="ppo-ga: screen the GA's children with this feasibility surrogate (*.surrogate.npz; mode 'screened')",
+    )
     p.add_argument("--tasks", nargs="+", type=Path, help="task files or folders of them (*.yaml, *.yml, *.json)")
     p.add_argument("--distribution", help="a task distribution (random-clutter, random-farm, random-dense)")
     p.add_argument("--split", help=f"split of the distribution (default {DEFAULT_SPLIT})")
@@ -174,6 +179,7 @@ class Job:
     model: str | None
     trust_model: bool = False  # --model may be a stable-baselines3 zip (not part of the run's identity)
     fixed: str | None = None  # fixed-arm, fixed-portfolio: the scripts/fixed_arm.py result they come from
+    surrogate: str | None = None  # ppo-ga: the feasibility screen of its GA (agents/surrogate.py)
 
 
 def load_job_task(ref: tuple[str, ...]):
@@ -183,7 +189,7 @@ def load_job_task(ref: tuple[str, ...]):
     return load_task(ref[1]) if ref[0] == "file" else task_by_index(ref[1], ref[2], int(ref[3]))
 
 
-_MODELS: dict[str, Any] = {}  # per process: a policy is loaded once and reused by every run
+_MODELS: dict[str, Any] = {}  # per process: a policy (or surrogate) is loaded once and reused by every run
 
 
 def _policy(path: str, trust_model: bool = False) -> Any:
@@ -192,6 +198,14 @@ def _policy(path: str, trust_model: bool = False) -> Any:
     if path not in _MODELS:
         _MODELS[path] = load_model(path, trust_model=trust_model)
     return _MODELS[path]
+
+
+def _surrogate(path: str | None) -> Any:
+    from moirs_gym.agents.surrogate import Surrogate
+
+    if path is not None and ("surrogate", path) not in _MODELS:
+        _MODELS["surrogate", path] = Surrogate.load(path)
+    return None if path is None else _MODELS["surrogate", path]
 
 
 def run_job(job: Job) -> dict[str, Any]:
@@ -213,7 +227,13 @@ def run_job(job: Job) -> dict[str, Any]:
     elif job.agent == "ppo-ga":
         from moirs_gym.agents.ppo import run_ppo_ga
 
-        result = run_ppo_ga(task, model=_policy(job.model, job.trust_model), budget=job.budget, seed=job.seed)
+        result = run_ppo_ga(
+            task,
+            model=_policy(job.model, job.trust_model),
+            budget=job.budget,
+            seed=job.seed,
+            surrogate=_surrogate(job.surrogate),
+        )
     else:
         from moirs_gym.agents.ppo import run_search
 
@@ -258,6 +278,15 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
         raise UsageError(f"--agents {','.join(fixed)} needs the result of scripts/fixed_arm.py: --fixed FILE")
     if args.fixed is not None and not fixed:
         raise UsageError(f"--fixed is for the agents {' and '.join(FIXED_AGENTS)}, not {args.agents}")
+    if args.surrogate is not None:
+        if "ppo-ga" not in agents:
+            raise UsageError(f"--surrogate is for the agent ppo-ga, not {args.agents}")
+        from moirs_gym.agents.surrogate import SurrogateFileError
+
+        try:
+            _surrogate(str(limits.readable_file(args.surrogate, "--surrogate")))
+        except SurrogateFileError as e:
+            raise UsageError(f"--surrogate: {e}") from None
     if args.fixed is not None:
         from moirs_gym.agents.fixed import load_fixed
 
@@ -316,6 +345,9 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
                 elif agent == "ppo":
                     jobs.append(Job(agent, "zero-shot", 1, ref, seed, model, trust))
                     jobs += [Job(agent, "best-of-k", b, ref, seed, model, trust) for b in budgets if b > 1]
+                elif agent == "ppo-ga" and args.surrogate is not None:
+                    surrogate = str(args.surrogate)
+                    jobs += [Job(agent, "screened", b, ref, seed, model, trust, surrogate=surrogate) for b in budgets]
                 else:
                     mode = "search" if agent == "ppo-search" else agent
                     jobs += [Job(agent, mode, b, ref, seed, model, trust) for b in budgets]
@@ -329,7 +361,9 @@ def portable(job: Job) -> Job:
         return None if path is None else str(Path(path).expanduser().resolve())
 
     ref = ("file", absolute(job.task_ref[1])) if job.task_ref[0] == "file" else job.task_ref
-    return replace(job, task_ref=ref, model=absolute(job.model), fixed=absolute(job.fixed))
+    return replace(
+        job, task_ref=ref, model=absolute(job.model), fixed=absolute(job.fixed), surrogate=absolute(job.surrogate)
+    )
 
 
 def run_jobs(jobs: list[Job], n_jobs: int, on_row: Any = None, backend: Any = None) -> list[dict[str, Any]]:
@@ -358,7 +392,8 @@ def run_jobs(jobs: list[Job], n_jobs: int, on_row: Any = None, backend: Any = No
 def _job_fields(job: Job) -> list:
     """A job as the journal stores it; ``json.dumps`` of it is the job's key."""
     fields = [job.agent, job.mode, job.budget, list(job.task_ref), job.seed, job.model]
-    return fields if job.fixed is None else [*fields, job.fixed]
+    fields += [] if job.fixed is None else [job.fixed]
+    return fields if job.surrogate is None else [*fields, {"surrogate": job.surrogate}]
 
 
 def _job_key(job: Job) -> str:

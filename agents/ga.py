@@ -20,6 +20,10 @@ evaluated design are mutated again (duplicates cost no budget but waste a popula
 final best-improvement hill climb of the best design over its single-gene neighbours with a
 reserved share of the budget.
 
+A screen (``screen``, e.g. :meth:`moirs_gym.agents.surrogate.Surrogate.screen`) breeds
+``screen_factor`` children per slot and keeps the one it scores highest, so only that one is
+evaluated; breeding costs no evaluations. Without one the GA is unchanged, seed for seed.
+
 DoF passes (the front of DoF against objective): the objective has no DoF term, and the GA phase
 spends its budget where the least objective is, often at 5-6 DoF, leaving fewer DoF with poor
 designs or none feasible. After it, each of up to ``dof_pass`` DoFs below the best design's (most
@@ -35,7 +39,7 @@ a fixed order, so a seed gives the same run with any number of workers.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -185,6 +189,8 @@ class GA:
         pass_population: int = 20,
         library: Library | None = None,
         initial: Sequence[Design] = (),
+        screen: Callable[[Sequence[Design]], np.ndarray] | None = None,
+        screen_factor: int = 4,
     ):
         if population < 2:
             raise InputError(f"population must be at least 2, got {population}")
@@ -212,6 +218,10 @@ class GA:
         self.conventional = task.conventional_only
         self.history: list[dict] = []
         self.seeds = tuple(initial)  # designs to start from (e.g. a policy's samples); random ones fill the rest
+        if screen_factor < 1:
+            raise InputError(f"screen_factor must be at least 1, got {screen_factor}")
+        # A learned screen (agents/surrogate.py): each child is the best-scored of screen_factor bred ones.
+        self.screen, self.screen_factor = screen, int(screen_factor)
 
     # -- operators ---------------------------------------------------------------------------------
     def _repair(self, x: np.ndarray) -> tuple[np.ndarray, Design]:
@@ -260,6 +270,14 @@ class GA:
         return x
 
     def _offspring(self, xs: list[np.ndarray], fit: np.ndarray, taken: set[Design]) -> tuple[np.ndarray, Design]:
+        """One child; with a screen (not in a DoF pass), the best-scored of ``screen_factor`` bred ones."""
+        if self.screen is None or self.screen_factor == 1 or self._fixed_dof:
+            return self._bred(xs, fit, taken)
+        candidates = [self._bred(xs, fit, taken) for _ in range(self.screen_factor)]
+        scores = self.screen([d for _, d in candidates])
+        return candidates[int(np.argmax(scores))]
+
+    def _bred(self, xs: list[np.ndarray], fit: np.ndarray, taken: set[Design]) -> tuple[np.ndarray, Design]:
         a = xs[self._select(fit)]
         child = self._cross(a, xs[self._select(fit)]) if self.rng.random() < self.crossover_rate else a.copy()
         child, design = self._repair(self._mutate(child))

@@ -594,24 +594,39 @@ def run_ppo_ga(
     settings: Settings | None = None,
     trust_model: bool = False,
     temperature: float = 1.0,
+    surrogate: str | Path | Any | None = None,
+    screen_factor: int = 4,
 ) -> DesignResult:
     """Policy-seeded GA: ``samples`` distinct policy designs start the GA, which spends the rest of ``budget``.
 
-    Everything goes through one archive, so the policy's evaluations count against the same budget.
+    With a ``surrogate`` (a :class:`moirs_gym.agents.surrogate.Surrogate` or its file) the GA evaluates
+    only the child it ranks most likely feasible of each ``screen_factor`` it breeds. Everything goes
+    through one archive, so the policy's evaluations count against the same budget.
     """
     import torch
 
     from moirs_gym.agents.ga import GA
+    from moirs_gym.agents.surrogate import load_surrogate
 
     policy = _policy_of(model, trust_model)
+    screen = load_surrogate(surrogate)
     torch.manual_seed(seed)
     with Archive(task, budget, workers, eval_seed, settings, progress) as archive:
         history: list[dict] = []
         designs = sample_designs(policy, archive, min(samples, budget), temperature, history)
-        ga = GA(task, archive, np.random.default_rng(seed), population, generations, initial=designs)
+        ga = GA(
+            task,
+            archive,
+            np.random.default_rng(seed),
+            population,
+            generations,
+            initial=designs,
+            screen=screen.screen(task) if screen is not None else None,
+            screen_factor=screen_factor,
+        )
         ga.run()
         params = {
-            "mode": "policy-seeded-ga",
+            "mode": "policy-seeded-ga" if screen is None else "policy-seeded-screened-ga",
             "samples": samples,
             "distinct": len(designs),
             "population": population,
@@ -619,6 +634,10 @@ def run_ppo_ga(
             "temperature": temperature,
             "eval_seed": eval_seed,
         }
+        if screen is not None:
+            params["screen_factor"] = screen_factor
+        if isinstance(surrogate, (str, Path)):
+            params["surrogate"] = str(surrogate)
         if isinstance(model, (str, Path)):
             params["model"] = str(model)
         return result_from("ppo-ga", archive, history + ga.history, seed, params)

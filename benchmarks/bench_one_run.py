@@ -127,7 +127,7 @@ def report(rows: list[dict]) -> None:
 def _ga_option(text: str) -> tuple[str, object]:
     """``KEY=VALUE`` as a GA option (the value read as JSON, so numbers are numbers)."""
     key, sep, value = text.partition("=")
-    options = set(inspect.signature(GA).parameters) - {"task", "archive", "rng", "library", "initial"}
+    options = set(inspect.signature(GA).parameters) - {"task", "archive", "rng", "library", "initial", "screen"}
     if not sep or key not in options:
         raise argparse.ArgumentTypeError(f"{text!r}: expected KEY=VALUE with KEY one of {sorted(options)}")
     try:

@@ -273,6 +273,12 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         "ppo-ga: K policy designs start the GA (default 16)",
     )
     p.add_argument(
+        "--surrogate",
+        type=Path,
+        help="ppo-ga: evaluate only the child a feasibility surrogate ranks first of 4 bred (*.surrogate.npz; the "
+        "shipped one for Design-v1 cells: assets/policies/dense_v1.surrogate.npz, docs/ppo.md)",
+    )
+    p.add_argument(
         "--no-verify",
         action="store_true",
         help="skip the motion-planning check of the result (then the exit status is 3: not verified)",
@@ -327,8 +333,15 @@ def cmd_design(args: argparse.Namespace) -> int:
         raise CLIError(f"--samples is for --agent ppo and ppo-ga, not {args.agent}")
     if args.model is not None:
         limits.readable_file(args.model, "--model")
+    if args.surrogate is not None:
+        if args.agent != "ppo-ga":
+            raise CLIError(f"--surrogate is for --agent ppo-ga, not {args.agent}")
+        from moirs_gym.agents.surrogate import Surrogate
+
+        Surrogate.load(limits.readable_file(args.surrogate, "--surrogate"))  # a bad file fails before any work
     task = load_task(args.task)
-    counts = {k: getattr(args, k) for k in ("population", "generations", "samples") if getattr(args, k) is not None}
+    chosen = ("population", "generations", "samples", "surrogate")
+    counts = {k: getattr(args, k) for k in chosen if getattr(args, k) is not None}
     options = {**counts, **({"model": args.model, "trust_model": args.trust_model} if args.model is not None else {})}
     check_run(args.agent, args.budget, args.workers, **options)
     if args.model is not None:  # before any work: an SB3 zip without --trust-model, a damaged file

@@ -126,11 +126,12 @@ AGENTS: dict[str, Agent] = {
     "ppo": Agent("ppo", _ppo, frozenset({"model", "trust_model", "samples"}), _needs_model("ppo")),
     # PPO trained on the one task for the budget (optionally warm-started from model): slow (cli --budget help).
     "ppo-search": Agent("ppo-search", _ppo_search, frozenset({"model", "trust_model"})),
-    # The GA started from `samples` distinct designs of the policy, all within one budget.
+    # The GA started from `samples` distinct designs of the policy, all within one budget; with a
+    # surrogate (an agents.surrogate file) its children are screened for feasibility.
     "ppo-ga": Agent(
         "ppo-ga",
         _ppo_ga,
-        frozenset({"model", "trust_model", "samples", "population", "generations"}),
+        frozenset({"model", "trust_model", "samples", "population", "generations", "surrogate"}),
         _needs_model("ppo-ga"),
     ),
 }

@@ -44,6 +44,19 @@ def write_atomic(path: str | Path, data: str | bytes) -> Path:
     return path
 
 
+def read_journal_lines(path: str | Path) -> list[Any]:
+    """The JSON lines of an append-only journal; a torn line (a crash mid-write) is skipped."""
+    path = Path(path)
+    rows = []
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except ValueError:
+                continue
+    return rows
+
+
 def _finite(obj: Any) -> Any:
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None

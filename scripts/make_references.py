@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 from moirs_gym import backends, limits  # noqa: E402
 from moirs_gym.agents.ga import run_record  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
-from moirs_gym.files import write_atomic  # noqa: E402
+from moirs_gym.files import read_journal_lines, write_atomic  # noqa: E402
 from moirs_gym.references import task_by_name as task_named  # noqa: E402
 
 PROG = "make_references.py"
@@ -39,18 +39,6 @@ JOURNAL = "references.partial.jsonl"
 OUTPUT = "design_v1.references.json"
 RUNS = "results.json"  # the GA runs as an evaluate.py record, for `evaluate.py --combine`
 CASES = ("case-I-A", "case-I-B", "case-II-A", "case-II-B", "case-III")
-
-
-def _journal(path: Path) -> list[dict]:
-    if not path.is_file():
-        return []
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except ValueError:  # a torn last line from a crash
-            continue
-    return rows
 
 
 def _best(rows: list[dict], names: list[str]) -> list[dict]:
@@ -168,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{_improve(refs, args.improve)} references improved")
             else:
                 journal = claim.path / JOURNAL
-                rows = _journal(journal)
+                rows = read_journal_lines(journal)
                 done = {(r["task"], r["seed"], r["budget"]) for r in rows}
                 jobs = [(n, s, args.budget) for n in names for s in seeds if (n, s, args.budget) not in done]
                 with backend.pool(args.workers) as pool, open(journal, "a") as log:

@@ -1,6 +1,7 @@
 """Score Design-v1 policies on validation cells, never on the test tasks (docs/ppo.md).
 
     python scripts/validate_v1.py MODEL.policy.zip [MODEL ...] [--tasks 100] [--first 8192] [--ga] [--seed 0]
+        [--surrogate FILE]
 
 Validation cells are ``random-dense`` train-split tasks from ``--first`` (8192: past the suite's
 training pool, so no policy trained on them). They have no reference objective, so each design is
@@ -9,7 +10,8 @@ benchmark's ``clip(1 - log(objective / ref) / log(100), 0, 1)`` with that design
 ``ref``. That reads higher than the test score (the GA's references are lighter than most
 generators) and serves to compare policies, not as a leaderboard figure. Per model it prints
 success and mean score of zero-shot (1 evaluation), best-of-16 distinct (16) and, with ``--ga``,
-the policy-seeded GA at 200 evaluations; ``ga`` as a MODEL gives the plain GA at 200.
+the policy-seeded GA at 200 evaluations (and, with ``--surrogate``, the same GA with its children
+screened by that surrogate); ``ga`` as a MODEL gives the plain GA at 200.
 """
 
 from __future__ import annotations
@@ -36,10 +38,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--first", type=limits.int_range(8192, 1 << 30), default=8192, help="first cell's index (8192)")
     p.add_argument("--ga", action="store_true", help="also the policy-seeded GA at 200 evaluations")
     p.add_argument("--seed", type=limits.seed, default=0, help="sampling and GA seed (default 0)")
+    p.add_argument("--surrogate", type=Path, help="also the policy-seeded GA screened by this *.surrogate.npz")
     return p.parse_args(argv)
 
 
-def rows(model: str, tasks: list, refs: list[float], ga: bool, seed: int) -> list[tuple[str, float, float]]:
+def rows(
+    model: str, tasks: list, refs: list[float], ga: bool, seed: int, surrogate: Path | None = None
+) -> list[tuple[str, float, float]]:
     """(mode, success, mean score) of one model (or 'ga') on the cells."""
     from moirs_gym.agents.ga import run_ga
     from moirs_gym.agents.ppo import load_model, run_generalist, run_ppo_ga
@@ -59,6 +64,12 @@ def rows(model: str, tasks: list, refs: list[float], ga: bool, seed: int) -> lis
     ]
     if ga:
         out.append(summary("ppo-ga 200", [run_ppo_ga(t, model=policy, budget=200, seed=seed) for t in tasks]))
+    if surrogate is not None:
+        from moirs_gym.agents.surrogate import Surrogate
+
+        screen = Surrogate.load(surrogate)
+        screened = [run_ppo_ga(t, model=policy, budget=200, seed=seed, surrogate=screen) for t in tasks]
+        out.append(summary("ppo-ga screened 200", screened))
     return out
 
 
@@ -71,6 +82,10 @@ def _body(args: argparse.Namespace) -> int:
     for m in args.models:
         if m != "ga":
             check_policy(limits.readable_file(Path(m), "MODEL"))
+    if args.surrogate is not None:
+        from moirs_gym.agents.surrogate import Surrogate
+
+        Surrogate.load(limits.readable_file(args.surrogate, "--surrogate"))  # a bad file fails before any work
     tasks = [task_by_index("random-dense", "train", i) for i in range(args.first, args.first + args.tasks)]
     evaluator = Evaluator()
     refs = [evaluator.evaluate(Design.parse(t.extra["generator"]["design"]), t).objective for t in tasks]
@@ -78,7 +93,7 @@ def _body(args: argparse.Namespace) -> int:
     print(f"{len(tasks)} validation cells random-dense/train/{args.first}..; score against the generating design")
     print("| model | designer | success | mean score |\n|---|---|---:|---:|")
     for m in args.models:
-        for mode, success, mean in rows(m, tasks, refs, args.ga, args.seed):
+        for mode, success, mean in rows(m, tasks, refs, args.ga, args.seed, args.surrogate if m != "ga" else None):
             print(f"| {m} | {mode} | {success:.3f} | {mean:.4f} |", flush=True)
     return 0
 

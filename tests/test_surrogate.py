@@ -1,0 +1,145 @@
+"""The GA's learned feasibility screen: real GA runs for data, a real (tiny) fit, the file, the screened GA."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # evaluate.py is a top-level script
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from moirs_gym.agents.common import Archive  # noqa: E402
+from moirs_gym.agents.ga import GA  # noqa: E402
+from moirs_gym.agents.ppo import run_ppo_ga  # noqa: E402
+from moirs_gym.agents.surrogate import Surrogate, SurrogateFileError, collect_cell, fit  # noqa: E402
+from moirs_gym.data import DENSE_POLICY, DENSE_SURROGATE  # noqa: E402
+from moirs_gym.design import random_design  # noqa: E402
+from moirs_gym.distributions import task_by_index  # noqa: E402
+from moirs_gym.env import LAYOUT_VERSION  # noqa: E402
+
+CELLS = [task_by_index("random-dense", "train", i) for i in range(3)]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> tuple[Surrogate, Path, list[dict]]:
+    records = [collect_cell(("random-dense", "train", i, 30)) for i in range(3)]
+    surrogate = fit(records, CELLS, epochs=1, hidden=16)
+    path = surrogate.save(tmp_path_factory.mktemp("surrogate") / "tiny.surrogate.npz")
+    return surrogate, path, records
+
+
+def test_collect_records_every_design_of_the_ga_run_and_the_generator(tiny):
+    _, _, records = tiny
+    for i, record in enumerate(records):
+        assert record["index"] == i and record["task"] == CELLS[i].name
+        designs = [row[0] for row in record["evaluations"]]
+        assert len(designs) == len(set(designs)) == 31  # the budget and the generating design
+        assert designs[0] == CELLS[i].extra["generator"]["design"] and record["evaluations"][0][1] is True
+
+
+def test_a_saved_surrogate_loads_to_the_same_scores(tiny):
+    surrogate, path, _ = tiny
+    designs = [random_design(np.random.default_rng(s)) for s in range(12)]
+    again = Surrogate.load(path)
+    assert again.meta == json.loads(json.dumps(surrogate.meta))
+    np.testing.assert_allclose(again.scores(CELLS[0], designs), surrogate.scores(CELLS[0], designs), rtol=1e-6)
+    np.testing.assert_allclose(again.screen(CELLS[0])(designs), surrogate.scores(CELLS[0], designs), rtol=1e-6)
+    assert surrogate.meta["held_out"]["cells"] == 1 and surrogate.meta["trained_on"]["cells"] == 2
+
+
+def test_bad_surrogate_files_are_refused_in_one_line(tiny, tmp_path):
+    surrogate, path, _ = tiny
+    with pytest.raises(SurrogateFileError, match="no such file"):
+        Surrogate.load(tmp_path / "missing.surrogate.npz")
+    junk = tmp_path / "junk.surrogate.npz"
+    junk.write_bytes(b"not an npz")
+    with pytest.raises(SurrogateFileError, match="not a moirs-gym surrogate file"):
+        Surrogate.load(junk)
+    other = Surrogate(surrogate.net, {**surrogate.meta, "layout_version": LAYOUT_VERSION + 1})
+    with pytest.raises(SurrogateFileError, match=f"layout version {LAYOUT_VERSION + 1}.*version {LAYOUT_VERSION}"):
+        Surrogate.load(other.save(tmp_path / "other.surrogate.npz"))
+    pickled = tmp_path / "pickled.surrogate.npz"
+    np.savez(pickled, meta=np.array([{"format": "x"}], dtype=object))
+    with pytest.raises(SurrogateFileError, match=str(pickled)):
+        Surrogate.load(pickled)
+
+
+def test_screened_ga_evaluates_the_best_scored_of_each_bred_set():
+    task = CELLS[0]
+    asked: list[int] = []
+
+    def screen(designs):
+        asked.append(len(designs))
+        return np.array([-float(d.dof) for d in designs])  # prefers short arms: visible in the result
+
+    runs = []
+    for _ in range(2):
+        with Archive(task, 80) as archive:
+            GA(task, archive, np.random.default_rng(5), population=10, screen=screen, screen_factor=3).run()
+            runs.append([d.format() for d in archive.order])
+    assert runs[0] == runs[1] and len(runs[0]) == 80  # deterministic, within the budget
+    assert asked and set(asked) == {3}
+    with Archive(task, 80) as archive:
+        GA(task, archive, np.random.default_rng(5), population=10).run()
+        plain = [d.format() for d in archive.order]
+    assert plain[:10] == runs[0][:10]  # the same first population: the screen picks children only
+    n = 40
+    dof = lambda xs: np.mean([x.count("-") + 1 for x in xs[10:n]])  # noqa: E731
+    assert dof(runs[0]) < dof(plain)
+
+
+def test_policy_seeded_ga_with_the_shipped_surrogate():
+    task = task_by_index("random-dense", "test", 0)
+    result = run_ppo_ga(task, model=DENSE_POLICY, surrogate=DENSE_SURROGATE, budget=60, population=10, seed=1)
+    assert result.evaluations == 60 and result.params["mode"] == "policy-seeded-screened-ga"
+    assert result.params["screen_factor"] == 4 and result.params["surrogate"] == str(DENSE_SURROGATE)
+    again = run_ppo_ga(task, model=DENSE_POLICY, surrogate=DENSE_SURROGATE, budget=60, population=10, seed=1)
+    assert again.design == result.design
+
+
+def test_make_surrogate_script_resumes_and_keeps_foreign_folders(tmp_path):
+    import make_surrogate  # scripts/ is not a package
+
+    out = tmp_path / "s"
+    assert make_surrogate.main(["--cells", "2", "--budget", "10", "--epochs", "1", "--out", str(out)]) == 0
+    journal = (out / make_surrogate.JOURNAL).read_text()
+    assert len(journal.splitlines()) == 2 and Surrogate.load(out / make_surrogate.OUTPUT)
+    assert make_surrogate.main(["--cells", "2", "--budget", "10", "--epochs", "1", "--out", str(out)]) == 0
+    assert (out / make_surrogate.JOURNAL).read_text() == journal  # nothing collected again
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    assert make_surrogate.main(["--cells", "2", "--out", str(mine)]) == 2
+    assert (mine / "notes.txt").read_text() == "keep" and len(list(mine.iterdir())) == 1
+
+
+def test_evaluate_runs_the_screened_ppo_ga_as_its_own_mode(tmp_path, capsys):
+    import evaluate
+
+    out = tmp_path / "study"
+    base = ["--agents", "ppo-ga", "--model", str(DENSE_POLICY), "--distribution", "random-dense", "--split", "test"]
+    base += ["--n-tasks", "1", "--budget", "30", "--seeds", "0", "--out", str(out)]
+    assert evaluate.main([*base, "--surrogate", str(DENSE_SURROGATE)]) == 0
+    rows = json.loads((out / "results.json").read_text())["runs"]
+    assert [(r["agent"], r["mode"], r["evaluations"]) for r in rows] == [("ppo-ga", "screened", 30)]
+    assert evaluate.main(["--agents", "ga", "--surrogate", str(DENSE_SURROGATE), "--out", str(tmp_path / "x")]) == 2
+    assert "--surrogate is for the agent ppo-ga" in capsys.readouterr().err
+
+
+def test_design_cli_refuses_a_surrogate_for_another_agent_and_a_bad_file(tmp_path, capsys):
+    from moirs_gym.cli import main as cli_main
+
+    args = ["design", "--task", "case-I-A", "--budget", "20", "--no-verify"]
+    assert cli_main([*args, "--agent", "ga", "--surrogate", str(DENSE_SURROGATE), "--out", str(tmp_path / "a")]) == 2
+    assert "--surrogate is for --agent ppo-ga, not ga" in capsys.readouterr().err
+    bad = tmp_path / "bad.surrogate.npz"
+    bad.write_bytes(b"junk")
+    ppo_ga = ["--agent", "ppo-ga", "--model", str(DENSE_POLICY), "--surrogate", str(bad), "--out", str(tmp_path / "b")]
+    assert cli_main([*args, *ppo_ga]) == 2
+    assert f"surrogate file {bad}: not a moirs-gym surrogate file" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
