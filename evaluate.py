@@ -77,6 +77,8 @@ MAX_RUNS = 100_000  # runs of one study (agents x seeds x tasks x budgets)
 MAX_LIST = 100  # values of --budget / --seeds
 AGENT_MODE_OPTIONS = ("agents", "model", "surrogate", "tasks", "distribution", "split", "n_tasks")
 RESULT_FILES = ("results.csv", "results.json", "results.md", "success.png")
+# A table row per designer: the modes that are designers of their own, by label (else the agent's name).
+MODE_LABELS = {"zero-shot": "ppo zero-shot", "best-of-k": "ppo best-of-k", "screened": "ppo-ga screened"}
 
 
 class UsageError(InputError):
@@ -424,9 +426,7 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
     groups: dict[tuple[str, int], list[dict]] = {}
     for r in rows:
-        label = (
-            "ppo zero-shot" if r["mode"] == "zero-shot" else "ppo best-of-k" if r["mode"] == "best-of-k" else r["agent"]
-        )
+        label = MODE_LABELS.get(r["mode"], r["agent"])
         groups.setdefault((label, r["budget"]), []).append(r)
     out = []
     for (label, budget), rs in groups.items():

@@ -127,6 +127,9 @@ def test_evaluate_runs_the_screened_ppo_ga_as_its_own_mode(tmp_path, capsys):
     assert evaluate.main([*base, "--surrogate", str(DENSE_SURROGATE)]) == 0
     rows = json.loads((out / "results.json").read_text())["runs"]
     assert [(r["agent"], r["mode"], r["evaluations"]) for r in rows] == [("ppo-ga", "screened", 30)]
+    plain = {**rows[0], "mode": "ppo-ga", "score": 0.0}
+    table = evaluate.summarize([rows[0], plain])
+    assert sorted((t["agent"], t["runs"]) for t in table) == [("ppo-ga", 1), ("ppo-ga screened", 1)]
     assert evaluate.main(["--agents", "ga", "--surrogate", str(DENSE_SURROGATE), "--out", str(tmp_path / "x")]) == 2
     assert "--surrogate is for the agent ppo-ga" in capsys.readouterr().err
 
