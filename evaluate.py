@@ -78,7 +78,13 @@ MAX_LIST = 100  # values of --budget / --seeds
 AGENT_MODE_OPTIONS = ("agents", "model", "surrogate", "tasks", "distribution", "split", "n_tasks")
 RESULT_FILES = ("results.csv", "results.json", "results.md", "success.png")
 # A table row per designer: the modes that are designers of their own, by label (else the agent's name).
-MODE_LABELS = {"zero-shot": "ppo zero-shot", "best-of-k": "ppo best-of-k", "screened": "ppo-ga screened"}
+MODE_LABELS = {
+    "zero-shot": "ppo zero-shot",
+    "best-of-k": "ppo best-of-k",
+    "zero-shot-screened": "ppo zero-shot screened",
+    "best-of-k-screened": "ppo best-of-k screened",
+    "screened": "ppo-ga screened",
+}
 
 
 class UsageError(InputError):
@@ -95,7 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--surrogate",
         type=Path,
-        help="ppo-ga: screen the GA's children with this feasibility surrogate (*.surrogate.npz; mode 'screened')",
+        help="ppo, ppo-ga: screen with this feasibility surrogate (*.surrogate.npz): ppo evaluates the designs it "
+        "ranks first of 1024 policy samples, ppo-ga its GA's children (modes *-screened, screened)",
     )
     p.add_argument("--tasks", nargs="+", type=Path, help="task files or folders of them (*.yaml, *.yml, *.json)")
     p.add_argument("--distribution", help="a task distribution (random-clutter, random-farm, random-dense)")
@@ -181,7 +188,7 @@ class Job:
     model: str | None
     trust_model: bool = False  # --model may be a stable-baselines3 zip (not part of the run's identity)
     fixed: str | None = None  # fixed-arm, fixed-portfolio: the scripts/fixed_arm.py result they come from
-    surrogate: str | None = None  # ppo-ga: the feasibility screen of its GA (agents/surrogate.py)
+    surrogate: str | None = None  # ppo, ppo-ga: the feasibility screen (agents/surrogate.py)
 
 
 def load_job_task(ref: tuple[str, ...]):
@@ -224,8 +231,9 @@ def run_job(job: Job) -> dict[str, Any]:
     elif job.agent == "ppo":
         from moirs_gym.agents.ppo import run_generalist
 
-        samples = 1 if job.mode == "zero-shot" else job.budget
-        result = run_generalist(task, model=_policy(job.model, job.trust_model), samples=samples, seed=job.seed)
+        samples = 1 if job.mode.startswith("zero-shot") else job.budget
+        policy = _policy(job.model, job.trust_model)
+        result = run_generalist(task, model=policy, samples=samples, seed=job.seed, surrogate=_surrogate(job.surrogate))
     elif job.agent == "ppo-ga":
         from moirs_gym.agents.ppo import run_ppo_ga
 
@@ -281,8 +289,8 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
     if args.fixed is not None and not fixed:
         raise UsageError(f"--fixed is for the agents {' and '.join(FIXED_AGENTS)}, not {args.agents}")
     if args.surrogate is not None:
-        if "ppo-ga" not in agents:
-            raise UsageError(f"--surrogate is for the agent ppo-ga, not {args.agents}")
+        if not {"ppo", "ppo-ga"} & set(agents):
+            raise UsageError(f"--surrogate is for the agents ppo and ppo-ga, not {args.agents}")
         from moirs_gym.agents.surrogate import SurrogateFileError
 
         try:
@@ -345,8 +353,10 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
                     k = len(load_fixed(args.fixed, agent))
                     jobs.append(Job(agent, agent, k, ref, seed, None, False, str(args.fixed)))
                 elif agent == "ppo":
-                    jobs.append(Job(agent, "zero-shot", 1, ref, seed, model, trust))
-                    jobs += [Job(agent, "best-of-k", b, ref, seed, model, trust) for b in budgets if b > 1]
+                    sur, tag = (None, "") if args.surrogate is None else (str(args.surrogate), "-screened")
+                    jobs.append(Job(agent, "zero-shot" + tag, 1, ref, seed, model, trust, surrogate=sur))
+                    best_of = [b for b in budgets if b > 1]
+                    jobs += [Job(agent, "best-of-k" + tag, b, ref, seed, model, trust, surrogate=sur) for b in best_of]
                 elif agent == "ppo-ga" and args.surrogate is not None:
                     surrogate = str(args.surrogate)
                     jobs += [Job(agent, "screened", b, ref, seed, model, trust, surrogate=surrogate) for b in budgets]

@@ -32,8 +32,8 @@ from moirs_gym.agents import policy_file
 from moirs_gym.agents.common import Archive, DesignResult, Progress, history_row, result_from
 from moirs_gym.agents.policy_file import POLICY_CLASS, PolicyFileError
 from moirs_gym.data import PPO_CONFIG as DEFAULT_CONFIG
-from moirs_gym.design import Design
-from moirs_gym.env import LAYOUT_VERSION, DesignEnv
+from moirs_gym.design import Design, Gene, can_stop
+from moirs_gym.env import ACTION_GENES, LAYOUT_VERSION, STOP, DesignEnv, encode_design, encode_task, gene_mask
 from moirs_gym.errors import InputError, one_line
 from moirs_gym.evaluator import Evaluation, Settings
 from moirs_gym.task import Task
@@ -43,6 +43,9 @@ from moirs_gym.task import Task
 MAX_EPISODES_PER_EVALUATION = 10
 DEFAULT_SAMPLES = 16  # --agent ppo --model FILE alone: best of 16 distinct designs
 REPEAT_HEATING, MAX_TEMPERATURE = 1.5, 20.0  # sample_designs: how a repeated design raises the temperature
+# Screened generalist: policy designs sampled (not evaluated) for the surrogate to rank; 1024 beat 256 on
+# validation (docs/ppo.md) and costs ~0.2 s a task.
+DEFAULT_CANDIDATES, MAX_CANDIDATES = 1024, 1 << 16
 
 
 # MaskablePPO keyword arguments a config (or a policy file's description) may set, with their checks;
@@ -522,6 +525,59 @@ def sample_designs(
     return designs
 
 
+def complete_designs(
+    model: Any, task: Task, prefixes: Sequence[tuple[Gene, ...]], temperature: float = 1.0
+) -> list[Design]:
+    """The policy's sampled completion of each design prefix on ``task``, as its masked episodes would
+    go, without evaluating: the open prefixes advance together, one batched policy pass per gene,
+    until STOP or until nothing but STOP is allowed."""
+    import torch
+
+    task_obs = encode_task(task)
+    cons = task.conventional_only
+    genes = [tuple(p) for p in prefixes]
+    open_ = [i for i, g in enumerate(genes) if gene_mask(g, cons).any()]
+    while open_:
+        obs = {"design": np.stack([encode_design(genes[i]) for i in open_])}
+        obs.update({k: np.repeat(v[None], len(open_), axis=0) for k, v in task_obs.items()})
+        masks = np.zeros((len(open_), STOP + 1), dtype=bool)
+        for row, i in enumerate(open_):
+            masks[row, :STOP] = gene_mask(genes[i], cons)
+            masks[row, STOP] = can_stop(genes[i])
+        obs_t, _ = model.policy.obs_to_tensor(obs)
+        with torch.no_grad():
+            logits = model.policy.get_distribution(obs_t, action_masks=masks).distribution.logits
+            actions = torch.distributions.Categorical(logits=logits / temperature).sample().tolist()
+        still = []
+        for i, a in zip(open_, actions, strict=True):
+            if a != STOP:
+                genes[i] = (*genes[i], ACTION_GENES[a])
+                if gene_mask(genes[i], cons).any():
+                    still.append(i)
+        open_ = still
+    return [Design(g) for g in genes]
+
+
+def screened_designs(
+    policy: Any,
+    archive: Archive,
+    k: int,
+    surrogate: Any,
+    candidates: int = DEFAULT_CANDIDATES,
+    temperature: float = 1.0,
+    history: list[dict] | None = None,
+) -> tuple[list[Design], int]:
+    """The ``k`` designs the surrogate ranks most likely feasible among ``candidates`` policy samples,
+    evaluated through the archive; returns them and the number of distinct candidates."""
+    pool = list(dict.fromkeys(complete_designs(policy, archive.task, [()] * candidates, temperature)))
+    order = np.argsort(-surrogate.scores(archive.task, pool), kind="stable")
+    chosen = [pool[i] for i in order[: min(k, archive.remaining)]]
+    evaluations = archive.evaluate(chosen)
+    if history is not None:
+        history.append(history_row(1, archive, [e for e in evaluations if e is not None], "ppo screened"))
+    return chosen, len(pool)
+
+
 def _policy_of(model: str | Path | Any, trust_model: bool) -> Any:
     return load_model(model, trust_model=trust_model) if isinstance(model, (str, Path)) else model
 
@@ -540,8 +596,14 @@ def run_generalist(
     budget: int | None = None,
     trust_model: bool = False,
     temperature: float = 1.0,
+    surrogate: str | Path | Any | None = None,
+    candidates: int = DEFAULT_CANDIDATES,
 ) -> DesignResult:
     """Design for ``task`` with a trained policy: zero-shot (``samples=1``, deterministic) or best-of-K.
+
+    With a ``surrogate`` (:mod:`moirs_gym.agents.surrogate`), the K evaluated designs are instead the
+    K that it ranks most likely feasible among ``candidates`` sampled ones (:func:`screened_designs`):
+    still K evaluations, the sampling and ranking cost no evaluation.
 
     Args:
         task: the new task.
@@ -554,25 +616,39 @@ def run_generalist(
         budget: if given, caps the unique evaluations (default: ``samples``).
         trust_model: ``model`` may be a stable-baselines3 zip (loading it runs the code it holds).
         temperature: of the sampled episodes (1: the policy's own distribution).
+        surrogate: a :class:`moirs_gym.agents.surrogate.Surrogate` or its file, to screen samples with.
+        candidates: with a surrogate, the policy designs sampled for it to rank.
     """
     import torch
 
+    from moirs_gym.agents.surrogate import load_surrogate
+
     if samples < 1:
         raise ValueError(f"samples must be at least 1, got {samples}")
+    if not 1 <= candidates <= MAX_CANDIDATES:
+        raise InputError(f"candidates must be in 1..{MAX_CANDIDATES}, got {candidates}")
     policy = _policy_of(model, trust_model)
+    screen = load_surrogate(surrogate)
     torch.manual_seed(seed)
     history: list[dict] = []
     with Archive(task, min(samples, budget or samples), workers, eval_seed, settings, progress) as archive:
-        designs = sample_designs(policy, archive, samples, temperature, history)
+        if screen is None:
+            designs = sample_designs(policy, archive, samples, temperature, history)
+        else:
+            designs, pooled = screened_designs(policy, archive, samples, screen, candidates, temperature, history)
         if archive.best is None:  # the policy only ever took invalid actions (it is masked: should not happen)
             raise RuntimeError("the policy produced no complete design")
         params = {
-            "mode": "zero-shot" if samples == 1 else "best-of-k",
+            "mode": ("zero-shot" if samples == 1 else "best-of-k") + ("" if screen is None else "-screened"),
             "samples": samples,
             "distinct": len(designs),
             "temperature": temperature,
             "eval_seed": eval_seed,
         }
+        if screen is not None:
+            params.update(candidates=candidates, distinct_candidates=pooled)
+            if isinstance(surrogate, (str, Path)):
+                params["surrogate"] = str(surrogate)
         if isinstance(model, (str, Path)):
             params["model"] = str(model)
         return result_from("ppo", archive, history, seed, params)

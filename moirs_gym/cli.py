@@ -275,8 +275,9 @@ def _args_design(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--surrogate",
         type=Path,
-        help="ppo-ga: evaluate only the child a feasibility surrogate ranks first of 4 bred (*.surrogate.npz; the "
-        "shipped one for Design-v1 cells: assets/policies/dense_v1.surrogate.npz, docs/ppo.md)",
+        help="a learned feasibility screen (*.surrogate.npz; the shipped one for Design-v1 cells: "
+        "assets/policies/dense_v1.surrogate.npz, docs/ppo.md). ppo: evaluate the K designs it ranks first of 1024 "
+        "policy samples; ppo-ga: the GA evaluates only the child it ranks first of 4 bred",
     )
     p.add_argument(
         "--no-verify",
@@ -334,8 +335,8 @@ def cmd_design(args: argparse.Namespace) -> int:
     if args.model is not None:
         limits.readable_file(args.model, "--model")
     if args.surrogate is not None:
-        if args.agent != "ppo-ga":
-            raise CLIError(f"--surrogate is for --agent ppo-ga, not {args.agent}")
+        if args.agent not in ("ppo", "ppo-ga"):
+            raise CLIError(f"--surrogate is for --agent ppo and ppo-ga, not {args.agent}")
         from moirs_gym.agents.surrogate import Surrogate
 
         Surrogate.load(limits.readable_file(args.surrogate, "--surrogate"))  # a bad file fails before any work

@@ -10,8 +10,9 @@ benchmark's ``clip(1 - log(objective / ref) / log(100), 0, 1)`` with that design
 ``ref``. That reads higher than the test score (the GA's references are lighter than most
 generators) and serves to compare policies, not as a leaderboard figure. Per model it prints
 success and mean score of zero-shot (1 evaluation), best-of-16 distinct (16) and, with ``--ga``,
-the policy-seeded GA at 200 evaluations (and, with ``--surrogate``, the same GA with its children
-screened by that surrogate); ``ga`` as a MODEL gives the plain GA at 200.
+the policy-seeded GA at 200 evaluations (and, with ``--surrogate``, zero-shot and best-of-16 of the
+designs that surrogate ranks first among 1024 policy samples, and the policy-seeded GA with its
+children screened by it); ``ga`` as a MODEL gives the plain GA at 200.
 """
 
 from __future__ import annotations
@@ -68,6 +69,9 @@ def rows(
         from moirs_gym.agents.surrogate import Surrogate
 
         screen = Surrogate.load(surrogate)
+        for m, k in (("zero-shot screened", 1), ("best-of screened", 16)):
+            runs = [run_generalist(t, model=policy, samples=k, seed=seed, surrogate=screen) for t in tasks]
+            out.append(summary(f"{m} {k}", runs))
         screened = [run_ppo_ga(t, model=policy, budget=200, seed=seed, surrogate=screen) for t in tasks]
         out.append(summary("ppo-ga screened 200", screened))
     return out

@@ -127,11 +127,16 @@ def test_evaluate_runs_the_screened_ppo_ga_as_its_own_mode(tmp_path, capsys):
     assert evaluate.main([*base, "--surrogate", str(DENSE_SURROGATE)]) == 0
     rows = json.loads((out / "results.json").read_text())["runs"]
     assert [(r["agent"], r["mode"], r["evaluations"]) for r in rows] == [("ppo-ga", "screened", 30)]
+    base[1], base[-1] = "ppo", str(tmp_path / "generalist")
+    assert evaluate.main([*base, "--surrogate", str(DENSE_SURROGATE)]) == 0
+    generalist = json.loads((tmp_path / "generalist" / "results.json").read_text())["runs"]
+    modes = sorted((r["mode"], r["evaluations"]) for r in generalist)
+    assert modes == [("best-of-k-screened", 30), ("zero-shot-screened", 1)]
     plain = {**rows[0], "mode": "ppo-ga", "score": 0.0}
     table = evaluate.summarize([rows[0], plain])
     assert sorted((t["agent"], t["runs"]) for t in table) == [("ppo-ga", 1), ("ppo-ga screened", 1)]
     assert evaluate.main(["--agents", "ga", "--surrogate", str(DENSE_SURROGATE), "--out", str(tmp_path / "x")]) == 2
-    assert "--surrogate is for the agent ppo-ga" in capsys.readouterr().err
+    assert "--surrogate is for the agents ppo and ppo-ga" in capsys.readouterr().err
 
 
 def test_design_cli_refuses_a_surrogate_for_another_agent_and_a_bad_file(tmp_path, capsys):
@@ -139,10 +144,32 @@ def test_design_cli_refuses_a_surrogate_for_another_agent_and_a_bad_file(tmp_pat
 
     args = ["design", "--task", "case-I-A", "--budget", "20", "--no-verify"]
     assert cli_main([*args, "--agent", "ga", "--surrogate", str(DENSE_SURROGATE), "--out", str(tmp_path / "a")]) == 2
-    assert "--surrogate is for --agent ppo-ga, not ga" in capsys.readouterr().err
+    assert "--surrogate is for --agent ppo and ppo-ga, not ga" in capsys.readouterr().err
     bad = tmp_path / "bad.surrogate.npz"
     bad.write_bytes(b"junk")
     ppo_ga = ["--agent", "ppo-ga", "--model", str(DENSE_POLICY), "--surrogate", str(bad), "--out", str(tmp_path / "b")]
     assert cli_main([*args, *ppo_ga]) == 2
     assert f"surrogate file {bad}: not a moirs-gym surrogate file" in capsys.readouterr().err
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_screened_generalist_evaluates_the_top_ranked_of_its_samples():
+    import torch
+
+    from moirs_gym.agents.ppo import complete_designs, load_model, run_generalist, screened_designs
+
+    task = task_by_index("random-dense", "test", 3)
+    policy, surrogate = load_model(DENSE_POLICY), Surrogate.load(DENSE_SURROGATE)
+    torch.manual_seed(7)
+    pool = list(dict.fromkeys(complete_designs(policy, task, [()] * 64)))
+    assert all(d.is_valid(task.conventional_only) for d in pool) and len(pool) > 4
+    expected = [pool[i] for i in np.argsort(-surrogate.scores(task, pool), kind="stable")[:4]]
+    torch.manual_seed(7)
+    with Archive(task, 4) as archive:
+        chosen, distinct = screened_designs(policy, archive, 4, surrogate, candidates=64)
+        assert chosen == expected and distinct == len(pool) and archive.order == expected
+    result = run_generalist(task, model=policy, samples=4, seed=7, surrogate=surrogate, candidates=64)
+    assert result.evaluations == 4 and result.params["mode"] == "best-of-k-screened"
+    assert result.design in expected and result.params["distinct_candidates"] == len(pool)
+    zero = run_generalist(task, model=policy, samples=1, seed=7, surrogate=surrogate, candidates=64)
+    assert zero.evaluations == 1 and zero.design == expected[0] and zero.params["mode"] == "zero-shot-screened"
