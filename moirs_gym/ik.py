@@ -49,12 +49,12 @@ class IKResult:
 
 
 @kernel
-def _fk_tool(jf, lf, base, q, zs, ps, tool):
-    """tool0 (4x4 into ``tool``) and each joint's axis z_i and origin p_i (into ``zs``, ``ps``)."""
+def _fk_tool(jf, lf, base, q, zs, ps, tool, j, f):
+    """tool0 (4x4 into ``tool``) and each joint's axis z_i and origin p_i (into ``zs``, ``ps``); ``j`` and
+    ``f`` (4, 4) are scratch space."""
     n = q.shape[0]
-    t = base.copy()
-    j = np.empty((4, 4))
-    f = np.empty((4, 4))
+    t = tool
+    t[:, :] = base
     for i in range(n):
         for r in range(3):
             for c in range(4):
@@ -72,7 +72,6 @@ def _fk_tool(jf, lf, base, q, zs, ps, tool):
             for c in range(4):
                 t[r, c] = f[r, 0] * lf[i, 0, c] + f[r, 1] * lf[i, 1, c] + f[r, 2] * lf[i, 2, c]
             t[r, 3] += f[r, 3]
-    tool[:, :] = t
 
 
 @kernel
@@ -131,6 +130,8 @@ def _solve_batch(
     zs = np.empty((n, 3))
     ps = np.empty((n, 3))
     tool = np.empty((4, 4))
+    j_scratch = np.empty((4, 4))
+    f_scratch = np.empty((4, 4))
     jac = np.empty((6, n))
     e = np.empty(6)
     a = np.empty((n, n))
@@ -150,7 +151,7 @@ def _solve_batch(
             stall = 0
             for _ in range(max_iter):
                 iters += 1
-                _fk_tool(jf, lf, base, q, zs, ps, tool)
+                _fk_tool(jf, lf, base, q, zs, ps, tool, j_scratch, f_scratch)
                 perr, aerr = _measure_one(tool, pos_t[ti], rot_t[ti], mode)
                 perr_out[ti, si], aerr_out[ti, si] = perr, aerr
                 if perr <= tol_p and aerr <= tol_a:
