@@ -78,10 +78,11 @@ class Evaluation:
         return asdict(self)
 
 
-def _seed_for(robot: str, task_key: str, seed: int) -> np.random.Generator:
-    """An RNG that depends only on (robot, task, seed): results do not depend on evaluation order."""
+def _seed_for(robot: str, task_key: str, seed: int) -> int:
+    """The IK's RNG seed (``np.random.default_rng``'s), from (robot, task, seed) alone: results do not
+    depend on evaluation order."""
     digest = hashlib.sha256(f"{robot}|{task_key}|{seed}".encode()).digest()
-    return np.random.default_rng(int.from_bytes(digest[:8], "little"))
+    return int.from_bytes(digest[:8], "little")
 
 
 class Evaluator:
@@ -135,13 +136,12 @@ class Evaluator:
     def _evaluate(self, chain: Chain, task: Task, seed: int) -> Evaluation:
         start = time.perf_counter()
         s = self.settings
-        rng = _seed_for(chain.name, task.key(), seed)
         targets, base = self._task_arrays(task)
         tol_angle = np.radians(task.tolerance_angle_deg)
         ik = solve(
             chain,
             targets,
-            rng,
+            _seed_for(chain.name, task.key(), seed),
             seeds=s.seeds,
             enough=s.enough,
             tol_position=task.tolerance_position,

@@ -13,6 +13,7 @@ import numpy as np
 
 from moirs_gym.jit import kernel
 from moirs_gym.kinematics import Chain, reach_bound
+from moirs_gym.pcg import uniform, words
 
 MODE_CODES = {"position": 0, "axis": 1, "pose": 2}
 
@@ -104,7 +105,8 @@ def _solve_batch(
     pos_t,
     rot_t,
     modes,
-    q0,
+    entropy,
+    seeds,
     first_joint,
     reach,
     lo,
@@ -119,10 +121,16 @@ def _solve_batch(
 ):
     """Every start of every TSL in turn; a TSL stops once ``enough`` starts have converged, and once one TSL
     has failed the others stop at their first success. A TSL farther than ``reach`` from ``first_joint``
-    (the first joint's origin) gets a single start. Returns q, the errors, whether each start converged
-    and the iterations run."""
-    n_t, n_s, n = q0.shape
-    q_out = q0.copy()
+    (the first joint's origin) gets a single start. The ``seeds`` starts of each TSL are uniform in the
+    joint limits, drawn from ``np.random.default_rng(entropy)`` (``entropy``: :func:`moirs_gym.pcg.words`).
+    Returns q, the errors, whether each start converged and the iterations run."""
+    n_t, n_s, n = pos_t.shape[0], seeds, lo.shape[0]
+    # rng.uniform(lo, hi, (n_t, n_s, n)), draw for draw: lo + (hi - lo) * rng.random(...)
+    q_out = uniform(entropy, n_t * n_s * n).reshape((n_t, n_s, n))
+    for ti in range(n_t):
+        for si in range(n_s):
+            for r in range(n):
+                q_out[ti, si, r] = lo[r] + (hi[r] - lo[r]) * q_out[ti, si, r]
     converged = np.zeros((n_t, n_s), dtype=np.bool_)
     perr_out = np.full((n_t, n_s), np.inf)
     aerr_out = np.full((n_t, n_s), np.inf)
@@ -244,7 +252,7 @@ def _solve_batch(
 def solve(
     chain: Chain,
     targets: Targets,
-    rng: np.random.Generator,
+    entropy: int,
     seeds: int = 16,
     enough: int | None = None,
     tol_position: float = 0.005,
@@ -255,24 +263,21 @@ def solve(
     ang_weight: float = 0.3,
     max_step: float = 0.6,
 ) -> IKResult:
-    """Damped least squares from up to ``seeds`` random starts per TSL.
+    """Damped least squares from up to ``seeds`` random starts per TSL, drawn uniformly in the joint limits
+    by ``np.random.default_rng(entropy)`` (an integer in [0, 2**64)).
 
     A TSL stops once ``enough`` starts have converged (default: all of them may run); a start stops
     when within tolerance or after 6 steps without improvement, so an unreachable TSL is cheap. Once a
     TSL has failed (the design is then infeasible), later TSLs stop at their first success, and TSLs
     farther than the arm can reach get a single start.
     """
-    n = chain.dof
-    # rng.uniform(lower, upper, size), draw for draw, without its broadcasting overhead
-    span = chain.joint_upper - chain.joint_lower
-    q0 = chain.joint_lower + span * rng.random((len(targets), seeds, n))
     base = np.eye(4) if base is None else np.asarray(base, dtype=float)
     # A TSL beyond the arm's reach gets a single start: enough for a graded "closest attempt".
     first_joint, reach = (base @ chain.joint_fixed[0])[:3, 3], reach_bound(chain) + tol_position
     modes = np.asarray(targets.modes, dtype=np.int64)
     q, perr, aerr, converged, iters = _solve_batch(
         chain.joint_fixed, chain.link_fixed, base,
-        targets.positions, targets.rotations, modes, q0, first_joint, reach,
+        targets.positions, targets.rotations, modes, words(entropy), seeds, first_joint, reach,
         chain.joint_lower, chain.joint_upper, tol_position, tol_angle, max_iterations, damping,
         ang_weight, max_step, seeds if enough is None else enough,
     )  # fmt: skip
