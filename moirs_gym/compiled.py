@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from moirs_gym.jit import kernel
-from moirs_gym.kinematics import _FRAME_ORDER, GRAVITY, Chain, Part
+from moirs_gym.kinematics import _FRAME_ORDER, GRAVITY, Chain, PartRows
 
 UNREACHED_ANGLE_WEIGHT = 0.3  # m per rad: how an unreached TSL's closest attempt weighs its angle error
 
@@ -50,7 +50,7 @@ def _pose(jf, lf, base, q, codes, local, mass_com, payload, frames, cur, moment,
                 cur[r, c] = fl[r, 0] * lf[i, 0, c] + fl[r, 1] * lf[i, 1, c] + fl[r, 2] * lf[i, 2, c]
             cur[r, 3] += fl[r, 3]
     for k in range(codes.shape[0]):
-        f = frames[codes[k, 0]]
+        f = frames[codes[k, 0] * n + codes[k, 1]]
         for r in range(3):
             for c in range(4):
                 poses[k, r, c] = f[r, 0] * local[k, 0, c] + f[r, 1] * local[k, 1, c] + f[r, 2] * local[k, 2, c]
@@ -63,7 +63,7 @@ def _pose(jf, lf, base, q, codes, local, mass_com, payload, frames, cur, moment,
         for r in range(3):
             moment[r] = payload * cur[r, 3]
         for k in range(codes.shape[0]):
-            if codes[k, 1] >= i:
+            if codes[k, 2] >= i:
                 mass = mass_com[k, 0]
                 total += mass
                 for r in range(3):
@@ -160,35 +160,21 @@ def _prefer(within, effort, a, b):
 class Tables:
     """A chain's per-part arrays for the kernels."""
 
-    codes: np.ndarray  # (K, 2): the part's frame in [inputs, joints, flanges] stacked, the last joint it moves with
+    codes: np.ndarray  # (K, 3): the part's frame (0 input, 1 joint, 2 flange), module, last joint it moves with
     local: np.ndarray  # (K, 4, 4) its placement in that frame
     mass_com: np.ndarray  # (K, 4): its mass and centre of mass (in the part frame)
 
 
-_ROWS: dict[int, tuple[Part, tuple]] = {}
-
-
-def _row(part: Part) -> tuple[int, int, int, np.ndarray, tuple[float, ...]]:
-    """A part's frame (0 input, 1 joint, 2 flange), module, last joint it moves with, placement and
-    (mass, centre of mass), looked up by the part's identity (the entry keeps the part alive)."""
-    hit = _ROWS.get(id(part))
-    if hit is not None and hit[0] is part:
-        return hit[1]
-    if len(_ROWS) > 4096:
-        _ROWS.clear()
-    row = (_FRAME_ORDER[part.frame], part.module, part.moves_with, part.local, (part.mass, *part.com))
-    _ROWS[id(part)] = (part, row)
-    return row
+_ROWS = PartRows(
+    lambda part: ((_FRAME_ORDER[part.frame], part.module, part.moves_with), part.local, (part.mass, *part.com)),
+    ((3,), (4, 4), (4,)),
+    (np.int64, float, float),
+)
 
 
 @functools.lru_cache(maxsize=512)
 def tables(chain: Chain) -> Tables:
-    n, rows = chain.dof, [_row(part) for part in chain.parts]
-    return Tables(
-        np.array([(frame * n + module, moves) for frame, module, moves, _, _ in rows], dtype=np.int64).reshape(-1, 2),
-        np.array([r[3] for r in rows], dtype=float).reshape(-1, 4, 4),
-        np.array([r[4] for r in rows], dtype=float).reshape(-1, 4),
-    )
+    return Tables(*_ROWS.of(chain.parts))
 
 
 def candidates(chain: Chain, ik, base: np.ndarray, payload_kg: float) -> tuple[np.ndarray, ...]:

@@ -107,6 +107,68 @@ class Part:
         return self.module if self.frame == "flange" else self.module - 1
 
 
+class PartRows:
+    """Arrays derived from parts, computed once per distinct part and kept row by row, so that a new
+    chain's arrays are a fancy index of the parts' rows instead of arrays built part by part.
+
+    ``derive(part)`` gives one value per column: an array of the column's ``shape``, or for a ragged
+    column (``shape[0]`` None) any number of rows of ``shape[1:]``, which :meth:`of` returns padded with
+    zeros to the widest part's, with their counts. Parts are looked up by identity (hashing a part's
+    arrays and primitives costs more than the rest of a design's set-up); an entry keeps its part
+    alive, so the id is not reused.
+    """
+
+    MAX_PARTS = 1 << 14  # past this many distinct parts the table starts afresh
+
+    def __init__(self, derive, shapes: tuple[tuple, ...], dtypes: tuple):
+        self._derive, self._shapes, self._dtypes = derive, shapes, dtypes
+        self._clear()
+
+    def _clear(self) -> None:
+        self._index: dict[int, tuple[Part, int]] = {}
+        # Ragged columns are padded to the widest part so far (and widened when a wider one comes).
+        self._columns = [
+            np.zeros((64, *((1, *s[1:]) if s[0] is None else s)), d)
+            for s, d in zip(self._shapes, self._dtypes, strict=True)
+        ]
+        self._counts = [np.zeros(64, np.int64) if s[0] is None else None for s in self._shapes]
+
+    def of(self, parts: tuple[Part, ...]) -> list:
+        """Per column, the rows of ``parts`` stacked: an array (K, *shape), or for a ragged column a pair
+        (rows (K, W, *shape[1:]), padded with zeros to a width W, and each part's count of them (K,))."""
+        if len(self._index) >= self.MAX_PARTS:
+            self._clear()
+        index = self._index
+        rows = np.array([(index.get(id(part)) or self._add(part))[1] for part in parts], dtype=np.intp)
+        out = []
+        for column, counts in zip(self._columns, self._counts, strict=True):
+            if counts is None:
+                out.append(column[rows])
+                continue
+            out.append((column[rows], counts[rows]))
+        return out
+
+    def _add(self, part: Part) -> tuple[Part, int]:
+        row = len(self._index)
+        if row == len(self._columns[0]):  # full: double the rows
+            self._columns = [np.concatenate([c, np.zeros_like(c)]) for c in self._columns]
+            self._counts = [None if n is None else np.concatenate([n, np.zeros_like(n)]) for n in self._counts]
+        for i, value in enumerate(self._derive(part)):
+            if self._counts[i] is None:
+                self._columns[i][row] = value
+                continue
+            value = np.asarray(value, dtype=self._dtypes[i]).reshape((-1, *self._shapes[i][1:]))
+            column = self._columns[i]
+            if len(value) > column.shape[1]:  # wider than any part so far: widen the padding
+                wider = np.zeros((column.shape[0], len(value), *column.shape[2:]), column.dtype)
+                wider[:, : column.shape[1]] = column
+                self._columns[i] = column = wider
+            column[row, : len(value)] = value
+            self._counts[i][row] = len(value)
+        entry = self._index[id(part)] = (part, row)
+        return entry
+
+
 @dataclass(frozen=True, eq=False)
 class Chain:
     """A serial robot's kinematic chain and parts, precomputed once (cached per design)."""

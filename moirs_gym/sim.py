@@ -18,7 +18,7 @@ from moirs_gym.bullet import BulletClient, capture_c_output
 from moirs_gym.bullet import pybullet as p
 from moirs_gym.geometry import Primitive
 from moirs_gym.jit import kernel
-from moirs_gym.kinematics import Chain, Frames, Part, rpy_matrix
+from moirs_gym.kinematics import Chain, Frames, Part, PartRows, rpy_matrix
 from moirs_gym.task import MESH, Obstacle, Task
 
 FLOOR_THICKNESS = 0.1
@@ -324,30 +324,22 @@ class Sim:
         robot = self._robots.get(chain.name)
         if robot is not None:
             return robot
-        rows = [part_row(part) for part in chain.parts]
-        taken: dict[int, int] = {}
+        taken: dict[int, int] = {}  # shape -> bodies of it taken by this chain
         bodies = []
         for part in chain.parts:
             # Shapes by the primitives' identity first: hashing them costs more than the rest of a design's set-up.
-            shape = self._shape_ids.get(id(part.primitives))
-            if shape is None or shape[0] is not part.primitives:
-                shape = self._shape_ids[id(part.primitives)] = (part.primitives, self._shape(part.primitives))
-            pool = self._pool.setdefault(shape[1], [])
-            i = taken.get(shape[1], 0)
+            hit = self._shape_ids.get(id(part.primitives))
+            if hit is None:
+                hit = self._shape_ids[id(part.primitives)] = (part.primitives, self._shape(part.primitives))
+            shape = hit[1]
+            pool = self._pool.setdefault(shape, [])
+            i = taken.get(shape, 0)
             if i == len(pool):
-                pool.append(self.client.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape[1]))
-            taken[shape[1]] = i + 1
+                pool.append(self.client.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape))
+            taken[shape] = i + 1
             bodies.append(pool[i])
-        geometry = [row.geometry for row in rows]
-        robot = _Robot(
-            bodies=bodies,
-            joints=np.array([(row.moves, row.module, row.casing) for row in rows], dtype=np.int64),
-            spheres=np.concatenate([g.spheres for g in geometry]),
-            sphere_start=np.cumsum([0] + [len(g.spheres) for g in geometry]),
-            primitives=np.concatenate([g.primitives for g in geometry]),
-            primitive_start=np.cumsum([0] + [len(g.primitives) for g in geometry]),
-            hulls=np.array([g.hull for g in geometry]),
-        )
+        joints, hulls, (spheres, sphere_count), (primitives, primitive_count) = _ROBOT_ROWS.of(chain.parts)
+        robot = _Robot(bodies, joints, spheres, sphere_count, primitives, primitive_count, hulls)
         if len(self._robots) > 256:
             self._robots.clear()
         if len(self._shape_ids) > 4096:
@@ -380,9 +372,9 @@ class Sim:
         plan = _broad_phase(
             poses,
             robot.spheres,
-            robot.sphere_start,
+            robot.sphere_count,
             robot.primitives,
-            robot.primitive_start,
+            robot.primitive_count,
             robot.hulls,
             self._boxes,
             self._target_start,
@@ -526,9 +518,9 @@ def _support(r, kind, half, u0, u1, u2):
 def _broad_phase(
     poses,
     spheres,
-    s_start,
+    s_count,
     prims,
-    p_start,
+    p_count,
     hulls,
     boxes,
     t_start,
@@ -557,7 +549,7 @@ def _broad_phase(
     candidate configuration, on arrays too small for numpy to pay off.
     """
     n_b, n_k = poses.shape[0], poses.shape[1]
-    n_s, n_t, n_prim = spheres.shape[0], t_boxes.shape[0], prims.shape[0]
+    n_t = t_boxes.shape[0]
     n_p = n_k * (n_k - 1) // 2
     quats = np.empty((n_b, n_k, 4))
     near = np.empty((n_b * n_k * (n_t + 1), 2), dtype=np.int64)  # (part, target) queries
@@ -566,8 +558,8 @@ def _broad_phase(
     pairs = np.empty((n_b * n_p, 2), dtype=np.int64)
     pair_bound = np.empty(n_b * n_p)
     pair_start = np.zeros(n_b + 1, dtype=np.int64)
-    centers = np.empty((n_s, 3))  # world centres of the spheres
-    p_centers = np.empty((n_prim, 3))  # and of the primitives
+    centers = np.empty((n_k, spheres.shape[1], 3))  # world centres of the spheres
+    p_centers = np.empty((n_k, prims.shape[1], 3))  # and of the primitives
     h_centers = np.empty((n_k, 3))  # and of the parts' hulls
     box_center = np.empty(3)
     box_half = np.empty(3)
@@ -578,14 +570,14 @@ def _broad_phase(
         for k in range(n_k):
             m = poses[b, k]
             _quaternion(m, quats[b, k])
-            for s in range(s_start[k], s_start[k + 1]):
+            for s in range(s_count[k]):
+                sph = spheres[k, s]
                 for r in range(3):
-                    centers[s, r] = (
-                        m[r, 0] * spheres[s, 0] + m[r, 1] * spheres[s, 1] + m[r, 2] * spheres[s, 2] + m[r, 3]
-                    )
-            for q in range(p_start[k], p_start[k + 1]):
+                    centers[k, s, r] = m[r, 0] * sph[0] + m[r, 1] * sph[1] + m[r, 2] * sph[2] + m[r, 3]
+            for q in range(p_count[k]):
+                prim = prims[k, q]
                 for r in range(3):
-                    p_centers[q, r] = m[r, 0] * prims[q, 1] + m[r, 1] * prims[q, 2] + m[r, 2] * prims[q, 3] + m[r, 3]
+                    p_centers[k, q, r] = m[r, 0] * prim[1] + m[r, 1] * prim[2] + m[r, 2] * prim[3] + m[r, 3]
             for r in range(3):
                 h_centers[k, r] = m[r, 0] * hulls[k, 0] + m[r, 1] * hulls[k, 1] + m[r, 2] * hulls[k, 2] + m[r, 3]
         first = n_near
@@ -596,8 +588,9 @@ def _broad_phase(
                     if not floor or joints[k, 0] < 0:
                         continue
                     bound = np.inf
-                    for q in range(p_start[k], p_start[k + 1]):
-                        bound = min(bound, p_centers[q, 2] - _support(m, prims[q, 0], prims[q, 4:], 0.0, 0.0, 1.0))
+                    for q in range(p_count[k]):
+                        lowest = p_centers[k, q, 2] - _support(m, prims[k, q, 0], prims[k, q, 4:], 0.0, 0.0, 1.0)
+                        bound = min(bound, lowest)
                 else:
                     if _box_gap2(t_boxes[t], h_centers[k]) >= (hulls[k, 3] + lim) ** 2:
                         continue  # the whole part is far from all of the target's obstacles
@@ -607,22 +600,22 @@ def _broad_phase(
                         if _box_gap2(boxes[o], h_centers[k]) >= (hulls[k, 3] + enough) ** 2:
                             continue
                         by_spheres = np.inf
-                        for s in range(s_start[k], s_start[k + 1]):
-                            d2 = _box_gap2(boxes[o], centers[s])
-                            if d2 < (spheres[s, 3] + enough) ** 2:
-                                by_spheres = min(by_spheres, np.sqrt(d2) - spheres[s, 3])
+                        for s in range(s_count[k]):
+                            d2 = _box_gap2(boxes[o], centers[k, s])
+                            if d2 < (spheres[k, s, 3] + enough) ** 2:
+                                by_spheres = min(by_spheres, np.sqrt(d2) - spheres[k, s, 3])
                         if by_spheres >= enough:
                             continue
                         for r in range(3):
                             box_center[r] = (boxes[o, 0, r] + boxes[o, 1, r]) / 2
                             box_half[r] = (boxes[o, 1, r] - boxes[o, 0, r]) / 2
                         by_axes = np.inf
-                        for q in range(p_start[k], p_start[k + 1]):
+                        for q in range(p_count[k]):
                             gap = _gap(
-                                p_centers[q],
+                                p_centers[k, q],
                                 m,
-                                prims[q, 0],
-                                prims[q, 4:],
+                                prims[k, q, 0],
+                                prims[k, q, 4:],
                                 box_center,
                                 eye,
                                 float(BOX),
@@ -652,29 +645,29 @@ def _broad_phase(
                 if d2 >= (hulls[ka, 3] + hulls[kb, 3] + lim) ** 2:
                     continue  # the two parts are far apart
                 by_spheres = np.inf
-                for s in range(s_start[ka], s_start[ka + 1]):
-                    for t in range(s_start[kb], s_start[kb + 1]):
+                for s in range(s_count[ka]):
+                    for t in range(s_count[kb]):
                         d2 = 0.0
                         for r in range(3):
-                            g = centers[s, r] - centers[t, r]
+                            g = centers[ka, s, r] - centers[kb, t, r]
                             d2 += g * g
-                        if d2 < (spheres[s, 3] + spheres[t, 3] + lim) ** 2:
-                            by_spheres = min(by_spheres, np.sqrt(d2) - spheres[s, 3] - spheres[t, 3])
+                        if d2 < (spheres[ka, s, 3] + spheres[kb, t, 3] + lim) ** 2:
+                            by_spheres = min(by_spheres, np.sqrt(d2) - spheres[ka, s, 3] - spheres[kb, t, 3])
                 if by_spheres >= lim:
                     continue
                 by_axes = np.inf
-                for q in range(p_start[ka], p_start[ka + 1]):
-                    for w in range(p_start[kb], p_start[kb + 1]):
+                for q in range(p_count[ka]):
+                    for w in range(p_count[kb]):
                         ra, rb = poses[b, ka], poses[b, kb]
                         gap = _gap(
-                            p_centers[q],
+                            p_centers[ka, q],
                             ra,
-                            prims[q, 0],
-                            prims[q, 4:],
-                            p_centers[w],
+                            prims[ka, q, 0],
+                            prims[ka, q, 4:],
+                            p_centers[kb, w],
                             rb,
-                            prims[w, 0],
-                            prims[w, 4:],
+                            prims[kb, w, 0],
+                            prims[kb, w, 4:],
                             lim,
                         )
                         by_axes = min(by_axes, gap)
@@ -738,39 +731,24 @@ def part_geometry(primitives: tuple[Primitive, ...]) -> PartGeometry:
     return geometry
 
 
-@dataclass(frozen=True)
-class PartRow:
-    """What the broad phase needs of a part: its geometry and where it sits in the chain."""
-
-    geometry: PartGeometry
-    moves: int  # the last joint it moves with (-1: the fixed base)
-    module: int
-    casing: bool  # rigid with its module's joint frame (the casing and actuator)
+def _robot_row(part: Part) -> tuple:
+    """A part's rows of :class:`_Robot`: its joints row, hull, spheres and primitives."""
+    geometry = part_geometry(part.primitives)
+    moves = (part.moves_with, part.module, part.frame == "joint")
+    return moves, geometry.hull, geometry.spheres, geometry.primitives
 
 
-_ROWS: dict[int, tuple[Part, PartRow]] = {}
-
-
-def part_row(part: Part) -> PartRow:
-    """A part's :class:`PartRow`, looked up by the part's identity (the entry keeps the part alive)."""
-    hit = _ROWS.get(id(part))
-    if hit is not None and hit[0] is part:
-        return hit[1]
-    if len(_ROWS) > 4096:
-        _ROWS.clear()
-    row = PartRow(part_geometry(part.primitives), part.moves_with, part.module, part.frame == "joint")
-    _ROWS[id(part)] = (part, row)
-    return row
+_ROBOT_ROWS = PartRows(_robot_row, ((3,), (4,), (None, 4), (None, 7)), (np.int64, float, float, float))
 
 
 @dataclass
 class _Robot:
     bodies: list[int]
     joints: np.ndarray  # (K, 3) per part: the last joint it moves with, its module, whether it is a casing
-    spheres: np.ndarray  # (S, 4) PartGeometry.spheres, part after part
-    sphere_start: np.ndarray  # (K + 1,) part k's spheres are sphere_start[k]:sphere_start[k + 1]
-    primitives: np.ndarray  # (P, 7) PartGeometry.primitives likewise
-    primitive_start: np.ndarray  # (K + 1,)
+    spheres: np.ndarray  # (K, S, 4) each part's PartGeometry.spheres, padded: part k's are spheres[k, :sphere_count[k]]
+    sphere_count: np.ndarray  # (K,)
+    primitives: np.ndarray  # (K, P, 7) PartGeometry.primitives likewise
+    primitive_count: np.ndarray  # (K,)
     hulls: np.ndarray  # (K, 4) PartGeometry.hull of each part
 
 

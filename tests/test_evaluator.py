@@ -231,7 +231,8 @@ def test_ik_reaches_fk_targets(mode):
         chain = build_chain(random_design(rng, dof=int(rng.integers(2, 7))))
         tool = forward(chain, rng.uniform(chain.joint_lower, chain.joint_upper, (1, chain.dof))).tool
         targets = Targets(tool[:, :3, 3], tool[:, :3, :3], np.array([mode]))
-        r = solve(chain, targets, rng, seeds=s.seeds, enough=s.enough, max_iterations=s.max_iterations)
+        seed = int(rng.integers(1 << 63))
+        r = solve(chain, targets, seed, seeds=s.seeds, enough=s.enough, max_iterations=s.max_iterations)
         hits += bool(r.converged.any())
     assert hits / 500 >= 0.99
 
