@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from moirs_gym.jit import kernel
-from moirs_gym.kinematics import _FRAME_ORDER, GRAVITY, Chain, PartRows
+from moirs_gym.kinematics import _FRAME_ORDER, GRAVITY, Chain, RowTable
 
 UNREACHED_ANGLE_WEIGHT = 0.3  # m per rad: how an unreached TSL's closest attempt weighs its angle error
 
@@ -165,7 +165,7 @@ class Tables:
     mass_com: np.ndarray  # (K, 4): its mass and centre of mass (in the part frame)
 
 
-_ROWS = PartRows(
+_ROWS = RowTable(
     lambda part: ((_FRAME_ORDER[part.frame], part.module, part.moves_with), part.local, (part.mass, *part.com)),
     ((3,), (4, 4), (4,)),
     (np.int64, float, float),

@@ -242,8 +242,10 @@ def _solve_batch(
                 for r in range(n):
                     v = q[r] + scale * g[r]
                     if hi[r] - lo[r] >= 2.0 * np.pi - 1e-9:
-                        # A joint whose range is the whole circle: wrap, as the joint itself does.
-                        v = lo[r] + (v - lo[r]) % (2.0 * np.pi)
+                        # A joint whose range is the whole circle: wrap, as the joint itself does. The
+                        # remainder of an offset already in [0, 2 pi) is the offset itself: no fmod then.
+                        off = v - lo[r]
+                        v = lo[r] + (off if 0.0 <= off < 2.0 * np.pi else off % (2.0 * np.pi))
                     q[r] = min(hi[r], max(lo[r], v))
         failed = failed or found == 0
     return q_out, perr_out, aerr_out, converged, iters

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,65 +108,63 @@ class Part:
         return self.module if self.frame == "flange" else self.module - 1
 
 
-class PartRows:
-    """Arrays derived from parts, computed once per distinct part and kept row by row, so that a new
-    chain's arrays are a fancy index of the parts' rows instead of arrays built part by part.
+class RowTable:
+    """Arrays derived from objects (parts, modules), computed once per distinct object and kept row by
+    row, so that a new chain's arrays are a fancy index of its objects' rows instead of arrays built
+    object by object.
 
-    ``derive(part)`` gives one value per column: an array of the column's ``shape``, or for a ragged
-    column (``shape[0]`` None) any number of rows of ``shape[1:]``, which :meth:`of` returns padded with
-    zeros to the widest part's, with their counts. Parts are looked up by identity (hashing a part's
-    arrays and primitives costs more than the rest of a design's set-up); an entry keeps its part
-    alive, so the id is not reused.
+    ``derive(obj)`` gives one value per column: an array of the column's ``shape`` (``()``: a scalar),
+    or for a ragged column (``shape[0]`` None) any number of rows of ``shape[1:]``, which :meth:`of`
+    returns padded with zeros to the widest object's, with their counts. Objects are looked up by
+    identity (hashing a part's arrays and primitives costs more than the rest of a design's set-up);
+    an entry keeps its object alive, so the id is not reused.
     """
 
-    MAX_PARTS = 1 << 14  # past this many distinct parts the table starts afresh
+    MAX_ROWS = 1 << 14  # past this many distinct objects the table starts afresh
 
     def __init__(self, derive, shapes: tuple[tuple, ...], dtypes: tuple):
         self._derive, self._shapes, self._dtypes = derive, shapes, dtypes
         self._clear()
 
     def _clear(self) -> None:
-        self._index: dict[int, tuple[Part, int]] = {}
-        # Ragged columns are padded to the widest part so far (and widened when a wider one comes).
+        self._index: dict[int, tuple[object, int]] = {}
+        # Ragged columns are padded to the widest object so far (and widened when a wider one comes).
         self._columns = [
-            np.zeros((64, *((1, *s[1:]) if s[0] is None else s)), d)
+            np.zeros((64, *((1, *s[1:]) if s[:1] == (None,) else s)), d)
             for s, d in zip(self._shapes, self._dtypes, strict=True)
         ]
-        self._counts = [np.zeros(64, np.int64) if s[0] is None else None for s in self._shapes]
+        self._counts = [np.zeros(64, np.int64) if s[:1] == (None,) else None for s in self._shapes]
 
-    def of(self, parts: tuple[Part, ...]) -> list:
-        """Per column, the rows of ``parts`` stacked: an array (K, *shape), or for a ragged column a pair
-        (rows (K, W, *shape[1:]), padded with zeros to a width W, and each part's count of them (K,))."""
-        if len(self._index) >= self.MAX_PARTS:
+    def of(self, objects: Sequence) -> list:
+        """Per column, the rows of ``objects`` stacked: an array (K, *shape), or for a ragged column a pair
+        (rows (K, W, *shape[1:]), padded with zeros to a width W, and each object's count of them (K,))."""
+        if len(self._index) >= self.MAX_ROWS:
             self._clear()
         index = self._index
-        rows = np.array([(index.get(id(part)) or self._add(part))[1] for part in parts], dtype=np.intp)
-        out = []
-        for column, counts in zip(self._columns, self._counts, strict=True):
-            if counts is None:
-                out.append(column[rows])
-                continue
-            out.append((column[rows], counts[rows]))
-        return out
+        rows = np.array([(index.get(id(obj)) or self._add(obj))[1] for obj in objects], dtype=np.intp)
+        return [
+            column.take(rows, axis=0) if counts is None else (column.take(rows, axis=0), counts.take(rows))
+            for column, counts in zip(self._columns, self._counts, strict=True)
+        ]
 
-    def _add(self, part: Part) -> tuple[Part, int]:
+    def _add(self, obj) -> tuple[object, int]:
         row = len(self._index)
         if row == len(self._columns[0]):  # full: double the rows
             self._columns = [np.concatenate([c, np.zeros_like(c)]) for c in self._columns]
             self._counts = [None if n is None else np.concatenate([n, np.zeros_like(n)]) for n in self._counts]
-        for i, value in enumerate(self._derive(part)):
+        for i, value in enumerate(self._derive(obj)):
             if self._counts[i] is None:
                 self._columns[i][row] = value
                 continue
             value = np.asarray(value, dtype=self._dtypes[i]).reshape((-1, *self._shapes[i][1:]))
             column = self._columns[i]
-            if len(value) > column.shape[1]:  # wider than any part so far: widen the padding
+            if len(value) > column.shape[1]:  # wider than any object so far: widen the padding
                 wider = np.zeros((column.shape[0], len(value), *column.shape[2:]), column.dtype)
                 wider[:, : column.shape[1]] = column
                 self._columns[i] = column = wider
             column[row, : len(value)] = value
             self._counts[i][row] = len(value)
-        entry = self._index[id(part)] = (part, row)
+        entry = self._index[id(obj)] = (obj, row)
         return entry
 
 
@@ -222,22 +221,25 @@ def _module(gene: Gene, index: int) -> tuple[np.ndarray, np.ndarray, tuple[Part,
     return joint_transform(port, gene.twist, lib), link_transform(gene.link, lib), tuple(parts), limits, gene.format()
 
 
+_MODULE_ROWS = RowTable(lambda m: (m[0], m[1], *m[3]), ((4, 4), (4, 4), (), (), ()), (float,) * 5)
+
+
 @functools.lru_cache(maxsize=512)
 def build_chain(design: Design) -> Chain:
     """Precompute the fixed transforms, parts and actuator limits of a composition."""
     lib = load_library()
     modules = [_module(g, i) for i, g in enumerate(design.genes)]
-    limits = np.array([m[3] for m in modules], dtype=float).reshape(-1, 3).T.copy()  # nominal, peak torque, velocity
+    joint_fixed, link_fixed, nominal, peak, velocity = _MODULE_ROWS.of(modules)
     n = design.dof
     return Chain(
         name="-".join(m[4] for m in modules),  # design.format()
         design=design,
-        joint_fixed=np.array([m[0] for m in modules]),
-        link_fixed=np.array([m[1] for m in modules]),
+        joint_fixed=joint_fixed,
+        link_fixed=link_fixed,
         parts=tuple(part for m in modules for part in m[2]),
-        torque_nominal=limits[0],
-        torque_peak=limits[1],
-        velocity_limit=limits[2],
+        torque_nominal=nominal,
+        torque_peak=peak,
+        velocity_limit=velocity,
         joint_lower=np.full(n, -lib.joint_limit),
         joint_upper=np.full(n, lib.joint_limit),
     )

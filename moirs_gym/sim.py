@@ -18,7 +18,7 @@ from moirs_gym.bullet import BulletClient, capture_c_output
 from moirs_gym.bullet import pybullet as p
 from moirs_gym.geometry import Primitive
 from moirs_gym.jit import kernel
-from moirs_gym.kinematics import Chain, Frames, Part, PartRows, rpy_matrix
+from moirs_gym.kinematics import Chain, Frames, Part, RowTable, rpy_matrix
 from moirs_gym.task import MESH, Obstacle, Task
 
 FLOOR_THICKNESS = 0.1
@@ -738,7 +738,7 @@ def _robot_row(part: Part) -> tuple:
     return moves, geometry.hull, geometry.spheres, geometry.primitives
 
 
-_ROBOT_ROWS = PartRows(_robot_row, ((3,), (4,), (None, 4), (None, 7)), (np.int64, float, float, float))
+_ROBOT_ROWS = RowTable(_robot_row, ((3,), (4,), (None, 4), (None, 7)), (np.int64, float, float, float))
 
 
 @dataclass
