@@ -386,8 +386,10 @@ class Sim:
             stop_below is None,
         )
         # PyBullet parses lists fastest; the plan is walked in plain Python, one call per pose and query.
-        quats, near, near_bound, near_start, pairs, pair_bound, pair_start = (a.tolist() for a in plan)
-        positions = poses[:, :, :3, 3].tolist()
+        # A pose becomes lists only when its part is placed (most parts of most configurations never are).
+        quats = plan[0]
+        near, near_bound, near_start, pairs, pair_bound, pair_start = (a.tolist() for a in plan[1:])
+        positions = poses[:, :, :3, 3]
         bodies, floor = robot.bodies, len(self._targets)  # the floor's target comes after the others
         targets = [*self._targets, (self.floor_body, -1)]
         closest, place = p.getClosestPoints, p.resetBasePositionAndOrientation
@@ -409,7 +411,7 @@ class Sim:
                 if near_bound[j] >= (d_floor if t == floor else d_obs):
                     continue  # nothing nearer than what was found already
                 if posed[k] != b:
-                    place(bodies[k], at[k], turn[k], cid)
+                    place(bodies[k], at[k].tolist(), turn[k].tolist(), cid)
                     posed[k] = b
                 body, link = targets[t]
                 for pt in closest(bodies[k], body, reach, linkIndexB=link, physicsClientId=cid):
@@ -430,7 +432,7 @@ class Sim:
                 ka, kb = pairs[j]
                 for k in (ka, kb):
                     if posed[k] != b:
-                        place(bodies[k], at[k], turn[k], cid)
+                        place(bodies[k], at[k].tolist(), turn[k].tolist(), cid)
                         posed[k] = b
                 for pt in closest(bodies[ka], bodies[kb], reach, physicsClientId=cid):
                     d_self = min(d_self, pt[8])
