@@ -9,6 +9,7 @@ works is chosen). Infeasible designs keep partial figures so rewards and penalti
 from __future__ import annotations
 
 import hashlib
+import math
 import time
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
@@ -137,7 +138,7 @@ class Evaluator:
         start = time.perf_counter()
         s = self.settings
         targets, base = self._task_arrays(task)
-        tol_angle = np.radians(task.tolerance_angle_deg)
+        tol_angle = math.radians(task.tolerance_angle_deg)  # np.radians' product
         ik = solve(
             chain,
             targets,
@@ -177,7 +178,8 @@ class Evaluator:
         rows, start, poses, tau, within, order = candidates(chain, ik, base, task.payload_kg)
         n_tsl = len(start) - 1
         start, within, order = start.tolist(), within.tolist(), order.tolist()
-        reached = ik.converged.any(axis=1).tolist()
+        solutions = ik.converged.sum(axis=1).tolist()
+        reached = [s > 0 for s in solutions]
         margin = task.safety_margin
         chosen = [-1] * n_tsl  # TSL -> candidate
         search = all(reached)
@@ -203,8 +205,7 @@ class Evaluator:
         starts = rows[picks]
         tsl = np.arange(n_tsl)
         position_error = ik.position_error[tsl, starts].tolist()
-        angle_error = np.degrees(ik.angle_error[tsl, starts]).tolist()
-        solutions = ik.converged.sum(axis=1).tolist()
+        angle_error = [math.degrees(a) for a in ik.angle_error[tsl, starts].tolist()]  # np.degrees' product
         qs, torques = ik.q[tsl, starts].tolist(), tau[picks].tolist()
         obstacles, floor, self_ = clr.obstacles.tolist(), clr.floor.tolist(), clr.self.tolist()
         results = []
