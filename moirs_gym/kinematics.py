@@ -127,7 +127,8 @@ class RowTable:
         self._clear()
 
     def _clear(self) -> None:
-        self._index: dict[int, tuple[object, int]] = {}
+        self._index: dict[int, int] = {}  # id(obj) -> row
+        self._objects: list = []  # row -> obj, which keeps it alive
         # Ragged columns are padded to the widest object so far (and widened when a wider one comes).
         self._columns = [
             np.zeros((64, *((1, *s[1:]) if s[:1] == (None,) else s)), d)
@@ -140,15 +141,20 @@ class RowTable:
         (rows (K, W, *shape[1:]), padded with zeros to a width W, and each object's count of them (K,))."""
         if len(self._index) >= self.MAX_ROWS:
             self._clear()
-        index = self._index
-        rows = np.array([(index.get(id(obj)) or self._add(obj))[1] for obj in objects], dtype=np.intp)
+        try:  # the lookups without a Python loop: map and fromiter iterate in C
+            rows = np.fromiter(map(self._index.__getitem__, map(id, objects)), np.intp, len(objects))
+        except KeyError:  # a new object: add it, then look all up again
+            for obj in objects:
+                if id(obj) not in self._index:
+                    self._add(obj)
+            rows = np.fromiter(map(self._index.__getitem__, map(id, objects)), np.intp, len(objects))
         return [
             column.take(rows, axis=0) if counts is None else (column.take(rows, axis=0), counts.take(rows))
             for column, counts in zip(self._columns, self._counts, strict=True)
         ]
 
-    def _add(self, obj) -> tuple[object, int]:
-        row = len(self._index)
+    def _add(self, obj) -> None:
+        row = len(self._objects)
         if row == len(self._columns[0]):  # full: double the rows
             self._columns = [np.concatenate([c, np.zeros_like(c)]) for c in self._columns]
             self._counts = [None if n is None else np.concatenate([n, np.zeros_like(n)]) for n in self._counts]
@@ -164,8 +170,8 @@ class RowTable:
                 self._columns[i] = column = wider
             column[row, : len(value)] = value
             self._counts[i][row] = len(value)
-        entry = self._index[id(obj)] = (obj, row)
-        return entry
+        self._index[id(obj)] = row
+        self._objects.append(obj)
 
 
 @dataclass(frozen=True, eq=False)
@@ -228,7 +234,7 @@ _MODULE_ROWS = RowTable(lambda m: (m[0], m[1], *m[3]), ((4, 4), (4, 4), (), (), 
 def build_chain(design: Design) -> Chain:
     """Precompute the fixed transforms, parts and actuator limits of a composition."""
     lib = load_library()
-    modules = [_module(g, i) for i, g in enumerate(design.genes)]
+    modules = list(map(_module, design.genes, range(design.dof)))
     joint_fixed, link_fixed, nominal, peak, velocity = _MODULE_ROWS.of(modules)
     n = design.dof
     return Chain(
