@@ -9,6 +9,7 @@ works is chosen). Infeasible designs keep partial figures so rewards and penalti
 from __future__ import annotations
 
 import hashlib
+import math
 import time
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
@@ -78,10 +79,11 @@ class Evaluation:
         return asdict(self)
 
 
-def _seed_for(robot: str, task_key: str, seed: int) -> np.random.Generator:
-    """An RNG that depends only on (robot, task, seed): results do not depend on evaluation order."""
+def _seed_for(robot: str, task_key: str, seed: int) -> int:
+    """The IK's RNG seed (``np.random.default_rng``'s), from (robot, task, seed) alone: results do not
+    depend on evaluation order."""
     digest = hashlib.sha256(f"{robot}|{task_key}|{seed}".encode()).digest()
-    return np.random.default_rng(int.from_bytes(digest[:8], "little"))
+    return int.from_bytes(digest[:8], "little")
 
 
 class Evaluator:
@@ -135,13 +137,12 @@ class Evaluator:
     def _evaluate(self, chain: Chain, task: Task, seed: int) -> Evaluation:
         start = time.perf_counter()
         s = self.settings
-        rng = _seed_for(chain.name, task.key(), seed)
         targets, base = self._task_arrays(task)
-        tol_angle = np.radians(task.tolerance_angle_deg)
+        tol_angle = math.radians(task.tolerance_angle_deg)  # np.radians' product
         ik = solve(
             chain,
             targets,
-            rng,
+            _seed_for(chain.name, task.key(), seed),
             seeds=s.seeds,
             enough=s.enough,
             tol_position=task.tolerance_position,
@@ -177,7 +178,8 @@ class Evaluator:
         rows, start, poses, tau, within, order = candidates(chain, ik, base, task.payload_kg)
         n_tsl = len(start) - 1
         start, within, order = start.tolist(), within.tolist(), order.tolist()
-        reached = ik.converged.any(axis=1).tolist()
+        solutions = ik.converged.sum(axis=1).tolist()
+        reached = [s > 0 for s in solutions]
         margin = task.safety_margin
         chosen = [-1] * n_tsl  # TSL -> candidate
         search = all(reached)
@@ -203,8 +205,7 @@ class Evaluator:
         starts = rows[picks]
         tsl = np.arange(n_tsl)
         position_error = ik.position_error[tsl, starts].tolist()
-        angle_error = np.degrees(ik.angle_error[tsl, starts]).tolist()
-        solutions = ik.converged.sum(axis=1).tolist()
+        angle_error = [math.degrees(a) for a in ik.angle_error[tsl, starts].tolist()]  # np.degrees' product
         qs, torques = ik.q[tsl, starts].tolist(), tau[picks].tolist()
         obstacles, floor, self_ = clr.obstacles.tolist(), clr.floor.tolist(), clr.self.tolist()
         results = []
