@@ -77,22 +77,17 @@ class Surrogate:
 
     def scores(self, task: Task, designs: Sequence[Design]) -> np.ndarray:
         """The logit of "feasible" of each design in ``task``'s cell (higher: more likely feasible)."""
-        import torch
-
-        if not designs:
-            return np.zeros(0)
-        d = torch.from_numpy(np.stack([encode_design(x.genes) for x in designs]))
-        c = torch.from_numpy(cell_features(task)).expand(len(designs), -1)
-        with torch.no_grad():
-            return self.net(c, d).numpy().astype(float)
+        return self.screen(task)(designs)
 
     def screen(self, task: Task) -> Callable[[Sequence[Design]], np.ndarray]:
-        """The GA's ``screen`` for one task: scores of designs, the cell encoded once."""
+        """The GA's ``screen`` for one task: :meth:`scores` of designs, the cell encoded once."""
         import torch
 
         c = torch.from_numpy(cell_features(task))
 
         def score(designs: Sequence[Design]) -> np.ndarray:
+            if not designs:
+                return np.zeros(0)
             d = torch.from_numpy(np.stack([encode_design(x.genes) for x in designs]))
             with torch.no_grad():
                 return self.net(c.expand(len(designs), -1), d).numpy().astype(float)
