@@ -29,6 +29,13 @@ that DoF and those one module shorter than its best designs of one DoF more, on 
 hill climb then also restarts from each DoF's best design (over neighbours of that DoF or one
 less). ``dof_pass=0, local_fraction=0.1`` is the GA without them (the earlier default, seed for seed).
 
+Options for a more reliable single run, measured and not the default (docs/results.md, "How near one
+run lands"): ``islands`` (the population split into sub-populations that breed apart, ``migration``
+generations between ring migrations), ``climb="first"`` (a first-improvement climb over neighbours in
+random order, ``CHUNK`` at a time), ``wide`` (neighbours also with a module inserted anywhere or two
+neighbouring modules swapped) and ``kick`` (iterated local search: once the restarts are spent, climbs
+start ``kick`` random neighbour moves away from the best design).
+
 Everything is drawn from one ``numpy`` generator seeded by ``seed``, and batches are evaluated in
 a fixed order, so a seed gives the same run with any number of workers.
 """
@@ -47,6 +54,7 @@ from moirs_gym.library import Library, load_library
 from moirs_gym.task import Task
 
 SLOT = 4  # v, u, a, l
+CHUNK = 8  # a first-improvement climb's batch of neighbours (fixed: a run is the same with any workers)
 
 
 def chromosome_length(library: Library | None = None) -> int:
@@ -118,7 +126,9 @@ def encode(design: Design, rng: np.random.Generator, library: Library | None = N
     return x
 
 
-def neighbours(design: Design, conventional_only: bool = False, library: Library | None = None) -> list[Design]:
+def neighbours(
+    design: Design, conventional_only: bool = False, library: Library | None = None, wide: bool = False
+) -> list[Design]:
     """Every distinct valid design one gene change away: unit, twist +-1/+-2 slots, link, variant, DoF +-1.
 
     Removing a module shifts the later ones down; adding one appends the next (latent) slot. The
@@ -158,6 +168,20 @@ def neighbours(design: Design, conventional_only: bool = False, library: Library
             candidates.append(x)
     if n < dof_max:
         changed(0, n + 1)
+        if wide:  # the latent slot inserted before each module
+            slots = base[1:].reshape(dof_max, SLOT)
+            for i in range(n):
+                x = base.copy()
+                x[0] = n + 1
+                x[1:] = np.vstack([slots[:i], slots[n : n + 1], slots[i:n], slots[n + 1 :]]).ravel()
+                candidates.append(x)
+    if wide:  # two neighbouring modules swapped
+        slots = base[1:].reshape(dof_max, SLOT)
+        for i in range(n - 1):
+            x = base.copy()
+            xs = x[1:].reshape(dof_max, SLOT)
+            xs[[i, i + 1]] = slots[[i + 1, i]]
+            candidates.append(x)
     out = dict.fromkeys(repair(x, conventional_only, lib)[1] for x in candidates)
     out.pop(design, None)
     return list(out)
@@ -183,6 +207,11 @@ class GA:
         dof_pass: int = 2,
         dof_fraction: float = 0.1,
         pass_population: int = 20,
+        islands: int = 1,
+        migration: int = 0,
+        climb: str = "best",
+        wide: bool = False,
+        kick: int = 0,
         library: Library | None = None,
         initial: Sequence[Design] = (),
     ):
@@ -208,6 +237,16 @@ class GA:
         # the budget in all (the GA phase also leaves these for them).
         self.dof_pass, self.pass_population = int(dof_pass), int(pass_population)
         self.pass_reserve = int(round(dof_fraction * archive.budget)) if self.dof_pass else 0
+        if not 1 <= islands <= population // 2 or migration < 0 or climb not in ("best", "first") or kick < 0:
+            raise ValueError(
+                f"islands must be in [1, population / 2], migration >= 0, climb 'best' or 'first', kick >= 0; "
+                f"got {islands}, {migration}, {climb!r}, {kick}"
+            )
+        # The GA phase's population split into islands that breed apart; every `migration` generations each
+        # island's best replaces the worst of the next (a ring).
+        self.islands, self.migration = int(islands), int(migration)
+        # The final climb: best- or first-improvement, over the wide neighbourhood or not, with kicks.
+        self.climb, self.wide, self.kick = climb, bool(wide), int(kick)
         self._fixed_dof = False  # True during a DoF pass: no DoF mutation
         self.conventional = task.conventional_only
         self.history: list[dict] = []
@@ -300,45 +339,74 @@ class GA:
         xs, designs, evals = self._keep(xs, designs, self.archive.evaluate(designs))
         self.history.append(history_row(0, self.archive, evals, "ga"))
         keep = self.reserve + self.pass_reserve
-        generation = self._evolve(xs, designs, evals, keep, 0, self.population, "ga")
+        k = self.islands  # island i: members i, i + k, ... (a tiny budget can leave an island empty)
+        groups = [(xs[i::k], designs[i::k], evals[i::k]) for i in range(k) if designs[i::k]]
+        generation = self._evolve(groups, keep, 0, self.population // k, "ga")
         generation = self.dof_passes(generation)
         self.hill_climb(generation)
 
-    def _evolve(
-        self, xs: list, designs: list, evals: list, keep: int, generation: int, population: int, phase: str
-    ) -> int:
-        """Breed generations of ``population`` until ``self.generations`` of them or only ``keep``
-        evaluations are left; return the number of the last generation."""
+    def _evolve(self, groups: list[tuple[list, list, list]], keep: int, generation: int, size: int, phase: str) -> int:
+        """Breed generations of each island (``groups`` of chromosomes, designs, evaluations) at ``size``
+        members until ``self.generations`` of them or only ``keep`` evaluations are left; return the number
+        of the last generation."""
         start = generation
         while generation - start < self.generations and self.archive.remaining > keep:
             generation += 1
-            fit = np.array([fitness(e) for e in evals])
-            order = np.argsort(fit, kind="stable")
-            # Elites: the best distinct designs, carried over unchanged.
-            elite_idx, seen = [], set()
-            for i in order:
-                if designs[i] not in seen and len(elite_idx) < self.elite:
-                    elite_idx.append(int(i))
-                    seen.add(designs[i])
-            children, child_designs, taken = [], [], set(seen)
-            while len(children) < population - len(elite_idx):
-                x, d = self._offspring(xs, fit, taken)
-                children.append(x)
-                child_designs.append(d)
-                taken.add(d)
-            # Only this phase's share of the budget: the rest stays for the later phases.
+            taken: set[Design] = set()
+            bred = []  # per island: its elites' indices, its children's chromosomes and designs
+            for xs, designs, evals in groups:
+                fit = np.array([fitness(e) for e in evals])
+                # Elites: the best distinct designs, carried over unchanged.
+                elite_idx, seen = [], set()
+                for i in np.argsort(fit, kind="stable"):
+                    if designs[i] not in seen and len(elite_idx) < self.elite:
+                        elite_idx.append(int(i))
+                        seen.add(designs[i])
+                taken |= seen
+                children, child_designs = [], []
+                while len(children) < size - len(elite_idx):
+                    x, d = self._offspring(xs, fit, taken)
+                    children.append(x)
+                    child_designs.append(d)
+                    taken.add(d)
+                bred.append((elite_idx, children, child_designs))
+            # Only this phase's share of the budget: the rest stays for the later phases (the last islands'
+            # children are the ones cut).
             share = self.archive.remaining - keep
-            new = [d for d in dict.fromkeys(child_designs) if d not in self.archive.evaluations]
-            if len(new) > share:
-                cut = set(new[share:])
-                keep_idx = [i for i, d in enumerate(child_designs) if d not in cut]
-                children, child_designs = [children[i] for i in keep_idx], [child_designs[i] for i in keep_idx]
-            cx, cd, ce = self._keep(children, child_designs, self.archive.evaluate(child_designs))
-            xs = [xs[i] for i in elite_idx] + cx
-            designs = [designs[i] for i in elite_idx] + cd
-            evals = [evals[i] for i in elite_idx] + ce
-            self.history.append(history_row(generation, self.archive, evals, phase))
+            all_designs = [d for _, _, cd in bred for d in cd]
+            new = [d for d in dict.fromkeys(all_designs) if d not in self.archive.evaluations]
+            cut = set(new[share:])
+            results = iter(self.archive.evaluate([d for d in all_designs if d not in cut]))
+            next_groups, everyone = [], []
+            for (xs, designs, evals), (elite_idx, children, child_designs) in zip(groups, bred, strict=True):
+                kept = [(x, d) for x, d in zip(children, child_designs, strict=True) if d not in cut]
+                cx, cd, ce = self._keep([x for x, _ in kept], [d for _, d in kept], [next(results) for _ in kept])
+                group = (
+                    [xs[i] for i in elite_idx] + cx,
+                    [designs[i] for i in elite_idx] + cd,
+                    [evals[i] for i in elite_idx] + ce,
+                )
+                next_groups.append(group)
+                everyone += group[2]
+            groups = next_groups
+            self.history.append(history_row(generation, self.archive, everyone, phase))
+            if len(groups) > 1 and self.migration and (generation - start) % self.migration == 0:
+                groups = self._migrate(groups)
         return generation
+
+    @staticmethod
+    def _migrate(groups: list[tuple[list, list, list]]) -> list[tuple[list, list, list]]:
+        """Each island's best design replaces the worst member of the next island of the ring (unless there)."""
+        best = [min(range(len(g[2])), key=lambda i, g=g: fitness(g[2][i])) for g in groups]
+        moved = []
+        for k, (xs, designs, evals) in enumerate(groups):
+            src, b = groups[k - 1], best[k - 1]
+            xs, designs, evals = list(xs), list(designs), list(evals)
+            if src[1][b] not in designs:
+                worst = max(range(len(evals)), key=lambda i: fitness(evals[i]))
+                xs[worst], designs[worst], evals[worst] = src[0][b], src[1][b], src[2][b]
+            moved.append((xs, designs, evals))
+        return moved
 
     def _pass_initial(self, n: int, size: int) -> tuple[list[np.ndarray], list[Design]]:
         """A DoF pass's first population: the run's best n-DoF designs so far (by fitness, up to half),
@@ -384,7 +452,7 @@ class GA:
                     break
                 generation += 1
                 self.history.append(history_row(generation, self.archive, evals, f"dof {n}"))
-                generation = self._evolve(xs, designs, evals, keep, generation, self.pass_population, f"dof {n}")
+                generation = self._evolve([(xs, designs, evals)], keep, generation, self.pass_population, f"dof {n}")
                 if not any(self.archive.evaluations[d].feasible for d in self.archive.order if d.dof == n):
                     break
         finally:
@@ -406,7 +474,20 @@ class GA:
             for _, d in sorted(best_by_dof.items()):
                 if d not in climbed:
                     return d, True
+        if self.kick:
+            return self._kicked(ranked[0], climbed), False
         return next((d for d in ranked if d not in climbed), None), False
+
+    def _kicked(self, best: Design, climbed: set[Design]) -> Design | None:
+        """An evaluated design ``self.kick`` random neighbour moves from ``best``, not climbed from yet."""
+        for _ in range(50):
+            d = best
+            for _ in range(self.kick):
+                options = neighbours(d, self.conventional, self.lib, self.wide)
+                d = options[int(self.rng.integers(len(options)))]
+            if d not in climbed:
+                return d if self.archive.evaluate([d])[0] is not None else None
+        return None
 
     def hill_climb(self, generation: int) -> None:
         """Best-improvement descent over :func:`neighbours` until the budget is spent.
@@ -423,9 +504,17 @@ class GA:
                 return
             while self.archive.remaining > 0:
                 climbed.add(current)
-                neigh = neighbours(current, self.conventional, self.lib)
+                neigh = neighbours(current, self.conventional, self.lib, self.wide)
                 if same_dof:  # or one module less: fewer modules and a lower objective is better on both counts
                     neigh = [d for d in neigh if d.dof <= current.dof]
+                if self.climb == "first":
+                    neigh = [neigh[i] for i in self.rng.permutation(len(neigh))]
+                    now, k = fitness(self.archive.evaluations[current]), 0
+                    for k in range(0, len(neigh), CHUNK):
+                        evals = self.archive.evaluate(neigh[k : k + CHUNK])
+                        if any(e is not None and fitness(e) < now for e in evals) or None in evals:
+                            break
+                    neigh = neigh[: k + CHUNK]
                 scored = [(fitness(e), i) for i, e in enumerate(self.archive.evaluate(neigh)) if e is not None]
                 if not scored:
                     break
