@@ -89,6 +89,51 @@ def test_neighbours_are_valid_and_one_change_away(task_iii, task_ii_a):
             assert abs(n.dof - design.dof) <= 1
 
 
+def test_wide_neighbours_add_insertions_and_swaps():
+    design = Design.parse("H1-H2(45)-L3(45,S1)")
+    narrow, wide = neighbours(design), neighbours(design, wide=True)
+    assert set(narrow) < set(wide) and design not in wide and len(wide) == len(set(wide))
+    assert all(n.is_valid() and abs(n.dof - design.dof) <= 1 for n in wide)
+
+    def parts(genes):  # what an insertion or a swap keeps (repair may move the H/L split)
+        return [(g.unit, g.twist, g.link) for g in genes]
+
+    # A module inserted in front (the plain neighbourhood only appends one) and the first two swapped.
+    assert any(n.dof == 4 and parts(n.genes[1:]) == parts(design.genes) for n in set(wide) - set(narrow))
+    swapped = [design.genes[1], design.genes[0], design.genes[2]]
+    assert any(n.dof == 3 and parts(n.genes) == parts(swapped) for n in wide)
+
+
+def test_migration_moves_each_islands_best_to_the_next(task_ii_a):
+    designs = [Design.parse(t) for t in ("H1-H2(45)-L3(45,S1)", "H1-L1", "H1-H2-L1", "H1-H2(45)-L3(30,S1)")]
+    evals = [evaluate(d, task_ii_a) for d in designs]
+    rng = np.random.default_rng(0)
+    xs = [encode(d, rng) for d in designs]
+    groups = [(xs[:2], designs[:2], evals[:2]), (xs[2:], designs[2:], evals[2:])]
+    moved = GA._migrate(groups)
+    for k in (0, 1):
+        src = groups[k - 1]
+        best = min(range(2), key=lambda i, src=src: fitness(src[2][i]))
+        worst = max(range(2), key=lambda i, k=k: fitness(groups[k][2][i]))
+        assert moved[k][1][worst] == src[1][best] and moved[k][2][worst] is src[2][best]
+        assert moved[k][1][1 - worst] == groups[k][1][1 - worst]  # the rest stays
+
+
+def test_reliability_options_keep_the_contract(task_ii_a):
+    """Islands, a first-improvement climb over the wide neighbourhood and kicks: valid designs, the whole
+    budget, the same run with 1 and 2 workers."""
+    options = {"islands": 2, "migration": 2, "climb": "first", "wide": True, "kick": 2, "local_fraction": 0.3}
+    runs = [run_ga(task_ii_a, budget=120, seed=1, workers=w, population=10, **options) for w in (1, 2)]
+    assert runs[0].design == runs[1].design and runs[0].evaluations == 120
+    assert _strip_seconds(runs[0].history) == _strip_seconds(runs[1].history)
+    assert {r["phase"] for r in runs[0].history} >= {"ga", "local"}
+    assert runs[0].design.is_valid(task_ii_a.conventional_only)
+    with Archive(task_ii_a, budget=10) as archive:
+        for bad in ({"islands": 6}, {"climb": "steepest"}, {"kick": -1}, {"migration": -1}):
+            with pytest.raises(ValueError):
+                GA(task_ii_a, archive, np.random.default_rng(0), population=10, **bad)
+
+
 def test_fitness_is_graded_and_infeasible_always_worse(task_ii_a):
     lib = load_library()
     bound = sum(v.torque_nominal * v.max_count for v in lib.variants.values())
