@@ -11,6 +11,8 @@ the single run's objective to
   included) and the shipped reference (``assets/suites/design_v1.references.json``; Design-v1 test
   tasks and the cases only).
 
+``--single-seeds N`` makes N single runs per task (seeds 0..N-1) and takes the ratios over tasks × seeds:
+one seed's luck moves a task's ratio by a factor of several, so a setting is compared on more runs.
 ``--single KEY=VALUE`` runs the single runs with other GA options (e.g. ``population=80``), against
 the same longer runs at the defaults, to see whether a setting lands nearer in one run.
 
@@ -72,23 +74,39 @@ def _record_key(r: dict) -> tuple:
 
 
 def ratios(
-    records: list[dict], names: list[str], budget: int, factor: int, runs: int, single_params: dict | None = None
+    records: list[dict],
+    names: list[str],
+    budget: int,
+    factor: int,
+    runs: int,
+    single_params: dict | None = None,
+    single_seeds: int = 1,
 ) -> list[dict]:
-    """Per task with all its runs recorded: the single run's (with GA options ``single_params``) ratio to the
-    longer runs' best and to the best known (every run recorded for the task, and its reference)."""
+    """Per task with all its runs recorded and per single seed: the single run's (with GA options
+    ``single_params``) ratio to the longer runs' best and to the best known (every run recorded for the
+    task, and its reference)."""
     by = {_record_key(r): r for r in records}
     rows = []
     for name in names:
-        single = by.get(_key(name, 0, budget, single_params or {}))
         longer = [by.get(_key(name, s, budget * factor, {})) for s in range(1, runs + 1)]
-        if single is None or None in longer:
+        if None in longer:
             continue
         best_long = min((r["objective"] for r in longer if r["feasible"]), default=None)
         ref = reference_for(task_by_name(name))
         known = [r["objective"] for r in records if r["task"] == name and r["feasible"]]
         known += [ref.objective] if ref and ref.objective is not None else []
         best_known = min(known, default=None)
-        rows.append({"task": name, "to_longer": _ratio(single, best_long), "to_known": _ratio(single, best_known)})
+        for seed in range(single_seeds):
+            single = by.get(_key(name, seed, budget, single_params or {}))
+            if single is not None:
+                rows.append(
+                    {
+                        "task": name,
+                        "seed": seed,
+                        "to_longer": _ratio(single, best_long),
+                        "to_known": _ratio(single, best_known),
+                    }
+                )
     return rows
 
 
@@ -111,7 +129,7 @@ def summary(rows: list[dict], key: str) -> str:
     return (
         f"median {np.median(finite):.2f}x, p90 {np.quantile(finite, 0.9, method='higher'):.2f}x, "
         f"within {NEAR}x on {np.mean(finite <= NEAR):.0%} ({int(np.sum(finite <= NEAR))}/{len(values)}; "
-        f"{int(np.sum(~np.isfinite(values)))} single runs infeasible; {unsolved} tasks unsolved)"
+        f"{int(np.sum(~np.isfinite(values)))} single runs infeasible; {unsolved} runs on unsolved tasks)"
     )
 
 
@@ -119,7 +137,7 @@ def report(rows: list[dict]) -> None:
     for fam in (*FAMILIES, "cases", "all"):
         sel = [r for r in rows if fam == "all" or family(r["task"]) == fam]
         if sel:
-            print(f"{fam} ({len(sel)} tasks)")
+            print(f"{fam} ({len({r['task'] for r in sel})} tasks, {len(sel)} single runs)")
             print(f"  one run / best of the longer runs: {summary(sel, 'to_longer')}")
             print(f"  one run / best known:              {summary(sel, 'to_known')}")
 
@@ -144,6 +162,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--factor", type=limits.int_range(1, 10), default=3, help="their budget: this × --budget")
     ap.add_argument("--no-cases", action="store_true", help="leave out the five case studies")
     ap.add_argument(
+        "--single-seeds",
+        type=limits.int_range(1, 20),
+        default=1,
+        help="single runs per task (seeds 0..N-1): the ratios over tasks x seeds, less luck of one seed",
+    )
+    ap.add_argument(
         "--single",
         metavar="KEY=VALUE",
         action="append",
@@ -167,7 +191,7 @@ def run(args: argparse.Namespace) -> int:
         records = json.loads(path.read_text()) if path.is_file() else []
         done = {_record_key(r) for r in records}
         single = dict(args.single)
-        jobs = [(n, 0, args.budget, single) for n in names]
+        jobs = [(n, s, args.budget, single) for n in names for s in range(args.single_seeds)]
         jobs += [(n, s, args.budget * args.factor, {}) for n in names for s in range(1, args.runs + 1)]
         # Long runs first: fewer idle workers at the end.
         jobs = sorted((j for j in jobs if _key(*j) not in done), key=lambda j: -j[2])
@@ -182,8 +206,8 @@ def run(args: argparse.Namespace) -> int:
                 )
     options = " ".join(f"{k}={v}" for k, v in single.items()) or "defaults"
     longer = f"{args.runs} runs at {args.factor}x ({args.budget * args.factor})"
-    print(f"one GA run at {args.budget} ({options}) vs {longer}")
-    report(ratios(records, names, args.budget, args.factor, args.runs, single))
+    print(f"one GA run at {args.budget} ({options}; seeds 0-{args.single_seeds - 1}) vs {longer}")
+    report(ratios(records, names, args.budget, args.factor, args.runs, single, args.single_seeds))
     return 0
 
 

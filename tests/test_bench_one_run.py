@@ -32,7 +32,7 @@ def test_ratios_against_the_longer_runs_and_the_best_known():
     assert math.isinf(rows[names[1]]["to_longer"])
     assert rows[names[2]]["to_longer"] is None and rows[names[2]]["to_known"] is None
     line = bench.summary(list(rows.values()), "to_longer")
-    assert "within 1.2x on 0% (0/2; 1 single runs infeasible; 1 tasks unsolved)" in line
+    assert "within 1.2x on 0% (0/2; 1 single runs infeasible; 1 runs on unsolved tasks)" in line
 
 
 def test_the_best_known_includes_the_shipped_reference():
@@ -59,3 +59,12 @@ def test_single_runs_with_other_ga_options_are_measured_against_the_same_longer_
     assert (default["to_longer"], default["to_known"]) == (1.5, 2.0)  # the variant's 1.5 is the best known
     assert (other["to_longer"], other["to_known"]) == (0.75, 1.0)
     assert bench.parse_args(["--single", "population=80", "--out", "x"]).single == [("population", 80)]
+
+
+def test_several_single_seeds_give_one_row_each():
+    name = "random-clutter/test/0"
+    records = [_rec(name, 0, 10, 3.0), _rec(name, 1, 10, 1.0), _rec(name, 1, 30, 2.0), _rec(name, 2, 10, 9.0)]
+    rows = bench.ratios(records, [name], budget=10, factor=3, runs=1, single_seeds=3)
+    assert [(r["seed"], r["to_longer"], r["to_known"]) for r in rows] == [(0, 1.5, 3.0), (1, 0.5, 1.0), (2, 4.5, 9.0)]
+    assert bench.ratios(records, [name], budget=10, factor=3, runs=1) == rows[:1]  # seed 0 only by default
+    assert bench.parse_args(["--single-seeds", "3", "--out", "x"]).single_seeds == 3
