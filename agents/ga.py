@@ -131,8 +131,9 @@ def neighbours(
 ) -> list[Design]:
     """Every distinct valid design one gene change away: unit, twist +-1/+-2 slots, link, variant, DoF +-1.
 
-    Removing a module shifts the later ones down; adding one appends the next (latent) slot. The
-    candidates are repaired, so the list holds valid designs only, in a fixed order.
+    Removing a module shifts the later ones down; adding one appends the next (latent) slot; ``wide``
+    also inserts that slot before each module and swaps each two neighbouring modules. The candidates
+    are repaired, so the list holds valid designs only, in a fixed order.
     """
     lib = library or load_library()
     dof_max = lib.rules.dof_max
@@ -462,7 +463,7 @@ class GA:
     def _climb_start(self, climbed: set[Design]) -> tuple[Design | None, bool]:
         """Where the next climb starts, and whether it stays at its DoF (or below): the best design first;
         then (with DoF passes) the best feasible design of each DoF, least DoF first; then the best
-        design not yet climbed from."""
+        design not yet climbed from, or with ``kick`` one that many random moves from the best."""
         ranked = sorted(self.archive.order, key=lambda d: fitness(self.archive.evaluations[d]))
         if ranked and ranked[0] not in climbed:
             return ranked[0], False
@@ -490,12 +491,14 @@ class GA:
         return None
 
     def hill_climb(self, generation: int) -> None:
-        """Best-improvement descent over :func:`neighbours` until the budget is spent.
+        """Best-improvement descent over :func:`neighbours` until the budget is spent (``climb="first"``:
+        each step moves to the best of the first batch of ``CHUNK`` neighbours, in random order, that improves).
 
         It starts from the best design; at a local optimum it restarts (:meth:`_climb_start`): with DoF
         passes from the best feasible design of each DoF in turn, over its neighbours of that DoF or one
-        less, then from the best evaluated design not yet climbed from, so the reserve is used in full
-        (random search also spends all of it).
+        less, then from the best evaluated design not yet climbed from (with ``kick``: from a design
+        ``kick`` random moves away from the best), so the reserve is used in full (random search also
+        spends all of it).
         """
         climbed: set[Design] = set()
         while self.archive.remaining > 0:
