@@ -15,6 +15,8 @@ the single run's objective to
 one seed's luck moves a task's ratio by a factor of several, so a setting is compared on more runs.
 ``--single KEY=VALUE`` runs the single runs with other GA options (e.g. ``population=80``), against
 the same longer runs at the defaults, to see whether a setting lands nearer in one run.
+``--longer-too`` gives the longer runs the ``--single`` options as well: a better GA also moves the
+best of the longer runs, so a setting is measured against its own.
 
 An infeasible single run counts as an infinite ratio; a task no run solves is left out (and counted);
 objectives under ``moirs_gym.env.MIN_OBJECTIVE`` (1e-6 Nm; arms of ~0 torque) count as it.
@@ -81,14 +83,15 @@ def ratios(
     runs: int,
     single_params: dict | None = None,
     single_seeds: int = 1,
+    longer_params: dict | None = None,
 ) -> list[dict]:
     """Per task with all its runs recorded and per single seed: the single run's (with GA options
-    ``single_params``) ratio to the longer runs' best and to the best known (every run recorded for the
-    task, and its reference)."""
+    ``single_params``) ratio to the longer runs' (with ``longer_params``) best and to the best known (every
+    run recorded for the task, and its reference)."""
     by = {_record_key(r): r for r in records}
     rows = []
     for name in names:
-        longer = [by.get(_key(name, s, budget * factor, {})) for s in range(1, runs + 1)]
+        longer = [by.get(_key(name, s, budget * factor, longer_params or {})) for s in range(1, runs + 1)]
         if None in longer:
             continue
         best_long = min((r["objective"] for r in longer if r["feasible"]), default=None)
@@ -175,6 +178,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=[],
         help="a GA option of the single runs (repeatable, e.g. population=80): does it land nearer?",
     )
+    ap.add_argument(
+        "--longer-too",
+        action="store_true",
+        help="the longer runs with the --single options too: a setting against its own longer runs",
+    )
     ap.add_argument("--workers", type=limits.int_range(1, limits.MAX_FORCED_WORKERS), default=2)
     limits.add_force_workers(ap, "--workers")
     ap.add_argument("--out", type=out_path, required=True, help=f"folder of {RECORDS}; a rerun resumes")
@@ -192,7 +200,8 @@ def run(args: argparse.Namespace) -> int:
         done = {_record_key(r) for r in records}
         single = dict(args.single)
         jobs = [(n, s, args.budget, single) for n in names for s in range(args.single_seeds)]
-        jobs += [(n, s, args.budget * args.factor, {}) for n in names for s in range(1, args.runs + 1)]
+        longer_params = single if args.longer_too else {}
+        jobs += [(n, s, args.budget * args.factor, longer_params) for n in names for s in range(1, args.runs + 1)]
         # Long runs first: fewer idle workers at the end.
         jobs = sorted((j for j in jobs if _key(*j) not in done), key=lambda j: -j[2])
         with backends.get("local").pool(args.workers) as pool:
@@ -205,9 +214,11 @@ def run(args: argparse.Namespace) -> int:
                     flush=True,
                 )
     options = " ".join(f"{k}={v}" for k, v in single.items()) or "defaults"
-    longer = f"{args.runs} runs at {args.factor}x ({args.budget * args.factor})"
+    longer = f"{args.runs} runs at {args.factor}x ({args.budget * args.factor}" + (
+        ", same options)" if args.longer_too else ")"
+    )
     print(f"one GA run at {args.budget} ({options}; seeds 0-{args.single_seeds - 1}) vs {longer}")
-    report(ratios(records, names, args.budget, args.factor, args.runs, single, args.single_seeds))
+    report(ratios(records, names, args.budget, args.factor, args.runs, single, args.single_seeds, longer_params))
     return 0
 
 

@@ -68,3 +68,17 @@ def test_several_single_seeds_give_one_row_each():
     assert [(r["seed"], r["to_longer"], r["to_known"]) for r in rows] == [(0, 1.5, 3.0), (1, 0.5, 1.0), (2, 4.5, 9.0)]
     assert bench.ratios(records, [name], budget=10, factor=3, runs=1) == rows[:1]  # seed 0 only by default
     assert bench.parse_args(["--single-seeds", "3", "--out", "x"]).single_seeds == 3
+
+
+def test_a_setting_against_its_own_longer_runs():
+    name = "random-clutter/test/0"
+    variant = {"climb": "first"}
+    records = [
+        {**_rec(name, 0, 10, 2.0), "params": variant},
+        _rec(name, 1, 30, 4.0),  # the defaults' longer run
+        {**_rec(name, 1, 30, 1.0), "params": variant},  # the setting's own: it moves the best
+    ]
+    (against_defaults,) = bench.ratios(records, [name], budget=10, factor=3, runs=1, single_params=variant)
+    (own,) = bench.ratios(records, [name], 10, 3, 1, single_params=variant, longer_params=variant)
+    assert against_defaults["to_longer"] == 0.5 and own["to_longer"] == 2.0 and own["to_known"] == 2.0
+    assert bench.parse_args(["--longer-too", "--out", "x"]).longer_too
