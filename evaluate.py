@@ -343,6 +343,7 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
         _policy(str(args.model), args.trust_model)
     model = str(args.model) if args.model is not None else None
     trust = bool(args.trust_model)
+    screen = str(args.surrogate) if args.surrogate is not None else None  # ppo and ppo-ga jobs only
     jobs = []
     for agent in agents:
         for seed in seeds:
@@ -353,16 +354,13 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
                     k = len(load_fixed(args.fixed, agent))
                     jobs.append(Job(agent, agent, k, ref, seed, None, False, str(args.fixed)))
                 elif agent == "ppo":
-                    sur, tag = (None, "") if args.surrogate is None else (str(args.surrogate), "-screened")
-                    jobs.append(Job(agent, "zero-shot" + tag, 1, ref, seed, model, trust, surrogate=sur))
-                    best_of = [b for b in budgets if b > 1]
-                    jobs += [Job(agent, "best-of-k" + tag, b, ref, seed, model, trust, surrogate=sur) for b in best_of]
-                elif agent == "ppo-ga" and args.surrogate is not None:
-                    surrogate = str(args.surrogate)
-                    jobs += [Job(agent, "screened", b, ref, seed, model, trust, surrogate=surrogate) for b in budgets]
+                    tag = "" if screen is None else "-screened"
+                    modes = [("zero-shot", 1)] + [("best-of-k", b) for b in budgets if b > 1]
+                    jobs += [Job(agent, m + tag, b, ref, seed, model, trust, surrogate=screen) for m, b in modes]
                 else:
-                    mode = "search" if agent == "ppo-search" else agent
-                    jobs += [Job(agent, mode, b, ref, seed, model, trust) for b in budgets]
+                    sur = screen if agent == "ppo-ga" else None
+                    mode = "search" if agent == "ppo-search" else "screened" if sur else agent
+                    jobs += [Job(agent, mode, b, ref, seed, model, trust, surrogate=sur) for b in budgets]
     return jobs
 
 

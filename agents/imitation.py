@@ -27,14 +27,13 @@ from typing import Any
 import numpy as np
 
 from moirs_gym.design import Design, DesignError
-from moirs_gym.env import ACTION_GENES, STOP, DesignEnv, gene_mask
+from moirs_gym.env import ACTION_GENES, STOP, TASK_KEYS, DesignEnv, gene_mask
 from moirs_gym.errors import InputError
 from moirs_gym.task import Task
 
 SOURCES = ("suite-generators",)
 MAX_EPOCHS, MAX_BATCH = 10_000, 1 << 16
 _GENE_INDEX = {g: i for i, g in enumerate(ACTION_GENES)}
-TASK_KEYS = ("tsls", "obstacles", "occupancy", "task")  # the observation parts fixed over an episode
 
 
 def check_pretrain(section: Any, where: str) -> dict[str, Any]:

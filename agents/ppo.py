@@ -32,8 +32,17 @@ from moirs_gym.agents import policy_file
 from moirs_gym.agents.common import Archive, DesignResult, Progress, history_row, result_from
 from moirs_gym.agents.policy_file import POLICY_CLASS, PolicyFileError
 from moirs_gym.data import PPO_CONFIG as DEFAULT_CONFIG
-from moirs_gym.design import Design, Gene, can_stop
-from moirs_gym.env import ACTION_GENES, LAYOUT_VERSION, STOP, DesignEnv, encode_design, encode_task, gene_mask
+from moirs_gym.design import Design, Gene
+from moirs_gym.env import (
+    ACTION_GENES,
+    LAYOUT_VERSION,
+    STOP,
+    DesignEnv,
+    action_mask,
+    encode_design,
+    encode_task,
+    gene_mask,
+)
 from moirs_gym.errors import InputError, one_line
 from moirs_gym.evaluator import Evaluation, Settings
 from moirs_gym.task import Task
@@ -473,12 +482,17 @@ def _act(model: Any, obs: dict, mask: np.ndarray, deterministic: bool, temperatu
     if deterministic or temperature == 1.0:
         action, _ = model.predict(obs, action_masks=mask, deterministic=deterministic)
         return int(action)
+    return _draw(model, obs, mask, temperature)[0]
+
+
+def _draw(model: Any, obs: dict, masks: np.ndarray, temperature: float) -> list[int]:
+    """Masked actions drawn from the policy's distribution at ``temperature`` (one per observation of a batch)."""
     import torch
 
     obs_t, _ = model.policy.obs_to_tensor(obs)
     with torch.no_grad():
-        logits = model.policy.get_distribution(obs_t, action_masks=mask).distribution.logits
-        return int(torch.distributions.Categorical(logits=logits / temperature).sample().item())
+        logits = model.policy.get_distribution(obs_t, action_masks=masks).distribution.logits
+        return torch.distributions.Categorical(logits=logits / temperature).sample().reshape(-1).tolist()
 
 
 def rollout(
@@ -531,8 +545,6 @@ def complete_designs(
     """The policy's sampled completion of each design prefix on ``task``, as its masked episodes would
     go, without evaluating: the open prefixes advance together, one batched policy pass per gene,
     until STOP or until nothing but STOP is allowed."""
-    import torch
-
     task_obs = encode_task(task)
     cons = task.conventional_only
     genes = [tuple(p) for p in prefixes]
@@ -540,14 +552,7 @@ def complete_designs(
     while open_:
         obs = {"design": np.stack([encode_design(genes[i]) for i in open_])}
         obs.update({k: np.repeat(v[None], len(open_), axis=0) for k, v in task_obs.items()})
-        masks = np.zeros((len(open_), STOP + 1), dtype=bool)
-        for row, i in enumerate(open_):
-            masks[row, :STOP] = gene_mask(genes[i], cons)
-            masks[row, STOP] = can_stop(genes[i])
-        obs_t, _ = model.policy.obs_to_tensor(obs)
-        with torch.no_grad():
-            logits = model.policy.get_distribution(obs_t, action_masks=masks).distribution.logits
-            actions = torch.distributions.Categorical(logits=logits / temperature).sample().tolist()
+        actions = _draw(model, obs, np.stack([action_mask(genes[i], cons) for i in open_]), temperature)
         still = []
         for i, a in zip(open_, actions, strict=True):
             if a != STOP:

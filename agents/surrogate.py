@@ -27,13 +27,12 @@ import numpy as np
 
 from moirs_gym.agents.common import Archive, fitness
 from moirs_gym.design import Design
-from moirs_gym.env import LAYOUT_VERSION, encode_design, encode_task
+from moirs_gym.env import LAYOUT_VERSION, TASK_KEYS, encode_design, encode_task
 from moirs_gym.errors import InputError
 from moirs_gym.files import write_atomic
 from moirs_gym.task import Task
 
-FORMAT, FORMAT_VERSION, SUFFIX = "moirs-gym-surrogate", 1, ".surrogate.npz"
-CELL_KEYS = ("tsls", "obstacles", "occupancy", "task")  # the cell's observation parts, in this order
+FORMAT, FORMAT_VERSION = "moirs-gym-surrogate", 1
 POS_WEIGHT = 10.0  # feasible examples are rare (~1.6 %): weigh them up so the net does not ignore them
 
 
@@ -43,7 +42,7 @@ class SurrogateFileError(InputError):
 
 def cell_features(task: Task) -> np.ndarray:
     parts = encode_task(task)
-    return np.concatenate([parts[k] for k in CELL_KEYS]).astype(np.float32)
+    return np.concatenate([parts[k] for k in TASK_KEYS]).astype(np.float32)  # a file's features: in this order
 
 
 def _net(cell: int, design: int, hidden: int) -> Any:

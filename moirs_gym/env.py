@@ -94,6 +94,14 @@ def gene_mask(prefix: tuple[Gene, ...], conventional_only: bool) -> np.ndarray:
 _MASKS: dict[tuple, np.ndarray] = {}
 
 
+def action_mask(genes: tuple[Gene, ...], conventional_only: bool) -> np.ndarray:
+    """Bool mask over the action table (genes, then STOP) of what the assembly rules allow after ``genes``."""
+    mask = np.zeros(STOP + 1, dtype=bool)
+    mask[:STOP] = gene_mask(genes, conventional_only)
+    mask[STOP] = can_stop(genes)
+    return mask
+
+
 def _gene_mask_of(prefix: tuple[Gene, ...], conventional_only: bool) -> np.ndarray:
     """:func:`gene_mask` computed, gene by gene."""
     mask = np.zeros(len(ACTION_GENES), dtype=bool)
@@ -121,6 +129,9 @@ def resolve_task(task: Task | str | Path) -> Task | str:
 def _to_base(task: Task) -> tuple[np.ndarray, np.ndarray]:
     base = task.base_matrix()
     return base[:3, :3].T, base[:3, 3]
+
+
+TASK_KEYS = ("tsls", "obstacles", "occupancy", "task")  # encode_task's parts: the observation fixed over an episode
 
 
 def encode_task(task: Task) -> dict[str, np.ndarray]:
@@ -365,13 +376,11 @@ class DesignEnv(gym.Env):
         a sampler that masks with -inf stays finite on the step a Gymnasium vector env spends
         resetting a finished env (NEXT_STEP autoreset: that step's action is ignored).
         """
-        mask = np.zeros(STOP + 1, dtype=bool)
         if self._done or self.task is None:
+            mask = np.zeros(STOP + 1, dtype=bool)
             mask[STOP] = True
             return mask
-        mask[:STOP] = self._gene_mask()
-        mask[STOP] = can_stop(self.genes)
-        return mask
+        return action_mask(self.genes, self.task.conventional_only)
 
     def render(self) -> np.ndarray | None:
         """The current design in the task's cell: at its evaluated TSL solutions, else at the zero pose."""

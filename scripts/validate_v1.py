@@ -39,7 +39,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--first", type=limits.int_range(8192, 1 << 30), default=8192, help="first cell's index (8192)")
     p.add_argument("--ga", action="store_true", help="also the policy-seeded GA at 200 evaluations")
     p.add_argument("--seed", type=limits.seed, default=0, help="sampling and GA seed (default 0)")
-    p.add_argument("--surrogate", type=Path, help="also the policy-seeded GA screened by this *.surrogate.npz")
+    p.add_argument(
+        "--surrogate",
+        type=Path,
+        help="also zero-shot, best-of-16 and the policy-seeded GA screened by this *.surrogate.npz",
+    )
     return p.parse_args(argv)
 
 
