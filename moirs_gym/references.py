@@ -47,6 +47,8 @@ def score(feasible: bool, objective: float | None, reference: float | None) -> f
         return 1.0
     if objective <= 0:
         return 1.0
+    if reference <= 0:  # a reference arm that needs no torque: any that does is infinitely heavier
+        return 0.0
     return float(min(max(1.0 - math.log(objective / reference) / math.log(SCORE_RANGE), 0.0), 1.0))
 
 

@@ -91,6 +91,7 @@ def test_score_is_one_at_the_reference_half_at_ten_times_zero_at_a_hundred():
     assert score(True, 500.0, 0.5) == 0.0 and score(True, 0.1, 0.5) == 1.0
     assert score(False, 0.5, 0.5) == 0.0 and score(True, 1.0, None) == 1.0 and score(False, None, None) == 0.0
     assert score(True, 1.0, 0.1) == pytest.approx(1 - math.log(10) / math.log(100))
+    assert score(True, 0.2, 0.0) == 0.0 and score(True, 0.0, 0.0) == 1.0  # a reference that needs no torque
 
 
 def test_design_v1_puts_the_score_in_the_final_info():
