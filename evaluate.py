@@ -101,8 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--surrogate",
         type=Path,
-        help="ppo, ppo-ga: screen with this feasibility surrogate (*.surrogate.npz): ppo evaluates the designs it "
-        "ranks first of 1024 policy samples, ppo-ga its GA's children (modes *-screened, screened)",
+        help="ppo, ppo-ga: screen with this learned surrogate (*.surrogate.npz): ppo evaluates the designs it "
+        "ranks first of 1024 policy samples, ppo-ga its GA's children and climb (modes *-screened, screened)",
     )
     p.add_argument("--tasks", nargs="+", type=Path, help="task files or folders of them (*.yaml, *.yml, *.json)")
     p.add_argument("--distribution", help="a task distribution (random-clutter, random-farm, random-dense)")
@@ -188,7 +188,7 @@ class Job:
     model: str | None
     trust_model: bool = False  # --model may be a stable-baselines3 zip (not part of the run's identity)
     fixed: str | None = None  # fixed-arm, fixed-portfolio: the scripts/fixed_arm.py result they come from
-    surrogate: str | None = None  # ppo, ppo-ga: the feasibility screen (agents/surrogate.py)
+    surrogate: str | None = None  # ppo, ppo-ga: the learned screen (agents/surrogate.py)
 
 
 def load_job_task(ref: tuple[str, ...]):

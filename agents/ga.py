@@ -528,8 +528,11 @@ class GA:
                 neigh = neighbours(current, self.conventional, self.lib, self.wide)
                 if same_dof:  # or one module less: fewer modules and a lower objective is better on both counts
                     neigh = [d for d in neigh if d.dof <= current.dof]
-                if self.climb == "first":
+                if self.screen is not None:  # the screen's order: the likeliest improvements are tried first
+                    neigh = [neigh[i] for i in np.argsort(-self.screen(neigh), kind="stable")]
+                elif self.climb == "first":
                     neigh = [neigh[i] for i in self.rng.permutation(len(neigh))]
+                if self.screen is not None or self.climb == "first":
                     now, k = fitness(self.archive.evaluations[current]), 0
                     for k in range(0, len(neigh), CHUNK):
                         evals = self.archive.evaluate(neigh[k : k + CHUNK])

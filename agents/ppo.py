@@ -55,6 +55,12 @@ REPEAT_HEATING, MAX_TEMPERATURE = 1.5, 20.0  # sample_designs: how a repeated de
 # Screened generalist: policy designs sampled (not evaluated) for the surrogate to rank; 1024 beat 256 on
 # validation (docs/ppo.md) and costs 0.2-0.4 s a task (measured with other jobs running).
 DEFAULT_CANDIDATES, MAX_CANDIDATES = 1024, 1 << 16
+# ... ranked by feasibility alone: with one evaluation a feasible arm is what counts (zero-shot solved
+# 5.0 % of 300 validation cells so, 2.3 % with the surrogate's objective term; docs/ppo.md).
+GENERALIST_OBJECTIVE_WEIGHT = 0.0
+# Screened policy-seeded GA: the share of the budget kept for the final climb, whose neighbours the
+# surrogate orders (the GA's own default is 0.05); 0.2 beat 0.05 and 0.4 on validation (docs/ppo.md).
+SCREENED_LOCAL_FRACTION = 0.2
 
 
 # MaskablePPO keyword arguments a config (or a policy file's description) may set, with their checks;
@@ -575,7 +581,7 @@ def screened_designs(
     """The ``k`` designs the surrogate ranks most likely feasible among ``candidates`` policy samples,
     evaluated through the archive; returns them and the number of distinct candidates."""
     pool = list(dict.fromkeys(complete_designs(policy, archive.task, [()] * candidates, temperature)))
-    order = np.argsort(-surrogate.scores(archive.task, pool), kind="stable")
+    order = np.argsort(-surrogate.scores(archive.task, pool, GENERALIST_OBJECTIVE_WEIGHT), kind="stable")
     chosen = [pool[i] for i in order[: min(k, archive.remaining)]]
     evaluations = archive.evaluate(chosen)
     if history is not None:
@@ -677,12 +683,15 @@ def run_ppo_ga(
     temperature: float = 1.0,
     surrogate: str | Path | Any | None = None,
     screen_factor: int = 4,
+    local_fraction: float | None = None,
 ) -> DesignResult:
     """Policy-seeded GA: ``samples`` distinct policy designs start the GA, which spends the rest of ``budget``.
 
     With a ``surrogate`` (a :class:`moirs_gym.agents.surrogate.Surrogate` or its file) the GA evaluates
-    only the child it ranks most likely feasible of each ``screen_factor`` it breeds. Everything goes
-    through one archive, so the policy's evaluations count against the same budget.
+    only the child it ranks first of each ``screen_factor`` it breeds, and its final climb tries the
+    neighbours it ranks first; ``local_fraction`` (the climb's share of the budget) is then
+    ``SCREENED_LOCAL_FRACTION`` unless given, else the GA's default. Everything goes through one
+    archive, so the policy's evaluations count against the same budget.
     """
     import torch
 
@@ -691,6 +700,8 @@ def run_ppo_ga(
 
     policy = _policy_of(model, trust_model)
     screen = load_surrogate(surrogate)
+    if local_fraction is None and screen is not None:
+        local_fraction = SCREENED_LOCAL_FRACTION
     torch.manual_seed(seed)
     with Archive(task, budget, workers, eval_seed, settings, progress) as archive:
         history: list[dict] = []
@@ -704,6 +715,7 @@ def run_ppo_ga(
             initial=designs,
             screen=screen.screen(task) if screen is not None else None,
             screen_factor=screen_factor,
+            **({"local_fraction": local_fraction} if local_fraction is not None else {}),
         )
         ga.run()
         params = {
@@ -717,6 +729,8 @@ def run_ppo_ga(
         }
         if screen is not None:
             params["screen_factor"] = screen_factor
+        if local_fraction is not None:
+            params["local_fraction"] = local_fraction
         if isinstance(surrogate, (str, Path)):
             params["surrogate"] = str(surrogate)
         if isinstance(model, (str, Path)):

@@ -1,14 +1,15 @@
-"""A learned feasibility screen for the GA: which of a few children is most likely feasible in this cell.
+"""A learned screen for the GA: which of a few designs is most likely feasible, and light, in this cell.
 
-A Design-v1 cell rarely admits an arm (1.6 % of the designs a GA at 200 evaluates on the suite's
+A Design-v1 cell rarely admits an arm (1.5 % of the designs a GA at 200 evaluates on the suite's
 pool cells are feasible), and the GA spends most of its budget learning that its children are not.
 The surrogate is a small network over the env's observation parts (the cell from
 :func:`moirs_gym.env.encode_task`, the whole design from :func:`moirs_gym.env.encode_design`) that
-outputs the logit of "feasible", fitted by weighted cross-entropy to the evaluations of GA runs
-on pool cells (:func:`collect`, :func:`fit`; ``scripts/make_surrogate.py`` does both). With a
-screen the GA breeds ``screen_factor`` children per slot and evaluates only the one the surrogate
-ranks first (:class:`moirs_gym.agents.ga.GA`), so a budget of evaluations buys more likely-feasible
-designs. The ranking needs no calibration: only the order within a cell matters.
+outputs the logit of "feasible" (fitted by weighted cross-entropy) and the ln objective should the
+design be feasible (squared error), fitted to the evaluations of GA runs on pool cells
+(:func:`collect`, :func:`fit`; ``scripts/make_surrogate.py`` does both). With a screen the GA breeds
+``screen_factor`` children per slot and evaluates only the one the surrogate ranks first, and its
+final climb tries the neighbours it ranks first (:class:`moirs_gym.agents.ga.GA`), so a budget of
+evaluations buys more likely-feasible, lighter designs. Only the order within a cell matters.
 
 File (``*.surrogate.npz``): the weights as float32 arrays and a ``meta`` JSON string, read with
 ``numpy.load(allow_pickle=False)`` so loading runs no code; ``meta`` names the format, the env's
@@ -33,7 +34,8 @@ from moirs_gym.files import write_atomic
 from moirs_gym.task import Task
 
 FORMAT, FORMAT_VERSION = "moirs-gym-surrogate", 1
-POS_WEIGHT = 10.0  # feasible examples are rare (~1.6 %): weigh them up so the net does not ignore them
+MIN_OBJECTIVE = 1e-3  # Nm: a floor for ln objective (a few recorded feasible arms hold with no torque)
+POS_WEIGHT = 10.0  # feasible examples are rare (~1.5 %): weigh them up so the net does not ignore them
 
 
 class SurrogateFileError(InputError):
@@ -45,51 +47,76 @@ def cell_features(task: Task) -> np.ndarray:
     return np.concatenate([parts[k] for k in TASK_KEYS]).astype(np.float32)  # a file's features: in this order
 
 
-def _net(cell: int, design: int, hidden: int) -> Any:
+def _key(out: Any, objective_weight: float) -> Any:
+    """The rank key of network outputs: the logit alone, or with an objective head ``ln P(feasible) -
+    w ln objective`` (the logit less ln POS_WEIGHT is the log-odds before the weighting)."""
+    import torch
+
+    if out.dim() == 1:
+        return out
+    return torch.nn.functional.logsigmoid(out[:, 0] - np.log(POS_WEIGHT)) - objective_weight * out[:, 1]
+
+
+def _net(cell: int, design: int, hidden: int, outputs: int = 1) -> Any:
     from torch import nn
 
     class FeasibilityNet(nn.Module):
-        """Cell and design embedded apart, then an MLP over both: the logit of "feasible"."""
+        """Cell and design embedded apart, then an MLP over both: the logit of "feasible" (and, with
+        ``outputs=2``, the predicted ln objective should the design be feasible)."""
 
         def __init__(self) -> None:
             super().__init__()
             self.cell = nn.Sequential(nn.Linear(cell, hidden), nn.ReLU())
             self.design = nn.Sequential(nn.Linear(design, hidden), nn.ReLU())
             self.head = nn.Sequential(
-                nn.Linear(2 * hidden, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 1)
+                nn.Linear(2 * hidden, hidden),
+                nn.ReLU(),
+                nn.Linear(hidden, hidden),
+                nn.ReLU(),
+                nn.Linear(hidden, outputs),
             )
 
         def forward(self, c, d):  # noqa: ANN001, ANN202 (torch tensors)
             import torch
 
-            return self.head(torch.cat([self.cell(c), self.design(d)], dim=-1)).squeeze(-1)
+            cell = self.cell(c)  # one cell row for many designs: embedded once (most of the work), then shared
+            out = self.head(torch.cat([cell.expand(len(d), -1), self.design(d)], dim=-1))
+            return out.squeeze(-1) if outputs == 1 else out
 
     return FeasibilityNet()
 
 
 @dataclass
 class Surrogate:
-    """The fitted network and its description (``meta``: sizes, layout version, training figures)."""
+    """The fitted network and its description (``meta``: sizes, layout version, training figures).
+
+    A network with an objective head (``meta["objective"]``) ranks by ``ln P(feasible) -
+    objective_weight * ln predicted objective``: likely feasible and light first, which a GA at a
+    small budget needs as much as feasibility (its feasible arms are what the score compares).
+    """
 
     net: Any
     meta: dict[str, Any]
+    objective_weight: float = 1.0
 
-    def scores(self, task: Task, designs: Sequence[Design]) -> np.ndarray:
-        """The logit of "feasible" of each design in ``task``'s cell (higher: more likely feasible)."""
-        return self.screen(task)(designs)
+    def scores(self, task: Task, designs: Sequence[Design], objective_weight: float | None = None) -> np.ndarray:
+        """Each design's rank key in ``task``'s cell (higher: more likely feasible, and lighter)."""
+        return self.screen(task, objective_weight)(designs)
 
-    def screen(self, task: Task) -> Callable[[Sequence[Design]], np.ndarray]:
-        """The GA's ``screen`` for one task: :meth:`scores` of designs, the cell encoded once."""
+    def screen(self, task: Task, objective_weight: float | None = None) -> Callable[[Sequence[Design]], np.ndarray]:
+        """The GA's ``screen`` for one task: :meth:`scores` of designs, the cell encoded once;
+        ``objective_weight`` None: the surrogate's own."""
         import torch
 
-        c = torch.from_numpy(cell_features(task))
+        c = torch.from_numpy(cell_features(task)).unsqueeze(0)
+        w = self.objective_weight if objective_weight is None else objective_weight
 
         def score(designs: Sequence[Design]) -> np.ndarray:
             if not designs:
                 return np.zeros(0)
             d = torch.from_numpy(np.stack([encode_design(x.genes) for x in designs]))
             with torch.no_grad():
-                return self.net(c.expand(len(designs), -1), d).numpy().astype(float)
+                return _key(self.net(c, d), w).numpy().astype(float)
 
         return score
 
@@ -124,7 +151,8 @@ class Surrogate:
                 f"this moirs-gym has version {LAYOUT_VERSION}"
             )
         try:
-            net = _net(int(meta["cell_features"]), int(meta["design_features"]), int(meta["hidden"]))
+            outputs = 2 if meta.get("objective") else 1  # files without an objective head rank by feasibility
+            net = _net(int(meta["cell_features"]), int(meta["design_features"]), int(meta["hidden"]), outputs)
             net.load_state_dict(weights)
         except (KeyError, TypeError, ValueError, RuntimeError) as e:
             raise SurrogateFileError(f"surrogate file {path}: weights do not fit its description ({e})") from None
@@ -161,13 +189,14 @@ def collect_cell(job: tuple[str, str, int, int]) -> dict[str, Any]:
     return {"index": index, **collect(task_by_index(family, split, index), budget, seed=index)}
 
 
-def _examples(records: Sequence[dict], tasks: Sequence[Task]) -> Iterator[tuple[int, np.ndarray, float]]:
+def _examples(records: Sequence[dict], tasks: Sequence[Task]) -> Iterator[tuple[int, np.ndarray, float, float]]:
+    """(cell, encoded design, feasible, ln objective or 0) of every recorded evaluation."""
     encoded: dict[str, np.ndarray] = {}  # GA runs share many designs: parse each once
     for i, (record, task) in enumerate(zip(records, tasks, strict=True)):
-        for text, feasible, _ in record["evaluations"]:
+        for text, feasible, fit in record["evaluations"]:
             if text not in encoded:
                 encoded[text] = encode_design(Design.parse(text, conventional_only=task.conventional_only).genes)
-            yield i, encoded[text], float(feasible)
+            yield i, encoded[text], float(feasible), float(np.log(max(fit, MIN_OBJECTIVE))) if feasible else 0.0
 
 
 def fit(
@@ -180,33 +209,47 @@ def fit(
     learning_rate: float = 1e-3,
     batch_size: int = 512,
     held_out: float = 0.1,
+    objective: bool = True,
     progress: Callable[[int, dict[str, float]], None] | None = None,
 ) -> Surrogate:
     """Fit a surrogate to :func:`collect` records (one per task, same order); the last ``held_out``
-    share of the cells is kept out of the fit to measure it (``meta["held_out"]``)."""
+    share of the cells is kept out of the fit to measure it (``meta["held_out"]``).
+
+    With ``objective`` a second output is fitted by squared error to the ln objective of the
+    feasible examples, so the screen can prefer light arms (:class:`Surrogate`).
+    """
     import torch
 
     torch.manual_seed(seed)
     cells = torch.from_numpy(np.stack([cell_features(t) for t in tasks]))
-    index, designs, labels = zip(*_examples(records, tasks), strict=True)
+    index, designs, labels, log_objectives = zip(*_examples(records, tasks), strict=True)
     index_t, designs_t = torch.tensor(index), torch.from_numpy(np.stack(designs))
     labels_t = torch.tensor(labels, dtype=torch.float32)
+    log_objectives_t = torch.tensor(log_objectives, dtype=torch.float32)
     n_fit = len(tasks) - (max(1, int(round(held_out * len(tasks)))) if held_out > 0 and len(tasks) > 1 else 0)
     train = torch.nonzero(index_t < n_fit).squeeze(1)
     test = torch.nonzero(index_t >= n_fit).squeeze(1)
-    net = _net(cells.shape[1], designs_t.shape[1], hidden)
+    net = _net(cells.shape[1], designs_t.shape[1], hidden, 2 if objective else 1)
     optimiser = torch.optim.Adam(net.parameters(), lr=learning_rate)
-    loss_of = torch.nn.BCEWithLogitsLoss(pos_weight=torch.tensor(POS_WEIGHT))
+    bce = torch.nn.BCEWithLogitsLoss(pos_weight=torch.tensor(POS_WEIGHT))
+
+    def loss_of(out: Any, batch: Any) -> Any:
+        if not objective:
+            return bce(out, labels_t[batch])
+        feasible = labels_t[batch] > 0
+        squared = (out[feasible, 1] - log_objectives_t[batch][feasible]) ** 2
+        return bce(out[:, 0], labels_t[batch]) + (squared.sum() / max(1, len(batch)) * POS_WEIGHT)
+
     figures: dict[str, float] = {}
     for epoch in range(epochs):
         net.train()
         for batch in train[torch.randperm(len(train))].split(batch_size):
-            loss = loss_of(net(cells[index_t[batch]], designs_t[batch]), labels_t[batch])
+            loss = loss_of(net(cells[index_t[batch]], designs_t[batch]), batch)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
         net.eval()
-        figures = _held_out_figures(net, cells, index_t[test], designs_t[test], labels_t[test])
+        figures = _held_out_figures(net, cells, index_t[test], designs_t[test], labels_t[test], log_objectives_t[test])
         if progress is not None:
             progress(epoch + 1, figures)
     meta = {
@@ -216,6 +259,7 @@ def fit(
         "cell_features": int(cells.shape[1]),
         "design_features": int(designs_t.shape[1]),
         "hidden": hidden,
+        "objective": objective,
         "trained_on": {"cells": n_fit, "examples": len(train), "feasible": float(labels_t[train].mean())},
         "fit": {"epochs": epochs, "seed": seed, "learning_rate": learning_rate, "batch_size": batch_size},
         "held_out": {"cells": len(tasks) - n_fit, **figures},
@@ -223,21 +267,30 @@ def fit(
     return Surrogate(net, meta)
 
 
-def _held_out_figures(net: Any, cells: Any, index: Any, designs: Any, labels: Any) -> dict[str, float]:
-    """On the held-out cells: the share of their feasible designs that the surrogate ranks in its top
-    quarter of that cell's designs (0.25 would be blind ranking)."""
+def _held_out_figures(
+    net: Any, cells: Any, index: Any, designs: Any, labels: Any, log_objectives: Any
+) -> dict[str, float]:
+    """On the held-out cells: the share of their feasible designs that the rank key places in its
+    top quarter of that cell's designs (0.25 would be blind ranking), and the share of the cells
+    whose lightest feasible design it places there."""
     import torch
 
     if not len(index):
-        return {"feasible_in_top_quarter": float("nan")}
+        return {"feasible_in_top_quarter": float("nan"), "lightest_in_top_quarter": float("nan")}
     with torch.no_grad():
-        logits = net(cells[index], designs).numpy()
-    index, labels = index.numpy(), labels.numpy()
-    captured, total = 0.0, 0.0
+        keys = _key(net(cells[index], designs), 1.0).numpy()
+    index, labels, log_objectives = index.numpy(), labels.numpy(), log_objectives.numpy()
+    captured, total, lightest, cells_with = 0.0, 0.0, 0, 0
     for cell in np.unique(index):
-        m = index == cell
+        m = np.flatnonzero(index == cell)
         if labels[m].any():
-            top = np.argsort(-logits[m], kind="stable")[: max(1, int(m.sum()) // 4)]
-            captured += labels[m][top].sum()
+            top = m[np.argsort(-keys[m], kind="stable")[: max(1, len(m) // 4)]]
+            captured += labels[top].sum()
             total += labels[m].sum()
-    return {"feasible_in_top_quarter": float(captured / total) if total else float("nan")}
+            feasible = m[labels[m] > 0]
+            lightest += int(feasible[np.argmin(log_objectives[feasible])] in top)
+            cells_with += 1
+    return {
+        "feasible_in_top_quarter": float(captured / total) if total else float("nan"),
+        "lightest_in_top_quarter": lightest / cells_with if cells_with else float("nan"),
+    }

@@ -73,7 +73,7 @@ SUITE_FILE = ASSETS / "suites" / "design_v1.npz"  # the Design-v1 task suite (mo
 REFERENCE_FILE = ASSETS / "suites" / "design_v1.references.json"  # its reference objectives
 SHIPPED_POLICY = ASSETS / "policies" / "ppo_design_v1.policy.zip"  # the trained generalist (docs/ppo.md)
 DENSE_POLICY = ASSETS / "policies" / "ppo_dense_v1.policy.zip"  # trained on moirs/Design-v1 (docs/ppo.md)
-DENSE_SURROGATE = ASSETS / "policies" / "dense_v1.surrogate.npz"  # the GA's feasibility screen (docs/ppo.md)
+DENSE_SURROGATE = ASSETS / "policies" / "dense_v1.surrogate.npz"  # the GA's learned screen (docs/ppo.md)
 ENVS_DIR = _package_dir("moirs_gym.envs")  # the case-study task files
 CASE_TASKS = {  # a case study's name (moirs_gym.task.load_task, --task, DesignEnv) -> its file in ENVS_DIR
     "case-I-A": "case_I_A.yaml",

@@ -1,17 +1,19 @@
-"""Fit the GA's feasibility screen (``moirs_gym.agents.surrogate``) on GA runs over Design-v1 pool cells.
+"""Fit the GA's learned screen (``moirs_gym.agents.surrogate``) on GA runs over Design-v1 pool cells.
 
-    python scripts/make_surrogate.py --out results/surrogate                 # 2000 cells, ~15 min on one core
+    python scripts/make_surrogate.py --out results/surrogate                 # all 8192 pool cells, ~35 min on one core
     python scripts/make_surrogate.py --cells 200 --epochs 2 --out results/surrogate-small
 
 For each of the first ``--cells`` cells of the suite's ``random-dense`` training pool (never a test
 or validation cell): the cell's generating design and one GA run at ``--budget`` (200) unique
-evaluations (GA seed = the cell's index), every evaluated design recorded with "feasible or not".
+evaluations (GA seed = the cell's index), every evaluated design recorded with "feasible or not"
+and its objective.
 Each cell's record is journalled in ``OUT/records.partial.jsonl`` as it finishes, so rerunning the
 same command after a crash collects only the missing cells. Then the network is fitted
 (``--epochs``, ``--seed``) with the last 10 % of the cells held out, and written to
-``OUT/dense_v1.surrogate.npz`` (copy it to ``assets/policies/`` to ship it); the held-out figure
-(the share of the held-out cells' feasible designs that it ranks in its top quarter of each cell;
-0.25 is blind) is printed and stored in the file's ``meta``.
+``OUT/dense_v1.surrogate.npz`` (copy it to ``assets/policies/`` to ship it); the held-out figures
+(the share of the held-out cells' feasible designs that it ranks in its top quarter of each cell,
+0.25 being blind, and the share of those cells whose lightest feasible design it ranks there) are
+printed and stored in the file's ``meta``.
 """
 
 from __future__ import annotations
@@ -41,7 +43,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     p.add_argument("--out", type=out_path, required=True, help="output folder (journal and the surrogate file)")
     p.add_argument(
-        "--cells", type=limits.int_range(2, SUITE_SIZES["train"]), default=2000, help="pool cells (default 2000)"
+        "--cells",
+        type=limits.int_range(2, SUITE_SIZES["train"]),
+        default=SUITE_SIZES["train"],
+        help=f"pool cells (default: all {SUITE_SIZES['train']})",
     )
     p.add_argument("--budget", type=limits.int_range(1, 100_000), default=200, help="GA evaluations per cell (200)")
     p.add_argument("--epochs", type=limits.int_range(1, 1000), default=4, help="passes over the data (default 4)")
@@ -72,8 +77,11 @@ def main(argv: list[str] | None = None) -> int:
             tasks = [task_by_index(FAMILY, SPLIT, r["index"]) for r in rows]
 
             def report(epoch: int, figures: dict) -> None:
-                share = figures["feasible_in_top_quarter"]
-                print(f"epoch {epoch}: held-out feasible designs ranked in the top quarter {share:.3f}")
+                share, lightest = figures["feasible_in_top_quarter"], figures["lightest_in_top_quarter"]
+                print(
+                    f"epoch {epoch}: held out, feasible designs ranked in the top quarter {share:.3f}, "
+                    f"cells whose lightest feasible design is there {lightest:.3f}"
+                )
 
             surrogate = fit(rows, tasks, epochs=args.epochs, seed=args.seed, progress=report)
             surrogate.meta["trained_on"].update(family=FAMILY, split=SPLIT, budget=args.budget)

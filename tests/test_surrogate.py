@@ -1,4 +1,4 @@
-"""The GA's learned feasibility screen: real GA runs for data, a real (tiny) fit, the file, the screened GA."""
+"""The GA's learned screen: real GA runs for data, a real (tiny) fit, the file, the screened GA and climb."""
 
 from __future__ import annotations
 
@@ -14,13 +14,21 @@ sys.path.insert(0, str(ROOT))  # evaluate.py is a top-level script
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from moirs_gym.agents.common import Archive  # noqa: E402
-from moirs_gym.agents.ga import GA  # noqa: E402
+from moirs_gym.agents.ga import CHUNK, GA, neighbours  # noqa: E402
 from moirs_gym.agents.ppo import run_ppo_ga  # noqa: E402
-from moirs_gym.agents.surrogate import Surrogate, SurrogateFileError, collect_cell, fit  # noqa: E402
+from moirs_gym.agents.surrogate import (  # noqa: E402
+    POS_WEIGHT,
+    Surrogate,
+    SurrogateFileError,
+    cell_features,
+    collect_cell,
+    fit,
+)
 from moirs_gym.data import DENSE_POLICY, DENSE_SURROGATE  # noqa: E402
-from moirs_gym.design import random_design  # noqa: E402
+from moirs_gym.design import Design, random_design  # noqa: E402
 from moirs_gym.distributions import task_by_index  # noqa: E402
-from moirs_gym.env import LAYOUT_VERSION  # noqa: E402
+from moirs_gym.env import LAYOUT_VERSION, encode_design  # noqa: E402
+from moirs_gym.library import load_library  # noqa: E402
 
 CELLS = [task_by_index("random-dense", "train", i) for i in range(3)]
 
@@ -28,7 +36,7 @@ CELLS = [task_by_index("random-dense", "train", i) for i in range(3)]
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory) -> tuple[Surrogate, Path, list[dict]]:
     records = [collect_cell(("random-dense", "train", i, 30)) for i in range(3)]
-    surrogate = fit(records, CELLS, epochs=1, hidden=16)
+    surrogate = fit(records, CELLS, epochs=1, hidden=16)  # with the objective head, as shipped
     path = surrogate.save(tmp_path_factory.mktemp("surrogate") / "tiny.surrogate.npz")
     return surrogate, path, records
 
@@ -69,6 +77,41 @@ def test_bad_surrogate_files_are_refused_in_one_line(tiny, tmp_path):
         Surrogate.load(pickled)
 
 
+def test_the_objective_head_ranks_by_feasibility_and_lightness(tiny, tmp_path):
+    import torch
+
+    surrogate, _, records = tiny
+    assert surrogate.meta["objective"] is True
+    assert set(surrogate.meta["held_out"]) == {"cells", "feasible_in_top_quarter", "lightest_in_top_quarter"}
+    designs = [random_design(np.random.default_rng(i)) for i in range(12)]
+    c = torch.from_numpy(cell_features(CELLS[0])).expand(len(designs), -1)
+    d = torch.from_numpy(np.stack([encode_design(x.genes) for x in designs]))
+    with torch.no_grad():
+        logit, log_objective = surrogate.net(c, d).numpy().T
+    probability = 1 / (1 + np.exp(-(logit - np.log(POS_WEIGHT))))
+    for w in (0.0, 2.0):
+        keyed = Surrogate(surrogate.net, surrogate.meta, objective_weight=w)
+        np.testing.assert_allclose(keyed.scores(CELLS[0], designs), np.log(probability) - w * log_objective, rtol=1e-4)
+    plain = fit(records, CELLS, epochs=1, hidden=16, objective=False)  # a feasibility-only file still loads
+    again = Surrogate.load(plain.save(tmp_path / "plain.surrogate.npz"))
+    assert again.meta["objective"] is False
+    with torch.no_grad():
+        np.testing.assert_allclose(again.scores(CELLS[0], designs), plain.net(c, d).numpy(), rtol=1e-5)
+
+
+def test_screened_climb_tries_the_best_scored_neighbours_first(tiny):
+    surrogate, _, _ = tiny
+    task = CELLS[0]
+    start = Design.parse(task.extra["generator"]["design"])
+    screen = surrogate.screen(task)
+    options = neighbours(start, task.conventional_only, load_library())
+    expected = [options[i] for i in np.argsort(-screen(options), kind="stable")[:CHUNK]]
+    with Archive(task, 1 + CHUNK) as archive:
+        archive.evaluate([start])
+        GA(task, archive, np.random.default_rng(0), population=10, screen=screen).hill_climb(0)
+        assert archive.order[1:] == expected
+
+
 def test_screened_ga_evaluates_the_best_scored_of_each_bred_set():
     task = CELLS[0]
     asked: list[int] = []
@@ -79,11 +122,13 @@ def test_screened_ga_evaluates_the_best_scored_of_each_bred_set():
 
     runs = []
     for _ in range(2):
+        asked.clear()
         with Archive(task, 80) as archive:
-            GA(task, archive, np.random.default_rng(5), population=10, screen=screen, screen_factor=3).run()
+            ga = GA(task, archive, np.random.default_rng(5), population=10, screen=screen, screen_factor=3)
+            ga.run()
             runs.append([d.format() for d in archive.order])
     assert runs[0] == runs[1] and len(runs[0]) == 80  # deterministic, within the budget
-    assert asked and set(asked) == {3}
+    assert asked.count(3) >= 20  # the children bred in threes (the climb asks about its neighbours too)
     with Archive(task, 80) as archive:
         GA(task, archive, np.random.default_rng(5), population=10).run()
         plain = [d.format() for d in archive.order]
@@ -163,7 +208,9 @@ def test_screened_generalist_evaluates_the_top_ranked_of_its_samples():
     torch.manual_seed(7)
     pool = list(dict.fromkeys(complete_designs(policy, task, [()] * 64)))
     assert all(d.is_valid(task.conventional_only) for d in pool) and len(pool) > 4
-    expected = [pool[i] for i in np.argsort(-surrogate.scores(task, pool), kind="stable")[:4]]
+    feasibility = surrogate.scores(task, pool, objective_weight=0.0)  # the generalist's ranking (GENERALIST_...)
+    assert not np.allclose(feasibility, surrogate.scores(task, pool))  # the GA's, with the objective term
+    expected = [pool[i] for i in np.argsort(-feasibility, kind="stable")[:4]]
     torch.manual_seed(7)
     with Archive(task, 4) as archive:
         chosen, distinct = screened_designs(policy, archive, 4, surrogate, candidates=64)
