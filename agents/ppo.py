@@ -589,6 +589,11 @@ def screened_designs(
     return chosen, len(pool)
 
 
+def _check_candidates(candidates: int) -> None:
+    if not 1 <= candidates <= MAX_CANDIDATES:
+        raise InputError(f"candidates must be in 1..{MAX_CANDIDATES}, got {candidates}")
+
+
 def _policy_of(model: str | Path | Any, trust_model: bool) -> Any:
     return load_model(model, trust_model=trust_model) if isinstance(model, (str, Path)) else model
 
@@ -636,8 +641,7 @@ def run_generalist(
 
     if samples < 1:
         raise ValueError(f"samples must be at least 1, got {samples}")
-    if not 1 <= candidates <= MAX_CANDIDATES:
-        raise InputError(f"candidates must be in 1..{MAX_CANDIDATES}, got {candidates}")
+    _check_candidates(candidates)
     policy = _policy_of(model, trust_model)
     screen = load_surrogate(surrogate)
     torch.manual_seed(seed)
@@ -684,20 +688,24 @@ def run_ppo_ga(
     surrogate: str | Path | Any | None = None,
     screen_factor: int = 4,
     local_fraction: float | None = None,
+    candidates: int = DEFAULT_CANDIDATES,
 ) -> DesignResult:
     """Policy-seeded GA: ``samples`` distinct policy designs start the GA, which spends the rest of ``budget``.
 
-    With a ``surrogate`` (a :class:`moirs_gym.agents.surrogate.Surrogate` or its file) the GA evaluates
-    only the child it ranks first of each ``screen_factor`` it breeds, and its final climb tries the
-    neighbours it ranks first; ``local_fraction`` (the climb's share of the budget) is then
-    ``SCREENED_LOCAL_FRACTION`` unless given, else the GA's default. Everything goes through one
-    archive, so the policy's evaluations count against the same budget.
+    With a ``surrogate`` (a :class:`moirs_gym.agents.surrogate.Surrogate` or its file) the start is
+    instead the ``samples`` designs it ranks likeliest feasible of ``candidates`` policy samples (as
+    the screened generalist), the GA evaluates only the child it ranks first of each
+    ``screen_factor`` it breeds, and its final climb tries the neighbours it ranks first;
+    ``local_fraction`` (the climb's share of the budget) is then ``SCREENED_LOCAL_FRACTION`` unless
+    given, else the GA's default. Everything goes through one archive, so the policy's evaluations
+    count against the same budget.
     """
     import torch
 
     from moirs_gym.agents.ga import GA
     from moirs_gym.agents.surrogate import load_surrogate
 
+    _check_candidates(candidates)
     policy = _policy_of(model, trust_model)
     screen = load_surrogate(surrogate)
     if local_fraction is None and screen is not None:
@@ -705,7 +713,12 @@ def run_ppo_ga(
     torch.manual_seed(seed)
     with Archive(task, budget, workers, eval_seed, settings, progress) as archive:
         history: list[dict] = []
-        designs = sample_designs(policy, archive, min(samples, budget), temperature, history)
+        if screen is None:
+            designs = sample_designs(policy, archive, min(samples, budget), temperature, history)
+        else:
+            designs, distinct = screened_designs(
+                policy, archive, min(samples, budget), screen, candidates, temperature, history
+            )
         ga = GA(
             task,
             archive,
@@ -728,7 +741,7 @@ def run_ppo_ga(
             "eval_seed": eval_seed,
         }
         if screen is not None:
-            params["screen_factor"] = screen_factor
+            params.update(screen_factor=screen_factor, candidates=candidates, distinct_candidates=distinct)
         if local_fraction is not None:
             params["local_fraction"] = local_fraction
         if isinstance(surrogate, (str, Path)):

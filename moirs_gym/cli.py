@@ -277,8 +277,8 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         type=Path,
         help="a learned screen (*.surrogate.npz; the shipped one for Design-v1 cells: "
         "assets/policies/dense_v1.surrogate.npz, docs/ppo.md). ppo: evaluate the K designs it ranks likeliest "
-        "feasible of 1024 policy samples; ppo-ga: the GA evaluates only the child it ranks first of 4 bred "
-        "(likely feasible and light), and its final climb the neighbours it ranks first",
+        "feasible of 1024 policy samples; ppo-ga: the GA starts from 16 designs so chosen, evaluates only the "
+        "child it ranks first of 4 bred (likely feasible and light), and its final climb the neighbours it ranks first",
     )
     p.add_argument(
         "--no-verify",
