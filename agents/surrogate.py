@@ -36,6 +36,8 @@ from moirs_gym.task import Task
 FORMAT, FORMAT_VERSION = "moirs-gym-surrogate", 1
 MIN_OBJECTIVE = 1e-3  # Nm: a floor for ln objective (a few recorded feasible arms hold with no torque)
 POS_WEIGHT = 10.0  # feasible examples are rare (~1.5 %): weigh them up so the net does not ignore them
+# The GA's rank key ln P(feasible) - w ln objective: w = 1 ranks by P(feasible) / objective (docs/ppo.md).
+OBJECTIVE_WEIGHT = 1.0
 
 
 class SurrogateFileError(InputError):
@@ -97,7 +99,7 @@ class Surrogate:
 
     net: Any
     meta: dict[str, Any]
-    objective_weight: float = 1.0
+    objective_weight: float = OBJECTIVE_WEIGHT
 
     def scores(self, task: Task, designs: Sequence[Design], objective_weight: float | None = None) -> np.ndarray:
         """Each design's rank key in ``task``'s cell (higher: more likely feasible, and lighter)."""
@@ -238,7 +240,8 @@ def fit(
             return bce(out, labels_t[batch])
         feasible = labels_t[batch] > 0
         squared = (out[feasible, 1] - log_objectives_t[batch][feasible]) ** 2
-        return bce(out[:, 0], labels_t[batch]) + (squared.sum() / max(1, len(batch)) * POS_WEIGHT)
+        # Per example of the batch and weighted as the feasible ones are in the cross-entropy.
+        return bce(out[:, 0], labels_t[batch]) + squared.sum() / max(1, len(batch)) * POS_WEIGHT
 
     figures: dict[str, float] = {}
     for epoch in range(epochs):
@@ -278,7 +281,7 @@ def _held_out_figures(
     if not len(index):
         return {"feasible_in_top_quarter": float("nan"), "lightest_in_top_quarter": float("nan")}
     with torch.no_grad():
-        keys = _key(net(cells[index], designs), 1.0).numpy()
+        keys = _key(net(cells[index], designs), OBJECTIVE_WEIGHT).numpy()
     index, labels, log_objectives = index.numpy(), labels.numpy(), log_objectives.numpy()
     captured, total, lightest, cells_with = 0.0, 0.0, 0, 0
     for cell in np.unique(index):
