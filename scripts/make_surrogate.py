@@ -1,6 +1,6 @@
 """Fit the GA's learned screen (``moirs_gym.agents.surrogate``) on GA runs over Design-v1 pool cells.
 
-    python scripts/make_surrogate.py --out results/surrogate                 # all 8192 pool cells, ~35 min on one core
+    python scripts/make_surrogate.py --out results/surrogate    # all 8192 pool cells: ~45 min on one core, with the fit
     python scripts/make_surrogate.py --cells 200 --epochs 2 --out results/surrogate-small
 
 For each of the first ``--cells`` cells of the suite's ``random-dense`` training pool (never a test
