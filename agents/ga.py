@@ -22,7 +22,8 @@ reserved share of the budget.
 
 A screen (``screen``, e.g. :meth:`moirs_gym.agents.surrogate.Surrogate.screen`) breeds
 ``screen_factor`` children per slot and keeps the one it scores highest, so only that one is
-evaluated; breeding costs no evaluations. Without one the GA is unchanged, seed for seed.
+evaluated; breeding costs no evaluations. The final climb then tries neighbours in the screen's
+order, first improvement (as ``climb="first"``). Without one the GA is unchanged, seed for seed.
 
 DoF passes (the front of DoF against objective): the objective has no DoF term, and the GA phase
 spends its budget where the least objective is, often at 5-6 DoF, leaving fewer DoF with poor
@@ -510,7 +511,8 @@ class GA:
 
     def hill_climb(self, generation: int) -> None:
         """Best-improvement descent over :func:`neighbours` until the budget is spent (``climb="first"``:
-        each step moves to the best of the first batch of ``CHUNK`` neighbours, in random order, that improves).
+        each step moves to the best of the first batch of ``CHUNK`` neighbours, in random order, that improves;
+        with a screen, the same in the screen's order).
 
         It starts from the best design; at a local optimum it restarts (:meth:`_climb_start`): with DoF
         passes from the best feasible design of each DoF in turn, over its neighbours of that DoF or one
@@ -528,11 +530,13 @@ class GA:
                 neigh = neighbours(current, self.conventional, self.lib, self.wide)
                 if same_dof:  # or one module less: fewer modules and a lower objective is better on both counts
                     neigh = [d for d in neigh if d.dof <= current.dof]
-                if self.screen is not None:  # the screen's order: the likeliest improvements are tried first
-                    neigh = [neigh[i] for i in np.argsort(-self.screen(neigh), kind="stable")]
-                elif self.climb == "first":
-                    neigh = [neigh[i] for i in self.rng.permutation(len(neigh))]
                 if self.screen is not None or self.climb == "first":
+                    # First improvement, in the screen's order (the likeliest improvements first), else at random.
+                    if self.screen is not None:
+                        order = np.argsort(-self.screen(neigh), kind="stable")
+                    else:
+                        order = self.rng.permutation(len(neigh))
+                    neigh = [neigh[i] for i in order]
                     now, k = fitness(self.archive.evaluations[current]), 0
                     for k in range(0, len(neigh), CHUNK):
                         evals = self.archive.evaluate(neigh[k : k + CHUNK])
