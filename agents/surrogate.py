@@ -34,7 +34,9 @@ from moirs_gym.files import write_atomic
 from moirs_gym.task import Task
 
 FORMAT, FORMAT_VERSION = "moirs-gym-surrogate", 1
-MIN_OBJECTIVE = 1e-3  # Nm: a floor for ln objective (a few recorded feasible arms hold with no torque)
+# Nm: the floor of the fitted ln objective. A few recorded feasible arms hold with no torque; a floor
+# this high (env.MIN_OBJECTIVE, the reward's, is 1e-6) keeps them from dominating the squared error.
+FIT_OBJECTIVE_FLOOR = 1e-3
 POS_WEIGHT = 10.0  # feasible examples are rare (~1.5 %): weigh them up so the net does not ignore them
 # The GA's rank key ln P(feasible) - w ln objective: w = 1 ranks by P(feasible) / objective (docs/ppo.md).
 OBJECTIVE_WEIGHT = 1.0
@@ -198,7 +200,7 @@ def _examples(records: Sequence[dict], tasks: Sequence[Task]) -> Iterator[tuple[
         for text, feasible, fit in record["evaluations"]:
             if text not in encoded:
                 encoded[text] = encode_design(Design.parse(text, conventional_only=task.conventional_only).genes)
-            yield i, encoded[text], float(feasible), float(np.log(max(fit, MIN_OBJECTIVE))) if feasible else 0.0
+            yield i, encoded[text], float(feasible), float(np.log(max(fit, FIT_OBJECTIVE_FLOOR))) if feasible else 0.0
 
 
 def fit(
