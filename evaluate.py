@@ -55,6 +55,7 @@ TOOL = "evaluate.py"  # the tool --out manifests record, whichever name ran it
 PROG = program_name(TOOL, "moirs-gym-evaluate")  # the name in messages: the one the user typed
 JOURNAL = "runs.partial.jsonl"  # finished runs of a study still going (or interrupted), one JSON line each
 AGENT_NAMES = ("ga", "random", "tpe", "ppo", "ppo-search", "ppo-ga", "fixed-arm", "fixed-portfolio")
+SCREENED_AGENTS = ("ga", "ppo", "ppo-ga")  # the agents --surrogate screens
 FIXED_AGENTS = ("fixed-arm", "fixed-portfolio")  # task-blind: scripts/fixed_arm.py chose them on training tasks
 RUN_COLUMNS = (
     "agent",
@@ -83,7 +84,6 @@ MODE_LABELS = {
     "best-of-k": "ppo best-of-k",
     "zero-shot-screened": "ppo zero-shot screened",
     "best-of-k-screened": "ppo best-of-k screened",
-    "screened": "ppo-ga screened",
 }
 
 
@@ -101,8 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--surrogate",
         type=Path,
-        help="ppo, ppo-ga: screen with this learned surrogate (*.surrogate.npz): ppo evaluates the designs it "
-        "ranks first of 1024 policy samples, ppo-ga its GA's children and climb (modes *-screened, screened)",
+        help="ga, ppo, ppo-ga: screen with this learned surrogate (*.surrogate.npz): the GA (of ga and ppo-ga) "
+        "evaluates the children and climb neighbours it ranks first, ppo the designs it ranks first of 1024 policy "
+        "samples; every such agent of the study is screened (modes screened, *-screened)",
     )
     p.add_argument("--tasks", nargs="+", type=Path, help="task files or folders of them (*.yaml, *.yml, *.json)")
     p.add_argument("--distribution", help="a task distribution (random-clutter, random-farm, random-dense)")
@@ -188,7 +189,7 @@ class Job:
     model: str | None
     trust_model: bool = False  # --model may be a stable-baselines3 zip (not part of the run's identity)
     fixed: str | None = None  # fixed-arm, fixed-portfolio: the scripts/fixed_arm.py result they come from
-    surrogate: str | None = None  # ppo, ppo-ga: the learned screen (agents/surrogate.py)
+    surrogate: str | None = None  # SCREENED_AGENTS: the learned screen (agents/surrogate.py)
 
 
 def load_job_task(ref: tuple[str, ...]):
@@ -223,7 +224,8 @@ def run_job(job: Job) -> dict[str, Any]:
     if job.agent in ("ga", "random", "tpe"):
         from moirs_gym.design_run import run_agent
 
-        result = run_agent(job.agent, task, budget=job.budget, seed=job.seed)
+        screen = {} if job.surrogate is None else {"surrogate": _surrogate(job.surrogate)}
+        result = run_agent(job.agent, task, budget=job.budget, seed=job.seed, **screen)
     elif job.agent in FIXED_AGENTS:
         from moirs_gym.agents.fixed import load_fixed, run_fixed
 
@@ -289,8 +291,8 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
     if args.fixed is not None and not fixed:
         raise UsageError(f"--fixed is for the agents {' and '.join(FIXED_AGENTS)}, not {args.agents}")
     if args.surrogate is not None:
-        if not {"ppo", "ppo-ga"} & set(agents):
-            raise UsageError(f"--surrogate is for the agents ppo and ppo-ga, not {args.agents}")
+        if not set(SCREENED_AGENTS) & set(agents):
+            raise UsageError(f"--surrogate is for the agents {', '.join(SCREENED_AGENTS)}, not {args.agents}")
         from moirs_gym.agents.surrogate import SurrogateFileError
 
         try:
@@ -343,7 +345,7 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
         _policy(str(args.model), args.trust_model)
     model = str(args.model) if args.model is not None else None
     trust = bool(args.trust_model)
-    screen = str(args.surrogate) if args.surrogate is not None else None  # ppo and ppo-ga jobs only
+    screen = str(args.surrogate) if args.surrogate is not None else None  # SCREENED_AGENTS' jobs only
     jobs = []
     for agent in agents:
         for seed in seeds:
@@ -358,7 +360,7 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
                     modes = [("zero-shot", 1)] + [("best-of-k", b) for b in budgets if b > 1]
                     jobs += [Job(agent, m + tag, b, ref, seed, model, trust, surrogate=screen) for m, b in modes]
                 else:
-                    sur = screen if agent == "ppo-ga" else None
+                    sur = screen if agent in SCREENED_AGENTS else None
                     mode = "search" if agent == "ppo-search" else "screened" if sur else agent
                     jobs += [Job(agent, mode, b, ref, seed, model, trust, surrogate=sur) for b in budgets]
     return jobs
@@ -434,7 +436,7 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
     groups: dict[tuple[str, int], list[dict]] = {}
     for r in rows:
-        label = MODE_LABELS.get(r["mode"], r["agent"])
+        label = f"{r['agent']} screened" if r["mode"] == "screened" else MODE_LABELS.get(r["mode"], r["agent"])
         groups.setdefault((label, r["budget"]), []).append(r)
     out = []
     for (label, budget), rs in groups.items():

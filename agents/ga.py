@@ -23,7 +23,9 @@ reserved share of the budget.
 A screen (``screen``, e.g. :meth:`moirs_gym.agents.surrogate.Surrogate.screen`) breeds
 ``screen_factor`` children per slot and keeps the one it scores highest, so only that one is
 evaluated; breeding costs no evaluations. The final climb then tries neighbours in the screen's
-order, first improvement (as ``climb="first"``). Without one the GA is unchanged, seed for seed.
+order, first improvement (as ``climb="first"``), and gets ``SCREENED_LOCAL_FRACTION`` of the budget
+unless ``local_fraction`` is given. Without one the GA is unchanged, seed for seed. :func:`run_ga`
+takes the surrogate itself (``surrogate``: a file or a loaded one).
 
 DoF passes (the front of DoF against objective): the objective has no DoF term, and the GA phase
 spends its budget where the least objective is, often at 5-6 DoF, leaving fewer DoF with poor
@@ -48,6 +50,8 @@ a fixed order, so a seed gives the same run with any number of workers.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -58,8 +62,14 @@ from moirs_gym.evaluator import Evaluation, Settings
 from moirs_gym.library import Library, load_library
 from moirs_gym.task import Task
 
+if TYPE_CHECKING:
+    from moirs_gym.agents.surrogate import Surrogate
+
 SLOT = 4  # v, u, a, l
 CHUNK = 8  # a first-improvement climb's batch of neighbours (fixed: a run is the same with any workers)
+LOCAL_FRACTION = 0.05  # the budget's share kept for the final climb
+# ... with a screen, which orders the climb's neighbours: 0.2 beat 0.05 and 0.4 on validation (docs/ppo.md).
+SCREENED_LOCAL_FRACTION = 0.2
 
 
 def chromosome_length(library: Library | None = None) -> int:
@@ -209,7 +219,7 @@ class GA:
         crossover_rate: float = 0.9,
         mutation_rate: float | None = None,
         dof_mutation_rate: float = 0.15,
-        local_fraction: float = 0.05,
+        local_fraction: float | None = None,
         dof_pass: int = 2,
         dof_fraction: float = 0.1,
         pass_population: int = 20,
@@ -234,6 +244,9 @@ class GA:
         self.crossover, self.crossover_rate = crossover, crossover_rate
         self.mutation_rate = mutation_rate  # per active slot; None: 1 / n
         self.dof_mutation_rate = dof_mutation_rate
+        if local_fraction is None:
+            local_fraction = LOCAL_FRACTION if screen is None else SCREENED_LOCAL_FRACTION
+        self.local_fraction = float(local_fraction)
         # Evaluations kept back for the final hill climb (the GA phase stops when only these are left).
         self.reserve = int(round(local_fraction * archive.budget))
         if dof_pass < 0 or not 0.0 <= dof_fraction < 1.0 - local_fraction or pass_population < 2:
@@ -569,6 +582,7 @@ def run_ga(
     generations: int = 200,
     eval_seed: int = 0,
     settings: Settings | None = None,
+    surrogate: str | Path | Surrogate | None = None,
     **params,
 ) -> DesignResult:
     """Run the GA on ``task`` until ``generations`` or ``budget`` unique evaluations; return the best design.
@@ -582,12 +596,30 @@ def run_ga(
         population, generations: GA sizes; the run stops at whichever of budget/generations comes first.
         eval_seed: the evaluator's IK seed (0, as ``moirs-gym evaluate``), the same for every GA seed.
         settings: evaluator settings (default :class:`~moirs_gym.evaluator.Settings`).
+        surrogate: a learned screen (:class:`moirs_gym.agents.surrogate.Surrogate` or its file) that picks
+            which bred children are evaluated and orders the final climb (the module docstring).
         **params: further :class:`GA` options (elite, tournament, crossover, mutation_rate, ...).
     """
+    from moirs_gym.agents.surrogate import load_surrogate
+
+    screen = load_surrogate(surrogate)
     with Archive(task, budget, workers, eval_seed, settings, progress) as archive:
-        ga = GA(task, archive, np.random.default_rng(seed), population, generations, **params)
+        rng = np.random.default_rng(seed)
+        ga = GA(
+            task,
+            archive,
+            rng,
+            population,
+            generations,
+            screen=None if screen is None else screen.screen(task),
+            **params,
+        )
         ga.run()
         used = {"population": population, "generations": generations, "eval_seed": eval_seed, **params}
+        if screen is not None:
+            used.update(mode="screened", screen_factor=ga.screen_factor, local_fraction=ga.local_fraction)
+            if isinstance(surrogate, (str, Path)):
+                used["surrogate"] = str(surrogate)
         return result_from("ga", archive, ga.history, seed, used)
 
 

@@ -58,9 +58,6 @@ DEFAULT_CANDIDATES, MAX_CANDIDATES = 1024, 1 << 16
 # ... ranked by feasibility alone: with one evaluation a feasible arm is what counts (zero-shot solved
 # 5.0 % of 300 validation cells so, 2.3 % with the surrogate's objective term; docs/ppo.md).
 GENERALIST_OBJECTIVE_WEIGHT = 0.0
-# Screened policy-seeded GA: the share of the budget kept for the final climb, whose neighbours the
-# surrogate orders (the GA's own default is 0.05); 0.2 beat 0.05 and 0.4 on validation (docs/ppo.md).
-SCREENED_LOCAL_FRACTION = 0.2
 
 
 # MaskablePPO keyword arguments a config (or a policy file's description) may set, with their checks;
@@ -696,9 +693,9 @@ def run_ppo_ga(
     instead the ``samples`` designs it ranks likeliest feasible of ``candidates`` policy samples (as
     the screened generalist), the GA evaluates only the child it ranks first of each
     ``screen_factor`` it breeds, and its final climb tries the neighbours it ranks first;
-    ``local_fraction`` (the climb's share of the budget) is then ``SCREENED_LOCAL_FRACTION`` unless
-    given, else the GA's default. Everything goes through one archive, so the policy's evaluations
-    count against the same budget.
+    ``local_fraction`` (the climb's share of the budget) is then the GA's screened default unless
+    given (:data:`moirs_gym.agents.ga.SCREENED_LOCAL_FRACTION`). Everything goes through one archive,
+    so the policy's evaluations count against the same budget.
     """
     import torch
 
@@ -708,8 +705,6 @@ def run_ppo_ga(
     _check_candidates(candidates)
     policy = _policy_of(model, trust_model)
     screen = load_surrogate(surrogate)
-    if local_fraction is None and screen is not None:
-        local_fraction = SCREENED_LOCAL_FRACTION
     torch.manual_seed(seed)
     with Archive(task, budget, workers, eval_seed, settings, progress) as archive:
         history: list[dict] = []
@@ -728,7 +723,7 @@ def run_ppo_ga(
             initial=designs,
             screen=screen.screen(task) if screen is not None else None,
             screen_factor=screen_factor,
-            **({"local_fraction": local_fraction} if local_fraction is not None else {}),
+            local_fraction=local_fraction,
         )
         ga.run()
         params = {
@@ -742,8 +737,8 @@ def run_ppo_ga(
         }
         if screen is not None:
             params.update(screen_factor=screen_factor, candidates=candidates, distinct_candidates=distinct)
-        if local_fraction is not None:
-            params["local_fraction"] = local_fraction
+        if screen is not None or local_fraction is not None:
+            params["local_fraction"] = ga.local_fraction
         if isinstance(surrogate, (str, Path)):
             params["surrogate"] = str(surrogate)
         if isinstance(model, (str, Path)):

@@ -276,9 +276,10 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         "--surrogate",
         type=Path,
         help="a learned screen (*.surrogate.npz; the shipped one for Design-v1 cells: "
-        "assets/policies/dense_v1.surrogate.npz, docs/ppo.md). ppo: evaluate the K designs it ranks likeliest "
-        "feasible of 1024 policy samples; ppo-ga: the GA starts from 16 designs so chosen, evaluates only the "
-        "child it ranks first of 4 bred (likely feasible and light), and its final climb the neighbours it ranks first",
+        "assets/policies/dense_v1.surrogate.npz, docs/ppo.md). ga: evaluate only the child it ranks first of 4 "
+        "bred (likely feasible and light), and in the final climb (20 %% of the budget) the neighbours it ranks "
+        "first; ppo: evaluate the K designs it ranks likeliest feasible of 1024 policy samples; ppo-ga: the GA, "
+        "screened so, starts from 16 designs so chosen",
     )
     p.add_argument(
         "--no-verify",
@@ -336,8 +337,8 @@ def cmd_design(args: argparse.Namespace) -> int:
     if args.model is not None:
         limits.readable_file(args.model, "--model")
     if args.surrogate is not None:
-        if args.agent not in ("ppo", "ppo-ga"):
-            raise CLIError(f"--surrogate is for --agent ppo and ppo-ga, not {args.agent}")
+        if args.agent not in ("ga", "ppo", "ppo-ga"):
+            raise CLIError(f"--surrogate is for --agent ga, ppo and ppo-ga, not {args.agent}")
         from moirs_gym.agents.surrogate import Surrogate
 
         Surrogate.load(limits.readable_file(args.surrogate, "--surrogate"))  # a bad file fails before any work

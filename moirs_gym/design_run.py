@@ -119,7 +119,8 @@ def _needs_model(agent: str) -> Callable[[dict], None]:
 
 
 AGENTS: dict[str, Agent] = {
-    "ga": Agent("ga", _ga, frozenset({"population", "generations"}), _check_ga),
+    # The paper's GA; with a surrogate (an agents.surrogate file) its children and final climb are screened.
+    "ga": Agent("ga", _ga, frozenset({"population", "generations", "surrogate"}), _check_ga),
     "random": Agent("random", _random, frozenset({"population"})),
     "tpe": Agent("tpe", _tpe, frozenset({"population"})),  # Optuna's TPE over the GA's repaired vector
     # The generalist: best of `samples` distinct designs of a policy file (model); trust_model: it may be an SB3 zip.

@@ -12,7 +12,8 @@ generators) and serves to compare policies, not as a leaderboard figure. Per mod
 success and mean score of zero-shot (1 evaluation), best-of-16 distinct (16) and, with ``--ga``,
 the policy-seeded GA at 200 evaluations (and, with ``--surrogate``, zero-shot and best-of-16 of the
 designs that surrogate ranks first among 1024 policy samples, and the policy-seeded GA with its
-children screened by it); ``ga`` as a MODEL gives the plain GA at 200.
+children screened by it); ``ga`` as a MODEL gives the plain GA at 200 (and, with ``--surrogate``,
+the GA screened by it).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--surrogate",
         type=Path,
-        help="also zero-shot, best-of-16 and the policy-seeded GA screened by this *.surrogate.npz",
+        help="also zero-shot, best-of-16 and the policy-seeded GA (for 'ga': the GA) screened by this *.surrogate.npz",
     )
     return p.parse_args(argv)
 
@@ -61,7 +62,13 @@ def rows(
         return mode, float(np.mean([x.feasible for x in e])), float(np.mean(scores))
 
     if model == "ga":
-        return [summary("ga 200", [run_ga(t, budget=200, seed=seed) for t in tasks])]
+        out = [summary("ga 200", [run_ga(t, budget=200, seed=seed) for t in tasks])]
+        if surrogate is not None:
+            from moirs_gym.agents.surrogate import Surrogate
+
+            screen = Surrogate.load(surrogate)
+            out.append(summary("ga screened 200", [run_ga(t, budget=200, seed=seed, surrogate=screen) for t in tasks]))
+        return out
     policy = load_model(model)
     out = [
         summary(f"{m} {k}", [run_generalist(t, model=policy, samples=k, seed=seed) for t in tasks])
@@ -101,7 +108,7 @@ def _body(args: argparse.Namespace) -> int:
     print(f"{len(tasks)} validation cells random-dense/train/{args.first}..; score against the generating design")
     print("| model | designer | success | mean score |\n|---|---|---:|---:|")
     for m in args.models:
-        for mode, success, mean in rows(m, tasks, refs, args.ga, args.seed, args.surrogate if m != "ga" else None):
+        for mode, success, mean in rows(m, tasks, refs, args.ga, args.seed, args.surrogate):
             print(f"| {m} | {mode} | {success:.3f} | {mean:.4f} |", flush=True)
     return 0
 

@@ -150,6 +150,27 @@ def test_policy_seeded_ga_with_the_shipped_surrogate():
     assert again.design == result.design
 
 
+def test_screened_ga_records_its_screen_and_differs_from_the_plain_ga(tmp_path):
+    from moirs_gym.agents.ga import LOCAL_FRACTION, SCREENED_LOCAL_FRACTION, run_ga
+    from moirs_gym.cli import main as cli_main
+
+    task = task_by_index("random-dense", "test", 0)
+    screened = run_ga(task, budget=60, population=10, seed=1, surrogate=DENSE_SURROGATE)
+    assert screened.evaluations == 60 and screened.params["mode"] == "screened"
+    assert screened.params["local_fraction"] == SCREENED_LOCAL_FRACTION != LOCAL_FRACTION
+    assert screened.params["screen_factor"] == 4 and screened.params["surrogate"] == str(DENSE_SURROGATE)
+    plain = run_ga(task, budget=60, population=10, seed=1)
+    assert "mode" not in plain.params and "local_fraction" not in plain.params
+    trace = lambda r: [(h["phase"], h["evaluations"], h["best_composition"]) for h in r.history]  # noqa: E731
+    assert trace(plain)[0] == trace(screened)[0]  # the same random start: the screen picks children only
+    assert trace(plain) != trace(screened)
+    out = tmp_path / "design"
+    args = ["design", "--agent", "ga", "--task", "case-I-A", "--budget", "30", "--population", "10", "--no-verify"]
+    assert cli_main([*args, "--surrogate", str(DENSE_SURROGATE), "--out", str(out)]) in (3, 4)
+    run = json.loads((out / "design.json").read_text())["run"]
+    assert run["params"]["mode"] == "screened" and run["evaluations"] == 30
+
+
 def test_make_surrogate_script_resumes_and_keeps_foreign_folders(tmp_path):
     import make_surrogate  # scripts/ is not a package
 
@@ -183,16 +204,22 @@ def test_evaluate_runs_the_screened_ppo_ga_as_its_own_mode(tmp_path, capsys):
     plain = {**rows[0], "mode": "ppo-ga", "score": 0.0}
     table = evaluate.summarize([rows[0], plain])
     assert sorted((t["agent"], t["runs"]) for t in table) == [("ppo-ga", 1), ("ppo-ga screened", 1)]
-    assert evaluate.main(["--agents", "ga", "--surrogate", str(DENSE_SURROGATE), "--out", str(tmp_path / "x")]) == 2
-    assert "--surrogate is for the agents ppo and ppo-ga" in capsys.readouterr().err
+    with_ga = ["--agents", "random,ga", *base[4:-1], str(tmp_path / "ga"), "--surrogate", str(DENSE_SURROGATE)]
+    assert evaluate.main(with_ga) == 0
+    ga_rows = json.loads((tmp_path / "ga" / "results.json").read_text())["runs"]
+    assert sorted((r["agent"], r["mode"]) for r in ga_rows) == [("ga", "screened"), ("random", "random")]
+    labels = sorted(t["agent"] for t in evaluate.summarize([{**r, "score": 0.0} for r in ga_rows]))
+    assert labels == ["ga screened", "random"]
+    assert evaluate.main(["--agents", "tpe", "--surrogate", str(DENSE_SURROGATE), "--out", str(tmp_path / "x")]) == 2
+    assert "--surrogate is for the agents ga, ppo, ppo-ga, not tpe" in capsys.readouterr().err
 
 
 def test_design_cli_refuses_a_surrogate_for_another_agent_and_a_bad_file(tmp_path, capsys):
     from moirs_gym.cli import main as cli_main
 
     args = ["design", "--task", "case-I-A", "--budget", "20", "--no-verify"]
-    assert cli_main([*args, "--agent", "ga", "--surrogate", str(DENSE_SURROGATE), "--out", str(tmp_path / "a")]) == 2
-    assert "--surrogate is for --agent ppo and ppo-ga, not ga" in capsys.readouterr().err
+    assert cli_main([*args, "--agent", "tpe", "--surrogate", str(DENSE_SURROGATE), "--out", str(tmp_path / "a")]) == 2
+    assert "--surrogate is for --agent ga, ppo and ppo-ga, not tpe" in capsys.readouterr().err
     bad = tmp_path / "bad.surrogate.npz"
     bad.write_bytes(b"junk")
     ppo_ga = ["--agent", "ppo-ga", "--model", str(DENSE_POLICY), "--surrogate", str(bad), "--out", str(tmp_path / "b")]
