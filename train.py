@@ -45,17 +45,19 @@ from moirs_gym import limits
 from moirs_gym.agents import policy_file
 from moirs_gym.agents.ppo import (
     DEFAULT_CONFIG,
-    MAX_TORCH_THREADS,
-    TORCH_THREADS_VARIABLE,
     check_policy,
     evaluate_policy_on,
     load_config,
     load_model,
     new_model,
     save_model,
+    versions,
+)
+from moirs_gym.agents.torch_threads import (
+    MAX_TORCH_THREADS,
+    TORCH_THREADS_VARIABLE,
     set_torch_threads,
     torch_thread_count,
-    versions,
 )
 from moirs_gym.errors import InputError, program_name, run_main
 from moirs_gym.files import write_atomic

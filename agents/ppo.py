@@ -17,10 +17,7 @@ reward PPO learns from and the result come from the same evaluations.
 
 from __future__ import annotations
 
-import contextlib
-import functools
-import os
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +28,7 @@ from moirs_gym import MAX_EPISODE_STEPS
 from moirs_gym.agents import policy_file
 from moirs_gym.agents.common import Archive, DesignResult, Progress, history_row, result_from
 from moirs_gym.agents.policy_file import POLICY_CLASS, PolicyFileError
+from moirs_gym.agents.torch_threads import with_torch_threads
 from moirs_gym.data import PPO_CONFIG as DEFAULT_CONFIG
 from moirs_gym.design import Design, Gene
 from moirs_gym.env import (
@@ -75,59 +73,6 @@ EXTRACTORS = (
     "sets",
 )  # config policy.features: SB3's CombinedExtractor, moirs_gym.agents.encoder.SetFeatures
 MAX_LAYERS, MAX_UNITS = 16, 4096
-# torch's intra-op threads in a process that trains or runs a policy. One: on these small networks a
-# second thread only fights the env processes and the evaluator for the cores (docs/ppo.md "Threads",
-# measured with benchmarks/bench_threads.py); the variable (or train.py --torch-threads) overrides it.
-DEFAULT_TORCH_THREADS = 1
-TORCH_THREADS_VARIABLE = "MOIRS_GYM_TORCH_THREADS"
-MAX_TORCH_THREADS = 64
-
-
-def torch_thread_count(threads: int | None = None) -> int:
-    """``threads``, else ``$MOIRS_GYM_TORCH_THREADS``, else :data:`DEFAULT_TORCH_THREADS` (InputError if bad)."""
-    if threads is None:
-        text = os.environ.get(TORCH_THREADS_VARIABLE, "").strip()
-        if not text:
-            return DEFAULT_TORCH_THREADS
-        try:
-            threads = int(text)
-        except ValueError:
-            threads = 0
-        if not 1 <= threads <= MAX_TORCH_THREADS:
-            raise InputError(f"{TORCH_THREADS_VARIABLE}={text!r}: expected an integer in 1..{MAX_TORCH_THREADS}")
-    return threads
-
-
-def set_torch_threads(threads: int | None = None) -> int:
-    """Give torch :func:`torch_thread_count` intra-op threads in this process; returns the count."""
-    import torch
-
-    count = torch_thread_count(threads)
-    torch.set_num_threads(count)
-    return count
-
-
-@contextlib.contextmanager
-def torch_threads(threads: int | None = None) -> Iterator[int]:
-    """:func:`set_torch_threads` for the block, then back to the process's count (a designer called as a library)."""
-    import torch
-
-    before = torch.get_num_threads()
-    try:
-        yield set_torch_threads(threads)
-    finally:
-        torch.set_num_threads(before)
-
-
-def _with_torch_threads(designer: Callable[..., DesignResult]) -> Callable[..., DesignResult]:
-    """Run a designer with :func:`torch_threads` (the default count)."""
-
-    @functools.wraps(designer)
-    def run(*args: Any, **kwargs: Any) -> DesignResult:
-        with torch_threads():
-            return designer(*args, **kwargs)
-
-    return run
 
 
 def load_config(path: str | Path | None = None) -> dict[str, Any]:
@@ -595,7 +540,7 @@ def _policy_of(model: str | Path | Any, trust_model: bool) -> Any:
     return load_model(model, trust_model=trust_model) if isinstance(model, (str, Path)) else model
 
 
-@_with_torch_threads
+@with_torch_threads
 def run_generalist(
     task: Task,
     *,
@@ -666,7 +611,7 @@ def run_generalist(
         return result_from("ppo", archive, history, seed, params)
 
 
-@_with_torch_threads
+@with_torch_threads
 def run_ppo_ga(
     task: Task,
     *,
@@ -746,7 +691,7 @@ def run_ppo_ga(
         return result_from("ppo-ga", archive, history + ga.history, seed, params)
 
 
-@_with_torch_threads
+@with_torch_threads
 def run_search(
     task: Task,
     *,

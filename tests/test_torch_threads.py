@@ -11,7 +11,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # train.py is a top-level script
 
 import train  # noqa: E402
-from moirs_gym.agents.ppo import TORCH_THREADS_VARIABLE, torch_thread_count, torch_threads  # noqa: E402
+from moirs_gym.agents.torch_threads import TORCH_THREADS_VARIABLE, torch_thread_count, torch_threads  # noqa: E402
 from moirs_gym.errors import InputError  # noqa: E402
 
 
