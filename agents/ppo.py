@@ -519,12 +519,19 @@ def screened_designs(
     candidates: int = DEFAULT_CANDIDATES,
     temperature: float = 1.0,
     history: list[dict] | None = None,
+    refine_width: int = 0,
+    refine_rounds: int = 0,
 ) -> tuple[list[Design], int]:
-    """The ``k`` designs the surrogate ranks most likely feasible among ``candidates`` policy samples,
-    evaluated through the archive; returns them and the number of distinct candidates."""
-    pool = list(dict.fromkeys(complete_designs(policy, archive.task, [()] * candidates, temperature)))
-    order = np.argsort(-surrogate.scores(archive.task, pool, GENERALIST_OBJECTIVE_WEIGHT), kind="stable")
-    chosen = [pool[i] for i in order[: min(k, archive.remaining)]]
+    """The ``k`` designs the surrogate ranks most likely feasible among ``candidates`` policy samples
+    (and, with ``refine_rounds``, the neighbours a beam search of ``refine_width`` finds from them:
+    :func:`moirs_gym.agents.surrogate.refine`), evaluated through the archive; returns them and the
+    number of distinct candidates sampled."""
+    from moirs_gym.agents.surrogate import refine
+
+    task = archive.task
+    pool = list(dict.fromkeys(complete_designs(policy, task, [()] * candidates, temperature)))
+    score = surrogate.screen(task, GENERALIST_OBJECTIVE_WEIGHT)
+    chosen = refine(task, pool, score, refine_width, refine_rounds)[: min(k, archive.remaining)]
     evaluations = archive.evaluate(chosen)
     if history is not None:
         history.append(history_row(1, archive, [e for e in evaluations if e is not None], "ppo screened"))
@@ -556,6 +563,8 @@ def run_generalist(
     temperature: float = 1.0,
     surrogate: str | Path | Any | None = None,
     candidates: int = DEFAULT_CANDIDATES,
+    refine_width: int = 0,
+    refine_rounds: int = 0,
 ) -> DesignResult:
     """Design for ``task`` with a trained policy: zero-shot (``samples=1``, deterministic) or best-of-K.
 
@@ -576,6 +585,7 @@ def run_generalist(
         temperature: of the sampled episodes (1: the policy's own distribution).
         surrogate: a :class:`moirs_gym.agents.surrogate.Surrogate` or its file, to screen samples with.
         candidates: with a surrogate, the policy designs sampled for it to rank.
+        refine_width, refine_rounds: with a surrogate, its beam search from the samples (:func:`screened_designs`).
     """
     import torch
 
@@ -592,7 +602,9 @@ def run_generalist(
         if screen is None:
             designs = sample_designs(policy, archive, samples, temperature, history)
         else:
-            designs, pooled = screened_designs(policy, archive, samples, screen, candidates, temperature, history)
+            designs, pooled = screened_designs(
+                policy, archive, samples, screen, candidates, temperature, history, refine_width, refine_rounds
+            )
         if archive.best is None:  # the policy only ever took invalid actions (it is masked: should not happen)
             raise RuntimeError("the policy produced no complete design")
         params = {
@@ -604,6 +616,7 @@ def run_generalist(
         }
         if screen is not None:
             params.update(candidates=candidates, distinct_candidates=pooled)
+            params.update(refine_width=refine_width, refine_rounds=refine_rounds)
             if isinstance(surrogate, (str, Path)):
                 params["surrogate"] = str(surrogate)
         if isinstance(model, (str, Path)):
@@ -631,6 +644,8 @@ def run_ppo_ga(
     screen_factor: int = 4,
     local_fraction: float | None = None,
     candidates: int = DEFAULT_CANDIDATES,
+    refine_width: int = 0,
+    refine_rounds: int = 0,
 ) -> DesignResult:
     """Policy-seeded GA: ``samples`` distinct policy designs start the GA, which spends the rest of ``budget``.
 
@@ -657,7 +672,15 @@ def run_ppo_ga(
             designs = sample_designs(policy, archive, min(samples, budget), temperature, history)
         else:
             designs, distinct = screened_designs(
-                policy, archive, min(samples, budget), screen, candidates, temperature, history
+                policy,
+                archive,
+                min(samples, budget),
+                screen,
+                candidates,
+                temperature,
+                history,
+                refine_width,
+                refine_rounds,
             )
         ga = GA(
             task,
@@ -682,6 +705,7 @@ def run_ppo_ga(
         }
         if screen is not None:
             params.update(screen_factor=screen_factor, candidates=candidates, distinct_candidates=distinct)
+            params.update(refine_width=refine_width, refine_rounds=refine_rounds)
         if screen is not None or local_fraction is not None:
             params["local_fraction"] = ga.local_fraction
         if isinstance(surrogate, (str, Path)):

@@ -164,6 +164,27 @@ class Surrogate:
         return cls(net, meta)
 
 
+def refine(
+    task: Task, designs: Sequence[Design], score: Callable[[Sequence[Design]], np.ndarray], width: int, rounds: int
+) -> list[Design]:
+    """``designs`` and what a beam search over their single-gene neighbours finds, best-scored first.
+
+    The search costs no evaluations: each round scores the neighbours of the ``width`` best-scored
+    designs so far and keeps the best ``width``. ``rounds=0`` only ranks ``designs``.
+    """
+    from moirs_gym.agents.ga import neighbours
+
+    scored = dict(zip(designs, score(designs), strict=True))
+    front = sorted(scored, key=scored.__getitem__, reverse=True)[:width]
+    for _ in range(rounds):
+        new = list(dict.fromkeys(n for d in front for n in neighbours(d, task.conventional_only) if n not in scored))
+        if not new:
+            break
+        scored.update(zip(new, score(new), strict=True))
+        front = sorted({*front, *new}, key=scored.__getitem__, reverse=True)[:width]
+    return sorted(scored, key=scored.__getitem__, reverse=True)
+
+
 def load_surrogate(surrogate: str | Path | Surrogate | None) -> Surrogate | None:
     return Surrogate.load(surrogate) if isinstance(surrogate, (str, Path)) else surrogate
 

@@ -250,3 +250,21 @@ def test_screened_generalist_evaluates_the_top_ranked_of_its_samples():
     assert result.design in expected and result.params["distinct_candidates"] == len(pool)
     zero = run_generalist(task, model=policy, samples=1, seed=7, surrogate=surrogate, candidates=64)
     assert zero.evaluations == 1 and zero.design == expected[0] and zero.params["mode"] == "zero-shot-screened"
+
+
+def test_refine_climbs_the_score_over_neighbours_without_evaluating():
+    from moirs_gym.agents.surrogate import refine
+
+    task = CELLS[0]
+    pool = list(dict.fromkeys(random_design(np.random.default_rng(s)) for s in range(8)))
+    short = lambda ds: np.array([-float(d.dof) for d in ds])  # noqa: E731 (prefers short arms)
+    assert refine(task, pool, short, 4, 0) == sorted(pool, key=lambda d: d.dof)  # rounds 0: a stable ranking
+    found = refine(task, pool, short, 4, 2)
+    dof_min = load_library().rules.dof_min
+    assert set(pool) < set(found) and all(d.is_valid() for d in found)
+    assert found[0].dof == max(min(d.dof for d in pool) - 2, dof_min)  # two rounds: two modules shorter at most
+    surrogate = Surrogate.load(DENSE_SURROGATE)
+    score = surrogate.screen(task, objective_weight=0.0)
+    best = refine(task, pool, score, 8, 1)
+    top = score(best[:1])[0]  # scores of one batch and of another agree to float32 rounding
+    assert top > score(pool).max() and np.isclose(top, score(best).max(), rtol=1e-5)
