@@ -105,15 +105,15 @@ def repair(
     if x.shape != (chromosome_length(lib),):
         raise ValueError(f"a chromosome has {chromosome_length(lib)} integers, got shape {x.shape}")
     units, twists, links = sorted(lib.units), list(lib.twist_angles_deg), list(lib.links)
-    n = int(np.clip(x[0], rules.dof_min, rules.dof_max))
+    # min/max, not np.clip: on these few numbers np.clip's dispatch costs more than the work (a hot path).
+    n = min(max(int(x[0]), rules.dof_min), rules.dof_max)
     x[0] = n
     slots = x[1:].reshape(rules.dof_max, SLOT)  # a view: edits repair x in place
-    slots[:, 0] = np.clip(slots[:, 0], 0, 1)
-    slots[:, 1] = np.clip(slots[:, 1], units[0], units[-1])
-    slots[:, 2] = np.clip(slots[:, 2], 0, len(twists) - 1)
-    slots[:, 3] = np.clip(slots[:, 3], 1, len(links))  # 0 ("no link") becomes S1; dropped below if unused
+    low = np.array([0, units[0], 0, 1])
+    high = np.array([1, units[-1], len(twists) - 1, len(links)])  # link 0 ("no link") becomes S1; dropped if unused
+    np.minimum(np.maximum(slots, low, out=slots), high, out=slots)
     lo, hi = _variant_split(n, lib)
-    n_first = int(np.clip(int((slots[:n, 0] == 0).sum()), lo, hi))
+    n_first = min(max(int((slots[:n, 0] == 0).sum()), lo), hi)
     slots[:n, 0] = np.arange(n) >= n_first
     if conventional_only:
         slots[:, 2] = twists.index(0)
