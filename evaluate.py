@@ -103,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         help="ga, ppo, ppo-ga: screen with this learned surrogate (*.surrogate.npz): the GA (of ga and ppo-ga) "
         "evaluates the children and climb neighbours it ranks first, ppo the designs it ranks first of 1024 policy "
-        "samples; every such agent of the study is screened (modes screened, *-screened)",
+        "samples and their neighbours; every such agent of the study is screened (modes screened, *-screened)",
     )
     p.add_argument("--tasks", nargs="+", type=Path, help="task files or folders of them (*.yaml, *.yml, *.json)")
     p.add_argument("--distribution", help="a task distribution (random-clutter, random-farm, random-dense)")

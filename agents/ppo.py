@@ -56,6 +56,10 @@ DEFAULT_CANDIDATES, MAX_CANDIDATES = 1024, 1 << 16
 # ... ranked by feasibility alone: with one evaluation a feasible arm is what counts (zero-shot solved
 # 5.0 % of 300 validation cells so, 2.3 % with the surrogate's objective term; docs/ppo.md).
 GENERALIST_OBJECTIVE_WEIGHT = 0.0
+# ... and refined by the surrogate's beam search (width, rounds; surrogate.refine) before K are evaluated:
+# best-of-16 scored 0.363 against 0.247 on 300 validation cells (zero-shot 0.095 against 0.056), at ~1 s
+# more a task; the policy-seeded GA's start is not refined (0.702 against 0.773: too alike to breed from).
+GENERALIST_REFINE = (32, 3)
 
 
 # MaskablePPO keyword arguments a config (or a policy file's description) may set, with their checks;
@@ -563,14 +567,15 @@ def run_generalist(
     temperature: float = 1.0,
     surrogate: str | Path | Any | None = None,
     candidates: int = DEFAULT_CANDIDATES,
-    refine_width: int = 0,
-    refine_rounds: int = 0,
+    refine_width: int = GENERALIST_REFINE[0],
+    refine_rounds: int = GENERALIST_REFINE[1],
 ) -> DesignResult:
     """Design for ``task`` with a trained policy: zero-shot (``samples=1``, deterministic) or best-of-K.
 
     With a ``surrogate`` (:mod:`moirs_gym.agents.surrogate`), the K evaluated designs are instead the
-    K that it ranks most likely feasible among ``candidates`` sampled ones (:func:`screened_designs`):
-    still K evaluations, the sampling and ranking cost no evaluation.
+    K that it ranks most likely feasible among ``candidates`` sampled ones and the neighbours its beam
+    search finds from them (:func:`screened_designs`): still K evaluations, the sampling, search and
+    ranking cost none.
 
     Args:
         task: the new task.

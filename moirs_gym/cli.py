@@ -278,8 +278,9 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         help="a learned screen (*.surrogate.npz; the shipped one for Design-v1 cells: "
         "assets/policies/dense_v1.surrogate.npz, docs/ppo.md). ga: evaluate only the child it ranks first of 4 "
         "bred (likely feasible and light), and in the final climb (20 %% of the budget) the neighbours it ranks "
-        "first; ppo: evaluate the K designs it ranks likeliest feasible of 1024 policy samples; ppo-ga: the GA, "
-        "screened so, starts from 16 designs so chosen",
+        "first; ppo: evaluate the K designs it ranks likeliest feasible of 1024 policy samples and of the neighbours "
+        "its beam search finds from them (no evaluations); ppo-ga: the GA, screened so, starts from the 16 it ranks "
+        "likeliest feasible of the policy samples",
     )
     p.add_argument(
         "--no-verify",

@@ -245,11 +245,29 @@ def test_screened_generalist_evaluates_the_top_ranked_of_its_samples():
     with Archive(task, 4) as archive:
         chosen, distinct = screened_designs(policy, archive, 4, surrogate, candidates=64)
         assert chosen == expected and distinct == len(pool) and archive.order == expected
-    result = run_generalist(task, model=policy, samples=4, seed=7, surrogate=surrogate, candidates=64)
+    unrefined = {"candidates": 64, "refine_width": 0}
+    result = run_generalist(task, model=policy, samples=4, seed=7, surrogate=surrogate, **unrefined)
     assert result.evaluations == 4 and result.params["mode"] == "best-of-k-screened"
     assert result.design in expected and result.params["distinct_candidates"] == len(pool)
-    zero = run_generalist(task, model=policy, samples=1, seed=7, surrogate=surrogate, candidates=64)
+    zero = run_generalist(task, model=policy, samples=1, seed=7, surrogate=surrogate, **unrefined)
     assert zero.evaluations == 1 and zero.design == expected[0] and zero.params["mode"] == "zero-shot-screened"
+
+
+def test_screened_generalist_refines_its_samples_by_default():
+    import torch
+
+    from moirs_gym.agents.ppo import GENERALIST_REFINE, complete_designs, load_model, run_generalist
+    from moirs_gym.agents.surrogate import refine
+
+    task = task_by_index("random-dense", "test", 3)
+    policy, surrogate = load_model(DENSE_POLICY), Surrogate.load(DENSE_SURROGATE)
+    torch.manual_seed(7)
+    pool = list(dict.fromkeys(complete_designs(policy, task, [()] * 64)))
+    found = refine(task, pool, surrogate.screen(task, objective_weight=0.0), *GENERALIST_REFINE)[:4]
+    assert not set(found) <= set(pool)  # the search found designs the policy did not sample
+    result = run_generalist(task, model=policy, samples=4, seed=7, surrogate=surrogate, candidates=64)
+    assert result.evaluations == 4 and result.design in found
+    assert (result.params["refine_width"], result.params["refine_rounds"]) == GENERALIST_REFINE
 
 
 def test_refine_climbs_the_score_over_neighbours_without_evaluating():
