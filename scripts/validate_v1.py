@@ -11,7 +11,8 @@ benchmark's ``clip(1 - log(objective / ref) / log(100), 0, 1)`` with that design
 generators) and serves to compare policies, not as a leaderboard figure. Per model it prints
 success and mean score of zero-shot (1 evaluation), best-of-16 distinct (16) and, with ``--ga``,
 the policy-seeded GA at 200 evaluations (and, with ``--surrogate``, zero-shot and best-of-16 of the
-designs that surrogate ranks first among 1024 policy samples, and the policy-seeded GA with its
+designs that surrogate ranks first among 1024 policy samples and its beam search from them, and the
+policy-seeded GA with its
 children screened by it); ``ga`` as a MODEL gives the plain GA at 200 (and, with ``--surrogate``,
 the GA screened by it).
 """
