@@ -57,8 +57,9 @@ DEFAULT_CANDIDATES, MAX_CANDIDATES = 1024, 1 << 16
 # 5.0 % of 300 validation cells so, 2.3 % with the surrogate's objective term; docs/ppo.md).
 GENERALIST_OBJECTIVE_WEIGHT = 0.0
 # ... and refined by the surrogate's beam search (width, rounds; surrogate.refine) before K are evaluated:
-# best-of-16 scored 0.363 against 0.247 on 300 validation cells (zero-shot 0.095 against 0.056), at ~1 s
-# more a task; the policy-seeded GA's start is not refined (0.702 against 0.773: too alike to breed from).
+# best-of-16 scored 0.363 against 0.247 on 300 validation cells (zero-shot 0.095 against 0.056), at 0.6 s
+# more a task (bench_generalist.py); the policy-seeded GA's start is not refined (0.702 against 0.773:
+# too alike to breed from).
 GENERALIST_REFINE = (32, 3)
 
 
