@@ -283,6 +283,12 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         "likeliest feasible of the policy samples",
     )
     p.add_argument(
+        "--refine-rounds",
+        type=limits.int_range(0, limits.MAX_REFINE_ROUNDS),
+        help="ppo with --surrogate: rounds of its beam search from the policy's samples (default 3; 0: rank the "
+        "samples only, the better choice on cells unlike Design-v1's, docs/ppo.md)",
+    )
+    p.add_argument(
         "--no-verify",
         action="store_true",
         help="skip the motion-planning check of the result (then the exit status is 3: not verified)",
@@ -337,6 +343,8 @@ def cmd_design(args: argparse.Namespace) -> int:
         raise CLIError(f"--samples is for --agent ppo and ppo-ga, not {args.agent}")
     if args.model is not None:
         limits.readable_file(args.model, "--model")
+    if args.refine_rounds is not None and (args.agent != "ppo" or args.surrogate is None):
+        raise CLIError("--refine-rounds is for --agent ppo with --surrogate")
     if args.surrogate is not None:
         if args.agent not in ("ga", "ppo", "ppo-ga"):
             raise CLIError(f"--surrogate is for --agent ga, ppo and ppo-ga, not {args.agent}")
@@ -344,7 +352,7 @@ def cmd_design(args: argparse.Namespace) -> int:
 
         Surrogate.load(limits.readable_file(args.surrogate, "--surrogate"))  # a bad file fails before any work
     task = load_task(args.task)
-    chosen = ("population", "generations", "samples", "surrogate")
+    chosen = ("population", "generations", "samples", "surrogate", "refine_rounds")
     counts = {k: getattr(args, k) for k in chosen if getattr(args, k) is not None}
     options = {**counts, **({"model": args.model, "trust_model": args.trust_model} if args.model is not None else {})}
     check_run(args.agent, args.budget, args.workers, **options)

@@ -124,7 +124,9 @@ AGENTS: dict[str, Agent] = {
     "random": Agent("random", _random, frozenset({"population"})),
     "tpe": Agent("tpe", _tpe, frozenset({"population"})),  # Optuna's TPE over the GA's repaired vector
     # The generalist: best of `samples` distinct designs of a policy file (model); trust_model: it may be an SB3 zip.
-    "ppo": Agent("ppo", _ppo, frozenset({"model", "trust_model", "samples", "surrogate"}), _needs_model("ppo")),
+    "ppo": Agent(
+        "ppo", _ppo, frozenset({"model", "trust_model", "samples", "surrogate", "refine_rounds"}), _needs_model("ppo")
+    ),
     # PPO trained on the one task for the budget (optionally warm-started from model): slow (cli --budget help).
     "ppo-search": Agent("ppo-search", _ppo_search, frozenset({"model", "trust_model"})),
     # The GA started from `samples` distinct designs of the policy, all within one budget; with a

@@ -22,6 +22,7 @@ MAX_BUDGET = 1_000_000  # unique evaluations of one design run (a GA run of 3000
 MAX_POPULATION = 1000  # GA population / random-search block
 MAX_GENERATIONS = 100_000
 MAX_SAMPLES = 100_000  # best-of-K policy episodes
+MAX_REFINE_ROUNDS = 20  # rounds of the screened generalist's beam search
 MAX_N_TASKS = 10_000  # tasks of a distribution in one study (evaluate.py --n-tasks)
 MAX_TIMESTEPS = 10**9  # train.py --timesteps
 MAX_IMAGE_SIZE = 4096  # render --width / --height, pixels

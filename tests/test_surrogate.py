@@ -286,3 +286,21 @@ def test_refine_climbs_the_score_over_neighbours_without_evaluating():
     best = refine(task, pool, score, 8, 1)
     top = score(best[:1])[0]  # scores of one batch and of another agree to float32 rounding
     assert top > score(pool).max() and np.isclose(top, score(best).max(), rtol=1e-5)
+
+
+def test_design_cli_sets_the_generalists_beam_rounds(tmp_path, capsys):
+    from moirs_gym.cli import main as cli_main
+
+    args = ["design", "--agent", "ppo", "--model", str(DENSE_POLICY), "--task", "case-I-A", "--samples", "2"]
+    args += ["--no-verify"]
+    assert cli_main([*args, "--refine-rounds", "1", "--out", str(tmp_path / "a")]) == 2  # no --surrogate
+    assert "--refine-rounds is for --agent ppo with --surrogate" in capsys.readouterr().err
+    screened = [*args, "--surrogate", str(DENSE_SURROGATE)]
+    assert cli_main([*screened, "--refine-rounds", "0", "--out", str(tmp_path / "b")]) in (3, 4)
+    run = json.loads((tmp_path / "b" / "design.json").read_text())["run"]
+    assert run["params"]["refine_rounds"] == 0 and run["evaluations"] == 2
+    assert cli_main([*screened, "--out", str(tmp_path / "c")]) in (3, 4)
+    from moirs_gym.agents.ppo import GENERALIST_REFINE
+
+    params = json.loads((tmp_path / "c" / "design.json").read_text())["run"]["params"]
+    assert params["refine_rounds"] == GENERALIST_REFINE[1] > 0
