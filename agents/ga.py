@@ -49,7 +49,6 @@ a fixed order, so a seed gives the same run with any number of workers.
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -233,6 +232,7 @@ class GA:
         initial: Sequence[Design] = (),
         screen: Callable[[Sequence[Design]], np.ndarray] | None = None,
         screen_factor: int = 4,
+        screen_share: float = 1.0,
     ):
         if population < 2:
             raise InputError(f"population must be at least 2, got {population}")
@@ -277,6 +277,11 @@ class GA:
             raise InputError(f"screen_factor must be at least 1, got {screen_factor}")
         # A learned screen (agents/surrogate.py): each child is the best-scored of screen_factor bred ones.
         self.screen, self.screen_factor = screen, int(screen_factor)
+        if not 0.0 <= screen_share <= 1.0:
+            raise InputError(f"screen_share must be in [0, 1], got {screen_share}")
+        # The share of child slots the screen picks; the others are bred as without it, so a screen
+        # that misjudges a cell cannot steer the whole population.
+        self.screen_share = float(screen_share)
 
     # -- operators ---------------------------------------------------------------------------------
     def _repair(self, x: np.ndarray) -> tuple[np.ndarray, Design]:
@@ -327,6 +332,8 @@ class GA:
     def _offspring(self, xs: list[np.ndarray], fit: np.ndarray, taken: set[Design]) -> tuple[np.ndarray, Design]:
         """One child; with a screen (not in a DoF pass), the best-scored of ``screen_factor`` bred ones."""
         if self.screen is None or self.screen_factor == 1 or self._fixed_dof:
+            return self._bred(xs, fit, taken)
+        if self.screen_share < 1.0 and self.rng.random() >= self.screen_share:  # no draw at 1: same runs
             return self._bred(xs, fit, taken)
         candidates = [self._bred(xs, fit, taken) for _ in range(self.screen_factor)]
         scores = self.screen([d for _, d in candidates])
@@ -602,11 +609,9 @@ def run_ga(
         **params: further :class:`GA` options (elite, tournament, crossover, mutation_rate, ...).
     """
     from moirs_gym.agents.surrogate import load_surrogate
-    from moirs_gym.agents.torch_threads import torch_threads
 
     screen = load_surrogate(surrogate)
-    threads = torch_threads() if screen is not None else contextlib.nullcontext()  # the screen is a torch net
-    with threads, Archive(task, budget, workers, eval_seed, settings, progress) as archive:
+    with Archive(task, budget, workers, eval_seed, settings, progress) as archive:
         rng = np.random.default_rng(seed)
         ga = GA(
             task,

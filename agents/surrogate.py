@@ -51,23 +51,27 @@ def cell_features(task: Task) -> np.ndarray:
     return np.concatenate([parts[k] for k in TASK_KEYS]).astype(np.float32)  # a file's features: in this order
 
 
-def _key(out: Any, objective_weight: float) -> Any:
+def _key(out: np.ndarray, objective_weight: float) -> np.ndarray:
     """The rank key of network outputs: the logit alone, or with an objective head ``ln P(feasible) -
     w ln objective`` (the logit less ln POS_WEIGHT is the log-odds before the weighting)."""
-    import torch
-
-    if out.dim() == 1:
+    if out.ndim == 1:
         return out
-    return torch.nn.functional.logsigmoid(out[:, 0] - np.log(POS_WEIGHT)) - objective_weight * out[:, 1]
+    return -np.logaddexp(0.0, -(out[:, 0] - np.log(POS_WEIGHT))) - objective_weight * out[:, 1]  # logsigmoid
+
+
+def _shapes(cell: int, design: int, hidden: int, outputs: int) -> dict[str, tuple[int, ...]]:
+    """The network's weights (torch ``state_dict`` names) and shapes: cell and design embedded apart, then
+    an MLP over both (the logit of "feasible" and, with ``outputs=2``, the predicted ln objective)."""
+    layers = {"cell.0": (hidden, cell), "design.0": (hidden, design), "head.0": (hidden, 2 * hidden)}
+    layers |= {"head.2": (hidden, hidden), "head.4": (outputs, hidden)}
+    return {f"{k}.{p}": s if p == "weight" else s[:1] for k, s in layers.items() for p in ("weight", "bias")}
 
 
 def _net(cell: int, design: int, hidden: int, outputs: int = 1) -> Any:
+    """The torch module of :func:`_shapes`, for fitting (inference runs on the weights in numpy: :func:`_forward`)."""
     from torch import nn
 
     class FeasibilityNet(nn.Module):
-        """Cell and design embedded apart, then an MLP over both: the logit of "feasible" (and, with
-        ``outputs=2``, the predicted ln objective should the design be feasible)."""
-
         def __init__(self) -> None:
             super().__init__()
             self.cell = nn.Sequential(nn.Linear(cell, hidden), nn.ReLU())
@@ -90,18 +94,46 @@ def _net(cell: int, design: int, hidden: int, outputs: int = 1) -> Any:
     return FeasibilityNet()
 
 
+def _linear(w: dict[str, np.ndarray], name: str, x: np.ndarray, relu: bool = True) -> np.ndarray:
+    y = x @ w[f"{name}.weight"].T + w[f"{name}.bias"]
+    return np.maximum(y, 0.0, out=y) if relu else y
+
+
+def _forward(w: dict[str, np.ndarray], cell: np.ndarray, designs: np.ndarray) -> np.ndarray:
+    """The network of :func:`_net` in numpy on one embedded cell row and many designs. By hand because the
+    GA asks about 4 designs at a time, thousands of times a run: torch's call overhead (and its 2 s
+    import) cost more than the arithmetic."""
+    h = np.concatenate([np.broadcast_to(cell, (len(designs), cell.shape[-1])), _linear(w, "design.0", designs)], 1)
+    out = _linear(w, "head.4", _linear(w, "head.2", _linear(w, "head.0", h)), relu=False)
+    return out[:, 0] if out.shape[1] == 1 else out
+
+
 @dataclass
 class Surrogate:
-    """The fitted network and its description (``meta``: sizes, layout version, training figures).
+    """The fitted network's weights (float32 arrays, torch ``state_dict`` names) and its description
+    (``meta``: sizes, layout version, training figures).
 
     A network with an objective head (``meta["objective"]``) ranks by ``ln P(feasible) -
     objective_weight * ln predicted objective``: likely feasible and light first, which a GA at a
     small budget needs as much as feasibility (its feasible arms are what the score compares).
     """
 
-    net: Any
+    weights: dict[str, np.ndarray]
     meta: dict[str, Any]
     objective_weight: float = OBJECTIVE_WEIGHT
+
+    @classmethod
+    def from_net(cls, net: Any, meta: dict[str, Any]) -> Surrogate:
+        return cls({k: v.detach().numpy().astype(np.float32) for k, v in net.state_dict().items()}, meta)
+
+    def net(self) -> Any:
+        """The weights as a torch module (for checks against torch; the screen does not need torch)."""
+        import torch
+
+        m = self.meta
+        net = _net(m["cell_features"], m["design_features"], m["hidden"], 2 if m.get("objective") else 1)
+        net.load_state_dict({k: torch.from_numpy(v) for k, v in self.weights.items()})
+        return net.eval()
 
     def scores(self, task: Task, designs: Sequence[Design], objective_weight: float | None = None) -> np.ndarray:
         """Each design's rank key in ``task``'s cell (higher: more likely feasible, and lighter)."""
@@ -110,24 +142,21 @@ class Surrogate:
     def screen(self, task: Task, objective_weight: float | None = None) -> Callable[[Sequence[Design]], np.ndarray]:
         """The GA's ``screen`` for one task: :meth:`scores` of designs, the cell encoded once;
         ``objective_weight`` None: the surrogate's own."""
-        import torch
-
-        c = torch.from_numpy(cell_features(task)).unsqueeze(0)
+        cell = _linear(self.weights, "cell.0", cell_features(task)[None])
         w = self.objective_weight if objective_weight is None else objective_weight
 
         def score(designs: Sequence[Design]) -> np.ndarray:
             if not designs:
                 return np.zeros(0)
-            d = torch.from_numpy(np.stack([encode_design(x.genes) for x in designs]))
-            with torch.no_grad():
-                return _key(self.net(c, d), w).numpy().astype(float)
+            d = np.stack([encode_design(x.genes) for x in designs]).astype(np.float32, copy=False)
+            return _key(_forward(self.weights, cell, d), w).astype(float)
 
         return score
 
     def save(self, path: str | Path) -> Path:
         import io
 
-        arrays = {f"w/{k}": v.detach().numpy().astype(np.float32) for k, v in self.net.state_dict().items()}
+        arrays = {f"w/{k}": v.astype(np.float32) for k, v in self.weights.items()}
         buffer = io.BytesIO()
         np.savez_compressed(buffer, meta=np.array(json.dumps(self.meta, sort_keys=True)), **arrays)
         write_atomic(Path(path), buffer.getvalue())
@@ -136,13 +165,11 @@ class Surrogate:
     @classmethod
     def load(cls, path: str | Path) -> Surrogate:
         """Read a surrogate file; a one-line :class:`SurrogateFileError` naming the file if it cannot be used."""
-        import torch
-
         path = Path(path)
         try:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"]))
-                weights = {k[2:]: torch.from_numpy(np.array(z[k])) for k in z.files if k.startswith("w/")}
+                weights = {k[2:]: np.array(z[k], dtype=np.float32) for k in z.files if k.startswith("w/")}
         except FileNotFoundError:
             raise SurrogateFileError(f"surrogate file {path}: no such file") from None
         except (OSError, ValueError, KeyError) as e:
@@ -156,12 +183,14 @@ class Surrogate:
             )
         try:
             outputs = 2 if meta.get("objective") else 1  # files without an objective head rank by feasibility
-            net = _net(int(meta["cell_features"]), int(meta["design_features"]), int(meta["hidden"]), outputs)
-            net.load_state_dict(weights)
-        except (KeyError, TypeError, ValueError, RuntimeError) as e:
-            raise SurrogateFileError(f"surrogate file {path}: weights do not fit its description ({e})") from None
-        net.eval()
-        return cls(net, meta)
+            expected = _shapes(int(meta["cell_features"]), int(meta["design_features"]), int(meta["hidden"]), outputs)
+        except (KeyError, TypeError, ValueError) as e:
+            raise SurrogateFileError(f"surrogate file {path}: no sizes in its description ({e})") from None
+        found = {k: v.shape for k, v in weights.items()}
+        if found != expected:
+            wrong = sorted(k for k in expected.keys() | found.keys() if found.get(k) != expected.get(k))
+            raise SurrogateFileError(f"surrogate file {path}: weights do not fit its description ({', '.join(wrong)})")
+        return cls(weights, meta)
 
 
 def refine(
@@ -290,7 +319,7 @@ def fit(
         "fit": {"epochs": epochs, "seed": seed, "learning_rate": learning_rate, "batch_size": batch_size},
         "held_out": {"cells": len(tasks) - n_fit, **figures},
     }
-    return Surrogate(net, meta)
+    return Surrogate.from_net(net, meta)
 
 
 def _held_out_figures(
@@ -304,7 +333,7 @@ def _held_out_figures(
     if not len(index):
         return {"feasible_in_top_quarter": float("nan"), "lightest_in_top_quarter": float("nan")}
     with torch.no_grad():
-        keys = _key(net(cells[index], designs), OBJECTIVE_WEIGHT).numpy()
+        keys = _key(net(cells[index], designs).numpy(), OBJECTIVE_WEIGHT)
     index, labels, log_objectives = index.numpy(), labels.numpy(), log_objectives.numpy()
     captured, total, lightest, cells_with = 0.0, 0.0, 0, 0
     for cell in np.unique(index):

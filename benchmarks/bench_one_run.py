@@ -15,6 +15,7 @@ the single run's objective to
 one seed's luck moves a task's ratio by a factor of several, so a setting is compared on more runs.
 ``--single KEY=VALUE`` runs the single runs with other GA options (e.g. ``population=80``), against
 the same longer runs at the defaults, to see whether a setting lands nearer in one run.
+``--surrogate FILE`` screens the single runs with a learned screen (``run_ga(..., surrogate=FILE)``).
 ``--longer-too`` gives the longer runs the ``--single`` options as well: a better GA also moves the
 best of the longer runs, so a setting is measured against its own.
 
@@ -45,6 +46,7 @@ sys.path.insert(0, str(ROOT))
 
 from moirs_gym import backends, limits  # noqa: E402
 from moirs_gym.agents.ga import GA, run_record  # noqa: E402
+from moirs_gym.agents.surrogate import Surrogate  # noqa: E402
 from moirs_gym.data import CASE_TASKS  # noqa: E402
 from moirs_gym.design_run import DEFAULT_BUDGET  # noqa: E402
 from moirs_gym.env import MIN_OBJECTIVE  # noqa: E402
@@ -179,6 +181,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="a GA option of the single runs (repeatable, e.g. population=80): does it land nearer?",
     )
     ap.add_argument(
+        "--surrogate",
+        type=Path,
+        help="the single runs screened by this learned screen (run_ga's surrogate; e.g. "
+        "assets/policies/dense_v1.surrogate.npz)",
+    )
+    ap.add_argument(
         "--longer-too",
         action="store_true",
         help="the longer runs with the --single options too: a setting against its own longer runs",
@@ -191,6 +199,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def run(args: argparse.Namespace) -> int:
     limits.check_workers(args.workers, "--workers", args.force_workers)
+    if args.surrogate is not None:
+        Surrogate.load(limits.readable_file(args.surrogate, "--surrogate"))  # a bad file fails before any run
     if args.budget * args.factor > limits.MAX_BUDGET:
         raise InputError(f"--budget × --factor = {args.budget * args.factor} exceeds {limits.MAX_BUDGET}")
     names = [n for n in task_names(args.tasks) if not (args.no_cases and family(n) == "cases")]
@@ -199,6 +209,8 @@ def run(args: argparse.Namespace) -> int:
         records = json.loads(path.read_text()) if path.is_file() else []
         done = {_record_key(r) for r in records}
         single = dict(args.single)
+        if args.surrogate is not None:
+            single["surrogate"] = str(args.surrogate)
         jobs = [(n, s, args.budget, single) for n in names for s in range(args.single_seeds)]
         longer_params = single if args.longer_too else {}
         jobs += [(n, s, args.budget * args.factor, longer_params) for n in names for s in range(1, args.runs + 1)]

@@ -1,7 +1,6 @@
 """Training throughput against torch's thread count: the policy's predict and gradient step, and train.py's loop.
 
     python benchmarks/bench_threads.py [--threads 1 2] [--chunks 4] [--env moirs/Design-v0]
-    python benchmarks/bench_threads.py --screened-ga [--cells 6]
 
 (a) in this process: one ``predict`` (what each env step costs the policy) and one forward and
 backward pass over a batch of 128 observations (what each minibatch of an update costs), each
@@ -9,9 +8,7 @@ timed in alternating blocks per thread count; (b) ``model.learn`` as train.py ru
 (MaskablePPO with the default config, 2 SubprocVecEnv envs), one rollout of 512 steps and its
 update per chunk, the chunks alternating between the thread counts. Prints ms per call and steps/s
 per thread count, and each count's ratio to the first. Figures only, no pass/fail; on a shared
-machine the ratios are what to quote. ``--screened-ga`` times instead the GA screened by the shipped
-surrogate (``run_ga(task, budget=200, surrogate=...)``) on ``--cells`` validation cells, thread
-counts alternating per cell: seconds a run per count.
+machine the ratios are what to quote.
 """
 
 from __future__ import annotations
@@ -88,49 +85,13 @@ def learn_rates(model, threads: list[int], chunks: int) -> dict[int, float]:
     return {t: chunks * steps / s for t, s in seconds.items()}
 
 
-def screened_ga_seconds(threads: list[int], cells: int) -> dict[int, float]:
-    """Mean seconds of one screened GA run at 200 evaluations per thread count (run_ga sets the count)."""
-    import os
-
-    from moirs_gym.agents.ga import run_ga
-    from moirs_gym.agents.surrogate import Surrogate
-    from moirs_gym.agents.torch_threads import TORCH_THREADS_VARIABLE
-    from moirs_gym.data import DENSE_SURROGATE
-    from moirs_gym.distributions import task_by_index
-
-    surrogate = Surrogate.load(DENSE_SURROGATE)
-    tasks = [task_by_index("random-dense", "train", 8192 + i) for i in range(cells)]
-    run_ga(tasks[0], budget=20, surrogate=surrogate)  # warm-up: the evaluator's compilation
-    seconds = dict.fromkeys(threads, 0.0)
-    before = os.environ.get(TORCH_THREADS_VARIABLE)
-    try:
-        for i, task in enumerate(tasks):
-            for t in threads if i % 2 == 0 else threads[::-1]:
-                os.environ[TORCH_THREADS_VARIABLE] = str(t)
-                seconds[t] += run_ga(task, budget=200, surrogate=surrogate).seconds / cells
-    finally:
-        if before is None:
-            os.environ.pop(TORCH_THREADS_VARIABLE, None)
-        else:
-            os.environ[TORCH_THREADS_VARIABLE] = before
-    return seconds
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch thread counts (default 1 2)")
     parser.add_argument("--chunks", type=int, default=4, help="rollouts timed per thread count (default 4)")
     parser.add_argument("--env", default="moirs/Design-v0")
-    parser.add_argument("--screened-ga", action="store_true", help="time the screened GA instead")
-    parser.add_argument("--cells", type=int, default=6, help="--screened-ga: validation cells (default 6)")
     args = parser.parse_args()
     first = args.threads[0]
-    if args.screened_ga:
-        seconds = screened_ga_seconds(args.threads, args.cells)
-        print(f"{'threads':>7s} {'s a screened GA run (200 evaluations)':>38s} {'vs ' + str(first):>7s}")
-        for t in args.threads:
-            print(f"{t:7d} {seconds[t]:38.2f} {seconds[t] / seconds[first]:6.2f}x")
-        return
     config = load_config()
     env = make_vec_env(args.env, 2, 0, dict(config.get("env") or {}))
     try:

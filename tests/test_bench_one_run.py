@@ -82,3 +82,15 @@ def test_a_setting_against_its_own_longer_runs():
     (own,) = bench.ratios(records, [name], 10, 3, 1, single_params=variant, longer_params=variant)
     assert against_defaults["to_longer"] == 0.5 and own["to_longer"] == 2.0 and own["to_known"] == 2.0
     assert bench.parse_args(["--longer-too", "--out", "x"]).longer_too
+
+
+def test_screened_single_runs_are_a_setting_of_their_own(tmp_path, capsys):
+    name = "random-clutter/test/0"
+    screened = {"surrogate": "s.npz"}
+    records = [_rec(name, 0, 10, 3.0), {**_rec(name, 0, 10, 1.5), "params": screened}, _rec(name, 1, 30, 2.0)]
+    (row,) = bench.ratios(records, [name], budget=10, factor=3, runs=1, single_params=screened)
+    assert row["to_longer"] == 0.75
+    assert bench.parse_args(["--surrogate", "s.npz", "--out", "x"]).surrogate == Path("s.npz")
+    missing = tmp_path / "missing.surrogate.npz"
+    assert bench.main(["--tasks", "1", "--surrogate", str(missing), "--out", str(tmp_path / "out")]) == 2
+    assert "--surrogate" in capsys.readouterr().err and not (tmp_path / "out").exists()

@@ -28,6 +28,7 @@ from moirs_gym.data import DENSE_POLICY, DENSE_SURROGATE  # noqa: E402
 from moirs_gym.design import Design, random_design  # noqa: E402
 from moirs_gym.distributions import task_by_index  # noqa: E402
 from moirs_gym.env import LAYOUT_VERSION, encode_design  # noqa: E402
+from moirs_gym.errors import InputError  # noqa: E402
 from moirs_gym.library import load_library  # noqa: E402
 
 CELLS = [task_by_index("random-dense", "train", i) for i in range(3)]
@@ -68,9 +69,12 @@ def test_bad_surrogate_files_are_refused_in_one_line(tiny, tmp_path):
     junk.write_bytes(b"not an npz")
     with pytest.raises(SurrogateFileError, match="not a moirs-gym surrogate file"):
         Surrogate.load(junk)
-    other = Surrogate(surrogate.net, {**surrogate.meta, "layout_version": LAYOUT_VERSION + 1})
+    other = Surrogate(surrogate.weights, {**surrogate.meta, "layout_version": LAYOUT_VERSION + 1})
     with pytest.raises(SurrogateFileError, match=f"layout version {LAYOUT_VERSION + 1}.*version {LAYOUT_VERSION}"):
         Surrogate.load(other.save(tmp_path / "other.surrogate.npz"))
+    cut = {**surrogate.weights, "head.4.weight": surrogate.weights["head.4.weight"][:, :-1]}
+    with pytest.raises(SurrogateFileError, match="weights do not fit its description \\(head.4.weight\\)"):
+        Surrogate.load(Surrogate(cut, surrogate.meta).save(tmp_path / "cut.surrogate.npz"))
     pickled = tmp_path / "pickled.surrogate.npz"
     np.savez(pickled, meta=np.array([{"format": "x"}], dtype=object))
     with pytest.raises(SurrogateFileError, match=str(pickled)):
@@ -87,16 +91,31 @@ def test_the_objective_head_ranks_by_feasibility_and_lightness(tiny, tmp_path):
     c = torch.from_numpy(cell_features(CELLS[0])).expand(len(designs), -1)
     d = torch.from_numpy(np.stack([encode_design(x.genes) for x in designs]))
     with torch.no_grad():
-        logit, log_objective = surrogate.net(c, d).numpy().T
+        logit, log_objective = surrogate.net()(c, d).numpy().T
     probability = 1 / (1 + np.exp(-(logit - np.log(POS_WEIGHT))))
     for w in (0.0, 2.0):
-        keyed = Surrogate(surrogate.net, surrogate.meta, objective_weight=w)
+        keyed = Surrogate(surrogate.weights, surrogate.meta, objective_weight=w)
         np.testing.assert_allclose(keyed.scores(CELLS[0], designs), np.log(probability) - w * log_objective, rtol=1e-4)
     plain = fit(records, CELLS, epochs=1, hidden=16, objective=False)  # a feasibility-only file still loads
     again = Surrogate.load(plain.save(tmp_path / "plain.surrogate.npz"))
     assert again.meta["objective"] is False
     with torch.no_grad():
-        np.testing.assert_allclose(again.scores(CELLS[0], designs), plain.net(c, d).numpy(), rtol=1e-5)
+        np.testing.assert_allclose(again.scores(CELLS[0], designs), plain.net()(c, d).numpy(), rtol=1e-5)
+
+
+def test_the_shipped_screen_in_numpy_scores_as_its_torch_network():
+    import torch
+
+    shipped = Surrogate.load(DENSE_SURROGATE)
+    task = task_by_index("random-dense", "test", 3)
+    designs = [random_design(np.random.default_rng(i)) for i in range(64)]
+    c = torch.from_numpy(cell_features(task)).unsqueeze(0)
+    d = torch.from_numpy(np.stack([encode_design(x.genes) for x in designs]))
+    with torch.no_grad():
+        logit, log_objective = shipped.net()(c, d).numpy().T
+    expected = torch.nn.functional.logsigmoid(torch.from_numpy(logit - np.log(POS_WEIGHT))).numpy() - log_objective
+    np.testing.assert_allclose(shipped.scores(task, designs), expected, rtol=1e-4, atol=1e-4)
+    assert len(set(np.round(expected, 3))) > 32  # distinct scores: the check can fail
 
 
 def test_screened_climb_tries_the_best_scored_neighbours_first(tiny):
@@ -136,6 +155,26 @@ def test_screened_ga_evaluates_the_best_scored_of_each_bred_set():
     n = 40
     dof = lambda xs: np.mean([x.count("-") + 1 for x in xs[10:n]])  # noqa: E731
     assert dof(runs[0]) < dof(plain)
+
+
+def test_a_screen_share_picks_only_that_share_of_the_children():
+    task = CELLS[0]
+    asked: list[int] = []
+
+    def screen(designs):
+        asked.append(len(designs))
+        return np.zeros(len(designs))
+
+    def bred_sets(share: float) -> int:
+        asked.clear()
+        with Archive(task, 80) as archive:
+            GA(task, archive, np.random.default_rng(5), population=10, screen=screen, screen_share=share).run()
+        return asked.count(4)
+
+    every, half, none = bred_sets(1.0), bred_sets(0.5), bred_sets(0.0)
+    assert none == 0 and 0.25 * every < half < 0.75 * every  # the climb asks about more than 4 at once
+    with pytest.raises(InputError, match="screen_share must be in \\[0, 1\\], got 1.5"), Archive(task, 10) as archive:
+        GA(task, archive, np.random.default_rng(0), screen=screen, screen_share=1.5)
 
 
 def test_policy_seeded_ga_with_the_shipped_surrogate():
