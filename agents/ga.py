@@ -49,6 +49,7 @@ a fixed order, so a seed gives the same run with any number of workers.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -609,9 +610,11 @@ def run_ga(
         **params: further :class:`GA` options (elite, tournament, crossover, mutation_rate, ...).
     """
     from moirs_gym.agents.surrogate import load_surrogate
+    from moirs_gym.agents.torch_threads import one_blas_thread
 
     screen = load_surrogate(surrogate)
-    with Archive(task, budget, workers, eval_seed, settings, progress) as archive:
+    threads = one_blas_thread() if screen is not None else contextlib.nullcontext()  # the screen's products
+    with threads, Archive(task, budget, workers, eval_seed, settings, progress) as archive:
         rng = np.random.default_rng(seed)
         ga = GA(
             task,

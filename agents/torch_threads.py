@@ -1,4 +1,5 @@
-"""torch's intra-op threads for the processes that train or run a network (a policy, the surrogate)."""
+"""torch's intra-op threads, and numpy's BLAS threads, for the processes that train or run a network
+(a policy, the surrogate)."""
 
 from __future__ import annotations
 
@@ -55,12 +56,23 @@ def torch_threads(threads: int | None = None) -> Iterator[int]:
         torch.set_num_threads(before)
 
 
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """numpy's BLAS at one thread for the block. The surrogate's screen is small matrix products
+    (agents/surrogate.py, in numpy): with OpenBLAS's thread per core, two GA processes at once ran
+    3.1 x slower (docs/ppo.md "Threads")."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
 def with_torch_threads(designer: Callable[..., R]) -> Callable[..., R]:
-    """Run a designer with :func:`torch_threads` (the default count)."""
+    """Run a designer with :func:`torch_threads` (the default count) and :func:`one_blas_thread`."""
 
     @functools.wraps(designer)
     def run(*args: Any, **kwargs: Any) -> R:
-        with torch_threads():
+        with torch_threads(), one_blas_thread():
             return designer(*args, **kwargs)
 
     return run

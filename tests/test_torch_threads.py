@@ -47,3 +47,32 @@ def test_train_takes_torch_threads_and_defaults_to_one(tmp_path, monkeypatch, ca
     with pytest.raises(SystemExit):
         train.parse_args(["--timesteps", "10", "--out", str(tmp_path), "--torch-threads", "0"])
     assert "--torch-threads" in capsys.readouterr().err
+
+
+def test_the_screened_ga_runs_its_screen_on_one_blas_thread():
+    from threadpoolctl import threadpool_info
+
+    from moirs_gym.agents.ga import run_ga
+    from moirs_gym.agents.surrogate import Surrogate
+    from moirs_gym.data import DENSE_SURROGATE
+    from moirs_gym.distributions import task_by_index
+
+    # numpy's own BLAS (the one the screen's products run on; another library may load during the run)
+    blas = lambda: {i["num_threads"] for i in threadpool_info() if "numpy" in i["filepath"]}  # noqa: E731
+    seen: list[set[int]] = []
+
+    class Watched(Surrogate):
+        def screen(self, task, objective_weight=None):
+            score = super().screen(task, objective_weight)
+            return lambda designs: (seen.append(blas()), score(designs))[1]
+
+    shipped = Surrogate.load(DENSE_SURROGATE)
+    before = blas()
+    assert len(before) == 1
+    run_ga(
+        task_by_index("random-dense", "test", 0),
+        budget=30,
+        population=10,
+        surrogate=Watched(shipped.weights, shipped.meta),
+    )
+    assert seen and all(s == {1} for s in seen) and blas() == before  # and given back
