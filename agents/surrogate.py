@@ -214,6 +214,15 @@ def refine(
     return sorted(scored, key=scored.__getitem__, reverse=True)
 
 
+def misfit(task: Task) -> str | None:
+    """Why a surrogate cannot read ``task`` (more TSLs or obstacles than the layout holds); None if it can."""
+    try:
+        encode_task(task)
+    except ValueError as e:
+        return str(e)
+    return None
+
+
 def load_surrogate(surrogate: str | Path | Surrogate | None) -> Surrogate | None:
     return Surrogate.load(surrogate) if isinstance(surrogate, (str, Path)) else surrogate
 

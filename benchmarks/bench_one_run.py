@@ -115,6 +115,27 @@ def ratios(
     return rows
 
 
+def against_defaults(records: list[dict], names: list[str], budget: int, params: dict, seeds: int) -> dict | None:
+    """The single runs with ``params`` against the defaults' on the same tasks and seeds, where both are
+    feasible: the geometric mean of the objective ratio and the shares better and worse; None if no pair."""
+    by = {_record_key(r): r for r in records}
+    logs = []
+    for name in names:
+        for seed in range(seeds):
+            a, b = by.get(_key(name, seed, budget, params)), by.get(_key(name, seed, budget, {}))
+            if a and b and a["feasible"] and b["feasible"]:
+                logs.append(math.log(max(a["objective"], MIN_OBJECTIVE) / max(b["objective"], MIN_OBJECTIVE)))
+    if not logs:
+        return None
+    logs = np.array(logs)
+    return {
+        "pairs": len(logs),
+        "geomean": float(np.exp(logs.mean())),
+        "better": float(np.mean(logs < 0)),
+        "worse": float(np.mean(logs > 0)),
+    }
+
+
 def _ratio(single: dict, best: float | None) -> float | None:
     """The single run's objective over ``best``; None when nothing solved the task (no measure of the run)."""
     if best is None:
@@ -231,6 +252,16 @@ def run(args: argparse.Namespace) -> int:
     )
     print(f"one GA run at {args.budget} ({options}; seeds 0-{args.single_seeds - 1}) vs {longer}")
     report(ratios(records, names, args.budget, args.factor, args.runs, single, args.single_seeds, longer_params))
+    if single:
+        for fam in (*FAMILIES, "cases", "all"):
+            chosen = [n for n in names if fam == "all" or family(n) == fam]
+            paired = against_defaults(records, chosen, args.budget, single, args.single_seeds)
+            if paired:
+                print(
+                    f"{fam}: objective against the defaults' single runs (same tasks and seeds, both feasible): "
+                    f"geometric mean {paired['geomean']:.2f}x over {paired['pairs']} pairs, better on "
+                    f"{paired['better']:.0%}, worse on {paired['worse']:.0%}"
+                )
     return 0
 
 

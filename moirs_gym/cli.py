@@ -231,6 +231,7 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         DEFAULT_BUDGET,
         DEFAULT_PREFER,
         DEFAULT_VERIFY_TOP,
+        DESIGN_SCREEN_SHARE,
         MIN_DOF_FACTOR,
         PREFERENCES,
     )
@@ -274,13 +275,21 @@ def _args_design(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--surrogate",
-        type=Path,
-        help="a learned screen (*.surrogate.npz; the shipped one for Design-v1 cells: "
-        "assets/policies/dense_v1.surrogate.npz, docs/ppo.md). ga: evaluate only the child it ranks first of 4 "
-        "bred (likely feasible and light), and in the final climb (20 %% of the budget) the neighbours it ranks "
-        "first; ppo: evaluate the K designs it ranks likeliest feasible of 1024 policy samples and of the neighbours "
-        "its beam search finds from them (no evaluations); ppo-ga: the GA, screened so, starts from the 16 it ranks "
-        "likeliest feasible of the policy samples",
+        metavar="FILE|none",
+        help="a learned screen (*.surrogate.npz, docs/ppo.md). ga: by default the shipped one "
+        "(assets/policies/dense_v1.surrogate.npz) when the task fits it (at most 4 TSLs and 48 obstacles): of "
+        "each 4 children bred the GA evaluates the one it ranks likeliest feasible and light (on --screen-share "
+        "of the children), and in the final climb (20 %% of the budget) the neighbours it ranks first; none: the "
+        "plain GA (the paper's). ppo: evaluate the K designs it ranks likeliest feasible of 1024 policy samples "
+        "and of the neighbours its beam search finds from them (no evaluations); ppo-ga: the GA, screened so, "
+        "starts from the 16 it ranks likeliest feasible of the policy samples",
+    )
+    p.add_argument(
+        "--screen-share",
+        type=limits.float_range(0.0, 1.0),
+        metavar="S",
+        help=f"ga with a screen: the share of its children the screen picks, the others bred as without it "
+        f"(default {DESIGN_SCREEN_SHARE:g}; 1: all, as evaluate.py --surrogate)",
     )
     p.add_argument(
         "--refine-rounds",
@@ -328,7 +337,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from moirs_gym import backends
-    from moirs_gym.design_run import DEFAULT_BUDGET, check_run, finish_run, run_agent
+    from moirs_gym.design_run import DEFAULT_BUDGET, DESIGN_SCREEN_SHARE, check_run, finish_run, run_agent
 
     if args.agent == "ppo" and args.samples is not None and args.budget is not None:
         raise CLIError("--agent ppo --samples K spends K evaluations: give --samples or --budget, not both")
@@ -343,16 +352,24 @@ def cmd_design(args: argparse.Namespace) -> int:
         raise CLIError(f"--samples is for --agent ppo and ppo-ga, not {args.agent}")
     if args.model is not None:
         limits.readable_file(args.model, "--model")
-    if args.refine_rounds is not None and (args.agent != "ppo" or args.surrogate is None):
+    given = None if args.surrogate in (None, "none") else Path(args.surrogate)
+    if args.refine_rounds is not None and (args.agent != "ppo" or given is None):
         raise CLIError("--refine-rounds is for --agent ppo with --surrogate")
-    if args.surrogate is not None:
-        if args.agent not in ("ga", "ppo", "ppo-ga"):
-            raise CLIError(f"--surrogate is for --agent ga, ppo and ppo-ga, not {args.agent}")
+    if args.surrogate is not None and args.agent not in ("ga", "ppo", "ppo-ga"):
+        raise CLIError(f"--surrogate is for --agent ga, ppo and ppo-ga, not {args.agent}")
+    if given is not None:
         from moirs_gym.agents.surrogate import Surrogate
 
-        Surrogate.load(limits.readable_file(args.surrogate, "--surrogate"))  # a bad file fails before any work
+        Surrogate.load(limits.readable_file(given, "--surrogate"))  # a bad file fails before any work
+    if args.screen_share is not None and (args.agent != "ga" or args.surrogate == "none"):
+        raise CLIError("--screen-share is for --agent ga with a screen (not --surrogate none)")
     task = load_task(args.task)
-    chosen = ("population", "generations", "samples", "surrogate", "refine_rounds")
+    args.surrogate = _design_screen(args.agent, given, args.surrogate == "none", task)
+    if args.surrogate is not None and args.agent == "ga" and args.screen_share is None:
+        args.screen_share = DESIGN_SCREEN_SHARE
+    if args.surrogate is None:
+        args.screen_share = None
+    chosen = ("population", "generations", "samples", "surrogate", "screen_share", "refine_rounds")
     counts = {k: getattr(args, k) for k in chosen if getattr(args, k) is not None}
     options = {**counts, **({"model": args.model, "trust_model": args.trust_model} if args.model is not None else {})}
     check_run(args.agent, args.budget, args.workers, **options)
@@ -366,7 +383,9 @@ def cmd_design(args: argparse.Namespace) -> int:
     total = min(args.budget, args.samples) if args.samples and args.agent == "ppo" else args.budget
     with claim, backends.using(backend):
         try:
-            with tqdm(total=total, unit="eval", desc=f"{args.agent} {task.name}", dynamic_ncols=True) as bar:
+            screened = " screened" if args.surrogate is not None else ""
+            desc = f"{args.agent}{screened} {task.name}"
+            with tqdm(total=total, unit="eval", desc=desc, dynamic_ncols=True) as bar:
 
                 def progress(done: int, status: str) -> None:
                     bar.update(done - bar.n)
@@ -393,6 +412,25 @@ def cmd_design(args: argparse.Namespace) -> int:
         print(front_summary(outcome))
     print(f"{result.evaluations} evaluations in {result.seconds:.1f} s; outputs in {outcome.path}")
     return outcome.exit_code
+
+
+def _design_screen(agent: str, given: Path | None, none: bool, task) -> Path | None:
+    """The run's screen: ``--surrogate FILE``; by default for ``ga`` the shipped one if it can read the task
+    (else the plain GA, said on stderr); None for ``--surrogate none`` and the other agents' default."""
+    from moirs_gym.agents.surrogate import misfit
+    from moirs_gym.data import DENSE_SURROGATE
+
+    if none or (given is None and agent != "ga"):
+        return None
+    why = misfit(task)
+    if given is not None:
+        if why:
+            raise CLIError(f"--surrogate {given}: it cannot read this task: {why}")
+        return given
+    if why:
+        print(f"{PROG}: the plain GA, unscreened: the shipped screen cannot read this task ({why})", file=sys.stderr)
+        return None
+    return DENSE_SURROGATE
 
 
 def design_summary(outcome) -> str:

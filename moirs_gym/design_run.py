@@ -46,6 +46,11 @@ if TYPE_CHECKING:
 
 ROS_PACKAGE = "moirs_robot"
 DEFAULT_BUDGET = 3000
+# `moirs-gym design --agent ga` screens with the shipped surrogate by default (when the task fits its
+# layout), on this share of the children: a run lands nearer the best known design on every task
+# family measured, cells unlike the surrogate's own included (docs/results.md "How near one run
+# lands"). --surrogate none runs the plain GA.
+DESIGN_SCREEN_SHARE = 0.5
 
 
 class AgentError(InputError):
@@ -120,7 +125,7 @@ def _needs_model(agent: str) -> Callable[[dict], None]:
 
 AGENTS: dict[str, Agent] = {
     # The paper's GA; with a surrogate (an agents.surrogate file) its children and final climb are screened.
-    "ga": Agent("ga", _ga, frozenset({"population", "generations", "surrogate"}), _check_ga),
+    "ga": Agent("ga", _ga, frozenset({"population", "generations", "surrogate", "screen_share"}), _check_ga),
     "random": Agent("random", _random, frozenset({"population"})),
     "tpe": Agent("tpe", _tpe, frozenset({"population"})),  # Optuna's TPE over the GA's repaired vector
     # The generalist: best of `samples` distinct designs of a policy file (model); trust_model: it may be an SB3 zip.

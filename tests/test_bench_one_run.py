@@ -94,3 +94,19 @@ def test_screened_single_runs_are_a_setting_of_their_own(tmp_path, capsys):
     missing = tmp_path / "missing.surrogate.npz"
     assert bench.main(["--tasks", "1", "--surrogate", str(missing), "--out", str(tmp_path / "out")]) == 2
     assert "--surrogate" in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
+def test_a_setting_against_the_defaults_single_runs():
+    names = ["random-clutter/test/0", "random-clutter/test/1"]
+    v = {"screen_share": 0.5}
+    records = [
+        _rec(names[0], 0, 10, 4.0), {**_rec(names[0], 0, 10, 1.0), "params": v},  # 4x lighter
+        _rec(names[0], 1, 10, 1.0), {**_rec(names[0], 1, 10, 1.0), "params": v},  # the same
+        _rec(names[1], 0, 10, 1.0), {**_rec(names[1], 0, 10, 4.0), "params": v},  # 4x heavier
+        _rec(names[1], 1, 10, None), {**_rec(names[1], 1, 10, 1.0), "params": v},  # no pair: one infeasible
+    ]  # fmt: skip
+    paired = bench.against_defaults(records, names, 10, v, seeds=2)
+    assert paired["pairs"] == 3 and math.isclose(paired["geomean"], 1.0)
+    assert math.isclose(paired["better"], 1 / 3) and math.isclose(paired["worse"], 1 / 3)
+    assert bench.against_defaults(records, names[:1], 10, v, seeds=1)["geomean"] == 0.25
+    assert bench.against_defaults(records, names, 10, {"population": 80}, seeds=2) is None

@@ -158,6 +158,7 @@ def test_a_best_design_without_a_path_falls_back_to_a_verified_one(tmp_path):
     (OMPL is seeded once per process), so the checks repeat."""
     task = str(ENVS / "case_I_A.yaml")
     argv = [sys.executable, "-m", "moirs_gym.cli", "design", "--task", task, "--agent", "ga", "--seed", "1"]
+    argv += ["--surrogate", "none"]  # the plain GA's run, whose designs are described above
     argv += ["--verify-top", "2", "--prefer", "min-dof", "--min-dof-factor", "4", "--out", str(tmp_path / "a")]
     run = subprocess.run(argv, capture_output=True, text=True, timeout=1800)
     assert run.returncode == EXIT_VERIFIED, run.stderr[-2000:]
@@ -193,7 +194,7 @@ def test_front_of_dof_and_prefer_min_dof(tmp_path, capsys):
     """The best design per DoF in design.json and pareto.csv; --prefer picks the returned one from it."""
     task = str(ENVS / "case_I_A.yaml")  # GA seed 2 at 400 evaluations: feasible designs of 3, 4, 5 and 6 DoF
     argv = ["design", "--task", task, "--agent", "ga", "--seed", "2", "--budget", "400", "--population", "20"]
-    argv += ["--no-verify"]
+    argv += ["--surrogate", "none", "--no-verify"]  # the plain GA's run described above
     assert main([*argv, "--out", str(tmp_path / "objective")]) == EXIT_NOT_VERIFIED
     assert "best per DoF: " in capsys.readouterr().out
     assert main([*argv, "--prefer", "min-dof", "--min-dof-factor", "3", "--out", str(tmp_path / "min")]) == 3

@@ -210,6 +210,51 @@ def test_screened_ga_records_its_screen_and_differs_from_the_plain_ga(tmp_path):
     assert run["params"]["mode"] == "screened" and run["evaluations"] == 30
 
 
+def test_design_ga_screens_by_default_and_none_runs_the_plain_ga(tmp_path, capsys):
+    from moirs_gym.agents.ga import run_ga
+    from moirs_gym.cli import main as cli_main
+    from moirs_gym.design_run import DESIGN_SCREEN_SHARE
+    from moirs_gym.references import task_by_name
+
+    args = ["design", "--agent", "ga", "--task", "case-I-A", "--budget", "40", "--population", "10", "--no-verify"]
+    record = lambda name: json.loads((tmp_path / name / "design.json").read_text())  # noqa: E731
+    task = task_by_name("case-I-A")
+    assert cli_main([*args, "--out", str(tmp_path / "default")]) in (3, 4)
+    assert "ga screened case-I-A" in capsys.readouterr().err  # the progress bar says so
+    params = record("default")["run"]["params"]
+    assert params["mode"] == "screened" and params["surrogate"] == str(DENSE_SURROGATE)
+    assert params["screen_share"] == DESIGN_SCREEN_SHARE < 1
+    same = run_ga(task, budget=40, population=10, surrogate=DENSE_SURROGATE, screen_share=DESIGN_SCREEN_SHARE)
+    assert record("default")["composition"] == same.evaluation.composition
+    assert cli_main([*args, "--surrogate", "none", "--out", str(tmp_path / "plain")]) in (3, 4)
+    assert "mode" not in record("plain")["run"]["params"]
+    assert record("plain")["composition"] == run_ga(task, budget=40, population=10).evaluation.composition
+    assert cli_main([*args, "--screen-share", "1", "--out", str(tmp_path / "all")]) in (3, 4)
+    assert record("all")["run"]["params"]["screen_share"] == 1.0
+    capsys.readouterr()
+    assert cli_main([*args, "--surrogate", "none", "--screen-share", "0.5", "--out", str(tmp_path / "x")]) == 2
+    assert "--screen-share is for --agent ga with a screen" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as bad:
+        cli_main([*args, "--screen-share", "1.5", "--out", str(tmp_path / "x")])
+    assert bad.value.code == 2 and "--screen-share" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
+def test_a_task_the_screen_cannot_read_runs_the_plain_ga_by_default(tmp_path, capsys):
+    from moirs_gym.cli import main as cli_main
+    from moirs_gym.env import MAX_TSLS
+
+    text = (ROOT / "envs" / "case_I_A.yaml").read_text()
+    task = tmp_path / "five.yaml"
+    task.write_text(text.replace("tsls:\n", "tsls:\n  - {position: [0.3, 0.3, 0.6]}\n", 1))
+    args = ["design", "--agent", "ga", "--task", str(task), "--budget", "20", "--population", "10", "--no-verify"]
+    assert cli_main([*args, "--out", str(tmp_path / "plain")]) in (3, 4)
+    err = capsys.readouterr().err
+    assert "the plain GA, unscreened: the shipped screen cannot read this task" in err and f"{MAX_TSLS + 1} TSLs" in err
+    assert "mode" not in json.loads((tmp_path / "plain" / "design.json").read_text())["run"]["params"]
+    assert cli_main([*args, "--surrogate", str(DENSE_SURROGATE), "--out", str(tmp_path / "x")]) == 2
+    assert "it cannot read this task" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
 def test_make_surrogate_script_resumes_and_keeps_foreign_folders(tmp_path):
     import make_surrogate  # scripts/ is not a package
 
