@@ -24,8 +24,12 @@ A screen (``screen``, e.g. :meth:`moirs_gym.agents.surrogate.Surrogate.screen`) 
 ``screen_factor`` children per slot and keeps the one it scores highest, so only that one is
 evaluated; breeding costs no evaluations. The final climb then tries neighbours in the screen's
 order, first improvement (as ``climb="first"``), and gets ``SCREENED_LOCAL_FRACTION`` of the budget
-unless ``local_fraction`` is given. Without one the GA is unchanged, seed for seed. :func:`run_ga`
-takes the surrogate itself (``surrogate``: a file or a loaded one).
+unless ``local_fraction`` is given. ``screen_share`` below 1 lets the screen pick only that share of
+the children (each slot drawn at random), the others bred as without it: ``moirs-gym design --agent
+ga`` screens half by default (``moirs_gym.design_run.DESIGN_SCREEN_SHARE``): in 125 measured runs it
+always found a feasible arm, where the full screen missed in 2, and it did better on the case studies
+(docs/results.md, "A screen by default"). Without a screen the GA is unchanged, seed for seed. :func:`run_ga` takes the
+surrogate itself (``surrogate``: a file or a loaded one).
 
 DoF passes (the front of DoF against objective): the objective has no DoF term, and the GA phase
 spends its budget where the least objective is, often at 5-6 DoF, leaving fewer DoF with poor
