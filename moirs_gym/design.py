@@ -71,6 +71,17 @@ class Design:
 
     genes: tuple[Gene, ...]
 
+    def __post_init__(self) -> None:
+        # A GA hashes each design dozens of times (archive look-ups, sets of bred children): hash the
+        # genes once, not every field of every gene per look-up (~8 % of a GA run's time before).
+        object.__setattr__(self, "_hash", hash(self.genes))
+
+    def __hash__(self) -> int:
+        return self._hash
+
+    def __reduce__(self):  # rebuilt (and re-hashed) where it is unpickled: str hashes differ per process
+        return type(self), (self.genes,)
+
     @property
     def dof(self) -> int:
         return len(self.genes)

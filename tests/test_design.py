@@ -172,3 +172,22 @@ def test_bad_design_vector(x: list[int], rule: str, index: int | None):
     with pytest.raises(DesignError) as err:
         Design.from_vector(x)
     assert (err.value.rule, err.value.index) == (rule, index)
+
+
+def test_a_design_from_another_process_is_the_same_cache_key(tmp_path):
+    """Designs cache their hash; one pickled where str hashes differ (another PYTHONHASHSEED, as a
+    spawned or Ray worker) must still find its entry in this process's dicts."""
+    import os
+    import pickle
+    import subprocess
+    import sys
+
+    text = "H1-H4(-45,S2)-H3(45,C2)"
+    dumped = tmp_path / "design.pickle"
+    code = "import pickle; from moirs_gym.design import Design; "
+    code += f"open({str(dumped)!r}, 'wb').write(pickle.dumps(Design.parse({text!r})))"
+    for seed in ("1", "2"):
+        subprocess.run([sys.executable, "-c", code], check=True, env={**os.environ, "PYTHONHASHSEED": seed})
+        theirs = pickle.loads(dumped.read_bytes())
+        ours = Design.parse(text)
+        assert theirs == ours and hash(theirs) == hash(ours) and {ours: 1}[theirs] == 1
