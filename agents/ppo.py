@@ -61,6 +61,10 @@ GENERALIST_OBJECTIVE_WEIGHT = 0.0
 # more a task (bench_generalist.py); the policy-seeded GA's start is not refined (0.702 against 0.773:
 # too alike to breed from).
 GENERALIST_REFINE = (32, 3)
+# ... and its K picks spread out (surrogate.spread: none one gene from another while the ranking has
+# others): best-of-16 scored 0.381 against 0.363 and 0.317 against 0.308 on two sets of 300
+# validation cells (docs/ppo.md).
+GENERALIST_SPREAD = True
 
 
 # MaskablePPO keyword arguments a config (or a policy file's description) may set, with their checks;
@@ -526,17 +530,21 @@ def screened_designs(
     history: list[dict] | None = None,
     refine_width: int = 0,
     refine_rounds: int = 0,
+    spread_out: bool = False,
 ) -> tuple[list[Design], int]:
     """The ``k`` designs the surrogate ranks most likely feasible among ``candidates`` policy samples
     (and, with ``refine_rounds``, the neighbours a beam search of ``refine_width`` finds from them:
     :func:`moirs_gym.agents.surrogate.refine`), evaluated through the archive; returns them and the
-    number of distinct candidates sampled."""
-    from moirs_gym.agents.surrogate import refine
+    number of distinct candidates sampled. ``spread_out``: no two of them one gene apart while the
+    ranking has others (:func:`moirs_gym.agents.surrogate.spread`)."""
+    from moirs_gym.agents.surrogate import refine, spread
 
     task = archive.task
     pool = list(dict.fromkeys(complete_designs(policy, task, [()] * candidates, temperature)))
     score = surrogate.screen(task, GENERALIST_OBJECTIVE_WEIGHT)
-    chosen = refine(task, pool, score, refine_width, refine_rounds)[: min(k, archive.remaining)]
+    ranked = refine(task, pool, score, refine_width, refine_rounds)
+    n = min(k, archive.remaining)
+    chosen = spread(task, ranked, n) if spread_out else ranked[:n]
     evaluations = archive.evaluate(chosen)
     if history is not None:
         history.append(history_row(1, archive, [e for e in evaluations if e is not None], "ppo screened"))
@@ -570,6 +578,7 @@ def run_generalist(
     candidates: int = DEFAULT_CANDIDATES,
     refine_width: int = GENERALIST_REFINE[0],
     refine_rounds: int = GENERALIST_REFINE[1],
+    spread_out: bool = GENERALIST_SPREAD,
 ) -> DesignResult:
     """Design for ``task`` with a trained policy: zero-shot (``samples=1``, deterministic) or best-of-K.
 
@@ -592,6 +601,7 @@ def run_generalist(
         surrogate: a :class:`moirs_gym.agents.surrogate.Surrogate` or its file, to screen samples with.
         candidates: with a surrogate, the policy designs sampled for it to rank.
         refine_width, refine_rounds: with a surrogate, its beam search from the samples (:func:`screened_designs`).
+        spread_out: with a surrogate, no two of the K one gene apart while others rank (:func:`screened_designs`).
     """
     import torch
 
@@ -609,7 +619,16 @@ def run_generalist(
             designs = sample_designs(policy, archive, samples, temperature, history)
         else:
             designs, pooled = screened_designs(
-                policy, archive, samples, screen, candidates, temperature, history, refine_width, refine_rounds
+                policy,
+                archive,
+                samples,
+                screen,
+                candidates,
+                temperature,
+                history,
+                refine_width,
+                refine_rounds,
+                spread_out,
             )
         if archive.best is None:  # the policy only ever took invalid actions (it is masked: should not happen)
             raise RuntimeError("the policy produced no complete design")
@@ -622,7 +641,7 @@ def run_generalist(
         }
         if screen is not None:
             params.update(candidates=candidates, distinct_candidates=pooled)
-            params.update(refine_width=refine_width, refine_rounds=refine_rounds)
+            params.update(refine_width=refine_width, refine_rounds=refine_rounds, spread_out=spread_out)
             if isinstance(surrogate, (str, Path)):
                 params["surrogate"] = str(surrogate)
         if isinstance(model, (str, Path)):

@@ -214,6 +214,24 @@ def refine(
     return sorted(scored, key=scored.__getitem__, reverse=True)
 
 
+def spread(task: Task, ranked: Sequence[Design], k: int) -> list[Design]:
+    """The first ``k`` of ``ranked``, skipping a design one gene from one already picked (the skipped
+    ones fill up, in order, if fewer than ``k`` are left). Best-of-K hedges: two designs one gene
+    apart tend to fit a cell or fail it together (docs/ppo.md, "The screened generalist")."""
+    from moirs_gym.agents.ga import neighbours
+
+    picked: list[Design] = []
+    near: set[Design] = set()
+    for d in ranked:
+        if len(picked) == k:
+            break
+        if d not in near:
+            picked.append(d)
+            near.update(neighbours(d, task.conventional_only))
+    chosen = set(picked)
+    return picked + [d for d in ranked if d not in chosen][: k - len(picked)]
+
+
 def misfit(task: Task) -> str | None:
     """Why a surrogate cannot read ``task`` (more TSLs or obstacles than the layout holds); None if it can."""
     try:

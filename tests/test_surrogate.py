@@ -329,7 +329,7 @@ def test_screened_generalist_evaluates_the_top_ranked_of_its_samples():
     with Archive(task, 4) as archive:
         chosen, distinct = screened_designs(policy, archive, 4, surrogate, candidates=64)
         assert chosen == expected and distinct == len(pool) and archive.order == expected
-    unrefined = {"candidates": 64, "refine_width": 0}
+    unrefined = {"candidates": 64, "refine_width": 0, "spread_out": False}
     result = run_generalist(task, model=policy, samples=4, seed=7, surrogate=surrogate, **unrefined)
     assert result.evaluations == 4 and result.params["mode"] == "best-of-k-screened"
     assert result.design in expected and result.params["distinct_candidates"] == len(pool)
@@ -340,18 +340,32 @@ def test_screened_generalist_evaluates_the_top_ranked_of_its_samples():
 def test_screened_generalist_refines_its_samples_by_default():
     import torch
 
-    from moirs_gym.agents.ppo import GENERALIST_REFINE, complete_designs, load_model, run_generalist
-    from moirs_gym.agents.surrogate import refine
+    from moirs_gym.agents.ppo import GENERALIST_REFINE, GENERALIST_SPREAD, complete_designs, load_model, run_generalist
+    from moirs_gym.agents.surrogate import refine, spread
 
     task = task_by_index("random-dense", "test", 3)
     policy, surrogate = load_model(DENSE_POLICY), Surrogate.load(DENSE_SURROGATE)
     torch.manual_seed(7)
     pool = list(dict.fromkeys(complete_designs(policy, task, [()] * 64)))
-    found = refine(task, pool, surrogate.screen(task, objective_weight=0.0), *GENERALIST_REFINE)[:4]
+    ranked = refine(task, pool, surrogate.screen(task, objective_weight=0.0), *GENERALIST_REFINE)
+    found = spread(task, ranked, 4)
     assert not set(found) <= set(pool)  # the search found designs the policy did not sample
     result = run_generalist(task, model=policy, samples=4, seed=7, surrogate=surrogate, candidates=64)
     assert result.evaluations == 4 and result.design in found
     assert (result.params["refine_width"], result.params["refine_rounds"]) == GENERALIST_REFINE
+    assert result.params["spread_out"] is GENERALIST_SPREAD is True
+
+
+def test_spread_skips_designs_one_gene_from_a_picked_one():
+    from moirs_gym.agents.surrogate import spread
+
+    task = CELLS[0]
+    a, b = (Design.parse(t) for t in ("H1-H2(90)-L3(S1)", "H2(45)-H1-L1-L3(C2)"))
+    near_a = neighbours(a, task.conventional_only)[:2]
+    ranked = [a, *near_a, b]
+    assert spread(task, ranked, 2) == [a, b]
+    assert spread(task, ranked, 3) == [a, b, near_a[0]]  # too few far apart: the skipped fill up, in order
+    assert spread(task, ranked, 1) == [a] and spread(task, ranked, 9) == [a, b, *near_a]
 
 
 def test_refine_climbs_the_score_over_neighbours_without_evaluating():
