@@ -618,17 +618,9 @@ def run_generalist(
         if screen is None:
             designs = sample_designs(policy, archive, samples, temperature, history)
         else:
+            refined = {"refine_width": refine_width, "refine_rounds": refine_rounds, "spread_out": spread_out}
             designs, pooled = screened_designs(
-                policy,
-                archive,
-                samples,
-                screen,
-                candidates,
-                temperature,
-                history,
-                refine_width,
-                refine_rounds,
-                spread_out,
+                policy, archive, samples, screen, candidates, temperature, history, **refined
             )
         if archive.best is None:  # the policy only ever took invalid actions (it is masked: should not happen)
             raise RuntimeError("the policy produced no complete design")
