@@ -47,9 +47,10 @@ if TYPE_CHECKING:
 ROS_PACKAGE = "moirs_robot"
 DEFAULT_BUDGET = 3000
 # `moirs-gym design --agent ga` screens with the shipped surrogate by default (when the task fits its
-# layout), on this share of the children: a run lands nearer the best known design on every task
-# family measured, cells unlike the surrogate's own included (docs/results.md "How near one run
-# lands"). --surrogate none runs the plain GA.
+# layout), on this share of the children: one run lands within 1.2x of the longer runs' best about
+# twice as often on each task family measured, cells unlike the surrogate's own included, and never
+# without a feasible arm where every child screened did twice (docs/results.md "A screen by
+# default"). --surrogate none runs the plain GA.
 DESIGN_SCREEN_SHARE = 0.5
 
 
