@@ -28,8 +28,8 @@ unless ``local_fraction`` is given. ``screen_share`` below 1 lets the screen pic
 the children (each slot drawn at random), the others bred as without it: ``moirs-gym design --agent
 ga`` screens half by default (``moirs_gym.design_run.DESIGN_SCREEN_SHARE``): in 125 measured runs it
 always found a feasible arm, where the full screen missed in 2, and it did better on the case studies
-(docs/results.md, "A screen by default"). Without a screen the GA is unchanged, seed for seed. :func:`run_ga` takes the
-surrogate itself (``surrogate``: a file or a loaded one).
+(docs/results.md, "A screen by default"). Without a screen the GA is unchanged, seed for seed.
+:func:`run_ga` takes the surrogate itself (``surrogate``: a file or a loaded one).
 
 DoF passes (the front of DoF against objective): the objective has no DoF term, and the GA phase
 spends its budget where the least objective is, often at 5-6 DoF, leaving fewer DoF with poor

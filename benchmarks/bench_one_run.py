@@ -124,7 +124,7 @@ def against_defaults(records: list[dict], names: list[str], budget: int, params:
         for seed in range(seeds):
             a, b = by.get(_key(name, seed, budget, params)), by.get(_key(name, seed, budget, {}))
             if a and b and a["feasible"] and b["feasible"]:
-                logs.append(math.log(max(a["objective"], MIN_OBJECTIVE) / max(b["objective"], MIN_OBJECTIVE)))
+                logs.append(math.log(_ratio(a, b["objective"])))
     if not logs:
         return None
     logs = np.array(logs)
