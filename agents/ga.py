@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -90,6 +91,37 @@ def _variant_split(n: int, lib: Library) -> tuple[int, int]:
     return lo, hi
 
 
+@dataclass(frozen=True)
+class _RepairTables:
+    """What :func:`repair` and :func:`neighbours` look up per library: code ranges, latent codes, and the
+    genes and verdicts seen before."""
+
+    low: np.ndarray
+    high: np.ndarray
+    zero_twist: int
+    latent: np.ndarray  # what encode draws from default_rng(0), the neighbourhoods' latent parts
+    genes: dict[tuple[int, int, int, int], Gene]
+    valid_splits: set[tuple[int, int, bool]]
+
+
+_TABLES: dict[int, tuple[Library, _RepairTables]] = {}
+
+
+def _repair_tables(lib: Library) -> _RepairTables:
+    entry = _TABLES.get(id(lib))
+    if entry is None or entry[0] is not lib:
+        rules, units, twists = lib.rules, sorted(lib.units), list(lib.twist_angles_deg)
+        if len(rules.order) != 2 or rules.first_variant != rules.order[0] or rules.last_variant != rules.order[-1]:
+            raise ValueError("repair expects two variants, first variant first in the order and last variant last")
+        # The bounds of n, then of each slot's codes; link 0 ("no link") becomes S1, dropped if unused.
+        low = np.array([rules.dof_min, *(0, units[0], 0, 1) * rules.dof_max])
+        high = np.array([rules.dof_max, *(1, units[-1], len(twists) - 1, len(lib.links)) * rules.dof_max])
+        latent = _latent(np.random.default_rng(0), lib)
+        entry = lib, _RepairTables(low, high, twists.index(0), latent, {}, set())
+        _TABLES[id(lib)] = entry
+    return entry[1]
+
+
 def repair(
     x: Sequence[int], conventional_only: bool = False, library: Library | None = None
 ) -> tuple[np.ndarray, Design]:
@@ -102,43 +134,65 @@ def repair(
     (the code stays latent); conventional-only tasks get every twist 0.
     """
     lib = library or load_library()
-    rules = lib.rules
-    if len(rules.order) != 2 or rules.first_variant != rules.order[0] or rules.last_variant != rules.order[-1]:
-        raise ValueError("repair expects two variants, first variant first in the order and last variant last")
-    x = np.asarray(x, dtype=np.int64).copy()
+    rules, t = lib.rules, _repair_tables(lib)
+    x = np.asarray(x, dtype=np.int64)
     if x.shape != (chromosome_length(lib),):
         raise ValueError(f"a chromosome has {chromosome_length(lib)} integers, got shape {x.shape}")
-    units, twists, links = sorted(lib.units), list(lib.twist_angles_deg), list(lib.links)
-    # min/max, not np.clip: on these few numbers np.clip's dispatch costs more than the work (a hot path).
-    n = min(max(int(x[0]), rules.dof_min), rules.dof_max)
-    x[0] = n
-    slots = x[1:].reshape(rules.dof_max, SLOT)  # a view: edits repair x in place
-    low = np.array([0, units[0], 0, 1])
-    high = np.array([1, units[-1], len(twists) - 1, len(links)])  # link 0 ("no link") becomes S1; dropped if unused
-    np.minimum(np.maximum(slots, low, out=slots), high, out=slots)
+    # Past the clip, plain Python: on 25 integers numpy's per-call dispatch costs more than the work
+    # (a hot path: a screened GA run repairs ~12,000 chromosomes, a screened best-of-16 its whole beam).
+    n, *slots = np.minimum(np.maximum(x, t.low), t.high).tolist()
     lo, hi = _variant_split(n, lib)
-    n_first = min(max(int((slots[:n, 0] == 0).sum()), lo), hi)
-    slots[:n, 0] = np.arange(n) >= n_first
+    n_first = min(max(sum(slots[SLOT * i] == 0 for i in range(n)), lo), hi)
+    for i in range(n):
+        slots[SLOT * i] = int(i >= n_first)
     if conventional_only:
-        slots[:, 2] = twists.index(0)
-    genes = []
-    for v, u, a, lk in slots[:n]:
-        link = links[lk - 1] if lib.units[int(u)].has_link else None
-        genes.append(Gene(rules.order[int(v)], int(u), int(twists[a]), link))
-    return x, Design(tuple(genes)).validate(conventional_only, lib)
+        slots[2::SLOT] = [t.zero_twist] * rules.dof_max
+    genes, unknown = [], False
+    for i in range(n):
+        key = tuple(slots[SLOT * i : SLOT * i + SLOT])
+        gene = t.genes.get(key)
+        if gene is None:
+            v, u, a, lk = key
+            unit = lib.units.get(u)  # a code between two units' codes is no unit: validate says so
+            link = list(lib.links)[lk - 1] if unit is not None and unit.has_link else None
+            gene = Gene(rules.order[v], u, lib.twist_angles_deg[a], link)
+            if unit is None:
+                unknown = True
+            else:
+                t.genes[key] = gene
+        genes.append(gene)
+    design = Design(tuple(genes))
+    # A gene of known codes is valid on its own, so validity turns on the DoF and the H count only.
+    split = (n, n_first, conventional_only)
+    if unknown or split not in t.valid_splits:
+        design.validate(conventional_only, lib)
+        t.valid_splits.add(split)
+    return np.array([n, *slots], dtype=np.int64), design
 
 
 def encode(design: Design, rng: np.random.Generator, library: Library | None = None) -> np.ndarray:
     """A chromosome that repairs to ``design``; its latent parts (inactive slots, unused links) are random."""
     lib = library or load_library()
-    units, twists, links = sorted(lib.units), list(lib.twist_angles_deg), list(lib.links)
+    return _express(design, _latent(rng, lib), lib)
+
+
+def _latent(rng: np.random.Generator, lib: Library) -> np.ndarray:
+    """A chromosome of random codes (n left 0), the latent material :func:`_express` writes a design over."""
+    units, dof_max = sorted(lib.units), lib.rules.dof_max
     x = np.zeros(chromosome_length(lib), dtype=np.int64)
+    slots = x[1:].reshape(dof_max, SLOT)
+    slots[:, 0] = rng.integers(0, 2, dof_max)
+    slots[:, 1] = rng.integers(units[0], units[-1] + 1, dof_max)
+    slots[:, 2] = rng.integers(0, len(lib.twist_angles_deg), dof_max)
+    slots[:, 3] = rng.integers(1, len(lib.links) + 1, dof_max)
+    return x
+
+
+def _express(design: Design, x: np.ndarray, lib: Library) -> np.ndarray:
+    """``x`` with ``design`` written over its first slots and its DoF (in place; returned)."""
+    twists, links = list(lib.twist_angles_deg), list(lib.links)
     x[0] = design.dof
     slots = x[1:].reshape(lib.rules.dof_max, SLOT)
-    slots[:, 0] = rng.integers(0, 2, lib.rules.dof_max)
-    slots[:, 1] = rng.integers(units[0], units[-1] + 1, lib.rules.dof_max)
-    slots[:, 2] = rng.integers(0, len(twists), lib.rules.dof_max)
-    slots[:, 3] = rng.integers(1, len(links) + 1, lib.rules.dof_max)
     for i, g in enumerate(design.genes):
         slots[i, :3] = lib.rules.order.index(g.variant), g.unit, twists.index(g.twist)
         if g.link is not None:
@@ -157,8 +211,8 @@ def neighbours(
     """
     lib = library or load_library()
     dof_max = lib.rules.dof_max
-    # Latent parts from a fixed generator: the neighbourhood depends on the design only.
-    base = encode(design, np.random.default_rng(0), lib)
+    # Latent parts from a fixed generator's draws: the neighbourhood depends on the design only.
+    base = _express(design, _repair_tables(lib).latent.copy(), lib)
     candidates = []
     n, n_twist, n_link = design.dof, len(lib.twist_angles_deg), len(lib.links)
 

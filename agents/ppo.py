@@ -37,7 +37,7 @@ from moirs_gym.env import (
     STOP,
     DesignEnv,
     action_mask,
-    encode_design,
+    encode_designs,
     encode_task,
     gene_mask,
 )
@@ -507,7 +507,7 @@ def complete_designs(
     genes = [tuple(p) for p in prefixes]
     open_ = [i for i, g in enumerate(genes) if gene_mask(g, cons).any()]
     while open_:
-        obs = {"design": np.stack([encode_design(genes[i]) for i in open_])}
+        obs = {"design": encode_designs([genes[i] for i in open_])}
         obs.update({k: np.repeat(v[None], len(open_), axis=0) for k, v in task_obs.items()})
         actions = _draw(model, obs, np.stack([action_mask(genes[i], cons) for i in open_]), temperature)
         still = []

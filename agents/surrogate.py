@@ -28,7 +28,7 @@ import numpy as np
 
 from moirs_gym.agents.common import Archive, fitness
 from moirs_gym.design import Design
-from moirs_gym.env import LAYOUT_VERSION, TASK_KEYS, encode_design, encode_task
+from moirs_gym.env import LAYOUT_VERSION, TASK_KEYS, encode_design, encode_designs, encode_task
 from moirs_gym.errors import InputError
 from moirs_gym.files import write_atomic
 from moirs_gym.task import Task
@@ -148,7 +148,7 @@ class Surrogate:
         def score(designs: Sequence[Design]) -> np.ndarray:
             if not designs:
                 return np.zeros(0)
-            d = np.stack([encode_design(x.genes) for x in designs]).astype(np.float32, copy=False)
+            d = encode_designs([x.genes for x in designs])
             return _key(_forward(self.weights, cell, d), w).astype(float)
 
         return score

@@ -10,7 +10,7 @@ evaluation. The observation encoding, limits and reward formula are documented i
 
 from __future__ import annotations
 
-import collections
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -83,7 +83,8 @@ def gene_mask(prefix: tuple[Gene, ...], conventional_only: bool) -> np.ndarray:
     check_gene calls, and caching by the whole prefix missed on a fifth of the steps of random episodes.
     tests/test_env.py checks the cache against :func:`_gene_mask_of` on random prefixes.
     """
-    counts = tuple(sorted(collections.Counter(g.variant for g in prefix).items()))
+    # The sorted variants say the counts of each (Counter costs several times more: a sampling hot path).
+    counts = tuple(sorted([g.variant for g in prefix]))
     key = (len(prefix), prefix[-1].variant if prefix else None, counts, bool(conventional_only))
     mask = _MASKS.get(key)
     if mask is None:
@@ -205,20 +206,54 @@ def occupancy_grid(boxes: np.ndarray) -> np.ndarray:
 
 def encode_design(genes: tuple[Gene, ...]) -> np.ndarray:
     """MAX_MODULES slots of one-hots (variant, unit, twist, link incl. none) and a valid flag, flattened."""
-    out = np.zeros((MAX_MODULES, DESIGN_FEATURES), dtype=np.float32)
-    for i, g in enumerate(genes):
-        idx, offset = [], 0
-        for table, value in (
-            (_LIB["variants"], g.variant),
-            (_LIB["units"], g.unit),
-            (_LIB["twists"], g.twist),
-            (_LIB["links"], g.link),
-        ):
-            idx.append(offset + table.index(value))
-            offset += len(table)
-        out[i, idx] = 1.0
-        out[i, -1] = 1.0
-    return out.ravel()
+    return encode_designs([genes])[0]
+
+
+def encode_designs(designs: Sequence[tuple[Gene, ...]]) -> np.ndarray:
+    """:func:`encode_design` of each gene tuple, as rows of one float32 array. Per gene one dict
+    look-up, the rows copied in one go: the policy's sampling and the screen encode thousands a task."""
+    rows, slots, ids = [], [], []
+    for r, genes in enumerate(designs):
+        rows += [r] * len(genes)
+        slots += range(len(genes))
+        ids += map(_GENE_ROWS.index, genes)
+    out = np.zeros((len(designs), MAX_MODULES, DESIGN_FEATURES), dtype=np.float32)
+    out[rows, slots] = _GENE_ROWS.table()[ids]
+    return out.reshape(len(designs), MAX_MODULES * DESIGN_FEATURES)
+
+
+class _GeneTable:
+    """Each gene's slot encoding (its one-hots and the valid flag), as rows of a table built as genes appear."""
+
+    def __init__(self) -> None:
+        self._ids: dict[Gene, int] = {}
+        self._rows: list[np.ndarray] = []
+        self._table = np.zeros((0, DESIGN_FEATURES), dtype=np.float32)
+
+    def index(self, gene: Gene) -> int:
+        i = self._ids.get(gene)
+        if i is None:
+            i = self._ids[gene] = len(self._rows)
+            row, offset = np.zeros(DESIGN_FEATURES, dtype=np.float32), 0
+            for table, value in (
+                (_LIB["variants"], gene.variant),
+                (_LIB["units"], gene.unit),
+                (_LIB["twists"], gene.twist),
+                (_LIB["links"], gene.link),
+            ):
+                row[offset + table.index(value)] = 1.0
+                offset += len(table)
+            row[-1] = 1.0
+            self._rows.append(row)
+        return i
+
+    def table(self) -> np.ndarray:
+        if len(self._table) < len(self._rows):
+            self._table = np.stack(self._rows)
+        return self._table
+
+
+_GENE_ROWS = _GeneTable()
 
 
 def reward_terms(evaluation: Evaluation, objective_weight: float = 0.0) -> dict[str, float]:

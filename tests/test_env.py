@@ -18,7 +18,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import moirs_gym
-from moirs_gym.design import Design, can_stop, check_gene
+from moirs_gym.design import Design, can_stop, check_gene, random_design
 from moirs_gym.distributions import task_by_index
 from moirs_gym.env import (
     ACTION_GENES,
@@ -29,8 +29,11 @@ from moirs_gym.env import (
     SUCCESS_BONUS,
     DesignEnv,
     _gene_mask_of,
+    encode_design,
+    encode_designs,
     gene_mask,
 )
+from moirs_gym.library import load_library
 from moirs_gym.task import TSL, Obstacle, load_task
 from moirs_gym.wrappers import ActionMaskObservation
 
@@ -410,3 +413,28 @@ def test_render_rgb_array(env_id):
     full = env.render()
     assert full.shape == (72, 96, 3) and full.dtype == np.uint8
     assert (full != empty).any()
+
+
+def test_design_encoding_decodes_back_to_the_genes():
+    """Each slot of the design observation holds its gene's one-hots and the valid flag, in the documented
+    order (variant, unit, twist, link incl. none); the batched encoding is the single one row by row."""
+    lib = load_library()
+    tables = [list(lib.rules.order), list(lib.units), list(lib.twist_angles_deg), [None, *lib.links]]
+    rng = np.random.default_rng(4)
+    designs = [random_design(rng).genes for _ in range(300)] + [()]
+    batch = encode_designs(designs)
+    assert batch.dtype == np.float32 and batch.shape == (len(designs), encode_design(()).size)
+    for genes, row in zip(designs, batch, strict=True):
+        assert np.array_equal(row, encode_design(genes))
+        slots = row.reshape(-1, sum(map(len, tables)) + 1)
+        for i, slot in enumerate(slots):
+            if i >= len(genes):
+                assert not slot.any()
+                continue
+            assert slot[-1] == 1 and slot.sum() == 5
+            decoded, offset = [], 0
+            for table in tables:
+                decoded.append(table[int(np.flatnonzero(slot[offset : offset + len(table)])[0])])
+                offset += len(table)
+            g = genes[i]
+            assert decoded == [g.variant, g.unit, g.twist, g.link]
