@@ -65,6 +65,11 @@ GENERALIST_REFINE = (32, 3)
 # others): best-of-16 scored 0.381 against 0.363 and 0.317 against 0.308 on two sets of 300
 # validation cells (docs/ppo.md).
 GENERALIST_SPREAD = True
+# The policy-seeded GA's population: the policy's 16 designs and no random top-up, so its few
+# evaluations go to more generations of them. At 200 evaluations on 300 validation cells the screened
+# one scored 0.821 and 0.815 (GA seeds 0, 1) against 0.773 and 0.770 with the GA's 40 (12: 0.805,
+# 0.806; 20: 0.798, 0.800), the unscreened 0.644 against 0.573 (docs/ppo.md).
+PPO_GA_POPULATION = 16
 
 
 # MaskablePPO keyword arguments a config (or a policy file's description) may set, with their checks;
@@ -651,7 +656,7 @@ def run_ppo_ga(
     workers: int = 1,
     progress: Progress | None = None,
     samples: int = 16,
-    population: int = 40,
+    population: int = PPO_GA_POPULATION,
     generations: int = 200,
     eval_seed: int = 0,
     settings: Settings | None = None,
@@ -665,6 +670,9 @@ def run_ppo_ga(
     refine_rounds: int = 0,
 ) -> DesignResult:
     """Policy-seeded GA: ``samples`` distinct policy designs start the GA, which spends the rest of ``budget``.
+
+    The GA's ``population`` is :data:`PPO_GA_POPULATION` (16), the start's size: random designs fill
+    in only where the policy gave fewer distinct ones (or a larger population is asked for).
 
     With a ``surrogate`` (a :class:`moirs_gym.agents.surrogate.Surrogate` or its file) the start is
     instead the ``samples`` designs it ranks likeliest feasible of ``candidates`` policy samples (as

@@ -179,13 +179,16 @@ def test_a_screen_share_picks_only_that_share_of_the_children():
 
 def test_policy_seeded_ga_with_the_shipped_surrogate():
     task = task_by_index("random-dense", "test", 0)
-    result = run_ppo_ga(task, model=DENSE_POLICY, surrogate=DENSE_SURROGATE, budget=60, population=10, seed=1)
+    result = run_ppo_ga(task, model=DENSE_POLICY, surrogate=DENSE_SURROGATE, budget=60, seed=1)
     assert result.evaluations == 60 and result.params["mode"] == "policy-seeded-screened-ga"
     assert result.params["screen_factor"] == 4 and result.params["surrogate"] == str(DENSE_SURROGATE)
     assert result.params["local_fraction"] == 0.2 and result.params["candidates"] == 1024  # the screened defaults
     assert 16 < result.params["distinct_candidates"] <= 1024  # its start: the top 16 of the policy's samples
     assert result.history[0]["phase"] == "ppo screened"
-    again = run_ppo_ga(task, model=DENSE_POLICY, surrogate=DENSE_SURROGATE, budget=60, population=10, seed=1)
+    # The GA's population is the start itself: its first generation adds no random design to the 16.
+    first_ga = next(h for h in result.history if h["phase"] == "ga")
+    assert result.params["population"] == 16 and result.params["distinct"] == 16 and first_ga["evaluations"] == 16
+    again = run_ppo_ga(task, model=DENSE_POLICY, surrogate=DENSE_SURROGATE, budget=60, seed=1)
     assert again.design == result.design
 
 
