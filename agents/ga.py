@@ -117,6 +117,7 @@ def _repair_tables(lib: Library) -> _RepairTables:
         low = np.array([rules.dof_min, *(0, units[0], 0, 1) * rules.dof_max])
         high = np.array([rules.dof_max, *(1, units[-1], len(twists) - 1, len(lib.links)) * rules.dof_max])
         latent = _latent(np.random.default_rng(0), lib)
+        latent.flags.writeable = False  # shared: neighbours copy it
         entry = lib, _RepairTables(low, high, twists.index(0), latent, {}, set())
         _TABLES[id(lib)] = entry
     return entry[1]
