@@ -671,7 +671,7 @@ def run_ppo_ga(
 ) -> DesignResult:
     """Policy-seeded GA: ``samples`` distinct policy designs start the GA, which spends the rest of ``budget``.
 
-    The GA's ``population`` is :data:`PPO_GA_POPULATION` (16), the start's size: random designs fill
+    The GA's ``population`` is :data:`PPO_GA_POPULATION`, the start's size: random designs fill
     in only where the policy gave fewer distinct ones (or a larger population is asked for).
 
     With a ``surrogate`` (a :class:`moirs_gym.agents.surrogate.Surrogate` or its file) the start is

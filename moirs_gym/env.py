@@ -84,8 +84,8 @@ def gene_mask(prefix: tuple[Gene, ...], conventional_only: bool) -> np.ndarray:
     tests/test_env.py checks the cache against :func:`_gene_mask_of` on random prefixes.
     """
     # The sorted variants say the counts of each (Counter costs several times more: a sampling hot path).
-    counts = tuple(sorted([g.variant for g in prefix]))
-    key = (len(prefix), prefix[-1].variant if prefix else None, counts, bool(conventional_only))
+    variants = tuple(sorted([g.variant for g in prefix]))
+    key = (len(prefix), prefix[-1].variant if prefix else None, variants, bool(conventional_only))
     mask = _MASKS.get(key)
     if mask is None:
         mask = _MASKS[key] = _gene_mask_of(prefix, conventional_only)
