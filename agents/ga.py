@@ -102,6 +102,12 @@ class _RepairTables:
     latent: np.ndarray  # what encode draws from default_rng(0), the neighbourhoods' latent parts
     genes: dict[tuple[int, int, int, int], Gene]
     valid_splits: set[tuple[int, int, bool]]
+    # (design, conventional_only, wide) -> its neighbourhood: a surrogate's beam search and its
+    # spread-out picks ask again about the designs they kept, the GA's climb about its current one.
+    neighbourhoods: dict[tuple[Design, bool, bool], tuple[Design, ...]]
+
+
+NEIGHBOURHOOD_CACHE = 1 << 14  # neighbourhoods kept per library (~50 designs each) before starting afresh
 
 
 _TABLES: dict[int, tuple[Library, _RepairTables]] = {}
@@ -118,7 +124,7 @@ def _repair_tables(lib: Library) -> _RepairTables:
         high = np.array([rules.dof_max, *(1, units[-1], len(twists) - 1, len(lib.links)) * rules.dof_max])
         latent = _latent(np.random.default_rng(0), lib)
         latent.flags.writeable = False  # shared: neighbours copy it
-        entry = lib, _RepairTables(low, high, twists.index(0), latent, {}, set())
+        entry = lib, _RepairTables(low, high, twists.index(0), latent, {}, set(), {})
         _TABLES[id(lib)] = entry
     return entry[1]
 
@@ -153,14 +159,8 @@ def repair(
         key = tuple(slots[SLOT * i : SLOT * i + SLOT])
         gene = t.genes.get(key)
         if gene is None:
-            v, u, a, lk = key
-            unit = lib.units.get(u)  # a code between two units' codes is no unit: validate says so
-            link = list(lib.links)[lk - 1] if unit is not None and unit.has_link else None
-            gene = Gene(rules.order[v], u, lib.twist_angles_deg[a], link)
-            if unit is None:
-                unknown = True
-            else:
-                t.genes[key] = gene
+            gene = _coded_gene(key, t, lib)
+            unknown = unknown or gene.unit not in lib.units  # a code between two units' codes: validate says so
         genes.append(gene)
     design = Design(tuple(genes))
     # A gene of known codes is valid on its own, so validity turns on the DoF and the H count only.
@@ -169,6 +169,18 @@ def repair(
         design.validate(conventional_only, lib)
         t.valid_splits.add(split)
     return np.array([n, *slots], dtype=np.int64), design
+
+
+def _coded_gene(key: tuple[int, int, int, int], t: _RepairTables, lib: Library) -> Gene:
+    """The gene of a slot's codes (variant, unit, twist, link), in range, not in ``t.genes`` yet; added
+    there unless its unit is none."""
+    v, u, a, lk = key
+    unit = lib.units.get(u)
+    link = list(lib.links)[lk - 1] if unit is not None and unit.has_link else None
+    gene = Gene(lib.rules.order[v], u, lib.twist_angles_deg[a], link)
+    if unit is not None:
+        t.genes[key] = gene
+    return gene
 
 
 def encode(design: Design, rng: np.random.Generator, library: Library | None = None) -> np.ndarray:
@@ -211,13 +223,36 @@ def neighbours(
     are repaired, so the list holds valid designs only, in a fixed order.
     """
     lib = library or load_library()
+    tables, key = _repair_tables(lib), (design, bool(conventional_only), bool(wide))
+    cached = tables.neighbourhoods.get(key)
+    if cached is None:
+        if len(tables.neighbourhoods) >= NEIGHBOURHOOD_CACHE:
+            tables.neighbourhoods.clear()
+        cached = tables.neighbourhoods[key] = _neighbourhood(design, conventional_only, lib, wide, tables.latent)
+    return list(cached)
+
+
+def _neighbourhood(
+    design: Design, conventional_only: bool, lib: Library, wide: bool, latent: np.ndarray
+) -> tuple[Design, ...]:
+    """:func:`neighbours`, computed."""
     dof_max = lib.rules.dof_max
     # Latent parts from a fixed generator's draws: the neighbourhood depends on the design only.
-    base = _express(design, _repair_tables(lib).latent.copy(), lib)
-    candidates = []
+    base = _express(design, latent.copy(), lib)
+    tables, codes = _repair_tables(lib), base.tolist()
+    candidates: list[np.ndarray | Design] = []  # chromosomes to repair, or designs repair would give
     n, n_twist, n_link = design.dof, len(lib.twist_angles_deg), len(lib.links)
 
     def changed(index: int, value: int) -> None:
+        module, field = divmod(index - 1, SLOT)
+        if index > 0 and field:  # a unit, twist or link code of a module: the variants, and so validity, stay
+            codes_of = codes[index - field : index - field + SLOT]
+            codes_of[field] = value
+            key = tuple(codes_of)
+            genes = list(design.genes)
+            genes[module] = tables.genes.get(key) or _coded_gene(key, tables, lib)
+            candidates.append(Design(tuple(genes)))
+            return
         x = base.copy()
         x[index] = value
         candidates.append(x)
@@ -258,9 +293,9 @@ def neighbours(
             xs = x[1:].reshape(dof_max, SLOT)
             xs[[i, i + 1]] = slots[[i + 1, i]]
             candidates.append(x)
-    out = dict.fromkeys(repair(x, conventional_only, lib)[1] for x in candidates)
+    out = dict.fromkeys(c if isinstance(c, Design) else repair(c, conventional_only, lib)[1] for c in candidates)
     out.pop(design, None)
-    return list(out)
+    return tuple(out)
 
 
 class GA:

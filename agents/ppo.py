@@ -39,7 +39,6 @@ from moirs_gym.env import (
     action_mask,
     encode_designs,
     encode_task,
-    gene_mask,
 )
 from moirs_gym.errors import InputError, one_line
 from moirs_gym.evaluator import Evaluation, Settings
@@ -70,6 +69,7 @@ GENERALIST_SPREAD = True
 # one scored 0.821 and 0.815 (GA seeds 0, 1) against 0.773 and 0.770 with the GA's 40 (12: 0.805,
 # 0.806; 20: 0.798, 0.800), the unscreened 0.644 against 0.573 (docs/ppo.md).
 PPO_GA_POPULATION = 16
+_MASKED_LOGIT = -1e8  # a forbidden action's logit, as sb3-contrib's MaskableCategorical sets it
 
 
 # MaskablePPO keyword arguments a config (or a policy file's description) may set, with their checks;
@@ -501,28 +501,101 @@ def sample_designs(
     return designs
 
 
+def _cell_actor(model: Any, task_obs: dict[str, np.ndarray]) -> Any:
+    """The policy's action logits for a batch of design rows on one cell, or None if it cannot be split.
+
+    With the flattening features extractor the policy's first layer reads the cell's 2,584 numbers and
+    the design's 132; the cell's share is the same for every sample, so it is computed once (over 1024
+    samples a gene that layer was most of a pass). The same logits as the policy's, up to rounding.
+    """
+    import torch
+    from stable_baselines3.common.torch_layers import CombinedExtractor
+    from torch import nn
+
+    policy = model.policy
+    extractor, net = policy.pi_features_extractor, policy.mlp_extractor.policy_net
+    if not (
+        isinstance(extractor, CombinedExtractor)
+        and all(isinstance(m, nn.Flatten) for m in extractor.extractors.values())
+        and "design" in extractor.extractors
+        and len(net) > 0
+        and isinstance(net[0], nn.Linear)
+    ):
+        return None
+    first = net[0]
+    with torch.no_grad():
+        bias, start = first.bias.clone(), 0
+        for key in extractor.extractors:  # the order the extractor concatenates its parts in
+            width = int(np.prod(policy.observation_space[key].shape))
+            weight = first.weight[:, start : start + width]
+            if key == "design":
+                design_weight = weight
+            else:
+                bias += weight @ torch.as_tensor(task_obs[key], dtype=torch.float32).reshape(-1)
+            start += width
+
+    def logits(designs: np.ndarray) -> Any:
+        with torch.no_grad():
+            hidden = net[1:](nn.functional.linear(torch.as_tensor(designs, dtype=torch.float32), design_weight, bias))
+            return policy.action_net(hidden)
+
+    return logits
+
+
 def complete_designs(
     model: Any, task: Task, prefixes: Sequence[tuple[Gene, ...]], temperature: float = 1.0
 ) -> list[Design]:
     """The policy's sampled completion of each design prefix on ``task``, as its masked episodes would
     go, without evaluating: the open prefixes advance together, one batched policy pass per gene,
     until STOP or until nothing but STOP is allowed."""
+    import torch
+
     task_obs = encode_task(task)
+    actor = _cell_actor(model, task_obs)
     cons = task.conventional_only
-    genes = [tuple(p) for p in prefixes]
-    open_ = [i for i, g in enumerate(genes) if gene_mask(g, cons).any()]
+    # The samples share most of their prefixes: each distinct prefix is a node of a tree, and its mask,
+    # encoding and (with ``actor``) logits are computed once for all the samples standing on it.
+    nodes: list[tuple[Gene, ...]] = []
+    masks: list[np.ndarray] = []
+    opens: list[bool] = []  # whether a gene may still follow
+    rows: dict[int, np.ndarray] = {}
+    children: dict[tuple[int, int], int] = {}
+    start: dict[tuple[Gene, ...], int] = {}
+
+    def node_of(prefix: tuple[Gene, ...]) -> int:
+        nodes.append(prefix)
+        masks.append(action_mask(prefix, cons))
+        opens.append(bool(masks[-1][:STOP].any()))
+        return len(nodes) - 1
+
+    at = [start[g] if g in start else start.setdefault(g, node_of(g)) for g in map(tuple, prefixes)]
+    open_ = [i for i, n in enumerate(at) if opens[n]]
     while open_:
-        obs = {"design": encode_designs([genes[i] for i in open_])}
-        obs.update({k: np.repeat(v[None], len(open_), axis=0) for k, v in task_obs.items()})
-        actions = _draw(model, obs, np.stack([action_mask(genes[i], cons) for i in open_]), temperature)
+        here = np.array([at[i] for i in open_])
+        unique, inverse = np.unique(here, return_inverse=True)
+        new = [int(n) for n in unique if n not in rows]
+        if new:
+            rows.update(zip(new, encode_designs([nodes[n] for n in new]), strict=True))
+        designs = np.stack([rows[int(n)] for n in unique])
+        allowed = np.stack([masks[int(n)] for n in unique])[inverse]
+        if actor is None:
+            obs = {"design": designs[inverse], **{k: np.repeat(v[None], len(open_), 0) for k, v in task_obs.items()}}
+            actions = _draw(model, obs, allowed, temperature)
+        else:
+            with torch.no_grad():
+                logits = torch.where(torch.as_tensor(allowed), actor(designs)[torch.as_tensor(inverse)], _MASKED_LOGIT)
+                actions = torch.distributions.Categorical(logits=logits / temperature).sample().tolist()
         still = []
         for i, a in zip(open_, actions, strict=True):
             if a != STOP:
-                genes[i] = (*genes[i], ACTION_GENES[a])
-                if gene_mask(genes[i], cons).any():
+                n = children.get((at[i], a))
+                if n is None:
+                    n = children[at[i], a] = node_of((*nodes[at[i]], ACTION_GENES[a]))
+                at[i] = n
+                if opens[n]:
                     still.append(i)
         open_ = still
-    return [Design(g) for g in genes]
+    return [Design(nodes[n]) for n in at]
 
 
 def screened_designs(

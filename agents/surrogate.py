@@ -205,8 +205,11 @@ def refine(
 
     scored = dict(zip(designs, score(designs), strict=True))
     front = sorted(scored, key=scored.__getitem__, reverse=True)[:width]
+    expanded: set[Design] = set()  # their neighbours are all scored already
     for _ in range(rounds):
-        new = list(dict.fromkeys(n for d in front for n in neighbours(d, task.conventional_only) if n not in scored))
+        grow = [d for d in front if d not in expanded]
+        expanded.update(grow)
+        new = list(dict.fromkeys(n for d in grow for n in neighbours(d, task.conventional_only) if n not in scored))
         if not new:
             break
         scored.update(zip(new, score(new), strict=True))

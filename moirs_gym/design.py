@@ -40,6 +40,17 @@ class Gene:
     twist: int = 0
     link: str | None = None
 
+    def __post_init__(self) -> None:
+        # Hashed once: every Design hashes its genes, and the encodings look genes up by the thousand.
+        # The value is the generated one's (the fields' tuple), so sets and dicts order as before.
+        object.__setattr__(self, "_hash", hash((self.variant, self.unit, self.twist, self.link)))
+
+    def __hash__(self) -> int:
+        return self._hash
+
+    def __reduce__(self):  # rebuilt (and re-hashed) where it is unpickled: str hashes differ per process
+        return type(self), (self.variant, self.unit, self.twist, self.link)
+
     def format(self) -> str:
         args = [str(self.twist)] if self.twist != 0 else []
         if self.link is not None:

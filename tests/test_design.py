@@ -191,3 +191,4 @@ def test_a_design_from_another_process_is_the_same_cache_key(tmp_path):
         theirs = pickle.loads(dumped.read_bytes())
         ours = Design.parse(text)
         assert theirs == ours and hash(theirs) == hash(ours) and {ours: 1}[theirs] == 1
+        assert [hash(g) for g in theirs.genes] == [hash(g) for g in ours.genes]  # genes cache theirs too

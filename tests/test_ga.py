@@ -89,6 +89,35 @@ def test_neighbours_are_valid_and_one_change_away(task_iii, task_ii_a):
             assert abs(n.dof - design.dof) <= 1
 
 
+def test_neighbours_hold_every_repaired_single_code_change():
+    """neighbours builds a unit, twist or link change without repair; it must be what repair gives."""
+    from moirs_gym.agents.ga import SLOT, _express, _repair_tables
+
+    lib = load_library()
+    rng = np.random.default_rng(4)
+    for k in range(60):
+        conventional = k % 3 == 0
+        design = random_design(rng, conventional_only=conventional)
+        base = _express(design, _repair_tables(lib).latent.copy(), lib)
+        expected = set()
+        for i in range(design.dof):
+            s = 1 + SLOT * i
+            changes = [(s + 1, u) for u in lib.units] + [(s, 1 - base[s])]
+            changes += [] if conventional else [(s + 2, base[s + 2] + step) for step in (-2, -1, 1, 2)]
+            if lib.units[base[s + 1]].has_link:
+                changes += [(s + 3, link) for link in range(1, len(lib.links) + 1)]
+            for index, value in changes:
+                if 0 <= value < len(lib.twist_angles_deg) or index != s + 2:
+                    x = base.copy()
+                    x[index] = value
+                    expected.add(repair(x, conventional)[1])
+        ns = neighbours(design, conventional)
+        same_dof = {n for n in ns if n.dof == design.dof}
+        assert same_dof == expected - {design}
+        ns.clear()  # the list is the caller's: the cached neighbourhood stays
+        assert {n for n in neighbours(design, conventional) if n.dof == design.dof} == same_dof
+
+
 def test_wide_neighbours_add_insertions_and_swaps():
     design = Design.parse("H1-H2(45)-L3(45,S1)")
     narrow, wide = neighbours(design), neighbours(design, wide=True)

@@ -374,3 +374,37 @@ def test_shipped_design_v1_policy_loads_and_designs():
     assert description["env_id"] == "moirs/Design-v1" and description["config"]["env"]["objective_weight"] == 1.0
     result = run_generalist(CASE_I_A, model=DENSE_POLICY, samples=3, seed=0)
     assert 1 <= result.evaluations == result.params["distinct"] <= 3
+
+
+def test_sampling_with_the_cells_share_of_the_first_layer_split_off_draws_the_policys_designs(monkeypatch):
+    """complete_designs computes the cell's part of the first layer once: the same logits as the policy's
+    own pass, and the same sampled designs as sampling through it, seed for seed."""
+    import torch
+
+    from moirs_gym.agents import ppo
+    from moirs_gym.design import random_design
+    from moirs_gym.distributions import task_by_index
+    from moirs_gym.env import action_mask, encode_designs, encode_task
+
+    model = load_model(ROOT / "assets" / "policies" / "ppo_dense_v1.policy.zip")
+    rng = np.random.default_rng(0)
+    for task in (task_by_index("random-dense", "test", 3), CASE_I_A):
+        prefixes = [()] * 96 + [random_design(rng).genes[: 1 + k % 3] for k in range(32)]
+        cell = {k: np.repeat(v[None], len(prefixes), 0) for k, v in encode_task(task).items()}
+        obs = {"design": encode_designs(prefixes), **cell}
+        masks = np.stack([action_mask(p, task.conventional_only) for p in prefixes])
+        with torch.no_grad():
+            theirs = model.policy.get_distribution(model.policy.obs_to_tensor(obs)[0], action_masks=masks).distribution
+            ours = ppo._cell_actor(model, encode_task(task))(obs["design"])
+        ours = ours.masked_fill(~torch.as_tensor(masks), -1e8)
+        assert torch.allclose(torch.log_softmax(ours, -1)[torch.as_tensor(masks)], theirs.logits[masks], atol=1e-4)
+        for temperature in (1.0, 2.0):
+            torch.manual_seed(7)
+            split = ppo.complete_designs(model, task, prefixes, temperature)
+            with monkeypatch.context() as m:
+                m.setattr(ppo, "_cell_actor", lambda model, task_obs: None)  # sample through the policy's pass
+                torch.manual_seed(7)
+                whole = ppo.complete_designs(model, task, prefixes, temperature)
+            assert split == whole and len(set(split)) > 10
+            for d, p in zip(split, prefixes, strict=True):
+                assert d.genes[: len(p)] == p and d.is_valid(task.conventional_only)
