@@ -738,7 +738,11 @@ def run_record(job: tuple) -> dict:
 
     name, seed, budget, *rest = job
     params = rest[0] if rest else {}
-    result = run_ga(task_by_name(name), budget=budget, seed=seed, **params)
+    return study_record(name, seed, budget, params, run_ga(task_by_name(name), budget=budget, seed=seed, **params))
+
+
+def study_record(name: str, seed: int, budget: int, params: dict, result: DesignResult) -> dict:
+    """A design run's record for a study: the task, seed, budget and options, and what it found."""
     e = result.evaluation
     return {
         "task": name,

@@ -813,6 +813,19 @@ def run_ppo_ga(
         return result_from("ppo-ga", archive, history + ga.history, seed, params)
 
 
+def run_record(job: tuple) -> dict:
+    """:func:`moirs_gym.agents.ga.run_record` for the policy-seeded GA: ``job`` is (task name, seed,
+    budget, options), the options :func:`run_ppo_ga`'s with ``policy``, the policy file (in the record as
+    given); module level, so a process pool can run it."""
+    from moirs_gym.agents.ga import study_record
+    from moirs_gym.references import task_by_name
+
+    name, seed, budget, params = job
+    options = {k: v for k, v in params.items() if k != "policy"}
+    result = run_ppo_ga(task_by_name(name), model=params["policy"], budget=budget, seed=seed, **options)
+    return study_record(name, seed, budget, params, result)
+
+
 @with_torch_threads
 def run_search(
     task: Task,

@@ -17,7 +17,9 @@ one seed's luck moves a task's ratio by a factor of several, so a setting is com
 the same longer runs at the defaults, to see whether a setting lands nearer in one run.
 ``--surrogate FILE`` screens the single runs with a learned screen (``run_ga(..., surrogate=FILE)``).
 ``--longer-too`` gives the longer runs the ``--single`` options as well: a better GA also moves the
-best of the longer runs, so a setting is measured against its own.
+best of the longer runs, so a setting is measured against its own. ``--policy FILE`` makes the single
+runs the policy-seeded GA from that policy (``run_ppo_ga``, as ``moirs-gym design --agent ppo-ga``;
+with ``--surrogate``, screened as it is there), against the same longer GA runs.
 
 An infeasible single run counts as an infinite ratio; a task no run solves is left out (and counted);
 objectives under ``moirs_gym.env.MIN_OBJECTIVE`` (1e-6 Nm; arms of ~0 torque) count as it.
@@ -45,7 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from moirs_gym import backends, limits  # noqa: E402
-from moirs_gym.agents.ga import GA, run_record  # noqa: E402
+from moirs_gym.agents import ga, ppo  # noqa: E402
 from moirs_gym.agents.surrogate import Surrogate  # noqa: E402
 from moirs_gym.data import CASE_TASKS  # noqa: E402
 from moirs_gym.design_run import DEFAULT_BUDGET  # noqa: E402
@@ -168,10 +170,15 @@ def report(rows: list[dict]) -> None:
             print(f"  one run / best known:              {summary(sel, 'to_known')}")
 
 
+def run_record(job: tuple) -> dict:
+    """A record of one run: the policy-seeded GA if its options name a ``policy``, else the GA."""
+    return (ppo.run_record if "policy" in job[3] else ga.run_record)(job)
+
+
 def _ga_option(text: str) -> tuple[str, object]:
     """``KEY=VALUE`` as a GA option (the value read as JSON, so numbers are numbers)."""
     key, sep, value = text.partition("=")
-    options = set(inspect.signature(GA).parameters) - {"task", "archive", "rng", "library", "initial", "screen"}
+    options = set(inspect.signature(ga.GA).parameters) - {"task", "archive", "rng", "library", "initial", "screen"}
     if not sep or key not in options:
         raise argparse.ArgumentTypeError(f"{text!r}: expected KEY=VALUE with KEY one of {sorted(options)}")
     try:
@@ -208,6 +215,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "assets/policies/dense_v1.surrogate.npz)",
     )
     ap.add_argument(
+        "--policy",
+        type=Path,
+        help="the single runs are the policy-seeded GA from this policy file (run_ppo_ga; e.g. "
+        "assets/policies/ppo_dense_v1.policy.zip)",
+    )
+    ap.add_argument(
         "--longer-too",
         action="store_true",
         help="the longer runs with the --single options too: a setting against its own longer runs",
@@ -220,6 +233,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def run(args: argparse.Namespace) -> int:
     limits.check_workers(args.workers, "--workers", args.force_workers)
+    if args.policy is not None:
+        limits.readable_file(args.policy, "--policy")
+        ga_only = sorted(k for k, _ in args.single if k not in inspect.signature(ppo.run_ppo_ga).parameters)
+        if ga_only:
+            raise InputError(f"--single {', '.join(ga_only)}: not an option of the policy-seeded GA (--policy)")
     if args.surrogate is not None:
         Surrogate.load(limits.readable_file(args.surrogate, "--surrogate"))  # a bad file fails before any run
     if args.budget * args.factor > limits.MAX_BUDGET:
@@ -232,6 +250,8 @@ def run(args: argparse.Namespace) -> int:
         single = dict(args.single)
         if args.surrogate is not None:
             single["surrogate"] = str(args.surrogate)
+        if args.policy is not None:
+            single["policy"] = str(args.policy)
         jobs = [(n, s, args.budget, single) for n in names for s in range(args.single_seeds)]
         longer_params = single if args.longer_too else {}
         jobs += [(n, s, args.budget * args.factor, longer_params) for n in names for s in range(1, args.runs + 1)]
@@ -250,7 +270,8 @@ def run(args: argparse.Namespace) -> int:
     longer = f"{args.runs} runs at {args.factor}x ({args.budget * args.factor}" + (
         ", same options)" if args.longer_too else ")"
     )
-    print(f"one GA run at {args.budget} ({options}; seeds 0-{args.single_seeds - 1}) vs {longer}")
+    designer = "policy-seeded GA" if args.policy is not None else "GA"
+    print(f"one {designer} run at {args.budget} ({options}; seeds 0-{args.single_seeds - 1}) vs {longer}")
     report(ratios(records, names, args.budget, args.factor, args.runs, single, args.single_seeds, longer_params))
     if single:
         for fam in (*FAMILIES, "cases", "all"):

@@ -265,7 +265,12 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         type=limits.int_range(1, limits.MAX_GENERATIONS),
         help=f"GA generations at most, up to {limits.MAX_GENERATIONS} (default: the agent's)",
     )
-    p.add_argument("--model", type=Path, help="ppo, ppo-ga: the trained policy file; ppo-search: optional warm start")
+    p.add_argument(
+        "--model",
+        type=Path,
+        help="ppo: the trained policy file; ppo-ga: the same (default: the shipped "
+        "assets/policies/ppo_dense_v1.policy.zip); ppo-search: optional warm start",
+    )
     limits.add_trust_model(p, "--model")
     p.add_argument(
         "--samples",
@@ -276,7 +281,7 @@ def _args_design(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--surrogate",
         metavar="FILE|none",
-        help="a learned screen (*.surrogate.npz, docs/ppo.md). ga: by default the shipped one "
+        help="a learned screen (*.surrogate.npz, docs/ppo.md). ga and ppo-ga: by default the shipped one "
         "(assets/policies/dense_v1.surrogate.npz) when the task fits it (at most 4 TSLs and 48 obstacles): of "
         "each 4 children bred the GA evaluates the one it ranks likeliest feasible and light (on --screen-share "
         "of the children), and in the final climb (20 %% of the budget) the neighbours it ranks first; none: the "
@@ -414,13 +419,18 @@ def cmd_design(args: argparse.Namespace) -> int:
     return outcome.exit_code
 
 
+# The designers the shipped screen guides unless told otherwise (--surrogate none): in one run at 3000
+# evaluations both land nearer the best known arm with it (docs/results.md "How near one run lands").
+SCREENED_BY_DEFAULT = ("ga", "ppo-ga")
+
+
 def _design_screen(agent: str, given: Path | None, none: bool, task) -> Path | None:
-    """The run's screen: ``--surrogate FILE``; by default for ``ga`` the shipped one if it can read the task
-    (else the plain GA, said on stderr); None for ``--surrogate none`` and the other agents' default."""
+    """The run's screen: ``--surrogate FILE``; by default for ``ga`` and ``ppo-ga`` the shipped one if it can
+    read the task (else unscreened, said on stderr); None for ``--surrogate none`` and the other agents' default."""
     from moirs_gym.agents.surrogate import misfit
     from moirs_gym.data import DENSE_SURROGATE
 
-    if none or (given is None and agent != "ga"):
+    if none or (given is None and agent not in SCREENED_BY_DEFAULT):
         return None
     why = misfit(task)
     if given is not None:
@@ -428,7 +438,8 @@ def _design_screen(agent: str, given: Path | None, none: bool, task) -> Path | N
             raise CLIError(f"--surrogate {given}: it cannot read this task: {why}")
         return given
     if why:
-        print(f"{PROG}: the plain GA, unscreened: the shipped screen cannot read this task ({why})", file=sys.stderr)
+        plain = "the plain GA" if agent == "ga" else agent
+        print(f"{PROG}: {plain}, unscreened: the shipped screen cannot read this task ({why})", file=sys.stderr)
         return None
     return DENSE_SURROGATE
 

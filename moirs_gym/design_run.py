@@ -104,8 +104,9 @@ def _ppo_search(task: Task, **kw) -> DesignResult:
 
 def _ppo_ga(task: Task, **kw) -> DesignResult:
     from moirs_gym.agents.ppo import run_ppo_ga
+    from moirs_gym.data import DENSE_POLICY
 
-    return run_ppo_ga(task, **kw)
+    return run_ppo_ga(task, **{"model": DENSE_POLICY, **kw})  # the shipped policy unless given one
 
 
 def _check_ga(options: dict) -> None:
@@ -113,15 +114,12 @@ def _check_ga(options: dict) -> None:
         raise AgentError(f"agent 'ga': population must be at least 2, got {options['population']}")
 
 
-def _needs_model(agent: str) -> Callable[[dict], None]:
-    def check(options: dict) -> None:
-        if options.get("model") is None:
-            hint = "; a per-task search without one is --agent ppo-search" if agent == "ppo" else ""
-            raise AgentError(f"agent {agent!r} needs a trained policy (--model PATH){hint}")
-        if agent == "ppo-ga":
-            _check_ga(options)
-
-    return check
+def _needs_model(options: dict) -> None:
+    if options.get("model") is None:
+        raise AgentError(
+            "agent 'ppo' needs a trained policy (--model PATH); a per-task search without one is --agent "
+            "ppo-search, and --agent ppo-ga starts from the shipped policy"
+        )
 
 
 AGENTS: dict[str, Agent] = {
@@ -131,17 +129,17 @@ AGENTS: dict[str, Agent] = {
     "tpe": Agent("tpe", _tpe, frozenset({"population"})),  # Optuna's TPE over the GA's repaired vector
     # The generalist: best of `samples` distinct designs of a policy file (model); trust_model: it may be an SB3 zip.
     "ppo": Agent(
-        "ppo", _ppo, frozenset({"model", "trust_model", "samples", "surrogate", "refine_rounds"}), _needs_model("ppo")
+        "ppo", _ppo, frozenset({"model", "trust_model", "samples", "surrogate", "refine_rounds"}), _needs_model
     ),
     # PPO trained on the one task for the budget (optionally warm-started from model): slow (cli --budget help).
     "ppo-search": Agent("ppo-search", _ppo_search, frozenset({"model", "trust_model"})),
-    # The GA started from `samples` distinct designs of the policy, all within one budget; with a
-    # surrogate (an agents.surrogate file) its children are screened for feasibility.
+    # The GA started from `samples` distinct designs of the policy (the shipped dense one unless `model`), all
+    # within one budget; with a surrogate (an agents.surrogate file) its start, children and climb are screened.
     "ppo-ga": Agent(
         "ppo-ga",
         _ppo_ga,
         frozenset({"model", "trust_model", "samples", "population", "generations", "surrogate"}),
-        _needs_model("ppo-ga"),
+        _check_ga,
     ),
 }
 

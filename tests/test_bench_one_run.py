@@ -110,3 +110,17 @@ def test_a_setting_against_the_defaults_single_runs():
     assert math.isclose(paired["better"], 1 / 3) and math.isclose(paired["worse"], 1 / 3)
     assert bench.against_defaults(records, names[:1], 10, v, seeds=1)["geomean"] == 0.25
     assert bench.against_defaults(records, names, 10, {"population": 80}, seeds=2) is None
+
+
+def test_single_runs_of_the_policy_seeded_ga(tmp_path, capsys):
+    """--policy: the single runs are run_ppo_ga's, recorded with their options; GA-only options are refused."""
+    from moirs_gym.data import DENSE_POLICY
+
+    rec = bench.run_record(("case-I-A", 0, 40, {"policy": str(DENSE_POLICY), "population": 8}))
+    assert rec["params"] == {"policy": str(DENSE_POLICY), "population": 8} and rec["evaluations"] == 40
+    plain = bench.run_record(("case-I-A", 0, 40, {}))
+    assert plain["params"] == {} and plain["evaluations"] == 40
+    argv = ["--policy", str(DENSE_POLICY), "--single", "climb=first", "--tasks", "0", "--out", str(tmp_path / "o")]
+    assert bench.main(argv) == 2
+    assert "--single climb: not an option of the policy-seeded GA" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

@@ -239,11 +239,8 @@ def test_design_cli_ppo_bad_options_exit_2(tmp_path, capsys):
     assert cli_main(["design", "--agent", "ga", "--task", task, "--samples", "2", "--out", str(tmp_path / "b")]) == 2
     ppo = ["design", "--agent", "ppo", "--model", str(POLICY), "--task", task, "--out", str(tmp_path / "c")]
     assert cli_main([*ppo, "--samples", "4", "--budget", "9"]) == 2
-    ppo_ga = ["design", "--agent", "ppo-ga", "--task", task, "--out", str(tmp_path / "d")]
-    assert cli_main(ppo_ga) == 2  # no policy
     errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("moirs-gym: error:")]
-    assert len(errors) == 4 and "not both" in errors[2] and "ppo-search" in errors[0]
-    assert "'ppo-ga' needs a trained policy" in errors[3]
+    assert len(errors) == 3 and "not both" in errors[2] and "ppo-search" in errors[0] and "ppo-ga" in errors[0]
     with pytest.raises(SystemExit):  # argparse's range check
         cli_main([*ppo, "--samples", "0"])
     assert not any(tmp_path.iterdir())
@@ -281,6 +278,22 @@ def test_design_cli_ppo_with_a_model_alone_is_best_of_16(tmp_path):
     run = json.loads((out / "design.json").read_text())["run"]
     assert run["params"]["samples"] == 16 and run["params"]["mode"] == "best-of-k"
     assert run["evaluations"] == run["params"]["distinct"] <= 16
+
+
+def test_design_cli_ppo_ga_alone_starts_from_the_shipped_policy_screened(tmp_path):
+    """--agent ppo-ga without --model: the shipped dense policy, screened by the shipped surrogate as the GA
+    is; --surrogate none: the same policy, unscreened."""
+    from moirs_gym.data import DENSE_POLICY, DENSE_SURROGATE
+
+    task = str(ROOT / "envs" / "case_I_A.yaml")
+    base = ["design", "--agent", "ppo-ga", "--task", task, "--budget", "60", "--no-verify"]
+    assert cli_main([*base, "--out", str(tmp_path / "screened")]) == EXIT_NOT_VERIFIED  # feasible, not checked
+    assert cli_main([*base, "--surrogate", "none", "--out", str(tmp_path / "plain")]) == EXIT_NOT_VERIFIED
+    screened, plain = (json.loads((tmp_path / d / "design.json").read_text())["run"] for d in ("screened", "plain"))
+    assert screened["params"]["model"] == plain["params"]["model"] == str(DENSE_POLICY)
+    assert screened["params"]["mode"] == "policy-seeded-screened-ga" and plain["params"]["mode"] == "policy-seeded-ga"
+    assert screened["params"]["surrogate"] == str(DENSE_SURROGATE) and "surrogate" not in plain["params"]
+    assert screened["evaluations"] == plain["evaluations"] == 60
 
 
 def test_policy_seeded_ga_starts_from_the_policy_designs_within_one_budget():
