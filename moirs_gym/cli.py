@@ -369,6 +369,12 @@ def cmd_design(args: argparse.Namespace) -> int:
     if args.screen_share is not None and (args.agent != "ga" or args.surrogate == "none"):
         raise CLIError("--screen-share is for --agent ga with a screen (not --surrogate none)")
     task = load_task(args.task)
+    if args.agent in ("ppo", "ppo-ga", "ppo-search"):
+        from moirs_gym.agents.surrogate import misfit
+
+        why = misfit(task)  # the policy reads the task through the env's fixed slots
+        if why:
+            raise CLIError(f"--agent {args.agent}: a policy cannot read this task ({why}); --agent ga can")
     args.surrogate = _design_screen(args.agent, given, args.surrogate == "none", task)
     if args.surrogate is not None and args.agent == "ga" and args.screen_share is None:
         args.screen_share = DESIGN_SCREEN_SHARE

@@ -296,6 +296,21 @@ def test_design_cli_ppo_ga_alone_starts_from_the_shipped_policy_screened(tmp_pat
     assert screened["evaluations"] == plain["evaluations"] == 60
 
 
+@pytest.mark.parametrize("agent", ["ppo", "ppo-ga", "ppo-search"])
+def test_design_cli_a_policy_refuses_a_task_it_cannot_read(tmp_path, capsys, agent):
+    """More TSLs than the observation's slots: one line saying so before any work, no traceback."""
+    task = yaml.safe_load((ROOT / "envs" / "case_I_A.yaml").read_text())
+    task["tsls"] = [{**t, "position": [t["position"][0], t["position"][1], 0.3 + 0.02 * i]} for i, t in
+                    enumerate(task["tsls"] * 2)]  # fmt: skip
+    (tmp_path / "eight.yaml").write_text(yaml.safe_dump(task))
+    model = [] if agent == "ppo-ga" else ["--model", str(POLICY)]
+    argv = ["design", "--agent", agent, *model, "--task", str(tmp_path / "eight.yaml"), "--out", str(tmp_path / "o")]
+    assert cli_main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"--agent {agent}: a policy cannot read this task" in err and "MAX_TSLS is 4" in err
+    assert "Traceback" not in err and not (tmp_path / "o").exists()
+
+
 def test_policy_seeded_ga_starts_from_the_policy_designs_within_one_budget():
     first = run_ppo_ga(CASE_I_A, model=POLICY, budget=60, samples=6, population=10, seed=2)
     assert first.agent == "ppo-ga" and first.evaluations == 60
