@@ -107,7 +107,9 @@ class _RepairTables:
     neighbourhoods: dict[tuple[Design, bool, bool], tuple[Design, ...]]
 
 
-NEIGHBOURHOOD_CACHE = 1 << 14  # neighbourhoods kept per library (~50 designs each) before starting afresh
+# Neighbourhoods kept per library before starting afresh: ~8 KiB each (~50 designs), so ~16 MiB; a
+# screened best-of-K asks about ~100 designs a task, a GA's climb about a few hundred a run.
+NEIGHBOURHOOD_CACHE = 1 << 11
 
 
 _TABLES: dict[int, tuple[Library, _RepairTables]] = {}
