@@ -425,8 +425,9 @@ def cmd_design(args: argparse.Namespace) -> int:
     return outcome.exit_code
 
 
-# The designers the shipped screen guides unless told otherwise (--surrogate none): in one run at 3000
-# evaluations both land nearer the best known arm with it (docs/results.md "How near one run lands").
+# The designers the shipped screen guides unless told otherwise (--surrogate none): the GA's one run at 3000
+# lands nearer the best known arm with it (docs/results.md "A screen by default"), and the policy-seeded
+# GA at 200 scores 0.626 with it against 0.421 without on the Design-v1 test cells (docs/ppo.md).
 SCREENED_BY_DEFAULT = ("ga", "ppo-ga")
 
 
