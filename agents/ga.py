@@ -230,18 +230,18 @@ def neighbours(
     if cached is None:
         if len(tables.neighbourhoods) >= NEIGHBOURHOOD_CACHE:
             tables.neighbourhoods.clear()
-        cached = tables.neighbourhoods[key] = _neighbourhood(design, conventional_only, lib, wide, tables.latent)
+        cached = tables.neighbourhoods[key] = _neighbourhood(design, conventional_only, lib, wide, tables)
     return list(cached)
 
 
 def _neighbourhood(
-    design: Design, conventional_only: bool, lib: Library, wide: bool, latent: np.ndarray
+    design: Design, conventional_only: bool, lib: Library, wide: bool, tables: _RepairTables
 ) -> tuple[Design, ...]:
     """:func:`neighbours`, computed."""
     dof_max = lib.rules.dof_max
     # Latent parts from a fixed generator's draws: the neighbourhood depends on the design only.
-    base = _express(design, latent.copy(), lib)
-    tables, codes = _repair_tables(lib), base.tolist()
+    base = _express(design, tables.latent.copy(), lib)
+    codes = base.tolist()
     candidates: list[np.ndarray | Design] = []  # chromosomes to repair, or designs repair would give
     n, n_twist, n_link = design.dof, len(lib.twist_angles_deg), len(lib.links)
 

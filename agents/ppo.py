@@ -568,7 +568,10 @@ def complete_designs(
         opens.append(bool(masks[-1][:STOP].any()))
         return len(nodes) - 1
 
-    at = [start[g] if g in start else start.setdefault(g, node_of(g)) for g in map(tuple, prefixes)]
+    for prefix in map(tuple, prefixes):
+        if prefix not in start:
+            start[prefix] = node_of(prefix)
+    at = [start[tuple(p)] for p in prefixes]
     open_ = [i for i, n in enumerate(at) if opens[n]]
     while open_:
         here = np.array([at[i] for i in open_])
@@ -581,10 +584,9 @@ def complete_designs(
         if actor is None:
             obs = {"design": designs[inverse], **{k: np.repeat(v[None], len(open_), 0) for k, v in task_obs.items()}}
             actions = _draw(model, obs, allowed, temperature)
-        else:
-            with torch.no_grad():
-                logits = torch.where(torch.as_tensor(allowed), actor(designs)[torch.as_tensor(inverse)], _MASKED_LOGIT)
-                actions = torch.distributions.Categorical(logits=logits / temperature).sample().tolist()
+        else:  # the actor's logits carry no gradient
+            logits = torch.where(torch.as_tensor(allowed), actor(designs)[torch.as_tensor(inverse)], _MASKED_LOGIT)
+            actions = torch.distributions.Categorical(logits=logits / temperature).sample().tolist()
         still = []
         for i, a in zip(open_, actions, strict=True):
             if a != STOP:

@@ -433,7 +433,7 @@ SCREENED_BY_DEFAULT = ("ga", "ppo-ga")
 
 def _design_screen(agent: str, given: Path | None, none: bool, task) -> Path | None:
     """The run's screen: ``--surrogate FILE``; by default for ``ga`` and ``ppo-ga`` the shipped one if it can
-    read the task (else unscreened, said on stderr); None for ``--surrogate none`` and the other agents' default."""
+    read the task (else the plain GA, said on stderr); None for ``--surrogate none`` and the other agents' default."""
     from moirs_gym.agents.surrogate import misfit
     from moirs_gym.data import DENSE_SURROGATE
 
@@ -445,8 +445,8 @@ def _design_screen(agent: str, given: Path | None, none: bool, task) -> Path | N
             raise CLIError(f"--surrogate {given}: it cannot read this task: {why}")
         return given
     if why:
-        plain = "the plain GA" if agent == "ga" else agent
-        print(f"{PROG}: {plain}, unscreened: the shipped screen cannot read this task ({why})", file=sys.stderr)
+        # Only the GA gets here: a policy agent cannot read such a task at all (cmd_design refuses it).
+        print(f"{PROG}: the plain GA, unscreened: the shipped screen cannot read this task ({why})", file=sys.stderr)
         return None
     return DENSE_SURROGATE
 
