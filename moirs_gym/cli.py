@@ -369,13 +369,12 @@ def cmd_design(args: argparse.Namespace) -> int:
     if args.screen_share is not None and (args.agent != "ga" or args.surrogate == "none"):
         raise CLIError("--screen-share is for --agent ga with a screen (not --surrogate none)")
     task = load_task(args.task)
-    if args.agent in ("ppo", "ppo-ga", "ppo-search"):
-        from moirs_gym.agents.surrogate import misfit
+    from moirs_gym.agents.surrogate import misfit
 
-        why = misfit(task)  # the policy reads the task through the env's fixed slots
-        if why:
-            raise CLIError(f"--agent {args.agent}: a policy cannot read this task ({why}); --agent ga can")
-    args.surrogate = _design_screen(args.agent, given, args.surrogate == "none", task)
+    why = misfit(task)  # a policy and a screen read the task through the env's fixed slots
+    if why and args.agent in ("ppo", "ppo-ga", "ppo-search"):
+        raise CLIError(f"--agent {args.agent}: a policy cannot read this task ({why}); --agent ga can")
+    args.surrogate = _design_screen(args.agent, given, args.surrogate == "none", why)
     if args.surrogate is not None and args.agent == "ga" and args.screen_share is None:
         args.screen_share = DESIGN_SCREEN_SHARE
     if args.surrogate is None:
@@ -431,15 +430,14 @@ def cmd_design(args: argparse.Namespace) -> int:
 SCREENED_BY_DEFAULT = ("ga", "ppo-ga")
 
 
-def _design_screen(agent: str, given: Path | None, none: bool, task) -> Path | None:
+def _design_screen(agent: str, given: Path | None, none: bool, why: str | None) -> Path | None:
     """The run's screen: ``--surrogate FILE``; by default for ``ga`` and ``ppo-ga`` the shipped one if it can
-    read the task (else the plain GA, said on stderr); None for ``--surrogate none`` and the other agents' default."""
-    from moirs_gym.agents.surrogate import misfit
+    read the task (``why``: the task's misfit, None if it can; else the plain GA, said on stderr); None for
+    ``--surrogate none`` and the other agents' default."""
     from moirs_gym.data import DENSE_SURROGATE
 
     if none or (given is None and agent not in SCREENED_BY_DEFAULT):
         return None
-    why = misfit(task)
     if given is not None:
         if why:
             raise CLIError(f"--surrogate {given}: it cannot read this task: {why}")
