@@ -2,6 +2,7 @@
 
     python scripts/make_references.py --workers 2 --out results/references
     python scripts/make_references.py --improve results/cmp/results.json --out results/references
+    python scripts/make_references.py --validation 300 --seeds 0 --workers 2 --out results/validation-references
 
 For each test task of the suite and each of the five case studies, the GA at ``--budget`` (2000)
 unique evaluations with seeds ``--seeds`` (0,1,2); the best feasible design of all runs is the
@@ -16,6 +17,10 @@ than the current references (``--references``, default the shipped file). Writes
 ``OUT/design_v1.references.json`` (copy it to ``assets/suites/`` to ship it) and ``OUT/results.json``:
 the GA runs as an evaluate.py record, scored against those references, so that
 ``evaluate.py --combine OUT ...`` puts "GA at 2000" in the leaderboard without running it again.
+``--validation N`` runs the GA instead on the first N validation cells (``random-dense`` train-split
+tasks from 8192, past the training pool) and writes their reference file only, for
+``scripts/validate_v1.py --references``: validation scored against the GA's arms, not only against each
+cell's generating design.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ JOURNAL = "references.partial.jsonl"
 OUTPUT = "design_v1.references.json"
 RUNS = "results.json"  # the GA runs as an evaluate.py record, for `evaluate.py --combine`
 CASES = ("case-I-A", "case-I-B", "case-II-A", "case-II-B", "case-III")
+VALIDATION_FAMILY = "random-dense"  # as scripts/validate_v1.py's cells
 
 
 def _best(rows: list[dict], names: list[str]) -> list[dict]:
@@ -119,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--budget", type=int, default=2000, help="unique evaluations per GA run (default 2000)")
     p.add_argument("--seeds", default="0,1,2", help="GA seeds (default 0,1,2)")
     p.add_argument("--test-tasks", type=int, default=None, help="test tasks 0..N-1 of each family (default: all)")
+    p.add_argument("--validation", type=int, default=None, metavar="N", help="the first N validation cells instead")
     p.add_argument("--improve", type=Path, action="append", default=[], metavar="RESULTS_JSON")
     p.add_argument("--references", type=Path, help="references to improve (default: the shipped file)")
     limits.add_backend(p, "the GA runs")
@@ -146,6 +153,12 @@ def main(argv: list[str] | None = None) -> int:
         if not 0 <= n_test <= SUITE_SIZES["test"]:
             raise InputError(f"--test-tasks must be in 0..{SUITE_SIZES['test']}, got {n_test}")
         names = [f"{f}/test/{i}" for f in SUITE_FAMILIES for i in range(n_test)] + list(CASES)
+        if args.validation is not None:
+            if args.test_tasks is not None or args.improve:
+                raise InputError("--validation runs the validation cells alone: not with --test-tasks or --improve")
+            if not 1 <= args.validation <= 10_000:
+                raise InputError(f"--validation must be in 1..10000, got {args.validation}")
+            names = [f"{VALIDATION_FAMILY}/train/{SUITE_SIZES['train'] + i}" for i in range(args.validation)]
         with claim_output(args.out, PROG, staged=False, resume=True, owns=[JOURNAL, OUTPUT, RUNS]) as claim:
             if args.improve:
                 source = args.references or REFERENCE_FILE
@@ -170,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
                 refs = _best([r for r in rows if r["budget"] == args.budget], names)
             record = {"suite_version": SUITE_VERSION, "budget": args.budget, "seeds": seeds, "tasks": refs}
             out = write_atomic(claim.path / OUTPUT, json.dumps(record, indent=1) + "\n")
-            if not args.improve:
+            if not args.improve and args.validation is None:
                 runs = _as_evaluate_runs([r for r in rows if r["budget"] == args.budget], refs)
                 command = " ".join(["python", "scripts/make_references.py", *sys.argv[1:]])
                 write_atomic(claim.path / RUNS, json.dumps({"command": command, "runs": runs}, indent=1) + "\n")

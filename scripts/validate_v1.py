@@ -1,14 +1,17 @@
 """Score Design-v1 policies on validation cells, never on the test tasks (docs/ppo.md).
 
     python scripts/validate_v1.py MODEL.policy.zip [MODEL ...] [--tasks 100] [--first 8192] [--ga] [--seed 0]
-        [--surrogate FILE]
+        [--surrogate FILE] [--references FILE]
 
 Validation cells are ``random-dense`` train-split tasks from ``--first`` (8192: past the suite's
 training pool, so no policy trained on them). They have no reference objective, so each design is
 scored against the cell's generating design (feasible by construction, evaluated here): the
 benchmark's ``clip(1 - log(objective / ref) / log(100), 0, 1)`` with that design's objective as
 ``ref``. That reads higher than the test score (the GA's references are lighter than most
-generators) and serves to compare policies, not as a leaderboard figure. Per model it prints
+generators) and serves to compare policies, not as a leaderboard figure. ``--references FILE`` (from
+``scripts/make_references.py --validation N``) scores against the lighter of the generating design
+and the GA's arm there instead, a score that, like the test score, rewards arms lighter than the
+generator. Per model it prints
 success and mean score of zero-shot (1 evaluation), best-of-16 distinct (16) and, with ``--ga``,
 the policy-seeded GA at 200 evaluations (and, with ``--surrogate``, zero-shot and best-of-16 of the
 designs that surrogate ranks first among 1024 policy samples and its beam search from them, and the
@@ -45,6 +48,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--surrogate",
         type=Path,
         help="also zero-shot, best-of-16 and the policy-seeded GA (for 'ga': the GA) screened by this *.surrogate.npz",
+    )
+    p.add_argument(
+        "--references",
+        type=Path,
+        help="score against the lighter of the generating design and this file's arm (make_references.py --validation)",
     )
     return p.parse_args(argv)
 
@@ -106,7 +114,16 @@ def _body(args: argparse.Namespace) -> int:
     evaluator = Evaluator()
     refs = [evaluator.evaluate(Design.parse(t.extra["generator"]["design"]), t).objective for t in tasks]
     evaluator.close()
-    print(f"{len(tasks)} validation cells random-dense/train/{args.first}..; score against the generating design")
+    against = "the generating design"
+    if args.references is not None:
+        from moirs_gym.references import load_references
+
+        found = load_references(limits.readable_file(args.references, "--references"))
+        ga = [found[t.key()].objective if t.key() in found else None for t in tasks]
+        refs = [r if g is None else min(r, g) for r, g in zip(refs, ga, strict=True)]
+        matched = sum(t.key() in found for t in tasks)
+        against = f"the lighter of the generating design and the arm of {args.references.name} ({matched} cells there)"
+    print(f"{len(tasks)} validation cells random-dense/train/{args.first}..; score against {against}")
     print("| model | designer | success | mean score |\n|---|---|---:|---:|")
     for m in args.models:
         for mode, success, mean in rows(m, tasks, refs, args.ga, args.seed, args.surrogate):

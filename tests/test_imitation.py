@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -135,3 +136,32 @@ def test_validate_v1_scores_policies_on_validation_cells_only(capsys):
     assert all(0.0 <= float(v) <= 1.0 for r in rows for v in r[1:])
     with pytest.raises(SystemExit):  # validation cells start past the suite's training pool
         validate_v1.main([str(DENSE_POLICY), "--first", "100"])
+
+
+def test_validation_references_score_against_the_ga_arm_where_it_is_lighter(tmp_path, capsys):
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import make_references
+    import validate_v1
+
+    out = tmp_path / "refs"
+    assert make_references.main(["--validation", "4", "--budget", "8", "--seeds", "0", "--out", str(out)]) == 0
+    record = json.loads((out / make_references.OUTPUT).read_text())
+    assert [t["task"] for t in record["tasks"]] == [f"random-dense/train/{8192 + i}" for i in range(4)]
+    assert not (out / make_references.RUNS).exists()  # validation runs are no leaderboard record
+    for t in record["tasks"]:
+        t["objective"] = 1e-6  # lighter than any arm: every design now scores 0
+    lighter = tmp_path / "lighter.json"
+    lighter.write_text(json.dumps(record))
+    capsys.readouterr()
+
+    def ga_row(*extra: str) -> tuple[str, float]:
+        assert validate_v1.main(["ga", "--tasks", "4", *extra]) == 0  # the plain GA at 200 solves some of them
+        printed = capsys.readouterr().out
+        return printed, float(next(r for r in printed.splitlines() if r.startswith("| ga | ga 200")).split("|")[4])
+
+    _, plain = ga_row()
+    printed, against = ga_row("--references", str(lighter))
+    assert plain > 0.0 and against == 0.0
+    assert "lighter.json (4 cells there)" in printed
+    assert make_references.main(["--validation", "2", "--test-tasks", "0", "--out", str(tmp_path / "x")]) == 2
+    assert "--validation runs the validation cells alone" in capsys.readouterr().err
