@@ -13,6 +13,8 @@ the single run's objective to
 
 ``--single-seeds N`` makes N single runs per task (seeds 0..N-1) and takes the ratios over tasks × seeds:
 one seed's luck moves a task's ratio by a factor of several, so a setting is compared on more runs.
+It then also reports the lightest of a task's N single runs against the same longer runs: how near
+N restarts at the budget (N × the evaluations) would land.
 ``--single KEY=VALUE`` runs the single runs with other GA options (e.g. ``population=80``), against
 the same longer runs at the defaults, to see whether a setting lands nearer in one run.
 ``--surrogate FILE`` screens the single runs with a learned screen (``run_ga(..., surrogate=FILE)``).
@@ -88,10 +90,12 @@ def ratios(
     single_params: dict | None = None,
     single_seeds: int = 1,
     longer_params: dict | None = None,
+    best_of: bool = False,
 ) -> list[dict]:
     """Per task with all its runs recorded and per single seed: the single run's (with GA options
     ``single_params``) ratio to the longer runs' (with ``longer_params``) best and to the best known (every
-    run recorded for the task, and its reference)."""
+    run recorded for the task, and its reference). ``best_of``: instead one row per task, seed None, for
+    the lightest of its ``single_seeds`` single runs against the longer runs (restarts' ceiling)."""
     by = {_record_key(r): r for r in records}
     rows = []
     for name in names:
@@ -103,8 +107,20 @@ def ratios(
         known = [r["objective"] for r in records if r["task"] == name and r["feasible"]]
         known += [ref.objective] if ref and ref.objective is not None else []
         best_known = min(known, default=None)
-        for seed in range(single_seeds):
-            single = by.get(_key(name, seed, budget, single_params or {}))
+        singles = [by.get(_key(name, seed, budget, single_params or {})) for seed in range(single_seeds)]
+        if best_of:
+            if None not in singles:
+                lightest = min(singles, key=lambda r: r["objective"] if r["feasible"] else math.inf)
+                rows.append(
+                    {
+                        "task": name,
+                        "seed": None,
+                        "to_longer": _ratio(lightest, best_long),
+                        "to_known": _ratio(lightest, best_known),
+                    }
+                )
+            continue
+        for seed, single in enumerate(singles):
             if single is not None:
                 rows.append(
                     {
@@ -161,13 +177,15 @@ def summary(rows: list[dict], key: str) -> str:
     )
 
 
-def report(rows: list[dict]) -> None:
+def report(rows: list[dict], what: str = "one run") -> None:
+    """Per family and over all, the ratios of ``rows`` (``what``: the runs they measure)."""
     for fam in (*FAMILIES, "cases", "all"):
         sel = [r for r in rows if fam == "all" or family(r["task"]) == fam]
         if sel:
-            print(f"{fam} ({len({r['task'] for r in sel})} tasks, {len(sel)} single runs)")
-            print(f"  one run / best of the longer runs: {summary(sel, 'to_longer')}")
-            print(f"  one run / best known:              {summary(sel, 'to_known')}")
+            print(f"{fam} ({len({r['task'] for r in sel})} tasks, {len(sel)} rows)")
+            longer, known = f"{what} / best of the longer runs:", f"{what} / best known:"
+            print(f"  {longer} {summary(sel, 'to_longer')}")
+            print(f"  {known.ljust(len(longer))} {summary(sel, 'to_known')}")
 
 
 def run_record(job: tuple) -> dict:
@@ -272,7 +290,12 @@ def run(args: argparse.Namespace) -> int:
     )
     designer = "policy-seeded GA" if args.policy is not None else "GA"
     print(f"one {designer} run at {args.budget} ({options}; seeds 0-{args.single_seeds - 1}) vs {longer}")
-    report(ratios(records, names, args.budget, args.factor, args.runs, single, args.single_seeds, longer_params))
+    measure = (records, names, args.budget, args.factor, args.runs, single, args.single_seeds, longer_params)
+    report(ratios(*measure))
+    if args.single_seeds > 1:  # what restarts could reach: n runs' evaluations for the lightest of them
+        n = args.single_seeds
+        print(f"the lightest of the {n} single runs of a task ({n} x {args.budget} evaluations) vs {longer}")
+        report(ratios(*measure, best_of=True), "lightest")
     if single:
         for fam in (*FAMILIES, "cases", "all"):
             chosen = [n for n in names if fam == "all" or family(n) == fam]

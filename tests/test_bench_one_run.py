@@ -70,6 +70,16 @@ def test_several_single_seeds_give_one_row_each():
     assert bench.parse_args(["--single-seeds", "3", "--out", "x"]).single_seeds == 3
 
 
+def test_the_lightest_of_a_tasks_single_runs_is_one_row_and_needs_them_all():
+    names = ["random-clutter/test/0", "random-clutter/test/1"]
+    records = [
+        _rec(names[0], 0, 10, 3.0), _rec(names[0], 1, 10, None), _rec(names[0], 2, 10, 5.0), _rec(names[0], 1, 30, 2.0),
+        _rec(names[1], 0, 10, 1.0), _rec(names[1], 1, 30, 1.0),  # seeds 1 and 2 of the single run missing
+    ]  # fmt: skip
+    rows = bench.ratios(records, names, budget=10, factor=3, runs=1, single_seeds=3, best_of=True)
+    assert [(r["task"], r["seed"], r["to_longer"], r["to_known"]) for r in rows] == [(names[0], None, 1.5, 1.5)]
+
+
 def test_a_setting_against_its_own_longer_runs():
     name = "random-clutter/test/0"
     variant = {"climb": "first"}
