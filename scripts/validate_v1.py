@@ -11,13 +11,12 @@ benchmark's ``clip(1 - log(objective / ref) / log(100), 0, 1)`` with that design
 generators) and serves to compare policies, not as a leaderboard figure. ``--references FILE`` (from
 ``scripts/make_references.py --validation N``) scores against the lighter of the generating design
 and the GA's arm there instead, a score that, like the test score, rewards arms lighter than the
-generator. Per model it prints
-success and mean score of zero-shot (1 evaluation), best-of-16 distinct (16) and, with ``--ga``,
-the policy-seeded GA at 200 evaluations (and, with ``--surrogate``, zero-shot and best-of-16 of the
-designs that surrogate ranks first among 1024 policy samples and its beam search from them, and the
-policy-seeded GA with its
-children screened by it); ``ga`` as a MODEL gives the plain GA at 200 (and, with ``--surrogate``,
-the GA screened by it).
+generator. Per model it prints success, mean score and the median ratio of the feasible designs'
+objectives to their cells' references, of zero-shot (1 evaluation), best-of-16 distinct (16) and,
+with ``--ga``, the policy-seeded GA at 200 evaluations (and, with ``--surrogate``, zero-shot and
+best-of-16 of the designs that surrogate ranks first among 1024 policy samples and its beam search
+from them, and the policy-seeded GA with its children screened by it); ``ga`` as a MODEL gives the
+plain GA at 200 (and, with ``--surrogate``, the GA screened by it).
 """
 
 from __future__ import annotations
@@ -59,16 +58,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def rows(
     model: str, tasks: list, refs: list[float], ga: bool, seed: int, surrogate: Path | None = None
-) -> list[tuple[str, float, float]]:
-    """(mode, success, mean score) of one model (or 'ga') on the cells."""
+) -> list[tuple[str, float, float, float]]:
+    """(mode, success, mean score, median objective / reference of the feasible designs) of one model (or
+    'ga') on the cells."""
     from moirs_gym.agents.ga import run_ga
     from moirs_gym.agents.ppo import load_model, run_generalist, run_ppo_ga
     from moirs_gym.references import score
 
-    def summary(mode: str, results: list) -> tuple[str, float, float]:
+    def summary(mode: str, results: list) -> tuple[str, float, float, float]:
         e = [r.evaluation for r in results]
         scores = [score(x.feasible, x.objective, ref) for x, ref in zip(e, refs, strict=True)]
-        return mode, float(np.mean([x.feasible for x in e])), float(np.mean(scores))
+        ratios = [x.objective / ref for x, ref in zip(e, refs, strict=True) if x.feasible and ref > 0]
+        ratio = float(np.median(ratios)) if ratios else float("nan")
+        return mode, float(np.mean([x.feasible for x in e])), float(np.mean(scores)), ratio
 
     if model == "ga":
         out = [summary("ga 200", [run_ga(t, budget=200, seed=seed) for t in tasks])]
@@ -124,10 +126,11 @@ def _body(args: argparse.Namespace) -> int:
         matched = sum(t.key() in found for t in tasks)
         against = f"the lighter of the generating design and the arm of {args.references.name} ({matched} cells there)"
     print(f"{len(tasks)} validation cells random-dense/train/{args.first}..; score against {against}")
-    print("| model | designer | success | mean score |\n|---|---|---:|---:|")
+    print("| model | designer | success | mean score | median objective / reference (feasible) |")
+    print("|---|---|---:|---:|---:|")
     for m in args.models:
-        for mode, success, mean in rows(m, tasks, refs, args.ga, args.seed, args.surrogate):
-            print(f"| {m} | {mode} | {success:.3f} | {mean:.4f} |", flush=True)
+        for mode, success, mean, ratio in rows(m, tasks, refs, args.ga, args.seed, args.surrogate):
+            print(f"| {m} | {mode} | {success:.3f} | {mean:.4f} | {ratio:.2f} |", flush=True)
     return 0
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -134,6 +135,8 @@ def test_validate_v1_scores_policies_on_validation_cells_only(capsys):
     rows = [line.split("|")[2:5] for line in out.splitlines() if line.startswith(f"| {DENSE_POLICY}")]
     assert [r[0].strip() for r in rows] == ["zero-shot 1", "best-of 16"]
     assert all(0.0 <= float(v) <= 1.0 for r in rows for v in r[1:])
+    ratios = [float(line.split("|")[5]) for line in out.splitlines() if line.startswith(f"| {DENSE_POLICY}")]
+    assert all(r > 0 or math.isnan(r) for r in ratios)  # nan: no feasible design
     with pytest.raises(SystemExit):  # validation cells start past the suite's training pool
         validate_v1.main([str(DENSE_POLICY), "--first", "100"])
 
@@ -154,14 +157,16 @@ def test_validation_references_score_against_the_ga_arm_where_it_is_lighter(tmp_
     lighter.write_text(json.dumps(record))
     capsys.readouterr()
 
-    def ga_row(*extra: str) -> tuple[str, float]:
+    def ga_row(*extra: str) -> tuple[str, float, float]:
         assert validate_v1.main(["ga", "--tasks", "4", *extra]) == 0  # the plain GA at 200 solves some of them
         printed = capsys.readouterr().out
-        return printed, float(next(r for r in printed.splitlines() if r.startswith("| ga | ga 200")).split("|")[4])
+        cells = next(r for r in printed.splitlines() if r.startswith("| ga | ga 200")).split("|")
+        return printed, float(cells[4]), float(cells[5])
 
-    _, plain = ga_row()
-    printed, against = ga_row("--references", str(lighter))
+    _, plain, plain_ratio = ga_row()
+    printed, against, ratio = ga_row("--references", str(lighter))
     assert plain > 0.0 and against == 0.0
+    assert ratio > 1e5 > plain_ratio  # the same arms, over references of 1e-6 Nm
     assert "lighter.json (4 cells there)" in printed
     assert make_references.main(["--validation", "2", "--test-tasks", "0", "--out", str(tmp_path / "x")]) == 2
     assert "--validation runs the validation cells alone" in capsys.readouterr().err
