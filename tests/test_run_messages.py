@@ -41,6 +41,11 @@ def test_design_says_when_the_path_verification_starts_and_how_it_ended(tmp_path
 
 
 def test_train_without_tensorboard_is_one_line_before_any_file(tmp_path, monkeypatch, capsys):
+    # SB3 looks for TensorBoard once, when first imported: imported here first, it keeps the real one for
+    # the tests after this one, whichever order they run in.
+    import stable_baselines3.common.logger  # noqa: F401
+    import stable_baselines3.common.utils  # noqa: F401
+
     # What an environment without the `train` extra looks like to an import.
     monkeypatch.setitem(sys.modules, "tensorboard", None)
     monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)
