@@ -112,15 +112,17 @@ def _body(args: argparse.Namespace) -> int:
         from moirs_gym.agents.surrogate import Surrogate
 
         Surrogate.load(limits.readable_file(args.surrogate, "--surrogate"))  # a bad file fails before any work
+    found = {}
+    if args.references is not None:  # a bad file fails before any work
+        from moirs_gym.references import load_references
+
+        found = load_references(limits.readable_file(args.references, "--references"))
     tasks = [task_by_index("random-dense", "train", i) for i in range(args.first, args.first + args.tasks)]
     evaluator = Evaluator()
     refs = [evaluator.evaluate(Design.parse(t.extra["generator"]["design"]), t).objective for t in tasks]
     evaluator.close()
     against = "the generating design"
     if args.references is not None:
-        from moirs_gym.references import load_references
-
-        found = load_references(limits.readable_file(args.references, "--references"))
         ga = [found[t.key()].objective if t.key() in found else None for t in tasks]
         refs = [r if g is None else min(r, g) for r, g in zip(refs, ga, strict=True)]
         matched = sum(t.key() in found for t in tasks)
