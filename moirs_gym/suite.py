@@ -40,6 +40,8 @@ from moirs_gym.task import MODES, TSL, Obstacle, Task
 SUITE_VERSION = "design-v1.0"
 SUITE_FAMILIES = ("random-dense",)
 SUITE_SIZES = {"test": 200, "train": 8192}
+# Validation cells: the family's train-split tasks past the training pool, so never trained on nor a test task.
+VALIDATION_FAMILY, VALIDATION_FIRST = SUITE_FAMILIES[0], SUITE_SIZES["train"]
 # Test-split indices whose regeneration no longer equals the stored task (module doc); the stored one counts.
 REGENERATED_OTHERWISE = {"random-dense": (142,)}
 MAX_TSLS, MAX_BOXES, MAX_DOF = 4, 48, 6

@@ -44,7 +44,6 @@ JOURNAL = "references.partial.jsonl"
 OUTPUT = "design_v1.references.json"
 RUNS = "results.json"  # the GA runs as an evaluate.py record, for `evaluate.py --combine`
 CASES = ("case-I-A", "case-I-B", "case-II-A", "case-II-B", "case-III")
-VALIDATION_FAMILY = "random-dense"  # as scripts/validate_v1.py's cells
 
 
 def _best(rows: list[dict], names: list[str]) -> list[dict]:
@@ -136,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
 
         from moirs_gym.outdir import claim_output
         from moirs_gym.references import REFERENCE_FILE
-        from moirs_gym.suite import SUITE_FAMILIES, SUITE_SIZES, SUITE_VERSION
+        from moirs_gym.suite import SUITE_FAMILIES, SUITE_SIZES, SUITE_VERSION, VALIDATION_FAMILY, VALIDATION_FIRST
 
         backend = backends.get(args.backend)
         if args.workers is None:
@@ -152,13 +151,14 @@ def main(argv: list[str] | None = None) -> int:
         n_test = SUITE_SIZES["test"] if args.test_tasks is None else args.test_tasks
         if not 0 <= n_test <= SUITE_SIZES["test"]:
             raise InputError(f"--test-tasks must be in 0..{SUITE_SIZES['test']}, got {n_test}")
-        names = [f"{f}/test/{i}" for f in SUITE_FAMILIES for i in range(n_test)] + list(CASES)
-        if args.validation is not None:
+        if args.validation is None:
+            names = [f"{f}/test/{i}" for f in SUITE_FAMILIES for i in range(n_test)] + list(CASES)
+        else:
             if args.test_tasks is not None or args.improve:
                 raise InputError("--validation runs the validation cells alone: not with --test-tasks or --improve")
             if not 1 <= args.validation <= 10_000:
                 raise InputError(f"--validation must be in 1..10000, got {args.validation}")
-            names = [f"{VALIDATION_FAMILY}/train/{SUITE_SIZES['train'] + i}" for i in range(args.validation)]
+            names = [f"{VALIDATION_FAMILY}/train/{VALIDATION_FIRST + i}" for i in range(args.validation)]
         with claim_output(args.out, PROG, staged=False, resume=True, owns=[JOURNAL, OUTPUT, RUNS]) as claim:
             if args.improve:
                 source = args.references or REFERENCE_FILE

@@ -32,6 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 from moirs_gym import limits  # noqa: E402
 from moirs_gym.errors import run_main  # noqa: E402
+from moirs_gym.suite import VALIDATION_FAMILY, VALIDATION_FIRST  # noqa: E402
 
 PROG = "validate_v1.py"
 
@@ -40,7 +41,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog=PROG, description="Score Design-v1 policies on validation cells.")
     p.add_argument("models", nargs="+", help="policy files (*.policy.zip), or 'ga' for the plain GA at 200")
     p.add_argument("--tasks", type=limits.int_range(1, 10_000), default=100, help="validation cells (default 100)")
-    p.add_argument("--first", type=limits.int_range(8192, 1 << 30), default=8192, help="first cell's index (8192)")
+    p.add_argument(
+        "--first",
+        type=limits.int_range(VALIDATION_FIRST, 1 << 30),
+        default=VALIDATION_FIRST,
+        help=f"first cell's index ({VALIDATION_FIRST})",
+    )
     p.add_argument("--ga", action="store_true", help="also the policy-seeded GA at 200 evaluations")
     p.add_argument("--seed", type=limits.seed, default=0, help="sampling and GA seed (default 0)")
     p.add_argument(
@@ -117,17 +123,17 @@ def _body(args: argparse.Namespace) -> int:
         from moirs_gym.references import load_references
 
         found = load_references(limits.readable_file(args.references, "--references"))
-    tasks = [task_by_index("random-dense", "train", i) for i in range(args.first, args.first + args.tasks)]
+    tasks = [task_by_index(VALIDATION_FAMILY, "train", i) for i in range(args.first, args.first + args.tasks)]
     evaluator = Evaluator()
     refs = [evaluator.evaluate(Design.parse(t.extra["generator"]["design"]), t).objective for t in tasks]
     evaluator.close()
     against = "the generating design"
     if args.references is not None:
-        ga = [found[t.key()].objective if t.key() in found else None for t in tasks]
-        refs = [r if g is None else min(r, g) for r, g in zip(refs, ga, strict=True)]
-        matched = sum(t.key() in found for t in tasks)
+        arms = [found.get(t.key()) for t in tasks]
+        refs = [r if a is None or a.objective is None else min(r, a.objective) for r, a in zip(refs, arms, strict=True)]
+        matched = sum(a is not None for a in arms)
         against = f"the lighter of the generating design and the arm of {args.references.name} ({matched} cells there)"
-    print(f"{len(tasks)} validation cells random-dense/train/{args.first}..; score against {against}")
+    print(f"{len(tasks)} validation cells {VALIDATION_FAMILY}/train/{args.first}..; score against {against}")
     print("| model | designer | success | mean score | median objective / reference (feasible) |")
     print("|---|---|---:|---:|---:|")
     for m in args.models:
