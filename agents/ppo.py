@@ -568,10 +568,11 @@ def complete_designs(
         opens.append(bool(masks[-1][:STOP].any()))
         return len(nodes) - 1
 
+    at = []  # the node each sample stands on
     for prefix in map(tuple, prefixes):
         if prefix not in start:
             start[prefix] = node_of(prefix)
-    at = [start[tuple(p)] for p in prefixes]
+        at.append(start[prefix])
     open_ = [i for i, n in enumerate(at) if opens[n]]
     while open_:
         here = np.array([at[i] for i in open_])
