@@ -230,3 +230,42 @@ def result_from(agent: str, archive: Archive, history: list[dict], seed: int, pa
         params=params,
         ranked_by_dof=ranked,
     )
+
+
+def merge_results(results: Sequence[DesignResult], seconds: float) -> DesignResult:
+    """One result of independent runs of a designer on the same task (seeds differ): the best design of
+    them all (least fitness; the earlier run on ties), each DoF's distinct feasible designs of every run
+    ranked together, every run's history rows tagged with its ``seed``, and the evaluations and budgets
+    summed (a design found by two runs counts twice: each evaluated it). ``seed`` is the first run's,
+    ``params["best_seed"]`` the one whose design it returns; ``seconds``: the wall time of them all."""
+    best = min(results, key=lambda r: fitness(r.evaluation))  # min keeps the first of equals
+    by_dof: dict[int, dict[Design, float]] = {}
+    for r in results:
+        for n, designs in r.ranked_by_dof.items():
+            for d, objective in designs:
+                by_dof.setdefault(n, {}).setdefault(d, objective)
+    ranked = {n: sorted(ds.items(), key=lambda x: x[1])[:RANKED] for n, ds in sorted(by_dof.items())}
+    runs = [
+        {
+            "seed": r.seed,
+            "budget": r.budget,
+            "feasible": r.feasible,
+            "objective": r.evaluation.objective if r.feasible else None,
+            "composition": r.evaluation.composition,
+            "evaluations": r.evaluations,
+            "seconds": round(r.seconds, 3),
+        }
+        for r in results
+    ]
+    return DesignResult(
+        agent=best.agent,
+        design=best.design,
+        evaluation=best.evaluation,
+        history=[{**row, "seed": r.seed} for r in results for row in r.history],
+        evaluations=sum(r.evaluations for r in results),
+        budget=sum(r.budget for r in results),
+        seed=results[0].seed,
+        seconds=seconds,
+        params={**best.params, "runs": runs, "best_seed": best.seed},
+        ranked_by_dof=ranked,
+    )

@@ -232,6 +232,7 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         DEFAULT_PREFER,
         DEFAULT_VERIFY_TOP,
         DESIGN_SCREEN_SHARE,
+        MAX_RUNS,
         MIN_DOF_FACTOR,
         PREFERENCES,
     )
@@ -247,11 +248,20 @@ def _args_design(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--seed", type=limits.seed, default=0, help="seed of the designer (default 0)")
     p.add_argument(
+        "--runs",
+        type=limits.int_range(1, MAX_RUNS),
+        default=1,
+        help="independent runs (seeds SEED, SEED+1, ...), each at --budget, and the best design of them all "
+        "(default 1; not for ppo). One GA run finds one of a cell's optima, by its seed: the lightest of 5 "
+        "lands within 1.2x of longer runs' best about twice as often as one (docs/results.md)",
+    )
+    p.add_argument(
         "--workers",
         type=limits.workers,
         default="auto",
         help="evaluator processes, at most the cores; auto (default): as many as pay for the designer's batches "
-        "(one for a GA population of 40 on 2 cores)",
+        "(one for a GA population of 40 on 2 cores). With --runs: the runs side by side, one evaluator each "
+        "(auto: one a free core)",
     )
     limits.add_force_workers(p, "--workers")
     limits.add_backend(p, "the evaluators (--workers)")
@@ -342,7 +352,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from moirs_gym import backends
-    from moirs_gym.design_run import DEFAULT_BUDGET, DESIGN_SCREEN_SHARE, check_run, finish_run, run_agent
+    from moirs_gym.design_run import DEFAULT_BUDGET, DESIGN_SCREEN_SHARE, check_run, check_runs, finish_run, run_runs
 
     if args.agent == "ppo" and args.samples is not None and args.budget is not None:
         raise CLIError("--agent ppo --samples K spends K evaluations: give --samples or --budget, not both")
@@ -383,6 +393,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     counts = {k: getattr(args, k) for k in chosen if getattr(args, k) is not None}
     options = {**counts, **({"model": args.model, "trust_model": args.trust_model} if args.model is not None else {})}
     check_run(args.agent, args.budget, args.workers, **options)
+    check_runs(args.agent, args.runs, args.seed)
     if args.model is not None:  # before any work: an SB3 zip without --trust-model, a damaged file
         from moirs_gym.agents.ppo import check_policy
 
@@ -390,7 +401,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     backend = backends.get(args.backend)  # joins or starts Ray for --backend ray
     backend.check_workers(args.workers, "--workers", args.force_workers)
     claim = claim_output(args.out, "design", overwrite=args.overwrite)  # before the run: a bad --out fails now
-    total = min(args.budget, args.samples) if args.samples and args.agent == "ppo" else args.budget
+    total = min(args.budget, args.samples) if args.samples and args.agent == "ppo" else args.budget * args.runs
     with claim, backends.using(backend):
         try:
             screened = " screened" if args.surrogate is not None else ""
@@ -401,7 +412,9 @@ def cmd_design(args: argparse.Namespace) -> int:
                     bar.update(done - bar.n)
                     bar.set_postfix_str(status, refresh=False)
 
-                result = run_agent(args.agent, task, args.budget, args.seed, args.workers, progress, **options)
+                result = run_runs(
+                    args.agent, task, args.runs, args.budget, args.seed, args.workers, progress, **options
+                )
             outcome = finish_run(
                 result,
                 task,
@@ -420,6 +433,8 @@ def cmd_design(args: argparse.Namespace) -> int:
     print(design_summary(outcome))
     if outcome.front:
         print(front_summary(outcome))
+    if args.runs > 1:
+        print(runs_summary(result))
     print(f"{result.evaluations} evaluations in {result.seconds:.1f} s; outputs in {outcome.path}")
     return outcome.exit_code
 
@@ -447,6 +462,13 @@ def _design_screen(agent: str, given: Path | None, none: bool, why: str | None) 
         print(f"{PROG}: the plain GA, unscreened: the shipped screen cannot read this task ({why})", file=sys.stderr)
         return None
     return DENSE_SURROGATE
+
+
+def runs_summary(result) -> str:
+    """One line: each run's best objective by seed (``--runs``), and which one the design came from."""
+    runs = result.params["runs"]
+    each = ", ".join(f"seed {r['seed']} " + (f"{r['objective']:.3f}" if r["feasible"] else "infeasible") for r in runs)
+    return f"{len(runs)} runs, best objective [Nm]: {each}; the design is seed {result.params['best_seed']}'s best"
 
 
 def design_summary(outcome) -> str:

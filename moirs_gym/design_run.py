@@ -9,10 +9,12 @@ folder or none (and the manifest ``.moirs-gym.json`` that lets ``--overwrite`` r
 
 - ``design.json``: the JSON of ``moirs-gym evaluate --json`` of the returned design, plus a ``run``
   object (agent, budget, seed, evaluations, seconds, workers, parameters, feasible, the moirs_gym
-  version), the ``front`` (the best design per DoF, see :class:`FrontEntry`) and the ``verification``
-  (status, --prefer, every design whose path was checked);
+  version; with several runs the budget and evaluations of all of them, and ``params.runs``: each run's
+  seed, budget, best design and objective), the ``front`` (the best design per DoF, see
+  :class:`FrontEntry`) and the ``verification`` (status, --prefer, every design whose path was checked);
 - ``robot/``: the ROS package of its URDF (package ``moirs_robot``);
-- ``history.csv``: one row per generation (or block of evaluations), :data:`moirs_gym.agents.common.HISTORY_COLUMNS`;
+- ``history.csv``: one row per generation (or block of evaluations), :data:`moirs_gym.agents.common.HISTORY_COLUMNS`
+  (with :func:`run_runs`' several runs, each run's rows, its ``seed`` first);
 - ``pareto.csv`` and ``pareto.png``: the front of DoF against objective, one row (point) per DoF;
 - ``convergence.png``: best objective and DoF per generation (the paper's Fig. 8(a));
 - ``render.png``: the design in the cell, drawn at its solution of every TSL, the TSLs marked;
@@ -24,6 +26,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import sys
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +35,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from moirs_gym import __version__
-from moirs_gym.agents.common import HISTORY_COLUMNS, RANKED, Designer, DesignResult, Progress
+from moirs_gym.agents.common import (
+    HISTORY_COLUMNS,
+    RANKED,
+    Designer,
+    DesignResult,
+    Progress,
+    fitness,
+    merge_results,
+)
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError
 from moirs_gym.files import json_text
@@ -174,6 +185,89 @@ def check_run(agent: str, budget: int = DEFAULT_BUDGET, workers: int | str = 1, 
         a.check(options)
 
 
+# Designers whose runs differ by seed, so that --runs N keeps the best of N: not the generalist (`ppo`),
+# whose K designs are one run's samples (more of them: --samples).
+RESTARTABLE = ("ga", "ppo-ga", "random", "tpe", "ppo-search")
+MAX_RUNS = 100
+
+
+def check_runs(agent: str, runs: int, seed: int = 0) -> None:
+    """Raise :class:`AgentError` for ``runs`` runs of ``agent`` that :func:`run_runs` cannot start."""
+    from moirs_gym.limits import SEED_LIMIT
+
+    if not 1 <= runs <= MAX_RUNS:
+        raise AgentError(f"runs must be 1 to {MAX_RUNS}, got {runs}")
+    if runs > 1 and agent not in RESTARTABLE:
+        raise AgentError(
+            f"agent {agent!r} takes no runs ({runs}): its designs are one run's samples (more: --samples); "
+            f"runs are for {', '.join(RESTARTABLE)}"
+        )
+    if seed + runs > SEED_LIMIT:
+        raise AgentError(f"runs {runs} from seed {seed} would pass the largest seed {SEED_LIMIT - 1}")
+
+
+def _one_run(job: tuple) -> DesignResult:
+    agent, task, budget, seed, options = job
+    return run_agent(agent, task, budget, seed, 1, None, **options)
+
+
+def run_runs(
+    agent: str,
+    task: Task,
+    runs: int,
+    budget: int = DEFAULT_BUDGET,
+    seed: int = 0,
+    workers: int | str = AUTO,
+    progress: Progress | None = None,
+    **options,
+) -> DesignResult:
+    """``runs`` independent runs of ``agent`` (seeds ``seed``, ``seed + 1``, ...), each at ``budget``, as
+    one result (:func:`moirs_gym.agents.common.merge_results`): the best design of them all.
+
+    One GA run lands on one of a cell's far-apart optima, which one depending on its seed
+    (docs/results.md "How near one run lands"), so the best of several is nearer the best arm. With
+    one run this is :func:`run_agent` (``workers``: its evaluators). With more, each run has one
+    evaluator and ``workers`` runs go side by side (auto: one per free core, or the Ray cluster's
+    CPUs, and one when the runs are too short to pay for the processes' start-up) on the backend in
+    use. The result does not depend on ``workers`` or the backend: every run carries its own seed.
+    """
+    check_run(agent, budget, workers, **options)
+    check_runs(agent, runs, seed)
+    if runs == 1:
+        return run_agent(agent, task, budget, seed, workers, progress, **options)
+    from moirs_gym import backends
+    from moirs_gym.workers import auto_runs
+
+    backend = backends.current()
+    if workers == AUTO:
+        workers = min(runs, backend.cpus()) if backend.name == "ray" else auto_runs(runs, budget)
+    start, done = time.perf_counter(), 0
+    results: list[DesignResult | None] = [None] * runs
+    if min(workers, runs) == 1:  # in this process, with each run's own progress
+        for i in range(runs):
+            offset = done
+
+            def step(n: int, status: str, offset: int = offset, i: int = i) -> None:
+                if progress is not None:
+                    progress(offset + n, f"run {i + 1}/{runs}: {status}")
+
+            results[i] = run_agent(agent, task, budget, seed + i, 1, step, **options)
+            done += results[i].evaluations
+    else:
+        # Absolute paths: a Ray worker may run in another folder.
+        portable = {k: str(Path(v).resolve()) if isinstance(v, Path) else v for k, v in options.items()}
+        jobs = [(agent, task, budget, seed + i, portable) for i in range(runs)]
+        with backend.pool(min(workers, runs)) as pool:
+            for i, result in pool.as_completed(_one_run, jobs):
+                results[i], done = result, done + result.evaluations
+                if progress is not None:
+                    finished = [r for r in results if r is not None]
+                    best = min(finished, key=lambda r: fitness(r.evaluation)).evaluation
+                    status = f"f={best.objective:.3f}" if best.feasible else "infeasible"
+                    progress(done, f"{len(finished)}/{runs} runs, best {best.composition} {status}")
+    return merge_results(results, time.perf_counter() - start)
+
+
 def design_json(result: DesignResult, workers: int | str) -> dict:
     """The ``evaluate --json`` object of the best design plus the ``run`` object describing the run
     (with the backend the evaluators ran on: the one in use, :func:`moirs_gym.backends.current`)."""
@@ -197,11 +291,13 @@ def design_json(result: DesignResult, workers: int | str) -> dict:
 
 
 def write_history(rows: list[dict], path: Path) -> None:
+    """history.csv: :data:`HISTORY_COLUMNS`, and the run's ``seed`` first when it holds several runs."""
+    columns = (("seed",) if any("seed" in r for r in rows) else ()) + HISTORY_COLUMNS
     with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(HISTORY_COLUMNS))
+        w = csv.DictWriter(f, fieldnames=list(columns))
         w.writeheader()
         for row in rows:
-            w.writerow({k: "" if row.get(k) is None else row[k] for k in HISTORY_COLUMNS})
+            w.writerow({k: "" if row.get(k) is None else row[k] for k in columns})
 
 
 def plot_convergence(rows: list[dict], path: Path, title: str) -> None:
@@ -211,20 +307,35 @@ def plot_convergence(rows: list[dict], path: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    gens = [r["generation"] for r in rows]
+    runs: dict = {}
+    for r in rows:  # one line per run (its seed) when the rows hold several
+        runs.setdefault(r.get("seed"), []).append(r)
     fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
     try:
-        if any(r["best_objective"] is not None for r in rows):
-            obj = [float("nan") if r["best_objective"] is None else r["best_objective"] for r in rows]
-            ax.plot(gens, obj, "-o", ms=3, color="tab:blue", label="best objective (feasible)")
-            ax.set_ylabel("objective: sum of rms joint torques [Nm]", color="tab:blue")
+        feasible = any(r["best_objective"] is not None for r in rows)
+        for k, (seed, run) in enumerate(runs.items()):
+            gens = [r["generation"] for r in run]
+            color = f"C{k % 10}" if len(runs) > 1 else "tab:blue" if feasible else "tab:red"
+            if feasible:
+                y = [float("nan") if r["best_objective"] is None else r["best_objective"] for r in run]
+            else:
+                y = [r["best_fitness"] for r in run]
+            ax.plot(gens, y, "-o", ms=3, color=color, label=f"seed {seed}")
+        if feasible:
+            ax.set_ylabel("objective: sum of rms joint torques [Nm]", color="tab:blue" if len(runs) == 1 else "k")
         else:
-            ax.plot(gens, [r["best_fitness"] for r in rows], "-o", ms=3, color="tab:red", label="best penalty")
-            ax.set_ylabel("fitness (no feasible design: penalty)", color="tab:red")
+            ax.set_ylabel("fitness (no feasible design: penalty)", color="tab:red" if len(runs) == 1 else "k")
+        if len(runs) > 1:
+            ax.legend(fontsize=7, loc="upper right")
         ax.set_xlabel("generation")
         ax2 = ax.twinx()
-        ax2.step(gens, [r["best_dof"] for r in rows], where="post", color="tab:orange", label="DoF of best")
-        ax2.set_ylabel("DoF of the best design", color="tab:orange")
+        # The DoF of the run that found the best design (dashed, in its colour, when there are several).
+        k, (seed, best) = min(enumerate(runs.items()), key=lambda x: x[1][1][-1]["best_fitness"])
+        color, style = ("tab:orange", "-") if len(runs) == 1 else (f"C{k % 10}", "--")
+        gens = [r["generation"] for r in best]
+        ax2.step(gens, [r["best_dof"] for r in best], style, where="post", color=color)
+        label = "DoF of the best design" + ("" if len(runs) == 1 else f" (seed {seed}, dashed)")
+        ax2.set_ylabel(label, color=color)
         ax2.set_ylim(1.5, 6.5)
         ax2.set_yticks(range(2, 7))
         ax.set_title(title, fontsize=9)
@@ -333,17 +444,19 @@ def write_outputs(
     write_pareto(front, chosen, folder / "pareto.csv")
     e = result.evaluation
     status = f"f = {e.objective:.3f} Nm" if e.feasible else "infeasible"
+    runs = result.params.get("runs", [])
+    seeds = f"seeds {runs[0]['seed']}-{runs[-1]['seed']}" if runs else f"seed {result.seed}"
     plot_convergence(
         result.history,
         folder / "convergence.png",
-        f"{result.agent} on {task.name} (seed {result.seed}): {e.composition}, {status}",
+        f"{result.agent} on {task.name} ({seeds}): {e.composition}, {status}",
     )
     plot_pareto(
         result,
         front,
         chosen,
         folder / "pareto.png",
-        f"{result.agent} on {task.name} (seed {result.seed}): best design per DoF "
+        f"{result.agent} on {task.name} ({seeds}): best design per DoF "
         f"(--prefer {verification.get('prefer', DEFAULT_PREFER)})",
     )
     title = f"{e.composition} ({e.dof} DoF) on {task.name}: {status}, at its solution of every TSL"

@@ -62,6 +62,16 @@ def auto_workers(batch: int, evaluations: int | None = None, cores: int | None =
     return max(1, min(cores, batch // DESIGNS_PER_WORKER))
 
 
+def auto_runs(runs: int, evaluations: int, cores: int | None = None) -> int:
+    """The processes for ``runs`` independent design runs of ``evaluations`` each: one a run, at most the
+    :func:`free_cores` (or ``cores``), and 1 when all of them hold under :data:`POOL_EVALUATIONS` (a
+    process's start-up would cost more than it saves)."""
+    if runs * evaluations < POOL_EVALUATIONS:
+        return 1
+    cores = free_cores() if cores is None else cores
+    return max(1, min(cores, runs))
+
+
 def die_with_parent(parent: int) -> None:
     """Have this process killed when ``parent`` (the process that started it) dies; exit if it has already."""
     if sys.platform.startswith("linux"):

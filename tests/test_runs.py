@@ -1,0 +1,118 @@
+"""`moirs-gym design --runs N`: independent runs by seed, the best design of them all, the same on any workers."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from moirs_gym.agents.common import RANKED, fitness, merge_results
+from moirs_gym.cli import main
+from moirs_gym.design_run import AgentError, check_runs, run_agent, run_runs
+from moirs_gym.task import load_task
+
+TASK = Path(__file__).resolve().parents[1] / "envs" / "case_I_B.yaml"
+TINY = {"population": 10}
+
+
+@pytest.fixture(scope="module")
+def singles():
+    """Three real GA runs (seeds 0-2) on I-B, each on its own."""
+    task = load_task(TASK)
+    return task, [run_agent("ga", task, 60, seed, 1, **TINY) for seed in range(3)]
+
+
+def test_merge_keeps_the_best_run_and_every_runs_designs(singles):
+    task, runs = singles
+    merged = merge_results(runs, seconds=1.5)
+    best = min(runs, key=lambda r: fitness(r.evaluation))
+    assert merged.design == best.design and merged.params["best_seed"] == best.seed
+    assert merged.seed == 0 and merged.seconds == 1.5
+    assert merged.evaluations == sum(r.evaluations for r in runs) and merged.budget == 180
+    assert [r["seed"] for r in merged.params["runs"]] == [0, 1, 2]
+    assert [r["objective"] for r in merged.params["runs"]] == [
+        r.evaluation.objective if r.feasible else None for r in runs
+    ]
+    assert {row["seed"] for row in merged.history} == {0, 1, 2}
+    assert len(merged.history) == sum(len(r.history) for r in runs)
+    # Each DoF: every run's feasible designs once each, least objective first.
+    for n, ranked in merged.ranked_by_dof.items():
+        found = {d: o for r in runs for d, o in r.ranked_by_dof.get(n, [])}
+        assert [d for d, _ in ranked] == sorted(found, key=found.get)[:RANKED]
+        assert [o for _, o in ranked] == sorted(o for o in found.values())[:RANKED]
+    assert set(merged.ranked_by_dof) == {n for r in runs for n in r.ranked_by_dof}
+
+
+def test_run_runs_is_the_merge_of_the_single_runs_on_any_workers(singles):
+    task, runs = singles
+    expected = merge_results(runs, seconds=0.0)
+    seen = []
+    for workers in (1, 2):
+        got = run_runs("ga", task, 3, 60, 0, workers, lambda n, s: seen.append(n), **TINY)
+        assert got.design == expected.design
+        assert got.ranked_by_dof == expected.ranked_by_dof
+        assert [{**r, "seconds": 0} for r in got.params["runs"]] == [
+            {**r, "seconds": 0} for r in expected.params["runs"]
+        ]
+        assert seen[-1] == got.evaluations == expected.evaluations
+        seen.clear()
+    one = run_runs("ga", task, 1, 60, 2, 1, **TINY)  # one run: the designer as it is
+    assert one.design == runs[2].design and "runs" not in one.params
+
+
+def test_design_runs_writes_the_best_run_and_every_history(tmp_path, capsys, singles):
+    _, runs = singles
+    out = tmp_path / "runs"
+    code = main(
+        ["design", "--task", str(TASK), "--agent", "ga", "--budget", "60", "--population", "10", "--runs", "3"]
+        + ["--no-verify", "--surrogate", "none", "--out", str(out)]
+    )
+    design = json.loads((out / "design.json").read_text())
+    best = min(runs, key=lambda r: fitness(r.evaluation))
+    assert code == (3 if best.feasible else 4)
+    assert design["composition"] == best.evaluation.composition
+    assert design["run"]["budget"] == 180 and design["run"]["evaluations"] == sum(r.evaluations for r in runs)
+    assert [r["seed"] for r in design["run"]["params"]["runs"]] == [0, 1, 2]
+    with open(out / "history.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0])[0] == "seed" and {r["seed"] for r in rows} == {"0", "1", "2"}
+    for r in runs:  # each run's rows end at its own evaluations
+        assert int([x for x in rows if x["seed"] == str(r.seed)][-1]["evaluations"]) == r.evaluations
+    printed = capsys.readouterr().out
+    assert f"the design is seed {best.seed}'s best" in printed and "seed 1 " in printed
+
+
+def test_one_run_history_has_no_seed_column(tmp_path):
+    out = tmp_path / "one"
+    main(["design", "--task", str(TASK), "--agent", "ga", "--budget", "20", "--population", "10"]
+         + ["--no-verify", "--surrogate", "none", "--out", str(out)])  # fmt: skip
+    with open(out / "history.csv") as f:
+        assert "seed" not in next(csv.reader(f))
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--agent", "ppo", "--model", "m.zip", "--runs", "2"], "agent 'ppo' takes no runs (2)"),
+        (["--agent", "ga", "--runs", "0"], "--runs: expected an integer in 1..100, got '0'"),
+        (["--agent", "ga", "--runs", "3", "--seed", str(2**32 - 1)], "runs 3 from seed 4294967295"),
+    ],
+)
+def test_bad_runs_are_one_line_errors_before_any_work(tmp_path, capsys, args, message):
+    model = tmp_path / "m.zip"
+    model.write_bytes(b"not read: the runs are refused first")
+    args = [str(model) if a == "m.zip" else a for a in args]
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) if "--runs: " in message else contextlib.nullcontext():  # argparse exits
+        assert main(["design", "--task", str(TASK), *args, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_check_runs_names_the_value():
+    with pytest.raises(AgentError, match="runs must be 1 to 100, got 101"):
+        check_runs("ga", 101)
+    check_runs("ppo", 1)  # one run of any designer
