@@ -258,6 +258,19 @@ def test_design_on_ray_returns_the_local_design(local_ray, tmp_path, capsys):
     assert "--workers 3: more than the Ray cluster's 2 CPUs" in _error_line(capsys)
 
 
+@pytest.mark.slow
+def test_design_runs_on_ray_are_the_local_runs(local_ray, tmp_path):
+    argv = ["design", "--task", CASE, "--agent", "ga", "--budget", "40", "--population", "10", "--runs", "2"]
+    argv += ["--no-verify", "--surrogate", "none"]
+    cli_main([*argv, "--workers", "1", "--out", str(tmp_path / "local")])
+    cli_main([*argv, "--workers", "2", "--backend", "ray", "--out", str(tmp_path / "ray")])
+    a, b = (json.loads((tmp_path / d / "design.json").read_text()) for d in ("local", "ray"))
+    assert (a["composition"], a["front"]) == (b["composition"], b["front"])
+    drop = lambda runs: [{k: v for k, v in r.items() if k != "seconds"} for r in runs]  # noqa: E731
+    assert drop(a["run"]["params"]["runs"]) == drop(b["run"]["params"]["runs"])
+    assert [r["seed"] for r in a["run"]["params"]["runs"]] == [0, 1] and b["run"]["backend"] == "ray"
+
+
 def _interrupted_study(argv: list[str], out: str, finished: Path, k: int) -> None:
     """``out`` as a study of ``argv`` interrupted after its first ``k`` runs: the rows of ``finished``'s study."""
     jobs = evaluate.make_jobs(evaluate.build_parser().parse_args([*argv, "--out", out]))
