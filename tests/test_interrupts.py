@@ -189,6 +189,23 @@ def test_design_interrupted_leaves_no_out_folder_and_no_workers(tmp_path, how):
     assert not out.exists()  # outputs are staged in a hidden folder, renamed into place only at the end
 
 
+@pytest.mark.parametrize("how", ["interrupt", "kill"])
+def test_design_runs_side_by_side_interrupted_leave_no_folder_and_no_workers(tmp_path, how):
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "moirs_gym.cli", "design", "--task", CASE, "--agent", "ga", "--runs", "2"]
+    argv += ["--budget", "100000", "--generations", "100000", "--workers", "2", "--out", str(out)]
+    run = Run(argv, tmp_path)
+    run.wait_for(lambda: _workers(run, cpu_seconds=3.0) >= 2, "two runs computing side by side")
+    status = getattr(run, how)()
+    if how == "interrupt":
+        assert status == 130, run.stderr[-2000:]
+        _said_interrupted(run.stderr, "moirs-gym")
+    else:
+        assert status == -signal.SIGKILL
+    assert run.orphans() == []
+    assert not out.exists()
+
+
 # -- evaluate.py -------------------------------------------------------------------------------------
 def _study(out: Path) -> list[str]:
     argv = [sys.executable, str(ROOT / "evaluate.py"), "--agents", "random", "--tasks", CASE, "--budget", "100"]
