@@ -231,10 +231,10 @@ def run_runs(
     CPUs, and one when the runs are too short to pay for the processes' start-up) on the backend in
     use. The result does not depend on ``workers`` or the backend: every run carries its own seed.
     """
-    check_run(agent, budget, workers, **options)
     check_runs(agent, runs, seed)
     if runs == 1:
         return run_agent(agent, task, budget, seed, workers, progress, **options)
+    check_run(agent, budget, workers, **options)
     from moirs_gym import backends
     from moirs_gym.workers import auto_runs
 
