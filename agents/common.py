@@ -198,6 +198,8 @@ class DesignResult:
     # each): the front of DoF against objective, and what a path check falls back on when a design
     # has no path.
     ranked_by_dof: dict[int, list[tuple[Design, float]]] = field(default_factory=dict)
+    # Of several runs merged (merge_results): the seed of the first run that found each ranked design.
+    found_by: dict[Design, int] = field(default_factory=dict)
 
     @property
     def feasible(self) -> bool:
@@ -237,13 +239,16 @@ def merge_results(results: Sequence[DesignResult], seconds: float) -> DesignResu
     them all (least fitness; the earlier run on ties), each DoF's distinct feasible designs of every run
     ranked together, every run's history rows tagged with its ``seed``, and the evaluations and budgets
     summed (a design found by two runs counts twice: each evaluated it). ``seed`` is the first run's,
-    ``params["best_seed"]`` the one whose design it returns; ``seconds``: the wall time of them all."""
+    ``params["design_seed"]`` that of the run whose design it returns (``found_by``: of every ranked
+    design); ``seconds``: the wall time of them all."""
     best = min(results, key=lambda r: fitness(r.evaluation))  # min keeps the first of equals
     by_dof: dict[int, dict[Design, float]] = {}
+    found_by: dict[Design, int] = {}
     for r in results:
         for n, designs in r.ranked_by_dof.items():
             for d, objective in designs:
                 by_dof.setdefault(n, {}).setdefault(d, objective)
+                found_by.setdefault(d, r.seed)
     ranked = {n: sorted(ds.items(), key=lambda x: x[1])[:RANKED] for n, ds in sorted(by_dof.items())}
     runs = [
         {
@@ -266,6 +271,7 @@ def merge_results(results: Sequence[DesignResult], seconds: float) -> DesignResu
         budget=sum(r.budget for r in results),
         seed=results[0].seed,
         seconds=seconds,
-        params={**best.params, "runs": runs, "best_seed": best.seed},
+        params={**best.params, "runs": runs, "design_seed": best.seed},
         ranked_by_dof=ranked,
+        found_by={d: found_by[d] for designs in ranked.values() for d, _ in designs},
     )

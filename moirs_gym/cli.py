@@ -434,7 +434,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     if outcome.front:
         print(front_summary(outcome))
     if args.runs > 1:
-        print(runs_summary(result))
+        print(runs_summary(outcome.result))
     print(f"{result.evaluations} evaluations in {result.seconds:.1f} s; outputs in {outcome.path}")
     return outcome.exit_code
 
@@ -465,10 +465,11 @@ def _design_screen(agent: str, given: Path | None, none: bool, why: str | None) 
 
 
 def runs_summary(result) -> str:
-    """One line: each run's best objective by seed (``--runs``), and which one the design came from."""
+    """One line: each run's best objective by seed (``--runs``), and the first run that found the returned design."""
     runs = result.params["runs"]
     each = ", ".join(f"seed {r['seed']} " + (f"{r['objective']:.3f}" if r["feasible"] else "infeasible") for r in runs)
-    return f"{len(runs)} runs, best objective [Nm]: {each}; the design is seed {result.params['best_seed']}'s best"
+    seed = result.params["design_seed"]
+    return f"{len(runs)} runs, best objective [Nm]: {each}; the design returned was found by seed {seed}"
 
 
 def design_summary(outcome) -> str:

@@ -300,8 +300,11 @@ def write_history(rows: list[dict], path: Path) -> None:
             w.writerow({k: "" if row.get(k) is None else row[k] for k in columns})
 
 
-def plot_convergence(rows: list[dict], path: Path, title: str) -> None:
-    """Best objective (left axis) and the best design's DoF (right axis) per generation, as Fig. 8(a)."""
+def plot_convergence(rows: list[dict], path: Path, title: str, seed: int | None = None) -> None:
+    """Best objective (left axis) and the best design's DoF (right axis) per generation, as Fig. 8(a).
+
+    Rows of several runs (a ``seed`` each): one line per run, and the DoF of run ``seed``'s best design
+    (the run whose design was returned)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -329,12 +332,13 @@ def plot_convergence(rows: list[dict], path: Path, title: str) -> None:
             ax.legend(fontsize=7, loc="upper right")
         ax.set_xlabel("generation")
         ax2 = ax.twinx()
-        # The DoF of the run that found the best design (dashed, in its colour, when there are several).
-        k, (seed, best) = min(enumerate(runs.items()), key=lambda x: x[1][1][-1]["best_fitness"])
+        # With several runs: the DoF of run `seed`'s best design, dashed in its colour.
+        k = list(runs).index(seed) if seed in runs else 0
+        seed, best = list(runs.items())[k]
         color, style = ("tab:orange", "-") if len(runs) == 1 else (f"C{k % 10}", "--")
         gens = [r["generation"] for r in best]
         ax2.step(gens, [r["best_dof"] for r in best], style, where="post", color=color)
-        label = "DoF of the best design" + ("" if len(runs) == 1 else f" (seed {seed}, dashed)")
+        label = "DoF of the best design" + ("" if len(runs) == 1 else f" of seed {seed} (dashed)")
         ax2.set_ylabel(label, color=color)
         ax2.set_ylim(1.5, 6.5)
         ax2.set_yticks(range(2, 7))
@@ -450,6 +454,7 @@ def write_outputs(
         result.history,
         folder / "convergence.png",
         f"{result.agent} on {task.name} ({seeds}): {e.composition}, {status}",
+        result.params.get("design_seed"),
     )
     plot_pareto(
         result,
@@ -678,7 +683,10 @@ def finish_run(
     if chosen is None and front:  # nothing verified: the run's best design, with its first check
         chosen = next(f for f in front if f.dof == result.design.dof)
     if chosen is not None:
-        result = dataclasses.replace(result, design=chosen.design, evaluation=chosen.evaluation)
+        params = result.params
+        if "runs" in params:  # several runs: the one the path checks or --prefer returned a design of
+            params = {**params, "design_seed": result.found_by.get(chosen.design, params["design_seed"])}
+        result = dataclasses.replace(result, design=chosen.design, evaluation=chosen.evaluation, params=params)
     selection = {"prefer": prefer, "min_dof_factor": min_dof_factor}
     with claim.staged() as stage:
         verification = {"status": status, **selection, "tried": tried}

@@ -15,6 +15,7 @@ from moirs_gym.design_run import AgentError, check_runs, run_agent, run_runs
 from moirs_gym.task import load_task
 
 TASK = Path(__file__).resolve().parents[1] / "envs" / "case_I_B.yaml"
+CASE_I_A = TASK.with_name("case_I_A.yaml")
 TINY = {"population": 10}
 
 
@@ -29,7 +30,7 @@ def test_merge_keeps_the_best_run_and_every_runs_designs(singles):
     task, runs = singles
     merged = merge_results(runs, seconds=1.5)
     best = min(runs, key=lambda r: fitness(r.evaluation))
-    assert merged.design == best.design and merged.params["best_seed"] == best.seed
+    assert merged.design == best.design and merged.params["design_seed"] == best.seed
     assert merged.seed == 0 and merged.seconds == 1.5
     assert merged.evaluations == sum(r.evaluations for r in runs) and merged.budget == 180
     assert [r["seed"] for r in merged.params["runs"]] == [0, 1, 2]
@@ -82,7 +83,31 @@ def test_design_runs_writes_the_best_run_and_every_history(tmp_path, capsys, sin
     for r in runs:  # each run's rows end at its own evaluations
         assert int([x for x in rows if x["seed"] == str(r.seed)][-1]["evaluations"]) == r.evaluations
     printed = capsys.readouterr().out
-    assert f"the design is seed {best.seed}'s best" in printed and "seed 1 " in printed
+    assert f"the design returned was found by seed {best.seed}" in printed and "seed 1 " in printed
+
+
+def test_the_seed_named_is_the_first_that_found_the_returned_design(tmp_path, capsys):
+    """--prefer min-dof returns a design that is not the best of the runs: the seed named is the one that found it."""
+    from moirs_gym.data import DENSE_SURROGATE
+    from moirs_gym.design_run import DESIGN_SCREEN_SHARE
+
+    task = load_task(CASE_I_A)
+    options = {"surrogate": DENSE_SURROGATE, "screen_share": DESIGN_SCREEN_SHARE}  # as `design --agent ga`
+    singles = [run_agent("ga", task, 200, seed, 1, **options) for seed in range(3)]
+    out = tmp_path / "min-dof"
+    main(["design", "--task", str(CASE_I_A), "--agent", "ga", "--budget", "200", "--runs", "3", "--no-verify"]
+         + ["--prefer", "min-dof", "--min-dof-factor", "3", "--out", str(out)])  # fmt: skip
+    design = json.loads((out / "design.json").read_text())
+    best = min(singles, key=lambda r: fitness(r.evaluation))
+    assert design["composition"] != best.evaluation.composition  # the case this test is about
+    found = [
+        r.seed
+        for r in singles
+        for ds in r.ranked_by_dof.values()
+        if any(d.format() == design["composition"] for d, _ in ds)
+    ]
+    assert design["run"]["params"]["design_seed"] == found[0]
+    assert f"the design returned was found by seed {found[0]}" in capsys.readouterr().out
 
 
 def test_one_run_history_has_no_seed_column(tmp_path):
