@@ -79,8 +79,22 @@ def _indexed(job: tuple[Callable, int, Any]) -> tuple[int, Any]:
     return i, fn(item)
 
 
+class WorkerDied(ChildProcessError):
+    """A local worker process died under a pool (e.g. killed for memory): the work it held is lost."""
+
+
+def _died() -> WorkerDied:
+    return WorkerDied(
+        "a worker process died (killed, e.g. by the out-of-memory killer): its work is lost, so the run stops here"
+    )
+
+
 class LocalPool(Pool):
-    """``workers`` spawned processes (:func:`moirs_gym.workers.pool`), or this process for one."""
+    """``workers`` spawned processes (:func:`moirs_gym.workers.pool`), or this process for one.
+
+    A worker that dies fails the call at once with :class:`WorkerDied` (the executor's
+    ``BrokenProcessPool``), where a ``multiprocessing.Pool`` would wait forever for the lost item.
+    """
 
     def __init__(self, workers: int, initializer: Callable | None = None, initargs: tuple = ()):
         self.workers = workers
@@ -98,21 +112,38 @@ class LocalPool(Pool):
     def map(self, fn: Callable, items: Sequence) -> list:
         if self._pool is None:
             return [fn(x) for x in items]
-        return self._pool.map(fn, items, chunksize=_chunksize(len(items), self.workers))
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            return list(self._pool.map(fn, items, chunksize=_chunksize(len(items), self.workers)))
+        except BrokenProcessPool:
+            raise _died() from None
 
     def as_completed(self, fn: Callable, items: Sequence) -> Iterator[tuple[int, Any]]:
         if self._pool is None:
             yield from ((i, fn(x)) for i, x in enumerate(items))
             return
-        yield from self._pool.imap_unordered(_indexed, [(fn, i, x) for i, x in enumerate(items)])
+        from concurrent.futures import as_completed
+        from concurrent.futures.process import BrokenProcessPool
+
+        futures = {self._pool.submit(fn, x): i for i, x in enumerate(items)}
+        try:
+            for future in as_completed(futures):
+                yield futures[future], future.result()
+        except BrokenProcessPool:
+            raise _died() from None
+        finally:
+            for future in futures:  # an early exit (an error, Ctrl-C, the caller stopping): the rest never start
+                future.cancel()
 
     def close(self, terminate: bool = False) -> None:
         if self._pool is not None:
             if terminate:
-                self._pool.terminate()
-            else:
-                self._pool.close()
-            self._pool.join()
+                # The executor cannot stop running work (Python 3.14 adds terminate_workers): end its
+                # processes (the private table of them), then let it wind down.
+                for process in list(getattr(self._pool, "_processes", {}).values()):
+                    process.kill()
+            self._pool.shutdown(wait=True, cancel_futures=terminate)
             self._pool = None
 
 

@@ -5,8 +5,8 @@ Every process pool of the package (the local backend of :mod:`moirs_gym.backends
 
 - workers start with SIGINT ignored (a spawned process keeps an ignored signal). Ctrl-C reaches the
   whole foreground process group; only the parent handles it, then terminates the pool. A worker
-  interrupted mid-task could die holding the pool's task-queue lock and hang the shutdown, and
-  would print a traceback of its own.
+  interrupted mid-task would print a traceback of its own.
+- a worker that dies fails the work it held at once (``BrokenProcessPool``), instead of a hang.
 - on Linux each worker asks the kernel for SIGKILL when its parent dies (``prctl(PR_SET_PDEATHSIG)``),
   so a parent killed with SIGKILL, which runs no cleanup, leaves no orphan workers computing on.
 """
@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import ctypes
 import multiprocessing as mp
-import multiprocessing.pool
 import os
 import signal
 import sys
 import threading
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 AUTO = "auto"  # --workers auto: auto_workers() per batch
@@ -62,11 +62,16 @@ def auto_workers(batch: int, evaluations: int | None = None, cores: int | None =
     return max(1, min(cores, batch // DESIGNS_PER_WORKER))
 
 
+# Runs side by side pay once they hold this many evaluations in all (benchmarks/bench_runs.py, II-B, idle
+# 2-core machine: 2 GA runs of 500 0.66x the time in one process, of 1500 1.14x, of 3000 1.48x; 4 of 3000
+# 1.71x): a worker process's start-up (~2 s) against a whole run's work, not one batch's as for evaluators.
+RUN_POOL_EVALUATIONS = 3000
+
+
 def auto_runs(runs: int, evaluations: int, cores: int | None = None) -> int:
     """The processes for ``runs`` independent design runs of ``evaluations`` each: one a run, at most the
-    :func:`free_cores` (or ``cores``), and 1 when all of them hold under :data:`POOL_EVALUATIONS` (a
-    process's start-up would cost more than it saves)."""
-    if runs * evaluations < POOL_EVALUATIONS:
+    :func:`free_cores` (or ``cores``), and 1 when all of them hold under :data:`RUN_POOL_EVALUATIONS`."""
+    if runs * evaluations < RUN_POOL_EVALUATIONS:
         return 1
     cores = free_cores() if cores is None else cores
     return max(1, min(cores, runs))
@@ -86,17 +91,24 @@ def _init(parent: int, initializer: Callable | None, initargs: tuple) -> None:
         initializer(*initargs)
 
 
-def pool(processes: int, initializer: Callable | None = None, initargs: tuple = ()) -> multiprocessing.pool.Pool:
-    """A spawn-context pool of ``processes`` workers that ignore SIGINT and die with this process.
+def pool(processes: int, initializer: Callable | None = None, initargs: tuple = ()) -> ProcessPoolExecutor:
+    """A spawn-context executor of ``processes`` workers that ignore SIGINT and die with this process.
 
-    The pool must be made in a thread that outlives it (the death signal follows the creating thread),
-    such as the main thread.
+    An executor, not a ``multiprocessing.Pool``: when a worker dies (killed for memory, say) its
+    futures fail with ``BrokenProcessPool`` at once, where a ``Pool`` starts another worker and waits
+    forever for the lost item. Its workers are started here, with SIGINT ignored (a spawned process
+    keeps an ignored signal), from the calling thread, which must outlive the pool (the death signal
+    follows the creating thread), such as the main thread.
     """
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
-        ctx = mp.get_context("spawn")
-        return ctx.Pool(processes, initializer=_init, initargs=(os.getpid(), initializer, initargs))
+        executor = ProcessPoolExecutor(
+            processes, mp.get_context("spawn"), initializer=_init, initargs=(os.getpid(), initializer, initargs)
+        )
+        for _ in range(processes):  # each submit starts a worker while none is idle: all of them now
+            executor.submit(int)
+        return executor
     finally:
         if main:
             signal.signal(signal.SIGINT, previous)

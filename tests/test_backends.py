@@ -147,6 +147,30 @@ def test_local_pool_keeps_order_and_reports_each_item_once():
             assert sorted(pool.as_completed(_negated, [1, 2, -3])) == [(0, -1), (1, -2), (2, 3)]
 
 
+def _die_or_sleep(seconds: float) -> float:
+    """In a worker: 0 kills this process (as the out-of-memory killer would); else sleep that long."""
+    import signal
+    import time
+
+    if seconds == 0:
+        os.kill(os.getpid(), signal.SIGKILL)
+    time.sleep(seconds)
+    return seconds
+
+
+@pytest.mark.parametrize("interface", ["map", "as_completed"])
+def test_a_local_worker_killed_mid_item_is_an_error_not_a_hang(interface):
+    """A worker killed mid-item: an error at once (a multiprocessing.Pool waited forever for the item)."""
+    import time
+
+    start = time.monotonic()
+    with backends.get("local").pool(2) as pool:
+        run = pool.map if interface == "map" else lambda fn, xs: list(pool.as_completed(fn, xs))
+        with pytest.raises(backends.WorkerDied, match="a worker process died"):
+            run(_die_or_sleep, [60.0, 0])
+    assert time.monotonic() - start < 30.0  # seconds, not the other item's minute: its worker is ended too
+
+
 # -- on a local Ray ----------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def local_ray():
