@@ -252,16 +252,18 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         type=limits.int_range(1, MAX_RUNS),
         default=1,
         help="independent runs (seeds SEED, SEED+1, ...), each at --budget, and the best design of them all "
-        "(default 1; not for ppo). One GA run finds one of a cell's optima, by its seed: the lightest of 5 "
-        "lands within 1.2x of longer runs' best about twice as often as one (docs/results.md)",
+        "(default 1; not for ppo); design.json's budget and evaluations are then those of all the runs. "
+        "One GA run finds one of a cell's optima, by its seed: the lightest of 5 lands within 1.2x of longer "
+        "runs' best about twice as often as one (docs/results.md)",
     )
     p.add_argument(
         "--workers",
         type=limits.workers,
         default="auto",
         help="evaluator processes, at most the cores; auto (default): as many as pay for the designer's batches "
-        "(one for a GA population of 40 on 2 cores). With --runs: the runs side by side, one evaluator each "
-        "(auto: one a free core)",
+        "(one for a GA population of 40 on 2 cores). With --runs: how many runs go side by side, one "
+        "evaluator each (auto: one per free core once the runs hold 3000 evaluations in all, else one "
+        "after another in this process)",
     )
     limits.add_force_workers(p, "--workers")
     limits.add_backend(p, "the evaluators (--workers)")
@@ -409,8 +411,8 @@ def cmd_design(args: argparse.Namespace) -> int:
             with tqdm(total=total, unit="eval", desc=desc, dynamic_ncols=True) as bar:
 
                 def progress(done: int, status: str) -> None:
+                    bar.set_postfix_str(status, refresh=False)  # shown by the update's redraw
                     bar.update(done - bar.n)
-                    bar.set_postfix_str(status, refresh=False)
 
                 result = run_runs(
                     args.agent, task, args.runs, args.budget, args.seed, args.workers, progress, **options

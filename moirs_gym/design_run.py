@@ -25,12 +25,15 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
+import multiprocessing as mp
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -206,9 +209,19 @@ def check_runs(agent: str, runs: int, seed: int = 0) -> None:
         raise AgentError(f"runs {runs} from seed {seed} would pass the largest seed {SEED_LIMIT - 1}")
 
 
+_RUN_PROGRESS = None  # in a worker of run_runs: the queue its runs' progress goes to (the parent's bar)
+
+
+def _progress_to(queue: Any) -> None:
+    global _RUN_PROGRESS
+    _RUN_PROGRESS = queue
+
+
 def _one_run(job: tuple) -> DesignResult:
-    agent, task, budget, seed, options = job
-    return run_agent(agent, task, budget, seed, 1, None, **options)
+    i, agent, task, budget, seed, options = job
+    queue = _RUN_PROGRESS
+    step = None if queue is None else lambda n, status: queue.put((i, n, status))
+    return run_agent(agent, task, budget, seed, 1, step, **options)
 
 
 def run_runs(
@@ -227,9 +240,9 @@ def run_runs(
     One GA run lands on one of a cell's far-apart optima, which one depending on its seed
     (docs/results.md "How near one run lands"), so the best of several is nearer the best arm. With
     one run this is :func:`run_agent` (``workers``: its evaluators). With more, each run has one
-    evaluator and ``workers`` runs go side by side (auto: one per free core, or the Ray cluster's
-    CPUs, and one when the runs are too short to pay for the processes' start-up) on the backend in
-    use. The result does not depend on ``workers`` or the backend: every run carries its own seed.
+    evaluator and ``workers`` runs go side by side (auto: :func:`moirs_gym.workers.auto_runs`, or the
+    Ray cluster's CPUs) on the backend in use, reporting their progress as they go (local workers).
+    The result does not depend on ``workers`` or the backend: every run carries its own seed.
     """
     check_runs(agent, runs, seed)
     if runs == 1:
@@ -240,31 +253,46 @@ def run_runs(
 
     backend = backends.current()
     if workers == AUTO:
-        workers = min(runs, backend.cpus()) if backend.name == "ray" else auto_runs(runs, budget)
-    start, done = time.perf_counter(), 0
+        workers = max(1, min(runs, backend.cpus())) if backend.name == "ray" else auto_runs(runs, budget)
+    # Absolute paths (a Ray worker may run in another folder), whatever the workers: design.json the same.
+    options = {k: str(Path(v).resolve()) if isinstance(v, Path) else v for k, v in options.items()}
+    start, lock = time.perf_counter(), threading.Lock()
     results: list[DesignResult | None] = [None] * runs
-    if min(workers, runs) == 1:  # in this process, with each run's own progress
+    counts = [0] * runs  # each run's evaluations so far: the bar shows their sum
+
+    def report(i: int, n: int, status: str, run_status: bool = True) -> None:
+        if progress is not None:
+            with lock:
+                counts[i] = max(counts[i], n)
+                progress(sum(counts), f"run {i + 1}/{runs}: {status}" if run_status else status)
+
+    def read(queue: Any) -> None:
+        for message in iter(queue.get, None):
+            report(*message)
+
+    if min(workers, runs) == 1:  # in this process
         for i in range(runs):
-            offset = done
-
-            def step(n: int, status: str, offset: int = offset, i: int = i) -> None:
-                if progress is not None:
-                    progress(offset + n, f"run {i + 1}/{runs}: {status}")
-
-            results[i] = run_agent(agent, task, budget, seed + i, 1, step, **options)
-            done += results[i].evaluations
-    else:
-        # Absolute paths: a Ray worker may run in another folder.
-        portable = {k: str(Path(v).resolve()) if isinstance(v, Path) else v for k, v in options.items()}
-        jobs = [(agent, task, budget, seed + i, portable) for i in range(runs)]
-        with backend.pool(min(workers, runs)) as pool:
+            results[i] = run_agent(agent, task, budget, seed + i, 1, functools.partial(report, i), **options)
+        return merge_results(results, time.perf_counter() - start)
+    # Side by side: local workers send their runs' progress through a queue, which a thread here reads.
+    queue = mp.get_context("spawn").SimpleQueue() if progress is not None and backend.name == "local" else None
+    init = (_progress_to, (queue,)) if queue is not None else (None, ())
+    reader = threading.Thread(target=read, args=(queue,), daemon=True)
+    jobs = [(i, agent, task, budget, seed + i, options) for i in range(runs)]
+    with backend.pool(min(workers, runs), *init) as pool:
+        if queue is not None:
+            reader.start()
+        try:
             for i, result in pool.as_completed(_one_run, jobs):
-                results[i], done = result, done + result.evaluations
-                if progress is not None:
-                    finished = [r for r in results if r is not None]
-                    best = min(finished, key=lambda r: fitness(r.evaluation)).evaluation
-                    status = f"f={best.objective:.3f}" if best.feasible else "infeasible"
-                    progress(done, f"{len(finished)}/{runs} runs, best {best.composition} {status}")
+                results[i] = result
+                finished = [r for r in results if r is not None]
+                best = min(finished, key=lambda r: fitness(r.evaluation)).evaluation
+                status = f"f={best.objective:.3f}" if best.feasible else "infeasible"
+                done = f"{len(finished)}/{runs} runs done, best {best.composition} {status}"
+                report(i, result.evaluations, done, run_status=False)
+        finally:
+            if queue is not None:
+                queue.put(None)  # the reader's end
     return merge_results(results, time.perf_counter() - start)
 
 
@@ -328,7 +356,7 @@ def plot_convergence(rows: list[dict], path: Path, title: str, seed: int | None 
             ax.set_ylabel("objective: sum of rms joint torques [Nm]", color="tab:blue" if len(runs) == 1 else "k")
         else:
             ax.set_ylabel("fitness (no feasible design: penalty)", color="tab:red" if len(runs) == 1 else "k")
-        if len(runs) > 1:
+        if 1 < len(runs) <= 10:  # more would crowd the plot (and repeat colours): the title names the seeds
             ax.legend(fontsize=7, loc="upper right")
         ax.set_xlabel("generation")
         ax2 = ax.twinx()

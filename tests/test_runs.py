@@ -59,6 +59,8 @@ def test_run_runs_is_the_merge_of_the_single_runs_on_any_workers(singles):
             {**r, "seconds": 0} for r in expected.params["runs"]
         ]
         assert seen[-1] == got.evaluations == expected.evaluations
+        # The bar moves while the runs go (side by side too: the workers report through a queue), never back.
+        assert len(set(seen)) > 3 and seen == sorted(seen)
         seen.clear()
     one = run_runs("ga", task, 1, 60, 2, 1, **TINY)  # one run: the designer as it is
     assert one.design == runs[2].design and "runs" not in one.params

@@ -11,7 +11,16 @@ from moirs_gym import limits
 from moirs_gym.design import random_design
 from moirs_gym.evaluator import EvaluatorPool
 from moirs_gym.task import load_task
-from moirs_gym.workers import AUTO, DESIGNS_PER_WORKER, POOL_EVALUATIONS, auto_workers, available_cores, free_cores
+from moirs_gym.workers import (
+    AUTO,
+    DESIGNS_PER_WORKER,
+    POOL_EVALUATIONS,
+    RUN_POOL_EVALUATIONS,
+    auto_runs,
+    auto_workers,
+    available_cores,
+    free_cores,
+)
 
 
 def test_auto_gives_one_process_to_a_ga_population_and_a_worker_per_designs_per_worker():
@@ -24,6 +33,14 @@ def test_auto_gives_one_process_to_a_ga_population_and_a_worker_per_designs_per_
     assert auto_workers(100 * DESIGNS_PER_WORKER, evaluations=POOL_EVALUATIONS - 1, cores=8) == 1
     assert auto_workers(100 * DESIGNS_PER_WORKER, evaluations=POOL_EVALUATIONS, cores=8) == 8
     assert 1 <= free_cores() <= available_cores()
+
+
+def test_auto_runs_go_side_by_side_once_they_hold_enough_evaluations():
+    assert auto_runs(5, 3000, cores=2) == 2  # `design --runs 5` at the default budget on the 2-core machine
+    assert auto_runs(2, 3000, cores=8) == 2 and auto_runs(5, 3000, cores=1) == 1  # a run a core, at most
+    assert auto_runs(2, RUN_POOL_EVALUATIONS // 2 - 1, cores=8) == 1  # too short to earn the start-up back
+    assert auto_runs(2, RUN_POOL_EVALUATIONS // 2, cores=8) == 2
+    assert 1 <= auto_runs(4, 3000) <= free_cores()
 
 
 @pytest.mark.parametrize(("text", "value"), [("auto", AUTO), (" AUTO ", AUTO), ("1", 1), ("3", 3)])
