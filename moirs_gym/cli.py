@@ -254,7 +254,7 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         help="independent runs (seeds SEED, SEED+1, ...), each at --budget, and the best design of them all "
         "(default 1; not for ppo); design.json's budget and evaluations are then those of all the runs. "
         "One GA run finds one of a cell's optima, by its seed: the lightest of 5 lands within 1.2x of longer "
-        "runs' best about twice as often as one (docs/results.md)",
+        "runs' best on 54%% of 105 test tasks, one run on 20%% (docs/results.md)",
     )
     p.add_argument(
         "--workers",
