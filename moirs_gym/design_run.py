@@ -282,17 +282,16 @@ def run_runs(
     with backend.pool(min(workers, runs), *init) as pool:
         if queue is not None:
             reader.start()
-        try:
-            for i, result in pool.as_completed(_one_run, jobs):
-                results[i] = result
-                finished = [r for r in results if r is not None]
-                best = min(finished, key=lambda r: fitness(r.evaluation)).evaluation
-                status = f"f={best.objective:.3f}" if best.feasible else "infeasible"
-                done = f"{len(finished)}/{runs} runs done, best {best.composition} {status}"
-                report(i, result.evaluations, done, run_status=False)
-        finally:
-            if queue is not None:
-                queue.put(None)  # the reader's end
+        for i, result in pool.as_completed(_one_run, jobs):
+            results[i] = result
+            finished = [r for r in results if r is not None]
+            best = min(finished, key=lambda r: fitness(r.evaluation)).evaluation
+            status = f"f={best.objective:.3f}" if best.feasible else "infeasible"
+            done = f"{len(finished)}/{runs} runs done, best {best.composition} {status}"
+            report(i, result.evaluations, done, run_status=False)
+    if queue is not None:  # the workers have ended, their messages sent: the reader ends after them
+        queue.put(None)
+        reader.join()
     return merge_results(results, time.perf_counter() - start)
 
 
