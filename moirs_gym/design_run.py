@@ -721,6 +721,14 @@ def finish_run(
         if chosen is not None and chosen.plan is not None:
             rows = [f.to_dict(f is chosen) for f in front]
             write_verification(
-                as_chain(result.design), task, chosen.plan, chosen.evaluation, stage, tried=tried, front=rows
+                as_chain(result.design),
+                task,
+                chosen.plan,
+                chosen.evaluation,
+                stage,
+                tried=tried,
+                front=rows,
+                runs=result.params.get("runs"),
+                design_seed=result.params.get("design_seed"),
             )
     return RunOutcome(claim.path, result, status, tried, front, chosen, prefer, min_dof_factor)

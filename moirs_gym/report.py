@@ -164,11 +164,15 @@ def write_verification(
     out_dir: str | Path,
     tried: list[dict] | None = None,
     front: list[dict] | None = None,
+    runs: list[dict] | None = None,
+    design_seed: int | None = None,
 ) -> dict:
     """Write path.json, torques.png (when a path exists), path.png and report.md into ``out_dir``.
 
     A design run adds ``front`` (its best design per DoF, the rows of design.json's ``front``) and
-    ``tried`` (every design whose path it checked), listed in report.md.
+    ``tried`` (every design whose path it checked), listed in report.md; one of several runs
+    (``--runs``) adds ``runs`` (design.json's ``run.params.runs``) and the ``design_seed`` that found
+    the design.
     """
     out = Path(out_dir)
     files = {"path.json": write_atomic(out / "path.json", json.dumps(result.to_dict(), indent=1) + "\n")}
@@ -177,8 +181,19 @@ def write_verification(
     files["path.png"] = path_figure(chain, task, result, out / "path.png")
     text = report_markdown(chain, task, result, evaluation)
     text += (front_markdown(front) if front else "") + (tried_markdown(tried) if tried else "")
+    text += runs_markdown(runs, design_seed) if runs else ""
     files["report.md"] = write_atomic(out / "report.md", text)
     return files
+
+
+def runs_markdown(runs: list[dict], design_seed: int | None) -> str:
+    """The independent runs of ``moirs-gym design --runs`` (a section of report.md): each one's best design."""
+    lines = ["", "## Runs", "", f"{len(runs)} independent runs; the design above was found by seed {design_seed}.", ""]
+    lines += ["| seed | best design | objective [Nm] | evaluations |", "|---:|---|---:|---:|"]
+    for r in runs:
+        objective = _cell(r["objective"]) if r["feasible"] else "infeasible"
+        lines.append(f"| {r['seed']} | {r['composition']} | {objective} | {r['evaluations']} |")
+    return "\n".join(lines) + "\n"
 
 
 def _cell(x, digits: int = 3) -> str:

@@ -112,6 +112,20 @@ def test_the_seed_named_is_the_first_that_found_the_returned_design(tmp_path, ca
     assert f"the design returned was found by seed {found[0]}" in capsys.readouterr().out
 
 
+def test_a_verified_design_of_several_runs_has_them_in_its_report(tmp_path):
+    out = tmp_path / "verified"
+    code = main(["design", "--task", str(TASK), "--agent", "ga", "--budget", "60", "--population", "10"]
+                + ["--runs", "2", "--surrogate", "none", "--verify-top", "1", "--out", str(out)])  # fmt: skip
+    design = json.loads((out / "design.json").read_text())
+    if not design["feasible"]:
+        pytest.fail(f"no feasible design to verify (exit {code}): pick a larger budget")
+    report = (out / "report.md").read_text()
+    seed = design["run"]["params"]["design_seed"]
+    assert f"2 independent runs; the design above was found by seed {seed}." in report
+    for r in design["run"]["params"]["runs"]:
+        assert f"| {r['seed']} | {r['composition']} |" in report
+
+
 def test_one_run_history_has_no_seed_column(tmp_path):
     out = tmp_path / "one"
     main(["design", "--task", str(TASK), "--agent", "ga", "--budget", "20", "--population", "10"]
