@@ -163,8 +163,8 @@ def _cmdline(pid: int) -> str:
 
 
 # -- moirs-gym design --------------------------------------------------------------------------------
-def _design(tmp_path: Path, out: Path) -> Run:
-    argv = [sys.executable, "-m", "moirs_gym.cli", "design", "--task", CASE, "--agent", "ga"]
+def _design(tmp_path: Path, out: Path, extra: tuple[str, ...]) -> Run:
+    argv = [sys.executable, "-m", "moirs_gym.cli", "design", "--task", CASE, "--agent", "ga", *extra]
     argv += ["--budget", "100000", "--generations", "100000", "--workers", "2", "--out", str(out)]
     return Run(argv, tmp_path)
 
@@ -174,11 +174,19 @@ def _evaluating(run: Run) -> bool:
     return _workers(run) >= 2 and any(f" {n}/100000" in run.stderr for n in range(50, 10000))
 
 
+def _runs_computing(run: Run) -> bool:
+    """Two runs side by side (``--runs 2``), each in a worker process that has computed for a while."""
+    return _workers(run, cpu_seconds=3.0) >= 2
+
+
 @pytest.mark.parametrize("how", ["interrupt", "kill"])
-def test_design_interrupted_leaves_no_out_folder_and_no_workers(tmp_path, how):
+@pytest.mark.parametrize(
+    ("extra", "ready"), [((), _evaluating), (("--runs", "2"), _runs_computing)], ids=["evaluators", "runs"]
+)
+def test_design_interrupted_leaves_no_out_folder_and_no_workers(tmp_path, how, extra, ready):
     out = tmp_path / "out"
-    run = _design(tmp_path, out)
-    run.wait_for(lambda: _evaluating(run), "evaluations in two workers")
+    run = _design(tmp_path, out, extra)
+    run.wait_for(lambda: ready(run), "two worker processes at work")
     status = getattr(run, how)()
     if how == "interrupt":
         assert status == 130, run.stderr[-2000:]
@@ -187,23 +195,6 @@ def test_design_interrupted_leaves_no_out_folder_and_no_workers(tmp_path, how):
         assert status == -signal.SIGKILL
     assert run.orphans() == []
     assert not out.exists()  # outputs are staged in a hidden folder, renamed into place only at the end
-
-
-@pytest.mark.parametrize("how", ["interrupt", "kill"])
-def test_design_runs_side_by_side_interrupted_leave_no_folder_and_no_workers(tmp_path, how):
-    out = tmp_path / "out"
-    argv = [sys.executable, "-m", "moirs_gym.cli", "design", "--task", CASE, "--agent", "ga", "--runs", "2"]
-    argv += ["--budget", "100000", "--generations", "100000", "--workers", "2", "--out", str(out)]
-    run = Run(argv, tmp_path)
-    run.wait_for(lambda: _workers(run, cpu_seconds=3.0) >= 2, "two runs computing side by side")
-    status = getattr(run, how)()
-    if how == "interrupt":
-        assert status == 130, run.stderr[-2000:]
-        _said_interrupted(run.stderr, "moirs-gym")
-    else:
-        assert status == -signal.SIGKILL
-    assert run.orphans() == []
-    assert not out.exists()
 
 
 # -- evaluate.py -------------------------------------------------------------------------------------
