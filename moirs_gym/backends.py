@@ -74,11 +74,6 @@ def _chunksize(n: int, workers: int) -> int:
     return max(1, n // (4 * workers))  # a few chunks per worker: balanced, few round trips
 
 
-def _indexed(job: tuple[Callable, int, Any]) -> tuple[int, Any]:
-    fn, i, item = job
-    return i, fn(item)
-
-
 class WorkerDied(ChildProcessError):
     """A local worker process died under a pool (e.g. killed for memory): the work it held is lost."""
 
