@@ -343,14 +343,14 @@ def plot_convergence(rows: list[dict], path: Path, title: str, seed: int | None 
     fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
     try:
         feasible = any(r["best_objective"] is not None for r in rows)
-        for k, (seed, run) in enumerate(runs.items()):
+        for k, (run_seed, run) in enumerate(runs.items()):
             gens = [r["generation"] for r in run]
             color = f"C{k % 10}" if len(runs) > 1 else "tab:blue" if feasible else "tab:red"
             if feasible:
                 y = [float("nan") if r["best_objective"] is None else r["best_objective"] for r in run]
             else:
                 y = [r["best_fitness"] for r in run]
-            ax.plot(gens, y, "-o", ms=3, color=color, label=f"seed {seed}")
+            ax.plot(gens, y, "-o", ms=3, color=color, label=f"seed {run_seed}")
         if feasible:
             ax.set_ylabel("objective: sum of rms joint torques [Nm]", color="tab:blue" if len(runs) == 1 else "k")
         else:
@@ -360,8 +360,8 @@ def plot_convergence(rows: list[dict], path: Path, title: str, seed: int | None 
         ax.set_xlabel("generation")
         ax2 = ax.twinx()
         # With several runs: the DoF of run `seed`'s best design, dashed in its colour.
-        k = list(runs).index(seed) if seed in runs else 0
-        seed, best = list(runs.items())[k]
+        seed = seed if seed in runs else next(iter(runs))
+        k, best = list(runs).index(seed), runs[seed]
         color, style = ("tab:orange", "-") if len(runs) == 1 else (f"C{k % 10}", "--")
         gens = [r["generation"] for r in best]
         ax2.step(gens, [r["best_dof"] for r in best], style, where="post", color=color)

@@ -157,3 +157,20 @@ def test_check_runs_names_the_value():
     with pytest.raises(AgentError, match="runs must be 1 to 100, got 101"):
         check_runs("ga", 101)
     check_runs("ppo", 1)  # one run of any designer
+
+
+def test_convergence_draws_the_dof_of_the_run_that_found_the_design(tmp_path, monkeypatch, singles):
+    """The right axis of convergence.png: the DoF line of the seed named, not of the last run drawn."""
+    import matplotlib.figure
+
+    from moirs_gym.design_run import plot_convergence
+
+    _, runs = singles
+    rows = merge_results(runs, seconds=0.0).history
+    drawn = []
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda fig, path: drawn.append(fig))
+    for seed in (0, 1, 2):
+        plot_convergence(rows, tmp_path / "c.png", "t", seed)
+        dof = drawn[-1].axes[1].lines[0].get_ydata()
+        assert list(dof) == [r["best_dof"] for r in runs[seed].history]
+        assert f"of seed {seed}" in drawn[-1].axes[1].get_ylabel()
