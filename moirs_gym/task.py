@@ -14,6 +14,7 @@ import hashlib
 import json
 import math
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -434,6 +435,23 @@ class TaskLoader(yaml.SafeLoader):
 
 
 TaskLoader.add_constructor("tag:yaml.org,2002:int", TaskLoader.construct_int)
+
+# Plain scalars read as YAML 1.2 (and JSON) read them, not as PyYAML's YAML 1.1: 1e-3 and 1.0e3 are numbers
+# (1.1 wants a dot and a signed exponent, so a file json.dump wrote could fail), only true/false are
+# booleans (1.1 turns "no", "off" and "y" into False) and dates stay strings.
+_YAML11 = {"tag:yaml.org,2002:bool", "tag:yaml.org,2002:float", "tag:yaml.org,2002:timestamp"}
+TaskLoader.yaml_implicit_resolvers = {
+    first: [(tag, regexp) for tag, regexp in resolvers if tag not in _YAML11]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+TaskLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF")
+)
+TaskLoader.add_implicit_resolver(  # after int's, so "12" stays an int
+    "tag:yaml.org,2002:float",
+    re.compile(r"^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"),
+    list("-+0123456789."),
+)
 
 
 def parse_task_text(text: str, source: str = "task") -> Any:

@@ -187,6 +187,38 @@ def test_json_task_file(tmp_path: Path):
     assert load_task(p) == task_from_dict(GOOD)
 
 
+def test_numbers_as_json_writes_them(tmp_path: Path):
+    """1e-05 (json.dump's way) and 1e-3 are numbers, as in JSON and YAML 1.2 (PyYAML's YAML 1.1 reads strings)."""
+    d = {**GOOD, "safety_margin": 1e-05, "tsls": [{"position": [0.35, 1e-05, 0.35]}]}
+    p = tmp_path / "t.json"
+    p.write_text(json.dumps(d))
+    assert "1e-05" in p.read_text()
+    assert load_task(p) == task_from_dict(d)
+    p = tmp_path / "t.yaml"
+    p.write_text("name: t\nsafety_margin: 1e-3\ntolerance: {position: 2E-3}\ntsls: [{position: [0.35, 0.25, 1.0e0]}]\n")
+    t = load_task(p)
+    assert (t.safety_margin, t.tolerance_position, t.tsls[0].position[2]) == (0.001, 0.002, 1.0)
+
+
+@pytest.mark.parametrize("word", ["no", "off", "yes", "on", "n"])
+def test_only_true_and_false_are_booleans(tmp_path: Path, word: str):
+    """YAML 1.1's other booleans are refused, not read as a silent True or False."""
+    p = tmp_path / "t.yaml"
+    p.write_text(f"name: t\nfloor: {word}\ntsls: [{{position: [0.35, 0.25, 0.35]}}]\n")
+    with pytest.raises(TaskError) as err:
+        load_task(p)
+    assert err.value.field == "floor" and f"got {word!r}" in str(err.value), str(err.value)
+    p.write_text(f"name: {word}\nfloor: False\ntsls: [{{position: [0.35, 0.25, 0.35]}}]\n")
+    t = load_task(p)
+    assert t.name == word and t.floor is False
+
+
+def test_a_date_like_name_stays_a_string(tmp_path: Path):
+    p = tmp_path / "t.yaml"
+    p.write_text("name: 2024-01-01\ntsls: [{position: [0.35, 0.25, 0.35]}]\n")
+    assert load_task(p).name == "2024-01-01"
+
+
 @pytest.mark.parametrize("case", CASES)
 def test_case_files_load(case: str):
     t = load_task(ENVS / f"{case}.yaml")
