@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from moirs_gym.design import Design
+from moirs_gym.errors import raise_if_interrupted
 from moirs_gym.evaluator import Evaluation, EvaluatorPool, Settings
 from moirs_gym.library import load_library
 from moirs_gym.task import Task
@@ -125,6 +126,7 @@ class Archive:
                     self.best = d
             if self.progress is not None:
                 self.progress(self.used, self.status())
+            raise_if_interrupted()  # a Ctrl-C that something swallowed during the evaluations
         return [self.evaluations.get(d) for d in designs]
 
     def status(self) -> str:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from moirs_gym import limits
 from moirs_gym.design import Design
-from moirs_gym.errors import InputError, run_main
+from moirs_gym.errors import InputError, interrupted, run_main
 from moirs_gym.outdir import OutputClaim, claim_file, claim_output, out_path
 from moirs_gym.task import load_task
 
@@ -427,7 +427,9 @@ def cmd_design(args: argparse.Namespace) -> int:
                 prefer=args.prefer,
                 min_dof_factor=args.min_dof_factor,
             )
-        except KeyboardInterrupt:
+        except BaseException as e:
+            if not (isinstance(e, KeyboardInterrupt) or interrupted()):  # numba can turn Ctrl-C into a SystemError
+                raise
             bar.close()  # ends the bar's line, so the message gets a line of its own
             # Outputs are staged and renamed into place at the end, so nothing partial is left behind.
             print(f"{PROG}: interrupted; {args.out} left as it was", file=sys.stderr)

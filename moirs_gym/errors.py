@@ -7,7 +7,9 @@ its traceback. Entry points use :func:`run_main` so they all report the same way
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
@@ -30,12 +32,36 @@ def program_name(script: str, entry_point: str) -> str:
     return entry_point if Path(sys.argv[0]).name == entry_point else script
 
 
+_ctrl_c = threading.Event()  # set by Ctrl-C during run_main's body, even if something swallowed it
+
+
+def _on_ctrl_c(signum: int, frame: object) -> None:
+    _ctrl_c.set()
+    raise KeyboardInterrupt  # as Python's own handler does
+
+
+def interrupted() -> bool:
+    """Whether Ctrl-C was pressed during this entry point's run."""
+    return _ctrl_c.is_set()
+
+
+def raise_if_interrupted() -> None:
+    """Raise KeyboardInterrupt if Ctrl-C was pressed: a library can swallow the first one (trimesh's
+    import guards catch BaseException), and the run must stop all the same."""
+    if _ctrl_c.is_set():
+        raise KeyboardInterrupt
+
+
 def run_main(prog: str, body: Callable[[], int]) -> int:
     """Run an entry point's ``body``; an :class:`InputError` or a file-system error becomes one line.
 
     ``OSError`` counts as input too: it is about a path the user named (an unwritable ``--out``, a
-    full disk), and its message names the path.
+    full disk), and its message names the path. Ctrl-C is remembered (:func:`interrupted`), and an
+    error it set off inside a library (numba reports one as a ``SystemError``) exits as interrupted.
     """
+    _ctrl_c.clear()
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, _on_ctrl_c) if main else None
     try:
         return body()
     except InputError as e:
@@ -44,3 +70,11 @@ def run_main(prog: str, body: Callable[[], int]) -> int:
     except OSError as e:
         print(f"{prog}: error: {one_line(e)}", file=sys.stderr)
         return EXIT_INPUT
+    except Exception:
+        if not interrupted():
+            raise
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        if main and previous is not None:
+            signal.signal(signal.SIGINT, previous)

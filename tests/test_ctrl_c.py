@@ -1,0 +1,48 @@
+"""Ctrl-C that a library swallows or turns into another error still stops a run as interrupted, in process."""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+from pathlib import Path
+
+import pytest
+
+
+def _swallow_ctrl_c_at_first_evaluation(monkeypatch, then: BaseException | None = None) -> list:
+    """The first evaluation gets a Ctrl-C and swallows it, as trimesh's import guards (``except
+    BaseException``) do when it lands in their import; ``then`` is raised afterwards (numba reports
+    a Ctrl-C during its cache loading as a SystemError)."""
+    from moirs_gym import evaluator
+
+    calls: list = []
+    real = evaluator.Evaluator.evaluate
+
+    def evaluate(self, *args, **kwargs):
+        if not calls:
+            calls.append(1)
+            with contextlib.suppress(BaseException):  # the library's swallowing
+                signal.raise_signal(signal.SIGINT)
+            if then is not None:
+                raise then
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(evaluator.Evaluator, "evaluate", evaluate)
+    return calls
+
+
+@pytest.mark.parametrize(
+    "then", [None, SystemError("returned a result with an exception set")], ids=["swallowed", "turned-into-an-error"]
+)
+def test_a_ctrl_c_a_library_swallows_still_stops_the_design(tmp_path: Path, monkeypatch, capsys, then):
+    """Before, such a Ctrl-C was lost and the run went on to the end (or ended in a traceback)."""
+    from moirs_gym import cli
+
+    calls = _swallow_ctrl_c_at_first_evaluation(monkeypatch, then)
+    out = tmp_path / "out"
+    args = ["design", "--task", "case-I-A", "--agent", "ga", "--budget", "60", "--workers", "1"]
+    code = cli.main([*args, "--surrogate", "none", "--no-verify", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert calls and code == 130, err[-2000:]
+    assert "interrupted" in err and "Traceback" not in err
+    assert not out.exists()
