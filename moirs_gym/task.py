@@ -111,6 +111,18 @@ class Obstacle:
 
         return np.eye(3) if not any(self.rpy_deg) else rpy_matrix(np.radians(self.rpy_deg))
 
+    def contains(self, point: tuple[float, float, float]) -> bool | None:
+        """Whether ``point`` lies strictly inside this box, sphere or cylinder; None for a mesh (not tested)."""
+        if self.type == MESH:
+            return None
+        local = self.rotation().T @ (np.asarray(point, dtype=float) - self.center)
+        if self.type == "sphere":
+            return bool(np.linalg.norm(local) < self.radius)
+        h = self.half_extents()
+        if self.type == "cylinder":
+            return bool(np.hypot(local[0], local[1]) < self.radius and abs(local[2]) < h[2])
+        return bool(np.all(np.abs(local) < h))
+
 
 @dataclass(frozen=True)
 class Task:
@@ -369,7 +381,24 @@ def task_from_dict(d: Any, base_dir: str | Path | None = None) -> Task:
         raise TaskError(
             "obstacles", f"its meshes have {triangles} triangles; a task has at most {MAX_TASK_MESH_TRIANGLES}"
         )
-    return dataclasses.replace(task, obstacles=built)
+    task = dataclasses.replace(task, obstacles=built)
+    _check_reachable_places(task)
+    return task
+
+
+def _check_reachable_places(task: Task) -> None:
+    """Refuse a TSL no arm could ever reach: below the floor or inside a box, sphere or cylinder (tool0 would
+    stand in it); a design run would otherwise spend its whole budget and report only "infeasible"."""
+    for i, t in enumerate(task.tsls):
+        if task.floor and t.position[2] < 0:
+            raise TaskError(
+                f"tsls[{i}].position", f"{shown(list(t.position))} is below the floor (z < 0 with floor: true)"
+            )
+        for j, o in enumerate(task.obstacles):
+            if o.contains(t.position):
+                raise TaskError(
+                    f"tsls[{i}].position", f"{shown(list(t.position))} lies inside obstacles[{j}] (a {o.type})"
+                )
 
 
 def _triangles(o: Obstacle) -> int:

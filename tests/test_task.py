@@ -213,6 +213,41 @@ def test_only_true_and_false_are_booleans(tmp_path: Path, word: str):
     assert t.name == word and t.floor is False
 
 
+@pytest.mark.parametrize(
+    ("obstacle", "inside", "outside"),
+    [
+        ({"type": "box", "center": [0.3, 0.3, 0.3], "size": [0.2, 0.1, 0.1]}, [0.39, 0.3, 0.3], [0.41, 0.3, 0.3]),
+        (
+            {"type": "box", "center": [0.3, 0.3, 0.3], "size": [0.2, 0.1, 0.1], "rpy_deg": [0, 0, 90]},
+            [0.3, 0.39, 0.3],
+            [0.39, 0.3, 0.3],
+        ),
+        ({"type": "sphere", "center": [0.3, 0.3, 0.3], "radius": 0.1}, [0.36, 0.36, 0.3], [0.38, 0.38, 0.3]),
+        (
+            {"type": "cylinder", "center": [0.3, 0.3, 0.3], "radius": 0.05, "length": 0.4},
+            [0.3, 0.34, 0.49],
+            [0.3, 0.34, 0.51],
+        ),
+    ],
+    ids=["box", "turned-box", "sphere", "cylinder"],
+)
+def test_a_tsl_inside_an_obstacle_is_refused(obstacle: dict, inside: list, outside: list):
+    """No arm reaches a TSL inside a solid: refused up front, naming the TSL and the obstacle."""
+    base = {"name": "t", "obstacles": [{"type": "box", "center": [-0.5, -0.5, 0.1], "size": [0.1] * 3}, obstacle]}
+    with pytest.raises(TaskError) as err:
+        task_from_dict({**base, "tsls": [{"position": [0.1, 0.6, 0.5]}, {"position": inside}]})
+    assert err.value.field == "tsls[1].position" and "inside obstacles[1]" in str(err.value), str(err.value)
+    assert task_from_dict({**base, "tsls": [{"position": outside}]}).obstacles[1].contains(outside) is False
+
+
+def test_a_tsl_below_the_floor_is_refused_unless_there_is_no_floor():
+    d = {"name": "t", "tsls": [{"position": [0.3, 0.2, -0.05]}]}
+    with pytest.raises(TaskError) as err:
+        task_from_dict(d)
+    assert err.value.field == "tsls[0].position" and "below the floor" in str(err.value)
+    assert task_from_dict({**d, "floor": False}).tsls[0].position[2] == -0.05
+
+
 def test_a_date_like_name_stays_a_string(tmp_path: Path):
     p = tmp_path / "t.yaml"
     p.write_text("name: 2024-01-01\ntsls: [{position: [0.35, 0.25, 0.35]}]\n")
