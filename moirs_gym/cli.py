@@ -480,8 +480,9 @@ def design_summary(outcome) -> str:
     """One line: the returned design and its verdict (feasible, path verified or why not)."""
     e = outcome.result.evaluation
     if outcome.status == "no feasible design":
-        failing = ", ".join(k for k, ok in e.constraints.items() if not ok)
-        return f"no feasible design found; best infeasible: {e.composition} ({e.dof} DoF), fails {failing}"
+        from moirs_gym.report import failing_tsls
+
+        return f"no feasible design found; best infeasible: {e.composition} ({e.dof} DoF), fails {failing_tsls(e)}"
     head = f"design: {e.composition} ({e.dof} DoF), feasible, objective {e.objective:.3f} Nm"
     chosen = outcome.chosen
     if outcome.prefer == "min-dof":

@@ -49,7 +49,7 @@ from moirs_gym.agents.common import (
 )
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError
-from moirs_gym.files import json_text
+from moirs_gym.files import json_text, write_atomic
 from moirs_gym.outdir import OutputClaim
 from moirs_gym.task import Task
 from moirs_gym.workers import AUTO
@@ -690,7 +690,7 @@ def finish_run(
     those of the returned design; design.json, pareto.csv, pareto.png and report.md hold the front
     and every design tried and why each failed.
     """
-    from moirs_gym.report import write_verification
+    from moirs_gym.report import infeasible_markdown, write_verification
     from moirs_gym.urdf import as_chain
 
     _check_selection(prefer, min_dof_factor)  # before any path is planned
@@ -731,4 +731,9 @@ def finish_run(
                 runs=result.params.get("runs"),
                 design_seed=result.params.get("design_seed"),
             )
+        elif verify and not result.feasible:  # what failed where, in place of the path check
+            text = infeasible_markdown(
+                result.evaluation, task, result.params.get("runs"), result.params.get("design_seed")
+            )
+            write_atomic(Path(stage) / "report.md", text)
     return RunOutcome(claim.path, result, status, tried, front, chosen, prefer, min_dof_factor)

@@ -186,6 +186,53 @@ def write_verification(
     return files
 
 
+def failing_tsls(evaluation) -> str:
+    """Which constraints an evaluation fails, each with the TSLs that fail it (1-based, as in the reports),
+    e.g. ``reachability (TSL 3: 1.470 m off), collision (TSL 1)``."""
+    checks = {
+        "reachability": lambda t: not t.reached,
+        "collision": lambda t: t.reached and not t.collision_free,
+        "torque": lambda t: t.reached and not t.within_torque,
+    }
+    parts = []
+    for name, ok in evaluation.constraints.items():
+        if ok:
+            continue
+        bad = [t for t in evaluation.tsls if name in checks and checks[name](t)]
+        shown = [
+            f"TSL {t.index + 1}" + (f": {t.position_error:.3f} m off" if name == "reachability" else "") for t in bad
+        ]
+        parts.append(name + (f" ({', '.join(shown)})" if shown else ""))
+    return ", ".join(parts)
+
+
+def infeasible_markdown(evaluation, task: Task, runs: list[dict] | None = None, design_seed: int | None = None) -> str:
+    """report.md of a run that found no feasible design: its best design and, per TSL, what failed there."""
+    e = evaluation
+    lines = [
+        f"# No feasible design for {task.name}",
+        "",
+        f"No design the run evaluated reaches every TSL without collision and within its actuators' torques. "
+        f"Its best design, `{e.composition}` ({e.dof} DoF), fails {failing_tsls(e)}.",
+        "",
+        "| TSL | position [m] | mode | reached | position error [m] | angle error [°] | clearance [m] | torque ok |",
+        "|---:|---|---|---|---:|---:|---:|---|",
+    ]
+    for t, r in zip(task.tsls, e.tsls, strict=True):
+        where = ", ".join(f"{x:.3f}" for x in t.position)
+        lines.append(
+            f"| {r.index + 1} | {where} | {t.mode} | {'yes' if r.reached else 'no'} | {r.position_error:.3f} | "
+            f"{r.angle_error_deg:.1f} | {r.min_distance:.3f} | {'yes' if r.within_torque else 'no'} |"
+        )
+    lines += [
+        "",
+        f"A TSL missed by far may lie beyond any arm's reach from the base at {list(task.base_position)}; one "
+        f"missed by little, or a collision, may yield to a larger `--budget` or more `--runs`.",
+    ]
+    text = "\n".join(lines) + "\n"
+    return text + (runs_markdown(runs, design_seed) if runs else "")
+
+
 def runs_markdown(runs: list[dict], design_seed: int | None) -> str:
     """The independent runs of ``moirs-gym design --runs`` (a section of report.md): each one's best design."""
     lines = ["", "## Runs", "", f"{len(runs)} independent runs; the design above was found by seed {design_seed}.", ""]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -242,3 +243,21 @@ def test_choose_refuses_a_bad_preference_or_factor():
     with pytest.raises(InputError, match="min_dof_factor must be at least 1"):
         choose([], "min-dof", float("nan"))
     assert choose([], "objective") is None  # an empty front: nothing to return
+
+
+def test_no_feasible_design_names_the_tsl_it_fails_and_writes_a_report(tmp_path, capsys):
+    """A TSL out of every arm's reach: the summary and report.md say which TSL and by how much."""
+    task = tmp_path / "far.yaml"
+    task.write_text("name: far\ntsls:\n  - {position: [0.35, 0.25, 0.35]}\n  - {position: [3.0, 0.0, 0.5]}\n")
+    out = tmp_path / "run"
+    args = ["design", "--task", str(task), "--agent", "random", "--budget", "20", "--out", str(out)]
+    assert main(args) == EXIT_NO_DESIGN
+    printed = capsys.readouterr().out
+    assert re.search(r"fails reachability \(TSL 2: \d\.\d{3} m off\)", printed), printed
+    report = (out / "report.md").read_text()
+    assert report.startswith("# No feasible design for far") and "fails reachability (TSL 2:" in report
+    rows = [line for line in report.splitlines() if line.startswith("| 2 | 3.000, 0.000, 0.500 |")]
+    assert len(rows) == 1 and "| no |" in rows[0]
+    assert "report.md" in json.loads((out / ".moirs-gym.json").read_text())["files"]
+    assert main([*args, "--overwrite", "--no-verify"]) == EXIT_NO_DESIGN
+    assert not (out / "report.md").exists()  # no check, no report (as for a feasible design)
