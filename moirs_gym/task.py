@@ -498,7 +498,19 @@ def parse_task_text(text: str, source: str = "task") -> Any:
     except _Refused as e:
         raise TaskError("file", f"{shown(source)}: {e}") from None
     except yaml.YAMLError as e:
-        raise TaskError("file", f"{shown(source)} is not valid YAML/JSON: {e}") from None
+        raise TaskError("file", f"{shown(source)} is not valid YAML/JSON: {_yaml_problem(e)}") from None
+
+
+def _yaml_problem(e: yaml.YAMLError) -> str:
+    """PyYAML's complaint by line and column, without its snippet and its name for the text ("<unicode string>")."""
+    problem, mark = getattr(e, "problem", None), getattr(e, "problem_mark", None)
+    if problem is None or mark is None:
+        return str(e).replace(' in "<unicode string>"', "")
+    text = f"line {mark.line + 1}, column {mark.column + 1}: {problem}"
+    context, start = getattr(e, "context", None), getattr(e, "context_mark", None)
+    if context and start is not None:
+        text += f" ({context} from line {start.line + 1}, column {start.column + 1})"
+    return text
 
 
 def load_task(path: str | Path) -> Task:

@@ -102,7 +102,10 @@ def test_design_rejects_bad_arguments(tmp_path, capsys):
     assert (
         main(["design", "--task", task, "--agent", "random", "--generations", "3", "--out", str(tmp_path / "b")]) == 2
     )
-    assert "generations" in capsys.readouterr().err
+    assert "--agent random takes no --generations" in capsys.readouterr().err  # the flag, as given
+    model = str(Path(__file__).resolve().parents[1] / "assets" / "policies" / "ppo_dense_v1.policy.zip")
+    assert main(["design", "--task", task, "--agent", "ga", "--model", model, "--out", str(tmp_path / "c")]) == 2
+    assert "--agent ga takes no --model\n" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
 
 

@@ -130,7 +130,7 @@ def test_not_a_mapping_names_the_task():
 BAD_FILES = [
     # (file name, content or None for no file, field named, text the message must contain)
     ("nope.yaml", None, "file", "nope.yaml"),
-    ("bad.yaml", "name: t\ntsls: [{position: [0, 0\n", "file", "not valid YAML"),
+    ("bad.yaml", "name: t\ntsls: [{position: [0, 0\n", "file", "not valid YAML/JSON: line 3, column 1: expected ','"),
     ("empty.yaml", "", "task", "None"),
     ("list.yaml", "- name: t\n", "task", "[{'name': 't'}]"),
     ("scalar.json", "42", "task", "42"),
@@ -153,6 +153,7 @@ def test_bad_task_file(tmp_path: Path, name: str, content: str | None, field: st
     with pytest.raises(TaskError) as err:
         load_task(p)
     assert err.value.field == field and text in str(err.value), str(err.value)
+    assert "<unicode string>" not in str(err.value)
 
 
 @pytest.mark.parametrize(
