@@ -381,24 +381,21 @@ def task_from_dict(d: Any, base_dir: str | Path | None = None) -> Task:
         raise TaskError(
             "obstacles", f"its meshes have {triangles} triangles; a task has at most {MAX_TASK_MESH_TRIANGLES}"
         )
-    task = dataclasses.replace(task, obstacles=built)
-    _check_reachable_places(task)
-    return task
+    return dataclasses.replace(task, obstacles=built)
 
 
-def _check_reachable_places(task: Task) -> None:
-    """Refuse a TSL no arm could ever reach: below the floor or inside a box, sphere or cylinder (tool0 would
-    stand in it); a design run would otherwise spend its whole budget and report only "infeasible"."""
+def unreachable_tsl(task: Task) -> TaskError | None:
+    """The error for the first TSL no arm can reach (below the floor, or inside a box, sphere or cylinder:
+    tool0 would stand in it), None if there is none. A design run refuses such a task, which would
+    otherwise spend its whole budget and report only "infeasible"; evaluating designs on it is fine."""
     for i, t in enumerate(task.tsls):
+        where = f"tsls[{i}].position"
         if task.floor and t.position[2] < 0:
-            raise TaskError(
-                f"tsls[{i}].position", f"{shown(list(t.position))} is below the floor (z < 0 with floor: true)"
-            )
+            return TaskError(where, f"{shown(list(t.position))} is below the floor (z < 0 with floor: true)")
         for j, o in enumerate(task.obstacles):
             if o.contains(t.position):
-                raise TaskError(
-                    f"tsls[{i}].position", f"{shown(list(t.position))} lies inside obstacles[{j}] (a {o.type})"
-                )
+                return TaskError(where, f"{shown(list(t.position))} lies inside obstacles[{j}] (a {o.type})")
+    return None
 
 
 def _triangles(o: Obstacle) -> int:

@@ -264,3 +264,16 @@ def test_no_feasible_design_names_the_tsl_it_fails_and_writes_a_report(tmp_path,
     assert "report.md" in json.loads((out / ".moirs-gym.json").read_text())["files"]
     assert main([*args, "--overwrite", "--no-verify"]) == EXIT_NO_DESIGN
     assert not (out / "report.md").exists()  # no check, no report (as for a feasible design)
+
+
+def test_design_refuses_a_tsl_inside_an_obstacle_before_any_work(tmp_path, capsys):
+    task = tmp_path / "blocked.yaml"
+    task.write_text(
+        "name: blocked\ntsls:\n  - {position: [0.35, 0.25, 0.35]}\n  - {position: [0.3, 0.0, 0.3]}\n"
+        "obstacles:\n  - {type: box, center: [0.3, 0.0, 0.3], size: [0.2, 0.2, 0.2]}\n"
+    )
+    out = tmp_path / "run"
+    assert main(["design", "--task", str(task), "--agent", "ga", "--budget", "20", "--out", str(out)]) == 2
+    assert "error: tsls[1].position: [0.3, 0.0, 0.3] lies inside obstacles[0] (a box)" in capsys.readouterr().err
+    assert not out.exists()
+    assert main(["evaluate", "H1-H2-L3(S1)", "--task", str(task)]) in (0, 1)  # evaluating a design there is fine

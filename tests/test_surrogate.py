@@ -248,7 +248,7 @@ def test_a_task_the_screen_cannot_read_runs_the_plain_ga_by_default(tmp_path, ca
 
     text = (ROOT / "envs" / "case_I_A.yaml").read_text()
     task = tmp_path / "five.yaml"
-    task.write_text(text.replace("tsls:\n", "tsls:\n  - {position: [0.3, 0.3, 0.6]}\n", 1))
+    task.write_text(text.replace("tsls:\n", "tsls:\n  - {position: [0.3, 0.3, 0.9]}\n", 1))  # clear of the boxes
     args = ["design", "--agent", "ga", "--task", str(task), "--budget", "20", "--population", "10", "--no-verify"]
     assert cli_main([*args, "--out", str(tmp_path / "plain")]) in (3, 4)
     err = capsys.readouterr().err

@@ -12,7 +12,7 @@ import pytest
 import yaml
 from edits import DELETE, with_item
 
-from moirs_gym.task import Task, TaskError, load_task, save_task, task_from_dict
+from moirs_gym.task import Task, TaskError, load_task, save_task, task_from_dict, unreachable_tsl
 
 ENVS = Path(__file__).resolve().parents[1] / "envs"
 CASES = ["case_I_A", "case_I_B", "case_II_A", "case_II_B", "case_III"]
@@ -232,21 +232,19 @@ def test_only_true_and_false_are_booleans(tmp_path: Path, word: str):
     ],
     ids=["box", "turned-box", "sphere", "cylinder"],
 )
-def test_a_tsl_inside_an_obstacle_is_refused(obstacle: dict, inside: list, outside: list):
-    """No arm reaches a TSL inside a solid: refused up front, naming the TSL and the obstacle."""
+def test_a_tsl_inside_an_obstacle_is_found_unreachable(obstacle: dict, inside: list, outside: list):
+    """No arm reaches a TSL inside a solid: named with the obstacle (a design run refuses it up front)."""
     base = {"name": "t", "obstacles": [{"type": "box", "center": [-0.5, -0.5, 0.1], "size": [0.1] * 3}, obstacle]}
-    with pytest.raises(TaskError) as err:
-        task_from_dict({**base, "tsls": [{"position": [0.1, 0.6, 0.5]}, {"position": inside}]})
-    assert err.value.field == "tsls[1].position" and "inside obstacles[1]" in str(err.value), str(err.value)
-    assert task_from_dict({**base, "tsls": [{"position": outside}]}).obstacles[1].contains(outside) is False
+    error = unreachable_tsl(task_from_dict({**base, "tsls": [{"position": [0.1, 0.6, 0.5]}, {"position": inside}]}))
+    assert error.field == "tsls[1].position" and "inside obstacles[1]" in str(error), str(error)
+    assert unreachable_tsl(task_from_dict({**base, "tsls": [{"position": outside}]})) is None
 
 
-def test_a_tsl_below_the_floor_is_refused_unless_there_is_no_floor():
+def test_a_tsl_below_the_floor_is_unreachable_unless_there_is_no_floor():
     d = {"name": "t", "tsls": [{"position": [0.3, 0.2, -0.05]}]}
-    with pytest.raises(TaskError) as err:
-        task_from_dict(d)
-    assert err.value.field == "tsls[0].position" and "below the floor" in str(err.value)
-    assert task_from_dict({**d, "floor": False}).tsls[0].position[2] == -0.05
+    error = unreachable_tsl(task_from_dict(d))
+    assert error.field == "tsls[0].position" and "below the floor" in str(error)
+    assert unreachable_tsl(task_from_dict({**d, "floor": False})) is None
 
 
 def test_a_date_like_name_stays_a_string(tmp_path: Path):
