@@ -76,5 +76,6 @@ def run_main(prog: str, body: Callable[[], int]) -> int:
         print(f"{prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:
+        _ctrl_c.clear()  # a caller's own code after this run (a test, a notebook) must not see it
         if main and previous is not None:
             signal.signal(signal.SIGINT, previous)

@@ -46,3 +46,6 @@ def test_a_ctrl_c_a_library_swallows_still_stops_the_design(tmp_path: Path, monk
     assert calls and code == 130, err[-2000:]
     assert "interrupted" in err and "Traceback" not in err
     assert not out.exists()
+    from moirs_gym.errors import interrupted
+
+    assert not interrupted()  # forgotten once the command returns: later runs in this process go on
