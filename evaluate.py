@@ -19,7 +19,8 @@ summary table: per agent and budget, success rate = share of feasible designs, m
 the feasible ones, mean DoF, evaluations used, wall time) and ``success.png`` (success rate against
 evaluations used), all atomically.
 Each finished run is appended to ``OUT/runs.partial.jsonl`` (removed when the files are written):
-rerunning the same command after a crash or Ctrl-C runs only the missing runs.
+rerunning the same command after a crash or Ctrl-C runs only the missing runs (another command into
+that folder is refused while the journal holds runs it does not ask for).
 ``--combine DIR ... --out DIR`` merges the runs of earlier output folders into one set of files (a
 study run in pieces: one table and one plot).
 
@@ -634,6 +635,20 @@ def run_combine(args: argparse.Namespace) -> int:
     return 0
 
 
+def _keep_this_study(done: dict[str, dict], wanted: set[str], journal: Path) -> dict[str, dict]:
+    """The journalled runs, if all are of this command's study. Runs of another (another command was
+    interrupted in this folder) are refused: finishing this study would drop them with the journal."""
+    other = [k for k in done if k not in wanted]
+    if other:
+        example = json.loads(other[0])
+        raise UsageError(
+            f"--out {journal.parent} holds {len(other)} finished run(s) of another, interrupted study (e.g. agent "
+            f"{example[0]}, budget {example[2]}, seed {example[4]}): rerun that study's command to finish it, give "
+            "another --out, or pass --overwrite to replace it"
+        )
+    return done
+
+
 def run_agents(args: argparse.Namespace) -> int:
     """Run the study; every finished run is journalled in --out, so a rerun after a crash skips it."""
     from moirs_gym import backends
@@ -650,6 +665,7 @@ def run_agents(args: argparse.Namespace) -> int:
     ) as claim:
         journal = claim.path / JOURNAL
         done = read_journal(journal)
+        done = _keep_this_study(done, {_job_key(j) for j in jobs}, journal)
         todo = [j for j in jobs if _job_key(j) not in done]
         if len(todo) < len(jobs):
             print(f"{PROG}: reusing {len(jobs) - len(todo)} finished runs from {journal}", file=sys.stderr)

@@ -137,6 +137,25 @@ def test_a_rerun_after_a_crash_reuses_the_journalled_runs(tmp_path):
     assert not (out / evaluate.JOURNAL).exists()
 
 
+def test_another_command_into_an_interrupted_study_is_refused_not_dropping_its_runs(tmp_path, capsys):
+    """Finishing another study there removed the journal, and with it the interrupted study's runs."""
+    out = tmp_path / "study"
+    argv = ["--agents", "random", "--tasks", *CASES, "--budget", "3", "--out", str(out)]
+    assert evaluate.main(argv) == 0
+    first = json.loads((out / "results.json").read_text())["runs"]
+    theirs = {"job": ["random", "random", 5, ["file", CASES[1]], 0, None], "row": {**first[1], "budget": 5}}
+    ours = {"job": ["random", "random", 3, ["file", CASES[0]], 0, None], "row": {**first[0], "seconds": 12345.0}}
+    journal = "".join(json.dumps(entry) + "\n" for entry in (ours, theirs))
+    (out / evaluate.JOURNAL).write_text(journal)
+    assert evaluate.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "holds 1 finished run(s) of another, interrupted study (e.g. agent random, budget 5, seed 0)" in err
+    assert (out / evaluate.JOURNAL).read_text() == journal  # untouched
+    assert evaluate.main([*argv, "--overwrite"]) == 0  # replaces it: a study of this command's runs only
+    rows = json.loads((out / "results.json").read_text())["runs"]
+    assert len(rows) == 2 and {r["budget"] for r in rows} == {3}
+
+
 def test_design_v1_rows_are_scored_with_intervals_and_an_iqm_over_seeds(tmp_path):
     """random-dense test tasks have references: every run gets its score, the summary its CIs and IQM."""
     from moirs_gym.references import reference_for, score
