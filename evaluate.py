@@ -73,6 +73,7 @@ RUN_COLUMNS = (
     "seconds",
     "reference_objective",
     "score",
+    "model",
 )
 DEFAULT_BUDGETS, DEFAULT_SPLIT, DEFAULT_N_TASKS = "16,200", "test", 20  # agent mode's
 MAX_RUNS = 100_000  # runs of one study (agents x seeds x tasks x budgets)
@@ -266,6 +267,7 @@ def run_job(job: Job) -> dict[str, Any]:
         "composition": e.composition,
         "evaluations": result.evaluations,
         "seconds": round(result.seconds, 3),
+        "model": None if job.model is None else str(job.model),  # the policy file (agents ppo, ppo-ga, ppo-search)
     }
 
 
@@ -603,6 +605,7 @@ def combine_runs(dirs: Sequence[Path]) -> tuple[list[dict], list[str], float]:
     sources: list[str] = []
     seconds = 0.0
     seen: dict[tuple, Path] = {}
+    models: dict[tuple, dict] = {}  # (agent, mode) -> policy file -> the first folder with it
     for d in dirs:
         path = d / "results.json"
         try:
@@ -617,6 +620,17 @@ def combine_runs(dirs: Sequence[Path]) -> tuple[list[dict], list[str], float]:
             if key in seen:
                 raise UsageError(f"--combine {d}: run {key} is also in {seen[key]}")
             seen[key] = d
+        for r in runs:  # one table compares one policy per designer (older records do not say theirs)
+            if "model" not in r:
+                continue
+            used = models.setdefault((r["agent"], r["mode"]), {})
+            used.setdefault(r["model"], d)
+            if len(used) > 1:
+                (first, there), (second, _) = list(used.items())[:2]
+                raise UsageError(
+                    f"--combine {d}: {r['agent']} {r['mode']} ran with policy {second} here and {first} in "
+                    f"{there}: one table compares one policy per designer"
+                )
         rows += runs
         sources.append(record.get("command") or str(d))
         seconds += float(record.get("seconds") or 0.0)

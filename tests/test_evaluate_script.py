@@ -97,6 +97,21 @@ def test_test_split_and_folder_of_tasks(tmp_path):
     assert not (tmp_path / "dup").exists()
 
 
+def test_combine_refuses_one_designer_run_with_two_policies(tmp_path, capsys):
+    """Runs of two policies were merged into one "ppo zero-shot" row; each run now records its policy."""
+    dense = ROOT / "assets" / "policies" / "ppo_dense_v1.policy.zip"
+    argv = ["--agents", "ppo", "--tasks", CASES[0], "--budget", "1"]
+    assert evaluate.main([*argv, "--model", str(POLICY), "--out", str(tmp_path / "a")]) == 0
+    assert evaluate.main([*argv, "--model", str(dense), "--seeds", "1", "--out", str(tmp_path / "b")]) == 0
+    rows, record, _ = _read(tmp_path / "b")
+    assert rows[0]["model"] == str(dense) and record["runs"][0]["model"] == str(dense)
+    merged = ["--combine", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "ab")]
+    assert evaluate.main(merged) == 2
+    err = capsys.readouterr().err
+    assert f"ppo zero-shot ran with policy {dense} here and {POLICY} in {tmp_path / 'a'}" in err, err
+    assert not (tmp_path / "ab").exists()
+
+
 def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
     out = str(tmp_path / "x")
     bad = [
