@@ -11,7 +11,8 @@ held-out evaluation (success rate, mean objective of feasible designs, mean rewa
 data only, loading them runs no code); both hold the optimiser state and the update count.
 ``--timesteps`` is the total step count of the run: a resumed run loads the checkpoint (weights,
 optimiser state, step count) and trains on to that total without resetting the step counter. It
-needs the run's config; a stable-baselines3 zip is resumed only with ``--trust-model``.
+needs the run's config and env, and a total above the checkpoint's steps; a stable-baselines3 zip is
+resumed only with ``--trust-model``.
 
 ``--seeds 0,1,2`` trains one run per seed, each a run folder of its own, ``OUT/seed-N``: one after
 another in this process, or with ``--backend ray`` each as a Ray task asking for ``--n-envs`` CPUs, on
@@ -135,7 +136,7 @@ def check_args(args: argparse.Namespace) -> None:
         check_source(config["pretrain"], args.env)
     if args.resume is not None:
         limits.readable_file(args.resume, "--resume")
-        check_resume(args.resume, args.config, args.trust_model)
+        check_resume(args.resume, args.config, args.trust_model, args.env, args.timesteps)
 
 
 def seed_list(text: str) -> list[int]:
@@ -151,11 +152,15 @@ def seed_list(text: str) -> list[int]:
     return list(dict.fromkeys(seeds))
 
 
-def check_resume(path: Path, config_path: Path, trust_model: bool) -> None:
-    """A checkpoint to resume: a policy file with its optimiser state, trained with ``--config``'s settings.
+def check_resume(
+    path: Path, config_path: Path, trust_model: bool, env_id: str | None = None, timesteps: int | None = None
+) -> None:
+    """A checkpoint to resume: a policy file with its optimiser state, trained with ``--config``'s settings,
+    on ``env_id``, and fewer than ``timesteps`` steps into the run.
 
     Resuming continues with the checkpoint's hyper-parameters, so a different ``--config`` would make
-    the run's ``config.yaml`` record settings that did not run.
+    the run's ``config.yaml`` record settings that did not run; another env would mix two benchmarks
+    in one run's curves, and a total already reached would train nothing and still rewrite the run.
     """
     try:
         made = check_policy(path, trust_model)
@@ -165,6 +170,14 @@ def check_resume(path: Path, config_path: Path, trust_model: bool) -> None:
         return
     if made.get("training") is None:
         raise UsageError(f"--resume {path}: holds no optimiser state (an exported policy); give a checkpoint")
+    if env_id is not None and made.get("env_id") != env_id:
+        raise UsageError(f"--resume {path} was trained on {made.get('env_id')}, not --env {env_id}: resume on its env")
+    done = int(made.get("num_timesteps") or 0)
+    if timesteps is not None and timesteps <= done:
+        raise UsageError(
+            f"--resume {path} has trained {done} steps already, --timesteps {timesteps} is the run's total: "
+            "give more to continue it"
+        )
     config = load_config(config_path)
     for section in ("ppo", "policy"):
         theirs, ours = made["config"].get(section) or {}, config.get(section) or {}

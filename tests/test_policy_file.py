@@ -270,6 +270,15 @@ def test_resume_needs_a_checkpoint_made_with_the_same_config(trained, tmp_path, 
     assert "ppo.n_steps = 32" in _one_error(capsys, "train.py")
     assert train.main([*run, "--resume", str(SHIPPED)]) == 2  # an exported policy: no optimiser state
     assert "no optimiser state" in _one_error(capsys, "train.py")
+    same = tmp_path / "same.yaml"
+    same.write_text(yaml.safe_dump(cfg))
+    other_env = ["--env", "moirs/CaseIB-v0", *run[2:]]
+    assert train.main([*other_env, "--config", str(same), "--resume", str(ckpt)]) == 2  # it would mix two envs
+    assert "was trained on moirs/CaseIA-v0, not --env moirs/CaseIB-v0" in _one_error(capsys, "train.py")
+    steps = model.num_timesteps
+    reached = [*run[:2], "--timesteps", str(steps), *run[4:]]
+    assert train.main([*reached, "--config", str(same), "--resume", str(ckpt)]) == 2  # nothing left to train
+    assert f"has trained {steps} steps already, --timesteps {steps}" in _one_error(capsys, "train.py")
     assert not (tmp_path / "t").exists()
 
 
