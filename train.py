@@ -60,7 +60,7 @@ from moirs_gym.agents.torch_threads import (
     set_torch_threads,
     torch_thread_count,
 )
-from moirs_gym.errors import InputError, program_name, run_main
+from moirs_gym.errors import InputError, one_line, program_name, run_main
 from moirs_gym.files import write_atomic
 from moirs_gym.jit import warm_up
 from moirs_gym.outdir import claim_output, out_path
@@ -130,6 +130,7 @@ def check_args(args: argparse.Namespace) -> None:
         limits.check_workers(args.n_envs, "--n-envs", args.force_workers)
     args.torch_threads = torch_thread_count(args.torch_threads)
     config = load_config(limits.readable_file(args.config, "--config"))
+    check_env_settings(args.env, config.get("env") or {}, args.config)
     if config.get("pretrain") is not None and args.resume is None:
         from moirs_gym.agents.imitation import check_source
 
@@ -187,6 +188,17 @@ def check_resume(
                     f"--resume {path} was trained with {section}.{key} = {theirs.get(key)!r}, --config "
                     f"{config_path} has {ours.get(key)!r}: resume with the run's config"
                 )
+
+
+def check_env_settings(env_id: str, settings: dict[str, Any], config_path: Path) -> None:
+    """The config's ``env`` settings make ``env_id`` here, before any file or env process: in the env
+    processes a bad one was a page of tracebacks ending in a lost connection."""
+    import gymnasium as gym
+
+    try:
+        gym.make(env_id, **settings).close()
+    except (TypeError, ValueError) as e:
+        raise UsageError(f"--config {config_path}: env: {one_line(e)}") from None
 
 
 def check_train_extra() -> None:

@@ -6,6 +6,7 @@ registry entries: the environment module, the simulator and the evaluator load o
 
 from __future__ import annotations
 
+import warnings
 from importlib.metadata import PackageNotFoundError, version
 
 from gymnasium.envs.registration import register
@@ -42,5 +43,11 @@ for _env_id, _kwargs in _ENV_KWARGS.items():
         max_episode_steps=MAX_EPISODE_STEPS,
     )
     ENV_IDS.append(_env_id)
+
+# Gymnasium reads v1 as the newer version of v0 and tells everyone who makes v0 to upgrade; here they are
+# two benchmarks (v0 random-clutter, v1 the dense suite), and v0 is the one train.py trains on by default.
+warnings.filterwarnings(
+    "ignore", message=r".*The environment moirs/Design-v0 is out of date", category=DeprecationWarning
+)
 
 __all__ = ["ENV_IDS", "MAX_EPISODE_STEPS", "__version__"]

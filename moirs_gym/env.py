@@ -293,6 +293,11 @@ def benchmark_score(evaluation: Evaluation, task: Task) -> dict[str, float | Non
     }
 
 
+def _is_int(v: Any) -> bool:
+    """An integer and not a bool (True would pass as 1): the env's count and seed arguments."""
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
 class DesignEnv(gym.Env):
     """Design a MOIRs Mark-2 manipulator for a task, one gene per step.
 
@@ -333,10 +338,19 @@ class DesignEnv(gym.Env):
             if self.source not in SUITE_FAMILIES:
                 raise ValueError(f"num_tasks='suite' needs a suite family {list(SUITE_FAMILIES)}, got {task!r}")
             num_tasks = SUITE_SIZES[split]
+        if num_tasks is not None and not (_is_int(num_tasks) and num_tasks >= 1):
+            raise ValueError(f"num_tasks must be an integer >= 1, 'suite' or None, got {num_tasks!r}")
         self.num_tasks = num_tasks
         self.render_mode = render_mode
+        if not (_is_int(eval_seed) and 0 <= eval_seed < 2**32):
+            raise ValueError(f"eval_seed must be an integer in 0..2**32-1, got {eval_seed!r}")
         self.eval_seed = int(eval_seed)
-        self.render_size = tuple(render_size)
+        size = tuple(render_size) if isinstance(render_size, (tuple, list)) else ()
+        if not (len(size) == 2 and all(_is_int(v) and 1 <= v <= 4096 for v in size)):
+            raise ValueError(f"render_size must be (width, height) in pixels, 1..4096 each, got {render_size!r}")
+        self.render_size = size
+        if isinstance(objective_weight, bool) or not isinstance(objective_weight, (int, float, np.floating)):
+            raise ValueError(f"objective_weight must be a finite number >= 0, got {objective_weight!r}")
         if not 0.0 <= float(objective_weight) < float("inf"):
             raise ValueError(f"objective_weight must be a finite number >= 0, got {objective_weight!r}")
         self.objective_weight = float(objective_weight)

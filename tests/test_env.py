@@ -438,3 +438,35 @@ def test_design_encoding_decodes_back_to_the_genes():
                 offset += len(table)
             g = genes[i]
             assert decoded == [g.variant, g.unit, g.twist, g.link]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "text"),
+    [
+        ({"num_tasks": 1.5}, "num_tasks must be an integer >= 1"),
+        ({"num_tasks": True}, "num_tasks must be an integer >= 1"),
+        ({"num_tasks": "many"}, "num_tasks must be an integer >= 1"),
+        ({"eval_seed": -1}, r"eval_seed must be an integer in 0..2\*\*32-1, got -1"),
+        ({"eval_seed": 2**40}, "eval_seed must be an integer"),
+        ({"eval_seed": 1.7}, "eval_seed must be an integer"),
+        ({"objective_weight": "x"}, "objective_weight must be a finite number"),
+        ({"render_size": "big"}, "render_size must be"),
+        ({"render_size": (0, 10)}, "render_size must be"),
+    ],
+)
+def test_bad_constructor_arguments_name_the_argument(kwargs: dict, text: str):
+    """Before, 1.5 tasks became 1 and -1 a seed, and "abc" failed inside int() without the argument's name."""
+    with pytest.raises(ValueError, match=text):
+        gym.make("moirs/Design-v0", **kwargs)
+
+
+def test_making_design_v0_gives_no_upgrade_warning():
+    """Gymnasium told every user of v0 to upgrade to v1, a different benchmark."""
+    import subprocess
+    import sys
+
+    code = "import gymnasium, moirs_gym; gymnasium.make('moirs/Design-v0').close()"
+    run = subprocess.run(
+        [sys.executable, "-W", "error::DeprecationWarning", "-c", code], capture_output=True, text=True
+    )
+    assert run.returncode == 0, run.stderr[-1000:]

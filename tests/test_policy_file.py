@@ -282,6 +282,18 @@ def test_resume_needs_a_checkpoint_made_with_the_same_config(trained, tmp_path, 
     assert not (tmp_path / "t").exists()
 
 
+def test_bad_env_settings_in_the_config_are_one_line_before_any_work(tmp_path, capsys):
+    """In the env processes they were a page of tracebacks ending in a lost connection."""
+    base = yaml.safe_load((ROOT / "agents" / "configs" / "ppo.yaml").read_text())
+    for env, text in [({"foo": 3}, "unexpected keyword argument 'foo'"), ({"split": "val"}, "split must be one of")]:
+        config = tmp_path / "bad.yaml"
+        config.write_text(yaml.safe_dump({**base, "env": env}))
+        run = ["--env", "moirs/Design-v0", "--timesteps", "64", "--config", str(config), "--out", str(tmp_path / "t")]
+        assert train.main(run) == 2
+        assert f"--config {config}: env: " in (err := _one_error(capsys, "train.py")) and text in err, err
+    assert not (tmp_path / "t").exists()
+
+
 def test_config_settings_are_checked_by_name():
     assert check_config(load_config(), "x")["ppo"]["n_steps"] == 256
     bad = [
