@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 
 from moirs_gym import __version__, limits
+from moirs_gym.data import CASE_TASKS, ENVS_DIR
 from moirs_gym.errors import InputError, program_name, run_main
 from moirs_gym.files import write_atomic
 from moirs_gym.outdir import claim_output, out_path
@@ -107,7 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
         "evaluates the children and climb neighbours it ranks first, ppo the designs it ranks first of 1024 policy "
         "samples and their neighbours; every such agent of the study is screened (modes screened, *-screened)",
     )
-    p.add_argument("--tasks", nargs="+", type=Path, help="task files or folders of them (*.yaml, *.yml, *.json)")
+    p.add_argument(
+        "--tasks",
+        nargs="+",
+        type=Path,
+        help="task files, folders of them (*.yaml, *.yml, *.json) or case names (case-I-A)",
+    )
     p.add_argument("--distribution", help="a task distribution (random-clutter, random-farm, random-dense)")
     p.add_argument("--split", help=f"split of the distribution (default {DEFAULT_SPLIT})")
     p.add_argument(
@@ -174,8 +180,10 @@ def _task_files(paths: Sequence[Path]) -> list[Path]:
             files += found
         elif p.is_file():
             files.append(p)
+        elif str(p) in CASE_TASKS:  # a case study by name, as --task takes it elsewhere
+            files.append(ENVS_DIR / CASE_TASKS[str(p)])
         else:
-            raise UsageError(f"--tasks {p}: no such file or folder")
+            raise UsageError(f"--tasks {p}: no such file or folder (nor a case study: {', '.join(CASE_TASKS)})")
     return files
 
 
@@ -336,6 +344,15 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
             raise UsageError(f"--split {limits.shown(args.split)}: expected one of {', '.join(SPLIT_SIZES)}")
         if not 1 <= args.n_tasks <= SPLIT_SIZES[args.split]:
             raise UsageError(f"--n-tasks must be in 1..{SPLIT_SIZES[args.split]}, got {args.n_tasks}")
+        from moirs_gym.suite import SUITE_FAMILIES, SUITE_SIZES
+
+        held = SUITE_SIZES["test"]
+        if args.distribution in SUITE_FAMILIES and args.split == "test" and args.n_tasks > held:
+            # Past them no task has a reference, so no row of the table could show the benchmark's score.
+            raise UsageError(
+                f"--n-tasks {args.n_tasks}: {args.distribution}/test holds {held} tasks, each with a reference "
+                f"objective (the benchmark's score); give at most {held}"
+            )
         refs = [("dist", args.distribution, args.split, str(i)) for i in range(args.n_tasks)]
     runs_of = {"ppo": 1 + sum(b > 1 for b in budgets), **dict.fromkeys(FIXED_AGENTS, 1)}
     per_ref = sum(runs_of.get(a, len(budgets)) for a in agents)

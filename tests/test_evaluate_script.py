@@ -124,6 +124,7 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
         ["--agents", "ga", "--tasks", CASES[0], "--distribution", "random-clutter", "--out", out],
         ["--agents", "ga", "--distribution", "nope", "--out", out],
         ["--agents", "ga", "--distribution", "random-clutter", "--n-tasks", "5000", "--out", out],
+        ["--agents", "ga", "--distribution", "random-dense", "--n-tasks", "201", "--out", out],  # past the suite's
         ["--agents", "ga", "--tasks", CASES[0]],
         ["--combine", str(tmp_path / "none"), "--out", out],
         ["--combine", str(tmp_path), "--agents", "ga", "--out", out],
@@ -211,3 +212,9 @@ def test_fixed_agents_need_their_file(tmp_path, capsys):
     bad.write_text("{}")
     assert evaluate.main([*argv, "--fixed", str(bad)]) == 2
     assert "not a fixed_arm.py result" in capsys.readouterr().err
+
+
+def test_tasks_takes_case_names_as_design_does(tmp_path):
+    out = tmp_path / "named"
+    assert evaluate.main(["--agents", "random", "--tasks", "case-I-A", "--budget", "2", "--out", str(out)]) == 0
+    assert [r["task"] for r in _read(out)[0]] == ["case-I-A"]
