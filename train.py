@@ -396,13 +396,31 @@ def make_callbacks(model: Any, args: argparse.Namespace, out: Path, config: dict
             self.bar.close()
 
     class Checkpoints(BaseCallback):
-        """Every ``ckpt_every`` steps (as SB3's CheckpointCallback counts them): a policy file to resume from."""
+        """Every ``ckpt_every`` steps (as SB3's CheckpointCallback counts them): a policy file to resume from.
+
+        Written once the rollout in progress has been trained on (at the next rollout's start, or the
+        run's end): written at the step itself, a checkpoint held the weights from before that
+        rollout's update, so a run resumed from it never trained on those steps.
+        """
+
+        due = False
 
         def _on_step(self) -> bool:
             if self.n_calls % max(ckpt_every // args.n_envs, 1) == 0:
+                self.due = True
+            return True
+
+        def _on_rollout_start(self) -> None:
+            self.save()
+
+        def _on_training_end(self) -> None:
+            self.save()
+
+        def save(self) -> None:
+            if self.due:
                 name = f"ppo_{self.num_timesteps}_steps{policy_file.SUFFIX}"
                 save_model(self.model, out / "checkpoints" / name, env_id=args.env, config=config)
-            return True
+                self.due = False
 
     return CallbackList([Checkpoints(), HeldOutEval(), Progress()])
 

@@ -76,6 +76,11 @@ def test_tiny_training_learns_saves_reloads_designs_and_resumes(tmp_path):
     fresh = new_model(DesignEnv(task="case-I-A"), load_config(config), seed=3)
     assert params(fresh).shape == params(model).shape
     assert not np.allclose(params(fresh), params(model))
+    # A checkpoint holds the model after its steps were trained on: PPO's updates of all 64 steps (it held
+    # the model from before the last rollout's update, which a run resumed from it then never made).
+    ppo_cfg = load_config(config)["ppo"]
+    first = load_model(out / "checkpoints" / "ppo_64_steps.policy.zip", training=True)
+    assert first._n_updates == 64 // ppo_cfg["n_steps"] * ppo_cfg["n_epochs"]
 
     result = run_generalist(CASE_I_A, model=model, samples=1)
     assert result.evaluations == 1 and result.agent == "ppo" and result.params["mode"] == "zero-shot"
