@@ -344,7 +344,9 @@ def make_callbacks(model: Any, args: argparse.Namespace, out: Path, config: dict
     eval_every, ckpt_every = int(eval_cfg.get("freq", 10000)), int(ckpt_cfg.get("freq", 10000))
 
     class HeldOutEval(BaseCallback):
-        """Every ``eval_every`` steps: one deterministic masked episode per held-out task."""
+        """Every ``eval_every`` steps: one deterministic masked episode per held-out task, of the model PPO
+        has updated on the rollout in progress (as the checkpoint of that step holds it), and one of the
+        final model unless that step was just evaluated."""
 
         def __init__(self) -> None:
             super().__init__()
@@ -353,8 +355,10 @@ def make_callbacks(model: Any, args: argparse.Namespace, out: Path, config: dict
             # The training reward (its light_arm weight), so eval/mean_reward is what PPO maximises.
             weight = float((config.get("env") or {}).get("objective_weight", 0.0))
             self.env = DesignEnv(task=tasks[0], objective_weight=weight)
+            self.due, self.last = False, None
 
         def run(self) -> None:
+            self.due, self.last = False, self.num_timesteps
             stats = evaluate_policy_on(self.model, tasks, deterministic=True, env=self.env)
             for k, v in stats.items():
                 self.logger.record(f"eval/{k}", v)
@@ -375,11 +379,16 @@ def make_callbacks(model: Any, args: argparse.Namespace, out: Path, config: dict
         def _on_step(self) -> bool:
             if self.num_timesteps >= self.next_at:
                 self.next_at += eval_every
-                self.run()
+                self.due = True
             return True
 
+        def _on_rollout_start(self) -> None:
+            if self.due:
+                self.run()
+
         def _on_training_end(self) -> None:
-            self.run()
+            if self.last != self.num_timesteps:  # the final model (eval.csv held its row twice)
+                self.run()
             self.env.close()
 
     class Progress(BaseCallback):

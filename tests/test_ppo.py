@@ -81,6 +81,8 @@ def test_tiny_training_learns_saves_reloads_designs_and_resumes(tmp_path):
     ppo_cfg = load_config(config)["ppo"]
     first = load_model(out / "checkpoints" / "ppo_64_steps.policy.zip", training=True)
     assert first._n_updates == 64 // ppo_cfg["n_steps"] * ppo_cfg["n_epochs"]
+    with open(out / "eval.csv") as f:  # each evaluated step once, the final one included
+        assert [int(r["timesteps"]) for r in csv.DictReader(f)] == [64, 128]
 
     result = run_generalist(CASE_I_A, model=model, samples=1)
     assert result.evaluations == 1 and result.agent == "ppo" and result.params["mode"] == "zero-shot"
