@@ -387,7 +387,7 @@ def test_train_overwrite_replaces_and_resume_continues_in_place(tmp_path, monkey
     assert train.main([*argv, "--timesteps", "64"]) == 0
     assert train.main([*argv, "--timesteps", "32", "--overwrite"]) == 0
     rows = Path("run/eval.csv").read_text().splitlines()
-    assert [r.split(",")[0] for r in rows[1:]] == ["32", "32"]  # the earlier run's rows are gone with it
+    assert [r.split(",")[0] for r in rows[1:]] == ["32"]  # the earlier run's rows are gone with it (each step once)
     assert not Path("run/checkpoints/ppo_64_steps.policy.zip").exists()
     ckpt = "run/checkpoints/ppo_32_steps.policy.zip"
     assert train.main([*argv, "--timesteps", "64", "--resume", ckpt]) == 0  # continues in place
