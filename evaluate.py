@@ -637,7 +637,7 @@ def combine_runs(dirs: Sequence[Path]) -> tuple[list[dict], list[str], float]:
             if key in seen:
                 raise UsageError(f"--combine {d}: run {key} is also in {seen[key]}")
             seen[key] = d
-        for r in runs:  # one table compares one policy per designer (older records do not say theirs)
+            # One table compares one policy per designer (older records do not say theirs).
             if "model" not in r:
                 continue
             used = models.setdefault((r["agent"], r["mode"]), {})
@@ -666,9 +666,9 @@ def run_combine(args: argparse.Namespace) -> int:
     return 0
 
 
-def _keep_this_study(done: dict[str, dict], wanted: set[str], journal: Path) -> dict[str, dict]:
-    """The journalled runs, if all are of this command's study. Runs of another (another command was
-    interrupted in this folder) are refused: finishing this study would drop them with the journal."""
+def _check_one_study(done: dict[str, dict], wanted: set[str], journal: Path) -> None:
+    """Refuse journalled runs of another study (another command was interrupted in this folder):
+    finishing this study would drop them with the journal."""
     other = [k for k in done if k not in wanted]
     if other:
         example = json.loads(other[0])
@@ -677,7 +677,6 @@ def _keep_this_study(done: dict[str, dict], wanted: set[str], journal: Path) -> 
             f"{example[0]}, budget {example[2]}, seed {example[4]}): rerun that study's command to finish it, give "
             "another --out, or pass --overwrite to replace it"
         )
-    return done
 
 
 def run_agents(args: argparse.Namespace) -> int:
@@ -696,7 +695,7 @@ def run_agents(args: argparse.Namespace) -> int:
     ) as claim:
         journal = claim.path / JOURNAL
         done = read_journal(journal)
-        done = _keep_this_study(done, {_job_key(j) for j in jobs}, journal)
+        _check_one_study(done, {_job_key(j) for j in jobs}, journal)
         todo = [j for j in jobs if _job_key(j) not in done]
         if len(todo) < len(jobs):
             print(f"{PROG}: reusing {len(jobs) - len(todo)} finished runs from {journal}", file=sys.stderr)

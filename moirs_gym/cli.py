@@ -397,9 +397,9 @@ def cmd_design(args: argparse.Namespace) -> int:
     chosen = ("population", "generations", "samples", "surrogate", "screen_share", "refine_rounds")
     counts = {k: getattr(args, k) for k in chosen if getattr(args, k) is not None}
     options = {**counts, **({"model": args.model, "trust_model": args.trust_model} if args.model is not None else {})}
-    from moirs_gym.design_run import AGENTS
+    from moirs_gym.design_run import unknown_options
 
-    unknown = sorted(set(options) - AGENTS[args.agent].options - {"trust_model"})  # --trust-model goes with --model
+    unknown = [k for k in unknown_options(args.agent, options) if k != "trust_model"]  # it goes with --model
     if unknown:  # named as the user gave them (check_run names the Python options)
         flags = ", ".join("--" + k.replace("_", "-") for k in unknown)
         raise CLIError(f"--agent {args.agent} takes no {flags}")

@@ -172,14 +172,19 @@ def run_agent(
     return AGENTS[agent].run(task, budget=budget, seed=seed, workers=workers, progress=progress, **options)
 
 
+def unknown_options(agent: str, options: dict) -> list[str]:
+    """The options (sorted) that the registered designer ``agent`` does not take."""
+    return sorted(set(options) - AGENTS[agent].options)
+
+
 def check_run(agent: str, budget: int = DEFAULT_BUDGET, workers: int | str = 1, **options) -> None:
     """Raise :class:`AgentError` for a run :func:`run_agent` cannot start (the CLI calls it before any work)."""
     if agent not in AGENTS:
         raise AgentError(f"unknown agent {agent!r}; expected one of {sorted(AGENTS)}")
     a = AGENTS[agent]
-    unknown = set(options) - a.options
+    unknown = unknown_options(agent, options)
     if unknown:
-        raise AgentError(f"agent {agent!r} takes no option {', '.join(sorted(unknown))}")
+        raise AgentError(f"agent {agent!r} takes no option {', '.join(unknown)}")
     if budget < 1:
         raise AgentError(f"budget must be at least 1, got {budget}")
     if workers != AUTO and workers < 1:

@@ -349,9 +349,8 @@ class DesignEnv(gym.Env):
         if not (len(size) == 2 and all(_is_int(v) and 1 <= v <= 4096 for v in size)):
             raise ValueError(f"render_size must be (width, height) in pixels, 1..4096 each, got {render_size!r}")
         self.render_size = size
-        if isinstance(objective_weight, bool) or not isinstance(objective_weight, (int, float, np.floating)):
-            raise ValueError(f"objective_weight must be a finite number >= 0, got {objective_weight!r}")
-        if not 0.0 <= float(objective_weight) < float("inf"):
+        number = isinstance(objective_weight, (int, float, np.floating)) and not isinstance(objective_weight, bool)
+        if not (number and 0.0 <= float(objective_weight) < float("inf")):
             raise ValueError(f"objective_weight must be a finite number >= 0, got {objective_weight!r}")
         self.objective_weight = float(objective_weight)
         self.action_space = spaces.Discrete(STOP + 1)
