@@ -152,7 +152,10 @@ def _ints(text: str, flag: str, minimum: int, maximum: int) -> list[int]:
         raise UsageError(f"{flag} {shown}: expected integers in {minimum}..{maximum}")
     if len(values) > MAX_LIST:
         raise UsageError(f"{flag}: {len(values)} values; at most {MAX_LIST}")
-    return sorted(dict.fromkeys(values))
+    repeated = next((v for i, v in enumerate(values) if v in values[:i]), None)
+    if repeated is not None:
+        raise UsageError(f"{flag} {shown}: {repeated} is given twice")
+    return sorted(values)
 
 
 def _budgets(args: argparse.Namespace, default: str) -> list[int]:

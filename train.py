@@ -333,8 +333,36 @@ def held_out_tasks(env_id: str, split: str, n_tasks: int, first: int = 0) -> lis
     return [source]
 
 
-def make_callbacks(model: Any, args: argparse.Namespace, out: Path, config: dict[str, Any], tasks: list, total: int):
-    """Held-out evaluation (TensorBoard + eval.csv), checkpoints with the step count, a tqdm progress bar."""
+def resume_eval_log(path: Path, steps: int) -> float:
+    """Keep the rows of ``eval.csv`` up to a resumed checkpoint's ``steps`` (the resumed run trains the
+    later steps again, so their rows would be there twice); return the training seconds of its last row,
+    so the continued log counts the run's seconds, not the session's."""
+    if not path.exists():
+        return 0.0
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    kept = [r for r in rows if int(r["timesteps"]) <= steps]
+    if len(kept) < len(rows):
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=list(EVAL_COLUMNS))
+        w.writeheader()
+        w.writerows(kept)
+        write_atomic(path, buf.getvalue())
+    return float(kept[-1]["seconds"]) if kept else 0.0
+
+
+def make_callbacks(
+    model: Any,
+    args: argparse.Namespace,
+    out: Path,
+    config: dict[str, Any],
+    tasks: list,
+    total: int,
+    seconds_before: float = 0.0,
+):
+    """Held-out evaluation (TensorBoard + eval.csv), checkpoints with the step count, a tqdm progress bar.
+
+    ``seconds_before``: the training seconds of the run before a resume, where eval.csv's clock goes on."""
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
     from tqdm import tqdm
 
@@ -351,7 +379,7 @@ def make_callbacks(model: Any, args: argparse.Namespace, out: Path, config: dict
         def __init__(self) -> None:
             super().__init__()
             self.next_at = (model.num_timesteps // eval_every + 1) * eval_every
-            self.start = time.perf_counter()
+            self.start = time.perf_counter() - seconds_before
             # The training reward (its light_arm weight), so eval/mean_reward is what PPO maximises.
             weight = float((config.get("env") or {}).get("objective_weight", 0.0))
             self.env = DesignEnv(task=tasks[0], objective_weight=weight)
@@ -559,7 +587,8 @@ def _train(args: argparse.Namespace, config: dict[str, Any], out: Path, command:
         if pretrained is not None:
             record["pretrain"] = pretrained
         write_atomic(out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
-        callbacks = make_callbacks(model, args, out, config, tasks, args.timesteps)
+        before = resume_eval_log(out / "eval.csv", int(model.num_timesteps)) if args.resume is not None else 0.0
+        callbacks = make_callbacks(model, args, out, config, tasks, args.timesteps, before)
         with CtrlCAtStep() as ctrl_c:
             # reset_num_timesteps=False keeps the checkpoint's count (and its schedule position) on resume.
             model.learn(

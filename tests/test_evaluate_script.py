@@ -119,6 +119,8 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
         ["--agents", "ppo", "--tasks", CASES[0], "--out", out],
         ["--agents", "ga", "--tasks", CASES[0], "--budget", "0", "--out", out],
         ["--agents", "ga", "--tasks", CASES[0], "--budget", "a,b", "--out", out],
+        ["--agents", "ga", "--tasks", CASES[0], "--budget", "16,16", "--out", out],  # one study, not two
+        ["--agents", "ga", "--tasks", CASES[0], "--seeds", "0,1,0", "--out", out],
         ["--agents", "ga", "--tasks", "missing.yaml", "--out", out],
         ["--agents", "ga", "--out", out],
         ["--agents", "ga", "--tasks", CASES[0], "--distribution", "random-clutter", "--out", out],

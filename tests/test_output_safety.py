@@ -9,6 +9,7 @@ real, and the checkout (docs/ included) must come out of it all unchanged.
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
 import os
@@ -392,6 +393,14 @@ def test_train_overwrite_replaces_and_resume_continues_in_place(tmp_path, monkey
     ckpt = "run/checkpoints/ppo_32_steps.policy.zip"
     assert train.main([*argv, "--timesteps", "64", "--resume", ckpt]) == 0  # continues in place
     assert Path("run/checkpoints/ppo_64_steps.policy.zip").is_file()
+    # Resumed again from step 32: the steps after it are trained again, so their rows are replaced, and
+    # the seconds go on from the checkpoint's row instead of restarting at 0.
+    assert train.main([*argv, "--timesteps", "96", "--resume", ckpt]) == 0
+    with open("run/eval.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["timesteps"]) for r in rows] == [32, 64, 96]
+    seconds = [float(r["seconds"]) for r in rows]
+    assert seconds == sorted(seconds) and seconds[1] > seconds[0]
     Path("run/mine.txt").write_text("the user's\n")
     assert train.main([*argv, "--timesteps", "96", "--resume", ckpt]) == 2
     assert train.main([*argv, "--timesteps", "32", "--overwrite"]) == 2
