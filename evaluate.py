@@ -11,7 +11,9 @@ Agent mode (docs/ppo.md)::
 Agents: ``ga``, ``random`` (the budget is their unique-evaluation budget), ``ppo`` (the generalist
 policy of ``--model``: zero-shot = 1 evaluation, plus best-of-K with K = each budget) and
 ``ppo-search`` (per-task PPO for the budget, warm-started from ``--model`` if given) and ``ppo-ga``
-(16 distinct designs of ``--model`` start the GA, all within the budget). ``--model`` is
+(16 distinct designs of ``--model`` start the GA, all within the budget). The designers that draw
+nothing (the fixed arms, and ``ppo``'s zero-shot without ``--surrogate``) run once per task, at the
+first of ``--seeds``. ``--model`` is
 a policy file (``*.policy.zip``); a stable-baselines3 zip only with ``--trust-model`` (loading one
 runs the code pickled in it). One PPO episode and one GA fitness call are each one evaluation.
 Writes ``results.csv`` (one row per run), ``results.json`` (runs and summary), ``results.md`` (the
@@ -372,15 +374,19 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
     jobs = []
     for agent in agents:
         for seed in seeds:
+            # A designer that draws nothing (the fixed arms, the policy's unscreened deterministic episode)
+            # gives every seed the same design: it runs once, at the first seed.
+            again = seed != seeds[0]
             for ref in refs:
                 if agent in FIXED_AGENTS:  # task-blind: one run, its budget the number of arms
                     from moirs_gym.agents.fixed import load_fixed
 
                     k = len(load_fixed(args.fixed, agent))
-                    jobs.append(Job(agent, agent, k, ref, seed, None, False, str(args.fixed)))
+                    jobs += [] if again else [Job(agent, agent, k, ref, seed, None, False, str(args.fixed))]
                 elif agent == "ppo":
                     tag = "" if screen is None else "-screened"
-                    modes = [("zero-shot", 1)] + [("best-of-k", b) for b in budgets if b > 1]
+                    modes = [] if again and screen is None else [("zero-shot", 1)]
+                    modes += [("best-of-k", b) for b in budgets if b > 1]
                     jobs += [Job(agent, m + tag, b, ref, seed, model, trust, surrogate=screen) for m, b in modes]
                 else:
                     sur = screen if agent in SCREENED_AGENTS else None

@@ -190,7 +190,9 @@ def test_design_v1_rows_are_scored_with_intervals_and_an_iqm_over_seeds(tmp_path
     argv += ["--distribution", "random-dense", "--n-tasks", "3", "--budget", "4", "--seeds", "0,1,2"]
     assert evaluate.main([*argv, "--out", str(out)]) == 0
     rows, record, md = _read(out)
-    assert len(record["runs"]) == 4 * 3 * 3
+    # Seeds 0-2 for random and tpe; the fixed arms draw nothing, so they run once a task, at seed 0.
+    assert len(record["runs"]) == 2 * 3 * 3 + 2 * 3
+    assert {r["seed"] for r in record["runs"] if r["agent"].startswith("fixed")} == {0}
     for r in record["runs"]:
         ref = reference_for(next(t for t in tasks if t.name == r["task"]))
         assert r["reference_objective"] == ref.objective
@@ -202,7 +204,10 @@ def test_design_v1_rows_are_scored_with_intervals_and_an_iqm_over_seeds(tmp_path
     for s in record["summary"]:
         assert s["score_low"] <= s["score"] <= s["score_high"]
         assert s["success_low"] <= s["success_rate"] <= s["success_high"]
-        assert s["iqm_low"] <= s["iqm"] <= s["iqm_high"]
+        if s["agent"].startswith("fixed"):  # one seed: no spread over seeds to take an IQM of
+            assert "iqm" not in s
+        else:
+            assert s["iqm_low"] <= s["iqm"] <= s["iqm_high"]
     assert "mean score [95 % CI]" in md and "IQM score over seeds" in md
 
 
@@ -220,3 +225,18 @@ def test_tasks_takes_case_names_as_design_does(tmp_path):
     out = tmp_path / "named"
     assert evaluate.main(["--agents", "random", "--tasks", "case-I-A", "--budget", "2", "--out", str(out)]) == 0
     assert [r["task"] for r in _read(out)[0]] == ["case-I-A"]
+
+
+def test_a_deterministic_zero_shot_runs_once_a_task_and_a_screened_one_each_seed(tmp_path):
+    def modes(*extra: str) -> list[tuple[str, int, int]]:
+        argv = ["--agents", "ppo", "--model", str(POLICY), "--tasks", CASES[0], "--budget", "16"]
+        args = evaluate.build_parser().parse_args([*argv, "--seeds", "0,1,2", *extra, "--out", str(tmp_path)])
+        return sorted((j.mode, j.budget, j.seed) for j in evaluate.make_jobs(args))
+
+    best = [("best-of-k", 16, s) for s in (0, 1, 2)]
+    assert modes() == [*best, ("zero-shot", 1, 0)]  # its episode is the same whatever the seed
+    surrogate = ROOT / "assets" / "policies" / "dense_v1.surrogate.npz"
+    screened = modes("--surrogate", str(surrogate))  # the screen ranks seeded samples: one run per seed
+    assert screened == [("best-of-k-screened", 16, s) for s in (0, 1, 2)] + [
+        ("zero-shot-screened", 1, s) for s in (0, 1, 2)
+    ]
