@@ -40,6 +40,7 @@ class Mesh:
 
 
 _CACHE: dict[str, Mesh] = {}
+_CLOSED: dict[str, bool] = {}  # by digest: is_closed
 
 
 def _remember(mesh: Mesh) -> Mesh:
@@ -86,6 +87,29 @@ def read_mesh(path: str | Path, where: str) -> Mesh:
     if not np.isfinite(vertices).all():
         raise TaskError(where, f"{shown(str(p))} has non-finite vertex coordinates")
     return _remember(Mesh(vertices=vertices, faces=faces.astype(np.int32), sha256=digest))
+
+
+def is_closed(mesh: Mesh) -> bool:
+    """Whether every edge of the mesh is shared by exactly two triangles (a watertight surface)."""
+    if mesh.sha256 not in _CLOSED:
+        edges = np.sort(mesh.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        _CLOSED[mesh.sha256] = bool((np.unique(edges, axis=0, return_counts=True)[1] == 2).all())
+    return _CLOSED[mesh.sha256]
+
+
+def winding_number(mesh: Mesh, point: np.ndarray) -> float:
+    """The generalised winding number of ``mesh`` around ``point`` (mesh frame): ±1 inside a closed mesh,
+    0 outside (Jacobson et al. 2013, the sum of the triangles' solid angles).
+
+    By hand: trimesh's ``contains`` needs rtree, which is not a dependency here.
+    """
+    t = mesh.vertices[mesh.faces] - np.asarray(point, dtype=float)  # (F, 3 corners, 3)
+    a, b, c = t[:, 0], t[:, 1], t[:, 2]
+    la, lb, lc = (np.linalg.norm(v, axis=1) for v in (a, b, c))
+    det = np.einsum("ij,ij->i", a, np.cross(b, c))
+    dot = la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", b, c) * la
+    dot += np.einsum("ij,ij->i", c, a) * lb
+    return float(np.arctan2(det, dot).sum() / (2 * np.pi))
 
 
 def mesh_of(file: str, sha256: str) -> Mesh:

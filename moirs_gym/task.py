@@ -111,11 +111,15 @@ class Obstacle:
 
         return np.eye(3) if not any(self.rpy_deg) else rpy_matrix(np.radians(self.rpy_deg))
 
-    def contains(self, point: tuple[float, float, float]) -> bool | None:
-        """Whether ``point`` lies strictly inside this box, sphere or cylinder; None for a mesh (not tested)."""
-        if self.type == MESH:
-            return None
+    def contains(self, point: tuple[float, float, float]) -> bool:
+        """Whether ``point`` lies strictly inside this box, sphere or cylinder, or inside a closed mesh (an
+        open one, a tray, encloses nothing: an arm reaches in through its opening)."""
         local = self.rotation().T @ (np.asarray(point, dtype=float) - self.center)
+        if self.type == MESH:
+            from moirs_gym.meshes import is_closed, mesh_of, winding_number
+
+            mesh = mesh_of(self.file, self.sha256)
+            return is_closed(mesh) and abs(winding_number(mesh, local / np.asarray(self.scale))) > 0.5
         if self.type == "sphere":
             return bool(np.linalg.norm(local) < self.radius)
         h = self.half_extents()
@@ -385,16 +389,21 @@ def task_from_dict(d: Any, base_dir: str | Path | None = None) -> Task:
 
 
 def unreachable_tsl(task: Task) -> TaskError | None:
-    """The error for the first TSL no arm can reach (below the floor, or inside a box, sphere or cylinder:
-    tool0 would stand in it), None if there is none. A design run refuses such a task, which would
-    otherwise spend its whole budget and report only "infeasible"; evaluating designs on it is fine."""
+    """The error for the first TSL no arm can reach, None if there is none: below the floor, inside a box,
+    sphere or cylinder (tool0 would stand in it), or on the other side of a closed mesh's surface from
+    the base (PyBullet collides with a mesh's triangles only, so an arm may work inside an enclosure
+    mesh, but no arm crosses its wall). A design run refuses such a task, which would otherwise spend
+    its whole budget and report only "infeasible"; evaluating designs on it is fine."""
+    base_inside = {j: o.contains(task.base_position) for j, o in enumerate(task.obstacles) if o.type == MESH}
     for i, t in enumerate(task.tsls):
-        where = f"tsls[{i}].position"
+        where, at = f"tsls[{i}].position", shown(list(t.position))
         if task.floor and t.position[2] < 0:
-            return TaskError(where, f"{shown(list(t.position))} is below the floor (z < 0 with floor: true)")
+            return TaskError(where, f"{at} is below the floor (z < 0 with floor: true)")
         for j, o in enumerate(task.obstacles):
-            if o.contains(t.position):
-                return TaskError(where, f"{shown(list(t.position))} lies inside obstacles[{j}] (a {o.type})")
+            if base_inside.get(j) and not o.contains(t.position):
+                return TaskError(where, f"{at} lies outside obstacles[{j}] (a closed mesh around the base)")
+            if not base_inside.get(j) and o.contains(t.position):
+                return TaskError(where, f"{at} lies inside obstacles[{j}] (a {'closed ' * (o.type == MESH)}{o.type})")
     return None
 
 

@@ -23,7 +23,7 @@ from moirs_gym.kinematics import build_chain, forward
 from moirs_gym.planning import verify
 from moirs_gym.render import render_scene
 from moirs_gym.sim import Sim
-from moirs_gym.task import TaskError, load_task, save_task, task_from_dict
+from moirs_gym.task import TaskError, load_task, save_task, task_from_dict, unreachable_tsl
 
 # A tray: a 0.3 x 0.3 x 0.12 m box without its top, around a TSL reached from above (tool z down).
 # The design reaches into the open tray clear of it; with the lid on (a closed box) it cannot.
@@ -161,6 +161,38 @@ def test_the_open_tray_is_concave_and_the_closed_box_blocks(tmp_path):
     assert tray.feasible and tray.tsls[0].min_obstacle_distance > 0.01
     assert not boxed.feasible and not boxed.constraints["collision"] and boxed.constraints["reachability"]
     assert boxed.tsls[0].min_obstacle_distance < 0
+
+
+def test_a_tsl_walled_off_by_a_closed_mesh_is_unreachable_and_an_open_one_is_not(tmp_path, capsys):
+    """A closed mesh's wall is between the TSL and the base; the open tray lets the arm in (as evaluated)."""
+    write_stl(open_tray(), tmp_path / "tray.stl")
+    write_stl(closed_box(scale=0.5), tmp_path / "box.stl")  # scaled back to the tray's size by the task
+    tray = load_task(write_task(tmp_path, mesh_task(tmp_path, "tray.stl"), "tray.yaml"))
+    boxed = load_task(write_task(tmp_path, mesh_task(tmp_path, "box.stl", scale=0.5, rpy_deg=[0, 0, 30]), "box.yaml"))
+    assert meshes.is_closed(meshes.mesh_of(boxed.obstacles[0].file, boxed.obstacles[0].sha256))
+    assert unreachable_tsl(tray) is None  # its winding number at the TSL is ~0.59: open, so not a solid
+    error = unreachable_tsl(boxed)
+    assert error.field == "tsls[0].position" and "inside obstacles[0] (a closed mesh)" in str(error), str(error)
+    argv = [
+        "design",
+        "--task",
+        str(tmp_path / "box.yaml"),
+        "--agent",
+        "ga",
+        "--budget",
+        "20",
+        "--out",
+        str(tmp_path / "out"),
+    ]
+    assert cli_main(argv) == 2 and "(a closed mesh)" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+    # An enclosure around the base: the arm works inside it, and a TSL beyond its wall is out of reach.
+    write_stl(trimesh.creation.icosphere(subdivisions=2, radius=2.0), tmp_path / "room.stl")
+    room = {"name": "room", "tsls": [TSL], "obstacles": [{"type": "mesh", "file": "room.stl", "center": [0, 0, 0]}]}
+    assert unreachable_tsl(task_from_dict(room, base_dir=tmp_path)) is None
+    room["tsls"] = [TSL, {"position": [2.1, 0.0, 0.3]}]
+    error = unreachable_tsl(task_from_dict(room, base_dir=tmp_path))
+    assert error.field == "tsls[1].position" and "outside obstacles[0] (a closed mesh around the base)" in str(error)
 
 
 def _box_pair(tmp_path: Path, rpy: list[float]) -> tuple:
