@@ -15,10 +15,12 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from moirs_gym.design import Design
-from moirs_gym.errors import raise_if_interrupted
+from moirs_gym.errors import InputError, raise_if_interrupted
 from moirs_gym.evaluator import Evaluation, EvaluatorPool, Settings
 from moirs_gym.library import load_library
-from moirs_gym.task import Task
+from moirs_gym.limits import MAX_BUDGET, MAX_FORCED_WORKERS, check_count, check_seed, shown
+from moirs_gym.task import Task, as_task
+from moirs_gym.workers import AUTO
 
 # Called with (unique evaluations so far, short status text) after each batch; the CLI drives tqdm with it.
 Progress = Callable[[int, str], None]
@@ -71,6 +73,18 @@ def fitness(e: Evaluation) -> float:
 RANKED = 50  # feasible designs of each DoF a result keeps, ranked by objective
 
 
+def run_inputs(task: Task | str, budget: int | None = 1, seed: int = 0, workers: int | str = 1) -> Task:
+    """The arguments every designer takes, checked as the CLI checks its flags (an InputError naming the
+    argument: a seed of -1 or 1.5, a budget of 2.5, 0 workers); returns the task (a Task, a task file
+    or a case name)."""
+    if budget is not None:
+        check_count(budget, "budget", 1, MAX_BUDGET)
+    check_seed(seed)
+    if workers != AUTO:
+        check_count(workers, "workers", 1, MAX_FORCED_WORKERS)
+    return as_task(task)
+
+
 class Archive:
     """Every evaluation of a run, by design, with the budget of unique evaluations.
 
@@ -88,9 +102,8 @@ class Archive:
         settings: Settings | None = None,
         progress: Progress | None = None,
     ):
-        if budget < 1:
-            raise ValueError(f"budget must be at least 1, got {budget}")
-        self.task, self.budget, self.eval_seed = task, int(budget), eval_seed
+        check_count(budget, "budget", 1, MAX_BUDGET)
+        self.task, self.budget, self.eval_seed = as_task(task), int(budget), check_seed(eval_seed, "eval_seed")
         self.pool = EvaluatorPool(workers, settings, evaluations=self.budget)  # the budget: for workers=auto
         self.progress = progress
         self.evaluations: dict[Design, Evaluation] = {}
@@ -110,8 +123,13 @@ class Archive:
     def seconds(self) -> float:
         return time.perf_counter() - self.start
 
-    def evaluate(self, designs: Sequence[Design]) -> list[Evaluation | None]:
-        """Evaluations of ``designs`` in order; new designs past the budget get None (not evaluated)."""
+    def evaluate(self, designs: Sequence[Design | str]) -> list[Evaluation | None]:
+        """Evaluations of ``designs`` (Designs or compositions) in order; new designs past the budget get
+        None (not evaluated)."""
+        if isinstance(designs, str | Design):  # one design would be read as a sequence of characters/genes
+            raise InputError(f"designs: expected a sequence of designs, got one: {shown(designs)}")
+        cu = self.task.conventional_only
+        designs = [Design.parse(d, conventional_only=cu) if isinstance(d, str) else d for d in designs]
         new: list[Design] = []
         seen = set()
         for d in designs:
@@ -216,6 +234,10 @@ class DesignResult:
 def result_from(agent: str, archive: Archive, history: list[dict], seed: int, params: dict) -> DesignResult:
     """The result of a finished run: the archive's best design (least fitness, first found on ties)."""
     best = archive.best
+    if best is None:
+        raise InputError("result_from: the archive holds no evaluation; a designer evaluates at least one design")
+    if not history:  # a designer that kept none: one row of the whole run, for the convergence plot and CSV
+        history = [history_row(0, archive, list(archive.evaluations.values()), agent)]
     by_dof: dict[int, list[tuple[Design, float]]] = {}
     for d in archive.order:
         e = archive.evaluations[d]

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from moirs_gym.agents.common import Archive, DesignResult, Progress, history_row, result_from
+from moirs_gym.agents.common import Archive, DesignResult, Progress, history_row, result_from, run_inputs
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Settings
@@ -47,6 +47,7 @@ def run_fixed(
 
     Designs the task does not allow (a twisted arm on a ``conventional_only`` task) are skipped.
     """
+    task = run_inputs(task, None, 0, workers)
     allowed = [d for d in designs if d.is_valid(task.conventional_only)] or designs[:1]
     with Archive(task, len(allowed), workers, eval_seed, settings, progress) as archive:
         evals = archive.evaluate(allowed)

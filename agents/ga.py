@@ -61,11 +61,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from moirs_gym.agents.common import Archive, DesignResult, Progress, fitness, history_row, result_from
+from moirs_gym.agents.common import Archive, DesignResult, Progress, fitness, history_row, result_from, run_inputs
 from moirs_gym.design import Design, Gene, random_design
 from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluation, Settings
 from moirs_gym.library import Library, load_library
+from moirs_gym.limits import check_count
 from moirs_gym.task import Task
 
 if TYPE_CHECKING:
@@ -333,6 +334,14 @@ class GA:
     ):
         if population < 2:
             raise InputError(f"population must be at least 2, got {population}")
+        check_count(generations, "generations", 1)
+        check_count(elite, "elite", 0)
+        check_count(tournament, "tournament", 1)
+        rates = {"crossover_rate": crossover_rate, "dof_mutation_rate": dof_mutation_rate}
+        rates.update({} if mutation_rate is None else {"mutation_rate": mutation_rate})
+        for name, rate in rates.items():
+            if isinstance(rate, bool) or not isinstance(rate, int | float) or not 0.0 <= rate <= 1.0:
+                raise InputError(f"{name}: expected a probability in [0, 1], got {rate!r}")
         if crossover not in ("uniform", "one-point"):
             raise ValueError(f"crossover must be 'uniform' or 'one-point', got {crossover!r}")
         self.task, self.archive, self.rng = task, archive, rng
@@ -698,13 +707,15 @@ def run_ga(
         seed: seeds the GA's random generator; the same seed gives the same run with any ``workers``.
         workers: evaluator processes (one pool for the whole run).
         progress: called after each batch with (evaluations so far, status).
-        population, generations: GA sizes; the run stops at whichever of budget/generations comes first.
+        population, generations: GA sizes; the GA phase stops at whichever of its share of the budget and
+            ``generations`` comes first, and the DoF passes and the final climb then spend the rest.
         eval_seed: the evaluator's IK seed (0, as ``moirs-gym evaluate``), the same for every GA seed.
         settings: evaluator settings (default :class:`~moirs_gym.evaluator.Settings`).
         surrogate: a learned screen (:class:`moirs_gym.agents.surrogate.Surrogate` or its file) that picks
             which bred children are evaluated and orders the final climb (the module docstring).
         **params: further :class:`GA` options (elite, tournament, crossover, mutation_rate, ...).
     """
+    task = run_inputs(task, budget, seed, workers)
     from moirs_gym.agents.surrogate import load_surrogate
     from moirs_gym.agents.torch_threads import one_blas_thread
 

@@ -26,7 +26,7 @@ import yaml
 
 from moirs_gym import MAX_EPISODE_STEPS
 from moirs_gym.agents import policy_file
-from moirs_gym.agents.common import Archive, DesignResult, Progress, history_row, result_from
+from moirs_gym.agents.common import Archive, DesignResult, Progress, history_row, result_from, run_inputs
 from moirs_gym.agents.policy_file import POLICY_CLASS, PolicyFileError
 from moirs_gym.agents.torch_threads import with_torch_threads
 from moirs_gym.data import PPO_CONFIG as DEFAULT_CONFIG
@@ -42,6 +42,7 @@ from moirs_gym.env import (
 )
 from moirs_gym.errors import InputError, one_line
 from moirs_gym.evaluator import Evaluation, Settings
+from moirs_gym.limits import MAX_SAMPLES, check_count
 from moirs_gym.task import Task
 
 # Safety stop of the per-task search: a converged policy repeats designs (free look-ups), so the
@@ -684,12 +685,12 @@ def run_generalist(
         refine_width, refine_rounds: with a surrogate, its beam search from the samples (:func:`screened_designs`).
         spread_out: with a surrogate, no two of the K one gene apart while others rank (:func:`screened_designs`).
     """
+    task = run_inputs(task, budget, seed, workers)
     import torch
 
     from moirs_gym.agents.surrogate import load_surrogate
 
-    if samples < 1:
-        raise ValueError(f"samples must be at least 1, got {samples}")
+    check_count(samples, "samples", 1, MAX_SAMPLES)
     _check_candidates(candidates)
     policy = _policy_of(model, trust_model)
     screen = load_surrogate(surrogate)
@@ -758,6 +759,7 @@ def run_ppo_ga(
     given (:data:`moirs_gym.agents.ga.SCREENED_LOCAL_FRACTION`). Everything goes through one archive,
     so the policy's evaluations count against the same budget.
     """
+    task = run_inputs(task, budget, seed, workers)
     import torch
 
     from moirs_gym.agents.ga import GA
@@ -857,6 +859,7 @@ def run_search(
         eval_seed, settings: the evaluator's seed and settings.
         trust_model: ``model`` may be a stable-baselines3 zip (loading it runs the code it holds).
     """
+    task = run_inputs(task, budget, seed, workers)
     from stable_baselines3.common.callbacks import BaseCallback
 
     cfg = config if isinstance(config, dict) else load_config(config)

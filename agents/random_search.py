@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from moirs_gym.agents.common import Archive, DesignResult, Progress, history_row, result_from
+from moirs_gym.agents.common import Archive, DesignResult, Progress, history_row, result_from, run_inputs
 from moirs_gym.design import random_design
 from moirs_gym.evaluator import Settings
 from moirs_gym.task import Task
@@ -27,6 +27,7 @@ def run_random(
     so the history and the batch sizes match the GA's at the same budget. Repeated draws are skipped
     and cost nothing; the run also ends if many draws in a row are repeats (a tiny design space).
     """
+    task = run_inputs(task, budget, seed, workers)
     rng = np.random.default_rng(seed)
     history: list[dict] = []
     with Archive(task, budget, workers, eval_seed, settings, progress) as archive:

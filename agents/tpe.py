@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from moirs_gym.agents.common import Archive, DesignResult, Progress, fitness, history_row, result_from
+from moirs_gym.agents.common import Archive, DesignResult, Progress, fitness, history_row, result_from, run_inputs
 from moirs_gym.agents.ga import SLOT, chromosome_length, repair
 from moirs_gym.evaluator import Settings
 from moirs_gym.library import load_library
@@ -47,6 +47,7 @@ def run_tpe(
     settings: Settings | None = None,
 ) -> DesignResult:
     """Minimise :func:`moirs_gym.agents.common.fitness` with Optuna's TPE for ``budget`` unique evaluations."""
+    task = run_inputs(task, budget, seed, workers)
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)

@@ -26,7 +26,7 @@ import contextlib
 import os
 import socket
 import sys
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 from moirs_gym.errors import InputError, one_line
@@ -78,7 +78,20 @@ class WorkerDied(ChildProcessError):
     """A local worker process died under a pool (e.g. killed for memory): the work it held is lost."""
 
 
-def _died() -> WorkerDied:
+def _died(processes: Iterable[Any]) -> WorkerDied:
+    """The error for a broken pool, told by how its workers ended: a worker that exited with an error
+    status failed to start or work (the executor then ends the others by signal), else one was killed."""
+    codes = []
+    for process in processes:
+        process.join(timeout=1.0)  # reaps a worker that has just ended, so its exit status is known
+        codes.append(process.exitcode)
+    exited = [c for c in codes if c is not None and c > 0]
+    if exited:
+        return WorkerDied(
+            f"a worker process exited with status {exited[0]}: its work is lost, so the run stops here (workers "
+            "are spawned and import the main script again: a script that evaluates in a pool at its top level "
+            "needs `if __name__ == '__main__':`)"
+        )
     return WorkerDied(
         "a worker process died (killed, e.g. by the out-of-memory killer): its work is lost, so the run stops here"
     )
@@ -94,6 +107,7 @@ class LocalPool(Pool):
     def __init__(self, workers: int, initializer: Callable | None = None, initargs: tuple = ()):
         self.workers = workers
         self._pool = None
+        self._workers: dict[int, Any] = {}  # pid -> process, as the executor started them
         if workers == 1:
             if initializer is not None:
                 initializer(*initargs)
@@ -104,15 +118,22 @@ class LocalPool(Pool):
         warm_up()  # compile here once (saying so), so the workers load the kernels from the cache
         self._pool = pool(workers, initializer, initargs)
 
+    def _note_workers(self) -> None:
+        """Remember the executor's processes (started on submission; it forgets one that died), so a
+        broken pool can tell how they ended."""
+        self._workers.update(getattr(self._pool, "_processes", None) or {})
+
     def map(self, fn: Callable, items: Sequence) -> list:
         if self._pool is None:
             return [fn(x) for x in items]
         from concurrent.futures.process import BrokenProcessPool
 
         try:
-            return list(self._pool.map(fn, items, chunksize=_chunksize(len(items), self.workers)))
+            results = self._pool.map(fn, items, chunksize=_chunksize(len(items), self.workers))
+            self._note_workers()
+            return list(results)
         except BrokenProcessPool:
-            raise _died() from None
+            raise _died(self._workers.values()) from None
 
     def as_completed(self, fn: Callable, items: Sequence) -> Iterator[tuple[int, Any]]:
         if self._pool is None:
@@ -122,11 +143,12 @@ class LocalPool(Pool):
         from concurrent.futures.process import BrokenProcessPool
 
         futures = {self._pool.submit(fn, x): i for i, x in enumerate(items)}
+        self._note_workers()
         try:
             for future in as_completed(futures):
                 yield futures[future], future.result()
         except BrokenProcessPool:
-            raise _died() from None
+            raise _died(self._workers.values()) from None
         finally:
             for future in futures:  # an early exit (an error, Ctrl-C, the caller stopping): the rest never start
                 future.cancel()

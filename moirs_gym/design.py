@@ -10,6 +10,7 @@ import numpy as np
 
 from moirs_gym.errors import InputError
 from moirs_gym.library import Library, load_library
+from moirs_gym.limits import is_int
 
 
 class DesignError(InputError):
@@ -41,9 +42,24 @@ class Gene:
     link: str | None = None
 
     def __post_init__(self) -> None:
+        # Types only, and a fast path for plain ints (genes are made by the thousand); the library's
+        # values are validate()'s.
+        if not (type(self.unit) is int and type(self.twist) is int and type(self.variant) is str):
+            self._check_types()
+        if not (self.link is None or type(self.link) is str):
+            raise DesignError("gene", f"link: expected a link name or None, got {self.link!r}")
         # Hashed once: every Design hashes its genes, and the encodings look genes up by the thousand.
         # The value is the generated one's (the fields' tuple), so sets and dicts order as before.
         object.__setattr__(self, "_hash", hash((self.variant, self.unit, self.twist, self.link)))
+
+    def _check_types(self) -> None:
+        if not isinstance(self.variant, str):
+            raise DesignError("gene", f"variant: expected a string, got {self.variant!r}")
+        for name, kind in (("unit", "an integer"), ("twist", "an integer (degrees)")):
+            value = getattr(self, name)
+            if not is_int(value):
+                raise DesignError("gene", f"{name}: expected {kind}, got {value!r}")
+            object.__setattr__(self, name, int(value))  # a numpy integer prints and hashes as an int
 
     def __hash__(self) -> int:
         return self._hash
@@ -83,6 +99,11 @@ class Design:
     genes: tuple[Gene, ...]
 
     def __post_init__(self) -> None:
+        if not isinstance(self.genes, tuple):  # a list of genes is fine; the design keeps a tuple
+            object.__setattr__(self, "genes", tuple(self.genes))
+        if not all(isinstance(g, Gene) for g in self.genes):
+            bad = next(g for g in self.genes if not isinstance(g, Gene))
+            raise DesignError("gene", f"expected Gene objects, got {bad!r}; Design.parse reads the notation")
         # A GA hashes each design dozens of times (archive look-ups, sets of bred children): hash the
         # genes once, not every field of every gene per look-up (~8 % of a GA run's time before).
         object.__setattr__(self, "_hash", hash(self.genes))
@@ -144,6 +165,9 @@ class Design:
         variants, links = list(lib.rules.order), list(lib.links)
         if len(x) < 1:
             raise DesignError("vector", "empty design vector")
+        fraction = next((c for c in x if c != int(c)), None)  # int() would cut 3.9 to 3 and -45.7 to -45
+        if fraction is not None:
+            raise DesignError("vector", f"expected whole numbers, got {fraction!r}")
         n = int(x[0])
         if not lib.rules.dof_min <= n <= lib.rules.dof_max or len(x) < 1 + 4 * n:
             raise DesignError("vector", f"n = {n} does not fit a vector of length {len(x)}")

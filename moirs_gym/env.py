@@ -23,6 +23,7 @@ from moirs_gym.distributions import DISTRIBUTIONS, SPLITS, draws_repeat, sample_
 from moirs_gym.evaluator import Evaluation, Evaluator
 from moirs_gym.kinematics import build_chain
 from moirs_gym.library import load_library
+from moirs_gym.limits import is_int
 from moirs_gym.sim import obstacle_aabb
 from moirs_gym.task import MESH, MODES, OBSTACLE_TYPES, Task, load_task
 
@@ -293,11 +294,6 @@ def benchmark_score(evaluation: Evaluation, task: Task) -> dict[str, float | Non
     }
 
 
-def _is_int(v: Any) -> bool:
-    """An integer and not a bool (True would pass as 1): the env's count and seed arguments."""
-    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
-
-
 class DesignEnv(gym.Env):
     """Design a MOIRs Mark-2 manipulator for a task, one gene per step.
 
@@ -338,17 +334,17 @@ class DesignEnv(gym.Env):
             if self.source not in SUITE_FAMILIES:
                 raise ValueError(f"num_tasks='suite' needs a suite family {list(SUITE_FAMILIES)}, got {task!r}")
             num_tasks = SUITE_SIZES[split]
-        if num_tasks is not None and not (_is_int(num_tasks) and num_tasks >= 1):
+        if num_tasks is not None and not (is_int(num_tasks) and num_tasks >= 1):
             raise ValueError(f"num_tasks must be an integer >= 1, 'suite' or None, got {num_tasks!r}")
         self.num_tasks = num_tasks
         self.render_mode = render_mode
-        if not (_is_int(eval_seed) and 0 <= eval_seed < 2**32):
+        if not (is_int(eval_seed) and 0 <= eval_seed < 2**32):
             raise ValueError(f"eval_seed must be an integer in 0..2**32-1, got {eval_seed!r}")
         self.eval_seed = int(eval_seed)
-        size = tuple(render_size) if isinstance(render_size, (tuple, list)) else ()
-        if not (len(size) == 2 and all(_is_int(v) and 1 <= v <= 4096 for v in size)):
+        size = tuple(render_size) if isinstance(render_size, tuple | list | np.ndarray) else ()
+        if not (len(size) == 2 and all(is_int(v) and 1 <= v <= 4096 for v in size)):
             raise ValueError(f"render_size must be (width, height) in pixels, 1..4096 each, got {render_size!r}")
-        self.render_size = size
+        self.render_size = tuple(int(v) for v in size)
         number = isinstance(objective_weight, (int, float, np.floating)) and not isinstance(objective_weight, bool)
         if not (number and 0.0 <= float(objective_weight) < float("inf")):
             raise ValueError(f"objective_weight must be a finite number >= 0, got {objective_weight!r}")
@@ -373,6 +369,9 @@ class DesignEnv(gym.Env):
     # -- Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         super().reset(seed=seed)
+        unknown = sorted(set(options or {}) - {"task"}, key=str)
+        if unknown:  # a typo ("tsk") would otherwise draw a random task without a word
+            raise ValueError(f"reset options take only 'task', got {', '.join(map(repr, unknown))}")
         pinned = (options or {}).get("task")
         if pinned is not None:
             task = resolve_task(pinned)
@@ -391,10 +390,11 @@ class DesignEnv(gym.Env):
         if self._done or self.task is None:
             raise RuntimeError("step() called on a finished episode; call reset() first")
         mask = self.action_masks()
-        try:
-            a = int(action)
-        except (TypeError, ValueError):
-            a = -1
+        # An integer (or a one-element integer array, as a policy's predict gives); anything else, "3" or
+        # 3.9 included, lies outside the action space.
+        if isinstance(action, np.ndarray) and action.size == 1 and np.issubdtype(action.dtype, np.integer):
+            action = action.reshape(())[()]
+        a = int(action) if is_int(action) else -1
         if not 0 <= a < len(mask) or not mask[a]:
             self._done = True
             info = self._info(invalid_action=True, is_success=False)

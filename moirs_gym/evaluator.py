@@ -8,8 +8,10 @@ works is chosen). Infeasible designs keep partial figures so rewards and penalti
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
+import threading
 import time
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
@@ -18,11 +20,12 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from moirs_gym.compiled import candidates
-from moirs_gym.design import Design
+from moirs_gym.design import Design, DesignError
 from moirs_gym.ik import Targets, solve
 from moirs_gym.kinematics import Chain, build_chain
+from moirs_gym.limits import SEED_LIMIT, check_seed, shown
 from moirs_gym.sim import Sim
-from moirs_gym.task import Task
+from moirs_gym.task import Task, as_task
 from moirs_gym.workers import AUTO, auto_workers
 
 DISTANCE_CAP_EXTRA = 0.05  # distances are measured up to safety margin + this, then reported as that cap
@@ -37,26 +40,32 @@ class Settings:
     max_iterations: int = 60
 
 
-@dataclass
+@dataclass(frozen=True)
 class TSLResult:
+    """One TSL's chosen solution and its figures (read-only: the evaluator's cache hands it out again)."""
+
     index: int
     reached: bool
     position_error: float  # m
     angle_error_deg: float
-    q: list[float]  # rad
+    q: tuple[float, ...]  # rad
     min_distance: float  # m, over obstacles, floor and self (capped)
     min_obstacle_distance: float
     min_floor_distance: float
     min_self_distance: float
     collision_free: bool
-    torques: list[float]  # Nm
+    torques: tuple[float, ...]  # Nm
     within_torque: bool
     solutions: int  # converged IK solutions found
 
 
-@dataclass
+@dataclass(frozen=True)
 class Evaluation:
-    """All parts of one evaluation; ``to_dict`` is the JSON of ``moirs-gym evaluate --json``."""
+    """All parts of one evaluation; ``to_dict`` is the JSON of ``moirs-gym evaluate --json``.
+
+    Read-only (frozen, tuples): the evaluator's cache returns the same object for the same (design,
+    task, seed), so a caller's change would otherwise alter every later result; ``dataclasses.replace``
+    makes a changed copy."""
 
     composition: str
     dof: int
@@ -65,7 +74,7 @@ class Evaluation:
     feasible: bool
     objective: float | None  # sum over joints of the rms torque over the TSLs (chosen solutions)
     constraints: dict[str, bool]
-    tsls: list[TSLResult]
+    tsls: tuple[TSLResult, ...]
     reached: int
     worst_position_error: float
     worst_angle_error_deg: float
@@ -76,7 +85,17 @@ class Evaluation:
     settings: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """Plain JSON/YAML data: dicts, lists, numbers, strings (a fresh copy)."""
+        return _plain(asdict(self))
+
+
+def _plain(value):
+    """Tuples as lists, recursively (YAML's safe dumper has no tuples)."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
 
 
 def _seed_for(robot: str, task_key: str, seed: int) -> int:
@@ -87,9 +106,14 @@ def _seed_for(robot: str, task_key: str, seed: int) -> int:
 
 
 class Evaluator:
-    """Evaluates designs on tasks with one PyBullet client and an LRU cache by (design, task, seed)."""
+    """Evaluates designs on tasks with one PyBullet client and an LRU cache by (design, task, seed).
+
+    Thread-safe by taking turns: its client and cache serve one evaluation at a time (PyBullet's
+    clients are not thread-safe). For evaluations side by side use :class:`EvaluatorPool`'s processes.
+    """
 
     def __init__(self, settings: Settings | None = None, cache_size: int = 20000):
+        self._lock = threading.RLock()
         self.settings = settings or Settings()
         self._sim: Sim | None = None  # created on first use: importing costs no simulator
         self._cache: OrderedDict[tuple, Evaluation] = OrderedDict()
@@ -105,12 +129,31 @@ class Evaluator:
         return self._sim
 
     def close(self) -> None:
-        if self._sim is not None:
-            self._sim.close()
-            self._sim = None
+        """Disconnect the PyBullet client (a later evaluation starts a new one)."""
+        with self._lock:
+            if self._sim is not None:
+                self._sim.close()
+                self._sim = None
 
-    def evaluate(self, design: Design | Chain, task: Task, seed: int = 0) -> Evaluation:
-        """Evaluate a design (or a prebuilt chain, e.g. an industrial baseline) on a task."""
+    def __enter__(self) -> Evaluator:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def evaluate(self, design: Design | Chain | str, task: Task | str, seed: int = 0) -> Evaluation:
+        """Evaluate a design (a composition, or a prebuilt chain, e.g. an industrial baseline) on a task
+        (a :class:`Task`, a task file or a case name). A design that breaks the library's rules is a
+        :class:`~moirs_gym.design.DesignError`: its figures would describe no buildable arm."""
+        task = as_task(task)
+        if not (isinstance(design, Design) and _valid(design, task.conventional_only) or isinstance(design, Chain)):
+            design = as_design(design, task.conventional_only)
+        if not (type(seed) is int and 0 <= seed < SEED_LIMIT):
+            seed = check_seed(seed)
+        with self._lock:
+            return self._evaluate_cached(design, task, seed)
+
+    def _evaluate_cached(self, design: Design | Chain, task: Task, seed: int) -> Evaluation:
         self.calls += 1
         chain = design if isinstance(design, Chain) else build_chain(design)
         key = (chain.name, task.key(), seed, self.settings)
@@ -217,13 +260,13 @@ class Evaluator:
                     reached=reached[t],
                     position_error=position_error[t],
                     angle_error_deg=angle_error[t],
-                    q=qs[t],
+                    q=tuple(qs[t]),
                     min_distance=dmin,
                     min_obstacle_distance=obstacles[t],
                     min_floor_distance=floor[t],
                     min_self_distance=self_[t],
                     collision_free=dmin >= margin,
-                    torques=torques[t],
+                    torques=tuple(torques[t]),
                     within_torque=within[k],
                     solutions=solutions[t],
                 )
@@ -249,7 +292,7 @@ class Evaluator:
             feasible=bool(reach_ok and collision_ok and torque_ok),
             objective=objective,
             constraints={"reachability": reach_ok, "collision": collision_ok, "torque": torque_ok},
-            tsls=results,
+            tsls=tuple(results),
             reached=len(reached),
             worst_position_error=max(r.position_error for r in results),
             worst_angle_error_deg=max(r.angle_error_deg for r in results),
@@ -264,19 +307,37 @@ class Evaluator:
 _DEFAULT: Evaluator | None = None
 
 
+_DEFAULT_LOCK = threading.Lock()
+
+
 def default_evaluator() -> Evaluator:
+    """The process's shared evaluator (of :func:`evaluate`), made on first use."""
     global _DEFAULT
-    if _DEFAULT is None:
-        # Serves one-off evaluations and task generation, whose (design, task) pairs rarely recur.
-        _DEFAULT = Evaluator(cache_size=1024)
-    return _DEFAULT
+    with _DEFAULT_LOCK:
+        if _DEFAULT is None:
+            # Serves one-off evaluations and task generation, whose (design, task) pairs rarely recur.
+            _DEFAULT = Evaluator(cache_size=1024)
+        return _DEFAULT
 
 
-def evaluate(design: Design | Chain | str, task: Task, seed: int = 0) -> Evaluation:
-    """Evaluate one design on one task with the process's shared evaluator (cached)."""
-    if isinstance(design, str):
-        design = Design.parse(design, conventional_only=task.conventional_only)
+def evaluate(design: Design | Chain | str, task: Task | str, seed: int = 0) -> Evaluation:
+    """Evaluate one design on one task with the process's shared evaluator (cached; :meth:`Evaluator.evaluate`)."""
     return default_evaluator().evaluate(design, task, seed)
+
+
+@functools.lru_cache(maxsize=4096)
+def _valid(design: Design, conventional_only: bool) -> bool:
+    """Whether a design obeys the library's rules, remembered (the cache hits of an evaluator ask again)."""
+    return design.is_valid(conventional_only)
+
+
+def as_design(design: object, conventional_only: bool = False) -> Design:
+    """A valid :class:`Design` from a composition string or a Design; else the error naming the rule."""
+    if isinstance(design, str):
+        return Design.parse(design, conventional_only=conventional_only)
+    if isinstance(design, Design):
+        return design.validate(conventional_only)
+    raise DesignError("design", f"expected a Design, a composition string or a Chain, got {shown(design)}")
 
 
 # -- batch evaluation in a process pool ----------------------------------------------------------

@@ -15,6 +15,8 @@ import reprlib
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from moirs_gym.errors import InputError
 
 SEED_LIMIT = 2**32  # seeds are 0 <= seed < 2**32: numpy's legacy seeding and OMPL take 32 bits
@@ -101,6 +103,26 @@ def float_range(lo: float, hi: float) -> Callable[[str], float]:
 
 
 seed = int_range(0, SEED_LIMIT - 1)  # the argparse type of every --seed
+
+
+def is_int(value: object) -> bool:
+    """An integer (Python's or numpy's) and not a bool: True would pass as 1, 2.5 would be cut to 2."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+
+
+def check_seed(value: object, name: str = "seed") -> int:
+    """A seed of the Python API as the CLI's ``--seed`` takes it: an integer in 0..2**32-1 (InputError)."""
+    if not (is_int(value) and 0 <= value < SEED_LIMIT):
+        raise InputError(f"{name}: expected an integer in 0..{SEED_LIMIT - 1}, got {shown(value)}")
+    return int(value)
+
+
+def check_count(value: object, name: str, minimum: int = 1, maximum: int | None = None) -> int:
+    """A count of the Python API (a budget, a number of workers): an integer in ``minimum..maximum``."""
+    if not (is_int(value) and value >= minimum and (maximum is None or value <= maximum)):
+        bound = f"in {minimum}..{maximum}" if maximum is not None else f">= {minimum}"
+        raise InputError(f"{name}: expected an integer {bound}, got {shown(value)}")
+    return int(value)
 
 
 def workers(text: str) -> int | str:

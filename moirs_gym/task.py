@@ -223,7 +223,7 @@ def _check_keys(d: Any, allowed: set[str], where: str, required: set[str] = froz
 
 def _number(v: Any, where: str, bound: float, positive: bool = False, nonnegative: bool = False) -> float:
     """A finite number within ``bound``: |x| <= bound, or 0 < x <= bound (``positive``), or 0 <= x <= bound."""
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
+    if isinstance(v, bool | np.bool_) or not isinstance(v, int | float | np.integer | np.floating):
         raise TaskError(where, f"expected a number, got {shown(v)}")
     span = f"at most {bound:g}" if positive or nonnegative else f"within ±{bound:g}"
     try:
@@ -242,6 +242,8 @@ def _number(v: Any, where: str, bound: float, positive: bool = False, nonnegativ
 
 
 def _vec3(v: Any, where: str, bound: float, positive: bool = False) -> tuple[float, float, float]:
+    if isinstance(v, np.ndarray) and v.ndim == 1:  # a task built in Python: an array is as good as a list
+        v = v.tolist()
     if not isinstance(v, (list, tuple)) or len(v) != 3:
         raise TaskError(where, f"expected a list of 3 numbers, got {shown(v)}")
     return tuple(_number(x, f"{where}[{i}]", bound, positive=positive) for i, x in enumerate(v))
@@ -517,6 +519,15 @@ def _yaml_problem(e: yaml.YAMLError) -> str:
     if context and start is not None:
         text += f" ({context} from line {start.line + 1}, column {start.column + 1})"
     return text
+
+
+def as_task(task: Task | str | Path, name: str = "task") -> Task:
+    """A :class:`Task` as the Python API takes one: a Task, a task file or a case-study name (``case-I-A``)."""
+    if isinstance(task, Task):
+        return task
+    if isinstance(task, str | Path):
+        return load_task(task)
+    raise TaskError(name, f"expected a Task, a task file or a case name, got {shown(task)}")
 
 
 def load_task(path: str | Path) -> Task:

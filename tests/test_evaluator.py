@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import subprocess
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -258,6 +260,45 @@ def test_deterministic_for_a_seed_and_cached():
     for d in (a, b):
         d.pop("eval_seconds")
     assert a == b
+
+
+def test_a_result_is_read_only_since_the_cache_hands_it_out_again():
+    rng = np.random.default_rng(3)
+    task = task_from_dict(clutter_task(rng))
+    e = Evaluator().evaluate(random_design(rng, dof=4), task)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        e.objective = 99.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        e.tsls[0].reached = True
+    with pytest.raises(TypeError):
+        e.tsls[0].q[0] = 123.0  # a tuple
+    d = e.to_dict()
+    assert isinstance(d["tsls"], list) and isinstance(d["tsls"][0]["q"], list)  # plain JSON/YAML data
+
+
+def test_threads_sharing_an_evaluator_take_turns_and_agree_with_one_thread():
+    """PyBullet's client is not thread-safe: two threads on one evaluator once ended the process."""
+    rng = np.random.default_rng(21)
+    tasks = [task_from_dict(clutter_task(rng)) for _ in range(2)]
+    designs = [random_design(rng) for _ in range(25)]
+
+    def strip(e):
+        return {k: v for k, v in e.to_dict().items() if k != "eval_seconds"}
+
+    with Evaluator(cache_size=0) as alone:
+        expected = [[strip(alone.evaluate(d, t)) for d in designs] for t in tasks]
+    shared, got = Evaluator(cache_size=0), [None, None]
+
+    def work(i: int) -> None:
+        got[i] = [strip(shared.evaluate(d, tasks[i])) for d in designs]
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    shared.close()
+    assert got == expected
 
 
 def test_pool_matches_one_process():

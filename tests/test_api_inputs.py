@@ -1,0 +1,141 @@
+"""The Python API checks its arguments as the CLI checks its flags: an error naming the argument, never a
+silently converted value or a traceback from deep inside (found by a walk-through as a library user)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import moirs_gym  # noqa: F401  (registers the envs)
+from moirs_gym.agents.common import Archive, result_from
+from moirs_gym.agents.ga import run_ga
+from moirs_gym.design import Design, DesignError, Gene
+from moirs_gym.errors import InputError
+from moirs_gym.evaluator import evaluate
+from moirs_gym.task import TaskError, load_task, task_from_dict
+
+IA_BEST = "H3(S1)-H2(30)-H3(45,S2)"  # a feasible I-A arm (docs/results.md)
+
+
+@pytest.mark.parametrize(
+    ("design", "task", "seed", "error", "text"),
+    [
+        (None, "case-I-A", 0, DesignError, "expected a Design, a composition string or a Chain, got None"),
+        (IA_BEST, 3, 0, TaskError, "task: expected a Task, a task file or a case name, got 3"),
+        (IA_BEST, "case-I-A", -1, InputError, "seed: expected an integer in 0..4294967295, got -1"),
+        (IA_BEST, "case-I-A", "0", InputError, "got '0'"),
+        (IA_BEST, "case-I-A", 1.5, InputError, "got 1.5"),
+        (IA_BEST, "case-I-A", 2**40, InputError, "got 1099511627776"),
+        # Designs the library cannot build: their figures would describe no arm.
+        (Design((Gene("H", 1), Gene("H", 4, 7, "S2"), Gene("L", 1))), "case-I-A", 0, DesignError, "twist 7 deg"),
+        (Design(tuple(Gene("H", 1) for _ in range(7))), "case-I-A", 0, DesignError, "more than 3 modules"),
+    ],
+)
+def test_evaluate_refuses_bad_arguments_naming_them(design, task, seed, error, text):
+    with pytest.raises(error, match=None) as e:
+        evaluate(design, task, seed)
+    assert text in str(e.value), str(e.value)
+
+
+def test_evaluate_takes_a_case_name_and_a_numpy_seed_as_it_takes_a_task():
+    by_name = evaluate(IA_BEST, "case-I-A", np.int64(0))
+    by_task = evaluate(Design.parse(IA_BEST), load_task("case-I-A"), 0)
+    assert by_name is by_task and by_name.feasible  # one cache entry: the same (design, task, seed)
+
+
+def test_genes_and_designs_check_their_types():
+    for args, text in [
+        (("H", "4"), "unit: expected an integer, got '4'"),
+        (("H", 4, 45.0), "twist: expected an integer (degrees), got 45.0"),
+        ((1, 4), "variant: expected a string, got 1"),
+        (("H", 4, 0, 3), "link: expected a link name or None, got 3"),
+    ]:
+        with pytest.raises(DesignError, match="rule: gene") as e:
+            Gene(*args)
+        assert text in str(e.value)
+    gene = Gene("H", np.int64(4), np.int32(45), "S2")  # numpy integers become ints
+    assert type(gene.unit) is int and gene.format() == "H4(45,S2)" and gene == Gene("H", 4, 45, "S2")
+    assert Design([Gene("H", 1), Gene("L", 2)]).genes == (Gene("H", 1), Gene("L", 2))  # a list is kept as a tuple
+    with pytest.raises(DesignError, match="expected Gene objects, got 'L2'"):
+        Design((Gene("H", 1), "L2"))
+    vector = Design.parse("H1-H4(-45,S2)-L3(S1)").to_vector()
+    assert Design.from_vector(np.asarray(vector, dtype=float)).format() == "H1-H4(-45,S2)-L3(S1)"
+    broken = [float(x) for x in vector]
+    broken[7] = -45.7  # the second module's twist
+    with pytest.raises(DesignError, match="expected whole numbers, got -45.7"):
+        Design.from_vector(broken)
+
+
+@pytest.mark.parametrize(
+    ("options", "text"),
+    [
+        ({"seed": -1}, "seed: expected an integer"),
+        ({"seed": None}, "seed: expected an integer"),
+        ({"budget": 2.5}, "budget: expected an integer in 1..1000000, got 2.5"),
+        ({"workers": 0}, "workers: expected an integer in 1..256, got 0"),
+        ({"generations": 0}, "generations: expected an integer >= 1, got 0"),
+        ({"mutation_rate": 5}, "mutation_rate: expected a probability in [0, 1], got 5"),
+        ({"crossover_rate": -0.1}, "crossover_rate: expected a probability in [0, 1], got -0.1"),
+    ],
+)
+def test_a_designer_refuses_bad_arguments_naming_them(options, text):
+    with pytest.raises(InputError) as e:
+        run_ga("case-I-A", **{"budget": 30, **options})
+    assert text in str(e.value), str(e.value)
+
+
+def test_a_designer_takes_a_case_name_and_the_archive_compositions():
+    by_name, by_task = run_ga("case-I-A", budget=30, seed=1), run_ga(load_task("case-I-A"), budget=30, seed=1)
+    assert by_name.design == by_task.design and by_name.evaluations == by_task.evaluations
+    with Archive(load_task("case-I-A"), budget=3) as archive:
+        with pytest.raises(InputError, match="result_from: the archive holds no evaluation"):
+            result_from("mine", archive, [], 0, {})
+        with pytest.raises(InputError, match="expected a sequence of designs, got one"):
+            archive.evaluate(IA_BEST)
+        (e,) = archive.evaluate([IA_BEST])
+        assert e.composition == IA_BEST and archive.used == 1
+        assert archive.evaluate([Design.parse(IA_BEST)]) == [e] and archive.used == 1  # the same design
+    with pytest.raises(InputError, match="eval_seed: expected an integer"):
+        Archive(load_task("case-I-A"), budget=3, eval_seed=-2)
+
+
+def test_the_env_steps_integers_only_and_refuses_unknown_reset_options():
+    env = gym.make("moirs/CaseIA-v0", render_size=np.array([64, 48])).unwrapped
+    assert env.render_size == (64, 48)
+    for action in ("3", 3.9, True):  # outside the action space: the episode ends with the penalty
+        env.reset(seed=0)
+        _, reward, terminated, _, info = env.step(action)
+        assert terminated and reward == -3.0 and info["invalid_action"], action
+    for action in (np.array([3]), np.array(3), np.int64(3), 3):  # what a policy's predict gives
+        env.reset(seed=0)
+        _, reward, terminated, _, _ = env.step(action)
+        assert not terminated and reward == 0.0 and env.unwrapped.genes[0].format() == "H1", action
+    with pytest.raises(ValueError, match="reset options take only 'task', got 'tsk'"):
+        env.reset(options={"tsk": "case-I-B"})
+    env.close()
+
+
+def test_a_task_built_in_python_takes_numpy_numbers():
+    task = task_from_dict(
+        {
+            "name": "np",
+            "tsls": [{"position": np.array([0.3, 0.0, 0.5])}, {"position": [np.float32(0.25), np.int64(0), 0.4]}],
+        }
+    )
+    assert task.tsls[0].position == (0.3, 0.0, 0.5) and task.tsls[1].position[1] == 0.0
+
+
+def test_a_pool_at_a_scripts_top_level_names_the_main_guard(tmp_path):
+    """Spawned workers import the main script again; without the guard they exit, not "killed for memory"."""
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        "from moirs_gym.design import Design\nfrom moirs_gym.evaluator import EvaluatorPool\n"
+        f"with EvaluatorPool(2) as pool:\n    pool.map([Design.parse({IA_BEST!r})] * 2, 'case-I-A')\n"
+    )
+    run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    last = run.stderr.strip().splitlines()[-1]
+    assert run.returncode == 1 and "WorkerDied" in last and "if __name__ == '__main__':" in last, last
