@@ -60,6 +60,7 @@ PROG = program_name(TOOL, "moirs-gym-evaluate")  # the name in messages: the one
 JOURNAL = "runs.partial.jsonl"  # finished runs of a study still going (or interrupted), one JSON line each
 AGENT_NAMES = ("ga", "random", "tpe", "ppo", "ppo-search", "ppo-ga", "fixed-arm", "fixed-portfolio")
 SCREENED_AGENTS = ("ga", "ppo", "ppo-ga")  # the agents --surrogate screens
+MODEL_AGENTS = ("ppo", "ppo-search", "ppo-ga")  # the agents --model is for
 FIXED_AGENTS = ("fixed-arm", "fixed-portfolio")  # task-blind: scripts/fixed_arm.py chose them on training tasks
 RUN_COLUMNS = (
     "agent",
@@ -100,7 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Compare designers on task sets, or reproduce the paper.")
     p.add_argument("--paper", action="store_true", help="reproduce the paper's tables (moirs_gym.paper)")
     p.add_argument("--agents", help=f"comma-separated designers among {', '.join(AGENT_NAMES)}")
-    p.add_argument("--model", type=Path, help="policy file, *.policy.zip (ppo; warm start of ppo-search)")
+    p.add_argument("--model", type=Path, help="policy file, *.policy.zip (ppo, ppo-ga; warm start of ppo-search)")
     limits.add_trust_model(p, "--model")
     p.add_argument("--fixed", type=Path, help="fixed-arm, fixed-portfolio: the JSON of scripts/fixed_arm.py")
     p.add_argument(
@@ -236,7 +237,7 @@ def _surrogate(path: str | None) -> Any:
 def run_job(job: Job) -> dict[str, Any]:
     """Run one job and return its results.csv row."""
     task = load_job_task(job.task_ref)
-    if job.agent in ("ga", "random", "tpe"):
+    if job.agent in ("ga", "random", "tpe") or job.agent not in AGENT_NAMES:  # a registered designer too
         from moirs_gym.design_run import run_agent
 
         screen = {} if job.surrogate is None else {"surrogate": _surrogate(job.surrogate)}
@@ -280,8 +281,16 @@ def run_job(job: Job) -> dict[str, Any]:
         "composition": e.composition,
         "evaluations": result.evaluations,
         "seconds": round(result.seconds, 3),
-        "model": None if job.model is None else str(job.model),  # the policy file (agents ppo, ppo-ga, ppo-search)
+        "model": str(job.model) if job.model is not None and job.agent in MODEL_AGENTS else None,  # its policy file
     }
+
+
+def agent_names() -> tuple[str, ...]:
+    """The designers a study can run: the built-in ones, then any registered in
+    :data:`moirs_gym.design_run.AGENTS` in this process (docs/benchmark.md, "How to add your designer")."""
+    from moirs_gym.design_run import AGENTS
+
+    return (*AGENT_NAMES, *(a for a in AGENTS if a not in AGENT_NAMES))
 
 
 def make_jobs(args: argparse.Namespace) -> list[Job]:
@@ -291,15 +300,14 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
     if args.out is None:
         raise UsageError("--out is required")
     agents = [a.strip() for a in args.agents.split(",") if a.strip()]
-    bad = [a for a in agents if a not in AGENT_NAMES]
+    names = agent_names()
+    bad = [a for a in agents if a not in names]
     if bad or not agents:
-        raise UsageError(
-            f"--agents {args.agents}: unknown {', '.join(bad) or 'empty'}; expected {', '.join(AGENT_NAMES)}"
-        )
+        raise UsageError(f"--agents {args.agents}: unknown {', '.join(bad) or 'empty'}; expected {', '.join(names)}")
     needs = [a for a in agents if a in ("ppo", "ppo-ga")]
     if needs and args.model is None:
         raise UsageError(f"--agents {','.join(needs)} needs a trained policy: --model PATH")
-    if args.model is not None and not {"ppo", "ppo-search", "ppo-ga"} & set(agents):
+    if args.model is not None and not set(MODEL_AGENTS) & set(agents):
         raise UsageError(f"--model is for the agents ppo, ppo-search and ppo-ga, not {args.agents}")
     fixed = [a for a in agents if a in FIXED_AGENTS]
     if fixed and args.fixed is None:
@@ -646,8 +654,9 @@ def combine_runs(dirs: Sequence[Path]) -> tuple[list[dict], list[str], float]:
             if key in seen:
                 raise UsageError(f"--combine {d}: run {key} is also in {seen[key]}")
             seen[key] = d
-            # One table compares one policy per designer (older records do not say theirs).
-            if "model" not in r:
+            # One table compares one policy per designer (older records do not say theirs, and some gave
+            # every row of a study the --model of its ppo agents).
+            if "model" not in r or r["agent"] not in MODEL_AGENTS:
                 continue
             used = models.setdefault((r["agent"], r["mode"]), {})
             used.setdefault(r["model"], d)
@@ -697,6 +706,9 @@ def run_agents(args: argparse.Namespace) -> int:
     if args.jobs is None:
         args.jobs = backend.cpus() if backend.name == "ray" else 1
     backend.check_workers(args.jobs, "--jobs", args.force_workers)
+    mine = sorted({j.agent for j in jobs} - set(AGENT_NAMES))
+    if mine and (args.jobs > 1 or backend.name != "local"):  # other processes do not know the registration
+        raise UsageError(f"--agents {','.join(mine)}: registered in this process only, so run it with --jobs 1")
     start = time.perf_counter()
     resume = (args.out.expanduser() / JOURNAL).is_file()  # an interrupted study: the same command resumes it
     with claim_output(

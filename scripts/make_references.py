@@ -128,6 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--improve", type=Path, action="append", default=[], metavar="RESULTS_JSON")
     p.add_argument("--references", type=Path, help="references to improve (default: the shipped file)")
     limits.add_backend(p, "the GA runs")
+    limits.add_force_workers(p, "--workers")
     args = p.parse_args(argv)
 
     def body() -> int:
@@ -140,8 +141,9 @@ def main(argv: list[str] | None = None) -> int:
         backend = backends.get(args.backend)
         if args.workers is None:
             args.workers = backend.cpus() if backend.name == "ray" else 1
-        if not 1 <= args.workers <= 64:
-            raise InputError(f"--workers must be in 1..64, got {args.workers}")
+        if not 1 <= args.workers <= limits.MAX_FORCED_WORKERS:
+            raise InputError(f"--workers must be in 1..{limits.MAX_FORCED_WORKERS}, got {args.workers}")
+        backend.check_workers(args.workers, "--workers", args.force_workers)
         if args.budget < 1:
             raise InputError(f"--budget must be at least 1, got {args.budget}")
         try:

@@ -18,8 +18,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from moirs_gym import limits  # noqa: E402
 from moirs_gym.distributions import generate_task  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
+from moirs_gym.outdir import claim_file  # noqa: E402
 from moirs_gym.suite import SUITE_FAMILIES, SUITE_SIZES, SUITE_VERSION, encode_tasks, write_suite  # noqa: E402
 
 PROG = "make_suite.py"
@@ -32,7 +34,9 @@ def _make(job: tuple[str, str, int]):
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, help="the suite file to write (its folder is created)")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if the file exists")
     p.add_argument("--workers", type=int, default=1, help="generator processes (default 1)")
+    limits.add_force_workers(p, "--workers")
     p.add_argument("--train", type=int, default=SUITE_SIZES["train"], help="training pool size per family")
     p.add_argument("--test", type=int, default=SUITE_SIZES["test"], help="test tasks per family")
     args = p.parse_args(argv)
@@ -42,8 +46,10 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.out is None:
             raise InputError("--out is required")
-        if not 1 <= args.workers <= 64:
-            raise InputError(f"--workers must be in 1..64, got {args.workers}")
+        out = claim_file(args.out, overwrite=args.overwrite, suffixes=(".npz",))
+        if not 1 <= args.workers <= limits.MAX_FORCED_WORKERS:
+            raise InputError(f"--workers must be in 1..{limits.MAX_FORCED_WORKERS}, got {args.workers}")
+        limits.check_workers(args.workers, "--workers", args.force_workers)
         sizes = {"test": args.test, "train": args.train}
         jobs = [(f, s, i) for f in SUITE_FAMILIES for s, n in sizes.items() for i in range(n)]
         with ProcessPoolExecutor(args.workers) as pool:
@@ -55,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
                     arrays[f"{f}/{s}/{key}"] = value
                 start += n
         meta = {"version": SUITE_VERSION, "families": list(SUITE_FAMILIES), "sizes": sizes}
-        print(write_suite(args.out, arrays, meta))
+        print(write_suite(out, arrays, meta))
         return 0
 
     return run_main(PROG, body)

@@ -51,7 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--budget", type=limits.int_range(1, 100_000), default=200, help="GA evaluations per cell (200)")
     p.add_argument("--epochs", type=limits.int_range(1, 1000), default=4, help="passes over the data (default 4)")
     p.add_argument("--seed", type=limits.seed, default=0, help="seed of the fit (default 0)")
-    p.add_argument("--workers", type=limits.int_range(1, 64), default=1, help="GA runs at a time (default 1)")
+    workers = limits.int_range(1, limits.MAX_FORCED_WORKERS)
+    p.add_argument("--workers", type=workers, default=1, help="GA runs at a time (default 1)")
+    limits.add_force_workers(p, "--workers")
     limits.add_backend(p, "the GA runs")
     args = p.parse_args(argv)
 
@@ -62,12 +64,14 @@ def main(argv: list[str] | None = None) -> int:
         from moirs_gym.distributions import task_by_index
         from moirs_gym.outdir import claim_output
 
+        backend = backends.get(args.backend)
+        backend.check_workers(args.workers, "--workers", args.force_workers)
         with claim_output(args.out, PROG, staged=False, resume=True, owns=[JOURNAL, OUTPUT]) as claim:
             journal = claim.path / JOURNAL
             rows = [r for r in read_journal_lines(journal) if r.get("budget") == args.budget]
             done = {r["index"] for r in rows}
             jobs = [(FAMILY, SPLIT, i, args.budget) for i in range(args.cells) if i not in done]
-            with backends.get(args.backend).pool(args.workers) as pool, open(journal, "a") as log:
+            with backend.pool(args.workers) as pool, open(journal, "a") as log:
                 for _, row in tqdm(pool.as_completed(collect_cell, jobs), total=len(jobs), desc="cells", unit="cell"):
                     row["budget"] = args.budget
                     log.write(json.dumps(row) + "\n")

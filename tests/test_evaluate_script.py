@@ -110,6 +110,14 @@ def test_combine_refuses_one_designer_run_with_two_policies(tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"ppo zero-shot ran with policy {dense} here and {POLICY} in {tmp_path / 'a'}" in err, err
     assert not (tmp_path / "ab").exists()
+    # A study's other designers ran with no policy, whatever its --model: they merge with a plain study.
+    both = ["--agents", "random,ppo", "--model", str(POLICY), "--tasks", CASES[0], "--budget", "2"]
+    assert evaluate.main([*both, "--out", str(tmp_path / "c")]) == 0
+    rows, _, _ = _read(tmp_path / "c")
+    assert {r["agent"]: r["model"] for r in rows} == {"random": "", "ppo": str(POLICY)}
+    plain = ["--agents", "random", "--tasks", CASES[0], "--budget", "2", "--seeds", "1", "--out", str(tmp_path / "d")]
+    assert evaluate.main(plain) == 0
+    assert evaluate.main(["--combine", str(tmp_path / "c"), str(tmp_path / "d"), "--out", str(tmp_path / "cd")]) == 0
 
 
 def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
@@ -240,3 +248,32 @@ def test_a_deterministic_zero_shot_runs_once_a_task_and_a_screened_one_each_seed
     assert screened == [("best-of-k-screened", 16, s) for s in (0, 1, 2)] + [
         ("zero-shot-screened", 1, s) for s in (0, 1, 2)
     ]
+
+
+def test_a_designer_registered_in_python_runs_in_a_study_and_a_design_run(tmp_path, monkeypatch, capsys):
+    """docs/benchmark.md, "How to add your designer": its snippet, registered, in both entry points."""
+    import numpy as np
+
+    from moirs_gym import design_run
+    from moirs_gym.agents.common import Archive, result_from
+    from moirs_gym.cli import main as cli_main
+    from moirs_gym.design import random_design
+
+    def run_mine(task, *, budget, seed, workers=1, progress=None, **options):
+        rng = np.random.default_rng(seed)
+        with Archive(task, budget, workers, progress=progress) as archive:
+            while archive.remaining > 0:
+                archive.evaluate([random_design(rng, conventional_only=task.conventional_only)])
+            return result_from("mine", archive, [], seed, {})
+
+    monkeypatch.setitem(design_run.AGENTS, "mine", design_run.Agent("mine", run_mine, frozenset()))
+    argv = ["--agents", "mine,random", "--tasks", CASES[0], "--budget", "3"]
+    assert evaluate.main([*argv, "--jobs", "2", "--out", str(tmp_path / "x")]) == 2  # workers never saw it
+    assert "registered in this process only" in capsys.readouterr().err
+    assert evaluate.main([*argv, "--out", str(tmp_path / "s")]) == 0
+    rows, _, md = _read(tmp_path / "s")
+    assert [(r["agent"], r["mode"], r["evaluations"]) for r in rows if r["agent"] == "mine"] == [("mine", "mine", "3")]
+    assert "| mine |" in md
+    design = ["design", "--agent", "mine", "--task", CASES[0], "--budget", "3", "--no-verify"]
+    assert cli_main([*design, "--out", str(tmp_path / "d")]) in (0, 3, 4)
+    assert (tmp_path / "d" / "convergence.png").is_file() and (tmp_path / "d" / "history.csv").is_file()

@@ -33,6 +33,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import fixed_arm  # noqa: E402
 import ga_results  # noqa: E402
 import make_meshes  # noqa: E402
+import make_suite  # noqa: E402
 import select_checkpoint  # noqa: E402
 
 import evaluate  # noqa: E402
@@ -142,6 +143,7 @@ TOOLS = {
         None,
     ),
     "make_meshes.py": (make_meshes.main, lambda o, d: ["--out", o], None),
+    "make_suite.py": (make_suite.main, lambda o, d: ["--train", "1", "--test", "1", "--out", o], ".npz"),
     "fixed_arm.py": (
         fixed_arm.main,
         lambda o, d: ["--candidates", "1", "--fit-tasks", "1", "--test-tasks", "1", "--portfolio", "1", "--out", o],
@@ -487,3 +489,18 @@ def test_a_symlinked_out_is_written_through_and_kept(tmp_path):
         assert cli_main(["urdf", COMP, "--out", str(tmp_path / "run"), *(["--overwrite"] if overwrite else [])]) == 0
     assert (tmp_path / "run").is_symlink() and (target / "robot.urdf").is_file()
     assert sorted(os.listdir(target.parent)) == ["run"]
+
+
+def test_the_suite_and_reference_scripts_refuse_more_workers_than_cores_unless_forced(tmp_path, capsys):
+    import make_references
+    import make_surrogate
+
+    more = str((os.cpu_count() or 1) + 1)
+    for main, extra in (
+        (make_suite.main, ["--train", "1", "--test", "1", "--out", str(tmp_path / "x.npz")]),
+        (make_references.main, ["--test-tasks", "1", "--seeds", "0", "--budget", "5", "--out", str(tmp_path / "x")]),
+        (make_surrogate.main, ["--out", str(tmp_path / "x")]),
+    ):
+        assert main([*extra, "--workers", more]) == 2
+        assert f"--workers {more}: more than this machine's" in error_lines(capsys)[0]
+    assert list(tmp_path.iterdir()) == []
