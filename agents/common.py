@@ -12,7 +12,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError, raise_if_interrupted
@@ -26,6 +26,7 @@ from moirs_gym.workers import AUTO
 Progress = Callable[[int, str], None]
 
 
+@runtime_checkable
 class Designer(Protocol):
     """The one interface of every designer: a task in, a :class:`DesignResult` out.
 
@@ -113,10 +114,12 @@ class Archive:
 
     @property
     def used(self) -> int:
+        """Unique designs evaluated so far (what the budget counts)."""
         return len(self.evaluations)
 
     @property
     def remaining(self) -> int:
+        """Evaluations left in the budget."""
         return self.budget - self.used
 
     @property

@@ -895,7 +895,7 @@ def run_search(
         params = {"mode": "search", "eval_seed": eval_seed, "objective_weight": objective_weight, **search}
         if model is not None:
             params["model"] = str(model)
-        return result_from("ppo", archive, history, seed, params)
+        return result_from("ppo-search", archive, history, seed, params)
 
 
 def run_ppo(

@@ -193,6 +193,7 @@ class Design:
         return self
 
     def is_valid(self, conventional_only: bool = False) -> bool:
+        """Whether the design obeys the library's rules (:meth:`validate` without the error)."""
         try:
             self.validate(conventional_only)
         except DesignError:
@@ -266,6 +267,7 @@ def all_genes(conventional_only: bool = False, library: Library | None = None) -
 
 
 def can_stop(genes: Iterable[Gene], library: Library | None = None) -> bool:
+    """Whether a design may end after ``genes`` (:func:`check_complete` without the error)."""
     try:
         check_complete(list(genes), library)
     except DesignError:

@@ -390,6 +390,7 @@ class EvaluatorPool:
         self.workers = workers
 
     def map(self, designs: Sequence[Design], task: Task, seed: int = 0) -> list[Evaluation]:
+        """Evaluate ``designs`` on ``task``, results in input order (the same with any number of workers)."""
         wanted = auto_workers(len(designs), self.evaluations) if self.auto else self.workers
         if wanted > 1 and self._pool is None:
             self._start(wanted)

@@ -37,11 +37,12 @@ import numpy as np
 from moirs_gym.bullet import BulletClient, capture_c_output
 from moirs_gym.bullet import pybullet as p
 from moirs_gym.design import Design
+from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluation, evaluate
 from moirs_gym.files import scratch_dir
 from moirs_gym.kinematics import Chain, forward
 from moirs_gym.sim import Sim
-from moirs_gym.task import Task
+from moirs_gym.task import Task, as_task
 from moirs_gym.urdf import as_chain, write_urdf
 
 CAP_EXTRA = 0.005  # the validity checker measures distances only up to δ + this (enough to decide)
@@ -488,7 +489,7 @@ def _toppra_segment(seg: SegmentResult, chain: Chain, v_max, share: float, dynam
 
 def verify(
     design_or_chain: Design | Chain | str,
-    task: Task,
+    task: Task | str,
     evaluation: Evaluation | None = None,
     seed: int = 0,
     planning_checks: int = DEFAULT_PLANNING_CHECKS,
@@ -505,7 +506,7 @@ def verify(
 
     Args:
         design_or_chain: a composition (string or Design) or a prebuilt chain (e.g. a UR10).
-        task: the task; its TSLs are visited in order.
+        task: the task (a Task, a task file or a case name); its TSLs are visited in order.
         evaluation: the design's evaluation on ``task`` (run with ``seed`` if None); it gives the TSL
             solutions the path joins.
         seed: the evaluation's seed and the planner's.
@@ -528,6 +529,7 @@ def verify(
         raise ValueError(f"torque_share must be in (0, 1], got {torque_share}")
     if timing not in TIMINGS:
         raise ValueError(f"timing must be one of {list(TIMINGS)}, got {timing!r}")
+    task = as_task(task)
     if isinstance(design_or_chain, str):
         design_or_chain = Design.parse(design_or_chain, conventional_only=task.conventional_only)
     chain = as_chain(design_or_chain)
@@ -539,6 +541,11 @@ def verify(
         raise ValueError("time_limit, speed_scale, accel_time and dt must be positive")
     if evaluation is None:
         evaluation = evaluate(chain if chain.design is None else chain.design, task, seed=seed)
+    elif (evaluation.composition, evaluation.task, len(evaluation.tsls)) != (chain.name, task.name, len(task.tsls)):
+        raise InputError(
+            f"evaluation: of {evaluation.composition} on {evaluation.task!r}, not of {chain.name} on {task.name!r}: "
+            "pass the design's evaluation on this task, or None to evaluate it here"
+        )
     res = checking_resolution(chain, task.safety_margin) if resolution is None else float(resolution)
     settings = {
         "planning_checks": planning_checks,

@@ -560,4 +560,7 @@ def task_yaml(task: Task, path: str | Path) -> str:
 
 
 def save_task(task: Task, path: str | Path) -> None:
-    Path(path).write_text(task_yaml(task, path))
+    """Write ``task`` as a YAML task file at ``path``, atomically (mesh files are referred to relative to it)."""
+    from moirs_gym.files import write_atomic
+
+    write_atomic(Path(path), task_yaml(task, path))

@@ -139,3 +139,11 @@ def test_a_pool_at_a_scripts_top_level_names_the_main_guard(tmp_path):
     run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
     last = run.stderr.strip().splitlines()[-1]
     assert run.returncode == 1 and "WorkerDied" in last and "if __name__ == '__main__':" in last, last
+
+
+def test_verify_refuses_an_evaluation_of_another_design_or_task():
+    from moirs_gym.planning import verify
+
+    other = evaluate(IA_BEST, "case-I-B")
+    with pytest.raises(InputError, match="evaluation: of H3\\(S1\\)-H2\\(30\\)-H3\\(45,S2\\) on 'case-I-B'"):
+        verify(IA_BEST, "case-I-A", evaluation=other)

@@ -147,6 +147,7 @@ def test_search_spends_exactly_its_budget_and_returns_its_best(tmp_path, monkeyp
     monkeypatch.chdir(tmp_path)  # a search writes nothing (no TensorBoard logs) where it runs
     result = run_search(CASE_I_A, budget=12, seed=0)
     assert result.evaluations == 12 and result.budget == 12 and result.params["mode"] == "search"
+    assert result.agent == "ppo-search"  # as the CLI and evaluate.py name it (it said "ppo")
     assert len({row["best_composition"] for row in result.history}) >= 1
     assert result.history[-1]["evaluations"] == 12
     warm = run_search(CASE_I_A, budget=5, seed=0, model=POLICY)
