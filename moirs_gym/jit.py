@@ -1,8 +1,8 @@
 """The compiled kernels (IK, collision broad phase): numba with its on-disk cache, and a notice on compiling.
 
-:func:`kernel` is ``numba.njit(cache=True)``: numba stores the machine code beside the source
-(``__pycache__``) or, when the package folder is read-only, in the user's cache folder
-(``~/.cache/numba``; ``NUMBA_CACHE_DIR`` overrides both), so only the first process compiles. While a
+:func:`kernel` is ``numba.njit(cache=True)``, its machine code kept in the user's cache folder
+(:func:`cache_dir`: ``$XDG_CACHE_HOME/moirs-gym/numba``, by default ``~/.cache/moirs-gym/numba``;
+``NUMBA_CACHE_DIR`` overrides it), never in the installed package, so only the first process compiles. While a
 kernel compiles (a cold cache, or the source changed) the process prints :data:`NOTICE` once on
 stderr, so the first evaluation's wait is explained. :func:`warm_up` compiles or loads them in this
 process: a command calls it before starting worker processes, which then load the cache instead of
@@ -11,11 +11,39 @@ each compiling (and saying so) at once.
 
 from __future__ import annotations
 
+import atexit
 import functools
+import os
+import shutil
 import sys
+import tempfile
+from pathlib import Path
 
 import numba
 from numba.core import event
+
+
+def cache_dir() -> str:
+    """The folder numba caches our kernels in: the user's cache folder if it can be written, else a
+    temporary folder of this process and its workers (each run compiles again, but runs).
+
+    Not beside the source, numba's default: that writes into an installed package (which
+    ``pip uninstall`` then leaves behind) and fails where the package and the home folder are read-only.
+    """
+    try:
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "moirs-gym" / "numba"
+        base.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=base):
+            return str(base)
+    except (OSError, RuntimeError):  # RuntimeError: no home folder to be found
+        path = tempfile.mkdtemp(prefix="moirs-gym-numba-")
+        atexit.register(shutil.rmtree, path, ignore_errors=True)
+        os.environ["NUMBA_CACHE_DIR"] = path  # spawned workers load what this process compiles
+        return path
+
+
+if not numba.config.CACHE_DIR:  # NUMBA_CACHE_DIR (read when numba was imported) wins
+    numba.config.CACHE_DIR = cache_dir()
 
 NOTICE = "moirs-gym: compiling the IK/collision kernels (first run only, ~30 s) ..."
 

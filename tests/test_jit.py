@@ -69,8 +69,32 @@ def test_read_only_package_compiles_once_into_the_user_cache(tmp_path):
     first = subprocess.run(command, env=env, capture_output=True, text=True, cwd=tmp_path)
     assert first.returncode == 0, first.stderr
     assert jit.NOTICE in first.stderr.splitlines()
-    cached = sorted(p.name.split("-")[0] for p in (tmp_path / "cache" / "numba").rglob("*.nbi"))
+    cached = sorted(p.name.split("-")[0] for p in (tmp_path / "cache" / "moirs-gym" / "numba").rglob("*.nbi"))
     assert {"ik._solve_batch", "sim._broad_phase"} <= set(cached)
     assert not list(pkg.rglob("*.nbi"))
     second = subprocess.run(command, env=env, capture_output=True, text=True, cwd=tmp_path)
     assert second.returncode == 0 and jit.NOTICE not in second.stderr, second.stderr
+
+
+@pytest.mark.slow
+def test_with_no_cache_folder_to_write_it_compiles_into_a_temporary_one_and_runs(tmp_path):
+    """A system install run by a user without a home (HOME=/nonexistent): numba found no cache folder
+    and the import failed ("no locator available"); now each run compiles into a temporary folder."""
+    pkg = tmp_path / "pkg"
+    for name in ("moirs_gym", "assets"):
+        shutil.copytree(ROOT / name, pkg / name, ignore=shutil.ignore_patterns("__pycache__"))
+    prefix = _read_only(pkg)
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME")}
+    env.update(PYTHONPATH=str(pkg), HOME="/proc/nonexistent", PYTHONDONTWRITEBYTECODE="1")
+    code = "from moirs_gym import jit; jit.warm_up(); print(jit.numba.config.CACHE_DIR)"
+    run = subprocess.run([*prefix, sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=tmp_path)
+    assert run.returncode == 0 and jit.NOTICE in run.stderr.splitlines(), run.stderr
+    used = run.stdout.strip().splitlines()[-1]
+    assert "moirs-gym-numba-" in used and not Path(used).exists()  # removed at exit
+    assert not list(pkg.rglob("*.nbi"))
+
+
+def test_the_kernels_cache_in_the_user_cache_folder_not_beside_the_source():
+    assert (os.environ.get("NUMBA_CACHE_DIR") or jit.cache_dir()) == numba.config.CACHE_DIR
+    if "NUMBA_CACHE_DIR" not in os.environ:
+        assert Path(numba.config.CACHE_DIR).parts[-2:] == ("moirs-gym", "numba")
