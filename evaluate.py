@@ -99,6 +99,7 @@ class UsageError(InputError):
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Compare designers on task sets, or reproduce the paper.")
+    limits.add_version(p)
     p.add_argument("--paper", action="store_true", help="reproduce the paper's tables (moirs_gym.paper)")
     p.add_argument("--agents", help=f"comma-separated designers among {', '.join(AGENT_NAMES)}")
     p.add_argument("--model", type=Path, help="policy file, *.policy.zip (ppo, ppo-ga; warm start of ppo-search)")
@@ -135,6 +136,11 @@ def build_parser() -> argparse.ArgumentParser:
     limits.add_force_workers(p, "--jobs")
     limits.add_backend(p, "the study's runs")
     p.add_argument("--combine", nargs="+", type=Path, metavar="DIR", help="merge the runs of earlier --out folders")
+    p.add_argument(
+        "--seeds-are-policies",
+        action="store_true",
+        help="--combine: a designer's runs may come from several policies, one per seed (training seeds)",
+    )
     p.add_argument("--out", type=out_path, help="new output folder (or the folder of an interrupted study: resumes it)")
     p.add_argument("--overwrite", action="store_true", help="replace --out when it holds an earlier evaluate.py run")
     p.add_argument(
@@ -209,10 +215,13 @@ class Job:
 
 
 def load_job_task(ref: tuple[str, ...]):
-    from moirs_gym.distributions import task_by_index
+    from moirs_gym.distributions import held_out, task_by_index
     from moirs_gym.task import load_task
 
-    return load_task(ref[1]) if ref[0] == "file" else task_by_index(ref[1], ref[2], int(ref[3]))
+    if ref[0] == "file":
+        return load_task(ref[1])
+    task = task_by_index(ref[1], ref[2], int(ref[3]))
+    return held_out(task) if ref[2] == "test" else task  # designers never see a test cell's generating arm
 
 
 _MODELS: dict[str, Any] = {}  # per process: a policy (or surrogate) is loaded once and reused by every run
@@ -320,18 +329,20 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
         from moirs_gym.agents.surrogate import SurrogateFileError
 
         try:
-            _surrogate(str(limits.readable_file(args.surrogate, "--surrogate")))
+            args.surrogate = limits.readable_file(args.surrogate, "--surrogate")
+            _surrogate(str(args.surrogate))
         except SurrogateFileError as e:
             raise UsageError(f"--surrogate: {e}") from None
     if args.fixed is not None:
         from moirs_gym.agents.fixed import load_fixed
 
+        args.fixed = limits.readable_file(args.fixed, "--fixed")
         for kind in fixed:
-            load_fixed(limits.readable_file(args.fixed, "--fixed"), kind)
+            load_fixed(args.fixed, kind)
     if args.model is not None:
         from moirs_gym.agents.ppo import check_policy
 
-        limits.readable_file(args.model, "--model")
+        args.model = limits.readable_file(args.model, "--model")
         try:
             check_policy(args.model, args.trust_model)
         except InputError as e:
@@ -633,8 +644,12 @@ def write_results(
     return summary
 
 
-def combine_runs(dirs: Sequence[Path]) -> tuple[list[dict], list[str], float]:
-    """The runs, commands and summed seconds of earlier result folders; a run in two of them is an error."""
+def combine_runs(dirs: Sequence[Path], seeds_are_policies: bool = False) -> tuple[list[dict], list[str], float]:
+    """The runs, commands and summed seconds of earlier result folders; a run in two of them is an error.
+
+    One designer's runs come from one policy, or with ``seeds_are_policies`` from one policy per seed
+    (a study of training seeds: policy s evaluated at seed s, so a row over seeds is over training seeds).
+    """
     rows: list[dict] = []
     sources: list[str] = []
     seconds = 0.0
@@ -658,13 +673,16 @@ def combine_runs(dirs: Sequence[Path]) -> tuple[list[dict], list[str], float]:
             # every row of a study the --model of its ppo agents).
             if "model" not in r or r["agent"] not in MODEL_AGENTS:
                 continue
-            used = models.setdefault((r["agent"], r["mode"]), {})
+            group = (r["agent"], r["mode"], r["seed"]) if seeds_are_policies else (r["agent"], r["mode"])
+            used = models.setdefault(group, {})
             used.setdefault(r["model"], d)
             if len(used) > 1:
                 (first, there), (second, _) = list(used.items())[:2]
+                what = f"{r['agent']} {r['mode']}" + (f" seed {r['seed']}" if seeds_are_policies else "")
+                hint = "" if seeds_are_policies else " (--seeds-are-policies: one policy per seed)"
                 raise UsageError(
-                    f"--combine {d}: {r['agent']} {r['mode']} ran with policy {second} here and {first} in "
-                    f"{there}: one table compares one policy per designer"
+                    f"--combine {d}: {what} ran with policy {second} here and {first} in {there}: one table "
+                    f"compares one policy per designer{hint}"
                 )
         rows += runs
         sources.append(record.get("command") or str(d))
@@ -676,7 +694,7 @@ def run_combine(args: argparse.Namespace) -> int:
     if args.out is None:
         raise UsageError("--out is required")
     _refuse_options(args, "--combine (it merges earlier runs)", (*AGENT_MODE_OPTIONS, "budget", "seeds", "backend"))
-    rows, sources, seconds = combine_runs(args.combine)
+    rows, sources, seconds = combine_runs(args.combine, args.seeds_are_policies)
     with claim_output(args.out, TOOL, overwrite=args.overwrite) as claim, claim.staged() as stage:
         summary = write_results(rows, args, stage, seconds, sources)
     print(markdown_table(summary), end="")
@@ -758,6 +776,8 @@ def _body(args: argparse.Namespace) -> int:
     try:
         if args.update_docs and not args.paper:
             raise UsageError("--update-docs goes with --paper (it writes the paper section of the docs)")
+        if args.seeds_are_policies and not args.combine:
+            raise UsageError("--seeds-are-policies goes with --combine")
         if args.paper:
             return run_paper(args)
         if args.combine:

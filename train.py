@@ -80,6 +80,7 @@ class UsageError(InputError):
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog=PROG, description="Train MaskablePPO on a moirs-gym design environment.")
+    limits.add_version(p)
     p.add_argument("--env", default="moirs/Design-v0", help="a registered id (moirs_gym.ENV_IDS)")
     p.add_argument(
         "--timesteps",
@@ -129,14 +130,15 @@ def check_args(args: argparse.Namespace) -> None:
     if args.backend != "ray":  # on Ray, a node's CPUs count (train_seeds)
         limits.check_workers(args.n_envs, "--n-envs", args.force_workers)
     args.torch_threads = torch_thread_count(args.torch_threads)
-    config = load_config(limits.readable_file(args.config, "--config"))
+    args.config = limits.readable_file(args.config, "--config")
+    config = load_config(args.config)
     check_env_settings(args.env, config.get("env") or {}, args.config)
     if config.get("pretrain") is not None and args.resume is None:
         from moirs_gym.agents.imitation import check_source
 
         check_source(config["pretrain"], args.env)
     if args.resume is not None:
-        limits.readable_file(args.resume, "--resume")
+        args.resume = limits.readable_file(args.resume, "--resume")
         check_resume(args.resume, args.config, args.trust_model, args.env, args.timesteps)
 
 

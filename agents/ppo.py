@@ -251,12 +251,26 @@ def check_policy(path: str | Path, trust_model: bool = False) -> dict[str, Any] 
     Returns the description, or None for a stable-baselines3 zip (allowed only with ``trust_model``).
     """
     if policy_file.check_safe(path, trust_model) == "sb3":
+        _check_spaces(load_model(path, trust_model=True), path)
         return None
     description = policy_file.read_description(path)
     env = DesignEnv()
     policy_file.check_layout(path, description, env.observation_space, env.action_space)
     _rebuild_config(description, path)
     return description
+
+
+def _check_spaces(model: Any, path: str | Path) -> None:
+    """A (trusted) SB3 model's spaces are DesignEnv's: the designers feed it the env's observations."""
+    env = DesignEnv()
+    theirs, ours = model.observation_space, env.observation_space
+    if theirs != ours or model.action_space != env.action_space:
+        keys = sorted(theirs.spaces) if hasattr(theirs, "spaces") else theirs
+        raise InputError(
+            f"{path}: its observation space ({keys}) is not DesignEnv's ({sorted(ours.spaces)}); the designers "
+            "feed a policy the env's own observations (train without ActionMaskObservation: MaskablePPO takes "
+            "the masks from env.action_masks())"
+        )
 
 
 def _rebuild_config(description: dict[str, Any], path: str | Path) -> dict[str, Any]:

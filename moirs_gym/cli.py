@@ -16,9 +16,10 @@ from pathlib import Path
 
 from moirs_gym import limits
 from moirs_gym.design import Design
+from moirs_gym.distributions import load_any_task
 from moirs_gym.errors import InputError, interrupted, run_main
 from moirs_gym.outdir import OutputClaim, claim_file, claim_output, out_path
-from moirs_gym.task import load_task, unreachable_tsl
+from moirs_gym.task import unreachable_tsl
 
 PROG = "moirs-gym"
 
@@ -97,7 +98,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     if len(args.q) > limits.MAX_POSES:
         raise CLIError(f"--q given {len(args.q)} times; at most {limits.MAX_POSES} poses")
     design = _composition(args.composition)
-    task = load_task(args.task) if args.task else None
+    task = load_any_task(args.task) if args.task else None
     qs = [_joint_angles(q) for q in args.q]
     for q in qs:
         if len(q) != design.dof:
@@ -129,7 +130,12 @@ def _design_or_robot(args: argparse.Namespace, task):
 def _args_evaluate(p: argparse.ArgumentParser) -> None:
     p.add_argument("composition", nargs="?", help='e.g. "H1-H4(-45,S2)-H3(45,C2)" (or --robot)')
     p.add_argument("--robot", choices=_robot_names(), help="evaluate an industrial arm instead of a composition")
-    p.add_argument("--task", required=True, type=Path, help="task file (YAML/JSON) or case-study name (case-I-A, ...)")
+    p.add_argument(
+        "--task",
+        required=True,
+        type=Path,
+        help="task file (YAML/JSON), case-study name (case-I-A, ...) or distribution task (random-dense/test/0)",
+    )
     p.add_argument("--seed", type=limits.seed, default=0, help="seed of the multi-start IK (default 0)")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object (non-finite numbers as null)")
     p.add_argument(
@@ -143,7 +149,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from moirs_gym.evaluator import evaluate
     from moirs_gym.files import json_text
 
-    task = load_task(args.task)
+    task = load_any_task(args.task)
     design = _design_or_robot(args, task)
     claim = claim_output(args.urdf_out, "urdf", overwrite=args.overwrite, flag="--urdf-out") if args.urdf_out else None
     with claim or nullcontext():
@@ -162,7 +168,12 @@ def _args_verify(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("composition", nargs="?", help='e.g. "H1-H2(45)-L3(45,S1)" (or --robot)')
     p.add_argument("--robot", choices=_robot_names(), help="verify an industrial arm instead of a composition")
-    p.add_argument("--task", required=True, type=Path, help="task file (YAML/JSON) or case-study name (case-I-A, ...)")
+    p.add_argument(
+        "--task",
+        required=True,
+        type=Path,
+        help="task file (YAML/JSON), case-study name (case-I-A, ...) or distribution task (random-dense/test/0)",
+    )
     p.add_argument(
         "--out", required=True, type=out_path, help="new folder for path.json, torques.png, path.png, report.md"
     )
@@ -191,7 +202,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     """
     from moirs_gym.report import verify_and_write
 
-    task = load_task(args.task)
+    task = load_any_task(args.task)
     design = _design_or_robot(args, task)
     settings = {"time_limit": args.time_limit, "planning_checks": args.planning_checks}
     with claim_output(args.out, "verify", overwrite=args.overwrite) as claim, claim.staged() as stage:
@@ -237,7 +248,12 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         PREFERENCES,
     )
 
-    p.add_argument("--task", required=True, type=Path, help="task file (YAML/JSON) or case-study name (case-I-A, ...)")
+    p.add_argument(
+        "--task",
+        required=True,
+        type=Path,
+        help="task file (YAML/JSON), case-study name (case-I-A, ...) or distribution task (random-dense/test/0)",
+    )
     p.add_argument("--agent", required=True, choices=sorted(AGENTS), help="the designer")
     p.add_argument(
         "--budget",
@@ -368,7 +384,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     if args.samples is not None and args.agent not in ("ppo", "ppo-ga"):
         raise CLIError(f"--samples is for --agent ppo and ppo-ga, not {args.agent}")
     if args.model is not None:
-        limits.readable_file(args.model, "--model")
+        args.model = limits.readable_file(args.model, "--model")
     given = None if args.surrogate in (None, "none") else Path(args.surrogate)
     if args.refine_rounds is not None and (args.agent != "ppo" or given is None):
         raise CLIError("--refine-rounds is for --agent ppo with --surrogate")
@@ -377,10 +393,11 @@ def cmd_design(args: argparse.Namespace) -> int:
     if given is not None:
         from moirs_gym.agents.surrogate import Surrogate
 
-        Surrogate.load(limits.readable_file(given, "--surrogate"))  # a bad file fails before any work
+        given = limits.readable_file(given, "--surrogate")
+        Surrogate.load(given)  # a bad file fails before any work
     if args.screen_share is not None and (args.agent != "ga" or args.surrogate == "none"):
         raise CLIError("--screen-share is for --agent ga with a screen (not --surrogate none)")
-    task = load_task(args.task)
+    task = load_any_task(args.task)
     from moirs_gym.agents.surrogate import misfit
 
     why = misfit(task)  # a policy and a screen read the task through the env's fixed slots
@@ -551,7 +568,7 @@ def cmd_task(args: argparse.Namespace) -> int:
         write_atomic(out, task_yaml(task, out))
     else:
         out = claim_file(args.out, overwrite=args.overwrite, suffixes=(".json",))
-        doc, notes = task_to_cobra(load_task(args.task), out)
+        doc, notes = task_to_cobra(load_any_task(args.task), out)
         write_atomic(out, cobra_json(doc))
     for note in notes:
         print(f"{PROG}: note: {note}", file=sys.stderr)
@@ -582,6 +599,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG, description="Design modular manipulators from the MOIRs Mark-2 library."
     )
+    limits.add_version(parser)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (help_text, add_args, run) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)

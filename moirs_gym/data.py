@@ -82,6 +82,23 @@ CASE_TASKS = {  # a case study's name (moirs_gym.task.load_task, --task, DesignE
     "case-II-B": "case_II_B.yaml",
     "case-III": "case_III.yaml",
 }
+
+
+def shipped(path: str | Path) -> Path:
+    """``path``, or, when it names a shipped file by its checkout path (``assets/policies/...``,
+    ``envs/case_I_A.yaml``, ``agents/configs/ppo_v1.yaml``) and no such file is here, the installed one:
+    the docs' commands name shipped files so, and run from any folder of an install too."""
+    p = Path(path)
+    if p.exists() or p.is_absolute() or not p.parts:
+        return p
+    for package, folder in CHECKOUT_FOLDERS.items():
+        if folder != "." and p.parts[0] == folder and find_spec(package) is not None:
+            candidate = Path(find_spec(package).submodule_search_locations[0]).joinpath(*p.parts[1:])
+            if candidate.is_file():
+                return candidate
+    return p
+
+
 # train.py's default --config; the designers' folder is looked up, not imported (the core never imports them)
 PPO_CONFIG = Path(find_spec("moirs_gym.agents").submodule_search_locations[0]) / "configs" / "ppo.yaml"
 DOCS_DIR = None if CHECKOUT is None else CHECKOUT / "docs"  # written only by --update-docs, in a checkout

@@ -13,6 +13,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 
@@ -21,7 +23,7 @@ from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluator, default_evaluator
 from moirs_gym.kinematics import build_chain, forward, gravity_torques
 from moirs_gym.sim import BROAD_PHASE_SLACK, covering_spheres
-from moirs_gym.task import TSL, Obstacle, Task
+from moirs_gym.task import TSL, Obstacle, Task, load_task
 
 DISTRIBUTIONS = ("random-clutter", "random-farm", "random-dense")
 SPLITS = ("train", "test")
@@ -386,6 +388,30 @@ def task_by_index(name: str, split: str, index: int) -> Task:
         index: 0 .. ``SPLIT_SIZES[split] - 1``.
     """
     return _cached(name, split, int(index))
+
+
+def held_out(task: Task) -> Task:
+    """A task as a designer may see it on the test split: without its generating arm (the generator's
+    ``design`` and joint configuration ``q`` in ``extra``), which solves the cell by construction.
+
+    The env and evaluate.py serve test tasks so; the suite file and :func:`task_by_index` keep it (for
+    analysis and the tests), and a designer that reads it there is not playing the benchmark.
+    """
+    generator = task.extra.get("generator")
+    if not isinstance(generator, dict) or not {"design", "q"} & set(generator):
+        return task
+    extra = {**task.extra, "generator": {k: v for k, v in generator.items() if k not in ("design", "q")}}
+    return dataclasses.replace(task, extra=extra)
+
+
+def load_any_task(name: str | Path) -> Task:
+    """A task file, a case study (``case-I-A``) or a distribution task by name (``random-dense/test/0``;
+    a test task :func:`held_out`): what the CLI's ``--task`` takes."""
+    m = re.fullmatch(r"([\w-]+)/(train|test)/(\d+)", str(name))
+    if m is None or m[1] not in DISTRIBUTIONS or Path(name).exists():
+        return load_task(name)
+    task = task_by_index(m[1], m[2], int(m[3]))
+    return held_out(task) if m[2] == "test" else task
 
 
 def sample_task(name: str, rng: np.random.Generator, split: str = "train", num_tasks: int | None = None) -> Task:

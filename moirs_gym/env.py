@@ -19,7 +19,7 @@ import numpy as np
 from gymnasium import spaces
 
 from moirs_gym.design import Design, DesignError, Gene, all_genes, can_stop, check_gene
-from moirs_gym.distributions import DISTRIBUTIONS, SPLITS, draws_repeat, sample_task
+from moirs_gym.distributions import DISTRIBUTIONS, SPLIT_SIZES, SPLITS, draws_repeat, held_out, sample_task
 from moirs_gym.evaluator import Evaluation, Evaluator
 from moirs_gym.kinematics import build_chain
 from moirs_gym.library import load_library
@@ -336,6 +336,10 @@ class DesignEnv(gym.Env):
             num_tasks = SUITE_SIZES[split]
         if num_tasks is not None and not (is_int(num_tasks) and num_tasks >= 1):
             raise ValueError(f"num_tasks must be an integer >= 1, 'suite' or None, got {num_tasks!r}")
+        if num_tasks is not None and num_tasks > SPLIT_SIZES[split]:  # not only at the first reset
+            raise ValueError(
+                f"num_tasks must be at most the {split} split's {SPLIT_SIZES[split]} tasks, got {num_tasks}"
+            )
         self.num_tasks = num_tasks
         self.render_mode = render_mode
         if not (is_int(eval_seed) and 0 <= eval_seed < 2**32):
@@ -381,6 +385,7 @@ class DesignEnv(gym.Env):
             task = self.source
         else:
             task = sample_task(self.source, self.np_random, self.split, self.num_tasks)
+            task = held_out(task) if self.split == "test" else task  # a test cell without its solution
         self._task_obs = encode_task(task)
         self.task = task
         self.genes, self.evaluation, self._done = (), None, False

@@ -179,8 +179,19 @@ def add_trust_model(parser: argparse.ArgumentParser, flag: str) -> None:
     )
 
 
+def add_version(parser: argparse.ArgumentParser) -> None:
+    """``--version``: the installed moirs-gym's version (what every run records)."""
+    import moirs_gym
+
+    parser.add_argument("--version", action="version", version=f"%(prog)s {moirs_gym.__version__}")
+
+
 def readable_file(path: Path, flag: str) -> Path:
-    """``path`` if it is a readable file, else an :class:`InputError` naming ``flag``."""
+    """``path`` if it is a readable file (a shipped file by its checkout path too: :func:`moirs_gym.data.shipped`),
+    else an :class:`InputError` naming ``flag``."""
+    from moirs_gym.data import shipped
+
+    path = shipped(path)
     if not path.is_file():
         raise InputError(f"{flag} {path}: no such file")
     if not os.access(path, os.R_OK):

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from moirs_gym.data import CASE_TASKS, ENVS_DIR
+from moirs_gym.data import CASE_TASKS, ENVS_DIR, shipped
 from moirs_gym.errors import InputError
 from moirs_gym.limits import shown
 
@@ -535,7 +535,7 @@ def load_task(path: str | Path) -> Task:
 
     A name of :data:`moirs_gym.data.CASE_TASKS` (``case-I-A``) loads that case's shipped file.
     """
-    p = ENVS_DIR / CASE_TASKS[str(path)] if str(path) in CASE_TASKS else Path(path)
+    p = ENVS_DIR / CASE_TASKS[str(path)] if str(path) in CASE_TASKS else shipped(path)
     if not p.is_file():
         what = "not a regular file" if p.exists() else "no such task file"
         names = "" if p.suffix else f" (nor a case study: {', '.join(CASE_TASKS)})"  # a mistyped name

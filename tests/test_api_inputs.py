@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
-import moirs_gym  # noqa: F401  (registers the envs)
+import moirs_gym  # registers the envs
 from moirs_gym.agents.common import Archive, result_from
 from moirs_gym.agents.ga import run_ga
 from moirs_gym.design import Design, DesignError, Gene
@@ -147,3 +148,61 @@ def test_verify_refuses_an_evaluation_of_another_design_or_task():
     other = evaluate(IA_BEST, "case-I-B")
     with pytest.raises(InputError, match="evaluation: of H3\\(S1\\)-H2\\(30\\)-H3\\(45,S2\\) on 'case-I-B'"):
         verify(IA_BEST, "case-I-A", evaluation=other)
+
+
+def test_shipped_files_named_by_their_checkout_path_are_found_from_any_folder(tmp_path, monkeypatch):
+    """The docs' commands name shipped files as in the checkout; an installed user runs them elsewhere."""
+    from moirs_gym import data
+    from moirs_gym.cli import main as cli_main
+
+    monkeypatch.chdir(tmp_path)
+    assert data.shipped("assets/policies/ppo_design_v1.policy.zip") == data.SHIPPED_POLICY
+    assert data.shipped("agents/configs/ppo.yaml") == data.PPO_CONFIG
+    assert load_task("envs/case_I_A.yaml") == load_task("case-I-A")
+    assert data.shipped("assets/nothing.zip") == Path("assets/nothing.zip")  # not shipped: as given
+    (tmp_path / "envs").mkdir()
+    (tmp_path / "envs" / "case_I_A.yaml").write_text("")
+    assert data.shipped("envs/case_I_A.yaml") == Path("envs/case_I_A.yaml")  # the user's own file wins
+    argv = ["design", "--agent", "ppo", "--model", "assets/policies/ppo_design_v1.policy.zip", "--samples", "1"]
+    assert cli_main([*argv, "--task", "case-I-A", "--no-verify", "--out", str(tmp_path / "d")]) in (0, 3, 4)
+
+
+def test_the_commands_say_their_version(capsys):
+    from moirs_gym.cli import main as cli_main
+    from moirs_gym.tools import evaluate as evaluate_script
+
+    for main, name in ((cli_main, "moirs-gym"), (evaluate_script.main, evaluate_script.PROG)):
+        with pytest.raises(SystemExit) as e:
+            main(["--version"])
+        assert e.value.code == 0 and capsys.readouterr().out.strip() == f"{name} {moirs_gym.__version__}"
+
+
+def test_a_test_cell_reaches_designers_without_its_generating_arm():
+    """The generator's arm solves a cell by construction (read from the task, it scored 0.656 on the
+    v1 test split in one evaluation each): the env and evaluate.py serve test cells without it."""
+    from moirs_gym.distributions import task_by_index
+    from moirs_gym.tools import evaluate as evaluate_script
+
+    full = task_by_index("random-dense", "test", 3)
+    assert "design" in full.extra["generator"]  # kept in the suite, for analysis
+    env = gym.make("moirs/Design-v1", split="test").unwrapped
+    env.reset(seed=0)
+    served = env.task
+    assert "design" not in served.extra["generator"] and "q" not in served.extra["generator"]
+    assert served.extra["generator"]["distribution"] == "random-dense"
+    env.close()
+    job_task = evaluate_script.load_job_task(("dist", "random-dense", "test", "3"))
+    assert "design" not in job_task.extra["generator"] and job_task.key() == full.key()  # the same cell, scored
+    train = evaluate_script.load_job_task(("dist", "random-dense", "train", "3"))
+    assert "design" in train.extra["generator"]  # the training pool's arms are for learning from
+
+
+def test_the_cli_takes_a_benchmark_task_by_name_and_the_env_checks_num_tasks_at_once(capsys):
+    from moirs_gym.cli import main as cli_main
+
+    assert cli_main(["evaluate", IA_BEST, "--task", "random-dense/test/0", "--json"]) in (0, 1)
+    assert '"task": "random-dense/test/0"' in capsys.readouterr().out
+    assert cli_main(["evaluate", IA_BEST, "--task", "random-dense/test/x"]) == 2  # not a name: a missing file
+    assert "no such task file" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="num_tasks must be at most the test split's"):
+        gym.make("moirs/Design-v1", split="test", num_tasks=10**5)

@@ -109,7 +109,17 @@ def test_combine_refuses_one_designer_run_with_two_policies(tmp_path, capsys):
     assert evaluate.main(merged) == 2
     err = capsys.readouterr().err
     assert f"ppo zero-shot ran with policy {dense} here and {POLICY} in {tmp_path / 'a'}" in err, err
-    assert not (tmp_path / "ab").exists()
+    assert "--seeds-are-policies" in err and not (tmp_path / "ab").exists()
+    # Training seeds: policy s evaluated at seed s, one row over them (results.md's "3 training seeds").
+    assert evaluate.main([*merged[:-2], "--seeds-are-policies", "--out", str(tmp_path / "ab")]) == 0
+    rows, _, _ = _read(tmp_path / "ab")
+    assert {(r["seed"], r["model"]) for r in rows} == {("0", str(POLICY)), ("1", str(dense))}
+    # Two policies at one seed (on another task) stay refused: that seed's row would mix them.
+    other = ["--agents", "ppo", "--tasks", CASES[1], "--budget", "1", "--model", str(dense)]
+    assert evaluate.main([*other, "--out", str(tmp_path / "e")]) == 0
+    mixed = ["--combine", str(tmp_path / "a"), str(tmp_path / "e"), "--seeds-are-policies"]
+    assert evaluate.main([*mixed, "--out", str(tmp_path / "ae")]) == 2
+    assert "zero-shot seed 0 ran with policy" in capsys.readouterr().err
     # A study's other designers ran with no policy, whatever its --model: they merge with a plain study.
     both = ["--agents", "random,ppo", "--model", str(POLICY), "--tasks", CASES[0], "--budget", "2"]
     assert evaluate.main([*both, "--out", str(tmp_path / "c")]) == 0

@@ -153,6 +153,26 @@ def _logits(model, obs: dict, mask: np.ndarray) -> torch.Tensor:
         return model.policy.get_distribution(tensor, action_masks=mask).distribution.logits
 
 
+def test_a_trusted_sb3_zip_trained_on_the_mask_wrapper_is_one_error_line(tmp_path, capsys):
+    """Trained on ActionMaskObservation (an extra "action_mask" key), it crashed the designers with a
+    KeyError after the --out folder was made; now it is refused up front, naming both key sets."""
+    from sb3_contrib import MaskablePPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from moirs_gym.wrappers import ActionMaskObservation
+
+    venv = DummyVecEnv([lambda: ActionMaskObservation(DesignEnv(task=CASE))])
+    path = tmp_path / "masked.zip"
+    MaskablePPO("MultiInputPolicy", venv, n_steps=8, batch_size=8, device="cpu").save(path)
+    argv = ["--agents", "ppo", "--model", str(path), "--trust-model", "--tasks", CASE, "--out", str(tmp_path / "e")]
+    assert evaluate.main(argv) == 2
+    design = ["design", "--agent", "ppo", "--model", str(path), "--trust-model", "--task", CASE]
+    assert cli_main([*design, "--out", str(tmp_path / "d")]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 2 and all("'action_mask'" in line and "is not DesignEnv's" in line for line in lines)
+    assert not (tmp_path / "e").exists() and not (tmp_path / "d").exists()
+
+
 def test_save_then_load_gives_the_same_policy_and_optimiser(trained, tmp_path):
     model, cfg = trained
     path = save_model(model, tmp_path / "p.policy.zip", env_id="moirs/CaseIA-v0", config=cfg)
