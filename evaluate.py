@@ -313,6 +313,10 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
     bad = [a for a in agents if a not in names]
     if bad or not agents:
         raise UsageError(f"--agents {args.agents}: unknown {', '.join(bad) or 'empty'}; expected {', '.join(names)}")
+    if args.model is None and "ppo-ga" in agents and not {"ppo", "ppo-search"} & set(agents):
+        from moirs_gym.data import DENSE_POLICY
+
+        args.model = DENSE_POLICY  # as moirs-gym design --agent ppo-ga: the shipped Design-v1 policy
     needs = [a for a in agents if a in ("ppo", "ppo-ga")]
     if needs and args.model is None:
         raise UsageError(f"--agents {','.join(needs)} needs a trained policy: --model PATH")

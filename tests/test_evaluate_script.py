@@ -287,3 +287,14 @@ def test_a_designer_registered_in_python_runs_in_a_study_and_a_design_run(tmp_pa
     design = ["design", "--agent", "mine", "--task", CASES[0], "--budget", "3", "--no-verify"]
     assert cli_main([*design, "--out", str(tmp_path / "d")]) in (0, 3, 4)
     assert (tmp_path / "d" / "convergence.png").is_file() and (tmp_path / "d" / "history.csv").is_file()
+
+
+def test_ppo_ga_without_a_model_uses_the_shipped_dense_policy_as_design_does(tmp_path):
+    from moirs_gym.data import DENSE_POLICY
+
+    argv = ["--agents", "ppo-ga", "--tasks", CASES[0], "--budget", "20", "--out", str(tmp_path / "s")]
+    assert evaluate.main(argv) == 0
+    rows, _, _ = _read(tmp_path / "s")
+    assert [r["model"] for r in rows] == [str(DENSE_POLICY)]
+    both = ["--agents", "ppo-ga,ppo", "--tasks", CASES[0], "--out", str(tmp_path / "x")]
+    assert evaluate.main(both) == 2  # ppo needs its policy named: one --model serves both
