@@ -131,3 +131,23 @@ def test_the_installed_wheel_designs_and_makes_every_env_from_another_directory(
     for script in ("moirs-gym-train", "moirs-gym-evaluate"):
         assert "usage:" in run(bin_ / script, "--help")
     assert sorted(p.name for p in elsewhere.iterdir()) == ["ga", "ppo"]  # nothing written beside the outputs
+
+
+def test_the_sdist_holds_what_its_tests_and_docs_need(tmp_path):
+    """An sdist carried tests/test_*.py without conftest.py, their helpers, data and the scripts they run."""
+    import tarfile
+
+    src = tmp_path / "src"
+    shutil.copytree(
+        ROOT, src, ignore=lambda d, names: [n for n in names if n in _NOT_SOURCES or n.endswith(".egg-info")]
+    )
+    code = "import sys; from setuptools import build_meta; print(build_meta.build_sdist(sys.argv[1]))"
+    built = subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=src, check=True, capture_output=True)
+    name = built.stdout.decode().strip().splitlines()[-1]
+    with tarfile.open(tmp_path / name) as sdist:
+        files = {Path(*Path(n).parts[1:]).as_posix() for n in sdist.getnames()}
+    tracked = subprocess.run(["git", "-C", ROOT, "ls-files"], capture_output=True, text=True).stdout.split()
+    wanted = {f for f in tracked if f.split("/")[0] in ("tests", "docs", "scripts", "benchmarks")}
+    wanted = {f for f in wanted if f.endswith((".py", ".json", ".md", ".png", ".yaml"))}
+    assert {"tests/conftest.py", "tests/edits.py", "tests/data/fresh_tasks.json", "docs/ppo.md"} <= wanted
+    assert wanted - files == set()
