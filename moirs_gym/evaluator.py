@@ -146,8 +146,12 @@ class Evaluator:
         (a :class:`Task`, a task file or a case name). A design that breaks the library's rules is a
         :class:`~moirs_gym.design.DesignError`: its figures would describe no buildable arm."""
         task = as_task(task)
-        if not (isinstance(design, Design) and _valid(design, task.conventional_only) or isinstance(design, Chain)):
-            design = as_design(design, task.conventional_only)
+        # A Design is checked against the library's rules; a task's conventional_only is the designers'
+        # to respect (a twisted arm on such a task is evaluated, and scored infeasible where it counts).
+        if isinstance(design, str):
+            design = Design.parse(design, conventional_only=task.conventional_only)
+        elif not (isinstance(design, Design) and _valid(design) or isinstance(design, Chain)):
+            design = as_design(design)
         if not (type(seed) is int and 0 <= seed < SEED_LIMIT):
             seed = check_seed(seed)
         with self._lock:
@@ -326,9 +330,9 @@ def evaluate(design: Design | Chain | str, task: Task | str, seed: int = 0) -> E
 
 
 @functools.lru_cache(maxsize=4096)
-def _valid(design: Design, conventional_only: bool) -> bool:
+def _valid(design: Design) -> bool:
     """Whether a design obeys the library's rules, remembered (the cache hits of an evaluator ask again)."""
-    return design.is_valid(conventional_only)
+    return design.is_valid()
 
 
 def as_design(design: object, conventional_only: bool = False) -> Design:

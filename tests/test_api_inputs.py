@@ -206,3 +206,16 @@ def test_the_cli_takes_a_benchmark_task_by_name_and_the_env_checks_num_tasks_at_
     assert "no such task file" in capsys.readouterr().err
     with pytest.raises(ValueError, match="num_tasks must be at most the test split's"):
         gym.make("moirs/Design-v1", split="test", num_tasks=10**5)
+
+
+def test_a_twisted_arm_on_a_conventional_only_task_is_evaluated_not_refused():
+    """The library's rules make a Design buildable; conventional_only is the designers' to respect
+    (the fixed arms are evaluated on case III, and evaluate.py scores a twisted one infeasible)."""
+    from moirs_gym.agents.fixed import run_fixed
+
+    twisted = Design.parse("H1-H4(-45,S2)-H3(45,C2)")
+    assert load_task("case-III").conventional_only
+    assert evaluate(twisted, "case-III").composition == twisted.format()
+    assert run_fixed("case-III", [twisted]).design == twisted
+    with pytest.raises(DesignError, match="rule: conventional"):
+        evaluate("H1-H4(-45,S2)-H3(45,C2)", "case-III")  # the notation, parsed for the task, as before
