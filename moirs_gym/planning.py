@@ -418,6 +418,7 @@ def time_optimal(
     t0: float = 0.0,
     check_step: float | None = None,
     gridpoints: int = TOPPRA_GRIDPOINTS,
+    bound: np.ndarray | None = None,
 ):
     """Time-optimal, rest-to-rest timing (toppra's TOPP-RA) along a cubic spline through ``waypoints``
     (a straight line for two), within |q̇| ≤ v_max and |τ| ≤ tau_max, τ from ``dynamics`` (gravity,
@@ -426,7 +427,22 @@ def time_optimal(
     Returns (t, q, qd, qdd, checks): the trajectory sampled every ``dt`` from ``t0``, and the spline at
     most ``check_step`` apart in joint space (for the caller's collision check; empty if None); or
     None when toppra finds no parametrisation (a static torque over ``tau_max`` on the path).
+
+    toppra's constraints hold at its grid points only; with ``bound`` (the torques the samples must
+    keep, e.g. τ_nom when ``tau_max`` is 0.95 τ_nom) a timing whose samples pass it is made again on a
+    grid 4 × finer, up to twice (a long spline on 400 points reached 1.35 τ_nom; on 2000, 0.96).
     """
+    timed = _time_optimal(waypoints, v_max, tau_max, dynamics, dt, t0, check_step, gridpoints)
+    for _ in range(2):
+        if timed is None or bound is None or (np.abs(dynamics(*timed[1:4])) <= bound).all():
+            break
+        gridpoints *= 4
+        timed = _time_optimal(waypoints, v_max, tau_max, dynamics, dt, t0, check_step, gridpoints) or timed
+    return timed
+
+
+def _time_optimal(waypoints, v_max, tau_max, dynamics, dt, t0, check_step, gridpoints):
+    """One TOPP-RA timing on ``gridpoints`` (:func:`time_optimal`)."""
     import toppra as ta
     import toppra.algorithm as algo
     import toppra.constraint as constraint
@@ -471,13 +487,14 @@ def _toppra_segment(seg: SegmentResult, chain: Chain, v_max, share: float, dynam
     within τ_nom, else τ_peak. Returns (t, q, qd, qdd) or None, and how it was timed."""
     vertices = np.asarray(seg.waypoints)
     step = float(np.median(np.linalg.norm(np.diff(seg.path, axis=0), axis=1)))
-    for name, limit in (("nominal", share * chain.torque_nominal), ("peak", share * chain.torque_peak)):
-        timed = time_optimal(vertices, v_max, limit, dynamics, dt, t0, check_step=step)
+    for name, bound in (("nominal", chain.torque_nominal), ("peak", chain.torque_peak)):
+        limit = share * bound
+        timed = time_optimal(vertices, v_max, limit, dynamics, dt, t0, check_step=step, bound=bound)
         if timed is not None and all(planner.valid_q(q) for q in timed[4]):
             return timed[:4], f"toppra spline (tau_{name})"
         pieces, start = [], t0
         for a, b in zip(vertices[:-1], vertices[1:], strict=True):
-            piece = time_optimal(np.stack([a, b]), v_max, limit, dynamics, dt, start)
+            piece = time_optimal(np.stack([a, b]), v_max, limit, dynamics, dt, start, bound=bound)
             if piece is None:
                 break
             pieces.append(piece[:4] if not pieces else tuple(x[1:] for x in piece[:4]))

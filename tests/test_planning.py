@@ -165,7 +165,7 @@ def test_trapezoid_timing_rests_at_every_waypoint(simple_case):
 
 @pytest.mark.slow
 def test_toppra_on_a_case_path_is_faster_than_trapezoids_and_within_nominal_torque():
-    """Case I-A with the README's design: the time-optimal timing keeps every |τ| ≤ τ_nom on a path
+    """Case I-A with the GA's design: the time-optimal timing keeps every |τ| ≤ τ_nom on a path
     that the trapezoids (rest at every waypoint) take longer over."""
     from moirs_gym.task import load_task
 
@@ -179,6 +179,16 @@ def test_toppra_on_a_case_path_is_faster_than_trapezoids_and_within_nominal_torq
     v = as_chain(design).velocity_limit
     trapezoids = sum(time_parametrise(np.asarray(s.waypoints), v, v / 0.25, dt=0.01)[5][-1] for s in fast.segments)
     assert fast.duration < trapezoids
+
+
+@pytest.mark.slow
+def test_a_long_spline_is_timed_again_on_a_finer_grid_until_its_samples_keep_the_nominal_torque():
+    """toppra's constraints hold at its 400 grid points: between them this 6-DoF arm's base joints
+    reached 1.35 τ_nom, reported as "OVER nominal" on a path that passed; a 4 x finer grid keeps it."""
+    design = "H1(-15)-H1(15)-H4(C1)-L2(90)-L1(30)-L4(15,C2)"
+    result = verify(design, "case-I-A")
+    assert result.success and all(s.timing == "toppra spline (tau_nominal)" for s in result.segments)
+    assert result.within_nominal and result.max_torque_ratio <= 1.0, result.max_torque_ratio
 
 
 def test_walled_off_goal_fails_cleanly_within_the_planning_budget():
