@@ -404,10 +404,13 @@ def held_out(task: Task) -> Task:
     return dataclasses.replace(task, extra=extra)
 
 
+TASK_NAME = re.compile(r"([\w-]+)/(train|test)/(\d+)")  # a distribution task's name: family/split/index
+
+
 def load_any_task(name: str | Path) -> Task:
     """A task file, a case study (``case-I-A``) or a distribution task by name (``random-dense/test/0``;
     a test task :func:`held_out`): what the CLI's ``--task`` takes."""
-    m = re.fullmatch(r"([\w-]+)/(train|test)/(\d+)", str(name))
+    m = TASK_NAME.fullmatch(str(name))
     if m is None or m[1] not in DISTRIBUTIONS or Path(name).exists():
         return load_task(name)
     task = task_by_index(m[1], m[2], int(m[3]))

@@ -150,8 +150,11 @@ class Evaluator:
         # to respect (a twisted arm on such a task is evaluated, and scored infeasible where it counts).
         if isinstance(design, str):
             design = Design.parse(design, conventional_only=task.conventional_only)
-        elif not (isinstance(design, Design) and _valid(design) or isinstance(design, Chain)):
-            design = as_design(design)
+        elif isinstance(design, Design):
+            if not _valid(design):
+                design.validate()  # raises, naming the module and the rule
+        elif not isinstance(design, Chain):
+            raise DesignError("design", f"expected a Design, a composition string or a Chain, got {shown(design)}")
         if not (type(seed) is int and 0 <= seed < SEED_LIMIT):
             seed = check_seed(seed)
         with self._lock:
@@ -333,15 +336,6 @@ def evaluate(design: Design | Chain | str, task: Task | str, seed: int = 0) -> E
 def _valid(design: Design) -> bool:
     """Whether a design obeys the library's rules, remembered (the cache hits of an evaluator ask again)."""
     return design.is_valid()
-
-
-def as_design(design: object, conventional_only: bool = False) -> Design:
-    """A valid :class:`Design` from a composition string or a Design; else the error naming the rule."""
-    if isinstance(design, str):
-        return Design.parse(design, conventional_only=conventional_only)
-    if isinstance(design, Design):
-        return design.validate(conventional_only)
-    raise DesignError("design", f"expected a Design, a composition string or a Chain, got {shown(design)}")
 
 
 # -- batch evaluation in a process pool ----------------------------------------------------------

@@ -71,11 +71,9 @@ def load_references(path: str | Path = REFERENCE_FILE) -> dict[str, Reference]:
 
 def task_by_name(name: str) -> Task:
     """A distribution task by its name (``family/split/index``) or a case study (``case-II-A``)."""
-    import re
+    from moirs_gym.distributions import TASK_NAME, task_by_index
 
-    from moirs_gym.distributions import task_by_index
-
-    m = re.fullmatch(r"([\w-]+)/(train|test)/(\d+)", name)
+    m = TASK_NAME.fullmatch(name)
     if m:
         return task_by_index(m[1], m[2], int(m[3]))
     if name in CASE_TASKS:
