@@ -104,7 +104,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents", help=f"comma-separated designers among {', '.join(AGENT_NAMES)}")
     p.add_argument("--model", type=Path, help="policy file, *.policy.zip (ppo, ppo-ga; warm start of ppo-search)")
     limits.add_trust_model(p, "--model")
-    p.add_argument("--fixed", type=Path, help="fixed-arm, fixed-portfolio: the JSON of scripts/fixed_arm.py")
+    p.add_argument(
+        "--fixed",
+        type=Path,
+        help="fixed-arm, fixed-portfolio: the JSON of scripts/fixed_arm.py (default for --distribution random-clutter "
+        "and random-dense: the shipped choice made on its training tasks)",
+    )
     p.add_argument(
         "--surrogate",
         type=Path,
@@ -324,7 +329,14 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
         raise UsageError(f"--model is for the agents ppo, ppo-search and ppo-ga, not {args.agents}")
     fixed = [a for a in agents if a in FIXED_AGENTS]
     if fixed and args.fixed is None:
-        raise UsageError(f"--agents {','.join(fixed)} needs the result of scripts/fixed_arm.py: --fixed FILE")
+        from moirs_gym.data import FIXED_ARMS
+
+        if args.distribution not in FIXED_ARMS:
+            raise UsageError(
+                f"--agents {','.join(fixed)} needs the result of scripts/fixed_arm.py: --fixed FILE "
+                f"(shipped for --distribution {' and '.join(FIXED_ARMS)} only)"
+            )
+        args.fixed = FIXED_ARMS[args.distribution]  # chosen on this family's training tasks
     if args.fixed is not None and not fixed:
         raise UsageError(f"--fixed is for the agents {' and '.join(FIXED_AGENTS)}, not {args.agents}")
     if args.surrogate is not None:

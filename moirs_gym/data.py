@@ -74,6 +74,9 @@ REFERENCE_FILE = ASSETS / "suites" / "design_v1.references.json"  # its referenc
 SHIPPED_POLICY = ASSETS / "policies" / "ppo_design_v1.policy.zip"  # the generalist trained on moirs/Design-v0
 DENSE_POLICY = ASSETS / "policies" / "ppo_dense_v1.policy.zip"  # trained on moirs/Design-v1 (docs/ppo.md)
 DENSE_SURROGATE = ASSETS / "policies" / "dense_v1.surrogate.npz"  # the GA's learned screen (docs/ppo.md)
+# The task-blind baselines' arms per task family, chosen on its training tasks by scripts/fixed_arm.py
+# (evaluate.py --agents fixed-arm,fixed-portfolio uses them when --fixed is not given).
+FIXED_ARMS = {f: ASSETS / "suites" / f"{f}.fixed.json" for f in ("random-clutter", "random-dense")}
 ENVS_DIR = _package_dir("moirs_gym.envs")  # the case-study task files
 CASE_TASKS = {  # a case study's name (moirs_gym.task.load_task, --task, DesignEnv) -> its file in ENVS_DIR
     "case-I-A": "case_I_A.yaml",

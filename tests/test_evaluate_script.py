@@ -229,10 +229,27 @@ def test_design_v1_rows_are_scored_with_intervals_and_an_iqm_over_seeds(tmp_path
     assert "mean score [95 % CI]" in md and "IQM score over seeds" in md
 
 
-def test_fixed_agents_need_their_file(tmp_path, capsys):
+def test_fixed_agents_default_to_the_shipped_choice_of_their_family(tmp_path, capsys):
+    """Without --fixed, a family with a shipped choice runs it; a task folder has none and is refused."""
+    from moirs_gym.agents.fixed import load_fixed
+    from moirs_gym.data import FIXED_ARMS
+
+    out = tmp_path / "shipped"
+    argv = ["--agents", "fixed-arm,fixed-portfolio", "--distribution", "random-dense", "--n-tasks", "1"]
+    assert evaluate.main([*argv, "--out", str(out)]) == 0
+    runs = {r["agent"]: r for r in json.loads((out / "results.json").read_text())["runs"]}
+    shipped = {k: [d.format() for d in load_fixed(FIXED_ARMS["random-dense"], k)] for k in runs}
+    assert runs["fixed-arm"]["composition"] == shipped["fixed-arm"][0]
+    assert runs["fixed-portfolio"]["composition"] in shipped["fixed-portfolio"]
+    assert runs["fixed-portfolio"]["evaluations"] == len(shipped["fixed-portfolio"]) == 16
+    assert evaluate.main(["--agents", "fixed-arm", "--tasks", "case-I-A", "--out", str(tmp_path / "case")]) == 2
+    err = capsys.readouterr().err
+    assert "--fixed FILE" in err and "random-dense" in err
+    assert not (tmp_path / "case").exists()
+
+
+def test_fixed_agents_need_a_fixed_arm_file(tmp_path, capsys):
     argv = ["--agents", "fixed-arm", "--distribution", "random-dense", "--out", str(tmp_path / "x")]
-    assert evaluate.main(argv) == 2
-    assert "--fixed FILE" in capsys.readouterr().err
     bad = tmp_path / "bad.json"
     bad.write_text("{}")
     assert evaluate.main([*argv, "--fixed", str(bad)]) == 2

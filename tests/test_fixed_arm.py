@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -46,3 +47,15 @@ def test_fixed_arm_script_chooses_on_train_and_scores_on_test(tmp_path, capsys):
     assert arm["test_success"] == np.mean([evaluate(design, t).feasible for t in tests])
     assert fixed_arm.main(["--also", "H1-L9"]) == 2
     assert "--also 'H1-L9'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_shipped_random_dense_choice_is_what_the_script_chooses(tmp_path):
+    """assets/suites/random-dense.fixed.json is the script's output at its defaults (about 3 CPU-minutes)."""
+    from moirs_gym.data import FIXED_ARMS
+
+    out = tmp_path / "fixed.json"
+    assert fixed_arm.main(["--distribution", "random-dense", "--workers", "2", "--out", str(out)]) == 0
+    made, shipped = (json.loads(p.read_text()) for p in (out, FIXED_ARMS["random-dense"]))
+    for key in ("fixed_arm", "fixed_portfolio"):
+        assert made[key] == shipped[key]
