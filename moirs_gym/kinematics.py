@@ -262,6 +262,24 @@ def reach_bound(chain: Chain) -> float:
     return float(sum(math.sqrt(h @ h) for h in hops))  # np.linalg.norm's sum, without its overhead
 
 
+@functools.lru_cache(maxsize=1)
+def library_reach() -> float:
+    """An upper bound of tool0's distance from the base over every design of the library (m).
+
+    :func:`reach_bound`'s hops, each at its longest over the links, ports and twists, for the first
+    joint, five joint-to-joint hops and the last link: loose (no 6-DoF arm reaches that far straight),
+    but it catches a TSL no arm can reach, e.g. one written in millimetres.
+    """
+    lib = load_library()
+    ports = {u.port for u in lib.units.values()}
+    joints = [joint_transform(p, a, lib) for p in ports for a in lib.twist_angles_deg]
+    links = [link_transform(k, lib) for k in (None, *lib.links)]
+    first = max(math.dist(j[:3, 3], (0, 0, 0)) for j in joints)
+    hop = max(math.dist((k @ j)[:3, 3], (0, 0, 0)) for k in links for j in joints)
+    last = max(math.dist(k[:3, 3], (0, 0, 0)) for k in links)
+    return first + (lib.rules.dof_max - 1) * hop + last
+
+
 @dataclass
 class Frames:
     """Forward kinematics of a batch of configurations; every array has the batch shape in front."""

@@ -391,14 +391,22 @@ def task_from_dict(d: Any, base_dir: str | Path | None = None) -> Task:
 
 
 def unreachable_tsl(task: Task) -> TaskError | None:
-    """The error for the first TSL no arm can reach, None if there is none: below the floor, inside a box,
+    """The error for the first TSL no arm can reach, None if there is none: beyond any arm's reach
+    (:func:`moirs_gym.kinematics.library_reach`, about 3.3 m from the base), below the floor, inside a box,
     sphere or cylinder (tool0 would stand in it), or on the other side of a closed mesh's surface from
     the base (PyBullet collides with a mesh's triangles only, so an arm may work inside an enclosure
     mesh, but no arm crosses its wall). A design run refuses such a task, which would otherwise spend
     its whole budget and report only "infeasible"; evaluating designs on it is fine."""
+    from moirs_gym.kinematics import library_reach
+
     base_inside = {j: o.contains(task.base_position) for j, o in enumerate(task.obstacles) if o.type == MESH}
+    reach = library_reach() + task.tolerance_position
     for i, t in enumerate(task.tsls):
         where, at = f"tsls[{i}].position", shown(list(t.position))
+        if (far := math.dist(t.position, task.base_position)) > reach:
+            return TaskError(
+                where, f"{at} is {far:.3g} m from the base; no arm of the library reaches {reach:.2f} m (metres?)"
+            )
         if task.floor and t.position[2] < 0:
             return TaskError(where, f"{at} is below the floor (z < 0 with floor: true)")
         for j, o in enumerate(task.obstacles):

@@ -17,7 +17,7 @@ from moirs_gym.bullet import BulletClient, capture_c_output, pybullet
 from moirs_gym.design import random_design
 from moirs_gym.evaluator import Evaluator, EvaluatorPool, Settings, evaluate
 from moirs_gym.ik import Targets, solve
-from moirs_gym.kinematics import build_chain, forward, reach_bound, rpy_matrix
+from moirs_gym.kinematics import build_chain, forward, library_reach, reach_bound, rpy_matrix
 from moirs_gym.task import task_from_dict
 from moirs_gym.urdf import write_urdf
 
@@ -246,6 +246,15 @@ def test_reach_bound_bounds_forward_kinematics():
         f = forward(chain, rng.uniform(-np.pi, np.pi, (50, chain.dof)))
         reach = np.linalg.norm(f.tool[:, :3, 3] - chain.joint_fixed[0][:3, 3], axis=1)
         assert reach.max() <= reach_bound(chain) + 1e-9
+
+
+def test_library_reach_bounds_every_designs_reach_from_the_base():
+    rng = np.random.default_rng(9)
+    bounds = []
+    for _ in range(2000):
+        chain = build_chain(random_design(rng))
+        bounds.append(np.linalg.norm(chain.joint_fixed[0][:3, 3]) + reach_bound(chain))
+    assert max(bounds) <= library_reach() < 2 * max(bounds)
 
 
 def test_deterministic_for_a_seed_and_cached():

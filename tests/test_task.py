@@ -240,6 +240,19 @@ def test_a_tsl_inside_an_obstacle_is_found_unreachable(obstacle: dict, inside: l
     assert unreachable_tsl(task_from_dict({**base, "tsls": [{"position": outside}]})) is None
 
 
+def test_a_tsl_beyond_any_arms_reach_from_the_base_is_unreachable():
+    """A TSL farther from the base than the library's longest arm reaches (e.g. in millimetres) is named."""
+    from moirs_gym.kinematics import library_reach
+
+    far = round(library_reach() + 0.05, 2)
+    d = {"name": "t", "base": {"position": [1.0, 0.0, 0.0]}, "tsls": [{"position": [0.3, 0.0, 0.3]}]}
+    assert unreachable_tsl(task_from_dict(d)) is None
+    error = unreachable_tsl(task_from_dict({**d, "tsls": [*d["tsls"], {"position": [1.0 + far, 0.0, 0.0]}]}))
+    assert error.field == "tsls[1].position" and f"{far:.3g} m from the base" in str(error), str(error)
+    near = {**d, "tsls": [{"position": [1.0 + far - 0.1, 0.0, 0.0]}]}
+    assert unreachable_tsl(task_from_dict(near)) is None  # measured from the base, not the origin
+
+
 def test_a_tsl_below_the_floor_is_unreachable_unless_there_is_no_floor():
     d = {"name": "t", "tsls": [{"position": [0.3, 0.2, -0.05]}]}
     error = unreachable_tsl(task_from_dict(d))
