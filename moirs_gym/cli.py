@@ -19,7 +19,7 @@ from moirs_gym.design import Design
 from moirs_gym.distributions import load_any_task
 from moirs_gym.errors import InputError, interrupted, run_main
 from moirs_gym.outdir import OutputClaim, claim_file, claim_output, out_path
-from moirs_gym.task import unreachable_tsl
+from moirs_gym.task import blocked_base, unreachable_tsl
 
 PROG = "moirs-gym"
 
@@ -403,9 +403,9 @@ def cmd_design(args: argparse.Namespace) -> int:
     why = misfit(task)  # a policy and a screen read the task through the env's fixed slots
     if why and args.agent in ("ppo", "ppo-ga", "ppo-search"):
         raise CLIError(f"--agent {args.agent}: a policy cannot read this task ({why}); --agent ga can")
-    unreachable = unreachable_tsl(task)
-    if unreachable is not None:
-        raise unreachable
+    unworkable = blocked_base(task) or unreachable_tsl(task)
+    if unworkable is not None:
+        raise unworkable
     args.surrogate = _design_screen(args.agent, given, args.surrogate == "none", why)
     if args.surrogate is not None and args.agent == "ga" and args.screen_share is None:
         args.screen_share = DESIGN_SCREEN_SHARE

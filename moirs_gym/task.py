@@ -111,9 +111,9 @@ class Obstacle:
 
         return np.eye(3) if not any(self.rpy_deg) else rpy_matrix(np.radians(self.rpy_deg))
 
-    def contains(self, point: tuple[float, float, float]) -> bool:
-        """Whether ``point`` lies strictly inside this box, sphere or cylinder, or inside a closed mesh (an
-        open one, a tray, encloses nothing: an arm reaches in through its opening)."""
+    def contains(self, point: tuple[float, float, float], depth: float = 0.0) -> bool:
+        """Whether ``point`` lies strictly inside this box, sphere or cylinder (deeper than ``depth``), or
+        inside a closed mesh (an open one, a tray, encloses nothing: an arm reaches in through its opening)."""
         local = self.rotation().T @ (np.asarray(point, dtype=float) - self.center)
         if self.type == MESH:
             from moirs_gym.meshes import is_closed, mesh_of, winding_number
@@ -121,10 +121,10 @@ class Obstacle:
             mesh = mesh_of(self.file, self.sha256)
             return is_closed(mesh) and abs(winding_number(mesh, local / np.asarray(self.scale))) > 0.5
         if self.type == "sphere":
-            return bool(np.linalg.norm(local) < self.radius)
-        h = self.half_extents()
+            return bool(np.linalg.norm(local) < self.radius - depth)
+        h = self.half_extents() - depth
         if self.type == "cylinder":
-            return bool(np.hypot(local[0], local[1]) < self.radius and abs(local[2]) < h[2])
+            return bool(np.hypot(local[0], local[1]) < self.radius - depth and abs(local[2]) < h[2])
         return bool(np.all(np.abs(local) < h))
 
 
@@ -352,14 +352,14 @@ def task_from_dict(d: Any, base_dir: str | Path | None = None) -> Task:
         raise TaskError("tsls", f"expected a non-empty list of TSLs, got {shown(tsls)}")
     if len(tsls) > MAX_TASK_TSLS:
         raise TaskError("tsls", f"{len(tsls)} TSLs; a task has at most {MAX_TASK_TSLS}")
-    obstacles = d.get("obstacles", []) or []
-    if not isinstance(obstacles, list):
-        raise TaskError("obstacles", f"expected a list, got {shown(obstacles)}")
+    obstacles = d.get("obstacles", [])
+    if not isinstance(obstacles, list):  # an empty "obstacles:" too (null): a list left unfilled, not "none"
+        raise TaskError("obstacles", f"expected a list (`[]` for none), got {shown(obstacles)}")
     if len(obstacles) > MAX_TASK_OBSTACLES:
         raise TaskError("obstacles", f"{len(obstacles)} obstacles; a task has at most {MAX_TASK_OBSTACLES}")
-    extra = d.get("extra", {}) or {}
+    extra = d.get("extra", {})
     if not isinstance(extra, dict):
-        raise TaskError("extra", f"expected a mapping, got {shown(extra)}")
+        raise TaskError("extra", f"expected a mapping (`{{}}` for none), got {shown(extra)}")
     position = _vec3(base["position"], "base.position", MAX_COORDINATE) if "position" in base else (0.0, 0.0, 0.0)
     task = Task(
         name=name,
@@ -388,6 +388,23 @@ def task_from_dict(d: Any, base_dir: str | Path | None = None) -> Task:
             "obstacles", f"its meshes have {triangles} triangles; a task has at most {MAX_TASK_MESH_TRIANGLES}"
         )
     return dataclasses.replace(task, obstacles=built)
+
+
+BASE_DEPTH = 0.001  # m: a base this deep in a solid is in it, not standing on its face (rounding)
+
+
+def blocked_base(task: Task) -> TaskError | None:
+    """The error for a base inside a box, sphere or cylinder, None if it is in none: every arm's first
+    module stands at the base, so no design could be collision-free. (A closed mesh may enclose the
+    base: the arm works inside it, :func:`unreachable_tsl`.)"""
+    for j, o in enumerate(task.obstacles):
+        if o.type != MESH and o.contains(task.base_position, BASE_DEPTH):
+            return TaskError(
+                "base.position",
+                f"{shown(list(task.base_position))} lies inside obstacles[{j}] (a {o.type}): every arm's first "
+                "module would stand in it",
+            )
+    return None
 
 
 def unreachable_tsl(task: Task) -> TaskError | None:

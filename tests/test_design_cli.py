@@ -18,6 +18,7 @@ from PIL import Image
 from moirs_gym.cli import main
 from moirs_gym.design_run import EXIT_NO_DESIGN, EXIT_NOT_VERIFIED, EXIT_VERIFIED, choose
 from moirs_gym.errors import InputError
+from moirs_gym.task import blocked_base, load_task
 
 ENVS = Path(__file__).resolve().parents[1] / "envs"
 EVALUATE_KEYS = {
@@ -277,3 +278,18 @@ def test_design_refuses_a_tsl_inside_an_obstacle_before_any_work(tmp_path, capsy
     assert "error: tsls[1].position: [0.3, 0.0, 0.3] lies inside obstacles[0] (a box)" in capsys.readouterr().err
     assert not out.exists()
     assert main(["evaluate", "H1-H2-L3(S1)", "--task", str(task)]) in (0, 1)  # evaluating a design there is fine
+
+
+def test_design_refuses_a_base_inside_an_obstacle_but_not_one_standing_on_it(tmp_path, capsys):
+    """Every arm's first module stands at the base: a base in a solid leaves no design to search for."""
+    stand = "name: b\nbase: {position: [0.0, 0.0, 0.8]}\ntsls:\n  - {position: [0.35, 0.25, 1.0]}\nobstacles:\n"
+    table = "  - {type: box, center: [0.0, 0.0, 0.4], size: [0.6, 0.6, 0.8]}\n"  # its top face at the base
+    on, inside = tmp_path / "on.yaml", tmp_path / "in.yaml"
+    on.write_text(stand + table)
+    inside.write_text(stand + table.replace("0.4]", "0.45]"))
+    assert blocked_base(load_task(on)) is None
+    out = tmp_path / "run"
+    assert main(["design", "--task", str(inside), "--agent", "ga", "--budget", "20", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "error: base.position: [0.0, 0.0, 0.8] lies inside obstacles[0] (a box)" in err, err
+    assert not out.exists()

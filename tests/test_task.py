@@ -79,6 +79,9 @@ BAD_FIELDS = [
     ("missing-obstacle-type", ("obstacles", 1, "type"), DELETE, "obstacles[1].type", "None"),
     ("unknown-obstacle-key", ("obstacles", 0, "colour"), "red", "obstacles[0].colour", "unknown key"),
     ("extra-not-mapping", ("extra",), [1, 2], "extra", "[1, 2]"),
+    ("obstacles-left-empty", ("obstacles",), None, "obstacles", "expected a list (`[]` for none), got None"),
+    ("obstacles-zero", ("obstacles",), 0, "obstacles", "got 0"),
+    ("extra-left-empty", ("extra",), None, "extra", "got None"),
     # physical ranges and counts (docs/task-format.md "Limits")
     ("tolerance-1e308", ("tolerance",), {"position": 1e308}, "tolerance.position", "at most 0.1, got 1e+308"),
     ("angle-tolerance-over-180", ("tolerance",), {"angle_deg": 181}, "tolerance.angle_deg", "at most 180"),
