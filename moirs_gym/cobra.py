@@ -168,9 +168,14 @@ def _pose(v: Any, where: str) -> tuple[tuple[float, float, float], tuple[float, 
     if not np.allclose(m[3], (0, 0, 0, 1), atol=1e-9):
         raise TaskError(f"{where}[3]", f"the last row of a homogeneous transform is [0, 0, 0, 1], got {m[3].tolist()}")
     r = m[:3, :3]
-    if np.abs(r.T @ r - np.eye(3)).max() > ORTHONORMAL_TOLERANCE or np.linalg.det(r) < 0:
-        raise TaskError(where, "its 3x3 rotation part is not a rotation (orthonormal, determinant +1)")
-    if np.abs(r.T @ r - np.eye(3)).max() > 1e-12:  # written to a few digits: the nearest exact rotation
+    off = float(np.abs(r.T @ r - np.eye(3)).max())
+    if off > ORTHONORMAL_TOLERANCE or np.linalg.det(r) < 0:
+        raise TaskError(
+            where,
+            f"its 3x3 rotation part is not a rotation (orthonormal within {ORTHONORMAL_TOLERANCE:g}, determinant +1; "
+            f"R^T R is {off:.2g} off the identity, det R = {np.linalg.det(r):.6g}): write it to 9 digits",
+        )
+    if off > 1e-12:  # written to a few digits: the nearest exact rotation
         u, _, vt = np.linalg.svd(r)
         r = u @ vt
     position = tuple(_number(float(x), f"{where}[{i}][3]", MAX_COORDINATE) for i, x in enumerate(m[:3, 3]))
@@ -551,7 +556,7 @@ def task_to_cobra(task: Task, out: str | Path) -> tuple[dict, list[str]]:
         "taskName": task.name,
         "author": old.get("author", ["moirs-gym"]),
         "affiliation": old.get("affiliation", [""]),
-        "email": old.get("email", [""]),
+        "email": old.get("email", []),  # the schema's items are email addresses: none, not ""
         "tags": tags,
         "date": old.get("date", datetime.date.today().isoformat()),
         "timeStepSize": old.get("timeStepSize", 0.01),
@@ -589,6 +594,16 @@ def task_to_cobra(task: Task, out: str | Path) -> tuple[dict, list[str]]:
         notes.append(
             "axis TSLs are written as CoBRA's free rotation about the tool axis (N_z in [cos(angle/2), 1], "
             "free Theta_R): a CoBRA solver meets them more strictly than moirs-gym does"
+        )
+    own_extra = sorted(k for k in task.extra if k != "cobra")
+    if task.description or own_extra:
+        dropped = ["description"] * bool(task.description) + [f"extra.{k}" for k in own_extra]
+        notes.append(f"{', '.join(dropped)}: not written, as CoBRA has no place for them")
+    uneven = [i for i, o in enumerate(task.obstacles) if o.type == "mesh" and len(set(o.scale)) > 1]
+    if uneven:
+        notes.append(
+            f"obstacles {', '.join(f'[{i}]' for i in uneven)}: a mesh scaled unevenly is written with a list of 3 "
+            "factors, which moirs-gym reads back but Timor's schema (one number) does not allow"
         )
     if task.safety_margin > 0 or task.floor or task.payload_kg > 0 or task.conventional_only:
         notes.append(

@@ -81,7 +81,7 @@ def read_mesh(path: str | Path, where: str) -> Mesh:
     vertices = np.asarray(getattr(loaded, "vertices", ()), dtype=float).reshape(-1, 3)
     faces = np.asarray(getattr(loaded, "faces", ()), dtype=np.int64).reshape(-1, 3)
     if len(faces) == 0:
-        raise TaskError(where, f"{shown(str(p))} holds no triangles")
+        raise TaskError(where, f"{shown(str(p))} holds no triangles (an empty or unreadable {fmt.upper()} file)")
     if len(faces) > MAX_MESH_TRIANGLES:
         raise TaskError(where, f"{shown(str(p))} has {len(faces)} triangles; a mesh has at most {MAX_MESH_TRIANGLES}")
     if not np.isfinite(vertices).all():

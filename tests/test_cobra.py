@@ -193,6 +193,8 @@ AT = "goals[0] (ID 'pick').goalPose"  # how errors name it
          "expected a 4x4 matrix"),
         ((*GOAL, "nominal"), [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
          f"{AT}.nominal", "is not a rotation"),
+        ((*GOAL, "nominal"), [[0.7071, -0.7071, 0, 0], [0.7071, 0.7071, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+         f"{AT}.nominal", "R^T R is 8.2e-05 off the identity, det R = 1: write it to 9 digits"),
         ((*GOAL, "nominal"), translation(500, 0, 0), f"{AT}.nominal[0][3]", "within ±100"),
         (("header", "gravity"), [0, 0, -1.62], "header.gravity", "moirs-gym computes torques under [0.0, 0.0, -9.81]"),
         (("header", "ID"), DELETE, "header.ID", "required field is missing"),
@@ -317,6 +319,8 @@ def test_export_carries_what_cobra_cannot_say_in_tags(tmp_path):
     task = task_from_dict(
         {
             "name": "tagged",
+            "description": "a cell of ours",
+            "extra": {"owner": "line 4"},
             "tolerance": {"position": 0.002, "angle_deg": 7.5},
             "safety_margin": 0.03,
             "payload_kg": 1.5,
@@ -335,7 +339,21 @@ def test_export_carries_what_cobra_cannot_say_in_tags(tmp_path):
     ]
     assert doc["goals"][0]["goalPose"]["toleranceProjection"] == ["r_sph"]
     assert any("header tags" in n for n in notes)
+    assert "description, extra.owner: not written, as CoBRA has no place for them" in notes
+    assert doc["header"]["email"] == []  # the schema's items are addresses: none rather than ""
     assert cobra_to_task(json.loads(json.dumps(doc)), tmp_path / "tagged.json")[0].key() == task.key()
+
+
+def test_an_unevenly_scaled_mesh_exports_with_a_note(tmp_path):
+    write_mesh(tmp_path / "cell", closed=False)
+    task, _ = import_task(write_cell(tmp_path / "cell"))
+    d = task.to_dict(base_dir=tmp_path / "cell")
+    d["obstacles"][0]["scale"] = [0.001, 0.002, 0.001]
+    uneven = task_from_dict(d, base_dir=tmp_path / "cell")
+    doc, notes = task_to_cobra(uneven, tmp_path / "cell" / "uneven.json")
+    assert doc["obstacles"][0]["collision"][0]["parameters"]["scale"] == [0.001, 0.002, 0.001]
+    assert any(n.startswith("obstacles [0]: a mesh scaled unevenly") for n in notes), notes
+    assert not any("unevenly" in n for n in task_to_cobra(task, tmp_path / "cell" / "even.json")[1])
 
 
 def test_task_command_output_rules(tmp_path, capsys):
