@@ -82,7 +82,14 @@ def _args_render(p: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="Q1,Q2,...",
-        help="joint angles in radians (write --q=-0.5,1,0 when the first is negative); repeat to overlay poses",
+        help="joint angles in radians (write --q=-0.5,1,0 when the first is negative); repeat to overlay poses "
+        "(default: with --task, the evaluator's solution at each TSL, as design's render.png; without, all zero)",
+    )
+    p.add_argument(
+        "--view",
+        choices=("arm", "cell"),
+        default="arm",
+        help="what the camera frames: the arm and the TSLs (default), or the whole cell, every obstacle too",
     )
     p.add_argument("--out", required=True, type=out_path, help="image file to write: .png, or .jpg/.jpeg (JPEG)")
     size = limits.int_range(1, limits.MAX_IMAGE_SIZE)
@@ -93,6 +100,7 @@ def _args_render(p: argparse.ArgumentParser) -> None:
 
 def cmd_render(args: argparse.Namespace) -> int:
     """Render a composition (in a task's cell, at the given poses) to a PNG or JPEG; print its path."""
+    from moirs_gym.evaluator import evaluate
     from moirs_gym.render import IMAGE_FORMATS, render_scene, save_image
 
     if len(args.q) > limits.MAX_POSES:
@@ -106,7 +114,10 @@ def cmd_render(args: argparse.Namespace) -> int:
                 f"--q {limits.shown(','.join(map(str, q)))}: {design.format()} has {design.dof} joints, not {len(q)}"
             )
     out = claim_file(args.out, overwrite=args.overwrite, suffixes=tuple(IMAGE_FORMATS))
-    print(save_image(render_scene(design, task, qs or None, args.width, args.height), out))
+    if not qs and task is not None:  # where the arm stands at each TSL (its best attempt where it misses)
+        qs = [t.q for t in evaluate(design, task).tsls]
+    image = render_scene(design, task, qs or None, args.width, args.height, frame_cell=args.view == "cell")
+    print(save_image(image, out))
     return 0
 
 

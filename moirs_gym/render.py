@@ -252,6 +252,7 @@ def render_scene(
     camera: dict | None = None,
     title: str | None = None,
     path: np.ndarray | None = None,
+    frame_cell: bool = False,
 ) -> np.ndarray:
     """Render the robot (at each configuration in ``qs``, overlaid; default the zero pose) in the task's cell.
 
@@ -267,6 +268,7 @@ def render_scene(
         title: a line drawn on a white band across the top (with what the TSL markers mean below it);
             the scene is rendered below the band, so nothing of it is hidden.
         path: tool positions (N x 3) drawn as a polyline over the scene (a verified path).
+        frame_cell: frame every obstacle too (the whole cell), not only the arm, the TSLs and the path.
 
     Returns:
         The image, uint8 of shape (height, width, 3).
@@ -318,7 +320,7 @@ def render_scene(
             framed.extend(position + t.rotation()[:, k] * _ARROW_LENGTH for k in axes)
         if path is not None:
             framed.extend(np.asarray(path, dtype=float).reshape(-1, 3))
-        framed = np.asarray(framed, dtype=float)
+        framed = np.asarray(framed + (cell if frame_cell else []), dtype=float)
         # The floor spans everything with a border; it is not framed (it would only shrink the arm).
         every = np.concatenate([framed, np.asarray(cell, dtype=float).reshape(-1, 3)])
         lo, hi = every.min(axis=0), every.max(axis=0)

@@ -52,3 +52,23 @@ def test_no_title_no_band():
     img = render_scene("H1-H2-L3(S1)", task, width=320, height=240)
     assert img.shape == (240, 320, 3)
     assert (img[:20] == 255).all(axis=-1).mean() < 0.5  # sky, not a white band
+
+
+def test_the_render_command_draws_the_tsl_solutions_and_frames_the_cell_when_asked(tmp_path):
+    """With --task and no --q, the arm stands at its evaluator solutions (as design's render.png draws it);
+    --view cell frames the shelves too, so the picture changes."""
+    from PIL import Image
+
+    from moirs_gym.cli import main
+
+    comp, task = "H1-H2(45)-L3(45,S1)", load_task("case-II-A")
+    shots = {}
+    for name, extra in (("default", []), ("zero", ["--q", "0,0,0"]), ("cell", ["--view", "cell"])):
+        out = tmp_path / f"{name}.png"
+        argv = ["render", comp, "--task", "case-II-A", *extra, "--width", "320", "--height", "240", "--out", str(out)]
+        assert main(argv) == 0
+        shots[name] = np.asarray(Image.open(out).convert("RGB"))
+    at_tsls = render_scene(comp, task, [t.q for t in evaluate(comp, task).tsls], 320, 240)
+    assert np.array_equal(shots["default"], at_tsls) and not np.array_equal(shots["default"], shots["zero"])
+    changed = np.all(shots["default"] != shots["cell"], axis=-1).mean()
+    assert changed > 0.05  # another framing, not the same picture
