@@ -10,6 +10,7 @@ the arm to a few pixels); an optional title names what is shown.
 
 from __future__ import annotations
 
+import functools
 import io
 import math
 import uuid
@@ -103,10 +104,16 @@ def _projector(view: Sequence[float], projection: Sequence[float], width: int, h
     return project
 
 
+@functools.lru_cache(maxsize=8)
 def _font(size: int):
+    """DejaVu Sans, which matplotlib ships: Pillow's own font has no Greek (δ in a verdict drew as a box)."""
+    import matplotlib
     from PIL import ImageFont
 
-    return ImageFont.load_default(size=size)
+    try:
+        return ImageFont.truetype(str(Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSans.ttf"), size)
+    except OSError:
+        return ImageFont.load_default(size=size)
 
 
 def _arrow(draw, start: np.ndarray, end: np.ndarray, color, width: int) -> None:

@@ -84,10 +84,11 @@ def torque_plot(result: PlanResult):
 def path_figure(chain: Chain, task: Task, result: PlanResult, path: str | Path, width: int = 800, height: int = 600):
     """The robot at every TSL in the cell with tool0's path drawn over it (TSLs marked), titled with the verdict."""
     qs = [np.asarray(q) for q in result.qs]
-    base = task.base_matrix()
-    tool = (
-        result.trajectory.tool if result.trajectory is not None else forward(chain, np.array(qs), base).tool[:, :3, 3]
-    )
+    tool = None  # without a path, no line: one between the TSLs would read as a path
+    if result.success and result.trajectory is not None:
+        tool = result.trajectory.tool
+    elif result.success:
+        tool = forward(chain, np.array(qs), task.base_matrix()).tool[:, :3, 3]
     status = "path found" if result.success else f"NO PATH: {result.reason}"
     title = f"{result.composition} on {result.task}: {status}"
     return save_png(render_scene(chain, task, qs, width, height, title=title, path=tool), path)

@@ -82,3 +82,21 @@ def test_real_nominal_limits_in_the_written_figure(plan, tmp_path):
     assert ("±τ_nom" in legend) == any(lines)
     path = torque_figure(plan, tmp_path / "torques.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_failed_verification_draws_no_path_between_the_tsls(tmp_path):
+    """path.png of a design with no path: the arm at its TSL solutions and the verdict, no tool line."""
+    from PIL import Image
+
+    from moirs_gym.render import render_scene
+    from moirs_gym.report import path_figure
+    from moirs_gym.task import load_task
+
+    task = load_task("case-I-A")
+    design = "H1-H4(-45,S2)-H3(45,C2)"  # the paper's: it misses TSL 1 in our cell
+    e = evaluate(design, task)
+    result = verify(design, task, e)
+    assert not result.success
+    img = np.asarray(Image.open(path_figure(as_chain(design), task, result, tmp_path / "path.png")).convert("RGB"))
+    title = f"{result.composition} on {result.task}: NO PATH: {result.reason}"
+    assert np.array_equal(img, render_scene(design, task, [np.asarray(q) for q in result.qs], 800, 600, title=title))
