@@ -332,11 +332,14 @@ def write_history(rows: list[dict], path: Path) -> None:
             w.writerow({k: "" if row.get(k) is None else row[k] for k in columns})
 
 
-def plot_convergence(rows: list[dict], path: Path, title: str, seed: int | None = None) -> None:
+def plot_convergence(
+    rows: list[dict], path: Path, title: str, seed: int | None = None, returned: float | None = None
+) -> None:
     """Best objective (left axis) and the best design's DoF (right axis) per generation, as Fig. 8(a).
 
     Rows of several runs (a ``seed`` each): one line per run, and the DoF of run ``seed``'s best design
-    (the run whose design was returned)."""
+    (the run whose design was returned). ``returned``: the returned design's objective, drawn as a level
+    where it is not the search's best (the best had no verified path, or --prefer min-dof chose another)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -356,11 +359,14 @@ def plot_convergence(rows: list[dict], path: Path, title: str, seed: int | None 
             else:
                 y = [r["best_fitness"] for r in run]
             ax.plot(gens, y, "-o", ms=3, color=color, label=f"seed {run_seed}")
+        best = min((r["best_objective"] for r in rows if r["best_objective"] is not None), default=None)
+        if returned is not None and best is not None and returned > best + 1e-9:
+            ax.axhline(returned, ls=":", color="k", label=f"returned design ({returned:.3f} Nm)")
         if feasible:
             ax.set_ylabel("objective: sum of rms joint torques [Nm]", color="tab:blue" if len(runs) == 1 else "k")
         else:
             ax.set_ylabel("fitness (no feasible design: penalty)", color="tab:red" if len(runs) == 1 else "k")
-        if 1 < len(runs) <= 10:  # more would crowd the plot (and repeat colours): the title names the seeds
+        if 1 < len(runs) <= 10 or ax.get_legend_handles_labels()[1][len(runs) :]:  # more runs would crowd it
             ax.legend(fontsize=7, loc="upper right")
         ax.set_xlabel("generation")
         ax2 = ax.twinx()
@@ -487,6 +493,7 @@ def write_outputs(
         folder / "convergence.png",
         f"{result.agent} on {task.name} ({seeds}): {e.composition}, {status}",
         result.params.get("design_seed"),
+        e.objective if e.feasible else None,
     )
     plot_pareto(
         result,
@@ -599,8 +606,11 @@ def _evaluation(result: DesignResult, design: Design, task: Task) -> Evaluation:
     return result.evaluation if design == result.design else evaluate(design, task, seed=result.evaluation.seed)
 
 
-def verified_front(result: DesignResult, task: Task, top: int, say=_say) -> tuple[list[FrontEntry], list[dict]]:
-    """The front of a feasible run with the paths checked; return the entries (by DoF) and every try.
+def verified_front(
+    result: DesignResult, task: Task, top: int, say=_say, **verify_kw
+) -> tuple[list[FrontEntry], list[dict]]:
+    """The front of a feasible run with the paths checked (``verify_kw``: :func:`moirs_gym.planning.verify`'s
+    settings); return the entries (by DoF) and every try.
 
     Least DoF first, each DoF's best distinct feasible designs are checked in order, up to ``top`` of
     them, until one has a path. Fallbacks stop at designs no lighter than a verified design of fewer
@@ -621,7 +631,7 @@ def verified_front(result: DesignResult, task: Task, top: int, say=_say) -> tupl
                 f"{n}-DoF design {k + 1} of at most {len(candidates)} ({objective:.3f} Nm) ..."
             )
             e = _evaluation(result, design, task)
-            plan = verify(design, task, e, seed=e.seed)
+            plan = verify(design, task, e, seed=e.seed, **verify_kw)
             tried.append(
                 {
                     "composition": design.format(),

@@ -174,3 +174,20 @@ def test_convergence_draws_the_dof_of_the_run_that_found_the_design(tmp_path, mo
         dof = drawn[-1].axes[1].lines[0].get_ydata()
         assert list(dof) == [r["best_dof"] for r in runs[seed].history]
         assert f"of seed {seed}" in drawn[-1].axes[1].get_ylabel()
+
+
+def test_convergence_marks_a_returned_design_heavier_than_the_searchs_best(tmp_path, monkeypatch, singles):
+    """When verification returns a design other than the search's best, its level is drawn and named."""
+    import matplotlib.figure
+
+    from moirs_gym.design_run import plot_convergence
+
+    run = singles[1][0]
+    best = min(r["best_objective"] for r in run.history if r["best_objective"] is not None)
+    drawn = []
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda fig, path: drawn.append(fig))
+    for returned in (None, best, 2 * best):
+        plot_convergence(run.history, tmp_path / "c.png", "t", returned=returned)
+    levels = [[ln for ln in fig.axes[0].lines if ln.get_label().startswith("returned design")] for fig in drawn]
+    assert [len(x) for x in levels] == [0, 0, 1]
+    assert levels[2][0].get_ydata()[0] == 2 * best and f"({2 * best:.3f} Nm)" in levels[2][0].get_label()
