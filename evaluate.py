@@ -159,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _ints(text: str, flag: str, minimum: int, maximum: int) -> list[int]:
     shown = limits.shown(text)
     try:
-        values = [int(v) for v in text.split(",") if v.strip()]
+        values = [int(v) for v in limits.comma_items(text, flag)]
     except ValueError:
         raise UsageError(f"{flag} {shown}: expected comma-separated integers") from None
     if not values or min(values) < minimum or max(values) > maximum:
@@ -167,7 +167,7 @@ def _ints(text: str, flag: str, minimum: int, maximum: int) -> list[int]:
     if len(values) > MAX_LIST:
         raise UsageError(f"{flag}: {len(values)} values; at most {MAX_LIST}")
     repeated = next((v for i, v in enumerate(values) if v in values[:i]), None)
-    if repeated is not None:
+    if repeated is not None:  # 50 and 050
         raise UsageError(f"{flag} {shown}: {repeated} is given twice")
     return sorted(values)
 
@@ -313,7 +313,7 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
         raise UsageError("--agents is required (or --paper)")
     if args.out is None:
         raise UsageError("--out is required")
-    agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+    agents = limits.comma_items(args.agents, "--agents")
     names = agent_names()
     bad = [a for a in agents if a not in names]
     if bad or not agents:
@@ -457,6 +457,8 @@ def run_jobs(jobs: list[Job], n_jobs: int, on_row: Any = None, backend: Any = No
     with tqdm(total=len(jobs), unit="run", desc=PROG, dynamic_ncols=True) as bar, backend.pool(n_jobs) as pool:
         for i, row in pool.as_completed(run_job, jobs if backend.name == "local" else [portable(j) for j in jobs]):
             job = jobs[i]
+            if row.get("model") is not None:  # as given, not portable()'s absolute path: one row on any backend
+                row = {**row, "model": str(job.model)}
             rows[i] = row
             if on_row is not None:
                 on_row(job, row)
@@ -731,6 +733,24 @@ def _check_one_study(done: dict[str, dict], wanted: set[str], journal: Path) -> 
         )
 
 
+def _check_tasks_unchanged(done: dict[str, dict[str, Any]], jobs: list[Job], journal: Path) -> None:
+    """Refuse to resume a study whose task files changed since its finished runs: its table would mix
+    runs on the old and the new cell under one name. (A distribution's tasks are fixed by their index.)"""
+    keys: dict[str, str] = {}
+    for job in jobs:
+        row = done.get(_job_key(job))
+        if row is None or job.task_ref[0] != "file":
+            continue
+        path = job.task_ref[1]
+        if path not in keys:
+            keys[path] = load_job_task(job.task_ref).key()
+        if row.get("task_key") != keys[path]:
+            raise UsageError(
+                f"--tasks {path}: the task changed since {journal} recorded runs on it (task key "
+                f"{row.get('task_key')}, now {keys[path]}): give another --out, or pass --overwrite to start again"
+            )
+
+
 def run_agents(args: argparse.Namespace) -> int:
     """Run the study; every finished run is journalled in --out, so a rerun after a crash skips it."""
     from moirs_gym import backends
@@ -751,6 +771,7 @@ def run_agents(args: argparse.Namespace) -> int:
         journal = claim.path / JOURNAL
         done = read_journal(journal)
         _check_one_study(done, {_job_key(j) for j in jobs}, journal)
+        _check_tasks_unchanged(done, jobs, journal)
         todo = [j for j in jobs if _job_key(j) not in done]
         if len(todo) < len(jobs):
             print(f"{PROG}: reusing {len(jobs) - len(todo)} finished runs from {journal}", file=sys.stderr)

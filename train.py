@@ -143,16 +143,16 @@ def check_args(args: argparse.Namespace) -> None:
 
 
 def seed_list(text: str) -> list[int]:
-    """The seeds of ``--seeds`` (distinct, in the order given)."""
+    """The seeds of ``--seeds`` in the order given (each once: a repeat would train a seed twice)."""
     try:
-        seeds = [limits.seed(v.strip()) for v in text.split(",") if v.strip()]
+        seeds = [limits.seed(v) for v in limits.comma_items(text, "--seeds")]
     except argparse.ArgumentTypeError as e:
         raise UsageError(f"--seeds {limits.shown(text)}: {e}") from None
-    if not seeds:
-        raise UsageError(f"--seeds {limits.shown(text)}: expected comma-separated seeds, e.g. 0,1,2")
     if len(seeds) > MAX_SEEDS:
         raise UsageError(f"--seeds: {len(seeds)} seeds; at most {MAX_SEEDS}")
-    return list(dict.fromkeys(seeds))
+    if len(set(seeds)) < len(seeds):  # 1 and 01
+        raise UsageError(f"--seeds {limits.shown(text)}: a seed is given twice")
+    return seeds
 
 
 def check_resume(

@@ -70,6 +70,9 @@ def run_main(prog: str, body: Callable[[], int]) -> int:
     except OSError as e:
         print(f"{prog}: error: {one_line(e)}", file=sys.stderr)
         return EXIT_INPUT
+    except KeyboardInterrupt:  # a command without its own Ctrl-C message (verify, render, the scripts)
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except Exception:
         if not interrupted():
             raise

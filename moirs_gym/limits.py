@@ -50,6 +50,18 @@ _REPR = _BoundedRepr()
 _REPR.maxstring = _REPR.maxother = _REPR.maxlong = MAX_SHOWN
 
 
+def comma_items(text: str, flag: str) -> list[str]:
+    """The items of a comma-separated option (``--agents ga,tpe``), each given once, none empty (a
+    trailing comma is a typo, and a repeated item would count its runs twice)."""
+    items = [v.strip() for v in text.split(",")]
+    if "" in items:
+        raise InputError(f"{flag} {shown(text)}: an empty item (a comma too many?)")
+    repeated = next((v for i, v in enumerate(items) if v in items[:i]), None)
+    if repeated is not None:
+        raise InputError(f"{flag} {shown(text)}: {repeated} is given twice")
+    return items
+
+
 def shown(value: object) -> str:
     """``repr(value)`` cut to about :data:`MAX_SHOWN` characters: an error message never prints a huge value.
 

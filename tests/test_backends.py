@@ -126,7 +126,8 @@ def test_backend_options_that_do_not_apply_are_errors(tmp_path, capsys):
         ([*one_run, "--backend", "ray"], "--backend runs the runs of --seeds"),
         ([*one_run, "--seeds", "0,1", "--seed", "3"], "give --seed or --seeds, not both"),
         ([*one_run, "--seeds", "0,x"], "--seeds '0,x': expected an integer"),
-        ([*one_run, "--seeds", ","], "--seeds ',': expected comma-separated seeds"),
+        ([*one_run, "--seeds", ","], "--seeds ',': an empty item"),
+        ([*one_run, "--seeds", "1,1"], "--seeds '1,1': 1 is given twice"),
         ([*one_run, "--seeds", "0,1", "--resume", cfg], "--resume continues one run"),
     ]:
         assert train.main(argv) == 2
@@ -312,12 +313,18 @@ def test_study_on_ray_matches_the_local_pool_and_resumes_its_journal(local_ray, 
     argv = ["--agents", "ga,random", "--budget", "20,40", "--seeds", "0,1"]
     if tasks == "distribution":
         argv += ["--distribution", "random-clutter", "--n-tasks", "2"]
-    else:
-        argv += ["--tasks", "cell.yaml"]
+    else:  # and a policy of the user's by a relative path: each row records it as given, on both backends
+        from moirs_gym.data import SHIPPED_POLICY
+
+        Path("mine.policy.zip").write_bytes(SHIPPED_POLICY.read_bytes())
+        argv = ["--agents", "ga,random,ppo", "--model", "mine.policy.zip", *argv[2:], "--tasks", "cell.yaml"]
     assert evaluate.main([*argv, "--jobs", "2", "--out", "local"]) == 0
     assert evaluate.main([*argv, "--backend", "ray", "--out", "ray"]) == 0
-    runs = 2 * 2 * 2 * (2 if tasks == "distribution" else 1)  # agents x budgets x seeds x tasks
+    # agents x budgets x seeds x tasks; ppo's zero-shot runs once (it draws nothing), its best-of-K per seed
+    runs = 2 * 2 * 2 * 2 if tasks == "distribution" else 2 * 2 * 2 + 1 + 2 * 2
     assert _rows(Path("ray")) == _rows(Path("local")) and len(_rows(Path("local"))) == runs
+    if tasks == "file":
+        assert {r["model"] for r in _rows(Path("ray"))} == {"", "mine.policy.zip"}  # csv: "" for no policy
     _interrupted_study(argv, "resumed", Path("local"), 3)
     capsys.readouterr()
     assert evaluate.main([*argv, "--backend", "ray", "--out", "resumed"]) == 0  # the same command resumes it

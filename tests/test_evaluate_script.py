@@ -139,6 +139,8 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
         ["--agents", "ga", "--tasks", CASES[0], "--budget", "a,b", "--out", out],
         ["--agents", "ga", "--tasks", CASES[0], "--budget", "16,16", "--out", out],  # one study, not two
         ["--agents", "ga", "--tasks", CASES[0], "--seeds", "0,1,0", "--out", out],
+        ["--agents", "ga,ga", "--tasks", CASES[0], "--out", out],  # every run twice in one table
+        ["--agents", "ga", "--tasks", CASES[0], "--budget", "50,", "--out", out],  # a comma too many
         ["--agents", "ga", "--tasks", "missing.yaml", "--out", out],
         ["--agents", "ga", "--out", out],
         ["--agents", "ga", "--tasks", CASES[0], "--distribution", "random-clutter", "--out", out],
@@ -171,6 +173,26 @@ def test_a_rerun_after_a_crash_reuses_the_journalled_runs(tmp_path):
     assert rows[0] == marked  # reused, not rerun
     assert rows[1] == {**first[1], "seconds": rows[1]["seconds"]}  # rerun: the same design again
     assert not (out / evaluate.JOURNAL).exists()
+
+
+def test_a_rerun_refuses_runs_made_on_a_task_file_edited_since(tmp_path, capsys):
+    """An interrupted study's task file was edited before the rerun: its runs would mix two cells in one row."""
+    task = tmp_path / "cell.yaml"
+    task.write_text(Path(CASES[0]).read_text())
+    out = tmp_path / "study"
+    argv = ["--agents", "random", "--tasks", str(task), "--budget", "3", "--seeds", "0,1", "--out", str(out)]
+    assert evaluate.main(argv) == 0
+    first = json.loads((out / "results.json").read_text())["runs"]
+    job = ["random", "random", 3, ["file", str(task)], 0, None]
+    journal = json.dumps({"job": job, "row": first[0]}) + "\n"  # interrupted after its first run
+    (out / evaluate.JOURNAL).write_text(journal)
+    task.write_text(task.read_text().replace("safety_margin: 0.01", "safety_margin: 0.05"))
+    assert evaluate.main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"--tasks {task}: the task changed since" in err and first[0]["task_key"] in err, err
+    assert (out / evaluate.JOURNAL).read_text() == journal  # untouched: the user chooses
+    task.write_text(task.read_text().replace("safety_margin: 0.05", "safety_margin: 0.01"))
+    assert evaluate.main(argv) == 0  # the same cell again: resumed
 
 
 def test_another_command_into_an_interrupted_study_is_refused_not_dropping_its_runs(tmp_path, capsys):
