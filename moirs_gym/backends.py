@@ -23,6 +23,7 @@ Bad input is one line (:class:`BackendError`): an unknown backend, Ray not insta
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import socket
 import sys
@@ -233,6 +234,10 @@ class RayPool(Pool):
                     if isinstance(cause, BaseException):
                         raise cause from e
                     raise
+                except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError) as e:
+                    raise WorkerDied(  # as a local worker's death: one line, not Ray's traceback
+                        f"a Ray worker died ({type(e).__name__}: killed, or out of memory); the work it held is lost"
+                    ) from None
                 chunk = next(queue, None)
                 if chunk is not None:
                     self._submit(fn, *chunk, actor)
@@ -299,10 +304,13 @@ class RayBackend(Backend):
 
         return int(ray.cluster_resources().get("CPU", 0))
 
-    def largest_node(self) -> int:
+    def node_cpus(self) -> list[float]:
         import ray
 
-        return int(max((n["Resources"].get("CPU", 0) for n in ray.nodes() if n["Alive"]), default=0))
+        return [n["Resources"].get("CPU", 0) for n in ray.nodes() if n["Alive"]]
+
+    def largest_node(self) -> int:
+        return int(max(self.node_cpus(), default=0))
 
     def check_workers(self, workers: int | str, flag: str, force: bool) -> None:
         cpus = self.cpus()
@@ -317,8 +325,23 @@ class RayBackend(Backend):
         warm_up()  # the workers on this machine load the kernels from the cache instead of compiling at once
         cpus = min(cpus, max(self.largest_node(), 1))
         if initializer is not None:  # actors hold their CPUs: more than fit (--force-workers) share them
-            cpus = min(cpus, max(self.cpus(), 1) / workers)
+            cpus = min(cpus, actor_share(self.node_cpus(), workers))
         return RayPool(workers, initializer, initargs, cpus)
+
+
+def actor_share(node_cpus: Sequence[float], workers: int) -> float:
+    """The most CPUs each of ``workers`` actors can ask for so that all of them fit on the nodes at once.
+
+    An actor sits on one node: a share of the cluster's total (0.75 of 3 CPUs for 4 actors) can fit no
+    node's rest (2 + 1 CPUs hold two such actors and one), and the last actor would wait forever.
+    """
+
+    def fits(share: float) -> bool:
+        return sum(math.floor(c / share + 1e-9) for c in node_cpus) >= workers
+
+    # Rounded down to Ray's resource precision (1e-4), so that k shares never exceed a node's CPUs.
+    shares = [math.floor(c / k * 1e4) / 1e4 for c in node_cpus if c > 0 for k in range(1, workers + 1)]
+    return max((x for x in shares if x > 0 and fits(x)), default=1.0)
 
 
 def _check_reachable(address: str) -> None:

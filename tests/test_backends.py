@@ -205,6 +205,33 @@ def test_ray_pool_runs_in_ray_workers_in_order(local_ray):
         assert actors.map(_remembered, list(range(9))) == [(7, i) for i in range(9)]
 
 
+@pytest.mark.slow
+def test_a_ray_actor_killed_mid_map_is_the_worker_died_error(local_ray):
+    """As a local worker's death: one error naming it, not Ray's ActorDiedError traceback."""
+    backend = backends.get("ray")
+    with (
+        backend.pool(2, initializer=_remember, initargs=(1,)) as actors,
+        pytest.raises(backends.WorkerDied, match="a Ray worker died"),
+    ):
+        actors.map(_die_at, list(range(8)))
+
+
+def _die_at(i: int) -> int:
+    if i == 5:
+        os._exit(1)  # the actor's process ends, as under a kill -9 or the out-of-memory killer
+    return i
+
+
+def test_actor_shares_fit_on_the_nodes():
+    """4 actors on nodes of 2 and 1 CPUs: 0.75 each (a quarter of the total) fits no node's rest."""
+    assert backends.actor_share([2, 1], 4) == 0.6666
+    assert backends.actor_share([2], 3) == 0.6666 and backends.actor_share([2], 2) == 1.0
+    assert backends.actor_share([1, 1, 1], 5) == 0.5
+    for nodes, workers in (([2, 1], 4), ([3, 1], 7), ([4, 2, 1], 11), ([2], 3)):
+        share = backends.actor_share(nodes, workers)
+        assert sum(int(c // share) for c in nodes) >= workers  # every actor has a node
+
+
 def _pid(_: int) -> int:
     return os.getpid()
 
