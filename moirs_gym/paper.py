@@ -1,20 +1,24 @@
 """The paper's case studies reproduced (SPEC §9): GA designs, OMPL verification, baselines, claims.
 
-:func:`reproduce` runs the GA on I-A, I-B, II-A, II-B and III (fixed seed and budget), verifies each
-design, checks the II-A design on the neighbouring TSLs 3–6, evaluates the UR10 and the Gen3 on II-B
-and conventional 3-DoF arms on I-A, and writes ``OUT/<case>/`` (design.json, path.json, torques.png,
-path.png, report.md) and ``OUT/summary.json``; ``python evaluate.py --paper --out DIR`` is the command,
-and writes nothing outside ``DIR``. :func:`write_docs` puts the section "## The paper reproduced" into
-``docs/results.md`` (pictures copied to ``docs/images/``) only when a maintainer asks for it with
-``--update-docs``; its text names the portable command (:func:`paper_command`), never a local path.
+:func:`reproduce` runs the GA on I-A, I-B, II-A, II-B and III (fixed seed and budget), verifies its
+designs as ``moirs-gym design`` does (each DoF's best, then its next-best where one has no path; the
+least-torque verified design is the case's), checks the II-A design on the neighbouring TSLs 3–6,
+evaluates the UR10 and the Gen3 on II-B and conventional 3-DoF arms on I-A, and writes
+``OUT/<case>/`` (design.json, path.json, torques.png, path.png, report.md) and ``OUT/summary.json``;
+``python evaluate.py --paper --out DIR`` is the command, and writes nothing outside ``DIR``.
+:func:`write_docs` puts the section "## The paper reproduced" into ``docs/results.md`` (pictures
+copied to ``docs/images/``) only when a maintainer asks for it with ``--update-docs``; its text names
+the portable command (:func:`paper_command`), never a local path.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import multiprocessing
 import re
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,13 +26,15 @@ import numpy as np
 
 from moirs_gym.data import DOCS_DIR, ENVS_DIR
 from moirs_gym.design import Design, random_design
+from moirs_gym.design_run import DEFAULT_VERIFY_TOP, choose, verified_front
 from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluation, EvaluatorPool, evaluate
 from moirs_gym.files import write_atomic
 from moirs_gym.outdir import claim_output
 from moirs_gym.planning import DEFAULT_TIME_LIMIT
-from moirs_gym.report import verify_and_write
+from moirs_gym.report import verify_and_write, write_verification
 from moirs_gym.task import TSL, Task, load_task
+from moirs_gym.urdf import as_chain
 
 SECTION = "## The paper reproduced"
 TOOL = "evaluate.py --paper"  # the manifest's tool: a paper folder is not an agent-mode one
@@ -43,17 +49,22 @@ class PaperCase:
     composition: str
     dof: int
     torque_sum: float | None
-    max_torque: float | None
+    max_torque: float | None  # along the planned path
     note: str
+    feasible: str = "yes"  # as the paper reports it
+    path: str = "yes"
 
 
 CASES = (
     PaperCase("I-A", "case_I_A.yaml", "H1-H4(-45,S2)-H3(45,C2)", 3, None, 4.0, "max torque ≈ 4 Nm along the path"),
     PaperCase("I-B", "case_I_B.yaml", "H1-H2(15)-L2-L1(-45)-L2(60)", 5, None, 3.5, "max torque ≈ 3.5 Nm"),
     PaperCase("II-A", "case_II_A.yaml", "H1-H2(45)-L3(45,S1)", 3, None, 0.6, "max torque ≈ 0.6 Nm"),
-    PaperCase("II-B", "case_II_B.yaml", "H1-H1(45)-L2-L1(60)-L2(15)", 5, 4.12, None, "torque sum 4.12"),
-    PaperCase("III", "case_III.yaml", "H1-H2-H4(S1)-L4(S1)-L1", 5, 6.076, None, "torque sum 6.076, ≥ 0.05 m error"),
-)
+    PaperCase("II-B", "case_II_B.yaml", "H1-H1(45)-L2-L1(60)-L2(15)", 5, 4.12, 2.5, "torque sum 4.12, max ≈ 2.5 Nm"),
+    PaperCase(
+        "III", "case_III.yaml", "H1-H2-H4(S1)-L4(S1)-L1", 5, 6.076, None, "torque sum 6.076, ≥ 0.05 m error",
+        feasible="no: ≥ 0.05 m error", path="not shown",
+    ),
+)  # fmt: skip
 
 
 def _fmt(x: float | None, digits: int = 2) -> str:
@@ -84,6 +95,7 @@ def _summary_row(key: str, evaluation: Evaluation, plan, seconds: float | None =
         "feasible": evaluation.feasible,
         "constraints": evaluation.constraints,
         "torque_sum": evaluation.objective,
+        "max_torque_static": max((abs(q) for t in evaluation.tsls for q in t.torques), default=None),
         "worst_position_error": evaluation.worst_position_error,
         "path_found": None if plan is None else plan.success,
         "path_reason": None if plan is None else plan.reason,
@@ -112,6 +124,62 @@ def conventional_arms(task: Task, samples: int, seed: int, workers: int) -> dict
     }
 
 
+def _reproduce_case(
+    case: PaperCase, out: Path, budget: int, seed: int, workers: int, time_limit: float
+) -> tuple[dict, dict]:
+    """One case: the GA, its designs verified as ``moirs-gym design`` verifies them, the files in
+    ``out/<case>/``; return its summary row and its extra rows (II-A: the neighbouring TSLs)."""
+    from moirs_gym.agents.ga import run_ga
+
+    task = load_task(ENVS_DIR / case.file)
+    t0 = time.perf_counter()
+    result = run_ga(task, budget=budget, seed=seed, workers=workers)
+    ga_seconds = time.perf_counter() - t0
+    # Each DoF's best design verified, its next-best ones where it has no path; the least-torque
+    # verified design is ours (the GA's best when none has a path).
+    front, tried = verified_front(result, task, DEFAULT_VERIFY_TOP, say=lambda _: None, time_limit=time_limit)
+    chosen = choose(front, "objective") or next((f for f in front if f.design == result.design), None)
+    e = result.evaluation if chosen is None else chosen.evaluation
+    folder = out / case.key
+    run = {
+        "agent": "ga",
+        "budget": budget,
+        "seed": seed,
+        "evaluations": result.evaluations,
+        "seconds": round(ga_seconds, 2),
+        "ga_best": result.evaluation.composition,
+        "paths_checked": tried,
+    }
+    write_atomic(folder / "design.json", _design_json(e, run))
+    if chosen is None:  # no feasible design: its (failing) check is still the record
+        plan = verify_and_write(result.design, task, folder, evaluation=e, time_limit=time_limit)
+    else:
+        plan = chosen.plan
+        write_verification(as_chain(chosen.design), task, plan, e, folder)
+    paper_eval = evaluate(Design.parse(case.composition, conventional_only=task.conventional_only), task)
+    row = _summary_row(case.key, e, plan, ga_seconds)
+    row["ga_best"] = {"composition": result.evaluation.composition, "torque_sum": result.evaluation.objective}
+    row["designs_checked"] = len(tried)
+    row["paper"] = dataclasses.asdict(case)
+    row["paper_composition_on_our_cell"] = {
+        "feasible": paper_eval.feasible,
+        "constraints": paper_eval.constraints,
+        "torque_sum": paper_eval.objective,
+    }
+    extra = {}
+    if case.key == "II-A":
+        ntask = _neighbour_task(task)
+        for key, sub, composition in (
+            ("II-A neighbours", "neighbours", e.composition),
+            ("II-A neighbours, paper composition", "neighbours_paper_composition", case.composition),
+        ):
+            design = Design.parse(composition)
+            ne = evaluate(design, ntask)
+            nplan = verify_and_write(design, ntask, folder / sub, evaluation=ne, time_limit=time_limit)
+            extra[key] = _summary_row("II-A TSLs 2-6", ne, nplan)
+    return row, extra
+
+
 def reproduce(
     out_dir: str | Path,
     budget: int = 4000,
@@ -122,59 +190,26 @@ def reproduce(
     progress=print,
 ) -> dict:
     """Run the whole reproduction into ``out_dir``; return the summary (also ``OUT/summary.json``)."""
-    from moirs_gym.agents.ga import run_ga
     from moirs_gym.baselines import robot_chain
     from moirs_gym.render import render_scene, save_png
 
     out = Path(out_dir)
     start = time.perf_counter()
     summary: dict = {"budget": budget, "seed": seed, "workers": workers, "cases": [], "extra": {}}
-    designs: dict[str, Evaluation] = {}
+    # Each case in a fresh process: OMPL takes its seed once per process, so a case's paths are then
+    # those of `moirs-gym design` on it, whatever ran before (moirs_gym.planning._seed_ompl).
+    spawn = multiprocessing.get_context("spawn")
     for case in CASES:
-        task = load_task(ENVS_DIR / case.file)
-        t0 = time.perf_counter()
-        result = run_ga(task, budget=budget, seed=seed, workers=workers)
-        ga_seconds = time.perf_counter() - t0
-        e = result.evaluation
-        folder = out / case.key
-        run = {
-            "agent": "ga",
-            "budget": budget,
-            "seed": seed,
-            "evaluations": result.evaluations,
-            "seconds": round(ga_seconds, 2),
-        }
-        write_atomic(folder / "design.json", _design_json(e, run))
-        plan = verify_and_write(result.design, task, folder, evaluation=e, time_limit=time_limit)
-        paper_eval = evaluate(Design.parse(case.composition, conventional_only=task.conventional_only), task)
-        row = _summary_row(case.key, e, plan, ga_seconds)
-        row["paper"] = dataclasses.asdict(case)
-        row["paper_composition_on_our_cell"] = {
-            "feasible": paper_eval.feasible,
-            "constraints": paper_eval.constraints,
-            "torque_sum": paper_eval.objective,
-        }
+        with ProcessPoolExecutor(1, mp_context=spawn) as one:
+            row, extra = one.submit(_reproduce_case, case, out, budget, seed, workers, time_limit).result()
         summary["cases"].append(row)
-        designs[case.key] = e
+        summary["extra"].update(extra)
         progress(
-            f"{case.key}: {e.composition} feasible={e.feasible} objective={_fmt(e.objective, 3)} "
-            f"path={plan.success} ({time.perf_counter() - start:.0f} s)"
+            f"{case.key}: {row['composition']} feasible={row['feasible']} objective={_fmt(row['torque_sum'], 3)} "
+            f"path={row['path_found']} ({time.perf_counter() - start:.0f} s)"
         )
-        if case.key == "II-A":
-            ntask = _neighbour_task(task)
-            ne = evaluate(result.design, ntask)
-            nplan = verify_and_write(result.design, ntask, folder / "neighbours", evaluation=ne, time_limit=time_limit)
-            summary["extra"]["II-A neighbours"] = _summary_row("II-A TSLs 2-6", ne, nplan)
-            paper_design = Design.parse(case.composition)
-            pe = evaluate(paper_design, ntask)
-            pplan = verify_and_write(
-                paper_design, ntask, folder / "neighbours_paper_composition", evaluation=pe, time_limit=time_limit
-            )
-            summary["extra"]["II-A neighbours, paper composition"] = _summary_row("II-A TSLs 2-6", pe, pplan)
-            progress(
-                f"II-A neighbours: ours feasible={ne.feasible} path={nplan.success}; "
-                f"paper's feasible={pe.feasible} path={pplan.success}"
-            )
+        for key, n in extra.items():
+            progress(f"{key}: {n['composition']} feasible={n['feasible']} path={n['path_found']}")
     ii_b = load_task(ENVS_DIR / "case_II_B.yaml")
     for name in ("ur10", "gen3"):
         chain = robot_chain(name)
@@ -235,6 +270,47 @@ def claims(summary: dict) -> list[dict]:
     ]
 
 
+def _dof_line(summary: dict) -> str:
+    """The docs' DoF bullet, from the cases where our design's DoF is not the paper's."""
+    shown = {r["case"]: f"{r['case']} ({r['dof']} against {r['paper']['dof']})" for r in summary["cases"]}
+    more = [shown[r["case"]] for r in summary["cases"] if r["dof"] > r["paper"]["dof"]]
+    fewer = [shown[r["case"]] for r in summary["cases"] if r["dof"] < r["paper"]["dof"]]
+    text = (
+        "- **DoF.** The GA minimises the torque sum (SPEC §5); it does not minimise DoF, so where a lighter arm "
+        "with more modules exists, it wins"
+    )
+    text += f": here {', '.join(more)}" if more else " (here no case ends with more DoF than the paper's)"
+    text += f"; fewer on {', '.join(fewer)}" if fewer else ""
+    return text + ". `moirs-gym design --prefer min-dof` returns the least DoF within 1.5 × the least torque."
+
+
+def _torque_line(summary: dict) -> str:
+    """The docs' torque bullet: our torque sums and static maxima against the paper's figures."""
+    sums = [r["torque_sum"] for r in summary["cases"] if r["torque_sum"] is not None]
+    static = [r["max_torque_static"] for r in summary["cases"] if r["max_torque_static"] is not None]
+    paper = [r["paper"]["torque_sum"] for r in summary["cases"] if r["paper"]["torque_sum"] is not None]
+    return (
+        f"- **Torques.** Our torque sums are {min(sums):.2g}–{max(sums):.2g} Nm against the paper's "
+        f"{min(paper):.3g}–{max(paper):.3g}, and our largest static torque at a TSL "
+        f"{min(static):.2g}–{max(static):.2g} Nm against the 0.6–4 Nm the paper reports along its paths: our "
+        "inertials come from our part solids and the library's masses (assets/library.yaml), and the GA's designs "
+        "keep their links short. The max |τ| on our paths is not comparable with the paper's: the time-optimal "
+        "timing drives the path as fast as the actuators allow, up to 0.95 τ_nom by design (docs/verification.md), "
+        "so it measures the timing, not the arm's load; the static torques at the TSLs are the comparable figure."
+    )
+
+
+def _fallback_text(summary: dict) -> str:
+    """Where the GA's best design had no path: which it was, and how many designs were checked."""
+    moved = [
+        f"{r['case']} (the GA's best, `{r['ga_best']['composition']}` at {r['ga_best']['torque_sum']:.3f} Nm, had "
+        f"none; {r['designs_checked']} designs checked)"
+        for r in summary["cases"]
+        if r.get("ga_best") and r["ga_best"]["composition"] != r["composition"]
+    ]
+    return f" Ours is not the GA's best design on {'; '.join(moved)}." if moved else ""
+
+
 def paper_command(summary: dict) -> str:
     """The command that reproduces ``summary``, portable (relative, the defaults left out): for the docs."""
     options = [("--budget", summary["budget"], PAPER_BUDGET), ("--seeds", summary["seed"], 0)]
@@ -258,27 +334,31 @@ def write_docs(summary: dict, out: Path, docs: Path | None = DOCS_DIR) -> Path:
         "",
         f"`{paper_command(summary)}` (GA seed {summary['seed']}, budget {summary['budget']} "
         f"unique evaluations per case, {summary['workers']} workers; {summary['seconds']:.0f} s in all on 2 cores). "
-        "Each GA design is verified with RRT-Connect (OMPL) between its TSL solutions and its torques are taken "
-        "along the timed path (inverse dynamics with velocities and accelerations). Our cells are our reading of "
-        "the paper's (see `envs/README.md`), so the compositions differ; the behaviour is what is compared.",
+        "As `moirs-gym design` does, the best GA design of each DoF is verified with RRT-Connect (OMPL) between "
+        f"its TSL solutions, and where it has no path, that DoF's next-best designs (up to {DEFAULT_VERIFY_TOP}); "
+        "ours is the least-torque verified design. Its torques are taken along the path timed "
+        "time-optimally (toppra: inverse dynamics with velocities and accelerations). Our cells are our reading "
+        "of the paper's (see `envs/README.md`), so the compositions differ; the behaviour is what is compared.",
         "",
-        "| case | | composition | DoF | torque sum [Nm] | max \\|τ\\| on path [Nm] | feasible | path found |",
-        "|---|---|---|---|---|---|---|---|",
+        "| case | | composition | DoF | torque sum [Nm] | max \\|τ\\| at the TSLs, static [Nm] "
+        "| max \\|τ\\| on path [Nm] | feasible | path found |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary["cases"]:
         p = r["paper"]
         pc = r["paper_composition_on_our_cell"]
         lines.append(
-            f"| {r['case']} | paper | `{p['composition']}` | {p['dof']} | {_fmt(p['torque_sum'], 3)} | "
-            f"{_fmt(p['max_torque'], 1)} | yes | yes |"
+            f"| {r['case']} | paper | `{p['composition']}` | {p['dof']} | {_fmt(p['torque_sum'], 3)} | – | "
+            f"{_fmt(p['max_torque'], 1)} | {p['feasible']} | {p['path']} |"
         )
         lines.append(
             f"| | ours | `{r['composition']}` | {r['dof']} | {_fmt(r['torque_sum'], 3)} | "
-            f"{_fmt(r['max_torque_path'], 3)} | {'yes' if r['feasible'] else 'no'} | "
-            f"{'yes' if r['path_found'] else 'no'} |"
+            f"{_fmt(r['max_torque_static'], 3)} | {_fmt(r['max_torque_path'], 3)}"
+            f"{' (over τ_nom)' if (r['max_torque_ratio_path'] or 0) > 1 else ''} | "
+            f"{'yes' if r['feasible'] else 'no'} | {'yes' if r['path_found'] else 'no'} |"
         )
         lines.append(
-            f"| | paper's composition in our cell | | | {_fmt(pc['torque_sum'], 3)} | | "
+            f"| | paper's composition in our cell | | | {_fmt(pc['torque_sum'], 3)} | | | "
             f"{'yes' if pc['feasible'] else 'no: ' + ', '.join(k for k, v in pc['constraints'].items() if not v)} | |"
         )
     lines.append("")
@@ -297,20 +377,16 @@ def write_docs(summary: dict, out: Path, docs: Path | None = DOCS_DIR) -> Path:
         "- **Compositions.** Our cells are reconstructions (the paper gives no obstacle coordinates), and our "
         "module geometry is not the authors' exactly. The paper's compositions mostly do not fit our cells "
         "(row \"paper's composition in our cell\"), and the GA finds others. Only II-A's works in both.",
-        "- **DoF.** The GA minimises the torque sum (SPEC §5); it does not minimise DoF. Where a lighter arm "
-        "with one more module exists, it wins, e.g. II-A (4 DoF, while the paper's 3-DoF composition is also "
-        "feasible here at a similar torque sum), and I-B, II-B and III (6 DoF against the paper's 5).",
-        "- **Torques.** Ours are smaller: 0.1–2 Nm sums against the paper's 4–7. Our inertials come "
-        "from our part solids and the library's masses (assets/library.yaml), and the GA's designs keep "
-        "their links short. The max torque along the path is above the static TSL torques because the "
-        "path passes through higher-torque poses and adds the accelerations.",
+        _dof_line(summary),
+        _torque_line(summary),
         "- **Paths.** A segment joins the evaluator's least-torque IK solutions. In the tight clutter two "
         "such solutions can lie in different free regions of the joint space. Then RRT-Connect finds no "
-        "path within its budget of validity checks, even though other IK solutions could be joined. We "
-        "report this as a failure, and do not search further (docs/verification.md). Planning is budgeted in "
-        "validity checks and OMPL is seeded once per process, so a fresh process repeats its first "
-        'verification; later ones in the same process (and so "path found") may differ. The GA '
-        "designs and the evaluations do not change.",
+        "path within its budget of validity checks, even though other IK solutions could be joined "
+        "(docs/verification.md); the next-best design of that DoF is checked then, as `moirs-gym design` "
+        "does. Planning is budgeted in validity checks and seeded, and each case runs in a process of its own "
+        "(OMPL takes one seed a process), so the same command gives the same paths, and a case's are those of "
+        "`moirs-gym design --task case-… --agent ga --surrogate none` at the same seed and budget."
+        + _fallback_text(summary),
         "- **Conventional 3-DoF arm in I-A.** The paper shows one standard arm. We check every conventional "
         "3-DoF composition in a random sample instead: the ones that reach all four TSLs all collide.",
         "",
