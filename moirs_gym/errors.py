@@ -7,6 +7,7 @@ its traceback. Entry points use :func:`run_main` so they all report the same way
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -40,6 +41,15 @@ def _on_ctrl_c(signum: int, frame: object) -> None:
     raise KeyboardInterrupt  # as Python's own handler does
 
 
+def _default_sigterm() -> None:
+    """A forked worker dies of SIGTERM as before: its pool ends it so, and this handler is its parent's."""
+    if signal.getsignal(signal.SIGTERM) is _on_ctrl_c:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+os.register_at_fork(after_in_child=_default_sigterm)
+
+
 def interrupted() -> bool:
     """Whether Ctrl-C was pressed during this entry point's run."""
     return _ctrl_c.is_set()
@@ -62,6 +72,8 @@ def run_main(prog: str, body: Callable[[], int]) -> int:
     _ctrl_c.clear()
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, _on_ctrl_c) if main else None
+    # SIGTERM (kill, a job scheduler, a container stopping) as Ctrl-C: staged outputs cleaned up, one line.
+    previous_term = signal.signal(signal.SIGTERM, _on_ctrl_c) if main else None
     try:
         return body()
     except InputError as e:
@@ -82,3 +94,5 @@ def run_main(prog: str, body: Callable[[], int]) -> int:
         _ctrl_c.clear()  # a caller's own code after this run (a test, a notebook) must not see it
         if main and previous is not None:
             signal.signal(signal.SIGINT, previous)
+        if main and previous_term is not None:
+            signal.signal(signal.SIGTERM, previous_term)

@@ -448,7 +448,7 @@ def _time_optimal(waypoints, v_max, tau_max, dynamics, dt, t0, check_step, gridp
     import toppra.algorithm as algo
     import toppra.constraint as constraint
 
-    ta.setup_logging("WARNING")
+    ta.setup_logging("ERROR")  # its "Fail to parametrize path" warnings: a None here, handled by the caller
     chords = np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
     keep = np.concatenate([[True], chords > 1e-9])  # the spline needs strictly increasing knots
     waypoints, length = waypoints[keep], float(chords.sum())

@@ -37,8 +37,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--overwrite", action="store_true", help="replace --out if the file exists")
     p.add_argument("--workers", type=int, default=1, help="generator processes (default 1)")
     limits.add_force_workers(p, "--workers")
-    p.add_argument("--train", type=int, default=SUITE_SIZES["train"], help="training pool size per family")
-    p.add_argument("--test", type=int, default=SUITE_SIZES["test"], help="test tasks per family")
+    sizes = limits.MAX_N_TASKS
+    p.add_argument(
+        "--train", type=limits.int_range(1, sizes), default=SUITE_SIZES["train"], help="training pool size per family"
+    )
+    p.add_argument("--test", type=limits.int_range(0, sizes), default=SUITE_SIZES["test"], help="test tasks per family")
     args = p.parse_args(argv)
 
     def body() -> int:
@@ -46,10 +49,10 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.out is None:
             raise InputError("--out is required")
-        out = claim_file(args.out, overwrite=args.overwrite, suffixes=(".npz",))
         if not 1 <= args.workers <= limits.MAX_FORCED_WORKERS:
             raise InputError(f"--workers must be in 1..{limits.MAX_FORCED_WORKERS}, got {args.workers}")
         limits.check_workers(args.workers, "--workers", args.force_workers)
+        out = claim_file(args.out, overwrite=args.overwrite, suffixes=(".npz",))  # after the checks: it makes folders
         sizes = {"test": args.test, "train": args.train}
         jobs = [(f, s, i) for f in SUITE_FAMILIES for s, n in sizes.items() for i in range(n)]
         with ProcessPoolExecutor(args.workers) as pool:

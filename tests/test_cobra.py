@@ -194,7 +194,7 @@ AT = "goals[0] (ID 'pick').goalPose"  # how errors name it
         ((*GOAL, "nominal"), [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
          f"{AT}.nominal", "is not a rotation"),
         ((*GOAL, "nominal"), [[0.7071, -0.7071, 0, 0], [0.7071, 0.7071, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
-         f"{AT}.nominal", "R^T R is 8.2e-05 off the identity, det R = 1: write it to 9 digits"),
+         f"{AT}.nominal", "R^T R is 1.9e-05 off the identity, det R = 0.999981): write it to 9 digits"),
         ((*GOAL, "nominal"), translation(500, 0, 0), f"{AT}.nominal[0][3]", "within ±100"),
         (("header", "gravity"), [0, 0, -1.62], "header.gravity", "moirs-gym computes torques under [0.0, 0.0, -9.81]"),
         (("header", "ID"), DELETE, "header.ID", "required field is missing"),

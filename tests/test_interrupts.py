@@ -87,6 +87,11 @@ class Run:
         self.proc.kill()
         return self._finish()
 
+    def terminate(self) -> int:
+        """SIGTERM to the command alone, as ``kill`` and job schedulers send it."""
+        self.proc.terminate()
+        return self._finish()
+
     def _finish(self) -> int:
         return self.proc.wait(timeout=WAIT)
 
@@ -179,7 +184,7 @@ def _runs_computing(run: Run) -> bool:
     return _workers(run, cpu_seconds=3.0) >= 2
 
 
-@pytest.mark.parametrize("how", ["interrupt", "kill"])
+@pytest.mark.parametrize("how", ["interrupt", "terminate", "kill"])
 @pytest.mark.parametrize(
     ("extra", "ready"), [((), _evaluating), (("--runs", "2"), _runs_computing)], ids=["evaluators", "runs"]
 )
@@ -188,9 +193,10 @@ def test_design_interrupted_leaves_no_out_folder_and_no_workers(tmp_path, how, e
     run = _design(tmp_path, out, extra)
     run.wait_for(lambda: ready(run), "two worker processes at work")
     status = getattr(run, how)()
-    if how == "interrupt":
+    if how in ("interrupt", "terminate"):  # SIGTERM as Ctrl-C: the staging folder is removed too
         assert status == 130, run.stderr[-2000:]
         _said_interrupted(run.stderr, "moirs-gym")
+        assert not list(tmp_path.glob(".out*"))
     else:
         assert status == -signal.SIGKILL
     assert run.orphans() == []

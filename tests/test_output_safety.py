@@ -504,3 +504,14 @@ def test_the_suite_and_reference_scripts_refuse_more_workers_than_cores_unless_f
         assert main([*extra, "--workers", more]) == 2
         assert f"--workers {more}: more than this machine's" in error_lines(capsys)[0]
     assert list(tmp_path.iterdir()) == []
+
+
+def test_make_suite_checks_its_sizes_and_workers_before_making_any_folder(tmp_path, capsys):
+    out = tmp_path / "a" / "b" / "s.npz"
+    for extra in (["--train", "-5"], ["--train", "0"], ["--test", "-1"]):  # argparse's own refusal
+        with pytest.raises(SystemExit) as stop:
+            make_suite.main(["--out", str(out), *extra])
+        assert stop.value.code == 2 and extra[0] in capsys.readouterr().err
+    assert make_suite.main(["--out", str(out), "--workers", "0"]) == 2
+    assert "--workers" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists()  # refused before claim_file made the folders
