@@ -213,9 +213,10 @@ def check_train_extra() -> None:
         ) from None
 
 
-def interrupted(out: Path, run: str = "") -> str:
+def interrupted(out: Path, run: str = "", seed: int | None = None) -> str:
     """The Ctrl-C line of the run in ``out`` (``run``: which one, e.g. "seed 1 "): the checkpoint to
-    resume from, or that there is none yet and what ``out`` holds."""
+    resume from, or that there is none yet and what ``out`` holds. ``seed``: a run of ``--seeds``, which
+    continues as a run of its own (``--seeds`` takes no ``--resume``)."""
     steps = {}
     for path in out.glob("checkpoints/ppo_*_steps*.zip"):
         match = re.fullmatch(r"ppo_(\d+)_steps.*", path.name)
@@ -223,7 +224,8 @@ def interrupted(out: Path, run: str = "") -> str:
             steps[path] = int(match.group(1))
     if steps:
         last = max(steps, key=steps.get)
-        return f"{PROG}: {run}interrupted; resume from the last checkpoint ({steps[last]} steps): --resume {last}"
+        own = "" if seed is None else f"--seed {seed} --out {out} "
+        return f"{PROG}: {run}interrupted; resume from the last checkpoint ({steps[last]} steps): {own}--resume {last}"
 
     def entry(p: Path) -> str:
         return p.name if not p.is_dir() else p.name + ("/" if any(p.iterdir()) else "/ (empty)")
@@ -653,7 +655,7 @@ def _body(args: argparse.Namespace) -> int:
         for s in args.seeds or ():
             folder = seed_folder(args.out, s)
             if folder.is_dir() and not (folder / RUN_FILES[0]).exists():  # started, not finished
-                tqdm.write(interrupted(folder, f"seed {s} "), sys.stderr)
+                tqdm.write(interrupted(folder, f"seed {s} ", s), sys.stderr)
         return 130
     print(f"model: {final}")
     return 0
