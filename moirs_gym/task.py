@@ -476,9 +476,9 @@ class TaskLoader(yaml.SafeLoader):
 
     def construct_int(self, node):
         try:
-            return self.construct_yaml_int(node)
+            return int(self.construct_scalar(node), 10)  # decimal, as YAML 1.2 and JSON: 010 is 10
         except ValueError:  # Python reads at most 4300 digits
-            raise _Refused(node.start_mark, "an integer too long to read") from None
+            raise _Refused(node.start_mark, "an integer too long to read (or, tagged !!int, not decimal)") from None
 
     def construct_mapping(self, node, deep=False):
         seen = set()
@@ -500,8 +500,9 @@ TaskLoader.add_constructor("tag:yaml.org,2002:int", TaskLoader.construct_int)
 
 # Plain scalars read as YAML 1.2 (and JSON) read them, not as PyYAML's YAML 1.1: 1e-3 and 1.0e3 are numbers
 # (1.1 wants a dot and a signed exponent, so a file json.dump wrote could fail), only true/false are
-# booleans (1.1 turns "no", "off" and "y" into False) and dates stay strings.
-_YAML11 = {"tag:yaml.org,2002:bool", "tag:yaml.org,2002:float", "tag:yaml.org,2002:timestamp"}
+# booleans (1.1 turns "no", "off" and "y" into False), integers are decimal digits (1.1 reads 1_0 as 10,
+# 1:30 as 90 and 010 as 8) and dates stay strings.
+_YAML11 = {"tag:yaml.org,2002:bool", "tag:yaml.org,2002:float", "tag:yaml.org,2002:int", "tag:yaml.org,2002:timestamp"}
 TaskLoader.yaml_implicit_resolvers = {
     first: [(tag, regexp) for tag, regexp in resolvers if tag not in _YAML11]
     for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
@@ -509,6 +510,7 @@ TaskLoader.yaml_implicit_resolvers = {
 TaskLoader.add_implicit_resolver(
     "tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF")
 )
+TaskLoader.add_implicit_resolver("tag:yaml.org,2002:int", re.compile(r"^[-+]?[0-9]+$"), list("-+0123456789"))
 TaskLoader.add_implicit_resolver(  # after int's, so "12" stays an int
     "tag:yaml.org,2002:float",
     re.compile(

@@ -145,6 +145,9 @@ BAD_FILES = [
     ("nodes.yaml", "[" + "0, " * 20_000 + "0]", "file", "more than 20000 YAML nodes"),
     ("large.yaml", "name: t\n" + "#" * (1 << 20), "file", "larger than the task-file limit of 1048576 bytes"),
     ("control.yaml", "name: t\x07\n", "file", "not valid YAML"),
+    # YAML 1.2 integers, not PyYAML's 1.1: 1_0 is no 10 kg, 1:30 no 90
+    ("underscore.yaml", "name: t\npayload_kg: 1_0\ntsls: [{position: [0.3, 0, 0.3]}]\n", "payload_kg", "'1_0'"),
+    ("sexagesimal.yaml", "name: t\nsafety_margin: 1:30\ntsls: [{position: [0, 0, 1]}]\n", "safety_margin", "1:30"),
 ]
 
 
