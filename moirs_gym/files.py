@@ -38,6 +38,11 @@ def write_atomic(path: str | Path, data: str | bytes) -> Path:
             f.write(data.encode() if isinstance(data, str) else data)
         os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
+    except OSError as e:
+        Path(tmp).unlink(missing_ok=True)
+        if e.filename is None:  # a full disk's write() names no file: name the one being written
+            raise OSError(e.errno, f"writing {path}: {e.strerror}") from e
+        raise
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -26,3 +26,25 @@ def test_write_atomic_leaves_the_old_file_and_no_temp_file_on_error(tmp_path):
     with pytest.raises(TypeError):
         write_atomic(path, 123)  # type: ignore[arg-type]
     assert path.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["r.json"]
+
+
+def test_a_full_disk_names_the_file_being_written(tmp_path):
+    """A write() past the space left names no file; the error then says which one (the CLI prints it)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import resource, signal, sys\n"
+        "from moirs_gym.files import write_atomic\n"
+        "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"  # the write fails with EFBIG instead of a kill
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (1000, 1000))\n"
+        "try:\n"
+        "    write_atomic(sys.argv[1], b'x' * 100_000)\n"
+        "except OSError as e:\n"
+        "    print(e.errno, e)\n"
+    )
+    target = tmp_path / "results.csv"
+    done = subprocess.run([sys.executable, "-c", code, str(target)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("27 ") and f"writing {target}: File too large" in done.stdout, done.stdout
+    assert list(tmp_path.iterdir()) == []  # no temp file, no half file
