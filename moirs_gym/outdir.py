@@ -24,6 +24,7 @@ import json
 import os
 import re
 import shutil
+import sys
 import time
 import uuid
 from collections.abc import Iterable, Iterator
@@ -204,7 +205,14 @@ class OutputClaim:
             old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
             out.rename(old)
             stage.rename(out)
-            _remove_old(old)
+            try:
+                _remove_old(old)
+            except OSError as e:  # the new run is in place: say where the rest of the earlier one is
+                print(
+                    f"moirs-gym: note: {out} holds the new run, but the earlier one could not be removed "
+                    f"({e.strerror or e}); what is left of it is in {old}",
+                    file=sys.stderr,
+                )
         else:
             stage.rename(out)
         (out / LOCK).unlink(missing_ok=True)
@@ -238,7 +246,13 @@ def _clear_leftovers(out: Path, flag: str, out_arg) -> None:
         if read_manifest(old) is None:
             continue
         if out.exists():
-            _remove_old(old)
+            try:
+                _remove_old(old)
+            except OSError as e:  # one it may not delete (noted when it was replaced): not this run's matter
+                print(
+                    f"moirs-gym: note: could not remove {old}, left by an earlier run ({e.strerror or e})",
+                    file=sys.stderr,
+                )
         else:
             old.rename(out)  # killed between its two renames: the earlier run comes back
 

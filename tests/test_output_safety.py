@@ -515,3 +515,29 @@ def test_make_suite_checks_its_sizes_and_workers_before_making_any_folder(tmp_pa
     assert make_suite.main(["--out", str(out), "--workers", "0"]) == 2
     assert "--workers" in capsys.readouterr().err
     assert not (tmp_path / "a").exists()  # refused before claim_file made the folders
+
+
+def test_an_earlier_run_that_cannot_be_removed_leaves_the_new_run_in_place(tmp_path, monkeypatch, capsys):
+    """The new run is already in place when the earlier one's removal fails (a file it may not delete):
+    not an error claiming the folder was left as it was, but a note saying where the rest is."""
+    from moirs_gym import outdir
+
+    with claim_output(tmp_path / "run", "t") as claim, claim.staged() as stage:
+        (stage / "a.txt").write_text("earlier")
+
+    def refuse(old):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(outdir, "_remove_old", refuse)
+    with claim_output(tmp_path / "run", "t", overwrite=True) as claim, claim.staged() as stage:
+        (stage / "a.txt").write_text("new")
+    assert (tmp_path / "run" / "a.txt").read_text() == "new"
+    left = [p for p in tmp_path.iterdir() if p.name.startswith(".run.old-")]
+    assert len(left) == 1 and (left[0] / "a.txt").read_text() == "earlier"
+    err = capsys.readouterr().err
+    assert "holds the new run, but the earlier one could not be removed (Operation not permitted)" in err
+    assert str(left[0]) in err
+    with claim_output(tmp_path / "run", "t", overwrite=True) as claim, claim.staged() as stage:  # a later run
+        (stage / "a.txt").write_text("later")
+    assert (tmp_path / "run" / "a.txt").read_text() == "later"
+    assert f"could not remove {left[0]}, left by an earlier run" in capsys.readouterr().err
