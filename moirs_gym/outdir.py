@@ -201,7 +201,15 @@ class OutputClaim:
             if _content(out) and (
                 not self.replaces or manifest is None or manifest["tool"] != self.tool or _foreign(out, manifest)
             ):
-                raise OutputError(f"{self.flag} {out}: files appeared in it during the run; not replacing them")
+                # The finished outputs are kept beside it (not removed with the staging folder): the user chooses.
+                kept = out.parent / f".{out.name}.kept-{uuid.uuid4().hex[:8]}"
+                stage.rename(kept)
+                (kept / LOCK).unlink(missing_ok=True)
+                self.stage = None
+                raise OutputError(
+                    f"{self.flag} {out}: files appeared in it during the run; not replacing them "
+                    f"(this run's outputs are kept in {kept})"
+                )
             old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
             out.rename(old)
             stage.rename(out)

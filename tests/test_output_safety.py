@@ -541,3 +541,19 @@ def test_an_earlier_run_that_cannot_be_removed_leaves_the_new_run_in_place(tmp_p
         (stage / "a.txt").write_text("later")
     assert (tmp_path / "run" / "a.txt").read_text() == "later"
     assert f"could not remove {left[0]}, left by an earlier run" in capsys.readouterr().err
+
+
+def test_files_appearing_in_out_during_a_run_keep_both_theirs_and_the_runs_outputs(tmp_path):
+    """A user's file dropped into --out while a run writes: it is not replaced, and the run's finished
+    outputs are not thrown away either, but kept beside it under a name the error gives."""
+    from moirs_gym.outdir import OutputError
+
+    out = tmp_path / "run"
+    with pytest.raises(OutputError) as err, claim_output(out, "t") as claim, claim.staged() as stage:
+        (stage / "design.json").write_text("{}")
+        out.mkdir()  # the user's file appears while the run writes
+        (out / "notes.txt").write_text("mine")
+    assert (out / "notes.txt").read_text() == "mine" and sorted(os.listdir(out)) == ["notes.txt"]
+    kept = [p for p in tmp_path.iterdir() if p.name.startswith(".run.kept-")]
+    assert len(kept) == 1 and (kept[0] / "design.json").read_text() == "{}"
+    assert "files appeared in it during the run" in str(err.value) and str(kept[0]) in str(err.value)
