@@ -220,13 +220,11 @@ class Job:
 
 
 def load_job_task(ref: tuple[str, ...]):
-    from moirs_gym.distributions import held_out, task_by_index
+    from moirs_gym.distributions import served_task
     from moirs_gym.task import load_task
 
-    if ref[0] == "file":
-        return load_task(ref[1])
-    task = task_by_index(ref[1], ref[2], int(ref[3]))
-    return held_out(task) if ref[2] == "test" else task  # designers never see a test cell's generating arm
+    # Designers never see a test cell's generating arm (served_task).
+    return load_task(ref[1]) if ref[0] == "file" else served_task(ref[1], ref[2], int(ref[3]))
 
 
 _MODELS: dict[str, Any] = {}  # per process: a policy (or surrogate) is loaded once and reused by every run
@@ -316,8 +314,8 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
     agents = limits.comma_items(args.agents, "--agents")
     names = agent_names()
     bad = [a for a in agents if a not in names]
-    if bad or not agents:
-        raise UsageError(f"--agents {args.agents}: unknown {', '.join(bad) or 'empty'}; expected {', '.join(names)}")
+    if bad:  # (an empty item is comma_items' error)
+        raise UsageError(f"--agents {args.agents}: unknown {', '.join(bad)}; expected {', '.join(names)}")
     if args.model is None and "ppo-ga" in agents and not {"ppo", "ppo-search"} & set(agents):
         from moirs_gym.data import DENSE_POLICY
 

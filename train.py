@@ -213,10 +213,11 @@ def check_train_extra() -> None:
         ) from None
 
 
-def interrupted(out: Path, run: str = "", seed: int | None = None) -> str:
-    """The Ctrl-C line of the run in ``out`` (``run``: which one, e.g. "seed 1 "): the checkpoint to
-    resume from, or that there is none yet and what ``out`` holds. ``seed``: a run of ``--seeds``, which
-    continues as a run of its own (``--seeds`` takes no ``--resume``)."""
+def interrupted(out: Path, seed: int | None = None) -> str:
+    """The Ctrl-C line of the run in ``out``: the checkpoint to resume from, or that there is none yet
+    and what ``out`` holds. ``seed``: a run of ``--seeds``, named so, which continues as a run of its
+    own (``--seeds`` takes no ``--resume``)."""
+    run = "" if seed is None else f"seed {seed} "
     steps = {}
     for path in out.glob("checkpoints/ppo_*_steps*.zip"):
         match = re.fullmatch(r"ppo_(\d+)_steps.*", path.name)
@@ -655,7 +656,7 @@ def _body(args: argparse.Namespace) -> int:
         for s in args.seeds or ():
             folder = seed_folder(args.out, s)
             if folder.is_dir() and not (folder / RUN_FILES[0]).exists():  # started, not finished
-                tqdm.write(interrupted(folder, f"seed {s} ", s), sys.stderr)
+                tqdm.write(interrupted(folder, s), sys.stderr)
         return 130
     print(f"model: {final}")
     return 0

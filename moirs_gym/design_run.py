@@ -360,13 +360,14 @@ def plot_convergence(
                 y = [r["best_fitness"] for r in run]
             ax.plot(gens, y, "-o", ms=3, color=color, label=f"seed {run_seed}")
         best = min((r["best_objective"] for r in rows if r["best_objective"] is not None), default=None)
-        if returned is not None and best is not None and returned > best + 1e-9:
+        marked = returned is not None and best is not None and returned > best + 1e-9
+        if marked:
             ax.axhline(returned, ls=":", color="k", label=f"returned design ({returned:.3f} Nm)")
         if feasible:
             ax.set_ylabel("objective: sum of rms joint torques [Nm]", color="tab:blue" if len(runs) == 1 else "k")
         else:
             ax.set_ylabel("fitness (no feasible design: penalty)", color="tab:red" if len(runs) == 1 else "k")
-        if 1 < len(runs) <= 10 or ax.get_legend_handles_labels()[1][len(runs) :]:  # more runs would crowd it
+        if 1 < len(runs) <= 10 or marked:  # more runs would crowd the plot: the title names the seeds
             ax.legend(fontsize=7, loc="upper right")
         ax.set_xlabel("generation")
         ax2 = ax.twinx()

@@ -404,6 +404,12 @@ def held_out(task: Task) -> Task:
     return dataclasses.replace(task, extra=extra)
 
 
+def served_task(name: str, split: str, index: int) -> Task:
+    """:func:`task_by_index` as a designer is given it: a test task :func:`held_out`."""
+    task = task_by_index(name, split, index)
+    return held_out(task) if split == "test" else task
+
+
 TASK_NAME = re.compile(r"([\w-]+)/(train|test)/(\d+)")  # a distribution task's name: family/split/index
 
 
@@ -413,8 +419,7 @@ def load_any_task(name: str | Path) -> Task:
     m = TASK_NAME.fullmatch(str(name))
     if m is None or m[1] not in DISTRIBUTIONS or Path(name).exists():
         return load_task(name)
-    task = task_by_index(m[1], m[2], int(m[3]))
-    return held_out(task) if m[2] == "test" else task
+    return served_task(m[1], m[2], int(m[3]))
 
 
 def sample_task(name: str, rng: np.random.Generator, split: str = "train", num_tasks: int | None = None) -> Task:

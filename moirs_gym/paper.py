@@ -26,7 +26,7 @@ import numpy as np
 
 from moirs_gym.data import DOCS_DIR, ENVS_DIR
 from moirs_gym.design import Design, random_design
-from moirs_gym.design_run import DEFAULT_VERIFY_TOP, choose, verified_front
+from moirs_gym.design_run import DEFAULT_VERIFY_TOP, MIN_DOF_FACTOR, choose, verified_front
 from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluation, EvaluatorPool, evaluate
 from moirs_gym.files import write_atomic
@@ -281,7 +281,10 @@ def _dof_line(summary: dict) -> str:
     )
     text += f": here {', '.join(more)}" if more else " (here no case ends with more DoF than the paper's)"
     text += f"; fewer on {', '.join(fewer)}" if fewer else ""
-    return text + ". `moirs-gym design --prefer min-dof` returns the least DoF within 1.5 × the least torque."
+    return (
+        text + f". `moirs-gym design --prefer min-dof` returns the least DoF within {MIN_DOF_FACTOR:g} × the least "
+        "torque."
+    )
 
 
 def _torque_line(summary: dict) -> str:

@@ -37,11 +37,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--overwrite", action="store_true", help="replace --out if the file exists")
     p.add_argument("--workers", type=int, default=1, help="generator processes (default 1)")
     limits.add_force_workers(p, "--workers")
-    sizes = limits.MAX_N_TASKS
+    most = limits.MAX_N_TASKS
     p.add_argument(
-        "--train", type=limits.int_range(1, sizes), default=SUITE_SIZES["train"], help="training pool size per family"
+        "--train", type=limits.int_range(1, most), default=SUITE_SIZES["train"], help="training pool size per family"
     )
-    p.add_argument("--test", type=limits.int_range(0, sizes), default=SUITE_SIZES["test"], help="test tasks per family")
+    p.add_argument("--test", type=limits.int_range(0, most), default=SUITE_SIZES["test"], help="test tasks per family")
     args = p.parse_args(argv)
 
     def body() -> int:

@@ -71,4 +71,4 @@ def test_train_interrupt_line_names_the_last_checkpoint_or_what_is_left(tmp_path
     assert train.interrupted(out) == f"train.py: interrupted; {resume}"
     # A run of --seeds continues as a run of its own: the line gives its --seed and --out too.
     own = f"resume from the last checkpoint (1024 steps): --seed 3 --out {out} --resume {last}"
-    assert train.interrupted(out, "seed 3 ", 3) == f"train.py: seed 3 interrupted; {own}"
+    assert train.interrupted(out, 3) == f"train.py: seed 3 interrupted; {own}"
