@@ -10,9 +10,9 @@ robot's real URDF, with velocities and accelerations.
 Checking resolution: OMPL checks a motion at states ``resolution × extent`` apart (Euclidean in joint
 space). We pick it so that no point of the arm moves more than 2δ between two checked states (a point
 at lever arm ≤ R moves ≤ R·√n·|Δq|), so a path valid at every checked state with margin δ is also
-collision-free in between (each point stays within δ of where it was checked): about 0.01–0.12 % of
-the extent for the library's arms (OMPL's default is 1 %, which would let the tool jump several
-centimetres between checks).
+collision-free in between (each point stays within δ of where it was checked). For the library's arms
+that is a small fraction of a percent of the extent (report.md prints it); OMPL's default of 1 % would
+let the tool jump several centimetres between checks.
 
 Budget: planning and simplification stop after a number of state validity checks (OMPL termination
 conditions built from a callable that reads our checker's count), with a wall-clock limit only as a
