@@ -358,7 +358,8 @@ def plot_convergence(
                 y = [float("nan") if r["best_objective"] is None else r["best_objective"] for r in run]
             else:
                 y = [r["best_fitness"] for r in run]
-            ax.plot(gens, y, "-o", ms=3, color=color, label=f"seed {run_seed}")
+            label = f"seed {run_seed}" if len(runs) > 1 else "the search's best"  # one run's rows name no seed
+            ax.plot(gens, y, "-o", ms=3, color=color, label=label)
         best = min((r["best_objective"] for r in rows if r["best_objective"] is not None), default=None)
         marked = returned is not None and best is not None and returned > best + 1e-9
         if marked:

@@ -191,3 +191,4 @@ def test_convergence_marks_a_returned_design_heavier_than_the_searchs_best(tmp_p
     levels = [[ln for ln in fig.axes[0].lines if ln.get_label().startswith("returned design")] for fig in drawn]
     assert [len(x) for x in levels] == [0, 0, 1]
     assert levels[2][0].get_ydata()[0] == 2 * best and f"({2 * best:.3f} Nm)" in levels[2][0].get_label()
+    assert drawn[2].axes[0].lines[0].get_label() == "the search's best"  # one run: no "seed None" in the legend
