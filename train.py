@@ -11,7 +11,7 @@ held-out evaluation (success rate, mean objective of feasible designs, mean rewa
 data only, loading them runs no code); both hold the optimiser state and the update count.
 ``--timesteps`` is the total step count of the run: a resumed run loads the checkpoint (weights,
 optimiser state, step count) and trains on to that total without resetting the step counter. It
-needs the run's config and env, and a total above the checkpoint's steps; a stable-baselines3 zip is
+needs the run's config, env and seed, and a total above the checkpoint's steps; a stable-baselines3 zip is
 resumed only with ``--trust-model``.
 
 ``--seeds 0,1,2`` trains one run per seed, each a run folder of its own, ``OUT/seed-N``: one after
@@ -137,9 +137,11 @@ def check_args(args: argparse.Namespace) -> None:
         from moirs_gym.agents.imitation import check_source
 
         check_source(config["pretrain"], args.env)
+    if args.trust_model and args.resume is None:
+        raise UsageError("--trust-model lets --resume be a stable-baselines3 zip: it needs --resume")
     if args.resume is not None:
         args.resume = limits.readable_file(args.resume, "--resume")
-        check_resume(args.resume, args.config, args.trust_model, args.env, args.timesteps)
+        check_resume(args.resume, args.config, args.trust_model, args.env, args.timesteps, args.seed)
 
 
 def seed_list(text: str) -> list[int]:
@@ -156,14 +158,21 @@ def seed_list(text: str) -> list[int]:
 
 
 def check_resume(
-    path: Path, config_path: Path, trust_model: bool, env_id: str | None = None, timesteps: int | None = None
+    path: Path,
+    config_path: Path,
+    trust_model: bool,
+    env_id: str | None = None,
+    timesteps: int | None = None,
+    seed: int | None = None,
 ) -> None:
     """A checkpoint to resume: a policy file with its optimiser state, trained with ``--config``'s settings,
-    on ``env_id``, and fewer than ``timesteps`` steps into the run.
+    on ``env_id`` with ``seed``, and fewer than ``timesteps`` steps into the run.
 
     Resuming continues with the checkpoint's hyper-parameters, so a different ``--config`` would make
-    the run's ``config.yaml`` record settings that did not run; another env would mix two benchmarks
-    in one run's curves, and a total already reached would train nothing and still rewrite the run.
+    the run's ``config.yaml`` record settings that did not run; other training tasks or validation
+    tasks (the ``env`` and ``eval`` sections) or another seed would mix two runs in one run's curves
+    and ``eval.csv``; another env would mix two benchmarks, and a total already reached would train
+    nothing and still rewrite the run. (How often it validates and checkpoints may change.)
     """
     try:
         made = check_policy(path, trust_model)
@@ -181,10 +190,13 @@ def check_resume(
             f"--resume {path} has trained {done} steps already, --timesteps {timesteps} is the run's total: "
             "give more to continue it"
         )
+    trained_seed = made["training"].get("seed")  # not in checkpoints made before it was recorded
+    if seed is not None and trained_seed is not None and trained_seed != seed:
+        raise UsageError(f"--resume {path} was trained with --seed {trained_seed}, not --seed {seed}: resume with it")
     config = load_config(config_path)
-    for section in ("ppo", "policy"):
+    for section in ("ppo", "policy", "env", "eval"):
         theirs, ours = made["config"].get(section) or {}, config.get(section) or {}
-        for key in sorted(set(theirs) | set(ours)):
+        for key in sorted((set(theirs) | set(ours)) - {"freq"}):  # eval.freq: only how often
             if theirs.get(key) != ours.get(key):
                 raise UsageError(
                     f"--resume {path} was trained with {section}.{key} = {theirs.get(key)!r}, --config "

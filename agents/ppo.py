@@ -371,7 +371,9 @@ def save_model(model: Any, path: str | Path, *, env_id: str, config: dict[str, A
         "versions": versions(),
     }
     if training:
-        description["training"] = {"n_updates": int(model._n_updates)}
+        # The seed too: a resumed run must go on with it (train.py refuses another --seed).
+        seeded = {"seed": int(model.seed)} if model.seed is not None else {}
+        description["training"] = {"n_updates": int(model._n_updates), **seeded}
     return policy_file.write(path, description, p.state_dict(), p.optimizer.state_dict() if training else None)
 
 

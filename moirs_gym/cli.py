@@ -349,7 +349,6 @@ def _args_design(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--verify-top",
         type=limits.int_range(1, limits.MAX_VERIFY_TOP),
-        default=DEFAULT_VERIFY_TOP,
         help=f"per DoF, check the paths of up to K best distinct feasible designs until one has a path (default "
         f"{DEFAULT_VERIFY_TOP})",
     )
@@ -363,13 +362,26 @@ def _args_design(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--min-dof-factor",
         type=limits.float_range(1.0, limits.MAX_MIN_DOF_FACTOR),
-        default=MIN_DOF_FACTOR,
         metavar="F",
         help=f"--prefer min-dof: how many times the least objective a design of fewer DoF may have (default "
         f"{MIN_DOF_FACTOR:g})",
     )
     p.add_argument("--out", required=True, type=out_path, help="new output folder (written when the run ends)")
     p.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
+
+
+def _check_applies(args: argparse.Namespace) -> None:
+    """Refuse an option the run would ignore (a user who gives one expects it to act), then fill defaults."""
+    from moirs_gym.design_run import DEFAULT_VERIFY_TOP, MIN_DOF_FACTOR
+
+    if args.no_verify and args.verify_top is not None:
+        raise CLIError("--verify-top sets how many designs are verified: it does not go with --no-verify")
+    if args.min_dof_factor is not None and args.prefer != "min-dof":
+        raise CLIError(f"--min-dof-factor is for --prefer min-dof, not --prefer {args.prefer}")
+    if args.trust_model and args.model is None:
+        raise CLIError("--trust-model lets --model be a stable-baselines3 zip: it needs --model")
+    args.verify_top = DEFAULT_VERIFY_TOP if args.verify_top is None else args.verify_top
+    args.min_dof_factor = MIN_DOF_FACTOR if args.min_dof_factor is None else args.min_dof_factor
 
 
 def cmd_design(args: argparse.Namespace) -> int:
@@ -383,6 +395,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     from moirs_gym import backends
     from moirs_gym.design_run import DEFAULT_BUDGET, DESIGN_SCREEN_SHARE, check_run, check_runs, finish_run, run_runs
 
+    _check_applies(args)
     if args.agent == "ppo" and args.samples is not None and args.budget is not None:
         raise CLIError("--agent ppo --samples K spends K evaluations: give --samples or --budget, not both")
     if args.budget is None:

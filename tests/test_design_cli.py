@@ -107,6 +107,15 @@ def test_design_rejects_bad_arguments(tmp_path, capsys):
     model = str(Path(__file__).resolve().parents[1] / "assets" / "policies" / "ppo_dense_v1.policy.zip")
     assert main(["design", "--task", task, "--agent", "ga", "--model", model, "--out", str(tmp_path / "c")]) == 2
     assert "--agent ga takes no --model\n" in capsys.readouterr().err
+    # An option the run would ignore is refused: its user expects it to act.
+    ignored = [
+        (["--no-verify", "--verify-top", "3"], "--verify-top sets how many designs are verified"),
+        (["--min-dof-factor", "2"], "--min-dof-factor is for --prefer min-dof, not --prefer objective"),
+        (["--trust-model"], "--trust-model lets --model be a stable-baselines3 zip: it needs --model"),
+    ]
+    for flags, message in ignored:
+        assert main(["design", "--task", task, "--agent", "ga", *flags, "--out", str(tmp_path / "d")]) == 2
+        assert f"error: {message}" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
 
 

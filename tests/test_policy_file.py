@@ -110,6 +110,11 @@ def test_an_sb3_zip_is_refused_without_trust_model_and_runs_nothing(crafted, tmp
     run = ["--env", "moirs/CaseIA-v0", "--timesteps", "64", "--n-envs", "1", "--out", str(tmp_path / "t")]
     assert train.main([*run, "--resume", str(path)]) == 2
     assert "--trust-model" in _one_error(capsys, "train.py")
+    # --trust-model alone would be ignored: refused, naming what it needs.
+    assert train.main([*run, "--trust-model"]) == 2
+    assert "--trust-model lets --resume be a stable-baselines3 zip: it needs --resume" in _one_error(capsys, "train.py")
+    assert evaluate.main(["--agents", "ppo-ga", *argv[2:], "--trust-model"]) == 2
+    assert "lets --model be a stable-baselines3 zip: it needs --model" in _one_error(capsys, "evaluate.py")
     assert not marker.exists()
     assert not (tmp_path / "d").exists() and not (tmp_path / "t").exists()
 
@@ -285,9 +290,18 @@ def test_resume_needs_a_checkpoint_made_with_the_same_config(trained, tmp_path, 
     ckpt = save_model(model, tmp_path / "c.policy.zip", env_id="moirs/CaseIA-v0", config=cfg)
     config = tmp_path / "other.yaml"
     config.write_text(yaml.safe_dump({**cfg, "ppo": {**cfg["ppo"], "n_steps": 64}}))
-    run = ["--env", "moirs/CaseIA-v0", "--timesteps", "128", "--n-envs", "1", "--out", str(tmp_path / "t")]
+    run = ["--env", "moirs/CaseIA-v0", "--timesteps", "128", "--n-envs", "1", "--seed", "5"]
+    run += ["--out", str(tmp_path / "t")]
     assert train.main([*run, "--config", str(config), "--resume", str(ckpt)]) == 2
     assert "ppo.n_steps = 32" in _one_error(capsys, "train.py")
+    # Other validation tasks or another seed would mix two runs in one eval.csv; how often it validates may change.
+    config.write_text(yaml.safe_dump({**cfg, "eval": {**cfg["eval"], "n_tasks": 2}}))
+    assert train.main([*run, "--config", str(config), "--resume", str(ckpt)]) == 2
+    assert "eval.n_tasks = 1" in _one_error(capsys, "train.py")
+    config.write_text(yaml.safe_dump({**cfg, "eval": {**cfg["eval"], "freq": 64}}))
+    train.check_resume(ckpt, config, False, "moirs/CaseIA-v0", 128, 5)
+    assert train.main([*run[:-4], "--seed", "6", *run[-2:], "--config", str(config), "--resume", str(ckpt)]) == 2
+    assert "was trained with --seed 5, not --seed 6" in _one_error(capsys, "train.py")
     assert train.main([*run, "--resume", str(SHIPPED)]) == 2  # an exported policy: no optimiser state
     assert "no optimiser state" in _one_error(capsys, "train.py")
     same = tmp_path / "same.yaml"
