@@ -60,7 +60,8 @@ from moirs_gym.agents.torch_threads import (
     set_torch_threads,
     torch_thread_count,
 )
-from moirs_gym.errors import InputError, one_line, program_name, run_main
+from moirs_gym.backends import WorkerDied
+from moirs_gym.errors import EXIT_INPUT, EXIT_INTERRUPTED, InputError, one_line, program_name, run_main
 from moirs_gym.files import write_atomic
 from moirs_gym.jit import warm_up
 from moirs_gym.outdir import claim_output, out_path
@@ -661,17 +662,28 @@ def _body(args: argparse.Namespace) -> int:
             return 0
         final = train(args)
     except KeyboardInterrupt:
-        from tqdm import tqdm
-
+        _say_how_to_resume(args)
+        return EXIT_INTERRUPTED
+    except WorkerDied as e:  # a --seeds run on Ray whose worker was killed: the other seeds stopped too
         if args.seeds is None:
-            tqdm.write(interrupted(args.out), sys.stderr)  # on a line of its own, above the progress bar
-        for s in args.seeds or ():
-            folder = seed_folder(args.out, s)
-            if folder.is_dir() and not (folder / RUN_FILES[0]).exists():  # started, not finished
-                tqdm.write(interrupted(folder, s), sys.stderr)
-        return 130
+            raise
+        print(f"{PROG}: error: {one_line(e)}", file=sys.stderr)
+        _say_how_to_resume(args)
+        return EXIT_INPUT
     print(f"model: {final}")
     return 0
+
+
+def _say_how_to_resume(args: argparse.Namespace) -> None:
+    """The line of every run left unfinished: the command that continues it from its last checkpoint."""
+    from tqdm import tqdm
+
+    if args.seeds is None:
+        tqdm.write(interrupted(args.out), sys.stderr)  # on a line of its own, above the progress bar
+    for s in args.seeds or ():
+        folder = seed_folder(args.out, s)
+        if folder.is_dir() and not (folder / RUN_FILES[0]).exists():  # started, not finished
+            tqdm.write(interrupted(folder, s), sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:

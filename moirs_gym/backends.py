@@ -209,7 +209,10 @@ class RayPool(Pool):
                 import ray
 
                 _shippable(fn)
-                self._remote[fn] = ray.remote(fn).options(num_cpus=self.cpus)
+                # Not retried: a retry would write again into a killed seed's half-written run folder,
+                # and one killed by Ray's memory monitor would be retried without end; a death is
+                # WorkerDied, as a local worker's, and a rerun continues a study.
+                self._remote[fn] = ray.remote(fn).options(num_cpus=self.cpus, max_retries=0)
             ref = self._remote[fn].remote(chunk[0])
         self._pending[ref] = (start, actor)
 

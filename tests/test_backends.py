@@ -11,8 +11,11 @@ import csv
 import importlib.util
 import json
 import os
+import signal
 import socket
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -216,6 +219,21 @@ def test_a_ray_actor_killed_mid_map_is_the_worker_died_error(local_ray):
         actors.map(_die_at, list(range(8)))
 
 
+@pytest.mark.slow
+def test_a_ray_task_that_dies_is_not_retried(local_ray, tmp_path):
+    """A retry would write again into a killed seed's run folder (and Ray's memory monitor retries without end)."""
+    backend = backends.get("ray")
+    with backend.pool(2) as pool, pytest.raises(backends.WorkerDied, match="a Ray worker died"):
+        pool.map(_die_once_marked, [str(tmp_path / "attempt")])
+    assert len((tmp_path / "attempt").read_text()) == 1  # one attempt: it ran once and was not started again
+
+
+def _die_once_marked(path: str) -> None:
+    with open(path, "a") as f:
+        f.write("x")
+    os._exit(1)
+
+
 def _die_at(i: int) -> int:
     if i == 5:
         os._exit(1)  # the actor's process ends, as under a kill -9 or the out-of-memory killer
@@ -390,6 +408,44 @@ def test_train_seeds_on_ray_one_run_folder_per_seed(local_ray, tmp_path, monkeyp
     assert train.main([*argv, "--n-envs", "3", "--backend", "ray", "--out", "other"]) == 2
     assert "--n-envs 3: more than the 2 CPUs of the Ray cluster's largest node" in _error_line(capsys)
     assert sorted(os.listdir(tmp_path)) == ["runs", "tiny.yaml"]
+
+
+def _ray_task_pids(name: str) -> list[int]:
+    """The processes whose title Ray set to its task ``name`` (``ray::NAME``) while they run it."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and (proc / "cmdline").read_bytes().startswith(f"ray::{name}".encode()):
+                pids.append(int(proc.name))
+        except OSError:  # it ended meanwhile
+            pass
+    return pids
+
+
+@pytest.mark.slow
+def test_a_seed_killed_on_ray_ends_the_run_with_how_to_resume_each_seed(local_ray, tmp_path, capsys):
+    """Not retried into its own half-written folder: one error line, then each unfinished seed's resume command."""
+    config = _tiny_config(tmp_path)
+    first = tmp_path / "runs" / "seed-3" / "checkpoints" / "ppo_32_steps.policy.zip"
+
+    def kill_a_seed() -> None:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not (first.exists() and _ray_task_pids("_train_one")):
+            time.sleep(0.1)
+        for pid in _ray_task_pids("_train_one")[:1]:
+            os.kill(pid, signal.SIGKILL)
+
+    killer = threading.Thread(target=kill_a_seed)
+    killer.start()
+    argv = ["--env", "moirs/CaseIA-v0", "--timesteps", "100000", "--n-envs", "1", "--config", str(config)]
+    code = train.main([*argv, "--seeds", "3,5", "--backend", "ray", "--out", str(tmp_path / "runs")])
+    killer.join()
+    err = capsys.readouterr().err
+    assert code == 2 and "error: a Ray worker died" in err, err
+    for seed in (3, 5):  # each started seed is named, with the command that continues it where it can
+        if (tmp_path / "runs" / f"seed-{seed}").is_dir():
+            assert f"train.py: seed {seed} interrupted" in err, err
+    assert f"--seed 3 --out {tmp_path / 'runs' / 'seed-3'} --resume " in err, err
 
 
 @pytest.mark.slow
