@@ -281,17 +281,19 @@ def reward_terms(evaluation: Evaluation, objective_weight: float = 0.0) -> dict[
     }
 
 
-def benchmark_score(evaluation: Evaluation, task: Task) -> dict[str, float | None]:
-    """``score`` and ``reference_objective`` of a design on a task with a Design-v1 reference, else {}."""
+def benchmark_score(evaluation: Evaluation | None, task: Task) -> dict[str, float | None]:
+    """``score`` and ``reference_objective`` of a design on a task with a Design-v1 reference, else {}.
+
+    ``evaluation`` None: no design (an invalid action), which scores 0 as an infeasible one does, so a
+    mean over episodes' final infos counts it.
+    """
     from moirs_gym.references import reference_for, score
 
     ref = reference_for(task)
     if ref is None:
         return {}
-    return {
-        "reference_objective": ref.objective,
-        "score": score(evaluation.feasible, evaluation.objective, ref.objective),
-    }
+    feasible, objective = (False, None) if evaluation is None else (evaluation.feasible, evaluation.objective)
+    return {"reference_objective": ref.objective, "score": score(feasible, objective, ref.objective)}
 
 
 class DesignEnv(gym.Env):
@@ -328,12 +330,18 @@ class DesignEnv(gym.Env):
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.source = resolve_task(task)
         self.split = split
+        named = self.source if isinstance(self.source, str) else self.source.name  # not a Task's page-long repr
         if num_tasks == "suite":
             from moirs_gym.suite import SUITE_FAMILIES, SUITE_SIZES
 
             if self.source not in SUITE_FAMILIES:
-                raise ValueError(f"num_tasks='suite' needs a suite family {list(SUITE_FAMILIES)}, got {task!r}")
+                raise ValueError(
+                    f"num_tasks='suite' needs a suite family {list(SUITE_FAMILIES)}, got task {named!r} (another "
+                    "task on an env registered with the suite, e.g. moirs/Design-v1, needs num_tasks=None too)"
+                )
             num_tasks = SUITE_SIZES[split]
+        if num_tasks is not None and not isinstance(self.source, str):
+            raise ValueError(f"num_tasks is for a task distribution; task {named!r} is one fixed task")
         if num_tasks is not None and not (is_int(num_tasks) and num_tasks >= 1):
             raise ValueError(f"num_tasks must be an integer >= 1, 'suite' or None, got {num_tasks!r}")
         if num_tasks is not None and num_tasks > SPLIT_SIZES[split]:  # not only at the first reset
@@ -381,6 +389,7 @@ class DesignEnv(gym.Env):
             task = resolve_task(pinned)
             if isinstance(task, str):
                 raise ValueError(f"options['task'] must be a Task or a task file, got the distribution {task!r}")
+            task = held_out(task) if self.split == "test" else task  # as a drawn one: task_by_index keeps the arm
         elif isinstance(self.source, Task):
             task = self.source
         else:
@@ -402,7 +411,7 @@ class DesignEnv(gym.Env):
         a = int(action) if is_int(action) else -1
         if not 0 <= a < len(mask) or not mask[a]:
             self._done = True
-            info = self._info(invalid_action=True, is_success=False)
+            info = self._info(invalid_action=True, is_success=False, **benchmark_score(None, self.task))
             return self._obs(), INVALID_ACTION_PENALTY, True, False, info
         if a != STOP:
             self.genes = (*self.genes, ACTION_GENES[a])

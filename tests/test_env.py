@@ -34,6 +34,7 @@ from moirs_gym.env import (
     gene_mask,
 )
 from moirs_gym.library import load_library
+from moirs_gym.references import reference_for
 from moirs_gym.task import TSL, Obstacle, load_task
 from moirs_gym.wrappers import ActionMaskObservation
 
@@ -215,6 +216,8 @@ def test_invalid_actions_end_the_episode_with_the_penalty(env_id):
         obs, reward, terminated, truncated, info = env.step(bad)
         assert (reward, terminated, truncated, info["invalid_action"]) == (INVALID_ACTION_PENALTY, True, False, True)
         assert info["is_success"] is False and "evaluation" not in info
+        ref = reference_for(env.unwrapped.task)  # scored 0, as infeasible: a mean over final infos counts it
+        assert (info.get("score"), info.get("reference_objective")) == ((0.0, ref.objective) if ref else (None, None))
         assert env.observation_space.contains(obs)
         np.testing.assert_array_equal(env.unwrapped.action_masks(), STOP_ONLY)
 
@@ -310,6 +313,15 @@ def test_generating_design_solves_its_clutter_task_through_the_env():
     assert terminated and info["is_success"] and info["reward_terms"]["success"] == SUCCESS_BONUS
     assert info["reward_terms"]["reach"] == 1.0 and info["reward_terms"]["collision"] == 0.0
     assert reward == pytest.approx(sum(info["reward_terms"].values())) and reward > SUCCESS_BONUS
+
+
+def test_a_task_pinned_on_the_test_split_is_served_without_its_generating_arm():
+    task = task_by_index("random-dense", "test", 5)
+    assert "design" in task.extra["generator"]
+    env = gym.make("moirs/Design-v1", split="test")
+    env.reset(seed=0, options={"task": task})
+    assert "design" not in env.unwrapped.task.extra["generator"]
+    assert env.unwrapped.task.key() == task.key()  # the same cell, scored against the same reference
 
 
 def test_options_pin_a_task_and_limits_raise():
@@ -458,6 +470,16 @@ def test_bad_constructor_arguments_name_the_argument(kwargs: dict, text: str):
     """Before, 1.5 tasks became 1 and -1 a seed, and "abc" failed inside int() without the argument's name."""
     with pytest.raises(ValueError, match=text):
         gym.make("moirs/Design-v0", **kwargs)
+
+
+def test_num_tasks_of_a_fixed_task_is_refused_and_named_short():
+    """It was ignored on a case-study env; on Design-v1 the error held the whole Task repr."""
+    with pytest.raises(ValueError, match="num_tasks is for a task distribution; task 'case-I-A' is one fixed task"):
+        gym.make("moirs/CaseIA-v0", num_tasks=10)
+    with pytest.raises(ValueError, match=r"got task 'case-I-A' \(another task .* needs num_tasks=None too\)") as e:
+        gym.make("moirs/Design-v1", task=load_task(moirs_gym.data.ENVS_DIR / "case_I_A.yaml"))
+    assert len(str(e.value)) < 300
+    assert gym.make("moirs/Design-v1", task="case-I-A", num_tasks=None).unwrapped.source.name == "case-I-A"
 
 
 def test_making_design_v0_gives_no_upgrade_warning():
