@@ -7,7 +7,10 @@ Every checkpoint from ``--from-step`` on, plus the final ``model.policy.zip``, p
 episode per validation task; the scores (steps, success rate, mean objective) are printed, and
 written as CSV to ``--out FILE.csv`` if given (a new file; the run folder is train.py's and is
 left alone), and the best checkpoint (ties: the later one) is printed. ``--split test`` measures a
-chosen model on other test tasks; never choose a checkpoint with it.
+chosen model on other test tasks; never choose a checkpoint with it. The tasks are of the family the
+run was trained on (its policy files record the env), unless ``--distribution`` names another. A
+Design-v1 run is chosen on its validation score with ``scripts/validate_v1.py`` (this script ranks
+by success).
 
     python scripts/select_checkpoint.py runs/ppo-design-v1 --from-step 100000 --tasks 200 \
         --out results/ppo-design-v1.validation.csv
@@ -27,6 +30,7 @@ from tqdm import tqdm
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import moirs_gym  # noqa: E402
 from moirs_gym import limits  # noqa: E402
 from moirs_gym.agents.policy_file import SUFFIX, read_description  # noqa: E402
 from moirs_gym.agents.ppo import evaluate_policy_on, load_model  # noqa: E402
@@ -55,6 +59,20 @@ def checkpoints(run: Path, from_step: int) -> list[tuple[int, Path]]:
     return sorted(found.items())
 
 
+def trained_family(run: Path, policy: Path) -> str:
+    """The task family of the env ``policy`` (a file of ``run``) was trained on; an error for a fixed task."""
+    import gymnasium as gym
+
+    env_id = read_description(policy)["env_id"]
+    task = gym.spec(env_id).kwargs.get("task") if env_id in moirs_gym.ENV_IDS else None
+    if task not in DISTRIBUTIONS:
+        raise InputError(
+            f"{run} was trained on {env_id} ({task or 'not a registered env'}), not on a task family: it has no "
+            f"validation tasks of its own; give --distribution ({', '.join(DISTRIBUTIONS)})"
+        )
+    return task
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     p.add_argument("run", type=Path, help="a train.py output folder")
@@ -63,7 +81,9 @@ def main(argv: list[str] | None = None) -> int:
     first = limits.int_range(0, SPLIT_SIZES["train"] - 1)
     p.add_argument("--first", type=first, default=1_000_000, help="index of the first validation task")
     p.add_argument("--split", default="train", choices=["train", "test"], help="test: to measure only, never to choose")
-    p.add_argument("--distribution", default="random-clutter", choices=DISTRIBUTIONS)
+    p.add_argument(
+        "--distribution", choices=DISTRIBUTIONS, help="the task family (default: that of the env the run trained on)"
+    )
     p.add_argument("--out", type=out_path, help="also write the scores here (a new .csv file)")
     p.add_argument("--overwrite", action="store_true", help="replace --out if the file exists")
     args = p.parse_args(argv)
@@ -78,8 +98,10 @@ def run(args: argparse.Namespace) -> int:
     found = checkpoints(args.run, args.from_step)
     if not found:
         raise InputError(f"{args.run}: no checkpoints (*{SUFFIX}) from step {args.from_step} and no model{SUFFIX}")
+    family = args.distribution or trained_family(args.run, found[-1][1])
     out = claim_file(args.out, overwrite=args.overwrite, suffixes=(".csv",)) if args.out is not None else None
-    tasks = [task_by_index(args.distribution, args.split, args.first + i) for i in range(args.tasks)]
+    tasks = [task_by_index(family, args.split, args.first + i) for i in range(args.tasks)]
+    print(f"validation tasks: {family}/{args.split}/{args.first}..{args.first + args.tasks - 1}")
     env = DesignEnv(task=tasks[0])
     rows = []
     try:

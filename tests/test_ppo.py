@@ -54,7 +54,7 @@ def params(model) -> np.ndarray:
     return np.concatenate([p.detach().cpu().numpy().ravel() for p in model.policy.parameters()])
 
 
-def test_tiny_training_learns_saves_reloads_designs_and_resumes(tmp_path):
+def test_tiny_training_learns_saves_reloads_designs_and_resumes(tmp_path, capsys):
     out = tmp_path / "run"
     config = tiny_config(tmp_path)
     args = ["--env", "moirs/CaseIA-v0", "--seed", "3", "--n-envs", "1", "--out", str(out), "--config", str(config)]
@@ -110,12 +110,29 @@ def test_tiny_training_learns_saves_reloads_designs_and_resumes(tmp_path):
     import select_checkpoint
 
     scores = tmp_path / "validation.csv"
-    assert select_checkpoint.main([str(resumed), "--tasks", "2", "--from-step", "100", "--out", str(scores)]) == 0
+    choose = [str(resumed), "--tasks", "2", "--from-step", "100", "--out", str(scores)]
+    capsys.readouterr()
+    assert select_checkpoint.main(choose) == 2  # a case-study run has no validation family of its own
+    assert "trained on moirs/CaseIA-v0 (case-I-A), not on a task family" in capsys.readouterr().err
+    assert select_checkpoint.main([*choose, "--distribution", "random-clutter"]) == 0
     assert not (resumed / "validation.csv").exists()  # the run folder is train.py's: left alone
     with open(scores) as f:
         rows = list(csv.DictReader(f))
     assert [int(r["steps"]) for r in rows] == [128, 192]
     assert all(0.0 <= float(r["success_rate"]) <= 1.0 for r in rows)
+
+
+@pytest.mark.parametrize(("policy", "family"), [("ppo_design_v1", "random-clutter"), ("ppo_dense_v1", "random-dense")])
+def test_checkpoints_are_chosen_on_the_family_the_run_trained_on(policy, family, tmp_path, capsys):
+    """A Design-v1 run was chosen on random-clutter cells, another benchmark, without a word."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import select_checkpoint
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "model.policy.zip").write_bytes((ROOT / "assets" / "policies" / f"{policy}.policy.zip").read_bytes())
+    assert select_checkpoint.main([str(run), "--tasks", "1"]) == 0
+    assert f"validation tasks: {family}/train/1000000..1000000\n" in capsys.readouterr().out
 
 
 def test_train_bad_arguments_exit_2(tmp_path, capsys):
