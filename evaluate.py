@@ -491,6 +491,12 @@ def read_journal(path: Path) -> dict[str, dict[str, Any]]:
     return done
 
 
+def table_row(run: dict[str, Any]) -> tuple[str, int]:
+    """The row of the table a run counts in: its designer's label and its budget."""
+    mode = run["mode"]
+    return (f"{run['agent']} screened" if mode == "screened" else MODE_LABELS.get(mode, run["agent"])), run["budget"]
+
+
 def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (agent label, budget): runs, success rate, mean objective (feasible), mean DoF, evaluations, seconds.
 
@@ -502,8 +508,7 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
     groups: dict[tuple[str, int], list[dict]] = {}
     for r in rows:
-        label = f"{r['agent']} screened" if r["mode"] == "screened" else MODE_LABELS.get(r["mode"], r["agent"])
-        groups.setdefault((label, r["budget"]), []).append(r)
+        groups.setdefault(table_row(r), []).append(r)
     out = []
     for (label, budget), rs in groups.items():
         feasible = [r["objective"] for r in rs if r["feasible"]]
@@ -705,7 +710,31 @@ def combine_runs(dirs: Sequence[Path], seeds_are_policies: bool = False) -> tupl
         rows += runs
         sources.append(record.get("command") or str(d))
         seconds += float(record.get("seconds") or 0.0)
+    _check_same_tasks(rows, seen)
     return rows, sources, seconds
+
+
+def _check_same_tasks(rows: list[dict], folder: dict[tuple, Path]) -> None:
+    """Refuse rows over different tasks: each row's figures are means over its own tasks, so side by
+    side they would compare designers on different cells. (Studies of other tasks of one set may be
+    merged, as long as every row ends up on all of them.)"""
+    tasks: dict[tuple[str, int], set[str]] = {}
+    where: dict[tuple[str, int], Path] = {}
+    for r in rows:
+        row = table_row(r)
+        tasks.setdefault(row, set()).add(r["task"])
+        where.setdefault(row, folder[(r["agent"], r["mode"], r["budget"], r["task"], r["seed"])])
+    if not tasks:
+        return
+    (first, ours), *rest = tasks.items()
+    for row, theirs in rest:
+        if theirs != ours:
+            missing = sorted(ours - theirs) or sorted(theirs - ours)
+            raise UsageError(
+                f"--combine: rows over different tasks: {first[0]} at {first[1]} ({where[first]}) ran on {len(ours)} "
+                f"tasks, {row[0]} at {row[1]} ({where[row]}) on {len(theirs)} (e.g. {missing[0]} is in only one); "
+                "one table compares designers on the same tasks"
+            )
 
 
 def run_combine(args: argparse.Namespace) -> int:

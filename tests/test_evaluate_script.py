@@ -62,7 +62,7 @@ def test_case_studies_every_agent(tmp_path):
     assert "| ppo zero-shot | 1 | 2 |" in md and "success rate" in md
 
 
-def test_test_split_and_folder_of_tasks(tmp_path):
+def test_test_split_and_folder_of_tasks(tmp_path, capsys):
     out = tmp_path / "split"
     argv = ["--agents", "random,ppo", "--model", str(POLICY), "--distribution", "random-clutter"]
     assert evaluate.main([*argv, "--split", "test", "--n-tasks", "2", "--budget", "3", "--out", str(out)]) == 0
@@ -82,19 +82,27 @@ def test_test_split_and_folder_of_tasks(tmp_path):
     assert [r["task"] for r in _read(out2)[0]] == ["case-I-A"]
 
     # --combine: one table and plot of both studies; a run present twice is refused.
+    ga = tmp_path / "ga"
+    ga_argv = ["--agents", "ga", "--distribution", "random-clutter", "--split", "test", "--n-tasks", "2"]
+    assert evaluate.main([*ga_argv, "--budget", "2", "--out", str(ga)]) == 0
     merged = tmp_path / "merged"
-    assert evaluate.main(["--combine", str(out), str(out2), "--out", str(merged)]) == 0
+    assert evaluate.main(["--combine", str(out), str(ga), "--out", str(merged)]) == 0
     rows_m, record_m, md_m = _read(merged)
-    assert rows_m == rows + _read(out2)[0]
+    assert rows_m == rows + _read(ga)[0]
     assert {(s["agent"], s["budget"]) for s in record_m["summary"]} == {
         ("random", 3),
         ("ppo zero-shot", 1),
         ("ppo best-of-k", 3),
         ("ga", 2),
     }
-    assert record_m["combined"] == [str(out), str(out2)] and f"- `{out}`" in md_m  # commands when run as a script
+    assert record_m["combined"] == [str(out), str(ga)] and f"- `{out}`" in md_m  # commands when run as a script
     assert evaluate.main(["--combine", str(out), str(again), "--out", str(tmp_path / "dup")]) == 2
     assert not (tmp_path / "dup").exists()
+    # Rows over different tasks would compare designers on different cells: refused.
+    assert evaluate.main(["--combine", str(out), str(out2), "--out", str(tmp_path / "other")]) == 2
+    err = capsys.readouterr().err
+    assert f"rows over different tasks: random at 3 ({out}) ran on 2 tasks, ga at 2 ({out2}) on 1" in err, err
+    assert not (tmp_path / "other").exists()
 
 
 def test_combine_refuses_one_designer_run_with_two_policies(tmp_path, capsys):
