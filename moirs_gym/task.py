@@ -127,6 +127,18 @@ class Obstacle:
             return bool(np.hypot(local[0], local[1]) < self.radius - depth and abs(local[2]) < h[2])
         return bool(np.all(np.abs(local) < h))
 
+    def distance(self, point: tuple[float, float, float]) -> float:
+        """The distance (m) from ``point`` to this box, sphere or cylinder, 0 inside it."""
+        local = self.rotation().T @ (np.asarray(point, dtype=float) - self.center)
+        if self.type == "sphere":
+            return max(float(np.linalg.norm(local)) - self.radius, 0.0)
+        if self.type == "cylinder":
+            radial = max(float(np.hypot(local[0], local[1])) - self.radius, 0.0)
+            return float(np.hypot(radial, max(abs(local[2]) - self.length / 2, 0.0)))
+        if self.type == "box":
+            return float(np.linalg.norm(np.maximum(np.abs(local) - self.half_extents(), 0.0)))
+        raise ValueError(f"distance: not for a {self.type} obstacle")
+
 
 @dataclass(frozen=True)
 class Task:
@@ -412,12 +424,24 @@ def unreachable_tsl(task: Task) -> TaskError | None:
     (:func:`moirs_gym.kinematics.library_reach`, about 3.3 m from the base), below the floor, inside a box,
     sphere or cylinder (tool0 would stand in it), or on the other side of a closed mesh's surface from
     the base (PyBullet collides with a mesh's triangles only, so an arm may work inside an enclosure
-    mesh, but no arm crosses its wall). A design run refuses such a task, which would otherwise spend
-    its whole budget and report only "infeasible"; evaluating designs on it is fine."""
+    mesh, but no arm crosses its wall). Also one nearer to the floor or to a box, sphere or cylinder
+    than ``safety_margin - tolerance_position``: tool0 lies on the arm's last part (a test checks every
+    last module), which would then come within the margin. A design run refuses such a task, which
+    would otherwise spend its whole budget and report only "infeasible"; evaluating designs on it is
+    fine."""
     from moirs_gym.kinematics import library_reach
 
     base_inside = {j: o.contains(task.base_position) for j, o in enumerate(task.obstacles) if o.type == MESH}
     reach = library_reach() + task.tolerance_position
+    near = task.safety_margin - task.tolerance_position  # tool0 may end this far off the TSL
+
+    def too_near(gap: float, what: str) -> str:
+        return (
+            f"is {gap * 1000:.1f} mm from {what}: tool0 lies on the arm's last part, so every arm would come "
+            f"within safety_margin ({task.safety_margin * 1000:g} mm) of it; a TSL needs at least "
+            f"{near * 1000:g} mm (safety_margin - tolerance_position)"
+        )
+
     for i, t in enumerate(task.tsls):
         where, at = f"tsls[{i}].position", shown(list(t.position))
         if (far := math.dist(t.position, task.base_position)) > reach:
@@ -426,11 +450,15 @@ def unreachable_tsl(task: Task) -> TaskError | None:
             )
         if task.floor and t.position[2] < 0:
             return TaskError(where, f"{at} is below the floor (z < 0 with floor: true)")
+        if task.floor and t.position[2] < near:
+            return TaskError(where, f"{at} {too_near(t.position[2], 'the floor')}")
         for j, o in enumerate(task.obstacles):
             if base_inside.get(j) and not o.contains(t.position):
                 return TaskError(where, f"{at} lies outside obstacles[{j}] (a closed mesh around the base)")
             if not base_inside.get(j) and o.contains(t.position):
                 return TaskError(where, f"{at} lies inside obstacles[{j}] (a {'closed ' * (o.type == MESH)}{o.type})")
+            if o.type != MESH and (gap := o.distance(t.position)) < near:
+                return TaskError(where, f"{at} {too_near(gap, f'obstacles[{j}] (a {o.type})')}")
     return None
 
 

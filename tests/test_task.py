@@ -255,7 +255,7 @@ def test_a_tsl_beyond_any_arms_reach_from_the_base_is_unreachable():
     assert unreachable_tsl(task_from_dict(d)) is None
     error = unreachable_tsl(task_from_dict({**d, "tsls": [*d["tsls"], {"position": [1.0 + far, 0.0, 0.0]}]}))
     assert error.field == "tsls[1].position" and f"{far:.3g} m from the base" in str(error), str(error)
-    near = {**d, "tsls": [{"position": [1.0 + far - 0.1, 0.0, 0.0]}]}
+    near = {**d, "tsls": [{"position": [1.0 + far - 0.1, 0.0, 0.05]}]}
     assert unreachable_tsl(task_from_dict(near)) is None  # measured from the base, not the origin
 
 
@@ -264,6 +264,81 @@ def test_a_tsl_below_the_floor_is_unreachable_unless_there_is_no_floor():
     error = unreachable_tsl(task_from_dict(d))
     assert error.field == "tsls[0].position" and "below the floor" in str(error)
     assert unreachable_tsl(task_from_dict({**d, "floor": False})) is None
+
+
+def test_tool0_lies_on_the_arms_last_part_whatever_the_last_module():
+    """The premise of refusing a TSL near a surface: the part that carries tool0 reaches it."""
+    from moirs_gym.design import Design
+    from moirs_gym.env import ACTION_GENES
+    from moirs_gym.kinematics import build_chain, forward
+
+    checked = 0
+    for gene in ACTION_GENES:
+        design = Design.parse(f"H1-{gene.format()}")
+        chain = build_chain(design)
+        frames = forward(chain, np.zeros(chain.dof))
+        tool = frames.tool[:3, 3]
+        gaps = []
+        for part in (p for p in chain.parts if p.module == chain.dof - 1):
+            pose = frames.part_frame(part)
+            for prim in part.primitives:
+                local = pose[:3, :3].T @ (tool - pose[:3, 3]) - np.asarray(prim.origin)
+                if prim.kind == "box":
+                    gaps.append(np.linalg.norm(np.maximum(np.abs(local) - np.asarray(prim.size) / 2, 0.0)))
+                else:
+                    radial = max(np.hypot(local[0], local[1]) - prim.radius, 0.0)
+                    gaps.append(np.hypot(radial, max(abs(local[2]) - prim.length / 2, 0.0)))
+        assert min(gaps) < 1e-9, design.format()
+        checked += 1
+    assert checked == len(ACTION_GENES)
+
+
+@pytest.mark.parametrize(
+    "obstacle",
+    [
+        {"type": "box", "center": [0.4, 0.0, 0.2], "size": [0.2, 0.2, 0.2]},
+        {"type": "box", "center": [0.4, 0.0, 0.2], "size": [0.2, 0.2, 0.2], "rpy_deg": [0, 0, 30]},
+        {"type": "sphere", "center": [0.4, 0.0, 0.2], "radius": 0.1},
+        {"type": "cylinder", "center": [0.4, 0.0, 0.2], "radius": 0.1, "length": 0.2},
+    ],
+    ids=["box", "turned-box", "sphere", "cylinder"],
+)
+def test_a_tsl_nearer_a_surface_than_the_margin_allows_is_unreachable(obstacle: dict):
+    """Every arm's last part reaches tool0, which ends within tolerance_position of the TSL: nearer than
+    safety_margin - tolerance_position (5 mm by default) it comes within the margin. A TSL on a table top."""
+
+    def task(z: float, **kw) -> Task:
+        return task_from_dict({"name": "t", "tsls": [{"position": [0.4, 0.0, z]}], "obstacles": [obstacle], **kw})
+
+    error = unreachable_tsl(task(0.302))
+    assert error.field == "tsls[0].position", str(error)
+    assert "is 2.0 mm from obstacles[0]" in str(error) and "needs at least 5 mm" in str(error), str(error)
+    assert unreachable_tsl(task(0.306)) is None
+    assert unreachable_tsl(task(0.302, safety_margin=0.005)) is None  # 5 mm margin, 5 mm tolerance: 0 mm
+    floor = task_from_dict({"name": "t", "tsls": [{"position": [0.4, 0.0, 0.003]}]})
+    assert "is 3.0 mm from the floor" in str(unreachable_tsl(floor))
+
+
+def test_obstacle_distance_is_the_euclidean_distance_to_the_solid():
+    box = task_from_dict(
+        {
+            "name": "t",
+            "tsls": [{"position": [1, 1, 1]}],
+            "obstacles": [{"type": "box", "center": [0, 0, 0], "size": [2, 2, 2]}],
+        }
+    ).obstacles[0]
+    assert box.distance((2.0, 2.0, 1.0)) == pytest.approx(np.sqrt(2))  # off an edge, not an axis gap
+    assert box.distance((0.5, 0.0, 0.0)) == 0.0
+    cylinder = task_from_dict(
+        {
+            "name": "t",
+            "tsls": [{"position": [1, 1, 1]}],
+            "obstacles": [{"type": "cylinder", "center": [0, 0, 0], "radius": 1, "length": 2, "rpy_deg": [90, 0, 0]}],
+        }
+    ).obstacles[0]
+    assert cylinder.distance((0.0, 0.9, 0.0)) == 0.0  # turned: its axis along y
+    assert cylinder.distance((0.0, 0.0, 2.0)) == pytest.approx(1.0)
+    assert cylinder.distance((0.0, 3.0, 2.0)) == pytest.approx(np.sqrt(5))  # 2 past the cap, 1 off the side
 
 
 def test_a_date_like_name_stays_a_string(tmp_path: Path):
