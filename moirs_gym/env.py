@@ -305,6 +305,7 @@ class DesignEnv(gym.Env):
         split: ``"train"`` or ``"test"`` split of a random distribution (fixed tasks ignore it).
         num_tasks: draw only among the first ``num_tasks`` tasks of the split (default: all);
             ``"suite"``: the tasks of the split that the shipped suite holds (:mod:`moirs_gym.suite`).
+            Fixed tasks ignore it, as they do ``split`` (one training config serves every env).
         render_mode: None or ``"rgb_array"``.
         eval_seed: the evaluator's seed (evaluations are deterministic in (design, task, seed)).
         render_size: (width, height) of rendered frames.
@@ -340,8 +341,6 @@ class DesignEnv(gym.Env):
                     "task on an env registered with the suite, e.g. moirs/Design-v1, needs num_tasks=None too)"
                 )
             num_tasks = SUITE_SIZES[split]
-        if num_tasks is not None and not isinstance(self.source, str):
-            raise ValueError(f"num_tasks is for a task distribution; task {named!r} is one fixed task")
         if num_tasks is not None and not (is_int(num_tasks) and num_tasks >= 1):
             raise ValueError(f"num_tasks must be an integer >= 1, 'suite' or None, got {num_tasks!r}")
         if num_tasks is not None and num_tasks > SPLIT_SIZES[split]:  # not only at the first reset

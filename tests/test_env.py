@@ -472,10 +472,8 @@ def test_bad_constructor_arguments_name_the_argument(kwargs: dict, text: str):
         gym.make("moirs/Design-v0", **kwargs)
 
 
-def test_num_tasks_of_a_fixed_task_is_refused_and_named_short():
-    """It was ignored on a case-study env; on Design-v1 the error held the whole Task repr."""
-    with pytest.raises(ValueError, match="num_tasks is for a task distribution; task 'case-I-A' is one fixed task"):
-        gym.make("moirs/CaseIA-v0", num_tasks=10)
+def test_another_task_on_design_v1_is_named_short_in_the_suite_error():
+    """The error held the whole Task repr, and did not say what to pass."""
     with pytest.raises(ValueError, match=r"got task 'case-I-A' \(another task .* needs num_tasks=None too\)") as e:
         gym.make("moirs/Design-v1", task=load_task(moirs_gym.data.ENVS_DIR / "case_I_A.yaml"))
     assert len(str(e.value)) < 300
