@@ -19,10 +19,13 @@ conditions built from a callable that reads our checker's count), with a wall-cl
 safety net, so the same command gives the same verdict and the same path on a quiet or a busy
 machine (OMPL's samplers are seeded). The wall-clock times are recorded beside the counts.
 
-Time law: the path stops at each simplified vertex; each straight piece between vertices follows a
-synchronised trapezoidal profile, every joint within ``speed_scale × velocity_limit`` and an
-acceleration limit ``velocity_limit × speed_scale / accel_time`` (``accel_time`` = 0.25 s by default:
-full speed is reached in a quarter of a second).
+Time law (``timing="toppra"``, the default): each segment, rest to rest between TSLs, is timed
+time-optimally along a cubic spline through its waypoints (where the spline stays collision-free,
+else through the waypoints themselves) within the actuators' speeds and ``torque_share × τ_nom``
+(:func:`time_optimal`); a segment toppra cannot time falls back to trapezoids and says so in its
+``timing``. ``timing="trapezoid"``: the path stops at each simplified vertex; each straight piece
+follows a synchronised trapezoidal profile, every joint within ``speed_scale × velocity_limit`` and an
+acceleration limit ``velocity_limit × speed_scale / accel_time`` (``accel_time`` = 0.25 s by default).
 """
 
 from __future__ import annotations
@@ -349,28 +352,26 @@ class InverseDynamics:
 
     A fresh client, reset before the robot is loaded from a uniquely named file: PyBullet's dynamics
     queries go wrong after ``removeBody`` reuse, and it caches URDFs by file name.
+
+    The robot stands upright at the origin under gravity turned into the base frame: PyBullet's
+    inverse dynamics of a fixed base ignores the orientation it was loaded with, so a tilted or
+    wall-mounted base got an upright arm's torques (a fixed base's position changes none).
     """
 
     def __init__(self, chain: Chain, task: Task):
-        from moirs_gym.sim import matrix_to_quaternion
-
-        base = task.base_matrix()
+        gravity = task.base_matrix()[:3, :3].T @ np.array([0.0, 0.0, -9.81])
         with capture_c_output():
             self.client = BulletClient(connection_mode=p.DIRECT)
         client = self.client
         try:
             client.resetSimulation()
             client.setPhysicsEngineParameter(enableFileCaching=0)
-            client.setGravity(0, 0, -9.81)
+            client.setGravity(*gravity.tolist())
             with scratch_dir("moirs_id_") as tmp:
                 urdf = write_urdf(chain, tmp, filename=f"robot_{uuid.uuid4().hex}.urdf", visuals=False)
                 with capture_c_output():
                     self.body = client.loadURDF(
-                        str(urdf),
-                        base[:3, 3].tolist(),
-                        matrix_to_quaternion(base[:3, :3]).tolist(),
-                        useFixedBase=True,
-                        flags=p.URDF_USE_INERTIA_FROM_FILE,
+                        str(urdf), [0.0, 0.0, 0.0], useFixedBase=True, flags=p.URDF_USE_INERTIA_FROM_FILE
                     )
             names = {client.getJointInfo(self.body, j)[12].decode(): j for j in range(client.getNumJoints(self.body))}
             if task.payload_kg > 0:

@@ -258,6 +258,20 @@ def test_payload_adds_its_weight_at_the_tool(simple_case):
     np.testing.assert_allclose(inverse_dynamics(chain, heavy, q), expected, atol=1e-3)
 
 
+@pytest.mark.parametrize("rpy", [(30.0, 20.0, 10.0), (90.0, 0.0, 0.0)], ids=["tilted", "wall"])
+def test_path_torques_on_a_tilted_base_are_the_static_model_s(simple_case, rpy):
+    """PyBullet's inverse dynamics of a fixed base ignores the orientation it was loaded with: a wall-mounted
+    arm's path torques were an upright arm's (off by up to 7.7 Nm)."""
+    from moirs_gym.planning import inverse_dynamics
+
+    chain, task, _, _ = simple_case
+    tilted = dataclasses.replace(task, base_rpy_deg=rpy, base_position=(0.1, 0.2, 0.3), payload_kg=0.5)
+    q = np.random.default_rng(0).uniform(-1.5, 1.5, (6, chain.dof))
+    expected = gravity_torques(chain, forward(chain, q, tilted.base_matrix()), 0.5)
+    assert np.abs(expected - gravity_torques(chain, forward(chain, q, task.base_matrix()), 0.5)).max() > 0.1
+    np.testing.assert_allclose(inverse_dynamics(chain, tilted, q), expected, atol=1e-3)
+
+
 def test_time_parametrisation_is_a_synchronised_trapezoid():
     vertices = np.array([[0.0, 0.0], [1.0, -0.5]])
     v, a = np.array([1.0, 2.0]), np.array([4.0, 4.0])
