@@ -76,6 +76,9 @@ def test_render_writes_a_picture(tmp_path, capsys):
         ["urdf", "H1-X9", "--out", "{tmp}"],
         ["urdf", "H1-H3", "--out", "{tmp}"],  # unit 3 needs a link
         ["urdf", "H1-H2", "--out", "{tmp}", "--ros-package", "Not-A-Name"],
+        ["urdf", "H1-H2", "--out", "{tmp}", "--ros-package", "a"],  # REP 144: 2 characters at least,
+        ["urdf", "H1-H2", "--out", "{tmp}", "--ros-package", "moirs_arm_"],  # no trailing _,
+        ["urdf", "H1-H2", "--out", "{tmp}", "--ros-package", "moirs__arm"],  # no double _
         ["render", "H1-H2", "--q", "1,2,3", "--out", "{tmp}/x.png"],
         ["render", "H1-H2", "--q", "1,a", "--out", "{tmp}/x.png"],
         ["render", "H1-H2", "--task", "{tmp}/missing.yaml", "--out", "{tmp}/x.png"],

@@ -170,7 +170,21 @@ def test_exports_pass_check_urdf(composition, tmp_path):
         assert (standalone.parent / uri.get("filename")).is_file()
     for uri in ET.fromstring(text).iter("mesh"):
         assert (package.parents[1] / uri.get("filename").removeprefix("package://moirs_test_arm/")).is_file()
-    assert ET.parse(package.parents[1] / "package.xml").getroot().get("format") == "2"
+    _check_package_xml(package.parents[1] / "package.xml", "moirs_test_arm")
+
+
+def _check_package_xml(path, name: str) -> None:
+    """catkin_pkg (the parser of ROS 1's catkin and of colcon for ROS 2) reads it: catkin as ROS 1's build
+    tool (its catkin_package() refuses a package without), ament_cmake as ROS 2's, and nothing undeclared."""
+    from catkin_pkg.package import parse_package
+
+    for ros, tool, build_type in (("1", "catkin", "catkin"), ("2", "ament_cmake", "ament_cmake")):
+        pkg = parse_package(str(path))
+        pkg.evaluate_conditions({"ROS_VERSION": ros})
+        pkg.validate()
+        assert pkg.name == name and [d.name for d in pkg.buildtool_depends if d.evaluated_condition] == [tool]
+        assert pkg.get_build_type() == build_type
+        assert [d.name for d in pkg.exec_depends] == ["robot_state_publisher"]  # no xacro: there is no xacro file
 
 
 def test_limits_effort_velocity_and_names():
