@@ -158,8 +158,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _ints(text: str, flag: str, minimum: int, maximum: int) -> list[int]:
     shown = limits.shown(text)
+    items = limits.comma_items(text, flag)  # its own error for a repeated or an empty item
     try:
-        values = [int(v) for v in limits.comma_items(text, flag)]
+        values = [int(v) for v in items]
     except ValueError:
         raise UsageError(f"{flag} {shown}: expected comma-separated integers") from None
     if not values or min(values) < minimum or max(values) > maximum:

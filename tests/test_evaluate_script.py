@@ -163,6 +163,10 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
         assert evaluate.main(argv) == 2, argv
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == len(bad) and all(line.startswith("evaluate.py: error:") for line in lines)
+    # Each line names what is wrong with the value (a repeat or an empty item read "expected integers").
+    assert lines[4] == "evaluate.py: error: --budget '16,16': 16 is given twice"
+    assert lines[5] == "evaluate.py: error: --seeds '0,1,0': 0 is given twice"
+    assert lines[7] == "evaluate.py: error: --budget '50,': an empty item (a comma too many?)"
     assert not (tmp_path / "x").exists()
 
 
