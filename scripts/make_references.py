@@ -182,11 +182,14 @@ def main(argv: list[str] | None = None) -> int:
                         rows.append(row)
                 for r in rows:
                     r.setdefault("found_by", f"ga budget {r['budget']} seed {r['seed']}")
-                refs = _best([r for r in rows if r["budget"] == args.budget], names)
+                # This command's tasks, seeds and budget: the journal keeps earlier commands' other runs too.
+                wanted = set(names)
+                rows = [r for r in rows if r["budget"] == args.budget and r["task"] in wanted and r["seed"] in seeds]
+                refs = _best(rows, names)
             record = {"suite_version": SUITE_VERSION, "budget": args.budget, "seeds": seeds, "tasks": refs}
             out = write_atomic(claim.path / OUTPUT, json.dumps(record, indent=1) + "\n")
             if not args.improve and args.validation is None:
-                runs = _as_evaluate_runs([r for r in rows if r["budget"] == args.budget], refs)
+                runs = _as_evaluate_runs(rows, refs)
                 command = " ".join(["python", "scripts/make_references.py", *sys.argv[1:]])
                 write_atomic(claim.path / RUNS, json.dumps({"command": command, "runs": runs}, indent=1) + "\n")
             solved = sum(r["objective"] is not None for r in refs)

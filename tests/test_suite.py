@@ -153,6 +153,20 @@ def test_make_references_runs_resumes_and_improves(tmp_path):
     assert [r["task"] for r in runs] == ["random-dense/test/0"] and runs[0]["budget"] == 20 and "task_key" in runs[0]
     subprocess.run(cmd, check=True, capture_output=True, timeout=600)  # a rerun resumes: nothing runs again
     assert (out / "references.partial.jsonl").read_text().splitlines() == journal
+    # Fewer tasks into the same folder: the journal's other runs are kept but are not this command's (a KeyError).
+    fewer = [*cmd[:3], "0", *cmd[4:]]
+    subprocess.run(fewer, check=True, capture_output=True, timeout=600)
+    assert [r["task"] for r in json.loads((out / "design_v1.references.json").read_text())["tasks"]] == [
+        "case-I-A",
+        "case-I-B",
+        "case-II-A",
+        "case-II-B",
+        "case-III",
+    ]
+    assert json.loads((out / "results.json").read_text())["runs"] == []
+    assert (out / "references.partial.jsonl").read_text().splitlines() == journal
+    subprocess.run(cmd, check=True, capture_output=True, timeout=600)  # and back: the file as it was
+    assert json.loads((out / "design_v1.references.json").read_text()) == refs
     # --improve: the shipped reference design of test task 0 is at least as good as GA at 20.
     shipped = next(r for r in load_references().values() if r.task == "random-dense/test/0")
     before = next(r for r in refs["tasks"] if r["task"] == shipped.task)["objective"]
