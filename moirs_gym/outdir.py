@@ -128,6 +128,8 @@ def _check_path(out_arg: str | Path, flag: str, staged: bool) -> Path:
         raise OutputError(f"{flag} {text}: the file-system root cannot be an output folder")
     if out.exists() and not out.is_dir():
         raise OutputError(f"{flag} {text}: exists and is not a folder")
+    if out == Path(os.path.realpath(Path.home())):  # even an empty one: a run's files do not belong at its top
+        raise OutputError(f"{flag} {text}: is your home folder; name a new sub-folder")
     cwd = Path.cwd()
     if staged and (out == cwd or out in cwd.parents):
         raise OutputError(f"{flag} {text}: is the current folder or holds it; name a new sub-folder")

@@ -151,7 +151,7 @@ TOOLS = {
     ),
     "select_checkpoint.py": (select_checkpoint.main, lambda o, d: [str(d["run"]), "--tasks", "1", "--out", o], ".csv"),
 }
-TARGETS = ("user folder", "user file", "current folder", "empty", "unwritable", "home", "checkout parent")
+TARGETS = ("user folder", "user file", "current folder", "empty", "unwritable", "home", "empty home", "checkout parent")
 CASES = [(tool, t) for tool, (_, _, suffix) in TOOLS.items() for t in TARGETS if suffix or t != "user file"]
 
 
@@ -171,6 +171,9 @@ def test_every_out_refuses_what_it_does_not_own(
     (home / ".ssh").mkdir(parents=True)
     (home / ".ssh" / "id_ed25519").write_text("secret\n")
     monkeypatch.setenv("HOME", str(home))
+    if target == "empty home":  # refused for being the home, not only for holding files
+        (tmp_path / "new-home").mkdir()
+        monkeypatch.setenv("HOME", str(tmp_path / "new-home"))
     repo = tmp_path / "src" / "repo"
     repo.mkdir(parents=True)
     (repo / "main.py").write_text("print('hi')\n")
@@ -184,6 +187,7 @@ def test_every_out_refuses_what_it_does_not_own(
         "empty": "",
         "unwritable": f"/proc/x{suffix or ''}",
         "home": "~",
+        "empty home": "~",
         "checkout parent": str(tmp_path / "src"),
     }[target]
     before, checkout = snapshot(tmp_path), checkout_state()
