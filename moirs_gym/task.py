@@ -508,6 +508,12 @@ class TaskLoader(yaml.SafeLoader):
         except ValueError:  # Python reads at most 4300 digits
             raise _Refused(node.start_mark, "an integer too long to read (or, tagged !!int, not decimal)") from None
 
+    def construct_bool(self, node):
+        text = self.construct_scalar(node)
+        if text.lower() not in ("true", "false"):  # a !!bool tag would make YAML 1.1's "no" False again
+            raise _Refused(node.start_mark, f"{shown(text)} tagged !!bool: only true and false are booleans")
+        return text.lower() == "true"
+
     def construct_mapping(self, node, deep=False):
         seen = set()
         for key_node, _ in node.value:
@@ -525,6 +531,7 @@ class TaskLoader(yaml.SafeLoader):
 
 
 TaskLoader.add_constructor("tag:yaml.org,2002:int", TaskLoader.construct_int)
+TaskLoader.add_constructor("tag:yaml.org,2002:bool", TaskLoader.construct_bool)
 
 # Plain scalars read as YAML 1.2 (and JSON) read them, not as PyYAML's YAML 1.1: 1e-3 and 1.0e3 are numbers
 # (1.1 wants a dot and a signed exponent, so a file json.dump wrote could fail), only true/false are

@@ -148,6 +148,8 @@ BAD_FILES = [
     # YAML 1.2 integers, not PyYAML's 1.1: 1_0 is no 10 kg, 1:30 no 90
     ("underscore.yaml", "name: t\npayload_kg: 1_0\ntsls: [{position: [0.3, 0, 0.3]}]\n", "payload_kg", "'1_0'"),
     ("sexagesimal.yaml", "name: t\nsafety_margin: 1:30\ntsls: [{position: [0, 0, 1]}]\n", "safety_margin", "1:30"),
+    # and a !!bool tag does not bring back YAML 1.1's "no" for False
+    ("tagged.yaml", "name: t\nfloor: !!bool no\ntsls: [{position: [0, 0, 1]}]\n", "file", "'no' tagged !!bool"),
 ]
 
 
