@@ -105,8 +105,9 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     if len(args.q) > limits.MAX_POSES:
         raise CLIError(f"--q given {len(args.q)} times; at most {limits.MAX_POSES} poses")
-    design = _composition(args.composition)
     task = load_any_task(args.task) if args.task else None
+    # As evaluate and verify read it: a conventional-only cell's rules hold for the arm drawn in it.
+    design = Design.parse(args.composition, conventional_only=task is not None and task.conventional_only)
     qs = [_joint_angles(q) for q in args.q]
     for q in qs:
         if len(q) != design.dof:

@@ -83,6 +83,7 @@ def test_render_writes_a_picture(tmp_path, capsys):
         ["render", "H1-H2", "--q", "1,a", "--out", "{tmp}/x.png"],
         ["render", "H1-H2", "--task", "{tmp}/missing.yaml", "--out", "{tmp}/x.png"],
         ["render", "H1-H2", "--task", "{tmp}/bad.yaml", "--out", "{tmp}/x.png"],
+        ["render", "H1-H2(45)", "--task", "case-III", "--out", "{tmp}/x.png"],  # its cell allows no twist
     ],
 )
 def test_bad_input_is_one_error_line_and_exit_2(argv, tmp_path, capsys):
