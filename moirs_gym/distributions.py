@@ -22,6 +22,7 @@ from moirs_gym.design import Design, random_design
 from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluator, default_evaluator
 from moirs_gym.kinematics import build_chain, forward, gravity_torques
+from moirs_gym.limits import shown
 from moirs_gym.sim import BROAD_PHASE_SLACK, covering_spheres
 from moirs_gym.task import TSL, Obstacle, Task, load_task
 
@@ -417,9 +418,17 @@ def load_any_task(name: str | Path) -> Task:
     """A task file, a case study (``case-I-A``) or a distribution task by name (``random-dense/test/0``;
     a test task :func:`held_out`): what the CLI's ``--task`` takes."""
     m = TASK_NAME.fullmatch(str(name))
-    if m is None or m[1] not in DISTRIBUTIONS or Path(name).exists():
+    if m is None or Path(name).exists():
         return load_task(name)
-    return served_task(m[1], m[2], int(m[3]))
+    if m[1] not in DISTRIBUTIONS:  # a mistyped family: not "no such task file"
+        raise DistributionError(
+            f"{shown(str(name))}: no task family {shown(m[1])} (expected one of {', '.join(DISTRIBUTIONS)}), "
+            "and no such task file"
+        )
+    try:
+        return served_task(m[1], m[2], int(m[3]))
+    except DistributionError as e:
+        raise DistributionError(f"{shown(str(name))}: {e}") from None
 
 
 def sample_task(name: str, rng: np.random.Generator, split: str = "train", num_tasks: int | None = None) -> Task:

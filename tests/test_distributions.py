@@ -109,3 +109,12 @@ def test_bad_arguments_raise_value_errors():
         dist.task_by_index("random-farm", "test", dist.SPLIT_SIZES["test"])
     with pytest.raises(ValueError, match="num_tasks"):
         dist.sample_task("random-farm", np.random.default_rng(0), "train", num_tasks=0)
+
+
+def test_a_task_name_that_names_no_task_says_what_is_wrong_with_it():
+    """A mistyped family read "no such task file"; an index past the split did not name the task."""
+    with pytest.raises(dist.DistributionError, match=r"'random-dens/test/5': no task family 'random-dens' \(expected"):
+        dist.load_any_task("random-dens/test/5")
+    with pytest.raises(dist.DistributionError, match=r"'random-dense/test/5000': index 5000 outside the test split"):
+        dist.load_any_task("random-dense/test/5000")
+    assert dist.load_any_task("random-dense/test/5").name == "random-dense/test/5"
