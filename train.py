@@ -87,7 +87,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--timesteps",
         type=limits.int_range(1, limits.MAX_TIMESTEPS),
         required=True,
-        help="total environment steps of the run",
+        help="total environment steps of the run, rounded up to whole rollouts (ppo.n_steps x --n-envs: 512 with "
+        "the default config)",
     )
     p.add_argument("--seed", type=limits.seed, help="seed of PPO and of the environments (default 0)")
     p.add_argument("--seeds", help="comma-separated seeds: one run per seed, in OUT/seed-N (not with --seed)")
