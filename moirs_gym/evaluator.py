@@ -59,6 +59,21 @@ class TSLResult:
     solutions: int  # converged IK solutions found
 
 
+class ReadOnlyDict(dict):
+    """A dict that refuses changes: an :class:`Evaluation`'s mappings, shared by every caller through the cache.
+
+    By hand: ``types.MappingProxyType`` does not pickle, and evaluations cross process pools.
+    """
+
+    def _read_only(self, *args, **kwargs):
+        raise TypeError("an Evaluation is read-only (the evaluator's cache shares it); copy it to change it")
+
+    __setitem__ = __delitem__ = __ior__ = clear = pop = popitem = setdefault = update = _read_only
+
+    def __reduce__(self):
+        return type(self), (dict(self),)
+
+
 @dataclass(frozen=True)
 class Evaluation:
     """All parts of one evaluation; ``to_dict`` is the JSON of ``moirs-gym evaluate --json``.
@@ -83,6 +98,10 @@ class Evaluation:
     eval_seconds: float
     distance_cap: float
     settings: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "constraints", ReadOnlyDict(self.constraints))
+        object.__setattr__(self, "settings", ReadOnlyDict(self.settings))
 
     def to_dict(self) -> dict:
         """Plain JSON/YAML data: dicts, lists, numbers, strings (a fresh copy)."""

@@ -347,6 +347,20 @@ def time_parametrise(
     )
 
 
+def _check_solves(evaluation: Evaluation, chain: Chain, task: Task) -> None:
+    """Refuse an evaluation of another task of the same name: a solution it counts as reaching its TSL
+    must reach this task's (a path between another cell's solutions would be verified here without a word)."""
+    q = np.array([r.q for r in evaluation.tsls], dtype=float)
+    tool = forward(chain, q, task.base_matrix()).tool[:, :3, 3]
+    errors = np.linalg.norm(tool - np.array([t.position for t in task.tsls]), axis=1)
+    for i, (r, error) in enumerate(zip(evaluation.tsls, errors, strict=True)):
+        if r.reached and error > task.tolerance_position + 1e-6:
+            raise InputError(
+                f"evaluation: its solution of TSL {i + 1} reaches its target but is {error:.4g} m off this "
+                f"task's: an evaluation of another task named {task.name!r}"
+            )
+
+
 class InverseDynamics:
     """PyBullet inverse dynamics on a chain's real URDF (payload at tool0), loaded once for many queries.
 
@@ -565,6 +579,8 @@ def verify(
             f"evaluation: of {evaluation.composition} on {evaluation.task!r}, not of {chain.name} on {task.name!r}: "
             "pass the design's evaluation on this task, or None to evaluate it here"
         )
+    else:
+        _check_solves(evaluation, chain, task)
     res = checking_resolution(chain, task.safety_margin) if resolution is None else float(resolution)
     settings = {
         "planning_checks": planning_checks,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import pickle
 import subprocess
 import sys
 import threading
@@ -281,7 +282,17 @@ def test_a_result_is_read_only_since_the_cache_hands_it_out_again():
         e.tsls[0].reached = True
     with pytest.raises(TypeError):
         e.tsls[0].q[0] = 123.0  # a tuple
+    for change in (
+        lambda: e.constraints.__setitem__("collision", False),  # it changed the next caller's result too
+        lambda: e.settings.update(seeds=1),
+        lambda: e.constraints.pop("torque"),
+    ):
+        with pytest.raises(TypeError, match="read-only"):
+            change()
+    again = pickle.loads(pickle.dumps(e))  # evaluations cross process pools
+    assert again == e and dataclasses.replace(e, feasible=not e.feasible).constraints == e.constraints
     d = e.to_dict()
+    assert type(d["constraints"]) is dict and type(d["settings"]) is dict
     assert isinstance(d["tsls"], list) and isinstance(d["tsls"][0]["q"], list)  # plain JSON/YAML data
 
 

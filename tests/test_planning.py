@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from moirs_gym.errors import InputError
 from moirs_gym.evaluator import evaluate
 from moirs_gym.kinematics import forward, gravity_torques
 from moirs_gym.planning import NO_PATH, NOT_PLANNED_IN_TIME, checking_resolution, time_parametrise, verify
@@ -230,6 +231,14 @@ def test_infeasible_design_reports_the_failing_tsl():
     result = verify(ARM, task)
     assert not result.success and result.failed_tsl == 1 and result.segments == []
     assert "TSL 2 not reached" in result.reason
+
+
+def test_an_evaluation_of_another_task_of_the_same_name_is_refused(simple_case):
+    """It was checked by name only, so a path between another cell's solutions was verified here."""
+    chain, task, evaluation, _ = simple_case
+    moved = dataclasses.replace(task, tsls=(TSL((0.3, 0.2, 0.3)), task.tsls[1]))
+    with pytest.raises(InputError, match="TSL 1 reaches its target but is .* off this task.s: an evaluation"):
+        verify(chain, moved, evaluation)
 
 
 def test_torques_along_a_slow_path_approach_the_static_torques(simple_case):

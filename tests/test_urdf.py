@@ -176,11 +176,15 @@ def test_exports_pass_check_urdf(composition, tmp_path):
 def _check_package_xml(path, name: str) -> None:
     """catkin_pkg (the parser of ROS 1's catkin and of colcon for ROS 2) reads it: catkin as ROS 1's build
     tool (its catkin_package() refuses a package without), ament_cmake as ROS 2's, and nothing undeclared."""
+    import warnings
+
     from catkin_pkg.package import parse_package
 
     for ros, tool, build_type in (("1", "catkin", "catkin"), ("2", "ament_cmake", "ament_cmake")):
         pkg = parse_package(str(path))
-        pkg.evaluate_conditions({"ROS_VERSION": ros})
+        with warnings.catch_warnings():  # catkin_pkg's use of pyparsing's old names
+            warnings.simplefilter("ignore", DeprecationWarning)
+            pkg.evaluate_conditions({"ROS_VERSION": ros})
         pkg.validate()
         assert pkg.name == name and [d.name for d in pkg.buildtool_depends if d.evaluated_condition] == [tool]
         assert pkg.get_build_type() == build_type
