@@ -226,10 +226,7 @@ class Evaluator:
     def _task_arrays(self, task: Task) -> tuple[Targets, np.ndarray]:
         """The task's TSLs as arrays and its base pose, computed once per task."""
         key = task.key()
-        if key not in self._tasks:
-            for i, t in enumerate(task.tsls):
-                if not np.isfinite(np.r_[t.position, t.rpy_deg]).all():
-                    raise ValueError(f"tsls[{i}]: position {t.position} / rpy_deg {t.rpy_deg} must be finite")
+        if key not in self._tasks:  # (a Task's values were checked when it was built)
             if len(self._tasks) > 64:
                 self._tasks.clear()
             self._tasks[key] = (Targets.from_task(task), task.base_matrix())

@@ -158,6 +158,9 @@ class Task:
     conventional_only: bool = False
     extra: dict[str, Any] = field(default_factory=dict, compare=False, hash=False)
 
+    def __post_init__(self) -> None:
+        _check_built(self)
+
     def to_dict(self, base_dir: str | Path | None = None) -> dict[str, Any]:
         """The task in the file format (loadable again by :func:`task_from_dict`).
 
@@ -335,6 +338,56 @@ def _obstacle(d: Any, where: str, base_dir: Path | None = None) -> Obstacle:
         else None,
         rpy_deg=_vec3(d["rpy_deg"], f"{where}.rpy_deg", MAX_ANGLE_DEG) if "rpy_deg" in d else (0.0, 0.0, 0.0),
     )
+
+
+def _fine3(v: Any, where: str, bound: float, positive: bool = False) -> None:
+    """:func:`_vec3`'s check, fast for the usual three floats (a test split serves every task by a copy)."""
+    usual = type(v) is tuple and len(v) == 3 and all(type(x) is float and -bound <= x <= bound for x in v)
+    if not (usual and (not positive or min(v) > 0)):
+        _vec3(v, where, bound, positive=positive)
+
+
+def _check_built(task: Task) -> None:
+    """A Task built in Python (or by ``dataclasses.replace``) is held to the file format's rules, each
+    error naming the field: ``evaluate`` takes a Task, and a bad value failed deep inside (a KeyError,
+    a numba typing error) or was used as it was (a negative margin)."""
+    if not isinstance(task.name, str) or not task.name.strip():
+        raise TaskError("name", f"expected a non-empty string, got {shown(task.name)}")
+    if not isinstance(task.tsls, tuple | list) or not task.tsls:
+        raise TaskError("tsls", f"expected a non-empty tuple of TSLs, got {shown(task.tsls)}")
+    if not isinstance(task.obstacles, tuple | list):
+        raise TaskError("obstacles", f"expected a tuple of obstacles, got {shown(task.obstacles)}")
+    _vec3(task.base_position, "base.position", MAX_COORDINATE)
+    _vec3(task.base_rpy_deg, "base.rpy_deg", MAX_ANGLE_DEG)
+    _number(task.tolerance_position, "tolerance.position", MAX_TOLERANCE_POSITION, positive=True)
+    _number(task.tolerance_angle_deg, "tolerance.angle_deg", MAX_TOLERANCE_ANGLE_DEG, positive=True)
+    _number(task.safety_margin, "safety_margin", MAX_SAFETY_MARGIN, nonnegative=True)
+    _number(task.payload_kg, "payload_kg", MAX_PAYLOAD_KG, nonnegative=True)
+    _bool(task.floor, "floor")
+    _bool(task.conventional_only, "conventional_only")
+    for i, t in enumerate(task.tsls):
+        if not isinstance(t, TSL):
+            raise TaskError(f"tsls[{i}]", f"expected a TSL, got {shown(t)}")
+        if t.mode not in MODES:
+            raise TaskError(f"tsls[{i}].mode", f"expected one of {list(MODES)}, got {shown(t.mode)}")
+        _fine3(t.position, f"tsls[{i}].position", MAX_COORDINATE)
+        _fine3(t.rpy_deg, f"tsls[{i}].rpy_deg", MAX_ANGLE_DEG)
+    for i, o in enumerate(task.obstacles):
+        where = f"obstacles[{i}]"
+        if not isinstance(o, Obstacle):
+            raise TaskError(where, f"expected an Obstacle, got {shown(o)}")
+        if o.type not in (*OBSTACLE_TYPES, MESH):
+            raise TaskError(f"{where}.type", f"expected one of {[*OBSTACLE_TYPES, MESH]}, got {shown(o.type)}")
+        _fine3(o.center, f"{where}.center", MAX_COORDINATE)
+        _fine3(o.rpy_deg, f"{where}.rpy_deg", MAX_ANGLE_DEG)
+        if o.type == MESH and not (isinstance(o.file, str) and isinstance(o.sha256, str)):
+            raise TaskError(where, "a mesh obstacle is read from its file by task_from_dict or load_task")
+        if o.type == "box":
+            _fine3(o.size, f"{where}.size", MAX_OBSTACLE_SIZE, positive=True)
+        if o.type in ("sphere", "cylinder"):
+            _number(o.radius, f"{where}.radius", MAX_OBSTACLE_SIZE, positive=True)
+        if o.type == "cylinder":
+            _number(o.length, f"{where}.length", MAX_OBSTACLE_SIZE, positive=True)
 
 
 TOP_KEYS = {

@@ -349,9 +349,8 @@ def test_unreachable_and_blocked_tsls_give_clear_results():
 def test_non_finite_targets_raise():
     task = task_from_dict({"name": "nan", "tsls": [{"position": [0.3, 0.0, 0.3]}]})
     bad = type(task.tsls[0])(position=(float("nan"), 0.0, 0.3))
-    task = type(task)(name="nan", tsls=(bad,))
-    with pytest.raises(ValueError, match=r"tsls\[0\]"):
-        evaluate("H1-H2-L3(S2)", task)
+    with pytest.raises(ValueError, match=r"tsls\[0\]\.position\[0\]: expected a finite number"):  # built: refused
+        type(task)(name="nan", tsls=(bad,))
 
 
 def test_cli_json_has_the_documented_keys(tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -12,7 +13,7 @@ import pytest
 import yaml
 from edits import DELETE, with_item
 
-from moirs_gym.task import Task, TaskError, load_task, save_task, task_from_dict, unreachable_tsl
+from moirs_gym.task import TSL, Obstacle, Task, TaskError, load_task, save_task, task_from_dict, unreachable_tsl
 
 ENVS = Path(__file__).resolve().parents[1] / "envs"
 CASES = ["case_I_A", "case_I_B", "case_II_A", "case_II_B", "case_III"]
@@ -432,3 +433,32 @@ def test_task_is_hashable_and_frozen():
     with pytest.raises(AttributeError):
         t.name = "x"  # type: ignore[misc]
     assert isinstance(t, Task)
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"safety_margin": -0.1}, "safety_margin: must be >= 0, got -0.1"),
+        ({"tolerance_position": float("nan")}, "tolerance.position: expected a finite number, got nan"),
+        ({"payload_kg": -5}, "payload_kg: must be >= 0, got -5"),
+        ({"tsls": (TSL((0.35, 0.35)),)}, "tsls[0].position: expected a list of 3 numbers"),
+        ({"tsls": (TSL((0.3, 0.0, 0.3), mode="bogus"),)}, "tsls[0].mode: expected one of"),
+        ({"tsls": ()}, "tsls: expected a non-empty tuple of TSLs"),
+        ({"floor": "no"}, "floor: expected true or false, got 'no'"),
+        ({"name": ""}, "name: expected a non-empty string"),
+        ({"obstacles": (Obstacle("cone", (0.0, 0.0, 0.0)),)}, "obstacles[0].type: expected one of"),
+        ({"obstacles": (Obstacle("box", (0.0, 0.0, 0.0)),)}, "obstacles[0].size: expected a list of 3 numbers"),
+        (
+            {"obstacles": (Obstacle("box", (0.0, 0.0, 0.0), size=(-1.0, 1.0, 1.0)),)},
+            "obstacles[0].size[0]: must be > 0",
+        ),
+        ({"obstacles": (Obstacle("mesh", (0.0, 0.0, 0.0), file="/x.stl"),)}, "obstacles[0]: a mesh obstacle is read"),
+    ],
+)
+def test_a_task_built_in_python_is_held_to_the_file_formats_limits(change: dict, message: str):
+    """Built by hand or by dataclasses.replace, a bad value was used as it was (a negative margin) or failed
+    deep inside (a KeyError, a numba typing error)."""
+    task = load_task(ENVS / "case_I_A.yaml")
+    with pytest.raises(TaskError) as err:
+        dataclasses.replace(task, **change)
+    assert message in str(err.value), str(err.value)
