@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -92,6 +93,14 @@ def _parse_gene(token: str, index: int) -> Gene:
     return Gene(variant=m["v"].upper(), unit=int(m["u"]), twist=twist, link=link)
 
 
+def _whole(c: object) -> bool:
+    """Whether ``c`` is a whole number (an int, or a float or numpy number without a fraction)."""
+    try:
+        return not isinstance(c, bool | str | bytes) and math.isfinite(c) and c == int(c)
+    except (TypeError, ValueError, OverflowError):
+        return False
+
+
 @dataclass(frozen=True)
 class Design:
     """A composition: a sequence of genes, base first. Immutable and hashable (used as a cache key)."""
@@ -163,14 +172,17 @@ class Design:
         """Inverse of :meth:`to_vector`; trailing inactive gene slots (past n) are ignored."""
         lib = library or load_library()
         variants, links = list(lib.rules.order), list(lib.links)
-        if len(x) < 1:
-            raise DesignError("vector", "empty design vector")
-        fraction = next((c for c in x if c != int(c)), None)  # int() would cut 3.9 to 3 and -45.7 to -45
-        if fraction is not None:
-            raise DesignError("vector", f"expected whole numbers, got {fraction!r}")
+        if isinstance(x, str | bytes) or len(x) < 1:
+            raise DesignError("vector", f"expected a sequence of whole numbers, got {x!r}"[:200])
+        # int() would cut 3.9 to 3 and -45.7 to -45, and fails on NaN, inf and text
+        bad = next((c for c in x if not _whole(c)), None)
+        if bad is not None:
+            raise DesignError("vector", f"expected whole numbers, got {bad!r}")
         n = int(x[0])
-        if not lib.rules.dof_min <= n <= lib.rules.dof_max or len(x) < 1 + 4 * n:
-            raise DesignError("vector", f"n = {n} does not fit a vector of length {len(x)}")
+        if not lib.rules.dof_min <= n <= lib.rules.dof_max:
+            raise DesignError("vector", f"n = {n} DoF; a design has {lib.rules.dof_min}..{lib.rules.dof_max}")
+        if len(x) < 1 + 4 * n:
+            raise DesignError("vector", f"n = {n} needs {1 + 4 * n} numbers (n, then 4 per gene), got {len(x)}")
         genes = []
         for i in range(n):
             v, u, a, lk = (int(c) for c in x[1 + 4 * i : 5 + 4 * i])

@@ -23,7 +23,7 @@ from moirs_gym.compiled import candidates
 from moirs_gym.design import Design, DesignError
 from moirs_gym.ik import Targets, solve
 from moirs_gym.kinematics import Chain, build_chain
-from moirs_gym.limits import SEED_LIMIT, check_seed, shown
+from moirs_gym.limits import MAX_FORCED_WORKERS, SEED_LIMIT, check_count, check_seed, shown
 from moirs_gym.sim import Sim
 from moirs_gym.task import Task, as_task
 from moirs_gym.workers import AUTO, auto_workers
@@ -385,6 +385,8 @@ class EvaluatorPool:
     def __init__(self, workers: int | str = 1, settings: Settings | None = None, evaluations: int | None = None):
         from moirs_gym import backends
 
+        if workers != AUTO:  # not 0, -1 or 1.5 made 1 (more than the cores is the caller's choice: Ray)
+            check_count(workers, "workers", 1, MAX_FORCED_WORKERS)
         self._backend = backends.current()
         self.settings = settings or Settings()
         local = self._backend.name == "local"

@@ -45,6 +45,7 @@ from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluation, evaluate
 from moirs_gym.files import scratch_dir
 from moirs_gym.kinematics import Chain, forward
+from moirs_gym.limits import check_count
 from moirs_gym.sim import Sim
 from moirs_gym.task import Task, as_task
 from moirs_gym.urdf import as_chain, write_urdf
@@ -566,10 +567,8 @@ def verify(
     if isinstance(design_or_chain, str):
         design_or_chain = Design.parse(design_or_chain, conventional_only=task.conventional_only)
     chain = as_chain(design_or_chain)
-    if planning_checks < 1 or simplify_checks < 0:
-        raise ValueError(
-            f"planning_checks must be >= 1 and simplify_checks >= 0, got {planning_checks}, {simplify_checks}"
-        )
+    check_count(planning_checks, "planning_checks", 1)  # whole counts: OMPL's termination compares them
+    check_count(simplify_checks, "simplify_checks", 0)
     if not (time_limit > 0 and speed_scale > 0 and accel_time > 0 and dt > 0):
         raise ValueError("time_limit, speed_scale, accel_time and dt must be positive")
     if evaluation is None:

@@ -3,6 +3,7 @@ silently converted value or a traceback from deep inside (found by a walk-throug
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -69,6 +70,16 @@ def test_genes_and_designs_check_their_types():
     broken[7] = -45.7  # the second module's twist
     with pytest.raises(DesignError, match="expected whole numbers, got -45.7"):
         Design.from_vector(broken)
+    # NaN, inf and text were int()'s ValueError or OverflowError; 7 DoF read as a vector of the wrong length
+    for bad, text in (
+        ([float("nan")], "expected whole numbers, got nan"),
+        ([2, float("inf"), *[0] * 7], "expected whole numbers, got inf"),
+        ("abc", "expected a sequence of whole numbers, got 'abc'"),
+        ([7] + [0] * 28, "n = 7 DoF; a design has 2..6"),
+        ([3, 0, 1, 0, 0], "n = 3 needs 13 numbers (n, then 4 per gene), got 5"),
+    ):
+        with pytest.raises(DesignError, match=re.escape(text)):
+            Design.from_vector(bad)
 
 
 @pytest.mark.parametrize(
@@ -128,6 +139,20 @@ def test_a_task_built_in_python_takes_numpy_numbers():
         }
     )
     assert task.tsls[0].position == (0.3, 0.0, 0.5) and task.tsls[1].position[1] == 0.0
+
+
+def test_a_pool_and_verify_refuse_counts_that_are_not_whole_numbers_in_range():
+    """0, -1 and 1.5 workers became 1 without a word; verify ran a budget of 2.5 checks."""
+    from moirs_gym.evaluator import EvaluatorPool
+    from moirs_gym.planning import verify
+
+    for workers in (0, -1, 1.5, "x"):
+        with pytest.raises(InputError, match=f"workers: expected an integer in 1..256, got {workers!r}"):
+            EvaluatorPool(workers)
+    for options, text in (({"planning_checks": 2.5}, "planning_checks: expected an integer >= 1, got 2.5"),
+                          ({"simplify_checks": -1}, "simplify_checks: expected an integer >= 0, got -1")):  # fmt: skip
+        with pytest.raises(InputError, match=re.escape(text)):
+            verify(IA_BEST, "case-I-A", **options)
 
 
 def test_a_pool_at_a_scripts_top_level_names_the_main_guard(tmp_path):
