@@ -25,7 +25,7 @@ from moirs_gym.errors import InputError
 from moirs_gym.files import scratch_dir, write_atomic
 from moirs_gym.kinematics import Chain, rpy_matrix
 from moirs_gym.limits import MAX_IMAGE_SIZE
-from moirs_gym.task import MESH, Obstacle, Task
+from moirs_gym.task import MESH, Obstacle, Task, as_task
 from moirs_gym.urdf import as_chain, matrix_to_rpy, write_urdf
 
 DEFAULT_CAMERA = {"azimuth": -50.0, "elevation": 35.0, "fov": 40.0}  # degrees
@@ -283,10 +283,14 @@ def render_scene(
     if not (0 < width <= MAX_IMAGE_SIZE and 0 < height <= MAX_IMAGE_SIZE):
         raise InputError(f"image size must be 1..{MAX_IMAGE_SIZE} pixels a side, got {width} x {height}")
     chain = as_chain(chain)
+    task = None if task is None else as_task(task)  # a case name or a file too, as evaluate takes
     qs = [np.zeros(chain.dof)] if qs is None or len(qs) == 0 else [np.asarray(q, dtype=float) for q in qs]
     for q in qs:
-        if q.shape != (chain.dof,):
-            raise ValueError(f"a configuration of {chain.name} has {chain.dof} joint angles, got {q.tolist()}")
+        if q.shape != (chain.dof,) or not np.isfinite(q).all():
+            raise ValueError(f"a configuration of {chain.name} has {chain.dof} finite joint angles, got {q.tolist()}")
+    unknown = sorted(set(camera or {}) - {*DEFAULT_CAMERA, "target", "distance"})
+    if unknown:  # a typo ("azimut") was ignored without a word
+        raise ValueError(f"camera: unknown keys {unknown}; expected {[*DEFAULT_CAMERA, 'target', 'distance']}")
     legend = marker_legend(task) if task is not None and task.tsls else ""
     band = _band_height(width, legend) if title and height >= 4 * _band_height(width, legend) else 0
     scene_h = height - band
@@ -377,8 +381,10 @@ IMAGE_FORMATS = {".png": "PNG", ".jpg": "JPEG", ".jpeg": "JPEG"}  # file suffix 
 def _encode(img: np.ndarray, fmt: str) -> bytes:
     from PIL import Image
 
+    if np.asarray(img).dtype != np.uint8:  # a float image in [0, 1] became an all-black picture
+        raise ValueError(f"an image to save must be uint8 (0..255), got {np.asarray(img).dtype}")
     buf = io.BytesIO()
-    Image.fromarray(np.asarray(img, dtype=np.uint8)).save(buf, format=fmt, **({"quality": 92} if fmt == "JPEG" else {}))
+    Image.fromarray(np.asarray(img)).save(buf, format=fmt, **({"quality": 92} if fmt == "JPEG" else {}))
     return buf.getvalue()
 
 

@@ -54,6 +54,22 @@ def test_no_title_no_band():
     assert (img[:20] == 255).all(axis=-1).mean() < 0.5  # sky, not a white band
 
 
+def test_render_scene_takes_a_case_name_and_refuses_what_it_would_draw_wrong(tmp_path):
+    """As evaluate and verify do, a case name is a task; a NaN angle, a camera key's typo and a float image
+    were drawn, ignored and saved all black without a word."""
+    from moirs_gym.render import save_image
+
+    by_name = render_scene("H1-H2-L3(S1)", "case-I-A", width=160, height=120)
+    assert (by_name == render_scene("H1-H2-L3(S1)", load_task(ENVS / "case_I_A.yaml"), width=160, height=120)).all()
+    with pytest.raises(ValueError, match="3 finite joint angles"):
+        render_scene("H1-H2-L3(S1)", qs=[[0.0, float("nan"), 0.0]], width=160, height=120)
+    with pytest.raises(ValueError, match=r"camera: unknown keys \['azimut'\]"):
+        render_scene("H1-H2-L3(S1)", camera={"azimut": 30}, width=160, height=120)
+    with pytest.raises(ValueError, match="must be uint8"):
+        save_image(by_name / 255.0, tmp_path / "x.png")
+    assert not (tmp_path / "x.png").exists()
+
+
 def test_the_render_command_draws_the_tsl_solutions_and_frames_the_cell_when_asked(tmp_path):
     """With --task and no --q, the arm stands at its evaluator solutions (as design's render.png draws it);
     --view cell frames the shelves too, so the picture changes."""
