@@ -8,7 +8,7 @@ it runs whatever code the file names. A moirs-gym policy file (``*.policy.zip``,
   ``layout_version`` (:data:`moirs_gym.env.LAYOUT_VERSION`), ``observation_space`` (per key: shape,
   dtype, low, high), ``action_space`` (``n``), ``policy_kwargs`` (``net_arch``, ``activation``),
   ``config`` (the training config), ``num_timesteps``, ``versions`` and, in checkpoints, ``training``
-  (``n_updates``);
+  (``n_updates`` and, since it is recorded, the run's ``seed``);
 - ``weights.pt``: the policy's ``state_dict``, written by ``torch.save`` and read back with
   ``torch.load(weights_only=True)``, which rebuilds only tensors and plain containers;
 - ``optimizer.pt`` (checkpoints only): the optimiser's ``state_dict``, for an exact resume.
@@ -181,6 +181,8 @@ def _check_description(d: Any, path: Path) -> dict[str, Any]:
     training = d.get("training")
     if training is not None and not (isinstance(training, dict) and isinstance(training.get("n_updates"), int)):
         raise PolicyFileError(f"policy file {path}: {DESCRIPTION} field 'training' should hold n_updates")
+    if training is not None and not isinstance(training.get("seed", 0), int):
+        raise PolicyFileError(f"policy file {path}: {DESCRIPTION} field 'training' holds a seed that is no integer")
     return d
 
 

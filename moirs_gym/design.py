@@ -96,7 +96,7 @@ def _parse_gene(token: str, index: int) -> Gene:
 def _whole(c: object) -> bool:
     """Whether ``c`` is a whole number (an int, or a float or numpy number without a fraction)."""
     try:
-        return not isinstance(c, bool | str | bytes) and math.isfinite(c) and c == int(c)
+        return not isinstance(c, bool | np.bool_ | str | bytes) and math.isfinite(c) and c == int(c)
     except (TypeError, ValueError, OverflowError):
         return False
 

@@ -65,12 +65,12 @@ class ReadOnlyDict(dict):
     By hand: ``types.MappingProxyType`` does not pickle, and evaluations cross process pools.
     """
 
-    def _read_only(self, *args, **kwargs):
-        raise TypeError("an Evaluation is read-only (the evaluator's cache shares it); copy it to change it")
+    def _read_only(self, *args: object, **kwargs: object) -> None:
+        raise TypeError("an Evaluation is read-only (the evaluator's cache shares it); change a dict(...) of it")
 
     __setitem__ = __delitem__ = __ior__ = clear = pop = popitem = setdefault = update = _read_only
 
-    def __reduce__(self):
+    def __reduce__(self) -> tuple:
         return type(self), (dict(self),)
 
 
@@ -393,7 +393,7 @@ class EvaluatorPool:
         self.auto, self.evaluations = workers == AUTO and local, evaluations
         if workers == AUTO and not local:
             workers = self._backend.cpus()
-        self.workers = 1 if self.auto else max(1, int(workers))  # the processes evaluating (so far, for auto)
+        self.workers = 1 if self.auto else int(workers)  # the processes evaluating (so far, for auto)
         here = local and self.workers == 1
         self._local = Evaluator(self.settings) if here else None  # builds no simulator until it evaluates
         self._pool = None

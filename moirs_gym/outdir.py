@@ -128,7 +128,8 @@ def _check_path(out_arg: str | Path, flag: str, staged: bool) -> Path:
         raise OutputError(f"{flag} {text}: the file-system root cannot be an output folder")
     if out.exists() and not out.is_dir():
         raise OutputError(f"{flag} {text}: exists and is not a folder")
-    if out == Path(os.path.realpath(Path.home())):  # even an empty one: a run's files do not belong at its top
+    home = os.path.expanduser("~")  # "~" itself when there is none (no HOME, no passwd entry)
+    if home != "~" and out == Path(os.path.realpath(home)):  # even an empty one: no run's files at its top
         raise OutputError(f"{flag} {text}: is your home folder; name a new sub-folder")
     cwd = Path.cwd()
     if staged and (out == cwd or out in cwd.parents):

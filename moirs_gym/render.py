@@ -252,7 +252,7 @@ _PATH_RGB = (230, 60, 20)  # a tool path: orange-red, distinct from the grey cel
 
 def render_scene(
     chain: Chain | Design | str,
-    task: Task | None = None,
+    task: Task | str | Path | None = None,
     qs: Sequence[Sequence[float]] | None = None,
     width: int = 640,
     height: int = 480,
@@ -265,8 +265,8 @@ def render_scene(
 
     Args:
         chain: the robot, as a chain, a design or a composition string.
-        task: obstacles, TSLs (marked over the picture) and base pose to draw; None draws the robot on a
-            floor only.
+        task: obstacles, TSLs (marked over the picture) and base pose to draw (a Task, a task file or a
+            case name); None draws the robot on a floor only.
         qs: joint configurations (radians), one arm drawn per configuration.
         width, height: image size in pixels.
         camera: overrides of ``DEFAULT_CAMERA`` (``azimuth``, ``elevation``, ``fov`` in degrees) and
@@ -282,8 +282,10 @@ def render_scene(
     """
     if not (0 < width <= MAX_IMAGE_SIZE and 0 < height <= MAX_IMAGE_SIZE):
         raise InputError(f"image size must be 1..{MAX_IMAGE_SIZE} pixels a side, got {width} x {height}")
-    chain = as_chain(chain)
     task = None if task is None else as_task(task)  # a case name or a file too, as evaluate takes
+    if isinstance(chain, str):  # and a composition read by the cell's rules, as evaluate reads it
+        chain = Design.parse(chain, conventional_only=task is not None and task.conventional_only)
+    chain = as_chain(chain)
     qs = [np.zeros(chain.dof)] if qs is None or len(qs) == 0 else [np.asarray(q, dtype=float) for q in qs]
     for q in qs:
         if q.shape != (chain.dof,) or not np.isfinite(q).all():

@@ -60,6 +60,17 @@ class TaskError(InputError):
         return type(self), (self.field, self.message)
 
 
+def _as_tuples(obj: object, names: tuple[str, ...]) -> None:
+    """A frozen dataclass's vector fields given as a list or an array, as a tuple of floats: hashable,
+    and unchangeable after its Task checked them."""
+    for name in names:
+        v = getattr(obj, name)
+        if isinstance(v, list | np.ndarray) and np.ndim(v) == 1:
+            v = v.tolist() if isinstance(v, np.ndarray) else v
+            numbers = all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
+            object.__setattr__(obj, name, tuple(float(x) for x in v) if numbers else tuple(v))
+
+
 @dataclass(frozen=True)
 class TSL:
     """A task-space location: where tool0 must be, and how it must be oriented (``mode``)."""
@@ -67,6 +78,9 @@ class TSL:
     position: tuple[float, float, float]
     rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     mode: str = "position"
+
+    def __post_init__(self) -> None:
+        _as_tuples(self, ("position", "rpy_deg"))  # its values are checked in its Task
 
     def rotation(self) -> np.ndarray:
         from moirs_gym.kinematics import rpy_matrix
@@ -95,6 +109,9 @@ class Obstacle:
     mesh_bounds: tuple[tuple[float, float, float], tuple[float, float, float]] | None = field(
         default=None, compare=False, repr=False
     )
+
+    def __post_init__(self) -> None:
+        _as_tuples(self, ("center", "size", "rpy_deg", "scale"))  # its values are checked in its Task
 
     def half_extents(self) -> np.ndarray:
         """Half-extents (3,) of a box, sphere or cylinder's bounding box in its own frame (a mesh: mesh_bounds)."""
@@ -159,6 +176,10 @@ class Task:
     extra: dict[str, Any] = field(default_factory=dict, compare=False, hash=False)
 
     def __post_init__(self) -> None:
+        # Lists as tuples: a Task is hashable, and what was checked cannot change after the check.
+        for name in ("tsls", "obstacles"):
+            if isinstance(getattr(self, name), list):
+                object.__setattr__(self, name, tuple(getattr(self, name)))
         _check_built(self)
 
     def to_dict(self, base_dir: str | Path | None = None) -> dict[str, Any]:
@@ -340,6 +361,14 @@ def _obstacle(d: Any, where: str, base_dir: Path | None = None) -> Obstacle:
     )
 
 
+def _check_name(name: Any) -> str:
+    if not isinstance(name, str) or not name.strip():
+        raise TaskError("name", f"expected a non-empty string, got {shown(name)}")
+    if len(name) > MAX_NAME_CHARS or not name.isprintable():
+        raise TaskError("name", f"expected one line of at most {MAX_NAME_CHARS} characters, got {shown(name)}")
+    return name
+
+
 def _fine3(v: Any, where: str, bound: float, positive: bool = False) -> None:
     """:func:`_vec3`'s check, fast for the usual three floats (a test split serves every task by a copy)."""
     usual = type(v) is tuple and len(v) == 3 and all(type(x) is float and -bound <= x <= bound for x in v)
@@ -351,14 +380,21 @@ def _check_built(task: Task) -> None:
     """A Task built in Python (or by ``dataclasses.replace``) is held to the file format's rules, each
     error naming the field: ``evaluate`` takes a Task, and a bad value failed deep inside (a KeyError,
     a numba typing error) or was used as it was (a negative margin)."""
-    if not isinstance(task.name, str) or not task.name.strip():
-        raise TaskError("name", f"expected a non-empty string, got {shown(task.name)}")
-    if not isinstance(task.tsls, tuple | list) or not task.tsls:
+    _check_name(task.name)
+    if not isinstance(task.description, str):
+        raise TaskError("description", f"expected a string, got {shown(task.description)}")
+    if not isinstance(task.extra, dict):
+        raise TaskError("extra", f"expected a mapping, got {shown(task.extra)}")
+    if not isinstance(task.tsls, tuple) or not task.tsls:
         raise TaskError("tsls", f"expected a non-empty tuple of TSLs, got {shown(task.tsls)}")
-    if not isinstance(task.obstacles, tuple | list):
+    if len(task.tsls) > MAX_TASK_TSLS:
+        raise TaskError("tsls", f"{len(task.tsls)} TSLs; a task has at most {MAX_TASK_TSLS}")
+    if not isinstance(task.obstacles, tuple):
         raise TaskError("obstacles", f"expected a tuple of obstacles, got {shown(task.obstacles)}")
-    _vec3(task.base_position, "base.position", MAX_COORDINATE)
-    _vec3(task.base_rpy_deg, "base.rpy_deg", MAX_ANGLE_DEG)
+    if len(task.obstacles) > MAX_TASK_OBSTACLES:
+        raise TaskError("obstacles", f"{len(task.obstacles)} obstacles; a task has at most {MAX_TASK_OBSTACLES}")
+    _fine3(task.base_position, "base.position", MAX_COORDINATE)
+    _fine3(task.base_rpy_deg, "base.rpy_deg", MAX_ANGLE_DEG)
     _number(task.tolerance_position, "tolerance.position", MAX_TOLERANCE_POSITION, positive=True)
     _number(task.tolerance_angle_deg, "tolerance.angle_deg", MAX_TOLERANCE_ANGLE_DEG, positive=True)
     _number(task.safety_margin, "safety_margin", MAX_SAFETY_MARGIN, nonnegative=True)
@@ -402,11 +438,7 @@ def task_from_dict(d: Any, base_dir: str | Path | None = None) -> Task:
     Relative mesh files are found in ``base_dir`` (the task file's folder), else the current directory.
     """
     _check_keys(d, TOP_KEYS, "", {"name", "tsls"})
-    name = d["name"]
-    if not isinstance(name, str) or not name.strip():
-        raise TaskError("name", f"expected a non-empty string, got {shown(name)}")
-    if len(name) > MAX_NAME_CHARS or not name.isprintable():
-        raise TaskError("name", f"expected one line of at most {MAX_NAME_CHARS} characters, got {shown(name)}")
+    name = _check_name(d["name"])
     description = d.get("description", "")
     if not isinstance(description, str):
         raise TaskError("description", f"expected a string, got {shown(description)}")
@@ -521,6 +553,9 @@ def _triangles(o: Obstacle) -> int:
     return len(mesh_of(o.file, o.sha256).faces)
 
 
+_YAML12_BOOLS = {"true": True, "True": True, "TRUE": True, "false": False, "False": False, "FALSE": False}
+
+
 class _Refused(yaml.YAMLError):
     """YAML that parses but that a task file may not contain (aliases, duplicate keys, too many nodes)."""
 
@@ -561,11 +596,11 @@ class TaskLoader(yaml.SafeLoader):
         except ValueError:  # Python reads at most 4300 digits
             raise _Refused(node.start_mark, "an integer too long to read (or, tagged !!int, not decimal)") from None
 
-    def construct_bool(self, node):
+    def construct_bool(self, node: yaml.Node) -> bool:
         text = self.construct_scalar(node)
-        if text.lower() not in ("true", "false"):  # a !!bool tag would make YAML 1.1's "no" False again
+        if text not in _YAML12_BOOLS:  # a !!bool tag would make YAML 1.1's "no" False again
             raise _Refused(node.start_mark, f"{shown(text)} tagged !!bool: only true and false are booleans")
-        return text.lower() == "true"
+        return _YAML12_BOOLS[text]
 
     def construct_mapping(self, node, deep=False):
         seen = set()
@@ -595,9 +630,7 @@ TaskLoader.yaml_implicit_resolvers = {
     first: [(tag, regexp) for tag, regexp in resolvers if tag not in _YAML11]
     for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
 }
-TaskLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF")
-)
+TaskLoader.add_implicit_resolver("tag:yaml.org,2002:bool", re.compile(f"^(?:{'|'.join(_YAML12_BOOLS)})$"), list("tTfF"))
 TaskLoader.add_implicit_resolver("tag:yaml.org,2002:int", re.compile(r"^[-+]?[0-9]+$"), list("-+0123456789"))
 TaskLoader.add_implicit_resolver(  # after int's, so "12" stays an int
     "tag:yaml.org,2002:float",

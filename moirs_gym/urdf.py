@@ -264,7 +264,7 @@ endif()
 
 def check_package_name(name: str) -> str:
     """``name`` if it is a valid ROS package name (REP 144), else an InputError naming it."""
-    if not _PACKAGE_NAME_RE.match(name):
+    if not _PACKAGE_NAME_RE.fullmatch(name):  # match() with $ let "ab\n" through
         raise InputError(
             f"ROS package name {name!r} must be lower-case letters, digits and single _, at least 2 characters, "
             "from a letter and not ending in _ (REP 144)"

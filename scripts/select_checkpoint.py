@@ -63,8 +63,10 @@ def trained_family(run: Path, policy: Path) -> str:
     """The task family of the env ``policy`` (a file of ``run``) was trained on; an error for a fixed task."""
     import gymnasium as gym
 
-    env_id = read_description(policy)["env_id"]
+    made = read_description(policy)
+    env_id = made["env_id"]
     task = gym.spec(env_id).kwargs.get("task") if env_id in moirs_gym.ENV_IDS else None
+    task = ((made.get("config") or {}).get("env") or {}).get("task", task)  # the run's env settings may name another
     if task not in DISTRIBUTIONS:
         raise InputError(
             f"{run} was trained on {env_id} ({task or 'not a registered env'}), not on a task family: it has no "

@@ -428,18 +428,22 @@ def test_a_seed_killed_on_ray_ends_the_run_with_how_to_resume_each_seed(local_ra
     config = _tiny_config(tmp_path)
     first = tmp_path / "runs" / "seed-3" / "checkpoints" / "ppo_32_steps.policy.zip"
 
+    killed = []
+
     def kill_a_seed() -> None:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not (first.exists() and _ray_task_pids("_train_one")):
             time.sleep(0.1)
         for pid in _ray_task_pids("_train_one")[:1]:
             os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
 
     killer = threading.Thread(target=kill_a_seed)
     killer.start()
-    argv = ["--env", "moirs/CaseIA-v0", "--timesteps", "100000", "--n-envs", "1", "--config", str(config)]
+    argv = ["--env", "moirs/CaseIA-v0", "--timesteps", "20000", "--n-envs", "1", "--config", str(config)]
     code = train.main([*argv, "--seeds", "3,5", "--backend", "ray", "--out", str(tmp_path / "runs")])
     killer.join()
+    assert killed, "no Ray task to kill: the runs ended first"
     err = capsys.readouterr().err
     assert code == 2 and "error: a Ray worker died" in err, err
     for seed in (3, 5):  # each started seed is named, with the command that continues it where it can

@@ -291,6 +291,8 @@ def test_a_result_is_read_only_since_the_cache_hands_it_out_again():
             change()
     again = pickle.loads(pickle.dumps(e))  # evaluations cross process pools
     assert again == e and dataclasses.replace(e, feasible=not e.feasible).constraints == e.constraints
+    with pytest.raises(TypeError, match="read-only"):
+        again.constraints["collision"] = False  # still read-only where it arrives
     d = e.to_dict()
     assert type(d["constraints"]) is dict and type(d["settings"]) is dict
     assert isinstance(d["tsls"], list) and isinstance(d["tsls"][0]["q"], list)  # plain JSON/YAML data

@@ -65,6 +65,8 @@ def test_render_scene_takes_a_case_name_and_refuses_what_it_would_draw_wrong(tmp
         render_scene("H1-H2-L3(S1)", qs=[[0.0, float("nan"), 0.0]], width=160, height=120)
     with pytest.raises(ValueError, match=r"camera: unknown keys \['azimut'\]"):
         render_scene("H1-H2-L3(S1)", camera={"azimut": 30}, width=160, height=120)
+    with pytest.raises(ValueError, match=r"rule: conventional-only"):  # the cell's rules, as evaluate reads them
+        render_scene("H1-H2(45)", "case-III", width=160, height=120)
     with pytest.raises(ValueError, match="must be uint8"):
         save_image(by_name / 255.0, tmp_path / "x.png")
     assert not (tmp_path / "x.png").exists()

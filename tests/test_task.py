@@ -446,6 +446,10 @@ def test_task_is_hashable_and_frozen():
         ({"tsls": ()}, "tsls: expected a non-empty tuple of TSLs"),
         ({"floor": "no"}, "floor: expected true or false, got 'no'"),
         ({"name": ""}, "name: expected a non-empty string"),
+        ({"name": "a\nb"}, "name: expected one line of at most 200 characters"),
+        ({"extra": None}, "extra: expected a mapping"),
+        ({"description": 5}, "description: expected a string"),
+        ({"tsls": (TSL((0.3, 0.0, 0.3)),) * 33}, "tsls: 33 TSLs; a task has at most 32"),
         ({"obstacles": (Obstacle("cone", (0.0, 0.0, 0.0)),)}, "obstacles[0].type: expected one of"),
         ({"obstacles": (Obstacle("box", (0.0, 0.0, 0.0)),)}, "obstacles[0].size: expected a list of 3 numbers"),
         (
@@ -462,3 +466,12 @@ def test_a_task_built_in_python_is_held_to_the_file_formats_limits(change: dict,
     with pytest.raises(TaskError) as err:
         dataclasses.replace(task, **change)
     assert message in str(err.value), str(err.value)
+
+
+def test_a_task_built_from_lists_and_arrays_keeps_tuples():
+    """Kept as lists, a Task was unhashable and could be changed after it was checked (a NaN TSL appended)."""
+    tsls = [TSL(np.array([0.3, 0.0, 0.3]))]
+    task = Task(name="t", tsls=tsls, obstacles=[Obstacle("box", [1, 1, 1], size=np.array([0.1, 0.1, 0.1]))])
+    tsls.append(TSL((float("nan"), 0.0, 0.3)))
+    assert len(task.tsls) == 1 and hash(task) == hash(dataclasses.replace(task))
+    assert task.tsls[0].position == (0.3, 0.0, 0.3) and task.obstacles[0].center == (1.0, 1.0, 1.0)
