@@ -98,6 +98,7 @@ class Evaluation:
     eval_seconds: float
     distance_cap: float
     settings: dict = field(default_factory=dict)
+    task_key: str = ""  # Task.key() of the task evaluated on (its name alone may be another cell's)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "constraints", ReadOnlyDict(self.constraints))
@@ -324,6 +325,7 @@ class Evaluator:
             eval_seconds=seconds,
             distance_cap=cap,
             settings=dict(vars(self.settings)),  # asdict's deep copy costs more than the rest here
+            task_key=task.key(),
         )
 
 

@@ -349,8 +349,16 @@ def time_parametrise(
 
 
 def _check_solves(evaluation: Evaluation, chain: Chain, task: Task) -> None:
-    """Refuse an evaluation of another task of the same name: a solution it counts as reaching its TSL
-    must reach this task's (a path between another cell's solutions would be verified here without a word)."""
+    """Refuse an evaluation of another task of the same name (a path between another cell's solutions
+    would be verified here without a word): by its task key, or for an evaluation without one, by
+    whether the solutions it counts as reaching their TSLs reach this task's."""
+    if evaluation.task_key:
+        if evaluation.task_key != task.key():
+            raise InputError(
+                f"evaluation: of another task named {task.name!r} (task key {evaluation.task_key[:12]}..., this "
+                f"task's {task.key()[:12]}...): pass the design's evaluation on this task, or None to evaluate it here"
+            )
+        return
     q = np.array([r.q for r in evaluation.tsls], dtype=float)
     tool = forward(chain, q, task.base_matrix()).tool[:, :3, 3]
     errors = np.linalg.norm(tool - np.array([t.position for t in task.tsls]), axis=1)

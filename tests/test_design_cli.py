@@ -37,6 +37,7 @@ EVALUATE_KEYS = {
     "max_torque_ratio",
     "eval_seconds",
     "distance_cap",
+    "task_key",
     "settings",
 }
 

@@ -237,8 +237,16 @@ def test_an_evaluation_of_another_task_of_the_same_name_is_refused(simple_case):
     """It was checked by name only, so a path between another cell's solutions was verified here."""
     chain, task, evaluation, _ = simple_case
     moved = dataclasses.replace(task, tsls=(TSL((0.3, 0.2, 0.3)), task.tsls[1]))
-    with pytest.raises(InputError, match="TSL 1 reaches its target but is .* off this task.s: an evaluation"):
+    with pytest.raises(InputError, match="evaluation: of another task named 'simple' \\(task key"):
         verify(chain, moved, evaluation)
+    # Other obstacles at the same TSLs: another cell too, which the solutions' positions cannot tell.
+    walled = dataclasses.replace(task, obstacles=task.obstacles[:1])
+    with pytest.raises(InputError, match="of another task named 'simple'"):
+        verify(chain, walled, evaluation)
+    # An evaluation without a task key (made before it was recorded): its solutions must reach this task's TSLs.
+    keyless = dataclasses.replace(evaluation, task_key="")
+    with pytest.raises(InputError, match="TSL 1 reaches its target but is .* off this task.s: an evaluation"):
+        verify(chain, moved, keyless)
 
 
 def test_torques_along_a_slow_path_approach_the_static_torques(simple_case):
