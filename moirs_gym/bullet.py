@@ -39,6 +39,20 @@ def capture_c_output() -> Iterator[list[str]]:
 
 with capture_c_output():
     import pybullet
-    from pybullet_utils.bullet_client import BulletClient
+    from pybullet_utils.bullet_client import BulletClient as _BulletClient
+
+
+class BulletClient(_BulletClient):
+    """pybullet_utils' client, whose ``__del__`` does not fail on a client that never connected.
+
+    Ctrl-C inside ``__init__`` leaves it without ``_client``; the base class's ``__del__`` then asks
+    the pybullet module for one (its ``__getattr__``) and prints an AttributeError after the
+    command's "interrupted" line.
+    """
+
+    def __del__(self) -> None:
+        if "_client" in self.__dict__:
+            super().__del__()
+
 
 __all__ = ["BulletClient", "capture_c_output", "pybullet"]

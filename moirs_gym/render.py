@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from moirs_gym.bullet import capture_c_output
+from moirs_gym.bullet import BulletClient, capture_c_output
+from moirs_gym.bullet import pybullet as p
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError
 from moirs_gym.files import scratch_dir, write_atomic
@@ -45,7 +46,6 @@ def _quaternion(client, rotation: np.ndarray) -> Sequence[float]:
 
 
 def _obstacle_shape(client, o: Obstacle) -> int:
-    import pybullet as p
 
     if o.type == MESH:
         from moirs_gym.meshes import mesh_of
@@ -86,7 +86,6 @@ def _visual_body(client, shape: int, position: Sequence[float], rotation: np.nda
 
 
 def _add_tsl(client, position: np.ndarray) -> None:
-    import pybullet as p
 
     _visual_body(client, client.createVisualShape(p.GEOM_SPHERE, radius=_TSL_RADIUS, rgbaColor=_TSL_RGBA), position)
 
@@ -227,7 +226,6 @@ def _camera_matrices(points: np.ndarray, width: int, height: int, camera: dict) 
     distance = fit(target) if distance is None else float(distance)
     eye = target + back * distance
     extent = float(np.linalg.norm(hi - lo)) + distance
-    import pybullet as p
 
     view = p.computeViewMatrix(eye.tolist(), target.tolist(), up.tolist())
     projection = p.computeProjectionMatrixFOV(math.degrees(fov_v), aspect, 0.01, 2.0 * extent)
@@ -298,10 +296,7 @@ def render_scene(
     scene_h = height - band
     base = np.eye(4) if task is None else task.base_matrix()
     cam = {**DEFAULT_CAMERA, "azimuth": _auto_azimuth(task, base), **(camera or {})}
-    with capture_c_output():  # PyBullet prints its build time and argv on import and connect
-        import pybullet as p
-        from pybullet_utils.bullet_client import BulletClient
-
+    with capture_c_output():  # PyBullet prints its argv on connect
         client = BulletClient(connection_mode=p.DIRECT)
     try:
         # URDFs are cached by file name; the name below is unique, and caching is off besides.

@@ -49,3 +49,14 @@ def test_a_ctrl_c_a_library_swallows_still_stops_the_design(tmp_path: Path, monk
     from moirs_gym.errors import interrupted
 
     assert not interrupted()  # forgotten once the command returns: later runs in this process go on
+
+
+def test_a_client_that_never_connected_is_deleted_without_a_message():
+    """Ctrl-C inside BulletClient.__init__ left one without _client; pybullet_utils' __del__ then printed an
+    AttributeError after the command's "interrupted" line."""
+    import subprocess
+    import sys
+
+    code = "from moirs_gym.bullet import BulletClient\nclient = BulletClient.__new__(BulletClient)\ndel client\n"
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and "Error" not in run.stderr, run.stderr
