@@ -78,6 +78,7 @@ RUN_COLUMNS = (
     "reference_objective",
     "score",
     "model",
+    "surrogate",
 )
 DEFAULT_BUDGETS, DEFAULT_SPLIT, DEFAULT_N_TASKS = "16,200", "test", 20  # agent mode's
 MAX_RUNS = 100_000  # runs of one study (agents x seeds x tasks x budgets)
@@ -289,12 +290,13 @@ def run_job(job: Job) -> dict[str, Any]:
         "task_key": task.key(),
         "seed": job.seed,
         "feasible": feasible,
-        "objective": round(e.objective, 4) if feasible else None,
+        "objective": round(e.objective, 6) if feasible else None,  # 4 places scored a reference's own arm 0.99998
         "dof": e.dof,
         "composition": e.composition,
         "evaluations": result.evaluations,
         "seconds": round(result.seconds, 3),
         "model": str(job.model) if job.model is not None and job.agent in MODEL_AGENTS else None,  # its policy file
+        "surrogate": job.surrogate,  # its screen's file, or None
     }
 
 
@@ -460,6 +462,8 @@ def run_jobs(jobs: list[Job], n_jobs: int, on_row: Any = None, backend: Any = No
             job = jobs[i]
             if row.get("model") is not None:  # as given, not portable()'s absolute path: one row on any backend
                 row = {**row, "model": str(job.model)}
+            if row.get("surrogate") is not None:
+                row = {**row, "surrogate": job.surrogate}
             rows[i] = row
             if on_row is not None:
                 on_row(job, row)
@@ -638,9 +642,15 @@ def scored(rows: list[dict]) -> list[dict]:
 
 
 def write_results(
-    rows: list[dict], args: argparse.Namespace, out: Path, seconds: float, sources: list[str] | None = None
+    rows: list[dict],
+    args: argparse.Namespace,
+    out: Path,
+    seconds: float,
+    sources: list[str] | None = None,
+    reused: int = 0,
 ) -> list[dict]:
-    """The result files (:data:`RESULT_FILES`) in ``out``; ``sources``: the commands of combined runs.
+    """The result files (:data:`RESULT_FILES`) in ``out``; ``sources``: the commands of combined runs;
+    ``reused``: the runs a resumed study took from its journal (not in ``seconds``).
 
     Every run on a task with a reference objective is scored against the current reference file
     here, not when it ran, so combined studies and improved references give one consistent table.
@@ -648,14 +658,19 @@ def write_results(
     rows = scored(rows)
     summary = summarize(rows)
     ran = Path(sys.argv[0]).name  # the command as typed: "python evaluate.py ..." or "moirs-gym-evaluate ..."
-    command = " ".join([*(["python"] if ran == TOOL else []), ran, *sys.argv[1:]]) if ran == PROG else None
+    if getattr(args, "argv", None) is not None:  # main(argv) from Python, e.g. a script that adds its designer
+        command = f"evaluate.main({args.argv!r}) in {ran}"
+    else:
+        command = " ".join([*(["python"] if ran == TOOL else []), ran, *sys.argv[1:]]) if ran == PROG else None
     write_atomic(out / "results.csv", _csv_text(rows, RUN_COLUMNS))
     record = {"command": command, "seconds": round(seconds, 1), "summary": summary, "runs": rows}
     record["moirs_gym"] = __version__  # the version that wrote the study
     if sources is not None:
         record["combined"] = sources
     write_atomic(out / "results.json", json.dumps(record, indent=1) + "\n")
-    header = f"# Designer comparison\n\n`{command}` ({seconds:.0f} s)\n\n" if command else "# Designer comparison\n\n"
+    took = f"{seconds:.0f} s" + (f", {reused} of its runs reused from the interrupted study" if reused else "")
+    took = f"{seconds:.0f} s, its sources' times summed" if sources else took
+    header = f"# Designer comparison\n\n`{command}` ({took})\n\n" if command else "# Designer comparison\n\n"
     if sources:
         header += "Runs of:\n\n" + "".join(f"- `{c}`\n" for c in sources) + "\n"
     write_atomic(out / "results.md", header + markdown_table(summary))
@@ -679,6 +694,7 @@ def combine_runs(dirs: Sequence[Path], seeds_are_policies: bool = False) -> tupl
     seconds = 0.0
     seen: dict[tuple, Path] = {}
     models: dict[tuple, dict] = {}  # (agent, mode) -> policy file -> the first folder with it
+    screens: dict[tuple, dict] = {}  # (agent, mode) -> surrogate file -> the first folder with it
     for d in dirs:
         path = d / "results.json"
         try:
@@ -695,19 +711,28 @@ def combine_runs(dirs: Sequence[Path], seeds_are_policies: bool = False) -> tupl
             seen[key] = d
             # One table compares one policy per designer (older records do not say theirs, and some gave
             # every row of a study the --model of its ppo agents).
-            if "model" not in r or r["agent"] not in MODEL_AGENTS:
-                continue
-            group = (r["agent"], r["mode"], r["seed"]) if seeds_are_policies else (r["agent"], r["mode"])
-            used = models.setdefault(group, {})
-            used.setdefault(r["model"], d)
-            if len(used) > 1:
-                (first, there), (second, _) = list(used.items())[:2]
-                what = f"{r['agent']} {r['mode']}" + (f" seed {r['seed']}" if seeds_are_policies else "")
-                hint = "" if seeds_are_policies else " (--seeds-are-policies: one policy per seed)"
-                raise UsageError(
-                    f"--combine {d}: {what} ran with policy {second} here and {first} in {there}: one table "
-                    f"compares one policy per designer{hint}"
-                )
+            if "model" in r and r["agent"] in MODEL_AGENTS:
+                group = (r["agent"], r["mode"], r["seed"]) if seeds_are_policies else (r["agent"], r["mode"])
+                used = models.setdefault(group, {})
+                used.setdefault(r["model"], d)
+                if len(used) > 1:
+                    (first, there), (second, _) = list(used.items())[:2]
+                    what = f"{r['agent']} {r['mode']}" + (f" seed {r['seed']}" if seeds_are_policies else "")
+                    hint = "" if seeds_are_policies else " (--seeds-are-policies: one policy per seed)"
+                    raise UsageError(
+                        f"--combine {d}: {what} ran with policy {second} here and {first} in {there}: one table "
+                        f"compares one policy per designer{hint}"
+                    )
+            # and one screen per screened designer (records before it was recorded do not say theirs)
+            if r.get("surrogate") is not None:
+                used = screens.setdefault((r["agent"], r["mode"]), {})
+                used.setdefault(r["surrogate"], d)
+                if len(used) > 1:
+                    (first, there), (second, _) = list(used.items())[:2]
+                    raise UsageError(
+                        f"--combine {d}: {r['agent']} {r['mode']} was screened by {second} here and by {first} in "
+                        f"{there}: one table compares one screen per designer"
+                    )
         rows += runs
         sources.append(record.get("command") or str(d))
         seconds += float(record.get("seconds") or 0.0)
@@ -814,7 +839,7 @@ def run_agents(args: argparse.Namespace) -> int:
 
             run_jobs(todo, args.jobs, on_row=record, backend=backend)
         rows = [done[_job_key(j)] for j in jobs]
-        summary = write_results(rows, args, claim.path, time.perf_counter() - start)
+        summary = write_results(rows, args, claim.path, time.perf_counter() - start, reused=len(jobs) - len(todo))
         journal.unlink()
     print(markdown_table(summary), end="")
     print(f"results in {args.out}")
@@ -858,6 +883,7 @@ def _body(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Run evaluate.py; bad input (any InputError or OSError about a path) is one error line and exit 2."""
     args = build_parser().parse_args(argv)
+    args.argv = None if argv is None else list(argv)  # what results.json records as the command
     return run_main(PROG, lambda: _body(args))
 
 

@@ -95,7 +95,10 @@ def test_test_split_and_folder_of_tasks(tmp_path, capsys):
         ("ppo best-of-k", 3),
         ("ga", 2),
     }
-    assert record_m["combined"] == [str(out), str(ga)] and f"- `{out}`" in md_m  # commands when run as a script
+    # Each source's command; run through evaluate.main from Python (as a script adding its designer does), that call.
+    ga_call = f"evaluate.main({[*ga_argv, '--budget', '2', '--out', str(ga)]!r}) in {Path(sys.argv[0]).name}"
+    assert record_m["combined"][1] == ga_call and f"- `{ga_call}`" in md_m
+    assert json.loads((ga / "results.json").read_text())["command"] == ga_call
     assert evaluate.main(["--combine", str(out), str(again), "--out", str(tmp_path / "dup")]) == 2
     assert not (tmp_path / "dup").exists()
     # Rows over different tasks would compare designers on different cells: refused.
@@ -103,6 +106,22 @@ def test_test_split_and_folder_of_tasks(tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"rows over different tasks: random at 3 ({out}) ran on 2 tasks, ga at 2 ({out2}) on 1" in err, err
     assert not (tmp_path / "other").exists()
+
+
+def test_combine_refuses_one_designer_screened_by_two_surrogates(tmp_path, capsys):
+    """Runs screened by two surrogate files were merged into one "ga screened" row; each run now records its screen."""
+    shipped = ROOT / "assets" / "policies" / "dense_v1.surrogate.npz"
+    other = tmp_path / "other.surrogate.npz"
+    other.write_bytes(shipped.read_bytes())
+    argv = ["--agents", "ga", "--tasks", CASES[0], "--budget", "4"]
+    assert evaluate.main([*argv, "--surrogate", str(shipped), "--out", str(tmp_path / "a")]) == 0
+    assert evaluate.main([*argv, "--surrogate", str(other), "--seeds", "1", "--out", str(tmp_path / "b")]) == 0
+    rows, _, _ = _read(tmp_path / "b")
+    assert rows[0]["surrogate"] == str(other) and rows[0]["mode"] == "screened"
+    assert evaluate.main(["--combine", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "ab")]) == 2
+    err = capsys.readouterr().err
+    assert f"ga screened was screened by {other} here and by {shipped} in {tmp_path / 'a'}" in err, err
+    assert not (tmp_path / "ab").exists()
 
 
 def test_combine_refuses_one_designer_run_with_two_policies(tmp_path, capsys):
@@ -185,6 +204,8 @@ def test_a_rerun_after_a_crash_reuses_the_journalled_runs(tmp_path):
     assert rows[0] == marked  # reused, not rerun
     assert rows[1] == {**first[1], "seconds": rows[1]["seconds"]}  # rerun: the same design again
     assert not (out / evaluate.JOURNAL).exists()
+    # The header's time is this command's, and says that the journal's run was not timed in it.
+    assert "s, 1 of its runs reused from the interrupted study)" in (out / "results.md").read_text()
 
 
 def test_a_rerun_refuses_runs_made_on_a_task_file_edited_since(tmp_path, capsys):
