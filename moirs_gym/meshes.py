@@ -112,9 +112,10 @@ def winding_number(mesh: Mesh, point: np.ndarray) -> float:
     return float(np.arctan2(det, dot).sum() / (2 * np.pi))
 
 
-def mesh_of(file: str, sha256: str) -> Mesh:
-    """The mesh a loaded task names, from this process's cache or its file (which must still hold it)."""
-    mesh = _CACHE.get(sha256) or read_mesh(file, "obstacles[].file")
+def mesh_of(file: str, sha256: str, where: str = "obstacles[].file") -> Mesh:
+    """The mesh a loaded task names, from this process's cache or its file (which must still hold it);
+    ``where``: the field its errors name."""
+    mesh = _CACHE.get(sha256) or read_mesh(file, where)
     if mesh.sha256 != sha256:
-        raise TaskError("obstacles[].file", f"{shown(file)} changed since the task was loaded; load the task again")
+        raise TaskError(where, f"{shown(file)} changed since the task was loaded; load the task again")
     return mesh

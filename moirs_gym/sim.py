@@ -226,7 +226,7 @@ class Sim:
         prims, solids, meshes = [], [], []  # and the indices of each kind's obstacles
         for i, o in enumerate(task.obstacles):
             if o.type == MESH:
-                self.mesh_bodies.append(self._mesh_body(o))
+                self.mesh_bodies.append(self._mesh_body(o, f"obstacles[{i}].file"))
                 meshes.append(i)
                 continue
             solids.append(i)
@@ -279,7 +279,7 @@ class Sim:
         self._target_boxes = self._target_boxes.reshape(-1, 2, 3)
         self._task_key = key
 
-    def _mesh_body(self, o: Obstacle) -> int:
+    def _mesh_body(self, o: Obstacle, where: str) -> int:
         """A static body of a mesh obstacle: its triangles as a concave mesh, without collision margin.
 
         PyBullet traps avoided: it makes a convex hull of a mesh unless told otherwise
@@ -292,7 +292,7 @@ class Sim:
 
         key = (o.sha256, o.scale)
         if key not in self._mesh_shapes:
-            mesh = mesh_of(o.file, o.sha256)
+            mesh = mesh_of(o.file, o.sha256, where)
             self._mesh_shapes[key] = self.client.createCollisionShape(
                 p.GEOM_MESH,
                 vertices=(mesh.vertices * np.asarray(o.scale)).tolist(),

@@ -277,8 +277,8 @@ def test_a_mesh_changed_after_loading_is_an_error_not_a_silent_other_cell(tmp_pa
     task = load_task(write_task(tmp_path, mesh_task(tmp_path, "tray.stl")))
     write_stl(closed_box(), tmp_path / "tray.stl")
     meshes._CACHE.clear()  # as in a fresh worker process
-    with pytest.raises(TaskError, match="changed since the task was loaded"):
-        evaluate(DESIGN, task)
+    with pytest.raises(TaskError, match=r"obstacles\[\d+\]\.file: .* changed since the task was loaded"):
+        evaluate(DESIGN, task)  # the field with its index (it read obstacles[].file)
 
 
 def test_render_draws_the_mesh(tmp_path):
