@@ -8,6 +8,7 @@ works is chosen). Infeasible designs keep partial figures so rewards and penalti
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import math
@@ -25,7 +26,7 @@ from moirs_gym.ik import Targets, solve
 from moirs_gym.kinematics import Chain, build_chain
 from moirs_gym.limits import MAX_FORCED_WORKERS, SEED_LIMIT, check_count, check_seed, shown
 from moirs_gym.sim import Sim
-from moirs_gym.task import Task, as_task
+from moirs_gym.task import TSL, Task, as_task
 from moirs_gym.workers import AUTO, auto_workers
 
 DISTANCE_CAP_EXTRA = 0.05  # distances are measured up to safety margin + this, then reported as that cap
@@ -295,7 +296,7 @@ class Evaluator:
                     solutions=solutions[t],
                 )
             )
-        return results, cap
+        return _same_at_repeats(results, task), cap
 
     def _summarise(self, chain, task, seed, results, cap, seconds) -> Evaluation:
         reached = [r for r in results if r.reached]
@@ -327,6 +328,23 @@ class Evaluator:
             settings=dict(vars(self.settings)),  # asdict's deep copy costs more than the rest here
             task_key=task.key(),
         )
+
+
+def _same_at_repeats(results: list[TSLResult], task: Task) -> list[TSLResult]:
+    """One solution for a TSL the task repeats (a cycle's home, written first and last): the best of the
+    repeats' chosen ones, reached and valid first, then least torque. Their IK starts differ, so each found its own,
+    and the arm would end a cycle in another configuration than it started it."""
+    groups: dict[TSL, list[int]] = {}
+    for i, t in enumerate(task.tsls):
+        groups.setdefault(t, []).append(i)
+    for group in (g for g in groups.values() if len(g) > 1):
+        best = min(
+            (results[i] for i in group),
+            key=lambda r: (not r.reached, not (r.collision_free and r.within_torque), sum(x * x for x in r.torques)),
+        )
+        for i in group:
+            results[i] = dataclasses.replace(best, index=i)
+    return results
 
 
 _DEFAULT: Evaluator | None = None

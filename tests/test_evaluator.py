@@ -426,3 +426,18 @@ def test_5000_evaluations_match_fresh_processes_and_memory_stays_flat(tmp_path):
         mine.pop("eval_seconds")
         f.pop("eval_seconds")
         assert mine == f
+
+
+def test_a_repeated_tsl_gets_one_solution():
+    """A cycle's home written first and last: each copy found its own IK solution (other random starts), so the
+    arm ended the cycle in another configuration than it started it."""
+    task = task_from_dict(
+        {
+            "name": "cycle",
+            "tsls": [{"position": [0.35, 0.2, 0.35]}, {"position": [0.3, -0.2, 0.3]}, {"position": [0.35, 0.2, 0.35]}],
+        }
+    )
+    for composition in ("H1-H4(-45,S2)-H3(45,C2)", "H1-H2(90)-H3(S2)-L1-L4(S1)"):
+        e = evaluate(composition, task)
+        assert [r.index for r in e.tsls] == [0, 1, 2]
+        assert dataclasses.replace(e.tsls[2], index=0) == e.tsls[0], composition
