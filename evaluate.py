@@ -462,8 +462,8 @@ def run_jobs(jobs: list[Job], n_jobs: int, on_row: Any = None, backend: Any = No
             job = jobs[i]
             if row.get("model") is not None:  # as given, not portable()'s absolute path: one row on any backend
                 row = {**row, "model": str(job.model)}
-            if row.get("surrogate") is not None:
-                row = {**row, "surrogate": job.surrogate}
+            if row.get("surrogate") is not None:  # resolved: one file however it was written, on any backend
+                row = {**row, "surrogate": str(Path(job.surrogate).expanduser().resolve())}
             rows[i] = row
             if on_row is not None:
                 on_row(job, row)
@@ -748,7 +748,7 @@ def _check_same_tasks(rows: list[dict], folder: dict[tuple, Path]) -> None:
     where: dict[tuple[str, int], Path] = {}
     for r in rows:
         row = table_row(r)
-        tasks.setdefault(row, set()).add(r["task"])
+        tasks.setdefault(row, set()).add(r.get("task_key") or r["task"])  # two cells may share a name
         where.setdefault(row, folder[(r["agent"], r["mode"], r["budget"], r["task"], r["seed"])])
     if not tasks:
         return
@@ -756,10 +756,11 @@ def _check_same_tasks(rows: list[dict], folder: dict[tuple, Path]) -> None:
     for row, theirs in rest:
         if theirs != ours:
             missing = sorted(ours - theirs) or sorted(theirs - ours)
+            named = {r.get("task_key") or r["task"]: r["task"] for r in rows}[missing[0]]
             raise UsageError(
                 f"--combine: rows over different tasks: {first[0]} at {first[1]} ({where[first]}) ran on {len(ours)} "
-                f"tasks, {row[0]} at {row[1]} ({where[row]}) on {len(theirs)} (e.g. {missing[0]} is in only one); "
-                "one table compares designers on the same tasks"
+                f"tasks, {row[0]} at {row[1]} ({where[row]}) on {len(theirs)} (e.g. {named} is in only one, or "
+                "another cell of that name is in the other); one table compares designers on the same tasks"
             )
 
 

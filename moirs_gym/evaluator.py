@@ -19,6 +19,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+import yaml
 
 from moirs_gym.compiled import candidates
 from moirs_gym.design import Design, DesignError
@@ -71,8 +72,16 @@ class ReadOnlyDict(dict):
 
     __setitem__ = __delitem__ = __ior__ = clear = pop = popitem = setdefault = update = _read_only
 
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        if self:  # __init__ called again on a built one would change it
+            self._read_only()
+        super().__init__(*args, **kwargs)
+
     def __reduce__(self) -> tuple:
         return type(self), (dict(self),)
+
+
+yaml.SafeDumper.add_representer(ReadOnlyDict, yaml.SafeDumper.represent_dict)  # dumped as the dict it is
 
 
 @dataclass(frozen=True)

@@ -130,8 +130,10 @@ def check_seed(value: object, name: str = "seed") -> int:
 
 
 def check_count(value: object, name: str, minimum: int = 1, maximum: int | None = None) -> int:
-    """A count of the Python API (a budget, a number of workers): an integer in ``minimum..maximum``."""
-    if not (is_int(value) and value >= minimum and (maximum is None or value <= maximum)):
+    """A count of the Python API (a budget, a number of workers): an integer in ``minimum..maximum``, or
+    a float without a fraction (``2e4``; 2.5 is refused, not cut to 2)."""
+    whole = isinstance(value, float | np.floating) and float(value).is_integer()
+    if not ((is_int(value) or whole) and value >= minimum and (maximum is None or value <= maximum)):
         bound = f"in {minimum}..{maximum}" if maximum is not None else f">= {minimum}"
         raise InputError(f"{name}: expected an integer {bound}, got {shown(value)}")
     return int(value)

@@ -65,9 +65,11 @@ def _as_tuples(obj: object, names: tuple[str, ...]) -> None:
     and unchangeable after its Task checked them."""
     for name in names:
         v = getattr(obj, name)
-        if isinstance(v, list | np.ndarray) and np.ndim(v) == 1:
+        if type(v) is tuple and all(type(x) is float for x in v):  # the usual case, as files give it
+            continue
+        if isinstance(v, list | tuple | np.ndarray) and np.ndim(v) == 1:
             v = v.tolist() if isinstance(v, np.ndarray) else v
-            numbers = all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
+            numbers = all(isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool) for x in v)
             object.__setattr__(obj, name, tuple(float(x) for x in v) if numbers else tuple(v))
 
 
@@ -176,10 +178,15 @@ class Task:
     extra: dict[str, Any] = field(default_factory=dict, compare=False, hash=False)
 
     def __post_init__(self) -> None:
-        # Lists as tuples: a Task is hashable, and what was checked cannot change after the check.
+        # Lists as tuples and numpy numbers as floats: a Task is hashable, its key's JSON takes it, and
+        # what was checked cannot change after the check.
         for name in ("tsls", "obstacles"):
             if isinstance(getattr(self, name), list):
                 object.__setattr__(self, name, tuple(getattr(self, name)))
+        _as_tuples(self, ("base_position", "base_rpy_deg"))
+        for name in ("tolerance_position", "tolerance_angle_deg", "safety_margin", "payload_kg"):
+            if isinstance(getattr(self, name), np.integer | np.floating):
+                object.__setattr__(self, name, float(getattr(self, name)))
         _check_built(self)
 
     def to_dict(self, base_dir: str | Path | None = None) -> dict[str, Any]:
@@ -518,13 +525,13 @@ def unreachable_tsl(task: Task) -> TaskError | None:
 
     base_inside = {j: o.contains(task.base_position) for j, o in enumerate(task.obstacles) if o.type == MESH}
     reach = library_reach() + task.tolerance_position
-    near = task.safety_margin - task.tolerance_position  # tool0 may end this far off the TSL
+    near = task.safety_margin - task.tolerance_position - 1e-9  # tool0 may end this far off (1e-9: rounding)
 
     def too_near(gap: float, what: str) -> str:
         return (
             f"is {gap * 1000:.1f} mm from {what}: tool0 lies on the arm's last part, so every arm would come "
             f"within safety_margin ({task.safety_margin * 1000:g} mm) of it; a TSL needs at least "
-            f"{near * 1000:g} mm (safety_margin - tolerance_position)"
+            f"{(task.safety_margin - task.tolerance_position) * 1000:g} mm (safety_margin - tolerance_position)"
         )
 
     for i, t in enumerate(task.tsls):

@@ -153,6 +153,9 @@ def test_a_pool_and_verify_refuse_counts_that_are_not_whole_numbers_in_range():
                           ({"simplify_checks": -1}, "simplify_checks: expected an integer >= 0, got -1")):  # fmt: skip
         with pytest.raises(InputError, match=re.escape(text)):
             verify(IA_BEST, "case-I-A", **options)
+    from moirs_gym.limits import check_count
+
+    assert check_count(2e4, "planning_checks") == 20000  # a float without a fraction is a count
 
 
 def test_a_pool_at_a_scripts_top_level_names_the_main_guard(tmp_path):

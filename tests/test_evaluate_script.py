@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -122,6 +123,23 @@ def test_combine_refuses_one_designer_screened_by_two_surrogates(tmp_path, capsy
     err = capsys.readouterr().err
     assert f"ga screened was screened by {other} here and by {shipped} in {tmp_path / 'a'}" in err, err
     assert not (tmp_path / "ab").exists()
+    # The same file written another way is one screen (recorded resolved).
+    relative = os.path.relpath(shipped)
+    assert evaluate.main([*argv, "--surrogate", relative, "--seeds", "2", "--out", str(tmp_path / "c")]) == 0
+    assert evaluate.main(["--combine", str(tmp_path / "a"), str(tmp_path / "c"), "--out", str(tmp_path / "ac")]) == 0
+
+
+def test_combine_refuses_two_cells_of_one_name(tmp_path, capsys):
+    """Rows over different cells that share a name were compared as if on one task."""
+    moved = tmp_path / "moved" / "case_I_A.yaml"
+    moved.parent.mkdir()
+    moved.write_text(Path(CASES[0]).read_text().replace("0.35", "0.34", 1))
+    assert evaluate.main(["--agents", "ga", "--tasks", CASES[0], "--budget", "4", "--out", str(tmp_path / "a")]) == 0
+    assert (
+        evaluate.main(["--agents", "random", "--tasks", str(moved), "--budget", "4", "--out", str(tmp_path / "b")]) == 0
+    )
+    assert evaluate.main(["--combine", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "ab")]) == 2
+    assert "rows over different tasks" in capsys.readouterr().err
 
 
 def test_combine_refuses_one_designer_run_with_two_policies(tmp_path, capsys):

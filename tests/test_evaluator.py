@@ -12,6 +12,7 @@ import threading
 
 import numpy as np
 import pytest
+import yaml
 import yourdfpy
 
 from moirs_gym.bullet import BulletClient, capture_c_output, pybullet
@@ -293,6 +294,9 @@ def test_a_result_is_read_only_since_the_cache_hands_it_out_again():
     assert again == e and dataclasses.replace(e, feasible=not e.feasible).constraints == e.constraints
     with pytest.raises(TypeError, match="read-only"):
         again.constraints["collision"] = False  # still read-only where it arrives
+    with pytest.raises(TypeError, match="read-only"):
+        e.constraints.__init__({"z": 1})
+    assert yaml.safe_load(yaml.safe_dump(dataclasses.asdict(e)))["constraints"] == dict(e.constraints)
     d = e.to_dict()
     assert type(d["constraints"]) is dict and type(d["settings"]) is dict
     assert isinstance(d["tsls"], list) and isinstance(d["tsls"][0]["q"], list)  # plain JSON/YAML data

@@ -475,3 +475,18 @@ def test_a_task_built_from_lists_and_arrays_keeps_tuples():
     tsls.append(TSL((float("nan"), 0.0, 0.3)))
     assert len(task.tsls) == 1 and hash(task) == hash(dataclasses.replace(task))
     assert task.tsls[0].position == (0.3, 0.0, 0.3) and task.obstacles[0].center == (1.0, 1.0, 1.0)
+
+
+def test_numpy_numbers_in_a_python_task_become_floats_and_a_tsl_5_mm_off_a_surface_is_fine():
+    """np.float32 passed the check, then failed in the task key's JSON; 5.0 mm read as just under 5 mm."""
+    task = load_task(ENVS / "case_I_A.yaml")
+    made = dataclasses.replace(
+        task, payload_kg=np.float32(0.5), base_rpy_deg=np.array([0, 0, 90]), tsls=(TSL((np.float32(0.25), 0.3, 0.4)),)
+    )
+    assert type(made.payload_kg) is float and made.base_rpy_deg == (0.0, 0.0, 90.0)
+    assert all(type(x) is float for x in made.tsls[0].position) and made.key() and hash(made)
+    box = {"type": "box", "center": [0.4, 0.0, 0.05], "size": [0.1, 0.1, 0.1]}  # its top at 0.1
+    assert (
+        unreachable_tsl(task_from_dict({"name": "b", "tsls": [{"position": [0.4, 0.0, 0.105]}], "obstacles": [box]}))
+        is None
+    )
