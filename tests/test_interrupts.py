@@ -302,7 +302,8 @@ def test_verify_ctrl_c_mid_planning_is_one_line_and_no_out_folder(tmp_path):
     argv = [sys.executable, "-m", "moirs_gym.cli", "verify", "H1(-15)-H1(15)-L4(90,C1)-L1-L4(15,S2)"]
     argv += ["--task", CASE, "--planning-checks", "100000000", "--time-limit", "3600", "--out", str(out)]
     run = Run(argv, tmp_path)
-    run.wait_for(lambda: _cpu(run.proc.pid) >= 10.0, "planning under way")
+    # The whole command takes ~12 s of CPU (imports and IK ~3 s, then planning and timing): 10 s let it finish first.
+    run.wait_for(lambda: _cpu(run.proc.pid) >= 5.0, "planning under way")
     assert run.interrupt() == 130
     _said_interrupted(run.stderr, "moirs-gym")
     assert not out.exists() and not list(tmp_path.glob(".vf*"))
