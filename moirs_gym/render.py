@@ -46,7 +46,6 @@ def _quaternion(client, rotation: np.ndarray) -> Sequence[float]:
 
 
 def _obstacle_shape(client, o: Obstacle) -> int:
-
     if o.type == MESH:
         from moirs_gym.meshes import mesh_of
 
@@ -86,7 +85,6 @@ def _visual_body(client, shape: int, position: Sequence[float], rotation: np.nda
 
 
 def _add_tsl(client, position: np.ndarray) -> None:
-
     _visual_body(client, client.createVisualShape(p.GEOM_SPHERE, radius=_TSL_RADIUS, rgbaColor=_TSL_RGBA), position)
 
 
@@ -226,7 +224,6 @@ def _camera_matrices(points: np.ndarray, width: int, height: int, camera: dict) 
     distance = fit(target) if distance is None else float(distance)
     eye = target + back * distance
     extent = float(np.linalg.norm(hi - lo)) + distance
-
     view = p.computeViewMatrix(eye.tolist(), target.tolist(), up.tolist())
     projection = p.computeProjectionMatrixFOV(math.degrees(fov_v), aspect, 0.01, 2.0 * extent)
     return view, projection

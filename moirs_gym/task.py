@@ -9,7 +9,6 @@ within the physical ranges below, checked before any work (docs/task-format.md "
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import math
@@ -465,7 +464,7 @@ def task_from_dict(d: Any, base_dir: str | Path | None = None) -> Task:
     if not isinstance(extra, dict):
         raise TaskError("extra", f"expected a mapping (`{{}}` for none), got {shown(extra)}")
     position = _vec3(base["position"], "base.position", MAX_COORDINATE) if "position" in base else (0.0, 0.0, 0.0)
-    task = Task(
+    checked = dict(  # checked here, so that a bad one fails before any mesh is read
         name=name,
         description=description,
         base_position=position,
@@ -483,7 +482,8 @@ def task_from_dict(d: Any, base_dir: str | Path | None = None) -> Task:
         tsls=tuple(_tsl(t, f"tsls[{i}]") for i, t in enumerate(tsls)),
         extra=extra,
     )
-    # Obstacles last: a mesh is read from its file, after every cheap check has passed.
+    # Obstacles last: a mesh is read from its file, after every cheap check has passed. The Task is
+    # built once, with them (building one checks it: a second, obstacle-less one checked it all twice).
     base_dir = Path(base_dir) if base_dir is not None else None
     built = tuple(_obstacle(o, f"obstacles[{i}]", base_dir) for i, o in enumerate(obstacles))
     triangles = sum(_triangles(o) for o in {o.sha256: o for o in built if o.type == MESH}.values())
@@ -491,7 +491,7 @@ def task_from_dict(d: Any, base_dir: str | Path | None = None) -> Task:
         raise TaskError(
             "obstacles", f"its meshes have {triangles} triangles; a task has at most {MAX_TASK_MESH_TRIANGLES}"
         )
-    return dataclasses.replace(task, obstacles=built)
+    return Task(**checked, obstacles=built)
 
 
 BASE_DEPTH = 0.001  # m: a base this deep in a solid is in it, not standing on its face (rounding)
