@@ -112,6 +112,20 @@ def winding_number(mesh: Mesh, point: np.ndarray) -> float:
     return float(np.arctan2(det, dot).sum() / (2 * np.pi))
 
 
+def surface_distance(mesh: Mesh, point: np.ndarray, scale: np.ndarray, within: float) -> float:
+    """The distance from ``point`` (mesh frame, scaled) to the scaled mesh's nearest triangle, or ``within``
+    when no triangle is nearer than that (only triangles whose bounding box is that near are measured)."""
+    triangles = mesh.vertices[mesh.faces] * scale  # (F, 3 corners, 3)
+    point = np.asarray(point, dtype=float)
+    near = np.all((triangles.min(axis=1) - within <= point) & (point <= triangles.max(axis=1) + within), axis=1)
+    if not near.any():
+        return within
+    import trimesh
+
+    closest = trimesh.triangles.closest_point(triangles[near], np.broadcast_to(point, (int(near.sum()), 3)))
+    return min(float(np.linalg.norm(closest - point, axis=1).min()), within)
+
+
 def mesh_of(file: str, sha256: str, where: str = "obstacles[].file") -> Mesh:
     """The mesh a loaded task names, from this process's cache or its file (which must still hold it);
     ``where``: the field its errors name."""

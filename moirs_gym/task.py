@@ -145,9 +145,15 @@ class Obstacle:
             return bool(np.hypot(local[0], local[1]) < self.radius - depth and abs(local[2]) < h[2])
         return bool(np.all(np.abs(local) < h))
 
-    def distance(self, point: tuple[float, float, float]) -> float:
-        """The distance (m) from ``point`` to this box, sphere or cylinder, 0 inside it."""
+    def distance(self, point: tuple[float, float, float], within: float = math.inf) -> float:
+        """The distance (m) from ``point`` to this box, sphere or cylinder (0 inside it) or to a mesh's
+        surface (inside or out: PyBullet collides with its triangles); a mesh measures only up to
+        ``within`` and returns that when its surface is farther."""
         local = self.rotation().T @ (np.asarray(point, dtype=float) - self.center)
+        if self.type == MESH:
+            from moirs_gym.meshes import mesh_of, surface_distance
+
+            return surface_distance(mesh_of(self.file, self.sha256), local, np.asarray(self.scale), within)
         if self.type == "sphere":
             return max(float(np.linalg.norm(local)) - self.radius, 0.0)
         if self.type == "cylinder":
@@ -516,7 +522,7 @@ def unreachable_tsl(task: Task) -> TaskError | None:
     (:func:`moirs_gym.kinematics.library_reach`, about 3.3 m from the base), below the floor, inside a box,
     sphere or cylinder (tool0 would stand in it), or on the other side of a closed mesh's surface from
     the base (PyBullet collides with a mesh's triangles only, so an arm may work inside an enclosure
-    mesh, but no arm crosses its wall). Also one nearer to the floor or to a box, sphere or cylinder
+    mesh, but no arm crosses its wall). Also one nearer to the floor or to an obstacle's surface
     than ``safety_margin - tolerance_position``: tool0 lies on the arm's last part (a test checks every
     last module), which would then come within the margin. A design run refuses such a task, which
     would otherwise spend its whole budget and report only "infeasible"; evaluating designs on it is
@@ -549,7 +555,7 @@ def unreachable_tsl(task: Task) -> TaskError | None:
                 return TaskError(where, f"{at} lies outside obstacles[{j}] (a closed mesh around the base)")
             if not base_inside.get(j) and o.contains(t.position):
                 return TaskError(where, f"{at} lies inside obstacles[{j}] (a {'closed ' * (o.type == MESH)}{o.type})")
-            if o.type != MESH and (gap := o.distance(t.position)) < near:
+            if (gap := o.distance(t.position, within=max(near, 0.0))) < near:
                 return TaskError(where, f"{at} {too_near(gap, f'obstacles[{j}] (a {o.type})')}")
     return None
 

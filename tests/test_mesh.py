@@ -195,6 +195,40 @@ def test_a_tsl_walled_off_by_a_closed_mesh_is_unreachable_and_an_open_one_is_not
     assert error.field == "tsls[1].position" and "outside obstacles[0] (a closed mesh around the base)" in str(error)
 
 
+def test_a_tsl_nearer_a_mesh_surface_than_the_margin_allows_is_unreachable(tmp_path):
+    """As for a box: tool0 on the arm's last part would come within the margin of the triangles, also of
+    an open tray's floor from inside it. The mesh distance is measured in the scaled, turned mesh."""
+    write_stl(closed_box(scale=0.5), tmp_path / "box.stl")  # scaled back by the task, then turned
+    write_stl(open_tray(), tmp_path / "tray.stl")
+    bottom = TRAY_CENTER[2] - TRAY[2] / 2
+
+    def tsl_at(file: str, z: float, **obstacle) -> TaskError | None:
+        d = mesh_task(tmp_path, file, **obstacle)
+        d["tsls"] = [{**TSL, "position": [TRAY_CENTER[0], TRAY_CENTER[1], z]}]
+        return unreachable_tsl(task_from_dict(d, base_dir=tmp_path))
+
+    top = TRAY_CENTER[2] + TRAY[2] / 2
+    error = tsl_at("box.stl", top + 0.002, scale=[0.5, 0.5, 0.5], rpy_deg=[0, 0, 30])
+    assert error is not None and error.field == "tsls[0].position", error
+    assert "is 2.0 mm from obstacles[0] (a mesh)" in str(error) and "needs at least 5 mm" in str(error), str(error)
+    assert tsl_at("box.stl", top + 0.006, scale=0.5, rpy_deg=[0, 0, 30]) is None
+    assert "is 3.0 mm from obstacles[0] (a mesh)" in str(tsl_at("tray.stl", bottom + 0.003))
+    assert tsl_at("tray.stl", bottom + 0.006) is None
+
+
+@pytest.mark.parametrize("rpy", [[0, 0, 0], [20, -35, 50]])
+def test_mesh_surface_distance_matches_the_same_box_primitive_outside_it(tmp_path, rpy):
+    as_mesh, as_box = _box_pair(tmp_path, rpy)
+    mesh, box = as_mesh.obstacles[0], as_box.obstacles[0]
+    points = np.random.default_rng(0).uniform([0.0, -0.3, 0.0], [0.7, 0.4, 0.6], size=(200, 3))
+    outside = [p for p in points if not box.contains(p)]
+    assert len(outside) > 100
+    measured = [mesh.distance(p) for p in outside]
+    np.testing.assert_allclose(measured, [box.distance(p) for p in outside], atol=1e-7)  # STL: float32
+    far = max(outside, key=box.distance)
+    assert mesh.distance(far, within=0.01) == 0.01 < box.distance(far)  # measured only up to ``within``
+
+
 def _box_pair(tmp_path: Path, rpy: list[float]) -> tuple:
     """The same rotated box as a mesh obstacle and as a box primitive."""
     write_stl(closed_box((0.2, 0.1, 0.3)), tmp_path / "b.stl")
