@@ -196,14 +196,31 @@ def check_resume(
     if seed is not None and trained_seed is not None and trained_seed != seed:
         raise UsageError(f"--resume {path} was trained with --seed {trained_seed}, not --seed {seed}: resume with it")
     config = load_config(config_path)
+    env_id = made.get("env_id") or env_id
+    fixed = all(_fixed_task(env_id, c.get("env") or {}) for c in (made["config"], config))
     for section in ("ppo", "policy", "env", "eval"):
         theirs, ours = made["config"].get(section) or {}, config.get(section) or {}
-        for key in sorted((set(theirs) | set(ours)) - {"freq"}):  # eval.freq: only how often
+        free = {"freq"} | ({"num_tasks", "split"} if section == "env" and fixed else set())
+        for key in sorted((set(theirs) | set(ours)) - free):  # eval.freq: only how often; a fixed task ignores two
             if theirs.get(key) != ours.get(key):
                 raise UsageError(
                     f"--resume {path} was trained with {section}.{key} = {theirs.get(key)!r}, --config "
                     f"{config_path} has {ours.get(key)!r}: resume with the run's config"
                 )
+
+
+def _fixed_task(env_id: str | None, settings: dict[str, Any]) -> bool:
+    """Whether ``env_id`` with the config's ``env`` settings trains on one fixed task (which ignores
+    ``num_tasks`` and ``split``)."""
+    import gymnasium as gym
+
+    from moirs_gym.env import resolve_task
+
+    try:
+        task = {**gym.spec(env_id).kwargs, **settings}.get("task")  # every registered env names its task
+        return task is not None and not isinstance(resolve_task(task), str)
+    except (gym.error.Error, InputError, OSError):  # an env or task that does not load: compared key by key
+        return False
 
 
 def check_env_settings(env_id: str, settings: dict[str, Any], config_path: Path) -> None:

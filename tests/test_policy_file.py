@@ -300,6 +300,12 @@ def test_resume_needs_a_checkpoint_made_with_the_same_config(trained, tmp_path, 
     assert "eval.n_tasks = 1" in _one_error(capsys, "train.py")
     config.write_text(yaml.safe_dump({**cfg, "eval": {**cfg["eval"], "freq": 64}}))
     train.check_resume(ckpt, config, False, "moirs/CaseIA-v0", 128, 5)
+    # A fixed task ignores num_tasks and split (one config serves every env); a drawn one does not.
+    config.write_text(yaml.safe_dump({**cfg, "env": {**cfg.get("env", {}), "num_tasks": 7, "split": "test"}}))
+    train.check_resume(ckpt, config, False, "moirs/CaseIA-v0", 128, 5)
+    drawn = save_model(model, tmp_path / "d.policy.zip", env_id="moirs/Design-v0", config=cfg)
+    with pytest.raises(train.UsageError, match="env.num_tasks = None"):
+        train.check_resume(drawn, config, False, "moirs/Design-v0", 128, 5)
     assert train.main([*run[:-4], "--seed", "6", *run[-2:], "--config", str(config), "--resume", str(ckpt)]) == 2
     assert "was trained with --seed 5, not --seed 6" in _one_error(capsys, "train.py")
     assert train.main([*run, "--resume", str(SHIPPED)]) == 2  # an exported policy: no optimiser state
