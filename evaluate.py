@@ -659,7 +659,8 @@ def write_results(
     summary = summarize(rows)
     ran = Path(sys.argv[0]).name  # the command as typed: "python evaluate.py ..." or "moirs-gym-evaluate ..."
     if getattr(args, "argv", None) is not None:  # main(argv) from Python, e.g. a script that adds its designer
-        command = f"evaluate.main({args.argv!r}) in {ran}"
+        where = {"-c": "python -c", "": "an interactive python"}.get(sys.argv[0], ran)
+        command = f"evaluate.main({args.argv!r}) in {where}"
     else:
         command = " ".join([*(["python"] if ran == TOOL else []), ran, *sys.argv[1:]]) if ran == PROG else None
     write_atomic(out / "results.csv", _csv_text(rows, RUN_COLUMNS))

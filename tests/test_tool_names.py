@@ -86,6 +86,15 @@ def test_an_evaluate_study_resumes_and_is_refused_across_the_two_names(tmp_path)
     )
 
 
+def test_a_study_run_from_python_c_records_that_call(tmp_path):
+    argv = ["--agents", "random", "--tasks", TASK, "--budget", "2", "--out", "study"]
+    code = f"import sys, evaluate; sys.exit(evaluate.main({argv!r}))"
+    ran = run([sys.executable, "-c", code], tmp_path)
+    assert ran.returncode == 0, ran.stderr
+    recorded = json.loads((tmp_path / "study" / "results.json").read_text())["command"]
+    assert recorded == f"evaluate.main({argv!r}) in python -c"
+
+
 @pytest.mark.slow
 def test_a_training_run_started_with_train_py_resumes_with_moirs_gym_train(tmp_path):
     from moirs_gym.agents.ppo import load_config
