@@ -212,20 +212,14 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
     Exit status 0 when a path was found, 1 when the design fails verification (the files say why).
     """
-    from moirs_gym.report import verify_and_write
+    from moirs_gym.report import plan_summary, verify_and_write
 
     task = load_any_task(args.task)
     design = _design_or_robot(args, task)
     settings = {"time_limit": args.time_limit, "planning_checks": args.planning_checks}
     with claim_output(args.out, "verify", overwrite=args.overwrite) as claim, claim.staged() as stage:
         result = verify_and_write(design, task, stage, seed=args.seed, **settings)
-    if result.success:
-        print(
-            f"{result.composition} on {result.task}: path found ({len(result.segments)} segments, "
-            f"{result.duration:.1f} s), max |tau|/tau_nom {result.max_torque_ratio:.2f}"
-        )
-    else:
-        print(f"{result.composition} on {result.task}: verification FAILED: {result.reason}")
+    print(plan_summary(result))
     print(f"outputs in {args.out}")
     return 0 if result.success else 1
 
@@ -529,10 +523,10 @@ def runs_summary(result) -> str:
 
 def design_summary(outcome) -> str:
     """One line: the returned design and its verdict (feasible, path verified or why not)."""
+    from moirs_gym.report import failing_tsls, torque_verdict
+
     e = outcome.result.evaluation
     if outcome.status == "no feasible design":
-        from moirs_gym.report import failing_tsls
-
         return f"no feasible design found; best infeasible: {e.composition} ({e.dof} DoF), fails {failing_tsls(e)}"
     head = f"design: {e.composition} ({e.dof} DoF), feasible, objective {e.objective:.3f} Nm"
     chosen = outcome.chosen
@@ -542,7 +536,8 @@ def design_summary(outcome) -> str:
         return f"{head}; path not checked (--no-verify)"
     if outcome.status == "verified":
         fallback = f", after {chosen.checked - 1} better design(s) without a path" if chosen.checked > 1 else ""
-        return f"{head}; path verified, cycle time {chosen.plan.duration:.1f} s{fallback}"
+        over = "" if chosen.plan.within_nominal else f"; {torque_verdict(chosen.plan)}"
+        return f"{head}; path verified, cycle time {chosen.plan.duration:.1f} s{fallback}{over}"
     return f"{head}; NO path verified for the {len(outcome.tried)} designs checked (this one: {chosen.plan.reason})"
 
 

@@ -525,8 +525,9 @@ PARETO_COLUMNS = (
     "verified",
     "reason",
     "cycle_time",
-    "max_abs_torque",
-    "max_torque_ratio",
+    "path_max_abs_torque",
+    "path_max_torque_ratio",
+    "path_within_nominal",
     "designs_checked",
     "pareto",
     "returned",
@@ -570,8 +571,10 @@ class FrontEntry:
             "verified": None if plan is None else plan.success,
             "reason": None if plan is None else plan.reason,
             "cycle_time": round(plan.duration, 3) if ok else None,
-            "max_abs_torque": max(plan.max_torque) if ok else None,  # Nm, any joint, along the timed path
-            "max_torque_ratio": plan.max_torque_ratio if ok else None,
+            # Along the timed path (the top level of design.json: the static torques at the TSLs)
+            "path_max_abs_torque": max(plan.max_torque) if ok else None,  # Nm, any joint
+            "path_max_torque_ratio": plan.max_torque_ratio if ok else None,
+            "path_within_nominal": plan.within_nominal if ok else None,
             "designs_checked": self.checked,
             "pareto": self.pareto,
             "returned": returned,

@@ -49,14 +49,14 @@ def torque_plot(result: PlanResult):
     for j, ax in enumerate(axes[:, 0]):
         ax.plot(traj.t, traj.tau[:, j], color="C0", lw=1.2)
         nom = result.torque_nominal[j]
-        peak = max(result.max_torque[j], 1e-6)
+        most = max(result.max_torque[j], 1e-6)
         # Nominal limits far above the path's torques would flatten the curve: show both when they fit.
-        fits = nom < 6 * peak
+        fits = nom < 6 * most
         if fits:
             for sign in (1, -1):
                 ax.axhline(sign * nom, color="C3", ls="--", lw=1.0)
             nominal_drawn = True
-        span = nom * 1.15 if fits else peak * 1.4
+        span = max(nom * 1.15, most * 1.1) if fits else most * 1.4  # a torque over τ_nom stays in view
         ax.set_ylim(-span, span)
         for t in arrivals:
             ax.axvline(t, color="0.6", ls=":", lw=0.8)
@@ -89,7 +89,8 @@ def path_figure(chain: Chain, task: Task, result: PlanResult, path: str | Path, 
         tool = result.trajectory.tool
     elif result.success:
         tool = forward(chain, np.array(qs), task.base_matrix()).tool[:, :3, 3]
-    status = "path found" if result.success else f"NO PATH: {result.reason}"
+    over = "" if result.within_nominal else ", OVER the nominal torque"
+    status = f"path found{over}" if result.success else f"NO PATH: {result.reason}"
     title = f"{result.composition} on {result.task}: {status}"
     return save_png(render_scene(chain, task, qs, width, height, title=title, path=tool), path)
 
@@ -100,13 +101,7 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
     lines = [
         f"# Verification of {result.composition} on {result.task}",
         "",
-        f"**Result: {'path found, ' if result.success else 'FAILED, '}"
-        + (
-            f"max |τ|/τ_nom {result.max_torque_ratio:.2f} ({'within' if result.within_nominal else 'OVER'} nominal)"
-            if result.success
-            else result.reason
-        )
-        + "**",
+        f"**Result: {'path found, ' + torque_verdict(result) if result.success else 'FAILED, ' + result.reason}**",
         "",
         "What was checked:",
         f"- the evaluator's solutions at the {len(task.tsls)} TSLs (seed {result.seed}): feasible = "
@@ -119,8 +114,9 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
         f"- the path simplified ({s['simplify_checks']} checks), then timed "
         + (
             f"time-optimally (toppra) within {s['speed_scale']:g} × the actuators' speed limits and "
-            f"{s['torque_share']:g} × τ_nom: along a spline through the waypoints where it stays collision-free, "
-            "else stopping at each waypoint;"
+            f"{s['torque_share']:g} × τ_nom (× τ_peak where no timing stays within τ_nom, a static torque over "
+            "it on the path: the segment's timing says which): along a spline through the waypoints where it "
+            "stays collision-free, else stopping at each waypoint;"
             if s["timing"] == "toppra"
             else f"with a rest at each waypoint and a synchronised trapezoid between waypoints at ≤ "
             f"{s['speed_scale']:g} × the actuators' speed limits, full speed reached in {s['accel_time']:g} s;"
@@ -248,6 +244,11 @@ def _cell(x, digits: int = 3) -> str:
     return "–" if x is None else f"{x:.{digits}f}"
 
 
+def _ratio_cell(f: dict) -> str:
+    ratio = _cell(f["path_max_torque_ratio"], 2)
+    return ratio if f["path_within_nominal"] in (None, True) else f"{ratio} (**over τ_nom**)"
+
+
 def front_markdown(front: list[dict]) -> str:
     """The run's best design per DoF and its path check (a section of report.md, like pareto.csv)."""
     lines = [
@@ -265,7 +266,7 @@ def front_markdown(front: list[dict]) -> str:
         path = {None: "not checked", True: "verified", False: f"no: {f['reason']}"}[f["verified"]]
         lines.append(
             f"| {f['dof']} | {f['composition']} | {f['objective']:.3f} | {path} | {_cell(f['cycle_time'], 2)} | "
-            f"{_cell(f['max_abs_torque'], 2)} | {_cell(f['max_torque_ratio'], 2)} | {f['designs_checked']} | "
+            f"{_cell(f['path_max_abs_torque'], 2)} | {_ratio_cell(f)} | {f['designs_checked']} | "
             f"{'yes' if f['pareto'] else ''} | "
             f"{'**yes**' if f['returned'] else ''} |"
         )
@@ -290,13 +291,24 @@ def tried_markdown(tried: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def torque_verdict(result: PlanResult) -> str:
+    """The path's torques against the actuators' ratings, in a few words."""
+    ratio = f"max |tau|/tau_nom {result.max_torque_ratio:.2f}"
+    if result.within_nominal:
+        return f"{ratio}, within the nominal torques"
+    over_peak = any(m > p for m, p in zip(result.max_torque, result.torque_peak, strict=True))
+    within = "OVER the peak torques too" if over_peak else "within the peak torques only"
+    return f"{ratio}: OVER the nominal torque on the path ({within})"
+
+
 def plan_summary(result: PlanResult) -> str:
-    """One line: path found (segments, duration, torque ratio), or why the verification failed."""
+    """One line: path found (segments, cycle time, torques against the ratings), or why verification failed."""
     if not result.success:
         return f"{result.composition} on {result.task}: verification FAILED: {result.reason}"
+    n = len(result.segments)
     return (
-        f"{result.composition} on {result.task}: path found ({len(result.segments)} segments, "
-        f"{result.duration:.1f} s), max |tau|/tau_nom {result.max_torque_ratio:.2f}"
+        f"{result.composition} on {result.task}: path found ({n} segment{'s' * (n != 1)}, cycle time "
+        f"{result.duration:.1f} s), {torque_verdict(result)}"
     )
 
 

@@ -150,7 +150,7 @@ def tables(out: Path, cases: list, seeds: list[int], meta: dict) -> str:
         for label, (seed, f) in (("ours, min DoF", least_dof), ("ours, least torque", least_torque)):
             lines.append(
                 f"| | {label} (seed {seed}) | `{f['composition']}` | {f['dof']} | {f['objective']:.3f} | "
-                f"{_fmt(f['max_abs_torque'], 2)} | {_fmt(f['max_torque_ratio'], 2)} | "
+                f"{_fmt(f['path_max_abs_torque'], 2)} | {_fmt(f['path_max_torque_ratio'], 2)} | "
                 f"{_static_torque(f['composition'], case):.2f} | "
                 f"{_fmt(f['cycle_time'], 1)} | yes |"
             )

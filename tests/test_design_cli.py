@@ -16,7 +16,7 @@ import pytest
 from PIL import Image
 
 from moirs_gym.cli import main
-from moirs_gym.design_run import EXIT_NO_DESIGN, EXIT_NOT_VERIFIED, EXIT_VERIFIED, choose
+from moirs_gym.design_run import EXIT_NO_DESIGN, EXIT_NOT_VERIFIED, EXIT_VERIFIED, PARETO_COLUMNS, choose
 from moirs_gym.errors import InputError
 from moirs_gym.task import blocked_base, load_task
 
@@ -55,7 +55,12 @@ def _assert_complete(out: Path, agent: str, budget: int) -> dict:
         rows = list(csv.DictReader(f))
     assert rows and int(rows[-1]["evaluations"]) == design["run"]["evaluations"]
     with open(out / "pareto.csv") as f:  # one row per DoF of the front
-        assert [int(r["dof"]) for r in csv.DictReader(f)] == [e["dof"] for e in design["front"]]
+        reader = csv.DictReader(f)
+        assert [int(r["dof"]) for r in reader] == [e["dof"] for e in design["front"]]
+        assert tuple(reader.fieldnames) == PARETO_COLUMNS
+    for e in design["front"]:  # the path's torques, apart from the static ones at the TSLs of the top level
+        if e["verified"]:
+            assert e["path_within_nominal"] == (e["path_max_torque_ratio"] <= 1.0), e
     for name in ("convergence.png", "render.png", "pareto.png"):
         with Image.open(out / name) as img:
             img.load()

@@ -63,7 +63,7 @@ def test_case_studies_every_agent(tmp_path):
     assert "| ppo zero-shot | 1 | 2 |" in md and "success rate" in md
 
 
-def test_test_split_and_folder_of_tasks(tmp_path, capsys):
+def test_test_split_and_folder_of_tasks(tmp_path, capsys, monkeypatch):
     out = tmp_path / "split"
     argv = ["--agents", "random,ppo", "--model", str(POLICY), "--distribution", "random-clutter"]
     assert evaluate.main([*argv, "--split", "test", "--n-tasks", "2", "--budget", "3", "--out", str(out)]) == 0
@@ -85,7 +85,9 @@ def test_test_split_and_folder_of_tasks(tmp_path, capsys):
     # --combine: one table and plot of both studies; a run present twice is refused.
     ga = tmp_path / "ga"
     ga_argv = ["--agents", "ga", "--distribution", "random-clutter", "--split", "test", "--n-tasks", "2"]
+    monkeypatch.setattr(sys, "argv", ["my_study.py"])  # a script that adds its designer (pytest's is "-c")
     assert evaluate.main([*ga_argv, "--budget", "2", "--out", str(ga)]) == 0
+    monkeypatch.undo()
     merged = tmp_path / "merged"
     assert evaluate.main(["--combine", str(out), str(ga), "--out", str(merged)]) == 0
     rows_m, record_m, md_m = _read(merged)
@@ -97,7 +99,7 @@ def test_test_split_and_folder_of_tasks(tmp_path, capsys):
         ("ga", 2),
     }
     # Each source's command; run through evaluate.main from Python (as a script adding its designer does), that call.
-    ga_call = f"evaluate.main({[*ga_argv, '--budget', '2', '--out', str(ga)]!r}) in {Path(sys.argv[0]).name}"
+    ga_call = f"evaluate.main({[*ga_argv, '--budget', '2', '--out', str(ga)]!r}) in my_study.py"
     assert record_m["combined"][1] == ga_call and f"- `{ga_call}`" in md_m
     assert json.loads((ga / "results.json").read_text())["command"] == ga_call
     assert evaluate.main(["--combine", str(out), str(again), "--out", str(tmp_path / "dup")]) == 2

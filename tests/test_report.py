@@ -11,7 +11,7 @@ import pytest
 from moirs_gym.evaluator import evaluate
 from moirs_gym.kinematics import forward
 from moirs_gym.planning import verify
-from moirs_gym.report import torque_figure, torque_plot
+from moirs_gym.report import front_markdown, plan_summary, report_markdown, torque_figure, torque_plot
 from moirs_gym.task import TSL, Task
 from moirs_gym.urdf import as_chain
 
@@ -65,6 +65,12 @@ def test_nominal_lines_only_where_they_fit_and_the_legend_follows(plan):
     assert all(drawn == [] for drawn in lines)
     assert all("off-scale" in box for box in boxes)
 
+    # A torque over τ_nom (a path timed within τ_peak only) stays on the axes, with the τ_nom lines.
+    over = dataclasses.replace(plan, torque_nominal=list(peaks / 2.3))
+    legend, boxes, lines, limits = _figure(over)
+    for most, drawn, (lo, hi) in zip(peaks, lines, limits, strict=True):
+        assert drawn == pytest.approx([-most / 2.3, most / 2.3]) and lo < -most and most < hi
+
     # Mixed: joint 1 fits, the others do not; the legend names the line that joint 1's axis shows.
     mixed = dataclasses.replace(plan, torque_nominal=[2 * peaks[0], *(100 * peaks[1:])])
     legend, boxes, lines, limits = _figure(mixed)
@@ -100,3 +106,33 @@ def test_a_failed_verification_draws_no_path_between_the_tsls(tmp_path):
     img = np.asarray(Image.open(path_figure(as_chain(design), task, result, tmp_path / "path.png")).convert("RGB"))
     title = f"{result.composition} on {result.task}: NO PATH: {result.reason}"
     assert np.array_equal(img, render_scene(design, task, [np.asarray(q) for q in result.qs], 800, 600, title=title))
+
+
+def test_a_path_over_the_nominal_torques_says_so_in_every_verdict(plan):
+    """A path timed within τ_peak only (a static torque over τ_nom on it) is found, but not within the
+    ratings the evaluator holds the TSLs to: the one-line summary and report.md say so."""
+    assert plan.within_nominal and "within the nominal torques" in plan_summary(plan)
+    peaks = np.asarray(plan.max_torque)
+    over = dataclasses.replace(plan, torque_nominal=list(peaks / 2), within_nominal=False, max_torque_ratio=2.0)
+    line = plan_summary(over)
+    assert "path found" in line and "2.00: OVER the nominal torque on the path (within the peak torques only)" in line
+    n = len(plan.segments)
+    assert f"({n} segment{'s' * (n != 1)}, cycle time {plan.duration:.1f} s)" in line
+    beyond = dataclasses.replace(over, torque_peak=list(peaks / 1.5))
+    assert "(OVER the peak torques too)" in plan_summary(beyond)
+    chain = as_chain(ARM)
+    task = Task(
+        name="two poses",
+        tsls=tuple(TSL(tuple(map(float, p))) for p in forward(chain, np.array(plan.qs)).tool[:, :3, 3]),
+    )
+    e = evaluate(chain.design, task)
+    assert "**Result: path found, max |tau|/tau_nom 2.00: OVER the nominal torque" in report_markdown(
+        chain, task, over, e
+    )
+    row = {"dof": 3, "composition": ARM, "objective": 1.0, "verified": True, "reason": "", "cycle_time": 1.0}
+    row |= {"path_max_abs_torque": 3.0, "path_max_torque_ratio": 2.0, "path_within_nominal": False}
+    row |= {"designs_checked": 1, "pareto": True, "returned": True}
+    assert "2.00 (**over τ_nom**)" in front_markdown([row])
+    assert "(**over τ_nom**)" not in front_markdown(
+        [{**row, "path_max_torque_ratio": 0.9, "path_within_nominal": True}]
+    )
