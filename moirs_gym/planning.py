@@ -449,7 +449,8 @@ def time_optimal(
     (a straight line for two), within |q̇| ≤ v_max and |τ| ≤ tau_max, τ from ``dynamics`` (gravity,
     inertia and Coriolis terms all count).
 
-    Returns (t, q, qd, qdd, checks): the trajectory sampled every ``dt`` from ``t0``, and the spline at
+    Returns (t, q, qd, qdd, checks): the trajectory sampled every ``dt`` from ``t0`` and at toppra's grid
+    points, and the spline at
     most ``check_step`` apart in joint space (for the caller's collision check; empty if None); or
     None when toppra finds no parametrisation (a static torque over ``tau_max`` on the path).
 
@@ -496,7 +497,13 @@ def _time_optimal(waypoints, v_max, tau_max, dynamics, dt, t0, check_step, gridp
     if trajectory is None:
         return None
     duration = float(trajectory.duration)
-    t = np.linspace(0.0, duration, max(2, int(math.ceil(duration / dt)) + 1))
+    # Every dt, and at toppra's grid points too: its constraints hold there, and a grid interval shorter
+    # than dt (a hard stop) would otherwise go unsampled. Constant acceleration in s between them.
+    grid, sd = instance.problem_data.gridpoints, instance.problem_data.sd_vec
+    knots = np.concatenate([[0.0], np.cumsum(2.0 * np.diff(grid) / np.maximum(sd[:-1] + sd[1:], 1e-12))])
+    t = np.union1d(np.linspace(0.0, duration, max(2, int(math.ceil(duration / dt)) + 1)), knots * duration / knots[-1])
+    t = t[np.concatenate([np.diff(t) > 1e-9, [True]])]
+    t[-1] = duration
     q, qd, qdd = trajectory(t), trajectory(t, 1), trajectory(t, 2)
     q[0], q[-1], qd[0], qd[-1] = waypoints[0], waypoints[-1], 0.0, 0.0
     if check_step is None:

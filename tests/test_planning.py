@@ -140,7 +140,7 @@ def test_time_optimal_trajectory_within_speed_and_torque_limits_at_rest_at_the_t
     traj = result.trajectory
     (segment,) = result.segments
     assert segment.timing.startswith("toppra")
-    assert np.all(np.diff(traj.t) > 0)
+    assert np.all(np.diff(traj.t) > 0) and np.all(np.diff(traj.t) <= result.settings["dt"] + 1e-9)
     # toppra's constraints hold at its grid points; between them the samples may exceed by a hair.
     assert np.all(np.abs(traj.qd) <= chain.velocity_limit * 1.02)
     assert np.all(np.abs(traj.tau) <= chain.torque_nominal) and result.within_nominal
@@ -176,6 +176,9 @@ def test_toppra_on_a_case_path_is_faster_than_trapezoids_and_within_nominal_torq
     fast = verify(design, task, evaluation)
     assert fast.success and all(s.timing.startswith("toppra") for s in fast.segments)
     assert np.all(np.abs(fast.trajectory.tau) <= np.asarray(fast.torque_nominal)) and fast.within_nominal
+    # Torque-limited: toppra holds 0.95 τ_nom at its grid points, and those are sampled (every dt alone
+    # came within 3e-8 of it, and missed the grid's short intervals).
+    assert fast.max_torque_ratio == pytest.approx(0.95, abs=1e-9)
     # The trapezoids over the same waypoints (verify's defaults: full speed, 0.25 s to reach it).
     v = as_chain(design).velocity_limit
     trapezoids = sum(time_parametrise(np.asarray(s.waypoints), v, v / 0.25, dt=0.01)[5][-1] for s in fast.segments)
