@@ -19,7 +19,7 @@ from moirs_gym.bullet import pybullet as p
 from moirs_gym.geometry import Primitive
 from moirs_gym.jit import kernel
 from moirs_gym.kinematics import Chain, Frames, Part, RowTable, rpy_matrix
-from moirs_gym.task import MESH, Obstacle, Task
+from moirs_gym.task import BASE_DEPTH, MESH, Obstacle, Task
 
 FLOOR_THICKNESS = 0.1
 FLOOR_HALF_SIZE = 5.0
@@ -188,6 +188,7 @@ class Sim:
         self._shape_ids: dict[int, tuple[tuple, int]] = {}  # id(primitives) -> (primitives, shape)
         self._pool: dict[int, list[int]] = {}
         self._robots: dict[str, _Robot] = {}
+        self._sunk_cache: dict[tuple, tuple[float, float]] = {}  # Sim._sunk, for the current task
         self.obstacle_body: int | None = None
         self.floor_body: int | None = None  # one floor for every task that has one
         self.mesh_bodies: list[int] = []  # one static body per mesh obstacle (see _mesh_body)
@@ -211,6 +212,7 @@ class Sim:
         key = task.key()
         if key == self._task_key:
             return
+        self._sunk_cache = {}
         if self.obstacle_body is not None:
             self.client.removeBody(self.obstacle_body)
             self.obstacle_body = None
@@ -309,6 +311,31 @@ class Sim:
         self.client.changeDynamics(body, -1, collisionMargin=0.0)
         return body
 
+    def _sunk(self, robot: _Robot, poses: np.ndarray, reach: float) -> tuple[float, float]:
+        """How deep the first module's fixed parts (posed by ``poses``, (K, 4, 4)) are inside the obstacles and
+        the floor: the least distance under -BASE_DEPTH of each, else inf (they stand on them). The same for
+        every configuration of the task and for every design with the same fixed parts, so found once per
+        ``reach``, the query's threshold (PyBullet's penetration depths depend on it by ~0.5 mm)."""
+        if robot.sunk[0] == (self._task_key, reach):  # this robot's, for this task: the common case
+            return robot.sunk[1]
+        fixed = robot.fixed
+        key = (tuple(robot.shapes[k] for k in fixed), poses[list(fixed), :3, :].tobytes(), reach)
+        if key not in self._sunk_cache:
+            cid = self.client._client
+            targets = [*((t, False) for t in self._targets), *([((self.floor_body, -1), True)] if self.floor else [])]
+            depth = {False: np.inf, True: np.inf}
+            for k in fixed:
+                m, part = poses[k], robot.bodies[k]
+                quat = matrix_to_quaternion(m[:3, :3]).tolist()
+                p.resetBasePositionAndOrientation(part, m[:3, 3].tolist(), quat, cid)
+                for (body, link), is_floor in targets:
+                    for pt in p.getClosestPoints(part, body, reach, linkIndexB=link, physicsClientId=cid):
+                        if pt[8] < -BASE_DEPTH:
+                            depth[is_floor] = min(depth[is_floor], pt[8])
+            self._sunk_cache[key] = (depth[False], depth[True])
+        robot.sunk = ((self._task_key, reach), self._sunk_cache[key])
+        return robot.sunk[1]
+
     # -- robot parts -----------------------------------------------------------------------------
     def _shape(self, prims: tuple[Primitive, ...]) -> int:
         if prims not in self._shapes:
@@ -325,7 +352,7 @@ class Sim:
         if robot is not None:
             return robot
         taken: dict[int, int] = {}  # shape -> bodies of it taken by this chain
-        bodies = []
+        bodies, shapes = [], []
         for part in chain.parts:
             # Shapes by the primitives' identity first: hashing them costs more than the rest of a design's set-up.
             hit = self._shape_ids.get(id(part.primitives))
@@ -338,8 +365,10 @@ class Sim:
                 pool.append(self.client.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape))
             taken[shape] = i + 1
             bodies.append(pool[i])
+            shapes.append(shape)
         joints, hulls, (spheres, sphere_count), (primitives, primitive_count) = _ROBOT_ROWS.of(chain.parts)
-        robot = _Robot(bodies, joints, spheres, sphere_count, primitives, primitive_count, hulls)
+        fixed = tuple(np.flatnonzero(joints[:, 0] < 0).tolist())
+        robot = _Robot(bodies, joints, spheres, sphere_count, primitives, primitive_count, hulls, tuple(shapes), fixed)
         if len(self._robots) > 256:
             self._robots.clear()
         if len(self._shape_ids) > 4096:
@@ -350,7 +379,9 @@ class Sim:
     def clearance(self, chain: Chain, frames: Frames, cap: float, stop_below: float | None = None) -> Clearance:
         """Distances of every configuration in ``frames`` (batch of shape (B,)), each capped at ``cap``.
 
-        The first module's fixed parts sit on the floor and are not checked against it. With
+        The first module's fixed parts never move: they stand on the floor, a table or a wall, so they
+        count against the floor and the obstacles only where they are inside one (deeper than
+        :data:`~moirs_gym.task.BASE_DEPTH`), not within the safety margin of it (:meth:`_sunk`). With
         ``stop_below`` (a yes/no check, e.g. against the safety margin) only distances under it are
         resolved and a configuration's checks stop at the first one: a configuration that passes
         reports ``stop_below`` everywhere, one that fails an upper bound of its distances.
@@ -392,6 +423,7 @@ class Sim:
         positions = poses[:, :, :3, 3]
         bodies, floor = robot.bodies, len(self._targets)  # the floor's target comes after the others
         targets = [*self._targets, (self.floor_body, -1)]
+        sunk_obs, sunk_floor = self._sunk(robot, poses[0], reach) if batch else (reach, reach)
         closest, place = p.getClosestPoints, p.resetBasePositionAndOrientation
         full = stop_below is None
         stop = -np.inf if full else stop_below
@@ -399,7 +431,8 @@ class Sim:
         posed = [-1] * len(bodies)  # the configuration each part's body was last posed for
         for b in range(batch):
             at, turn = positions[b], quats[b]
-            d_obs = d_floor = lowest = reach
+            d_obs, d_floor = min(reach, sunk_obs), min(reach, sunk_floor)
+            lowest = min(d_obs, d_floor)
             part = -1
             for j in range(near_start[b], near_start[b + 1]):
                 k, t = near[j]
@@ -586,8 +619,10 @@ def _broad_phase(
         for k in range(n_k):
             m = poses[b, k]
             for t in range(n_t + 1):
-                if t == n_t:  # the floor, for a part that moves: its primitives' lowest point is their distance
-                    if not floor or joints[k, 0] < 0:
+                if joints[k, 0] < 0:  # a fixed part, which stands on what it touches: Sim._sunk
+                    continue
+                if t == n_t:  # the floor: its primitives' lowest point is their distance
+                    if not floor:
                         continue
                     bound = np.inf
                     for q in range(p_count[k]):
@@ -752,6 +787,9 @@ class _Robot:
     primitives: np.ndarray  # (K, P, 7) PartGeometry.primitives likewise
     primitive_count: np.ndarray  # (K,)
     hulls: np.ndarray  # (K, 4) PartGeometry.hull of each part
+    shapes: tuple[int, ...] = ()  # each part's collision shape
+    fixed: tuple[int, ...] = ()  # the parts that never move: the first module's fixed parts (Sim._sunk)
+    sunk: tuple[tuple, tuple[float, float]] = ((), (0.0, 0.0))  # ((task key, reach), Sim._sunk's answer)
 
 
 @kernel

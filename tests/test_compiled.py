@@ -14,7 +14,7 @@ from moirs_gym.design import random_design
 from moirs_gym.ik import IKResult
 from moirs_gym.kinematics import build_chain, forward, gravity_torques, rot_x, rot_z, rpy_matrix
 from moirs_gym.sim import Sim, matrix_to_quaternion
-from moirs_gym.task import task_from_dict
+from moirs_gym.task import BASE_DEPTH, task_from_dict
 
 
 def _half_turns(rng: np.random.Generator, count: int) -> np.ndarray:
@@ -115,14 +115,16 @@ def _brute_force(sim: Sim, chain, poses: np.ndarray, reach: float) -> np.ndarray
             )
         obstacles = [body for body in (sim.obstacle_body, *sim.mesh_bodies) if body is not None]
         for k, part in enumerate(chain.parts):
+            # The first module's fixed parts stand on the floor, a table or a wall: they count only inside one.
+            counts = (lambda d: True) if part.moves_with >= 0 else (lambda d: d < -BASE_DEPTH)
             for body in obstacles:  # every link of each
                 for pt in pybullet.getClosestPoints(robot.bodies[k], body, reach, physicsClientId=sim.client._client):
-                    out[b, 0] = min(out[b, 0], pt[8])
-            if sim.floor and part.moves_with >= 0:  # the first module's fixed parts stand on the floor
+                    out[b, 0] = min(out[b, 0], pt[8]) if counts(pt[8]) else out[b, 0]
+            if sim.floor:
                 for pt in pybullet.getClosestPoints(
                     robot.bodies[k], sim.floor_body, reach, physicsClientId=sim.client._client
                 ):
-                    out[b, 1] = min(out[b, 1], pt[8])
+                    out[b, 1] = min(out[b, 1], pt[8]) if counts(pt[8]) else out[b, 1]
         for a, c in _reference_pairs(chain):
             for pt in pybullet.getClosestPoints(
                 robot.bodies[a], robot.bodies[c], reach, physicsClientId=sim.client._client

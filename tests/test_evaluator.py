@@ -95,28 +95,33 @@ def _link_graph(model: yourdfpy.URDF) -> dict:
     return {"body": body, "parent_joint": parent_joint}
 
 
+def _quaternion(rot: np.ndarray) -> list[float]:
+    """(x, y, z, w) of a rotation matrix (pybullet's Euler helper uses another order than ours)."""
+    w = np.sqrt(max(0.0, 1 + np.trace(rot))) / 2
+    return [(rot[2, 1] - rot[1, 2]) / (4 * w), (rot[0, 2] - rot[2, 0]) / (4 * w), (rot[1, 0] - rot[0, 1]) / (4 * w), w]
+
+
 def _fresh_distances(urdf, q, task, cap):
     """Obstacle, floor and self distances from a new PyBullet client loading the URDF (independent of sim.py)."""
     with capture_c_output():
         c = BulletClient(connection_mode=pybullet.DIRECT)
     try:
         c.setPhysicsEngineParameter(enableFileCaching=0)
-        robot = c.loadURDF(str(urdf), useFixedBase=True, flags=pybullet.URDF_USE_IMPLICIT_CYLINDER)
+        base = task.base_matrix()
+        robot = c.loadURDF(
+            str(urdf),
+            basePosition=base[:3, 3].tolist(),
+            baseOrientation=_quaternion(base[:3, :3]),
+            useFixedBase=True,
+            flags=pybullet.URDF_USE_IMPLICIT_CYLINDER,
+        )
         revolute = [j for j in range(c.getNumJoints(robot)) if c.getJointInfo(robot, j)[2] == pybullet.JOINT_REVOLUTE]
         for j, v in zip(revolute, q, strict=True):
             c.resetJointState(robot, j, v)
         obstacles = []
         for o in task.obstacles:
             shape = c.createCollisionShape(pybullet.GEOM_BOX, halfExtents=[s / 2 for s in o.size])
-            rot = rpy_matrix(np.radians(o.rpy_deg))
-            # A quaternion from the XYZ rotation matrix (pybullet's Euler helper uses another order).
-            w = np.sqrt(max(0.0, 1 + np.trace(rot))) / 2
-            quat = [
-                (rot[2, 1] - rot[1, 2]) / (4 * w),
-                (rot[0, 2] - rot[2, 0]) / (4 * w),
-                (rot[1, 0] - rot[0, 1]) / (4 * w),
-                w,
-            ]
+            quat = _quaternion(rpy_matrix(np.radians(o.rpy_deg)))
             obstacles.append(c.createMultiBody(0, shape, basePosition=o.center, baseOrientation=quat))
         floor = c.createMultiBody(
             0, c.createCollisionShape(pybullet.GEOM_BOX, halfExtents=[5, 5, 0.05]), basePosition=[0, 0, -0.05]
@@ -127,12 +132,13 @@ def _fresh_distances(urdf, q, task, cap):
         parts = [n for n in names if n.startswith("m") and "_flange" not in n and model.link_map[n].collisions]
         d_obs = d_floor = d_self = cap
         for n in parts:
+            # The first module's fixed parts stand on the floor, a table or a wall: they count only inside.
+            counts = (lambda d: d < -0.001) if graph["body"][n] == "base" else (lambda d: True)
             for ob in obstacles:
                 for pt in c.getClosestPoints(robot, ob, cap, linkIndexA=names[n]):
-                    d_obs = min(d_obs, pt[8])
-            if graph["body"][n] != "base":  # the first module's fixed parts stand on the floor
-                for pt in c.getClosestPoints(robot, floor, cap, linkIndexA=names[n]):
-                    d_floor = min(d_floor, pt[8])
+                    d_obs = min(d_obs, pt[8]) if counts(pt[8]) else d_obs
+            for pt in c.getClosestPoints(robot, floor, cap, linkIndexA=names[n]):
+                d_floor = min(d_floor, pt[8]) if counts(pt[8]) else d_floor
         joints = {j.name: j for j in model.robot.joints}
         for a, b in itertools.combinations(parts, 2):
             ba, bb = graph["body"][a], graph["body"][b]
@@ -159,6 +165,45 @@ def test_distances_match_a_fresh_pybullet_client(evaluated):
             assert t.collision_free == (min(d_obs, d_floor, d_self) >= task.safety_margin)
             compared += min(d_obs, d_floor, d_self) < e.distance_cap
     assert compared > 5  # enough configurations actually near something
+
+
+# A base on a table top, on a wall, and lying in the floor: the first module touches the first two (no
+# collision: it stands on them) and is 45 mm inside the last (a collision wherever the arm reaches).
+STANDING = {
+    "table": {"base": {"position": [0, 0, 0.3]}, "obstacles": [{"center": [0, 0, 0.15], "size": [0.6, 0.6, 0.3]}]},
+    "wall": {
+        "base": {"position": [0, 0, 0.6], "rpy_deg": [0, 90, 0]},
+        "obstacles": [{"center": [-0.05, 0, 0.6], "size": [0.1, 1.0, 1.2]}],
+    },
+    "in the floor": {"base": {"position": [0, 0, 0], "rpy_deg": [0, 90, 0]}, "obstacles": []},
+}
+
+
+@pytest.mark.parametrize("where", list(STANDING))
+def test_the_first_module_stands_on_a_table_or_wall_but_not_in_the_floor(where, tmp_path):
+    d = STANDING[where]
+    at = np.asarray(d["base"]["position"], dtype=float)
+    obstacles = [{"type": "box", **o} for o in d["obstacles"]]
+    rng = np.random.default_rng(3)
+    tsls = [{"position": (at + rng.uniform([0.15, -0.3, 0.1], [0.45, 0.3, 0.4])).tolist()} for _ in range(3)]
+    if where == "wall":  # in front of the wall, which faces +x
+        tsls = [{"position": [0.3, float(y), 0.6 + float(z)]} for y, z in rng.uniform(-0.3, 0.3, (3, 2))]
+    task = task_from_dict({"name": where, "base": d["base"], "tsls": tsls, "obstacles": obstacles})
+    solved = []
+    for i in range(6):
+        design = random_design(rng, dof=int(rng.integers(3, 7)))
+        e = evaluate(design, task)
+        urdf = write_urdf(design, tmp_path / f"r{i}", filename=f"robot_{i}.urdf")
+        for t in (t for t in e.tsls if t.reached):
+            d_obs, d_floor, d_self = _fresh_distances(urdf, t.q, task, e.distance_cap)
+            assert t.min_obstacle_distance == pytest.approx(d_obs, abs=2e-4)
+            assert t.min_floor_distance == pytest.approx(d_floor, abs=2e-4)
+            solved.append(t)
+    assert len(solved) >= 3
+    if where == "in the floor":  # the base block is inside the ground at every solution
+        assert all(t.min_floor_distance < -0.04 and not t.collision_free for t in solved)
+    else:  # touching its table or wall is no collision (it made every solution one)
+        assert any(t.min_obstacle_distance > task.safety_margin for t in solved)
 
 
 def _gravity_from_urdf(model: yourdfpy.URDF, q: list[float]) -> np.ndarray:
