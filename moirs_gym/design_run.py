@@ -735,6 +735,7 @@ def finish_run(
             params = {**params, "design_seed": result.found_by.get(chosen.design, params["design_seed"])}
         result = dataclasses.replace(result, design=chosen.design, evaluation=chosen.evaluation, params=params)
     selection = {"prefer": prefer, "min_dof_factor": min_dof_factor}
+    made = {**design_json(result, workers)["run"], "prefer": prefer}  # for report.md
     with claim.staged() as stage:
         verification = {"status": status, **selection, "tried": tried}
         write_outputs(result, task, stage, workers, verification, front, chosen)
@@ -750,10 +751,11 @@ def finish_run(
                 front=rows,
                 runs=result.params.get("runs"),
                 design_seed=result.params.get("design_seed"),
+                run=made,
             )
         elif verify and not result.feasible:  # what failed where, in place of the path check
             text = infeasible_markdown(
-                result.evaluation, task, result.params.get("runs"), result.params.get("design_seed")
+                result.evaluation, task, result.params.get("runs"), result.params.get("design_seed"), made
             )
             write_atomic(Path(stage) / "report.md", text)
     return RunOutcome(claim.path, result, status, tried, front, chosen, prefer, min_dof_factor)

@@ -104,8 +104,9 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
         f"**Result: {'path found, ' + torque_verdict(result) if result.success else 'FAILED, ' + result.reason}**",
         "",
         "What was checked:",
-        f"- the evaluator's solutions at the {len(task.tsls)} TSLs (seed {result.seed}): feasible = "
-        f"{evaluation.feasible} ({', '.join(f'{k} {v}' for k, v in evaluation.constraints.items())});",
+        f"- the evaluator's solutions at the {len(task.tsls)} TSLs (task-space locations; IK seed {result.seed}): "
+        f"{'feasible' if evaluation.feasible else 'NOT feasible'} "
+        f"({', '.join(f'{k} ' + ('ok' if v else 'FAILS') for k, v in evaluation.constraints.items())});",
         f"- RRT-Connect (OMPL) in joint space between consecutive TSL solutions, a budget of "
         f"{s['planning_checks']} validity checks per segment (a safety net of {s['time_limit']:g} s); "
         f"a state is valid when the robot keeps δ = {s['safety_margin']:g} m from the obstacles, the floor and "
@@ -163,13 +164,14 @@ def write_verification(
     front: list[dict] | None = None,
     runs: list[dict] | None = None,
     design_seed: int | None = None,
+    run: dict | None = None,
 ) -> dict:
     """Write path.json, torques.png (when a path exists), path.png and report.md into ``out_dir``.
 
     A design run adds ``front`` (its best design per DoF, the rows of design.json's ``front``) and
     ``tried`` (every design whose path it checked), listed in report.md; one of several runs
     (``--runs``) adds ``runs`` (design.json's ``run.params.runs``) and the ``design_seed`` that found
-    the design.
+    the design; ``run``: design.json's ``run`` object with the run's ``prefer``, for how it was made.
     """
     out = Path(out_dir)
     files = {"path.json": write_atomic(out / "path.json", json.dumps(result.to_dict(), indent=1) + "\n")}
@@ -179,6 +181,7 @@ def write_verification(
     text = report_markdown(chain, task, result, evaluation)
     text += (front_markdown(front) if front else "") + (tried_markdown(tried) if tried else "")
     text += runs_markdown(runs, design_seed) if runs else ""
+    text += run_markdown(run) if run else ""
     files["report.md"] = write_atomic(out / "report.md", text)
     return files
 
@@ -203,7 +206,9 @@ def failing_tsls(evaluation) -> str:
     return ", ".join(parts)
 
 
-def infeasible_markdown(evaluation, task: Task, runs: list[dict] | None = None, design_seed: int | None = None) -> str:
+def infeasible_markdown(
+    evaluation, task: Task, runs: list[dict] | None = None, design_seed: int | None = None, run: dict | None = None
+) -> str:
     """report.md of a run that found no feasible design: its best design and, per TSL, what failed there."""
     e = evaluation
     lines = [
@@ -227,7 +232,7 @@ def infeasible_markdown(evaluation, task: Task, runs: list[dict] | None = None, 
         f"missed by little, or a collision, may yield to a larger `--budget` or more `--runs`.",
     ]
     text = "\n".join(lines) + "\n"
-    return text + (runs_markdown(runs, design_seed) if runs else "")
+    return text + (runs_markdown(runs, design_seed) if runs else "") + (run_markdown(run) if run else "")
 
 
 def runs_markdown(runs: list[dict], design_seed: int | None) -> str:
@@ -238,6 +243,23 @@ def runs_markdown(runs: list[dict], design_seed: int | None) -> str:
         objective = _cell(r["objective"]) if r["feasible"] else "infeasible"
         lines.append(f"| {r['seed']} | {r['composition']} | {objective} | {r['evaluations']} |")
     return "\n".join(lines) + "\n"
+
+
+def run_markdown(run: dict) -> str:
+    """How a design run was made (a section of report.md, from design.json's ``run`` object and ``prefer``)."""
+    surrogate = (run.get("params") or {}).get("surrogate")
+    items = [
+        f"designer `{run['agent']}`, seed {run['seed']} (`--seed`), budget {run['budget']} evaluations "
+        f"({run['evaluations']} used, {run['seconds']:.1f} s of search; the path checks come on top)",
+        f"screened by the surrogate `{Path(surrogate).name}`" if surrogate else "no surrogate screen",
+    ]
+    if run.get("prefer"):
+        items.append(f"returned by `--prefer {run['prefer']}` among the verified designs")
+    items.append(
+        f"moirs-gym {run['moirs_gym']}; the objective is the sum over joints of each joint's rms static torque "
+        "over the TSLs [Nm]; every setting is in `design.json` (`run`)"
+    )
+    return "\n## How this design was made\n\n" + "".join(f"- {item}\n" for item in items)
 
 
 def _cell(x, digits: int = 3) -> str:

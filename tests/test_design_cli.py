@@ -67,6 +67,13 @@ def _assert_complete(out: Path, agent: str, budget: int) -> dict:
             assert img.size[0] > 100 and img.size[1] > 100
     assert (out / "robot" / "package.xml").is_file()
     assert (out / "robot" / "urdf" / "moirs_robot.urdf").is_file()
+    if (out / "report.md").exists():  # how the design was made, with the designer's seed, not the IK seed
+        report = (out / "report.md").read_text()
+        run = design["run"]
+        made = f"- designer `{agent}`, seed {run['seed']} (`--seed`), budget {budget} evaluations"
+        made += f" ({run['evaluations']} used"
+        assert "## How this design was made" in report and made in report, report
+        assert f"moirs-gym {run['moirs_gym']}" in report
     return design
 
 
