@@ -110,7 +110,7 @@ def tables(out: Path, cases: list, seeds: list[int], meta: dict) -> str:
         recs = [(s, r) for s, r in recs if r is not None]
         found[case.key] = recs
         verified = [r for _, r in recs if r["verification"]["status"] == "verified"]
-        rated = [r for r in verified if next(f for f in r["front"] if f["returned"])["max_torque_ratio"] <= 1.0]
+        rated = [r for r in verified if next(f for f in r["front"] if f["returned"])["path_within_nominal"]]
         least = [min((f["dof"] for f in r["front"] if f["verified"]), default=None) for _, r in recs]
         pick = [min_dof_choice(r["front"]) for _, r in recs]
         seconds = [meta[_name(case.key, s)]["seconds"] for s, _ in recs if _name(case.key, s) in meta]

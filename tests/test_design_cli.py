@@ -315,3 +315,21 @@ def test_design_refuses_a_base_inside_an_obstacle_but_not_one_standing_on_it(tmp
     err = capsys.readouterr().err
     assert "error: base.position: [0.0, 0.0, 0.8] lies inside obstacles[0] (a box)" in err, err
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_the_case_study_script_runs_a_case_and_tabulates_it(tmp_path):
+    """scripts/design_study.py: one real default design run of I-A, then its tables from the run's design.json."""
+    out = tmp_path / "study"
+    script = Path(__file__).resolve().parents[1] / "scripts" / "design_study.py"
+    argv = [sys.executable, str(script), "--seeds", "1", "--cases", "I-A", "--out", str(out)]
+    run = subprocess.run(argv, capture_output=True, text=True, timeout=1800)
+    assert run.returncode == 0, run.stderr[-2000:]
+    record = json.loads((out / "runs" / "I-A-seed0" / "design.json").read_text())
+    table = (out / "study.md").read_text()
+    row = next(line for line in table.splitlines() if line.startswith("| I-A |"))
+    verified = record["verification"]["status"] == "verified"
+    returned = next(f for f in record["front"] if f["returned"])
+    rated = int(verified and bool(returned["path_within_nominal"]))
+    assert f"| {int(verified)}/1 | {rated}/{int(verified)} |" in row, row
+    assert f"`{record['composition']}` ({record['dof']})" in row
