@@ -371,6 +371,9 @@ def plot_convergence(
         if 1 < len(runs) <= 10 or marked:  # more runs would crowd the plot: the title names the seeds
             ax.legend(fontsize=7, loc="upper right")
         ax.set_xlabel("generation")
+        from matplotlib.ticker import MaxNLocator
+
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax2 = ax.twinx()
         # With several runs: the DoF of run `seed`'s best design, dashed in its colour.
         seed = seed if seed in runs else next(iter(runs))
@@ -378,7 +381,7 @@ def plot_convergence(
         color, style = ("tab:orange", "-") if len(runs) == 1 else (f"C{k % 10}", "--")
         gens = [r["generation"] for r in best]
         ax2.step(gens, [r["best_dof"] for r in best], style, where="post", color=color)
-        label = "DoF of the best design" + ("" if len(runs) == 1 else f" of seed {seed} (dashed)")
+        label = "DoF of the search's best" + ("" if len(runs) == 1 else f" of seed {seed} (dashed)")
         ax2.set_ylabel(label, color=color)
         ax2.set_ylim(1.5, 6.5)
         ax2.set_yticks(range(2, 7))
@@ -400,6 +403,12 @@ def write_pareto(front: list[FrontEntry], chosen: FrontEntry | None, path: Path)
             w.writerow({k: "" if row[k] is None else row[k] for k in PARETO_COLUMNS})
 
 
+def _minor_label(value: float, _position) -> str:
+    """A log axis's minor label at 2, 3 and 5 of each decade only (at every one they crowd: 0.9 by 1)."""
+    leading = round(value / 10 ** np.floor(np.log10(value))) if value > 0 else 0
+    return f"{value:g}" if leading in (2, 3, 5) else ""
+
+
 def plot_pareto(result: DesignResult, front: list[FrontEntry], chosen: FrontEntry | None, path: Path, title: str):
     """pareto.png: the run's feasible designs (objective against DoF), each DoF's best checked one, the front."""
     import matplotlib
@@ -414,7 +423,8 @@ def plot_pareto(result: DesignResult, front: list[FrontEntry], chosen: FrontEntr
             objectives = [obj for _, obj in designs]
             x = n + jitter.uniform(-0.12, 0.12, len(objectives))
             ax.scatter(x, objectives, s=9, color="0.7", zorder=1)
-        ax.scatter([], [], s=9, color="0.7", label=f"feasible designs (the {RANKED} best of each DoF)")
+        if sum(map(len, result.ranked_by_dof.values())) > len(front):  # some grey dot shows beside the marks
+            ax.scatter([], [], s=9, color="0.7", label=f"feasible designs (the {RANKED} best of each DoF)")
         marks = {
             None: ("s", "tab:blue", "best of its DoF (path not checked)"),
             True: ("o", "tab:green", "best of its DoF with a verified path"),
@@ -434,15 +444,22 @@ def plot_pareto(result: DesignResult, front: list[FrontEntry], chosen: FrontEntr
                     label=label,
                 )
         pareto = [f for f in front if f.pareto]
-        if pareto:
-            ax.plot([f.dof for f in pareto], [f.objective for f in pareto], "-", color="tab:green", lw=1.2, zorder=2)
+        if len(pareto) > 1:  # a line
+            ax.plot(
+                [f.dof for f in pareto], [f.objective for f in pareto], "-", color="tab:green", lw=1.2, zorder=2,
+                label="Pareto front: no design of fewer DoF is as light",
+            )  # fmt: skip
         if chosen is not None:
             ax.scatter(
                 [chosen.dof], [chosen.objective], s=260, facecolor="none", edgecolor="k", lw=1.5, zorder=4,
                 label=f"returned: {chosen.design.format()}",
             )  # fmt: skip
-        for f in front:
-            ax.annotate(f.design.format(), (f.dof, f.objective), textcoords="offset points", xytext=(6, 4), fontsize=6)
+        for f in front:  # the 6-DoF labels to the left, inside the axes
+            right = f.dof < 6
+            ax.annotate(
+                f.design.format(), (f.dof, f.objective), textcoords="offset points", xytext=(6 if right else -6, 4),
+                ha="left" if right else "right", fontsize=6,
+            )  # fmt: skip
         if not result.ranked_by_dof:
             ax.text(0.5, 0.5, "no feasible design", transform=ax.transAxes, ha="center", va="center")
         ax.set_xlabel("DoF")
@@ -450,11 +467,11 @@ def plot_pareto(result: DesignResult, front: list[FrontEntry], chosen: FrontEntr
         ax.set_xlim(1.5, 6.9)
         ax.set_ylabel("objective: sum of rms joint torques [Nm]")
         if result.ranked_by_dof:
-            from matplotlib.ticker import FormatStrFormatter
+            from matplotlib.ticker import FormatStrFormatter, FuncFormatter
 
             ax.set_yscale("log")
-            for axis in (ax.yaxis.set_major_formatter, ax.yaxis.set_minor_formatter):
-                axis(FormatStrFormatter("%g"))
+            ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
+            ax.yaxis.set_minor_formatter(FuncFormatter(_minor_label))
         ax.set_title(title, fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="best")
@@ -493,7 +510,7 @@ def write_outputs(
     plot_convergence(
         result.history,
         folder / "convergence.png",
-        f"{result.agent} on {task.name} ({seeds}): {e.composition}, {status}",
+        f"{result.agent} on {task.name} ({seeds}), returned: {e.composition}, {status}",
         result.params.get("design_seed"),
         e.objective if e.feasible else None,
     )
