@@ -64,13 +64,21 @@ from moirs_gym.backends import WorkerDied
 from moirs_gym.errors import EXIT_INPUT, EXIT_INTERRUPTED, InputError, one_line, program_name, run_main
 from moirs_gym.files import write_atomic
 from moirs_gym.jit import warm_up
-from moirs_gym.outdir import claim_output, out_path
+from moirs_gym.outdir import LOCK, MANIFEST, claim_output, out_path
 
 TOOL = "train.py"  # the tool --out manifests record, whichever name ran it
 PROG = program_name(TOOL, "moirs-gym-train")  # the name in messages: the one the user typed
 EVAL_COLUMNS = ("timesteps", "success_rate", "mean_objective", "mean_reward", "mean_dof", "mean_score", "seconds")
-# what a run writes (its manifest)
-RUN_FILES = ("model.policy.zip", "config.yaml", "eval.csv", "learning_curve.png", "checkpoints/", "tb/", "pretrain.csv")
+# What a run writes, its manifest's entries (patterns: checkpoints, SB3's TensorBoard logs): a user's file is foreign
+RUN_FILES = (
+    "model.policy.zip",
+    "config.yaml",
+    "eval.csv",
+    "learning_curve.png",
+    f"checkpoints/ppo_*_steps{policy_file.SUFFIX}",
+    "tb/ppo_*/events.out.tfevents.*",
+    "pretrain.csv",
+)
 PRETRAIN_COLUMNS = ("epoch", "loss", "log_likelihood", "accuracy")
 MAX_SEEDS = 100  # runs of one --seeds
 
@@ -141,6 +149,8 @@ def check_args(args: argparse.Namespace) -> None:
         check_source(config["pretrain"], args.env)
     if args.trust_model and args.resume is None:
         raise UsageError("--trust-model lets --resume be a stable-baselines3 zip: it needs --resume")
+    if args.overwrite and args.resume is not None:  # --overwrite would delete the run, checkpoint and all
+        raise UsageError("--overwrite replaces a run and --resume continues it: give one of them")
     if args.resume is not None:
         args.resume = limits.readable_file(args.resume, "--resume")
         check_resume(args.resume, args.config, args.trust_model, args.env, args.timesteps, args.seed)
@@ -571,7 +581,8 @@ def train_seeds(args: argparse.Namespace) -> list[Path]:
                 f"--n-envs {args.n_envs}: more than the {largest} CPUs of the Ray cluster's largest node; add "
                 "--force-workers to insist"
             )
-    owns = [f"{seed_folder(Path(), s).name}/" for s in args.seeds]
+    # Each seed folder's own files (its manifest and lock, and what a run writes), not the whole folder.
+    owns = [f"{seed_folder(Path(), s).name}/{f}" for s in args.seeds for f in (*RUN_FILES, MANIFEST, LOCK)]
     with claim_output(args.out, TOOL, overwrite=args.overwrite, staged=False, owns=owns) as claim:
         runs = []
         for s in args.seeds:  # absolute paths: a Ray worker may start in another folder

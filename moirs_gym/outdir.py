@@ -19,6 +19,7 @@ The rule: a command writes into ``--out`` only what it owns, and deletes nothing
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import glob
 import json
 import os
@@ -38,7 +39,7 @@ from moirs_gym.files import try_lock, write_atomic
 MANIFEST = ".moirs-gym.json"
 LOCK = ".moirs-gym.lock"
 _UNLOCKED_GRACE = 60.0  # seconds: a staging folder without its lock yet is a run starting, unless older
-_DEBRIS = re.compile(r"^\.(.+)\.[^./]+\.tmp$")  # write_atomic's temp file of NAME, left by a killed write
+_DEBRIS = re.compile(r"^\.(.+)\.[a-z0-9_]{8}\.tmp$")  # write_atomic's (mkstemp's) temp file of NAME: a killed write
 
 
 class OutputError(InputError):
@@ -69,26 +70,44 @@ def read_manifest(folder: Path) -> dict | None:
 
 
 def _owned(manifest: dict) -> tuple[set[str], tuple[str, ...]]:
-    """The paths a manifest owns, and its owned subtrees (an entry ending in ``/``)."""
+    """The paths a manifest owns, and its owned subtrees (an entry ending in ``/``, as older manifests have).
+
+    An entry with a ``*`` is a pattern, one ``fnmatch`` per path component (``checkpoints/ppo_*.zip``): the
+    files a run may write there, so that a file of the user's beside them is not taken for one (:func:`_foreign`).
+    """
     names = [str(f) for f in manifest["files"]]
-    owned = {MANIFEST, LOCK} | {n.rstrip("/") for n in names}
+    owned = {MANIFEST, LOCK} | {n.rstrip("/") for n in names if "*" not in n}
     for n in names:  # the folders that hold owned files
         parts = Path(n).parts
-        owned |= {"/".join(parts[: i + 1]) for i in range(len(parts) - 1)}
+        owned |= {"/".join(parts[: i + 1]) for i in range(len(parts) - 1) if "*" not in "".join(parts[: i + 1])}
     return owned, tuple(n for n in names if n.endswith("/"))
 
 
-def _debris(path: str, owned: set[str]) -> bool:
+def _patterned(path: str, manifest: dict) -> bool:
+    """Whether ``path`` (or a folder of it) matches one of the manifest's ``*`` patterns, component by component."""
+    parts = path.split("/")
+    for pattern in (str(f).split("/") for f in manifest["files"] if "*" in str(f)):
+        if len(parts) <= len(pattern) and all(map(fnmatch.fnmatchcase, parts, pattern)):
+            return True
+    return False
+
+
+def _debris(path: str, owned: set[str], manifest: dict) -> bool:
     """Whether ``path`` is the temp file of an owned file (left by a write that was killed)."""
     folder, _, name = path.rpartition("/")
     match = _DEBRIS.match(name)
-    return bool(match) and "/".join(filter(None, (folder, match.group(1)))) in owned
+    target = "/".join(filter(None, (folder, match.group(1)))) if match else ""
+    return bool(match) and (target in owned or _patterned(target, manifest))
 
 
 def _foreign(folder: Path, manifest: dict) -> list[str]:
     """Paths below ``folder`` that the manifest does not own."""
     owned, trees = _owned(manifest)
-    return sorted(p for p in _listing(folder) if p not in owned and not p.startswith(trees) and not _debris(p, owned))
+
+    def mine(p: str) -> bool:
+        return p in owned or p.startswith(trees) or _patterned(p, manifest) or _debris(p, owned, manifest)
+
+    return sorted(p for p in _listing(folder) if not mine(p))
 
 
 def _content(folder: Path) -> set[str]:
@@ -119,7 +138,7 @@ def _remove_old(old: Path) -> None:
     old.rmdir()
 
 
-def _check_path(out_arg: str | Path, flag: str, staged: bool) -> Path:
+def _check_path(out_arg: str | Path, flag: str) -> Path:
     text = str(out_arg)
     if not text.strip():
         raise OutputError(f"{flag} {text!r}: empty path (an unset variable?); name a folder")
@@ -132,7 +151,7 @@ def _check_path(out_arg: str | Path, flag: str, staged: bool) -> Path:
     if home != "~" and out == Path(os.path.realpath(home)):  # even an empty one: no run's files at its top
         raise OutputError(f"{flag} {text}: is your home folder; name a new sub-folder")
     cwd = Path.cwd()
-    if staged and (out == cwd or out in cwd.parents):
+    if out == cwd or out in cwd.parents:
         raise OutputError(f"{flag} {text}: is the current folder or holds it; name a new sub-folder")
     return out
 
@@ -213,6 +232,7 @@ class OutputClaim:
                     f"{self.flag} {out}: files appeared in it during the run; not replacing them "
                     f"(this run's outputs are kept in {kept})"
                 )
+            _copy_access(out, stage)
             old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
             out.rename(old)
             stage.rename(out)
@@ -232,6 +252,18 @@ class OutputClaim:
         self._fds.clear()
 
 
+def _copy_access(folder: Path, onto: Path) -> None:
+    """Give ``onto`` the permission bits and group of ``folder``, which it replaces (a folder set up for a
+    group, setgid included, stays so); a group this user may not give is left as it is. ACLs are not copied."""
+    st = folder.stat()
+    os.chmod(onto, st.st_mode & 0o7777)
+    try:
+        os.chown(onto, -1, st.st_gid)
+        os.chmod(onto, st.st_mode & 0o7777)  # chown clears setgid for a non-root user: set it again
+    except PermissionError:
+        pass
+
+
 def _version() -> str:
     from moirs_gym import __version__
 
@@ -241,7 +273,8 @@ def _version() -> str:
 def _clear_leftovers(out: Path, flag: str, out_arg) -> None:
     """Remove what killed runs into ``out`` left beside it; refuse if a run into it is still going."""
     pattern = glob.escape(out.name)
-    for stage in out.parent.glob(f".{pattern}.tmp-*"):
+    ours = re.compile(rf"^\.{re.escape(out.name)}\.(tmp-\d+|old)-[0-9a-f]{{8}}$")  # as claim_output names them
+    for stage in (s for s in out.parent.glob(f".{pattern}.tmp-*") if ours.match(s.name)):
         lock = stage / LOCK
         if not lock.exists():
             if _age(stage) < _UNLOCKED_GRACE:
@@ -254,7 +287,8 @@ def _clear_leftovers(out: Path, flag: str, out_arg) -> None:
         shutil.rmtree(stage, ignore_errors=True)  # left by a killed run
         os.close(fd)
     for old in out.parent.glob(f".{pattern}.old-*"):  # a run killed while replacing an earlier one
-        if read_manifest(old) is None:
+        manifest = read_manifest(old)
+        if not ours.match(old.name) or manifest is None or _foreign(old, manifest):
             continue
         if out.exists():
             try:
@@ -298,7 +332,7 @@ def claim_output(
         OutputError: the folder holds files this tool did not write, an earlier run it may not
             replace, or another run is writing it; or it cannot be created or written.
     """
-    out = _check_path(out_arg, flag, staged)
+    out = _check_path(out_arg, flag)
     try:
         _clear_leftovers(out, flag, out_arg)
     except OSError as e:
@@ -346,9 +380,10 @@ def claim_output(
                     if child.name != LOCK:
                         _remove(child)
             else:
-                owned = _owned(read_manifest(out) or {"files": []})[0]
+                manifest = read_manifest(out) or {"files": []}
+                owned = _owned(manifest)[0]
                 for p in sorted(_listing(out)):
-                    if _debris(p, owned):
+                    if _debris(p, owned, manifest):
                         (out / p).unlink(missing_ok=True)
             claim.write_manifest(files=owns)
     except OSError as e:

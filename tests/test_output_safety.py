@@ -43,7 +43,7 @@ from moirs_gym.agents.ppo import load_config  # noqa: E402
 from moirs_gym.cli import main as cli_main  # noqa: E402
 from moirs_gym.design_run import EXIT_NO_DESIGN, EXIT_NOT_VERIFIED, EXIT_VERIFIED  # noqa: E402
 from moirs_gym.files import scratch_dir  # noqa: E402
-from moirs_gym.outdir import LOCK, MANIFEST, claim_output  # noqa: E402
+from moirs_gym.outdir import LOCK, MANIFEST, OutputError, claim_output  # noqa: E402
 
 TASK = str(ROOT / "envs" / "case_I_A.yaml")
 COMP = "H1-H4(-45,S2)-H3(45,C2)"
@@ -472,7 +472,7 @@ def test_what_killed_runs_leave_is_cleaned_up_or_restored(tmp_path):
     """A killed write's temp file, a run killed between its two renames, a staging folder of a dead run."""
     with claim_output(tmp_path / "study", "t", staged=False, owns=["results.json"]):
         pass
-    debris = tmp_path / "study" / ".results.json.k2j4x9.tmp"  # write_atomic's, left by a SIGKILL
+    debris = tmp_path / "study" / ".results.json.k2j4x9ab.tmp"  # write_atomic's (mkstemp's), left by a SIGKILL
     debris.write_text("half")
     with claim_output(tmp_path / "study", "t", resume=True, staged=False, owns=["results.json"]):
         assert not debris.exists()  # ours: removed; a file of the user's would have been refused
@@ -483,6 +483,64 @@ def test_what_killed_runs_leave_is_cleaned_up_or_restored(tmp_path):
     with claim_output(tmp_path / "run", "t", overwrite=True) as claim:
         assert (tmp_path / "run" / "a.txt").read_text() == "earlier" and claim.replaces
     assert sorted(os.listdir(tmp_path)) == ["run", "study"]
+
+
+def test_files_of_the_user_s_that_look_like_a_run_s_are_kept(tmp_path, capsys):
+    """Names near ours are not ours: a run's own are exact (mkstemp's 8 characters, claim_output's PID and hex)."""
+    owns = ["results.json", "checkpoints/ppo_*_steps.policy.zip", "tb/ppo_*/events.out.tfevents.*"]
+    with claim_output(tmp_path / "run", "t", staged=False, owns=owns):
+        (tmp_path / "run" / "checkpoints").mkdir()
+        (tmp_path / "run" / "checkpoints" / "ppo_8_steps.policy.zip").write_text("a checkpoint")
+        (tmp_path / "run" / "tb" / "ppo_0").mkdir(parents=True)
+        (tmp_path / "run" / "tb" / "ppo_0" / "events.out.tfevents.1.vm.2.0").write_text("a log")
+    mine = [tmp_path / "run" / "checkpoints" / "BEST_keep_me.policy.zip", tmp_path / "run" / "tb" / "NOTES.txt"]
+    mine.append(tmp_path / "run" / ".results.json.bak.tmp")
+    for path in mine:  # each alone: an --overwrite (which removes the run's files) is refused, the file kept
+        path.write_text("mine")
+        with pytest.raises(OutputError, match=f"holds '{path.relative_to(tmp_path / 'run')}'"):
+            claim_output(tmp_path / "run", "t", overwrite=True, staged=False, owns=owns)
+        assert path.read_text() == "mine"
+        path.unlink()
+    with claim_output(tmp_path / "run", "t", overwrite=True, staged=False, owns=owns):  # the run's own only: replaced
+        assert sorted(os.listdir(tmp_path / "run")) == sorted([LOCK, MANIFEST])
+    # Beside a staged --out: a backup named like a staging folder, a copy named like a replaced run.
+    with claim_output(tmp_path / "proj", "t") as claim, claim.staged() as stage:
+        (stage / "a.txt").write_text("run")
+    backup, copy = tmp_path / ".proj.tmp-backup", tmp_path / ".proj.old-mycopy"
+    backup.mkdir()
+    (backup / "thesis.tex").write_text("mine")
+    os.utime(backup, (time.time() - 600,) * 2)  # old: a dead run's would be removed
+    shutil.copytree(tmp_path / "proj", copy)
+    annotated = tmp_path / ".proj.old-0123abcd"  # a replaced run's name, with a file of the user's added
+    shutil.copytree(tmp_path / "proj", annotated)
+    (annotated / "annot.txt").write_text("mine")
+    with claim_output(tmp_path / "proj", "t", overwrite=True) as claim, claim.staged() as stage:
+        (stage / "a.txt").write_text("again")
+    assert (backup / "thesis.tex").read_text() == "mine" and (copy / "a.txt").read_text() == "run"
+    assert (annotated / "annot.txt").read_text() == "mine"
+
+
+def test_an_empty_folder_keeps_its_permissions_and_group(tmp_path):
+    """A staged run replaces the folder by a rename: the new one gets the old one's mode (setgid too) and group."""
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    os.chmod(shared, 0o2775)
+    group = 54321 if os.geteuid() == 0 else os.getgid()  # root may give any group; a user, their own
+    os.chown(shared, -1, group)
+    assert cli_main(["urdf", COMP, "--out", str(shared)]) == 0
+    st = shared.stat()
+    assert st.st_mode & 0o7777 == 0o2775 and st.st_gid == group and (shared / "robot.urdf").is_file()
+
+
+@pytest.mark.parametrize("tool", ["evaluate.py", "train.py"])
+def test_the_current_folder_is_refused_by_the_commands_that_write_in_place(tmp_path, monkeypatch, capsys, tool):
+    monkeypatch.chdir(tmp_path)
+    if tool == "evaluate.py":
+        code = evaluate.main(["--agents", "random", "--tasks", "case-I-A", "--budget", "2", "--out", "."])
+    else:
+        code = train.main(["--env", "moirs/CaseIA-v0", "--timesteps", "32", "--out", "."])
+    assert code == 2 and "is the current folder or holds it" in error_lines(capsys)[0]
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_a_symlinked_out_is_written_through_and_kept(tmp_path):

@@ -312,6 +312,8 @@ def test_resume_needs_a_checkpoint_made_with_the_same_config(trained, tmp_path, 
     assert "no optimiser state" in _one_error(capsys, "train.py")
     same = tmp_path / "same.yaml"
     same.write_text(yaml.safe_dump(cfg))
+    assert train.main([*run, "--config", str(same), "--resume", str(ckpt), "--overwrite"]) == 2  # it would delete ckpt
+    assert "--overwrite replaces a run and --resume continues it" in _one_error(capsys, "train.py") and ckpt.is_file()
     other_env = ["--env", "moirs/CaseIB-v0", *run[2:]]
     assert train.main([*other_env, "--config", str(same), "--resume", str(ckpt)]) == 2  # it would mix two envs
     assert "was trained on moirs/CaseIA-v0, not --env moirs/CaseIB-v0" in _one_error(capsys, "train.py")
