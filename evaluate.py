@@ -878,7 +878,9 @@ def _body(args: argparse.Namespace) -> int:
             return run_combine(args)
         return run_agents(args)
     except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; rerun the same command to finish (finished runs are kept)", file=sys.stderr)
+        # --overwrite again would remove the finished runs' journal and start the study afresh
+        again = "rerun it without --overwrite" if args.overwrite and not args.paper else "rerun the same command"
+        print(f"{PROG}: interrupted; {again} to finish (finished runs are kept)", file=sys.stderr)
         return 130
 
 

@@ -390,3 +390,23 @@ def test_ppo_ga_without_a_model_uses_the_shipped_dense_policy_as_design_does(tmp
     assert [r["model"] for r in rows] == [str(DENSE_POLICY)]
     both = ["--agents", "ppo-ga,ppo", "--tasks", CASES[0], "--out", str(tmp_path / "x")]
     assert evaluate.main(both) == 2  # ppo needs its policy named: one --model serves both
+
+
+def test_an_interrupted_overwrite_study_says_to_rerun_without_overwrite(tmp_path, monkeypatch, capsys):
+    """--overwrite again would drop the journal of the finished runs: the Ctrl-C line says so."""
+    from moirs_gym import design_run
+    from moirs_gym.agents.common import Archive
+
+    def ctrl_c(task, *, budget, seed, workers=1, progress=None, **options):
+        with Archive(task, budget, workers, progress=progress):
+            raise KeyboardInterrupt  # as a Ctrl-C during this designer's run
+
+    monkeypatch.setitem(design_run.AGENTS, "ctrl-c", design_run.Agent("ctrl-c", ctrl_c, frozenset()))
+    argv = ["--tasks", CASES[0], "--budget", "2", "--out", str(tmp_path / "s")]
+    assert evaluate.main(["--agents", "random", *argv]) == 0
+    assert evaluate.main(["--agents", "random,ctrl-c", *argv, "--overwrite"]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted; rerun it without --overwrite to finish (finished runs are kept)" in err, err
+    assert evaluate.main(["--agents", "random,ctrl-c", *argv]) == 130  # resumed: the same command again
+    assert "interrupted; rerun the same command to finish" in capsys.readouterr().err
+    assert (tmp_path / "s" / "runs.partial.jsonl").is_file()
