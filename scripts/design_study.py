@@ -21,6 +21,7 @@ The tables go into ``--out/study.md`` and are printed. Nothing is written outsid
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import statistics
@@ -40,6 +41,7 @@ from moirs_gym.files import write_atomic  # noqa: E402
 from moirs_gym.outdir import claim_output, out_path  # noqa: E402
 from moirs_gym.paper import CASES  # noqa: E402
 from moirs_gym.task import load_task  # noqa: E402
+from moirs_gym.workers import die_with_parent  # noqa: E402
 
 PROG = "design_study.py"
 RUNS, LOGS, TABLES = "runs", "logs", "study.md"
@@ -59,7 +61,8 @@ def _run(case, seed: int, workers: int, out: Path) -> dict:
     cmd += ["--agent", "ga", "--seed", str(seed), "--workers", str(workers), "--out", str(folder), "--overwrite"]
     start = time.perf_counter()
     with open(log, "w") as f:
-        code = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=_env()).returncode
+        die = functools.partial(die_with_parent, os.getpid())  # a killed study leaves no design run going
+        code = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=_env(), preexec_fn=die).returncode
     if code not in (0, 3, 4):
         raise RuntimeError(f"{' '.join(cmd)} failed with status {code}; see {log}")
     return {"exit": code, "seconds": round(time.perf_counter() - start, 1)}

@@ -307,3 +307,13 @@ def test_verify_ctrl_c_mid_planning_is_one_line_and_no_out_folder(tmp_path):
     assert run.interrupt() == 130
     _said_interrupted(run.stderr, "moirs-gym")
     assert not out.exists() and not list(tmp_path.glob(".vf*"))
+
+
+def test_a_killed_case_study_script_leaves_no_design_run_going(tmp_path):
+    """scripts/design_study.py runs each design in a child process, which dies with it (PR_SET_PDEATHSIG)."""
+    argv = [sys.executable, str(ROOT / "scripts" / "design_study.py"), "--seeds", "1", "--cases", "I-A"]
+    run = Run([*argv, "--out", str(tmp_path / "study")], tmp_path)
+    run.wait_for(lambda: _workers(run, cpu_seconds=2.0) >= 1, "its design run computing")
+    assert any("moirs_gym.cli" in _cmdline(pid) for pid in run.descendants())
+    assert run.kill() == -signal.SIGKILL
+    assert run.orphans() == []
