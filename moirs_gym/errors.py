@@ -16,6 +16,7 @@ from pathlib import Path
 
 EXIT_INPUT = 2  # argparse's status for bad usage; bad input values get the same
 EXIT_INTERRUPTED = 130
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, as a shell reports a command whose reader went away (`| head`)
 
 
 class InputError(ValueError):
@@ -79,6 +80,9 @@ def run_main(prog: str, body: Callable[[], int]) -> int:
     except InputError as e:
         print(f"{prog}: error: {one_line(e)}", file=sys.stderr)
         return EXIT_INPUT
+    except BrokenPipeError:  # the reader of stdout stopped (`| head -1`): not an error of the command's
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # Python's flush at exit would fail again
+        return EXIT_BROKEN_PIPE
     except OSError as e:
         print(f"{prog}: error: {one_line(e)}", file=sys.stderr)
         return EXIT_INPUT

@@ -72,3 +72,14 @@ def test_train_interrupt_line_names_the_last_checkpoint_or_what_is_left(tmp_path
     # A run of --seeds continues as a run of its own: the line gives its --seed and --out too.
     own = f"resume from the last checkpoint (1024 steps): --seed 3 --out {out} --resume {last}"
     assert train.interrupted(out, 3) == f"train.py: seed 3 interrupted; {own}"
+
+
+def test_a_reader_that_stops_early_is_no_error(tmp_path):
+    """`moirs-gym evaluate ... | head -1`: the pipe closes before the command writes; exit 141 (as SIGPIPE), quietly."""
+    import subprocess
+
+    argv = [sys.executable, "-m", "moirs_gym.cli", "evaluate", "H1-H2-L3(S1)", "--task", "case-I-A", "--json"]
+    run = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
+    run.stdout.close()  # the reader is gone before the first line
+    err = run.stderr.read().decode()
+    assert run.wait() == 141 and err == "", err
