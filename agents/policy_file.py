@@ -11,7 +11,8 @@ it runs whatever code the file names. A moirs-gym policy file (``*.policy.zip``,
   (``n_updates`` and, since it is recorded, the run's ``seed``);
 - ``weights.pt``: the policy's ``state_dict``, written by ``torch.save`` and read back with
   ``torch.load(weights_only=True)``, which rebuilds only tensors and plain containers;
-- ``optimizer.pt`` (checkpoints only): the optimiser's ``state_dict``, for an exact resume.
+- ``optimizer.pt`` (checkpoints only): the optimiser's ``state_dict``, so a resume continues it (the
+  random state is not saved: a resumed run is not bit-identical to an uninterrupted one).
 
 Entries are read by name into memory (nothing is extracted to disk) and every size is checked
 before it is read, so a crafted zip can neither write files nor inflate to fill the memory.
