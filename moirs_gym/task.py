@@ -192,6 +192,8 @@ class Task:
         for name in ("tolerance_position", "tolerance_angle_deg", "safety_margin", "payload_kg"):
             if isinstance(getattr(self, name), np.integer | np.floating):
                 object.__setattr__(self, name, float(getattr(self, name)))
+        if isinstance(self.extra, dict) and self.extra:
+            object.__setattr__(self, "extra", _plain(self.extra, "extra"))
         _check_built(self)
 
     def to_dict(self, base_dir: str | Path | None = None) -> dict[str, Any]:
@@ -388,6 +390,30 @@ def _fine3(v: Any, where: str, bound: float, positive: bool = False) -> None:
         _vec3(v, where, bound, positive=positive)
 
 
+def _plain(value: Any, where: str, depth: int = 0) -> Any:
+    """``extra``'s data as a task file holds it (mappings with string keys, lists, strings, finite numbers,
+    booleans, None; numpy numbers become Python's), so that it saves and loads again."""
+    if depth > MAX_YAML_DEPTH:
+        raise TaskError(where, f"nested deeper than {MAX_YAML_DEPTH} levels")
+    if value is None or isinstance(value, bool | str):
+        return value
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, int | float | np.integer | np.floating):
+        value = value.item() if isinstance(value, np.generic) else value
+        if isinstance(value, float) and not math.isfinite(value):
+            raise TaskError(where, f"expected a finite number, got {shown(value)}")
+        return value
+    if isinstance(value, dict):
+        for k in value:
+            if not isinstance(k, str):
+                raise TaskError(where, f"expected string keys, got {shown(k)}")
+        return {k: _plain(v, f"{where}.{k}", depth + 1) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v, f"{where}[{i}]", depth + 1) for i, v in enumerate(value)]
+    raise TaskError(where, f"expected a mapping, list, string, number, boolean or null, got {shown(value)}")
+
+
 def _check_built(task: Task) -> None:
     """A Task built in Python (or by ``dataclasses.replace``) is held to the file format's rules, each
     error naming the field: ``evaluate`` takes a Task, and a bad value failed deep inside (a KeyError,
@@ -428,8 +454,13 @@ def _check_built(task: Task) -> None:
             raise TaskError(f"{where}.type", f"expected one of {[*OBSTACLE_TYPES, MESH]}, got {shown(o.type)}")
         _fine3(o.center, f"{where}.center", MAX_COORDINATE)
         _fine3(o.rpy_deg, f"{where}.rpy_deg", MAX_ANGLE_DEG)
-        if o.type == MESH and not (isinstance(o.file, str) and isinstance(o.sha256, str)):
+        if o.type == MESH and not (
+            isinstance(o.file, str) and isinstance(o.sha256, str) and re.fullmatch(r"[0-9a-f]{64}", o.sha256)
+            and o.mesh_bounds is not None
+        ):  # fmt: skip
             raise TaskError(where, "a mesh obstacle is read from its file by task_from_dict or load_task")
+        if o.type == MESH:
+            _fine3(o.scale, f"{where}.scale", MAX_MESH_SCALE, positive=True)
         if o.type == "box":
             _fine3(o.size, f"{where}.size", MAX_OBSTACLE_SIZE, positive=True)
         if o.type in ("sphere", "cylinder"):

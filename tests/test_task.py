@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -457,6 +458,9 @@ def test_task_is_hashable_and_frozen():
             "obstacles[0].size[0]: must be > 0",
         ),
         ({"obstacles": (Obstacle("mesh", (0.0, 0.0, 0.0), file="/x.stl"),)}, "obstacles[0]: a mesh obstacle is read"),
+        ({"extra": {"a": float("nan")}}, "extra.a: expected a finite number, got nan"),
+        ({"extra": {"a": [1, {"b": object()}]}}, "extra.a[1].b: expected a mapping, list, string, number"),
+        ({"extra": {1: "x"}}, "extra: expected string keys, got 1"),
     ],
 )
 def test_a_task_built_in_python_is_held_to_the_file_formats_limits(change: dict, message: str):
@@ -490,3 +494,30 @@ def test_numpy_numbers_in_a_python_task_become_floats_and_a_tsl_5_mm_off_a_surfa
         unreachable_tsl(task_from_dict({"name": "b", "tsls": [{"position": [0.4, 0.0, 0.105]}], "obstacles": [box]}))
         is None
     )
+
+
+def test_extra_holds_what_a_task_file_can_and_a_python_mesh_obstacle_its_limits(tmp_path):
+    """numpy numbers in ``extra`` became a raw yaml RepresenterError in save_task; a mesh obstacle changed by
+    dataclasses.replace took a negative or missing scale (a TypeError deep inside)."""
+    import trimesh
+
+    task = load_task(ENVS / "case_I_A.yaml")
+    made = dataclasses.replace(task, extra={"run": {"seed": np.int64(3), "q": (np.float32(0.5), 1.0)}})
+    assert made.extra == {"run": {"seed": 3, "q": [0.5, 1.0]}} and type(made.extra["run"]["seed"]) is int
+    save_task(made, tmp_path / "t.yaml")
+    assert load_task(tmp_path / "t.yaml").extra == made.extra
+    trimesh.creation.box(extents=(0.2, 0.2, 0.2)).export(tmp_path / "b.stl")
+    d = {
+        "name": "m",
+        "tsls": [{"position": [0.3, 0.3, 0.5]}],
+        "obstacles": [{"type": "mesh", "file": "b.stl", "center": [0.5, -0.5, 0.2]}],
+    }
+    meshed = task_from_dict(d, base_dir=tmp_path)
+    mesh = meshed.obstacles[0]
+    for change, message in [
+        ({"scale": (-0.001, 0.001, 0.001)}, "obstacles[0].scale[0]: must be > 0"),
+        ({"scale": None}, "obstacles[0].scale: expected a list of 3 numbers"),
+        ({"sha256": "abc"}, "obstacles[0]: a mesh obstacle is read from its file"),
+    ]:
+        with pytest.raises(TaskError, match=re.escape(message)):
+            dataclasses.replace(meshed, obstacles=(dataclasses.replace(mesh, **change),))
