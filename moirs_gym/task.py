@@ -480,6 +480,10 @@ def task_from_dict(d: Any, base_dir: str | Path | None = None) -> Task:
 
     Relative mesh files are found in ``base_dir`` (the task file's folder), else the current directory.
     """
+    if isinstance(d, dict) and {"header", "goals"} <= set(d):  # not ours: CoBRA's (Timor's) task JSON
+        raise TaskError(
+            "header", "this is a CoBRA/Timor task file; convert it with `moirs-gym task import FILE --out CELL.yaml`"
+        )
     _check_keys(d, TOP_KEYS, "", {"name", "tsls"})
     name = _check_name(d["name"])
     description = d.get("description", "")

@@ -366,3 +366,12 @@ def test_task_command_output_rules(tmp_path, capsys):
     assert call(["task", "export", case, "--out", str(tmp_path / "a.json"), "--overwrite"]) == 0
     assert call(["task", "import", str(tmp_path / "a.json"), "--out", str(tmp_path / "b.json")]) == 2
     assert "expected a file ending in .yaml or .yml" in capsys.readouterr().err
+
+
+def test_a_cobra_file_given_as_a_task_names_the_import_command(tmp_path, capsys):
+    exported = tmp_path / "cell.json"
+    assert call(["task", "export", str(ROOT / "envs" / "case_I_A.yaml"), "--out", str(exported)]) == 0
+    capsys.readouterr()
+    assert call(["evaluate", "H1-H2-L3(S1)", "--task", str(exported)]) == 2
+    err = capsys.readouterr().err
+    assert "this is a CoBRA/Timor task file; convert it with `moirs-gym task import" in err, err
