@@ -122,10 +122,13 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
             else f"with a rest at each waypoint and a synchronised trapezoid between waypoints at ≤ "
             f"{s['speed_scale']:g} × the actuators' speed limits, full speed reached in {s['accel_time']:g} s;"
         ),
-        f"- joint torques along the timed path (sampled every {s['dt']:g} s) from PyBullet's inverse dynamics "
-        f"on the robot's URDF, with velocities and accelerations (payload {task.payload_kg:g} kg at tool0).",
+        f"- joint torques along the timed path (sampled every {s['dt']:g} s, and at toppra's grid points) from "
+        f"PyBullet's inverse dynamics on the robot's URDF, with velocities and accelerations (payload "
+        f"{task.payload_kg:g} kg at tool0).",
         "",
     ]
+    if not result.success:  # what a found path would have had done next
+        lines[-3:-1] = ["- simplifying, timing and the torques along the path: not done, as no path was found."]
     if result.segments:
         lines += [
             "| segment | from → to | status | planning checks | planning [s] | simplify [s] | waypoints | "
@@ -133,10 +136,12 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
             "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for seg in result.segments:
+            ok = seg.success  # a failed segment was neither simplified nor timed
+            simplify, cycle = (_cell(x if ok else None, 2) for x in (seg.simplify_seconds, seg.duration))
             lines.append(
                 f"| {seg.index + 1} | TSL {seg.start_tsl + 1} → TSL {seg.goal_tsl + 1} | {seg.status} | "
-                f"{seg.planning_checks} | {seg.planning_seconds:.2f} | {seg.simplify_seconds:.2f} | "
-                f"{len(seg.waypoints)} | {seg.states} | {seg.timing or '-'} | {seg.duration:.2f} |"
+                f"{seg.planning_checks} | {seg.planning_seconds:.2f} | {simplify} | "
+                f"{len(seg.waypoints)} | {seg.states} | {seg.timing or '–'} | {cycle} |"
             )
         lines.append("")
     if result.success:

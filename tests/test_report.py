@@ -136,3 +136,18 @@ def test_a_path_over_the_nominal_torques_says_so_in_every_verdict(plan):
     assert "(**over τ_nom**)" not in front_markdown(
         [{**row, "path_max_torque_ratio": 0.9, "path_within_nominal": True}]
     )
+
+
+def test_a_failed_verification_s_report_lists_only_what_was_done():
+    """A segment without a path was neither simplified nor timed: no 0.00 figures, and no timing claimed."""
+    design = "H1-H3(C1)-L2(45)-L1(15)-L3(90,C2)"
+    e = evaluate(design, "case-I-A")
+    result = verify(design, "case-I-A", e, planning_checks=50)
+    assert not result.success and "no path within the planning budget of 50" in result.reason
+    from moirs_gym.task import load_task
+
+    text = report_markdown(as_chain(design), load_task("case-I-A"), result, e)
+    assert "simplifying, timing and the torques along the path: not done" in text
+    assert "timed time-optimally" not in text and "PyBullet's inverse dynamics" not in text
+    row = next(line for line in text.splitlines() if line.startswith("| 1 | TSL 1"))
+    assert row.endswith("| – | 0 | 0 | – | – |"), row
