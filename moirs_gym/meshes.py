@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -74,18 +75,28 @@ def read_mesh(path: str | Path, where: str) -> Mesh:
         return _CACHE[digest]
     import trimesh
 
-    try:
-        loaded = trimesh.load(io.BytesIO(data), file_type=fmt, force="mesh", process=True)
-    except Exception as e:  # noqa: BLE001 - third-party parsers raise anything on a malformed file
-        raise TaskError(where, f"{shown(str(p))} is not a readable {fmt.upper()} mesh ({type(e).__name__})") from None
-    vertices = np.asarray(getattr(loaded, "vertices", ()), dtype=float).reshape(-1, 3)
-    faces = np.asarray(getattr(loaded, "faces", ()), dtype=np.int64).reshape(-1, 3)
+    # Unprocessed first: processing drops the triangles of a NaN vertex (then "no triangles" misleads) and
+    # warns of huge ones on stderr; the file's own numbers are checked, then it is processed.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        try:
+            loaded = trimesh.load(io.BytesIO(data), file_type=fmt, force="mesh", process=False)
+        except Exception as e:  # noqa: BLE001 - third-party parsers raise anything on a malformed file
+            unreadable = f"{shown(str(p))} is not a readable {fmt.upper()} mesh ({type(e).__name__})"
+            raise TaskError(where, unreadable) from None
+        vertices = np.asarray(getattr(loaded, "vertices", ()), dtype=float).reshape(-1, 3)
+        faces = np.asarray(getattr(loaded, "faces", ()), dtype=np.int64).reshape(-1, 3)
+        if not np.isfinite(vertices).all():
+            raise TaskError(where, f"{shown(str(p))} has non-finite vertex coordinates")
+        if len(faces) and not ((faces >= 0) & (faces < len(vertices))).all():
+            raise TaskError(where, f"{shown(str(p))} has triangles naming vertices it does not have")
+        processed = trimesh.Trimesh(vertices=vertices, faces=faces, process=True) if len(faces) else None
+    if processed is not None:
+        vertices, faces = np.asarray(processed.vertices, dtype=float), np.asarray(processed.faces, dtype=np.int64)
     if len(faces) == 0:
         raise TaskError(where, f"{shown(str(p))} holds no triangles (an empty or unreadable {fmt.upper()} file)")
     if len(faces) > MAX_MESH_TRIANGLES:
         raise TaskError(where, f"{shown(str(p))} has {len(faces)} triangles; a mesh has at most {MAX_MESH_TRIANGLES}")
-    if not np.isfinite(vertices).all():
-        raise TaskError(where, f"{shown(str(p))} has non-finite vertex coordinates")
     return _remember(Mesh(vertices=vertices, faces=faces.astype(np.int32), sha256=digest))
 
 

@@ -337,9 +337,10 @@ def _mesh_obstacle(d: dict, where: str, base_dir: Path | None) -> Obstacle:
     mesh = read_mesh(path, f"{where}.file")
     bounds = mesh.bounds * np.asarray(scale)
     if np.abs(bounds).max() > MAX_OBSTACLE_SIZE:
+        scaled = "the scaled mesh" if "scale" in d else "the mesh (no scale given: its units read as metres)"
         raise TaskError(
-            f"{where}.scale",
-            f"the scaled mesh reaches {np.abs(bounds).max():.4g} m from its origin; at most {MAX_OBSTACLE_SIZE:g}",
+            f"{where}.scale" if "scale" in d else f"{where}.file",
+            f"{scaled} reaches {np.abs(bounds).max():.4g} m from its origin; at most {MAX_OBSTACLE_SIZE:g}",
         )
     return Obstacle(
         type=MESH,

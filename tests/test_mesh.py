@@ -106,6 +106,10 @@ def _bad_file(tmp_path: Path, kind: str) -> str:
     if kind == "folder":
         (tmp_path / "dir.stl").mkdir()
         return "dir.stl"
+    if kind in ("nan", "huge"):  # one triangle, one of its vertices NaN or 1e30 m out
+        x = "nan" if kind == "nan" else "1e30"
+        (tmp_path / f"{kind}.obj").write_text(f"v 0 0 0\nv {x} 0 0\nv 0 1 0\nf 1 2 3\n")
+        return f"{kind}.obj"
     write_stl(open_tray(), tmp_path / "tray.stl")
     return {"missing": "nope.stl", "suffix": "tray.step"}.get(kind, "tray.stl")
 
@@ -118,6 +122,8 @@ def _bad_file(tmp_path: Path, kind: str) -> str:
         ("suffix", {}, "obstacles[0].file", "expected a mesh file ending in .stl, .obj, .ply"),
         ("garbage", {}, "obstacles[0].file", "is not a readable PLY mesh"),
         ("empty", {}, "obstacles[0].file", "holds no triangles"),
+        ("nan", {}, "obstacles[0].file", "has non-finite vertex coordinates"),
+        ("huge", {}, "obstacles[0].file", "the mesh (no scale given: its units read as metres) reaches 1e+30 m"),
         ("ok", {"scale": 0}, "obstacles[0].scale", "must be > 0"),
         ("ok", {"scale": [1, -1, 1]}, "obstacles[0].scale[1]", "must be > 0"),
         ("ok", {"scale": 2000}, "obstacles[0].scale", "at most 1000"),
