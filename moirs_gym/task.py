@@ -379,8 +379,11 @@ def _obstacle(d: Any, where: str, base_dir: Path | None = None) -> Obstacle:
 def _check_name(name: Any) -> str:
     if not isinstance(name, str) or not name.strip():
         raise TaskError("name", f"expected a non-empty string, got {shown(name)}")
-    if len(name) > MAX_NAME_CHARS or not name.isprintable():
-        raise TaskError("name", f"expected one line of at most {MAX_NAME_CHARS} characters, got {shown(name)}")
+    if len(name) > MAX_NAME_CHARS:
+        raise TaskError("name", f"expected at most {MAX_NAME_CHARS} characters, got {len(name)}")
+    if not name.isprintable():  # a tab, a newline, an escape or a bidirectional control
+        bad = next(c for c in name if not c.isprintable())
+        raise TaskError("name", f"expected printable characters on one line, got {shown(name)} (it holds {bad!r})")
     return name
 
 
