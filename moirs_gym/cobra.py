@@ -530,7 +530,7 @@ def task_to_cobra(task: Task, out: str | Path) -> tuple[dict, list[str]]:
 
     The task ID is the file's name without ``.json`` (Timor loads a task only from ``<ID>.json``),
     unless the task came from a CoBRA file whose ID the path already ends in. Mesh files are written
-    relative to the file's folder.
+    relative to the task's package folder (the file's folder, or above it for an ID with folders).
     """
     out = Path(out).absolute()
     notes: list[str] = []
