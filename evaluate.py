@@ -51,7 +51,7 @@ import numpy as np
 
 from moirs_gym import __version__, limits
 from moirs_gym.data import CASE_TASKS, ENVS_DIR
-from moirs_gym.errors import InputError, program_name, run_main
+from moirs_gym.errors import EXIT_INTERRUPTED, InputError, interrupted, program_name, run_main
 from moirs_gym.files import write_atomic
 from moirs_gym.outdir import claim_output, out_path
 
@@ -877,11 +877,13 @@ def _body(args: argparse.Namespace) -> int:
         if args.combine:
             return run_combine(args)
         return run_agents(args)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Exception) as e:  # Ctrl-C, or an error it set off (a broken pool, numba's SystemError)
+        if not (isinstance(e, KeyboardInterrupt) or interrupted()):
+            raise
         # --overwrite again would remove the finished runs' journal and start the study afresh
         again = "rerun it without --overwrite" if args.overwrite and not args.paper else "rerun the same command"
         print(f"{PROG}: interrupted; {again} to finish (finished runs are kept)", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 def main(argv: list[str] | None = None) -> int:

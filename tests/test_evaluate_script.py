@@ -5,7 +5,9 @@ from __future__ import annotations
 import csv
 import json
 import os
+import signal
 import sys
+import time
 from pathlib import Path
 
 from PIL import Image
@@ -410,3 +412,14 @@ def test_an_interrupted_overwrite_study_says_to_rerun_without_overwrite(tmp_path
     assert evaluate.main(["--agents", "random,ctrl-c", *argv]) == 130  # resumed: the same command again
     assert "interrupted; rerun the same command to finish" in capsys.readouterr().err
     assert (tmp_path / "s" / "runs.partial.jsonl").is_file()
+
+    def swallowed(task, *, budget, seed, workers=1, progress=None, **options):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)  # a real Ctrl-C, which a library turns into its own error
+            time.sleep(5)
+        except KeyboardInterrupt:
+            raise RuntimeError("the pool broke") from None
+
+    monkeypatch.setitem(design_run.AGENTS, "ctrl-c", design_run.Agent("ctrl-c", swallowed, frozenset()))
+    assert evaluate.main(["--agents", "random,ctrl-c", *argv]) == 130  # the hint all the same
+    assert "interrupted; rerun the same command to finish" in capsys.readouterr().err
