@@ -28,6 +28,13 @@ from moirs_gym.limits import shown
 MODES = ("position", "axis", "pose")
 OBSTACLE_TYPES = ("box", "sphere", "cylinder")  # the primitives (the environment's one-hot encodes these)
 MESH = "mesh"  # a triangle mesh from a file (moirs_gym.meshes)
+# Each type's keys besides type and center (a sphere is not turned); the others' are refused.
+OBSTACLE_FIELDS = {
+    "box": {"size", "rpy_deg"},
+    "sphere": {"radius"},
+    "cylinder": {"radius", "length", "rpy_deg"},
+    MESH: {"file", "scale", "rpy_deg"},
+}
 
 # Limits of a task (docs/task-format.md "Limits"). The case files are under 5 kB, with at most 6 TSLs and 34 obstacles.
 MAX_TASK_BYTES = 1 << 20  # a task file's size (1 MiB)
@@ -327,7 +334,7 @@ def _scale(v: Any, where: str) -> tuple[float, float, float]:
 def _mesh_obstacle(d: dict, where: str, base_dir: Path | None) -> Obstacle:
     from moirs_gym.meshes import read_mesh
 
-    _check_keys(d, {"type", "file", "scale", "center", "rpy_deg"}, where, {"file", "center"})
+    _check_keys(d, {"type", "center"} | OBSTACLE_FIELDS[MESH], where, {"file", "center"})
     file = d["file"]
     if not isinstance(file, str) or not file.strip() or "\0" in file:
         raise TaskError(f"{where}.file", f"expected the path of a mesh file, got {shown(file)}")
@@ -361,7 +368,7 @@ def _obstacle(d: Any, where: str, base_dir: Path | None = None) -> Obstacle:
         return _mesh_obstacle(d, where, base_dir)
     if kind not in OBSTACLE_TYPES:
         raise TaskError(f"{where}.type", f"expected one of {[*OBSTACLE_TYPES, MESH]}, got {shown(kind)}")
-    fields = {"box": {"size", "rpy_deg"}, "sphere": {"radius"}, "cylinder": {"radius", "length", "rpy_deg"}}[kind]
+    fields = OBSTACLE_FIELDS[kind]
     required = fields - {"rpy_deg"}
     _check_keys(d, {"type", "center"} | fields, where, {"center"} | required)
     return Obstacle(
@@ -458,6 +465,10 @@ def _check_built(task: Task) -> None:
             raise TaskError(f"{where}.type", f"expected one of {[*OBSTACLE_TYPES, MESH]}, got {shown(o.type)}")
         _fine3(o.center, f"{where}.center", MAX_COORDINATE)
         _fine3(o.rpy_deg, f"{where}.rpy_deg", MAX_ANGLE_DEG)
+        for key in ("size", "radius", "length", "file", "scale", "rpy_deg"):  # another type's field: a mistake
+            unset = (0.0, 0.0, 0.0) if key == "rpy_deg" else None
+            if key not in OBSTACLE_FIELDS[o.type] and getattr(o, key) != unset:
+                raise TaskError(f"{where}.{key}", f"a {o.type} obstacle has no {key}, got {shown(getattr(o, key))}")
         if o.type == MESH and not (
             isinstance(o.file, str) and isinstance(o.sha256, str) and re.fullmatch(r"[0-9a-f]{64}", o.sha256)
             and o.mesh_bounds is not None

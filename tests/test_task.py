@@ -461,6 +461,14 @@ def test_task_is_hashable_and_frozen():
         ),
         ({"obstacles": (Obstacle("mesh", (0.0, 0.0, 0.0), file="/x.stl"),)}, "obstacles[0]: a mesh obstacle is read"),
         ({"extra": {"a": float("nan")}}, "extra.a: expected a finite number, got nan"),
+        (
+            {"obstacles": (Obstacle("sphere", (0.0, 0.0, 0.5), radius=0.1, rpy_deg=(0.0, 90.0, 0.0)),)},
+            "obstacles[0].rpy_deg: a sphere obstacle has no rpy_deg, got (0.0, 90.0, 0.0)",
+        ),
+        (
+            {"obstacles": (Obstacle("box", (0.0, 0.0, 0.5), size=(0.1, 0.1, 0.1), radius=-5.0),)},
+            "obstacles[0].radius: a box obstacle has no radius, got -5.0",
+        ),
         ({"extra": {"a": [1, {"b": object()}]}}, "extra.a[1].b: expected a mapping, list, string, number"),
         ({"extra": {1: "x"}}, "extra: expected string keys, got 1"),
     ],
