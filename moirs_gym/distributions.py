@@ -143,7 +143,7 @@ def spread_configurations(
             continue
         if i not in clear:
             chunk = [c for c in candidates[n:] if spread_out(c)][:_CLEARANCE_CHUNK]
-            measured = sim.measure(chain, poses[chunk], margin, stop_below=margin).minimum >= margin
+            measured = sim.measure(chain, poses[chunk], margin, stop_below=margin, stand=False).minimum >= margin
             clear.update(zip(chunk, measured.tolist(), strict=True))
         if clear[i]:
             chosen.append(i)
@@ -177,7 +177,8 @@ def _clear_boxes(design: Design, q: np.ndarray, boxes: list[Obstacle], evaluator
         if not far[k]:
             task = Task(name=f"clutter-box-{k}", tsls=(TSL((0.0, 0.0, 0.0)),), obstacles=(box,), floor=False)
             sim.set_task(task)
-            if not (sim.clearance(chain, frames, margin + 0.05, stop_below=margin).obstacles >= margin).all():
+            clr = sim.clearance(chain, frames, margin + 0.05, stop_below=margin, stand=False)
+            if not (clr.obstacles >= margin).all():
                 continue
         kept.append(box)
     return kept
@@ -277,7 +278,7 @@ def _blocking_boxes(design: Design, task: Task, qs: list, evaluator: Evaluator) 
     sim, cap, blocked = evaluator.sim, task.safety_margin + 0.05, set()
     for k, box in enumerate(task.obstacles):
         sim.set_task(Task(name=f"clutter-box-{k}", tsls=task.tsls, obstacles=(box,), floor=False))
-        if (sim.clearance(chain, frames, cap).obstacles < task.safety_margin).any():
+        if (sim.clearance(chain, frames, cap, stand=False).obstacles < task.safety_margin).any():
             blocked.add(box)
     return blocked
 

@@ -316,10 +316,11 @@ class Sim:
         the floor: the least distance under -BASE_DEPTH of each, else inf (they stand on them). The same for
         every configuration of the task and for every design with the same fixed parts, so found once per
         ``reach``, the query's threshold (PyBullet's penetration depths depend on it by ~0.5 mm)."""
-        if robot.sunk[0] == (self._task_key, reach):  # this robot's, for this task: the common case
-            return robot.sunk[1]
         fixed = robot.fixed
-        key = (tuple(robot.shapes[k] for k in fixed), poses[list(fixed), :3, :].tobytes(), reach)
+        placed = poses[list(fixed), :3, :].tobytes()  # the task's base pose, in every caller of the package
+        if robot.sunk[0] == (self._task_key, reach, placed):  # this robot's, for this task: the common case
+            return robot.sunk[1]
+        key = (tuple(robot.shapes[k] for k in fixed), placed, reach)
         if key not in self._sunk_cache:
             cid = self.client._client
             targets = [*((t, False) for t in self._targets), *([((self.floor_body, -1), True)] if self.floor else [])]
@@ -333,7 +334,7 @@ class Sim:
                         if pt[8] < -BASE_DEPTH:
                             depth[is_floor] = min(depth[is_floor], pt[8])
             self._sunk_cache[key] = (depth[False], depth[True])
-        robot.sunk = ((self._task_key, reach), self._sunk_cache[key])
+        robot.sunk = ((self._task_key, reach, placed), self._sunk_cache[key])
         return robot.sunk[1]
 
     # -- robot parts -----------------------------------------------------------------------------
@@ -376,22 +377,29 @@ class Sim:
         self._robots[chain.name] = robot
         return robot
 
-    def clearance(self, chain: Chain, frames: Frames, cap: float, stop_below: float | None = None) -> Clearance:
+    def clearance(
+        self, chain: Chain, frames: Frames, cap: float, stop_below: float | None = None, stand: bool = True
+    ) -> Clearance:
         """Distances of every configuration in ``frames`` (batch of shape (B,)), each capped at ``cap``.
 
         The first module's fixed parts never move: they stand on the floor, a table or a wall, so they
         count against the floor and the obstacles only where they are inside one (deeper than
-        :data:`~moirs_gym.task.BASE_DEPTH`), not within the safety margin of it (:meth:`_sunk`). With
+        :data:`~moirs_gym.task.BASE_DEPTH`), not within the safety margin of it (:meth:`_sunk`).
+        ``stand=False``: against the obstacles they count as any part, and not against the floor (the
+        task generators' rule, which keeps boxes clear of the base housing; their tasks stay as they were). With
         ``stop_below`` (a yes/no check, e.g. against the safety margin) only distances under it are
         resolved and a configuration's checks stop at the first one: a configuration that passes
         reports ``stop_below`` everywhere, one that fails an upper bound of its distances.
         """
         reach = cap if stop_below is None else min(cap, stop_below)
-        return self.measure(chain, frames.part_frames(chain), reach, stop_below)
+        return self.measure(chain, frames.part_frames(chain), reach, stop_below, stand)
 
-    def measure(self, chain: Chain, poses: np.ndarray, reach: float, stop_below: float | None = None) -> Clearance:
+    def measure(
+        self, chain: Chain, poses: np.ndarray, reach: float, stop_below: float | None = None, stand: bool = True
+    ) -> Clearance:
         """Distances of the part poses ``poses`` (B, K, 4, 4), resolved up to ``reach`` (reported as ``reach``
-        beyond it); a configuration's checks stop at its first distance under ``stop_below``.
+        beyond it); a configuration's checks stop at its first distance under ``stop_below``; ``stand``:
+        :meth:`clearance`.
 
         A configuration none of whose distances is under ``stop_below`` is thus measured in full (to
         ``reach``), and one that has such a distance reports an upper bound of its distances.
@@ -415,6 +423,7 @@ class Sim:
             reach,
             BROAD_PHASE_SLACK,
             stop_below is None,
+            stand,
         )
         # PyBullet parses lists fastest; the plan is walked in plain Python, one call per pose and query.
         # A pose becomes lists only when its part is placed (most parts of most configurations never are).
@@ -423,7 +432,7 @@ class Sim:
         positions = poses[:, :, :3, 3]
         bodies, floor = robot.bodies, len(self._targets)  # the floor's target comes after the others
         targets = [*self._targets, (self.floor_body, -1)]
-        sunk_obs, sunk_floor = self._sunk(robot, poses[0], reach) if batch else (reach, reach)
+        sunk_obs, sunk_floor = self._sunk(robot, poses[0], reach) if batch and stand else (reach, reach)
         closest, place = p.getClosestPoints, p.resetBasePositionAndOrientation
         full = stop_below is None
         stop = -np.inf if full else stop_below
@@ -565,6 +574,7 @@ def _broad_phase(
     reach,
     slack,
     nearest_first,
+    stand,
 ):
     """The plan of a clearance call: per configuration, the (part, target) queries against the
     obstacles and floor and the checked part pairs to query against each other, each with a lower bound
@@ -619,10 +629,10 @@ def _broad_phase(
         for k in range(n_k):
             m = poses[b, k]
             for t in range(n_t + 1):
-                if joints[k, 0] < 0:  # a fixed part, which stands on what it touches: Sim._sunk
+                if joints[k, 0] < 0 and stand:  # a fixed part, which stands on what it touches: Sim._sunk
                     continue
                 if t == n_t:  # the floor: its primitives' lowest point is their distance
-                    if not floor:
+                    if not floor or joints[k, 0] < 0:  # (stand=False: the fixed parts stand on it)
                         continue
                     bound = np.inf
                     for q in range(p_count[k]):
@@ -789,7 +799,7 @@ class _Robot:
     hulls: np.ndarray  # (K, 4) PartGeometry.hull of each part
     shapes: tuple[int, ...] = ()  # each part's collision shape
     fixed: tuple[int, ...] = ()  # the parts that never move: the first module's fixed parts (Sim._sunk)
-    sunk: tuple[tuple, tuple[float, float]] = ((), (0.0, 0.0))  # ((task key, reach), Sim._sunk's answer)
+    sunk: tuple[tuple, tuple[float, float]] = ((), (0.0, 0.0))  # ((task key, reach, poses), Sim._sunk's answer)
 
 
 @kernel

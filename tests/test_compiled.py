@@ -10,7 +10,7 @@ import trimesh
 
 from moirs_gym.bullet import pybullet
 from moirs_gym.compiled import candidates
-from moirs_gym.design import random_design
+from moirs_gym.design import Design, random_design
 from moirs_gym.ik import IKResult
 from moirs_gym.kinematics import build_chain, forward, gravity_torques, rot_x, rot_z, rpy_matrix
 from moirs_gym.sim import Sim, matrix_to_quaternion
@@ -164,3 +164,30 @@ def test_clearance_equals_every_query_without_the_broad_phase(tmp_path):
     finally:
         sim.close()
     assert compared == 144 and near > 200  # plenty of configurations near or in something
+
+
+def test_a_fixed_part_s_depth_follows_the_poses_given_not_the_first_call_s():
+    """Sim.measure takes any poses: the same chain and task with its fixed parts 5 cm lower sinks them into the
+    floor (the moving parts where they were: a feasible design's solution of case I-A, clear of everything)."""
+    from moirs_gym.evaluator import evaluate
+    from moirs_gym.task import load_task
+
+    task = load_task("case-I-A")
+    design = "H1-H3(-15,S1)-L2(-15)-L4(45,S2)"
+    e = evaluate(design, task)
+    chain = build_chain(Design.parse(design))
+    fixed = [k for k, part in enumerate(chain.parts) if part.moves_with < 0]
+    sim = Sim()
+    try:
+        sim.set_task(task)
+        poses = forward(chain, np.array([e.tsls[0].q]), task.base_matrix()).part_frames(chain)
+        lower = poses.copy()
+        lower[:, fixed, 2, 3] -= 0.05
+        standing, sunk, again = (sim.measure(chain, p, 0.1).floor[0] for p in (poses, lower, poses))
+        assert e.feasible and fixed and standing > 0 and sunk < -0.04 and again == standing, (standing, sunk)
+        fresh = Sim()
+        fresh.set_task(task)
+        assert fresh.measure(chain, lower, 0.1).floor[0] == sunk
+        fresh.close()
+    finally:
+        sim.close()
