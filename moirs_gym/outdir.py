@@ -19,6 +19,7 @@ The rule: a command writes into ``--out`` only what it owns, and deletes nothing
 from __future__ import annotations
 
 import argparse
+import contextlib
 import fnmatch
 import glob
 import json
@@ -83,11 +84,13 @@ def _owned(manifest: dict) -> tuple[set[str], tuple[str, ...]]:
     return owned, tuple(n for n in names if n.endswith("/"))
 
 
-def _patterned(path: str, manifest: dict) -> bool:
-    """Whether ``path`` (or a folder of it) matches one of the manifest's ``*`` patterns, component by component."""
+def _patterned(path: str, manifest: dict, folder: bool = False) -> bool:
+    """Whether ``path`` matches one of the manifest's ``*`` patterns, component by component (a ``folder``:
+    the start of one, as ``tb/ppo_0`` of ``tb/ppo_*/events.*``; a file only the whole)."""
     parts = path.split("/")
     for pattern in (str(f).split("/") for f in manifest["files"] if "*" in str(f)):
-        if len(parts) <= len(pattern) and all(map(fnmatch.fnmatchcase, parts, pattern)):
+        fits = len(parts) < len(pattern) if folder else len(parts) == len(pattern)
+        if fits and all(map(fnmatch.fnmatchcase, parts, pattern)):
             return True
     return False
 
@@ -105,7 +108,8 @@ def _foreign(folder: Path, manifest: dict) -> list[str]:
     owned, trees = _owned(manifest)
 
     def mine(p: str) -> bool:
-        return p in owned or p.startswith(trees) or _patterned(p, manifest) or _debris(p, owned, manifest)
+        patterned = _patterned(p, manifest, (folder / p).is_dir())
+        return p in owned or p.startswith(trees) or patterned or _debris(p, owned, manifest)
 
     return sorted(p for p in _listing(folder) if not mine(p))
 
@@ -232,7 +236,7 @@ class OutputClaim:
                     f"{self.flag} {out}: files appeared in it during the run; not replacing them "
                     f"(this run's outputs are kept in {kept})"
                 )
-            _copy_access(out, stage)
+            access = out.stat()
             old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
             out.rename(old)
             stage.rename(out)
@@ -245,23 +249,24 @@ class OutputClaim:
                     file=sys.stderr,
                 )
         else:
+            access = None
             stage.rename(out)
         (out / LOCK).unlink(missing_ok=True)
+        if access is not None:
+            _copy_access(access, out)
         for fd in self._fds:
             os.close(fd)
         self._fds.clear()
 
 
-def _copy_access(folder: Path, onto: Path) -> None:
-    """Give ``onto`` the permission bits and group of ``folder``, which it replaces (a folder set up for a
-    group, setgid included, stays so); a group this user may not give is left as it is. ACLs are not copied."""
-    st = folder.stat()
-    os.chmod(onto, st.st_mode & 0o7777)
-    try:
-        os.chown(onto, -1, st.st_gid)
-        os.chmod(onto, st.st_mode & 0o7777)  # chown clears setgid for a non-root user: set it again
-    except PermissionError:
-        pass
+def _copy_access(st: os.stat_result, onto: Path) -> None:
+    """Give ``onto`` the permission bits and group ``st`` of the folder it replaced (a folder set up for a
+    group, setgid included, stays so). What this user or file system may not do is left as it is: the
+    run is in place already. ACLs are not copied."""
+    with contextlib.suppress(OSError):
+        os.chown(onto, -1, st.st_gid)  # first: it clears setgid for a non-root user
+    with contextlib.suppress(OSError):
+        os.chmod(onto, st.st_mode & 0o7777)
 
 
 def _version() -> str:
@@ -385,7 +390,8 @@ def claim_output(
                 for p in sorted(_listing(out)):
                     if _debris(p, owned, manifest):
                         (out / p).unlink(missing_ok=True)
-            claim.write_manifest(files=owns)
+            earlier = (read_manifest(out) or {"files": []})["files"] if replaces and not overwrite else []
+            claim.write_manifest(files={*owns, *map(str, earlier)})  # a resume keeps what the earlier run owned
     except OSError as e:
         claim.close()
         raise OutputError(f"{flag} {out_arg}: cannot write there ({e.strerror or e})") from None

@@ -27,7 +27,7 @@ import evaluate  # noqa: E402
 import train  # noqa: E402
 from moirs_gym import backends  # noqa: E402
 from moirs_gym.cli import main as cli_main  # noqa: E402
-from moirs_gym.outdir import claim_output  # noqa: E402
+from moirs_gym.outdir import LOCK, MANIFEST, claim_output  # noqa: E402
 
 CASE = str(ROOT / "envs" / "case_I_B.yaml")
 
@@ -402,7 +402,9 @@ def test_train_seeds_on_ray_one_run_folder_per_seed(local_ray, tmp_path, monkeyp
         record = yaml.safe_load((run / "config.yaml").read_text())
         assert record["args"]["seed"] == seed and record["timesteps"] == 32
         assert record["command"] == train._command()  # this process's command line, not the Ray worker's
-    assert json.loads((tmp_path / "runs" / ".moirs-gym.json").read_text())["files"] == ["seed-3/", "seed-5/"]
+    # The parent owns each seed folder's own files (not whole folders, so a file of the user's there is foreign).
+    owned = sorted(f"seed-{s}/{f}" for s in (3, 5) for f in (*train.RUN_FILES, MANIFEST, LOCK))
+    assert json.loads((tmp_path / "runs" / ".moirs-gym.json").read_text())["files"] == owned
     assert train.main([*argv, "--backend", "ray", "--out", "runs"]) == 2  # an earlier run: --overwrite replaces it
     assert "holds an earlier train.py run" in _error_line(capsys)
     assert train.main([*argv, "--n-envs", "3", "--backend", "ray", "--out", "other"]) == 2

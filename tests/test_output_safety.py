@@ -494,7 +494,7 @@ def test_files_of_the_user_s_that_look_like_a_run_s_are_kept(tmp_path, capsys):
         (tmp_path / "run" / "tb" / "ppo_0").mkdir(parents=True)
         (tmp_path / "run" / "tb" / "ppo_0" / "events.out.tfevents.1.vm.2.0").write_text("a log")
     mine = [tmp_path / "run" / "checkpoints" / "BEST_keep_me.policy.zip", tmp_path / "run" / "tb" / "NOTES.txt"]
-    mine.append(tmp_path / "run" / ".results.json.bak.tmp")
+    mine += [tmp_path / "run" / ".results.json.bak.tmp", tmp_path / "run" / "tb" / "ppo_notes.txt"]
     for path in mine:  # each alone: an --overwrite (which removes the run's files) is refused, the file kept
         path.write_text("mine")
         with pytest.raises(OutputError, match=f"holds '{path.relative_to(tmp_path / 'run')}'"):
@@ -518,6 +518,19 @@ def test_files_of_the_user_s_that_look_like_a_run_s_are_kept(tmp_path, capsys):
         (stage / "a.txt").write_text("again")
     assert (backup / "thesis.tex").read_text() == "mine" and (copy / "a.txt").read_text() == "run"
     assert (annotated / "annot.txt").read_text() == "mine"
+
+
+def test_a_resumed_run_keeps_what_its_earlier_manifest_owned(tmp_path):
+    """A run folder of an earlier version owns whole folders (``checkpoints/``); resumed twice by a version that
+    owns patterns in them, its files stay its own (the first resume rewrote the manifest without them)."""
+    with claim_output(tmp_path / "run", "t", staged=False, owns=["checkpoints/", "eval.csv"]):
+        (tmp_path / "run" / "checkpoints").mkdir()
+        (tmp_path / "run" / "checkpoints" / "ppo_32_steps.zip").write_text("an SB3 checkpoint")
+    owns = ["checkpoints/ppo_*_steps.policy.zip", "eval.csv"]
+    for _ in range(2):
+        with claim_output(tmp_path / "run", "t", resume=True, staged=False, owns=owns):
+            pass
+    assert (tmp_path / "run" / "checkpoints" / "ppo_32_steps.zip").is_file()
 
 
 def test_an_empty_folder_keeps_its_permissions_and_group(tmp_path):
