@@ -474,7 +474,8 @@ def plot_pareto(result: DesignResult, front: list[FrontEntry], chosen: FrontEntr
             ax.yaxis.set_minor_formatter(FuncFormatter(_minor_label))
         ax.set_title(title, fontsize=9)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="best")
+        if ax.get_legend_handles_labels()[0]:  # none without a feasible design
+            ax.legend(fontsize=7, loc="best")
         fig.tight_layout()
         fig.savefig(path)
     finally:
@@ -752,7 +753,7 @@ def finish_run(
             params = {**params, "design_seed": result.found_by.get(chosen.design, params["design_seed"])}
         result = dataclasses.replace(result, design=chosen.design, evaluation=chosen.evaluation, params=params)
     selection = {"prefer": prefer, "min_dof_factor": min_dof_factor}
-    made = {**design_json(result, workers)["run"], "prefer": prefer}  # for report.md
+    made = {**design_json(result, workers)["run"], "prefer": prefer if status == "verified" else None}  # report.md
     with claim.staged() as stage:
         verification = {"status": status, **selection, "tried": tried}
         write_outputs(result, task, stage, workers, verification, front, chosen)

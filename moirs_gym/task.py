@@ -554,9 +554,15 @@ BASE_DEPTH = 0.001  # m: a base this deep in a solid is in it, not standing on i
 
 
 def blocked_base(task: Task) -> TaskError | None:
-    """The error for a base inside a box, sphere or cylinder, None if it is in none: every arm's first
-    module stands at the base, so no design could be collision-free. (A closed mesh may enclose the
-    base: the arm works inside it, :func:`unreachable_tsl`.)"""
+    """The error for a base inside a box, sphere or cylinder or below the floor (each deeper than
+    BASE_DEPTH), None if it is in none: every arm's first module stands at the base, so no design could
+    be collision-free. (A closed mesh may enclose the base: the arm works inside it, :func:`unreachable_tsl`.)"""
+    if task.floor and task.base_position[2] < -BASE_DEPTH:
+        return TaskError(
+            "base.position",
+            f"{shown(list(task.base_position))} is below the floor (z < 0 with floor: true): every arm's first "
+            "module would stand in it",
+        )
     for j, o in enumerate(task.obstacles):
         if o.type != MESH and o.contains(task.base_position, BASE_DEPTH):
             return TaskError(

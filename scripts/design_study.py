@@ -75,7 +75,15 @@ def _env() -> dict:
 
 def _record(out: Path, case: str, seed: int) -> dict | None:
     path = out / RUNS / _name(case, seed) / "design.json"
-    return json.loads(path.read_text()) if path.is_file() else None
+    if not path.is_file():
+        return None
+    record = json.loads(path.read_text())
+    for f in record.get("front", []):  # a run made before the front's path fields were named so
+        if "path_max_torque_ratio" not in f and "max_torque_ratio" in f:
+            f["path_max_abs_torque"], f["path_max_torque_ratio"] = f.pop("max_abs_torque"), f.pop("max_torque_ratio")
+            ratio = f["path_max_torque_ratio"]
+            f["path_within_nominal"] = None if ratio is None else ratio <= 1.0
+    return record
 
 
 def _fmt(x, digits: int = 3) -> str:

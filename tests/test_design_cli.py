@@ -278,10 +278,13 @@ def test_no_feasible_design_names_the_tsl_it_fails_and_writes_a_report(tmp_path,
     out = tmp_path / "run"
     args = ["design", "--task", str(task), "--agent", "random", "--budget", "20", "--out", str(out)]
     assert main(args) == EXIT_NO_DESIGN
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    printed = captured.out
     assert re.search(r"fails reachability \(TSL 2: \d\.\d{3} m off\)", printed), printed
+    assert "Warning" not in captured.err, captured.err  # e.g. matplotlib's of a legend without entries
     report = (out / "report.md").read_text()
     assert report.startswith("# No feasible design for far") and "fails reachability (TSL 2:" in report
+    assert "## How this design was made" in report and "returned by `--prefer" not in report  # none verified
     rows = [line for line in report.splitlines() if line.startswith("| 2 | 3.000, 0.000, 0.500 |")]
     assert len(rows) == 1 and "| no |" in rows[0]
     assert "report.md" in json.loads((out / ".moirs-gym.json").read_text())["files"]
@@ -310,6 +313,11 @@ def test_design_refuses_a_base_inside_an_obstacle_but_not_one_standing_on_it(tmp
     on.write_text(stand + table)
     inside.write_text(stand + table.replace("0.4]", "0.45]"))
     assert blocked_base(load_task(on)) is None
+    sunk = tmp_path / "sunk.yaml"  # 2 mm into the floor: no arm stands there
+    sunk.write_text("name: s\nbase: {position: [0.0, 0.0, -0.002]}\ntsls:\n  - {position: [0.35, 0.25, 0.4]}\n")
+    assert "is below the floor (z < 0 with floor: true)" in str(blocked_base(load_task(sunk)))
+    sunk.write_text(sunk.read_text().replace("-0.002", "-0.0005"))  # within the 1 mm of rounding: on it
+    assert blocked_base(load_task(sunk)) is None
     out = tmp_path / "run"
     assert main(["design", "--task", str(inside), "--agent", "ga", "--budget", "20", "--out", str(out)]) == 2
     err = capsys.readouterr().err
