@@ -341,3 +341,23 @@ def test_the_case_study_script_runs_a_case_and_tabulates_it(tmp_path):
     rated = int(verified and bool(returned["path_within_nominal"]))
     assert f"| {int(verified)}/1 | {rated}/{int(verified)} |" in row, row
     assert f"`{record['composition']}` ({record['dof']})" in row
+
+
+def test_the_case_study_script_tabulates_a_run_of_the_earlier_front_format(tmp_path, capsys):
+    """A study half done before the front's path fields were renamed (max_torque_ratio, max_abs_torque) resumes."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import design_study
+
+    out = tmp_path / "study"
+    assert design_study.main(["--out", str(out), "--table-only", "--cases", "I-A", "--seeds", "1"]) == 2  # no runs yet
+    run = out / "runs" / "I-A-seed0"
+    argv = ["design", "--task", "case-I-A", "--agent", "ga", "--budget", "40", "--population", "10", "--out", str(run)]
+    assert main(argv) in DESIGN_DONE
+    record = json.loads((run / "design.json").read_text())
+    for f in record["front"]:  # as the earlier version wrote them
+        f["max_abs_torque"], f["max_torque_ratio"] = f.pop("path_max_abs_torque"), f.pop("path_max_torque_ratio")
+        del f["path_within_nominal"]
+    (run / "design.json").write_text(json.dumps(record))
+    capsys.readouterr()
+    assert design_study.main(["--out", str(out), "--table-only", "--cases", "I-A", "--seeds", "1"]) == 0
+    assert any(line.startswith("| I-A |") for line in (out / "study.md").read_text().splitlines())
