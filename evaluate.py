@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from moirs_gym import __version__, limits
-from moirs_gym.data import CASE_TASKS, ENVS_DIR
+from moirs_gym.data import CASE_TASKS, ENVS_DIR, shipped
 from moirs_gym.errors import EXIT_INTERRUPTED, InputError, interrupted, program_name, run_main
 from moirs_gym.files import write_atomic
 from moirs_gym.outdir import claim_output, out_path
@@ -191,7 +191,7 @@ def _refuse_options(args: argparse.Namespace, mode: str, names: Sequence[str]) -
 
 def _task_files(paths: Sequence[Path]) -> list[Path]:
     files: list[Path] = []
-    for p in paths:
+    for p in map(shipped, paths):  # envs, envs/case_I_A.yaml: the installed ones, from any folder
         if p.is_dir():
             found = sorted(f for f in p.iterdir() if f.suffix in (".yaml", ".yml", ".json"))
             if not found:

@@ -88,16 +88,16 @@ CASE_TASKS = {  # a case study's name (moirs_gym.task.load_task, --task, DesignE
 
 
 def shipped(path: str | Path) -> Path:
-    """``path``, or, when it names a shipped file by its checkout path (``assets/policies/...``,
-    ``envs/case_I_A.yaml``, ``agents/configs/ppo_v1.yaml``) and no such file is here, the installed one:
-    the docs' commands name shipped files so, and run from any folder of an install too."""
+    """``path``, or, when it names a shipped file or folder by its checkout path (``assets/policies/...``,
+    ``envs/case_I_A.yaml``, ``envs``, ``agents/configs/ppo_v1.yaml``) and no such one is here, the
+    installed one: the docs' commands name shipped files so, and run from any folder of an install too."""
     p = Path(path)
     if p.exists() or p.is_absolute() or not p.parts:
         return p
     for package, folder in CHECKOUT_FOLDERS.items():
         if folder != "." and p.parts[0] == folder and find_spec(package) is not None:
             candidate = Path(find_spec(package).submodule_search_locations[0]).joinpath(*p.parts[1:])
-            if candidate.is_file():
+            if candidate.exists():
                 return candidate
     return p
 

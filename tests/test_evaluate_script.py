@@ -339,6 +339,17 @@ def test_tasks_takes_case_names_as_design_does(tmp_path):
     assert [r["task"] for r in _read(out)[0]] == ["case-I-A"]
 
 
+def test_tasks_finds_the_shipped_case_files_by_their_checkout_path_from_any_folder(tmp_path, monkeypatch):
+    """The docs' `--tasks envs` (and `envs/case_I_A.yaml`) from a folder without them, as a wheel user runs it."""
+    monkeypatch.chdir(tmp_path)
+    assert evaluate.main(["--agents", "random", "--tasks", "envs", "--budget", "1", "--out", "all"]) == 0
+    assert sorted({r["task"] for r in _read(tmp_path / "all")[0]}) == sorted(
+        p.stem.replace("case_", "case-").replace("_", "-") for p in (ROOT / "envs").glob("case_*.yaml")
+    )
+    assert evaluate.main(["--agents", "random", "--tasks", "envs/case_I_A.yaml", "--budget", "1", "--out", "one"]) == 0
+    assert [r["task"] for r in _read(tmp_path / "one")[0]] == ["case-I-A"]
+
+
 def test_a_deterministic_zero_shot_runs_once_a_task_and_a_screened_one_each_seed(tmp_path):
     def modes(*extra: str) -> list[tuple[str, int, int]]:
         argv = ["--agents", "ppo", "--model", str(POLICY), "--tasks", CASES[0], "--budget", "16"]
