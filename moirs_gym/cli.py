@@ -19,13 +19,23 @@ from moirs_gym.design import Design
 from moirs_gym.distributions import load_any_task
 from moirs_gym.errors import InputError, interrupted, run_main
 from moirs_gym.outdir import OutputClaim, claim_file, claim_output, out_path
-from moirs_gym.task import blocked_base, unreachable_tsl
+from moirs_gym.task import TaskError, blocked_base, unreachable_tsl
 
 PROG = "moirs-gym"
 
 
 class CLIError(InputError):
     """A bad argument value found after parsing (reported like an argparse error)."""
+
+
+def _task(text: str):
+    """``--task``: a task file, a case study or a distribution task; a missing file names the flag."""
+    try:
+        return load_any_task(text)
+    except TaskError as e:
+        if e.field == "file":  # the file itself, not a field in it
+            raise TaskError("--task", e.message) from None
+        raise
 
 
 def _composition(text: str) -> Design:
@@ -105,7 +115,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     if len(args.q) > limits.MAX_POSES:
         raise CLIError(f"--q given {len(args.q)} times; at most {limits.MAX_POSES} poses")
-    task = load_any_task(args.task) if args.task else None
+    task = _task(args.task) if args.task else None
     # As evaluate and verify read it: a conventional-only cell's rules hold for the arm drawn in it.
     design = Design.parse(args.composition, conventional_only=task is not None and task.conventional_only)
     qs = [_joint_angles(q) for q in args.q]
@@ -161,7 +171,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from moirs_gym.evaluator import evaluate
     from moirs_gym.files import json_text
 
-    task = load_any_task(args.task)
+    task = _task(args.task)
     design = _design_or_robot(args, task)
     claim = claim_output(args.urdf_out, "urdf", overwrite=args.overwrite, flag="--urdf-out") if args.urdf_out else None
     with claim or nullcontext():
@@ -214,7 +224,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     """
     from moirs_gym.report import plan_summary, verify_and_write
 
-    task = load_any_task(args.task)
+    task = _task(args.task)
     design = _design_or_robot(args, task)
     settings = {"time_limit": args.time_limit, "planning_checks": args.planning_checks}
     with claim_output(args.out, "verify", overwrite=args.overwrite) as claim, claim.staged() as stage:
@@ -416,7 +426,7 @@ def cmd_design(args: argparse.Namespace) -> int:
         Surrogate.load(given)  # a bad file fails before any work
     if args.screen_share is not None and (args.agent != "ga" or args.surrogate == "none"):
         raise CLIError("--screen-share is for --agent ga with a screen (not --surrogate none)")
-    task = load_any_task(args.task)
+    task = _task(args.task)
     from moirs_gym.agents.surrogate import misfit
 
     why = misfit(task)  # a policy and a screen read the task through the env's fixed slots
@@ -588,7 +598,7 @@ def cmd_task(args: argparse.Namespace) -> int:
         write_atomic(out, task_yaml(task, out))
     else:
         out = claim_file(args.out, overwrite=args.overwrite, suffixes=(".json",))
-        doc, notes = task_to_cobra(load_any_task(args.task), out)
+        doc, notes = task_to_cobra(_task(args.task), out)
         write_atomic(out, cobra_json(doc))
     for note in notes:
         print(f"{PROG}: note: {note}", file=sys.stderr)

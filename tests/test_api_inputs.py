@@ -231,7 +231,7 @@ def test_the_cli_takes_a_benchmark_task_by_name_and_the_env_checks_num_tasks_at_
     assert cli_main(["evaluate", IA_BEST, "--task", "random-dense/test/0", "--json"]) in (0, 1)
     assert '"task": "random-dense/test/0"' in capsys.readouterr().out
     assert cli_main(["evaluate", IA_BEST, "--task", "random-dense/test/x"]) == 2  # not a name: a missing file
-    assert "no such task file" in capsys.readouterr().err
+    assert "error: --task: no such task file: 'random-dense/test/x'" in capsys.readouterr().err  # the flag named
     with pytest.raises(ValueError, match="num_tasks must be at most the test split's"):
         gym.make("moirs/Design-v1", split="test", num_tasks=10**5)
 
