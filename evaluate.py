@@ -108,8 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--fixed",
         type=Path,
-        help="fixed-arm, fixed-portfolio: the JSON of scripts/fixed_arm.py (default for --distribution random-clutter "
-        "and random-dense: the shipped choice made on its training tasks)",
+        help="fixed-arm, fixed-portfolio: the JSON of scripts/fixed_arm.py, a checkout's script (default for "
+        "--distribution random-clutter and random-dense: the shipped choice made on its training tasks)",
     )
     p.add_argument(
         "--surrogate",
