@@ -130,7 +130,12 @@ def test_the_installed_wheel_designs_and_makes_every_env_from_another_directory(
     assert json.loads((elsewhere / "ppo" / "design.json").read_text())["run"]["agent"] == "ppo"
     for script in ("moirs-gym-train", "moirs-gym-evaluate"):
         assert "usage:" in run(bin_ / script, "--help")
-    assert sorted(p.name for p in elsewhere.iterdir()) == ["ga", "ppo"]  # nothing written beside the outputs
+    assert run(bin_ / "python", "-m", "moirs_gym", "--version").startswith("moirs-gym ")
+    # A docs command naming a shipped case file by its checkout path, where there is no checkout.
+    run(bin_ / "moirs-gym-evaluate", "--agents", "random", "--tasks", "envs/case_I_A.yaml", "--budget", "1",
+        "--out", "ev")  # fmt: skip
+    assert json.loads((elsewhere / "ev" / "results.json").read_text())["runs"][0]["task"] == "case-I-A"
+    assert sorted(p.name for p in elsewhere.iterdir()) == ["ev", "ga", "ppo"]  # nothing written beside the outputs
 
 
 def test_the_sdist_holds_what_its_tests_and_docs_need(tmp_path):
