@@ -51,7 +51,7 @@ import numpy as np
 
 from moirs_gym import __version__, limits
 from moirs_gym.data import CASE_TASKS, ENVS_DIR, shipped
-from moirs_gym.errors import EXIT_INTERRUPTED, InputError, interrupted, program_name, run_main
+from moirs_gym.errors import InputError, program_name, run_main
 from moirs_gym.files import write_atomic
 from moirs_gym.outdir import claim_output, out_path
 
@@ -867,30 +867,25 @@ def run_paper(args: argparse.Namespace) -> int:
 
 
 def _body(args: argparse.Namespace) -> int:
-    try:
-        if args.update_docs and not args.paper:
-            raise UsageError("--update-docs goes with --paper (it writes the paper section of the docs)")
-        if args.seeds_are_policies and not args.combine:
-            raise UsageError("--seeds-are-policies goes with --combine")
-        if args.paper:
-            return run_paper(args)
-        if args.combine:
-            return run_combine(args)
-        return run_agents(args)
-    except (KeyboardInterrupt, Exception) as e:  # Ctrl-C, or an error it set off (a broken pool, numba's SystemError)
-        if not (isinstance(e, KeyboardInterrupt) or interrupted()):
-            raise
-        # --overwrite again would remove the finished runs' journal and start the study afresh
-        again = "rerun it without --overwrite" if args.overwrite and not args.paper else "rerun the same command"
-        print(f"{PROG}: interrupted; {again} to finish (finished runs are kept)", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    if args.update_docs and not args.paper:
+        raise UsageError("--update-docs goes with --paper (it writes the paper section of the docs)")
+    if args.seeds_are_policies and not args.combine:
+        raise UsageError("--seeds-are-policies goes with --combine")
+    if args.paper:
+        return run_paper(args)
+    if args.combine:
+        return run_combine(args)
+    return run_agents(args)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run evaluate.py; bad input (any InputError or OSError about a path) is one error line and exit 2."""
     args = build_parser().parse_args(argv)
     args.argv = None if argv is None else list(argv)  # what results.json records as the command
-    return run_main(PROG, lambda: _body(args))
+    # --overwrite again would remove the finished runs' journal and start the study afresh
+    again = "rerun it without --overwrite" if args.overwrite and not args.paper else "rerun the same command"
+    line = f"{PROG}: interrupted; {again} to finish (finished runs are kept)"
+    return run_main(PROG, lambda: _body(args), interrupted_line=line)
 
 
 if __name__ == "__main__":

@@ -63,13 +63,15 @@ def raise_if_interrupted() -> None:
         raise KeyboardInterrupt
 
 
-def run_main(prog: str, body: Callable[[], int]) -> int:
+def run_main(prog: str, body: Callable[[], int], interrupted_line: str | None = None) -> int:
     """Run an entry point's ``body``; an :class:`InputError` or a file-system error becomes one line.
 
     ``OSError`` counts as input too: it is about a path the user named (an unwritable ``--out``, a
     full disk), and its message names the path. Ctrl-C is remembered (:func:`interrupted`), and an
-    error it set off inside a library (numba reports one as a ``SystemError``) exits as interrupted.
+    error it set off inside a library (numba reports one as a ``SystemError``) exits as interrupted,
+    with ``interrupted_line`` (how to go on, e.g. how to resume) or "PROG: interrupted".
     """
+    said = interrupted_line or f"{prog}: interrupted"
     _ctrl_c.clear()
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, _on_ctrl_c) if main else None
@@ -86,13 +88,13 @@ def run_main(prog: str, body: Callable[[], int]) -> int:
     except OSError as e:
         print(f"{prog}: error: {one_line(e)}", file=sys.stderr)
         return EXIT_INPUT
-    except KeyboardInterrupt:  # a command without its own Ctrl-C message (verify, render, the scripts)
-        print(f"{prog}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt:  # a command whose body has no Ctrl-C message of its own
+        print(said, file=sys.stderr)
         return EXIT_INTERRUPTED
     except Exception:
         if not interrupted():
             raise
-        print(f"{prog}: interrupted", file=sys.stderr)
+        print(said, file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:
         _ctrl_c.clear()  # a caller's own code after this run (a test, a notebook) must not see it
