@@ -112,23 +112,26 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
         f"a state is valid when the robot keeps δ = {s['safety_margin']:g} m from the obstacles, the floor and "
         f"itself; states checked every {s['resolution'] * 100:.3f} % of the joint-space extent (no arm point "
         "moves more than 2δ between checks);",
-        f"- the path simplified ({s['simplify_checks']} checks), then timed "
-        + (
-            f"time-optimally (toppra) within {s['speed_scale']:g} × the actuators' speed limits and "
-            f"{s['torque_share']:g} × τ_nom (× τ_peak where no timing stays within τ_nom, a static torque over "
-            "it on the path: the segment's timing says which): along a spline through the waypoints where it "
-            "stays collision-free, else stopping at each waypoint;"
-            if s["timing"] == "toppra"
-            else f"with a rest at each waypoint and a synchronised trapezoid between waypoints at ≤ "
-            f"{s['speed_scale']:g} × the actuators' speed limits, full speed reached in {s['accel_time']:g} s;"
-        ),
-        f"- joint torques along the timed path (sampled every {s['dt']:g} s, and at toppra's grid points) from "
-        f"PyBullet's inverse dynamics on the robot's URDF, with velocities and accelerations (payload "
-        f"{task.payload_kg:g} kg at tool0).",
-        "",
     ]
-    if not result.success:  # what a found path would have had done next
-        lines[-3:-1] = ["- simplifying, timing and the torques along the path: not done, as no path was found."]
+    if result.success:
+        lines += [
+            f"- the path simplified ({s['simplify_checks']} checks), then timed "
+            + (
+                f"time-optimally (toppra) within {s['speed_scale']:g} × the actuators' speed limits and "
+                f"{s['torque_share']:g} × τ_nom (× τ_peak where no timing stays within τ_nom, a static torque over "
+                "it on the path: the segment's timing says which): along a spline through the waypoints where it "
+                "stays collision-free, else stopping at each waypoint;"
+                if s["timing"] == "toppra"
+                else f"with a rest at each waypoint and a synchronised trapezoid between waypoints at ≤ "
+                f"{s['speed_scale']:g} × the actuators' speed limits, full speed reached in {s['accel_time']:g} s;"
+            ),
+            f"- joint torques along the timed path (sampled every {s['dt']:g} s, and at toppra's grid points) from "
+            f"PyBullet's inverse dynamics on the robot's URDF, with velocities and accelerations (payload "
+            f"{task.payload_kg:g} kg at tool0).",
+        ]
+    else:  # a found path would have had these done next
+        lines.append("- simplifying, timing and the torques along the path: not done, as no path was found.")
+    lines.append("")
     if result.segments:
         lines += [
             "| segment | from → to | status | planning checks | planning [s] | simplify [s] | waypoints | "

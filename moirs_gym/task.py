@@ -469,12 +469,10 @@ def _check_built(task: Task) -> None:
             unset = (0.0, 0.0, 0.0) if key == "rpy_deg" else None
             if key not in OBSTACLE_FIELDS[o.type] and getattr(o, key) != unset:
                 raise TaskError(f"{where}.{key}", f"a {o.type} obstacle has no {key}, got {shown(getattr(o, key))}")
-        if o.type == MESH and not (
-            isinstance(o.file, str) and isinstance(o.sha256, str) and re.fullmatch(r"[0-9a-f]{64}", o.sha256)
-            and o.mesh_bounds is not None
-        ):  # fmt: skip
-            raise TaskError(where, "a mesh obstacle is read from its file by task_from_dict or load_task")
         if o.type == MESH:
+            read = isinstance(o.file, str) and isinstance(o.sha256, str) and re.fullmatch(r"[0-9a-f]{64}", o.sha256)
+            if not (read and o.mesh_bounds is not None):
+                raise TaskError(where, "a mesh obstacle is read from its file by task_from_dict or load_task")
             _fine3(o.scale, f"{where}.scale", MAX_MESH_SCALE, positive=True)
         if o.type == "box":
             _fine3(o.size, f"{where}.size", MAX_OBSTACLE_SIZE, positive=True)
