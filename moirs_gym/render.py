@@ -5,11 +5,13 @@ coloured primitives and a floor. The TSLs are marked over the picture, so that a
 them cannot hide them: a numbered disc for each TSL's position (a small sphere marks it in the
 scene too), plus an arrow along the tool z direction an axis TSL asks for, or the three axes of a
 pose TSL. The camera frames the arm and the TSLs, not the whole cell (a farm's shelves would shrink
-the arm to a few pixels); an optional title names what is shown.
+the arm to a few pixels), from the direction where the obstacles block the fewest sight lines to the
+arm; an optional title names what is shown.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import io
 import math
@@ -39,30 +41,40 @@ _AXIS_RGB = ((230, 30, 30), (20, 170, 40), (0, 120, 255))  # x, y, z arrows of a
 _MARKER_RGB = (200, 20, 30)
 _MARGIN = 1.2  # room around the framed content
 _SKY_TOP, _SKY_BOTTOM = (0.78, 0.85, 0.95), (0.98, 0.98, 1.0)  # background gradient, top to bottom
+# Camera directions tried when none is given, in order of preference: round the robot-side azimuth at
+# the default elevation, then higher up, towards a view from above (which sees past walls and boxes).
+_AZIMUTH_OFFSETS = (0.0, 45.0, -45.0, 90.0, -90.0, 135.0, -135.0, 180.0)  # degrees
+_ELEVATIONS = (DEFAULT_CAMERA["elevation"], 60.0, 80.0)  # degrees
+_OBSTACLE_GROUP = 1 << 6  # collision filter group of the obstacles alone (no default group uses the bit)
 
 
 def _quaternion(client, rotation: np.ndarray) -> Sequence[float]:
     return client.getQuaternionFromEuler(matrix_to_rpy(rotation))
 
 
-def _obstacle_shape(client, o: Obstacle) -> int:
+def _obstacle_shapes(client, o: Obstacle) -> tuple[int, int]:
+    """The obstacle's visual shape (drawn) and collision shape (what the camera's sight lines test)."""
     if o.type == MESH:
         from moirs_gym.meshes import mesh_of
 
         mesh = mesh_of(o.file, o.sha256)
+        vertices = (mesh.vertices * np.asarray(o.scale)).tolist()
         # Both windings: TinyRenderer culls one side, and a cell's mesh is often an open surface.
         faces = np.concatenate([mesh.faces, mesh.faces[:, ::-1]])
-        return client.createVisualShape(
-            p.GEOM_MESH,
-            vertices=(mesh.vertices * np.asarray(o.scale)).tolist(),
-            indices=faces.ravel().tolist(),
-            rgbaColor=_OBSTACLE_RGBA,
+        visual = client.createVisualShape(
+            p.GEOM_MESH, vertices=vertices, indices=faces.ravel().tolist(), rgbaColor=_OBSTACLE_RGBA
         )
-    if o.type == "box":
-        return client.createVisualShape(p.GEOM_BOX, halfExtents=[s / 2 for s in o.size], rgbaColor=_OBSTACLE_RGBA)
-    if o.type == "sphere":
-        return client.createVisualShape(p.GEOM_SPHERE, radius=o.radius, rgbaColor=_OBSTACLE_RGBA)
-    return client.createVisualShape(p.GEOM_CYLINDER, radius=o.radius, length=o.length, rgbaColor=_OBSTACLE_RGBA)
+        # The triangles themselves: PyBullet would otherwise test rays against the mesh's convex hull.
+        collision = client.createCollisionShape(
+            p.GEOM_MESH, vertices=vertices, indices=mesh.faces.ravel().tolist(), flags=p.GEOM_FORCE_CONCAVE_TRIMESH
+        )
+        return visual, collision
+    kind = {"box": p.GEOM_BOX, "sphere": p.GEOM_SPHERE, "cylinder": p.GEOM_CYLINDER}[o.type]
+    size = {"halfExtents": [s / 2 for s in o.size]} if o.type == "box" else {"radius": o.radius}
+    # A cylinder's length is "length" to createVisualShape and "height" to createCollisionShape.
+    length, height = ({"length": o.length}, {"height": o.length}) if o.type == "cylinder" else ({}, {})
+    visual = client.createVisualShape(kind, **size, **length, rgbaColor=_OBSTACLE_RGBA)
+    return visual, client.createCollisionShape(kind, **size, **height)
 
 
 def _obstacle_radius(o: Obstacle) -> float:
@@ -76,16 +88,22 @@ def _obstacle_radius(o: Obstacle) -> float:
     return math.hypot(o.radius, o.length / 2)
 
 
-def _visual_body(client, shape: int, position: Sequence[float], rotation: np.ndarray | None = None) -> int:
-    """A static, visual-only body (no collision shape: the picture needs none)."""
+def _static_body(
+    client, shape: int, position: Sequence[float], rotation: np.ndarray | None = None, collision: int = -1
+) -> int:
+    """A static body, drawn by its visual ``shape``; a ``collision`` shape only for the camera's sight lines."""
     orientation = (0, 0, 0, 1) if rotation is None else _quaternion(client, rotation)
     return client.createMultiBody(
-        baseMass=0, baseVisualShapeIndex=shape, basePosition=list(position), baseOrientation=orientation
+        baseMass=0,
+        baseCollisionShapeIndex=collision,
+        baseVisualShapeIndex=shape,
+        basePosition=list(position),
+        baseOrientation=orientation,
     )
 
 
 def _add_tsl(client, position: np.ndarray) -> None:
-    _visual_body(client, client.createVisualShape(p.GEOM_SPHERE, radius=_TSL_RADIUS, rgbaColor=_TSL_RGBA), position)
+    _static_body(client, client.createVisualShape(p.GEOM_SPHERE, radius=_TSL_RADIUS, rgbaColor=_TSL_RGBA), position)
 
 
 def _projector(view: Sequence[float], projection: Sequence[float], width: int, height: int):
@@ -191,8 +209,8 @@ def marker_legend(task: Task) -> str:
     return "; ".join(parts)
 
 
-def _camera_matrices(points: np.ndarray, width: int, height: int, camera: dict) -> tuple[list, list]:
-    """View and projection matrices that frame ``points`` (N x 3) from the camera's direction."""
+def _camera_matrices(points: np.ndarray, width: int, height: int, camera: dict) -> tuple[list, list, np.ndarray]:
+    """View and projection matrices that frame ``points`` (N x 3) from the camera's direction, and the eye."""
     az, el = math.radians(camera["azimuth"]), math.radians(camera["elevation"])
     fov_v = math.radians(camera["fov"])
     aspect = width / height
@@ -226,7 +244,7 @@ def _camera_matrices(points: np.ndarray, width: int, height: int, camera: dict) 
     extent = float(np.linalg.norm(hi - lo)) + distance
     view = p.computeViewMatrix(eye.tolist(), target.tolist(), up.tolist())
     projection = p.computeProjectionMatrixFOV(math.degrees(fov_v), aspect, 0.01, 2.0 * extent)
-    return view, projection
+    return view, projection, eye
 
 
 def _auto_azimuth(task: Task | None, base: np.ndarray) -> float:
@@ -243,6 +261,91 @@ def _auto_azimuth(task: Task | None, base: np.ndarray) -> float:
 
 
 _PATH_RGB = (230, 60, 20)  # a tool path: orange-red, distinct from the grey cell and the blue arm
+
+
+@dataclasses.dataclass
+class _Scene:
+    """A robot in its cell, built in a PyBullet client."""
+
+    robots: list[int]  # a body per configuration
+    obstacles: list[int]
+    framed: np.ndarray  # N x 3: what the camera frames (the arm, the TSLs and their arrows, the path)
+    sights: np.ndarray  # M x 3: what the camera should see past the obstacles (link box centres, the TSLs)
+
+
+def _build_scene(
+    client, chain: Chain, task: Task | None, qs: list[np.ndarray], path: np.ndarray | None, frame_cell: bool
+) -> _Scene:
+    """The arm at each of ``qs``, the task's obstacles, TSLs and a floor, in ``client``."""
+    # URDFs are cached by file name; the name below is unique, and caching is off besides.
+    client.setPhysicsEngineParameter(enableFileCaching=0)
+    base = np.eye(4) if task is None else task.base_matrix()
+    framed, robots, sights = [base[:3, 3]], [], []
+    with scratch_dir("moirs_render_") as tmp:
+        urdf = write_urdf(chain, tmp, filename=f"robot_{uuid.uuid4().hex}.urdf")
+        for q in qs:
+            body = client.loadURDF(
+                str(urdf), base[:3, 3].tolist(), _quaternion(client, base[:3, :3]), useFixedBase=True
+            )
+            robots.append(body)
+            revolute = [j for j in range(client.getNumJoints(body)) if client.getJointInfo(body, j)[2] != p.JOINT_FIXED]
+            for j, angle in zip(revolute, q, strict=True):
+                client.resetJointState(body, j, float(angle))
+            for link in range(-1, client.getNumJoints(body)):
+                box = client.getAABB(body, link)
+                framed.extend(box)
+                sights.append(np.mean(box, axis=0))
+    obstacles, cell = [], []  # the rest of the cell: under the floor, not framed
+    for o in task.obstacles if task else ():
+        visual, collision = _obstacle_shapes(client, o)
+        body = _static_body(client, visual, o.center, rpy_matrix(np.radians(o.rpy_deg)), collision)
+        # A mask of all groups: a ray tests it against the ray's own group too.
+        client.setCollisionFilterGroupMask(body, -1, _OBSTACLE_GROUP, -1)
+        obstacles.append(body)
+        cell.extend(np.asarray(o.center) + s * _obstacle_radius(o) for s in (-1.0, 1.0))
+    for t in task.tsls if task else ():
+        position = np.asarray(t.position, dtype=float)
+        _add_tsl(client, position)
+        framed.append(position)
+        sights.append(position)
+        axes = {"position": (), "axis": (2,), "pose": (0, 1, 2)}[t.mode]
+        framed.extend(position + t.rotation()[:, k] * _ARROW_LENGTH for k in axes)
+    if path is not None:
+        framed.extend(np.asarray(path, dtype=float).reshape(-1, 3))
+    framed = np.asarray(framed + (cell if frame_cell else []), dtype=float)
+    # The floor spans everything with a border; it is not framed (it would only shrink the arm).
+    every = np.concatenate([framed, np.asarray(cell, dtype=float).reshape(-1, 3)])
+    lo, hi = every.min(axis=0), every.max(axis=0)
+    half = np.maximum((hi - lo)[:2] / 2 + 0.15, 0.2)
+    floor = client.createVisualShape(p.GEOM_BOX, halfExtents=[*half, 0.002], rgbaColor=_FLOOR_RGBA)
+    _static_body(client, floor, [*((lo + hi)[:2] / 2), -0.002])
+    return _Scene(robots, obstacles, framed, np.asarray(sights, dtype=float))
+
+
+def _view_camera(client, scene: _Scene, width: int, height: int, camera: dict) -> dict:
+    """``camera`` (a complete one), turned to the candidate direction whose sight lines from the eye to
+    ``scene.sights`` cross the fewest obstacles; the first such in order of preference (deterministic).
+
+    A wall or box between the default eye and the arm would fill the picture instead of the arm.
+    """
+    fewest, best = None, camera
+    sights = scene.sights.tolist()
+    for elevation in _ELEVATIONS:
+        for offset in _AZIMUTH_OFFSETS:
+            candidate = {**camera, "azimuth": camera["azimuth"] + offset, "elevation": elevation}
+            eye = _camera_matrices(scene.framed, width, height, candidate)[2]
+            eyes = [eye.tolist()] * len(sights)
+            # Both ways: Bullet misses a shape that a ray starts inside (an eye inside a box, say).
+            hits = [
+                client.rayTestBatch(start, end, collisionFilterMask=_OBSTACLE_GROUP)
+                for start, end in ((eyes, sights), (sights, eyes))
+            ]
+            blocked = sum(a[0] >= 0 or b[0] >= 0 for a, b in zip(*hits, strict=True))
+            if blocked == 0:
+                return candidate
+            if fewest is None or blocked < fewest:
+                fewest, best = blocked, candidate
+    return best
 
 
 def render_scene(
@@ -266,7 +369,9 @@ def render_scene(
         width, height: image size in pixels.
         camera: overrides of ``DEFAULT_CAMERA`` (``azimuth``, ``elevation``, ``fov`` in degrees) and
             optionally ``target`` (xyz) and ``distance`` (metres); by default it frames the arm, the
-            TSLs and ``path``, from the robot's side of the cell.
+            TSLs and ``path``, from the robot's side of the cell, turned (round the arm and up towards
+            a view from above) where obstacles would hide the arm or the TSLs. A given ``azimuth`` or
+            ``elevation`` fixes the direction.
         title: a line drawn on a white band across the top (with what the TSL markers mean below it);
             the scene is rendered below the band, so nothing of it is hidden.
         path: tool positions (N x 3) drawn as a polyline over the scene (a verified path).
@@ -296,43 +401,10 @@ def render_scene(
     with capture_c_output():  # PyBullet prints its argv on connect
         client = BulletClient(connection_mode=p.DIRECT)
     try:
-        # URDFs are cached by file name; the name below is unique, and caching is off besides.
-        client.setPhysicsEngineParameter(enableFileCaching=0)
-        framed = [base[:3, 3]]  # what the camera frames: the arm, the TSLs and their arrows, the path
-        with scratch_dir("moirs_render_") as tmp:
-            urdf = write_urdf(chain, tmp, filename=f"robot_{uuid.uuid4().hex}.urdf")
-            for q in qs:
-                body = client.loadURDF(
-                    str(urdf), base[:3, 3].tolist(), _quaternion(client, base[:3, :3]), useFixedBase=True
-                )
-                revolute = [
-                    j for j in range(client.getNumJoints(body)) if client.getJointInfo(body, j)[2] != p.JOINT_FIXED
-                ]
-                for j, angle in zip(revolute, q, strict=True):
-                    client.resetJointState(body, j, float(angle))
-                for link in range(-1, client.getNumJoints(body)):
-                    framed.extend(client.getAABB(body, link))
-        cell = []  # the rest of the cell: under the floor, not framed
-        for o in task.obstacles if task else ():
-            rotation = rpy_matrix(np.radians(o.rpy_deg))
-            _visual_body(client, _obstacle_shape(client, o), o.center, rotation)
-            cell.extend(np.asarray(o.center) + s * _obstacle_radius(o) for s in (-1.0, 1.0))
-        for t in task.tsls if task else ():
-            position = np.asarray(t.position, dtype=float)
-            _add_tsl(client, position)
-            framed.append(position)
-            axes = {"position": (), "axis": (2,), "pose": (0, 1, 2)}[t.mode]
-            framed.extend(position + t.rotation()[:, k] * _ARROW_LENGTH for k in axes)
-        if path is not None:
-            framed.extend(np.asarray(path, dtype=float).reshape(-1, 3))
-        framed = np.asarray(framed + (cell if frame_cell else []), dtype=float)
-        # The floor spans everything with a border; it is not framed (it would only shrink the arm).
-        every = np.concatenate([framed, np.asarray(cell, dtype=float).reshape(-1, 3)])
-        lo, hi = every.min(axis=0), every.max(axis=0)
-        half = np.maximum((hi - lo)[:2] / 2 + 0.15, 0.2)
-        floor = client.createVisualShape(p.GEOM_BOX, halfExtents=[*half, 0.002], rgbaColor=_FLOOR_RGBA)
-        _visual_body(client, floor, [*((lo + hi)[:2] / 2), -0.002])
-        view, projection = _camera_matrices(framed, width, scene_h, cam)
+        scene = _build_scene(client, chain, task, qs, path, frame_cell)
+        if scene.obstacles and not {"azimuth", "elevation"} & set(camera or {}):
+            cam = _view_camera(client, scene, width, scene_h, cam)
+        view, projection, _ = _camera_matrices(scene.framed, width, scene_h, cam)
         _, _, rgba, _, seg = client.getCameraImage(
             width,
             scene_h,

@@ -7,9 +7,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from moirs_gym.bullet import BulletClient, capture_c_output
+from moirs_gym.bullet import pybullet as p
+from moirs_gym.design import Design
+from moirs_gym.distributions import task_by_index
 from moirs_gym.evaluator import evaluate
-from moirs_gym.render import _AXIS_RGB, _MARKER_RGB, marker_legend, render_scene
+from moirs_gym.render import (
+    _AXIS_RGB,
+    _MARKER_RGB,
+    DEFAULT_CAMERA,
+    _auto_azimuth,
+    _build_scene,
+    _camera_matrices,
+    _view_camera,
+    marker_legend,
+    render_scene,
+)
 from moirs_gym.task import load_task
+from moirs_gym.urdf import as_chain
 
 ENVS = Path(__file__).resolve().parents[1] / "envs"
 
@@ -90,3 +105,37 @@ def test_the_render_command_draws_the_tsl_solutions_and_frames_the_cell_when_ask
     assert np.array_equal(shots["default"], at_tsls) and not np.array_equal(shots["default"], shots["zero"])
     changed = np.all(shots["default"] != shots["cell"], axis=-1).mean()
     assert changed > 0.05  # another framing, not the same picture
+
+
+def test_the_camera_looks_past_the_box_that_hid_the_arm():
+    """random-clutter/test/0: from the robot's side (the camera's one direction before) a box stands
+    between the eye and the arm at three of its four TSLs, and the picture showed the box. The camera
+    turns till nearly all of the arm is in sight; a direction the caller gives is kept."""
+    task = task_by_index("random-clutter", "test", 0)
+    generator = task.extra["generator"]  # the arm that solves the cell, at one configuration per TSL
+    chain = as_chain(Design.parse(generator["design"]))
+    qs = [np.asarray(q) for q in generator["q"]]
+    width, height = 160, 120
+    robot_side = {**DEFAULT_CAMERA, "azimuth": _auto_azimuth(task, task.base_matrix())}
+    with capture_c_output():
+        client = BulletClient(connection_mode=p.DIRECT)
+    try:
+        scene = _build_scene(client, chain, task, qs, None, False)
+        chosen = _view_camera(client, scene, width, height, robot_side)
+
+        def arm_pixels(camera: dict) -> int:
+            view, projection, _ = _camera_matrices(scene.framed, width, height, camera)
+            seg = client.getCameraImage(width, height, view, projection, renderer=p.ER_TINY_RENDERER)[4]
+            return int(np.isin(np.asarray(seg), scene.robots).sum())
+
+        seen = [arm_pixels(camera) for camera in (robot_side, chosen)]
+        for body in scene.obstacles:
+            client.removeBody(body)
+        whole = [arm_pixels(camera) for camera in (robot_side, chosen)]
+    finally:
+        client.disconnect()
+    assert seen[0] < 0.5 * whole[0]  # the box hides most of the arm from the robot's side
+    assert seen[1] > 0.9 * whole[1]
+    picture = render_scene(chain, task, qs, width, height)
+    assert np.array_equal(picture, render_scene(chain, task, qs, width, height, camera=chosen))
+    assert not np.array_equal(picture, render_scene(chain, task, qs, width, height, camera=robot_side))
