@@ -223,6 +223,9 @@ class DesignResult:
     ranked_by_dof: dict[int, list[tuple[Design, float]]] = field(default_factory=dict)
     # Of several runs merged (merge_results): the seed of the first run that found each ranked design.
     found_by: dict[Design, int] = field(default_factory=dict)
+    # The evaluator processes the run used at most at a time (what workers="auto" chose); of several runs
+    # merged, the runs that went side by side.
+    workers: int = 1
 
     @property
     def feasible(self) -> bool:
@@ -258,16 +261,17 @@ def result_from(agent: str, archive: Archive, history: list[dict], seed: int, pa
         seconds=archive.seconds,
         params=params,
         ranked_by_dof=ranked,
+        workers=archive.pool.workers,
     )
 
 
-def merge_results(results: Sequence[DesignResult], seconds: float) -> DesignResult:
+def merge_results(results: Sequence[DesignResult], seconds: float, workers: int = 1) -> DesignResult:
     """One result of independent runs of a designer on the same task (seeds differ): the best design of
     them all (least fitness; the earlier run on ties), each DoF's distinct feasible designs of every run
     ranked together, every run's history rows tagged with its ``seed``, and the evaluations and budgets
     summed (a design found by two runs counts twice: each evaluated it). ``seed`` is the first run's,
     ``params["design_seed"]`` that of the run whose design it returns (``found_by``: of every ranked
-    design); ``seconds``: the wall time of them all."""
+    design); ``seconds``: the wall time of them all; ``workers``: how many of them ran side by side."""
     best = min(results, key=lambda r: fitness(r.evaluation))  # min keeps the first of equals
     by_dof: dict[int, dict[Design, float]] = {}
     found_by: dict[Design, int] = {}
@@ -301,4 +305,5 @@ def merge_results(results: Sequence[DesignResult], seconds: float) -> DesignResu
         params={**best.params, "runs": runs, "design_seed": best.seed},
         ranked_by_dof=ranked,
         found_by={d: found_by[d] for designs in ranked.values() for d, _ in designs},
+        workers=workers,
     )

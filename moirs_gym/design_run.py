@@ -8,10 +8,12 @@ through its staging folder renamed into place at the end, so an interrupted run 
 folder or none (and the manifest ``.moirs-gym.json`` that lets ``--overwrite`` replace it later):
 
 - ``design.json``: the JSON of ``moirs-gym evaluate --json`` of the returned design, plus a ``run``
-  object (agent, budget, seed, evaluations, seconds, workers, parameters, feasible, the moirs_gym
-  version; with several runs the budget and evaluations of all of them, and ``params.runs``: each run's
-  seed, budget, best design and objective), the ``front`` (the best design per DoF, see
-  :class:`FrontEntry`) and the ``verification`` (status, --prefer, every design whose path was checked);
+  object (agent, budget, seed, evaluations, seconds, ``workers``: the evaluator processes used at most
+  at a time, with several runs the runs side by side, ``workers_requested``: ``--workers`` as given,
+  parameters, feasible, the moirs_gym version; with several runs the budget and evaluations of all of
+  them, and ``params.runs``: each run's seed, budget, best design and objective), the ``front`` (the
+  best design per DoF, see :class:`FrontEntry`) and the ``verification`` (status, --prefer, every
+  design whose path was checked);
 - ``robot/``: the ROS package of its URDF (package ``moirs_robot``);
 - ``history.csv``: one row per generation (or block of evaluations), :data:`moirs_gym.agents.common.HISTORY_COLUMNS`
   (with :func:`run_runs`' several runs, each run's rows, its ``seed`` first);
@@ -278,7 +280,7 @@ def run_runs(
     if min(workers, runs) == 1:  # in this process
         for i in range(runs):
             results[i] = run_agent(agent, task, budget, seed + i, 1, functools.partial(report, i), **options)
-        return merge_results(results, time.perf_counter() - start)
+        return merge_results(results, time.perf_counter() - start, 1)
     # Side by side: local workers send their runs' progress through a queue, which a thread here reads.
     queue = mp.get_context("spawn").SimpleQueue() if progress is not None and backend.name == "local" else None
     init = (_progress_to, (queue,)) if queue is not None else (None, ())
@@ -297,12 +299,17 @@ def run_runs(
     if queue is not None:  # the workers have ended, their messages sent: the reader ends after them
         queue.put(None)
         reader.join()
-    return merge_results(results, time.perf_counter() - start)
+    return merge_results(results, time.perf_counter() - start, min(workers, runs))
 
 
 def design_json(result: DesignResult, workers: int | str) -> dict:
     """The ``evaluate --json`` object of the best design plus the ``run`` object describing the run
-    (with the backend the evaluators ran on: the one in use, :func:`moirs_gym.backends.current`)."""
+    (with the backend the evaluators ran on: the one in use, :func:`moirs_gym.backends.current`).
+
+    Args:
+        result: the run's result; its ``workers`` (the processes used) is ``run.workers``.
+        workers: the workers asked for (``auto`` or a number), ``run.workers_requested``.
+    """
     from moirs_gym.backends import current
 
     return {
@@ -313,7 +320,8 @@ def design_json(result: DesignResult, workers: int | str) -> dict:
             "seed": result.seed,
             "evaluations": result.evaluations,
             "seconds": round(result.seconds, 3),
-            "workers": workers,
+            "workers": result.workers,
+            "workers_requested": workers,
             "backend": current().name,
             "params": result.params,
             "feasible": result.feasible,

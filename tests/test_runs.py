@@ -59,6 +59,7 @@ def test_run_runs_is_the_merge_of_the_single_runs_on_any_workers(singles):
             {**r, "seconds": 0} for r in expected.params["runs"]
         ]
         assert seen[-1] == got.evaluations == expected.evaluations
+        assert got.workers == workers  # the runs that went side by side
         # The bar moves while the runs go (side by side too: the workers report through a queue), never back.
         assert len(set(seen)) > 3 and seen == sorted(seen)
         seen.clear()
@@ -124,6 +125,19 @@ def test_a_verified_design_of_several_runs_has_them_in_its_report(tmp_path):
     assert f"2 independent runs; the design above was found by seed {seed}." in report
     for r in design["run"]["params"]["runs"]:
         assert f"| {r['seed']} | {r['composition']} |" in report
+
+
+def test_design_json_records_the_workers_used_and_those_asked_for(tmp_path):
+    """``--workers auto`` (the default) is recorded as the processes it chose, not as "auto"."""
+    argv = ["design", "--task", str(TASK), "--agent", "random", "--budget", "8", "--no-verify"]
+    recorded = []
+    for extra in ([], ["--runs", "2"], ["--workers", "2"]):
+        out = tmp_path / f"out{len(recorded)}"
+        main([*argv, *extra, "--out", str(out)])
+        recorded.append(json.loads((out / "design.json").read_text())["run"])
+    # auto: this process's evaluator (a budget of 8 pays for no pool), and the 2 runs one after another.
+    assert [r["workers"] for r in recorded] == [1, 1, 2]
+    assert [r["workers_requested"] for r in recorded] == ["auto", "auto", 2]
 
 
 def test_one_run_history_has_no_seed_column(tmp_path):
