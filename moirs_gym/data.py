@@ -102,6 +102,21 @@ def shipped(path: str | Path) -> Path:
     return p
 
 
+def recorded_path(path: str | Path) -> str:
+    """How a record (``design.json``) names the file ``path``: a shipped one (in a data folder of
+    :data:`CHECKOUT_FOLDERS`) by its checkout path, e.g. ``assets/policies/dense_v1.surrogate.npz``, which
+    :func:`shipped` finds in a checkout and an install alike, so records of two machines compare; any other
+    file by its absolute path (where this machine read it)."""
+    p = Path(path).resolve()
+    for package, folder in CHECKOUT_FOLDERS.items():
+        spec = find_spec(package) if folder != "." else None  # "." is the whole checkout, not a data folder
+        if spec is not None:
+            root = Path(spec.submodule_search_locations[0]).resolve()
+            if p.is_relative_to(root):
+                return Path(folder, p.relative_to(root)).as_posix()
+    return str(p)
+
+
 # train.py's default --config; the designers' folder is looked up, not imported (the core never imports them)
 PPO_CONFIG = Path(find_spec("moirs_gym.agents").submodule_search_locations[0]) / "configs" / "ppo.yaml"
 DOCS_DIR = None if CHECKOUT is None else CHECKOUT / "docs"  # written only by --update-docs, in a checkout

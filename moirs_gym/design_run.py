@@ -10,10 +10,10 @@ folder or none (and the manifest ``.moirs-gym.json`` that lets ``--overwrite`` r
 - ``design.json``: the JSON of ``moirs-gym evaluate --json`` of the returned design, plus a ``run``
   object (agent, budget, seed, evaluations, seconds, ``workers``: the evaluator processes used at most
   at a time, with several runs the runs side by side, ``workers_requested``: ``--workers`` as given,
-  parameters, feasible, the moirs_gym version; with several runs the budget and evaluations of all of
-  them, and ``params.runs``: each run's seed, budget, best design and objective), the ``front`` (the
-  best design per DoF, see :class:`FrontEntry`) and the ``verification`` (status, --prefer, every
-  design whose path was checked);
+  parameters (a file by :func:`moirs_gym.data.recorded_path`), feasible, the moirs_gym version; with
+  several runs the budget and evaluations of all of them, and ``params.runs``: each run's seed, budget,
+  best design and objective), the ``front`` (the best design per DoF, see :class:`FrontEntry`) and the
+  ``verification`` (status, --prefer, every design whose path was checked);
 - ``robot/``: the ROS package of its URDF (package ``moirs_robot``);
 - ``history.csv``: one row per generation (or block of evaluations), :data:`moirs_gym.agents.common.HISTORY_COLUMNS`
   (with :func:`run_runs`' several runs, each run's rows, its ``seed`` first);
@@ -261,7 +261,7 @@ def run_runs(
     backend = backends.current()
     if workers == AUTO:
         workers = max(1, min(runs, backend.cpus())) if backend.name == "ray" else auto_runs(runs, budget)
-    # Absolute paths (a Ray worker may run in another folder), whatever the workers: design.json the same.
+    # Absolute paths (a Ray worker may run in another folder), whatever the workers: the same result.params.
     options = {k: str(Path(v).resolve()) if isinstance(v, Path) else v for k, v in options.items()}
     start, lock = time.perf_counter(), threading.Lock()
     results: list[DesignResult | None] = [None] * runs
@@ -302,6 +302,10 @@ def run_runs(
     return merge_results(results, time.perf_counter() - start, min(workers, runs))
 
 
+# The designer settings that are files: design.json names them portably (moirs_gym.data.recorded_path).
+FILE_PARAMS = ("model", "surrogate")
+
+
 def design_json(result: DesignResult, workers: int | str) -> dict:
     """The ``evaluate --json`` object of the best design plus the ``run`` object describing the run
     (with the backend the evaluators ran on: the one in use, :func:`moirs_gym.backends.current`).
@@ -309,9 +313,14 @@ def design_json(result: DesignResult, workers: int | str) -> dict:
     Args:
         result: the run's result; its ``workers`` (the processes used) is ``run.workers``.
         workers: the workers asked for (``auto`` or a number), ``run.workers_requested``.
+
+    ``run.params`` are the result's, its files (:data:`FILE_PARAMS`) named by
+    :func:`moirs_gym.data.recorded_path`: a shipped one by its checkout path, not this machine's.
     """
     from moirs_gym.backends import current
+    from moirs_gym.data import recorded_path
 
+    params = {k: recorded_path(v) if k in FILE_PARAMS else v for k, v in result.params.items()}
     return {
         **result.evaluation.to_dict(),
         "run": {
@@ -323,7 +332,7 @@ def design_json(result: DesignResult, workers: int | str) -> dict:
             "workers": result.workers,
             "workers_requested": workers,
             "backend": current().name,
-            "params": result.params,
+            "params": params,
             "feasible": result.feasible,
             "moirs_gym": __version__,
         },

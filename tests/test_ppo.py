@@ -308,16 +308,19 @@ def test_design_cli_ppo_with_a_model_alone_is_best_of_16(tmp_path):
 def test_design_cli_ppo_ga_alone_starts_from_the_shipped_policy_screened(tmp_path):
     """--agent ppo-ga without --model: the shipped dense policy, screened by the shipped surrogate as the GA
     is; --surrogate none: the same policy, unscreened."""
-    from moirs_gym.data import DENSE_POLICY, DENSE_SURROGATE
+    from moirs_gym.data import DENSE_POLICY, DENSE_SURROGATE, shipped
 
     task = str(ROOT / "envs" / "case_I_A.yaml")
     base = ["design", "--agent", "ppo-ga", "--task", task, "--budget", "60", "--no-verify"]
     assert cli_main([*base, "--out", str(tmp_path / "screened")]) == EXIT_NOT_VERIFIED  # feasible, not checked
     assert cli_main([*base, "--surrogate", "none", "--out", str(tmp_path / "plain")]) == EXIT_NOT_VERIFIED
     screened, plain = (json.loads((tmp_path / d / "design.json").read_text())["run"] for d in ("screened", "plain"))
-    assert screened["params"]["model"] == plain["params"]["model"] == str(DENSE_POLICY)
+    # Named by their checkout paths (moirs_gym.data.recorded_path), which find them on any machine.
+    assert screened["params"]["model"] == plain["params"]["model"] == "assets/policies/ppo_dense_v1.policy.zip"
+    assert shipped(screened["params"]["model"]).resolve() == DENSE_POLICY
     assert screened["params"]["mode"] == "policy-seeded-screened-ga" and plain["params"]["mode"] == "policy-seeded-ga"
-    assert screened["params"]["surrogate"] == str(DENSE_SURROGATE) and "surrogate" not in plain["params"]
+    assert screened["params"]["surrogate"] == "assets/policies/dense_v1.surrogate.npz"
+    assert shipped(screened["params"]["surrogate"]).resolve() == DENSE_SURROGATE and "surrogate" not in plain["params"]
     assert screened["evaluations"] == plain["evaluations"] == 60
 
 

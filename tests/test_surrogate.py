@@ -213,6 +213,31 @@ def test_screened_ga_records_its_screen_and_differs_from_the_plain_ga(tmp_path):
     assert run["params"]["mode"] == "screened" and run["evaluations"] == 30
 
 
+def test_design_json_names_the_shipped_surrogate_portably_and_a_users_by_its_absolute_path(tmp_path, monkeypatch):
+    """The shipped file by the checkout path that finds it on any machine (not this one's folders), the same
+    with --runs (whose runs get absolute paths); a user's file where it was read, not as typed."""
+    import shutil
+
+    from moirs_gym.cli import main as cli_main
+    from moirs_gym.data import shipped
+
+    monkeypatch.chdir(tmp_path)  # outside the checkout: the name resolves through the package, as installed
+    shutil.copy(DENSE_SURROGATE, "mine.npz")
+    args = ["design", "--agent", "ga", "--task", "case-I-A", "--budget", "20", "--population", "10", "--no-verify"]
+    recorded = {}
+    for name, extra in {"shipped": [], "mine": ["--surrogate", "mine.npz"]}.items():
+        for runs in ("1", "2"):
+            assert cli_main([*args, *extra, "--runs", runs, "--out", f"{name}{runs}"]) in (3, 4)
+            recorded[name, runs] = json.loads(Path(f"{name}{runs}", "design.json").read_text())["run"]["params"]
+    assert {k: p["surrogate"] for k, p in recorded.items()} == {
+        ("shipped", "1"): "assets/policies/dense_v1.surrogate.npz",
+        ("shipped", "2"): "assets/policies/dense_v1.surrogate.npz",
+        ("mine", "1"): str(tmp_path / "mine.npz"),
+        ("mine", "2"): str(tmp_path / "mine.npz"),
+    }
+    assert shipped(recorded["shipped", "1"]["surrogate"]) == DENSE_SURROGATE
+
+
 def test_design_ga_screens_by_default_and_none_runs_the_plain_ga(tmp_path, capsys):
     from moirs_gym.agents.ga import run_ga
     from moirs_gym.cli import main as cli_main
@@ -225,7 +250,7 @@ def test_design_ga_screens_by_default_and_none_runs_the_plain_ga(tmp_path, capsy
     assert cli_main([*args, "--out", str(tmp_path / "default")]) in (3, 4)
     assert "ga screened case-I-A" in capsys.readouterr().err  # the progress bar says so
     params = record("default")["run"]["params"]
-    assert params["mode"] == "screened" and params["surrogate"] == str(DENSE_SURROGATE)
+    assert params["mode"] == "screened" and params["surrogate"] == "assets/policies/dense_v1.surrogate.npz"
     assert params["screen_share"] == DESIGN_SCREEN_SHARE < 1
     same = run_ga(task, budget=40, population=10, surrogate=DENSE_SURROGATE, screen_share=DESIGN_SCREEN_SHARE)
     assert record("default")["composition"] == same.evaluation.composition
