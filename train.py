@@ -405,10 +405,12 @@ def make_callbacks(
     tasks: list,
     total: int,
     seconds_before: float = 0.0,
+    label: str | None = None,
 ):
     """Held-out evaluation (TensorBoard + eval.csv), checkpoints with the step count, a tqdm progress bar.
 
-    ``seconds_before``: the training seconds of the run before a resume, where eval.csv's clock goes on."""
+    ``seconds_before``: the training seconds of the run before a resume, where eval.csv's clock goes on;
+    ``label``: the bar's (default :data:`PROG`)."""
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
     from tqdm import tqdm
 
@@ -469,7 +471,8 @@ def make_callbacks(
         """A tqdm bar over the run's total steps (SB3's own bar needs rich, which is not a dependency)."""
 
         def _on_training_start(self) -> None:
-            self.bar = tqdm(total=total, initial=self.model.num_timesteps, unit="step", desc=PROG, dynamic_ncols=True)
+            desc = label or PROG
+            self.bar = tqdm(total=total, initial=self.model.num_timesteps, unit="step", desc=desc, dynamic_ncols=True)
 
         def _on_step(self) -> bool:
             self.bar.update(self.model.num_timesteps - self.bar.n)
@@ -539,10 +542,12 @@ def plot_learning_curve(csv_path: Path, png_path: Path, title: str) -> None:
         plt.close(fig)
 
 
-def train(args: argparse.Namespace, command: str | None = None) -> Path:
+def train(args: argparse.Namespace, command: str | None = None, label: str | None = None) -> Path:
     """Run (or resume) a training run; return the path of the final model.
 
-    ``command``: the command line to record (default this process's: a Ray worker's is not the user's).
+    ``command``: the command line to record (default this process's: a Ray worker's is not the user's);
+    ``label``: the progress bar's (default :data:`PROG`, this process's name: a Ray worker's is not the
+    name the user typed).
     """
     config = load_config(args.config)
     hint = "pass --overwrite to replace it or --resume CHECKPOINT to continue it"
@@ -550,7 +555,7 @@ def train(args: argparse.Namespace, command: str | None = None) -> Path:
     with claim_output(
         args.out, TOOL, overwrite=args.overwrite, resume=resume, staged=False, owns=RUN_FILES, hint=hint
     ) as claim:
-        return _train(args, config, claim.path, command or _command())
+        return _train(args, config, claim.path, command or _command(), label)
 
 
 def _command() -> str:
@@ -562,7 +567,7 @@ def seed_folder(out: Path, seed: int) -> Path:
     return out / f"seed-{seed}"
 
 
-def _train_one(run: tuple[argparse.Namespace, str]) -> Path:
+def _train_one(run: tuple[argparse.Namespace, str, str]) -> Path:
     return train(*run)
 
 
@@ -588,7 +593,7 @@ def train_seeds(args: argparse.Namespace) -> list[Path]:
         for s in args.seeds:  # absolute paths: a Ray worker may start in another folder
             one = argparse.Namespace(**{**vars(args), "seed": s, "seeds": None, "backend": None, "overwrite": False})
             one.out, one.config = seed_folder(claim.path, s), args.config.expanduser().resolve()
-            runs.append((one, _command()))
+            runs.append((one, _command(), f"{PROG} seed {s}"))  # the bar: this process's name, its seed
         workers = len(runs) if backend.name == "ray" else 1  # Ray starts each when a node has its CPUs free
         finals: list = [None] * len(runs)
         with backend.pool(workers, cpus=args.n_envs) as pool:
@@ -598,7 +603,7 @@ def train_seeds(args: argparse.Namespace) -> list[Path]:
     return finals
 
 
-def _train(args: argparse.Namespace, config: dict[str, Any], out: Path, command: str) -> Path:
+def _train(args: argparse.Namespace, config: dict[str, Any], out: Path, command: str, label: str | None) -> Path:
     env_kwargs = dict(config.get("env") or {})
     warm_up()  # compile the kernels here once, not in every env process at once
     set_torch_threads(args.torch_threads)
@@ -635,7 +640,7 @@ def _train(args: argparse.Namespace, config: dict[str, Any], out: Path, command:
             record["pretrain"] = pretrained
         write_atomic(out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
         before = resume_eval_log(out / "eval.csv", int(model.num_timesteps)) if args.resume is not None else 0.0
-        callbacks = make_callbacks(model, args, out, config, tasks, args.timesteps, before)
+        callbacks = make_callbacks(model, args, out, config, tasks, args.timesteps, before, label)
         with CtrlCAtStep() as ctrl_c:
             # reset_num_timesteps=False keeps the checkpoint's count (and its schedule position) on resume.
             model.learn(

@@ -112,3 +112,26 @@ def test_a_training_run_started_with_train_py_resumes_with_moirs_gym_train(tmp_p
     assert (tmp_path / "run" / "checkpoints" / "ppo_64_steps.policy.zip").is_file()
     assert "moirs-gym-train: " in resumed.stderr and "train.py:" not in resumed.stderr  # the progress bar
     assert json.loads((tmp_path / "run" / ".moirs-gym.json").read_text())["tool"] == "train.py"
+
+
+@pytest.mark.slow
+def test_the_bars_of_training_seeds_on_ray_say_the_name_typed_and_their_seed(tmp_path):
+    """A Ray worker's own argv is Ray's, so the bar it drew called itself train.py whatever was typed, and
+    every seed's bar looked alike; each is labelled by this process: the name typed and the seed."""
+    from moirs_gym.agents.ppo import load_config
+
+    cfg = load_config()
+    cfg["ppo"].update(n_steps=32, batch_size=16, n_epochs=1)
+    cfg.update(env={}, eval={"split": "test", "n_tasks": 1, "freq": 32}, checkpoint={"freq": 32})
+    (tmp_path / "tiny.yaml").write_text(yaml.safe_dump(cfg))
+    argv = ["--env", "moirs/CaseIA-v0", "--n-envs", "1", "--config", "tiny.yaml", "--timesteps", "32"]
+    argv += ["--seeds", "3,5", "--backend", "ray", "--out", "runs"]
+    env = {**ENV, "RAY_DEDUP_LOGS": "0"}  # Ray's de-duplication takes the two seeds' bars for one (numbers aside)
+    env.pop("RAY_ADDRESS", None)  # a local Ray of its own
+    ran = subprocess.run(
+        [*entry_point(tmp_path, "moirs-gym-train"), *argv], cwd=tmp_path, env=env, capture_output=True, text=True
+    )
+    assert ran.returncode == 0, ran.stderr
+    for seed in (3, 5):  # forwarded by Ray from the worker that ran the seed
+        assert f"moirs-gym-train seed {seed}: 100%" in ran.stderr, ran.stderr
+    assert "train.py: " not in ran.stderr, ran.stderr
