@@ -708,22 +708,31 @@ def _body(args: argparse.Namespace) -> int:
     return 0
 
 
-def _say_how_to_resume(args: argparse.Namespace) -> None:
+def _how_to_resume(args: argparse.Namespace) -> str:
     """The line of every run left unfinished: the command that continues it from its last checkpoint."""
-    from tqdm import tqdm
-
     if args.seeds is None:
-        tqdm.write(interrupted(args.out), sys.stderr)  # on a line of its own, above the progress bar
-    for s in args.seeds or ():
+        return interrupted(args.out)
+    lines = []
+    for s in args.seeds:
         folder = seed_folder(args.out, s)
         if folder.is_dir() and not (folder / RUN_FILES[0]).exists():  # started, not finished
-            tqdm.write(interrupted(folder, s), sys.stderr)
+            lines.append(interrupted(folder, s))
+    return "\n".join(lines)
+
+
+def _say_how_to_resume(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    lines = _how_to_resume(args)
+    if lines:
+        tqdm.write(lines, sys.stderr)  # on lines of their own, above the progress bar
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run train.py; bad input (any InputError or OSError about a path) is one error line and exit 2."""
     args = parse_args(argv)
-    return run_main(PROG, lambda: _body(args))
+    # An error a Ctrl-C set off in a library (not a KeyboardInterrupt, which _body answers) says it too.
+    return run_main(PROG, lambda: _body(args), interrupted_line=lambda: _how_to_resume(args))
 
 
 if __name__ == "__main__":

@@ -63,15 +63,20 @@ def raise_if_interrupted() -> None:
         raise KeyboardInterrupt
 
 
-def run_main(prog: str, body: Callable[[], int], interrupted_line: str | None = None) -> int:
+def run_main(prog: str, body: Callable[[], int], interrupted_line: str | Callable[[], str] | None = None) -> int:
     """Run an entry point's ``body``; an :class:`InputError` or a file-system error becomes one line.
 
     ``OSError`` counts as input too: it is about a path the user named (an unwritable ``--out``, a
     full disk), and its message names the path. Ctrl-C is remembered (:func:`interrupted`), and an
     error it set off inside a library (numba reports one as a ``SystemError``) exits as interrupted,
-    with ``interrupted_line`` (how to go on, e.g. how to resume) or "PROG: interrupted".
+    with ``interrupted_line`` (how to go on, e.g. how to resume; a callable makes it when the run
+    stops, as train.py's names the last checkpoint) or, if that is empty, "PROG: interrupted".
     """
-    said = interrupted_line or f"{prog}: interrupted"
+
+    def said() -> str:
+        line = interrupted_line() if callable(interrupted_line) else interrupted_line
+        return line or f"{prog}: interrupted"
+
     _ctrl_c.clear()
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, _on_ctrl_c) if main else None
@@ -89,12 +94,12 @@ def run_main(prog: str, body: Callable[[], int], interrupted_line: str | None = 
         print(f"{prog}: error: {one_line(e)}", file=sys.stderr)
         return EXIT_INPUT
     except KeyboardInterrupt:  # a command whose body has no Ctrl-C message of its own
-        print(said, file=sys.stderr)
+        print(said(), file=sys.stderr)
         return EXIT_INTERRUPTED
     except Exception:
         if not interrupted():
             raise
-        print(said, file=sys.stderr)
+        print(said(), file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:
         _ctrl_c.clear()  # a caller's own code after this run (a test, a notebook) must not see it

@@ -60,3 +60,18 @@ def test_a_client_that_never_connected_is_deleted_without_a_message():
     code = "from moirs_gym.bullet import BulletClient\nclient = BulletClient.__new__(BulletClient)\ndel client\n"
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0 and "Error" not in run.stderr, run.stderr
+
+
+def test_train_says_how_to_resume_after_an_error_a_ctrl_c_set_off(tmp_path: Path, monkeypatch, capsys):
+    """Before, such an error ended train.py with a bare "interrupted" line, without its resume line."""
+    import train
+    from moirs_gym import jit
+
+    jit.warm_up.cache_clear()  # its one evaluation is where the Ctrl-C lands
+    calls = _swallow_ctrl_c_at_first_evaluation(monkeypatch, SystemError("returned a result with an exception set"))
+    out = tmp_path / "run"
+    code = train.main(["--env", "moirs/CaseIA-v0", "--timesteps", "64", "--n-envs", "1", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert calls and code == 130, err[-2000:]
+    assert "Traceback" not in err
+    assert f"train.py: interrupted before the first checkpoint, so there is none to resume from; {out}" in err, err
