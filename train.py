@@ -65,6 +65,7 @@ from moirs_gym.errors import EXIT_INPUT, EXIT_INTERRUPTED, InputError, one_line,
 from moirs_gym.files import write_atomic
 from moirs_gym.jit import warm_up
 from moirs_gym.outdir import LOCK, MANIFEST, claim_output, out_path
+from moirs_gym.workers import quiet_env_workers
 
 TOOL = "train.py"  # the tool --out manifests record, whichever name ran it
 PROG = program_name(TOOL, "moirs-gym-train")  # the name in messages: the one the user typed
@@ -299,7 +300,11 @@ def make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any]
         return thunk
 
     fns = [make(i) for i in range(n_envs)]
-    vec = SubprocVecEnv(fns, start_method="forkserver") if n_envs >= 2 else DummyVecEnv(fns)
+    if n_envs >= 2:
+        with quiet_env_workers():  # no traceback from them when train.py is killed
+            vec = SubprocVecEnv(fns, start_method="forkserver")
+    else:
+        vec = DummyVecEnv(fns)
     vec.seed(seed)
     return vec
 

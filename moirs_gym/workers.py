@@ -9,17 +9,21 @@ Every process pool of the package (the local backend of :mod:`moirs_gym.backends
 - a worker that dies fails the work it held at once (``BrokenProcessPool``), instead of a hang.
 - on Linux each worker asks the kernel for SIGKILL when its parent dies (``prctl(PR_SET_PDEATHSIG)``),
   so a parent killed with SIGKILL, which runs no cleanup, leaves no orphan workers computing on.
+
+``train.py``'s env processes (stable-baselines3's ``SubprocVecEnv``) come from SB3; :func:`quiet_env_workers`
+has them end quietly when train.py is gone.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import multiprocessing as mp
 import os
 import signal
 import sys
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
@@ -112,3 +116,28 @@ def pool(processes: int, initializer: Callable | None = None, initargs: tuple = 
     finally:
         if main:
             signal.signal(signal.SIGINT, previous)
+
+
+def _env_worker(remote: object, parent_remote: object, env_fn_wrapper: object) -> None:
+    from stable_baselines3.common.vec_env import subproc_vec_env
+
+    # The pipe's one peer is the training process: killed (SIGKILL runs no cleanup), it resets the pipe
+    # under a recv or breaks it under a send; SB3 ends quietly only on EOFError.
+    with contextlib.suppress(ConnectionResetError, BrokenPipeError, EOFError):
+        # SB3's own loop here: quiet_env_workers swaps it only in the process that starts the env
+        # processes, which forkserver (or spawn) starts afresh.
+        subproc_vec_env._worker(remote, parent_remote, env_fn_wrapper)
+
+
+@contextlib.contextmanager
+def quiet_env_workers() -> Iterator[None]:
+    """While a ``SubprocVecEnv(..., start_method="forkserver")`` is made: its env processes, whose pipe to
+    this process breaks when this process dies, end without a traceback on the terminal."""
+    from stable_baselines3.common.vec_env import subproc_vec_env
+
+    own = subproc_vec_env._worker
+    subproc_vec_env._worker = _env_worker  # SubprocVecEnv.__init__ names its process target by this global
+    try:
+        yield
+    finally:
+        subproc_vec_env._worker = own

@@ -283,6 +283,33 @@ def test_training_on_the_distribution_with_subprocesses(tmp_path):
     assert load_model(out / "model.policy.zip").num_timesteps >= 2048
 
 
+# A training process that dies (SIGKILL) between sending its env processes a step and reading their results.
+_KILLED_MID_STEP = """
+import os, signal, time
+import numpy as np
+import train
+
+vec = train.make_vec_env("moirs/CaseIA-v0", 2, 0, {})
+vec.reset()
+vec.step_async([np.flatnonzero(mask)[0] for mask in vec.env_method("action_masks")])
+time.sleep(1.0)  # the results wait unread in the pipes
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_env_processes_of_a_killed_training_end_without_a_traceback():
+    """Before, each env process printed a ConnectionResetError (or BrokenPipeError) traceback on the terminal."""
+    import os
+    import signal
+    import subprocess
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    # stderr is read to its end: until the env processes, which share it, have exited too.
+    run = subprocess.run([sys.executable, "-c", _KILLED_MID_STEP], env=env, capture_output=True, text=True, timeout=120)
+    assert run.returncode == -signal.SIGKILL, run.stderr[-3000:]
+    assert "Traceback" not in run.stderr and "Error" not in run.stderr, run.stderr[-3000:]
+
+
 def test_best_of_k_evaluates_k_distinct_designs():
     """Sampling skips designs it already evaluated: K evaluations are K distinct designs."""
     from moirs_gym.agents.common import Archive
