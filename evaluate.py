@@ -47,6 +47,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import moirs_gym  # noqa: F401  # isort: skip  (first: a Ctrl-C while the command loads is one line)
 import numpy as np
 
 from moirs_gym import __version__, limits

@@ -6,6 +6,9 @@ registry entries: the environment module, the simulator and the evaluator load o
 
 from __future__ import annotations
 
+# Before the slow imports: in a process starting one of the package's commands, this one makes a Ctrl-C
+# while they load one "interrupted" line, not a traceback (errors.quiet_ctrl_c_while_loading).
+from moirs_gym import errors  # noqa: F401  # isort: skip
 import warnings
 from importlib.metadata import PackageNotFoundError, version
 

@@ -51,6 +51,50 @@ def _default_sigterm() -> None:
 os.register_at_fork(after_in_child=_default_sigterm)
 
 
+# The package's commands, by how they are run: a console script's name, ``python -m MODULE``'s module, a
+# checkout's top-level script (all of them say "NAME: interrupted" as run_main does).
+COMMANDS = ("moirs-gym", "moirs-gym-train", "moirs-gym-evaluate")
+MODULES = {"moirs_gym": "moirs-gym", "moirs_gym.cli": "moirs-gym"}
+SCRIPTS = ("train.py", "evaluate.py")
+
+
+def _command_loading() -> str | None:
+    """The name of the package's command this process is starting, if it is one (not a library's user)."""
+    if Path(sys.argv[0]).name in COMMANDS:
+        return Path(sys.argv[0]).name
+    argv = getattr(sys, "orig_argv", [])
+    if sys.argv[0] == "-m" and "-m" in argv[:-1]:  # python -m MODULE: argv[0] while MODULE is found
+        return MODULES.get(argv[argv.index("-m") + 1])
+    script = getattr(sys.modules.get("__main__"), "__file__", None)
+    top = Path(__file__).resolve().parents[1]
+    if script is not None and Path(script).name in SCRIPTS and Path(script).resolve().parent == top:
+        return Path(script).name
+    return None
+
+
+def quiet_ctrl_c_while_loading() -> None:
+    """In a process starting one of the package's commands: a Ctrl-C (or SIGTERM) before :func:`run_main`
+    takes over says "NAME: interrupted" and exits 130, instead of a traceback from inside an import.
+
+    It exits at once (nothing is written or started yet): an exception raised in an import could be
+    swallowed by a library's import guard (trimesh's catch BaseException). A library's user keeps its own.
+    """
+    name = _command_loading()
+    if name is None:
+        return
+
+    def stop(signum: int, frame: object) -> None:
+        os.write(sys.stderr.fileno(), f"\n{name}: interrupted\n".encode())
+        os._exit(EXIT_INTERRUPTED)
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, stop)
+        signal.signal(signal.SIGTERM, stop)
+
+
+quiet_ctrl_c_while_loading()  # moirs_gym/__init__ imports this module first
+
+
 def interrupted() -> bool:
     """Whether Ctrl-C was pressed during this entry point's run."""
     return _ctrl_c.is_set()

@@ -75,3 +75,53 @@ def test_train_says_how_to_resume_after_an_error_a_ctrl_c_set_off(tmp_path: Path
     assert calls and code == 130, err[-2000:]
     assert "Traceback" not in err
     assert f"train.py: interrupted before the first checkpoint, so there is none to resume from; {out}" in err, err
+
+
+def _loading(pid: int) -> bool:
+    """The process has numpy's extension mapped: past the interpreter's start, in the command's imports."""
+    try:
+        return "numpy" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize(
+    ("argv", "prog"),
+    [
+        (
+            ["-m", "moirs_gym", "design", "--task", "case-I-A", "--agent", "ga", "--budget", "60", "--no-verify"],
+            "moirs-gym",
+        ),
+        (["train.py", "--env", "moirs/CaseIA-v0", "--timesteps", "64"], "train.py"),
+        (["evaluate.py", "--agents", "random", "--tasks", "case-I-A", "--budget", "10"], "evaluate.py"),
+    ],
+    ids=["moirs-gym", "train.py", "evaluate.py"],
+)
+def test_a_ctrl_c_while_a_command_loads_is_one_line(tmp_path: Path, argv: list[str], prog: str):
+    """Before, a Ctrl-C during the imports (before run_main) printed a KeyboardInterrupt traceback."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    command = [sys.executable, *argv, "--out", str(tmp_path / "out")]
+    proc = subprocess.Popen(command, cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while not _loading(proc.pid) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    proc.send_signal(signal.SIGINT)
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 130, err[-3000:]
+    assert err.strip() == f"{prog}: interrupted", err[-3000:]
+    assert not (tmp_path / "out").exists()
+
+
+def test_importing_the_package_leaves_ctrl_c_to_its_user():
+    import subprocess
+    import sys
+
+    code = "import signal, moirs_gym\nassert signal.getsignal(signal.SIGINT) is signal.default_int_handler\n"
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
