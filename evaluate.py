@@ -53,7 +53,7 @@ import numpy as np
 from moirs_gym import __version__, limits
 from moirs_gym.data import CASE_TASKS, ENVS_DIR, shipped
 from moirs_gym.errors import InputError, program_name, run_main
-from moirs_gym.files import write_atomic
+from moirs_gym.files import append_lines, write_atomic
 from moirs_gym.outdir import claim_output, out_path
 
 TOOL = "evaluate.py"  # the tool --out manifests record, whichever name ran it
@@ -833,11 +833,10 @@ def run_agents(args: argparse.Namespace) -> int:
         todo = [j for j in jobs if _job_key(j) not in done]
         if len(todo) < len(jobs):
             print(f"{PROG}: reusing {len(jobs) - len(todo)} finished runs from {journal}", file=sys.stderr)
-        with open(journal, "a") as f:
+        with append_lines(journal) as write:
 
             def record(job: Job, row: dict[str, Any]) -> None:
-                f.write(json.dumps({"job": _job_fields(job), "row": row}) + "\n")
-                f.flush()
+                write(json.dumps({"job": _job_fields(job), "row": row}))
                 done[_job_key(job)] = row
 
             run_jobs(todo, args.jobs, on_row=record, backend=backend)

@@ -1,7 +1,8 @@
-"""File-system helpers: the one atomic writer, strict JSON, ``flock`` locks, and private scratch folders.
+"""File-system helpers: the one atomic writer, journals, strict JSON, ``flock`` locks, private scratch folders.
 
-Every result file of the package and its scripts goes through :func:`write_atomic`; every temporary
-folder (a URDF for PyBullet to load) through :func:`scratch_dir`, so none outlives a killed process.
+Every result file of the package and its scripts goes through :func:`write_atomic`, every journal of
+finished runs through :func:`append_lines` (both name the file a full disk failed to write); every
+temporary folder (a URDF for PyBullet to load) through :func:`scratch_dir`, so none outlives a killed process.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import os
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,17 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 SCRATCH_LOCK = ".lock"
 _UNLOCKED_GRACE = 60.0  # seconds: a scratch folder without its lock file yet is being created, unless older
+
+
+@contextmanager
+def _naming(path: Path) -> Iterator[None]:
+    """An OSError that names no file (a full disk's ``write()``) names ``path``, the one being written."""
+    try:
+        yield
+    except OSError as e:
+        if e.filename is None:
+            raise OSError(e.errno, f"writing {path}: {e.strerror}") from e
+        raise
 
 
 def write_atomic(path: str | Path, data: str | bytes) -> Path:
@@ -38,15 +50,31 @@ def write_atomic(path: str | Path, data: str | bytes) -> Path:
             f.write(data.encode() if isinstance(data, str) else data)
         os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
-    except OSError as e:
-        Path(tmp).unlink(missing_ok=True)
-        if e.filename is None:  # a full disk's write() names no file: name the one being written
-            raise OSError(e.errno, f"writing {path}: {e.strerror}") from e
-        raise
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
-        raise
+        with _naming(path):
+            raise
     return path
+
+
+@contextmanager
+def append_lines(path: str | Path) -> Iterator[Callable[[str], None]]:
+    """``path`` (a journal) open to append to: ``write(line)`` writes one line and flushes it, so an
+    interrupted run keeps every line written; an OSError writing it (a full disk) names ``path``."""
+    path = Path(path)
+    # Unbuffered: a buffered file would retry a write the disk refused when it is closed, and fail unnamed.
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+
+    def write(line: str) -> None:
+        data = (line + "\n").encode()
+        with _naming(path):
+            while data:
+                data = data[os.write(fd, data) :]
+
+    try:
+        yield write
+    finally:
+        os.close(fd)
 
 
 def read_journal_lines(path: str | Path) -> list[Any]:

@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 from moirs_gym import backends, limits  # noqa: E402
 from moirs_gym.agents.ga import run_record  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
-from moirs_gym.files import read_journal_lines, write_atomic  # noqa: E402
+from moirs_gym.files import append_lines, read_journal_lines, write_atomic  # noqa: E402
 from moirs_gym.references import task_by_name as task_named  # noqa: E402
 
 PROG = "make_references.py"
@@ -174,11 +174,10 @@ def main(argv: list[str] | None = None) -> int:
                 rows = read_journal_lines(journal)
                 done = {(r["task"], r["seed"], r["budget"]) for r in rows}
                 jobs = [(n, s, args.budget) for n in names for s in seeds if (n, s, args.budget) not in done]
-                with backend.pool(args.workers) as pool, open(journal, "a") as log:
+                with backend.pool(args.workers) as pool, append_lines(journal) as log:
                     done_runs = pool.as_completed(run_record, jobs)
                     for _, row in tqdm(done_runs, total=len(jobs), desc="GA runs", unit="run"):
-                        log.write(json.dumps(row) + "\n")
-                        log.flush()
+                        log(json.dumps(row))
                         rows.append(row)
                 for r in rows:
                     r.setdefault("found_by", f"ga budget {r['budget']} seed {r['seed']}")

@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from moirs_gym import backends, limits  # noqa: E402
 from moirs_gym.errors import run_main  # noqa: E402
-from moirs_gym.files import read_journal_lines  # noqa: E402
+from moirs_gym.files import append_lines, read_journal_lines  # noqa: E402
 from moirs_gym.outdir import out_path  # noqa: E402
 
 PROG = "make_surrogate.py"
@@ -71,11 +71,10 @@ def main(argv: list[str] | None = None) -> int:
             rows = [r for r in read_journal_lines(journal) if r.get("budget") == args.budget]
             done = {r["index"] for r in rows}
             jobs = [(FAMILY, SPLIT, i, args.budget) for i in range(args.cells) if i not in done]
-            with backend.pool(args.workers) as pool, open(journal, "a") as log:
+            with backend.pool(args.workers) as pool, append_lines(journal) as log:
                 for _, row in tqdm(pool.as_completed(collect_cell, jobs), total=len(jobs), desc="cells", unit="cell"):
                     row["budget"] = args.budget
-                    log.write(json.dumps(row) + "\n")
-                    log.flush()
+                    log(json.dumps(row))
                     rows.append(row)
             rows = sorted((r for r in rows if r["index"] < args.cells), key=lambda r: r["index"])
             tasks = [task_by_index(FAMILY, SPLIT, r["index"]) for r in rows]

@@ -434,3 +434,22 @@ def test_an_interrupted_overwrite_study_says_to_rerun_without_overwrite(tmp_path
     monkeypatch.setitem(design_run.AGENTS, "ctrl-c", design_run.Agent("ctrl-c", swallowed, frozenset()))
     assert evaluate.main(["--agents", "random,ctrl-c", *argv]) == 130  # the hint all the same
     assert "interrupted; rerun the same command to finish" in capsys.readouterr().err
+
+
+def test_a_full_disk_while_journalling_a_run_names_the_journal(tmp_path):
+    """Before, the journal's append failed as a bare "[Errno 27] File too large" (or "No space left on device")."""
+    import resource
+    import subprocess
+
+    def small_files() -> None:  # files past 300 bytes fail as on a full disk: the manifest fits, a run's line not
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # the write fails with EFBIG instead of a kill
+        resource.setrlimit(resource.RLIMIT_FSIZE, (300, 300))
+
+    out = tmp_path / "ev"
+    argv = [sys.executable, str(ROOT / "evaluate.py"), "--agents", "random", "--tasks", "case-I-A", "--budget", "10"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    run = subprocess.run(
+        [*argv, "--out", str(out)], env=env, capture_output=True, text=True, timeout=120, preexec_fn=small_files
+    )
+    assert run.returncode == 2, run.stderr[-3000:]
+    assert f"evaluate.py: error: [Errno 27] writing {out / 'runs.partial.jsonl'}: File too large" in run.stderr

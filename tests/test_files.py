@@ -48,3 +48,18 @@ def test_a_full_disk_names_the_file_being_written(tmp_path):
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith("27 ") and f"writing {target}: File too large" in done.stdout, done.stdout
     assert list(tmp_path.iterdir()) == []  # no temp file, no half file
+
+
+def test_a_full_disk_names_the_journal_being_appended_to(tmp_path):
+    """/dev/full: every write() fails with ENOSPC, as on a full disk, and names no file."""
+    from moirs_gym.files import append_lines
+
+    journal = tmp_path / "runs.jsonl"
+    with append_lines(journal) as write:
+        write('{"run": 1}')
+        write('{"run": 2}')
+    assert journal.read_text() == '{"run": 1}\n{"run": 2}\n'
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full here")
+    with pytest.raises(OSError, match="writing /dev/full: No space left on device"), append_lines("/dev/full") as write:
+        write('{"run": 1}')
