@@ -61,7 +61,15 @@ from moirs_gym.agents.torch_threads import (
     torch_thread_count,
 )
 from moirs_gym.backends import WorkerDied
-from moirs_gym.errors import EXIT_INPUT, EXIT_INTERRUPTED, InputError, one_line, program_name, run_main
+from moirs_gym.errors import (
+    EXIT_INPUT,
+    EXIT_INTERRUPTED,
+    InputError,
+    one_line,
+    program_name,
+    raise_if_interrupted,
+    run_main,
+)
 from moirs_gym.files import write_atomic
 from moirs_gym.jit import warm_up
 from moirs_gym.outdir import LOCK, MANIFEST, claim_output, out_path
@@ -611,6 +619,7 @@ def train_seeds(args: argparse.Namespace) -> list[Path]:
 def _train(args: argparse.Namespace, config: dict[str, Any], out: Path, command: str, label: str | None) -> Path:
     env_kwargs = dict(config.get("env") or {})
     warm_up()  # compile the kernels here once, not in every env process at once
+    raise_if_interrupted()  # a Ctrl-C that landed in warm_up's evaluation may have been swallowed there
     set_torch_threads(args.torch_threads)
     vec = make_vec_env(args.env, args.n_envs, args.seed, env_kwargs, args.torch_threads)
     eval_cfg = config.get("eval") or {}

@@ -77,6 +77,21 @@ def test_train_says_how_to_resume_after_an_error_a_ctrl_c_set_off(tmp_path: Path
     assert f"train.py: interrupted before the first checkpoint, so there is none to resume from; {out}" in err, err
 
 
+def test_train_stops_on_a_ctrl_c_swallowed_while_the_kernels_warm_up(tmp_path: Path, monkeypatch, capsys):
+    """Before, a Ctrl-C that landed in warm_up's evaluation and was swallowed there was lost: the training
+    ran to its end (once for 10 minutes) and exited 0."""
+    import train
+    from moirs_gym import jit
+
+    jit.warm_up.cache_clear()  # its one evaluation is where the Ctrl-C lands
+    calls = _swallow_ctrl_c_at_first_evaluation(monkeypatch)
+    out = tmp_path / "run"
+    code = train.main(["--env", "moirs/CaseIA-v0", "--timesteps", "64", "--n-envs", "1", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert calls and code == 130, err[-2000:]
+    assert "Traceback" not in err and not (out / "model.policy.zip").exists(), err[-2000:]
+
+
 def _loading(pid: int) -> bool:
     """The process has numpy's extension mapped: past the interpreter's start, in the command's imports."""
     try:
