@@ -380,6 +380,9 @@ class DesignEnv(gym.Env):
     # -- Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         super().reset(seed=seed)
+        # Until the new episode is set up the old one is over: a reset that raises (a bad option, a
+        # task over the limits) has re-seeded np_random already, so step() must not continue the old one.
+        self._done = True
         unknown = sorted(set(options or {}) - {"task"}, key=str)
         if unknown:  # a typo ("tsk") would otherwise draw a random task without a word
             raise ValueError(f"reset options take only 'task', got {', '.join(map(repr, unknown))}")

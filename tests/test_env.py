@@ -339,6 +339,23 @@ def test_options_pin_a_task_and_limits_raise():
         env.reset(options={"task": replace(task, obstacles=(box,) * (MAX_OBSTACLES + 1))})
 
 
+def test_a_failed_reset_ends_the_old_episode():
+    """A reset that raised had re-seeded np_random, yet step() went on with the old episode's design."""
+    env = gym.make("moirs/CaseIA-v0")
+    task = load_task(moirs_gym.data.ENVS_DIR / "case_I_A.yaml")
+    too_many_tsls = replace(task, tsls=tuple(TSL((0.3, 0.0, 0.1 * k)) for k in range(MAX_TSLS + 1)))
+    for bad_options in ({"task": too_many_tsls}, {"tsk": task}):
+        _, info = env.reset(seed=0)
+        env.step(int(np.flatnonzero(info["action_mask"])[0]))
+        with pytest.raises(ValueError):
+            env.reset(seed=1, options=bad_options)
+        np.testing.assert_array_equal(env.unwrapped.action_masks(), STOP_ONLY)
+        with pytest.raises(RuntimeError, match="reset"):
+            env.step(int(np.flatnonzero(info["action_mask"])[0]))
+    _, info = env.reset(seed=0)  # a reset that succeeds starts a fresh episode
+    assert info["design"] == "" and info["action_mask"].sum() > 1
+
+
 @pytest.mark.parametrize("env_id", moirs_gym.ENV_IDS)
 def test_env_pickles_and_still_steps(env_id):
     env, rng = make(env_id), np.random.default_rng(3)
