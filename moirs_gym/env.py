@@ -11,6 +11,7 @@ evaluation. The observation encoding, limits and reward formula are documented i
 from __future__ import annotations
 
 from collections.abc import Sequence
+from numbers import Real
 from pathlib import Path
 from typing import Any
 
@@ -356,7 +357,8 @@ class DesignEnv(gym.Env):
         if not (len(size) == 2 and all(is_int(v) and 1 <= v <= 4096 for v in size)):
             raise ValueError(f"render_size must be (width, height) in pixels, 1..4096 each, got {render_size!r}")
         self.render_size = tuple(int(v) for v in size)
-        number = isinstance(objective_weight, (int, float, np.floating)) and not isinstance(objective_weight, bool)
+        # Any real number (np.int64 as well as np.float32), but not a bool, as is_int refuses one elsewhere.
+        number = isinstance(objective_weight, Real) and not isinstance(objective_weight, bool)
         if not (number and 0.0 <= float(objective_weight) < float("inf")):
             raise ValueError(f"objective_weight must be a finite number >= 0, got {objective_weight!r}")
         self.objective_weight = float(objective_weight)

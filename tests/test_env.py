@@ -489,6 +489,19 @@ def test_bad_constructor_arguments_name_the_argument(kwargs: dict, text: str):
         gym.make("moirs/Design-v0", **kwargs)
 
 
+@pytest.mark.parametrize("weight", [1, 0.5, np.int64(1), np.uint8(2), np.float32(0.5)])
+def test_objective_weight_takes_any_real_number(weight):
+    """np.int64(1) was refused while 1 and np.float32 were taken."""
+    env = gym.make("moirs/Design-v0", objective_weight=weight)
+    assert env.unwrapped.objective_weight == float(weight) and type(env.unwrapped.objective_weight) is float
+
+
+@pytest.mark.parametrize("weight", [True, np.True_, "1", float("inf"), float("nan"), -1, np.int64(-1)])
+def test_objective_weight_refuses_bools_strings_and_non_finite(weight):
+    with pytest.raises(ValueError, match="objective_weight must be a finite number >= 0"):
+        gym.make("moirs/Design-v0", objective_weight=weight)
+
+
 def test_another_task_on_design_v1_is_named_short_in_the_suite_error():
     """The error held the whole Task repr, and did not say what to pass."""
     with pytest.raises(ValueError, match=r"got task 'case-I-A' \(another task .* needs num_tasks=None too\)") as e:
