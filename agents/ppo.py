@@ -256,7 +256,7 @@ def check_policy(path: str | Path, trust_model: bool = False) -> dict[str, Any] 
     description = policy_file.read_description(path)
     env = DesignEnv()
     policy_file.check_layout(path, description, env.observation_space, env.action_space)
-    _rebuild_config(description, path)
+    _rebuild_config(description, f"policy file {path}")
     return description
 
 
@@ -273,9 +273,12 @@ def _check_spaces(model: Any, path: str | Path) -> None:
         )
 
 
-def _rebuild_config(description: dict[str, Any], path: str | Path) -> dict[str, Any]:
+def _rebuild_config(description: dict[str, Any], where: str) -> dict[str, Any]:
     """The config a policy file's model is rebuilt from: its training config with its network."""
-    return check_config({**description["config"], "policy": description["policy_kwargs"]}, f"policy file {path}")
+    config = description["config"]
+    if isinstance(config, dict):  # a read file's is (its description is checked); save_model's may not be
+        config = {**config, "policy": description["policy_kwargs"]}
+    return check_config(config, where)
 
 
 def load_model(
@@ -311,7 +314,7 @@ def load_model(
     d, where = pf.description, f"policy file {path}"
     if training and pf.optimizer is None:
         raise PolicyFileError(f"{where} holds no optimiser state (an exported policy); resuming needs a checkpoint")
-    config = _rebuild_config(d, path)
+    config = _rebuild_config(d, where)
     env = DesignEnv() if env is None else env
     policy_file.check_layout(path, d, env.observation_space, env.action_space)
     model = new_model(env, {**config, "ppo": {**config["ppo"], **ppo}}, seed, tensorboard_log)
@@ -352,6 +355,10 @@ def save_model(model: Any, path: str | Path, *, env_id: str, config: dict[str, A
 
     ``training``: also the optimiser state and the update count, so ``train.py --resume`` continues
     exactly (a checkpoint, three times the size); without them it is a policy to design with.
+
+    Raises:
+        InputError: ``config`` is not one :func:`load_model` rebuilds the model from (checked here, so
+            no file is written that loading would refuse).
     """
     p = model.policy
     names = {cls: name for name, cls in ACTIVATIONS.items()}
@@ -374,6 +381,7 @@ def save_model(model: Any, path: str | Path, *, env_id: str, config: dict[str, A
         # The seed too: a resumed run must go on with it (train.py refuses another --seed).
         seeded = {"seed": int(model.seed)} if model.seed is not None else {}
         description["training"] = {"n_updates": int(model._n_updates), **seeded}
+    _rebuild_config(description, f"save_model {path}: config")
     return policy_file.write(path, description, p.state_dict(), p.optimizer.state_dict() if training else None)
 
 

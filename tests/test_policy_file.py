@@ -6,6 +6,7 @@ import base64
 import io
 import json
 import pickle
+import re
 import sys
 import zipfile
 from pathlib import Path
@@ -176,6 +177,24 @@ def test_a_trusted_sb3_zip_trained_on_the_mask_wrapper_is_one_error_line(tmp_pat
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 2 and all("'action_mask'" in line and "is not DesignEnv's" in line for line in lines)
     assert not (tmp_path / "e").exists() and not (tmp_path / "d").exists()
+
+
+@pytest.mark.parametrize(
+    ("config", "text"),
+    [
+        ({}, "config: a PPO config needs a 'ppo' mapping"),
+        (None, "config: a PPO config needs a 'ppo' mapping"),
+        ({"ppo": {"n_step": 32}}, "config: ppo.n_step is not a setting"),
+        ({"ppo": {"n_steps": 0}}, "config: ppo.n_steps: expected an integer"),
+    ],
+)
+def test_save_model_refuses_a_config_that_loading_would_refuse(trained, tmp_path, config, text):
+    """save_model(config={}) wrote a file that load_model then refused."""
+    model, _ = trained
+    path = tmp_path / "p.policy.zip"
+    with pytest.raises(InputError, match=f"save_model {re.escape(str(path))}: {text}"):
+        save_model(model, path, env_id="moirs/CaseIA-v0", config=config)
+    assert not path.exists()
 
 
 def test_save_then_load_gives_the_same_policy_and_optimiser(trained, tmp_path):
