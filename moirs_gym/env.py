@@ -300,6 +300,10 @@ def benchmark_score(evaluation: Evaluation | None, task: Task) -> dict[str, floa
 class DesignEnv(gym.Env):
     """Design a MOIRs Mark-2 manipulator for a task, one gene per step.
 
+    The observation is in the robot's base frame: it does not say whether the task has a floor, how
+    high the base stands or how it is tilted relative to gravity (every shipped task has an upright
+    base at the origin on a floor; docs/env.md, "Encoding losses").
+
     Args:
         task: ``"random-clutter"`` or ``"random-farm"`` (a task drawn at each reset), a case name
             (``"case-II-A"``), a task file path or a :class:`Task` (fixed).
@@ -419,7 +423,8 @@ class DesignEnv(gym.Env):
             return self._obs(), INVALID_ACTION_PENALTY, True, False, info
         if a != STOP:
             self.genes = (*self.genes, ACTION_GENES[a])
-            # The episode also ends when nothing but STOP is left (e.g. at the maximum DoF).
+            # The episode also ends when nothing but STOP is left: at the maximum DoF, or after the
+            # third L (no H may follow an L), e.g. H1-L1-L1-L1.
             if self._gene_mask().any():
                 return self._obs(), 0.0, False, False, self._info()
         self._done = True

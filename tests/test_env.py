@@ -296,6 +296,45 @@ def test_episode_ends_when_only_stop_is_left():
         assert terminated == (k == 5)
     assert info["design"] == design.format() and "evaluation" in info
     assert reward == pytest.approx(sum(info["reward_terms"].values()))
+    env.reset(seed=0)  # after the third L no gene may follow (no H after an L): ends at 4 modules (docs/env.md)
+    for k, gene in enumerate(Design.parse("H1-L1-L1-L1").genes):
+        _, _, terminated, _, info = env.step(ACTION_GENES.index(gene))
+        assert terminated == (k == 3)
+    assert "evaluation" in info
+
+
+def test_vector_env_autoreset_modes_return_the_infos_docs_env_md_says():
+    """docs/env.md said SAME_STEP's info held the finished episode's mask; it holds the new episode's."""
+    from gymnasium.vector import AutoresetMode
+
+    stop = np.array([STOP])
+    h, l_ = (ACTION_GENES.index(g) for g in Design.parse("H1-L1").genes)
+    for mode in (AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP):
+        vec = gym.make_vec("moirs/CaseIA-v0", num_envs=1, vector_kwargs={"autoreset_mode": mode})
+        vec.reset(seed=0)
+        vec.step(np.array([h]))
+        vec.step(np.array([l_]))
+        obs, _, terminated, _, info = vec.step(stop)
+        assert terminated[0]
+        if mode == AutoresetMode.SAME_STEP:  # the reset's info; the finished episode's under final_info
+            assert info["design"][0] == "" and info["action_mask"][0].sum() > 1 and not obs["design"].any()
+            final = info["final_info"]
+            assert final["design"][0] == "H1-L1" and "evaluation" in final and "score" in final
+            np.testing.assert_array_equal(final["action_mask"][0], STOP_ONLY)
+        else:  # the finished episode's info; the next step resets and ignores its action
+            assert info["design"][0] == "H1-L1" and "evaluation" in info
+            np.testing.assert_array_equal(info["action_mask"][0], STOP_ONLY)
+            _, reward, terminated, _, info = vec.step(stop)
+            assert reward[0] == 0 and not terminated[0] and info["design"][0] == ""
+        vec.close()
+
+
+def test_an_action_mask_samples_once_cast_to_int8():
+    env = gym.make("moirs/CaseIA-v0")
+    _, info = env.reset(seed=0)
+    with pytest.raises(AssertionError, match="int8"):  # Gymnasium's rule, as docs/env.md says
+        env.action_space.sample(mask=info["action_mask"])
+    assert info["action_mask"][env.action_space.sample(mask=info["action_mask"].astype(np.int8))]
 
 
 def test_generating_design_solves_its_clutter_task_through_the_env():
