@@ -186,7 +186,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _args_verify(p: argparse.ArgumentParser) -> None:
-    from moirs_gym.planning import DEFAULT_PLANNING_CHECKS, DEFAULT_TIME_LIMIT
+    from moirs_gym.planning import ALTERNATIVE_SHARE, DEFAULT_ALTERNATIVES, DEFAULT_PLANNING_CHECKS, DEFAULT_TIME_LIMIT
 
     p.add_argument("composition", nargs="?", help='e.g. "H1-H2(45)-L3(45,S1)" (or --robot)')
     p.add_argument("--robot", choices=_robot_names(), help="verify an industrial arm instead of a composition")
@@ -208,6 +208,14 @@ def _args_verify(p: argparse.ArgumentParser) -> None:
         "the verdict does not depend on the machine's speed",
     )
     p.add_argument(
+        "--alternatives",
+        type=limits.int_range(0, 100),
+        default=DEFAULT_ALTERNATIVES,
+        help=f"a segment with no path between the evaluator's IK solutions tries up to this many pairs of other "
+        f"valid IK solutions at its ends, each with 1/{ALTERNATIVE_SHARE} of --planning-checks "
+        f"(default {DEFAULT_ALTERNATIVES}; 0: the evaluator's solutions only)",
+    )
+    p.add_argument(
         "--time-limit",
         type=limits.float_range(0.0, limits.MAX_TIME_LIMIT),
         default=DEFAULT_TIME_LIMIT,
@@ -227,6 +235,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     task = _task(args.task)
     design = _design_or_robot(args, task)
     settings = {"time_limit": args.time_limit, "planning_checks": args.planning_checks}
+    settings["alternatives"] = args.alternatives
     with claim_output(args.out, "verify", overwrite=args.overwrite) as claim, claim.staged() as stage:
         result = verify_and_write(design, task, stage, seed=args.seed, **settings)
     print(plan_summary(result))

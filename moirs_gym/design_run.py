@@ -410,6 +410,13 @@ def plot_convergence(
         plt.close(fig)
 
 
+def _csv_value(value):
+    """A front field as a CSV cell: None empty, a list (path_other_solutions) its items space-separated."""
+    if value is None:
+        return ""
+    return " ".join(map(str, value)) if isinstance(value, list) else value
+
+
 def write_pareto(front: list[FrontEntry], chosen: FrontEntry | None, path: Path) -> None:
     """pareto.csv: one row per DoF of the front (:data:`PARETO_COLUMNS`), least DoF first."""
     with open(path, "w", newline="") as f:
@@ -417,7 +424,7 @@ def write_pareto(front: list[FrontEntry], chosen: FrontEntry | None, path: Path)
         w.writeheader()
         for entry in front:
             row = entry.to_dict(entry is chosen)
-            w.writerow({k: "" if row[k] is None else row[k] for k in PARETO_COLUMNS})
+            w.writerow({k: _csv_value(row[k]) for k in PARETO_COLUMNS})
 
 
 def _minor_label(value: float, _position) -> str:
@@ -563,6 +570,8 @@ PARETO_COLUMNS = (
     "path_max_abs_torque",
     "path_max_torque_ratio",
     "path_within_nominal",
+    "path_objective",
+    "path_other_solutions",
     "designs_checked",
     "pareto",
     "returned",
@@ -610,6 +619,9 @@ class FrontEntry:
             "path_max_abs_torque": max(plan.max_torque) if ok else None,  # Nm, any joint
             "path_max_torque_ratio": plan.max_torque_ratio if ok else None,
             "path_within_nominal": plan.within_nominal if ok else None,
+            # The path may join other IK solutions than the evaluator's (0-based TSLs), its objective there.
+            "path_objective": plan.path_objective if ok else None,
+            "path_other_solutions": plan.other_solutions if ok else None,
             "designs_checked": self.checked,
             "pareto": self.pareto,
             "returned": returned,

@@ -61,6 +61,13 @@ TORQUE_SHARE = 0.95
 TOPPRA_GRIDPOINTS = 400  # toppra's discretisation of each segment's path (its constraints hold there)
 DEFAULT_TIME_LIMIT = 600.0  # s per segment: a safety net against a stuck run, not the budget
 NO_PATH = "no path within the planning budget"
+# A segment without a path between the evaluator's solutions tries this many pairs of other IK solutions
+# at its ends (most preferred first), each with 1/ALTERNATIVE_SHARE of the planning budget: in a tight
+# cell the least-torque solutions can lie in parts of the joint space no path joins (docs/verification.md).
+DEFAULT_ALTERNATIVES = 8
+ALTERNATIVE_SHARE = 4
+ALTERNATIVE_STARTS = 64  # IK starts per TSL when looking for other solutions (the evaluator uses 16)
+DISTINCT_RAD = 0.1  # two solutions are the same when no joint differs by more than this
 NOT_PLANNED_IN_TIME = "stopped by the wall-clock safety limit"
 
 
@@ -81,6 +88,9 @@ class SegmentResult:
     planning_checks: int  # validity checks RRT-Connect used (the budget's unit)
     timing: str = ""  # how the segment was timed: "toppra (tau_nominal)", "trapezoid", ...
     duration: float = 0.0  # s, the segment's cycle time
+    # Pairs of TSL solutions planned between (1: the first pair only) and the checks all of them used.
+    attempts: int = 1
+    checks_all_attempts: int = 0
     path: np.ndarray | None = field(default=None, repr=False)  # (states, n) interpolated path
 
     def to_dict(self) -> dict:
@@ -122,6 +132,10 @@ class PlanResult:
     duration: float  # s, the whole timed path
     settings: dict
     qs: list[list[float]]  # the TSL solutions the path joins
+    # TSLs (0-based) whose solution on the path is another IK solution than the evaluator's, and the
+    # objective (sum over joints of the rms static torque over the TSLs) at the path's solutions.
+    other_solutions: list[int] = field(default_factory=list)
+    path_objective: float | None = None
     trajectory: Trajectory | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
@@ -348,6 +362,56 @@ def time_parametrise(
     )
 
 
+def other_solutions(
+    chain: Chain, task: Task, sim: Sim, seed: int, qs: list[list[float]], limit: int
+) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+    """Per TSL, up to ``limit`` valid IK solutions other than ``qs``' and each other (no joint within
+    :data:`DISTINCT_RAD`), with their static torques: converged, within the nominal torques and
+    collision-free by the task's margin, in the evaluator's order of preference (least torque first).
+
+    A multi-start IK of :data:`ALTERNATIVE_STARTS` starts a TSL, seeded from (robot, task, seed) alone,
+    so a verification repeats; ``sim`` must hold the task.
+    """
+    from moirs_gym.compiled import candidates
+    from moirs_gym.evaluator import Settings, _seed_for
+    from moirs_gym.ik import Targets, solve
+
+    base = task.base_matrix()
+    ik = solve(
+        chain,
+        Targets.from_task(task),
+        _seed_for(f"{chain.name}|other solutions", task.key(), seed),
+        seeds=ALTERNATIVE_STARTS,
+        enough=ALTERNATIVE_STARTS,
+        tol_position=task.tolerance_position,
+        tol_angle=math.radians(task.tolerance_angle_deg),
+        max_iterations=Settings().max_iterations,
+        base=base,
+    )
+    rows, start, poses, tau, within, order = candidates(chain, ik, base, task.payload_kg)
+    out = []
+    for t, taken in enumerate(qs):
+        picks = [int(b) for b in order[start[t] : start[t + 1]] if within[b] and ik.converged[t, rows[b]]]
+        clear = sim.measure(chain, poses[picks], task.safety_margin, stop_below=task.safety_margin).minimum
+        found: list[tuple[np.ndarray, np.ndarray]] = []
+        seen = [np.asarray(taken, float)]
+        for b, d in zip(picks, clear.tolist(), strict=True):
+            q = ik.q[t, rows[b]]
+            if d >= task.safety_margin and all(np.abs(q - x).max() > DISTINCT_RAD for x in seen):
+                found.append((q.copy(), tau[b].copy()))
+                seen.append(q)
+                if len(found) == limit:
+                    break
+        out.append(found)
+    return out
+
+
+def _pairs(n_starts: int, n_goals: int, limit: int) -> list[tuple[int, int]]:
+    """Index pairs (start, goal) other than (0, 0), the most preferred first: by the sum of the ranks."""
+    pairs = [(a, b) for a in range(n_starts) for b in range(n_goals) if a or b]
+    return sorted(pairs, key=lambda ab: (ab[0] + ab[1], ab[0]))[:limit]
+
+
 def _check_solves(evaluation: Evaluation, chain: Chain, task: Task) -> None:
     """Refuse an evaluation of another task of the same name (a path between another cell's solutions
     would be verified here without a word): by its task key, or for an evaluation without one, by
@@ -550,6 +614,7 @@ def verify(
     dt: float = 0.01,
     timing: str = "toppra",
     torque_share: float = TORQUE_SHARE,
+    alternatives: int = DEFAULT_ALTERNATIVES,
 ) -> PlanResult:
     """Plan, time and check the torques of a design's motion through the task's TSLs (SPEC §8).
 
@@ -573,6 +638,11 @@ def verify(
             (:func:`time_optimal`; a segment it cannot time falls back to trapezoids, and says so
             in its ``timing``); ``"trapezoid"``: rest at every waypoint, trapezoids between them.
         torque_share: toppra keeps |τ| within this share of τ_nom (τ_peak if τ_nom is impossible).
+        alternatives: a segment with no path between the evaluator's solutions then tries up to this many
+            pairs of other valid IK solutions at its ends (:func:`other_solutions`; the start's only on
+            the first segment, later ones start where the path has arrived), each with
+            ``planning_checks // ALTERNATIVE_SHARE`` checks; the first pair joined is kept (no
+            backtracking). 0: the evaluator's solutions only.
     """
     if not 0 < torque_share <= 1:
         raise ValueError(f"torque_share must be in (0, 1], got {torque_share}")
@@ -584,6 +654,7 @@ def verify(
     chain = as_chain(design_or_chain)
     check_count(planning_checks, "planning_checks", 1)  # whole counts: OMPL's termination compares them
     check_count(simplify_checks, "simplify_checks", 0)
+    check_count(alternatives, "alternatives", 0)
     if not (time_limit > 0 and speed_scale > 0 and accel_time > 0 and dt > 0):
         raise ValueError("time_limit, speed_scale, accel_time and dt must be positive")
     if evaluation is None:
@@ -608,8 +679,12 @@ def verify(
         "timing": timing,
         "torque_share": torque_share,
         "safety_margin": task.safety_margin,
+        "alternatives": alternatives,
+        "alternative_checks": max(1, planning_checks // ALTERNATIVE_SHARE),
     }
     qs = [list(t.q) for t in evaluation.tsls]
+    torques = [np.asarray(t.torques, float) for t in evaluation.tsls]  # static, at qs
+    other: set[int] = set()  # TSLs whose solution on the path is not the evaluator's
     nominal, peak = chain.torque_nominal.tolist(), chain.torque_peak.tolist()
 
     def result(success: bool, reason: str, segments, seg=None, tsl=None, traj=None) -> PlanResult:
@@ -632,6 +707,8 @@ def verify(
             duration=float(traj.t[-1]) if traj is not None else 0.0,
             settings=settings,
             qs=qs,
+            other_solutions=sorted(other),
+            path_objective=float(np.sqrt((np.array(torques) ** 2).mean(axis=0)).sum()) if success else None,
             trajectory=traj,
         )
 
@@ -643,12 +720,38 @@ def verify(
     try:
         sim.set_task(task)
         planner = _Planner(chain, task, sim, res, seed)
-        segments = []
+        segments, others = [], None
         for k in range(len(qs) - 1):
             seg = planner.plan(k, k, k + 1, qs[k], qs[k + 1], planning_checks, simplify_checks, time_limit)
+            seg.checks_all_attempts = seg.planning_checks
+            tail = ""
+            if not seg.success and seg.status.startswith(NO_PATH) and alternatives > 0:
+                if others is None:  # once: the IK of every TSL
+                    others = other_solutions(chain, task, sim, seed, qs, alternatives)
+                starts = [(qs[k], torques[k]), *(others[k] if k == 0 else [])]
+                goals = [(qs[k + 1], torques[k + 1]), *others[k + 1]]
+                pairs = _pairs(len(starts), len(goals), alternatives)
+                checks = settings["alternative_checks"]
+                for a, b in pairs:
+                    attempt = planner.plan(k, k, k + 1, starts[a][0], goals[b][0], checks, simplify_checks, time_limit)
+                    spent = seg.checks_all_attempts + attempt.planning_checks
+                    tries = seg.attempts + 1
+                    if attempt.success:
+                        seg = attempt
+                        (qs[k], torques[k]), (qs[k + 1], torques[k + 1]) = starts[a], goals[b]
+                        qs[k], qs[k + 1] = [float(x) for x in qs[k]], [float(x) for x in qs[k + 1]]
+                        other.update(t for t, i in ((k, a), (k + 1, b)) if i)
+                    seg.attempts, seg.checks_all_attempts = tries, spent
+                    if attempt.success:
+                        break
+                tail = (
+                    f", nor between {len(pairs)} other pairs of IK solutions at its ends ({checks} checks each)"
+                    if pairs
+                    else ", and its ends have no other valid IK solutions"
+                )
             segments.append(seg)
             if not seg.success:
-                reason = f"segment {k + 1} (TSL {k + 1} -> TSL {k + 2}): {seg.status}"
+                reason = f"segment {k + 1} (TSL {k + 1} -> TSL {k + 2}): {seg.status}{tail}"
                 return result(False, reason, segments, seg=k)
         dynamics = InverseDynamics(chain, task)
         v_max = chain.velocity_limit * speed_scale

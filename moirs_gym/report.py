@@ -113,6 +113,13 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
         f"itself; states checked every {s['resolution'] * 100:.3f} % of the joint-space extent (no arm point "
         "moves more than 2δ between checks);",
     ]
+    if s.get("alternatives"):
+        lines.append(
+            f"- a segment without a path between the evaluator's solutions: up to {s['alternatives']} pairs of other "
+            "valid IK solutions at its ends (converged, collision-free, within τ_nom; the first segment's start "
+            f"too, later ones start where the path arrived), {s['alternative_checks']} checks each, the first "
+            "pair joined kept;"
+        )
     if result.success:
         lines += [
             f"- the path simplified ({s['simplify_checks']} checks), then timed "
@@ -134,16 +141,17 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
     lines.append("")
     if result.segments:
         lines += [
-            "| segment | from → to | status | planning checks | planning [s] | simplify [s] | waypoints | "
-            "states checked on path | timing | cycle time [s] |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "| segment | from → to | status | planning checks | pairs tried (their checks) | planning [s] | "
+            "simplify [s] | waypoints | states checked on path | timing | cycle time [s] |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for seg in result.segments:
             ok = seg.success  # a failed segment was neither simplified nor timed
             simplify, cycle = (_cell(x if ok else None, 2) for x in (seg.simplify_seconds, seg.duration))
             lines.append(
                 f"| {seg.index + 1} | TSL {seg.start_tsl + 1} → TSL {seg.goal_tsl + 1} | {seg.status} | "
-                f"{seg.planning_checks} | {seg.planning_seconds:.2f} | {simplify} | "
+                f"{seg.planning_checks} | {seg.attempts} ({seg.checks_all_attempts}) | {seg.planning_seconds:.2f} | "
+                f"{simplify} | "
                 f"{len(seg.waypoints)} | {seg.states} | {seg.timing or '–'} | {cycle} |"
             )
         lines.append("")
@@ -151,6 +159,13 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
         lines += ["| joint | max \\|τ\\| [Nm] | τ_nom [Nm] | ratio |", "|---|---|---|---|"]
         for j, (m, nom) in enumerate(zip(result.max_torque, result.torque_nominal, strict=True)):
             lines.append(f"| {j + 1} | {m:.3f} | {nom:g} | {m / nom:.2f} |")
+        note = other_solutions_note(result)
+        if note:
+            lines += [
+                "",
+                f"The path joins {note}; the design's objective, {evaluation.objective:.3f} Nm, is the evaluator's, at "
+                "its own solutions.",
+            ]
         lines += [
             "",
             f"Cycle time {result.duration:.2f} s; peak |τ|/τ_nom along the timed path {result.max_torque_ratio:.2f}.",
@@ -331,14 +346,26 @@ def torque_verdict(result: PlanResult) -> str:
     return f"{ratio}: OVER the nominal torque on the path ({within})"
 
 
+def other_solutions_note(result: PlanResult) -> str:
+    """Where the path joins other IK solutions than the evaluator's, and the objective at its own ("" if nowhere)."""
+    if not result.other_solutions:
+        return ""
+    tsls = ", ".join(str(t + 1) for t in result.other_solutions)
+    return (
+        f"other IK solutions than the evaluator's at TSL {tsls}, the objective at the path's solutions "
+        f"{result.path_objective:.3f} Nm"
+    )
+
+
 def plan_summary(result: PlanResult) -> str:
     """One line: path found (segments, cycle time, torques against the ratings), or why verification failed."""
     if not result.success:
         return f"{result.composition} on {result.task}: verification FAILED: {result.reason}"
     n = len(result.segments)
+    note = other_solutions_note(result)
     return (
         f"{result.composition} on {result.task}: path found ({n} segment{'s' * (n != 1)}, cycle time "
-        f"{result.duration:.1f} s), {torque_verdict(result)}"
+        f"{result.duration:.1f} s{'; ' + note if note else ''}), {torque_verdict(result)}"
     )
 
 

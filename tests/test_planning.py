@@ -229,6 +229,51 @@ def test_walled_off_goal_fails_cleanly_within_the_planning_budget():
     assert timed.segments[0].status.startswith(NOT_PLANNED_IN_TIME) and "no path" not in timed.reason
 
 
+def test_a_segment_the_evaluator_s_solutions_cannot_join_is_planned_between_other_ik_solutions():
+    """On case I-A the GA's 5-DoF arm's least-torque solutions at TSL 1 and 2 lie where no path joins
+    them (as for all six 5-DoF designs of the README's run, whose lighter front went unverified); other
+    valid solutions at the segment's ends are joined. The path's solutions are checked independently:
+    they reach their TSLs, keep the margin, and the objective at them is PyBullet's static torques'."""
+    from moirs_gym.planning import DISTINCT_RAD, InverseDynamics
+    from moirs_gym.task import as_task
+
+    arm, task = "H1-H3(C1)-L2(45)-L1(15)-L3(90,C2)", as_task("case-I-A")
+    chain, evaluation = as_chain(arm), evaluate(arm, task)
+    assert evaluation.feasible
+    alone = verify(chain, task, evaluation, planning_checks=40000, alternatives=0)
+    assert not alone.success and alone.failed_segment == 0 and alone.segments[0].attempts == 1
+    result = verify(chain, task, evaluation, planning_checks=40000)
+    assert result.success and result.other_solutions, result.reason
+    assert result.segments[0].attempts > 1 and result.segments[0].checks_all_attempts > 40000
+    qs = np.array(result.qs)
+    for t in range(len(task.tsls)):
+        moved = np.abs(qs[t] - evaluation.tsls[t].q).max()
+        assert (moved > DISTINCT_RAD) == (t in result.other_solutions)
+    for seg in result.segments:  # the path starts and ends at the solutions it names
+        np.testing.assert_allclose(seg.waypoints[0], qs[seg.start_tsl], atol=1e-9)
+        np.testing.assert_allclose(seg.waypoints[-1], qs[seg.goal_tsl], atol=1e-9)
+    tool = forward(chain, qs, task.base_matrix()).tool[:, :3, 3]
+    reach = np.linalg.norm(tool - np.array([t.position for t in task.tsls]), axis=1)
+    assert (reach <= task.tolerance_position + 1e-9).all()
+    sim = Sim()
+    sim.set_task(task)
+    clear = sim.clearance(chain, forward(chain, qs, task.base_matrix()), task.safety_margin + 0.02).minimum
+    sim.close()
+    assert (clear >= task.safety_margin).all()
+    with InverseDynamics(chain, task) as dynamics:
+        tau = dynamics(qs)
+    # The URDF's frames carry a tiny explicit mass (1e-6 kg), hence the tolerance (as in test_evaluator).
+    assert result.path_objective == pytest.approx(float(np.sqrt((tau**2).mean(axis=0)).sum()), abs=1e-3)
+    assert result.to_dict()["other_solutions"] == result.other_solutions
+    from moirs_gym.report import plan_summary, report_markdown
+
+    tsls = ", ".join(str(t + 1) for t in result.other_solutions)  # messages count from 1
+    assert f"other IK solutions than the evaluator's at TSL {tsls}" in plan_summary(result)
+    assert f"The path joins other IK solutions than the evaluator's at TSL {tsls}" in report_markdown(
+        chain, task, result, evaluation
+    )
+
+
 def test_infeasible_design_reports_the_failing_tsl():
     task = Task(name="far", tsls=(TSL((0.3, 0.0, 0.3)), TSL((3.0, 0.0, 0.3))))
     result = verify(ARM, task)

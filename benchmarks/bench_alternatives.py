@@ -1,0 +1,77 @@
+"""What joining other IK solutions does for a design run's verification, on the five case studies.
+
+    python benchmarks/bench_alternatives.py [--budget 3000] [--seeds 0] [--tasks case-I-A,...]
+
+Per case and seed: one GA run as ``moirs-gym design --agent ga`` makes it (half its children screened
+by the shipped surrogate, one evaluator), then its
+front verified twice as the command verifies it (:func:`moirs_gym.design_run.verified_front`): with
+the evaluator's IK solutions only (``alternatives=0``, before) and with the default retry of other
+solutions at a segment's ends (:data:`moirs_gym.planning.DEFAULT_ALTERNATIVES`). Prints per run the
+DoFs verified, the design ``--prefer objective`` returns and its objective (and the objective at its
+path's solutions), the validity checks spent and the seconds, and the totals. Figures only, no
+pass/fail; both verdicts are budgeted in checks, so they repeat on any machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from moirs_gym.agents.ga import run_ga
+from moirs_gym.data import DENSE_SURROGATE
+from moirs_gym.design_run import DEFAULT_VERIFY_TOP, DESIGN_SCREEN_SHARE, choose, verified_front
+from moirs_gym.planning import DEFAULT_ALTERNATIVES
+from moirs_gym.task import as_task
+
+CASES = ("case-I-A", "case-I-B", "case-II-A", "case-II-B", "case-III")
+
+
+def _quiet(line: str) -> None:
+    """verified_front's progress lines: not shown."""
+
+
+def _summary(front) -> tuple[str, str, int]:
+    chosen = choose(front, "objective")
+    verified = [f.dof for f in front if f.verified]
+    checks = sum(s.checks_all_attempts for f in front if f.plan for s in f.plan.segments)
+    if chosen is None or not chosen.verified:
+        returned = "none verified"
+    else:
+        at_path = chosen.plan.path_objective
+        returned = f"{chosen.design.format()} {chosen.objective:.3f} Nm (at its path's solutions {at_path:.3f})"
+    return f"{verified or '-'}", returned, checks
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--budget", type=int, default=3000, help="GA evaluations a run (default 3000)")
+    parser.add_argument("--seeds", default="0", help="GA seeds, comma-separated (default 0)")
+    parser.add_argument("--tasks", default=",".join(CASES), help="case studies (default all five)")
+    args = parser.parse_args()
+    seeds = [int(s) for s in args.seeds.split(",")]
+    totals = {0: [0, 0, 0.0], DEFAULT_ALTERNATIVES: [0, 0, 0.0]}  # verified DoFs, checks, seconds
+    for name in args.tasks.split(","):
+        task = as_task(name)
+        for seed in seeds:
+            result = run_ga(
+                task, budget=args.budget, seed=seed, surrogate=DENSE_SURROGATE, screen_share=DESIGN_SCREEN_SHARE
+            )
+            for alternatives in totals:
+                start = time.perf_counter()
+                front, _ = verified_front(result, task, DEFAULT_VERIFY_TOP, _quiet, alternatives=alternatives)
+                seconds = time.perf_counter() - start
+                verified, returned, checks = _summary(front)
+                totals[alternatives][0] += sum(f.verified for f in front)
+                totals[alternatives][1] += checks
+                totals[alternatives][2] += seconds
+                print(
+                    f"{name} seed {seed} alternatives {alternatives}: DoFs of {[f.dof for f in front]} verified "
+                    f"{verified}; returns {returned}; {checks} checks, {seconds:.0f} s",
+                    flush=True,
+                )
+    for alternatives, (verified, checks, seconds) in totals.items():
+        print(f"alternatives {alternatives}: {verified} front entries verified, {checks} checks, {seconds:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
