@@ -16,7 +16,7 @@ from pathlib import Path
 
 from moirs_gym import limits
 from moirs_gym.design import Design
-from moirs_gym.distributions import load_any_task
+from moirs_gym.distributions import DistributionError, load_any_task
 from moirs_gym.errors import InputError, interrupted, run_main
 from moirs_gym.outdir import OutputClaim, claim_file, claim_output, out_path
 from moirs_gym.task import TaskError, blocked_base, unreachable_tsl
@@ -29,13 +29,15 @@ class CLIError(InputError):
 
 
 def _task(text: str):
-    """``--task``: a task file, a case study or a distribution task; a missing file names the flag."""
+    """``--task``: a task file, a case study or a distribution task; a missing file or task names the flag."""
     try:
         return load_any_task(text)
     except TaskError as e:
         if e.field == "file":  # the file itself, not a field in it
             raise TaskError("--task", e.message) from None
         raise
+    except DistributionError as e:  # a task name outside its family or split
+        raise TaskError("--task", str(e)) from None
 
 
 def _composition(text: str) -> Design:
@@ -78,7 +80,10 @@ def cmd_urdf(args: argparse.Namespace) -> int:
 
     design = _composition(args.composition)
     if args.ros_package is not None:  # "" is a bad name, not "no package"
-        check_package_name(args.ros_package)
+        try:
+            check_package_name(args.ros_package)
+        except InputError as e:
+            raise CLIError(f"--ros-package: {e}") from None
     with claim_output(args.out, "urdf", overwrite=args.overwrite) as claim:
         print(_write_urdf_folder(design, claim, args.ros_package))
     return 0

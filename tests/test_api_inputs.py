@@ -232,6 +232,10 @@ def test_the_cli_takes_a_benchmark_task_by_name_and_the_env_checks_num_tasks_at_
     assert '"task": "random-dense/test/0"' in capsys.readouterr().out
     assert cli_main(["evaluate", IA_BEST, "--task", "random-dense/test/x"]) == 2  # not a name: a missing file
     assert "error: --task: no such task file: 'random-dense/test/x'" in capsys.readouterr().err  # the flag named
+    assert cli_main(["evaluate", IA_BEST, "--task", "random-dense/test/99999"]) == 2  # a name, but no such task
+    assert "error: --task: 'random-dense/test/99999': index 99999 outside" in capsys.readouterr().err
+    assert cli_main(["evaluate", IA_BEST, "--task", "random-sparse/test/1"]) == 2  # no such family
+    assert "error: --task: 'random-sparse/test/1': no task family 'random-sparse'" in capsys.readouterr().err
     with pytest.raises(ValueError, match="num_tasks must be at most the test split's"):
         gym.make("moirs/Design-v1", split="test", num_tasks=10**5)
 

@@ -92,6 +92,14 @@ def test_bad_input_is_one_error_line_and_exit_2(argv, tmp_path, capsys):
     assert len(_error_lines(capsys)) == 1
 
 
+def test_bad_ros_package_name_names_the_flag(tmp_path, capsys):
+    assert main(["urdf", "H1-H2", "--out", str(tmp_path / "o"), "--ros-package", "MyRobot"]) == 2
+    assert _error_lines(capsys) == [
+        "moirs-gym: error: --ros-package: ROS package name 'MyRobot' must be lower-case letters, digits and "
+        "single _, at least 2 characters, from a letter and not ending in _ (REP 144)"
+    ]
+
+
 def test_console_script_exit_status(tmp_path):
     """A fresh process: exit status 2 and exactly one error line on stderr, no traceback."""
     argv = [sys.executable, "-m", "moirs_gym.cli", "urdf", "H1-L2-H1", "--out", str(tmp_path)]
