@@ -75,21 +75,32 @@ class Gene:
         return f"{self.variant}{self.unit}" + (f"({','.join(args)})" if args else "")
 
 
-_GENE_RE = re.compile(r"^(?P<v>[A-Za-z]+)(?P<u>\d+)(?:\((?P<args>[^()]*)\))?$")
+# ASCII only: \d and \w also match other scripts' digits (int("९०") == 90), which the notation does not have.
+_GENE_RE = re.compile(r"^(?P<v>[A-Za-z]+)(?P<u>[0-9]+)(?:\((?P<args>[^()]*)\))?$")
+_TWIST_RE = re.compile(r"[+-]?[0-9]+")
+_LINK_RE = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 
 
 def _parse_gene(token: str, index: int) -> Gene:
     m = _GENE_RE.match(token.strip())
     if not m:
         raise DesignError("syntax", f"cannot read {token!r}; expected e.g. H1, H4(-45,S2), L3(S1)", index)
+    args = [] if m["args"] is None else [a.strip() for a in m["args"].split(",")]
+    if args == [""]:
+        raise DesignError(
+            "syntax", f"empty brackets in {token!r}; leave them out when there is no twist or link", index
+        )
     twist, link, seen_twist = 0, None, False
-    for arg in (a.strip() for a in (m["args"] or "").split(",") if a.strip()):
-        if not seen_twist and re.fullmatch(r"[+-]?\d+", arg):
+    for arg in args:
+        if not arg:
+            raise DesignError("syntax", f"empty argument in {token!r} (a stray comma?)", index)
+        if not seen_twist and _TWIST_RE.fullmatch(arg):
             twist, seen_twist = int(arg), True
-        elif link is None and re.fullmatch(r"[A-Za-z]\w*", arg):
+        elif link is None and _LINK_RE.fullmatch(arg):
             link = arg.upper()
         else:
-            raise DesignError("syntax", f"cannot read argument {arg!r} of {token!r}", index)
+            ascii_only = "" if arg.isascii() else " (the notation is ASCII: digits 0-9)"
+            raise DesignError("syntax", f"cannot read argument {arg!r} of {token!r}{ascii_only}", index)
     return Gene(variant=m["v"].upper(), unit=int(m["u"]), twist=twist, link=link)
 
 

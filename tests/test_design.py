@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -53,6 +55,30 @@ def test_bad_composition_names_the_rule_and_module(text: str, conventional: bool
     assert f"[rule: {rule}]" in str(err.value)
     if index is not None:
         assert str(err.value).startswith(f"module {index}: ")
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        # int(), \d and \w take other scripts' digits: the first two read as H1-H2(90) and H1-H2 before
+        (
+            "H1-H2(\u096f\u0966)",
+            "module 2: cannot read argument '\u096f\u0966' of 'H2(\u096f\u0966)' (the notation is ASCII",
+        ),
+        ("H\u0967-H2", "module 1: cannot read 'H\u0967'"),
+        ("H1-H3(S\u0661)", "module 2: cannot read argument 'S\u0661'"),
+        # empty arguments were dropped: these read as H1-H2 and H1-H2(45)
+        ("H1-H2()", "module 2: empty brackets in 'H2()'; leave them out when there is no twist or link [rule: syntax]"),
+        ("H1-H2( )", "module 2: empty brackets in 'H2( )'"),
+        ("H1-H2(45,)", "module 2: empty argument in 'H2(45,)' (a stray comma?) [rule: syntax]"),
+        ("H1-H2(,45)", "module 2: empty argument in 'H2(,45)'"),
+        ("H1-H3(45,,S1)", "module 2: empty argument in 'H3(45,,S1)'"),
+    ],
+)
+def test_notation_is_ascii_and_has_no_empty_arguments(text: str, message: str):
+    with pytest.raises(DesignError, match="^" + re.escape(message)) as err:
+        Design.parse(text)
+    assert err.value.rule == "syntax"
 
 
 def test_parse_non_string_is_a_syntax_error():
