@@ -266,7 +266,7 @@ def check_complete(genes: Sequence[Gene], library: Library | None = None) -> Non
     rules = (library or load_library()).rules
     n = len(genes)
     if not rules.dof_min <= n <= rules.dof_max:
-        raise DesignError("dof", f"{n} modules; DoF must be in {rules.dof_min}..{rules.dof_max}")
+        raise DesignError("dof", f"{n} module{'' if n == 1 else 's'}; DoF must be in {rules.dof_min}..{rules.dof_max}")
     if n > rules.last_variant_above_dof and genes[-1].variant != rules.last_variant:
         raise DesignError(
             "last-variant",

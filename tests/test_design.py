@@ -81,6 +81,15 @@ def test_notation_is_ascii_and_has_no_empty_arguments(text: str, message: str):
     assert err.value.rule == "syntax"
 
 
+def test_too_few_modules_is_said_in_good_english():
+    with pytest.raises(DesignError, match=r"^1 module; DoF must be in 2\.\.6 \[rule: dof\]$"):
+        Design.parse("H1")
+    with pytest.raises(DesignError, match=r"^0 modules; DoF must be in 2\.\.6"):
+        check_complete([])
+    with pytest.raises(DesignError, match=r"^1 module; DoF must be in 2\.\.6"):
+        random_design(np.random.default_rng(0), dof=1)
+
+
 def test_parse_non_string_is_a_syntax_error():
     with pytest.raises(DesignError) as err:
         Design.parse(None)  # type: ignore[arg-type]
