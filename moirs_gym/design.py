@@ -180,7 +180,8 @@ class Design:
 
     @classmethod
     def from_vector(cls, x: Sequence[int], library: Library | None = None, validate: bool = True) -> Design:
-        """Inverse of :meth:`to_vector`; trailing inactive gene slots (past n) are ignored."""
+        """Inverse of :meth:`to_vector`; entries past the first 4n + 1 (a fixed-length chromosome's inactive
+        gene slots) are ignored, though they must be whole numbers too."""
         lib = library or load_library()
         variants, links = list(lib.rules.order), list(lib.links)
         if isinstance(x, str | bytes) or len(x) < 1:

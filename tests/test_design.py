@@ -163,6 +163,8 @@ def test_random_designs_round_trip(seed: int):
         assert Design.from_vector(x, lib) == d
         # Trailing inactive gene slots (a GA's fixed-length chromosome) are ignored.
         assert Design.from_vector(x + [0, 1, 0, 0] * 2, lib) == d
+        with pytest.raises(DesignError, match="expected whole numbers, got 0.5"):  # ignored, but still numbers
+            Design.from_vector(x + [0.5], lib)
 
 
 @pytest.mark.parametrize("dof", [2, 3, 4, 5, 6])
