@@ -753,7 +753,15 @@ def load_task(path: str | Path) -> Task:
     p = ENVS_DIR / CASE_TASKS[str(path)] if str(path) in CASE_TASKS else shipped(path)
     if not p.is_file():
         what = "not a regular file" if p.exists() else "no such task file"
-        names = "" if p.suffix else f" (nor a case study: {', '.join(CASE_TASKS)})"  # a mistyped name
+        # Case names are exact (a task's name keys its references and results), so a name that differs from
+        # one only in case is refused, naming the one surely meant.
+        meant = next((name for name in CASE_TASKS if name.lower() == str(path).lower()), None)
+        if p.suffix:
+            names = ""
+        elif meant:
+            names = f"; did you mean {meant}?"
+        else:  # a mistyped name
+            names = f" (nor a case study: {', '.join(CASE_TASKS)})"
         raise TaskError("file", f"{what}: {shown(str(p))}{names}")
     try:
         with open(p, "rb") as f:

@@ -236,6 +236,8 @@ def test_the_cli_takes_a_benchmark_task_by_name_and_the_env_checks_num_tasks_at_
     assert "error: --task: 'random-dense/test/99999': index 99999 outside" in capsys.readouterr().err
     assert cli_main(["evaluate", IA_BEST, "--task", "random-sparse/test/1"]) == 2  # no such family
     assert "error: --task: 'random-sparse/test/1': no task family 'random-sparse'" in capsys.readouterr().err
+    assert cli_main(["evaluate", IA_BEST, "--task", "case-i-a"]) == 2  # names are exact; the right one is named
+    assert "error: --task: no such task file: 'case-i-a'; did you mean case-I-A?" in capsys.readouterr().err
     with pytest.raises(ValueError, match="num_tasks must be at most the test split's"):
         gym.make("moirs/Design-v1", split="test", num_tasks=10**5)
 

@@ -375,6 +375,14 @@ def test_a_mistyped_case_name_lists_the_cases():
         load_task("missing.yaml")
 
 
+@pytest.mark.parametrize(
+    ("name", "meant"), [("case-ii-a", "case-II-A"), ("CASE-III", "case-III"), ("Case-i-b", "case-I-B")]
+)
+def test_a_case_name_in_the_wrong_case_is_refused_naming_the_right_one(name: str, meant: str):
+    with pytest.raises(TaskError, match=rf"^file: no such task file: '{name}'; did you mean {meant}\?$"):
+        load_task(name)
+
+
 @pytest.mark.parametrize("case", CASES)
 def test_case_round_trips(case: str, tmp_path: Path):
     t = load_task(ENVS / f"{case}.yaml")
