@@ -1,15 +1,17 @@
 """What joining other IK solutions does for a design run's verification, on the five case studies.
 
-    python benchmarks/bench_alternatives.py [--budget 3000] [--seeds 0] [--tasks case-I-A,...]
+    python benchmarks/bench_alternatives.py --alternatives 0    # the evaluator's IK solutions only (before)
+    python benchmarks/bench_alternatives.py                     # the default retry of other solutions
 
 Per case and seed: one GA run as ``moirs-gym design --agent ga`` makes it (half its children screened
-by the shipped surrogate, one evaluator), then its
-front verified twice as the command verifies it (:func:`moirs_gym.design_run.verified_front`): with
-the evaluator's IK solutions only (``alternatives=0``, before) and with the default retry of other
-solutions at a segment's ends (:data:`moirs_gym.planning.DEFAULT_ALTERNATIVES`). Prints per run the
-DoFs verified, the design ``--prefer objective`` returns and its objective (and the objective at its
-path's solutions), the validity checks spent and the seconds, and the totals. Figures only, no
-pass/fail; both verdicts are budgeted in checks, so they repeat on any machine.
+by the shipped surrogate, one evaluator; the same designs whatever ``--alternatives``), then its front
+verified as the command verifies it (:func:`moirs_gym.design_run.verified_front`) with
+``--alternatives`` pairs of other IK solutions tried at a segment's ends (default
+:data:`moirs_gym.planning.DEFAULT_ALTERNATIVES`). Prints per run the DoFs verified, the design
+``--prefer objective`` returns and its objective (and the objective at its path's solutions), the
+validity checks spent and the seconds, and the totals. Run each setting in its own process: OMPL is
+seeded once per process, so a second verification in the same one draws on from the first. Figures
+only, no pass/fail; the verdicts are budgeted in checks, so they repeat on any machine.
 """
 
 from __future__ import annotations
@@ -47,9 +49,15 @@ def main() -> None:
     parser.add_argument("--budget", type=int, default=3000, help="GA evaluations a run (default 3000)")
     parser.add_argument("--seeds", default="0", help="GA seeds, comma-separated (default 0)")
     parser.add_argument("--tasks", default=",".join(CASES), help="case studies (default all five)")
+    parser.add_argument(
+        "--alternatives",
+        type=int,
+        default=DEFAULT_ALTERNATIVES,
+        help=f"pairs of other IK solutions a segment tries (default {DEFAULT_ALTERNATIVES}; 0: before)",
+    )
     args = parser.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
-    totals = {0: [0, 0, 0.0], DEFAULT_ALTERNATIVES: [0, 0, 0.0]}  # verified DoFs, checks, seconds
+    totals = {args.alternatives: [0, 0, 0.0]}  # verified front entries, checks, seconds
     for name in args.tasks.split(","):
         task = as_task(name)
         for seed in seeds:

@@ -124,12 +124,13 @@ class PlanResult:
     failed_segment: int | None
     failed_tsl: int | None
     segments: list[SegmentResult]
-    max_torque: list[float]  # per joint, max |tau| along the path, Nm
+    # Of the timed path; None without a path (a 0 would read as a measurement that passed).
+    max_torque: list[float] | None  # per joint, max |tau| along the path, Nm
     torque_nominal: list[float]
     torque_peak: list[float]
-    within_nominal: bool
-    max_torque_ratio: float
-    duration: float  # s, the whole timed path
+    within_nominal: bool | None
+    max_torque_ratio: float | None
+    duration: float | None  # s, the whole timed path
     settings: dict
     qs: list[list[float]]  # the TSL solutions the path joins
     # TSLs (0-based) whose solution on the path is another IK solution than the evaluator's, and the
@@ -141,9 +142,10 @@ class PlanResult:
     def to_dict(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "trajectory"}
         d["segments"] = [s.to_dict() for s in self.segments]
+        peaks = self.max_torque or [None] * len(self.torque_nominal)
         d["joints"] = [
             {"joint": i + 1, "max_abs_torque": m, "torque_nominal": t, "torque_peak": pk}
-            for i, (m, t, pk) in enumerate(zip(self.max_torque, self.torque_nominal, self.torque_peak, strict=True))
+            for i, (m, t, pk) in enumerate(zip(peaks, self.torque_nominal, self.torque_peak, strict=True))
         ]
         return d
 
@@ -688,8 +690,8 @@ def verify(
     nominal, peak = chain.torque_nominal.tolist(), chain.torque_peak.tolist()
 
     def result(success: bool, reason: str, segments, seg=None, tsl=None, traj=None) -> PlanResult:
-        max_tau = np.abs(traj.tau).max(axis=0).tolist() if traj is not None else [0.0] * chain.dof
-        ratio = float(np.max(np.asarray(max_tau) / chain.torque_nominal)) if traj is not None else 0.0
+        max_tau = np.abs(traj.tau).max(axis=0).tolist() if traj is not None else None
+        ratio = float(np.max(np.asarray(max_tau) / chain.torque_nominal)) if traj is not None else None
         return PlanResult(
             composition=chain.name,
             task=task.name,
@@ -702,9 +704,9 @@ def verify(
             max_torque=max_tau,
             torque_nominal=nominal,
             torque_peak=peak,
-            within_nominal=bool(traj is not None and ratio <= 1.0),
+            within_nominal=None if traj is None else bool(ratio <= 1.0),
             max_torque_ratio=ratio,
-            duration=float(traj.t[-1]) if traj is not None else 0.0,
+            duration=float(traj.t[-1]) if traj is not None else None,
             settings=settings,
             qs=qs,
             other_solutions=sorted(other),

@@ -223,7 +223,10 @@ def test_walled_off_goal_fails_cleanly_within_the_planning_budget():
     assert result.failed_segment == 0 and seg.status == f"{NO_PATH} of 3000 validity checks"
     assert 3000 <= seg.planning_checks < 4000  # stopped by the count, within one extension's motion check
     assert "segment 1" in result.reason and "no path" in result.reason
-    assert result.to_dict()["max_torque"] == [0.0] * chain.dof
+    # Nothing was timed: no figures that would read as measurements (a ratio of 0 passes "<= 1").
+    d = result.to_dict()
+    assert d["max_torque"] is d["max_torque_ratio"] is d["duration"] is d["within_nominal"] is None
+    assert [j["max_abs_torque"] for j in d["joints"]] == [None] * chain.dof
     # A wall-clock stop before the budget is spent says so, and never claims that no path exists.
     timed = verify(chain, task, evaluation, planning_checks=10**9, time_limit=0.05)
     assert timed.segments[0].status.startswith(NOT_PLANNED_IN_TIME) and "no path" not in timed.reason

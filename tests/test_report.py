@@ -142,7 +142,7 @@ def test_a_failed_verification_s_report_lists_only_what_was_done():
     """A segment without a path was neither simplified nor timed: no 0.00 figures, and no timing claimed."""
     design = "H1-H3(C1)-L2(45)-L1(15)-L3(90,C2)"
     e = evaluate(design, "case-I-A")
-    result = verify(design, "case-I-A", e, planning_checks=50)
+    result = verify(design, "case-I-A", e, planning_checks=50, alternatives=0)
     assert not result.success and "no path within the planning budget of 50" in result.reason
     from moirs_gym.task import load_task
 
