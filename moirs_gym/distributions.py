@@ -412,7 +412,8 @@ def served_task(name: str, split: str, index: int) -> Task:
     return held_out(task) if split == "test" else task
 
 
-TASK_NAME = re.compile(r"([\w-]+)/(train|test)/(\d+)")  # a distribution task's name: family/split/index
+# A distribution task's name: family/split/index, in ASCII (\d and \w would read other scripts' digits).
+TASK_NAME = re.compile(r"([A-Za-z0-9_-]+)/(train|test)/([0-9]+)")
 
 
 def load_any_task(name: str | Path) -> Task:

@@ -59,7 +59,12 @@ SCRIPTS = ("train.py", "evaluate.py")
 
 
 def _command_loading() -> str | None:
-    """The name of the package's command this process is starting, if it is one (not a library's user)."""
+    """The name of the package's command this process is starting, if it is one (not a library's user,
+    nor a command's worker: spawn copies the parent's argv and reruns its main file in the child)."""
+    # A spawn or forkserver child runs "python -c 'from multiprocessing... import ...'" and imports the
+    # package while it unpickles its work, before multiprocessing.parent_process() is set.
+    if any("multiprocessing" in a for a in getattr(sys, "orig_argv", ())):
+        return None
     if Path(sys.argv[0]).name in COMMANDS:
         return Path(sys.argv[0]).name
     argv = getattr(sys, "orig_argv", [])

@@ -140,3 +140,26 @@ def test_importing_the_package_leaves_ctrl_c_to_its_user():
     code = "import signal, moirs_gym\nassert signal.getsignal(signal.SIGINT) is signal.default_int_handler\n"
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
+
+
+def test_the_workers_of_a_command_keep_ignoring_ctrl_c(tmp_path: Path):
+    """A spawned worker gets its parent's argv (a console script's name) and imports the package again:
+    the command's load-time handler took over there, and a Ctrl-C or SIGTERM made each worker print its
+    own "interrupted" line and exit, instead of being ended by its parent."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "probe.py"
+    script.write_text(
+        "import signal, sys\n"
+        "def handler():\n"
+        "    return signal.getsignal(signal.SIGINT) is signal.SIG_IGN, signal.getsignal(signal.SIGTERM)\n"
+        "if __name__ == '__main__':\n"
+        "    sys.argv[0] = '/usr/local/bin/moirs-gym'  # as the console script runs\n"
+        "    from moirs_gym import workers\n"
+        "    with workers.pool(1) as ex:\n"
+        "        print(*ex.submit(handler).result())\n"
+    )
+    run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == ["True", str(signal.SIG_DFL)], run.stdout  # ignored, and SIGTERM ends it

@@ -118,3 +118,6 @@ def test_a_task_name_that_names_no_task_says_what_is_wrong_with_it():
     with pytest.raises(dist.DistributionError, match=r"'random-dense/test/5000': index 5000 outside the test split"):
         dist.load_any_task("random-dense/test/5000")
     assert dist.load_any_task("random-dense/test/5").name == "random-dense/test/5"
+    # Other scripts' digits are not an index (\d read "١٢" as 12: another name for the same task).
+    assert dist.TASK_NAME.fullmatch("random-clutter/test/\u0661\u0662") is None
+    assert dist.TASK_NAME.fullmatch("random-clutter/test/12") is not None
