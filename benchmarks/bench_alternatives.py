@@ -57,28 +57,29 @@ def main() -> None:
     )
     args = parser.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
-    totals = {args.alternatives: [0, 0, 0.0]}  # verified front entries, checks, seconds
+    verified_all = checks_all = seconds_all = 0
     for name in args.tasks.split(","):
         task = as_task(name)
         for seed in seeds:
             result = run_ga(
                 task, budget=args.budget, seed=seed, surrogate=DENSE_SURROGATE, screen_share=DESIGN_SCREEN_SHARE
             )
-            for alternatives in totals:
-                start = time.perf_counter()
-                front, _ = verified_front(result, task, DEFAULT_VERIFY_TOP, _quiet, alternatives=alternatives)
-                seconds = time.perf_counter() - start
-                verified, returned, checks = _summary(front)
-                totals[alternatives][0] += sum(f.verified for f in front)
-                totals[alternatives][1] += checks
-                totals[alternatives][2] += seconds
-                print(
-                    f"{name} seed {seed} alternatives {alternatives}: DoFs of {[f.dof for f in front]} verified "
-                    f"{verified}; returns {returned}; {checks} checks, {seconds:.0f} s",
-                    flush=True,
-                )
-    for alternatives, (verified, checks, seconds) in totals.items():
-        print(f"alternatives {alternatives}: {verified} front entries verified, {checks} checks, {seconds:.0f} s")
+            start = time.perf_counter()
+            front, _ = verified_front(result, task, DEFAULT_VERIFY_TOP, _quiet, alternatives=args.alternatives)
+            seconds = time.perf_counter() - start
+            verified, returned, checks = _summary(front)
+            verified_all += sum(f.verified for f in front)
+            checks_all += checks
+            seconds_all += seconds
+            print(
+                f"{name} seed {seed} alternatives {args.alternatives}: DoFs of {[f.dof for f in front]} verified "
+                f"{verified}; returns {returned}; {checks} checks, {seconds:.0f} s",
+                flush=True,
+            )
+    print(
+        f"alternatives {args.alternatives}: {verified_all} front entries verified, {checks_all} checks, "
+        f"{seconds_all:.0f} s"
+    )
 
 
 if __name__ == "__main__":

@@ -411,10 +411,13 @@ def plot_convergence(
 
 
 def _csv_value(value):
-    """A front field as a CSV cell: None empty, a list (path_other_solutions) its items space-separated."""
+    """A front field as a CSV cell: None empty; a list (path_other_solutions) its items space-separated,
+    "none" when empty (not the empty cell of a design whose path was not found)."""
     if value is None:
         return ""
-    return " ".join(map(str, value)) if isinstance(value, list) else value
+    if isinstance(value, list):
+        return " ".join(map(str, value)) or "none"
+    return value
 
 
 def write_pareto(front: list[FrontEntry], chosen: FrontEntry | None, path: Path) -> None:

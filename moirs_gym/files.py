@@ -62,19 +62,31 @@ def append_lines(path: str | Path) -> Iterator[Callable[[str], None]]:
     """``path`` (a journal) open to append to: ``write(line)`` writes one line and flushes it, so an
     interrupted run keeps every line written; an OSError writing it (a full disk) names ``path``."""
     path = Path(path)
+    # A line torn by a crash or a full disk is ended first: the next line glued to it would be lost too.
+    torn = [_torn(path)]
     # Unbuffered: a buffered file would retry a write the disk refused when it is closed, and fail unnamed.
     fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
 
     def write(line: str) -> None:
-        data = (line + "\n").encode()
+        data = ("\n" * torn[0] + line + "\n").encode()
         with _naming(path):
             while data:
                 data = data[os.write(fd, data) :]
+        torn[0] = False
 
     try:
         yield write
     finally:
         os.close(fd)
+
+
+def _torn(path: Path) -> bool:
+    """Whether the file ``path`` ends in a partial line (not empty, no final newline)."""
+    if not path.is_file() or path.stat().st_size == 0:
+        return False
+    with path.open("rb") as f:
+        f.seek(-1, os.SEEK_END)
+        return f.read(1) != b"\n"
 
 
 def read_journal_lines(path: str | Path) -> list[Any]:

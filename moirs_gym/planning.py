@@ -365,14 +365,22 @@ def time_parametrise(
 
 
 def other_solutions(
-    chain: Chain, task: Task, sim: Sim, seed: int, qs: list[list[float]], limit: int
+    chain: Chain,
+    task: Task,
+    sim: Sim,
+    seed: int,
+    qs: list[list[float]],
+    limit: int,
+    max_iterations: int | None = None,
 ) -> list[list[tuple[np.ndarray, np.ndarray]]]:
     """Per TSL, up to ``limit`` valid IK solutions other than ``qs``' and each other (no joint within
     :data:`DISTINCT_RAD`), with their static torques: converged, within the nominal torques and
     collision-free by the task's margin, in the evaluator's order of preference (least torque first).
+    None for a TSL the task repeats (a cycle's home): its visits keep the evaluator's one solution.
 
-    A multi-start IK of :data:`ALTERNATIVE_STARTS` starts a TSL, seeded from (robot, task, seed) alone,
-    so a verification repeats; ``sim`` must hold the task.
+    A multi-start IK of :data:`ALTERNATIVE_STARTS` starts a TSL (``max_iterations`` each, None: the
+    evaluator's default), seeded from (robot, task, seed) alone, so a verification repeats; ``sim`` must
+    hold the task.
     """
     from moirs_gym.compiled import candidates
     from moirs_gym.evaluator import Settings, _seed_for
@@ -387,12 +395,15 @@ def other_solutions(
         enough=ALTERNATIVE_STARTS,
         tol_position=task.tolerance_position,
         tol_angle=math.radians(task.tolerance_angle_deg),
-        max_iterations=Settings().max_iterations,
+        max_iterations=Settings().max_iterations if max_iterations is None else max_iterations,
         base=base,
     )
     rows, start, poses, tau, within, order = candidates(chain, ik, base, task.payload_kg)
     out = []
     for t, taken in enumerate(qs):
+        if task.tsls.count(task.tsls[t]) > 1:
+            out.append([])
+            continue
         picks = [int(b) for b in order[start[t] : start[t + 1]] if within[b] and ik.converged[t, rows[b]]]
         clear = sim.measure(chain, poses[picks], task.safety_margin, stop_below=task.safety_margin).minimum
         found: list[tuple[np.ndarray, np.ndarray]] = []
@@ -729,27 +740,32 @@ def verify(
             tail = ""
             if not seg.success and seg.status.startswith(NO_PATH) and alternatives > 0:
                 if others is None:  # once: the IK of every TSL
-                    others = other_solutions(chain, task, sim, seed, qs, alternatives)
+                    iterations = evaluation.settings.get("max_iterations")
+                    others = other_solutions(chain, task, sim, seed, qs, alternatives, iterations)
                 starts = [(qs[k], torques[k]), *(others[k] if k == 0 else [])]
                 goals = [(qs[k + 1], torques[k + 1]), *others[k + 1]]
                 pairs = _pairs(len(starts), len(goals), alternatives)
-                checks = settings["alternative_checks"]
+                checks, stopped = settings["alternative_checks"], 0
                 for a, b in pairs:
                     attempt = planner.plan(k, k, k + 1, starts[a][0], goals[b][0], checks, simplify_checks, time_limit)
-                    spent = seg.checks_all_attempts + attempt.planning_checks
-                    tries = seg.attempts + 1
+                    attempt.attempts = seg.attempts + 1
+                    attempt.checks_all_attempts = seg.checks_all_attempts + attempt.planning_checks
+                    stopped += attempt.status.startswith(NOT_PLANNED_IN_TIME)
                     if attempt.success:
-                        seg = attempt
                         (qs[k], torques[k]), (qs[k + 1], torques[k + 1]) = starts[a], goals[b]
                         qs[k], qs[k + 1] = [float(x) for x in qs[k]], [float(x) for x in qs[k + 1]]
                         other.update(t for t, i in ((k, a), (k + 1, b)) if i)
-                    seg.attempts, seg.checks_all_attempts = tries, spent
-                    if attempt.success:
+                        seg = attempt
                         break
+                    seg.attempts, seg.checks_all_attempts = attempt.attempts, attempt.checks_all_attempts
+                ends = "its ends" if k == 0 else "its goal (it starts where the path arrived)"
                 tail = (
-                    f", nor between {len(pairs)} other pairs of IK solutions at its ends ({checks} checks each)"
+                    f", nor between {len(pairs)} other pairs of IK solutions at {ends} "
+                    f"({checks} check{'s' * (checks != 1)} each"
+                    + (f"; {stopped} of them {NOT_PLANNED_IN_TIME}, which says nothing of a path" if stopped else "")
+                    + ")"
                     if pairs
-                    else ", and its ends have no other valid IK solutions"
+                    else f", and {ends} {'have' if k == 0 else 'has'} no other valid IK solutions"
                 )
             segments.append(seg)
             if not seg.success:

@@ -113,7 +113,7 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
         f"itself; states checked every {s['resolution'] * 100:.3f} % of the joint-space extent (no arm point "
         "moves more than 2δ between checks);",
     ]
-    if s.get("alternatives"):
+    if s.get("alternatives") and result.segments:
         lines.append(
             f"- a segment without a path between the evaluator's solutions: up to {s['alternatives']} pairs of other "
             "valid IK solutions at its ends (converged, collision-free, within τ_nom; the first segment's start "

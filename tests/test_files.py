@@ -52,13 +52,19 @@ def test_a_full_disk_names_the_file_being_written(tmp_path):
 
 def test_a_full_disk_names_the_journal_being_appended_to(tmp_path):
     """/dev/full: every write() fails with ENOSPC, as on a full disk, and names no file."""
-    from moirs_gym.files import append_lines
+    from moirs_gym.files import append_lines, read_journal_lines
 
     journal = tmp_path / "runs.jsonl"
     with append_lines(journal) as write:
         write('{"run": 1}')
         write('{"run": 2}')
     assert journal.read_text() == '{"run": 1}\n{"run": 2}\n'
+    torn = tmp_path / "torn.jsonl"  # a run stopped mid-line (the full disk below), then resumed
+    torn.write_text('{"run": 1}\n{"run": 2, "ro')
+    with append_lines(torn) as write:
+        write('{"run": 3}')
+        write('{"run": 4}')
+    assert read_journal_lines(torn) == [{"run": 1}, {"run": 3}, {"run": 4}]  # run 3 was glued to the tear
     if not os.path.exists("/dev/full"):
         pytest.skip("no /dev/full here")
     with pytest.raises(OSError, match="writing /dev/full: No space left on device"), append_lines("/dev/full") as write:

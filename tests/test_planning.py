@@ -232,7 +232,21 @@ def test_walled_off_goal_fails_cleanly_within_the_planning_budget():
     assert timed.segments[0].status.startswith(NOT_PLANNED_IN_TIME) and "no path" not in timed.reason
 
 
-def test_a_segment_the_evaluator_s_solutions_cannot_join_is_planned_between_other_ik_solutions():
+def _path_json_of_a_fresh_verify(tmp_path: Path, arm: str, task: str, *flags: str) -> dict:
+    """``moirs-gym verify``'s path.json, in a process of its own: OMPL is seeded once per process, so a
+    verdict after other tests' plans in this one would depend on which ran first."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / uuid.uuid4().hex
+    command = [sys.executable, "-m", "moirs_gym", "verify", arm, "--task", task, "--out", str(out), *flags]
+    run = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert run.returncode in (0, 1), run.stderr[-2000:]
+    return {"stdout": run.stdout, **json.loads((out / "path.json").read_text())}
+
+
+def test_a_segment_the_evaluator_s_solutions_cannot_join_is_planned_between_other_ik_solutions(tmp_path):
     """On case I-A the GA's 5-DoF arm's least-torque solutions at TSL 1 and 2 lie where no path joins
     them (as for all six 5-DoF designs of the README's run, whose lighter front went unverified); other
     valid solutions at the segment's ends are joined. The path's solutions are checked independently:
@@ -243,18 +257,19 @@ def test_a_segment_the_evaluator_s_solutions_cannot_join_is_planned_between_othe
     arm, task = "H1-H3(C1)-L2(45)-L1(15)-L3(90,C2)", as_task("case-I-A")
     chain, evaluation = as_chain(arm), evaluate(arm, task)
     assert evaluation.feasible
-    alone = verify(chain, task, evaluation, planning_checks=40000, alternatives=0)
-    assert not alone.success and alone.failed_segment == 0 and alone.segments[0].attempts == 1
-    result = verify(chain, task, evaluation, planning_checks=40000)
-    assert result.success and result.other_solutions, result.reason
-    assert result.segments[0].attempts > 1 and result.segments[0].checks_all_attempts > 40000
-    qs = np.array(result.qs)
+    alone = _path_json_of_a_fresh_verify(tmp_path, arm, task.name, "--planning-checks", "40000", "--alternatives", "0")
+    assert not alone["success"] and alone["failed_segment"] == 0 and alone["segments"][0]["attempts"] == 1
+    result = _path_json_of_a_fresh_verify(tmp_path, arm, task.name, "--planning-checks", "40000")
+    assert result["success"] and result["other_solutions"], result["reason"]
+    first = result["segments"][0]
+    assert first["attempts"] > 1 and first["checks_all_attempts"] > 40000
+    qs = np.array(result["qs"])
     for t in range(len(task.tsls)):
         moved = np.abs(qs[t] - evaluation.tsls[t].q).max()
-        assert (moved > DISTINCT_RAD) == (t in result.other_solutions)
-    for seg in result.segments:  # the path starts and ends at the solutions it names
-        np.testing.assert_allclose(seg.waypoints[0], qs[seg.start_tsl], atol=1e-9)
-        np.testing.assert_allclose(seg.waypoints[-1], qs[seg.goal_tsl], atol=1e-9)
+        assert (moved > DISTINCT_RAD) == (t in result["other_solutions"])
+    for seg in result["segments"]:  # the path starts and ends at the solutions it names
+        np.testing.assert_allclose(seg["waypoints"][0], qs[seg["start_tsl"]], atol=1e-9)
+        np.testing.assert_allclose(seg["waypoints"][-1], qs[seg["goal_tsl"]], atol=1e-9)
     tool = forward(chain, qs, task.base_matrix()).tool[:, :3, 3]
     reach = np.linalg.norm(tool - np.array([t.position for t in task.tsls]), axis=1)
     assert (reach <= task.tolerance_position + 1e-9).all()
@@ -266,15 +281,24 @@ def test_a_segment_the_evaluator_s_solutions_cannot_join_is_planned_between_othe
     with InverseDynamics(chain, task) as dynamics:
         tau = dynamics(qs)
     # The URDF's frames carry a tiny explicit mass (1e-6 kg), hence the tolerance (as in test_evaluator).
-    assert result.path_objective == pytest.approx(float(np.sqrt((tau**2).mean(axis=0)).sum()), abs=1e-3)
-    assert result.to_dict()["other_solutions"] == result.other_solutions
-    from moirs_gym.report import plan_summary, report_markdown
+    assert result["path_objective"] == pytest.approx(float(np.sqrt((tau**2).mean(axis=0)).sum()), abs=1e-3)
+    tsls = ", ".join(str(t + 1) for t in result["other_solutions"])  # messages count from 1
+    assert f"other IK solutions than the evaluator's at TSL {tsls}" in result["stdout"]
 
-    tsls = ", ".join(str(t + 1) for t in result.other_solutions)  # messages count from 1
-    assert f"other IK solutions than the evaluator's at TSL {tsls}" in plan_summary(result)
-    assert f"The path joins other IK solutions than the evaluator's at TSL {tsls}" in report_markdown(
-        chain, task, result, evaluation
-    )
+
+def test_a_tsl_the_task_repeats_keeps_one_solution_when_others_are_tried():
+    """A cycle's home (TSL 1 again at the end) must end the path where it began: the retry over other IK
+    solutions moved only one visit's solution (the start of the first segment, or the last goal)."""
+    from moirs_gym.task import as_task
+
+    base = as_task("case-I-A")
+    task = dataclasses.replace(base, name=f"home_{uuid.uuid4().hex}", tsls=(*base.tsls, base.tsls[0]))
+    arm = "H1-H3(C1)-L2(45)-L1(15)-L3(90,C2)"
+    evaluation = evaluate(arm, task)
+    assert evaluation.feasible and evaluation.tsls[0].q == evaluation.tsls[-1].q
+    result = verify(arm, task, evaluation, planning_checks=4000, simplify_checks=0)
+    assert any(s.attempts > 1 for s in result.segments)  # other solutions were tried
+    assert result.qs[0] == result.qs[-1] and not {0, len(task.tsls) - 1} & set(result.other_solutions)
 
 
 def test_infeasible_design_reports_the_failing_tsl():
