@@ -290,6 +290,33 @@ def all_genes(conventional_only: bool = False, library: Library | None = None) -
     return genes
 
 
+def all_designs(dof: int, conventional_only: bool = False, library: Library | None = None) -> list[Design]:
+    """Every valid composition of ``dof`` modules, in a fixed order (:func:`all_genes`' at each module).
+
+    Args:
+        dof: the number of modules.
+        conventional_only: only twist 0 (case III's library).
+        library: the module library (default: the shipped one).
+
+    Returns:
+        The designs; 3,000 conventional 3-DoF ones with the shipped library.
+    """
+    lib = library or load_library()
+    genes = all_genes(conventional_only, lib)
+    prefixes: list[tuple[Gene, ...]] = [()]
+    for _ in range(dof):  # grown module by module: a broken prefix is dropped once, not per completion
+        prefixes = [(*p, g) for p in prefixes for g in genes if _fits(p, g, conventional_only, lib)]
+    return [Design(p) for p in prefixes if can_stop(p, lib)]
+
+
+def _fits(prefix: Sequence[Gene], gene: Gene, conventional_only: bool, library: Library) -> bool:
+    try:
+        check_gene(prefix, gene, conventional_only, library)
+    except DesignError:
+        return False
+    return True
+
+
 def can_stop(genes: Iterable[Gene], library: Library | None = None) -> bool:
     """Whether a design may end after ``genes`` (:func:`check_complete` without the error)."""
     try:

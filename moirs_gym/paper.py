@@ -3,7 +3,7 @@
 :func:`reproduce` runs the GA on I-A, I-B, II-A, II-B and III (fixed seed and budget), verifies its
 designs as ``moirs-gym design`` does (each DoF's best, then its next-best where one has no path; the
 least-torque verified design is the case's), checks the II-A design on the neighbouring TSLs 3–6,
-evaluates the UR10 and the Gen3 on II-B and conventional 3-DoF arms on I-A, and writes
+evaluates the UR10 and the Gen3 on II-B and every conventional 3-DoF arm on I-A, and writes
 ``OUT/<case>/`` (design.json, path.json, torques.png, path.png, report.md) and ``OUT/summary.json``;
 ``python evaluate.py --paper --out DIR`` is the command, and writes nothing outside ``DIR``.
 :func:`write_docs` puts the section "## The paper reproduced" into ``docs/results.md`` (pictures
@@ -22,10 +22,8 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from moirs_gym.data import DOCS_DIR, ENVS_DIR
-from moirs_gym.design import Design, random_design
+from moirs_gym.design import Design, all_designs
 from moirs_gym.design_run import DEFAULT_VERIFY_TOP, MIN_DOF_FACTOR, choose, verified_front
 from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluation, EvaluatorPool, evaluate
@@ -105,22 +103,30 @@ def _summary_row(key: str, evaluation: Evaluation, plan, seconds: float | None =
     }
 
 
-def conventional_arms(task: Task, samples: int, seed: int, workers: int) -> dict:
-    """Random conventional (all twists 0) 3-DoF arms on ``task``: how many reach, and how many are free."""
-    rng = np.random.default_rng(seed)
-    designs = list(dict.fromkeys(random_design(rng, dof=3, conventional_only=True) for _ in range(samples)))
+def conventional_arms(task: Task, workers: int) -> dict:
+    """Every conventional (all twists 0) 3-DoF composition on ``task``: how many reach, are free, are feasible.
+
+    All of them, not a sample: a few thousand evaluate in seconds, and a sample missed the few feasible ones.
+    """
+    designs = all_designs(3, conventional_only=True)
     with EvaluatorPool(workers) as pool:
         evals = pool.map(designs, task, 0)
     reach = [e for e in evals if e.constraints["reachability"]]
     free = [e for e in reach if e.constraints["collision"]]
-    best = min(reach, key=lambda e: e.worst_penetration, default=None)
+    feasible = [e for e in evals if e.feasible]
+    collide = [e for e in reach if not e.constraints["collision"]]
+    colliding = min(collide, key=lambda e: e.worst_penetration, default=None)
+    lightest = min(feasible, key=lambda e: e.objective, default=None)
     return {
-        "sampled": len(designs),
+        "compositions": len(designs),
         "reach_all": len(reach),
         "reach_and_collision_free": len(free),
-        "feasible": sum(e.feasible for e in evals),
-        "least_colliding": None if best is None else best.composition,
-        "least_penetration": None if best is None else best.worst_penetration,
+        "feasible": len(feasible),
+        "feasible_compositions": [e.composition for e in sorted(feasible, key=lambda e: e.objective)],
+        "least_colliding": None if colliding is None else colliding.composition,
+        "least_penetration": None if colliding is None else colliding.worst_penetration,
+        "lightest_feasible": None if lightest is None else lightest.composition,
+        "lightest_feasible_torque_sum": None if lightest is None else lightest.objective,
     }
 
 
@@ -186,7 +192,6 @@ def reproduce(
     seed: int = 0,
     workers: int = 2,
     time_limit: float = DEFAULT_TIME_LIMIT,
-    conventional_samples: int = 2000,
     progress=print,
 ) -> dict:
     """Run the whole reproduction into ``out_dir``; return the summary (also ``OUT/summary.json``)."""
@@ -220,9 +225,10 @@ def reproduce(
         summary["extra"][name] = _summary_row(f"II-B {name}", e, None)
         progress(f"{name} on II-B: reach={e.constraints['reachability']} collision-free={e.constraints['collision']}")
     i_a = load_task(ENVS_DIR / "case_I_A.yaml")
-    conv = conventional_arms(i_a, conventional_samples, seed, workers)
-    if conv["least_colliding"]:
-        arm = Design.parse(conv["least_colliding"])
+    conv = conventional_arms(i_a, workers)
+    shown = conv["lightest_feasible"] or conv["least_colliding"]  # the evidence against the claim, else for it
+    if shown:
+        arm = Design.parse(shown)
         e = evaluate(arm, i_a)
         save_png(render_scene(arm, i_a, [t.q for t in e.tsls]), out / "I-A-conventional" / "render.png")
         write_atomic(out / "I-A-conventional" / "design.json", _design_json(e))
@@ -240,7 +246,6 @@ def claims(summary: dict) -> list[dict]:
     x = summary["extra"]
     ii_b, iii = cases["II-B"], cases["III"]
     better = ii_b["feasible"] and (not iii["feasible"] or (ii_b["torque_sum"] or 1e9) < (iii["torque_sum"] or 1e9))
-    conv = x["I-A conventional 3-DoF"]
     return [
         {
             "claim": "unconventional modules beat conventional-only on II-B (III)",
@@ -261,13 +266,20 @@ def claims(summary: dict) -> list[dict]:
             "ours": f"reach {x['gen3']['constraints']['reachability']} (worst position error "
             f"{x['gen3']['worst_position_error'] * 1000:.0f} mm)",
         },
-        {
-            "claim": "a standard (conventional) 3-DoF arm reaches the I-A TSLs but collides",
-            "holds": bool(conv["reach_all"] > 0 and conv["reach_and_collision_free"] == 0),
-            "ours": f"{conv['reach_all']} of {conv['sampled']} random conventional 3-DoF arms reach all TSLs, "
-            f"{conv['reach_and_collision_free']} of them collision-free",
-        },
+        conventional_claim(x["I-A conventional 3-DoF"]),
     ]
+
+
+def conventional_claim(conv: dict) -> dict:
+    """The paper's claim on I-A's standard 3-DoF arm, judged on every composition (:func:`conventional_arms`)."""
+    lightest = conv["lightest_feasible"]
+    return {
+        "claim": "a standard (conventional) 3-DoF arm reaches the I-A TSLs but collides",
+        "holds": bool(conv["reach_all"] > 0 and conv["reach_and_collision_free"] == 0),
+        "ours": f"{conv['reach_all']} of all {conv['compositions']} conventional 3-DoF compositions reach all TSLs, "
+        f"{conv['reach_and_collision_free']} of them collision-free; {conv['feasible']} feasible"
+        + (f" (the lightest {lightest}, torque sum {conv['lightest_feasible_torque_sum']:.3f})" if lightest else ""),
+    }
 
 
 def _dof_line(summary: dict) -> str:
@@ -300,6 +312,27 @@ def _torque_line(summary: dict) -> str:
         "keep their links short. The max |τ| on our paths is not comparable with the paper's: the time-optimal "
         "timing drives the path as fast as the actuators allow, up to 0.95 τ_nom by design (docs/verification.md), "
         "so it measures the timing, not the arm's load; the static torques at the TSLs are the comparable figure."
+    )
+
+
+def _conventional_line(conv: dict) -> str:
+    """The docs' bullet on I-A's conventional 3-DoF arms, from every composition's evaluation."""
+    text = (
+        "- **Conventional 3-DoF arm in I-A.** The paper shows one standard arm, which collides. We evaluate "
+        f"every conventional 3-DoF composition instead ({conv['compositions']}): "
+    )
+    if not conv["reach_all"]:
+        return text + "none reaches all TSLs."
+    text += f"{conv['reach_all']} reach all TSLs"
+    if not conv["reach_and_collision_free"]:
+        return text + ", and they all collide."
+    text += f", {conv['reach_and_collision_free']} of them without collision"
+    if not conv["feasible"]:
+        return text + ", but none is feasible."
+    shown = "`, `".join(conv["feasible_compositions"][:4]) + ("`, …" if conv["feasible"] > 4 else "`")
+    return text + (
+        f", and {conv['feasible']} are feasible (lightest first: `{shown}). So in our cell a standard 3-DoF arm "
+        "can do I-A, against the paper's claim: the cell is our reconstruction, and the paper tried one arm, not all."
     )
 
 
@@ -390,8 +423,7 @@ def write_docs(summary: dict, out: Path, docs: Path | None = DOCS_DIR) -> Path:
         "(OMPL takes one seed a process), so the same command gives the same paths, and a case's are those of "
         "`moirs-gym design --task case-… --agent ga --surrogate none` at the same seed and budget."
         + _fallback_text(summary),
-        "- **Conventional 3-DoF arm in I-A.** The paper shows one standard arm. We check every conventional "
-        "3-DoF composition in a random sample instead: the ones that reach all four TSLs all collide.",
+        _conventional_line(summary["extra"]["I-A conventional 3-DoF"]),
         "",
         "### The paper's claims",
         "",
@@ -424,9 +456,13 @@ def write_docs(summary: dict, out: Path, docs: Path | None = DOCS_DIR) -> Path:
     src = out / "I-A-conventional" / "render.png"
     if src.exists():
         conv = summary["extra"]["I-A conventional 3-DoF"]
+        which = (
+            f"`{conv['lightest_feasible']}` (the lightest feasible one)"
+            if conv["lightest_feasible"]
+            else f"`{conv['least_colliding']}` (the least colliding that reaches every TSL)"
+        )
         lines += [
-            f"**conventional 3-DoF arm on I-A** `{conv['least_colliding']}` (the least colliding that "
-            "reaches every TSL)",
+            f"**conventional 3-DoF arm on I-A** {which}",
             "",
             f"![conventional]({copy_image(src, 'paper_I_A_conventional.png')})",
             "",

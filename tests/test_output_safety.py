@@ -454,7 +454,7 @@ def test_paper_reproduction_writes_only_its_out_and_docs_only_when_asked(tmp_pat
     monkeypatch.chdir(tmp_path)
     checkout = checkout_state()
     with claim_output("paper", paper.TOOL) as claim, claim.staged() as stage:
-        summary = paper.reproduce(stage, budget=4, workers=2, time_limit=0.2, conventional_samples=6)
+        summary = paper.reproduce(stage, budget=4, workers=2, time_limit=0.2)
     assert (tmp_path / "paper" / "summary.json").is_file() and (tmp_path / "paper" / "I-A" / "design.json").is_file()
     assert checkout_state() == checkout  # the reproduction wrote nothing outside its --out
     docs = tmp_path / "docs"
