@@ -40,6 +40,7 @@ import argparse
 import csv
 import io
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -132,13 +133,16 @@ def build_parser() -> argparse.ArgumentParser:
         type=limits.int_range(1, limits.MAX_N_TASKS),
         help=f"tasks 0..N-1 of the split (default {DEFAULT_N_TASKS})",
     )
-    p.add_argument("--budget", help=f"comma-separated evaluation budgets (default {DEFAULT_BUDGETS}; --paper: 4000)")
-    p.add_argument("--seeds", help="comma-separated designer seeds (default 0)")
+    p.add_argument(
+        "--budget", help=f"comma-separated evaluation budgets (default {DEFAULT_BUDGETS}; --paper: one, default 4000)"
+    )
+    p.add_argument("--seeds", help="comma-separated designer seeds (default 0; --paper: one)")
     workers = limits.int_range(1, limits.MAX_FORCED_WORKERS)
     p.add_argument(
         "--jobs",
         type=workers,
-        help="runs at a time, at most the cores (default 1; with --backend ray: the cluster's CPUs)",
+        help="runs at a time, at most the cores (default 1; with --backend ray: the cluster's CPUs; --paper: "
+        "evaluator processes, default 2)",
     )
     limits.add_force_workers(p, "--jobs")
     limits.add_backend(p, "the study's runs")
@@ -855,13 +859,16 @@ def run_paper(args: argparse.Namespace) -> int:
     _refuse_options(args, "--paper", (*AGENT_MODE_OPTIONS, "combine", "backend"))
     if args.out is None:
         raise UsageError("--paper needs --out DIR")
-    # paper.main takes the budget list's last value and the seed list's first, as given
-    if args.budget is not None:
-        _budgets(args, "")
-        args.budget = [v for v in args.budget.split(",") if v.strip()][-1]
-    _seeds(args)
-    args.seeds = "0" if args.seeds is None else [v for v in args.seeds.split(",") if v.strip()][0]
-    args.jobs = 1 if args.jobs is None else args.jobs
+    # One GA run per case: a list of budgets or seeds would be a study, which --paper is not.
+    budgets = _budgets(args, str(paper.PAPER_BUDGET))
+    if len(budgets) > 1:
+        raise UsageError(f"--paper runs one budget per case: got --budget {args.budget}")
+    seeds = _seeds(args)
+    if len(seeds) > 1:
+        raise UsageError(f"--paper runs one seed: got --seeds {args.seeds}")
+    args.budget, args.seeds = budgets[0], seeds[0]
+    if args.jobs is None:
+        args.jobs = min(paper.PAPER_WORKERS, os.cpu_count() or 1)
     limits.check_workers(args.jobs, "--jobs", args.force_workers)
     return paper.main(args)
 

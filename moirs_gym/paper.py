@@ -35,6 +35,8 @@ from moirs_gym.task import TSL, Task, load_task
 from moirs_gym.urdf import as_chain
 
 SECTION = "## The paper reproduced"
+PAPER_BUDGET = 4000  # GA unique evaluations per case: the whole reproduction stays well under 15 min on 2 cores
+PAPER_WORKERS = 2  # evaluator processes by default (the results do not depend on it: EvaluatorPool)
 TOOL = "evaluate.py --paper"  # the manifest's tool: a paper folder is not an agent-mode one
 
 
@@ -188,9 +190,9 @@ def _reproduce_case(
 
 def reproduce(
     out_dir: str | Path,
-    budget: int = 4000,
+    budget: int = PAPER_BUDGET,
     seed: int = 0,
-    workers: int = 2,
+    workers: int = PAPER_WORKERS,
     time_limit: float = DEFAULT_TIME_LIMIT,
     progress=print,
 ) -> dict:
@@ -350,7 +352,7 @@ def _fallback_text(summary: dict) -> str:
 def paper_command(summary: dict) -> str:
     """The command that reproduces ``summary``, portable (relative, the defaults left out): for the docs."""
     options = [("--budget", summary["budget"], PAPER_BUDGET), ("--seeds", summary["seed"], 0)]
-    options.append(("--jobs", summary["workers"], 2))
+    options.append(("--jobs", summary["workers"], PAPER_WORKERS))
     extra = "".join(f" {flag} {value}" for flag, value, default in options if value != default)
     return f"python evaluate.py --paper{extra} --out results/paper"
 
@@ -480,27 +482,22 @@ def write_docs(summary: dict, out: Path, docs: Path | None = DOCS_DIR) -> Path:
     return write_atomic(path, text)
 
 
-PAPER_BUDGET = 4000  # GA unique evaluations per case: the whole reproduction stays well under 15 min on 2 cores
-
-
 def main(args) -> int:
     """``python evaluate.py --paper --out DIR [--budget N] [--seeds S] [--jobs W] [--overwrite] [--update-docs]``.
 
-    ``--budget`` is the GA budget per case (default 4000; with a list, its last value), ``--seeds``'s
-    first value the GA seed, ``--jobs`` the evaluator processes (at least 2). evaluate.py has
-    checked the values (and refused its agent-mode options) before this runs. The outputs are staged
-    into ``--out`` (:mod:`moirs_gym.outdir`); ``--update-docs`` then rewrites the docs from them.
+    ``args.budget`` is the GA budget per case, ``args.seeds`` the GA seed and ``args.jobs`` the evaluator
+    processes, each one int: evaluate.py has checked them (one value each; defaults 4000, 0 and 2) and
+    refused its agent-mode options before this runs. The outputs are staged into ``--out``
+    (:mod:`moirs_gym.outdir`); ``--update-docs`` then rewrites the docs from them.
     """
     if args.out is None:
         raise InputError("--paper needs --out DIR")
     if args.update_docs and (DOCS_DIR is None or not (DOCS_DIR / "results.md").is_file()):
         where = "moirs-gym runs installed, not from a checkout" if DOCS_DIR is None else f"no {DOCS_DIR / 'results.md'}"
         raise InputError(f"--update-docs: {where}; it updates a source checkout's docs")
-    budget = PAPER_BUDGET if args.budget is None else int(str(args.budget).split(",")[-1])
-    seed = int(str(args.seeds).split(",")[0])
     with claim_output(args.out, TOOL, overwrite=args.overwrite) as claim:
         with claim.staged() as stage:
-            summary = reproduce(stage, budget=budget, seed=seed, workers=max(2, int(args.jobs)))
+            summary = reproduce(stage, budget=args.budget, seed=args.seeds, workers=args.jobs)
         if args.update_docs:
             print(f"updated {write_docs(summary, claim.path)}")
     for c in summary["claims"]:

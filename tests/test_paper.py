@@ -1,10 +1,46 @@
-"""The paper reproduction's claims (moirs_gym.paper), checked with the real evaluator."""
+"""The paper reproduction (moirs_gym.paper, ``evaluate.py --paper``): its options and claims, real evaluator."""
 
 from __future__ import annotations
 
-from moirs_gym import paper
-from moirs_gym.design import Design, all_designs
-from moirs_gym.task import load_task
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # evaluate.py is a top-level script
+
+import evaluate  # noqa: E402
+from moirs_gym import paper  # noqa: E402
+from moirs_gym.design import Design, all_designs  # noqa: E402
+from moirs_gym.task import load_task  # noqa: E402
+
+
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        (["--seeds", "3,4,5"], "--paper runs one seed: got --seeds 3,4,5"),
+        (["--budget", "4,5"], "--paper runs one budget per case: got --budget 4,5"),
+    ],
+)
+def test_paper_refuses_a_list_it_would_cut_to_one_value(tmp_path, capsys, option, message):
+    out = tmp_path / "paper"
+    # --budget 4: the old code, which kept one value, would finish the run in seconds and exit 0
+    argv = ["--paper", "--budget", "4", *option] if option[0] == "--seeds" else ["--paper", *option]
+    assert evaluate.main([*argv, "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [f"evaluate.py: error: {message}"]
+    assert not out.exists()  # refused before any work
+
+
+def test_paper_honours_jobs_1(tmp_path):
+    """``--jobs 1`` runs one evaluator process (it was made 2); a tiny but real reproduction."""
+    out = tmp_path / "paper"
+    assert evaluate.main(["--paper", "--budget", "4", "--seeds", "3", "--jobs", "1", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["workers"], summary["budget"], summary["seed"]) == (1, 4, 3)
+    command = "python evaluate.py --paper --budget 4 --seeds 3 --jobs 1 --out results/paper"
+    assert paper.paper_command(summary) == command  # the docs name what ran
 
 
 def test_all_designs_lists_every_valid_composition_once():
