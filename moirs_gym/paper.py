@@ -306,14 +306,16 @@ def _torque_line(summary: dict) -> str:
     sums = [r["torque_sum"] for r in summary["cases"] if r["torque_sum"] is not None]
     static = [r["max_torque_static"] for r in summary["cases"] if r["max_torque_static"] is not None]
     paper = [r["paper"]["torque_sum"] for r in summary["cases"] if r["paper"]["torque_sum"] is not None]
+    along = [r["paper"]["max_torque"] for r in summary["cases"] if r["paper"]["max_torque"] is not None]
     return (
         f"- **Torques.** Our torque sums are {min(sums):.2g}–{max(sums):.2g} Nm against the paper's "
         f"{min(paper):.3g}–{max(paper):.3g}, and our largest static torque at a TSL "
-        f"{min(static):.2g}–{max(static):.2g} Nm against the 0.6–4 Nm the paper reports along its paths: our "
-        "inertials come from our part solids and the library's masses (assets/library.yaml), and the GA's designs "
-        "keep their links short. The max |τ| on our paths is not comparable with the paper's: the time-optimal "
-        "timing drives the path as fast as the actuators allow, up to 0.95 τ_nom by design (docs/verification.md), "
-        "so it measures the timing, not the arm's load; the static torques at the TSLs are the comparable figure."
+        f"{min(static):.2g}–{max(static):.2g} Nm against the {min(along):g}–{max(along):g} Nm the paper reports "
+        "along its paths: our inertials come from our part solids and the library's masses (assets/library.yaml), "
+        "and the GA's designs keep their links short. The max |τ| on our paths is not comparable with the "
+        "paper's: the time-optimal timing drives the path as fast as the actuators allow, up to 0.95 τ_nom by "
+        "design (docs/verification.md), so it measures the timing, not the arm's load; the static torques at the "
+        "TSLs are the comparable figure."
     )
 
 
@@ -336,6 +338,22 @@ def _conventional_line(conv: dict) -> str:
         f", and {conv['feasible']} are feasible (lightest first: `{shown}). So in our cell a standard 3-DoF arm "
         "can do I-A, against the paper's claim: the cell is our reconstruction, and the paper tried one arm, not all."
     )
+
+
+def _short_run_text(summary: dict) -> str:
+    """The docs' paragraph on a quicker run: what a smaller budget is good for, and one case alone."""
+    text = (
+        "A quicker run: `--budget N` (one value) sets the GA's budget per case; `python evaluate.py --paper "
+        "--budget 4 --out DIR` runs every step in under a minute. That checks the pipeline, not the paper: at a "
+        "small budget the GA's designs are mostly infeasible, so the table's rows and the verdict of II-B against "
+        "III mean nothing (the UR10's, the Gen3's and the conventional arms' do not depend on the budget). This "
+        f"section's numbers need the default budget ({PAPER_BUDGET}). There is no subset of the cases; one case "
+        "at full budget is `moirs-gym design --task case-II-A --agent ga --surrogate none --seed "
+        f"{summary['seed']} --budget {PAPER_BUDGET} --out DIR` (its design and paths are this section's for that case)."
+    )
+    if summary["budget"] < PAPER_BUDGET:  # docs written from a quick run say so where they are read
+        text += f" **This section was written at budget {summary['budget']}: its GA results mean nothing.**"
+    return text
 
 
 def _fallback_text(summary: dict) -> str:
@@ -377,6 +395,8 @@ def write_docs(summary: dict, out: Path, docs: Path | None = DOCS_DIR) -> Path:
         "ours is the least-torque verified design. Its torques are taken along the path timed "
         "time-optimally (toppra: inverse dynamics with velocities and accelerations). Our cells are our reading "
         "of the paper's (see `envs/README.md`), so the compositions differ; the behaviour is what is compared.",
+        "",
+        _short_run_text(summary),
         "",
         "| case | | composition | DoF | torque sum [Nm] | max \\|τ\\| at the TSLs, static [Nm] "
         "| max \\|τ\\| on path [Nm] | feasible | path found |",

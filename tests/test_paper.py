@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -62,3 +63,27 @@ def test_conventional_claim_is_judged_on_every_composition():
     assert f"{conv['reach_all']} of all 3000 conventional 3-DoF compositions reach all TSLs" in claim["ours"]
     assert f"; {conv['feasible']} feasible (the lightest {conv['lightest_feasible']}" in claim["ours"]
     assert "H1-H4(C2)-H4(S2)" in paper._conventional_line(conv)  # the docs' bullet names the feasible arms
+
+
+def _cells(line: str) -> list[str]:
+    return [c.strip() for c in re.split(r"(?<!\\)\|", line.strip())[1:-1]]
+
+
+def test_every_paper_row_in_the_docs_shows_the_papers_path_torque():
+    """The design study's table and the reproduction's both show CASES' figure (II-B's 2.5 was "–" in one)."""
+    header, seen = None, 0
+    for line in (ROOT / "docs" / "results.md").read_text().splitlines():
+        if line.startswith("| case |"):
+            header = _cells(line)
+        cells = _cells(line) if line.startswith("|") else []
+        case = next((c for c in paper.CASES if cells[:2] == [c.key, "paper"]), None)
+        if case is not None:
+            assert cells[header.index("max \\|τ\\| on path [Nm]")] == paper._fmt(case.max_torque, 1), line
+            seen += 1
+    assert seen == 2 * len(paper.CASES)
+
+
+def test_docs_written_from_a_small_budget_say_their_ga_results_mean_nothing():
+    assert "mean nothing" in paper._short_run_text({"budget": paper.PAPER_BUDGET, "seed": 0})
+    assert "written at budget 4" not in paper._short_run_text({"budget": paper.PAPER_BUDGET, "seed": 0})
+    assert "**This section was written at budget 4" in paper._short_run_text({"budget": 4, "seed": 0})
