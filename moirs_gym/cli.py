@@ -277,6 +277,7 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         MIN_DOF_FACTOR,
         PREFERENCES,
     )
+    from moirs_gym.planning import DEFAULT_ALTERNATIVES
 
     p.add_argument(
         "--task",
@@ -372,6 +373,13 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         f"{DEFAULT_VERIFY_TOP})",
     )
     p.add_argument(
+        "--alternatives",
+        type=limits.int_range(0, 100),
+        help=f"a path segment with no path between the evaluator's IK solutions tries up to this many pairs of "
+        f"other valid IK solutions at its ends (default {DEFAULT_ALTERNATIVES}; 0: the evaluator's only; verify's "
+        "--alternatives)",
+    )
+    p.add_argument(
         "--prefer",
         choices=PREFERENCES,
         default=DEFAULT_PREFER,
@@ -395,6 +403,8 @@ def _check_applies(args: argparse.Namespace) -> None:
 
     if args.no_verify and args.verify_top is not None:
         raise CLIError("--verify-top sets how many designs are verified: it does not go with --no-verify")
+    if args.no_verify and args.alternatives is not None:
+        raise CLIError("--alternatives is how paths are planned: it does not go with --no-verify")
     if args.min_dof_factor is not None and args.prefer != "min-dof":
         raise CLIError(f"--min-dof-factor is for --prefer min-dof, not --prefer {args.prefer}")
     if args.trust_model and args.model is None:
@@ -495,6 +505,7 @@ def cmd_design(args: argparse.Namespace) -> int:
                 verify_top=args.verify_top,
                 prefer=args.prefer,
                 min_dof_factor=args.min_dof_factor,
+                alternatives=args.alternatives,
             )
         except BaseException as e:
             if not (isinstance(e, KeyboardInterrupt) or interrupted()):  # numba can turn Ctrl-C into a SystemError

@@ -749,13 +749,15 @@ def finish_run(
     prefer: str = DEFAULT_PREFER,
     min_dof_factor: float = MIN_DOF_FACTOR,
     say=_say,
+    alternatives: int | None = None,
 ) -> RunOutcome:
     """Write a run's outputs into the claimed folder atomically; return what was written.
 
     The front: the best design of each DoF the run found feasible. ``verify``: check the motion
     (OMPL, :func:`moirs_gym.planning.verify`) of each DoF's best design; when it has no path, of that
-    DoF's next-best distinct feasible designs, up to ``verify_top`` per DoF (:func:`verified_front`).
-    The design returned is the front's preferred one (:func:`choose`), among the verified ones
+    DoF's next-best distinct feasible designs, up to ``verify_top`` per DoF (:func:`verified_front`;
+    ``alternatives``: :func:`moirs_gym.planning.verify`'s, None its default). The design returned is
+    the front's preferred one (:func:`choose`), among the verified ones
     (the run's best design when none verified). path.json, torques.png, path.png and report.md are
     those of the returned design; design.json, pareto.csv, pareto.png and report.md hold the front
     and every design tried and why each failed.
@@ -767,7 +769,8 @@ def finish_run(
     tried, front, chosen = [], [], None
     if result.feasible:
         if verify:
-            front, tried = verified_front(result, task, verify_top, say)
+            kw = {} if alternatives is None else {"alternatives": alternatives}
+            front, tried = verified_front(result, task, verify_top, say, **kw)
         else:
             front = unverified_front(result, task)
         chosen = choose(front, prefer, min_dof_factor)
@@ -787,7 +790,11 @@ def finish_run(
     selection = {"prefer": prefer, "min_dof_factor": min_dof_factor}
     made = {**design_json(result, workers)["run"], "prefer": prefer if status == "verified" else None}  # report.md
     with claim.staged() as stage:
-        verification = {"status": status, **selection, "tried": tried}
+        from moirs_gym.planning import DEFAULT_ALTERNATIVES
+
+        # The paths' planning setting (docs/verification.md, step 2), None when nothing was checked.
+        planned = (DEFAULT_ALTERNATIVES if alternatives is None else alternatives) if verify else None
+        verification = {"status": status, **selection, "alternatives": planned, "tried": tried}
         write_outputs(result, task, stage, workers, verification, front, chosen)
         if chosen is not None and chosen.plan is not None:
             rows = [f.to_dict(f is chosen) for f in front]

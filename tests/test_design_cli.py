@@ -180,12 +180,13 @@ def test_killed_run_leaves_the_previous_complete_folder(tmp_path):
 
 @pytest.mark.slow
 def test_a_best_design_without_a_path_falls_back_to_a_verified_one(tmp_path):
-    """Case I-A, GA seed 1 (default budget): the best 3-DoF design has no RRT-Connect path within the
-    budget, the next-best 3-DoF one has one; the two best 4-DoF designs have none. A fresh process
-    (OMPL is seeded once per process), so the checks repeat."""
+    """Case I-A, GA seed 1 (default budget), paths between the evaluator's IK solutions only
+    (``--alternatives 0``): the best 3-DoF design has no RRT-Connect path within the budget, the
+    next-best 3-DoF one has one; the two best 4-DoF designs have none. A fresh process (OMPL is seeded
+    once per process), so the checks repeat."""
     task = str(ENVS / "case_I_A.yaml")
     argv = [sys.executable, "-m", "moirs_gym.cli", "design", "--task", task, "--agent", "ga", "--seed", "1"]
-    argv += ["--surrogate", "none"]  # the plain GA's run, whose designs are described above
+    argv += ["--surrogate", "none", "--alternatives", "0"]  # the plain GA's run, whose designs are described above
     argv += ["--verify-top", "2", "--prefer", "min-dof", "--min-dof-factor", "4", "--out", str(tmp_path / "a")]
     run = subprocess.run(argv, capture_output=True, text=True, timeout=1800)
     assert run.returncode == EXIT_VERIFIED, run.stderr[-2000:]
@@ -211,6 +212,9 @@ def test_no_verify_and_bad_verify_top_have_their_statuses(tmp_path, capsys):
     with pytest.raises(SystemExit) as bad:  # argparse: usage and one error line
         main([*argv, "--verify-top", "0", "--out", str(tmp_path / "x")])
     assert bad.value.code == 2 and "--verify-top" in capsys.readouterr().err
+    # --alternatives sets how paths are planned: with --no-verify it would not act.
+    assert main([*argv, "--no-verify", "--alternatives", "0", "--out", str(tmp_path / "y")]) == 2
+    assert "--alternatives" in capsys.readouterr().err and not (tmp_path / "y").exists()
     code = main([*argv, "--no-verify", "--out", str(tmp_path / "a")])
     record = json.loads((tmp_path / "a" / "design.json").read_text())
     assert code == (EXIT_NOT_VERIFIED if record["feasible"] else EXIT_NO_DESIGN)
@@ -238,6 +242,7 @@ def test_front_of_dof_and_prefer_min_dof(tmp_path, capsys):
         "status": "not checked",
         "prefer": "min-dof",
         "min_dof_factor": 3.0,
+        "alternatives": None,  # nothing was planned
         "tried": [],
     }
     # Pareto: no design of fewer DoF is as light.
