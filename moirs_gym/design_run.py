@@ -686,7 +686,7 @@ def verified_front(
                 f"{n}-DoF design {k + 1} of at most {len(candidates)} ({objective:.3f} Nm) ..."
             )
             e = _evaluation(result, design, task)
-            plan = verify(design, task, e, seed=e.seed, **verify_kw)
+            plan = verify(design, task, e, seed=e.seed, say=say, **verify_kw)
             tried.append(
                 {
                     "composition": design.format(),

@@ -34,6 +34,7 @@ import dataclasses
 import math
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -628,6 +629,7 @@ def verify(
     timing: str = "toppra",
     torque_share: float = TORQUE_SHARE,
     alternatives: int = DEFAULT_ALTERNATIVES,
+    say: Callable[[str], None] | None = None,
 ) -> PlanResult:
     """Plan, time and check the torques of a design's motion through the task's TSLs (SPEC §8).
 
@@ -656,6 +658,7 @@ def verify(
             the first segment, later ones start where the path has arrived), each with
             ``planning_checks // ALTERNATIVE_SHARE`` checks; the first pair joined is kept (no
             backtracking). 0: the evaluator's solutions only.
+        say: told a line when a segment starts trying other solutions (it can take a while); None: silent.
     """
     if not 0 < torque_share <= 1:
         raise ValueError(f"torque_share must be in (0, 1], got {torque_share}")
@@ -746,6 +749,11 @@ def verify(
                 goals = [(qs[k + 1], torques[k + 1]), *others[k + 1]]
                 pairs = _pairs(len(starts), len(goals), alternatives)
                 checks, stopped = settings["alternative_checks"], 0
+                if say is not None and pairs:
+                    say(
+                        f"moirs-gym: {chain.name}: no path on segment {k + 1} between the evaluator's IK solutions; "
+                        f"trying up to {len(pairs)} pairs of other IK solutions at its ends ({checks} checks each) ..."
+                    )
                 for a, b in pairs:
                     attempt = planner.plan(k, k, k + 1, starts[a][0], goals[b][0], checks, simplify_checks, time_limit)
                     attempt.attempts = seg.attempts + 1

@@ -243,7 +243,7 @@ def _path_json_of_a_fresh_verify(tmp_path: Path, arm: str, task: str, *flags: st
     command = [sys.executable, "-m", "moirs_gym", "verify", arm, "--task", task, "--out", str(out), *flags]
     run = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert run.returncode in (0, 1), run.stderr[-2000:]
-    return {"stdout": run.stdout, **json.loads((out / "path.json").read_text())}
+    return {"stdout": run.stdout, "stderr": run.stderr, **json.loads((out / "path.json").read_text())}
 
 
 def test_a_segment_the_evaluator_s_solutions_cannot_join_is_planned_between_other_ik_solutions(tmp_path):
@@ -284,6 +284,9 @@ def test_a_segment_the_evaluator_s_solutions_cannot_join_is_planned_between_othe
     assert result["path_objective"] == pytest.approx(float(np.sqrt((tau**2).mean(axis=0)).sum()), abs=1e-3)
     tsls = ", ".join(str(t + 1) for t in result["other_solutions"])  # messages count from 1
     assert f"other IK solutions than the evaluator's at TSL {tsls}" in result["stdout"]
+    # The retry can take a while: a line says it has started (none without it).
+    assert "no path on segment 1 between the evaluator's IK solutions; trying up to" in result["stderr"]
+    assert "trying up to" not in alone["stderr"]
 
 
 def test_a_tsl_the_task_repeats_keeps_one_solution_when_others_are_tried():
