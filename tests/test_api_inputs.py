@@ -168,7 +168,7 @@ def test_a_pool_at_a_scripts_top_level_names_the_main_guard(tmp_path):
     run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
     # The error's line; on a busy machine multiprocessing's resource tracker may warn after it.
     last = next((line for line in reversed(run.stderr.splitlines()) if "WorkerDied" in line), run.stderr[-2000:])
-    assert run.returncode == 1 and "if __name__ == '__main__':" in last, last
+    assert run.returncode == 1 and "WorkerDied" in last and "if __name__ == '__main__':" in last, last
 
 
 def test_verify_refuses_an_evaluation_of_another_design_or_task():
