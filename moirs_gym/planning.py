@@ -766,14 +766,17 @@ def verify(
                         seg = attempt
                         break
                     seg.attempts, seg.checks_all_attempts = attempt.attempts, attempt.checks_all_attempts
-                ends = "its ends" if k == 0 else "its goal (it starts where the path arrived)"
+                ends = "its ends" if k == 0 else "its goal"
+                notes = [f"{checks} check{'s' * (checks != 1)} each"]
+                if k:
+                    notes.append("it starts where the path arrived")
+                if stopped:
+                    notes.append(f"{stopped} of them {NOT_PLANNED_IN_TIME}, which says nothing of a path")
                 tail = (
-                    f", nor between {len(pairs)} other pairs of IK solutions at {ends} "
-                    f"({checks} check{'s' * (checks != 1)} each"
-                    + (f"; {stopped} of them {NOT_PLANNED_IN_TIME}, which says nothing of a path" if stopped else "")
-                    + ")"
+                    f", nor between {len(pairs)} other pairs of IK solutions at {ends} ({'; '.join(notes)})"
                     if pairs
                     else f", and {ends} {'have' if k == 0 else 'has'} no other valid IK solutions"
+                    + ("" if k == 0 else " (it starts where the path arrived)")
                 )
             segments.append(seg)
             if not seg.success:
