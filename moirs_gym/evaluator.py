@@ -316,7 +316,7 @@ class Evaluator:
         ratio = 0.0
         if reached:
             tau = np.array([r.torques for r in reached])
-            objective = float(np.sqrt((tau**2).mean(axis=0)).sum())
+            objective = torque_objective(tau)
             ratio = float((np.abs(tau) / chain.torque_nominal).max())
         return Evaluation(
             composition=chain.name,
@@ -337,6 +337,12 @@ class Evaluator:
             settings=dict(vars(self.settings)),  # asdict's deep copy costs more than the rest here
             task_key=task.key(),
         )
+
+
+def torque_objective(torques: np.ndarray) -> float:
+    """The objective of static torques (TSLs x joints): the sum over joints of each one's rms over the TSLs."""
+    tau = np.asarray(torques, dtype=float)
+    return float(np.sqrt((tau**2).mean(axis=0)).sum())
 
 
 def _same_at_repeats(results: list[TSLResult], task: Task) -> list[TSLResult]:

@@ -43,7 +43,7 @@ from moirs_gym.bullet import BulletClient, capture_c_output
 from moirs_gym.bullet import pybullet as p
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError
-from moirs_gym.evaluator import Evaluation, evaluate
+from moirs_gym.evaluator import Evaluation, evaluate, torque_objective
 from moirs_gym.files import scratch_dir
 from moirs_gym.kinematics import Chain, forward
 from moirs_gym.limits import check_count
@@ -724,7 +724,7 @@ def verify(
             settings=settings,
             qs=qs,
             other_solutions=sorted(other),
-            path_objective=float(np.sqrt((np.array(torques) ** 2).mean(axis=0)).sum()) if success else None,
+            path_objective=torque_objective(torques) if success else None,
             trajectory=traj,
         )
 
