@@ -9,7 +9,6 @@ against the caps of :mod:`moirs_gym.limits` before any work (README "Limits").
 from __future__ import annotations
 
 import argparse
-import functools
 import sys
 from collections.abc import Callable, Sequence
 from contextlib import nullcontext
@@ -236,13 +235,14 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
     Exit status 0 when a path was found, 1 when the design fails verification (the files say why).
     """
+    from moirs_gym.design_run import say
     from moirs_gym.report import plan_summary, verify_and_write
 
     task = _task(args.task)
     design = _design_or_robot(args, task)
     settings = {"time_limit": args.time_limit, "planning_checks": args.planning_checks}
     settings["alternatives"] = args.alternatives
-    settings["say"] = functools.partial(print, file=sys.stderr, flush=True)  # a retry's line: it can take a while
+    settings["say"] = say  # a retry's line: it can take a while
     with claim_output(args.out, "verify", overwrite=args.overwrite) as claim, claim.staged() as stage:
         result = verify_and_write(design, task, stage, seed=args.seed, **settings)
     print(plan_summary(result))

@@ -651,7 +651,8 @@ class RunOutcome:
         return EXIT_NO_DESIGN if self.status == "no feasible design" else EXIT_NOT_VERIFIED
 
 
-def _say(message: str) -> None:
+def say(message: str) -> None:
+    """A progress line on stderr, flushed (stdout may be a report a user pipes on)."""
     print(message, file=sys.stderr, flush=True)
 
 
@@ -662,7 +663,7 @@ def _evaluation(result: DesignResult, design: Design, task: Task) -> Evaluation:
 
 
 def verified_front(
-    result: DesignResult, task: Task, top: int, say=_say, **verify_kw
+    result: DesignResult, task: Task, top: int, say=say, **verify_kw
 ) -> tuple[list[FrontEntry], list[dict]]:
     """The front of a feasible run with the paths checked (``verify_kw``: :func:`moirs_gym.planning.verify`'s
     settings); return the entries (by DoF) and every try.
@@ -748,7 +749,7 @@ def finish_run(
     verify_top: int = DEFAULT_VERIFY_TOP,
     prefer: str = DEFAULT_PREFER,
     min_dof_factor: float = MIN_DOF_FACTOR,
-    say=_say,
+    say=say,
     alternatives: int | None = None,
 ) -> RunOutcome:
     """Write a run's outputs into the claimed folder atomically; return what was written.

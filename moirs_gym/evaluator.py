@@ -27,7 +27,7 @@ from moirs_gym.ik import Targets, solve
 from moirs_gym.kinematics import Chain, build_chain
 from moirs_gym.limits import MAX_FORCED_WORKERS, SEED_LIMIT, check_count, check_seed, shown
 from moirs_gym.sim import Sim
-from moirs_gym.task import TSL, Task, as_task
+from moirs_gym.task import Task, as_task
 from moirs_gym.workers import AUTO, auto_workers
 
 DISTANCE_CAP_EXTRA = 0.05  # distances are measured up to safety margin + this, then reported as that cap
@@ -349,10 +349,7 @@ def _same_at_repeats(results: list[TSLResult], task: Task) -> list[TSLResult]:
     """One solution for a TSL the task repeats (a cycle's home, written first and last): the best of the
     repeats' chosen ones, reached and valid first, then least torque. Their IK starts differ, so each found its own,
     and the arm would end a cycle in another configuration than it started it."""
-    groups: dict[TSL, list[int]] = {}
-    for i, t in enumerate(task.tsls):
-        groups.setdefault(t, []).append(i)
-    for group in (g for g in groups.values() if len(g) > 1):
+    for group in task.repeats():
         best = min(
             (results[i] for i in group),
             key=lambda r: (not r.reached, not (r.collision_free and r.within_torque), sum(x * x for x in r.torques)),

@@ -400,9 +400,10 @@ def other_solutions(
         base=base,
     )
     rows, start, poses, tau, within, order = candidates(chain, ik, base, task.payload_kg)
+    repeated = {i for group in task.repeats() for i in group}
     out = []
     for t, taken in enumerate(qs):
-        if task.tsls.count(task.tsls[t]) > 1:
+        if t in repeated:
             out.append([])
             continue
         picks = [int(b) for b in order[start[t] : start[t + 1]] if within[b] and ik.converged[t, rows[b]]]
@@ -424,6 +425,58 @@ def _pairs(n_starts: int, n_goals: int, limit: int) -> list[tuple[int, int]]:
     """Index pairs (start, goal) other than (0, 0), the most preferred first: by the sum of the ranks."""
     pairs = [(a, b) for a in range(n_starts) for b in range(n_goals) if a or b]
     return sorted(pairs, key=lambda ab: (ab[0] + ab[1], ab[0]))[:limit]
+
+
+def _retry(
+    planner: _Planner,
+    k: int,
+    seg: SegmentResult,
+    starts: list[tuple[np.ndarray, np.ndarray]],
+    goals: list[tuple[np.ndarray, np.ndarray]],
+    limit: int,
+    checks: int,
+    simplify_checks: int,
+    time_limit: float,
+    say: Callable[[str], None] | None,
+) -> tuple[SegmentResult, tuple[int, int] | None, str]:
+    """Segment ``k``, which has no path between the evaluator's solutions, between up to ``limit`` other
+    pairs of (solution, static torques) at its ends, ``checks`` each; the first pair joined is kept.
+
+    Returns the segment (the attempt that joined, else ``seg`` with every attempt counted), the pair of
+    indices into ``starts`` and ``goals`` joined (None: none) and, when none joined, what the failure's
+    reason adds.
+    """
+    pairs = _pairs(len(starts), len(goals), limit)
+    if say is not None and pairs:
+        say(
+            f"moirs-gym: {planner.chain.name}: no path on segment {k + 1} between the evaluator's IK solutions; "
+            f"trying up to {len(pairs)} pairs of other IK solutions at its ends ({checks} checks each) ..."
+        )
+    stopped = 0
+    for a, b in pairs:
+        attempt = planner.plan(k, k, k + 1, starts[a][0], goals[b][0], checks, simplify_checks, time_limit)
+        attempt.attempts = seg.attempts + 1
+        attempt.checks_all_attempts = seg.checks_all_attempts + attempt.planning_checks
+        if attempt.success:
+            return attempt, (a, b), ""
+        stopped += attempt.status.startswith(NOT_PLANNED_IN_TIME)
+        seg.attempts, seg.checks_all_attempts = attempt.attempts, attempt.checks_all_attempts
+    ends = "its ends" if k == 0 else "its goal"
+    if not pairs:
+        return (
+            seg,
+            None,
+            (
+                f", and {ends} {'have' if k == 0 else 'has'} no other valid IK solutions"
+                + ("" if k == 0 else " (it starts where the path arrived)")
+            ),
+        )
+    notes = [f"{checks} check{'s' * (checks != 1)} each"]
+    if k:
+        notes.append("it starts where the path arrived")
+    if stopped:
+        notes.append(f"{stopped} of them {NOT_PLANNED_IN_TIME}, which says nothing of a path")
+    return seg, None, f", nor between {len(pairs)} other pairs of IK solutions at {ends} ({'; '.join(notes)})"
 
 
 def _check_solves(evaluation: Evaluation, chain: Chain, task: Task) -> None:
@@ -747,37 +800,13 @@ def verify(
                     others = other_solutions(chain, task, sim, seed, qs, alternatives, iterations)
                 starts = [(qs[k], torques[k]), *(others[k] if k == 0 else [])]
                 goals = [(qs[k + 1], torques[k + 1]), *others[k + 1]]
-                pairs = _pairs(len(starts), len(goals), alternatives)
-                checks, stopped = settings["alternative_checks"], 0
-                if say is not None and pairs:
-                    say(
-                        f"moirs-gym: {chain.name}: no path on segment {k + 1} between the evaluator's IK solutions; "
-                        f"trying up to {len(pairs)} pairs of other IK solutions at its ends ({checks} checks each) ..."
-                    )
-                for a, b in pairs:
-                    attempt = planner.plan(k, k, k + 1, starts[a][0], goals[b][0], checks, simplify_checks, time_limit)
-                    attempt.attempts = seg.attempts + 1
-                    attempt.checks_all_attempts = seg.checks_all_attempts + attempt.planning_checks
-                    stopped += attempt.status.startswith(NOT_PLANNED_IN_TIME)
-                    if attempt.success:
-                        (qs[k], torques[k]), (qs[k + 1], torques[k + 1]) = starts[a], goals[b]
-                        qs[k], qs[k + 1] = [float(x) for x in qs[k]], [float(x) for x in qs[k + 1]]
-                        other.update(t for t, i in ((k, a), (k + 1, b)) if i)
-                        seg = attempt
-                        break
-                    seg.attempts, seg.checks_all_attempts = attempt.attempts, attempt.checks_all_attempts
-                ends = "its ends" if k == 0 else "its goal"
-                notes = [f"{checks} check{'s' * (checks != 1)} each"]
-                if k:
-                    notes.append("it starts where the path arrived")
-                if stopped:
-                    notes.append(f"{stopped} of them {NOT_PLANNED_IN_TIME}, which says nothing of a path")
-                tail = (
-                    f", nor between {len(pairs)} other pairs of IK solutions at {ends} ({'; '.join(notes)})"
-                    if pairs
-                    else f", and {ends} {'have' if k == 0 else 'has'} no other valid IK solutions"
-                    + ("" if k == 0 else " (it starts where the path arrived)")
-                )
+                budget = settings["alternative_checks"], simplify_checks, time_limit
+                seg, pair, tail = _retry(planner, k, seg, starts, goals, alternatives, *budget, say)
+                if pair is not None:
+                    a, b = pair
+                    (qs[k], torques[k]), (qs[k + 1], torques[k + 1]) = starts[a], goals[b]
+                    qs[k], qs[k + 1] = [float(x) for x in qs[k]], [float(x) for x in qs[k + 1]]
+                    other.update(t for t, i in ((k, a), (k + 1, b)) if i)
             segments.append(seg)
             if not seg.success:
                 reason = f"segment {k + 1} (TSL {k + 1} -> TSL {k + 2}): {seg.status}{tail}"

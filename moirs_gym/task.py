@@ -256,6 +256,14 @@ class Task:
             object.__setattr__(self, "_key", cached)
         return cached
 
+    def repeats(self) -> list[list[int]]:
+        """The indices of each TSL the task visits more than once (a cycle's home, written first and last),
+        one list per such TSL: an arm must take the same configuration at each of its visits."""
+        groups: dict[TSL, list[int]] = {}
+        for i, t in enumerate(self.tsls):
+            groups.setdefault(t, []).append(i)
+        return [g for g in groups.values() if len(g) > 1]
+
     def base_matrix(self) -> np.ndarray:
         from moirs_gym.kinematics import rpy_matrix
 

@@ -304,6 +304,19 @@ def test_a_tsl_the_task_repeats_keeps_one_solution_when_others_are_tried():
     assert result.qs[0] == result.qs[-1] and not {0, len(task.tsls) - 1} & set(result.other_solutions)
 
 
+def test_a_segment_no_other_pair_joins_says_how_many_pairs_it_tried():
+    """With a budget too small for any pair, the reason names the retry and its budget, and the segment
+    counts every attempt (the evaluator's pair and the others)."""
+    arm = "H1-H3(C1)-L2(45)-L1(15)-L3(90,C2)"
+    result = verify(arm, "case-I-A", planning_checks=8, simplify_checks=0, alternatives=3)
+    assert not result.success and result.failed_segment == 0
+    assert result.reason.endswith("nor between 3 other pairs of IK solutions at its ends (2 checks each)"), (
+        result.reason
+    )
+    assert result.segments[0].attempts == 4
+    assert result.segments[0].checks_all_attempts > result.segments[0].planning_checks
+
+
 def test_infeasible_design_reports_the_failing_tsl():
     task = Task(name="far", tsls=(TSL((0.3, 0.0, 0.3)), TSL((3.0, 0.0, 0.3))))
     result = verify(ARM, task)

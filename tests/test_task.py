@@ -539,3 +539,12 @@ def test_extra_holds_what_a_task_file_can_and_a_python_mesh_obstacle_its_limits(
     ]:
         with pytest.raises(TaskError, match=re.escape(message)):
             dataclasses.replace(meshed, obstacles=(dataclasses.replace(mesh, **change),))
+
+
+def test_repeats_groups_the_visits_of_a_tsl_written_more_than_once():
+    home, a, b = TSL((0.5, 0.0, 0.3)), TSL((0.4, 0.2, 0.3)), TSL((0.4, -0.2, 0.3))
+    assert Task(name="cycle", tsls=(home, a, b, a, home)).repeats() == [[0, 4], [1, 3]]
+    assert Task(name="line", tsls=(home, a, b)).repeats() == []
+    # Same position, another orientation: another TSL.
+    tilted = dataclasses.replace(home, rpy_deg=(0.0, 90.0, 0.0))
+    assert Task(name="turn", tsls=(home, tilted)).repeats() == []
