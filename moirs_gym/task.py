@@ -244,11 +244,15 @@ class Task:
     def key(self) -> str:
         """A stable hash of the task's content (cache keys, task ids); computed once per task.
 
-        A mesh counts by its file's content (SHA-256), not by where the file is.
+        A mesh counts by its file's content (SHA-256), not by where the file is; a position-mode TSL's
+        ``rpy_deg``, which no evaluation reads, does not count (as zeros: the keys of tasks without one stay).
         """
         cached = self.__dict__.get("_key")
         if cached is None:
             content = {k: v for k, v in self.to_dict().items() if k not in ("description", "extra")}
+            for d, t in zip(content["tsls"], self.tsls, strict=True):
+                if t.mode == "position":
+                    d["rpy_deg"] = [0.0, 0.0, 0.0]
             for d, o in zip(content["obstacles"], self.obstacles, strict=True):
                 if o.type == MESH:
                     d["file"] = o.sha256

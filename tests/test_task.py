@@ -436,6 +436,17 @@ def test_task_dict_round_trip_and_key():
     assert task_from_dict({**GOOD, "description": "other"}).key() == t.key()
 
 
+def test_a_position_mode_tsls_ignored_rpy_does_not_change_the_key():
+    plain = Task(name="t", tsls=(TSL((0.3, 0.0, 0.4)),))
+    assert plain.key() == "53e6f1bf96044952"  # as before: no shipped task's key (its references, caches) moves
+    turned = Task(name="t", tsls=(TSL((0.3, 0.0, 0.4), (0.0, 90.0, 0.0)),))
+    assert turned.key() == plain.key() and turned.to_dict() != plain.to_dict()  # the file keeps what it said
+    axis = [
+        Task(name="t", tsls=(TSL((0.3, 0.0, 0.4), rpy, "axis"),)).key() for rpy in ((0.0, 90.0, 0.0), (0.0, 0.0, 0.0))
+    ]
+    assert axis[0] != axis[1] != plain.key()  # an orientation that counts still does
+
+
 def test_task_is_hashable_and_frozen():
     t = task_from_dict(GOOD)
     assert isinstance(hash(t), int)
