@@ -70,7 +70,7 @@ from moirs_gym.errors import (
     raise_if_interrupted,
     run_main,
 )
-from moirs_gym.files import write_atomic
+from moirs_gym.files import append_lines, write_atomic
 from moirs_gym.jit import warm_up
 from moirs_gym.outdir import LOCK, MANIFEST, claim_output, out_path
 from moirs_gym.workers import quiet_env_workers
@@ -403,11 +403,23 @@ def resume_eval_log(path: Path, steps: int) -> float:
     kept = [r for r in rows if int(r["timesteps"]) <= steps]
     if len(kept) < len(rows):
         buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=list(EVAL_COLUMNS))
+        w = csv.DictWriter(buf, fieldnames=list(EVAL_COLUMNS), lineterminator="\n")
         w.writeheader()
         w.writerows(kept)
         write_atomic(path, buf.getvalue())
     return float(kept[-1]["seconds"]) if kept else 0.0
+
+
+def append_eval_row(path: Path, row: dict[str, float]) -> None:
+    """One row appended to ``eval.csv`` (a log, row by row: an interrupted run keeps it), its header first
+    in a new file; through :func:`append_lines`, so a full disk names the file and a torn row is ended."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(EVAL_COLUMNS), lineterminator="\n")
+    if not path.exists():
+        w.writeheader()
+    w.writerow(row)
+    with append_lines(path) as write:
+        write(buf.getvalue().removesuffix("\n"))
 
 
 def make_callbacks(
@@ -452,14 +464,8 @@ def make_callbacks(
             for k, v in stats.items():
                 self.logger.record(f"eval/{k}", v)
             self.logger.dump(self.num_timesteps)
-            path = out / "eval.csv"
-            new = not path.exists()
-            with open(path, "a", newline="") as f:  # a log, appended row by row (survives an interrupt)
-                w = csv.DictWriter(f, fieldnames=list(EVAL_COLUMNS))
-                if new:
-                    w.writeheader()
-                row = {"timesteps": self.num_timesteps, "seconds": round(time.perf_counter() - self.start, 1)}
-                w.writerow({**row, **{k: round(v, 4) for k, v in stats.items()}})
+            row = {"timesteps": self.num_timesteps, "seconds": round(time.perf_counter() - self.start, 1)}
+            append_eval_row(out / "eval.csv", {**row, **{k: round(v, 4) for k, v in stats.items()}})
 
         def _on_training_start(self) -> None:
             if config.get("pretrain") is not None and self.num_timesteps == 0:  # the behaviour-cloned policy

@@ -386,6 +386,31 @@ def test_train_refuses_an_earlier_run_and_keeps_tensorboard_under_out(tmp_path, 
     assert sorted(os.listdir(tmp_path)) == ["run", "tiny.yaml"]
 
 
+def test_a_full_disk_names_train_eval_csv_and_a_row_it_tore_is_ended(tmp_path):
+    """eval.csv was appended through a buffered file: a full disk failed as a bare "[Errno 28] No space
+    left on device" (the flush names no file), and the next run's first row was glued to a torn one."""
+    log = tmp_path / "eval.csv"
+    row = dict.fromkeys(train.EVAL_COLUMNS, 0.5)
+    train.append_eval_row(log, {**row, "timesteps": 64})
+    with log.open("a") as f:
+        f.write("128,0.2")  # a row the full disk tore
+    train.append_eval_row(log, {**row, "timesteps": 192})
+    lines = log.read_text().splitlines()
+    assert lines == [
+        ",".join(train.EVAL_COLUMNS),
+        "64,0.5,0.5,0.5,0.5,0.5,0.5",
+        "128,0.2",
+        "192,0.5,0.5,0.5,0.5,0.5,0.5",
+    ]
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full here")
+    full = tmp_path / "full" / "eval.csv"
+    full.parent.mkdir()
+    full.symlink_to("/dev/full")  # every write() fails with ENOSPC, as on a full disk
+    with pytest.raises(OSError, match=f"writing {full}: No space left on device"):
+        train.append_eval_row(full, row)
+
+
 @pytest.mark.slow
 def test_train_overwrite_replaces_and_resume_continues_in_place(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
