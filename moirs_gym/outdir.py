@@ -13,7 +13,8 @@ The rule: a command writes into ``--out`` only what it owns, and deletes nothing
   renamed into place at the end: an interrupted run (or a full disk) leaves the old folder, the new
   one, or none. A staging folder left by a killed run is removed by the next run into the same ``--out``.
 - Unstaged runs (a journalled study, a training run) write into the folder itself; its manifest,
-  written when it is claimed, lists what they may write, so an interrupted run can be resumed.
+  written when it is claimed, lists what they may write, so an interrupted run can be resumed; a file
+  that appears there during the run is not replaced (:meth:`OutputClaim.check_unchanged`).
 """
 
 from __future__ import annotations
@@ -174,6 +175,7 @@ class OutputClaim:
     stage: Path | None = None
     replaces: bool = False
     _fds: list[int] = field(default_factory=list, repr=False)
+    _found: dict[str, tuple[int, int, int] | None] = field(default_factory=dict, repr=False)  # unstaged: as claimed
 
     def __enter__(self) -> OutputClaim:
         return self
@@ -198,6 +200,15 @@ class OutputClaim:
         names = [n for n in names if (folder / n).is_file() or not any(m.startswith(n + "/") for m in names)]
         record = {"tool": self.tool, "version": _version(), "written": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
         write_atomic(folder / MANIFEST, json.dumps({**record, **extra, "files": names}, indent=1) + "\n")
+
+    def check_unchanged(self, names: Iterable[str], hint: str = "") -> None:
+        """Before an unstaged run writes ``names`` in its folder: refuse (:class:`OutputError`, ``hint`` after
+        it) if one appeared or changed since the folder was claimed: a file of someone else's, not replaced."""
+        for name in names:
+            now = _identity(self.path / name)
+            if now is not None and now != self._found.get(name):
+                what = "changed" if self._found.get(name) else "appeared in it"
+                raise OutputError(f"{self.flag} {self.path}: {name} {what} during the run; not replacing it{hint}")
 
     @contextmanager
     def staged(self) -> Iterator[Path]:
@@ -257,6 +268,15 @@ class OutputClaim:
         for fd in self._fds:
             os.close(fd)
         self._fds.clear()
+
+
+def _identity(path: Path) -> tuple[int, int, int] | None:
+    """A file's inode, size and modification time (any write changes one), or None if there is none."""
+    try:
+        st = path.lstat()
+    except FileNotFoundError:
+        return None
+    return st.st_ino, st.st_size, st.st_mtime_ns
 
 
 def _copy_access(st: os.stat_result, onto: Path) -> None:
@@ -392,6 +412,7 @@ def claim_output(
                         (out / p).unlink(missing_ok=True)
             earlier = (read_manifest(out) or {"files": []})["files"] if replaces and not overwrite else []
             claim.write_manifest(files={*owns, *map(str, earlier)})  # a resume keeps what the earlier run owned
+            claim._found = {p: _identity(out / p) for p in _listing(out)}
     except OSError as e:
         claim.close()
         raise OutputError(f"{flag} {out_arg}: cannot write there ({e.strerror or e})") from None

@@ -617,6 +617,33 @@ def test_make_suite_checks_its_sizes_and_workers_before_making_any_folder(tmp_pa
     assert not (tmp_path / "a").exists()  # refused before claim_file made the folders
 
 
+def test_a_results_file_put_in_an_evaluate_out_during_the_study_is_not_replaced(tmp_path, monkeypatch, capsys):
+    """evaluate.py writes in place: its result files replaced one the user had put there meanwhile."""
+    from moirs_gym import design_run
+
+    out = tmp_path / "s"
+    random = design_run.AGENTS["random"]
+
+    def meanwhile(task, **kw):
+        (out / "results.md").write_text("my notes\n")  # the user's file, dropped in while the study runs
+        return random.run(task, **kw)
+
+    monkeypatch.setitem(design_run.AGENTS, "mine", design_run.Agent("mine", meanwhile, random.options))
+    argv = ["--agents", "mine", "--tasks", TASK, "--budget", "2", "--out", str(out)]
+    assert evaluate.main(argv) == 2
+    journal = out / "runs.partial.jsonl"
+    assert error_lines(capsys) == [
+        f"evaluate.py: error: --out {out}: results.md appeared in it during the run; not replacing it (its runs "
+        f"are kept in {journal}: move the file away and rerun the same command to finish)"
+    ]
+    assert (out / "results.md").read_text() == "my notes\n" and journal.is_file()
+    (out / "results.md").rename(tmp_path / "notes.md")  # moved away: the same command finishes from the journal
+    monkeypatch.setitem(design_run.AGENTS, "mine", design_run.Agent("mine", random.run, random.options))
+    assert evaluate.main(argv) == 0
+    assert "reusing 1 finished runs" in capsys.readouterr().err and not journal.exists()
+    assert all((out / name).is_file() for name in evaluate.RESULT_FILES)
+
+
 def test_an_earlier_run_that_cannot_be_removed_leaves_the_new_run_in_place(tmp_path, monkeypatch, capsys):
     """The new run is already in place when the earlier one's removal fails (a file it may not delete):
     not an error claiming the folder was left as it was, but a note saying where the rest is."""
