@@ -7,8 +7,9 @@ The rule: a command writes into ``--out`` only what it owns, and deletes nothing
   for a run that replaces it, ``resume`` for a study that continues it); a folder with any file the
   manifest does not list is never replaced. Everything else is a one-line :class:`OutputError`.
 - The folder (or its staging sibling) is created, written and locked before any work starts, so an
-  unwritable ``--out`` fails at once, and a second run into the same ``--out`` is refused while the
-  first runs (``flock``: a killed run's lock is released by the kernel).
+  unwritable ``--out`` fails at once (a staged run's final renames are tried then too: an append-only
+  parent, an immutable ``--out`` or a mount point), and a second run into the same ``--out`` is refused
+  while the first runs (``flock``: a killed run's lock is released by the kernel).
 - Staged runs (:meth:`OutputClaim.staged`) write into a hidden sibling ``.NAME.tmp-PID-XXXX`` that is
   renamed into place at the end: an interrupted run (or a full disk) leaves the old folder, the new
   one, or none. A staging folder left by a killed run is removed by the next run into the same ``--out``.
@@ -27,6 +28,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import sys
 import time
 import uuid
@@ -295,6 +297,51 @@ def _version() -> str:
     return __version__
 
 
+def _stage_name(out: Path) -> Path:
+    return out.parent / f".{out.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
+@contextmanager
+def _signals_held() -> Iterator[None]:
+    """Ctrl-C and SIGTERM/SIGHUP held back (delivered after) while a user's folder is briefly elsewhere."""
+    held = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
+
+
+def _check_movable(claim: OutputClaim, stage: Path, out_arg) -> None:
+    """Make the renames a staged run ends with now, so that a parent or an ``--out`` that forbids them
+    (append-only, immutable, a mount point) fails before the work, not after it: the new stage is renamed
+    within the parent (``claim.stage`` is its new path), and an existing ``--out`` away and back."""
+    out, flag, moved = claim.path, claim.flag, _stage_name(claim.path)
+    try:
+        stage.rename(moved)
+    except OSError as e:
+        raise OutputError(f"{flag} {out_arg}: cannot rename entries in {out.parent} ({e.strerror or e})") from None
+    claim.stage = moved
+    if not out.exists():
+        return
+    away = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"  # a killed run's is restored by the next run
+    with _signals_held():
+        try:
+            out.rename(away)
+        except OSError as e:
+            if os.path.ismount(out):
+                why = "is a mount point, which a run cannot rename to put its output in place; name a sub-folder"
+            else:
+                why = f"cannot be renamed ({e.strerror or e}), as a run does to put its output in place"
+            raise OutputError(f"{flag} {out_arg}: {why}") from None
+        try:
+            away.rename(out)
+        except OSError as e:
+            raise OutputError(
+                f"{flag} {out_arg}: moved to {away} to check it can be renamed, and not back ({e.strerror or e})"
+            ) from None
+
+
 def _clear_leftovers(out: Path, flag: str, out_arg) -> None:
     """Remove what killed runs into ``out`` left beside it; refuse if a run into it is still going."""
     pattern = glob.escape(out.name)
@@ -313,7 +360,8 @@ def _clear_leftovers(out: Path, flag: str, out_arg) -> None:
         os.close(fd)
     for old in out.parent.glob(f".{pattern}.old-*"):  # a run killed while replacing an earlier one
         manifest = read_manifest(old)
-        if not ours.match(old.name) or manifest is None or _foreign(old, manifest):
+        empty = old.is_dir() and not any(old.iterdir())  # an empty --out (a claim's rename check, killed)
+        if not ours.match(old.name) or (not empty and (manifest is None or _foreign(old, manifest))):
             continue
         if out.exists():
             try:
@@ -389,10 +437,11 @@ def claim_output(
             for fd in claim._fds:  # the staging folder's lock is the one that counts
                 os.close(fd)
             claim._fds.clear()
-            stage = out.parent / f".{out.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+            stage = _stage_name(out)
             stage.mkdir()
             claim.stage = stage
-            claim._fds.append(try_lock(stage / LOCK))
+            _check_movable(claim, stage, out_arg)
+            claim._fds.append(try_lock(claim.stage / LOCK))
         else:
             out.mkdir(exist_ok=True)
             if not claim._fds:

@@ -644,6 +644,42 @@ def test_a_results_file_put_in_an_evaluate_out_during_the_study_is_not_replaced(
     assert all((out / name).is_file() for name in evaluate.RESULT_FILES)
 
 
+def _chattr(flag: str, path: Path) -> None:
+    """``chattr FLAG PATH``, or skip: it needs root (CAP_LINUX_IMMUTABLE) and a file system that has it."""
+    if os.geteuid() != 0 or shutil.which("chattr") is None:
+        pytest.skip("chattr needs root")
+    done = subprocess.run(["chattr", flag, str(path)], capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"chattr {flag}: {done.stderr.strip()}")
+
+
+def test_an_out_that_cannot_be_renamed_into_place_is_refused_before_the_work(tmp_path, capsys):
+    """A staged run ends by renaming its stage to --out (and an existing --out away): an append-only parent
+    or an immutable --out refused it only then, after the work, as "writing it failed"."""
+    parent, out = tmp_path / "append-only", tmp_path / "immutable"
+    parent.mkdir()
+    out.mkdir()
+    try:
+        _chattr("+a", parent)  # entries may be added to it, not renamed or removed
+        with pytest.raises(OutputError, match=rf"--out {parent}/run: cannot rename entries in {parent} \(Operation"):
+            claim_output(parent / "run", "t")
+        _chattr("+i", out)
+        argv = ["design", "--task", TASK, "--agent", "ga", "--budget", "8", "--no-verify", "--out", str(out)]
+        assert cli_main(argv) == 2
+        assert error_lines(capsys) == [
+            f"moirs-gym: error: --out {out}: cannot be renamed (Operation not permitted), as a run does to put "
+            "its output in place"
+        ]
+    finally:
+        subprocess.run(["chattr", "-a", "-i", str(parent), str(out)], capture_output=True)
+    assert os.listdir(out) == [] and sorted(os.listdir(tmp_path)) == ["append-only", "immutable"]
+    # A run killed between the check's two renames left an empty --out under its hidden name: it comes back.
+    (tmp_path / "immutable").rename(tmp_path / ".immutable.old-0123abcd")
+    with claim_output(out, "t") as claim, claim.staged() as stage:
+        (stage / "a.txt").write_text("new")
+    assert sorted(os.listdir(tmp_path)) == ["append-only", "immutable"] and (out / "a.txt").is_file()
+
+
 def test_an_earlier_run_that_cannot_be_removed_leaves_the_new_run_in_place(tmp_path, monkeypatch, capsys):
     """The new run is already in place when the earlier one's removal fails (a file it may not delete):
     not an error claiming the folder was left as it was, but a note saying where the rest is."""
