@@ -9,7 +9,8 @@ The rule: a command writes into ``--out`` only what it owns, and deletes nothing
 - The folder (or its staging sibling) is created, written and locked before any work starts, so an
   unwritable ``--out`` fails at once (a staged run's final renames are tried then too: an append-only
   parent, an immutable ``--out`` or a mount point), and a second run into the same ``--out`` is refused
-  while the first runs (``flock``: a killed run's lock is released by the kernel).
+  while the first runs (``flock`` on the folder's lock file, or for a staged run ``.NAME.moirs-gym.lock``
+  beside it, the one claim of two runs started at once; a killed run's lock is released by the kernel).
 - Staged runs (:meth:`OutputClaim.staged`) write into a hidden sibling ``.NAME.tmp-PID-XXXX`` that is
   renamed into place at the end: an interrupted run (or a full disk) leaves the old folder, the new
   one, or none. A staging folder left by a killed run is removed by the next run into the same ``--out``.
@@ -177,6 +178,7 @@ class OutputClaim:
     stage: Path | None = None
     replaces: bool = False
     _fds: list[int] = field(default_factory=list, repr=False)
+    _lock: Path | None = field(default=None, repr=False)  # the lock file it holds and removes when released
     _found: dict[str, tuple[int, int, int] | None] = field(default_factory=dict, repr=False)  # unstaged: as claimed
 
     def __enter__(self) -> OutputClaim:
@@ -189,8 +191,21 @@ class OutputClaim:
         """Release the claim: an unused staging folder is removed, the lock is released."""
         if self.stage is not None and self.stage.exists():
             shutil.rmtree(self.stage, ignore_errors=True)
-        if self._fds and self.stage is None:
-            (self.path / LOCK).unlink(missing_ok=True)  # while still holding it: see files.try_lock
+        self._release()
+
+    def _hold(self, lock: Path, out_arg) -> None:
+        """Take ``lock`` (the claim of the folder; removed when released), or refuse: another run holds it."""
+        fd = try_lock(lock)
+        if fd is None:
+            raise OutputError(f"{self.flag} {out_arg}: another run is writing it now")
+        self._fds.append(fd)
+        self._lock = lock
+
+    def _release(self) -> None:
+        if self._lock is not None and self._fds:
+            with contextlib.suppress(OSError):  # a folder whose entries cannot be removed (append-only) keeps it
+                self._lock.unlink(missing_ok=True)  # while still holding it: see files.try_lock
+        self._lock = None
         for fd in self._fds:
             os.close(fd)
         self._fds.clear()
@@ -267,9 +282,7 @@ class OutputClaim:
         (out / LOCK).unlink(missing_ok=True)
         if access is not None:
             _copy_access(access, out)
-        for fd in self._fds:
-            os.close(fd)
-        self._fds.clear()
+        self._release()
 
 
 def _identity(path: Path) -> tuple[int, int, int] | None:
@@ -429,14 +442,14 @@ def claim_output(
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         if (out / LOCK).exists():  # an unstaged run writing the folder itself
-            fd = try_lock(out / LOCK)
-            if fd is None:
-                raise OutputError(f"{flag} {out_arg}: another run is writing it now")
-            claim._fds.append(fd)
+            claim._hold(out / LOCK, out_arg)
         if staged:
-            for fd in claim._fds:  # the staging folder's lock is the one that counts
+            for fd in claim._fds:  # only checked that no unstaged run writes the folder itself
                 os.close(fd)
             claim._fds.clear()
+            claim._lock = None
+            # The one claim of a staged --out: two runs started at once both saw no stage of the other's.
+            claim._hold(out.parent / f".{out.name}{LOCK}", out_arg)
             stage = _stage_name(out)
             stage.mkdir()
             claim.stage = stage
@@ -444,11 +457,8 @@ def claim_output(
             claim._fds.append(try_lock(claim.stage / LOCK))
         else:
             out.mkdir(exist_ok=True)
-            if not claim._fds:
-                fd = try_lock(out / LOCK)
-                if fd is None:
-                    raise OutputError(f"{flag} {out_arg}: another run is writing it now")
-                claim._fds.append(fd)
+            if claim._lock is None:
+                claim._hold(out / LOCK, out_arg)
             if replaces and overwrite:
                 for child in out.iterdir():
                     if child.name != LOCK:

@@ -680,6 +680,45 @@ def test_an_out_that_cannot_be_renamed_into_place_is_refused_before_the_work(tmp
     assert sorted(os.listdir(tmp_path)) == ["append-only", "immutable"] and (out / "a.txt").is_file()
 
 
+TRIALS = 8  # unfixed, both claimed the folder in about one trial in five
+# A staged run into argv[2] started at the instant argv[1]: two of these race for one --out.
+RACER = """
+import sys, time
+from moirs_gym.outdir import OutputError, claim_output
+at, out, me = float(sys.argv[1]), sys.argv[2], sys.argv[3]
+time.sleep(max(at - time.time() - 0.01, 0))
+while time.time() < at:  # both at once, to the microsecond
+    pass
+try:
+    with claim_output(out, "t") as claim, claim.staged() as stage:
+        (stage / "who.txt").write_text(me)
+        time.sleep(0.2)  # the other claims it meanwhile
+except OutputError as e:
+    print(e)
+    sys.exit(2)
+"""
+
+
+def test_two_runs_started_at_the_same_instant_into_one_out_one_refuses_at_once(tmp_path):
+    """Both runs looked for the other's staging folder before either had made one: both ran, and the one
+    that finished second said files "appeared in it during the run" (or lost its outputs on a rename)."""
+    for trial in range(TRIALS):
+        out = tmp_path / f"run{trial}"
+        at = str(time.time() + 0.5)  # after both have started and imported
+        racers = [
+            subprocess.Popen(
+                [sys.executable, "-c", RACER, at, str(out), me], env=ENV, stdout=subprocess.PIPE, text=True
+            )
+            for me in "ab"
+        ]
+        said = [r.communicate(timeout=60)[0] for r in racers]
+        codes = [r.returncode for r in racers]
+        assert sorted(codes) == [0, 2], (trial, said)
+        assert "another run is" in said[codes.index(2)] or "holds an earlier t run" in said[codes.index(2)], said
+        assert (out / "who.txt").read_text() == "ab"[codes.index(0)]
+    assert sorted(os.listdir(tmp_path)) == sorted(f"run{i}" for i in range(TRIALS))  # nothing kept beside, no lock
+
+
 def test_an_earlier_run_that_cannot_be_removed_leaves_the_new_run_in_place(tmp_path, monkeypatch, capsys):
     """The new run is already in place when the earlier one's removal fails (a file it may not delete):
     not an error claiming the folder was left as it was, but a note saying where the rest is."""
