@@ -70,7 +70,7 @@ from moirs_gym.errors import (
     raise_if_interrupted,
     run_main,
 )
-from moirs_gym.files import append_lines, write_atomic
+from moirs_gym.files import append_lines, read_csv_rows, write_atomic
 from moirs_gym.jit import warm_up
 from moirs_gym.outdir import LOCK, MANIFEST, claim_output, out_path
 from moirs_gym.workers import quiet_env_workers
@@ -398,8 +398,7 @@ def resume_eval_log(path: Path, steps: int) -> float:
     so the continued log counts the run's seconds, not the session's."""
     if not path.exists():
         return 0.0
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = read_csv_rows(path)
     kept = [r for r in rows if int(r["timesteps"]) <= steps]
     if len(kept) < len(rows):
         buf = io.StringIO()
@@ -537,8 +536,7 @@ def plot_learning_curve(csv_path: Path, png_path: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    with open(csv_path) as f:
-        rows = list(csv.DictReader(f))
+    rows = read_csv_rows(csv_path)
     if not rows:
         return
     steps = [int(r["timesteps"]) for r in rows]

@@ -1,12 +1,14 @@
 """File-system helpers: the one atomic writer, journals, strict JSON, ``flock`` locks, private scratch folders.
 
 Every result file of the package and its scripts goes through :func:`write_atomic`, every journal of
-finished runs through :func:`append_lines` (both name the file a full disk failed to write); every
+finished runs and every CSV log through :func:`append_lines` (both name the file a full disk failed to
+write; :func:`read_journal_lines` and :func:`read_csv_rows` skip a line it tore); every
 temporary folder (a URDF for PyBullet to load) through :func:`scratch_dir`, so none outlives a killed process.
 """
 
 from __future__ import annotations
 
+import csv
 import fcntl
 import json
 import math
@@ -100,6 +102,12 @@ def read_journal_lines(path: str | Path) -> list[Any]:
             except ValueError:
                 continue
     return rows
+
+
+def read_csv_rows(path: str | Path) -> list[dict[str, str]]:
+    """The rows of a CSV log (appended row by row) that hold every column: a torn row is skipped."""
+    with open(path, newline="") as f:
+        return [r for r in csv.DictReader(f) if None not in r and None not in r.values()]
 
 
 def _finite(obj: Any) -> Any:

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from moirs_gym.errors import InputError, run_main  # noqa: E402
-from moirs_gym.files import write_atomic  # noqa: E402
+from moirs_gym.files import read_csv_rows, write_atomic  # noqa: E402
 from moirs_gym.outdir import claim_output, out_path  # noqa: E402
 
 PROG = "seed_curves.py"
@@ -34,8 +34,7 @@ def read_curve(run: Path, column: str) -> dict[int, float]:
     path = run / "eval.csv"
     if not path.is_file():
         raise InputError(f"{run}: no eval.csv (not a train.py run folder?)")
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = read_csv_rows(path)
     if rows and column not in rows[0]:
         raise InputError(f"{path}: no column {column!r}; it has {', '.join(rows[0])}")
     return {int(r["timesteps"]): float(r[column]) for r in rows if r[column] not in ("", "nan")}

@@ -411,6 +411,24 @@ def test_a_full_disk_names_train_eval_csv_and_a_row_it_tore_is_ended(tmp_path):
         train.append_eval_row(full, row)
 
 
+def test_a_row_a_full_disk_tore_in_eval_csv_is_skipped_by_its_readers(tmp_path):
+    """A resumed run's resume_eval_log, the end-of-run plot and seed_curves.py failed on it (float(None))."""
+    import seed_curves
+
+    run = tmp_path / "run"
+    run.mkdir()
+    log = run / "eval.csv"
+    row = dict.fromkeys(train.EVAL_COLUMNS, 0.5)
+    train.append_eval_row(log, {**row, "timesteps": 64, "seconds": 3.0})
+    with log.open("a") as f:
+        f.write("128,0.2")  # the run stopped here: a full disk
+    train.append_eval_row(log, {**row, "timesteps": 192, "seconds": 9.0})  # a resumed run's next row
+    assert train.resume_eval_log(log, 192) == 9.0  # resumed at step 192: every row kept
+    train.plot_learning_curve(log, run / "learning_curve.png", "t")
+    assert Image.open(run / "learning_curve.png").size[0] > 0
+    assert seed_curves.read_curve(run, "mean_reward") == {64: 0.5, 192: 0.5}
+
+
 @pytest.mark.slow
 def test_train_overwrite_replaces_and_resume_continues_in_place(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
