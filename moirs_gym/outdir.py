@@ -193,7 +193,7 @@ class OutputClaim:
             shutil.rmtree(self.stage, ignore_errors=True)
         self._release()
 
-    def _hold(self, lock: Path, out_arg) -> None:
+    def _hold(self, lock: Path, out_arg: str | Path) -> None:
         """Take ``lock`` (the claim of the folder; removed when released), or refuse: another run holds it."""
         fd = try_lock(lock)
         if fd is None:
@@ -325,7 +325,7 @@ def _signals_held() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
 
-def _check_movable(claim: OutputClaim, stage: Path, out_arg) -> None:
+def _check_movable(claim: OutputClaim, stage: Path, out_arg: str | Path) -> None:
     """Make the renames a staged run ends with now, so that a parent or an ``--out`` that forbids them
     (append-only, immutable, a mount point) fails before the work, not after it: the new stage is renamed
     within the parent (``claim.stage`` is its new path), and an existing ``--out`` away and back."""
