@@ -11,7 +11,7 @@ import numpy as np
 
 from moirs_gym.errors import InputError
 from moirs_gym.library import Library, load_library
-from moirs_gym.limits import is_int
+from moirs_gym.limits import is_int, shown
 
 
 class DesignError(InputError):
@@ -79,29 +79,40 @@ class Gene:
 _GENE_RE = re.compile(r"^(?P<v>[A-Za-z]+)(?P<u>[0-9]+)(?:\((?P<args>[^()]*)\))?$")
 _TWIST_RE = re.compile(r"[+-]?[0-9]+")
 _LINK_RE = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
+# int() refuses more than 4300 digits (leading zeros count); no unit or twist of the library has 10.
+_MAX_DIGITS = 9
+
+
+def _number(digits: str, what: str, token: str, index: int) -> int:
+    sign, magnitude = digits[0] if digits[0] in "+-" else "", digits.lstrip("+-").lstrip("0") or "0"
+    if len(magnitude) > _MAX_DIGITS:
+        raise DesignError(
+            what, f"{what} {shown(digits)} of {shown(token)}: more than {_MAX_DIGITS} digits, not in the library", index
+        )
+    return int(sign + magnitude)
 
 
 def _parse_gene(token: str, index: int) -> Gene:
     m = _GENE_RE.match(token.strip())
     if not m:
-        raise DesignError("syntax", f"cannot read {token!r}; expected e.g. H1, H4(-45,S2), L3(S1)", index)
+        raise DesignError("syntax", f"cannot read {shown(token)}; expected e.g. H1, H4(-45,S2), L3(S1)", index)
     args = [] if m["args"] is None else [a.strip() for a in m["args"].split(",")]
     if args == [""]:
         raise DesignError(
-            "syntax", f"empty brackets in {token!r}; leave them out when there is no twist or link", index
+            "syntax", f"empty brackets in {shown(token)}; leave them out when there is no twist or link", index
         )
     twist, link, seen_twist = 0, None, False
     for arg in args:
         if not arg:
-            raise DesignError("syntax", f"empty argument in {token!r} (a stray comma?)", index)
+            raise DesignError("syntax", f"empty argument in {shown(token)} (a stray comma?)", index)
         if not seen_twist and _TWIST_RE.fullmatch(arg):
-            twist, seen_twist = int(arg), True
+            twist, seen_twist = _number(arg, "twist", token, index), True
         elif link is None and _LINK_RE.fullmatch(arg):
             link = arg.upper()
         else:
             ascii_only = "" if arg.isascii() else " (the notation is ASCII: digits 0-9)"
-            raise DesignError("syntax", f"cannot read argument {arg!r} of {token!r}{ascii_only}", index)
-    return Gene(variant=m["v"].upper(), unit=int(m["u"]), twist=twist, link=link)
+            raise DesignError("syntax", f"cannot read argument {shown(arg)} of {shown(token)}{ascii_only}", index)
+    return Gene(variant=m["v"].upper(), unit=_number(m["u"], "unit", token, index), twist=twist, link=link)
 
 
 def _whole(c: object) -> bool:
@@ -142,7 +153,7 @@ class Design:
     def parse(cls, text: str, validate: bool = True, conventional_only: bool = False) -> Design:
         """Read the paper's notation extended with links, e.g. ``H1-H4(-45,S2)-H3(45,C2)``."""
         if not isinstance(text, str) or not text.strip():
-            raise DesignError("syntax", f"empty composition {text!r}")
+            raise DesignError("syntax", f"empty composition {shown(text)}")
         # Split on the dashes between modules, not on the minus sign of a twist inside brackets.
         tokens, depth, current = [], 0, ""
         for ch in text.strip():
@@ -235,7 +246,8 @@ def check_gene(
     lib = library or load_library()
     rules, index = lib.rules, len(prefix) + 1
     if gene.variant not in lib.variants:
-        raise DesignError("variant", f"unknown variant {gene.variant!r}; expected one of {sorted(lib.variants)}", index)
+        expected = sorted(lib.variants)
+        raise DesignError("variant", f"unknown variant {shown(gene.variant)}; expected one of {expected}", index)
     if gene.unit not in lib.units:
         raise DesignError("unit", f"unit {gene.unit} not in {sorted(lib.units)}", index)
     if gene.twist not in lib.twist_angles_deg:
@@ -246,9 +258,9 @@ def check_gene(
     if unit.has_link and gene.link is None:
         raise DesignError("link", f"unit {gene.unit} carries a link; give one of {list(lib.links)}", index)
     if not unit.has_link and gene.link is not None:
-        raise DesignError("link", f"unit {gene.unit} carries no link, got {gene.link!r}", index)
+        raise DesignError("link", f"unit {gene.unit} carries no link, got {shown(gene.link)}", index)
     if gene.link is not None and gene.link not in lib.links:
-        raise DesignError("link", f"unknown link {gene.link!r}; expected one of {list(lib.links)}", index)
+        raise DesignError("link", f"unknown link {shown(gene.link)}; expected one of {list(lib.links)}", index)
     if index > rules.dof_max:
         raise DesignError("dof", f"more than {rules.dof_max} modules", index)
     if index == 1 and gene.variant != rules.first_variant:

@@ -81,6 +81,30 @@ def test_notation_is_ascii_and_has_no_empty_arguments(text: str, message: str):
     assert err.value.rule == "syntax"
 
 
+@pytest.mark.parametrize(
+    ("text", "rule", "parsed"),
+    [
+        # int() raised ValueError past 4300 digits (a traceback from every command), leading zeros too
+        ("H1-H2(" + "0" * 5000 + ")", None, "H1-H2"),
+        ("H1-H2(-" + "0" * 5000 + "45)", None, "H1-H2(-45)"),
+        ("H1-H2(" + "1" * 5000 + ")", "twist", None),
+        ("H" + "1" * 5000 + "-H2", "unit", None),
+        ("H1-H2-L" + "x" * 5000, "syntax", None),  # quoted whole before: a 5000-character error line
+        ("H1-H2-" + "X" * 5000 + "1", "variant", None),
+        ("H1-H2(S" + "1" * 5000 + ")", "link", None),
+    ],
+    ids=["zeros", "zeros-45", "twist", "unit", "syntax", "variant", "link"],
+)
+def test_a_very_long_module_is_read_or_refused_in_a_short_line(text: str, rule: str | None, parsed: str | None):
+    if parsed is not None:
+        assert Design.parse(text).format() == parsed
+        return
+    with pytest.raises(DesignError) as err:
+        Design.parse(text)
+    assert err.value.rule == rule
+    assert len(str(err.value)) < 300, str(err.value)
+
+
 def test_too_few_modules_is_said_in_good_english():
     with pytest.raises(DesignError, match=r"^1 module; DoF must be in 2\.\.6 \[rule: dof\]$"):
         Design.parse("H1")
