@@ -132,7 +132,11 @@ def run_main(prog: str, body: Callable[[], int], interrupted_line: str | Callabl
     # SIGTERM (kill, a job scheduler, a container stopping) as Ctrl-C: staged outputs cleaned up, one line.
     previous_term = signal.signal(signal.SIGTERM, _on_ctrl_c) if main else None
     try:
-        return body()
+        status = body()
+        if interrupted() and status != EXIT_INTERRUPTED:  # a library swallowed the Ctrl-C and the body went on
+            print(said(), file=sys.stderr)
+            return EXIT_INTERRUPTED
+        return status
     except InputError as e:
         print(f"{prog}: error: {one_line(e)}", file=sys.stderr)
         return EXIT_INPUT

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from moirs_gym.errors import raise_if_interrupted
 from moirs_gym.library import Library, load_library
 
 
@@ -82,10 +83,20 @@ def part_mass(part: str, variant: str | None = None, library: Library | None = N
     return lib.links[part].mass
 
 
-def primitive_mesh(p: Primitive):
-    """A trimesh mesh of one primitive, placed in its part frame."""
+def import_trimesh():
+    """trimesh, imported on first use (it is slow to import).
+
+    Its import guards catch BaseException, so a Ctrl-C that lands in its import is swallowed: stop here.
+    """
     import trimesh
 
+    raise_if_interrupted()
+    return trimesh
+
+
+def primitive_mesh(p: Primitive):
+    """A trimesh mesh of one primitive, placed in its part frame."""
+    trimesh = import_trimesh()
     if p.kind == "box":
         mesh = trimesh.creation.box(extents=p.size)
     else:
@@ -97,8 +108,7 @@ def primitive_mesh(p: Primitive):
 @functools.cache
 def part_mesh(part: str):
     """The part's solid as one watertight trimesh mesh (the union of its primitives)."""
-    import trimesh
-
+    trimesh = import_trimesh()
     meshes = [primitive_mesh(p) for p in part_primitives(part)]
     return meshes[0] if len(meshes) == 1 else trimesh.boolean.union(meshes)
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from moirs_gym.geometry import import_trimesh
 from moirs_gym.limits import shown
 from moirs_gym.task import TaskError
 
@@ -73,8 +74,7 @@ def read_mesh(path: str | Path, where: str) -> Mesh:
     digest = hashlib.sha256(data).hexdigest()
     if digest in _CACHE:
         return _CACHE[digest]
-    import trimesh
-
+    trimesh = import_trimesh()
     # Unprocessed first: processing drops the triangles of a NaN vertex (then "no triangles" misleads) and
     # warns of huge ones on stderr; the file's own numbers are checked, then it is processed.
     with warnings.catch_warnings():
@@ -131,8 +131,7 @@ def surface_distance(mesh: Mesh, point: np.ndarray, scale: np.ndarray, within: f
     near = np.all((triangles.min(axis=1) - within <= point) & (point <= triangles.max(axis=1) + within), axis=1)
     if not near.any():
         return within
-    import trimesh
-
+    trimesh = import_trimesh()
     closest = trimesh.triangles.closest_point(triangles[near], np.broadcast_to(point, (int(near.sum()), 3)))
     return min(float(np.linalg.norm(closest - point, axis=1).min()), within)
 

@@ -38,7 +38,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from moirs_gym.errors import InputError
+from moirs_gym.errors import InputError, raise_if_interrupted
 from moirs_gym.files import try_lock, write_atomic
 
 MANIFEST = ".moirs-gym.json"
@@ -238,6 +238,7 @@ class OutputClaim:
             raise RuntimeError(f"{self.path} was claimed unstaged")
         try:
             yield self.stage
+            raise_if_interrupted()  # a Ctrl-C a library swallowed: the folder stays as it was all the same
             self.write_manifest(folder=self.stage)
             self._move_into_place()
         except OSError as e:

@@ -51,6 +51,43 @@ def test_a_ctrl_c_a_library_swallows_still_stops_the_design(tmp_path: Path, monk
     assert not interrupted()  # forgotten once the command returns: later runs in this process go on
 
 
+@pytest.mark.parametrize("command", ["verify", "evaluate"])
+def test_a_ctrl_c_a_library_swallows_stops_verify_and_evaluate(tmp_path: Path, monkeypatch, capsys, command: str):
+    """Before, only design and train looked for a swallowed Ctrl-C: verify wrote its --out folder and
+    evaluate printed its report, both exiting 0 (`timeout -s INT 1 moirs-gym verify ...` landed in trimesh's
+    import, whose guard swallowed it)."""
+    from moirs_gym import cli
+
+    calls = _swallow_ctrl_c_at_first_evaluation(monkeypatch)
+    out = tmp_path / "out"
+    args = [command, "H1-H2(45)-L3(45,S1)", "--task", "case-II-A"]
+    code = cli.main([*args, "--out", str(out)] if command == "verify" else args)
+    captured = capsys.readouterr()
+    assert calls and code == 130, captured.err[-2000:]
+    assert captured.err.strip().endswith("moirs-gym: interrupted") and "Traceback" not in captured.err
+    assert not out.exists() and not list(tmp_path.iterdir())  # no folder, no staging folder left
+
+
+def test_a_ctrl_c_swallowed_by_trimesh_import_stops_at_the_import(capsys):
+    """trimesh is imported on first use, inside a command's body: a Ctrl-C its import guards swallow
+    stops the command there, before it writes anything."""
+    from moirs_gym.errors import run_main
+    from moirs_gym.geometry import import_trimesh
+
+    went_on: list = []
+
+    def body() -> int:
+        with contextlib.suppress(BaseException):  # trimesh's import guard
+            signal.raise_signal(signal.SIGINT)
+        import_trimesh()
+        went_on.append(1)
+        return 0
+
+    assert run_main("prog", body) == 130
+    assert not went_on
+    assert capsys.readouterr().err == "prog: interrupted\n"
+
+
 def test_a_client_that_never_connected_is_deleted_without_a_message():
     """Ctrl-C inside BulletClient.__init__ left one without _client; pybullet_utils' __del__ then printed an
     AttributeError after the command's "interrupted" line."""
