@@ -9,6 +9,7 @@ against the caps of :mod:`moirs_gym.limits` before any work (README "Limits").
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Callable, Sequence
 from contextlib import nullcontext
@@ -18,6 +19,7 @@ from moirs_gym import limits
 from moirs_gym.design import Design
 from moirs_gym.distributions import DistributionError, load_any_task
 from moirs_gym.errors import InputError, interrupted, run_main
+from moirs_gym.library import load_library
 from moirs_gym.outdir import OutputClaim, claim_file, claim_output, out_path
 from moirs_gym.task import TaskError, blocked_base, unreachable_tsl
 
@@ -52,6 +54,8 @@ def _joint_angles(text: str) -> list[float]:
             f"--q {limits.shown(text)}: expected comma-separated finite joint angles in radians, e.g. 0,0.5,-1.2"
         ) from None
 
+
+_Q_ROUNDING = 0.01  # rad: --q may round a limit of pi (3.142)
 
 _OVERWRITE_HELP = "replace --out when it holds an earlier run of this command (never files it did not write)"
 
@@ -97,7 +101,8 @@ def _args_render(p: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="Q1,Q2,...",
-        help="joint angles in radians (write --q=-0.5,1,0 when the first is negative); repeat to overlay poses "
+        help="joint angles in radians, within the joints' limits of ±pi (write --q=-0.5,1,0 when the first is "
+        "negative); repeat to overlay poses "
         "(default: with --task, the evaluator's solution at each TSL, as design's render.png; without, all zero)",
     )
     p.add_argument(
@@ -124,10 +129,18 @@ def cmd_render(args: argparse.Namespace) -> int:
     # As evaluate and verify read it: a conventional-only cell's rules hold for the arm drawn in it.
     design = Design.parse(args.composition, conventional_only=task is not None and task.conventional_only)
     qs = [_joint_angles(q) for q in args.q]
+    limit = load_library().joint_limit
     for q in qs:
         if len(q) != design.dof:
             raise CLIError(
                 f"--q {limits.shown(','.join(map(str, q)))}: {design.format()} has {design.dof} joints, not {len(q)}"
+            )
+        # Past the joints' limits is no pose of the arm, and usually degrees given for radians (a rounded pi passes).
+        beyond = next((i for i, v in enumerate(q) if abs(v) > limit + _Q_ROUNDING), None)
+        if beyond is not None:
+            raise CLIError(
+                f"--q {limits.shown(','.join(map(str, q)))}: joint {beyond + 1} at {q[beyond]:g} rad is beyond "
+                f"its limit of ±{limit:.5f} rad (±{math.degrees(limit):g}°); --q takes radians"
             )
     out = claim_file(args.out, overwrite=args.overwrite, suffixes=tuple(IMAGE_FORMATS))
     if not qs and task is not None:  # where the arm stands at each TSL (its best attempt where it misses)

@@ -92,6 +92,18 @@ def test_bad_input_is_one_error_line_and_exit_2(argv, tmp_path, capsys):
     assert len(_error_lines(capsys)) == 1
 
 
+def test_render_refuses_joint_angles_in_degrees(tmp_path, capsys):
+    """--q takes radians; 90,45 (degrees) was drawn as 90 rad and 45 rad wrapped, a wrong picture without a word."""
+    out = tmp_path / "x.png"
+    assert main(["render", "H1-H2", "--q", "90,45", "--out", str(out)]) == 2
+    assert _error_lines(capsys) == [
+        "moirs-gym: error: --q '90.0,45.0': joint 1 at 90 rad is beyond its limit of ±3.14159 rad (±180°); "
+        "--q takes radians"
+    ]
+    assert not out.exists()
+    assert main(["render", "H1-H2", "--q=-3.1416,3.1416", "--out", str(out)]) == 0  # pi, rounded
+
+
 def test_bad_ros_package_name_names_the_flag(tmp_path, capsys):
     assert main(["urdf", "H1-H2", "--out", str(tmp_path / "o"), "--ros-package", "MyRobot"]) == 2
     assert _error_lines(capsys) == [
