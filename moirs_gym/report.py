@@ -240,14 +240,19 @@ def infeasible_markdown(
         f"No design the run evaluated reaches every TSL without collision and within its actuators' torques. "
         f"Its best design, `{e.composition}` ({e.dof} DoF), fails {failing_tsls(e)}.",
         "",
-        "| TSL | position [m] | mode | reached | position error [m] | angle error [°] | clearance [m] | torque ok |",
-        "|---:|---|---|---|---:|---:|---:|---|",
+        f"| TSL | position [m] | mode | reached | position error [m] | angle error [°] | clearance [mm] "
+        f"(δ = {task.safety_margin * 1000:g}) | collision-free | torque ok |",
+        "|---:|---|---|---|---:|---:|---:|---|---|",
     ]
+    yes_no = {True: "yes", False: "no"}
     for t, r in zip(task.tsls, e.tsls, strict=True):
         where = ", ".join(f"{x:.3f}" for x in t.position)
+        # In mm to 0.1: a clearance of 9.8 mm against a margin of 10 read "0.010" in metres, as a clear one does;
+        # distances are measured up to the cap only.
+        clearance = f"{'≥ ' if r.min_distance >= e.distance_cap else ''}{r.min_distance * 1000:.1f}"
         lines.append(
-            f"| {r.index + 1} | {where} | {t.mode} | {'yes' if r.reached else 'no'} | {r.position_error:.3f} | "
-            f"{r.angle_error_deg:.1f} | {r.min_distance:.3f} | {'yes' if r.within_torque else 'no'} |"
+            f"| {r.index + 1} | {where} | {t.mode} | {yes_no[r.reached]} | {r.position_error:.3f} | "
+            f"{r.angle_error_deg:.1f} | {clearance} | {yes_no[r.collision_free]} | {yes_no[r.within_torque]} |"
         )
     lines += [
         "",

@@ -11,8 +11,15 @@ import pytest
 from moirs_gym.evaluator import evaluate
 from moirs_gym.kinematics import forward
 from moirs_gym.planning import verify
-from moirs_gym.report import front_markdown, plan_summary, report_markdown, torque_figure, torque_plot
-from moirs_gym.task import TSL, Task
+from moirs_gym.report import (
+    front_markdown,
+    infeasible_markdown,
+    plan_summary,
+    report_markdown,
+    torque_figure,
+    torque_plot,
+)
+from moirs_gym.task import TSL, Obstacle, Task
 from moirs_gym.urdf import as_chain
 
 ARM = "H1-H2(45)-L3(45,S1)"
@@ -151,3 +158,20 @@ def test_a_failed_verification_s_report_lists_only_what_was_done():
     assert "timed time-optimally" not in text and "PyBullet's inverse dynamics" not in text
     row = next(line for line in text.splitlines() if line.startswith("| 1 | TSL 1"))
     assert row.endswith("| – | 0 | 0 | – | – |"), row
+
+
+def test_the_no_feasible_design_report_tells_a_collision_from_a_clear_tsl():
+    """Its clearances were printed in metres to 3 decimals: 9.8 mm against a margin of 10 mm (a collision)
+    read "0.010", as a clear TSL's does, and the table had no collision column."""
+    table = Obstacle("box", (0.45, 0.0, 0.15), size=(0.3, 0.8, 0.3))
+    tsls = (TSL((0.35, 0.15, 0.45)), TSL((0.3, -0.25, 0.4), (180.0, 0.0, 0.0), "axis"), TSL((0.05, 0.4, 0.55)))
+    task = Task(name="near", tsls=(*tsls, TSL((1.5, 1.0, 1.2))), obstacles=(table,), base_position=(0.0, 0.0, 0.2))
+    e = evaluate("H4(15,S2)-H1(15)-H3(60,S1)-L4(75,C1)-L1(30)-L4(15,C2)", task)
+    rows = {line.split(" | ")[0]: line.split(" | ") for line in infeasible_markdown(e, task).splitlines()}
+    assert "clearance [mm] (δ = 10)" in rows["| TSL"] and "collision-free" in rows["| TSL"]
+    for t in e.tsls:
+        cells = rows[f"| {t.index + 1}"]
+        mm = f"{t.min_distance * 1000:.1f}"
+        assert cells[6] == (f"≥ {mm}" if t.min_distance >= e.distance_cap else mm)
+        assert cells[7] == ("yes" if t.collision_free else "no")
+    assert any(not t.collision_free and t.min_distance > 0.0095 for t in e.tsls)  # the case "0.010" hid
