@@ -509,6 +509,12 @@ def task_from_dict(d: Any, base_dir: str | Path | None = None) -> Task:
         raise TaskError(
             "header", "this is a CoBRA/Timor task file; convert it with `moirs-gym task import FILE --out CELL.yaml`"
         )
+    if isinstance(d, dict) and {"composition", "task"} <= set(d):  # design.json, path.json, evaluate --json
+        raise TaskError(
+            "composition",
+            f"this is a result of moirs-gym for the task {shown(d['task'])}, not a task file; "
+            "pass the task file it was made for",
+        )
     _check_keys(d, TOP_KEYS, "", {"name", "tsls"})
     name = _check_name(d["name"])
     description = d.get("description", "")

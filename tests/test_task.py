@@ -184,6 +184,16 @@ def test_a_file_not_in_utf8_names_the_byte(tmp_path: Path):
         load_task(p)
 
 
+def test_a_result_of_moirs_gym_given_as_the_task_says_so(tmp_path: Path):
+    """A design.json, path.json or `evaluate --json` output passed as --task was 'composition: unknown key'."""
+    from moirs_gym.evaluator import evaluate
+
+    result = tmp_path / "design.json"
+    result.write_text(json.dumps(evaluate("H1-H2(45)-L3(45,S1)", "case-II-A").to_dict()))
+    with pytest.raises(TaskError, match=r"^composition: this is a result of moirs-gym for the task 'case-II-A', not a"):
+        load_task(result)
+
+
 def test_unknown_non_string_key(tmp_path: Path):
     p = tmp_path / "keys.yaml"
     p.write_text("name: t\ntsls: [{position: [0, 0, 1]}]\n1: x\nzz: y\n")
