@@ -447,10 +447,12 @@ def _retry(
     reason adds.
     """
     pairs = _pairs(len(starts), len(goals), limit)
+    ends = "its ends" if k == 0 else "its goal"  # later segments start where the path arrived
+    s_pairs, each = "s" * (len(pairs) != 1), f"{checks} check{'s' * (checks != 1)} each"
     if say is not None and pairs:
         say(
             f"moirs-gym: {planner.chain.name}: no path on segment {k + 1} between the evaluator's IK solutions; "
-            f"trying up to {len(pairs)} pairs of other IK solutions at its ends ({checks} checks each) ..."
+            f"trying up to {len(pairs)} pair{s_pairs} of other IK solutions at {ends} ({each}) ..."
         )
     stopped = 0
     for a, b in pairs:
@@ -461,22 +463,15 @@ def _retry(
             return attempt, (a, b), ""
         stopped += attempt.status.startswith(NOT_PLANNED_IN_TIME)
         seg.attempts, seg.checks_all_attempts = attempt.attempts, attempt.checks_all_attempts
-    ends = "its ends" if k == 0 else "its goal"
     if not pairs:
-        return (
-            seg,
-            None,
-            (
-                f", and {ends} {'have' if k == 0 else 'has'} no other valid IK solutions"
-                + ("" if k == 0 else " (it starts where the path arrived)")
-            ),
-        )
-    notes = [f"{checks} check{'s' * (checks != 1)} each"]
+        tail = f", and {ends} {'have' if k == 0 else 'has'} no other valid IK solutions"
+        return seg, None, tail + ("" if k == 0 else " (it starts where the path arrived)")
+    notes = [each]
     if k:
         notes.append("it starts where the path arrived")
     if stopped:
         notes.append(f"{stopped} of them {NOT_PLANNED_IN_TIME}, which says nothing of a path")
-    return seg, None, f", nor between {len(pairs)} other pairs of IK solutions at {ends} ({'; '.join(notes)})"
+    return seg, None, f", nor between {len(pairs)} other pair{s_pairs} of IK solutions at {ends} ({'; '.join(notes)})"
 
 
 def _check_solves(evaluation: Evaluation, chain: Chain, task: Task) -> None:

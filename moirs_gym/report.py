@@ -115,7 +115,8 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
     ]
     if s.get("alternatives") and result.segments:
         lines.append(
-            f"- a segment without a path between the evaluator's solutions: up to {s['alternatives']} pairs of other "
+            f"- a segment without a path between the evaluator's solutions: up to {s['alternatives']} "
+            f"pair{'s' * (s['alternatives'] != 1)} of other "
             "valid IK solutions at its ends (converged, collision-free, within τ_nom; the first segment's start "
             f"too, later ones start where the path arrived), {s['alternative_checks']} checks each, the first "
             "pair joined kept;"

@@ -289,6 +289,18 @@ def test_a_segment_the_evaluator_s_solutions_cannot_join_is_planned_between_othe
     assert "trying up to" not in alone["stderr"]
 
 
+def test_one_other_pair_and_one_check_are_said_in_the_singular():
+    """The retry's line and the reason said "up to 1 pairs" and "(1 checks each)"."""
+    said: list[str] = []
+    result = verify("H1-H2(45)-L3(45,S1)", "case-II-A", planning_checks=2, alternatives=1, say=said.append)
+    assert not result.success
+    assert said == [
+        "moirs-gym: H1-H2(45)-L3(45,S1): no path on segment 1 between the evaluator's IK solutions; "
+        "trying up to 1 pair of other IK solutions at its ends (1 check each) ..."
+    ]
+    assert result.reason.endswith(", nor between 1 other pair of IK solutions at its ends (1 check each)")
+
+
 def test_a_tsl_the_task_repeats_keeps_one_solution_when_others_are_tried():
     """A cycle's home (TSL 1 again at the end) must end the path where it began: the retry over other IK
     solutions moved only one visit's solution (the start of the first segment, or the last goal)."""
