@@ -133,7 +133,8 @@ def run_main(prog: str, body: Callable[[], int], interrupted_line: str | Callabl
     previous_term = signal.signal(signal.SIGTERM, _on_ctrl_c) if main else None
     try:
         status = body()
-        if interrupted() and status != EXIT_INTERRUPTED:  # a library swallowed the Ctrl-C and the body went on
+        # A library swallowed the Ctrl-C and the body went on (one that said why it stopped keeps its status).
+        if interrupted() and status not in (EXIT_INTERRUPTED, EXIT_INPUT):
             print(said(), file=sys.stderr)
             return EXIT_INTERRUPTED
         return status
