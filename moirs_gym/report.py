@@ -45,9 +45,11 @@ def torque_plot(result: PlanResult):
     n = len(result.max_torque)
     fig, axes = plt.subplots(n, 1, figsize=(7.0, 1.5 + 1.2 * n), sharex=True, squeeze=False)
     arrivals = [s.times[-1] for s in result.segments if s.times][:-1]
+    # A one-TSL task's path is one sample at rest, which a line alone does not draw: mark the samples then.
+    marker = "o" if len(traj.t) == 1 else ""
     nominal_drawn = False
     for j, ax in enumerate(axes[:, 0]):
-        ax.plot(traj.t, traj.tau[:, j], color="C0", lw=1.2)
+        ax.plot(traj.t, traj.tau[:, j], color="C0", lw=1.2, marker=marker, ms=4)
         nom = result.torque_nominal[j]
         most = max(result.max_torque[j], 1e-6)
         # Nominal limits far above the path's torques would flatten the curve: show both when they fit.
@@ -71,7 +73,7 @@ def torque_plot(result: PlanResult):
             fontsize=8,
         )
         ax.grid(alpha=0.3)
-    handles = [Line2D([], [], color="C0", lw=1.2, label="τ along the path")]
+    handles = [Line2D([], [], color="C0", lw=1.2, marker=marker, ms=4, label="τ along the path")]
     if nominal_drawn:
         handles.append(Line2D([], [], color="C3", ls="--", lw=1.0, label="±τ_nom"))
     axes[-1, 0].set_xlabel("time [s]   (dotted: arrival at a TSL)")
@@ -104,7 +106,8 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
         f"**Result: {'path found, ' + torque_verdict(result) if result.success else 'FAILED, ' + result.reason}**",
         "",
         "What was checked:",
-        f"- the evaluator's solutions at the {len(task.tsls)} TSLs (task-space locations; IK seed {result.seed}): "
+        f"- the evaluator's solutions at the {len(task.tsls)} TSL{'s' * (len(task.tsls) != 1)} (task-space "
+        f"locations; IK seed {result.seed}): "
         f"{'feasible' if evaluation.feasible else 'NOT feasible'} "
         f"({', '.join(f'{k} ' + ('ok' if v else 'FAILS') for k, v in evaluation.constraints.items())});",
         f"- RRT-Connect (OMPL) in joint space between consecutive TSL solutions, a budget of "

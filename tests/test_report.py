@@ -175,3 +175,23 @@ def test_the_no_feasible_design_report_tells_a_collision_from_a_clear_tsl():
         assert cells[6] == (f"≥ {mm}" if t.min_distance >= e.distance_cap else mm)
         assert cells[7] == ("yes" if t.collision_free else "no")
     assert any(not t.collision_free and t.min_distance > 0.0095 for t in e.tsls)  # the case "0.010" hid
+
+
+def test_a_one_tsl_path_s_torque_figure_draws_its_sample():
+    """A one-TSL task's path is one sample at rest: drawn as a line alone, every axis came out empty (its
+    legend naming a line drawn nowhere), and report.md said "the 1 TSLs"."""
+    task = Task(name="one", tsls=(TSL((0.3, 0.1, 0.4)),))
+    arm = "H1-H3(15,C1)-H2(30)-L2-L1(-30)-L2(30)"
+    result = verify(arm, task)
+    assert result.success and len(result.trajectory.t) == 1
+    fig = torque_plot(result)
+    try:
+        for ax in fig.axes:
+            (line,) = ax.lines[:1]
+            assert line.get_marker() == "o" and len(line.get_xdata()) == 1
+        (handle,) = fig.legends[0].legend_handles
+        assert handle.get_marker() == "o"
+    finally:
+        plt.close(fig)
+    text = report_markdown(as_chain(arm), task, result, evaluate(arm, task))
+    assert "the evaluator's solutions at the 1 TSL (task-space locations" in text
