@@ -586,6 +586,22 @@ def blocked_base(task: Task) -> TaskError | None:
                 f"{shown(list(task.base_position))} lies inside obstacles[{j}] (a {o.type}): every arm's first "
                 "module would stand in it",
             )
+    # A base turned into the surface it stands on (a ceiling mount left at z = 0, a wall mount facing the
+    # wall): the first module's twist unit, which never moves, has its centre inside it on either input port.
+    from moirs_gym.kinematics import twist_unit_transform
+    from moirs_gym.library import load_library
+
+    lib = load_library()
+    local = np.array([*lib.twist_unit.center, 1.0])
+    centres = [(task.base_matrix() @ twist_unit_transform(port, lib) @ local)[:3] for port in lib.ports]
+    facing = f"{shown(list(task.base_rpy_deg))} turns the base's z axis into"
+    if task.floor and all(c[2] < -BASE_DEPTH for c in centres):
+        return TaskError("base.rpy_deg", f"{facing} the floor: every arm's first module would stand in it")
+    for j, o in enumerate(task.obstacles):
+        if o.type != MESH and all(o.contains(c, BASE_DEPTH) for c in centres):
+            return TaskError(
+                "base.rpy_deg", f"{facing} obstacles[{j}] (a {o.type}): every arm's first module would stand in it"
+            )
     return None
 
 

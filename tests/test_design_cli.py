@@ -330,6 +330,32 @@ def test_design_refuses_a_base_inside_an_obstacle_but_not_one_standing_on_it(tmp
     assert not out.exists()
 
 
+def test_design_refuses_a_base_turned_into_the_floor_or_a_wall_but_not_a_ceiling_mount(tmp_path, capsys):
+    """A base facing the surface it stands on: before, the run spent its whole budget and said only
+    "fails collision (TSL 1)"."""
+    wall = "obstacles:\n  - {type: box, center: [-0.35, 0, 0.6], size: [0.1, 1, 1]}\n"
+    cases = {
+        "floor": ([0, 0, 0], [180, 0, 0], "turns the base's z axis into the floor"),
+        "wall": ([-0.3, 0, 0.6], [0, -90, 0], "turns the base's z axis into obstacles[0] (a box)"),
+        "ceiling": ([0, 0, 1.0], [180, 0, 0], None),
+        "on the wall": ([-0.3, 0, 0.6], [0, 90, 0], None),
+    }
+    task = tmp_path / "t.yaml"
+    for name, (position, rpy, error) in cases.items():
+        task.write_text(
+            f"name: t\nbase: {{position: {position}, rpy_deg: {rpy}}}\ntsls: [{{position: [0.3, 0.1, 0.4]}}]\n{wall}"
+        )
+        blocked = blocked_base(load_task(task))
+        assert (blocked is None) == (error is None), (name, blocked)
+        if error is not None:
+            assert str(blocked).startswith(f"base.rpy_deg: {[float(a) for a in rpy]} {error}"), str(blocked)
+    task.write_text(task.read_text().replace("[-0.3, 0, 0.6]", "[0, 0, 0]").replace("[0, 90, 0]", "[180, 0, 0]"))
+    out = tmp_path / "run"
+    assert main(["design", "--task", str(task), "--agent", "ga", "--budget", "20", "--out", str(out)]) == 2
+    assert "error: base.rpy_deg: [180.0, 0.0, 0.0] turns the base's z axis into the floor" in capsys.readouterr().err
+    assert not out.exists()
+
+
 @pytest.mark.slow
 def test_the_case_study_script_runs_a_case_and_tabulates_it(tmp_path):
     """scripts/design_study.py: one real default design run of I-A, then its tables from the run's design.json."""
