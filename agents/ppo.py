@@ -482,6 +482,30 @@ def _draw(model: Any, obs: dict, masks: np.ndarray, temperature: float) -> list[
         return torch.distributions.Categorical(logits=logits / temperature).sample().reshape(-1).tolist()
 
 
+def _race(logits: Any, allowed: Any, inverse: Any, temperature: float) -> Any:
+    """``Categorical(logits=masked[inverse] / temperature).sample()`` for ``logits`` masked to ``allowed``
+    (the forbidden ones at ``_MASKED_LOGIT``): the same actions and generator state, cheaper.
+
+    The rows' distributions are computed once per distinct row, not per sample: Categorical's
+    normalisation (``logits - logsumexp``) and softmax work row by row. The logsumexp is ATen's own
+    (amax, exp of the differences, sum, log, add the max) but exponentiates 0 for a forbidden action and
+    zeroes it after: its exp underflows to 0 anyway, and torch takes ~70 times as long over an underflowing exp
+    as over another. Then, for one sample a row, torch's ``multinomial`` is an exponential race (ATen's
+    Distributions.cpp): ``argmax(p / q)`` with ``q`` drawn by ``exponential_`` in the shape of ``p``
+    (every sample's row: the generator advances as before), after checks that ``p`` holds no NaN, inf or
+    negative value, which the softmax of finite logits never gives. Bit for bit the same probabilities
+    and draws (tests/test_ppo.py).
+    """
+    import torch
+
+    logits = torch.where(allowed, logits, _MASKED_LOGIT) / temperature
+    top = logits.amax(-1, keepdim=True)
+    exp = (logits - top).masked_fill_(~allowed, 0.0).exp_().masked_fill_(~allowed, 0.0)
+    probs = torch.softmax(logits - exp.sum(-1, keepdim=True).log_().add_(top), -1)[inverse]
+    q = torch.empty_like(probs).exponential_(1)
+    return torch.div(probs, q, out=q).argmax(-1)
+
+
 def rollout(
     model: Any, env: DesignEnv, deterministic: bool, options: dict | None = None, temperature: float = 1.0
 ) -> tuple[float, dict]:
@@ -606,13 +630,12 @@ def complete_designs(
         if new:
             rows.update(zip(new, encode_designs([nodes[n] for n in new]), strict=True))
         designs = np.stack([rows[int(n)] for n in unique])
-        allowed = np.stack([masks[int(n)] for n in unique])[inverse]
+        allowed = np.stack([masks[int(n)] for n in unique])
         if actor is None:
             obs = {"design": designs[inverse], **{k: np.repeat(v[None], len(open_), 0) for k, v in task_obs.items()}}
-            actions = _draw(model, obs, allowed, temperature)
+            actions = _draw(model, obs, allowed[inverse], temperature)
         else:  # the actor's logits carry no gradient
-            logits = torch.where(torch.as_tensor(allowed), actor(designs)[torch.as_tensor(inverse)], _MASKED_LOGIT)
-            actions = torch.distributions.Categorical(logits=logits / temperature).sample().tolist()
+            actions = _race(actor(designs), torch.as_tensor(allowed), torch.as_tensor(inverse), temperature).tolist()
         still = []
         for i, a in zip(open_, actions, strict=True):
             if a != STOP:

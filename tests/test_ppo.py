@@ -491,3 +491,28 @@ def test_sampling_with_the_cells_share_of_the_first_layer_split_off_draws_the_po
             assert split == whole and len(set(split)) > 10
             for d, p in zip(split, prefixes, strict=True):
                 assert d.genes[: len(p)] == p and d.is_valid(task.conventional_only)
+
+
+def test_the_exponential_race_draws_what_categorical_draws_bit_for_bit():
+    """complete_designs draws by ppo._race over the distinct rows only: the same actions as
+    Categorical(...).sample() over every sample's row, and the generator left in the same state."""
+    import torch
+
+    from moirs_gym.agents import ppo
+
+    rng = np.random.default_rng(0)
+    for trial in range(60):
+        distinct, actions = int(rng.integers(1, 300)), 201
+        scale = (0.1, 1.0, 5.0, 30.0, 100.0)[trial % 5]  # up to logits far below the row's best (exp underflows)
+        logits = torch.as_tensor(rng.normal(size=(distinct, actions)) * scale, dtype=torch.float32)
+        allowed = torch.as_tensor(rng.random((distinct, actions)) < rng.random())
+        allowed[torch.arange(distinct), torch.as_tensor(rng.integers(0, actions, distinct))] = True
+        inverse = torch.as_tensor(np.concatenate([np.arange(distinct), rng.integers(0, distinct, 700)]))
+        temperature = (1.0, 2.0, 0.7)[trial % 3]
+        torch.manual_seed(trial)
+        masked = torch.where(allowed[inverse], logits[inverse], -1e8)
+        theirs = torch.distributions.Categorical(logits=masked / temperature).sample()
+        state = torch.get_rng_state()
+        torch.manual_seed(trial)
+        ours = ppo._race(logits, allowed, inverse, temperature)
+        assert torch.equal(ours, theirs) and torch.equal(torch.get_rng_state(), state)
