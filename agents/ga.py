@@ -144,13 +144,20 @@ def repair(
     (the code stays latent); conventional-only tasks get every twist 0.
     """
     lib = library or load_library()
-    rules, t = lib.rules, _repair_tables(lib)
+    t = _repair_tables(lib)
     x = np.asarray(x, dtype=np.int64)
     if x.shape != (chromosome_length(lib),):
         raise ValueError(f"a chromosome has {chromosome_length(lib)} integers, got shape {x.shape}")
     # Past the clip, plain Python: on 25 integers numpy's per-call dispatch costs more than the work
     # (a hot path: a screened GA run repairs ~12,000 chromosomes, a screened best-of-16 its whole beam).
     n, *slots = np.minimum(np.maximum(x, t.low), t.high).tolist()
+    design = _repaired(n, slots, conventional_only, lib, t)
+    return np.array([n, *slots], dtype=np.int64), design
+
+
+def _repaired(n: int, slots: list[int], conventional_only: bool, lib: Library, t: _RepairTables) -> Design:
+    """:func:`repair` past the clip, on codes in range: the design; ``slots`` repaired in place."""
+    rules = lib.rules
     lo, hi = _variant_split(n, lib)
     n_first = min(max(sum(slots[SLOT * i] == 0 for i in range(n)), lo), hi)
     for i in range(n):
@@ -165,13 +172,13 @@ def repair(
             gene = _coded_gene(key, t, lib)
             unknown = unknown or gene.unit not in lib.units  # a code between two units' codes: validate says so
         genes.append(gene)
-    design = Design(tuple(genes))
+    design = Design.of_genes(tuple(genes))
     # A gene of known codes is valid on its own, so validity turns on the DoF and the H count only.
     split = (n, n_first, conventional_only)
     if unknown or split not in t.valid_splits:
         design.validate(conventional_only, lib)
         t.valid_splits.add(split)
-    return np.array([n, *slots], dtype=np.int64), design
+    return design
 
 
 def _coded_gene(key: tuple[int, int, int, int], t: _RepairTables, lib: Library) -> Gene:
@@ -239,11 +246,11 @@ def _neighbourhood(
     design: Design, conventional_only: bool, lib: Library, wide: bool, tables: _RepairTables
 ) -> tuple[Design, ...]:
     """:func:`neighbours`, computed."""
-    dof_max = lib.rules.dof_max
-    # Latent parts from a fixed generator's draws: the neighbourhood depends on the design only.
-    base = _express(design, tables.latent.copy(), lib)
-    codes = base.tolist()
-    candidates: list[np.ndarray | Design] = []  # chromosomes to repair, or designs repair would give
+    # Latent parts from a fixed generator's draws: the neighbourhood depends on the design only. The
+    # chromosomes are lists of codes, all in range (repair's clip would change nothing): plain Python,
+    # as in repair.
+    codes = _express(design, tables.latent.copy(), lib).tolist()
+    candidates: list[list[int] | Design] = []  # chromosomes to repair, or designs repair would give
     n, n_twist, n_link = design.dof, len(lib.twist_angles_deg), len(lib.links)
 
     def changed(index: int, value: int) -> None:
@@ -254,49 +261,45 @@ def _neighbourhood(
             key = tuple(codes_of)
             genes = list(design.genes)
             genes[module] = tables.genes.get(key) or _coded_gene(key, tables, lib)
-            candidates.append(Design(tuple(genes)))
+            candidates.append(Design.of_genes(tuple(genes)))
             return
-        x = base.copy()
+        x = codes.copy()
         x[index] = value
         candidates.append(x)
+
+    def slot(i: int) -> list[int]:
+        return codes[1 + SLOT * i : 1 + SLOT * (i + 1)]
 
     for i in range(n):
         s = 1 + SLOT * i
         for u in sorted(lib.units):
-            if u != base[s + 1]:
+            if u != codes[s + 1]:
                 changed(s + 1, u)
         if not conventional_only:
             for step in (-2, -1, 1, 2):
-                if 0 <= base[s + 2] + step < n_twist:
-                    changed(s + 2, base[s + 2] + step)
-        if lib.units[int(base[s + 1])].has_link:
+                if 0 <= codes[s + 2] + step < n_twist:
+                    changed(s + 2, codes[s + 2] + step)
+        if lib.units[codes[s + 1]].has_link:
             for k in range(1, n_link + 1):
-                if k != base[s + 3]:
+                if k != codes[s + 3]:
                     changed(s + 3, k)
-        changed(s, 1 - base[s])
-        if n > lib.rules.dof_min:
-            slots = base[1:].reshape(dof_max, SLOT)
-            x = base.copy()
-            x[0] = n - 1
-            x[1:] = np.vstack([np.delete(slots, i, axis=0), slots[i : i + 1]]).ravel()
-            candidates.append(x)
-    if n < dof_max:
+        changed(s, 1 - codes[s])
+        if n > lib.rules.dof_min:  # module i removed: the later ones shift down, its slot goes last
+            candidates.append([n - 1, *codes[1:s], *codes[s + SLOT :], *slot(i)])
+    if n < lib.rules.dof_max:
         changed(0, n + 1)
         if wide:  # the latent slot inserted before each module
-            slots = base[1:].reshape(dof_max, SLOT)
             for i in range(n):
-                x = base.copy()
-                x[0] = n + 1
-                x[1:] = np.vstack([slots[:i], slots[n : n + 1], slots[i:n], slots[n + 1 :]]).ravel()
-                candidates.append(x)
+                before, after = codes[1 : 1 + SLOT * i], codes[1 + SLOT * i : 1 + SLOT * n]
+                candidates.append([n + 1, *before, *slot(n), *after, *codes[1 + SLOT * (n + 1) :]])
     if wide:  # two neighbouring modules swapped
-        slots = base[1:].reshape(dof_max, SLOT)
         for i in range(n - 1):
-            x = base.copy()
-            xs = x[1:].reshape(dof_max, SLOT)
-            xs[[i, i + 1]] = slots[[i + 1, i]]
+            x = codes.copy()
+            x[1 + SLOT * i : 1 + SLOT * (i + 2)] = slot(i + 1) + slot(i)
             candidates.append(x)
-    out = dict.fromkeys(c if isinstance(c, Design) else repair(c, conventional_only, lib)[1] for c in candidates)
+    out = dict.fromkeys(
+        c if isinstance(c, Design) else _repaired(c[0], c[1:], conventional_only, lib, tables) for c in candidates
+    )
     out.pop(design, None)
     return tuple(out)
 

@@ -145,6 +145,15 @@ class Design:
     def __reduce__(self):  # rebuilt (and re-hashed) where it is unpickled: str hashes differ per process
         return type(self), (self.genes,)
 
+    @classmethod
+    def of_genes(cls, genes: tuple[Gene, ...]) -> Design:
+        """The design of a tuple of :class:`Gene` objects, without the constructor's type checks: for the hot
+        paths that build designs from genes they hold by the thousand (a beam search's neighbourhoods)."""
+        design = object.__new__(cls)
+        object.__setattr__(design, "genes", genes)
+        object.__setattr__(design, "_hash", hash(genes))
+        return design
+
     @property
     def dof(self) -> int:
         return len(self.genes)
