@@ -8,9 +8,11 @@ refuses to go past the budget, so every designer is compared at the same number 
 
 from __future__ import annotations
 
+import gc
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -69,6 +71,24 @@ def fitness(e: Evaluation) -> float:
         + e.worst_penetration / 0.01
         + 5.0 * max(0.0, e.max_torque_ratio - 1.0)
     )
+
+
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector off inside (on again after, if it was on).
+
+    For the loops that build designs by the thousand (a beam search's neighbourhoods, which a cache
+    keeps): each full collection walks every object of the process, torch's and the policy's too, and
+    the designs that outlive a loop trigger one every few loops. Designs, genes and their tuples hold
+    no cycles: reference counting frees them all the same.
+    """
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 RANKED = 50  # feasible designs of each DoF a result keeps, ranked by objective

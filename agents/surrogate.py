@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from moirs_gym.agents.common import Archive, fitness
+from moirs_gym.agents.common import Archive, fitness, gc_paused
 from moirs_gym.design import Design
 from moirs_gym.env import LAYOUT_VERSION, TASK_KEYS, encode_design, encode_designs, encode_task
 from moirs_gym.errors import InputError
@@ -203,18 +203,19 @@ def refine(
     """
     from moirs_gym.agents.ga import neighbours
 
-    scored = dict(zip(designs, score(designs), strict=True))
-    front = sorted(scored, key=scored.__getitem__, reverse=True)[:width]
-    expanded: set[Design] = set()  # their neighbours are all scored already
-    for _ in range(rounds):
-        grow = [d for d in front if d not in expanded]
-        expanded.update(grow)
-        new = list(dict.fromkeys(n for d in grow for n in neighbours(d, task.conventional_only) if n not in scored))
-        if not new:
-            break
-        scored.update(zip(new, score(new), strict=True))
-        front = sorted({*front, *new}, key=scored.__getitem__, reverse=True)[:width]
-    return sorted(scored, key=scored.__getitem__, reverse=True)
+    with gc_paused():
+        scored = dict(zip(designs, score(designs), strict=True))
+        front = sorted(scored, key=scored.__getitem__, reverse=True)[:width]
+        expanded: set[Design] = set()  # their neighbours are all scored already
+        for _ in range(rounds):
+            grow = [d for d in front if d not in expanded]
+            expanded.update(grow)
+            new = list(dict.fromkeys(n for d in grow for n in neighbours(d, task.conventional_only) if n not in scored))
+            if not new:
+                break
+            scored.update(zip(new, score(new), strict=True))
+            front = sorted({*front, *new}, key=scored.__getitem__, reverse=True)[:width]
+        return sorted(scored, key=scored.__getitem__, reverse=True)
 
 
 def spread(task: Task, ranked: Sequence[Design], k: int) -> list[Design]:
