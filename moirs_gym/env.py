@@ -11,6 +11,7 @@ evaluation. The observation encoding, limits and reward formula are documented i
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import chain
 from numbers import Real
 from pathlib import Path
 from typing import Any
@@ -213,14 +214,19 @@ def encode_design(genes: tuple[Gene, ...]) -> np.ndarray:
 
 def encode_designs(designs: Sequence[tuple[Gene, ...]]) -> np.ndarray:
     """:func:`encode_design` of each gene tuple, as rows of one float32 array. Per gene one dict
-    look-up, the rows copied in one go: the policy's sampling and the screen encode thousands a task."""
-    rows, slots, ids = [], [], []
-    for r, genes in enumerate(designs):
-        rows += [r] * len(genes)
-        slots += range(len(genes))
-        ids += map(_GENE_ROWS.index, genes)
-    out = np.zeros((len(designs), MAX_MODULES, DESIGN_FEATURES), dtype=np.float32)
-    out[rows, slots] = _GENE_ROWS.table()[ids]
+    look-up, the rows copied in one go: the policy's sampling and the screen encode thousands a task
+    (no Python loop per design: the look-ups run in ``map``, each gene's slot is numpy's)."""
+    genes = list(chain.from_iterable(designs))
+    ids = list(map(_GENE_ROWS.known.get, genes))
+    if None in ids:  # a gene not seen before: a row of its own
+        ids = list(map(_GENE_ROWS.index, genes))
+    lengths = np.fromiter(map(len, designs), dtype=np.intp, count=len(designs))
+    # Each gene's row of the designs' MAX_MODULES slots: its index in ``genes``, shifted by its design's
+    # first slot less that design's first gene.
+    shift = np.arange(len(designs)) * MAX_MODULES - (np.cumsum(lengths) - lengths)
+    slots = np.arange(len(genes)) + np.repeat(shift, lengths)
+    out = np.zeros((len(designs) * MAX_MODULES, DESIGN_FEATURES), dtype=np.float32)
+    out[slots] = _GENE_ROWS.table()[ids]
     return out.reshape(len(designs), MAX_MODULES * DESIGN_FEATURES)
 
 
@@ -228,14 +234,14 @@ class _GeneTable:
     """Each gene's slot encoding (its one-hots and the valid flag), as rows of a table built as genes appear."""
 
     def __init__(self) -> None:
-        self._ids: dict[Gene, int] = {}
+        self.known: dict[Gene, int] = {}  # gene -> its row
         self._rows: list[np.ndarray] = []
         self._table = np.zeros((0, DESIGN_FEATURES), dtype=np.float32)
 
     def index(self, gene: Gene) -> int:
-        i = self._ids.get(gene)
+        i = self.known.get(gene)
         if i is None:
-            i = self._ids[gene] = len(self._rows)
+            i = self.known[gene] = len(self._rows)
             row, offset = np.zeros(DESIGN_FEATURES, dtype=np.float32), 0
             for table, value in (
                 (_LIB["variants"], gene.variant),
