@@ -95,7 +95,8 @@ def _net(cell: int, design: int, hidden: int, outputs: int = 1) -> Any:
 
 
 def _linear(w: dict[str, np.ndarray], name: str, x: np.ndarray, relu: bool = True) -> np.ndarray:
-    y = x @ w[f"{name}.weight"].T + w[f"{name}.bias"]
+    y = x @ w[f"{name}.weight"].T
+    y += w[f"{name}.bias"]  # in place: the same sums, one array fewer (thousands of rows a beam search)
     return np.maximum(y, 0.0, out=y) if relu else y
 
 
