@@ -610,17 +610,27 @@ def complete_designs(
     rows: dict[int, np.ndarray] = {}
     children: dict[tuple[int, int], int] = {}
     start: dict[tuple[Gene, ...], int] = {}
+    # A mask turns on the prefix's length, last variant and variants only (env.gene_mask's cache key, and
+    # can_stop's rules), so it is computed once per key; a node's key follows from its parent's.
+    keys: list[tuple[int, str | None, tuple[str, ...]]] = []
+    by_key: dict[tuple[int, str | None, tuple[str, ...]], tuple[np.ndarray, bool]] = {}
 
-    def node_of(prefix: tuple[Gene, ...]) -> int:
+    def node_of(prefix: tuple[Gene, ...], key: tuple[int, str | None, tuple[str, ...]]) -> int:
+        entry = by_key.get(key)
+        if entry is None:
+            mask = action_mask(prefix, cons)
+            entry = by_key[key] = mask, bool(mask[:STOP].any())
         nodes.append(prefix)
-        masks.append(action_mask(prefix, cons))
-        opens.append(bool(masks[-1][:STOP].any()))
+        keys.append(key)
+        masks.append(entry[0])
+        opens.append(entry[1])
         return len(nodes) - 1
 
     at = []  # the node each sample stands on
     for prefix in map(tuple, prefixes):
         if prefix not in start:
-            start[prefix] = node_of(prefix)
+            variants = tuple(sorted(g.variant for g in prefix))
+            start[prefix] = node_of(prefix, (len(prefix), prefix[-1].variant if prefix else None, variants))
         at.append(start[prefix])
     open_ = [i for i, n in enumerate(at) if opens[n]]
     while open_:
@@ -641,12 +651,14 @@ def complete_designs(
             if a != STOP:
                 n = children.get((at[i], a))
                 if n is None:
-                    n = children[at[i], a] = node_of((*nodes[at[i]], ACTION_GENES[a]))
+                    (length, _, variants), gene = keys[at[i]], ACTION_GENES[a]
+                    key = length + 1, gene.variant, tuple(sorted((*variants, gene.variant)))
+                    n = children[at[i], a] = node_of((*nodes[at[i]], gene), key)
                 at[i] = n
                 if opens[n]:
                     still.append(i)
         open_ = still
-    return [Design(nodes[n]) for n in at]
+    return [Design.of_genes(nodes[n]) for n in at]
 
 
 def screened_designs(
