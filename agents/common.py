@@ -77,10 +77,11 @@ def fitness(e: Evaluation) -> float:
 def gc_paused() -> Iterator[None]:
     """Python's cyclic garbage collector off inside (on again after, if it was on).
 
-    For the loops that build designs by the thousand (a beam search's neighbourhoods, which a cache
-    keeps): each full collection walks every object of the process, torch's and the policy's too, and
-    the designs that outlive a loop trigger one every few loops. Designs, genes and their tuples hold
-    no cycles: reference counting frees them all the same.
+    For the loops that build designs by the thousand (the policy's sampling, a beam search's
+    neighbourhoods): collections during them promote their short-lived objects, which then trigger full
+    collections, each walking every object of the process, torch's and the policy's too (~0.25 s). Paused,
+    those objects die unseen: over bench_generalist.py's loop on 60 cells, 6 ms of full collections a
+    task against 18 ms. Designs, genes and their tuples hold no cycles: reference counting frees them.
     """
     enabled = gc.isenabled()
     gc.disable()

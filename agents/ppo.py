@@ -26,7 +26,15 @@ import yaml
 
 from moirs_gym import MAX_EPISODE_STEPS
 from moirs_gym.agents import policy_file
-from moirs_gym.agents.common import Archive, DesignResult, Progress, history_row, result_from, run_inputs
+from moirs_gym.agents.common import (
+    Archive,
+    DesignResult,
+    Progress,
+    gc_paused,
+    history_row,
+    result_from,
+    run_inputs,
+)
 from moirs_gym.agents.policy_file import POLICY_CLASS, PolicyFileError
 from moirs_gym.agents.torch_threads import with_torch_threads
 from moirs_gym.data import PPO_CONFIG as DEFAULT_CONFIG
@@ -597,6 +605,11 @@ def complete_designs(
     """The policy's sampled completion of each design prefix on ``task``, as its masked episodes would
     go, without evaluating: the open prefixes advance together, one batched policy pass per gene,
     until STOP or until nothing but STOP is allowed."""
+    with gc_paused():  # thousands of prefixes and designs a task (refine's reason)
+        return _complete_designs(model, task, prefixes, temperature)
+
+
+def _complete_designs(model: Any, task: Task, prefixes: Sequence[tuple[Gene, ...]], temperature: float) -> list[Design]:
     import torch
 
     task_obs = encode_task(task)
