@@ -59,7 +59,7 @@ MAX_EPISODES_PER_EVALUATION = 10
 DEFAULT_SAMPLES = 16  # --agent ppo --model FILE alone: best of 16 distinct designs
 REPEAT_HEATING, MAX_TEMPERATURE = 1.5, 20.0  # sample_designs: how a repeated design raises the temperature
 # Screened generalist: policy designs sampled (not evaluated) for the surrogate to rank; 1024 beat 256 on
-# validation (docs/ppo.md) and costs ~0.09 s a task (benchmarks/bench_generalist.py, idle machine).
+# validation (docs/ppo.md) and costs ~0.05 s a task (benchmarks/bench_generalist.py).
 DEFAULT_CANDIDATES, MAX_CANDIDATES = 1024, 1 << 16
 # ... ranked by feasibility alone: with one evaluation a feasible arm is what counts (zero-shot solved
 # 5.0 % of 300 validation cells so, 2.3 % with the surrogate's objective term; docs/ppo.md).
