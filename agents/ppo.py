@@ -496,13 +496,13 @@ def _race(logits: Any, allowed: Any, inverse: Any, temperature: float) -> Any:
 
     The rows' distributions are computed once per distinct row, not per sample: Categorical's
     normalisation (``logits - logsumexp``) and softmax work row by row. The logsumexp is ATen's own
-    (amax, exp of the differences, sum, log, add the max) but exponentiates 0 for a forbidden action and
-    zeroes it after: its exp underflows to 0 anyway, and torch takes ~70 times as long over an underflowing exp
-    as over another. Then, for one sample a row, torch's ``multinomial`` is an exponential race (ATen's
-    Distributions.cpp): ``argmax(p / q)`` with ``q`` drawn by ``exponential_`` in the shape of ``p``
-    (every sample's row: the generator advances as before), after checks that ``p`` holds no NaN, inf or
-    negative value, which the softmax of finite logits never gives. Bit for bit the same probabilities
-    and draws (tests/test_ppo.py).
+    (amax, exp of the differences, sum, log, add the max) but exponentiates 0 for a forbidden action
+    and zeroes it after: its exp underflows to 0 anyway, and torch takes ~70 times as long over an
+    underflowing exp as over another. Then, for one sample a row, torch's ``multinomial`` is an
+    exponential race (ATen's Distributions.cpp): ``argmax(p / q)`` with ``q`` drawn by ``exponential_``
+    in the shape of ``p`` (every sample's row: the generator advances as before), after checks that
+    ``p`` holds no NaN, inf or negative value, which the softmax of finite logits never gives. The same
+    draws and generator state bit for bit (tests/test_ppo.py), and the same probabilities.
     """
     import torch
 
