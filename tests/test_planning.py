@@ -301,19 +301,22 @@ def test_one_other_pair_and_one_check_are_said_in_the_singular():
     assert result.reason.endswith(", nor between 1 other pair of IK solutions at its ends (1 check each)")
 
 
-def test_a_tsl_the_task_repeats_keeps_one_solution_when_others_are_tried():
+def test_a_tsl_the_task_repeats_keeps_one_solution_when_others_are_tried(tmp_path):
     """A cycle's home (TSL 1 again at the end) must end the path where it began: the retry over other IK
-    solutions moved only one visit's solution (the start of the first segment, or the last goal)."""
-    from moirs_gym.task import as_task
+    solutions moved only one visit's solution (the start of the first segment, or the last goal). In a
+    fresh process with a fixed task name (the name is in the task key, which seeds the IK), so the verdict
+    does not depend on the tests before it."""
+    from moirs_gym.task import as_task, save_task
 
     base = as_task("case-I-A")
-    task = dataclasses.replace(base, name=f"home_{uuid.uuid4().hex}", tsls=(*base.tsls, base.tsls[0]))
+    task = dataclasses.replace(base, name="home_cycle", tsls=(*base.tsls, base.tsls[0]))
+    save_task(task, tmp_path / "home.yaml")
     arm = "H1-H3(C1)-L2(45)-L1(15)-L3(90,C2)"
     evaluation = evaluate(arm, task)
     assert evaluation.feasible and evaluation.tsls[0].q == evaluation.tsls[-1].q
-    result = verify(arm, task, evaluation, planning_checks=4000, simplify_checks=0)
-    assert any(s.attempts > 1 for s in result.segments)  # other solutions were tried
-    assert result.qs[0] == result.qs[-1] and not {0, len(task.tsls) - 1} & set(result.other_solutions)
+    result = _path_json_of_a_fresh_verify(tmp_path, arm, str(tmp_path / "home.yaml"), "--planning-checks", "4000")
+    assert any(s["attempts"] > 1 for s in result["segments"])  # other solutions were tried
+    assert result["qs"][0] == result["qs"][-1] and not {0, len(task.tsls) - 1} & set(result["other_solutions"])
 
 
 def test_a_segment_no_other_pair_joins_says_how_many_pairs_it_tried():
