@@ -476,6 +476,30 @@ def test_ga_results_writes_only_under_out_and_never_empties_a_table(tmp_path, mo
     assert sorted(os.listdir(tmp_path)) == ["ga"] and checkout_state() == checkout
 
 
+def test_a_tables_file_put_in_a_ga_results_out_during_the_study_is_not_replaced(tmp_path, monkeypatch, capsys):
+    """ga_results.py writes in place: its tables replaced a file of that name the user had put there meanwhile."""
+    out = tmp_path / "ga"
+    record = ga_results._record
+
+    def meanwhile(*a):
+        (out / ga_results.TABLES).write_text("my notes\n")  # the user's file, dropped in while the study runs
+        return record(*a)
+
+    monkeypatch.setattr(ga_results, "_record", meanwhile)
+    argv = ["--budget", "2", "--seeds", "1", "--cases", "I-A", "--workers", "1", "--out", str(out)]
+    assert ga_results.main(argv) == 2
+    records = out / ga_results.RECORDS
+    assert error_lines(capsys) == [
+        f"ga_results.py: error: --out {out}: {ga_results.TABLES} appeared in it during the run; not replacing it "
+        f"(its runs are kept in {records}: move the file away and rerun the same command to finish)"
+    ]
+    assert (out / ga_results.TABLES).read_text() == "my notes\n" and len(json.loads(records.read_text())) == 2
+    (out / ga_results.TABLES).rename(tmp_path / "notes.md")  # moved away: the same command finishes from the records
+    monkeypatch.setattr(ga_results, "_record", record)
+    assert ga_results.main(argv) == 0
+    assert (out / ga_results.TABLES).read_text().startswith(ga_results.HEADING)
+
+
 def test_design_with_a_warm_started_policy_leaves_nothing_in_the_cwd(tmp_path, monkeypatch):
     """The shipped policy was trained with TensorBoard in runs/ppo-design-v2/tb: a search from it logs nowhere."""
     monkeypatch.chdir(tmp_path)
