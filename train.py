@@ -72,7 +72,7 @@ from moirs_gym.errors import (
 )
 from moirs_gym.files import append_lines, read_csv_rows, write_atomic
 from moirs_gym.jit import warm_up
-from moirs_gym.outdir import LOCK, MANIFEST, claim_output, out_path
+from moirs_gym.outdir import LOCK, MANIFEST, OutputClaim, claim_output, out_path
 from moirs_gym.workers import quiet_env_workers
 
 TOOL = "train.py"  # the tool --out manifests record, whichever name ran it
@@ -263,20 +263,25 @@ def check_train_extra() -> None:
         ) from None
 
 
-def interrupted(out: Path, seed: int | None = None) -> str:
-    """The Ctrl-C line of the run in ``out``: the checkpoint to resume from, or that there is none yet
-    and what ``out`` holds. ``seed``: a run of ``--seeds``, named so, which continues as a run of its
-    own (``--seeds`` takes no ``--resume``)."""
-    run = "" if seed is None else f"seed {seed} "
+def last_checkpoint(out: Path) -> tuple[Path, int] | None:
+    """The run in ``out``'s checkpoint of the most steps, and its steps; None if it has none."""
     steps = {}
     for path in out.glob("checkpoints/ppo_*_steps*.zip"):
         match = re.fullmatch(r"ppo_(\d+)_steps.*", path.name)
         if match:
             steps[path] = int(match.group(1))
-    if steps:
-        last = max(steps, key=steps.get)
+    return max(steps.items(), key=lambda item: item[1]) if steps else None
+
+
+def interrupted(out: Path, seed: int | None = None) -> str:
+    """The Ctrl-C line of the run in ``out``: the checkpoint to resume from, or that there is none yet
+    and what ``out`` holds. ``seed``: a run of ``--seeds``, named so, which continues as a run of its
+    own (``--seeds`` takes no ``--resume``)."""
+    run = "" if seed is None else f"seed {seed} "
+    last = last_checkpoint(out)
+    if last is not None:
         own = "" if seed is None else f"--seed {seed} --out {out} "
-        return f"{PROG}: {run}interrupted; resume from the last checkpoint ({steps[last]} steps): {own}--resume {last}"
+        return f"{PROG}: {run}interrupted; resume from the last checkpoint ({last[1]} steps): {own}--resume {last[0]}"
 
     def entry(p: Path) -> str:
         return p.name if not p.is_dir() else p.name + ("/" if any(p.iterdir()) else "/ (empty)")
@@ -572,7 +577,7 @@ def train(args: argparse.Namespace, command: str | None = None, label: str | Non
     with claim_output(
         args.out, TOOL, overwrite=args.overwrite, resume=resume, staged=False, owns=RUN_FILES, hint=hint
     ) as claim:
-        return _train(args, config, claim.path, command or _command(), label)
+        return _train(args, config, claim, command or _command(), label)
 
 
 def _command() -> str:
@@ -620,7 +625,10 @@ def train_seeds(args: argparse.Namespace) -> list[Path]:
     return finals
 
 
-def _train(args: argparse.Namespace, config: dict[str, Any], out: Path, command: str, label: str | None) -> Path:
+def _train(
+    args: argparse.Namespace, config: dict[str, Any], claim: OutputClaim, command: str, label: str | None
+) -> Path:
+    out = claim.path
     env_kwargs = dict(config.get("env") or {})
     warm_up()  # compile the kernels here once, not in every env process at once
     raise_if_interrupted()  # a Ctrl-C that landed in warm_up's evaluation may have been swallowed there
@@ -667,6 +675,13 @@ def _train(args: argparse.Namespace, config: dict[str, Any], out: Path, command:
                 reset_num_timesteps=False,
                 tb_log_name="ppo",
             )
+        # The files written only now: one the user put there meanwhile is theirs (the rest are the run's own).
+        last = last_checkpoint(out)
+        then = "rerun it with --overwrite"
+        if last is not None:  # a checkpoint of the total steps resumes only with more (check_resume)
+            more = " and a larger --timesteps" if last[1] >= args.timesteps else ""
+            then = f"resume from the last checkpoint ({last[1]} steps): --resume {last[0]}{more}"
+        claim.check_unchanged([f"model{policy_file.SUFFIX}", "learning_curve.png"], f" (move the file away and {then})")
         final = save_model(model, out / f"model{policy_file.SUFFIX}", env_id=args.env, config=config)
         record.update(timesteps=int(model.num_timesteps), seconds=round(time.perf_counter() - start, 1))
         write_atomic(out / "config.yaml", yaml.safe_dump(record, sort_keys=False))

@@ -386,6 +386,31 @@ def test_train_refuses_an_earlier_run_and_keeps_tensorboard_under_out(tmp_path, 
     assert sorted(os.listdir(tmp_path)) == ["run", "tiny.yaml"]
 
 
+def test_a_model_file_put_in_a_train_out_during_the_run_is_not_replaced(tmp_path, monkeypatch, capsys):
+    """train.py writes in place: its final model replaced a file of that name the user had put there meanwhile."""
+    out = tmp_path / "run"
+    save_model = train.save_model
+
+    def meanwhile(model, path, **kw):
+        if path.parent.name == "checkpoints":  # during the run: the user's file, dropped in
+            (out / "model.policy.zip").write_text("mine\n")
+        return save_model(model, path, **kw)
+
+    monkeypatch.setattr(train, "save_model", meanwhile)
+    argv = ["--env", "moirs/CaseIA-v0", "--timesteps", "32", "--n-envs", "1", "--config", str(_tiny_config(tmp_path))]
+    assert train.main([*argv, "--out", str(out)]) == 2
+    ckpt = out / "checkpoints" / "ppo_32_steps.policy.zip"
+    assert error_lines(capsys) == [
+        f"train.py: error: --out {out}: model.policy.zip appeared in it during the run; not replacing it "
+        f"(move the file away and resume from the last checkpoint (32 steps): --resume {ckpt} and a larger --timesteps)"
+    ]
+    assert (out / "model.policy.zip").read_text() == "mine\n" and not (out / "learning_curve.png").exists()
+    (out / "model.policy.zip").rename(tmp_path / "mine.txt")  # moved away: resuming finishes the run
+    monkeypatch.setattr(train, "save_model", save_model)
+    assert train.main([*argv[:2], "--timesteps", "64", *argv[4:], "--out", str(out), "--resume", str(ckpt)]) == 0
+    assert (out / "model.policy.zip").stat().st_size > 10 and (out / "learning_curve.png").is_file()
+
+
 def test_a_full_disk_names_train_eval_csv_and_a_row_it_tore_is_ended(tmp_path):
     """eval.csv was appended through a buffered file: a full disk failed as a bare "[Errno 28] No space
     left on device" (the flush names no file), and the next run's first row was glued to a torn one."""
