@@ -186,8 +186,12 @@ def main(argv: list[str] | None = None) -> int:
                 rows = [r for r in rows if r["budget"] == args.budget and r["task"] in wanted and r["seed"] in seeds]
                 refs = _best(rows, names)
             record = {"suite_version": SUITE_VERSION, "budget": args.budget, "seeds": seeds, "tasks": refs}
+            runs_too = not args.improve and args.validation is None
+            kept = "" if args.improve else f"its runs are kept in {claim.path / JOURNAL}: "
+            hint = f" ({kept}move the file away and rerun the same command to finish)"
+            claim.check_unchanged([OUTPUT, RUNS] if runs_too else [OUTPUT], hint)  # a file put there meanwhile
             out = write_atomic(claim.path / OUTPUT, json.dumps(record, indent=1) + "\n")
-            if not args.improve and args.validation is None:
+            if runs_too:
                 runs = _as_evaluate_runs(rows, refs)
                 command = " ".join(["python", "scripts/make_references.py", *sys.argv[1:]])
                 write_atomic(claim.path / RUNS, json.dumps({"command": command, "runs": runs}, indent=1) + "\n")

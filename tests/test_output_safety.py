@@ -33,7 +33,9 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import fixed_arm  # noqa: E402
 import ga_results  # noqa: E402
 import make_meshes  # noqa: E402
+import make_references  # noqa: E402
 import make_suite  # noqa: E402
+import make_surrogate  # noqa: E402
 import select_checkpoint  # noqa: E402
 
 import evaluate  # noqa: E402
@@ -523,6 +525,41 @@ def test_a_tables_file_put_in_a_ga_results_out_during_the_study_is_not_replaced(
     monkeypatch.setattr(ga_results, "_record", record)
     assert ga_results.main(argv) == 0
     assert (out / ga_results.TABLES).read_text().startswith(ga_results.HEADING)
+
+
+@pytest.mark.parametrize("script", ["make_references", "make_surrogate"])
+def test_an_output_put_in_a_make_references_or_make_surrogate_out_during_the_run_is_not_replaced(
+    script, tmp_path, monkeypatch, capsys
+):
+    """Both write in place: their output file replaced one of that name the user had put there meanwhile."""
+    from moirs_gym.agents import surrogate
+
+    out = tmp_path / "out"
+    # the script, the function it calls between its journalled runs and its output, and its arguments
+    script_module, module, hook, what, argv = {
+        "make_references": (make_references, make_references, "_best", "runs", ["--validation", "1", "--budget", "8"]),
+        "make_surrogate": (
+            make_surrogate,
+            surrogate,
+            "fit",
+            "cells",
+            ["--cells", "2", "--budget", "8", "--epochs", "1"],
+        ),
+    }[script]
+    real = getattr(module, hook)
+
+    def meanwhile(*a, **kw):  # after the journalled runs, before the output is written: the user's file
+        (out / script_module.OUTPUT).write_text("mine\n")
+        return real(*a, **kw)
+
+    monkeypatch.setattr(module, hook, meanwhile)
+    assert script_module.main([*argv, "--out", str(out)]) == 2
+    journal = out / script_module.JOURNAL
+    assert error_lines(capsys) == [
+        f"{script}.py: error: --out {out}: {script_module.OUTPUT} appeared in it during the run; not replacing it "
+        f"(its {what} are kept in {journal}: move the file away and rerun the same command to finish)"
+    ]
+    assert (out / script_module.OUTPUT).read_text() == "mine\n" and journal.stat().st_size > 0
 
 
 def test_design_with_a_warm_started_policy_leaves_nothing_in_the_cwd(tmp_path, monkeypatch):
