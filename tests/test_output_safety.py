@@ -13,6 +13,7 @@ import csv
 import hashlib
 import json
 import os
+import re
 import resource
 import shutil
 import signal
@@ -612,6 +613,35 @@ def test_what_killed_runs_leave_is_cleaned_up_or_restored(tmp_path):
     with claim_output(tmp_path / "run", "t", overwrite=True) as claim:
         assert (tmp_path / "run" / "a.txt").read_text() == "earlier" and claim.replaces
     assert sorted(os.listdir(tmp_path)) == ["run", "study"]
+
+
+def test_a_killed_staged_run_s_lock_and_stage_go_with_the_next_run_into_its_out_only(tmp_path, capsys):
+    """A SIGKILLed staged run leaves its claim lock (.NAME.moirs-gym.lock) and its stage beside --out: the next
+    run into that --out removes both; a run into another --out, even one whose name shares a prefix, neither."""
+    names = ["out", "out2", "a", "a.b"]
+    killed = "import os, signal, sys\nfrom moirs_gym.outdir import claim_output\n"
+    killed += "claims = [claim_output(os.path.join(sys.argv[1], n), 't') for n in sys.argv[2:]]\n"
+    killed += "os.kill(os.getpid(), signal.SIGKILL)\n"
+    done = subprocess.run([sys.executable, "-c", killed, str(tmp_path), *names], env=ENV)
+    assert done.returncode == -signal.SIGKILL
+
+    def left(name: str) -> list[str]:  # the claim lock and the stages beside --out ``name``
+        ours = re.compile(rf"\.{re.escape(name)}\.(moirs-gym\.lock|tmp-\d+-[0-9a-f]{{8}})")
+        return sorted(p.name for p in tmp_path.iterdir() if ours.fullmatch(p.name))
+
+    assert all(len(left(n)) == 2 for n in names), os.listdir(tmp_path)  # each: its lock and its stage
+    live = claim_output(tmp_path / "out2", "t")  # a run into out2 going on meanwhile
+    for name in ["a", "out", "a.b"]:  # "a" before "a.b", "out" beside a live "out2": no glob reaches the other
+        kept = {n: left(n) for n in names if n != name}
+        with claim_output(tmp_path / name, "t") as claim, claim.staged() as stage:
+            (stage / "x.txt").write_text(name)
+        assert left(name) == [] and {n: left(n) for n in kept} == kept
+    assert (tmp_path / "a.b" / "x.txt").read_text() == "a.b"
+    with pytest.raises(OutputError, match="another run is writing it now"):
+        claim_output(tmp_path / "out2", "t")
+    with live, live.staged() as stage:
+        (stage / "x.txt").write_text("out2")
+    assert sorted(os.listdir(tmp_path)) == sorted(names)
 
 
 def test_files_of_the_user_s_that_look_like_a_run_s_are_kept(tmp_path, capsys):
