@@ -259,7 +259,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     with claim_output(args.out, "verify", overwrite=args.overwrite) as claim, claim.staged() as stage:
         result = verify_and_write(design, task, stage, seed=args.seed, **settings)
     print(plan_summary(result))
-    print(f"outputs in {args.out}")
+    print(f"outputs in {claim.path}")  # absolute, as design's: the same folder whatever the cwd later
     return 0 if result.success else 1
 
 

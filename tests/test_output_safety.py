@@ -253,6 +253,7 @@ def test_verify_earlier_run_and_overwrite(tmp_path, monkeypatch, capsys):
     argv += ["--time-limit", "0.3"]
     assert cli_main(argv) in (0, 1)  # 1: no path in the time (the files say so)
     assert {"path.json", "path.png", "report.md", MANIFEST} <= set(os.listdir("v"))
+    assert capsys.readouterr().out.splitlines()[-1] == f"outputs in {os.path.realpath('v')}"  # absolute, as design's
     assert cli_main(argv) == 2 and "earlier verify run" in error_lines(capsys)[0]
     assert cli_main(["urdf", COMP, "--out", "v", "--overwrite"]) == 2  # another command's folder
     assert "holds the output of verify" in error_lines(capsys)[0]
