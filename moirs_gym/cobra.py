@@ -598,12 +598,14 @@ def task_to_cobra(task: Task, out: str | Path) -> tuple[dict, list[str]]:
     own_extra = sorted(k for k in task.extra if k != "cobra")
     if task.description or own_extra:
         dropped = ["description"] * bool(task.description) + [f"extra.{k}" for k in own_extra]
-        notes.append(f"{', '.join(dropped)}: not written, as CoBRA has no place for them")
+        them = "them" if len(dropped) > 1 else "it"
+        notes.append(f"{', '.join(dropped)}: not written, as CoBRA has no place for {them}")
     uneven = [i for i, o in enumerate(task.obstacles) if o.type == "mesh" and len(set(o.scale)) > 1]
     if uneven:
         notes.append(
-            f"obstacles {', '.join(f'[{i}]' for i in uneven)}: a mesh scaled unevenly is written with a list of 3 "
-            "factors, which moirs-gym reads back but Timor's schema (one number) does not allow"
+            f"obstacle{'s' * (len(uneven) != 1)} {', '.join(f'[{i}]' for i in uneven)}: a mesh scaled unevenly "
+            "is written with a list of 3 factors, which moirs-gym reads back but Timor's schema (one number) "
+            "does not allow"
         )
     if task.safety_margin > 0 or task.floor or task.payload_kg > 0 or task.conventional_only:
         notes.append(

@@ -340,6 +340,8 @@ def test_export_carries_what_cobra_cannot_say_in_tags(tmp_path):
     assert doc["goals"][0]["goalPose"]["toleranceProjection"] == ["r_sph"]
     assert any("header tags" in n for n in notes)
     assert "description, extra.owner: not written, as CoBRA has no place for them" in notes
+    alone = task_from_dict({"name": "described", "description": "mine", "tsls": [{"position": [0.3, 0, 0.4]}]})
+    assert "description: not written, as CoBRA has no place for it" in task_to_cobra(alone, tmp_path / "d.json")[1]
     assert doc["header"]["email"] == []  # the schema's items are addresses: none rather than ""
     assert cobra_to_task(json.loads(json.dumps(doc)), tmp_path / "tagged.json")[0].key() == task.key()
 
@@ -352,7 +354,7 @@ def test_an_unevenly_scaled_mesh_exports_with_a_note(tmp_path):
     uneven = task_from_dict(d, base_dir=tmp_path / "cell")
     doc, notes = task_to_cobra(uneven, tmp_path / "cell" / "uneven.json")
     assert doc["obstacles"][0]["collision"][0]["parameters"]["scale"] == [0.001, 0.002, 0.001]
-    assert any(n.startswith("obstacles [0]: a mesh scaled unevenly") for n in notes), notes
+    assert any(n.startswith("obstacle [0]: a mesh scaled unevenly") for n in notes), notes
     assert not any("unevenly" in n for n in task_to_cobra(task, tmp_path / "cell" / "even.json")[1])
 
 
