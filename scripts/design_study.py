@@ -215,6 +215,8 @@ def run(args: argparse.Namespace) -> int:
         if missing:
             raise InputError(f"{len(missing)} runs have no design.json in {out / RUNS} (e.g. {missing[0]}); run them")
         text = tables(out, cases, seeds, meta)
+        hint = f" (its runs are kept in {out / RUNS}: move the file away and rerun the same command to finish)"
+        claim.check_unchanged([TABLES], hint)  # a file the user put there meanwhile is theirs
         write_atomic(out / TABLES, text)
         print(text)
     return 0

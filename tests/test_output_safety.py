@@ -31,6 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # evaluate.py and train.py are top-level scripts
 sys.path.insert(0, str(ROOT / "scripts"))
 
+import design_study  # noqa: E402
 import fixed_arm  # noqa: E402
 import ga_results  # noqa: E402
 import make_meshes  # noqa: E402
@@ -562,6 +563,29 @@ def test_an_output_put_in_a_make_references_or_make_surrogate_out_during_the_run
         f"(its {what} are kept in {journal}: move the file away and rerun the same command to finish)"
     ]
     assert (out / script_module.OUTPUT).read_text() == "mine\n" and journal.stat().st_size > 0
+
+
+def test_a_tables_file_put_in_a_design_study_out_during_the_study_is_not_replaced(tmp_path, monkeypatch, capsys):
+    """design_study.py writes in place: its tables replaced a file of that name the user had put there meanwhile."""
+    out = tmp_path / "study"
+    argv = ["--seeds", "1", "--cases", "I-A", "--table-only", "--out", str(out)]
+    assert design_study.main(argv) == 2 and "no design.json" in error_lines(capsys)[0]
+    run = ["design", "--task", str(ROOT / "envs" / "case_I_A.yaml"), "--agent", "ga", "--budget", "8"]
+    assert cli_main([*run, "--no-verify", "--out", str(out / design_study.RUNS / "I-A-seed0")]) in DESIGN_DONE
+    capsys.readouterr()
+    real = design_study.tables
+
+    def meanwhile(*a):
+        (out / design_study.TABLES).write_text("my notes\n")  # the user's file, dropped in while the study runs
+        return real(*a)
+
+    monkeypatch.setattr(design_study, "tables", meanwhile)
+    assert design_study.main(argv) == 2
+    assert error_lines(capsys) == [
+        f"design_study.py: error: --out {out}: {design_study.TABLES} appeared in it during the run; not replacing it "
+        f"(its runs are kept in {out / design_study.RUNS}: move the file away and rerun the same command to finish)"
+    ]
+    assert (out / design_study.TABLES).read_text() == "my notes\n"
 
 
 def test_design_with_a_warm_started_policy_leaves_nothing_in_the_cwd(tmp_path, monkeypatch):
