@@ -789,9 +789,9 @@ def _check_one_study(done: dict[str, dict], wanted: set[str], journal: Path) -> 
     if other:
         example = json.loads(other[0])
         raise UsageError(
-            f"--out {journal.parent} holds {len(other)} finished run(s) of another, interrupted study (e.g. agent "
-            f"{example[0]}, budget {example[2]}, seed {example[4]}): rerun that study's command to finish it, give "
-            "another --out, or pass --overwrite to replace it"
+            f"--out {journal.parent} holds {len(other)} finished run{'s' * (len(other) != 1)} of another, "
+            f"interrupted study (e.g. agent {example[0]}, budget {example[2]}, seed {example[4]}): rerun that "
+            "study's command to finish it, give another --out, or pass --overwrite to replace it"
         )
 
 
@@ -836,7 +836,8 @@ def run_agents(args: argparse.Namespace) -> int:
         _check_tasks_unchanged(done, jobs, journal)
         todo = [j for j in jobs if _job_key(j) not in done]
         if len(todo) < len(jobs):
-            print(f"{PROG}: reusing {len(jobs) - len(todo)} finished runs from {journal}", file=sys.stderr)
+            reused = len(jobs) - len(todo)
+            print(f"{PROG}: reusing {reused} finished run{'s' * (reused != 1)} from {journal}", file=sys.stderr)
         with append_lines(journal) as write:
 
             def record(job: Job, row: dict[str, Any]) -> None:

@@ -107,8 +107,9 @@ def min_dof_choice(front: list[dict], factor: float = MIN_DOF_FACTOR) -> dict | 
 
 def tables(out: Path, cases: list, seeds: list[int], meta: dict) -> str:
     """The markdown: verified runs per case, the paper table, the per-run fronts."""
+    which = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {seeds[0]}–{seeds[-1]}"
     lines = [
-        f"{len(cases)} cases × GA seeds {seeds[0]}–{seeds[-1]}, one `moirs-gym design --agent ga --seed S "
+        f"{len(cases)} case{'s' * (len(cases) != 1)} × GA {which}, one `moirs-gym design --agent ga --seed S "
         f"--workers 1` each at the default settings (budget 3000, --verify-top 10 per DoF, --prefer objective).",
         "",
         "| case | runs verified | of them within τ_nom on the path | returned designs (DoF) | least verified DoF per "
@@ -213,7 +214,8 @@ def run(args: argparse.Namespace) -> int:
                     )
         missing = [(c.key, s) for c in cases for s in seeds if _record(out, c.key, s) is None]
         if missing:
-            raise InputError(f"{len(missing)} runs have no design.json in {out / RUNS} (e.g. {missing[0]}); run them")
+            runs = f"{len(missing)} runs have" if len(missing) != 1 else "1 run has"
+            raise InputError(f"{runs} no design.json in {out / RUNS} (e.g. {missing[0]}); run them")
         text = tables(out, cases, seeds, meta)
         hint = f" (its runs are kept in {out / RUNS}: move the file away and rerun the same command to finish)"
         claim.check_unchanged([TABLES], hint)  # a file the user put there meanwhile is theirs

@@ -100,7 +100,8 @@ def _spread(values: list[float]) -> str:
 def table(records: list[dict], papers: dict, budget: int, seeds: int, workers: int | str) -> str:
     """The markdown section: the main table, the paper's compositions in our evaluator, behaviour checks."""
     lines = [
-        f"Budget {budget} unique evaluations per run, {seeds} seeds (0–{seeds - 1}) per case and designer, "
+        f"Budget {budget} unique evaluations per run, {seeds} seed{'s' * (seeds != 1)} "
+        f"({'0' if seeds == 1 else f'0–{seeds - 1}'}) per case and designer, "
         f"{workers} evaluator workers, GA defaults (population 40, elitism 2, tournament 3, uniform crossover "
         "0.9, per-slot mutation 1/n, DoF mutation 0.15, then DoF passes on 10 % of the budget for up to 2 DoFs "
         "below the best design's, and a hill climb on the last 5 %). "
@@ -236,8 +237,9 @@ def run(args: argparse.Namespace) -> int:
                 write_atomic(path, json.dumps(every, indent=1))
         gaps = missing(records, args.cases, args.seeds)
         if gaps:
+            runs = f"{len(gaps)} runs of the study have" if len(gaps) != 1 else "1 run of the study has"
             raise InputError(
-                f"--table-only: {len(gaps)} runs of the study have no record at budget {args.budget} in {path} "
+                f"--table-only: {runs} no record at budget {args.budget} in {path} "
                 f"(e.g. {' '.join(map(str, gaps[0]))}); run it without --table-only first"
             )
         records = [r for r in records if r["case"] in args.cases and r["seed"] < args.seeds]

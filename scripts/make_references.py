@@ -168,7 +168,8 @@ def main(argv: list[str] | None = None) -> int:
                     refs = json.loads(Path(source).read_text())["tasks"]
                 except (OSError, ValueError, KeyError) as e:
                     raise InputError(f"--references {source}: not a reference file ({e})") from None
-                print(f"{_improve(refs, args.improve)} references improved")
+                better = _improve(refs, args.improve)
+                print(f"{better} reference{'s' * (better != 1)} improved")
             else:
                 journal = claim.path / JOURNAL
                 rows = read_journal_lines(journal)

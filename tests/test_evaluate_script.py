@@ -262,7 +262,7 @@ def test_another_command_into_an_interrupted_study_is_refused_not_dropping_its_r
     (out / evaluate.JOURNAL).write_text(journal)
     assert evaluate.main(argv) == 2
     err = capsys.readouterr().err
-    assert "holds 1 finished run(s) of another, interrupted study (e.g. agent random, budget 5, seed 0)" in err
+    assert "holds 1 finished run of another, interrupted study (e.g. agent random, budget 5, seed 0)" in err
     assert (out / evaluate.JOURNAL).read_text() == journal  # untouched
     assert evaluate.main([*argv, "--overwrite"]) == 0  # replaces it: a study of this command's runs only
     rows = json.loads((out / "results.json").read_text())["runs"]

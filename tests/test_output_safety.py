@@ -527,7 +527,11 @@ def test_a_tables_file_put_in_a_ga_results_out_during_the_study_is_not_replaced(
     (out / ga_results.TABLES).rename(tmp_path / "notes.md")  # moved away: the same command finishes from the records
     monkeypatch.setattr(ga_results, "_record", record)
     assert ga_results.main(argv) == 0
-    assert (out / ga_results.TABLES).read_text().startswith(ga_results.HEADING)
+    tables = (out / ga_results.TABLES).read_text()
+    assert tables.startswith(ga_results.HEADING) and ", 1 seed (0) per case and designer," in tables
+    records.write_text(json.dumps(json.loads(records.read_text())[:1]))  # one of the two runs without its record
+    assert ga_results.main([*argv, "--table-only"]) == 2
+    assert "--table-only: 1 run of the study has no record at budget 2" in error_lines(capsys)[0]
 
 
 @pytest.mark.parametrize("script", ["make_references", "make_surrogate"])
@@ -569,7 +573,7 @@ def test_a_tables_file_put_in_a_design_study_out_during_the_study_is_not_replace
     """design_study.py writes in place: its tables replaced a file of that name the user had put there meanwhile."""
     out = tmp_path / "study"
     argv = ["--seeds", "1", "--cases", "I-A", "--table-only", "--out", str(out)]
-    assert design_study.main(argv) == 2 and "no design.json" in error_lines(capsys)[0]
+    assert design_study.main(argv) == 2 and "1 run has no design.json" in error_lines(capsys)[0]
     run = ["design", "--task", str(ROOT / "envs" / "case_I_A.yaml"), "--agent", "ga", "--budget", "8"]
     assert cli_main([*run, "--no-verify", "--out", str(out / design_study.RUNS / "I-A-seed0")]) in DESIGN_DONE
     capsys.readouterr()
@@ -586,6 +590,20 @@ def test_a_tables_file_put_in_a_design_study_out_during_the_study_is_not_replace
         f"(its runs are kept in {out / design_study.RUNS}: move the file away and rerun the same command to finish)"
     ]
     assert (out / design_study.TABLES).read_text() == "my notes\n"
+    (out / design_study.TABLES).rename(tmp_path / "notes.md")  # moved away: the same command finishes
+    monkeypatch.setattr(design_study, "tables", real)
+    assert design_study.main(argv) == 0
+    assert (out / design_study.TABLES).read_text().startswith("1 case × GA seed 0, one `moirs-gym design")
+
+
+def test_make_references_improve_counts_one_reference_in_the_singular(tmp_path, capsys):
+    refs, results = tmp_path / "refs.json", tmp_path / "results.json"
+    refs.write_text(json.dumps({"tasks": [{"task": "case-I-A", "objective": 99.0, "composition": "H1-H2"}]}))
+    better = {"task": "case-I-A", "feasible": True, "objective": 0.231, "composition": "H3(S1)-H2(30)-H3(45,S2)"}
+    results.write_text(json.dumps({"runs": [{**better, "agent": "ga"}]}))  # the shipped reference's design
+    argv = ["--improve", str(results), "--references", str(refs), "--out", str(tmp_path / "out")]
+    assert make_references.main(argv) == 0
+    assert capsys.readouterr().out.splitlines()[0] == "1 reference improved"
 
 
 def test_design_with_a_warm_started_policy_leaves_nothing_in_the_cwd(tmp_path, monkeypatch):
@@ -799,7 +817,7 @@ def test_a_results_file_put_in_an_evaluate_out_during_the_study_is_not_replaced(
     (out / "results.md").rename(tmp_path / "notes.md")  # moved away: the same command finishes from the journal
     monkeypatch.setitem(design_run.AGENTS, "mine", design_run.Agent("mine", random.run, random.options))
     assert evaluate.main(argv) == 0
-    assert "reusing 1 finished runs" in capsys.readouterr().err and not journal.exists()
+    assert "reusing 1 finished run from" in capsys.readouterr().err and not journal.exists()
     assert all((out / name).is_file() for name in evaluate.RESULT_FILES)
 
 
