@@ -276,11 +276,11 @@ class _Planner:
         status = ss.solve(ptc)
         planning, used = time.perf_counter() - start, self.checks - first
         if not ss.haveExactSolutionPath() or status.getStatus() != ob.PlannerStatus.EXACT_SOLUTION:
+            s = "s" * (planning_checks != 1)
             if used < planning_checks:
-                return fail(
-                    f"{NOT_PLANNED_IN_TIME} ({time_limit:g} s) after {used} of {planning_checks} checks", planning, used
-                )
-            return fail(f"{NO_PATH} of {planning_checks} validity checks", planning, used)
+                why = f"{NOT_PLANNED_IN_TIME} ({time_limit:g} s) after {used} of {planning_checks} check{s}"
+                return fail(why, planning, used)
+            return fail(f"{NO_PATH} of {planning_checks} validity check{s}", planning, used)
         start = time.perf_counter()
         path = ss.getSolutionPath()
         # Not SimpleSetup.simplifySolution: it finishes a whole pass whatever the budget (7 s seen for 1 s).

@@ -111,7 +111,8 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
         f"{'feasible' if evaluation.feasible else 'NOT feasible'} "
         f"({', '.join(f'{k} ' + ('ok' if v else 'FAILS') for k, v in evaluation.constraints.items())});",
         f"- RRT-Connect (OMPL) in joint space between consecutive TSL solutions, a budget of "
-        f"{s['planning_checks']} validity checks per segment (a safety net of {s['time_limit']:g} s); "
+        f"{s['planning_checks']} validity check{'s' * (s['planning_checks'] != 1)} per segment "
+        f"(a safety net of {s['time_limit']:g} s); "
         f"a state is valid when the robot keeps δ = {s['safety_margin']:g} m from the obstacles, the floor and "
         f"itself; states checked every {s['resolution'] * 100:.3f} % of the joint-space extent (no arm point "
         "moves more than 2δ between checks);",
@@ -121,12 +122,13 @@ def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) ->
             f"- a segment without a path between the evaluator's solutions: up to {s['alternatives']} "
             f"pair{'s' * (s['alternatives'] != 1)} of other "
             "valid IK solutions at its ends (converged, collision-free, within τ_nom; the first segment's start "
-            f"too, later ones start where the path arrived), {s['alternative_checks']} checks each, the first "
+            f"too, later ones start where the path arrived), {s['alternative_checks']} "
+            f"check{'s' * (s['alternative_checks'] != 1)} each, the first "
             "pair joined kept;"
         )
     if result.success:
         lines += [
-            f"- the path simplified ({s['simplify_checks']} checks), then timed "
+            f"- the path simplified ({s['simplify_checks']} check{'s' * (s['simplify_checks'] != 1)}), then timed "
             + (
                 f"time-optimally (toppra) within {s['speed_scale']:g} × the actuators' speed limits and "
                 f"{s['torque_share']:g} × τ_nom (× τ_peak where no timing stays within τ_nom, a static torque over "

@@ -301,6 +301,19 @@ def test_one_other_pair_and_one_check_are_said_in_the_singular():
     assert result.reason.endswith(", nor between 1 other pair of IK solutions at its ends (1 check each)")
 
 
+def test_a_budget_of_one_check_is_said_in_the_singular(tmp_path):
+    """The reason and report.md said "a budget of 1 validity checks" and "1 checks each"."""
+    from moirs_gym.report import verify_and_write
+    from moirs_gym.task import as_task
+
+    result = verify_and_write(ARM, as_task("case-II-A"), tmp_path, planning_checks=1, alternatives=1)
+    assert not result.success and f"{NO_PATH} of 1 validity check, nor between" in result.reason, result.reason
+    report = (tmp_path / "report.md").read_text()
+    assert "a budget of 1 validity check per segment" in report and "(1 check each)" in report
+    assert ", 1 check each, the first pair joined kept" in report
+    assert "checks each" not in report and "1 validity checks" not in report
+
+
 def test_a_tsl_the_task_repeats_keeps_one_solution_when_others_are_tried(tmp_path):
     """A cycle's home (TSL 1 again at the end) must end the path where it began: the retry over other IK
     solutions moved only one visit's solution (the start of the first segment, or the last goal). In a
