@@ -221,9 +221,10 @@ def _goal_tolerance(pose: dict, where: str, notes: list[str]) -> tuple[float, st
     names = _list(pose.get("toleranceProjection", []), f"{where}.toleranceProjection")
     values = _list(pose.get("tolerance", []), f"{where}.tolerance")
     if len(names) != len(values):
-        raise TaskError(
-            f"{where}.tolerance", f"{len(values)} intervals for {len(names)} projections in toleranceProjection"
+        counts = (
+            f"{len(values)} interval{'s' * (len(values) != 1)} for {len(names)} projection{'s' * (len(names) != 1)}"
         )
+        raise TaskError(f"{where}.tolerance", f"{counts} in toleranceProjection")
     frames = pose.get("toleranceFrame", ["nominal"] * len(names))
     if not isinstance(frames, list) or len(frames) != len(names) or any(f not in ("nominal", "world") for f in frames):
         raise TaskError(f"{where}.toleranceFrame", f"expected 'nominal' or 'world' per projection, got {shown(frames)}")
