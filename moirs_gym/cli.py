@@ -585,10 +585,12 @@ def design_summary(outcome) -> str:
     if outcome.status == "not checked":
         return f"{head}; path not checked (--no-verify)"
     if outcome.status == "verified":
-        fallback = f", after {chosen.checked - 1} better design(s) without a path" if chosen.checked > 1 else ""
+        before = chosen.checked - 1
+        fallback = f", after {before} better design{'s' * (before != 1)} without a path" if before else ""
         over = "" if chosen.plan.within_nominal else f"; {torque_verdict(chosen.plan)}"
         return f"{head}; path verified, cycle time {chosen.plan.duration:.1f} s{fallback}{over}"
-    return f"{head}; NO path verified for the {len(outcome.tried)} designs checked (this one: {chosen.plan.reason})"
+    checked = "the 1 design" if len(outcome.tried) == 1 else f"the {len(outcome.tried)} designs"
+    return f"{head}; NO path verified for {checked} checked (this one: {chosen.plan.reason})"
 
 
 def front_summary(outcome) -> str:

@@ -83,3 +83,27 @@ def test_a_reader_that_stops_early_is_no_error(tmp_path):
     run.stdout.close()  # the reader is gone before the first line
     err = run.stderr.read().decode()
     assert run.wait() == 141 and err == "", err
+
+
+def test_design_s_verdict_counts_one_design_in_the_singular(tmp_path):
+    """The verdict line said "NO path verified for the 1 designs checked" and "after 1 better design(s)"."""
+    from moirs_gym.agents.common import DesignResult
+    from moirs_gym.cli import design_summary
+    from moirs_gym.design import Design
+    from moirs_gym.design_run import FrontEntry, RunOutcome
+    from moirs_gym.evaluator import evaluate
+    from moirs_gym.planning import verify
+    from moirs_gym.task import as_task
+
+    task, design = as_task("case-II-A"), Design.parse("H1-H2(45)-L3(45,S1)")
+    evaluation = evaluate(design, task)
+    result = DesignResult("ga", design, evaluation, [], 1, 1, 0, 0.0)
+    for plan, checked, said in [
+        (verify(design, task, evaluation, planning_checks=1, alternatives=0), 1, "for the 1 design checked ("),
+        (verify(design, task, evaluation), 2, ", after 1 better design without a path"),
+    ]:
+        assert plan.success == (checked == 2)  # no path in 1 check; one in the default budget
+        chosen = FrontEntry(design, evaluation, plan, checked=checked)
+        status = "verified" if plan.success else "no verified path"
+        outcome = RunOutcome(tmp_path, result, status, [chosen.to_dict(True)], [chosen], chosen)
+        assert said in design_summary(outcome)
