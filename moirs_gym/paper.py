@@ -522,5 +522,5 @@ def main(args) -> int:
             print(f"updated {write_docs(summary, claim.path)}")
     for c in summary["claims"]:
         print(f"{'holds' if c['holds'] else 'DOES NOT HOLD'}: {c['claim']} ({c['ours']})")
-    print(f"done in {summary['seconds']:.0f} s; outputs in {args.out}")
+    print(f"done in {summary['seconds']:.0f} s; outputs in {claim.path}")  # absolute, as design's
     return 0

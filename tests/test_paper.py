@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import sys
 from pathlib import Path
@@ -34,10 +35,12 @@ def test_paper_refuses_a_list_it_would_cut_to_one_value(tmp_path, capsys, option
     assert not out.exists()  # refused before any work
 
 
-def test_paper_honours_jobs_1(tmp_path):
+def test_paper_honours_jobs_1(tmp_path, monkeypatch, capsys):
     """``--jobs 1`` runs one evaluator process (it was made 2); a tiny but real reproduction."""
     out = tmp_path / "paper"
-    assert evaluate.main(["--paper", "--budget", "4", "--seeds", "3", "--jobs", "1", "--out", str(out)]) == 0
+    monkeypatch.chdir(tmp_path)
+    assert evaluate.main(["--paper", "--budget", "4", "--seeds", "3", "--jobs", "1", "--out", "paper"]) == 0
+    assert capsys.readouterr().out.endswith(f"; outputs in {os.path.realpath(out)}\n")  # absolute, as design's
     summary = json.loads((out / "summary.json").read_text())
     assert (summary["workers"], summary["budget"], summary["seed"]) == (1, 4, 3)
     command = "python evaluate.py --paper --budget 4 --seeds 3 --jobs 1 --out results/paper"
