@@ -132,8 +132,10 @@ def _body(args: argparse.Namespace) -> int:
         arms = [found.get(t.key()) for t in tasks]
         refs = [r if a is None or a.objective is None else min(r, a.objective) for r, a in zip(refs, arms, strict=True)]
         matched = sum(a is not None for a in arms)
-        against = f"the lighter of the generating design and the arm of {args.references.name} ({matched} cells there)"
-    print(f"{len(tasks)} validation cells {VALIDATION_FAMILY}/train/{args.first}..; score against {against}")
+        there = f"{matched} cell{'s' * (matched != 1)} there"
+        against = f"the lighter of the generating design and the arm of {args.references.name} ({there})"
+    cells = f"{len(tasks)} validation cell{'s' * (len(tasks) != 1)}"
+    print(f"{cells} {VALIDATION_FAMILY}/train/{args.first}..; score against {against}")
     print("| model | designer | success | mean score | median objective / reference (feasible) |")
     print("|---|---|---:|---:|---:|")
     for m in args.models:

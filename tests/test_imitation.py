@@ -167,6 +167,9 @@ def test_validation_references_score_against_the_ga_arm_where_it_is_lighter(tmp_
     printed, against, ratio = ga_row("--references", str(lighter))
     assert plain > 0.0 and against == 0.0
     assert ratio > 1e5 > plain_ratio  # the same arms, over references of 1e-6 Nm
-    assert "lighter.json (4 cells there)" in printed
+    assert "lighter.json (4 cells there)" in printed and printed.startswith("4 validation cells ")
+    assert validate_v1.main(["ga", "--tasks", "1", "--references", str(lighter)]) == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith("1 validation cell random-dense/train/8192..;") and "(1 cell there)" in printed
     assert make_references.main(["--validation", "2", "--test-tasks", "0", "--out", str(tmp_path / "x")]) == 2
     assert "--validation runs the validation cells alone" in capsys.readouterr().err
