@@ -204,7 +204,7 @@ def test_a_best_design_without_a_path_falls_back_to_a_verified_one(tmp_path):
     assert json.loads((tmp_path / "a" / "path.json").read_text())["composition"] == record["composition"]
     report = (tmp_path / "a" / "report.md").read_text()
     assert "## Designs checked" in report and "## Best design per DoF" in report
-    assert "after 1 better design(s) without a path" in run.stdout
+    assert "after 1 better design without a path" in run.stdout
 
 
 def test_no_verify_and_bad_verify_top_have_their_statuses(tmp_path, capsys):
