@@ -34,12 +34,18 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from moirs_gym import limits  # noqa: E402
-from moirs_gym.design_run import MIN_DOF_FACTOR  # noqa: E402
+from moirs_gym.design_run import (  # noqa: E402
+    DEFAULT_BUDGET,
+    DEFAULT_VERIFY_TOP,
+    DESIGN_SCREEN_SHARE,
+    MIN_DOF_FACTOR,
+)
 from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.evaluator import evaluate  # noqa: E402
 from moirs_gym.files import write_atomic  # noqa: E402
 from moirs_gym.outdir import claim_output, out_path  # noqa: E402
 from moirs_gym.paper import CASES  # noqa: E402
+from moirs_gym.planning import DEFAULT_ALTERNATIVES  # noqa: E402
 from moirs_gym.task import load_task  # noqa: E402
 from moirs_gym.workers import die_with_parent  # noqa: E402
 
@@ -105,12 +111,18 @@ def min_dof_choice(front: list[dict], factor: float = MIN_DOF_FACTOR) -> dict | 
     return min((f for f in verified if f["objective"] <= factor * best), key=lambda f: f["dof"])
 
 
+def _share(share: float) -> str:
+    return {0.5: "half", 1.0: "all"}.get(share, f"{share:g}")
+
+
 def tables(out: Path, cases: list, seeds: list[int], meta: dict) -> str:
     """The markdown: verified runs per case, the paper table, the per-run fronts."""
     which = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {seeds[0]}–{seeds[-1]}"
     lines = [
         f"{len(cases)} case{'s' * (len(cases) != 1)} × GA {which}, one `moirs-gym design --agent ga --seed S "
-        f"--workers 1` each at the default settings (budget 3000, --verify-top 10 per DoF, --prefer objective).",
+        f"--workers 1` each at the default settings (budget {DEFAULT_BUDGET}, the screen on "
+        f"{_share(DESIGN_SCREEN_SHARE)} of the children, --verify-top {DEFAULT_VERIFY_TOP} per DoF, "
+        f"--alternatives {DEFAULT_ALTERNATIVES}, --prefer objective).",
         "",
         "| case | runs verified | of them within τ_nom on the path | returned designs (DoF) | least verified DoF per "
         "seed | --prefer min-dof per seed | run seconds (median) |",

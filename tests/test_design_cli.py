@@ -392,3 +392,16 @@ def test_the_case_study_script_tabulates_a_run_of_the_earlier_front_format(tmp_p
     capsys.readouterr()
     assert design_study.main(["--out", str(out), "--table-only", "--cases", "I-A", "--seeds", "1"]) == 0
     assert any(line.startswith("| I-A |") for line in (out / "study.md").read_text().splitlines())
+
+
+def test_the_case_study_script_states_the_settings_its_runs_use(tmp_path):
+    """design_study.py's tables say what a default run does: the screen on half, --alternatives (docs/results.md)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import design_study
+
+    from moirs_gym.design_run import DESIGN_SCREEN_SHARE
+    from moirs_gym.planning import DEFAULT_ALTERNATIVES
+
+    header = design_study.tables(tmp_path, [], [0, 4], {}).splitlines()[0]
+    assert DESIGN_SCREEN_SHARE == 0.5 and "the screen on half of the children" in header, header
+    assert f"--verify-top 10 per DoF, --alternatives {DEFAULT_ALTERNATIVES}, --prefer objective" in header, header
