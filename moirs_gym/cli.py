@@ -534,7 +534,8 @@ def cmd_design(args: argparse.Namespace) -> int:
         print(front_summary(outcome))
     if args.runs > 1:
         print(runs_summary(outcome.result))
-    print(f"{result.evaluations} evaluations in {result.seconds:.1f} s; outputs in {outcome.path}")
+    n = result.evaluations
+    print(f"{n} evaluation{'s' * (n != 1)} in {result.seconds:.1f} s; outputs in {outcome.path}")
     return outcome.exit_code
 
 

@@ -107,3 +107,11 @@ def test_design_s_verdict_counts_one_design_in_the_singular(tmp_path):
         status = "verified" if plan.success else "no verified path"
         outcome = RunOutcome(tmp_path, result, status, [chosen.to_dict(True)], [chosen], chosen)
         assert said in design_summary(outcome)
+
+
+def test_design_counts_one_evaluation_in_the_singular(tmp_path, capsys):
+    """The zero-shot designer evaluates one design: '1 evaluation in', not '1 evaluations in'."""
+    policy = ROOT / "assets" / "policies" / "ppo_design_v1.policy.zip"
+    argv = ["design", "--agent", "ppo", "--model", str(policy), "--samples", "1", "--task", "case-I-B", "--no-verify"]
+    assert main([*argv, "--out", str(tmp_path / "run")]) in (3, 4)
+    assert "\n1 evaluation in " in "\n" + capsys.readouterr().out
