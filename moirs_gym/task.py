@@ -263,9 +263,12 @@ class Task:
     def repeats(self) -> list[list[int]]:
         """The indices of each TSL the task visits more than once (a cycle's home, written first and last),
         one list per such TSL: an arm must take the same configuration at each of its visits."""
-        groups: dict[TSL, list[int]] = {}
+        groups: dict[tuple, list[int]] = {}
         for i, t in enumerate(self.tsls):
-            groups.setdefault(t, []).append(i)
+            # A position-mode TSL's rpy_deg is read by no evaluation and left out of key(): two visits
+            # differing only there are one TSL (else two tasks of one key would evaluate differently).
+            same = (t.position, t.mode, None if t.mode == "position" else t.rpy_deg)
+            groups.setdefault(same, []).append(i)
         return [g for g in groups.values() if len(g) > 1]
 
     def base_matrix(self) -> np.ndarray:

@@ -566,6 +566,16 @@ def test_repeats_groups_the_visits_of_a_tsl_written_more_than_once():
     home, a, b = TSL((0.5, 0.0, 0.3)), TSL((0.4, 0.2, 0.3)), TSL((0.4, -0.2, 0.3))
     assert Task(name="cycle", tsls=(home, a, b, a, home)).repeats() == [[0, 4], [1, 3]]
     assert Task(name="line", tsls=(home, a, b)).repeats() == []
-    # Same position, another orientation: another TSL.
-    tilted = dataclasses.replace(home, rpy_deg=(0.0, 90.0, 0.0))
-    assert Task(name="turn", tsls=(home, tilted)).repeats() == []
+    # Same position, another orientation that counts: another TSL.
+    posed = dataclasses.replace(home, mode="pose")
+    assert Task(name="turn", tsls=(posed, dataclasses.replace(posed, rpy_deg=(0.0, 90.0, 0.0)))).repeats() == []
+
+
+def test_a_position_mode_tsls_ignored_rpy_does_not_change_its_repeats():
+    """Task.key() leaves out a position-mode TSL's rpy_deg; repeats() (the evaluator's same solution at a
+    cycle's home) must too, or two tasks of one key (one cache entry) evaluate differently."""
+    home, a = TSL((0.5, 0.0, 0.3)), TSL((0.4, 0.2, 0.3))
+    plain = Task(name="cycle", tsls=(home, a, home))
+    tilted = Task(name="cycle", tsls=(home, a, dataclasses.replace(home, rpy_deg=(0.0, 90.0, 0.0))))
+    assert tilted.key() == plain.key()
+    assert tilted.repeats() == plain.repeats() == [[0, 2]]
