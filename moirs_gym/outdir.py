@@ -476,8 +476,8 @@ def claim_output(
     except OSError as e:
         claim.close()
         raise OutputError(f"{flag} {out_arg}: cannot write there ({e.strerror or e})") from None
-    except OutputError:
-        claim.close()
+    except BaseException:  # a refusal, or a Ctrl-C (held while --out was renamed away, delivered here)
+        claim.close()  # else its stage stays, and the next run is refused as 'starting into it now'
         raise
     return claim
 

@@ -936,3 +936,29 @@ def test_files_appearing_in_out_during_a_run_keep_both_theirs_and_the_runs_outpu
     kept = [p for p in tmp_path.iterdir() if p.name.startswith(".run.kept-")]
     assert len(kept) == 1 and (kept[0] / "design.json").read_text() == "{}"
     assert "files appeared in it during the run" in str(err.value) and str(kept[0]) in str(err.value)
+
+
+def test_a_ctrl_c_held_while_the_claim_renames_out_away_leaves_no_stage_to_refuse_the_next_run(tmp_path: Path):
+    """The claim holds Ctrl-C while an existing --out is renamed away and back, so it lands in claim_output
+    just after: its stage was left, and the next run was refused as 'starting into it now' for a minute."""
+    from moirs_gym import errors
+
+    out = tmp_path / "out"
+    out.mkdir()
+
+    def press_ctrl_c_while_held(frame, event, arg):  # just after _signals_held blocked the signals
+        if event == "c_return" and getattr(arg, "__name__", "") == "pthread_sigmask":
+            sys.setprofile(None)
+            os.kill(os.getpid(), signal.SIGINT)
+
+    previous = signal.signal(signal.SIGINT, errors._on_ctrl_c)
+    try:
+        sys.setprofile(press_ctrl_c_while_held)
+        with pytest.raises(KeyboardInterrupt):
+            claim_output(out, "design")
+    finally:
+        sys.setprofile(None)
+        signal.signal(signal.SIGINT, previous)
+        errors._ctrl_c.clear()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    claim_output(out, "design").close()
