@@ -107,7 +107,10 @@ def read_journal_lines(path: str | Path) -> list[Any]:
 def read_csv_rows(path: str | Path) -> list[dict[str, str]]:
     """The rows of a CSV log (appended row by row) that hold every column: a torn row is skipped."""
     with open(path, newline="") as f:
-        return [r for r in csv.DictReader(f) if None not in r and None not in r.values()]
+        reader = csv.DictReader(f)
+        rows = [r for r in reader if None not in r and None not in r.values()]
+    # A row torn just after its last comma has every column, the last one empty (float('') in its readers).
+    return [r for r in rows if r[reader.fieldnames[-1]] != ""] if rows else rows
 
 
 def _finite(obj: Any) -> Any:

@@ -459,6 +459,15 @@ def test_a_row_a_full_disk_tore_in_eval_csv_is_skipped_by_its_readers(tmp_path):
     assert seed_curves.read_curve(run, "mean_reward") == {64: 0.5, 192: 0.5}
 
 
+def test_a_row_torn_just_after_its_last_comma_in_eval_csv_is_skipped_too(tmp_path):
+    """Such a row holds every column, its last one (seconds) empty: resume_eval_log raised float('')."""
+    log = tmp_path / "eval.csv"
+    train.append_eval_row(log, {**dict.fromkeys(train.EVAL_COLUMNS, 0.5), "timesteps": 64, "seconds": 3.0})
+    with log.open("a") as f:
+        f.write("128,0.2,0.3,0.4,5,0.6,")  # a full disk took the seconds
+    assert train.resume_eval_log(log, 128) == 3.0
+
+
 @pytest.mark.slow
 def test_train_overwrite_replaces_and_resume_continues_in_place(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
