@@ -221,6 +221,8 @@ def encode_designs(designs: Sequence[tuple[Gene, ...]]) -> np.ndarray:
     if None in ids:  # a gene not seen before: a row of its own
         ids = list(map(_GENE_ROWS.index, genes))
     lengths = np.fromiter(map(len, designs), dtype=np.intp, count=len(designs))
+    if len(designs) and lengths.max() > MAX_MODULES:  # its slots would run into the next design's
+        raise ValueError(f"a design of {int(lengths.max())} modules: the encoding holds at most {MAX_MODULES}")
     # Each gene's row of the designs' MAX_MODULES slots: its index in ``genes``, shifted by its design's
     # first slot less that design's first gene.
     shift = np.arange(len(designs)) * MAX_MODULES - (np.cumsum(lengths) - lengths)

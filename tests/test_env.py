@@ -559,3 +559,11 @@ def test_making_design_v0_gives_no_upgrade_warning():
         [sys.executable, "-W", "error::DeprecationWarning", "-c", code], capture_output=True, text=True
     )
     assert run.returncode == 0, run.stderr[-1000:]
+
+
+def test_a_design_longer_than_the_encoding_is_refused_not_spilled_into_the_next():
+    """A gene tuple past MAX_MODULES slots would have written into the next design's row of the batch."""
+    genes = random_design(np.random.default_rng(0), dof=6).genes
+    with pytest.raises(ValueError, match="a design of 7 modules: the encoding holds at most 6"):
+        encode_designs([(*genes, genes[-1]), genes[:2]])
+    assert encode_designs([]).shape == (0, encode_design(()).size)
