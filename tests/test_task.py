@@ -454,7 +454,7 @@ def test_a_position_mode_tsls_ignored_rpy_does_not_change_the_key():
     axis = [
         Task(name="t", tsls=(TSL((0.3, 0.0, 0.4), rpy, "axis"),)).key() for rpy in ((0.0, 90.0, 0.0), (0.0, 0.0, 0.0))
     ]
-    assert axis[0] != axis[1] != plain.key()  # an orientation that counts still does
+    assert len({axis[0], axis[1], plain.key()}) == 3  # an orientation that counts still does
 
 
 def test_task_is_hashable_and_frozen():
