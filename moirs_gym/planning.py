@@ -377,7 +377,7 @@ def other_solutions(
     """Per TSL, up to ``limit`` valid IK solutions other than ``qs``' and each other (no joint within
     :data:`DISTINCT_RAD`), with their static torques: converged, within the nominal torques and
     collision-free by the task's margin, in the evaluator's order of preference (least torque first).
-    None for a TSL the task repeats (a cycle's home): its visits keep the evaluator's one solution.
+    An empty list for a TSL the task repeats (a cycle's home): its visits keep the evaluator's one solution.
 
     A multi-start IK of :data:`ALTERNATIVE_STARTS` starts a TSL (``max_iterations`` each, None: the
     evaluator's default), seeded from (robot, task, seed) alone, so a verification repeats; ``sim`` must

@@ -95,6 +95,12 @@ class TSL:
 
         return rpy_matrix(np.radians(self.rpy_deg))
 
+    @property
+    def counted_rpy_deg(self) -> tuple[float, float, float]:
+        """The orientation that makes this TSL what it is: ``rpy_deg``, or zeros in position mode, where no
+        evaluation reads it (the task's key and its repeated TSLs go by this)."""
+        return (0.0, 0.0, 0.0) if self.mode == "position" else self.rpy_deg
+
 
 @dataclass(frozen=True)
 class Obstacle:
@@ -244,15 +250,14 @@ class Task:
     def key(self) -> str:
         """A stable hash of the task's content (cache keys, task ids); computed once per task.
 
-        A mesh counts by its file's content (SHA-256), not by where the file is; a position-mode TSL's
-        ``rpy_deg``, which no evaluation reads, does not count (as zeros: the keys of tasks without one stay).
+        A mesh counts by its file's content (SHA-256), not by where the file is; a TSL by its
+        :attr:`TSL.counted_rpy_deg` (zeros in position mode: the keys of tasks without an rpy there stay).
         """
         cached = self.__dict__.get("_key")
         if cached is None:
             content = {k: v for k, v in self.to_dict().items() if k not in ("description", "extra")}
             for d, t in zip(content["tsls"], self.tsls, strict=True):
-                if t.mode == "position":
-                    d["rpy_deg"] = [0.0, 0.0, 0.0]
+                d["rpy_deg"] = list(t.counted_rpy_deg)
             for d, o in zip(content["obstacles"], self.obstacles, strict=True):
                 if o.type == MESH:
                     d["file"] = o.sha256
@@ -265,10 +270,8 @@ class Task:
         one list per such TSL: an arm must take the same configuration at each of its visits."""
         groups: dict[tuple, list[int]] = {}
         for i, t in enumerate(self.tsls):
-            # A position-mode TSL's rpy_deg is read by no evaluation and left out of key(): two visits
-            # differing only there are one TSL (else two tasks of one key would evaluate differently).
-            same = (t.position, t.mode, None if t.mode == "position" else t.rpy_deg)
-            groups.setdefault(same, []).append(i)
+            # As key() counts them: else two tasks of one key would evaluate differently.
+            groups.setdefault((t.position, t.mode, t.counted_rpy_deg), []).append(i)
         return [g for g in groups.values() if len(g) > 1]
 
     def base_matrix(self) -> np.ndarray:
