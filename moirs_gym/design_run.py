@@ -763,15 +763,16 @@ def finish_run(
     those of the returned design; design.json, pareto.csv, pareto.png and report.md hold the front
     and every design tried and why each failed.
     """
+    from moirs_gym.planning import DEFAULT_ALTERNATIVES
     from moirs_gym.report import infeasible_markdown, write_verification
     from moirs_gym.urdf import as_chain
 
     _check_selection(prefer, min_dof_factor)  # before any path is planned
+    alternatives = DEFAULT_ALTERNATIVES if alternatives is None else alternatives
     tried, front, chosen = [], [], None
     if result.feasible:
         if verify:
-            kw = {} if alternatives is None else {"alternatives": alternatives}
-            front, tried = verified_front(result, task, verify_top, say, **kw)
+            front, tried = verified_front(result, task, verify_top, say, alternatives=alternatives)
         else:
             front = unverified_front(result, task)
         chosen = choose(front, prefer, min_dof_factor)
@@ -791,10 +792,8 @@ def finish_run(
     selection = {"prefer": prefer, "min_dof_factor": min_dof_factor}
     made = {**design_json(result, workers)["run"], "prefer": prefer if status == "verified" else None}  # report.md
     with claim.staged() as stage:
-        from moirs_gym.planning import DEFAULT_ALTERNATIVES
-
         # The paths' planning setting (docs/verification.md, step 2), None when nothing was checked.
-        planned = (DEFAULT_ALTERNATIVES if alternatives is None else alternatives) if verify else None
+        planned = alternatives if verify else None
         verification = {"status": status, **selection, "alternatives": planned, "tried": tried}
         write_outputs(result, task, stage, workers, verification, front, chosen)
         if chosen is not None and chosen.plan is not None:
