@@ -506,9 +506,9 @@ def _race(logits: Any, allowed: Any, inverse: Any, temperature: float) -> Any:
     """
     import torch
 
-    logits = torch.where(allowed, logits, _MASKED_LOGIT) / temperature
+    logits, forbidden = torch.where(allowed, logits, _MASKED_LOGIT) / temperature, ~allowed
     top = logits.amax(-1, keepdim=True)
-    exp = (logits - top).masked_fill_(~allowed, 0.0).exp_().masked_fill_(~allowed, 0.0)
+    exp = (logits - top).masked_fill_(forbidden, 0.0).exp_().masked_fill_(forbidden, 0.0)
     probs = torch.softmax(logits - exp.sum(-1, keepdim=True).log_().add_(top), -1)[inverse]
     q = torch.empty_like(probs).exponential_(1)
     return torch.div(probs, q, out=q).argmax(-1)
