@@ -326,11 +326,14 @@ def all_designs(dof: int, conventional_only: bool = False, library: Library | No
     genes = all_genes(conventional_only, lib)
     prefixes: list[tuple[Gene, ...]] = [()]
     for _ in range(dof):  # grown module by module: a broken prefix is dropped once, not per completion
-        prefixes = [(*p, g) for p in prefixes for g in genes if _fits(p, g, conventional_only, lib)]
+        prefixes = [(*p, g) for p in prefixes for g in genes if can_append(p, g, conventional_only, lib)]
     return [Design(p) for p in prefixes if can_stop(p, lib)]
 
 
-def _fits(prefix: Sequence[Gene], gene: Gene, conventional_only: bool, library: Library) -> bool:
+def can_append(
+    prefix: Sequence[Gene], gene: Gene, conventional_only: bool = False, library: Library | None = None
+) -> bool:
+    """Whether ``gene`` may follow ``prefix`` (:func:`check_gene` without the error)."""
     try:
         check_gene(prefix, gene, conventional_only, library)
     except DesignError:

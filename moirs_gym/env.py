@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from moirs_gym.design import Design, DesignError, Gene, all_genes, can_stop, check_gene
+from moirs_gym.design import Design, Gene, all_genes, can_append, can_stop
 from moirs_gym.distributions import DISTRIBUTIONS, SPLIT_SIZES, SPLITS, draws_repeat, held_out, sample_task
 from moirs_gym.evaluator import Evaluation, Evaluator
 from moirs_gym.kinematics import build_chain
@@ -108,13 +108,8 @@ def action_mask(genes: tuple[Gene, ...], conventional_only: bool) -> np.ndarray:
 
 def _gene_mask_of(prefix: tuple[Gene, ...], conventional_only: bool) -> np.ndarray:
     """:func:`gene_mask` computed, gene by gene."""
-    mask = np.zeros(len(ACTION_GENES), dtype=bool)
-    for i, gene in enumerate(ACTION_GENES):
-        try:
-            check_gene(prefix, gene, conventional_only)
-        except DesignError:
-            continue
-        mask[i] = True
+    allowed = (can_append(prefix, gene, conventional_only) for gene in ACTION_GENES)
+    mask = np.fromiter(allowed, dtype=bool, count=len(ACTION_GENES))
     mask.flags.writeable = False
     return mask
 
