@@ -846,8 +846,7 @@ def run_agents(args: argparse.Namespace) -> int:
 
             run_jobs(todo, args.jobs, on_row=record, backend=backend)
         rows = [done[_job_key(j)] for j in jobs]
-        hint = f" (its runs are kept in {journal}: move the file away and rerun the same command to finish)"
-        claim.check_unchanged(RESULT_FILES, hint)  # a file the user put there meanwhile is theirs
+        claim.check_unchanged(RESULT_FILES, kept=journal)  # a file the user put there meanwhile is theirs
         summary = write_results(rows, args, claim.path, time.perf_counter() - start, reused=len(jobs) - len(todo))
         journal.unlink()
     print(markdown_table(summary), end="")

@@ -681,7 +681,7 @@ def _train(
         if last is not None:  # a checkpoint of the total steps resumes only with more (check_resume)
             more = " and a larger --timesteps" if last[1] >= args.timesteps else ""
             then = f"resume from the last checkpoint ({last[1]} steps): --resume {last[0]}{more}"
-        claim.check_unchanged([f"model{policy_file.SUFFIX}", "learning_curve.png"], f" (move the file away and {then})")
+        claim.check_unchanged([f"model{policy_file.SUFFIX}", "learning_curve.png"], then=then)
         final = save_model(model, out / f"model{policy_file.SUFFIX}", env_id=args.env, config=config)
         record.update(timesteps=int(model.num_timesteps), seconds=round(time.perf_counter() - start, 1))
         write_atomic(out / "config.yaml", yaml.safe_dump(record, sort_keys=False))

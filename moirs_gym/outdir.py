@@ -218,14 +218,25 @@ class OutputClaim:
         record = {"tool": self.tool, "version": _version(), "written": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
         write_atomic(folder / MANIFEST, json.dumps({**record, **extra, "files": names}, indent=1) + "\n")
 
-    def check_unchanged(self, names: Iterable[str], hint: str = "") -> None:
-        """Before an unstaged run writes ``names`` in its folder: refuse (:class:`OutputError`, ``hint`` after
-        it) if one appeared or changed since the folder was claimed: a file of someone else's, not replaced."""
+    def check_unchanged(
+        self,
+        names: Iterable[str],
+        kept: Path | None = None,
+        what: str = "runs",
+        then: str = "rerun the same command to finish",
+    ) -> None:
+        """Before an unstaged run writes ``names`` in its folder: refuse (:class:`OutputError`) if one appeared
+        or changed since the folder was claimed: a file of someone else's, not replaced. The error says where
+        the run's ``what`` are ``kept`` (its journal, if any) and what to do ``then``, the file moved away."""
         for name in names:
             now = _identity(self.path / name)
             if now is not None and now != self._found.get(name):
-                what = "changed" if self._found.get(name) else "appeared in it"
-                raise OutputError(f"{self.flag} {self.path}: {name} {what} during the run; not replacing it{hint}")
+                how = "changed" if self._found.get(name) else "appeared in it"
+                where = "" if kept is None else f"its {what} are kept in {kept}: "
+                raise OutputError(
+                    f"{self.flag} {self.path}: {name} {how} during the run; not replacing it "
+                    f"({where}move the file away and {then})"
+                )
 
     @contextmanager
     def staged(self) -> Iterator[Path]:

@@ -229,8 +229,7 @@ def run(args: argparse.Namespace) -> int:
             runs = f"{len(missing)} runs have" if len(missing) != 1 else "1 run has"
             raise InputError(f"{runs} no design.json in {out / RUNS} (e.g. {missing[0]}); run them")
         text = tables(out, cases, seeds, meta)
-        hint = f" (its runs are kept in {out / RUNS}: move the file away and rerun the same command to finish)"
-        claim.check_unchanged([TABLES], hint)  # a file the user put there meanwhile is theirs
+        claim.check_unchanged([TABLES], kept=out / RUNS)  # a file the user put there meanwhile is theirs
         write_atomic(out / TABLES, text)
         print(text)
     return 0

@@ -246,8 +246,7 @@ def run(args: argparse.Namespace) -> int:
         workers = "/".join(sorted({str(r["workers"]) for r in records}))
         papers = {case: _paper(case) for case in CASES}
         tables = table(records, papers, args.budget, args.seeds, workers)
-        hint = f" (its runs are kept in {path}: move the file away and rerun the same command to finish)"
-        claim.check_unchanged([TABLES], hint)  # a file the user put there meanwhile is theirs
+        claim.check_unchanged([TABLES], kept=path)  # a file the user put there meanwhile is theirs
         write_atomic(claim.path / TABLES, f"{HEADING}\n\n{tables}")
         print(f"wrote {claim.path / TABLES}")
         if args.update_docs:

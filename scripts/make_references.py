@@ -188,9 +188,8 @@ def main(argv: list[str] | None = None) -> int:
                 refs = _best(rows, names)
             record = {"suite_version": SUITE_VERSION, "budget": args.budget, "seeds": seeds, "tasks": refs}
             runs_too = not args.improve and args.validation is None
-            kept = "" if args.improve else f"its runs are kept in {claim.path / JOURNAL}: "
-            hint = f" ({kept}move the file away and rerun the same command to finish)"
-            claim.check_unchanged([OUTPUT, RUNS] if runs_too else [OUTPUT], hint)  # a file put there meanwhile
+            kept = None if args.improve else claim.path / JOURNAL
+            claim.check_unchanged([OUTPUT, RUNS] if runs_too else [OUTPUT], kept=kept)  # a file put there meanwhile
             out = write_atomic(claim.path / OUTPUT, json.dumps(record, indent=1) + "\n")
             if runs_too:
                 runs = _as_evaluate_runs(rows, refs)

@@ -89,8 +89,7 @@ def main(argv: list[str] | None = None) -> int:
             surrogate = fit(rows, tasks, epochs=args.epochs, seed=args.seed, progress=report)
             surrogate.meta["trained_on"].update(family=FAMILY, split=SPLIT, budget=args.budget)
             surrogate.meta["command"] = " ".join(["python", "scripts/make_surrogate.py", *sys.argv[1:]])
-            hint = f" (its cells are kept in {journal}: move the file away and rerun the same command to finish)"
-            claim.check_unchanged([OUTPUT], hint)  # a file the user put there meanwhile is theirs
+            claim.check_unchanged([OUTPUT], kept=journal, what="cells")  # a file the user put there meanwhile
             out = surrogate.save(claim.path / OUTPUT)
             print(f"{len(rows)} cells, {surrogate.meta['trained_on']['examples']} examples; surrogate in {out}")
         return 0
