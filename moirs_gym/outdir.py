@@ -9,11 +9,13 @@ The rule: a command writes into ``--out`` only what it owns, and deletes nothing
 - The folder (or its staging sibling) is created, written and locked before any work starts, so an
   unwritable ``--out`` fails at once (a staged run's final renames are tried then too: an append-only
   parent, an immutable ``--out`` or a mount point), and a second run into the same ``--out`` is refused
-  while the first runs (``flock`` on the folder's lock file, or for a staged run ``.NAME.moirs-gym.lock``
-  beside it, the one claim of two runs started at once; a killed run's lock is released by the kernel).
+  while the first runs: every claim starts with a ``flock`` on ``.NAME.moirs-gym.lock`` beside the
+  folder (the one claim of two runs started at once), which a staged run holds to its end and an unstaged
+  one until it holds the folder's own lock file; a killed run's lock is released by the kernel.
 - Staged runs (:meth:`OutputClaim.staged`) write into a hidden sibling ``.NAME.tmp-PID-XXXX`` that is
   renamed into place at the end: an interrupted run (or a full disk) leaves the old folder, the new
-  one, or none. A staging folder left by a killed run is removed by the next run into the same ``--out``.
+  one, or none. What a killed run left beside ``--out`` is cleared by the next run into it, under the
+  lock beside it, so never while another run is making it.
 - Unstaged runs (a journalled study, a training run) write into the folder itself; its manifest,
   written when it is claimed, lists what they may write, so an interrupted run can be resumed; a file
   that appears there during the run is not replaced (:meth:`OutputClaim.check_unchanged`).
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import fcntl
 import fnmatch
 import glob
 import json
@@ -30,6 +33,7 @@ import os
 import re
 import shutil
 import signal
+import struct
 import sys
 import time
 import uuid
@@ -43,7 +47,8 @@ from moirs_gym.files import try_lock, write_atomic
 
 MANIFEST = ".moirs-gym.json"
 LOCK = ".moirs-gym.lock"
-_UNLOCKED_GRACE = 60.0  # seconds: a staging folder without its lock yet is a run starting, unless older
+_NO_RENAMES = 0x10 | 0x20  # FS_IMMUTABLE_FL | FS_APPEND_FL: entries of such a folder cannot be renamed or removed
+_GET_FLAGS = 0x80086601  # FS_IOC_GETFLAGS (linux/fs.h), the flags lsattr prints
 _DEBRIS = re.compile(r"^\.(.+)\.[a-z0-9_]{8}\.tmp$")  # write_atomic's (mkstemp's) temp file of NAME: a killed write
 
 
@@ -123,13 +128,6 @@ def _content(folder: Path) -> set[str]:
     return _listing(folder) - {MANIFEST, LOCK}
 
 
-def _age(path: Path) -> float:
-    try:
-        return time.time() - path.stat().st_mtime
-    except FileNotFoundError:
-        return 0.0
-
-
 def _remove(path: Path) -> None:
     if path.is_dir() and not path.is_symlink():
         shutil.rmtree(path)
@@ -177,8 +175,7 @@ class OutputClaim:
     flag: str = "--out"
     stage: Path | None = None
     replaces: bool = False
-    _fds: list[int] = field(default_factory=list, repr=False)
-    _lock: Path | None = field(default=None, repr=False)  # the lock file it holds and removes when released
+    _held: dict[int, Path | None] = field(default_factory=dict, repr=False)  # lock fd: the file it removes after
     _found: dict[str, tuple[int, int, int] | None] = field(default_factory=dict, repr=False)  # unstaged: as claimed
 
     def __enter__(self) -> OutputClaim:
@@ -193,22 +190,24 @@ class OutputClaim:
             shutil.rmtree(self.stage, ignore_errors=True)
         self._release()
 
-    def _hold(self, lock: Path, out_arg: str | Path) -> None:
-        """Take ``lock`` (the claim of the folder; removed when released), or refuse: another run holds it."""
+    def _hold(self, lock: Path, out_arg: str | Path, remove: bool = True) -> int:
+        """Take ``lock`` (removed when let go, if ``remove``), or refuse: another run holds it."""
         fd = try_lock(lock)
         if fd is None:
             raise OutputError(f"{self.flag} {out_arg}: another run is writing it now")
-        self._fds.append(fd)
-        self._lock = lock
+        self._held[fd] = lock if remove else None
+        return fd
+
+    def _let_go(self, fd: int) -> None:
+        lock = self._held.pop(fd)
+        if lock is not None:
+            with contextlib.suppress(OSError):  # a folder whose entries cannot be removed (append-only) keeps it
+                lock.unlink(missing_ok=True)  # while still holding it: see files.try_lock
+        os.close(fd)
 
     def _release(self) -> None:
-        if self._lock is not None and self._fds:
-            with contextlib.suppress(OSError):  # a folder whose entries cannot be removed (append-only) keeps it
-                self._lock.unlink(missing_ok=True)  # while still holding it: see files.try_lock
-        self._lock = None
-        for fd in self._fds:
-            os.close(fd)
-        self._fds.clear()
+        for fd in list(self._held):
+            self._let_go(fd)
 
     def write_manifest(self, files: Iterable[str] | None = None, folder: Path | None = None, **extra) -> None:
         """Record the run's files (default: everything in the folder except the lock) in the manifest."""
@@ -270,7 +269,6 @@ class OutputClaim:
                 # The finished outputs are kept beside it (not removed with the staging folder): the user chooses.
                 kept = out.parent / f".{out.name}.kept-{uuid.uuid4().hex[:8]}"
                 stage.rename(kept)
-                (kept / LOCK).unlink(missing_ok=True)
                 self.stage = None
                 raise OutputError(
                     f"{self.flag} {out}: files appeared in it during the run; not replacing them "
@@ -291,7 +289,6 @@ class OutputClaim:
         else:
             access = None
             stage.rename(out)
-        (out / LOCK).unlink(missing_ok=True)
         if access is not None:
             _copy_access(access, out)
         self._release()
@@ -349,7 +346,7 @@ def _check_movable(claim: OutputClaim, stage: Path, out_arg: str | Path) -> None
     claim.stage = moved
     if not out.exists():
         return
-    away = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"  # a killed run's is restored by the next run
+    away = out.parent / f".{out.name}.moved-{uuid.uuid4().hex[:8]}"  # a killed run's is restored by the next run
     with _signals_held():
         try:
             out.rename(away)
@@ -367,25 +364,22 @@ def _check_movable(claim: OutputClaim, stage: Path, out_arg: str | Path) -> None
             ) from None
 
 
-def _clear_leftovers(out: Path, flag: str, out_arg) -> None:
-    """Remove what killed runs into ``out`` left beside it; refuse if a run into it is still going."""
+def _clear_leftovers(out: Path) -> None:
+    """Remove what killed runs into ``out`` left beside it (called under the lock beside it: no run is going)."""
     pattern = glob.escape(out.name)
-    ours = re.compile(rf"^\.{re.escape(out.name)}\.(tmp-\d+|old)-[0-9a-f]{{8}}$")  # as claim_output names them
+    ours = re.compile(rf"^\.{re.escape(out.name)}\.(tmp-\d+|old|moved)-[0-9a-f]{{8}}$")  # as claim_output names them
     for stage in (s for s in out.parent.glob(f".{pattern}.tmp-*") if ours.match(s.name)):
-        lock = stage / LOCK
-        if not lock.exists():
-            if _age(stage) < _UNLOCKED_GRACE:
-                raise OutputError(f"{flag} {out_arg}: another run is starting into it now ({stage.name})")
-            shutil.rmtree(stage, ignore_errors=True)
-            continue
-        fd = try_lock(lock)
-        if fd is None:
-            raise OutputError(f"{flag} {out_arg}: another run is writing it now ({stage.name})")
-        shutil.rmtree(stage, ignore_errors=True)  # left by a killed run
-        os.close(fd)
+        shutil.rmtree(stage, ignore_errors=True)
+    for moved in (m for m in out.parent.glob(f".{pattern}.moved-*") if ours.match(m.name)):  # killed in the check
+        if not out.exists():
+            moved.rename(out)
+        elif any(moved.iterdir()):  # the user made a new --out meanwhile: the earlier one is theirs to keep
+            print(f"moirs-gym: note: {moved} is {out} as it was before a run was killed; kept", file=sys.stderr)
+        else:
+            moved.rmdir()
     for old in out.parent.glob(f".{pattern}.old-*"):  # a run killed while replacing an earlier one
         manifest = read_manifest(old)
-        empty = old.is_dir() and not any(old.iterdir())  # an empty --out (a claim's rename check, killed)
+        empty = old.is_dir() and not any(old.iterdir())  # an empty --out it replaced
         if not ours.match(old.name) or (not empty and (manifest is None or _foreign(old, manifest))):
             continue
         if out.exists():
@@ -398,6 +392,45 @@ def _clear_leftovers(out: Path, flag: str, out_arg) -> None:
                 )
         else:
             old.rename(out)  # killed between its two renames: the earlier run comes back
+
+
+def _check_renames_allowed(parent: Path, flag: str, out_arg) -> None:
+    """Refuse a parent whose entries cannot be renamed or removed (``chattr +a`` or ``+i``) before anything
+    is made in it: a claim's lock and stage there could not be removed after. Where the flags cannot be
+    read (no such folder yet, a file system without them) :func:`_check_movable` still tries the rename."""
+    try:
+        fd = os.open(parent, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError:
+        return
+    try:
+        flags = struct.unpack("l", fcntl.ioctl(fd, _GET_FLAGS, struct.pack("l", 0)))[0]
+    except OSError:
+        flags = 0
+    finally:
+        os.close(fd)
+    if flags & _NO_RENAMES:
+        how = "append-only" if flags & 0x20 else "immutable"
+        raise OutputError(f"{flag} {out_arg}: {parent} is {how}: entries in it cannot be renamed or removed")
+
+
+def _earlier_run(out: Path, tool: str, flag: str, out_arg, allowed: bool, hint: str) -> bool:
+    """Whether ``out`` holds an earlier run of ``tool`` that may be replaced or resumed (``allowed``); refuse
+    a folder with anything else in it."""
+    if not (out.is_dir() and _content(out)):
+        return False
+    manifest = read_manifest(out)
+    if manifest is None:
+        raise OutputError(
+            f"{flag} {out_arg}: folder is not empty and was not written by moirs-gym; choose a new or empty folder"
+        )
+    if manifest["tool"] != tool:
+        raise OutputError(f"{flag} {out_arg}: holds the output of {manifest['tool']}, not {tool}; choose another")
+    if not allowed:
+        raise OutputError(f"{flag} {out_arg}: holds an earlier {tool} run; choose a new folder or {hint}")
+    foreign = _foreign(out, manifest)
+    if foreign:
+        raise OutputError(f"{flag} {out_arg}: holds {foreign[0]!r}, which {tool} did not write; not using it")
+    return True
 
 
 def claim_output(
@@ -431,47 +464,27 @@ def claim_output(
             replace, or another run is writing it; or it cannot be created or written.
     """
     out = _check_path(out_arg, flag)
-    try:
-        _clear_leftovers(out, flag, out_arg)
-    except OSError as e:
-        raise OutputError(f"{flag} {out_arg}: cannot write there ({e.strerror or e})") from None
-    replaces = False
-    if out.is_dir() and _content(out):
-        manifest = read_manifest(out)
-        if manifest is None:
-            raise OutputError(
-                f"{flag} {out_arg}: folder is not empty and was not written by moirs-gym; choose a new or empty folder"
-            )
-        if manifest["tool"] != tool:
-            raise OutputError(f"{flag} {out_arg}: holds the output of {manifest['tool']}, not {tool}; choose another")
-        if not (overwrite or resume):
-            raise OutputError(f"{flag} {out_arg}: holds an earlier {tool} run; choose a new folder or {hint}")
-        foreign = _foreign(out, manifest)
-        if foreign:
-            raise OutputError(f"{flag} {out_arg}: holds {foreign[0]!r}, which {tool} did not write; not using it")
-        replaces = True
-    claim = OutputClaim(out, tool, flag, replaces=replaces)
+    _check_renames_allowed(out.parent, flag, out_arg)
+    claim = OutputClaim(out, tool, flag)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        if (out / LOCK).exists():  # an unstaged run writing the folder itself
-            claim._hold(out / LOCK, out_arg)
+        # The one claim of an --out, first: two runs started at once both saw no stage of the other's, and
+        # what a killed run left beside it is cleared only while no run can be making it.
+        beside = claim._hold(out.parent / f".{out.name}{LOCK}", out_arg)
+        _clear_leftovers(out)
+        claim.replaces = _earlier_run(out, tool, flag, out_arg, overwrite or resume, hint)
         if staged:
-            for fd in claim._fds:  # only checked that no unstaged run writes the folder itself
-                os.close(fd)
-            claim._fds.clear()
-            claim._lock = None
-            # The one claim of a staged --out: two runs started at once both saw no stage of the other's.
-            claim._hold(out.parent / f".{out.name}{LOCK}", out_arg)
+            if (out / LOCK).exists():  # only checked: no unstaged run writes the folder itself
+                claim._let_go(claim._hold(out / LOCK, out_arg, remove=False))
             stage = _stage_name(out)
             stage.mkdir()
             claim.stage = stage
             _check_movable(claim, stage, out_arg)
-            claim._fds.append(try_lock(claim.stage / LOCK))
         else:
             out.mkdir(exist_ok=True)
-            if claim._lock is None:
-                claim._hold(out / LOCK, out_arg)
-            if replaces and overwrite:
+            claim._hold(out / LOCK, out_arg)
+            claim._let_go(beside)  # the folder's own lock holds it from now on (a resume takes it again)
+            if claim.replaces and overwrite:
                 for child in out.iterdir():
                     if child.name != LOCK:
                         _remove(child)
@@ -481,14 +494,14 @@ def claim_output(
                 for p in sorted(_listing(out)):
                     if _debris(p, owned, manifest):
                         (out / p).unlink(missing_ok=True)
-            earlier = (read_manifest(out) or {"files": []})["files"] if replaces and not overwrite else []
+            earlier = (read_manifest(out) or {"files": []})["files"] if claim.replaces and not overwrite else []
             claim.write_manifest(files={*owns, *map(str, earlier)})  # a resume keeps what the earlier run owned
             claim._found = {p: _identity(out / p) for p in _listing(out)}
     except OSError as e:
         claim.close()
         raise OutputError(f"{flag} {out_arg}: cannot write there ({e.strerror or e})") from None
     except BaseException:  # a refusal, or a Ctrl-C (held while --out was renamed away, delivered here)
-        claim.close()  # else its stage stays, and the next run is refused as 'starting into it now'
+        claim.close()  # else its stage and lock stay beside --out
         raise
     return claim
 

@@ -233,7 +233,7 @@ def test_design_refused_while_another_run_writes_and_cleaned_after_it_is_killed(
     proc = subprocess.Popen(cmd, cwd=tmp_path, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 120
-        while not list(tmp_path.glob(".run.tmp-*/" + LOCK)):  # claimed (and locked) before any work
+        while not list(tmp_path.glob(".run.tmp-*")):  # claimed (and locked) before any work
             assert proc.poll() is None and time.monotonic() < deadline, "the first run did not start"
             time.sleep(0.1)
         assert cli_main(_design(str(out))) == 2
@@ -847,8 +847,9 @@ def test_an_out_that_cannot_be_renamed_into_place_is_refused_before_the_work(tmp
     out.mkdir()
     try:
         _chattr("+a", parent)  # entries may be added to it, not renamed or removed
-        with pytest.raises(OutputError, match=rf"--out {parent}/run: cannot rename entries in {parent} \(Operation"):
+        with pytest.raises(OutputError, match=rf"--out {parent}/run: {parent} is append-only: entries in it cannot"):
             claim_output(parent / "run", "t")
+        assert os.listdir(parent) == []  # refused before its lock or stage was made there, which would stay
         _chattr("+i", out)
         argv = ["design", "--task", TASK, "--agent", "ga", "--budget", "8", "--no-verify", "--out", str(out)]
         assert cli_main(argv) == 2
@@ -859,11 +860,55 @@ def test_an_out_that_cannot_be_renamed_into_place_is_refused_before_the_work(tmp
     finally:
         subprocess.run(["chattr", "-a", "-i", str(parent), str(out)], capture_output=True)
     assert os.listdir(out) == [] and sorted(os.listdir(tmp_path)) == ["append-only", "immutable"]
-    # A run killed between the check's two renames left an empty --out under its hidden name: it comes back.
-    (tmp_path / "immutable").rename(tmp_path / ".immutable.old-0123abcd")
+    # A run killed between the check's two renames left --out under its hidden name: it comes back.
+    (tmp_path / "immutable").rename(tmp_path / ".immutable.moved-0123abcd")
     with claim_output(out, "t") as claim, claim.staged() as stage:
         (stage / "a.txt").write_text("new")
     assert sorted(os.listdir(tmp_path)) == ["append-only", "immutable"] and (out / "a.txt").is_file()
+
+
+def test_what_a_run_killed_in_the_claim_s_rename_check_left_is_restored_removed_or_kept(tmp_path, capsys):
+    """The check renames an existing --out away and back: a run killed between left it as .NAME.moved-X. The
+    next run puts it back; if the user has made a new --out meanwhile, an empty one is removed and one with
+    files is kept (it may be an earlier run the user had asked to replace, or had not yet)."""
+    out = tmp_path / "out"
+    with claim_output(out, "t") as claim, claim.staged() as stage:
+        (stage / "a.txt").write_text("earlier")
+    moved = tmp_path / ".out.moved-0123abcd"
+    out.rename(moved)
+    with claim_output(out, "t", overwrite=True) as claim:  # restored, then replaced as asked
+        assert claim.replaces and (out / "a.txt").read_text() == "earlier"
+    assert sorted(os.listdir(tmp_path)) == ["out"]
+    out.rename(moved)
+    out.mkdir()  # the user made a new, empty --out
+    claim_output(out, "t").close()
+    assert sorted(os.listdir(tmp_path)) == [moved.name, "out"] and (moved / "a.txt").read_text() == "earlier"
+    assert f"note: {moved} is {out} as it was before a run was killed; kept" in capsys.readouterr().err
+    empty = tmp_path / ".out.moved-4567cdef"
+    empty.mkdir()
+    claim_output(out, "t").close()
+    assert sorted(os.listdir(tmp_path)) == [moved.name, "out"]
+
+
+def test_leftovers_beside_out_are_cleared_under_the_claim_only(tmp_path):
+    """What killed runs leave beside --out is cleared under the lock beside it: a run that finds that lock held
+    touches nothing there (it had restored a live run's --out, mid-check, under it), and a stage a run left
+    before it locked it is removed at once (it refused every run for a minute as 'starting into it now')."""
+    out = tmp_path / "out"
+    live = claim_output(out, "t")
+    mid_check = tmp_path / ".out.old-0123abcd"  # as the live run's check had named --out, renamed away
+    mid_check.mkdir()
+    before = sorted(os.listdir(tmp_path))
+    with pytest.raises(OutputError, match="another run is writing it now"):
+        claim_output(out, "t")
+    assert sorted(os.listdir(tmp_path)) == before and not out.exists()
+    live.close()
+    mid_check.rmdir()
+    unlocked = tmp_path / ".out.tmp-12345-0123abcd"  # a run killed before it locked its stage
+    unlocked.mkdir()
+    with claim_output(out, "t") as claim, claim.staged() as stage:
+        (stage / "a.txt").write_text("new")
+    assert sorted(os.listdir(tmp_path)) == ["out"]
 
 
 TRIALS = 8  # unfixed, both claimed the folder in about one trial in five
