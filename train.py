@@ -406,24 +406,26 @@ def resume_eval_log(path: Path, steps: int) -> float:
     rows = read_csv_rows(path)
     kept = [r for r in rows if int(r["timesteps"]) <= steps]
     if len(kept) < len(rows):
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=list(EVAL_COLUMNS), lineterminator="\n")
-        w.writeheader()
-        w.writerows(kept)
-        write_atomic(path, buf.getvalue())
+        write_atomic(path, _eval_csv(kept, header=True))
     return float(kept[-1]["seconds"]) if kept else 0.0
+
+
+def _eval_csv(rows: list[dict], header: bool) -> str:
+    """``rows`` as lines of ``eval.csv`` (its columns in order), after its header if ``header``."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(EVAL_COLUMNS), lineterminator="\n")
+    if header:
+        w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue()
 
 
 def append_eval_row(path: Path, row: dict[str, float]) -> None:
     """One row appended to ``eval.csv`` (a log, row by row: an interrupted run keeps it), its header first
     in a new file; through :func:`append_lines`, so a full disk names the file and a torn row is ended."""
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(EVAL_COLUMNS), lineterminator="\n")
-    if not path.exists():
-        w.writeheader()
-    w.writerow(row)
+    lines = _eval_csv([row], header=not path.exists())  # before append_lines creates it
     with append_lines(path) as write:
-        write(buf.getvalue().removesuffix("\n"))
+        write(lines.removesuffix("\n"))
 
 
 def make_callbacks(
