@@ -118,7 +118,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         help="ga, ppo, ppo-ga: screen with this learned surrogate (*.surrogate.npz): the GA (of ga and ppo-ga) "
         "evaluates the children and climb neighbours it ranks first, ppo the designs it ranks first of 1024 policy "
-        "samples and their neighbours; every such agent of the study is screened (modes screened, *-screened)",
+        "samples (zero-shot: 256) and their neighbours; every such agent of the study is screened (modes screened, "
+        "*-screened)",
     )
     p.add_argument(
         "--tasks",

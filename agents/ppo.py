@@ -73,6 +73,10 @@ GENERALIST_REFINE = (32, 3)
 # others): best-of-16 scored 0.381 against 0.363 and 0.317 against 0.308 on two sets of 300
 # validation cells (docs/ppo.md).
 GENERALIST_SPREAD = True
+# The screened zero-shot's one pick (samples=1) is taken from fewer samples and a narrower beam
+# (candidates, width, rounds): on 900 validation cells it scored 0.077 against 0.079 with the above
+# (paired difference -0.001 [-0.022, +0.018]) in 0.44 x the time (docs/ppo.md).
+ZERO_SHOT_SCREEN = (256, 8, 3)
 # The policy-seeded GA's population: the policy's 16 designs and no random top-up, so its few
 # evaluations go to more generations of them. At 200 evaluations on 300 validation cells the screened
 # one scored 0.821 and 0.815 (GA seeds 0, 1) against 0.773 and 0.770 with the GA's 40 (12: 0.805,
@@ -729,9 +733,9 @@ def run_generalist(
     trust_model: bool = False,
     temperature: float = 1.0,
     surrogate: str | Path | Any | None = None,
-    candidates: int = DEFAULT_CANDIDATES,
-    refine_width: int = GENERALIST_REFINE[0],
-    refine_rounds: int = GENERALIST_REFINE[1],
+    candidates: int | None = None,
+    refine_width: int | None = None,
+    refine_rounds: int | None = None,
     spread_out: bool = GENERALIST_SPREAD,
 ) -> DesignResult:
     """Design for ``task`` with a trained policy: zero-shot (``samples=1``, deterministic) or best-of-K.
@@ -753,8 +757,10 @@ def run_generalist(
         trust_model: ``model`` may be a stable-baselines3 zip (loading it runs the code it holds).
         temperature: of the sampled episodes (1: the policy's own distribution).
         surrogate: a :class:`moirs_gym.agents.surrogate.Surrogate` or its file, to screen samples with.
-        candidates: with a surrogate, the policy designs sampled for it to rank.
-        refine_width, refine_rounds: with a surrogate, its beam search from the samples (:func:`screened_designs`).
+        candidates: with a surrogate, the policy designs sampled for it to rank (default
+            :data:`DEFAULT_CANDIDATES`; zero-shot, that of :data:`ZERO_SHOT_SCREEN`).
+        refine_width, refine_rounds: with a surrogate, its beam search from the samples (:func:`screened_designs`;
+            default :data:`GENERALIST_REFINE`; zero-shot, that of :data:`ZERO_SHOT_SCREEN`).
         spread_out: with a surrogate, no two of the K one gene apart while others rank (:func:`screened_designs`).
     """
     task = run_inputs(task, budget, seed, workers)
@@ -763,6 +769,9 @@ def run_generalist(
     from moirs_gym.agents.surrogate import load_surrogate
 
     check_count(samples, "samples", 1, MAX_SAMPLES)
+    defaults = ZERO_SHOT_SCREEN if samples == 1 else (DEFAULT_CANDIDATES, *GENERALIST_REFINE)
+    given = (candidates, refine_width, refine_rounds)
+    candidates, refine_width, refine_rounds = (d if g is None else g for g, d in zip(given, defaults, strict=True))
     _check_candidates(candidates)
     policy = _policy_of(model, trust_model)
     screen = load_surrogate(surrogate)

@@ -360,8 +360,8 @@ def _args_design(p: argparse.ArgumentParser) -> None:
         "each 4 children bred the GA evaluates the one it ranks likeliest feasible and light (on --screen-share "
         "of the children), and in the final climb (20 %% of the budget) the neighbours it ranks first; none: the "
         "plain GA (the paper's). ppo: evaluate the K designs it ranks likeliest feasible of 1024 policy samples "
-        "and of the neighbours its beam search finds from them (no evaluations); ppo-ga: the GA, screened so, "
-        "starts from the 16 it ranks likeliest feasible of the policy samples",
+        "(256 for --samples 1) and of the neighbours its beam search finds from them (no evaluations); ppo-ga: "
+        "the GA, screened so, starts from the 16 it ranks likeliest feasible of the policy samples",
     )
     p.add_argument(
         "--screen-share",

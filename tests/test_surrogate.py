@@ -384,6 +384,39 @@ def test_screened_generalist_refines_its_samples_by_default():
     assert result.params["spread_out"] is GENERALIST_SPREAD is True
 
 
+def test_the_screened_zero_shot_picks_from_its_own_fewer_samples_and_narrower_beam():
+    """Zero-shot has its own defaults (ZERO_SHOT_SCREEN), inside the 50 ms a design of the Design-v1 issue;
+    best-of-K keeps its larger ones, and a setting given wins over either."""
+    import torch
+
+    from moirs_gym.agents.ppo import (
+        DEFAULT_CANDIDATES,
+        GENERALIST_REFINE,
+        ZERO_SHOT_SCREEN,
+        complete_designs,
+        load_model,
+        run_generalist,
+    )
+    from moirs_gym.agents.surrogate import refine
+
+    task = task_by_index("random-dense", "test", 5)
+    policy, surrogate = load_model(DENSE_POLICY), Surrogate.load(DENSE_SURROGATE)
+    candidates, width, rounds = ZERO_SHOT_SCREEN
+    assert candidates < DEFAULT_CANDIDATES and width < GENERALIST_REFINE[0]
+    torch.manual_seed(7)
+    pool = list(dict.fromkeys(complete_designs(policy, task, [()] * candidates)))
+    top = refine(task, pool, surrogate.screen(task, objective_weight=0.0), width, rounds)[0]
+    zero = run_generalist(task, model=policy, samples=1, seed=7, surrogate=surrogate)
+    assert zero.design == top and zero.params["distinct_candidates"] == len(pool)
+    got = [zero.params[k] for k in ("candidates", "refine_width", "refine_rounds")]
+    assert tuple(got) == ZERO_SHOT_SCREEN
+    best = run_generalist(task, model=policy, samples=2, seed=7, surrogate=surrogate)
+    got = [best.params[k] for k in ("candidates", "refine_width", "refine_rounds")]
+    assert tuple(got) == (DEFAULT_CANDIDATES, *GENERALIST_REFINE)
+    wide = run_generalist(task, model=policy, samples=1, seed=7, surrogate=surrogate, refine_width=32)
+    assert (wide.params["candidates"], wide.params["refine_width"]) == (candidates, 32)
+
+
 def test_spread_skips_designs_one_gene_from_a_picked_one():
     from moirs_gym.agents.surrogate import spread
 
