@@ -42,6 +42,24 @@ def test_the_checkout_finds_the_subpackages_where_pyproject_installs_them():
     assert data.CHECKOUT == ROOT
 
 
+def test_the_metadata_builds_without_a_setuptools_deprecation(tmp_path):
+    """``license = { text = "MIT" }`` built with a deprecation warning, and setuptools stops building it
+    from 2027-02-18: the license is an SPDX expression, and no other deprecated setting is left."""
+    src = tmp_path / "src"
+    shutil.copytree(
+        ROOT, src, ignore=lambda d, names: [n for n in names if n in _NOT_SOURCES or n.endswith(".egg-info")]
+    )
+    code = (
+        "import sys, warnings; from setuptools import build_meta; "
+        "from setuptools.warnings import SetuptoolsDeprecationWarning as W; "
+        "warnings.simplefilter('error', W); print(build_meta.prepare_metadata_for_build_wheel(sys.argv[1]))"
+    )
+    built = subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=src, capture_output=True, text=True)
+    assert built.returncode == 0, built.stderr
+    metadata = (tmp_path / built.stdout.strip().splitlines()[-1] / "METADATA").read_text()
+    assert "License-Expression: MIT\n" in metadata
+
+
 def test_the_wheel_holds_moirs_gym_only_with_every_data_file(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     dist_info = wheel.name.split("-py")[0] + ".dist-info"
