@@ -22,12 +22,14 @@ _NOT_SOURCES = {".git", "runs", "results", "out", "build", "dist", "__pycache__"
 
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
-    """A wheel built, without the network, from a copy of the checkout."""
+    """A wheel built, without the network, from a copy of the checkout with a user's script at its top (where
+    docs/benchmark.md's "How to add your designer" puts one, beside evaluate.py)."""
     tmp = tmp_path_factory.mktemp("wheel")
     src = tmp / "src"
     shutil.copytree(
         ROOT, src, ignore=lambda d, names: [n for n in names if n in _NOT_SOURCES or n.endswith(".egg-info")]
     )
+    (src / "my_designer.py").write_text("import evaluate\n")
     pip = [sys.executable, "-m", "pip", "--disable-pip-version-check"]
     subprocess.run([*pip, "wheel", "-q", "--no-deps", "--no-build-isolation", "--no-index", "-w", tmp, src], check=True)
     (found,) = tmp.glob("moirs_gym-*.whl")
@@ -38,7 +40,8 @@ def test_the_checkout_finds_the_subpackages_where_pyproject_installs_them():
     tomllib = pytest.importorskip("tomllib")
     config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
     assert config["package-dir"] == data.CHECKOUT_FOLDERS
-    assert sorted(config["packages"]) == sorted(["moirs_gym", *data.CHECKOUT_FOLDERS])
+    tools = {m.rpartition(".")[0] for m in config["py-modules"]}  # train.py and evaluate.py, named one by one
+    assert sorted([*config["packages"], *tools]) == sorted(["moirs_gym", *data.CHECKOUT_FOLDERS])
     assert data.CHECKOUT == ROOT
 
 
@@ -68,7 +71,11 @@ def test_the_wheel_holds_moirs_gym_only_with_every_data_file(wheel):
         for f in (ROOT / folder).rglob("*"):
             if f.is_file() and "__pycache__" not in f.parts:
                 assert f"moirs_gym/{package}/{f.relative_to(ROOT / folder).as_posix()}" in names
-    assert {"moirs_gym/tools/train.py", "moirs_gym/tools/evaluate.py"} <= names
+    # only the two scripts: the tools package took every *.py file at the checkout's top, a user's own too
+    assert {n for n in names if n.startswith("moirs_gym/tools/")} == {
+        "moirs_gym/tools/train.py",
+        "moirs_gym/tools/evaluate.py",
+    }
     entry_points = zipfile.ZipFile(wheel).read(f"{dist_info}/entry_points.txt").decode()
     for script in ("moirs-gym = moirs_gym.cli:main", "moirs-gym-train = ", "moirs-gym-evaluate = "):
         assert script in entry_points
