@@ -301,9 +301,18 @@ def run_job(job: Job) -> dict[str, Any]:
         "composition": e.composition,
         "evaluations": result.evaluations,
         "seconds": round(result.seconds, 3),
-        "model": str(job.model) if job.model is not None and job.agent in MODEL_AGENTS else None,  # its policy file
-        "surrogate": job.surrogate,  # its screen's file, or None
+        "model": _recorded(job.model) if job.agent in MODEL_AGENTS else None,  # its policy file
+        "surrogate": _recorded(job.surrogate),  # its screen's file, or None
     }
+
+
+def _recorded(path: str | Path | None) -> str | None:
+    """How a run's row names its policy or screen file: one name however the file was written, on any
+    backend (a shipped one by its checkout path, as design.json does: the same on every install and
+    checkout, so ``--combine`` compares studies of two machines; another by its absolute path)."""
+    from moirs_gym.data import recorded_path
+
+    return None if path is None else recorded_path(Path(path).expanduser())
 
 
 def agent_names() -> tuple[str, ...]:
@@ -466,10 +475,10 @@ def run_jobs(jobs: list[Job], n_jobs: int, on_row: Any = None, backend: Any = No
     with tqdm(total=len(jobs), unit="run", desc=PROG, dynamic_ncols=True) as bar, backend.pool(n_jobs) as pool:
         for i, row in pool.as_completed(run_job, jobs if backend.name == "local" else [portable(j) for j in jobs]):
             job = jobs[i]
-            if row.get("model") is not None:  # as given, not portable()'s absolute path: one row on any backend
-                row = {**row, "model": str(job.model)}
-            if row.get("surrogate") is not None:  # resolved: one file however it was written, on any backend
-                row = {**row, "surrogate": str(Path(job.surrogate).expanduser().resolve())}
+            if row.get("model") is not None:  # named here, not where a Ray worker read it: one row on any backend
+                row = {**row, "model": _recorded(job.model)}
+            if row.get("surrogate") is not None:
+                row = {**row, "surrogate": _recorded(job.surrogate)}
             rows[i] = row
             if on_row is not None:
                 on_row(job, row)

@@ -358,7 +358,7 @@ def test_study_on_ray_matches_the_local_pool_and_resumes_its_journal(local_ray, 
     argv = ["--agents", "ga,random", "--budget", "20,40", "--seeds", "0,1"]
     if tasks == "distribution":
         argv += ["--distribution", "random-clutter", "--n-tasks", "2"]
-    else:  # and a policy of the user's by a relative path: each row records it as given, on both backends
+    else:  # and a policy of the user's by a relative path: each row names it alike, on both backends
         from moirs_gym.data import SHIPPED_POLICY
 
         Path("mine.policy.zip").write_bytes(SHIPPED_POLICY.read_bytes())
@@ -369,7 +369,8 @@ def test_study_on_ray_matches_the_local_pool_and_resumes_its_journal(local_ray, 
     runs = 2 * 2 * 2 * 2 if tasks == "distribution" else 2 * 2 * 2 + 1 + 2 * 2
     assert _rows(Path("ray")) == _rows(Path("local")) and len(_rows(Path("local"))) == runs
     if tasks == "file":
-        assert {r["model"] for r in _rows(Path("ray"))} == {"", "mine.policy.zip"}  # csv: "" for no policy
+        mine = str((tmp_path / "mine.policy.zip").resolve())  # by its absolute path, however it was given
+        assert {r["model"] for r in _rows(Path("ray"))} == {"", mine}  # csv: "" for no policy
     _interrupted_study(argv, "resumed", Path("local"), 3)
     capsys.readouterr()
     assert evaluate.main([*argv, "--backend", "ray", "--out", "resumed"]) == 0  # the same command resumes it

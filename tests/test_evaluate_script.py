@@ -122,15 +122,41 @@ def test_combine_refuses_one_designer_screened_by_two_surrogates(tmp_path, capsy
     assert evaluate.main([*argv, "--surrogate", str(shipped), "--out", str(tmp_path / "a")]) == 0
     assert evaluate.main([*argv, "--surrogate", str(other), "--seeds", "1", "--out", str(tmp_path / "b")]) == 0
     rows, _, _ = _read(tmp_path / "b")
-    assert rows[0]["surrogate"] == str(other) and rows[0]["mode"] == "screened"
+    assert rows[0]["surrogate"] == str(other.resolve()) and rows[0]["mode"] == "screened"
     assert evaluate.main(["--combine", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "ab")]) == 2
     err = capsys.readouterr().err
-    assert f"ga screened was screened by {other} here and by {shipped} in {tmp_path / 'a'}" in err, err
+    screen = "assets/policies/dense_v1.surrogate.npz"  # the shipped file, by its checkout path
+    assert f"ga screened was screened by {other.resolve()} here and by {screen} in {tmp_path / 'a'}" in err, err
     assert not (tmp_path / "ab").exists()
     # The same file written another way is one screen (recorded resolved).
     relative = os.path.relpath(shipped)
     assert evaluate.main([*argv, "--surrogate", relative, "--seeds", "2", "--out", str(tmp_path / "c")]) == 0
     assert evaluate.main(["--combine", str(tmp_path / "a"), str(tmp_path / "c"), "--out", str(tmp_path / "ac")]) == 0
+
+
+def test_combine_takes_one_policy_however_its_file_was_named(tmp_path, monkeypatch):
+    """The same policy file given by a relative and by an absolute path was two policies to --combine (rows
+    named it as given), and a shipped file was this install's path, another on every checkout and install."""
+    from moirs_gym.data import DENSE_SURROGATE, SHIPPED_POLICY, shipped
+
+    monkeypatch.chdir(tmp_path)
+    Path("mine.policy.zip").write_bytes(POLICY.read_bytes())
+    argv = ["--agents", "ppo", "--budget", "1"]
+    assert evaluate.main([*argv, "--tasks", CASES[0], "--model", "mine.policy.zip", "--out", "a"]) == 0
+    assert evaluate.main([*argv, "--tasks", CASES[1], "--model", str(tmp_path / "mine.policy.zip"), "--out", "b"]) == 0
+    assert evaluate.main(["--combine", "a", "b", "--out", "ab"]) == 0
+    rows, _, _ = _read(Path("ab"))
+    assert {r["model"] for r in rows} == {str((tmp_path / "mine.policy.zip").resolve())}
+    # A shipped policy and screen by their checkout paths, which --model and --surrogate find from any folder.
+    screened = ["--agents", "ppo-ga", "--tasks", CASES[0], "--budget", "8", "--surrogate", str(DENSE_SURROGATE)]
+    assert evaluate.main([*screened, "--model", str(SHIPPED_POLICY), "--out", "shipped"]) == 0
+    rows, record, _ = _read(Path("shipped"))
+    assert (rows[0]["model"], rows[0]["surrogate"]) == (
+        "assets/policies/ppo_design_v1.policy.zip",
+        "assets/policies/dense_v1.surrogate.npz",
+    )
+    assert shipped(record["runs"][0]["model"]).resolve() == SHIPPED_POLICY.resolve()
+    assert shipped(record["runs"][0]["surrogate"]).resolve() == DENSE_SURROGATE.resolve()
 
 
 def test_combine_refuses_two_cells_of_one_name(tmp_path, capsys):
@@ -149,20 +175,21 @@ def test_combine_refuses_two_cells_of_one_name(tmp_path, capsys):
 def test_combine_refuses_one_designer_run_with_two_policies(tmp_path, capsys):
     """Runs of two policies were merged into one "ppo zero-shot" row; each run now records its policy."""
     dense = ROOT / "assets" / "policies" / "ppo_dense_v1.policy.zip"
+    named = {POLICY: "assets/policies/ppo_design_v1.policy.zip", dense: "assets/policies/ppo_dense_v1.policy.zip"}
     argv = ["--agents", "ppo", "--tasks", CASES[0], "--budget", "1"]
     assert evaluate.main([*argv, "--model", str(POLICY), "--out", str(tmp_path / "a")]) == 0
     assert evaluate.main([*argv, "--model", str(dense), "--seeds", "1", "--out", str(tmp_path / "b")]) == 0
     rows, record, _ = _read(tmp_path / "b")
-    assert rows[0]["model"] == str(dense) and record["runs"][0]["model"] == str(dense)
+    assert rows[0]["model"] == named[dense] and record["runs"][0]["model"] == named[dense]
     merged = ["--combine", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "ab")]
     assert evaluate.main(merged) == 2
     err = capsys.readouterr().err
-    assert f"ppo zero-shot ran with policy {dense} here and {POLICY} in {tmp_path / 'a'}" in err, err
+    assert f"ppo zero-shot ran with policy {named[dense]} here and {named[POLICY]} in {tmp_path / 'a'}" in err, err
     assert "--seeds-are-policies" in err and not (tmp_path / "ab").exists()
     # Training seeds: policy s evaluated at seed s, one row over them (results.md's "3 training seeds").
     assert evaluate.main([*merged[:-2], "--seeds-are-policies", "--out", str(tmp_path / "ab")]) == 0
     rows, _, _ = _read(tmp_path / "ab")
-    assert {(r["seed"], r["model"]) for r in rows} == {("0", str(POLICY)), ("1", str(dense))}
+    assert {(r["seed"], r["model"]) for r in rows} == {("0", named[POLICY]), ("1", named[dense])}
     # Two policies at one seed (on another task) stay refused: that seed's row would mix them.
     other = ["--agents", "ppo", "--tasks", CASES[1], "--budget", "1", "--model", str(dense)]
     assert evaluate.main([*other, "--out", str(tmp_path / "e")]) == 0
@@ -173,7 +200,7 @@ def test_combine_refuses_one_designer_run_with_two_policies(tmp_path, capsys):
     both = ["--agents", "random,ppo", "--model", str(POLICY), "--tasks", CASES[0], "--budget", "2"]
     assert evaluate.main([*both, "--out", str(tmp_path / "c")]) == 0
     rows, _, _ = _read(tmp_path / "c")
-    assert {r["agent"]: r["model"] for r in rows} == {"random": "", "ppo": str(POLICY)}
+    assert {r["agent"]: r["model"] for r in rows} == {"random": "", "ppo": named[POLICY]}
     plain = ["--agents", "random", "--tasks", CASES[0], "--budget", "2", "--seeds", "1", "--out", str(tmp_path / "d")]
     assert evaluate.main(plain) == 0
     assert evaluate.main(["--combine", str(tmp_path / "c"), str(tmp_path / "d"), "--out", str(tmp_path / "cd")]) == 0
@@ -395,12 +422,12 @@ def test_a_designer_registered_in_python_runs_in_a_study_and_a_design_run(tmp_pa
 
 
 def test_ppo_ga_without_a_model_uses_the_shipped_dense_policy_as_design_does(tmp_path):
-    from moirs_gym.data import DENSE_POLICY
+    from moirs_gym.data import DENSE_POLICY, recorded_path
 
     argv = ["--agents", "ppo-ga", "--tasks", CASES[0], "--budget", "20", "--out", str(tmp_path / "s")]
     assert evaluate.main(argv) == 0
     rows, _, _ = _read(tmp_path / "s")
-    assert [r["model"] for r in rows] == [str(DENSE_POLICY)]
+    assert [r["model"] for r in rows] == [recorded_path(DENSE_POLICY)] == ["assets/policies/ppo_dense_v1.policy.zip"]
     both = ["--agents", "ppo-ga,ppo", "--tasks", CASES[0], "--out", str(tmp_path / "x")]
     assert evaluate.main(both) == 2  # ppo needs its policy named: one --model serves both
 
