@@ -306,6 +306,12 @@ def run_job(job: Job) -> dict[str, Any]:
     }
 
 
+def _named(recorded: str | None) -> str | None:
+    """A row's file as :func:`_recorded` names it, for a record of an earlier version too (which wrote a shipped
+    file by this machine's absolute path; a relative one, as typed, stays as it is)."""
+    return _recorded(recorded) if recorded is not None and Path(recorded).is_absolute() else recorded
+
+
 def _recorded(path: str | Path | None) -> str | None:
     """How a run's row names its policy or screen file: one name however the file was written, on any
     backend (a shipped one by its checkout path, as design.json does: the same on every install and
@@ -730,7 +736,7 @@ def combine_runs(dirs: Sequence[Path], seeds_are_policies: bool = False) -> tupl
             if "model" in r and r["agent"] in MODEL_AGENTS:
                 group = (r["agent"], r["mode"], r["seed"]) if seeds_are_policies else (r["agent"], r["mode"])
                 used = models.setdefault(group, {})
-                used.setdefault(r["model"], d)
+                used.setdefault(_named(r["model"]), d)
                 if len(used) > 1:
                     (first, there), (second, _) = list(used.items())[:2]
                     what = f"{r['agent']} {r['mode']}" + (f" seed {r['seed']}" if seeds_are_policies else "")
@@ -742,7 +748,7 @@ def combine_runs(dirs: Sequence[Path], seeds_are_policies: bool = False) -> tupl
             # and one screen per screened designer (records before it was recorded do not say theirs)
             if r.get("surrogate") is not None:
                 used = screens.setdefault((r["agent"], r["mode"]), {})
-                used.setdefault(r["surrogate"], d)
+                used.setdefault(_named(r["surrogate"]), d)
                 if len(used) > 1:
                     (first, there), (second, _) = list(used.items())[:2]
                     raise UsageError(

@@ -157,6 +157,11 @@ def test_combine_takes_one_policy_however_its_file_was_named(tmp_path, monkeypat
     )
     assert shipped(record["runs"][0]["model"]).resolve() == SHIPPED_POLICY.resolve()
     assert shipped(record["runs"][0]["surrogate"]).resolve() == DENSE_SURROGATE.resolve()
+    # A record of an earlier version named them by this machine's paths: the same files to --combine.
+    assert evaluate.main([*screened[:3], CASES[1], *screened[4:], "--model", str(SHIPPED_POLICY), "--out", "new"]) == 0
+    old = [{**r, "model": str(SHIPPED_POLICY), "surrogate": str(DENSE_SURROGATE)} for r in record["runs"]]
+    Path("shipped", "results.json").write_text(json.dumps({**record, "runs": old}))
+    assert evaluate.main(["--combine", "shipped", "new", "--out", "both"]) == 0
 
 
 def test_combine_refuses_two_cells_of_one_name(tmp_path, capsys):
