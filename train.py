@@ -583,7 +583,10 @@ def train(args: argparse.Namespace, command: str | None = None, label: str | Non
 
 
 def _command() -> str:
-    return " ".join([Path(sys.executable).name, *sys.argv])
+    """This process's command line as typed: ``python train.py ...``, or ``moirs-gym-train ...`` for the console
+    script (not python and the script's path in the environment's bin/, as evaluate.py records it too)."""
+    typed = [PROG] if PROG != TOOL else [Path(sys.executable).name, sys.argv[0]]
+    return " ".join([*typed, *sys.argv[1:]])
 
 
 def seed_folder(out: Path, seed: int) -> Path:

@@ -112,6 +112,9 @@ def test_a_training_run_started_with_train_py_resumes_with_moirs_gym_train(tmp_p
     assert (tmp_path / "run" / "checkpoints" / "ppo_64_steps.policy.zip").is_file()
     assert "moirs-gym-train: " in resumed.stderr and "train.py:" not in resumed.stderr  # the progress bar
     assert json.loads((tmp_path / "run" / ".moirs-gym.json").read_text())["tool"] == "train.py"
+    # The command as typed, as evaluate.py records it (not "python .../bin/moirs-gym-train ...")
+    recorded = yaml.safe_load((tmp_path / "run" / "config.yaml").read_text())["command"]
+    assert recorded == " ".join(["moirs-gym-train", *argv, "--timesteps", "64", "--resume", ckpt])
 
 
 @pytest.mark.slow
