@@ -45,9 +45,10 @@ def test_the_checkout_finds_the_subpackages_where_pyproject_installs_them():
     assert data.CHECKOUT == ROOT
 
 
-def test_the_metadata_builds_without_a_setuptools_deprecation(tmp_path):
-    """``license = { text = "MIT" }`` built with a deprecation warning, and setuptools stops building it
-    from 2027-02-18: the license is an SPDX expression, and no other deprecated setting is left."""
+def test_the_wheel_builds_without_a_setuptools_deprecation(tmp_path):
+    """Every build warned of two deprecations setuptools will turn into errors: ``license = { text = "MIT" }``
+    (no longer built from 2027-02-18) and the data folders (configs/, meshes/, policies/, suites/) as "packages
+    absent from the packages configuration" (``include-package-data``, while package-data names them all)."""
     src = tmp_path / "src"
     shutil.copytree(
         ROOT, src, ignore=lambda d, names: [n for n in names if n in _NOT_SOURCES or n.endswith(".egg-info")]
@@ -55,12 +56,14 @@ def test_the_metadata_builds_without_a_setuptools_deprecation(tmp_path):
     code = (
         "import sys, warnings; from setuptools import build_meta; "
         "from setuptools.warnings import SetuptoolsDeprecationWarning as W; "
-        "warnings.simplefilter('error', W); print(build_meta.prepare_metadata_for_build_wheel(sys.argv[1]))"
+        "warnings.simplefilter('error', W); print(build_meta.build_wheel(sys.argv[1]))"
     )
     built = subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=src, capture_output=True, text=True)
     assert built.returncode == 0, built.stderr
-    metadata = (tmp_path / built.stdout.strip().splitlines()[-1] / "METADATA").read_text()
-    assert "License-Expression: MIT\n" in metadata
+    wheel = zipfile.ZipFile(tmp_path / built.stdout.strip().splitlines()[-1])
+    (metadata,) = [n for n in wheel.namelist() if n.endswith(".dist-info/METADATA")]
+    assert "License-Expression: MIT\n" in wheel.read(metadata).decode()
+    assert "moirs_gym/assets/policies/dense_v1.surrogate.npz" in wheel.namelist()  # the data files all the same
 
 
 def test_the_wheel_holds_moirs_gym_only_with_every_data_file(wheel):
