@@ -52,6 +52,7 @@ from moirs_gym.agents.common import (
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError
 from moirs_gym.files import json_text, write_atomic
+from moirs_gym.limits import shown
 from moirs_gym.outdir import OutputClaim
 from moirs_gym.task import Task
 from moirs_gym.workers import AUTO
@@ -169,9 +170,29 @@ def run_agent(
     progress: Progress | None = None,
     **options,
 ) -> DesignResult:
-    """Run the registered designer ``agent`` on ``task``; options it does not take are an error."""
+    """Run the registered designer ``agent`` on ``task``; options it does not take are an error, and so is a
+    result that is not the run asked for (:func:`check_result`)."""
     check_run(agent, budget, workers, **options)
-    return AGENTS[agent].run(task, budget=budget, seed=seed, workers=workers, progress=progress, **options)
+    result = AGENTS[agent].run(task, budget=budget, seed=seed, workers=workers, progress=progress, **options)
+    check_result(agent, result, task, budget)
+    return result
+
+
+def check_result(agent: str, result: Any, task: Task, budget: int) -> None:
+    """Raise :class:`AgentError` unless ``result`` is a :class:`DesignResult` of ``task`` within ``budget``: its
+    design's own evaluation on that task (a designer registered in :data:`AGENTS` is someone else's code, and
+    ``evaluate.py`` and ``design`` record what it returns as the run's design, feasibility and evaluations)."""
+    if not isinstance(result, DesignResult):
+        raise AgentError(f"agent {agent!r} returned {shown(result)}, not a DesignResult (agents.common.result_from)")
+    e = result.evaluation
+    if result.evaluations > budget:
+        raise AgentError(f"agent {agent!r} spent {result.evaluations} evaluations, over its budget of {budget}")
+    if e.task_key and e.task_key != task.key():
+        raise AgentError(f"agent {agent!r} returned an evaluation on task {e.task!r}, not on {task.name!r}")
+    if e.composition != result.design.format():
+        raise AgentError(
+            f"agent {agent!r} returned the design {result.design.format()} with the evaluation of {e.composition}"
+        )
 
 
 def unknown_options(agent: str, options: dict) -> list[str]:

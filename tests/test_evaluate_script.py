@@ -426,6 +426,61 @@ def test_a_designer_registered_in_python_runs_in_a_study_and_a_design_run(tmp_pa
     assert (tmp_path / "d" / "convergence.png").is_file() and (tmp_path / "d" / "history.csv").is_file()
 
 
+def test_a_registered_designer_whose_result_is_not_the_run_asked_for_is_refused(tmp_path, monkeypatch, capsys):
+    """Before, evaluate.py and design recorded whatever a registered designer returned: evaluations past
+    the budget, another task's evaluation, an evaluation of another design, and None was a traceback."""
+    import dataclasses
+
+    import numpy as np
+
+    from moirs_gym import design_run
+    from moirs_gym.agents.common import Archive, result_from
+    from moirs_gym.cli import main as cli_main
+    from moirs_gym.design import random_design
+    from moirs_gym.task import load_task
+
+    def spent(task, budget, seed, archive_budget):
+        rng = np.random.default_rng(seed)
+        with Archive(task, archive_budget) as archive:
+            while archive.remaining > 0:
+                archive.evaluate([random_design(rng, conventional_only=task.conventional_only)])
+            return result_from("bad", archive, [], seed, {})
+
+    def over_budget(task, *, budget, seed, workers=1, progress=None, **options):
+        return spent(task, budget, seed, 3 * budget)
+
+    def other_task(task, *, budget, seed, workers=1, progress=None, **options):
+        return spent(load_task(CASES[1]), budget, seed, budget)
+
+    def other_design(task, *, budget, seed, workers=1, progress=None, **options):
+        with Archive(task, budget) as archive:
+            archive.evaluate(["H1-H4(-45,S2)-H3(45,C2)", "H1-L1"])
+            result = result_from("bad", archive, [], seed, {})
+        other = next(d for d in archive.order if d != result.design)
+        return dataclasses.replace(result, design=other)  # the best design's evaluation, another design
+
+    def nothing(task, *, budget, seed, workers=1, progress=None, **options):
+        return None
+
+    cases = [
+        (over_budget, "agent 'bad' spent 6 evaluations, over its budget of 2"),
+        (other_task, "agent 'bad' returned an evaluation on task 'case-I-B', not on 'case-I-A'"),
+        (other_design, "agent 'bad' returned the design H1-"),
+        (nothing, "agent 'bad' returned None, not a DesignResult"),
+    ]
+    for i, (run, message) in enumerate(cases):
+        monkeypatch.setitem(design_run.AGENTS, "bad", design_run.Agent("bad", run, frozenset()))
+        argv = ["--agents", "bad", "--tasks", CASES[0], "--budget", "2", "--out", str(tmp_path / f"s{i}")]
+        assert evaluate.main(argv) == 2
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, err
+        assert not (tmp_path / f"s{i}" / "results.csv").exists()
+        design = ["design", "--agent", "bad", "--task", CASES[0], "--budget", "2", "--no-verify"]
+        assert cli_main([*design, "--out", str(tmp_path / f"d{i}")]) == 2
+        assert message in capsys.readouterr().err
+        assert not (tmp_path / f"d{i}" / "design.json").exists()
+
+
 def test_ppo_ga_without_a_model_uses_the_shipped_dense_policy_as_design_does(tmp_path):
     from moirs_gym.data import DENSE_POLICY, recorded_path
 
