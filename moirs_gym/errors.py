@@ -112,6 +112,23 @@ def raise_if_interrupted() -> None:
         raise KeyboardInterrupt
 
 
+# A script that calls an entry point at its top level runs it again in every worker process it starts:
+# spawn (the pools' start method) imports the script in each worker. There, that call would be a second run.
+WORKER_IMPORTING_MAIN = (
+    "called while a worker process imports the script that started it (multiprocessing's spawn imports "
+    "it again in each worker), so this call is refused here; put the script's calls under "
+    '`if __name__ == "__main__":`'
+)
+
+
+def importing_main_in_a_worker() -> bool:
+    """Whether this process is a multiprocessing worker still importing its parent's main script (the check
+    multiprocessing itself makes before it starts a process, ``spawn._check_not_importing_main``)."""
+    import multiprocessing
+
+    return bool(getattr(multiprocessing.current_process(), "_inheriting", False))
+
+
 def run_main(prog: str, body: Callable[[], int], interrupted_line: str | Callable[[], str] | None = None) -> int:
     """Run an entry point's ``body``; an :class:`InputError` or a file-system error becomes one line.
 
@@ -126,6 +143,9 @@ def run_main(prog: str, body: Callable[[], int], interrupted_line: str | Callabl
         line = interrupted_line() if callable(interrupted_line) else interrupted_line
         return line or f"{prog}: interrupted"
 
+    if importing_main_in_a_worker():
+        print(f"{prog}: error: {WORKER_IMPORTING_MAIN}", file=sys.stderr)
+        return EXIT_INPUT
     _ctrl_c.clear()
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, _on_ctrl_c) if main else None

@@ -481,6 +481,32 @@ def test_a_registered_designer_whose_result_is_not_the_run_asked_for_is_refused(
         assert not (tmp_path / f"d{i}" / "design.json").exists()
 
 
+def test_a_script_calling_the_entry_points_at_its_top_level_runs_them_once(tmp_path):
+    """Before, each evaluator process of the design run (spawned, so it imports the script again) ran the
+    script's calls too: its design call failed on the claimed --out, its study ran whole in the worker, and
+    the script's own study was then refused ("holds an earlier evaluate.py run")."""
+    import subprocess
+
+    script = tmp_path / "mine.py"
+    script.write_text(
+        "import evaluate\n"
+        "from moirs_gym.cli import main\n"
+        "main(['design', '--agent', 'random', '--task', 'case-I-A', '--budget', '4', '--workers', '2',"
+        " '--no-verify', '--out', 'd'])\n"
+        "print('study', evaluate.main(['--agents', 'random', '--tasks', 'case-I-A', '--budget', '2', '--out', 's']))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1"}
+    done = subprocess.run(
+        [sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    assert "another run is writing it now" not in done.stderr and "holds an earlier" not in done.stderr, done.stderr
+    assert 'put the script\'s calls under `if __name__ == "__main__":`' in done.stderr  # said in each worker
+    assert done.stdout.splitlines()[-1] == "study 0"  # the script's own study ran, in the script's process
+    assert (tmp_path / "d" / "design.json").is_file()
+    assert json.loads((tmp_path / "s" / "results.json").read_text())["command"].endswith("in mine.py")
+
+
 def test_ppo_ga_without_a_model_uses_the_shipped_dense_policy_as_design_does(tmp_path):
     from moirs_gym.data import DENSE_POLICY, recorded_path
 
