@@ -942,6 +942,7 @@ def run_search(
     """
     task = run_inputs(task, budget, seed, workers)
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
 
     cfg = config if isinstance(config, dict) else load_config(config)
     search = dict(cfg.get("search") or {})
@@ -972,6 +973,9 @@ def run_search(
                 return archive.remaining > 0 and self.episodes < MAX_EPISODES_PER_EVALUATION * budget
 
         steps = MAX_EPISODES_PER_EVALUATION * budget * MAX_EPISODE_STEPS  # an upper bound: the callback stops first
+        # A logger that writes nowhere: learn() would otherwise make SB3's default one, whose folder
+        # $TMPDIR/SB3-<date-time> it creates (empty) on every run.
+        policy.set_logger(Logger(folder=None, output_formats=[]))
         policy.learn(total_timesteps=steps, callback=_Budget(), reset_num_timesteps=True)
         params = {"mode": "search", "eval_seed": eval_seed, "objective_weight": objective_weight, **search}
         if model is not None:

@@ -172,6 +172,18 @@ def test_search_spends_exactly_its_budget_and_returns_its_best(tmp_path, monkeyp
     assert list(tmp_path.iterdir()) == []
 
 
+def test_search_leaves_no_logger_folder_in_the_temporary_folder(tmp_path, monkeypatch):
+    """Before, each ppo-search run left an empty SB3-<date-time> folder in $TMPDIR (stable-baselines3's
+    default logger, made by learn()), one per run of a study, which README's list of what is written
+    outside --out does not have."""
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # = $TMPDIR=tmp_path for this process
+    run_search(CASE_I_A, budget=3, seed=0)
+    run_search(CASE_I_A, budget=3, seed=0, model=POLICY)
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("SB3-")) == []
+
+
 def test_learning_rate_is_constant_or_a_linear_decay_and_bad_values_name_the_field():
     assert learning_rate(3e-4) == 3e-4
     decay = learning_rate({"initial": 5e-4, "final": 1e-4})
