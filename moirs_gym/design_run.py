@@ -193,6 +193,15 @@ def check_result(agent: str, result: Any, task: Task, budget: int) -> None:
         raise AgentError(
             f"agent {agent!r} returned the design {result.design.format()} with the evaluation of {e.composition}"
         )
+    if task.conventional_only:  # the evaluator evaluates a twisted arm anyway; design would return it as feasible
+        ranked = [d for designs in result.ranked_by_dof.values() for d, _ in designs]
+        for d in [result.design, *ranked]:
+            try:
+                d.validate(conventional_only=True)
+            except InputError as why:
+                raise AgentError(
+                    f"agent {agent!r} returned {d.format()}, which {task.name!r} does not allow: {why}"
+                ) from None
 
 
 def unknown_options(agent: str, options: dict) -> list[str]:

@@ -428,7 +428,8 @@ def test_a_designer_registered_in_python_runs_in_a_study_and_a_design_run(tmp_pa
 
 def test_a_registered_designer_whose_result_is_not_the_run_asked_for_is_refused(tmp_path, monkeypatch, capsys):
     """Before, evaluate.py and design recorded whatever a registered designer returned: evaluations past
-    the budget, another task's evaluation, an evaluation of another design, and None was a traceback."""
+    the budget, another task's evaluation, an evaluation of another design, and None was a traceback; and
+    design returned a twisted arm on a conventional-only task as feasible (evaluate.py scored it 0)."""
     import dataclasses
 
     import numpy as np
@@ -436,10 +437,10 @@ def test_a_registered_designer_whose_result_is_not_the_run_asked_for_is_refused(
     from moirs_gym import design_run
     from moirs_gym.agents.common import Archive, result_from
     from moirs_gym.cli import main as cli_main
-    from moirs_gym.design import random_design
+    from moirs_gym.design import Design, random_design
     from moirs_gym.task import load_task
 
-    def spent(task, budget, seed, archive_budget):
+    def spent(task, seed, archive_budget):
         rng = np.random.default_rng(seed)
         with Archive(task, archive_budget) as archive:
             while archive.remaining > 0:
@@ -447,10 +448,10 @@ def test_a_registered_designer_whose_result_is_not_the_run_asked_for_is_refused(
             return result_from("bad", archive, [], seed, {})
 
     def over_budget(task, *, budget, seed, workers=1, progress=None, **options):
-        return spent(task, budget, seed, 3 * budget)
+        return spent(task, seed, 3 * budget)
 
     def other_task(task, *, budget, seed, workers=1, progress=None, **options):
-        return spent(load_task(CASES[1]), budget, seed, budget)
+        return spent(load_task(CASES[1]), seed, budget)
 
     def other_design(task, *, budget, seed, workers=1, progress=None, **options):
         with Archive(task, budget) as archive:
@@ -462,20 +463,26 @@ def test_a_registered_designer_whose_result_is_not_the_run_asked_for_is_refused(
     def nothing(task, *, budget, seed, workers=1, progress=None, **options):
         return None
 
+    def twisted(task, *, budget, seed, workers=1, progress=None, **options):  # case III: conventional modules only
+        with Archive(task, budget) as archive:
+            archive.evaluate([Design.parse("H3(30,S1)-H2-H3(S1)-L2-L4(C2)-L4(C1)")])  # feasible there, a twist 30
+            return result_from("bad", archive, [], seed, {})
+
     cases = [
-        (over_budget, "agent 'bad' spent 6 evaluations, over its budget of 2"),
-        (other_task, "agent 'bad' returned an evaluation on task 'case-I-B', not on 'case-I-A'"),
-        (other_design, "agent 'bad' returned the design H1-"),
-        (nothing, "agent 'bad' returned None, not a DesignResult"),
+        (over_budget, "case-I-A", "agent 'bad' spent 6 evaluations, over its budget of 2"),
+        (other_task, "case-I-A", "agent 'bad' returned an evaluation on task 'case-I-B', not on 'case-I-A'"),
+        (other_design, "case-I-A", "agent 'bad' returned the design H1-"),
+        (nothing, "case-I-A", "agent 'bad' returned None, not a DesignResult"),
+        (twisted, "case-III", "which 'case-III' does not allow: module 1: twist 30 deg but only 0 is allowed"),
     ]
-    for i, (run, message) in enumerate(cases):
+    for i, (run, task, message) in enumerate(cases):
         monkeypatch.setitem(design_run.AGENTS, "bad", design_run.Agent("bad", run, frozenset()))
-        argv = ["--agents", "bad", "--tasks", CASES[0], "--budget", "2", "--out", str(tmp_path / f"s{i}")]
+        argv = ["--agents", "bad", "--tasks", task, "--budget", "2", "--out", str(tmp_path / f"s{i}")]
         assert evaluate.main(argv) == 2
         err = capsys.readouterr().err
         assert message in err and "Traceback" not in err, err
         assert not (tmp_path / f"s{i}" / "results.csv").exists()
-        design = ["design", "--agent", "bad", "--task", CASES[0], "--budget", "2", "--no-verify"]
+        design = ["design", "--agent", "bad", "--task", task, "--budget", "2", "--no-verify"]
         assert cli_main([*design, "--out", str(tmp_path / f"d{i}")]) == 2
         assert message in capsys.readouterr().err
         assert not (tmp_path / f"d{i}" / "design.json").exists()
