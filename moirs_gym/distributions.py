@@ -22,7 +22,7 @@ from moirs_gym.design import Design, random_design
 from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluator, default_evaluator
 from moirs_gym.kinematics import build_chain, forward, gravity_torques
-from moirs_gym.limits import shown
+from moirs_gym.limits import is_int, shown
 from moirs_gym.sim import BROAD_PHASE_SLACK, covering_spheres
 from moirs_gym.task import TSL, Obstacle, Task, load_task
 
@@ -387,8 +387,12 @@ def task_by_index(name: str, split: str, index: int) -> Task:
     Args:
         name: ``"random-clutter"`` or ``"random-farm"``.
         split: ``"train"`` or ``"test"``; the two never share a task.
-        index: 0 .. ``SPLIT_SIZES[split] - 1``.
+        index: 0 .. ``SPLIT_SIZES[split] - 1``: an integer, or a float without a fraction (1.5 is refused,
+            not cut to task 1; a bool or a string is refused too).
     """
+    whole = isinstance(index, float | np.floating) and float(index).is_integer()
+    if not (is_int(index) or whole):
+        raise DistributionError(f"index: expected an integer, got {shown(index)}")
     return _cached(name, split, int(index))
 
 

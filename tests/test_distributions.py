@@ -111,6 +111,15 @@ def test_bad_arguments_raise_value_errors():
         dist.sample_task("random-farm", np.random.default_rng(0), "train", num_tasks=0)
 
 
+def test_an_index_that_is_not_a_whole_number_is_refused_not_cut():
+    """Before, task_by_index cut 1.5 to task 1 (named random-dense/test/1) and read True as 1 and "3" as 3."""
+    for bad in (1.5, True, "3", None, float("nan")):
+        with pytest.raises(dist.DistributionError, match=r"index: expected an integer, got"):
+            dist.task_by_index("random-dense", "test", bad)
+    assert dist.task_by_index("random-dense", "test", 2.0).name == "random-dense/test/2"  # 2e0: a whole number
+    assert dist.task_by_index("random-dense", "test", np.int64(3)).name == "random-dense/test/3"
+
+
 def test_a_task_name_that_names_no_task_says_what_is_wrong_with_it():
     """A mistyped family read "no such task file"; an index past the split did not name the task."""
     with pytest.raises(dist.DistributionError, match=r"'random-dens/test/5': no task family 'random-dens' \(expected"):
