@@ -228,6 +228,15 @@ def check_run(agent: str, budget: int = DEFAULT_BUDGET, workers: int | str = 1, 
 # Designers whose runs differ by seed, so that --runs N keeps the best of N: not the generalist (`ppo`),
 # whose K designs are one run's samples (more of them: --samples).
 RESTARTABLE = ("ga", "ppo-ga", "random", "tpe", "ppo-search")
+BUILT_IN = frozenset(AGENTS)  # the designers every process knows; one registered later runs where it was
+
+
+def registered_here(agent: str) -> bool:
+    """Whether ``agent`` is a designer registered in :data:`AGENTS` by this process (docs/benchmark.md, "How
+    to add your designer"), not a built-in one: worker processes do not know it. Its runs differ by seed."""
+    return agent not in BUILT_IN
+
+
 MAX_RUNS = 100
 
 
@@ -237,7 +246,7 @@ def check_runs(agent: str, runs: int, seed: int = 0) -> None:
 
     if not 1 <= runs <= MAX_RUNS:
         raise AgentError(f"runs must be 1 to {MAX_RUNS}, got {runs}")
-    if runs > 1 and agent not in RESTARTABLE:
+    if runs > 1 and agent not in RESTARTABLE and not registered_here(agent):
         raise AgentError(
             f"agent {agent!r} takes no runs ({runs}): its designs are one run's samples (more: --samples); "
             f"runs are for {', '.join(RESTARTABLE)}"
@@ -291,6 +300,8 @@ def run_runs(
     backend = backends.current()
     if workers == AUTO:
         workers = max(1, min(runs, backend.cpus())) if backend.name == "ray" else auto_runs(runs, budget)
+    if registered_here(agent):  # the workers would not know it: its runs one after another, here
+        workers = 1
     # Absolute paths (a Ray worker may run in another folder), whatever the workers: the same result.params.
     options = {k: str(Path(v).resolve()) if isinstance(v, Path) else v for k, v in options.items()}
     start, lock = time.perf_counter(), threading.Lock()

@@ -206,3 +206,21 @@ def test_convergence_marks_a_returned_design_heavier_than_the_searchs_best(tmp_p
     assert [len(x) for x in levels] == [0, 0, 1]
     assert levels[2][0].get_ydata()[0] == 2 * best and f"({2 * best:.3f} Nm)" in levels[2][0].get_label()
     assert drawn[2].axes[0].lines[0].get_label() == "the search's best"  # one run: no "seed None" in the legend
+
+
+def test_a_registered_designer_takes_runs_one_after_another_in_this_process(tmp_path, monkeypatch):
+    """Before, --runs 3 of a designer registered in Python (docs/benchmark.md) was refused as "its designs are
+    one run's samples (more: --samples)", which it neither is nor takes; its runs differ by seed as the GA's.
+    They run here, one after another (worker processes do not know the designer), whatever --workers says."""
+    from moirs_gym import design_run
+
+    random = design_run.AGENTS["random"]
+    monkeypatch.setitem(design_run.AGENTS, "mine", design_run.Agent("mine", random.run, random.options))
+    out = tmp_path / "mine"
+    argv = ["design", "--agent", "mine", "--task", str(TASK), "--budget", "8", "--runs", "3", "--workers", "2"]
+    assert main([*argv, "--no-verify", "--out", str(out)]) in (3, 4)
+    run = json.loads((out / "design.json").read_text())["run"]
+    assert [r["seed"] for r in run["params"]["runs"]] == [0, 1, 2] and run["workers"] == 1
+    assert run["evaluations"] == 24 and run["budget"] == 24
+    singles = [run_agent("random", load_task(TASK), 8, seed) for seed in range(3)]
+    assert [r["composition"] for r in run["params"]["runs"]] == [s.evaluation.composition for s in singles]
