@@ -207,6 +207,10 @@ HISTORY_COLUMNS = (
 )
 
 
+# The columns of a history row that design's history.csv and convergence.png cannot do without.
+PLOTTED_COLUMNS = ("generation", "best_objective", "best_dof", "best_fitness")
+
+
 def history_row(generation: int, archive: Archive, population: Sequence[Evaluation], phase: str) -> dict:
     """One history row: the run's best so far, and the feasible share and mean objective of ``population``."""
     feasible = [e.objective for e in population if e.feasible]
@@ -259,10 +263,19 @@ class DesignResult:
 
 
 def result_from(agent: str, archive: Archive, history: list[dict], seed: int, params: dict) -> DesignResult:
-    """The result of a finished run: the archive's best design (least fitness, first found on ties)."""
+    """The result of a finished run: the archive's best design (least fitness, first found on ties).
+
+    ``history``: rows of :func:`history_row` (:data:`HISTORY_COLUMNS`), or none (one row of the whole run)."""
     best = archive.best
     if best is None:
         raise InputError("result_from: the archive holds no evaluation; a designer evaluates at least one design")
+    for i, row in enumerate(history):
+        missing = [k for k in PLOTTED_COLUMNS if not isinstance(row, dict) or k not in row]
+        if missing:
+            raise InputError(
+                f"result_from: history row {i} lacks {', '.join(missing)} (got {shown(row)}); "
+                "make the rows with agents.common.history_row, or give none"
+            )
     if not history:  # a designer that kept none: one row of the whole run, for the convergence plot and CSV
         history = [history_row(0, archive, list(archive.evaluations.values()), agent)]
     by_dof: dict[int, list[tuple[Design, float]]] = {}

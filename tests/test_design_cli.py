@@ -405,3 +405,37 @@ def test_the_case_study_script_states_the_settings_its_runs_use(tmp_path):
     header = design_study.tables(tmp_path, [], [0, 4], {}).splitlines()[0]
     assert DESIGN_SCREEN_SHARE == 0.5 and "the screen on half of the children" in header, header
     assert f"--verify-top 10 per DoF, --alternatives {DEFAULT_ALTERNATIVES}, --prefer objective" in header, header
+
+
+def test_a_designer_whose_history_rows_lack_the_plotted_columns_is_one_error_line(tmp_path, monkeypatch, capsys):
+    """Before, a registered designer's own history rows ({"generation": 1, "best": 1.0}) ran, then design
+    failed writing its plot with a KeyError traceback; result_from now names the row and what it lacks."""
+    import numpy as np
+
+    from moirs_gym import design_run
+    from moirs_gym.agents.common import Archive, history_row, result_from
+    from moirs_gym.design import random_design
+
+    def designer(row):
+        def run(task, *, budget, seed, workers=1, progress=None, **options):
+            rng, rows = np.random.default_rng(seed), []
+            with Archive(task, budget, workers, progress=progress) as archive:
+                while archive.remaining > 0:
+                    archive.evaluate([random_design(rng)])
+                    rows.append(row(len(rows) + 1, archive))
+                return result_from("mine", archive, rows, seed, {})
+
+        return run
+
+    argv = ["design", "--agent", "mine", "--task", str(ENVS / "case_I_A.yaml"), "--budget", "3", "--no-verify"]
+    own = designer(lambda i, archive: {"generation": i, "best": 1.0})
+    monkeypatch.setitem(design_run.AGENTS, "mine", design_run.Agent("mine", own, frozenset()))
+    assert main([*argv, "--out", str(tmp_path / "own")]) == 2
+    err = capsys.readouterr().err
+    assert "result_from: history row 0 lacks best_objective, best_dof, best_fitness" in err and "Traceback" not in err
+    assert not (tmp_path / "own").exists()
+    helper = designer(lambda i, archive: history_row(i, archive, list(archive.evaluations.values()), "mine"))
+    monkeypatch.setitem(design_run.AGENTS, "mine", design_run.Agent("mine", helper, frozenset()))
+    assert main([*argv, "--out", str(tmp_path / "rows")]) in (EXIT_NOT_VERIFIED, EXIT_NO_DESIGN)
+    with open(tmp_path / "rows" / "history.csv") as f:
+        assert [r["generation"] for r in csv.DictReader(f)] == ["1", "2", "3"]
