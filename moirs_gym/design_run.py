@@ -184,7 +184,14 @@ def check_result(agent: str, result: Any, task: Task, budget: int) -> None:
     ``evaluate.py`` and ``design`` record what it returns as the run's design, feasibility and evaluations)."""
     if not isinstance(result, DesignResult):
         raise AgentError(f"agent {agent!r} returned {shown(result)}, not a DesignResult (agents.common.result_from)")
+    from moirs_gym.evaluator import Evaluation
+
     e = result.evaluation
+    if not isinstance(result.design, Design) or not isinstance(e, Evaluation):
+        raise AgentError(
+            f"agent {agent!r} returned a DesignResult of design {shown(result.design)} and evaluation {shown(e)}; "
+            "expected a Design and its Evaluation (agents.common.result_from)"
+        )
     if result.evaluations > budget:
         raise AgentError(f"agent {agent!r} spent {result.evaluations} evaluations, over its budget of {budget}")
     if e.task_key and e.task_key != task.key():

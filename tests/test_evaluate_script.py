@@ -463,6 +463,10 @@ def test_a_registered_designer_whose_result_is_not_the_run_asked_for_is_refused(
     def nothing(task, *, budget, seed, workers=1, progress=None, **options):
         return None
 
+    def a_string(task, *, budget, seed, workers=1, progress=None, **options):  # the composition, not a Design
+        result = spent(task, seed, budget)
+        return dataclasses.replace(result, design=result.evaluation.composition)
+
     def twisted(task, *, budget, seed, workers=1, progress=None, **options):  # case III: conventional modules only
         with Archive(task, budget) as archive:
             archive.evaluate([Design.parse("H3(30,S1)-H2-H3(S1)-L2-L4(C2)-L4(C1)")])  # feasible there, a twist 30
@@ -473,6 +477,7 @@ def test_a_registered_designer_whose_result_is_not_the_run_asked_for_is_refused(
         (other_task, "case-I-A", "agent 'bad' returned an evaluation on task 'case-I-B', not on 'case-I-A'"),
         (other_design, "case-I-A", "agent 'bad' returned the design H1-"),
         (nothing, "case-I-A", "agent 'bad' returned None, not a DesignResult"),
+        (a_string, "case-I-A", "agent 'bad' returned a DesignResult of design 'H"),
         (twisted, "case-III", "which 'case-III' does not allow: module 1: twist 30 deg but only 0 is allowed"),
     ]
     for i, (run, task, message) in enumerate(cases):
