@@ -838,6 +838,14 @@ def run_agents(args: argparse.Namespace) -> int:
     if args.jobs is None:
         args.jobs = backend.cpus() if backend.name == "ray" else 1
     backend.check_workers(args.jobs, "--jobs", args.force_workers)
+    from moirs_gym.design_run import registered_here
+
+    replaced = sorted(a for a in {j.agent for j in jobs} if a in AGENT_NAMES and registered_here(a))
+    if replaced:  # its rows would carry the built-in's name, as the board's own rows of that designer do
+        raise UsageError(
+            f"--agents {','.join(replaced)}: design_run.AGENTS holds another designer under that built-in name in "
+            "this process; register yours under a name of its own"
+        )
     mine = sorted({j.agent for j in jobs} - set(AGENT_NAMES))
     if mine and (args.jobs > 1 or backend.name != "local"):  # other processes do not know the registration
         raise UsageError(f"--agents {','.join(mine)}: registered in this process only, so run it with --jobs 1")

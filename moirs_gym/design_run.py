@@ -235,13 +235,14 @@ def check_run(agent: str, budget: int = DEFAULT_BUDGET, workers: int | str = 1, 
 # Designers whose runs differ by seed, so that --runs N keeps the best of N: not the generalist (`ppo`),
 # whose K designs are one run's samples (more of them: --samples).
 RESTARTABLE = ("ga", "ppo-ga", "random", "tpe", "ppo-search")
-BUILT_IN = frozenset(AGENTS)  # the designers every process knows; one registered later runs where it was
+BUILT_IN = dict(AGENTS)  # the designers every process knows; one registered later runs where it was
 
 
 def registered_here(agent: str) -> bool:
     """Whether ``agent`` is a designer registered in :data:`AGENTS` by this process (docs/benchmark.md, "How
-    to add your designer"), not a built-in one: worker processes do not know it. Its runs differ by seed."""
-    return agent not in BUILT_IN
+    to add your designer"), a new name or one that replaced a built-in designer: worker processes do not
+    know it. Its runs differ by seed."""
+    return AGENTS.get(agent) is not BUILT_IN.get(agent)
 
 
 MAX_RUNS = 100

@@ -519,6 +519,28 @@ def test_a_script_calling_the_entry_points_at_its_top_level_runs_them_once(tmp_p
     assert json.loads((tmp_path / "s" / "results.json").read_text())["command"].endswith("in mine.py")
 
 
+def test_a_designer_registered_under_a_built_in_name_is_refused(tmp_path, monkeypatch, capsys):
+    """Before, a designer put in design_run.AGENTS["random"] ran in place of the built-in with --jobs 1 (its rows
+    labelled random, as the board's own), and with --jobs 2 the workers ran the built-in unless the script
+    registered it at its top level: the same command measured one designer or the other."""
+    from moirs_gym import design_run
+    from moirs_gym.agents.common import Archive, result_from
+
+    def mine(task, *, budget, seed, workers=1, progress=None, **options):
+        with Archive(task, budget) as archive:
+            archive.evaluate(["H1-L1"])
+            return result_from("random", archive, [], seed, {})
+
+    monkeypatch.setitem(design_run.AGENTS, "random", design_run.Agent("random", mine, frozenset({"population"})))
+    for jobs in ("1", "2"):
+        argv = ["--agents", "random", "--tasks", CASES[0], "--budget", "2", "--jobs", jobs]
+        assert evaluate.main([*argv, "--out", str(tmp_path / jobs)]) == 2
+        assert "--agents random: design_run.AGENTS holds another designer under that built-in name" in (
+            capsys.readouterr().err
+        )
+        assert not (tmp_path / jobs).exists()
+
+
 def test_ppo_ga_without_a_model_uses_the_shipped_dense_policy_as_design_does(tmp_path):
     from moirs_gym.data import DENSE_POLICY, recorded_path
 
