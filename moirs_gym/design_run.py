@@ -54,7 +54,7 @@ from moirs_gym.errors import InputError
 from moirs_gym.files import json_text, write_atomic
 from moirs_gym.limits import shown
 from moirs_gym.outdir import OutputClaim
-from moirs_gym.task import Task
+from moirs_gym.task import Task, as_task
 from moirs_gym.workers import AUTO
 
 if TYPE_CHECKING:
@@ -173,6 +173,7 @@ def run_agent(
     """Run the registered designer ``agent`` on ``task``; options it does not take are an error, and so is a
     result that is not the run asked for (:func:`check_result`)."""
     check_run(agent, budget, workers, **options)
+    task = as_task(task)  # a task file or a case name too, as every designer takes
     result = AGENTS[agent].run(task, budget=budget, seed=seed, workers=workers, progress=progress, **options)
     check_result(agent, result, task, budget)
     return result

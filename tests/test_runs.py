@@ -224,3 +224,14 @@ def test_a_registered_designer_takes_runs_one_after_another_in_this_process(tmp_
     assert run["evaluations"] == 24 and run["budget"] == 24
     singles = [run_agent("random", load_task(TASK), 8, seed) for seed in range(3)]
     assert [r["composition"] for r in run["params"]["runs"]] == [s.evaluation.composition for s in singles]
+
+
+def test_run_agent_takes_a_task_file_or_a_case_name_as_every_designer_does():
+    """check_result (a result of the task asked for) read task.key() of the string it was given."""
+    by_name = run_agent("random", "case-I-B", 4, 0)
+    assert by_name.evaluation.task == "case-I-B"
+    assert (
+        by_name.design
+        == run_agent("random", str(TASK), 4, 0).design
+        == run_agent("random", load_task(TASK), 4, 0).design
+    )
