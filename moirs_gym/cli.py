@@ -687,7 +687,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     Only the project's own :class:`~moirs_gym.errors.InputError` (and OSError about a path) becomes
     one ``moirs-gym: error:`` line; anything else is a bug and keeps its traceback.
     """
-    args = build_parser().parse_args(argv)
+    args = limits.parse_argv(build_parser(), argv)
     return run_main(PROG, lambda: args.run(args))
 
 

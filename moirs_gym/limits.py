@@ -12,7 +12,7 @@ import argparse
 import math
 import os
 import reprlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -191,6 +191,21 @@ def add_trust_model(parser: argparse.ArgumentParser, flag: str) -> None:
         help=f"let {flag} be a stable-baselines3 zip: loading one runs the code pickled in it, so only for a file "
         "whose source you trust",
     )
+
+
+def parse_argv(parser: argparse.ArgumentParser, argv: Sequence[object] | None) -> argparse.Namespace:
+    """``parser.parse_args(argv)`` of a list a caller built in Python (``main([...])``): a path
+    (``os.PathLike``) stands for its text, and any other item that is not a string is argparse's error
+    naming it (argparse itself fails on one with a bare ``TypeError``, ``'int' object is not subscriptable``)."""
+    if argv is not None:
+        argv = [os.fspath(a) if isinstance(a, os.PathLike) else a for a in argv]
+        for i, a in enumerate(argv):
+            if not isinstance(a, str):
+                parser.error(
+                    f"item {i + 1} of the argument list is {shown(a)} ({type(a).__name__}), not a string: "
+                    f"give {str(a)!r}, as a shell passes it"
+                )
+    return parser.parse_args(argv)
 
 
 def add_version(parser: argparse.ArgumentParser) -> None:

@@ -541,6 +541,27 @@ def test_a_designer_registered_under_a_built_in_name_is_refused(tmp_path, monkey
         assert not (tmp_path / jobs).exists()
 
 
+def test_an_argument_list_built_in_python_takes_paths_and_names_an_item_that_is_not_a_string(tmp_path, capsys):
+    """Before, main([..., "--budget", 2]) and main([..., "--out", Path(...)]) failed in argparse with a bare
+    TypeError traceback ('int' object is not subscriptable); a Path now stands for its text."""
+    import pytest
+
+    from moirs_gym.cli import main as cli_main
+
+    argv = ["--agents", "random", "--tasks", Path(CASES[0]), "--budget", "2", "--out", tmp_path / "s"]
+    assert evaluate.main(argv) == 0
+    command = json.loads((tmp_path / "s" / "results.json").read_text())["command"]
+    assert f"'--tasks', '{CASES[0]}'" in command and f"'--out', '{tmp_path / 's'}'" in command
+    for main, args in ((evaluate.main, ["--agents", "random", "--tasks", CASES[0]]), (cli_main, ["design"])):
+        with pytest.raises(SystemExit) as stop:
+            main([*args, "--budget", 2, "--out", str(tmp_path / "x")])
+        assert stop.value.code == 2
+        assert "of the argument list is 2 (int), not a string: give '2', as a shell passes it" in (
+            capsys.readouterr().err
+        )
+    assert not (tmp_path / "x").exists()
+
+
 def test_ppo_ga_without_a_model_uses_the_shipped_dense_policy_as_design_does(tmp_path):
     from moirs_gym.data import DENSE_POLICY, recorded_path
 
