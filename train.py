@@ -128,7 +128,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--resume", type=Path, help="checkpoint (*.policy.zip) to continue from (its step count is kept)")
     limits.add_trust_model(p, "--resume")
     p.add_argument("--overwrite", action="store_true", help="replace --out when it holds an earlier train.py run")
-    return p.parse_args(argv)
+    return limits.parse_argv(p, argv)
 
 
 def check_args(args: argparse.Namespace) -> None:

@@ -184,6 +184,15 @@ def test_search_leaves_no_logger_folder_in_the_temporary_folder(tmp_path, monkey
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("SB3-")) == []
 
 
+def test_train_main_takes_a_path_and_names_an_item_that_is_not_a_string(tmp_path, capsys):
+    """Before, train.main([..., "--timesteps", 64]) failed in argparse with a bare TypeError traceback."""
+    with pytest.raises(SystemExit) as stop:
+        train.main(["--env", "moirs/CaseIA-v0", "--timesteps", 64, "--out", tmp_path / "run"])
+    assert stop.value.code == 2
+    assert "item 4 of the argument list is 64 (int), not a string: give '64'" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
 def test_learning_rate_is_constant_or_a_linear_decay_and_bad_values_name_the_field():
     assert learning_rate(3e-4) == 3e-4
     decay = learning_rate({"initial": 5e-4, "final": 1e-4})
