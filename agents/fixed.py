@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 from moirs_gym.agents.common import Archive, DesignResult, Progress, history_row, result_from, run_inputs
+from moirs_gym.data import shipped
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Settings
@@ -22,11 +23,12 @@ KINDS = ("fixed-arm", "fixed-portfolio")
 
 
 def load_fixed(path: str | Path, kind: str) -> list[Design]:
-    """The designs of ``kind`` in a ``scripts/fixed_arm.py`` result file."""
+    """The designs of ``kind`` in a ``scripts/fixed_arm.py`` result file (a shipped one also by its checkout
+    path, ``assets/suites/...``, from any folder)."""
     if kind not in KINDS:
         raise InputError(f"fixed baseline {kind!r}: expected one of {list(KINDS)}")
     try:
-        data = json.loads(Path(path).read_text())
+        data = json.loads(shipped(path).read_text())
         comps = [data["fixed_arm"]["design"]] if kind == "fixed-arm" else data["fixed_portfolio"]["designs"]
         return [Design.parse(c) for c in comps]
     except (OSError, ValueError, KeyError, TypeError) as e:

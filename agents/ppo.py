@@ -38,6 +38,7 @@ from moirs_gym.agents.common import (
 from moirs_gym.agents.policy_file import POLICY_CLASS, PolicyFileError
 from moirs_gym.agents.torch_threads import with_torch_threads
 from moirs_gym.data import PPO_CONFIG as DEFAULT_CONFIG
+from moirs_gym.data import shipped
 from moirs_gym.design import Design, Gene
 from moirs_gym.env import (
     ACTION_GENES,
@@ -306,7 +307,8 @@ def load_model(
     """Rebuild a MaskablePPO (CPU) from a policy file (:mod:`moirs_gym.agents.policy_file`); an SB3 zip only if trusted.
 
     Args:
-        path: a policy file, or with ``trust_model`` a stable-baselines3 zip.
+        path: a policy file, or with ``trust_model`` a stable-baselines3 zip; a shipped one may be named by
+            its checkout path (``assets/policies/...``) from any folder, as on the command line.
         env: the env or VecEnv it will run on (default: a :class:`DesignEnv`, enough to design with);
             a policy made for another observation layout is refused.
         trust_model: read a stable-baselines3 zip; that unpickles its entries, which runs any code
@@ -317,7 +319,7 @@ def load_model(
         tensorboard_log: as for :func:`new_model`.
         ppo: hyper-parameters that replace the file's (e.g. the per-task search's ``n_steps``).
     """
-    path = Path(path)
+    path = shipped(path)
     if policy_file.check_safe(path, trust_model) == "sb3":
         from sb3_contrib import MaskablePPO
 

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from moirs_gym.agents.common import Archive, fitness, gc_paused
+from moirs_gym.data import shipped
 from moirs_gym.design import Design
 from moirs_gym.env import LAYOUT_VERSION, TASK_KEYS, encode_design, encode_designs, encode_task
 from moirs_gym.errors import InputError
@@ -165,8 +166,9 @@ class Surrogate:
 
     @classmethod
     def load(cls, path: str | Path) -> Surrogate:
-        """Read a surrogate file; a one-line :class:`SurrogateFileError` naming the file if it cannot be used."""
-        path = Path(path)
+        """Read a surrogate file (a shipped one also by its checkout path, ``assets/policies/...``, from any
+        folder); a one-line :class:`SurrogateFileError` naming the file if it cannot be used."""
+        path = shipped(path)
         try:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"]))

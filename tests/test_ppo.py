@@ -537,3 +537,18 @@ def test_the_exponential_race_draws_what_categorical_draws_bit_for_bit():
         torch.manual_seed(trial)
         ours = ppo._race(logits, allowed, inverse, temperature)
         assert torch.equal(ours, theirs) and torch.equal(torch.get_rng_state(), state)
+
+
+def test_the_python_api_finds_shipped_files_by_their_checkout_path_from_any_folder(tmp_path, monkeypatch):
+    """As the commands do (data.shipped): the docs name them so, and from another folder (an install, a
+    user's project) load_model, Surrogate.load and load_fixed failed with 'no such file'."""
+    from moirs_gym.agents.fixed import load_fixed
+    from moirs_gym.agents.policy_file import PolicyFileError
+    from moirs_gym.agents.surrogate import Surrogate
+
+    monkeypatch.chdir(tmp_path)
+    assert load_model("assets/policies/ppo_dense_v1.policy.zip").policy is not None
+    assert Surrogate.load("assets/policies/dense_v1.surrogate.npz").meta["layout_version"] >= 1
+    assert len(load_fixed("assets/suites/random-dense.fixed.json", "fixed-portfolio")) == 16
+    with pytest.raises(PolicyFileError, match="assets/policies/nope.policy.zip"):
+        load_model("assets/policies/nope.policy.zip")
