@@ -79,6 +79,7 @@ def test_the_wheel_holds_moirs_gym_only_with_every_data_file(wheel):
         "moirs_gym/tools/train.py",
         "moirs_gym/tools/evaluate.py",
     }
+    assert zipfile.ZipFile(wheel).read(f"{dist_info}/licenses/LICENSE") == (ROOT / "LICENSE").read_bytes()
     entry_points = zipfile.ZipFile(wheel).read(f"{dist_info}/entry_points.txt").decode()
     for script in ("moirs-gym = moirs_gym.cli:main", "moirs-gym-train = ", "moirs-gym-evaluate = "):
         assert script in entry_points
@@ -183,4 +184,4 @@ def test_the_sdist_holds_what_its_tests_and_docs_need(tmp_path):
     wanted = {f for f in tracked if f.split("/")[0] in ("tests", "docs", "scripts", "benchmarks")}
     wanted = {f for f in wanted if f.endswith((".py", ".json", ".md", ".png", ".yaml"))}
     assert {"tests/conftest.py", "tests/edits.py", "tests/data/fresh_tasks.json", "docs/ppo.md"} <= wanted
-    assert wanted - files == set()
+    assert wanted - files == set() and "LICENSE" in files
