@@ -340,9 +340,9 @@ class DesignEnv(gym.Env):
         self.source = resolve_task(task)
         self.split = split
         named = self.source if isinstance(self.source, str) else self.source.name  # not a Task's page-long repr
-        if num_tasks == "suite":
-            from moirs_gym.suite import SUITE_FAMILIES, SUITE_SIZES
+        from moirs_gym.suite import SUITE_FAMILIES, SUITE_SIZES
 
+        if num_tasks == "suite":
             if self.source not in SUITE_FAMILIES:
                 raise ValueError(
                     f"num_tasks='suite' needs a suite family {list(SUITE_FAMILIES)}, got task {named!r} (another "
@@ -354,6 +354,13 @@ class DesignEnv(gym.Env):
         if num_tasks is not None and num_tasks > SPLIT_SIZES[split]:  # not only at the first reset
             raise ValueError(
                 f"num_tasks must be at most the {split} split's {SPLIT_SIZES[split]} tasks, got {num_tasks}"
+            )
+        held = SUITE_SIZES["test"]
+        if self.source in SUITE_FAMILIES and split == "test" and num_tasks is not None and num_tasks > held:
+            # Past them no task has a reference: their episodes would end without the benchmark's score.
+            raise ValueError(
+                f"num_tasks {num_tasks}: {named}/test holds {held} tasks, each with a reference objective (the "
+                f"benchmark's score in info); give at most {held}, as evaluate.py --n-tasks"
             )
         self.num_tasks = num_tasks
         self.render_mode = render_mode

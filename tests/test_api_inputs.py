@@ -241,6 +241,11 @@ def test_the_cli_takes_a_benchmark_task_by_name_and_the_env_checks_num_tasks_at_
     assert "error: --task: no such task file: 'case-i-a'; did you mean case-I-A?" in capsys.readouterr().err
     with pytest.raises(ValueError, match="num_tasks must be at most the test split's"):
         gym.make("moirs/Design-v1", split="test", num_tasks=10**5)
+    # Design-v1's test tasks past the suite's 200 have no reference: their episodes ended without a score.
+    with pytest.raises(ValueError, match=r"num_tasks 201: random-dense/test holds 200 tasks, each with a reference"):
+        gym.make("moirs/Design-v1", split="test", num_tasks=201)
+    env = gym.make("moirs/Design-v1", split="test", num_tasks=200)
+    env.close()
 
 
 def test_a_twisted_arm_on_a_conventional_only_task_is_evaluated_not_refused():
