@@ -151,6 +151,7 @@ def check_args(args: argparse.Namespace) -> None:
     args.torch_threads = torch_thread_count(args.torch_threads)
     args.config = limits.readable_file(args.config, "--config")
     config = load_config(args.config)
+    check_train_sections(config, args.config)
     check_env_settings(args.env, config.get("env") or {}, args.config)
     if config.get("pretrain") is not None and args.resume is None:
         from moirs_gym.agents.imitation import check_source
@@ -240,6 +241,49 @@ def _fixed_task(env_id: str | None, settings: dict[str, Any]) -> bool:
         return task is not None and not isinstance(resolve_task(task), str)
     except (gym.error.Error, InputError, OSError):  # an env or task that does not load: compared key by key
         return False
+
+
+# The config's sections (agents/configs/ppo.yaml) and the keys of the two only train.py reads, with their
+# ranges: a misspelt one was ignored, and an eval.freq of 0 or an eval.n_tasks of 0 was a traceback once
+# the env processes had started.
+CONFIG_SECTIONS = ("ppo", "search", "policy", "env", "eval", "checkpoint", "pretrain")
+EVAL_KEYS = ("split", "n_tasks", "first", "freq")
+
+
+def check_train_sections(config: dict[str, Any], config_path: Path) -> None:
+    """The config names only known sections, and its ``eval`` and ``checkpoint`` sections hold known keys of
+    the right type and range (``ppo``, ``search``, ``policy`` and ``pretrain`` are :func:`load_config`'s)."""
+    from moirs_gym.distributions import SPLIT_SIZES
+
+    where = f"--config {config_path}"
+    unknown = [k for k in config if k not in CONFIG_SECTIONS]
+    if unknown:
+        raise UsageError(f"{where}: {limits.shown(unknown[0])} is not a section; expected {', '.join(CONFIG_SECTIONS)}")
+    for section, keys in (("eval", EVAL_KEYS), ("checkpoint", ("freq",))):
+        values = config.get(section) or {}
+        if not isinstance(values, dict):
+            raise UsageError(f"{where}: {section}: expected a mapping, got {limits.shown(values)}")
+        for key in values:
+            if key not in keys:
+                plain = isinstance(key, str) and key.isprintable() and len(key) <= limits.MAX_SHOWN
+                label = key if plain else limits.shown(key)
+                raise UsageError(f"{where}: {section}.{label} is not a setting; expected one of {', '.join(keys)}")
+    eval_cfg = config.get("eval") or {}
+    split = eval_cfg.get("split", "test")
+    if not isinstance(split, str) or split not in SPLIT_SIZES:
+        raise UsageError(f"{where}: eval.split: expected one of {', '.join(SPLIT_SIZES)}, got {limits.shown(split)}")
+    counts = [("eval", "freq", 1, limits.MAX_TIMESTEPS), ("checkpoint", "freq", 1, limits.MAX_TIMESTEPS)]
+    counts += [("eval", "n_tasks", 1, limits.MAX_N_TASKS), ("eval", "first", 0, SPLIT_SIZES[split] - 1)]
+    for section, key, lo, hi in counts:
+        values = config.get(section) or {}
+        value = values.get(key)
+        if key in values and not (limits.is_int(value) and lo <= value <= hi):
+            raise UsageError(f"{where}: {section}.{key}: expected an integer in {lo}..{hi}, got {limits.shown(value)}")
+    first, n_tasks = eval_cfg.get("first", 0), eval_cfg.get("n_tasks", 100)
+    if first + n_tasks > SPLIT_SIZES[split]:
+        raise UsageError(
+            f"{where}: eval: first {first} + n_tasks {n_tasks} is past the {split} split's {SPLIT_SIZES[split]} tasks"
+        )
 
 
 def check_env_settings(env_id: str, settings: dict[str, Any], config_path: Path) -> None:

@@ -355,6 +355,32 @@ def test_bad_env_settings_in_the_config_are_one_line_before_any_work(tmp_path, c
     assert not (tmp_path / "t").exists()
 
 
+def test_bad_eval_and_checkpoint_settings_in_the_config_are_one_line_before_any_work(tmp_path, capsys):
+    """train.py alone reads these sections: eval.freq 0 was a ZeroDivisionError once the envs had started (--out
+    written), eval.n_tasks 0 an IndexError; a misspelt section or key was ignored."""
+    base = yaml.safe_load((ROOT / "agents" / "configs" / "ppo.yaml").read_text())
+    bad = [
+        ({"eval": {**base["eval"], "freq": 0}}, "eval.freq: expected an integer in 1..1000000000, got 0"),
+        ({"checkpoint": {"freq": -5}}, "checkpoint.freq: expected an integer in 1..1000000000, got -5"),
+        ({"eval": {**base["eval"], "n_tasks": 0}}, "eval.n_tasks: expected an integer in 1..10000, got 0"),
+        ({"eval": {**base["eval"], "n_tasks": "100"}}, "eval.n_tasks: expected an integer in 1..10000, got '100'"),
+        ({"eval": {**base["eval"], "n_tasks": None}}, "eval.n_tasks: expected an integer in 1..10000, got None"),
+        ({"eval": {**base["eval"], "split": "val"}}, "eval.split: expected one of train, test, got 'val'"),
+        ({"eval": {**base["eval"], "split": ["test"]}}, "eval.split: expected one of train, test, got ['test']"),
+        ({"eval": {**base["eval"], "first": 995, "n_tasks": 10}}, "first 995 + n_tasks 10 is past the test split"),
+        ({"eval": {**base["eval"], "frq": 5000}}, "eval.frq is not a setting; expected one of split, n_tasks"),
+        ({"eval": [1]}, "eval: expected a mapping, got [1]"),
+        ({"evaluation": {"freq": 5000}}, "'evaluation' is not a section; expected ppo, search, policy, env, eval"),
+    ]
+    for change, text in bad:
+        config = tmp_path / "bad.yaml"
+        config.write_text(yaml.safe_dump({**base, **change}))
+        run = ["--env", "moirs/Design-v0", "--timesteps", "64", "--config", str(config), "--out", str(tmp_path / "t")]
+        assert train.main(run) == 2
+        assert f"--config {config}: " in (err := _one_error(capsys, "train.py")) and text in err, err
+        assert not (tmp_path / "t").exists()
+
+
 def test_config_settings_are_checked_by_name():
     assert check_config(load_config(), "x")["ppo"]["n_steps"] == 256
     bad = [
