@@ -418,8 +418,15 @@ def cobra_to_task(doc: Any, path: str | Path) -> tuple[Task, list[str]]:
                 raise TaskError(where, "a second basePlacement constraint")
             based, origin["base"] = True, where
             base = _pose(c["pose"]["nominal"], f"{where}.pose.nominal")
-            projections = c["pose"].get("toleranceProjection", [])
-            if any(max(map(abs, _interval(v, f"{where}.pose.tolerance"))) > 0 for v in c["pose"].get("tolerance", [])):
+            projections = _list(c["pose"].get("toleranceProjection", []), f"{where}.pose.toleranceProjection")
+            projections = [_text(v, f"{where}.pose.toleranceProjection[{k}]") for k, v in enumerate(projections)]
+            tolerances = _list(c["pose"].get("tolerance", []), f"{where}.pose.tolerance")
+            if len(tolerances) != len(projections):
+                raise TaskError(
+                    f"{where}.pose.tolerance",
+                    f"{len(tolerances)} intervals for {len(projections)} projections in toleranceProjection",
+                )
+            if any(max(map(abs, _interval(v, f"{where}.pose.tolerance[{k}]"))) > 0 for k, v in enumerate(tolerances)):
                 notes.append(f"{where}: the base stands at the nominal pose; its tolerance ({', '.join(projections)}) "
                              "is not used (stricter)")  # fmt: skip
         elif c["type"] == "allGoalsFulfilledInOrder":

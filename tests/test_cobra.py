@@ -217,6 +217,16 @@ AT = "goals[0] (ID 'pick').goalPose"  # how errors name it
         (("obstacles", 0, "collision", 0, "parameters", "file"), "meshes/gone.stl",
          "obstacles[0] (ID 'tray').collision[0]", "as moirs-gym obstacles[0].file: no such mesh file"),
         (("goals",), [], "goals", "no goals"),
+        # A base's tolerance was read unchecked: a number, or a projection that is no string, was a TypeError.
+        (("constraints", 0, "pose", "tolerance"), 0, "constraints[0].pose.tolerance", "expected a list, got 0"),
+        (("constraints", 0, "pose", "toleranceProjection"), "r_sph", "constraints[0].pose.toleranceProjection",
+         "expected a list, got 'r_sph'"),
+        (("constraints", 0, "pose"), {"nominal": translation(0, 0, 0), "toleranceProjection": [7],
+         "tolerance": [[0, 0.1]]}, "constraints[0].pose.toleranceProjection[0]", "expected a string, got 7"),
+        (("constraints", 0, "pose"), {"nominal": translation(0, 0, 0), "toleranceProjection": ["r_sph"],
+         "tolerance": [[0, 0.1], [0, 0.1]]}, "constraints[0].pose.tolerance", "2 intervals for 1 projections"),
+        (("constraints", 0, "pose"), {"nominal": translation(0, 0, 0), "toleranceProjection": ["r_sph"],
+         "tolerance": [0.1]}, "constraints[0].pose.tolerance[0]", "expected [lower, upper], got 0.1"),
     ],
 )  # fmt: skip
 def test_what_cannot_be_mapped_is_an_error_naming_the_cobra_element(tmp_path, path, value, field, text):
