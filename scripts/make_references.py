@@ -37,6 +37,7 @@ from moirs_gym import backends, limits  # noqa: E402
 from moirs_gym.agents.ga import run_record  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.files import append_lines, read_journal_lines, write_atomic  # noqa: E402
+from moirs_gym.outdir import out_path  # noqa: E402
 from moirs_gym.references import task_by_name as task_named  # noqa: E402
 
 PROG = "make_references.py"
@@ -117,12 +118,32 @@ def _improve(refs: list[dict], files: list[Path]) -> int:
     return better
 
 
+def seed_list(text: str) -> list[int]:
+    """The argparse type of ``--seeds``: comma-separated seeds, each a seed (0..2**32-1) given once, sorted."""
+    try:
+        seeds = [limits.seed(v) for v in limits.comma_items(text, "--seeds")]
+    except InputError as e:  # an empty item or one given twice
+        raise argparse.ArgumentTypeError(str(e).removeprefix("--seeds ")) from None
+    if len(set(seeds)) < len(seeds):  # 1 and 01
+        raise argparse.ArgumentTypeError(f"a seed is given twice in {limits.shown(text)}")
+    return sorted(seeds)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
-    p.add_argument("--out", type=Path, required=True, help="output folder (journal and the reference file)")
-    p.add_argument("--workers", type=int, help="GA runs at a time (default 1; with --backend ray: the cluster's CPUs)")
-    p.add_argument("--budget", type=int, default=2000, help="unique evaluations per GA run (default 2000)")
-    p.add_argument("--seeds", default="0,1,2", help="GA seeds (default 0,1,2)")
+    p.add_argument("--out", type=out_path, required=True, help="output folder (journal and the reference file)")
+    p.add_argument(
+        "--workers",
+        type=limits.int_range(1, limits.MAX_FORCED_WORKERS),
+        help="GA runs at a time (default 1; with --backend ray: the cluster's CPUs)",
+    )
+    p.add_argument(
+        "--budget",
+        type=limits.int_range(1, limits.MAX_BUDGET),
+        default=2000,
+        help="unique evaluations per GA run (default 2000)",
+    )
+    p.add_argument("--seeds", type=seed_list, default="0,1,2", help="GA seeds (default 0,1,2)")
     p.add_argument("--test-tasks", type=int, default=None, help="test tasks 0..N-1 of each family (default: all)")
     p.add_argument("--validation", type=int, default=None, metavar="N", help="the first N validation cells instead")
     p.add_argument("--improve", type=Path, action="append", default=[], metavar="RESULTS_JSON")
@@ -144,12 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         if not 1 <= args.workers <= limits.MAX_FORCED_WORKERS:
             raise InputError(f"--workers must be in 1..{limits.MAX_FORCED_WORKERS}, got {args.workers}")
         backend.check_workers(args.workers, "--workers", args.force_workers)
-        if args.budget < 1:
-            raise InputError(f"--budget must be at least 1, got {args.budget}")
-        try:
-            seeds = sorted({int(s) for s in args.seeds.split(",") if s.strip()})
-        except ValueError:
-            raise InputError(f"--seeds {args.seeds!r}: expected comma-separated integers") from None
+        seeds = args.seeds
         n_test = SUITE_SIZES["test"] if args.test_tasks is None else args.test_tasks
         if not 0 <= n_test <= SUITE_SIZES["test"]:
             raise InputError(f"--test-tasks must be in 0..{SUITE_SIZES['test']}, got {n_test}")

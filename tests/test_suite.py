@@ -135,6 +135,31 @@ def test_bad_suite_and_reference_files_are_one_line_errors(tmp_path):
         load_references(refs)
 
 
+@pytest.mark.parametrize(
+    "flag, text",
+    [
+        ("--seeds=-1", "argument --seeds: expected an integer in 0..4294967295, got '-1'"),
+        ("--seeds=,", "argument --seeds: ',': an empty item"),
+        ("--seeds=0,00", "argument --seeds: a seed is given twice in '0,00'"),
+        ("--budget=10000000", "argument --budget: expected an integer in 1..1000000, got '10000000'"),
+    ],
+)
+def test_make_references_refuses_bad_seeds_and_budgets_before_any_work(tmp_path, flag, text):
+    """--seeds=-1 failed only in the first GA run, after --out was made and the kernels compiled (~20 s),
+    naming 'seed' rather than --seeds; --seeds=, ran nothing and wrote a reference file of no runs, exit 0."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "make_references.py"
+    out = tmp_path / "refs"
+    cmd = [sys.executable, str(script), "--validation", "1", "--budget", "8", flag, "--out", str(out)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+    assert f"make_references.py: error: {text}" in done.stderr.splitlines()[-1], done.stderr
+    assert not out.exists()
+
+
 def test_make_references_runs_resumes_and_improves(tmp_path):
     """A tiny real recomputation: 1 test task and the 5 cases, GA at 20 evaluations, seed 0."""
     import subprocess
