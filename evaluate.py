@@ -423,8 +423,14 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
     if per_ref * len(seeds) * len(refs) > MAX_RUNS:
         raise UsageError(f"{per_ref * len(seeds) * len(refs)} runs; a study has at most {MAX_RUNS}")
     if args.tasks is not None:  # every task file is checked before the first run
+        seen: dict[str, str] = {}
         for ref in refs:
-            load_job_task(ref)
+            key = load_job_task(ref).key()
+            # One cell twice (a file and its case name, a folder and a file in it): its runs counted twice.
+            if key in seen:
+                again = "given twice" if seen[key] == ref[1] else f"the same task as {seen[key]}"
+                raise UsageError(f"--tasks {ref[1]}: {again}; each task counts once in a study's means")
+            seen[key] = ref[1]
     if args.model is not None:  # and the policy file: one that cannot load fails here, not in a worker
         _policy(str(args.model), args.trust_model)
     model = str(args.model) if args.model is not None else None

@@ -243,6 +243,23 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
+def test_one_task_given_twice_is_refused(tmp_path, capsys):
+    """A case name and its file, a folder and a file in it, or a copy of a file ran the cell twice: its runs
+    counted twice in the study's means and intervals (the table said 2 runs for one task)."""
+    copy = tmp_path / "copy.yaml"
+    copy.write_text(Path(CASES[0]).read_text())
+    out = tmp_path / "x"
+    for tasks, text in [
+        (["case-I-A", CASES[0]], f"--tasks {CASES[0]}: given twice"),
+        ([str(Path(CASES[0]).parent), CASES[0]], f"--tasks {CASES[0]}: given twice"),
+        ([CASES[0], str(copy)], f"--tasks {copy}: the same task as {CASES[0]}"),
+    ]:
+        assert evaluate.main(["--agents", "random", "--tasks", *tasks, "--budget", "2", "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.strip() == f"evaluate.py: error: {text}; each task counts once in a study's means", err
+        assert not out.exists()
+
+
 def test_a_rerun_after_a_crash_reuses_the_journalled_runs(tmp_path):
     out = tmp_path / "study"
     argv = ["--agents", "random", "--tasks", *CASES, "--budget", "3", "--out", str(out)]
