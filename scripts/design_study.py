@@ -193,7 +193,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=out_path, required=True, help="study folder (runs/, logs/, study.md); reruns resume")
     ap.add_argument("--seeds", type=limits.int_range(1, 100), default=5, help="GA seeds 0..N-1 (default 5)")
-    ap.add_argument("--cases", nargs="*", default=[c.key for c in CASES], choices=[c.key for c in CASES])
+    ap.add_argument("--cases", nargs="+", default=[c.key for c in CASES], choices=[c.key for c in CASES])
     ap.add_argument("--workers", type=limits.int_range(1, limits.MAX_FORCED_WORKERS), default=1)
     limits.add_force_workers(ap, "--workers")
     ap.add_argument("--table-only", action="store_true", help="only rebuild the tables from the runs in --out")

@@ -193,7 +193,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--seeds", type=limits.int_range(1, 100), default=5, help="seeds 0..N-1")
     ap.add_argument("--workers", type=limits.workers, default="auto", help="evaluator processes (default auto)")
     limits.add_force_workers(ap, "--workers")
-    ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     ap.add_argument("--out", type=out_path, required=True, help=f"study folder ({RECORDS}, {TABLES}); reruns resume")
     ap.add_argument("--overwrite", action="store_true", help="discard the records of an earlier study in --out")
     ap.add_argument("--table-only", action="store_true", help="only rebuild the tables from the records in --out")

@@ -394,6 +394,19 @@ def test_the_case_study_script_tabulates_a_run_of_the_earlier_front_format(tmp_p
     assert any(line.startswith("| I-A |") for line in (out / "study.md").read_text().splitlines())
 
 
+@pytest.mark.parametrize("script", ["design_study", "ga_results"])
+def test_the_case_study_scripts_refuse_an_empty_cases_list(tmp_path, capsys, script):
+    """--cases with no case (an empty shell variable) ran no case and wrote an empty study, exit 0."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    module = __import__(script)
+
+    out = tmp_path / "study"
+    with pytest.raises(SystemExit) as e:
+        module.main(["--out", str(out), "--cases"])
+    assert e.value.code == 2 and "argument --cases: expected at least one argument" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_the_case_study_script_states_the_settings_its_runs_use(tmp_path):
     """design_study.py's tables say what a default run does: the screen on half, --alternatives (docs/results.md)."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
