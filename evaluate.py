@@ -198,17 +198,19 @@ def _refuse_options(args: argparse.Namespace, mode: str, names: Sequence[str]) -
 def _task_files(paths: Sequence[Path]) -> list[Path]:
     files: list[Path] = []
     for p in map(shipped, paths):  # envs, envs/case_I_A.yaml: the installed ones, from any folder
-        if p.is_dir():
+        # os.path's tests: a name too long for the file system is no such file, not an OSError
+        if os.path.isdir(p):
             found = sorted(f for f in p.iterdir() if f.suffix in (".yaml", ".yml", ".json"))
             if not found:
                 raise UsageError(f"--tasks {p}: no task files (*.yaml, *.yml, *.json) in the folder")
             files += found
-        elif p.is_file():
+        elif os.path.isfile(p):
             files.append(p)
         elif str(p) in CASE_TASKS:  # a case study by name, as --task takes it elsewhere
             files.append(ENVS_DIR / CASE_TASKS[str(p)])
         else:
-            raise UsageError(f"--tasks {p}: no such file or folder (nor a case study: {', '.join(CASE_TASKS)})")
+            named = str(p) if len(str(p)) <= limits.MAX_SHOWN else limits.shown(str(p))
+            raise UsageError(f"--tasks {named}: no such file or folder (nor a case study: {', '.join(CASE_TASKS)})")
     return files
 
 

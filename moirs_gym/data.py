@@ -10,6 +10,7 @@ work the same in both. ``moirs_gym/__init__.py`` imports it first.
 
 from __future__ import annotations
 
+import os
 import sys
 from importlib.abc import MetaPathFinder
 from importlib.machinery import ModuleSpec
@@ -92,7 +93,8 @@ def shipped(path: str | Path) -> Path:
     ``envs/case_I_A.yaml``, ``envs``, ``agents/configs/ppo_v1.yaml``) and no such one is here, the
     installed one: the docs' commands name shipped files so, and run from any folder of an install too."""
     p = Path(path)
-    if p.exists() or p.is_absolute() or not p.parts:
+    # os.path's exists, not Path's: a name too long for the file system is "not there", not an OSError.
+    if os.path.exists(p) or p.is_absolute() or not p.parts:
         return p
     for package, folder in CHECKOUT_FOLDERS.items():
         if folder != "." and p.parts[0] == folder and find_spec(package) is not None:

@@ -221,8 +221,9 @@ def readable_file(path: Path, flag: str) -> Path:
     from moirs_gym.data import shipped
 
     path = shipped(path)
-    if not path.is_file():
-        raise InputError(f"{flag} {path}: no such file")
+    named = str(path) if len(str(path)) <= MAX_SHOWN else shown(str(path))  # a page-long name, cut
+    if not os.path.isfile(path):  # os.path's: a name too long for the file system is no such file, not an OSError
+        raise InputError(f"{flag} {named}: no such file")
     if not os.access(path, os.R_OK):
-        raise InputError(f"{flag} {path}: not readable")
+        raise InputError(f"{flag} {named}: not readable")
     return path

@@ -791,8 +791,8 @@ def load_task(path: str | Path) -> Task:
     A name of :data:`moirs_gym.data.CASE_TASKS` (``case-I-A``) loads that case's shipped file.
     """
     p = ENVS_DIR / CASE_TASKS[str(path)] if str(path) in CASE_TASKS else shipped(path)
-    if not p.is_file():
-        what = "not a regular file" if p.exists() else "no such task file"
+    if not os.path.isfile(p):  # os.path's: a name too long for the file system is no such file, not an OSError
+        what = "not a regular file" if os.path.exists(p) else "no such task file"
         # Case names are exact (a task's name keys its references and results), so a name that differs from
         # one only in case is refused, naming the one surely meant.
         meant = next((name for name in CASE_TASKS if name.lower() == str(path).lower()), None)

@@ -378,6 +378,31 @@ def test_train_script_bad_input_is_one_clean_line(argv, bad_files, capsys):
     assert not (bad_files / "out").exists()
 
 
+LONG = "x" * 300  # a file name longer than the file system's 255 bytes: os.stat raises ENAMETOOLONG
+
+
+@pytest.mark.parametrize(
+    "main, prog, argv, flag",
+    [
+        (cli_main, "moirs-gym", ["render", "H1-H2", "--task", f"{LONG}.yaml", "--out"], "--task: no such task file: "),
+        (cli_main, "moirs-gym", ["verify", "H1-H2", "--task", f"random-dense/test/{9**300}", "--out"], "--task: "),
+        (
+            cli_main,
+            "moirs-gym",
+            ["design", "--task", CASE, "--agent", "ppo", "--model", f"{LONG}.zip", "--out"],
+            "--model '",
+        ),
+        (evaluate.main, "evaluate.py", ["--agents", "ga", "--tasks", f"{LONG}.yaml", "--out"], "--tasks '"),
+        (train.main, "train.py", ["--timesteps", "10", "--config", f"{LONG}.yaml", "--out"], "--config '"),
+    ],
+)
+def test_a_file_name_too_long_names_the_flag_and_is_cut(tmp_path, capsys, main, prog, argv, flag):
+    """Path.exists() raises for such a name: the OSError's line named no flag and quoted the whole name."""
+    line = _check_clean(main, [*argv, str(tmp_path / "out.png")], prog, capsys)
+    assert line.startswith(f"{prog}: error: {flag}") and "..." in line and LONG not in line, line
+    assert not (tmp_path / "out.png").exists()
+
+
 def test_the_fuzz_has_hundreds_of_cases():
     total = len(TASK_MUTATIONS) + len(BAD_FILES) + len(BAD_COMPOSITIONS)
     total += len(CLI_CASES) + len(EVALUATE_CASES) + len(TRAIN_CASES)
