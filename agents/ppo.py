@@ -17,6 +17,7 @@ reward PPO learns from and the result come from the same evaluations.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -51,7 +52,7 @@ from moirs_gym.env import (
 )
 from moirs_gym.errors import InputError, one_line
 from moirs_gym.evaluator import Evaluation, Settings
-from moirs_gym.limits import MAX_SAMPLES, check_count
+from moirs_gym.limits import MAX_SAMPLES, check_count, shown
 from moirs_gym.task import Task
 
 # Safety stop of the per-task search: a converged policy repeats designs (free look-ups), so the
@@ -91,6 +92,10 @@ _MASKED_LOGIT = -1e8  # a forbidden action's logit, as sb3-contrib's MaskableCat
 _INT_SETTINGS = {"n_steps": 1 << 16, "batch_size": 1 << 16, "n_epochs": 1000, "stats_window_size": 1 << 16}
 _NUMBER_SETTINGS = {"gamma", "gae_lambda", "clip_range", "ent_coef", "vf_coef", "max_grad_norm", "objective_weight"}
 _OPTIONAL_NUMBER_SETTINGS = {"clip_range_vf", "target_kl"}
+# The ranges of the numbers: a discount or a GAE lambda above 1, a negative clip range or coefficient trained
+# without a word (a clip range of -1 clamps every ratio to 0..2 reversed, SB3 checks none of them).
+_UNIT_SETTINGS = {"gamma", "gae_lambda"}  # in [0, 1]
+_POSITIVE_SETTINGS = {"clip_range", "clip_range_vf", "max_grad_norm", "target_kl"}  # > 0 (the others >= 0)
 PPO_SETTINGS = frozenset(
     {"learning_rate", "normalize_advantage", *_INT_SETTINGS, *_NUMBER_SETTINGS, *_OPTIONAL_NUMBER_SETTINGS}
     - {"objective_weight"}
@@ -135,9 +140,19 @@ def check_config(config: Any, where: str) -> dict[str, Any]:
     return config
 
 
+def _finite(value: Any) -> bool:
+    """A finite int or float, not a bool (an integer too large for a float is not one)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
 def _check_setting(name: str, value: Any, where: str) -> None:
     key = name.split(".")[-1]
-    number = isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
+    number = _finite(value)
     if key == "learning_rate":
         try:
             learning_rate(value, name)
@@ -150,7 +165,15 @@ def _check_setting(name: str, value: Any, where: str) -> None:
         if not isinstance(value, bool):
             raise InputError(f"{where}: {name}: expected true or false, got {value!r}")
     elif not (number or (value is None and key in _OPTIONAL_NUMBER_SETTINGS)):
-        raise InputError(f"{where}: {name}: expected a number, got {value!r}")
+        raise InputError(f"{where}: {name}: expected a number, got {shown(value)}")
+    elif value is None:
+        pass
+    elif key in _UNIT_SETTINGS and not 0 <= value <= 1:
+        raise InputError(f"{where}: {name}: expected a number in [0, 1], got {shown(value)}")
+    elif key in _POSITIVE_SETTINGS and not value > 0:
+        raise InputError(f"{where}: {name}: expected a number > 0, got {shown(value)}")
+    elif value < 0:
+        raise InputError(f"{where}: {name}: expected a number >= 0, got {shown(value)}")
 
 
 def policy_kwargs(policy: Any, where: str = "config") -> dict[str, Any]:
@@ -209,11 +232,11 @@ def learning_rate(value: Any, name: str = "ppo.learning_rate") -> float | Any:
         if set(value) != {"initial", "final"}:
             raise InputError(f"{name}: expected a number or {{initial, final}}, got keys {sorted(value)}")
         ends = [value["initial"], value["final"]]
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v < float("inf") for v in ends):
-            raise InputError(f"{name}: initial and final should be numbers >= 0, got {ends}")
+        if not all(_finite(v) and v >= 0 for v in ends):
+            raise InputError(f"{name}: initial and final should be numbers >= 0, got {shown(ends)}")
         return LinearSchedule(float(value["initial"]), float(value["final"]), 1.0)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < float("inf"):
-        raise InputError(f"{name}: expected a positive number or {{initial, final}}, got {value!r}")
+    if not (_finite(value) and value > 0):  # an integer too large for a float is not one
+        raise InputError(f"{name}: expected a positive number or {{initial, final}}, got {shown(value)}")
     return float(value)
 
 

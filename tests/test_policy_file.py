@@ -391,6 +391,17 @@ def test_config_settings_are_checked_by_name():
         ({"ppo": {}, "policy": {"net_arch": [128, 10**6]}}, "policy.net_arch"),
         ({"ppo": {}, "policy": {"activation": "os.system"}}, "policy.activation"),
         ({"ppo": {"learning_rate": {"initial": "a", "final": 0}}}, "ppo.learning_rate"),
+        # Out of range, they trained without a word (SB3 checks none), and a huge integer was a TypeError.
+        ({"ppo": {"gamma": 2.0}}, r"ppo.gamma: expected a number in \[0, 1\], got 2.0"),
+        ({"ppo": {"gae_lambda": -0.1}}, r"ppo.gae_lambda: expected a number in \[0, 1\], got -0.1"),
+        ({"ppo": {"clip_range": -1}}, "ppo.clip_range: expected a number > 0, got -1"),
+        ({"ppo": {"max_grad_norm": 0}}, "ppo.max_grad_norm: expected a number > 0, got 0"),
+        ({"ppo": {"target_kl": 0.0}}, "ppo.target_kl: expected a number > 0, got 0.0"),
+        ({"ppo": {"ent_coef": -5}}, "ppo.ent_coef: expected a number >= 0, got -5"),
+        ({"ppo": {}, "search": {"objective_weight": -1.0}}, "search.objective_weight: expected a number >= 0"),
+        ({"ppo": {"gamma": 10**400}}, "ppo.gamma: expected a number, got 1000"),
+        ({"ppo": {"learning_rate": 10**400}}, "ppo.learning_rate: expected a positive number"),
+        ({"ppo": {"learning_rate": {"initial": 10**400, "final": 0}}}, "initial and final should be numbers >= 0"),
     ]
     for config, message in bad:
         with pytest.raises(ValueError, match=message):
