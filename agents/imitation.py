@@ -46,7 +46,7 @@ def check_pretrain(section: Any, where: str) -> dict[str, Any]:
     unknown = set(section) - {*defaults, "learning_rate"}
     if unknown:
         raise InputError(
-            f"{where}: pretrain.{sorted(unknown)[0]} is not a setting; expected one of "
+            f"{where}: pretrain.{sorted(unknown, key=str)[0]} is not a setting; expected one of "
             f"{', '.join(sorted({*defaults, 'learning_rate'}))}"
         )
     values = {**defaults, "learning_rate": 0.001, **section}
