@@ -230,7 +230,7 @@ def learning_rate(value: Any, name: str = "ppo.learning_rate") -> float | Any:
 
     if isinstance(value, dict):
         if set(value) != {"initial", "final"}:
-            raise InputError(f"{name}: expected a number or {{initial, final}}, got keys {sorted(value)}")
+            raise InputError(f"{name}: expected a number or {{initial, final}}, got keys {sorted(value, key=str)}")
         ends = [value["initial"], value["final"]]
         if not all(_finite(v) and v >= 0 for v in ends):
             raise InputError(f"{name}: initial and final should be numbers >= 0, got {shown(ends)}")

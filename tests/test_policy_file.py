@@ -403,6 +403,7 @@ def test_config_settings_are_checked_by_name():
         ({"ppo": {"learning_rate": 10**400}}, "ppo.learning_rate: expected a positive number"),
         ({"ppo": {"learning_rate": {"initial": 10**400, "final": 0}}}, "initial and final should be numbers >= 0"),
         ({"ppo": {}, "pretrain": {1: 2, "x": 3}}, "pretrain.1 is not a setting"),  # sorted int and str: TypeError
+        ({"ppo": {"learning_rate": {"initial": 0.1, 2: 0}}}, r"got keys \[2, 'initial'\]"),  # as well
     ]
     for config, message in bad:
         with pytest.raises(ValueError, match=message):
