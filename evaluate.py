@@ -713,6 +713,30 @@ def write_results(
     return summary
 
 
+# The fields of a results.json run that --combine reads, with their types (None allowed for the last two):
+# an edited or damaged record was a KeyError or TypeError traceback in the middle of the merge.
+RUN_FIELDS = {"agent": str, "mode": str, "task": str, "budget": int, "seed": int, "dof": int, "evaluations": int,
+              "feasible": bool, "objective": (int, float, type(None)), "seconds": (int, float, type(None))}  # fmt: skip
+
+
+def _check_runs(runs: Any, folder: Path) -> None:
+    """``runs`` (a results.json's) is a list of runs holding :data:`RUN_FIELDS` (raises UsageError)."""
+    if not isinstance(runs, list):
+        raise UsageError(f"--combine {folder}: results.json's runs is not a list, got {limits.shown(runs)}")
+    for i, r in enumerate(runs):
+        if not isinstance(r, dict):
+            raise UsageError(f"--combine {folder}: results.json's runs[{i}] is not a run, got {limits.shown(r)}")
+        for name, kind in RUN_FIELDS.items():
+            value = r.get(name)
+            counted = kind is bool or not isinstance(value, bool)  # True is an int to isinstance
+            if name not in r or not (isinstance(value, kind) and counted):
+                got = f"got {limits.shown(value)}" if name in r else "missing"
+                raise UsageError(f"--combine {folder}: results.json's runs[{i}].{name}: {got}")
+        score = r.get("score")  # only Design-v1's tasks have one
+        if score is not None and (isinstance(score, bool) or not isinstance(score, int | float)):
+            raise UsageError(f"--combine {folder}: results.json's runs[{i}].score: got {limits.shown(score)}")
+
+
 def combine_runs(dirs: Sequence[Path], seeds_are_policies: bool = False) -> tuple[list[dict], list[str], float]:
     """The runs, commands and summed seconds of earlier result folders; a run in two of them is an error.
 
@@ -734,6 +758,7 @@ def combine_runs(dirs: Sequence[Path], seeds_are_policies: bool = False) -> tupl
             raise UsageError(f"--combine {d}: no results.json in it") from None
         except (ValueError, KeyError, TypeError) as e:
             raise UsageError(f"--combine {d}: results.json is not an evaluate.py record ({e})") from None
+        _check_runs(runs, d)
         for r in runs:
             key = (r["agent"], r["mode"], r["budget"], r["task"], r["seed"])
             if key in seen:

@@ -177,6 +177,34 @@ def test_combine_refuses_two_cells_of_one_name(tmp_path, capsys):
     assert "rows over different tasks" in capsys.readouterr().err
 
 
+def test_combine_refuses_a_damaged_record_in_one_line(tmp_path, capsys):
+    """A results.json whose runs lack a field or hold another kind of value was a KeyError or TypeError
+    traceback in the middle of the merge."""
+    study = ["--agents", "random", "--tasks", CASES[0], "--budget", "2", "--out", str(tmp_path / "a")]
+    assert evaluate.main(study) == 0
+    capsys.readouterr()  # its progress bar
+    good = json.loads((tmp_path / "a" / "results.json").read_text())
+    run = good["runs"][0]
+    for runs, text in [
+        ("abc", "results.json's runs is not a list, got 'abc'"),
+        (None, "results.json's runs is not a list, got None"),
+        ([1], "results.json's runs[0] is not a run, got 1"),
+        ([{}], "results.json's runs[0].agent: missing"),
+        ([{k: v for k, v in run.items() if k != "dof"}], "results.json's runs[0].dof: missing"),
+        ([{**run, "budget": "2"}], "results.json's runs[0].budget: got '2'"),
+        ([{**run, "feasible": 1}], "results.json's runs[0].feasible: got 1"),
+        ([{**run, "seed": True}], "results.json's runs[0].seed: got True"),
+        ([{**run, "score": "high"}], "results.json's runs[0].score: got 'high'"),
+    ]:
+        bad = tmp_path / "bad"
+        bad.mkdir(exist_ok=True)
+        (bad / "results.json").write_text(json.dumps({**good, "runs": runs}))
+        assert evaluate.main(["--combine", str(tmp_path / "a"), str(bad), "--out", str(tmp_path / "ab")]) == 2
+        err = capsys.readouterr().err
+        assert err.strip() == f"evaluate.py: error: --combine {bad}: {text}", err
+        assert not (tmp_path / "ab").exists()
+
+
 def test_combine_refuses_one_designer_run_with_two_policies(tmp_path, capsys):
     """Runs of two policies were merged into one "ppo zero-shot" row; each run now records its policy."""
     dense = ROOT / "assets" / "policies" / "ppo_dense_v1.policy.zip"
