@@ -17,6 +17,7 @@ from moirs_gym.data import shipped
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Settings
+from moirs_gym.limits import MAX_BUDGET
 from moirs_gym.task import Task
 
 KINDS = ("fixed-arm", "fixed-portfolio")
@@ -30,9 +31,17 @@ def load_fixed(path: str | Path, kind: str) -> list[Design]:
     try:
         data = json.loads(shipped(path).read_text())
         comps = [data["fixed_arm"]["design"]] if kind == "fixed-arm" else data["fixed_portfolio"]["designs"]
-        return [Design.parse(c) for c in comps]
+        designs = [Design.parse(c) for c in comps]
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise InputError(f"--fixed {path}: not a fixed_arm.py result ({' '.join(str(e).split())[:120]})") from None
+    # Its size is the run's budget: none failed as "budget: ... got 0" once the study had started, and an arm
+    # listed twice counted twice in the budget of one evaluation.
+    if not 1 <= len(designs) <= MAX_BUDGET:
+        raise InputError(f"--fixed {path}: its {kind} holds {len(designs)} designs; expected 1..{MAX_BUDGET}")
+    twice = next((d for i, d in enumerate(designs) if d in designs[:i]), None)
+    if twice is not None:
+        raise InputError(f"--fixed {path}: its {kind} lists {twice.format()} twice")
+    return designs
 
 
 def run_fixed(

@@ -410,6 +410,23 @@ def test_fixed_agents_need_a_fixed_arm_file(tmp_path, capsys):
     assert "not a fixed_arm.py result" in capsys.readouterr().err
 
 
+def test_a_fixed_portfolio_of_no_arm_or_one_arm_twice_is_refused_before_the_study(tmp_path, capsys):
+    """No arms failed as "budget: ... got 0" once the study had started (its --out made); an arm listed twice
+    counted twice in the budget of one evaluation."""
+    from moirs_gym.data import FIXED_ARMS
+
+    shipped = json.loads(Path(FIXED_ARMS["random-dense"]).read_text())
+    out = tmp_path / "x"
+    argv = ["--agents", "fixed-portfolio", "--tasks", CASES[0], "--out", str(out)]
+    for designs, text in [([], "its fixed-portfolio holds 0 designs; expected 1..1000000"),
+                          (["H1-H2", "H1-L2", "H1-H2"], "its fixed-portfolio lists H1-H2 twice")]:  # fmt: skip
+        bad = tmp_path / "bad.json"
+        bad.write_text(json.dumps({**shipped, "fixed_portfolio": {**shipped["fixed_portfolio"], "designs": designs}}))
+        assert evaluate.main([*argv, "--fixed", str(bad)]) == 2
+        assert capsys.readouterr().err.strip() == f"evaluate.py: error: --fixed {bad}: {text}"
+        assert not out.exists()
+
+
 def test_tasks_takes_case_names_as_design_does(tmp_path):
     out = tmp_path / "named"
     assert evaluate.main(["--agents", "random", "--tasks", "case-I-A", "--budget", "2", "--out", str(out)]) == 0
