@@ -22,6 +22,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from moirs_gym import limits  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.files import read_csv_rows, write_atomic  # noqa: E402
 from moirs_gym.outdir import claim_output, out_path  # noqa: E402
@@ -37,7 +38,17 @@ def read_curve(run: Path, column: str) -> dict[int, float]:
     rows = read_csv_rows(path)
     if rows and column not in rows[0]:
         raise InputError(f"{path}: no column {column!r}; it has {', '.join(rows[0])}")
-    return {int(r["timesteps"]): float(r[column]) for r in rows if r[column] not in ("", "nan")}
+    curve = {}
+    for i, r in enumerate(rows):
+        if r[column] in ("", "nan"):
+            continue
+        for key, kind, what in (("timesteps", int, "an integer"), (column, float, "a number")):
+            try:
+                kind(r[key])
+            except ValueError:  # not train.py's: an int(...) or float(...) traceback
+                raise InputError(f"{path}: row {i + 1}: {key}: expected {what}, got {limits.shown(r[key])}") from None
+        curve[int(r["timesteps"])] = float(r[column])
+    return curve
 
 
 def curves(recipes: dict[str, list[Path]], column: str) -> list[dict]:
@@ -76,7 +87,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--overwrite", action="store_true", help="replace --out when it holds an earlier run")
     args = p.parse_args(argv)
 
+    def check_recipes() -> None:
+        """A label given twice lost its first --runs (a dict of them), a folder given twice was two seeds."""
+        labels = [label for label, _ in args.runs]
+        twice = next((label for i, label in enumerate(labels) if label in labels[:i]), None)
+        if twice is not None:
+            raise InputError(f"--runs: the label {twice!r} is given twice; one --runs LABEL=DIR,DIR,... per recipe")
+        folders = [d.resolve() for _, dirs in args.runs for d in dirs]
+        again = next((d for i, d in enumerate(folders) if d in folders[:i]), None)
+        if again is not None:
+            raise InputError(f"--runs: the run {again} is given twice; each run is one seed of one recipe")
+
     def body() -> int:
+        check_recipes()
         import matplotlib
 
         matplotlib.use("Agg")

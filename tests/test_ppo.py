@@ -470,6 +470,29 @@ def test_seed_curves_mean_and_band_over_seeds(tmp_path):
     assert (tmp_path / "out" / "curves.png").stat().st_size > 0
 
 
+def test_seed_curves_refuses_a_recipe_or_run_given_twice_and_a_bad_eval_csv(tmp_path, capsys):
+    """A label given twice dropped its first --runs without a word, one run given twice counted as two seeds,
+    and a value that is no number was a ValueError traceback."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import seed_curves
+
+    for name, value in (("s0", "0.1"), ("s1", "0.3"), ("bad", "abc")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "eval.csv").write_text(f"timesteps,mean_reward\n1000,{value}\n")
+    s0, s1, bad = (str(tmp_path / n) for n in ("s0", "s1", "bad"))
+    out = tmp_path / "out"
+    for runs, text in [
+        ([f"A={s0}", f"A={s1}"], "--runs: the label 'A' is given twice"),
+        ([f"A={s0},{s0}"], f"--runs: the run {s0} is given twice"),
+        ([f"A={s0}", f"B={s1},{tmp_path}/./s0"], f"--runs: the run {s0} is given twice"),
+        ([f"A={bad}"], f"{bad}/eval.csv: row 1: mean_reward: expected a number, got 'abc'"),
+    ]:
+        assert seed_curves.main([*(a for r in runs for a in ("--runs", r)), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"seed_curves.py: error: {text}") and "Traceback" not in err, err
+        assert not out.exists()
+
+
 def test_shipped_design_v1_policy_loads_and_designs():
     from moirs_gym.agents.policy_file import read_description
     from moirs_gym.data import DENSE_POLICY
