@@ -125,6 +125,8 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     if len(args.q) > limits.MAX_POSES:
         raise CLIError(f"--q given {len(args.q)} times; at most {limits.MAX_POSES} poses")
+    if args.view == "cell" and args.task is None:  # no cell to frame: the picture was the default one
+        raise CLIError("--view cell frames a task's work-cell: it needs --task")
     task = _task(args.task) if args.task else None
     # As evaluate and verify read it: a conventional-only cell's rules hold for the arm drawn in it.
     design = Design.parse(args.composition, conventional_only=task is not None and task.conventional_only)
@@ -189,6 +191,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from moirs_gym.evaluator import evaluate
     from moirs_gym.files import json_text
 
+    if args.overwrite and args.urdf_out is None:  # an option the run would ignore
+        raise CLIError("--overwrite replaces --urdf-out: it needs --urdf-out")
     task = _task(args.task)
     design = _design_or_robot(args, task)
     claim = claim_output(args.urdf_out, "urdf", overwrite=args.overwrite, flag="--urdf-out") if args.urdf_out else None

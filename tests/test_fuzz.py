@@ -288,6 +288,8 @@ def cli_cases(tmp: str) -> list[list[str]]:
         ["design", "--task", f"{tmp}/tsls.yaml", "--agent", "ga", *out],
         ["evaluate", "H1-H2", "--task", f"{tmp}/bomb.yaml"], ["render", "H1-H2", "--task", f"{tmp}/deep.yaml", *out],
         ["verify", "H1-H2", "--task", f"{tmp}/garbage.yaml", *out],
+        # Options the run would ignore (they were: a user who gives one expects it to act).
+        ["evaluate", "H1-H2", *task, "--overwrite"], ["render", "H1-H2", "--view", "cell", "--out", f"{tmp}/x.png"],
     ]  # fmt: skip
     return cases
 
