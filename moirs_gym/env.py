@@ -27,7 +27,7 @@ from moirs_gym.kinematics import build_chain
 from moirs_gym.library import load_library
 from moirs_gym.limits import is_int
 from moirs_gym.sim import obstacle_aabb
-from moirs_gym.task import MESH, MODES, OBSTACLE_TYPES, Task, load_task
+from moirs_gym.task import MESH, MODES, OBSTACLE_TYPES, Task, TaskError, load_task
 
 # Observation limits and scales.
 MAX_MODULES = load_library().rules.dof_max
@@ -114,14 +114,20 @@ def _gene_mask_of(prefix: tuple[Gene, ...], conventional_only: bool) -> np.ndarr
     return mask
 
 
-def resolve_task(task: Task | str | Path) -> Task | str:
-    """A Task, a distribution name (kept as the name), a case name (``case-II-A``) or a task file."""
+def resolve_task(task: Task | str | Path, name: str = "task") -> Task | str:
+    """A Task, a distribution name (kept as the name), a case name (``case-II-A``) or a task file; a missing
+    file is a TaskError naming the keyword ``name``, as the env's other keywords' errors do."""
     if isinstance(task, Task):
         return task
     if isinstance(task, str) and task in DISTRIBUTIONS:
         return task
     if isinstance(task, (str, Path)):
-        return load_task(task)  # a case name or a file
+        try:
+            return load_task(task)  # a case name or a file
+        except TaskError as e:
+            if e.field == "file":  # the file itself (else a field in it, which its message names)
+                raise TaskError(name, e.message) from None
+            raise
     raise TypeError(f"task must be a Task, a path, a case name or one of {list(DISTRIBUTIONS)}, got {task!r}")
 
 
@@ -404,7 +410,7 @@ class DesignEnv(gym.Env):
             raise ValueError(f"reset options take only 'task', got {', '.join(map(repr, unknown))}")
         pinned = (options or {}).get("task")
         if pinned is not None:
-            task = resolve_task(pinned)
+            task = resolve_task(pinned, "options['task']")
             if isinstance(task, str):
                 raise ValueError(f"options['task'] must be a Task or a task file, got the distribution {task!r}")
             task = held_out(task) if self.split == "test" else task  # as a drawn one: task_by_index keeps the arm

@@ -520,6 +520,8 @@ def test_design_encoding_decodes_back_to_the_genes():
         ({"objective_weight": "x"}, "objective_weight must be a finite number"),
         ({"render_size": "big"}, "render_size must be"),
         ({"render_size": (0, 10)}, "render_size must be"),
+        ({"task": "nope.yaml"}, "^task: no such task file: 'nope.yaml'$"),  # it said "file: ..."
+        ({"task": "case-i-a"}, "^task: no such task file: 'case-i-a'; did you mean case-I-A"),
     ],
 )
 def test_bad_constructor_arguments_name_the_argument(kwargs: dict, text: str):
