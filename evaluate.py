@@ -53,7 +53,7 @@ import numpy as np
 
 from moirs_gym import __version__, limits
 from moirs_gym.data import CASE_TASKS, ENVS_DIR, shipped
-from moirs_gym.errors import InputError, program_name, run_main
+from moirs_gym.errors import InputError, one_line, program_name, run_main
 from moirs_gym.files import append_lines, write_atomic
 from moirs_gym.outdir import claim_output, out_path
 
@@ -427,7 +427,14 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
     if args.tasks is not None:  # every task file is checked before the first run
         seen: dict[str, str] = {}
         for ref in refs:
-            key = load_job_task(ref).key()
+            try:
+                key = load_job_task(ref).key()
+            except InputError as e:  # which of the files: a folder's error named only the field
+                from moirs_gym.task import TaskError
+
+                if isinstance(e, TaskError) and e.field == "file":  # the file itself: its message names it
+                    raise UsageError(f"--tasks: {one_line(e.message)}") from None
+                raise UsageError(f"--tasks {ref[1]}: {one_line(e)}") from None
             # One cell twice (a file and its case name, a folder and a file in it): its runs counted twice.
             if key in seen:
                 again = "given twice" if seen[key] == ref[1] else f"the same task as {seen[key]}"

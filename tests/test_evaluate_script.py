@@ -288,6 +288,24 @@ def test_one_task_given_twice_is_refused(tmp_path, capsys):
         assert not out.exists()
 
 
+def test_a_bad_task_file_among_several_is_named(tmp_path, capsys):
+    """With a folder of tasks the error named only the field (tsls[0].position: ...), not which file."""
+    folder = tmp_path / "cells"
+    folder.mkdir()
+    (folder / "a.yaml").write_text(Path(CASES[0]).read_text())
+    (folder / "b.yaml").write_text("name: b\ntsls: [{position: [0.1, 0.2]}]\n")
+    (folder / "c.yaml").write_bytes(b"name: \xff\n")
+    argv = ["--agents", "random", "--budget", "2", "--out", str(tmp_path / "x")]
+    assert evaluate.main([*argv, "--tasks", str(folder / "a.yaml"), str(folder / "b.yaml")]) == 2
+    err = capsys.readouterr().err.strip()
+    field = "tsls[0].position: expected a list of 3 numbers, got [0.1, 0.2]"
+    assert err == f"evaluate.py: error: --tasks {folder / 'b.yaml'}: {field}", err
+    assert evaluate.main([*argv, "--tasks", str(folder / "a.yaml"), str(folder / "c.yaml")]) == 2
+    err = capsys.readouterr().err.strip()  # the file itself: named once, as --task names it
+    assert err == f"evaluate.py: error: --tasks: '{folder / 'c.yaml'}' is not UTF-8 text (byte 6 is 0xff)", err
+    assert not (tmp_path / "x").exists()
+
+
 def test_a_rerun_after_a_crash_reuses_the_journalled_runs(tmp_path):
     out = tmp_path / "study"
     argv = ["--agents", "random", "--tasks", *CASES, "--budget", "3", "--out", str(out)]
