@@ -60,6 +60,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", type=out_path, default=None, help="write the result as JSON here (a new .json file)")
     p.add_argument("--overwrite", action="store_true", help="replace --out if the file exists")
     args = p.parse_args(argv)
+    if args.overwrite and args.out is None:  # an option the run would ignore
+        p.error("--overwrite replaces --out: it needs --out")
     if args.portfolio > args.candidates:
         p.error(f"--portfolio {args.portfolio} exceeds --candidates {args.candidates}")
     return args

@@ -89,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=out_path, help="also write the scores here (a new .csv file)")
     p.add_argument("--overwrite", action="store_true", help="replace --out if the file exists")
     args = p.parse_args(argv)
+    if args.overwrite and args.out is None:  # an option the run would ignore
+        p.error("--overwrite replaces --out: it needs --out")
     return run_main("select_checkpoint.py", lambda: run(args))
 
 

@@ -49,6 +49,16 @@ def test_fixed_arm_script_chooses_on_train_and_scores_on_test(tmp_path, capsys):
     assert "--also 'H1-L9'" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("script", ["fixed_arm", "select_checkpoint"])
+def test_overwrite_without_out_is_refused(tmp_path, capsys, script):
+    """--overwrite without --out was ignored: the run went on (minutes of evaluations) as if it were not there."""
+    module = __import__(script)
+    argv = ["--overwrite"] if script == "fixed_arm" else [str(tmp_path), "--overwrite"]
+    with pytest.raises(SystemExit) as e:
+        module.main(argv)
+    assert e.value.code == 2 and "error: --overwrite replaces --out: it needs --out" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_the_shipped_random_dense_choice_is_what_the_script_chooses(tmp_path):
     """assets/suites/random-dense.fixed.json is the script's output at its defaults (about 3 CPU-minutes)."""
