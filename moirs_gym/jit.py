@@ -30,8 +30,10 @@ def cache_dir() -> str:
     Not beside the source, numba's default: that writes into an installed package (which
     ``pip uninstall`` then leaves behind) and fails where the package and the home folder are read-only.
     """
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
     try:
-        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "moirs-gym" / "numba"
+        # A relative XDG_CACHE_HOME is invalid (the XDG spec: ignore it); it made a cache in the current folder.
+        base = (Path(xdg) if os.path.isabs(xdg) else Path.home() / ".cache") / "moirs-gym" / "numba"
         base.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=base):
             return str(base)

@@ -94,6 +94,16 @@ def test_with_no_cache_folder_to_write_it_compiles_into_a_temporary_one_and_runs
     assert not list(pkg.rglob("*.nbi"))
 
 
+def test_a_relative_xdg_cache_home_is_ignored_not_made_in_the_current_folder(tmp_path, monkeypatch):
+    """XDG_CACHE_HOME=cache (relative; the XDG spec says to ignore it) made ./cache/moirs-gym/numba wherever
+    a command ran, a file outside its --out."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("XDG_CACHE_HOME", "cache")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))  # the folder used instead: ~/.cache
+    assert jit.cache_dir() == str(tmp_path / "home" / ".cache" / "moirs-gym" / "numba")
+    assert not (tmp_path / "cache").exists()
+
+
 def test_the_kernels_cache_in_the_user_cache_folder_not_beside_the_source():
     assert (os.environ.get("NUMBA_CACHE_DIR") or jit.cache_dir()) == numba.config.CACHE_DIR
     if "NUMBA_CACHE_DIR" not in os.environ:
