@@ -24,6 +24,7 @@ from moirs_gym.errors import InputError
 from moirs_gym.files import write_atomic
 from moirs_gym.kinematics import Chain, Part, build_chain
 from moirs_gym.library import load_library
+from moirs_gym.limits import shown
 
 # A pure frame's tiny mass is given the inertia of a solid sphere of this radius, so that it is
 # positive definite (some loaders reject a zero inertia) and still negligible.
@@ -262,8 +263,13 @@ endif()
 """
 
 
+MAX_PACKAGE_NAME = 200  # characters: urdf/NAME.urdf must be a file name (at most 255 bytes)
+
+
 def check_package_name(name: str) -> str:
     """``name`` if it is a valid ROS package name (REP 144), else an InputError naming it."""
+    if len(name) > MAX_PACKAGE_NAME:  # else the write failed, after the work, naming --out
+        raise InputError(f"ROS package name {shown(name)} has {len(name)} characters; at most {MAX_PACKAGE_NAME}")
     if not _PACKAGE_NAME_RE.fullmatch(name):  # match() with $ let "ab\n" through
         raise InputError(
             f"ROS package name {name!r} must be lower-case letters, digits and single _, at least 2 characters, "

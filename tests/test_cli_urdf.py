@@ -112,6 +112,16 @@ def test_bad_ros_package_name_names_the_flag(tmp_path, capsys):
     ]
 
 
+def test_a_ros_package_name_too_long_for_a_file_name_is_refused_before_writing(tmp_path, capsys):
+    """urdf/NAME.urdf of 300 characters failed as the write's OSError, naming --out rather than the name."""
+    out = tmp_path / "o"
+    assert main(["urdf", "H1-H2", "--out", str(out), "--ros-package", "a" * 300]) == 2
+    assert _error_lines(capsys) == [
+        f"moirs-gym: error: --ros-package: ROS package name '{'a' * 37}...{'a' * 38}' has 300 characters; at most 200"
+    ]
+    assert not out.exists()
+
+
 def test_console_script_exit_status(tmp_path):
     """A fresh process: exit status 2 and exactly one error line on stderr, no traceback."""
     argv = [sys.executable, "-m", "moirs_gym.cli", "urdf", "H1-L2-H1", "--out", str(tmp_path)]
