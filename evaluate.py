@@ -426,9 +426,11 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
         raise UsageError(f"{per_ref * len(seeds) * len(refs)} runs; a study has at most {MAX_RUNS}")
     if args.tasks is not None:  # every task file is checked before the first run
         seen: dict[str, str] = {}
+        named: dict[str, str] = {}  # task name -> its file
         for ref in refs:
             try:
-                key = load_job_task(ref).key()
+                task = load_job_task(ref)
+                key = task.key()
             except InputError as e:  # which of the files: a folder's error named only the field
                 from moirs_gym.task import TaskError
 
@@ -439,7 +441,14 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
             if key in seen:
                 again = "given twice" if seen[key] == ref[1] else f"the same task as {seen[key]}"
                 raise UsageError(f"--tasks {ref[1]}: {again}; each task counts once in a study's means")
-            seen[key] = ref[1]
+            # Two cells of one name: the rows group runs by task name, so they counted as one task (and
+            # --combine refused the study's own results.json).
+            if task.name in named:
+                raise UsageError(
+                    f"--tasks {ref[1]}: another task named {limits.shown(task.name)} than {named[task.name]}; "
+                    "a study tells its tasks apart by name: rename one"
+                )
+            seen[key], named[task.name] = ref[1], ref[1]
     if args.model is not None:  # and the policy file: one that cannot load fails here, not in a worker
         _policy(str(args.model), args.trust_model)
     model = str(args.model) if args.model is not None else None

@@ -286,6 +286,18 @@ def test_one_task_given_twice_is_refused(tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.strip() == f"evaluate.py: error: {text}; each task counts once in a study's means", err
         assert not out.exists()
+    # Another cell of the same name: the study's rows counted the two as one task (--combine refused the record).
+    moved = tmp_path / "moved.yaml"
+    moved.write_text(Path(CASES[0]).read_text().replace("0.35", "0.34", 1))
+    assert (
+        evaluate.main(["--agents", "random", "--tasks", CASES[0], str(moved), "--budget", "2", "--out", str(out)]) == 2
+    )
+    err = capsys.readouterr().err.strip()
+    assert (
+        err == f"evaluate.py: error: --tasks {moved}: another task named 'case-I-A' than {CASES[0]}; a study tells "
+        "its tasks apart by name: rename one"
+    ), err
+    assert not out.exists()
 
 
 def test_a_bad_task_file_among_several_is_named(tmp_path, capsys):
