@@ -19,6 +19,7 @@ observation layout version and the feature sizes, and a file for another layout 
 from __future__ import annotations
 
 import json
+import zipfile
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +39,7 @@ FORMAT, FORMAT_VERSION = "moirs-gym-surrogate", 1
 # Nm: the floor of the fitted ln objective. A few recorded feasible arms hold with no torque; a floor
 # this high (env.MIN_OBJECTIVE, the reward's, is 1e-6) keeps them from dominating the squared error.
 FIT_OBJECTIVE_FLOOR = 1e-3
+MAX_UNPACKED_BYTES = 1 << 28  # a surrogate file's arrays, unpacked (the shipped one's: 3.6 MB)
 POS_WEIGHT = 10.0  # feasible examples are rare (~1.5 %): weigh them up so the net does not ignore them
 # The GA's rank key ln P(feasible) - w ln objective: w = 1 ranks by P(feasible) / objective (docs/ppo.md).
 OBJECTIVE_WEIGHT = 1.0
@@ -169,6 +171,18 @@ class Surrogate:
         """Read a surrogate file (a shipped one also by its checkout path, ``assets/policies/...``, from any
         folder); a one-line :class:`SurrogateFileError` naming the file if it cannot be used."""
         path = shipped(path)
+        try:  # the arrays' unpacked sizes first: a few MB of zeros unpack to GB, all read before any check
+            with zipfile.ZipFile(path) as zf:
+                unpacked = sum(info.file_size for info in zf.infolist())
+        except FileNotFoundError:
+            raise SurrogateFileError(f"surrogate file {path}: no such file") from None
+        except (OSError, zipfile.BadZipFile, EOFError) as e:
+            raise SurrogateFileError(f"surrogate file {path}: not a moirs-gym surrogate file ({e})") from None
+        if unpacked > MAX_UNPACKED_BYTES:
+            raise SurrogateFileError(
+                f"surrogate file {path}: unpacks to {unpacked} bytes, more than a surrogate file may "
+                f"({MAX_UNPACKED_BYTES})"
+            )
         try:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"]))

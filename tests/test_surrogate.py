@@ -81,6 +81,26 @@ def test_bad_surrogate_files_are_refused_in_one_line(tiny, tmp_path):
         Surrogate.load(pickled)
 
 
+def test_a_surrogate_file_that_unpacks_to_too_much_is_refused_before_reading(tmp_path):
+    """A 3 MB file holding 300 MB of zeros was read whole (700 MB of memory) before "weights do not fit";
+    ten times that exhausted the machine. Its members' unpacked sizes are checked first."""
+    import zipfile
+
+    from moirs_gym.data import DENSE_SURROGATE
+
+    bomb = tmp_path / "bomb.surrogate.npz"
+    with zipfile.ZipFile(DENSE_SURROGATE) as src, zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as out:
+        for info in src.infolist():
+            out.writestr(info.filename, src.read(info))
+        with out.open("w/bomb.npy", "w", force_zip64=True) as f:  # streamed: the test holds 1 MB at a time
+            np.lib.format.write_array_header_1_0(f, {"descr": "<f4", "fortran_order": False, "shape": (300 << 18,)})
+            for _ in range(300):
+                f.write(bytes(1 << 20))
+    assert bomb.stat().st_size < 5 << 20
+    with pytest.raises(SurrogateFileError, match=r"unpacks to 31\d{7} bytes, more than a surrogate file may"):
+        Surrogate.load(bomb)
+
+
 def test_the_objective_head_ranks_by_feasibility_and_lightness(tiny, tmp_path):
     import torch
 
