@@ -53,7 +53,7 @@ from moirs_gym.env import (
 from moirs_gym.errors import InputError, one_line
 from moirs_gym.evaluator import Evaluation, Settings
 from moirs_gym.limits import MAX_SAMPLES, check_count, shown
-from moirs_gym.task import Task
+from moirs_gym.task import MAX_TASK_BYTES, Task, TaskLoader, _yaml_problem
 
 # Safety stop of the per-task search: a converged policy repeats designs (free look-ups), so the
 # run also ends after this many episodes per unit of budget even if the budget is not spent.
@@ -108,13 +108,29 @@ EXTRACTORS = (
 MAX_LAYERS, MAX_UNITS = 16, 4096
 
 
+class ConfigLoader(TaskLoader):
+    """A config is read as a task file is: YAML 1.2 scalars, no anchors or aliases (a few hundred bytes of nested
+    aliases took 22 GB of memory printing a bad policy.net_arch), no duplicate or merge keys, bounded size."""
+
+    KIND = "a config"
+
+
 def load_config(path: str | Path | None = None) -> dict[str, Any]:
     """The PPO config (``agents/configs/ppo.yaml`` by default): ``ppo``, ``policy``, ``env``, ``eval``, ... ."""
+    where = path or DEFAULT_CONFIG
     try:
-        with open(path or DEFAULT_CONFIG, encoding="utf-8") as f:
-            config = yaml.safe_load(f)
+        with open(where, "rb") as f:
+            data = f.read(MAX_TASK_BYTES + 1)  # never more than a task file may hold
+        if len(data) > MAX_TASK_BYTES:
+            raise InputError(f"{where}: larger than a config may be ({MAX_TASK_BYTES} bytes)")
+        loader = ConfigLoader(data.decode("utf-8"))
+        try:
+            config = loader.get_single_data()
+        finally:
+            loader.dispose()
     except (yaml.YAMLError, UnicodeDecodeError) as e:
-        raise InputError(f"{path or DEFAULT_CONFIG}: not a valid YAML config: {one_line(e)}") from None
+        problem = _yaml_problem(e) if isinstance(e, yaml.YAMLError) else one_line(e)
+        raise InputError(f"{where}: not a valid YAML config: {problem}") from None
     return check_config(config, str(path or DEFAULT_CONFIG))
 
 

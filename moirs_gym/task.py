@@ -677,6 +677,8 @@ class TaskLoader(yaml.SafeLoader):
     is the only way an expansion ("billion laughs") can never start.
     """
 
+    KIND = "a task file"  # what its messages call the file (agents.ppo reads its configs with it too)
+
     def __init__(self, stream: str) -> None:
         super().__init__(stream)
         self._depth = 0
@@ -685,7 +687,7 @@ class TaskLoader(yaml.SafeLoader):
     def compose_node(self, parent, index):
         event = self.peek_event()
         if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
-            raise _Refused(event.start_mark, "YAML anchors and aliases (& and *) are not allowed in a task file")
+            raise _Refused(event.start_mark, f"YAML anchors and aliases (& and *) are not allowed in {self.KIND}")
         self._nodes += 1
         if self._nodes > MAX_YAML_NODES:
             raise _Refused(event.start_mark, f"more than {MAX_YAML_NODES} YAML nodes (values, lists, mappings)")
@@ -713,7 +715,7 @@ class TaskLoader(yaml.SafeLoader):
         seen = set()
         for key_node, _ in node.value:
             if key_node.tag == "tag:yaml.org,2002:merge":
-                raise _Refused(key_node.start_mark, "YAML merge keys (<<) are not allowed in a task file")
+                raise _Refused(key_node.start_mark, f"YAML merge keys (<<) are not allowed in {self.KIND}")
             key = self.construct_object(key_node, deep=deep)
             try:
                 duplicate = key in seen

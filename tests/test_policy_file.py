@@ -381,6 +381,25 @@ def test_bad_eval_and_checkpoint_settings_in_the_config_are_one_line_before_any_
         assert not (tmp_path / "t").exists()
 
 
+def test_a_config_is_read_as_strictly_as_a_task_file(tmp_path):
+    """Nested aliases of a few hundred bytes under policy.net_arch took 22 GB of memory (the error message
+    printed them expanded); a duplicate key kept the last value without a word; a huge file was read whole."""
+    bad = [
+        ("ppo: {}\npolicy: {net_arch: &a [8, 8]}\nsearch: {n_steps: 64}\nx: *a\n",
+         "line 2: YAML anchors and aliases (& and *) are not allowed in a config"),
+        ("ppo: {n_steps: 64, n_steps: 128}\n", "line 1: duplicate key 'n_steps'"),
+        ("ppo: {}\n" + "#" * (1 << 20) + "\n", "larger than a config may be (1048576 bytes)"),
+        ("ppo: {gamma: 0.9}\n\xff\n", "not a valid YAML config"),
+    ]  # fmt: skip
+    for text, message in bad:
+        config = tmp_path / "bad.yaml"
+        config.write_bytes(text.encode("latin-1"))
+        with pytest.raises(InputError, match=re.escape(message)):
+            load_config(config)
+    config.write_text("ppo: {learning_rate: 1e-3}\n")  # YAML 1.2, as task files: a number (1.1: the string '1e-3')
+    assert load_config(config)["ppo"]["learning_rate"] == 0.001
+
+
 def test_config_settings_are_checked_by_name():
     assert check_config(load_config(), "x")["ppo"]["n_steps"] == 256
     bad = [
