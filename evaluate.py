@@ -449,6 +449,18 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
                     "a study tells its tasks apart by name: rename one"
                 )
             seen[key], named[task.name] = ref[1], ref[1]
+            # A policy or a screen reads a task through the env's fixed slots, as `moirs-gym design` checks: a
+            # task of more TSLs or obstacles was a ValueError traceback in the first such run.
+            readers = [a for a in agents if a in MODEL_AGENTS or (args.surrogate is not None and a in SCREENED_AGENTS)]
+            if readers:
+                from moirs_gym.agents.surrogate import misfit
+
+                why = misfit(task)
+                if why:
+                    reader = "a policy" if set(readers) & set(MODEL_AGENTS) else "the --surrogate screen"
+                    raise UsageError(
+                        f"--tasks {ref[1]}: {reader} cannot read this task ({why}) for --agents {','.join(readers)}"
+                    )
     if args.model is not None:  # and the policy file: one that cannot load fails here, not in a worker
         _policy(str(args.model), args.trust_model)
     model = str(args.model) if args.model is not None else None

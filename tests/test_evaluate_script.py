@@ -318,6 +318,28 @@ def test_a_bad_task_file_among_several_is_named(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
+def test_a_task_a_policy_or_screen_cannot_read_is_refused_before_the_study(tmp_path, capsys):
+    """A task of 5 TSLs (the env holds 4) was a ValueError traceback in the first ppo or screened run, the
+    study's --out left behind; `moirs-gym design` refused it already."""
+    import yaml
+
+    cell = yaml.safe_load(Path(CASES[0]).read_text())
+    five = tmp_path / "five.yaml"
+    five.write_text(yaml.safe_dump({**cell, "tsls": [*cell["tsls"], {"position": [0.3, 0.0, 0.5]}]}))
+    out = tmp_path / "x"
+    surrogate = str(ROOT / "assets" / "policies" / "dense_v1.surrogate.npz")
+    for agents, extra, reader in [
+        ("ppo", ["--model", str(POLICY)], "a policy"),
+        ("ga,random", ["--surrogate", surrogate], "the --surrogate screen"),
+    ]:
+        argv = ["--agents", agents, *extra, "--tasks", str(five), "--budget", "1", "--out", str(out)]
+        assert evaluate.main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"evaluate.py: error: --tasks {five}: {reader} cannot read this task (task"), err
+        assert "has 5 TSLs; the environment's MAX_TSLS is 4" in err and not out.exists()
+    assert evaluate.main(["--agents", "random", "--tasks", str(five), "--budget", "1", "--out", str(out)]) == 0
+
+
 def test_a_rerun_after_a_crash_reuses_the_journalled_runs(tmp_path):
     out = tmp_path / "study"
     argv = ["--agents", "random", "--tasks", *CASES, "--budget", "3", "--out", str(out)]
