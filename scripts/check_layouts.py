@@ -236,7 +236,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--restarts", type=limits.int_range(1, 1000), default=8, help="IK seeds per TSL")
     ap.add_argument("--seed", type=limits.seed, default=0)
     args = ap.parse_args(argv)
-    return run_main("check_layouts.py", lambda: run([case_stem(c) for c in args.cases], args))
+    return run_main("check_layouts.py", lambda: run(case_stems(args.cases), args))
+
+
+def case_stems(names: list[str]) -> list[str]:
+    """The stems of the cases named, each once: case-I-A and case_I_A ran and printed the case twice."""
+    stems = [case_stem(n) for n in names]
+    twice = next((n for n, s in zip(names, stems, strict=True) if stems.count(s) > 1), None)
+    if twice is not None:
+        given = " and ".join(n for n in names if case_stem(n) == case_stem(twice))
+        raise InputError(f"case {limits.shown(twice)} is given twice (as {given})")
+    return stems
 
 
 def run(stems: list[str], args: argparse.Namespace) -> int:

@@ -473,3 +473,5 @@ def test_check_layouts_takes_the_case_names_its_table_prints():
     assert {check_layouts.case_stem(n) for n in names} == set(check_layouts.CASES)
     with pytest.raises(InputError, match="case-I-X"):
         check_layouts.case_stem("case-I-X")
+    with pytest.raises(InputError, match="case 'case-I-A' is given twice \\(as case-I-A and case_I_A\\)"):
+        check_layouts.case_stems(["case-I-A", "case-II-A", "case_I_A"])  # it ran and printed the case twice
