@@ -715,7 +715,9 @@ def _train(
             record["pretrain"] = pretrained
         write_atomic(out / "config.yaml", yaml.safe_dump(record, sort_keys=False))
         before = resume_eval_log(out / "eval.csv", int(model.num_timesteps)) if args.resume is not None else 0.0
-        callbacks = make_callbacks(model, args, out, config, tasks, args.timesteps, before, label)
+        rollout = model.n_steps * model.n_envs  # learn() runs whole rollouts: the bar's total is where it stops
+        total = int(model.num_timesteps) + -(-remaining // rollout) * rollout
+        callbacks = make_callbacks(model, args, out, config, tasks, total, before, label)
         with CtrlCAtStep() as ctrl_c:
             # reset_num_timesteps=False keeps the checkpoint's count (and its schedule position) on resume.
             model.learn(

@@ -575,3 +575,21 @@ def test_the_python_api_finds_shipped_files_by_their_checkout_path_from_any_fold
     assert len(load_fixed("assets/suites/random-dense.fixed.json", "fixed-portfolio")) == 16
     with pytest.raises(PolicyFileError, match="assets/policies/nope.policy.zip"):
         load_model("assets/policies/nope.policy.zip")
+
+
+def test_train_s_progress_bar_ends_where_its_whole_rollouts_do(tmp_path, capsys):
+    """learn() runs whole rollouts (n_steps x n_envs): --timesteps 40 with rollouts of 32 trains 64 steps, and
+    the bar, whose total was --timesteps, ran past it (64/40)."""
+    from moirs_gym.agents.ppo import load_config
+
+    cfg = load_config(ROOT / "agents" / "configs" / "ppo.yaml")
+    cfg["ppo"].update(n_steps=32, batch_size=16, n_epochs=1)
+    cfg["eval"] = {"split": "test", "n_tasks": 1, "freq": 1000}
+    config = tmp_path / "tiny.yaml"
+    config.write_text(yaml.safe_dump(cfg))
+    out = tmp_path / "run"
+    argv = ["--env", "moirs/CaseIA-v0", "--n-envs", "1", "--timesteps", "40", "--config", str(config)]
+    assert train.main([*argv, "--out", str(out)]) == 0
+    assert yaml.safe_load((out / "config.yaml").read_text())["timesteps"] == 64
+    bars = [line for line in capsys.readouterr().err.replace("\r", "\n").splitlines() if "step" in line]
+    assert bars and "64/64" in bars[-1] and not any("/40 " in b for b in bars), bars[-1:]
