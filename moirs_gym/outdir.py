@@ -35,6 +35,7 @@ import shutil
 import signal
 import struct
 import sys
+import threading
 import time
 import uuid
 from collections.abc import Iterable, Iterator
@@ -325,13 +326,26 @@ def _stage_name(out: Path) -> Path:
 
 @contextmanager
 def _signals_held() -> Iterator[None]:
-    """Ctrl-C and SIGTERM/SIGHUP held back (delivered after) while a user's folder is briefly elsewhere."""
-    held = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
-    before = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    """Ctrl-C and SIGTERM/SIGHUP held back (delivered after) while a user's folder is briefly elsewhere.
+
+    Python runs its signal handlers in the main thread, so handlers that only note the signal hold it
+    whichever thread the kernel gave it to; a thread's signal mask did not (torch's, tqdm's or a pool's
+    threads took it, and the handler ran at once). Off the main thread no handler can be set or run there.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+    held = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    before = {s: signal.signal(s, lambda signum, frame: got.append(signum)) for s in held}
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, before)
+        for s, handler in before.items():
+            if handler is not None:  # None: set outside Python, which keeps it
+                signal.signal(s, handler)
+        for s in dict.fromkeys(got):  # each once, as the kernel holds a pending signal
+            signal.raise_signal(s)
 
 
 def _check_movable(claim: OutputClaim, stage: Path, out_arg: str | Path) -> None:

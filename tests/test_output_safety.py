@@ -20,6 +20,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -1000,19 +1001,29 @@ def test_a_ctrl_c_held_while_the_claim_renames_out_away_leaves_no_stage_to_refus
     out = tmp_path / "out"
     out.mkdir()
 
-    def press_ctrl_c_while_held(frame, event, arg):  # just after _signals_held blocked the signals
-        if event == "c_return" and getattr(arg, "__name__", "") == "pthread_sigmask":
-            sys.setprofile(None)
-            os.kill(os.getpid(), signal.SIGINT)
+    renames = []
+
+    def press_ctrl_c_while_held(frame, event, arg):  # just after the check renamed --out away
+        if event == "c_return" and getattr(arg, "__name__", "") == "rename":
+            renames.append(frame)
+            if len(renames) == 2:  # the stage's rename, then --out's
+                sys.setprofile(None)
+                os.kill(os.getpid(), signal.SIGINT)  # to the process, as a terminal's: any thread may take it
+                assert not out.exists()
 
     previous = signal.signal(signal.SIGINT, errors._on_ctrl_c)
+    idle = threading.Event()
+    other = threading.Thread(target=idle.wait)  # as torch's or tqdm's: the kernel gives it the signal
+    other.start()
     try:
         sys.setprofile(press_ctrl_c_while_held)
         with pytest.raises(KeyboardInterrupt):
             claim_output(out, "design")
     finally:
         sys.setprofile(None)
+        idle.set()
+        other.join()
         signal.signal(signal.SIGINT, previous)
         errors._ctrl_c.clear()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"] and len(renames) == 2
     claim_output(out, "design").close()
