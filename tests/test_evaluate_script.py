@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # evaluate.py is a top-level script
 
 import evaluate  # noqa: E402
+from moirs_gym.limits import shown  # noqa: E402
 from moirs_gym.outdir import MANIFEST  # noqa: E402
 
 POLICY = ROOT / "assets" / "policies" / "ppo_design_v1.policy.zip"
@@ -314,7 +315,8 @@ def test_a_bad_task_file_among_several_is_named(tmp_path, capsys):
     assert err == f"evaluate.py: error: --tasks {folder / 'b.yaml'}: {field}", err
     assert evaluate.main([*argv, "--tasks", str(folder / "a.yaml"), str(folder / "c.yaml")]) == 2
     err = capsys.readouterr().err.strip()  # the file itself: named once, as --task names it
-    assert err == f"evaluate.py: error: --tasks: '{folder / 'c.yaml'}' is not UTF-8 text (byte 6 is 0xff)", err
+    name = shown(str(folder / "c.yaml"))  # quoted, and cut as any value is (xdist's tmp paths pass 80 characters)
+    assert err == f"evaluate.py: error: --tasks: {name} is not UTF-8 text (byte 6 is 0xff)", err
     assert not (tmp_path / "x").exists()
 
 
