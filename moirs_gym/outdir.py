@@ -11,7 +11,8 @@ The rule: a command writes into ``--out`` only what it owns, and deletes nothing
   parent, an immutable ``--out`` or a mount point), and a second run into the same ``--out`` is refused
   while the first runs: every claim starts with a ``flock`` on ``.NAME.moirs-gym.lock`` beside the
   folder (the one claim of two runs started at once), which a staged run holds to its end and an unstaged
-  one until it holds the folder's own lock file; a killed run's lock is released by the kernel.
+  one until it holds the folder's own lock file (an unstaged run into an existing folder whose parent it
+  may not write, or is append-only or immutable, takes only that); a killed run's lock is released by the kernel.
 - Staged runs (:meth:`OutputClaim.staged`) write into a hidden sibling ``.NAME.tmp-PID-XXXX`` that is
   renamed into place at the end: an interrupted run (or a full disk) leaves the old folder, the new
   one, or none. What a killed run left beside ``--out`` is cleared by the next run into it, under the
@@ -408,20 +409,31 @@ def _clear_leftovers(out: Path) -> None:
             old.rename(out)  # killed between its two renames: the earlier run comes back
 
 
+def _flags(folder: Path) -> int:
+    """A folder's inode flags (``lsattr``), or 0 where they cannot be read (no such folder, no such ioctl)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError:
+        return 0
+    try:
+        return struct.unpack("l", fcntl.ioctl(fd, _GET_FLAGS, struct.pack("l", 0)))[0]
+    except OSError:
+        return 0
+    finally:
+        os.close(fd)
+
+
+def _parent_usable(out: Path) -> bool:
+    """Whether a claim may make (and later remove) its lock beside ``out``: the parent is writable and
+    neither append-only nor immutable."""
+    return os.access(out.parent, os.W_OK) and not _flags(out.parent) & _NO_RENAMES
+
+
 def _check_renames_allowed(parent: Path, flag: str, out_arg) -> None:
     """Refuse a parent whose entries cannot be renamed or removed (``chattr +a`` or ``+i``) before anything
     is made in it: a claim's lock and stage there could not be removed after. Where the flags cannot be
     read (no such folder yet, a file system without them) :func:`_check_movable` still tries the rename."""
-    try:
-        fd = os.open(parent, os.O_RDONLY | os.O_DIRECTORY)
-    except OSError:
-        return
-    try:
-        flags = struct.unpack("l", fcntl.ioctl(fd, _GET_FLAGS, struct.pack("l", 0)))[0]
-    except OSError:
-        flags = 0
-    finally:
-        os.close(fd)
+    flags = _flags(parent)
     if flags & _NO_RENAMES:
         how = "append-only" if flags & 0x20 else "immutable"
         raise OutputError(f"{flag} {out_arg}: {parent} is {how}: entries in it cannot be renamed or removed")
@@ -478,14 +490,19 @@ def claim_output(
             replace, or another run is writing it; or it cannot be created or written.
     """
     out = _check_path(out_arg, flag)
-    _check_renames_allowed(out.parent, flag, out_arg)
+    # An unstaged run into an existing folder writes only in it: a parent it may not write (or remove
+    # entries of) is no reason to refuse it; the folder's own lock is then its one claim.
+    inside = not staged and out.is_dir() and not _parent_usable(out)
+    if not inside:
+        _check_renames_allowed(out.parent, flag, out_arg)
     claim = OutputClaim(out, tool, flag)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         # The one claim of an --out, first: two runs started at once both saw no stage of the other's, and
         # what a killed run left beside it is cleared only while no run can be making it.
-        beside = claim._hold(out.parent / f".{out.name}{LOCK}", out_arg)
-        _clear_leftovers(out)
+        beside = None if inside else claim._hold(out.parent / f".{out.name}{LOCK}", out_arg)
+        if not inside:
+            _clear_leftovers(out)
         claim.replaces = _earlier_run(out, tool, flag, out_arg, overwrite or resume, hint)
         if staged:
             if (out / LOCK).exists():  # only checked: no unstaged run writes the folder itself
@@ -497,7 +514,8 @@ def claim_output(
         else:
             out.mkdir(exist_ok=True)
             claim._hold(out / LOCK, out_arg)
-            claim._let_go(beside)  # the folder's own lock holds it from now on (a resume takes it again)
+            if beside is not None:
+                claim._let_go(beside)  # the folder's own lock holds it from now on (a resume takes it again)
             if claim.replaces and overwrite:
                 for child in out.iterdir():
                     if child.name != LOCK:

@@ -868,6 +868,29 @@ def test_an_out_that_cannot_be_renamed_into_place_is_refused_before_the_work(tmp
     assert sorted(os.listdir(tmp_path)) == ["append-only", "immutable"] and (out / "a.txt").is_file()
 
 
+def test_an_unstaged_run_into_an_existing_folder_needs_nothing_of_its_parent(tmp_path):
+    """An unstaged run (a study, a training run) writes only in --out: into an existing folder whose parent is
+    append-only or immutable it ran before the claim lock beside --out, and must still run, making nothing
+    beside it; a second run into it is refused by the folder's own lock."""
+    parent = tmp_path / "parent"
+    (parent / "run").mkdir(parents=True)
+    for flag in ("+a", "+i"):
+        try:
+            _chattr(flag, parent)
+            with claim_output(parent / "run", "t", staged=False, owns=["a.txt"]) as claim:
+                with pytest.raises(OutputError, match="another run is writing it now"):
+                    claim_output(parent / "run", "t", staged=False, resume=True)
+                (claim.path / "a.txt").write_text("x")
+            assert os.listdir(parent) == ["run"]
+            with pytest.raises(OutputError, match=f"{parent} is {'append-only' if flag == '+a' else 'immutable'}"):
+                claim_output(parent / "run", "t", overwrite=True)  # a staged run renames in the parent
+        finally:
+            subprocess.run(["chattr", "-a", "-i", str(parent)], capture_output=True)
+        assert os.listdir(parent) == ["run"] and sorted(os.listdir(parent / "run")) == [".moirs-gym.json", "a.txt"]
+        shutil.rmtree(parent / "run")
+        (parent / "run").mkdir()
+
+
 def test_what_a_run_killed_in_the_claim_s_rename_check_left_is_restored_removed_or_kept(tmp_path, capsys):
     """The check renames an existing --out away and back: a run killed between left it as .NAME.moved-X. The
     next run puts it back; if the user has made a new --out meanwhile, an empty one is removed and one with
