@@ -77,7 +77,7 @@ GENERALIST_REFINE = (32, 3)
 GENERALIST_SPREAD = True
 # The screened zero-shot's one pick (samples=1) is taken from fewer samples and a narrower beam
 # (candidates, width, rounds): on 900 validation cells it scored 0.077 against 0.079 with the above
-# (paired difference -0.001 [-0.022, +0.018]) in 0.44 x the time (docs/ppo.md).
+# (paired difference -0.0015 [-0.0217, +0.0180]) in 0.46 x the time a design, its evaluation included (docs/ppo.md).
 ZERO_SHOT_SCREEN = (256, 8, 3)
 # The policy-seeded GA's population: the policy's 16 designs and no random top-up, so its few
 # evaluations go to more generations of them. At 200 evaluations on 300 validation cells the screened
