@@ -517,8 +517,8 @@ def claim_output(
             if beside is not None:
                 claim._let_go(beside)  # the folder's own lock holds it from now on (a resume takes it again)
             if claim.replaces and overwrite:
-                for child in out.iterdir():
-                    if child.name != LOCK:
+                for child in out.iterdir():  # the manifest is kept (rewritten below): a Ctrl-C here leaves a
+                    if child.name not in (LOCK, MANIFEST):  # folder still recognised, not one of unknown files
                         _remove(child)
             else:
                 manifest = read_manifest(out) or {"files": []}

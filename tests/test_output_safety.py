@@ -891,6 +891,33 @@ def test_an_unstaged_run_into_an_existing_folder_needs_nothing_of_its_parent(tmp
         (parent / "run").mkdir()
 
 
+def test_a_ctrl_c_while_an_unstaged_overwrite_clears_the_folder_leaves_it_recognised(tmp_path, monkeypatch):
+    """An unstaged --overwrite removes the earlier run's files before the run: it removed the manifest among
+    them, so a Ctrl-C there left files and no manifest, and every later run refused the folder as not written
+    by moirs-gym. The manifest stays until it is rewritten."""
+    from moirs_gym import outdir
+
+    out = tmp_path / "out"
+    with claim_output(out, "t", staged=False, owns=["a.txt", "b.txt"]) as claim:
+        (claim.path / "a.txt").write_text("earlier")
+        (claim.path / "b.txt").write_text("earlier")
+    real = outdir._remove
+
+    def interrupted(path):  # the first file removed, then Ctrl-C
+        real(path)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Path, "iterdir", lambda self: iter(sorted(self / n for n in os.listdir(self))))  # manifest 1st
+    monkeypatch.setattr(outdir, "_remove", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        claim_output(out, "t", staged=False, overwrite=True, owns=["a.txt", "b.txt"])
+    monkeypatch.undo()
+    assert (out / MANIFEST).is_file()
+    with claim_output(out, "t", staged=False, overwrite=True, owns=["a.txt", "b.txt"]) as claim:
+        assert claim.replaces
+    assert sorted(os.listdir(out)) == [MANIFEST]
+
+
 def test_what_a_run_killed_in_the_claim_s_rename_check_left_is_restored_removed_or_kept(tmp_path, capsys):
     """The check renames an existing --out away and back: a run killed between left it as .NAME.moved-X. The
     next run puts it back; if the user has made a new --out meanwhile, an empty one is removed and one with
