@@ -278,8 +278,9 @@ class OutputClaim:
                 )
             access = out.stat()
             old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
-            out.rename(old)
-            stage.rename(out)
+            with _signals_held():  # a Ctrl-C between the two renames left no --out at all (only its .old-X)
+                out.rename(old)
+                stage.rename(out)
             try:
                 _remove_old(old)
             except OSError as e:  # the new run is in place: say where the rest of the earlier one is

@@ -918,6 +918,40 @@ def test_a_ctrl_c_while_an_unstaged_overwrite_clears_the_folder_leaves_it_recogn
     assert sorted(os.listdir(out)) == [MANIFEST]
 
 
+# A staged run replacing an earlier --out (argv[1]), Ctrl-C'd just after --out is renamed away.
+BETWEEN_RENAMES = """
+import os, signal, sys
+from pathlib import Path
+from moirs_gym.outdir import claim_output
+out = Path(sys.argv[1])
+with claim_output(out, "t") as claim, claim.staged() as stage:
+    (stage / "a.txt").write_text("earlier")
+real = Path.rename
+def rename(self, target):
+    done = real(self, target)
+    if self == out:  # --out renamed away: Ctrl-C now
+        os.kill(os.getpid(), signal.SIGINT)
+    return done
+try:
+    with claim_output(out, "t", overwrite=True) as claim, claim.staged() as stage:
+        (stage / "a.txt").write_text("new")
+        Path.rename = rename  # after the claim's own rename check
+except KeyboardInterrupt:
+    sys.exit(130)
+"""
+
+
+def test_a_ctrl_c_between_the_final_renames_leaves_an_out(tmp_path):
+    """A staged run replacing an earlier one renames --out away, then its stage into place: a Ctrl-C between
+    the two left no --out at all (only .NAME.old-X, restored by a later run), where README says an interrupted
+    run leaves the folder as it was. The two renames are one step now: the Ctrl-C lands after them. (In a
+    process of its own: a signal blocked in this thread only may be taken by another thread's.)"""
+    out = tmp_path / "out"
+    done = subprocess.run([sys.executable, "-c", BETWEEN_RENAMES, str(out)], env=ENV, capture_output=True, text=True)
+    assert done.returncode == 130, done.stderr
+    assert (out / "a.txt").read_text() == "new"
+
+
 def test_what_a_run_killed_in_the_claim_s_rename_check_left_is_restored_removed_or_kept(tmp_path, capsys):
     """The check renames an existing --out away and back: a run killed between left it as .NAME.moved-X. The
     next run puts it back; if the user has made a new --out meanwhile, an empty one is removed and one with
