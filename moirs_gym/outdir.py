@@ -417,7 +417,8 @@ def _flags(folder: Path) -> int:
     except OSError:
         return 0
     try:
-        return struct.unpack("l", fcntl.ioctl(fd, _GET_FLAGS, struct.pack("l", 0)))[0]
+        # The kernel reads and writes an int, whatever the ioctl's number says (lsattr passes an int too).
+        return struct.unpack("i", fcntl.ioctl(fd, _GET_FLAGS, struct.pack("i", 0)))[0]
     except OSError:
         return 0
     finally:
