@@ -305,7 +305,13 @@ def run_job(job: Job) -> dict[str, Any]:
         "seconds": round(result.seconds, 3),
         "model": _recorded(job.model) if job.agent in MODEL_AGENTS else None,  # its policy file
         "surrogate": _recorded(job.surrogate),  # its screen's file, or None
+        "screen": _screen_of(result.params) if job.agent == "ppo" and job.surrogate is not None else None,
     }
+
+
+def _screen_of(params: dict[str, Any]) -> list[int]:
+    """A screened generalist's (candidates, beam width, rounds), which its results depend on."""
+    return [params["candidates"], params["refine_width"], params["refine_rounds"]]
 
 
 def _named(recorded: str | None) -> str | None:
@@ -777,6 +783,7 @@ def combine_runs(dirs: Sequence[Path], seeds_are_policies: bool = False) -> tupl
     seen: dict[tuple, Path] = {}
     models: dict[tuple, dict] = {}  # (agent, mode) -> policy file -> the first folder with it
     screens: dict[tuple, dict] = {}  # (agent, mode) -> surrogate file -> the first folder with it
+    settings: dict[str, dict] = {}  # screened ppo mode -> its setting -> the first folder with it
     for d in dirs:
         path = d / "results.json"
         try:
@@ -816,11 +823,29 @@ def combine_runs(dirs: Sequence[Path], seeds_are_policies: bool = False) -> tupl
                         f"--combine {d}: {r['agent']} {r['mode']} was screened by {second} here and by {first} in "
                         f"{there}: one table compares one screen per designer"
                     )
+            # and one setting of the screened generalist (records before it was recorded ran EARLIER_SCREEN)
+            if r["agent"] == "ppo" and r["mode"].endswith("-screened"):
+                used = settings.setdefault(r["mode"], {})
+                used.setdefault(_setting(r), d)
+                if len(used) > 1:
+                    (first, there), (second, _) = list(used.items())[:2]
+                    raise UsageError(
+                        f"--combine {d}: ppo {r['mode']} ran with {second} here and {first} in {there}: one table "
+                        "compares one setting per designer"
+                    )
         rows += runs
         sources.append(record.get("command") or str(d))
         seconds += float(record.get("seconds") or 0.0)
     _check_same_tasks(rows, seen)
     return rows, sources, seconds
+
+
+def _setting(row: dict[str, Any]) -> str:
+    """A screened ppo run's setting, in words."""
+    from moirs_gym.agents.ppo import EARLIER_SCREEN
+
+    candidates, width, rounds = row.get("screen") or EARLIER_SCREEN
+    return f"{candidates} samples and a beam of {width} x {rounds}"
 
 
 def _check_same_tasks(rows: list[dict], folder: dict[tuple, Path]) -> None:
@@ -890,6 +915,23 @@ def _check_tasks_unchanged(done: dict[str, dict[str, Any]], jobs: list[Job], jou
             )
 
 
+def _check_settings_unchanged(done: dict[str, dict[str, Any]], jobs: list[Job], journal: Path) -> None:
+    """Refuse to resume a study whose screened generalist's journalled runs had other settings (an earlier
+    version's): its table would mix runs of two settings under one designer."""
+    from moirs_gym.agents.ppo import screen_settings
+
+    for job in jobs:
+        row = done.get(_job_key(job))
+        if row is None or job.agent != "ppo" or job.surrogate is None:
+            continue
+        now = screen_settings(1 if job.mode.startswith("zero-shot") else job.budget)
+        if _setting(row) != _setting({"screen": now}):
+            raise UsageError(
+                f"--out {journal.parent}: its ppo {job.mode} runs used {_setting(row)}, this version "
+                f"{_setting({'screen': now})}: give another --out, or pass --overwrite to start again"
+            )
+
+
 def run_agents(args: argparse.Namespace) -> int:
     """Run the study; every finished run is journalled in --out, so a rerun after a crash skips it."""
     from moirs_gym import backends
@@ -919,6 +961,7 @@ def run_agents(args: argparse.Namespace) -> int:
         done = read_journal(journal)
         _check_one_study(done, {_job_key(j) for j in jobs}, journal)
         _check_tasks_unchanged(done, jobs, journal)
+        _check_settings_unchanged(done, jobs, journal)
         todo = [j for j in jobs if _job_key(j) not in done]
         if len(todo) < len(jobs):
             reused = len(jobs) - len(todo)

@@ -79,6 +79,15 @@ GENERALIST_SPREAD = True
 # (candidates, width, rounds): on 900 validation cells it scored 0.077 against 0.079 with the above
 # (paired difference -0.0015 [-0.0217, +0.0180]) in 0.46 x the time a design, its evaluation included (docs/ppo.md).
 ZERO_SHOT_SCREEN = (256, 8, 3)
+# What records written before the screened generalist's settings were recorded ran (evaluate.py --combine).
+EARLIER_SCREEN = (DEFAULT_CANDIDATES, *GENERALIST_REFINE)
+
+
+def screen_settings(samples: int) -> tuple[int, int, int]:
+    """The screened generalist's default (candidates, beam width, rounds) for ``samples`` designs."""
+    return ZERO_SHOT_SCREEN if samples == 1 else (DEFAULT_CANDIDATES, *GENERALIST_REFINE)
+
+
 # The policy-seeded GA's population: the policy's 16 designs and no random top-up, so its few
 # evaluations go to more generations of them. At 200 evaluations on 300 validation cells the screened
 # one scored 0.821 and 0.815 (GA seeds 0, 1) against 0.773 and 0.770 with the GA's 40 (12: 0.805,
@@ -810,8 +819,8 @@ def run_generalist(
     from moirs_gym.agents.surrogate import load_surrogate
 
     check_count(samples, "samples", 1, MAX_SAMPLES)
-    defaults = ZERO_SHOT_SCREEN if samples == 1 else (DEFAULT_CANDIDATES, *GENERALIST_REFINE)
     given = (candidates, refine_width, refine_rounds)
+    defaults = screen_settings(samples)
     candidates, refine_width, refine_rounds = (d if g is None else g for g, d in zip(given, defaults, strict=True))
     _check_candidates(candidates)
     policy = _policy_of(model, trust_model)

@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # evaluate.py is a top-level script
 
 import evaluate  # noqa: E402
+from moirs_gym import limits  # noqa: E402
 from moirs_gym.limits import shown  # noqa: E402
 from moirs_gym.outdir import MANIFEST  # noqa: E402
 
@@ -133,6 +134,38 @@ def test_combine_refuses_one_designer_screened_by_two_surrogates(tmp_path, capsy
     relative = os.path.relpath(shipped)
     assert evaluate.main([*argv, "--surrogate", relative, "--seeds", "2", "--out", str(tmp_path / "c")]) == 0
     assert evaluate.main(["--combine", str(tmp_path / "a"), str(tmp_path / "c"), "--out", str(tmp_path / "ac")]) == 0
+
+
+def test_the_screened_generalist_s_setting_is_recorded_and_never_mixed(tmp_path, capsys):
+    """The screened zero-shot's setting changed (agents.ppo.ZERO_SHOT_SCREEN) and records did not say theirs:
+    --combine merged an earlier record's runs (1024 samples, a beam of 32) with today's into one row, and a
+    study resumed from an earlier version's journal would have mixed the two too."""
+    from moirs_gym.agents.ppo import ZERO_SHOT_SCREEN
+    from moirs_gym.data import DENSE_POLICY, DENSE_SURROGATE
+
+    argv = ["--agents", "ppo", "--model", str(DENSE_POLICY), "--surrogate", str(DENSE_SURROGATE)]
+    argv += ["--tasks", CASES[0], "--budget", "1"]
+    assert evaluate.main([*argv, "--out", str(tmp_path / "now")]) == 0
+    record = json.loads((tmp_path / "now" / "results.json").read_text())
+    (run,) = record["runs"]
+    assert run["mode"] == "zero-shot-screened" and run["screen"] == list(ZERO_SHOT_SCREEN)
+    earlier = tmp_path / "earlier"  # the same study by the version before: no setting recorded, seed 1
+    earlier.mkdir()
+    old = {k: v for k, v in run.items() if k != "screen"}
+    (earlier / "results.json").write_text(json.dumps({**record, "runs": [{**old, "seed": 1}]}))
+    assert evaluate.main(["--combine", str(tmp_path / "now"), str(earlier), "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err
+    assert "ppo zero-shot-screened ran with 1024 samples and a beam of 32 x 3 here and 256 samples and a beam" in err
+    assert not (tmp_path / "c").exists()
+    # Resuming: the journal of an earlier version's interrupted study holds a run without its setting.
+    (tmp_path / "now" / "results.json").unlink()
+    journal = tmp_path / "now" / evaluate.JOURNAL
+    job = evaluate.make_jobs(limits.parse_argv(evaluate.build_parser(), [*argv, "--out", str(tmp_path / "now")]))[0]
+    journal.write_text(json.dumps({"job": evaluate._job_fields(job), "row": old}) + "\n")
+    assert evaluate.main([*argv, "--out", str(tmp_path / "now")]) == 2
+    assert "its ppo zero-shot-screened runs used 1024 samples and a beam of 32 x 3, this version 256" in (
+        capsys.readouterr().err
+    )
 
 
 def test_combine_takes_one_policy_however_its_file_was_named(tmp_path, monkeypatch):
