@@ -1019,7 +1019,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run evaluate.py; bad input (any InputError or OSError about a path) is one error line and exit 2."""
     args = limits.parse_argv(build_parser(), argv)
     # what results.json records as the command (a path as its text, as parse_argv reads it)
-    args.argv = None if argv is None else [os.fspath(a) if isinstance(a, os.PathLike) else a for a in argv]
+    args.argv = None if argv is None else limits.argv_text(argv)
     # --overwrite again would remove the finished runs' journal and start the study afresh
     again = "rerun it without --overwrite" if args.overwrite and not args.paper else "rerun the same command"
     line = f"{PROG}: interrupted; {again} to finish (finished runs are kept)"

@@ -193,12 +193,18 @@ def add_trust_model(parser: argparse.ArgumentParser, flag: str) -> None:
     )
 
 
+def argv_text(argv: Sequence[object]) -> list[object]:
+    """A list a caller built in Python (``main([...])``) with each path (``os.PathLike``) as its text."""
+    return [os.fspath(a) if isinstance(a, os.PathLike) else a for a in argv]
+
+
 def parse_argv(parser: argparse.ArgumentParser, argv: Sequence[object] | None) -> argparse.Namespace:
     """``parser.parse_args(argv)`` of a list a caller built in Python (``main([...])``): a path
-    (``os.PathLike``) stands for its text, and any other item that is not a string is argparse's error
-    naming it (argparse itself fails on one with a bare ``TypeError``, ``'int' object is not subscriptable``)."""
+    (``os.PathLike``) stands for its text (:func:`argv_text`), and any other item that is not a string is
+    argparse's error naming it (argparse itself fails on one with a bare ``TypeError``, ``'int' object is
+    not subscriptable``)."""
     if argv is not None:
-        argv = [os.fspath(a) if isinstance(a, os.PathLike) else a for a in argv]
+        argv = argv_text(argv)
         for i, a in enumerate(argv):
             if not isinstance(a, str):
                 parser.error(
