@@ -781,9 +781,9 @@ def combine_runs(dirs: Sequence[Path], seeds_are_policies: bool = False) -> tupl
     sources: list[str] = []
     seconds = 0.0
     seen: dict[tuple, Path] = {}
-    models: dict[tuple, dict] = {}  # (agent, mode) -> policy file -> the first folder with it
-    screens: dict[tuple, dict] = {}  # (agent, mode) -> surrogate file -> the first folder with it
-    settings: dict[str, dict] = {}  # screened ppo mode -> its setting -> the first folder with it
+    models: dict[Any, dict] = {}  # (agent, mode) -> policy file -> the first folder with it
+    screens: dict[Any, dict] = {}  # (agent, mode) -> surrogate file -> the first folder with it
+    settings: dict[Any, dict] = {}  # screened ppo mode -> its setting -> the first folder with it
     for d in dirs:
         path = d / "results.json"
         try:
@@ -803,10 +803,9 @@ def combine_runs(dirs: Sequence[Path], seeds_are_policies: bool = False) -> tupl
             # every row of a study the --model of its ppo agents).
             if "model" in r and r["agent"] in MODEL_AGENTS:
                 group = (r["agent"], r["mode"], r["seed"]) if seeds_are_policies else (r["agent"], r["mode"])
-                used = models.setdefault(group, {})
-                used.setdefault(_named(r["model"]), d)
-                if len(used) > 1:
-                    (first, there), (second, _) = list(used.items())[:2]
+                other = _second(models, group, _named(r["model"]), d)
+                if other:
+                    (first, there), second = other
                     what = f"{r['agent']} {r['mode']}" + (f" seed {r['seed']}" if seeds_are_policies else "")
                     hint = "" if seeds_are_policies else " (--seeds-are-policies: one policy per seed)"
                     raise UsageError(
@@ -815,20 +814,18 @@ def combine_runs(dirs: Sequence[Path], seeds_are_policies: bool = False) -> tupl
                     )
             # and one screen per screened designer (records before it was recorded do not say theirs)
             if r.get("surrogate") is not None:
-                used = screens.setdefault((r["agent"], r["mode"]), {})
-                used.setdefault(_named(r["surrogate"]), d)
-                if len(used) > 1:
-                    (first, there), (second, _) = list(used.items())[:2]
+                other = _second(screens, (r["agent"], r["mode"]), _named(r["surrogate"]), d)
+                if other:
+                    (first, there), second = other
                     raise UsageError(
                         f"--combine {d}: {r['agent']} {r['mode']} was screened by {second} here and by {first} in "
                         f"{there}: one table compares one screen per designer"
                     )
             # and one setting of the screened generalist (records before it was recorded ran EARLIER_SCREEN)
             if r["agent"] == "ppo" and r["mode"].endswith("-screened"):
-                used = settings.setdefault(r["mode"], {})
-                used.setdefault(_setting(r), d)
-                if len(used) > 1:
-                    (first, there), (second, _) = list(used.items())[:2]
+                other = _second(settings, r["mode"], _setting(r.get("screen")), d)
+                if other:
+                    (first, there), second = other
                     raise UsageError(
                         f"--combine {d}: ppo {r['mode']} ran with {second} here and {first} in {there}: one table "
                         "compares one setting per designer"
@@ -840,11 +837,24 @@ def combine_runs(dirs: Sequence[Path], seeds_are_policies: bool = False) -> tupl
     return rows, sources, seconds
 
 
-def _setting(row: dict[str, Any]) -> str:
-    """A screened ppo run's setting, in words."""
+def _second(groups: dict[Any, dict], group: Any, value: str, folder: Path) -> tuple[tuple[str, Path], str] | None:
+    """Note that ``folder``'s runs of ``group`` ran with ``value`` (a policy file, a screen, a setting); once
+    the group has two values (one table compares one of each per designer): the first with its folder, and
+    the second."""
+    used = groups.setdefault(group, {})
+    used.setdefault(value, folder)
+    if len(used) < 2:
+        return None
+    (first, there), (second, _) = list(used.items())[:2]
+    return (first, there), second
+
+
+def _setting(screen: Sequence[int] | None) -> str:
+    """A screened ppo run's setting (a row's ``screen``), in words; None: a record from before it was
+    recorded, which ran the earlier one."""
     from moirs_gym.agents.ppo import EARLIER_SCREEN
 
-    candidates, width, rounds = row.get("screen") or EARLIER_SCREEN
+    candidates, width, rounds = screen or EARLIER_SCREEN
     return f"{candidates} samples and a beam of {width} x {rounds}"
 
 
@@ -924,11 +934,12 @@ def _check_settings_unchanged(done: dict[str, dict[str, Any]], jobs: list[Job], 
         row = done.get(_job_key(job))
         if row is None or job.agent != "ppo" or job.surrogate is None:
             continue
-        now = screen_settings(1 if job.mode.startswith("zero-shot") else job.budget)
-        if _setting(row) != _setting({"screen": now}):
+        samples = 1 if job.mode.startswith("zero-shot") else job.budget
+        then, now = _setting(row.get("screen")), _setting(screen_settings(samples))
+        if then != now:
             raise UsageError(
-                f"--out {journal.parent}: its ppo {job.mode} runs used {_setting(row)}, this version "
-                f"{_setting({'screen': now})}: give another --out, or pass --overwrite to start again"
+                f"--out {journal.parent}: its ppo {job.mode} runs used {then}, this version {now}: give another "
+                "--out, or pass --overwrite to start again"
             )
 
 
