@@ -21,20 +21,19 @@ import numpy as np
 import torch
 
 from moirs_gym.agents.ppo import (
-    DEFAULT_CANDIDATES,
+    DEFAULT_SAMPLES,
     GENERALIST_OBJECTIVE_WEIGHT,
-    GENERALIST_REFINE,
-    ZERO_SHOT_SCREEN,
     complete_designs,
     load_model,
     run_generalist,
+    screen_settings,
 )
 from moirs_gym.agents.surrogate import Surrogate, refine
 from moirs_gym.agents.torch_threads import torch_threads
 from moirs_gym.data import DENSE_POLICY, DENSE_SURROGATE
 from moirs_gym.distributions import task_by_index
 
-SETTINGS = {"zero-shot": ZERO_SHOT_SCREEN, "best-of-K": (DEFAULT_CANDIDATES, *GENERALIST_REFINE)}
+SETTINGS = {"zero-shot": screen_settings(1), "best-of-K": screen_settings(DEFAULT_SAMPLES)}  # run_generalist's
 
 
 def main() -> None:
