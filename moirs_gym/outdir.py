@@ -49,7 +49,7 @@ from moirs_gym.files import try_lock, write_atomic
 
 MANIFEST = ".moirs-gym.json"
 LOCK = ".moirs-gym.lock"
-_NO_RENAMES = 0x10 | 0x20  # FS_IMMUTABLE_FL | FS_APPEND_FL: entries of such a folder cannot be renamed or removed
+_IMMUTABLE, _APPEND_ONLY = 0x10, 0x20  # FS_IMMUTABLE_FL, FS_APPEND_FL: a folder whose entries stay where they are
 _GET_FLAGS = 0x80086601  # FS_IOC_GETFLAGS (linux/fs.h), the flags lsattr prints
 _DEBRIS = re.compile(r"^\.(.+)\.[a-z0-9_]{8}\.tmp$")  # write_atomic's (mkstemp's) temp file of NAME: a killed write
 
@@ -425,20 +425,12 @@ def _flags(folder: Path) -> int:
         os.close(fd)
 
 
-def _parent_usable(out: Path) -> bool:
-    """Whether a claim may make (and later remove) its lock beside ``out``: the parent is writable and
-    neither append-only nor immutable."""
-    return os.access(out.parent, os.W_OK) and not _flags(out.parent) & _NO_RENAMES
-
-
-def _check_renames_allowed(parent: Path, flag: str, out_arg) -> None:
-    """Refuse a parent whose entries cannot be renamed or removed (``chattr +a`` or ``+i``) before anything
-    is made in it: a claim's lock and stage there could not be removed after. Where the flags cannot be
-    read (no such folder yet, a file system without them) :func:`_check_movable` still tries the rename."""
-    flags = _flags(parent)
-    if flags & _NO_RENAMES:
-        how = "append-only" if flags & 0x20 else "immutable"
-        raise OutputError(f"{flag} {out_arg}: {parent} is {how}: entries in it cannot be renamed or removed")
+def _fixed_entries(folder: Path) -> str | None:
+    """Why entries of ``folder`` cannot be renamed or removed (``chattr +a`` or ``+i``), or None. Where the
+    flags cannot be read (no such folder yet, a file system without them) :func:`_check_movable` still
+    tries the rename."""
+    flags = _flags(folder)
+    return "append-only" if flags & _APPEND_ONLY else "immutable" if flags & _IMMUTABLE else None
 
 
 def _earlier_run(out: Path, tool: str, flag: str, out_arg, allowed: bool, hint: str) -> bool:
@@ -492,11 +484,12 @@ def claim_output(
             replace, or another run is writing it; or it cannot be created or written.
     """
     out = _check_path(out_arg, flag)
+    fixed = _fixed_entries(out.parent)
     # An unstaged run into an existing folder writes only in it: a parent it may not write (or remove
     # entries of) is no reason to refuse it; the folder's own lock is then its one claim.
-    inside = not staged and out.is_dir() and not _parent_usable(out)
-    if not inside:
-        _check_renames_allowed(out.parent, flag, out_arg)
+    inside = not staged and out.is_dir() and (fixed is not None or not os.access(out.parent, os.W_OK))
+    if fixed is not None and not inside:  # before anything is made there: a claim's lock and stage would stay
+        raise OutputError(f"{flag} {out_arg}: {out.parent} is {fixed}: entries in it cannot be renamed or removed")
     claim = OutputClaim(out, tool, flag)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
