@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import site
 import subprocess
@@ -43,6 +44,22 @@ def test_the_checkout_finds_the_subpackages_where_pyproject_installs_them():
     tools = {m.rpartition(".")[0] for m in config["py-modules"]}  # train.py and evaluate.py, named one by one
     assert sorted([*config["packages"], *tools]) == sorted(["moirs_gym", *data.CHECKOUT_FOLDERS])
     assert data.CHECKOUT == ROOT
+
+
+def test_the_code_runs_on_the_oldest_python_pyproject_allows():
+    """requires-python says 3.10 while the machines here have 3.11 only: vermin reads every module for
+    what needs a newer Python (tomllib, ExceptionGroup, typing.Self, ...), as no run here can."""
+    oldest = re.search(r'^requires-python = ">=(3\.\d+)"$', (ROOT / "pyproject.toml").read_text(), re.M).group(1)
+    folders = ["moirs_gym", *data.CHECKOUT_FOLDERS.values(), "scripts", "benchmarks", "tests"]
+    sources = [ROOT / n for n in folders if n != "."]
+    run = subprocess.run(
+        [sys.executable, "-c", "import sys, vermin; sys.exit(vermin.main())", "--no-tips", "--eval-annotations"]
+        + ["--backport", "typing_extensions", f"-t={oldest}-", "--violations", *map(str, sources)]
+        + [str(ROOT / "train.py"), str(ROOT / "evaluate.py")],
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
 
 
 def test_the_wheel_builds_without_a_setuptools_deprecation(tmp_path):
