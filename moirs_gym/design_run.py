@@ -128,7 +128,7 @@ def _ppo_ga(task: Task, **kw) -> DesignResult:
 
 def _check_ga(options: dict) -> None:
     if options.get("population", 2) < 2:
-        raise AgentError(f"agent 'ga': population must be at least 2, got {options['population']}")
+        raise AgentError(f"agent 'ga': population (--population) must be at least 2, got {options['population']}")
 
 
 def _needs_model(options: dict) -> None:
@@ -254,14 +254,17 @@ def check_runs(agent: str, runs: int, seed: int = 0) -> None:
     from moirs_gym.limits import SEED_LIMIT
 
     if not 1 <= runs <= MAX_RUNS:
-        raise AgentError(f"runs must be 1 to {MAX_RUNS}, got {runs}")
+        raise AgentError(f"runs (--runs) must be 1 to {MAX_RUNS}, got {runs}")
     if runs > 1 and agent not in RESTARTABLE and not registered_here(agent):
         raise AgentError(
             f"agent {agent!r} takes no runs ({runs}): its designs are one run's samples (more: --samples); "
             f"runs are for {', '.join(RESTARTABLE)}"
         )
     if seed + runs > SEED_LIMIT:
-        raise AgentError(f"runs {runs} from seed {seed} would pass the largest seed {SEED_LIMIT - 1}")
+        raise AgentError(
+            f"runs (--runs) {runs} from seed (--seed) {seed} would pass the largest seed {SEED_LIMIT - 1}: "
+            f"at most {SEED_LIMIT - seed} from that seed"
+        )
 
 
 _RUN_PROGRESS = None  # in a worker of run_runs: the queue its runs' progress goes to (the parent's bar)

@@ -120,6 +120,8 @@ def test_design_rejects_bad_arguments(tmp_path, capsys):
     model = str(Path(__file__).resolve().parents[1] / "assets" / "policies" / "ppo_dense_v1.policy.zip")
     assert main(["design", "--task", task, "--agent", "ga", "--model", model, "--out", str(tmp_path / "c")]) == 2
     assert "--agent ga takes no --model\n" in capsys.readouterr().err
+    assert main(["design", "--task", task, "--agent", "ga", "--population", "1", "--out", str(tmp_path / "e")]) == 2
+    assert "population (--population) must be at least 2, got 1" in capsys.readouterr().err  # random takes 1
     # An option the run would ignore is refused: its user expects it to act.
     ignored = [
         (["--no-verify", "--verify-top", "3"], "--verify-top sets how many designs are verified"),

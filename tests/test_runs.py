@@ -153,7 +153,11 @@ def test_one_run_history_has_no_seed_column(tmp_path):
     [
         (["--agent", "ppo", "--model", "m.zip", "--runs", "2"], "agent 'ppo' takes no runs (2)"),
         (["--agent", "ga", "--runs", "0"], "--runs: expected an integer in 1..100, got '0'"),
-        (["--agent", "ga", "--runs", "3", "--seed", str(2**32 - 1)], "runs 3 from seed 4294967295"),
+        (
+            ["--agent", "ga", "--runs", "3", "--seed", str(2**32 - 1)],
+            "runs (--runs) 3 from seed (--seed) 4294967295 would pass the largest seed 4294967295: "
+            "at most 1 from that seed",
+        ),
     ],
 )
 def test_bad_runs_are_one_line_errors_before_any_work(tmp_path, capsys, args, message):
@@ -168,7 +172,7 @@ def test_bad_runs_are_one_line_errors_before_any_work(tmp_path, capsys, args, me
 
 
 def test_check_runs_names_the_value():
-    with pytest.raises(AgentError, match="runs must be 1 to 100, got 101"):
+    with pytest.raises(AgentError, match=r"runs \(--runs\) must be 1 to 100, got 101"):
         check_runs("ga", 101)
     check_runs("ppo", 1)  # one run of any designer
 
