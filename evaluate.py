@@ -125,7 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--tasks",
         nargs="+",
         type=Path,
-        help="task files, folders of them (*.yaml, *.yml, *.json) or case names (case-I-A)",
+        help="task files, folders of them (*.yaml, *.yml, *.json), case names (case-I-A) or distribution tasks "
+        "(random-dense/test/0, as design --task takes them; a test task without its generating arm)",
     )
     p.add_argument("--distribution", help="a task distribution (random-clutter, random-farm, random-dense)")
     p.add_argument("--split", help=f"split of the distribution (default {DEFAULT_SPLIT})")
@@ -195,23 +196,44 @@ def _refuse_options(args: argparse.Namespace, mode: str, names: Sequence[str]) -
         raise UsageError(f"{mode} does not take {', '.join(given)}")
 
 
-def _task_files(paths: Sequence[Path]) -> list[Path]:
-    files: list[Path] = []
+def _task_refs(paths: Sequence[Path]) -> list[tuple[str, ...]]:
+    """``--tasks``' task references: ("file", path) for files, folders of them and case names, ("dist",
+    family, split, index) for a distribution task named as ``moirs-gym design --task`` takes it."""
+    from moirs_gym.distributions import DISTRIBUTIONS, SPLIT_SIZES, TASK_NAME
+
+    refs: list[tuple[str, ...]] = []
     for p in map(shipped, paths):  # envs, envs/case_I_A.yaml: the installed ones, from any folder
+        named = str(p) if len(str(p)) <= limits.MAX_SHOWN else limits.shown(str(p))
         # os.path's tests: a name too long for the file system is no such file, not an OSError
         if os.path.isdir(p):
             found = sorted(f for f in p.iterdir() if f.suffix in (".yaml", ".yml", ".json"))
             if not found:
                 raise UsageError(f"--tasks {p}: no task files (*.yaml, *.yml, *.json) in the folder")
-            files += found
+            refs += [("file", str(f)) for f in found]
         elif os.path.isfile(p):
-            files.append(p)
+            refs.append(("file", str(p)))
         elif str(p) in CASE_TASKS:  # a case study by name, as --task takes it elsewhere
-            files.append(ENVS_DIR / CASE_TASKS[str(p)])
+            refs.append(("file", str(ENVS_DIR / CASE_TASKS[str(p)])))
+        elif m := TASK_NAME.fullmatch(str(p)):
+            family, split, index = m[1], m[2], int(m[3])
+            if family not in DISTRIBUTIONS:
+                raise UsageError(
+                    f"--tasks {named}: no task family {family!r} (expected one of {', '.join(DISTRIBUTIONS)})"
+                )
+            if index >= SPLIT_SIZES[split]:
+                raise UsageError(f"--tasks {named}: the {split} split has tasks 0..{SPLIT_SIZES[split] - 1}")
+            refs.append(("dist", family, split, str(index)))
         else:
-            named = str(p) if len(str(p)) <= limits.MAX_SHOWN else limits.shown(str(p))
-            raise UsageError(f"--tasks {named}: no such file or folder (nor a case study: {', '.join(CASE_TASKS)})")
-    return files
+            raise UsageError(
+                f"--tasks {named}: no such file or folder (nor a case study: {', '.join(CASE_TASKS)}, nor a "
+                "distribution task: random-dense/test/0)"
+            )
+    return refs
+
+
+def ref_name(ref: tuple[str, ...]) -> str:
+    """A task reference as ``--tasks`` takes it: the file's path, or family/split/index."""
+    return ref[1] if ref[0] == "file" else "/".join(ref[1:])
 
 
 @dataclass(frozen=True)
@@ -402,7 +424,7 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
     if args.tasks is not None:
         if args.split is not None or args.n_tasks is not None:
             raise UsageError("--split and --n-tasks choose tasks of a --distribution, not of --tasks")
-        refs = [("file", str(f)) for f in _task_files(args.tasks)]
+        refs = _task_refs(args.tasks)
     else:
         from moirs_gym.distributions import DISTRIBUTIONS, SPLIT_SIZES
 
@@ -434,6 +456,7 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
         seen: dict[str, str] = {}
         named: dict[str, str] = {}  # task name -> its file
         for ref in refs:
+            where = ref_name(ref)
             try:
                 task = load_job_task(ref)
                 key = task.key()
@@ -442,19 +465,19 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
 
                 if isinstance(e, TaskError) and e.field == "file":  # the file itself: its message names it
                     raise UsageError(f"--tasks: {one_line(e.message)}") from None
-                raise UsageError(f"--tasks {ref[1]}: {one_line(e)}") from None
+                raise UsageError(f"--tasks {where}: {one_line(e)}") from None
             # One cell twice (a file and its case name, a folder and a file in it): its runs counted twice.
             if key in seen:
-                again = "given twice" if seen[key] == ref[1] else f"the same task as {seen[key]}"
-                raise UsageError(f"--tasks {ref[1]}: {again}; each task counts once in a study's means")
+                again = "given twice" if seen[key] == where else f"the same task as {seen[key]}"
+                raise UsageError(f"--tasks {where}: {again}; each task counts once in a study's means")
             # Two cells of one name: the rows group runs by task name, so they counted as one task (and
             # --combine refused the study's own results.json).
             if task.name in named:
                 raise UsageError(
-                    f"--tasks {ref[1]}: another task named {limits.shown(task.name)} than {named[task.name]}; "
+                    f"--tasks {where}: another task named {limits.shown(task.name)} than {named[task.name]}; "
                     "a study tells its tasks apart by name: rename one"
                 )
-            seen[key], named[task.name] = ref[1], ref[1]
+            seen[key], named[task.name] = where, where
             # A policy or a screen reads a task through the env's fixed slots, as `moirs-gym design` checks: a
             # task of more TSLs or obstacles was a ValueError traceback in the first such run.
             readers = [a for a in agents if a in MODEL_AGENTS or (args.surrogate is not None and a in SCREENED_AGENTS)]
@@ -465,7 +488,7 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
                 if why:
                     reader = "a policy" if set(readers) & set(MODEL_AGENTS) else "the --surrogate screen"
                     raise UsageError(
-                        f"--tasks {ref[1]}: {reader} cannot read this task ({why}) for --agents {','.join(readers)}"
+                        f"--tasks {where}: {reader} cannot read this task ({why}) for --agents {','.join(readers)}"
                     )
     if args.model is not None:  # and the policy file: one that cannot load fails here, not in a worker
         _policy(str(args.model), args.trust_model)

@@ -21,13 +21,22 @@ import numpy as np
 from gymnasium import spaces
 
 from moirs_gym.design import Design, Gene, all_genes, can_append, can_stop
-from moirs_gym.distributions import DISTRIBUTIONS, SPLIT_SIZES, SPLITS, draws_repeat, held_out, sample_task
+from moirs_gym.distributions import (
+    DISTRIBUTIONS,
+    SPLIT_SIZES,
+    SPLITS,
+    DistributionError,
+    draws_repeat,
+    held_out,
+    load_any_task,
+    sample_task,
+)
 from moirs_gym.evaluator import Evaluation, Evaluator
 from moirs_gym.kinematics import build_chain
 from moirs_gym.library import load_library
 from moirs_gym.limits import is_int
 from moirs_gym.sim import obstacle_aabb
-from moirs_gym.task import MESH, MODES, OBSTACLE_TYPES, Task, TaskError, load_task
+from moirs_gym.task import MESH, MODES, OBSTACLE_TYPES, Task, TaskError
 
 # Observation limits and scales.
 MAX_MODULES = load_library().rules.dof_max
@@ -115,15 +124,18 @@ def _gene_mask_of(prefix: tuple[Gene, ...], conventional_only: bool) -> np.ndarr
 
 
 def resolve_task(task: Task | str | Path, name: str = "task") -> Task | str:
-    """A Task, a distribution name (kept as the name), a case name (``case-II-A``) or a task file; a missing
-    file is a TaskError naming the keyword ``name``, as the env's other keywords' errors do."""
+    """A Task, a distribution name (kept as the name), a case name (``case-II-A``), a distribution task
+    (``random-dense/test/0``; a test task without its generating arm) or a task file; a missing file is a
+    TaskError naming the keyword ``name``, as the env's other keywords' errors do."""
     if isinstance(task, Task):
         return task
     if isinstance(task, str) and task in DISTRIBUTIONS:
         return task
     if isinstance(task, (str, Path)):
         try:
-            return load_task(task)  # a case name or a file
+            return load_any_task(task)  # a case name, a distribution task or a file
+        except DistributionError as e:
+            raise TaskError(name, str(e)) from None
         except TaskError as e:
             if e.field == "file":  # the file itself (else a field in it, which its message names)
                 raise TaskError(name, e.message) from None
@@ -412,7 +424,10 @@ class DesignEnv(gym.Env):
         if pinned is not None:
             task = resolve_task(pinned, "options['task']")
             if isinstance(task, str):
-                raise ValueError(f"options['task'] must be a Task or a task file, got the distribution {task!r}")
+                raise ValueError(
+                    f"options['task'] must be a Task, a task file or a task name (random-dense/test/0), got the "
+                    f"distribution {task!r}"
+                )
             task = held_out(task) if self.split == "test" else task  # as a drawn one: task_by_index keeps the arm
         elif isinstance(self.source, Task):
             task = self.source

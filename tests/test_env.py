@@ -363,6 +363,20 @@ def test_a_task_pinned_on_the_test_split_is_served_without_its_generating_arm():
     assert env.unwrapped.task.key() == task.key()  # the same cell, scored against the same reference
 
 
+def test_a_task_named_as_design_task_takes_it_pins_the_same_cell_without_its_arm():
+    """``random-dense/test/5`` works for ``moirs-gym design --task``; the env's ``task`` and
+    ``options['task']`` took only files and case names."""
+    cell = task_by_index("random-dense", "test", 5)
+    env = gym.make("moirs/Design-v1", split="test")
+    _, info = env.reset(seed=0, options={"task": "random-dense/test/5"})
+    assert info["task_key"] == cell.key() and "design" not in env.unwrapped.task.extra["generator"]
+    fixed = gym.make("moirs/Design-v0", task="random-dense/test/5")  # the test cell, on the train split too
+    assert fixed.reset(seed=1)[1]["task_key"] == cell.key()
+    assert "design" not in fixed.unwrapped.task.extra["generator"]
+    with pytest.raises(ValueError, match=r"options\['task'\]: 'nope/test/1': no task family 'nope'"):
+        env.reset(options={"task": "nope/test/1"})
+
+
 def test_options_pin_a_task_and_limits_raise():
     env = gym.make("moirs/Design-v0", num_tasks=FEW_TASKS)
     path = moirs_gym.data.ENVS_DIR / "case_II_B.yaml"

@@ -520,6 +520,31 @@ def test_tasks_takes_case_names_as_design_does(tmp_path):
     assert [r["task"] for r in _read(out)[0]] == ["case-I-A"]
 
 
+def test_tasks_takes_distribution_task_names_as_design_does(tmp_path, capsys):
+    """``--tasks random-dense/test/1`` is the run ``--distribution random-dense --split test`` makes of task 1:
+    the same served cell (no generating arm), design and reference score."""
+    argv = ["--agents", "random", "--budget", "2"]
+    assert evaluate.main([*argv, "--tasks", "random-dense/test/1", "case-I-A", "--out", str(tmp_path / "a")]) == 0
+    named = {r["task"]: r for r in _read(tmp_path / "a")[0]}
+    assert sorted(named) == ["case-I-A", "random-dense/test/1"]
+    split = ["--distribution", "random-dense", "--split", "test", "--n-tasks", "2"]
+    assert evaluate.main([*argv, *split, "--out", str(tmp_path / "b")]) == 0
+    (drawn,) = [r for r in _read(tmp_path / "b")[0] if r["task"] == "random-dense/test/1"]
+    for key in ("task_key", "composition", "objective", "reference_objective", "score"):
+        assert named["random-dense/test/1"][key] == drawn[key], key
+    assert drawn["reference_objective"] is not None
+    capsys.readouterr()
+    for bad, text in [
+        ("nope/test/1", "no task family 'nope' (expected one of random-clutter, random-farm, random-dense)"),
+        ("random-dense/test/1000", "the test split has tasks 0..999"),
+    ]:
+        assert evaluate.main([*argv, "--tasks", bad, "--out", str(tmp_path / "c")]) == 2
+        assert capsys.readouterr().err.strip() == f"evaluate.py: error: --tasks {bad}: {text}"
+    assert evaluate.main([*argv, "--tasks", "random-dense/test/1", "random-dense/test/1", "--out", str(tmp_path / "c")])
+    assert "--tasks random-dense/test/1: given twice" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()
+
+
 def test_tasks_finds_the_shipped_case_files_by_their_checkout_path_from_any_folder(tmp_path, monkeypatch):
     """The docs' `--tasks envs` (and `envs/case_I_A.yaml`) from a folder without them, as a wheel user runs it."""
     monkeypatch.chdir(tmp_path)
