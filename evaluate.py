@@ -53,12 +53,13 @@ import numpy as np
 
 from moirs_gym import __version__, limits
 from moirs_gym.data import CASE_TASKS, ENVS_DIR, shipped
-from moirs_gym.errors import InputError, one_line, program_name, run_main
+from moirs_gym.errors import InputError, one_line, program_name, run_main, typed_command
 from moirs_gym.files import append_lines, write_atomic
 from moirs_gym.outdir import claim_output, out_path
 
 TOOL = "evaluate.py"  # the tool --out manifests record, whichever name ran it
-PROG = program_name(TOOL, "moirs-gym-evaluate")  # the name in messages: the one the user typed
+ENTRY_POINT = "moirs-gym-evaluate"  # the console script's name (pyproject.toml)
+PROG = program_name(TOOL, ENTRY_POINT)  # the name in messages: the one the user typed
 JOURNAL = "runs.partial.jsonl"  # finished runs of a study still going (or interrupted), one JSON line each
 AGENT_NAMES = ("ga", "random", "tpe", "ppo", "ppo-search", "ppo-ga", "fixed-arm", "fixed-portfolio")
 SCREENED_AGENTS = ("ga", "ppo", "ppo-ga")  # the agents --surrogate screens
@@ -743,12 +744,7 @@ def write_results(
     """
     rows = scored(rows)
     summary = summarize(rows)
-    ran = Path(sys.argv[0]).name  # the command as typed: "python evaluate.py ..." or "moirs-gym-evaluate ..."
-    if getattr(args, "argv", None) is not None:  # main(argv) from Python, e.g. a script that adds its designer
-        where = {"-c": "python -c", "": "an interactive python"}.get(sys.argv[0], ran)
-        command = f"evaluate.main({args.argv!r}) in {where}"
-    else:
-        command = " ".join([*(["python"] if ran == TOOL else []), ran, *sys.argv[1:]]) if ran == PROG else None
+    command = typed_command(TOOL, ENTRY_POINT, getattr(args, "argv", None))
     write_atomic(out / "results.csv", _csv_text(rows, RUN_COLUMNS))
     record = {"command": command, "seconds": round(seconds, 1), "summary": summary, "runs": rows}
     record["moirs_gym"] = __version__  # the version that wrote the study

@@ -69,6 +69,7 @@ from moirs_gym.errors import (
     program_name,
     raise_if_interrupted,
     run_main,
+    typed_command,
 )
 from moirs_gym.files import append_lines, read_csv_rows, write_atomic
 from moirs_gym.jit import warm_up
@@ -76,7 +77,8 @@ from moirs_gym.outdir import LOCK, MANIFEST, OutputClaim, claim_output, out_path
 from moirs_gym.workers import quiet_env_workers
 
 TOOL = "train.py"  # the tool --out manifests record, whichever name ran it
-PROG = program_name(TOOL, "moirs-gym-train")  # the name in messages: the one the user typed
+ENTRY_POINT = "moirs-gym-train"  # the console script's name (pyproject.toml)
+PROG = program_name(TOOL, ENTRY_POINT)  # the name in messages: the one the user typed
 EVAL_COLUMNS = ("timesteps", "success_rate", "mean_objective", "mean_reward", "mean_dof", "mean_score", "seconds")
 # What a run writes, its manifest's entries (patterns: checkpoints, SB3's TensorBoard logs): a user's file is foreign
 RUN_FILES = (
@@ -623,14 +625,13 @@ def train(args: argparse.Namespace, command: str | None = None, label: str | Non
     with claim_output(
         args.out, TOOL, overwrite=args.overwrite, resume=resume, staged=False, owns=RUN_FILES, hint=hint
     ) as claim:
-        return _train(args, config, claim, command or _command(), label)
+        return _train(args, config, claim, command or _command(args), label)
 
 
-def _command() -> str:
-    """This process's command line as typed: ``python train.py ...``, or ``moirs-gym-train ...`` for the console
-    script (not python and the script's path in the environment's bin/, as evaluate.py records it too)."""
-    typed = [PROG] if PROG != TOOL else [Path(sys.executable).name, sys.argv[0]]
-    return " ".join([*typed, *sys.argv[1:]])
+def _command(args: argparse.Namespace) -> str:
+    """The command line the run records (:func:`typed_command`); run by another program, that program's."""
+    typed = typed_command(TOOL, ENTRY_POINT, getattr(args, "argv", None))
+    return typed or " ".join(["python", Path(sys.argv[0]).name, *sys.argv[1:]])
 
 
 def seed_folder(out: Path, seed: int) -> Path:
@@ -664,7 +665,7 @@ def train_seeds(args: argparse.Namespace) -> list[Path]:
         for s in args.seeds:  # absolute paths: a Ray worker may start in another folder
             one = argparse.Namespace(**{**vars(args), "seed": s, "seeds": None, "backend": None, "overwrite": False})
             one.out, one.config = seed_folder(claim.path, s), args.config.expanduser().resolve()
-            runs.append((one, _command(), f"{PROG} seed {s}"))  # the bar: this process's name, its seed
+            runs.append((one, _command(args), f"{PROG} seed {s}"))  # the bar: this process's name, its seed
         workers = len(runs) if backend.name == "ray" else 1  # Ray starts each when a node has its CPUs free
         finals: list = [None] * len(runs)
         with backend.pool(workers, cpus=args.n_envs) as pool:
@@ -706,7 +707,7 @@ def _train(
         remaining = max(args.timesteps - model.num_timesteps, 0)
         record = {
             "config": config,
-            "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+            "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items() if k != "argv"},
             "command": command,
             "versions": versions(),
             "started_at_timesteps": int(model.num_timesteps),
@@ -815,6 +816,7 @@ def _say_how_to_resume(args: argparse.Namespace) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run train.py; bad input (any InputError or OSError about a path) is one error line and exit 2."""
     args = parse_args(argv)
+    args.argv = None if argv is None else limits.argv_text(argv)  # the call the run records as its command
     # An error a Ctrl-C set off in a library (not a KeyboardInterrupt, which _body answers) says it too.
     return run_main(PROG, lambda: _body(args), interrupted_line=lambda: _how_to_resume(args))
 

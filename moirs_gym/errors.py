@@ -11,7 +11,7 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 EXIT_INPUT = 2  # argparse's status for bad usage; bad input values get the same
@@ -32,6 +32,27 @@ def program_name(script: str, entry_point: str) -> str:
     """The name a tool gives itself in messages: ``entry_point`` when the user ran that console script,
     else ``script`` (``python train.py``, ``python -m ...``, a caller of ``main()``)."""
     return entry_point if Path(sys.argv[0]).name == entry_point else script
+
+
+def typed_command(script: str, entry_point: str, argv: Sequence[str] | None = None) -> str | None:
+    """The command line a result records, as the user typed it: ``moirs-gym-train ...``, ``python -m
+    moirs_gym.tools.train ...`` or ``python train.py ...`` (the script's name only: records hold no local
+    path); ``main(argv)`` called from Python as that call, ``train.main([...]) in SCRIPT``. None for
+    another program that runs the tool's functions itself."""
+    name, orig = Path(sys.argv[0]).name, getattr(sys, "orig_argv", [])
+    module = orig[orig.index("-m") + 1] if "-m" in orig[:-1] and sys.argv[0] != "-m" else None  # python -m MODULE
+    if argv is not None:
+        where = {"-c": "python -c", "": "an interactive python"}.get(sys.argv[0], name)
+        return f"{Path(script).stem}.main({list(argv)!r}) in {where if module is None else f'python -m {module}'}"
+    if name == entry_point:
+        typed = [entry_point]
+    elif module is not None:
+        typed = ["python", "-m", module]
+    elif name == script:
+        typed = ["python", script]
+    else:
+        return None
+    return " ".join([*typed, *sys.argv[1:]])
 
 
 _ctrl_c = threading.Event()  # set by Ctrl-C during run_main's body, even if something swallowed it

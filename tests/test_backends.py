@@ -402,7 +402,8 @@ def test_train_seeds_on_ray_one_run_folder_per_seed(local_ray, tmp_path, monkeyp
         assert f"seed {seed}: model {run / 'model.policy.zip'}" in said
         record = yaml.safe_load((run / "config.yaml").read_text())
         assert record["args"]["seed"] == seed and record["timesteps"] == 32
-        assert record["command"] == train._command()  # this process's command line, not the Ray worker's
+        # this process's call, not the Ray worker's command line
+        assert record["command"].startswith(f"train.main({[*argv, '--backend', 'ray', '--out', 'runs']!r}) in ")
     # The parent owns each seed folder's own files (not whole folders, so a file of the user's there is foreign).
     owned = sorted(f"seed-{s}/{f}" for s in (3, 5) for f in (*train.RUN_FILES, MANIFEST, LOCK))
     assert json.loads((tmp_path / "runs" / ".moirs-gym.json").read_text())["files"] == owned

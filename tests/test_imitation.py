@@ -108,6 +108,8 @@ def test_train_clones_before_ppo_and_keeps_the_cloned_policy(tmp_path, capsys):
         assert [int(r["epoch"]) for r in csv.DictReader(f)] == [1, 2]
     record = yaml.safe_load((out / "config.yaml").read_text())
     assert record["pretrain"]["tasks"] == 4 and record["pretrain"]["skipped"] == 0
+    assert record["command"].startswith(f"train.main({[*argv, '--out', str(out)]!r}) in ")  # not pytest's argv
+    assert "argv" not in record["args"]
     assert record["pretrain"]["steps"] == sum(len(generator_actions(t)) for t in TASKS)
     with open(out / "eval.csv") as f:
         assert [int(r["timesteps"]) for r in csv.DictReader(f)][:2] == [0, 32]  # the cloned policy, then PPO's

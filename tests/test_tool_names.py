@@ -138,3 +138,39 @@ def test_the_bars_of_training_seeds_on_ray_say_the_name_typed_and_their_seed(tmp
     for seed in (3, 5):  # forwarded by Ray from the worker that ran the seed
         assert f"moirs-gym-train seed {seed}: 100%" in ran.stderr, ran.stderr
     assert "train.py: " not in ran.stderr, ran.stderr
+
+
+def test_a_study_run_as_a_module_records_python_m(tmp_path):
+    """``python -m moirs_gym.tools.evaluate`` recorded ``python evaluate.py ...``, a command that fails from
+    the folder it ran in (no evaluate.py there)."""
+    argv = ["--agents", "random", "--tasks", TASK, "--budget", "2", "--out", "study"]
+    ran = run([sys.executable, "-m", "moirs_gym.tools.evaluate", *argv], tmp_path)
+    assert ran.returncode == 0, ran.stderr
+    recorded = json.loads((tmp_path / "study" / "results.json").read_text())["command"]
+    assert recorded == " ".join(["python", "-m", "moirs_gym.tools.evaluate", *argv])
+
+
+@pytest.mark.parametrize(
+    ("argv0", "orig", "call", "recorded"),
+    [
+        ("/venv/bin/moirs-gym-train", ["/venv/bin/python", "/venv/bin/moirs-gym-train"], None, "moirs-gym-train --x 1"),
+        ("/src/train.py", ["python3", "-m", "moirs_gym.tools.train"], None, "python -m moirs_gym.tools.train --x 1"),
+        ("../src/train.py", ["python3", "../src/train.py"], None, "python train.py --x 1"),
+        ("mine.py", ["python", "mine.py"], None, None),  # another program running the tool's functions itself
+        ("mine.py", ["python", "mine.py"], ["--x", "2"], "train.main(['--x', '2']) in mine.py"),
+        ("-c", ["python", "-c", "..."], ["--x", "2"], "train.main(['--x', '2']) in python -c"),
+        (
+            "/lib/pytest/__main__.py",
+            ["python", "-m", "pytest"],
+            ["--x", "2"],
+            "train.main(['--x', '2']) in python -m pytest",
+        ),
+    ],
+)
+def test_the_command_recorded_is_the_one_typed(monkeypatch, argv0, orig, call, recorded):
+    """train.main([...]) from Python recorded the process's own command line as the run's."""
+    from moirs_gym.errors import typed_command
+
+    monkeypatch.setattr(sys, "argv", [argv0, "--x", "1"])
+    monkeypatch.setattr(sys, "orig_argv", [*orig, "--x", "1"])
+    assert typed_command("train.py", "moirs-gym-train", call) == recorded
