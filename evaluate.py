@@ -611,31 +611,44 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "agent": label,
             "budget": budget,
             "runs": len(rs),
-            "success_rate": round(len(feasible) / len(rs), 4),
-            "success_low": round(success.low, 4),
-            "success_high": round(success.high, 4),
-            "mean_objective": round(sum(feasible) / len(feasible), 4) if feasible else None,
-            "mean_dof": round(sum(r["dof"] for r in rs) / len(rs), 3),
-            "evaluations": round(sum(r["evaluations"] for r in rs) / len(rs), 2),
-            "seconds": _mean_or_none([r["seconds"] for r in rs], 3),
+            "success_rate": len(feasible) / len(rs),
+            "success_low": success.low,
+            "success_high": success.high,
+            "mean_objective": sum(feasible) / len(feasible) if feasible else None,
+            "mean_dof": sum(r["dof"] for r in rs) / len(rs),
+            "evaluations": sum(r["evaluations"] for r in rs) / len(rs),
+            "seconds": _mean_or_none([r["seconds"] for r in rs]),
         }
         if all(r.get("score") is not None for r in rs):
             score = mean_ci([np.mean([r["score"] for r in by_task[t]]) for t in tasks])
-            row.update(score=round(score.value, 4), score_low=round(score.low, 4), score_high=round(score.high, 4))
+            row.update(score=score.value, score_low=score.low, score_high=score.high)
             seeds = sorted({r["seed"] for r in rs})
             cells = {(r["seed"], r["task"]): r["score"] for r in rs}
             if len(seeds) >= 3 and len(cells) == len(seeds) * len(tasks):
                 matrix = np.array([[cells[(sd, t)] for t in tasks] for sd in seeds])
                 e = iqm_ci(matrix)
-                row.update(iqm=round(e.value, 4), iqm_low=round(e.low, 4), iqm_high=round(e.high, 4))
+                row.update(iqm=e.value, iqm_low=e.low, iqm_high=e.high)
         out.append(row)
     return out
 
 
-def _mean_or_none(values: list, digits: int) -> float | None:
+def _mean_or_none(values: list) -> float | None:
     """The mean of the values that were measured (runs imported from elsewhere may lack a wall time)."""
     known = [v for v in values if v is not None]
-    return round(sum(known) / len(known), digits) if known else None
+    return sum(known) / len(known) if known else None
+
+
+# results.json's places per summary figure (the rest: 4). The Markdown table formats the unrounded figures:
+# rounded twice, to 4 places and then to 3, 0.05152 read 0.051.
+SUMMARY_PLACES = {"mean_dof": 3, "evaluations": 2, "seconds": 3}
+
+
+def rounded(summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The summary as results.json records it: each float to its :data:`SUMMARY_PLACES`."""
+    return [
+        {k: round(v, SUMMARY_PLACES.get(k, 4)) if isinstance(v, float) else v for k, v in row.items()}
+        for row in summary
+    ]
 
 
 def _csv_text(rows: list[dict], columns: Sequence[str]) -> str:
@@ -746,7 +759,7 @@ def write_results(
     summary = summarize(rows)
     command = typed_command(TOOL, ENTRY_POINT, getattr(args, "argv", None))
     write_atomic(out / "results.csv", _csv_text(rows, RUN_COLUMNS))
-    record = {"command": command, "seconds": round(seconds, 1), "summary": summary, "runs": rows}
+    record = {"command": command, "seconds": round(seconds, 1), "summary": rounded(summary), "runs": rows}
     record["moirs_gym"] = __version__  # the version that wrote the study
     if sources is not None:
         record["combined"] = sources

@@ -795,3 +795,14 @@ def test_a_full_disk_while_journalling_a_run_names_the_journal(tmp_path):
     )
     assert run.returncode == 2, run.stderr[-3000:]
     assert f"evaluate.py: error: [Errno 27] writing {out / 'runs.partial.jsonl'}: File too large" in run.stderr
+
+
+def test_the_table_rounds_each_figure_once():
+    """The summary was rounded to 4 places and the table then printed 3: a mean of 0.05152 read 0.051."""
+    run = {"agent": "ga", "mode": "ga", "budget": 10, "seed": 0, "feasible": True, "dof": 4, "evaluations": 10}
+    rows = [{**run, "task": f"t{i}", "objective": 0.05152, "score": 0.05152, "seconds": 1.0} for i in range(2)]
+    (summary,) = evaluate.summarize(rows)
+    assert "| 0.052 [0.052, 0.052] |" in evaluate.markdown_table([summary])  # the score, and its interval
+    assert "| 0.052 | 4.00 |" in evaluate.markdown_table([summary])  # the mean objective
+    (recorded,) = evaluate.rounded([summary])
+    assert recorded["score"] == recorded["mean_objective"] == 0.0515 and recorded["runs"] == 2
