@@ -967,12 +967,13 @@ def test_what_a_run_killed_in_the_claim_s_rename_check_left_is_restored_removed_
     out.rename(moved)
     out.mkdir()  # the user made a new, empty --out
     claim_output(out, "t").close()
-    assert sorted(os.listdir(tmp_path)) == [moved.name, "out"] and (moved / "a.txt").read_text() == "earlier"
-    assert f"note: {moved} is {out} as it was before a run was killed; kept" in capsys.readouterr().err
+    kept = tmp_path / ".out.kept-0123abcd"  # under a name the next runs leave alone: noted once, not every run
+    assert sorted(os.listdir(tmp_path)) == [kept.name, "out"] and (kept / "a.txt").read_text() == "earlier"
+    assert f"note: {kept} is {out} as it was before a run was killed; kept" in capsys.readouterr().err
     empty = tmp_path / ".out.moved-4567cdef"
     empty.mkdir()
     claim_output(out, "t").close()
-    assert sorted(os.listdir(tmp_path)) == [moved.name, "out"]
+    assert sorted(os.listdir(tmp_path)) == [kept.name, "out"] and "note" not in capsys.readouterr().err
 
 
 def test_leftovers_beside_out_are_cleared_under_the_claim_only(tmp_path):
