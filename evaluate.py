@@ -338,9 +338,12 @@ def _screen_of(params: dict[str, Any]) -> list[int]:
 
 
 def _named(recorded: str | None) -> str | None:
-    """A row's file as :func:`_recorded` names it, for a record of an earlier version too (which wrote a shipped
-    file by this machine's absolute path; a relative one, as typed, stays as it is)."""
-    return _recorded(recorded) if recorded is not None and Path(recorded).is_absolute() else recorded
+    """A row's file as :func:`_recorded` names it, for a record of an earlier version too: it wrote a shipped
+    file by this machine's absolute path, another as typed. A relative one is read from this folder (where
+    ``--combine`` runs, as its studies did) if it is there; else it stays as it is."""
+    if recorded is None or not (Path(recorded).is_absolute() or shipped(Path(recorded)).is_file()):
+        return recorded
+    return _recorded(shipped(Path(recorded)))
 
 
 def _recorded(path: str | Path | None) -> str | None:

@@ -196,6 +196,11 @@ def test_combine_takes_one_policy_however_its_file_was_named(tmp_path, monkeypat
     old = [{**r, "model": str(SHIPPED_POLICY), "surrogate": str(DENSE_SURROGATE)} for r in record["runs"]]
     Path("shipped", "results.json").write_text(json.dumps({**record, "runs": old}))
     assert evaluate.main(["--combine", "shipped", "new", "--out", "both"]) == 0
+    # and another file as typed, relative to the folder it ran in: the file this study names absolutely
+    rows_a, record_a, _ = _read(Path("a"))
+    typed = [{**r, "model": "mine.policy.zip"} for r in record_a["runs"]]
+    Path("a", "results.json").write_text(json.dumps({**record_a, "runs": typed}))
+    assert evaluate.main(["--combine", "a", "b", "--out", "typed"]) == 0  # was "two policies"
 
 
 def test_combine_refuses_two_cells_of_one_name(tmp_path, capsys):
