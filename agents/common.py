@@ -18,7 +18,7 @@ from typing import Protocol, runtime_checkable
 
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError, raise_if_interrupted
-from moirs_gym.evaluator import Evaluation, EvaluatorPool, Settings
+from moirs_gym.evaluator import Evaluation, EvaluatorPool, Settings, untallied
 from moirs_gym.library import load_library
 from moirs_gym.limits import MAX_BUDGET, MAX_FORCED_WORKERS, check_count, check_seed, shown
 from moirs_gym.task import Task, as_task
@@ -107,6 +107,21 @@ def run_inputs(task: Task | str, budget: int | None = 1, seed: int = 0, workers:
     return as_task(task)
 
 
+_SPENDING: list[dict[str, set[Design]]] = []  # the open ledgers of spending()
+
+
+@contextmanager
+def spending() -> Iterator[dict[str, set[Design]]]:
+    """The designs every :class:`Archive` of this process evaluates while open, by task key: what a run spent,
+    however many Archives it opened."""
+    ledger: dict[str, set[Design]] = {}
+    _SPENDING.append(ledger)
+    try:
+        yield ledger
+    finally:
+        _SPENDING.remove(ledger)
+
+
 class Archive:
     """Every evaluation of a run, by design, with the budget of unique evaluations.
 
@@ -161,7 +176,11 @@ class Archive:
                 new.append(d)
                 seen.add(d)
         if new:
-            for d, e in zip(new, self.pool.map(new, self.task, self.eval_seed), strict=True):
+            with untallied():  # counted here, against the budget
+                evaluated = self.pool.map(new, self.task, self.eval_seed)
+            for ledger in _SPENDING:
+                ledger.setdefault(self.task.key(), set()).update(new)
+            for d, e in zip(new, evaluated, strict=True):
                 self.evaluations[d] = e
                 self.order.append(d)
                 if self.best is None or fitness(e) < fitness(self.evaluations[self.best]):

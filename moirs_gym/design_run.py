@@ -48,9 +48,11 @@ from moirs_gym.agents.common import (
     Progress,
     fitness,
     merge_results,
+    spending,
 )
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError
+from moirs_gym.evaluator import tally
 from moirs_gym.files import json_text, write_atomic
 from moirs_gym.limits import shown
 from moirs_gym.outdir import OutputClaim
@@ -174,9 +176,33 @@ def run_agent(
     result that is not the run asked for (:func:`check_result`)."""
     check_run(agent, budget, workers, **options)
     task = as_task(task)  # a task file or a case name too, as every designer takes
-    result = AGENTS[agent].run(task, budget=budget, seed=seed, workers=workers, progress=progress, **options)
+    with tally() as asked, spending() as spent:
+        result = AGENTS[agent].run(task, budget=budget, seed=seed, workers=workers, progress=progress, **options)
     check_result(agent, result, task, budget)
+    if registered_here(agent):  # someone else's code: did it spend its budget where the budget counts?
+        check_spending(agent, result, task, budget, asked[task.key()], len(spent.get(task.key(), ())))
     return result
+
+
+def check_spending(agent: str, result: DesignResult, task: Task, budget: int, outside: int, archived: int) -> None:
+    """Raise :class:`AgentError` for a run that evaluated designs on ``task`` outside an Archive (``outside``
+    times, in this process), or more distinct ones through its Archives (``archived``) than its budget or
+    than it reported. Evaluations in processes of its own are not seen."""
+    if outside:
+        asked = f"{outside} evaluation" + ("s" if outside > 1 else "")
+        raise AgentError(
+            f"agent {agent!r} asked for {asked} on {task.name!r} outside an Archive (moirs_gym.evaluate, an "
+            "Evaluator or an env of its own): its budget counts what goes through agents.common.Archive"
+        )
+    if archived > budget:
+        raise AgentError(
+            f"agent {agent!r} evaluated {archived} distinct designs through its Archives, over its budget of {budget}"
+        )
+    if archived > result.evaluations:
+        raise AgentError(
+            f"agent {agent!r} reported {result.evaluations} evaluations, but its Archives evaluated {archived} "
+            "distinct designs"
+        )
 
 
 def check_result(agent: str, result: Any, task: Task, budget: int) -> None:

@@ -8,14 +8,15 @@ works is chosen). Infeasible designs keep partial figures so rewards and penalti
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
 import math
 import threading
 import time
-from collections import OrderedDict
-from collections.abc import Iterable, Sequence
+from collections import Counter, OrderedDict
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -29,6 +30,34 @@ from moirs_gym.limits import MAX_FORCED_WORKERS, SEED_LIMIT, check_count, check_
 from moirs_gym.sim import Sim
 from moirs_gym.task import Task, as_task
 from moirs_gym.workers import AUTO, auto_workers
+
+# The open tallies of what this process's evaluators are asked, by task key: how design_run checks that a
+# registered designer spent its budget through its Archive (which evaluates untallied).
+_TALLIES: list[Counter] = []
+_UNTALLIED = threading.local()
+
+
+@contextlib.contextmanager
+def tally() -> Iterator[Counter]:
+    """Count, while open, the evaluations asked of this process's evaluators (cache hits too), by task key;
+    not those :func:`untallied` (an Archive's, which its budget counts)."""
+    counts: Counter = Counter()
+    _TALLIES.append(counts)
+    try:
+        yield counts
+    finally:
+        _TALLIES.remove(counts)
+
+
+@contextlib.contextmanager
+def untallied() -> Iterator[None]:
+    """The evaluations this thread asks for meanwhile are left out of every :func:`tally`."""
+    _UNTALLIED.depth = getattr(_UNTALLIED, "depth", 0) + 1
+    try:
+        yield
+    finally:
+        _UNTALLIED.depth -= 1
+
 
 DISTANCE_CAP_EXTRA = 0.05  # distances are measured up to safety margin + this, then reported as that cap
 
@@ -194,6 +223,9 @@ class Evaluator:
         self.calls += 1
         chain = design if isinstance(design, Chain) else build_chain(design)
         key = (chain.name, task.key(), seed, self.settings)
+        if _TALLIES and not getattr(_UNTALLIED, "depth", 0):
+            for counts in _TALLIES:
+                counts[key[1]] += 1
         hit = self._cache.get(key)
         if hit is not None:
             self.cache_hits += 1

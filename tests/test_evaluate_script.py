@@ -651,8 +651,33 @@ def test_a_registered_designer_whose_result_is_not_the_run_asked_for_is_refused(
             archive.evaluate([Design.parse("H3(30,S1)-H2-H3(S1)-L2-L4(C2)-L4(C1)")])  # feasible there, a twist 30
             return result_from("bad", archive, [], seed, {})
 
+    def peeks(task, *, budget, seed, workers=1, progress=None, **options):  # looks at designs for free
+        from moirs_gym.evaluator import evaluate as evaluate_design
+
+        for composition in ("H1-L1", "H1-H2", "H1-L1"):
+            evaluate_design(composition, task)
+        return spent(task, seed, budget)
+
+    def two_archives(task, *, budget, seed, workers=1, progress=None, **options):
+        spent(task, seed, budget)
+        return spent(task, seed + 1, budget)
+
+    def under_reported(task, *, budget, seed, workers=1, progress=None, **options):
+        return dataclasses.replace(spent(task, seed, budget), evaluations=1)
+
     cases = [
         (over_budget, "case-I-A", "agent 'bad' spent 6 evaluations, over its budget of 2"),
+        (peeks, "case-I-A", "agent 'bad' asked for 3 evaluations on 'case-I-A' outside an Archive (moirs_gym.evaluate"),
+        (
+            two_archives,
+            "case-I-A",
+            "agent 'bad' evaluated 4 distinct designs through its Archives, over its budget of 2",
+        ),
+        (
+            under_reported,
+            "case-I-A",
+            "agent 'bad' reported 1 evaluations, but its Archives evaluated 2 distinct designs",
+        ),
         (other_task, "case-I-A", "agent 'bad' returned an evaluation on task 'case-I-B', not on 'case-I-A'"),
         (other_design, "case-I-A", "agent 'bad' returned the design H1-"),
         (nothing, "case-I-A", "agent 'bad' returned None, not a DesignResult"),

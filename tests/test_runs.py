@@ -239,3 +239,19 @@ def test_run_agent_takes_a_task_file_or_a_case_name_as_every_designer_does():
         == run_agent("random", str(TASK), 4, 0).design
         == run_agent("random", load_task(TASK), 4, 0).design
     )
+
+
+@pytest.mark.parametrize(("agent", "options"), [("ga", {}), ("random", {}), ("tpe", {}), ("ppo-ga", {})])
+def test_the_built_in_designers_spend_their_budget_through_their_archive(agent, options):
+    """What run_agent checks of a registered designer (check_spending) holds for the built-in ones: nothing
+    evaluated on the task outside an Archive, and the distinct designs evaluated are those reported."""
+    from moirs_gym.agents.common import spending
+    from moirs_gym.design_run import check_spending
+    from moirs_gym.evaluator import tally
+
+    task = load_task(TASK)
+    with tally() as asked, spending() as spent:
+        result = run_agent(agent, task, budget=24, seed=0, **options)
+    archived = len(spent[task.key()])
+    assert asked[task.key()] == 0 and archived == result.evaluations == 24
+    check_spending(agent, result, task, 24, asked[task.key()], archived)
