@@ -53,7 +53,7 @@ from moirs_gym.env import (
 from moirs_gym.errors import InputError, one_line
 from moirs_gym.evaluator import Evaluation, Settings
 from moirs_gym.limits import MAX_SAMPLES, check_count, shown
-from moirs_gym.task import MAX_TASK_BYTES, Task, TaskLoader, _yaml_problem
+from moirs_gym.task import MAX_TASK_BYTES, Task, TaskLoader, _yaml_problem, read_yaml
 
 # Safety stop of the per-task search: a converged policy repeats designs (free look-ups), so the
 # run also ends after this many episodes per unit of budget even if the budget is not spent.
@@ -132,11 +132,7 @@ def load_config(path: str | Path | None = None) -> dict[str, Any]:
             data = f.read(MAX_TASK_BYTES + 1)  # never more than a task file may hold
         if len(data) > MAX_TASK_BYTES:
             raise InputError(f"{where}: larger than a config may be ({MAX_TASK_BYTES} bytes)")
-        loader = ConfigLoader(data.decode("utf-8"))
-        try:
-            config = loader.get_single_data()
-        finally:
-            loader.dispose()
+        config = read_yaml(data.decode("utf-8"), ConfigLoader)
     except (yaml.YAMLError, UnicodeDecodeError) as e:
         problem = _yaml_problem(e) if isinstance(e, yaml.YAMLError) else one_line(e)
         raise InputError(f"{where}: not a valid YAML config: {problem}") from None

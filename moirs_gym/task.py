@@ -750,16 +750,21 @@ TaskLoader.add_implicit_resolver(  # after int's, so "12" stays an int
 )
 
 
+def read_yaml(text: str, loader_class: type[TaskLoader] = TaskLoader) -> Any:
+    """The one YAML/JSON document of ``text``, read with ``loader_class`` (raises yaml.YAMLError)."""
+    loader = loader_class(text)  # its reader already refuses control characters
+    try:
+        return loader.get_single_data()
+    finally:
+        loader.dispose()
+
+
 def parse_task_text(text: str, source: str = "task") -> Any:
     """The YAML/JSON document of a task file's text, read with :class:`TaskLoader` (raises TaskError)."""
     if len(text) > MAX_TASK_BYTES:
         raise TaskError("file", f"{shown(source)} is larger than the task-file limit of {MAX_TASK_BYTES} bytes")
     try:
-        loader = TaskLoader(text)  # its reader already refuses control characters
-        try:
-            return loader.get_single_data()
-        finally:
-            loader.dispose()
+        return read_yaml(text)
     except _Refused as e:
         raise TaskError("file", f"{shown(source)}: {e}") from None
     except yaml.YAMLError as e:
