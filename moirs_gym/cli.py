@@ -18,7 +18,7 @@ from pathlib import Path
 from moirs_gym import limits
 from moirs_gym.design import Design
 from moirs_gym.distributions import DistributionError, load_any_task
-from moirs_gym.errors import InputError, interrupted, run_main
+from moirs_gym.errors import InputError, interrupted, run_main, typed_command
 from moirs_gym.library import load_library
 from moirs_gym.outdir import OutputClaim, claim_file, claim_output, out_path
 from moirs_gym.task import TaskError, blocked_base, unreachable_tsl
@@ -525,6 +525,7 @@ def cmd_design(args: argparse.Namespace) -> int:
                 prefer=args.prefer,
                 min_dof_factor=args.min_dof_factor,
                 alternatives=args.alternatives,
+                command=typed_command("cli.py", PROG, getattr(args, "argv", None)),
             )
         except BaseException as e:
             if not (isinstance(e, KeyboardInterrupt) or interrupted()):  # numba can turn Ctrl-C into a SystemError
@@ -692,6 +693,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     one ``moirs-gym: error:`` line; anything else is a bug and keeps its traceback.
     """
     args = limits.parse_argv(build_parser(), argv)
+    args.argv = None if argv is None else limits.argv_text(argv)  # the call design.json records as its command
     return run_main(PROG, lambda: args.run(args))
 
 

@@ -385,13 +385,14 @@ def run_runs(
 FILE_PARAMS = ("model", "surrogate")
 
 
-def design_json(result: DesignResult, workers: int | str) -> dict:
+def design_json(result: DesignResult, workers: int | str, command: str | None = None) -> dict:
     """The ``evaluate --json`` object of the best design plus the ``run`` object describing the run
     (with the backend the evaluators ran on: the one in use, :func:`moirs_gym.backends.current`).
 
     Args:
         result: the run's result; its ``workers`` (the processes used) is ``run.workers``.
         workers: the workers asked for (``auto`` or a number), ``run.workers_requested``.
+        command: the command that made the run, ``run.command`` (given by the CLI; None: left out).
 
     ``run.params`` are the result's, its files (:data:`FILE_PARAMS`) named by
     :func:`moirs_gym.data.recorded_path`: a shipped one by its checkout path, not this machine's.
@@ -414,6 +415,7 @@ def design_json(result: DesignResult, workers: int | str) -> dict:
             "params": params,
             "feasible": result.feasible,
             "moirs_gym": __version__,
+            **({} if command is None else {"command": command}),
         },
     }
 
@@ -596,13 +598,14 @@ def write_outputs(
     verification: dict,
     front: list[FrontEntry] = (),
     chosen: FrontEntry | None = None,
+    command: str | None = None,
 ) -> None:
     """Write every output file of a run into ``folder`` (a staging folder)."""
     from moirs_gym.render import render_scene, save_png
     from moirs_gym.urdf import write_ros_package
 
     record = {
-        **design_json(result, workers),
+        **design_json(result, workers, command),
         "front": [f.to_dict(f is chosen) for f in front],
         "verification": verification,
     }
@@ -830,6 +833,7 @@ def finish_run(
     min_dof_factor: float = MIN_DOF_FACTOR,
     say=say,
     alternatives: int | None = None,
+    command: str | None = None,
 ) -> RunOutcome:
     """Write a run's outputs into the claimed folder atomically; return what was written.
 
@@ -840,7 +844,7 @@ def finish_run(
     the front's preferred one (:func:`choose`), among the verified ones
     (the run's best design when none verified). path.json, torques.png, path.png and report.md are
     those of the returned design; design.json, pareto.csv, pareto.png and report.md hold the front
-    and every design tried and why each failed.
+    and every design tried and why each failed, and ``command`` (the CLI's, as typed) how it was made.
     """
     from moirs_gym.planning import DEFAULT_ALTERNATIVES
     from moirs_gym.report import infeasible_markdown, write_verification
@@ -869,12 +873,12 @@ def finish_run(
             params = {**params, "design_seed": result.found_by.get(chosen.design, params["design_seed"])}
         result = dataclasses.replace(result, design=chosen.design, evaluation=chosen.evaluation, params=params)
     selection = {"prefer": prefer, "min_dof_factor": min_dof_factor}
-    made = {**design_json(result, workers)["run"], "prefer": prefer if status == "verified" else None}  # report.md
+    made = {**design_json(result, workers, command)["run"], "prefer": prefer if status == "verified" else None}
     with claim.staged() as stage:
         # The paths' planning setting (docs/verification.md, step 2), None when nothing was checked.
         planned = alternatives if verify else None
         verification = {"status": status, **selection, "alternatives": planned, "tried": tried}
-        write_outputs(result, task, stage, workers, verification, front, chosen)
+        write_outputs(result, task, stage, workers, verification, front, chosen, command)
         if chosen is not None and chosen.plan is not None:
             rows = [f.to_dict(f is chosen) for f in front]
             write_verification(

@@ -282,7 +282,8 @@ def runs_markdown(runs: list[dict], design_seed: int | None) -> str:
 def run_markdown(run: dict) -> str:
     """How a design run was made (a section of report.md, from design.json's ``run`` object and ``prefer``)."""
     surrogate = (run.get("params") or {}).get("surrogate")
-    items = [
+    items = [f"made by `{run['command']}`"] if run.get("command") else []
+    items += [
         f"designer `{run['agent']}`, seed {run['seed']} (`--seed`), budget {run['budget']} evaluations "
         f"({run['evaluations']} used, {run['seconds']:.1f} s of search; the path checks come on top)",
         f"screened by the surrogate `{Path(surrogate).name}`" if surrogate else "no surrogate screen",

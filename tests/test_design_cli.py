@@ -84,6 +84,9 @@ def test_tiny_design_run_writes_every_file_and_replaces_the_folder(tmp_path, cap
         ["design", "--task", str(task), "--agent", "ga", "--budget", "40", "--population", "10", "--out", str(out)]
     )
     first = _assert_complete(out, "ga", 40)
+    argv = ["design", "--task", str(task), "--agent", "ga", "--budget", "40", "--population", "10", "--out", str(out)]
+    assert first["run"]["command"].startswith(f"cli.main({argv!r}) in ")  # the call that made it, as typed
+    assert f"- made by `{first['run']['command']}`" in (out / "report.md").read_text()
     # The exit status says the verdict design.json records (0 verified, 3 feasible only, 4 infeasible).
     status = first["verification"]["status"]
     assert code == {"verified": 0, "no verified path": 3, "no feasible design": 4}[status]

@@ -174,3 +174,12 @@ def test_the_command_recorded_is_the_one_typed(monkeypatch, argv0, orig, call, r
     monkeypatch.setattr(sys, "argv", [argv0, "--x", "1"])
     monkeypatch.setattr(sys, "orig_argv", [*orig, "--x", "1"])
     assert typed_command("train.py", "moirs-gym-train", call) == recorded
+
+
+def test_a_design_run_records_the_command_typed(tmp_path):
+    argv = ["design", "--task", TASK, "--agent", "random", "--budget", "4", "--no-verify", "--out", "d"]
+    ran = run([sys.executable, "-m", "moirs_gym", *argv], tmp_path)
+    assert ran.returncode in (3, 4), ran.stderr  # not verified: feasible (3) or not (4)
+    assert json.loads((tmp_path / "d" / "design.json").read_text())["run"]["command"] == " ".join(
+        ["python", "-m", "moirs_gym", *argv]
+    )
