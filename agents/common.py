@@ -119,7 +119,7 @@ def spending() -> Iterator[dict[str, set[Design]]]:
     try:
         yield ledger
     finally:
-        _SPENDING.remove(ledger)
+        del _SPENDING[next(i for i, c in enumerate(_SPENDING) if c is ledger)]  # by identity, as tally's
 
 
 class Archive:

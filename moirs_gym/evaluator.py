@@ -46,7 +46,8 @@ def tally() -> Iterator[Counter]:
     try:
         yield counts
     finally:
-        _TALLIES.remove(counts)
+        # by identity: list.remove compares by value, and an equal tally (two empty ones, nested) is another
+        del _TALLIES[next(i for i, c in enumerate(_TALLIES) if c is counts)]
 
 
 @contextlib.contextmanager

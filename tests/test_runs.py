@@ -255,3 +255,22 @@ def test_the_built_in_designers_spend_their_budget_through_their_archive(agent, 
     archived = len(spent[task.key()])
     assert asked[task.key()] == 0 and archived == result.evaluations == 24
     check_spending(agent, result, task, 24, asked[task.key()], archived)
+
+
+def test_a_designer_made_of_built_in_runs_is_checked_as_one(monkeypatch):
+    """run_agent inside a registered designer opens a tally and a ledger inside the outer ones: closing them
+    removed an equal one (list.remove compares by value), so the outer run stopped counting and ended in a
+    ValueError traceback ("x not in list"), not the refusal of its look outside the Archive."""
+    from moirs_gym import design_run
+    from moirs_gym.agents.common import _SPENDING, merge_results
+    from moirs_gym.evaluator import _TALLIES, evaluate
+
+    def restarts(task, *, budget, seed, workers=1, progress=None, **options):
+        runs = [run_agent("random", task, budget // 2, seed + i) for i in range(2)]
+        evaluate("H1-L1", task)  # a look outside its Archives, after them
+        return merge_results(runs, seconds=0.0)
+
+    monkeypatch.setitem(design_run.AGENTS, "restarts", design_run.Agent("restarts", restarts, frozenset()))
+    with pytest.raises(AgentError, match="asked for 1 evaluation on 'case-I-B' outside an Archive"):
+        run_agent("restarts", load_task(TASK), 4, 0)
+    assert _TALLIES == [] and _SPENDING == []  # none left open, counting every later evaluation
