@@ -341,7 +341,8 @@ def _named(recorded: str | None) -> str | None:
     """A row's file as :func:`_recorded` names it, for a record of an earlier version too: it wrote a shipped
     file by this machine's absolute path, another as typed. A relative one is read from this folder (where
     ``--combine`` runs, as its studies did) if it is there; else it stays as it is."""
-    if recorded is None or not (Path(recorded).is_absolute() or shipped(Path(recorded)).is_file()):
+    # os.path's isfile, not Path's: a name too long for the file system is no such file, not an OSError
+    if recorded is None or not (Path(recorded).is_absolute() or os.path.isfile(shipped(Path(recorded)))):
         return recorded
     return _recorded(shipped(Path(recorded)))
 

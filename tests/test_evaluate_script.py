@@ -836,3 +836,10 @@ def test_the_table_rounds_each_figure_once():
     assert "| 0.052 | 4.00 |" in evaluate.markdown_table([summary])  # the mean objective
     (recorded,) = evaluate.rounded([summary])
     assert recorded["score"] == recorded["mean_objective"] == 0.0515 and recorded["runs"] == 2
+
+
+def test_combine_keeps_a_recorded_name_too_long_for_a_file_as_it_is():
+    """A relative policy or screen of an older record is looked for in this folder: a name too long for the
+    file system was an OSError ("File name too long", exit 2) where --combine took it as typed before."""
+    long = "p" * 300
+    assert evaluate._named(long) == long and evaluate._named(f"d/{long}") == f"d/{long}"
