@@ -390,7 +390,7 @@ def _clear_leftovers(out: Path) -> None:
         if not out.exists():
             moved.rename(out)
         elif any(moved.iterdir()):  # the user made a new --out meanwhile: the earlier one is theirs to keep
-            kept = moved.with_name(moved.name.replace(".moved-", ".kept-"))  # a name later runs leave alone
+            kept = moved.with_name(f".{out.name}.kept-{moved.name[-8:]}")  # a name later runs leave alone
             with contextlib.suppress(OSError):
                 moved = moved.rename(kept)  # else it is noted again by the next run
             print(f"moirs-gym: note: {moved} is {out} as it was before a run was killed; kept", file=sys.stderr)

@@ -976,6 +976,19 @@ def test_what_a_run_killed_in_the_claim_s_rename_check_left_is_restored_removed_
     assert sorted(os.listdir(tmp_path)) == [kept.name, "out"] and "note" not in capsys.readouterr().err
 
 
+def test_an_earlier_out_kept_beside_is_renamed_after_its_own_folder(tmp_path, capsys):
+    """.NAME.moved-X became .NAME.kept-X by replacing every ".moved-" in it: of an --out named a.moved-b, the
+    kept folder was .a.kept-b.kept-X, named as if it were the --out a.kept-b's."""
+    out = tmp_path / "a.moved-b"
+    moved = tmp_path / ".a.moved-b.moved-0123abcd"
+    moved.mkdir()
+    (moved / "a.txt").write_text("earlier")
+    out.mkdir()  # the user made a new, empty --out
+    claim_output(out, "t").close()
+    assert sorted(os.listdir(tmp_path)) == [".a.moved-b.kept-0123abcd", "a.moved-b"]
+    capsys.readouterr()
+
+
 def test_leftovers_beside_out_are_cleared_under_the_claim_only(tmp_path):
     """What killed runs leave beside --out is cleared under the lock beside it: a run that finds that lock held
     touches nothing there (it had restored a live run's --out, mid-check, under it), and a stage a run left
