@@ -277,7 +277,7 @@ MAX_RUNS = 100
 
 def check_runs(agent: str, runs: int, seed: int = 0) -> None:
     """Raise :class:`AgentError` for ``runs`` runs of ``agent`` that :func:`run_runs` cannot start."""
-    from moirs_gym.limits import SEED_LIMIT
+    from moirs_gym.limits import SEED_LIMIT, check_seed
 
     if not 1 <= runs <= MAX_RUNS:
         raise AgentError(f"runs (--runs) must be 1 to {MAX_RUNS}, got {runs}")
@@ -287,6 +287,7 @@ def check_runs(agent: str, runs: int, seed: int = 0) -> None:
             f"runs are for {', '.join(RESTARTABLE)}"
         )
     if seed + runs > SEED_LIMIT:
+        check_seed(seed)  # a seed out of range (from Python) is that, not "at most -5 from that seed"
         raise AgentError(
             f"runs (--runs) {runs} from seed (--seed) {seed} would pass the largest seed {SEED_LIMIT - 1}: "
             f"at most {SEED_LIMIT - seed} from that seed"

@@ -12,6 +12,7 @@ import pytest
 from moirs_gym.agents.common import RANKED, fitness, merge_results
 from moirs_gym.cli import main
 from moirs_gym.design_run import AgentError, check_runs, run_agent, run_runs
+from moirs_gym.errors import InputError
 from moirs_gym.task import load_task
 
 TASK = Path(__file__).resolve().parents[1] / "envs" / "case_I_B.yaml"
@@ -175,6 +176,9 @@ def test_check_runs_names_the_value():
     with pytest.raises(AgentError, match=r"runs \(--runs\) must be 1 to 100, got 101"):
         check_runs("ga", 101)
     check_runs("ppo", 1)  # one run of any designer
+    for seed in (2**32, 2**32 + 5):  # from Python: "would pass the largest seed ...: at most -5 from that seed"
+        with pytest.raises(InputError, match=rf"^seed: expected an integer in 0..4294967295, got {seed}$"):
+            check_runs("ga", 2, seed)
 
 
 def test_convergence_draws_the_dof_of_the_run_that_found_the_design(tmp_path, monkeypatch, singles):
