@@ -40,7 +40,8 @@ def typed_command(script: str, entry_point: str, argv: Sequence[str] | None = No
     path); ``main(argv)`` called from Python as that call, ``train.main([...]) in SCRIPT``. None for
     another program that runs the tool's functions itself."""
     name, orig = Path(sys.argv[0]).name, getattr(sys, "orig_argv", [])
-    module = orig[orig.index("-m") + 1] if "-m" in orig[:-1] and sys.argv[0] != "-m" else None  # python -m MODULE
+    head = orig[: len(orig) - len(sys.argv) + 1]  # python and its options, without the program's arguments
+    module = head[-1] if head[-2:-1] == ["-m"] and sys.argv[0] != "-m" else None  # python -m MODULE
     if argv is not None:
         where = {"-c": "python -c", "": "an interactive python"}.get(sys.argv[0], name)
         return f"{Path(script).stem}.main({list(argv)!r}) in {where if module is None else f'python -m {module}'}"

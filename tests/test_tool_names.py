@@ -183,3 +183,16 @@ def test_a_design_run_records_the_command_typed(tmp_path):
     assert json.loads((tmp_path / "d" / "design.json").read_text())["run"]["command"] == " ".join(
         ["python", "-m", "moirs_gym", *argv]
     )
+
+
+def test_a_script_s_own_m_flag_is_not_python_m(monkeypatch):
+    """``python mine.py -m fast`` calling train.main([...]) recorded ``... in python -m fast``: the first
+    ``-m`` anywhere in the command line, the script's arguments too, was read as python's."""
+    from moirs_gym.errors import typed_command
+
+    monkeypatch.setattr(sys, "argv", ["mine.py", "-m", "fast"])
+    monkeypatch.setattr(sys, "orig_argv", ["python", "-X", "dev", "mine.py", "-m", "fast"])
+    assert typed_command("train.py", "moirs-gym-train", ["--x"]) == "train.main(['--x']) in mine.py"
+    monkeypatch.setattr(sys, "argv", ["/src/train.py", "-m", "fast"])
+    monkeypatch.setattr(sys, "orig_argv", ["python", "-X", "dev", "-m", "moirs_gym.tools.train", "-m", "fast"])
+    assert typed_command("train.py", "moirs-gym-train") == "python -m moirs_gym.tools.train -m fast"
