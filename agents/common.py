@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import gc
 import math
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -107,19 +108,22 @@ def run_inputs(task: Task | str, budget: int | None = 1, seed: int = 0, workers:
     return as_task(task)
 
 
-_SPENDING: list[dict[str, set[Design]]] = []  # the open ledgers of spending()
+_SPENDING = threading.local()  # .open: this thread's open ledgers of spending()
 
 
 @contextmanager
 def spending() -> Iterator[dict[str, set[Design]]]:
-    """The designs every :class:`Archive` of this process evaluates while open, by task key: what a run spent,
-    however many Archives it opened."""
+    """The designs every :class:`Archive` evaluates in this thread while open, by task key: what a run spent,
+    however many Archives it opened (runs side by side in threads each see their own)."""
     ledger: dict[str, set[Design]] = {}
-    _SPENDING.append(ledger)
+    if not hasattr(_SPENDING, "open"):
+        _SPENDING.open = []
+    ledgers = _SPENDING.open
+    ledgers.append(ledger)
     try:
         yield ledger
     finally:
-        del _SPENDING[next(i for i, c in enumerate(_SPENDING) if c is ledger)]  # by identity, as tally's
+        del ledgers[next(i for i, c in enumerate(ledgers) if c is ledger)]  # by identity, as tally's
 
 
 class Archive:
@@ -178,7 +182,7 @@ class Archive:
         if new:
             with untallied():  # counted here, against the budget
                 evaluated = self.pool.map(new, self.task, self.eval_seed)
-            for ledger in _SPENDING:
+            for ledger in getattr(_SPENDING, "open", ()):
                 ledger.setdefault(self.task.key(), set()).update(new)
             for d, e in zip(new, evaluated, strict=True):
                 self.evaluations[d] = e

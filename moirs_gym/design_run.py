@@ -186,8 +186,8 @@ def run_agent(
 
 def check_spending(agent: str, result: DesignResult, task: Task, budget: int, outside: int, archived: int) -> None:
     """Raise :class:`AgentError` for a run that evaluated designs on ``task`` outside an Archive (``outside``
-    times, in this process), or more distinct ones through its Archives (``archived``) than its budget or
-    than it reported. Evaluations in processes of its own are not seen."""
+    times, in this thread), or more distinct ones through its Archives (``archived``) than its budget or
+    than it reported. Evaluations in processes or threads of its own are not seen."""
     if outside:
         asked = f"{outside} evaluation" + ("s" if outside > 1 else "")
         raise AgentError(

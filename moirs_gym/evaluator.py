@@ -31,33 +31,36 @@ from moirs_gym.sim import Sim
 from moirs_gym.task import Task, as_task
 from moirs_gym.workers import AUTO, auto_workers
 
-# The open tallies of what this process's evaluators are asked, by task key: how design_run checks that a
-# registered designer spent its budget through its Archive (which evaluates untallied).
-_TALLIES: list[Counter] = []
-_UNTALLIED = threading.local()
+# The open tallies of what this thread asks of this process's evaluators, by task key: how design_run checks that
+# a registered designer spent its budget through its Archive (which evaluates untallied). Per thread, as the
+# evaluations untallied are: runs side by side in threads of one process each count their own.
+_TALLY = threading.local()  # .open: this thread's tallies, .depth: how many untallied() it is in
 
 
 @contextlib.contextmanager
 def tally() -> Iterator[Counter]:
-    """Count, while open, the evaluations asked of this process's evaluators (cache hits too), by task key;
-    not those :func:`untallied` (an Archive's, which its budget counts)."""
+    """Count, while open, the evaluations this thread asks of this process's evaluators (cache hits too), by
+    task key; not those :func:`untallied` (an Archive's, which its budget counts)."""
     counts: Counter = Counter()
-    _TALLIES.append(counts)
+    if not hasattr(_TALLY, "open"):
+        _TALLY.open = []
+    tallies = _TALLY.open
+    tallies.append(counts)
     try:
         yield counts
     finally:
         # by identity: list.remove compares by value, and an equal tally (two empty ones, nested) is another
-        del _TALLIES[next(i for i, c in enumerate(_TALLIES) if c is counts)]
+        del tallies[next(i for i, c in enumerate(tallies) if c is counts)]
 
 
 @contextlib.contextmanager
 def untallied() -> Iterator[None]:
     """The evaluations this thread asks for meanwhile are left out of every :func:`tally`."""
-    _UNTALLIED.depth = getattr(_UNTALLIED, "depth", 0) + 1
+    _TALLY.depth = getattr(_TALLY, "depth", 0) + 1
     try:
         yield
     finally:
-        _UNTALLIED.depth -= 1
+        _TALLY.depth -= 1
 
 
 DISTANCE_CAP_EXTRA = 0.05  # distances are measured up to safety margin + this, then reported as that cap
@@ -224,8 +227,9 @@ class Evaluator:
         self.calls += 1
         chain = design if isinstance(design, Chain) else build_chain(design)
         key = (chain.name, task.key(), seed, self.settings)
-        if _TALLIES and not getattr(_UNTALLIED, "depth", 0):
-            for counts in _TALLIES:
+        tallies = getattr(_TALLY, "open", None)
+        if tallies and not getattr(_TALLY, "depth", 0):
+            for counts in tallies:
                 counts[key[1]] += 1
         hit = self._cache.get(key)
         if hit is not None:

@@ -267,7 +267,7 @@ def test_a_designer_made_of_built_in_runs_is_checked_as_one(monkeypatch):
     ValueError traceback ("x not in list"), not the refusal of its look outside the Archive."""
     from moirs_gym import design_run
     from moirs_gym.agents.common import _SPENDING, merge_results
-    from moirs_gym.evaluator import _TALLIES, evaluate
+    from moirs_gym.evaluator import _TALLY, evaluate
 
     def restarts(task, *, budget, seed, workers=1, progress=None, **options):
         runs = [run_agent("random", task, budget // 2, seed + i) for i in range(2)]
@@ -277,4 +277,30 @@ def test_a_designer_made_of_built_in_runs_is_checked_as_one(monkeypatch):
     monkeypatch.setitem(design_run.AGENTS, "restarts", design_run.Agent("restarts", restarts, frozenset()))
     with pytest.raises(AgentError, match="asked for 1 evaluation on 'case-I-B' outside an Archive"):
         run_agent("restarts", load_task(TASK), 4, 0)
-    assert _TALLIES == [] and _SPENDING == []  # none left open, counting every later evaluation
+    assert _TALLY.open == [] and _SPENDING.open == []  # none left open, counting every later evaluation
+
+
+def test_registered_designers_side_by_side_in_threads_each_count_their_own(monkeypatch):
+    """The tallies and ledgers were the process's: two runs in threads of one process each counted the
+    other's designs too (40 distinct designs, "over its budget of 20") and were refused."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from moirs_gym import design_run
+
+    first, second = threading.Event(), threading.Event()  # one run inside the other's (never two evaluating)
+
+    def mine(task, *, budget, seed, **options):
+        if seed == 1:
+            first.wait(60)
+        result = design_run.BUILT_IN["random"].run(task, budget=budget, seed=seed, **options)
+        (first if seed == 0 else second).set()
+        if seed == 0:
+            second.wait(60)
+        return result
+
+    monkeypatch.setitem(design_run.AGENTS, "mine", design_run.Agent("mine", mine, frozenset()))
+    task = load_task(TASK)
+    with ThreadPoolExecutor(2) as pool:
+        runs = list(pool.map(lambda seed: run_agent("mine", task, 20, seed), (0, 1)))
+    assert [r.evaluations for r in runs] == [20, 20]
