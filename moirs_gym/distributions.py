@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 import re
 from pathlib import Path
 
@@ -424,7 +425,7 @@ def load_any_task(name: str | Path) -> Task:
     """A task file, a case study (``case-I-A``) or a distribution task by name (``random-dense/test/0``;
     a test task :func:`held_out`): what the CLI's ``--task`` takes."""
     m = TASK_NAME.fullmatch(str(name))
-    if m is None or Path(name).exists():
+    if m is None or os.path.exists(name):  # os.path's: a name too long for a file is none, not an OSError
         return load_task(name)
     if m[1] not in DISTRIBUTIONS:  # a mistyped family: not "no such task file"
         raise DistributionError(

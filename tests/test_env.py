@@ -375,6 +375,9 @@ def test_a_task_named_as_design_task_takes_it_pins_the_same_cell_without_its_arm
     assert "design" not in fixed.unwrapped.task.extra["generator"]
     with pytest.raises(ValueError, match=r"options\['task'\]: 'nope/test/1': no task family 'nope'"):
         env.reset(options={"task": "nope/test/1"})
+    long = "a" * 300 + "/test/1"  # too long a name for a file: an OSError (File name too long), not the keyword's
+    with pytest.raises(ValueError, match=r"^task: 'a+\.\.\.a+/test/1': no task family"):
+        gym.make("moirs/Design-v0", task=long)
 
 
 def test_options_pin_a_task_and_limits_raise():
