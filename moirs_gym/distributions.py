@@ -417,8 +417,9 @@ def served_task(name: str, split: str, index: int) -> Task:
     return held_out(task) if split == "test" else task
 
 
-# A distribution task's name: family/split/index, in ASCII (\d and \w would read other scripts' digits).
-TASK_NAME = re.compile(r"([A-Za-z0-9_-]+)/(train|test)/([0-9]+)")
+# A distribution task's name: family/split/index, in ASCII (\d and \w would read other scripts' digits); an index
+# of at most 19 digits (past every split's size, and int() refuses a string of over 4300 digits: a traceback).
+TASK_NAME = re.compile(r"([A-Za-z0-9_-]+)/(train|test)/([0-9]{1,19})")
 
 
 def load_any_task(name: str | Path) -> Task:

@@ -843,3 +843,18 @@ def test_combine_keeps_a_recorded_name_too_long_for_a_file_as_it_is():
     file system was an OSError ("File name too long", exit 2) where --combine took it as typed before."""
     long = "p" * 300
     assert evaluate._named(long) == long and evaluate._named(f"d/{long}") == f"d/{long}"
+
+
+def test_a_task_index_of_thousands_of_digits_is_one_error_line(tmp_path, capsys):
+    """int() refuses a string of over 4300 digits: ``--tasks random-dense/test/111...1`` (and design --task) was
+    a ValueError traceback."""
+    from moirs_gym.cli import main as cli_main
+
+    name = "random-dense/test/" + "1" * 5000
+    assert evaluate.main(["--agents", "random", "--budget", "2", "--tasks", name, "--out", str(tmp_path / "s")]) == 2
+    err = capsys.readouterr().err
+    assert "evaluate.py: error: --tasks 'random-dense/test/111" in err and "Traceback" not in err, err
+    design = ["design", "--agent", "random", "--budget", "2", "--task", name, "--out", str(tmp_path / "d")]
+    assert cli_main(design) == 2
+    err = capsys.readouterr().err
+    assert "moirs-gym: error: " in err and "Traceback" not in err, err
