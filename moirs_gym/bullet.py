@@ -7,6 +7,7 @@ import ctypes
 import os
 import sys
 import tempfile
+import threading
 from collections.abc import Iterator
 
 
@@ -16,6 +17,16 @@ def capture_c_output() -> Iterator[list[str]]:
 
     Yields a list that holds the captured lines once the block exits.
     """
+    with _CAPTURING:
+        yield from _capture()
+
+
+# One capture at a time in the process: two threads' swaps of the descriptors interleaved, and one restored the
+# other's temp file as stdout (what the program printed after that was lost). Reentrant, for nested captures.
+_CAPTURING = threading.RLock()
+
+
+def _capture() -> Iterator[list[str]]:
     lines: list[str] = []
     libc = ctypes.CDLL(None)
     sys.stdout.flush()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -124,6 +125,7 @@ class RowTable:
 
     def __init__(self, derive, shapes: tuple[tuple, ...], dtypes: tuple):
         self._derive, self._shapes, self._dtypes = derive, shapes, dtypes
+        self._lock = threading.Lock()  # one table serves every evaluator of the process, in any thread
         self._clear()
 
     def _clear(self) -> None:
@@ -139,6 +141,10 @@ class RowTable:
     def of(self, objects: Sequence) -> list:
         """Per column, the rows of ``objects`` stacked: an array (K, *shape), or for a ragged column a pair
         (rows (K, W, *shape[1:]), padded with zeros to a width W, and each object's count of them (K,))."""
+        with self._lock:  # a row added, or the table cleared, under another thread's lookups lost rows
+            return self._of(objects)
+
+    def _of(self, objects: Sequence) -> list:
         if len(self._index) >= self.MAX_ROWS:
             self._clear()
         try:  # the lookups without a Python loop: map and fromiter iterate in C

@@ -372,6 +372,48 @@ def test_threads_sharing_an_evaluator_take_turns_and_agree_with_one_thread():
     assert got == expected
 
 
+THREADS_OF_THEIR_OWN = """
+import json, threading
+import numpy as np
+from moirs_gym.design import random_design
+from moirs_gym.evaluator import Evaluator
+from moirs_gym.task import load_task
+
+task, rng = load_task("case-I-A"), np.random.default_rng(5)
+designs = [[random_design(rng) for _ in range(12)] for _ in range(2)]
+strip = lambda e: {k: v for k, v in e.to_dict().items() if k != "eval_seconds"}
+got, errors = [[], []], []
+
+def work(i):
+    try:
+        for _ in range(4):  # a new evaluator each round: its client's connect swaps stdout for PyBullet's banner
+            with Evaluator(cache_size=0) as evaluator:
+                got[i].append([strip(evaluator.evaluate(d, task)) for d in designs[i]])
+    except BaseException as e:
+        errors.append(repr(e))
+
+threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join()
+with Evaluator(cache_size=0) as alone:
+    expected = [[strip(alone.evaluate(d, task)) for d in ds] for ds in designs]
+print(json.dumps({"errors": errors, "same": all(rounds == [e] * 4 for rounds, e in zip(got, expected))}))
+"""
+
+
+def test_evaluators_of_their_own_in_two_threads_agree_with_one_thread_and_keep_stdout():
+    """Two evaluators in two threads shared the chains' row tables unguarded (a KeyError or IndexError now and
+    then), and their clients' connects swapped stdout at once: one restored the other's temp file as
+    stdout, and what the program printed after that was lost (it seemed to end silently)."""
+    for _ in range(3):
+        out = subprocess.run([sys.executable, "-c", THREADS_OF_THEIR_OWN], capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr
+        assert out.stdout.strip(), "the program's output was lost"
+        assert json.loads(out.stdout.strip().splitlines()[-1]) == {"errors": [], "same": True}
+
+
 def test_pool_matches_one_process():
     rng = np.random.default_rng(11)
     task = task_from_dict(clutter_task(rng))
