@@ -532,7 +532,10 @@ def cmd_design(args: argparse.Namespace) -> int:
                 raise
             bar.close()  # ends the bar's line, so the message gets a line of its own
             # Outputs are staged and renamed into place at the end, so nothing partial is left behind.
-            print(f"{PROG}: interrupted; {args.out} left as it was", file=sys.stderr)
+            if claim.placed:  # at the very end: the run's outputs were in place already
+                print(f"{PROG}: interrupted; {args.out} holds this run's outputs all the same", file=sys.stderr)
+            else:
+                print(f"{PROG}: interrupted; {args.out} left as it was", file=sys.stderr)
             return 130
     print(design_summary(outcome))
     if outcome.front:

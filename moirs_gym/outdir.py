@@ -170,6 +170,7 @@ class OutputClaim:
 
     ``stage``: for a staged claim, the hidden sibling the run writes (see :meth:`staged`).
     ``replaces``: ``path`` held an earlier run of ``tool`` when it was claimed.
+    ``placed``: a staged run's outputs were renamed into place.
     """
 
     path: Path
@@ -177,6 +178,7 @@ class OutputClaim:
     flag: str = "--out"
     stage: Path | None = None
     replaces: bool = False
+    placed: bool = False  # a staged run's outputs are in place (an interrupt from then on did not stop it)
     _held: dict[int, Path | None] = field(default_factory=dict, repr=False)  # lock fd: the file it removes after
     _found: dict[str, tuple[int, int, int] | None] = field(default_factory=dict, repr=False)  # unstaged: as claimed
 
@@ -278,20 +280,24 @@ class OutputClaim:
                 )
             access = out.stat()
             old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
-            with _signals_held():  # a Ctrl-C between the two renames left no --out at all (only its .old-X)
+            # A Ctrl-C between the two renames left no --out at all (only its .old-X); one while the earlier
+            # run was removed left it beside --out, half removed: held (delivered after) through both.
+            with _signals_held():
                 out.rename(old)
                 stage.rename(out)
-            try:
-                _remove_old(old)
-            except OSError as e:  # the new run is in place: say where the rest of the earlier one is
-                print(
-                    f"moirs-gym: note: {out} holds the new run, but the earlier one could not be removed "
-                    f"({e.strerror or e}); what is left of it is in {old}",
-                    file=sys.stderr,
-                )
+                self.placed = True
+                try:
+                    _remove_old(old)
+                except OSError as e:  # the new run is in place: say where the rest of the earlier one is
+                    print(
+                        f"moirs-gym: note: {out} holds the new run, but the earlier one could not be removed "
+                        f"({e.strerror or e}); what is left of it is in {old}",
+                        file=sys.stderr,
+                    )
         else:
             access = None
             stage.rename(out)
+            self.placed = True
         if access is not None:
             _copy_access(access, out)
         self._release()

@@ -952,6 +952,40 @@ def test_a_ctrl_c_between_the_final_renames_leaves_an_out(tmp_path):
     assert (out / "a.txt").read_text() == "new"
 
 
+# A staged run replacing an earlier --out (argv[1]), Ctrl-C'd while the earlier run is being removed.
+WHILE_REMOVING = """
+import os, signal, sys
+from pathlib import Path
+from moirs_gym import outdir
+from moirs_gym.outdir import claim_output
+out = Path(sys.argv[1])
+with claim_output(out, "t") as claim, claim.staged() as stage:
+    (stage / "a.txt").write_text("earlier")
+real = outdir._remove_old
+def remove_old(old):
+    os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C now, the new run in place
+    real(old)
+outdir._remove_old = remove_old
+claim = claim_output(out, "t", overwrite=True)
+try:
+    with claim.staged() as stage:
+        (stage / "a.txt").write_text("new")
+except KeyboardInterrupt:
+    sys.exit(130 if claim.placed else 1)
+"""
+
+
+def test_a_ctrl_c_while_the_earlier_run_is_removed_leaves_nothing_beside_out(tmp_path):
+    """A Ctrl-C while a staged run removed the earlier run it replaced left that run beside --out
+    (.NAME.old-X) until a later run into it, and the claim did not tell that its outputs were in place:
+    `design` said "interrupted; OUT left as it was" of an --out holding the new run."""
+    out = tmp_path / "out"
+    done = subprocess.run([sys.executable, "-c", WHILE_REMOVING, str(out)], env=ENV, capture_output=True, text=True)
+    assert done.returncode == 130, done.stderr
+    assert (out / "a.txt").read_text() == "new"
+    assert sorted(os.listdir(tmp_path)) == ["out"]
+
+
 def test_what_a_run_killed_in_the_claim_s_rename_check_left_is_restored_removed_or_kept(tmp_path, capsys):
     """The check renames an existing --out away and back: a run killed between left it as .NAME.moved-X. The
     next run puts it back; if the user has made a new --out meanwhile, an empty one is removed and one with
