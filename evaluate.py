@@ -22,7 +22,8 @@ the feasible ones, mean DoF, evaluations used, wall time) and ``success.png`` (s
 evaluations used), all atomically.
 Each finished run is appended to ``OUT/runs.partial.jsonl`` (removed when the files are written):
 rerunning the same command after a crash or Ctrl-C runs only the missing runs (another command into
-that folder is refused while the journal holds runs it does not ask for).
+that folder is refused while the journal holds runs it does not ask for, and so is a rerun whose
+``--model``, ``--surrogate`` or ``--fixed`` file changed since the journalled runs).
 ``--combine DIR ... --out DIR`` merges the runs of earlier output folders into one set of files (a
 study run in pieces: one table and one plot).
 
@@ -979,6 +980,35 @@ def _check_settings_unchanged(done: dict[str, dict[str, Any]], jobs: list[Job], 
             )
 
 
+def _job_files(job: Job) -> list[str]:
+    """The files a job's designer reads besides its task: its policy, its screen, its fixed arms."""
+    return [str(f) for f in (job.model, job.surrogate, job.fixed) if f is not None]
+
+
+def _digests(jobs: list[Job]) -> dict[str, str]:
+    """The sha256 of each file the study's designers read (:func:`_job_files`), by its path."""
+    import hashlib
+
+    files = {f for job in jobs for f in _job_files(job)}
+    return {f: hashlib.sha256(Path(f).expanduser().read_bytes()).hexdigest() for f in sorted(files)}
+
+
+def _check_files_unchanged(journal: Path, digests: dict[str, str]) -> None:
+    """Refuse to resume a study whose policy, screen or fixed-arm file was replaced since its finished runs (a
+    policy retrained into the same path): its table would mix two policies' runs under one name. Journals of
+    earlier versions, which did not record the files, are resumed as before."""
+    from moirs_gym.files import read_journal_lines
+
+    for entry in read_journal_lines(journal):
+        recorded = entry.get("files") if isinstance(entry, dict) else None
+        for path, digest in (recorded or {}).items() if isinstance(recorded, dict) else ():
+            if path in digests and digests[path] != digest:
+                raise UsageError(
+                    f"{path}: the file changed since {journal} recorded runs made with it: give another --out, "
+                    "or pass --overwrite to start again"
+                )
+
+
 def run_agents(args: argparse.Namespace) -> int:
     """Run the study; every finished run is journalled in --out, so a rerun after a crash skips it."""
     from moirs_gym import backends
@@ -1009,6 +1039,8 @@ def run_agents(args: argparse.Namespace) -> int:
         _check_one_study(done, {_job_key(j) for j in jobs}, journal)
         _check_tasks_unchanged(done, jobs, journal)
         _check_settings_unchanged(done, jobs, journal)
+        digests = _digests(jobs)
+        _check_files_unchanged(journal, digests)
         todo = [j for j in jobs if _job_key(j) not in done]
         if len(todo) < len(jobs):
             reused = len(jobs) - len(todo)
@@ -1016,7 +1048,8 @@ def run_agents(args: argparse.Namespace) -> int:
         with append_lines(journal) as write:
 
             def record(job: Job, row: dict[str, Any]) -> None:
-                write(json.dumps({"job": _job_fields(job), "row": row}))
+                files = {f: digests[f] for f in _job_files(job)}
+                write(json.dumps({"job": _job_fields(job), "row": row, **({"files": files} if files else {})}))
                 done[_job_key(job)] = row
 
             run_jobs(todo, args.jobs, on_row=record, backend=backend)

@@ -419,6 +419,35 @@ def test_a_rerun_refuses_runs_made_on_a_task_file_edited_since(tmp_path, capsys)
     assert evaluate.main(argv) == 0  # the same cell again: resumed
 
 
+def test_a_rerun_refuses_runs_made_with_a_policy_file_replaced_since(tmp_path, capsys, monkeypatch):
+    """An interrupted study's --model (here its --fixed arms, read the same way) was replaced at the same path
+    before the rerun (a policy retrained into it): the rerun mixed both files' runs in one row, named as one."""
+    from moirs_gym.suite import load_suite
+
+    arms = [load_suite().task("random-dense", "test", i).extra["generator"]["design"] for i in range(2)]
+    fixed = tmp_path / "fixed.json"
+    fixed.write_text(json.dumps({"fixed_arm": {"design": arms[0]}}))
+    out = tmp_path / "study"
+    argv = ["--agents", "fixed-arm", "--fixed", str(fixed), "--distribution", "random-dense", "--n-tasks", "2"]
+    argv += ["--out", str(out)]
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as m:  # interrupted once its runs are journalled
+        m.setattr(evaluate, "write_results", interrupted)
+        assert evaluate.main(argv) == 130
+    journal = (out / evaluate.JOURNAL).read_text()
+    fixed.write_text(json.dumps({"fixed_arm": {"design": arms[1]}}))
+    assert evaluate.main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"evaluate.py: error: {fixed}: the file changed since" in err, err
+    assert (out / evaluate.JOURNAL).read_text() == journal  # untouched: the user chooses
+    fixed.write_text(json.dumps({"fixed_arm": {"design": arms[0]}}))
+    assert evaluate.main(argv) == 0  # the same file again: resumed
+    assert {r["composition"] for r in json.loads((out / "results.json").read_text())["runs"]} == {arms[0]}
+
+
 def test_another_command_into_an_interrupted_study_is_refused_not_dropping_its_runs(tmp_path, capsys):
     """Finishing another study there removed the journal, and with it the interrupted study's runs."""
     out = tmp_path / "study"
