@@ -165,7 +165,23 @@ def check_args(args: argparse.Namespace) -> None:
         raise UsageError("--overwrite replaces a run and --resume continues it: give one of them")
     if args.resume is not None:
         args.resume = limits.readable_file(args.resume, "--resume")
-        check_resume(args.resume, args.config, args.trust_model, args.env, args.timesteps, args.seed)
+        check_resume(args.resume, args.config, args.trust_model, args.env, args.timesteps, args.seed, args.out)
+
+
+def ends_unfinished_run(path: Path, out: Path | None, timesteps: int) -> bool:
+    """Whether ``path`` is the last checkpoint of the run of ``timesteps`` in ``out``, stopped before it wrote
+    its final model (a Ctrl-C in the held-out evaluation at its end): resumed, it trains nothing more and
+    writes the run's last files; else the run could not be finished as it was asked."""
+    if out is None:
+        return False
+    out = out.expanduser()
+    last = last_checkpoint(out)
+    if last is None or last[0].resolve() != path.resolve() or (out / RUN_FILES[0]).exists():
+        return False
+    try:
+        return int(yaml.safe_load((out / "config.yaml").read_text())["args"]["timesteps"]) == timesteps
+    except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError):
+        return False
 
 
 def seed_list(text: str) -> list[int]:
@@ -188,9 +204,11 @@ def check_resume(
     env_id: str | None = None,
     timesteps: int | None = None,
     seed: int | None = None,
+    out: Path | None = None,
 ) -> None:
     """A checkpoint to resume: a policy file with its optimiser state, trained with ``--config``'s settings,
-    on ``env_id`` with ``seed``, and fewer than ``timesteps`` steps into the run.
+    on ``env_id`` with ``seed``, and fewer than ``timesteps`` steps into the run (or the last checkpoint of
+    the run in ``out`` of ``timesteps``, stopped before its final model: :func:`ends_unfinished_run`).
 
     Resuming continues with the checkpoint's hyper-parameters, so a different ``--config`` would make
     the run's ``config.yaml`` record settings that did not run; other training tasks or validation
@@ -209,7 +227,7 @@ def check_resume(
     if env_id is not None and made.get("env_id") != env_id:
         raise UsageError(f"--resume {path} was trained on {made.get('env_id')}, not --env {env_id}: resume on its env")
     done = int(made.get("num_timesteps") or 0)
-    if timesteps is not None and timesteps <= done:
+    if timesteps is not None and timesteps <= done and not ends_unfinished_run(path, out, timesteps):
         raise UsageError(
             f"--resume {path} has trained {done} steps already, --timesteps {timesteps} is the run's total: "
             "give more to continue it"
@@ -508,7 +526,9 @@ def make_callbacks(
             # The training reward (its light_arm weight), so eval/mean_reward is what PPO maximises.
             weight = float((config.get("env") or {}).get("objective_weight", 0.0))
             self.env = DesignEnv(task=tasks[0], objective_weight=weight)
-            self.due, self.last = False, None
+            # A resumed run's log may hold its final step already (stopped before its final model was written).
+            rows = read_csv_rows(out / "eval.csv") if (out / "eval.csv").exists() else []
+            self.due, self.last = False, int(rows[-1]["timesteps"]) if rows else None
 
         def run(self) -> None:
             self.due, self.last = False, self.num_timesteps

@@ -497,6 +497,33 @@ def test_train_overwrite_replaces_and_resume_continues_in_place(tmp_path, monkey
     assert Path("run/mine.txt").read_text() == "the user's\n"
 
 
+def test_train_stopped_in_its_final_evaluation_resumes_from_its_last_checkpoint(tmp_path, monkeypatch, capsys):
+    """A Ctrl-C in the held-out evaluation at a run's end, after its last checkpoint: train.py said to resume
+    from that checkpoint, which was refused (it has trained the run's total), so the run had no final model."""
+    monkeypatch.chdir(tmp_path)
+    config = _tiny_config(tmp_path)
+    argv = ["--env", "moirs/CaseIA-v0", "--n-envs", "1", "--config", str(config), "--out", "run", "--timesteps", "64"]
+    ckpt = "run/checkpoints/ppo_64_steps.policy.zip"
+    evaluate_policy_on = train.evaluate_policy_on
+
+    def ctrl_c_at_the_end(*args, **kwargs):
+        if Path(ckpt).exists():
+            raise KeyboardInterrupt
+        return evaluate_policy_on(*args, **kwargs)
+
+    with monkeypatch.context() as m:
+        m.setattr(train, "evaluate_policy_on", ctrl_c_at_the_end)
+        assert train.main(argv) == 130
+    assert f"resume from the last checkpoint (64 steps): --resume {ckpt}" in capsys.readouterr().err
+    assert not Path("run/model.policy.zip").exists()
+    assert train.main([*argv, "--resume", ckpt]) == 0  # trains nothing more: the final evaluation and model
+    assert Path("run/model.policy.zip").is_file() and Path("run/learning_curve.png").is_file()
+    with open("run/eval.csv", newline="") as f:
+        assert [int(r["timesteps"]) for r in csv.DictReader(f)] == [32, 64]
+    assert train.main([*argv, "--resume", ckpt]) == 2  # a finished run: nothing left to train
+    assert "has trained 64 steps already" in error_lines(capsys)[-1]
+
+
 def test_ga_results_writes_only_under_out_and_never_empties_a_table(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     checkout = checkout_state()
