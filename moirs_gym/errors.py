@@ -56,7 +56,25 @@ def typed_command(script: str, entry_point: str, argv: Sequence[str] | None = No
     return " ".join([*typed, *sys.argv[1:]])
 
 
-_ctrl_c = threading.Event()  # set by Ctrl-C during run_main's body, even if something swallowed it
+class _Flag:
+    """A flag a signal handler may set. (A ``threading.Event`` takes a lock in ``set`` and ``clear``: a Ctrl-C
+    whose handler ran while the main thread held it, in ``clear`` or in a first Ctrl-C's ``set``, waited for
+    it forever, and so did every later Ctrl-C or SIGTERM.)"""
+
+    def __init__(self) -> None:
+        self._on = False
+
+    def set(self) -> None:
+        self._on = True
+
+    def clear(self) -> None:
+        self._on = False
+
+    def is_set(self) -> bool:
+        return self._on
+
+
+_ctrl_c = _Flag()  # set by Ctrl-C during run_main's body, even if something swallowed it
 
 
 def _on_ctrl_c(signum: int, frame: object) -> None:

@@ -200,3 +200,41 @@ def test_the_workers_of_a_command_keep_ignoring_ctrl_c(tmp_path: Path):
     run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
     assert run.stdout.split() == ["True", str(signal.SIG_DFL)], run.stdout  # ignored, and SIGTERM ends it
+
+
+# run_main's body, ended by a Ctrl-C whose handler runs at each line of the flag's clear() (in run_main's finally).
+HANDLER_IN_CLEAR = """
+import sys
+from moirs_gym import errors
+
+def trace(frame, event, arg):
+    if frame.f_code.co_name == "clear" and frame.f_locals.get("self") is errors._ctrl_c:
+        def line(frame, event, arg):
+            if event == "line":
+                errors._ctrl_c.set()  # as _on_ctrl_c does, run between two of clear's lines
+            return line
+        return line
+    return None
+
+def body():
+    sys.settrace(trace)
+    return 0
+
+sys.exit(errors.run_main("t", body))
+"""
+
+
+def test_a_ctrl_c_landing_while_the_flag_is_cleared_does_not_hang_the_command():
+    """The Ctrl-C flag was a threading.Event, whose set() and clear() take a lock: a Ctrl-C (or SIGTERM) whose
+    handler ran while the main thread held it (a study interrupted as run_main ended) waited for it forever,
+    and so did every later Ctrl-C and SIGTERM; only SIGKILL ended the command."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    try:
+        done = subprocess.run([sys.executable, "-c", HANDLER_IN_CLEAR], env=env, capture_output=True, timeout=20)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the handler waited for the lock its own thread held")
+    assert done.returncode == 0, done.stderr
