@@ -1056,6 +1056,7 @@ def run_agents(args: argparse.Namespace) -> int:
         rows = [done[_job_key(j)] for j in jobs]
         claim.check_unchanged(RESULT_FILES, kept=journal)  # a file the user put there meanwhile is theirs
         summary = write_results(rows, args, claim.path, time.perf_counter() - start, reused=len(jobs) - len(todo))
+        args.written = True  # the study is complete: a Ctrl-C from now on has nothing left to finish
         journal.unlink()
     print(markdown_table(summary), end="")
     print(f"results in {args.out}")
@@ -1103,7 +1104,9 @@ def main(argv: list[str] | None = None) -> int:
     # --overwrite again would remove the finished runs' journal and start the study afresh
     again = "rerun it without --overwrite" if args.overwrite and not args.paper else "rerun the same command"
     line = f"{PROG}: interrupted; {again} to finish (finished runs are kept)"
-    return run_main(PROG, lambda: _body(args), interrupted_line=line)
+    written = f"{PROG}: interrupted once the study was complete; {args.out} holds all its results"
+    args.written = False
+    return run_main(PROG, lambda: _body(args), interrupted_line=lambda: written if args.written else line)
 
 
 if __name__ == "__main__":

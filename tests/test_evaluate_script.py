@@ -448,6 +448,27 @@ def test_a_rerun_refuses_runs_made_with_a_policy_file_replaced_since(tmp_path, c
     assert {r["composition"] for r in json.loads((out / "results.json").read_text())["runs"]} == {arms[0]}
 
 
+def test_a_ctrl_c_once_the_study_is_complete_does_not_say_to_rerun_it(tmp_path, capsys, monkeypatch):
+    """A Ctrl-C after the study's files were written (its journal removed) said "rerun the same command to
+    finish", and the rerun was refused: the folder held a finished study."""
+    out = tmp_path / "study"
+    argv = ["--agents", "random", "--tasks", CASES[0], "--budget", "3", "--out", str(out)]
+
+    table, calls = evaluate.markdown_table, []
+
+    def interrupted(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:  # printed, once results.md has it
+            raise KeyboardInterrupt
+        return table(*args, **kwargs)
+
+    monkeypatch.setattr(evaluate, "markdown_table", interrupted)
+    assert evaluate.main(argv) == 130
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err == f"evaluate.py: interrupted once the study was complete; {out} holds all its results", err
+    assert (out / "results.json").is_file() and not (out / evaluate.JOURNAL).exists()
+
+
 def test_another_command_into_an_interrupted_study_is_refused_not_dropping_its_runs(tmp_path, capsys):
     """Finishing another study there removed the journal, and with it the interrupted study's runs."""
     out = tmp_path / "study"
