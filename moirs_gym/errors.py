@@ -7,7 +7,9 @@ its traceback. Entry points use :func:`run_main` so they all report the same way
 
 from __future__ import annotations
 
+import errno
 import os
+import re
 import signal
 import sys
 import threading
@@ -206,6 +208,10 @@ def run_main(prog: str, body: Callable[[], int], interrupted_line: str | Callabl
         return EXIT_BROKEN_PIPE
     except OSError as e:
         print(f"{prog}: error: {one_line(e)}", file=sys.stderr)
+        if e.errno in (errno.ENOSPC, errno.EDQUOT) and interrupted_line is not None:  # how to go on, as after Ctrl-C
+            full = "stopped (the disk is full: free some space first)"
+            print("\n".join(re.sub(r"\binterrupted\b", full, line, count=1) for line in said().splitlines()),
+                  file=sys.stderr)  # fmt: skip
         return EXIT_INPUT
     except KeyboardInterrupt:  # a command whose body has no Ctrl-C message of its own
         print(said(), file=sys.stderr)

@@ -238,3 +238,30 @@ def test_a_ctrl_c_landing_while_the_flag_is_cleared_does_not_hang_the_command():
     except subprocess.TimeoutExpired:
         pytest.fail("the handler waited for the lock its own thread held")
     assert done.returncode == 0, done.stderr
+
+
+def test_a_full_disk_says_how_to_go_on_as_a_ctrl_c_does(capsys):
+    """A full disk printed only "[Errno 28] ... writing X", not the checkpoint to resume from or that a rerun
+    finishes the study, which the Ctrl-C line of the same command says."""
+    import errno
+
+    from moirs_gym.errors import EXIT_INPUT, run_main
+
+    def full() -> int:
+        raise OSError(errno.ENOSPC, "No space left on device", "out/results.csv")
+
+    line = "train.py: interrupted; resume from the last checkpoint (512 steps): --resume out/ckpt.zip"
+    assert run_main("train.py", full, interrupted_line=lambda: line) == EXIT_INPUT
+    assert capsys.readouterr().err.splitlines() == [
+        "train.py: error: [Errno 28] No space left on device: 'out/results.csv'",
+        "train.py: stopped (the disk is full: free some space first); resume from the last checkpoint (512 steps): "
+        "--resume out/ckpt.zip",
+    ]
+    assert run_main("moirs-gym", full) == EXIT_INPUT  # no way to go on to tell (design: --out is as it was)
+    assert len(capsys.readouterr().err.splitlines()) == 1
+
+    def denied() -> int:
+        raise PermissionError(errno.EACCES, "Permission denied", "out")
+
+    assert run_main("train.py", denied, interrupted_line=lambda: line) == EXIT_INPUT
+    assert len(capsys.readouterr().err.splitlines()) == 1  # another error: resuming would not help
