@@ -201,7 +201,7 @@ def _refuse_options(args: argparse.Namespace, mode: str, names: Sequence[str]) -
 def _task_refs(paths: Sequence[Path]) -> list[tuple[str, ...]]:
     """``--tasks``' task references: ("file", path) for files, folders of them and case names, ("dist",
     family, split, index) for a distribution task named as ``moirs-gym design --task`` takes it."""
-    from moirs_gym.distributions import DISTRIBUTIONS, SPLIT_SIZES, TASK_NAME
+    from moirs_gym.distributions import DistributionError, named_task
 
     refs: list[tuple[str, ...]] = []
     for p in map(shipped, paths):  # envs, envs/case_I_A.yaml: the installed ones, from any folder
@@ -216,20 +216,17 @@ def _task_refs(paths: Sequence[Path]) -> list[tuple[str, ...]]:
             refs.append(("file", str(p)))
         elif str(p) in CASE_TASKS:  # a case study by name, as --task takes it elsewhere
             refs.append(("file", str(ENVS_DIR / CASE_TASKS[str(p)])))
-        elif m := TASK_NAME.fullmatch(str(p)):
-            family, split, index = m[1], m[2], int(m[3])
-            if family not in DISTRIBUTIONS:
-                raise UsageError(
-                    f"--tasks {named}: no task family {family!r} (expected one of {', '.join(DISTRIBUTIONS)})"
-                )
-            if index >= SPLIT_SIZES[split]:
-                raise UsageError(f"--tasks {named}: the {split} split has tasks 0..{SPLIT_SIZES[split] - 1}")
-            refs.append(("dist", family, split, str(index)))
         else:
-            raise UsageError(
-                f"--tasks {named}: no such file or folder (nor a case study: {', '.join(CASE_TASKS)}, nor a "
-                "distribution task: random-dense/test/0)"
-            )
+            try:
+                ref = named_task(p)
+            except DistributionError as e:  # a family or an index that is not there
+                raise UsageError(f"--tasks {named}: {e}") from None
+            if ref is None:
+                raise UsageError(
+                    f"--tasks {named}: no such file or folder (nor a case study: {', '.join(CASE_TASKS)}, nor a "
+                    "distribution task: random-dense/test/0)"
+                )
+            refs.append(("dist", *map(str, ref)))
     return refs
 
 

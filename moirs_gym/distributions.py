@@ -422,21 +422,30 @@ def served_task(name: str, split: str, index: int) -> Task:
 TASK_NAME = re.compile(r"([A-Za-z0-9_-]+)/(train|test)/([0-9]{1,19})")
 
 
+def named_task(name: str | Path) -> tuple[str, str, int] | None:
+    """(family, split, index) of a distribution task named ``family/split/index``; None for another name or
+    a file of that name. A name of no family or past its split is a DistributionError (not "no such file")."""
+    m = TASK_NAME.fullmatch(str(name))
+    if m is None or os.path.exists(name):  # os.path's: a name too long for a file is none, not an OSError
+        return None
+    family, split, index = m[1], m[2], int(m[3])
+    if family not in DISTRIBUTIONS:
+        raise DistributionError(
+            f"no task family {shown(family)} (expected one of {', '.join(DISTRIBUTIONS)}), and no such task file"
+        )
+    if index >= SPLIT_SIZES[split]:
+        raise DistributionError(f"index {index} outside the {split} split of {family} (0..{SPLIT_SIZES[split] - 1})")
+    return family, split, index
+
+
 def load_any_task(name: str | Path) -> Task:
     """A task file, a case study (``case-I-A``) or a distribution task by name (``random-dense/test/0``;
     a test task :func:`held_out`): what the CLI's ``--task`` takes."""
-    m = TASK_NAME.fullmatch(str(name))
-    if m is None or os.path.exists(name):  # os.path's: a name too long for a file is none, not an OSError
-        return load_task(name)
-    if m[1] not in DISTRIBUTIONS:  # a mistyped family: not "no such task file"
-        raise DistributionError(
-            f"{shown(str(name))}: no task family {shown(m[1])} (expected one of {', '.join(DISTRIBUTIONS)}), "
-            "and no such task file"
-        )
     try:
-        return served_task(m[1], m[2], int(m[3]))
+        ref = named_task(name)
     except DistributionError as e:
         raise DistributionError(f"{shown(str(name))}: {e}") from None
+    return load_task(name) if ref is None else served_task(*ref)
 
 
 def sample_task(name: str, rng: np.random.Generator, split: str = "train", num_tasks: int | None = None) -> Task:

@@ -590,8 +590,11 @@ def test_tasks_takes_distribution_task_names_as_design_does(tmp_path, capsys):
     assert drawn["reference_objective"] is not None
     capsys.readouterr()
     for bad, text in [
-        ("nope/test/1", "no task family 'nope' (expected one of random-clutter, random-farm, random-dense)"),
-        ("random-dense/test/1000", "the test split has tasks 0..999"),
+        (
+            "nope/test/1",
+            "no task family 'nope' (expected one of random-clutter, random-farm, random-dense), and no such task file",
+        ),
+        ("random-dense/test/1000", "index 1000 outside the test split of random-dense (0..999)"),
     ]:
         assert evaluate.main([*argv, "--tasks", bad, "--out", str(tmp_path / "c")]) == 2
         assert capsys.readouterr().err.strip() == f"evaluate.py: error: --tasks {bad}: {text}"
