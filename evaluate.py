@@ -125,8 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--tasks",
-        nargs="+",
-        type=Path,
+        nargs="+",  # as typed (not Path, which reads ./random-dense/test/3 as the task name without its ./)
         help="task files, folders of them (*.yaml, *.yml, *.json), case names (case-I-A) or distribution tasks "
         "(random-dense/test/0, as design --task takes them; a test task without its generating arm)",
     )
@@ -198,14 +197,15 @@ def _refuse_options(args: argparse.Namespace, mode: str, names: Sequence[str]) -
         raise UsageError(f"{mode} does not take {', '.join(given)}")
 
 
-def _task_refs(paths: Sequence[Path]) -> list[tuple[str, ...]]:
+def _task_refs(texts: Sequence[str]) -> list[tuple[str, ...]]:
     """``--tasks``' task references: ("file", path) for files, folders of them and case names, ("dist",
     family, split, index) for a distribution task named as ``moirs-gym design --task`` takes it."""
     from moirs_gym.distributions import DistributionError, named_task
 
     refs: list[tuple[str, ...]] = []
-    for p in map(shipped, paths):  # envs, envs/case_I_A.yaml: the installed ones, from any folder
-        named = str(p) if len(str(p)) <= limits.MAX_SHOWN else limits.shown(str(p))
+    for text in texts:
+        p = shipped(Path(text))  # envs, envs/case_I_A.yaml: the installed ones, from any folder
+        named = text if len(text) <= limits.MAX_SHOWN else limits.shown(text)  # as typed
         # os.path's tests: a name too long for the file system is no such file, not an OSError
         if os.path.isdir(p):
             found = sorted(f for f in p.iterdir() if f.suffix in (".yaml", ".yml", ".json"))
@@ -218,7 +218,7 @@ def _task_refs(paths: Sequence[Path]) -> list[tuple[str, ...]]:
             refs.append(("file", str(ENVS_DIR / CASE_TASKS[str(p)])))
         else:
             try:
-                ref = named_task(p)
+                ref = named_task(text)
             except DistributionError as e:  # a family or an index that is not there
                 raise UsageError(f"--tasks {named}: {e}") from None
             if ref is None:

@@ -595,6 +595,11 @@ def test_tasks_takes_distribution_task_names_as_design_does(tmp_path, capsys):
             "no task family 'nope' (expected one of random-clutter, random-farm, random-dense), and no such task file",
         ),
         ("random-dense/test/1000", "index 1000 outside the test split of random-dense (0..999)"),
+        (
+            "./random-dense/test/1",
+            "no such file or folder (nor a case study: case-I-A, case-I-B, case-II-A, case-II-B, "
+            "case-III, nor a distribution task: random-dense/test/0)",
+        ),  # a path, as design --task reads it
     ]:
         assert evaluate.main([*argv, "--tasks", bad, "--out", str(tmp_path / "c")]) == 2
         assert capsys.readouterr().err.strip() == f"evaluate.py: error: --tasks {bad}: {text}"
