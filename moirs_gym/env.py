@@ -327,7 +327,8 @@ class DesignEnv(gym.Env):
 
     Args:
         task: ``"random-clutter"`` or ``"random-farm"`` (a task drawn at each reset), a case name
-            (``"case-II-A"``), a task file path or a :class:`Task` (fixed).
+            (``"case-II-A"``), a distribution task by name (``"random-dense/test/0"``, served without its
+            generating arm), a task file path or a :class:`Task` (fixed).
         split: ``"train"`` or ``"test"`` split of a random distribution (fixed tasks ignore it).
         num_tasks: draw only among the first ``num_tasks`` tasks of the split (default: all);
             ``"suite"``: the tasks of the split that the shipped suite holds (:mod:`moirs_gym.suite`).
