@@ -17,8 +17,10 @@ reward PPO learns from and the result come from the same evaluations.
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -522,6 +524,21 @@ class ArchiveEnv(DesignEnv):
         return self._archive_evaluator
 
 
+_TORCH_RNG = threading.RLock()
+
+
+@contextlib.contextmanager
+def _seeded_torch(seed: int) -> Iterator[None]:
+    """torch's global generator seeded with ``seed`` for the policy's draws (SB3's ``predict`` samples from it),
+    then given back as it was: the caller's torch RNG is not reseeded, and designers in other threads wait,
+    so their draws do not interleave (the same seed gives the same designs in a thread as alone)."""
+    import torch
+
+    with _TORCH_RNG, torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        yield
+
+
 def _act(model: Any, obs: dict, mask: np.ndarray, deterministic: bool, temperature: float) -> int:
     """One masked action; a temperature above 1 flattens the policy's distribution (more exploration)."""
     if deterministic or temperature == 1.0:
@@ -810,8 +827,6 @@ def run_generalist(
         spread_out: with a surrogate, no two of the K one gene apart while others rank (:func:`screened_designs`).
     """
     task = run_inputs(task, budget, seed, workers)
-    import torch
-
     from moirs_gym.agents.surrogate import load_surrogate
 
     check_count(samples, "samples", 1, MAX_SAMPLES)
@@ -821,9 +836,11 @@ def run_generalist(
     _check_candidates(candidates)
     policy = _policy_of(model, trust_model)
     screen = load_surrogate(surrogate)
-    torch.manual_seed(seed)
     history: list[dict] = []
-    with Archive(task, min(samples, budget or samples), workers, eval_seed, settings, progress) as archive:
+    with (
+        _seeded_torch(seed),
+        Archive(task, min(samples, budget or samples), workers, eval_seed, settings, progress) as archive,
+    ):
         if screen is None:
             designs = sample_designs(policy, archive, samples, temperature, history)
         else:
@@ -887,16 +904,13 @@ def run_ppo_ga(
     so the policy's evaluations count against the same budget.
     """
     task = run_inputs(task, budget, seed, workers)
-    import torch
-
     from moirs_gym.agents.ga import GA
     from moirs_gym.agents.surrogate import load_surrogate
 
     _check_candidates(candidates)
     policy = _policy_of(model, trust_model)
     screen = load_surrogate(surrogate)
-    torch.manual_seed(seed)
-    with Archive(task, budget, workers, eval_seed, settings, progress) as archive:
+    with _seeded_torch(seed), Archive(task, budget, workers, eval_seed, settings, progress) as archive:
         history: list[dict] = []
         if screen is None:
             designs = sample_designs(policy, archive, min(samples, budget), temperature, history)

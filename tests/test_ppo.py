@@ -593,3 +593,34 @@ def test_train_s_progress_bar_ends_where_its_whole_rollouts_do(tmp_path, capsys)
     assert yaml.safe_load((out / "config.yaml").read_text())["timesteps"] == 64
     bars = [line for line in capsys.readouterr().err.replace("\r", "\n").splitlines() if "step" in line]
     assert bars and "64/64" in bars[-1] and not any("/40 " in b for b in bars), bars[-1:]
+
+
+def test_generalist_leaves_torch_rng_alone_and_threads_draw_as_alone():
+    import threading
+
+    import torch
+
+    model = load_model(POLICY)
+    case_ii_a = load_task(ROOT / "envs" / "case_II_A.yaml")
+
+    def sampled(task, seed):
+        result = run_generalist(task, model=model, samples=8, seed=seed)
+        return str(result.design), repr(result.ranked_by_dof)  # every design it evaluated, ranked
+
+    torch.manual_seed(123)
+    expected = torch.rand(4)
+    torch.manual_seed(123)
+    alone = {"a": sampled(CASE_I_A, 0), "b": sampled(case_ii_a, 1)}
+    assert torch.equal(torch.rand(4), expected)  # the caller's generator is not reseeded by seed=0
+    threaded: dict[str, tuple] = {}
+    for _ in range(2):
+        threaded.clear()
+        runs = [("a", CASE_I_A, 0), ("b", case_ii_a, 1)]
+        threads = [
+            threading.Thread(target=lambda k=k, t=t, s=s: threaded.update({k: sampled(t, s)})) for k, t, s in runs
+        ]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        assert threaded == alone
