@@ -154,6 +154,19 @@ def raise_if_interrupted() -> None:
         raise KeyboardInterrupt
 
 
+def ctrl_c_behind(error: BaseException) -> bool:
+    """Whether ``error`` was set off by a KeyboardInterrupt: numba reports a Ctrl-C that lands while a
+    kernel returns as ``SystemError: CPUDispatcher(...) returned a result with an exception set``, the
+    KeyboardInterrupt at the end of its chain of causes."""
+    seen: set[int] = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, KeyboardInterrupt):
+            return True
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return False
+
+
 # A script that calls an entry point at its top level runs it again in every worker process it starts:
 # spawn (the pools' start method) imports the script in each worker. There, that call would be a second run.
 WORKER_IMPORTING_MAIN = (

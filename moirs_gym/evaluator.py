@@ -24,6 +24,7 @@ import yaml
 
 from moirs_gym.compiled import candidates
 from moirs_gym.design import Design, DesignError
+from moirs_gym.errors import ctrl_c_behind
 from moirs_gym.ik import Targets, solve
 from moirs_gym.kinematics import Chain, build_chain
 from moirs_gym.limits import MAX_FORCED_WORKERS, SEED_LIMIT, check_count, check_seed, shown
@@ -236,7 +237,12 @@ class Evaluator:
             self.cache_hits += 1
             self._cache.move_to_end(key)
             return hit
-        result = self._evaluate(chain, task, seed)
+        try:
+            result = self._evaluate(chain, task, seed)
+        except SystemError as e:  # a Ctrl-C inside a kernel: a KeyboardInterrupt, as anywhere else
+            if not ctrl_c_behind(e):
+                raise
+            raise KeyboardInterrupt from None
         self._cache[key] = result
         if len(self._cache) > self.cache_size:
             self._cache.popitem(last=False)

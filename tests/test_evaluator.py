@@ -532,3 +532,30 @@ def test_a_repeated_tsl_gets_one_solution():
         e = evaluate(composition, task)
         assert [r.index for r in e.tsls] == [0, 1, 2]
         assert dataclasses.replace(e.tsls[2], index=0) == e.tsls[0], composition
+
+
+def test_ctrl_c_inside_a_kernel_is_a_keyboard_interrupt_and_the_evaluator_goes_on(monkeypatch):
+    # numba turns a Ctrl-C landing as a kernel returns into this SystemError (its cause the KeyboardInterrupt);
+    # a notebook's Ctrl-C (or `except KeyboardInterrupt`) must see a KeyboardInterrupt.
+    import moirs_gym.evaluator as evaluator_module
+
+    def interrupted(*args, **kwargs):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as ctrl_c:
+            raise SystemError(
+                "CPUDispatcher(<function _solve_batch>) returned a result with an exception set"
+            ) from ctrl_c
+
+    def broken(*args, **kwargs):
+        raise SystemError("a real one")
+
+    task = task_from_dict({"name": "ki", "tsls": [{"position": [0.3, 0.0, 0.4]}]})
+    ev = Evaluator()
+    for kernel, raised in ((interrupted, KeyboardInterrupt), (broken, SystemError)):
+        with monkeypatch.context() as m:
+            m.setattr(evaluator_module, "solve", kernel)
+            with pytest.raises(raised):
+                ev.evaluate("H1-H4(-45,S2)-H3(45,S2)", task)
+    after, fresh = (e.evaluate("H1-H4(-45,S2)-H3(45,S2)", task) for e in (ev, Evaluator()))
+    assert dataclasses.replace(after, eval_seconds=0.0) == dataclasses.replace(fresh, eval_seconds=0.0)
