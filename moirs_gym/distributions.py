@@ -10,6 +10,7 @@ their boxes are kept only when clear of that design there, and the evaluator con
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import math
@@ -394,7 +395,15 @@ def task_by_index(name: str, split: str, index: int) -> Task:
     whole = isinstance(index, float | np.floating) and float(index).is_integer()
     if not (is_int(index) or whole):
         raise DistributionError(f"index: expected an integer, got {shown(index)}")
-    return _cached(name, split, int(index))
+    return _own_extra(_cached(name, split, int(index)))
+
+
+def _own_extra(task: Task) -> Task:
+    """The cached task with an ``extra`` of its own: a caller's edit of it (``extra`` is a plain dict) stays in
+    that caller's copy, not in the task every later call, the env and the other designers are served."""
+    mine = copy.copy(task)  # no new checks, and the task's key is kept
+    object.__setattr__(mine, "extra", copy.deepcopy(task.extra))
+    return mine
 
 
 def held_out(task: Task) -> Task:

@@ -130,3 +130,19 @@ def test_a_task_name_that_names_no_task_says_what_is_wrong_with_it():
     # Other scripts' digits are not an index (\d read "١٢" as 12: another name for the same task).
     assert dist.TASK_NAME.fullmatch("random-clutter/test/\u0661\u0662") is None
     assert dist.TASK_NAME.fullmatch("random-clutter/test/12") is not None
+
+
+def test_an_edit_of_a_served_task_s_extra_does_not_reach_the_next_caller():
+    import gymnasium as gym
+
+    first = dist.task_by_index("random-dense", "train", 3)
+    design = first.extra["generator"]["design"]
+    first.extra["generator"]["design"] = "H1"  # extra is a plain dict: a notebook can edit it
+    first.extra["note"] = "mine"
+    again = dist.task_by_index("random-dense", "train", 3)
+    assert again.extra["generator"]["design"] == design and "note" not in again.extra
+    assert again == first and again.key() == first.key()
+    env = gym.make("moirs/Design-v1", num_tasks=None)
+    env.reset(seed=0, options={"task": "random-dense/train/3"})
+    env.unwrapped.task.extra["generator"]["design"] = "H1"
+    assert dist.task_by_index("random-dense", "train", 3).extra["generator"]["design"] == design
