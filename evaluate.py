@@ -55,7 +55,7 @@ import numpy as np
 from moirs_gym import __version__, limits
 from moirs_gym.data import CASE_TASKS, ENVS_DIR, shipped
 from moirs_gym.errors import InputError, one_line, program_name, run_main, typed_command
-from moirs_gym.files import append_lines, write_atomic
+from moirs_gym.files import append_lines, read_journal_lines, write_atomic
 from moirs_gym.outdir import claim_output, out_path
 
 TOOL = "evaluate.py"  # the tool --out manifests record, whichever name ran it
@@ -572,16 +572,15 @@ def _job_key(job: Job) -> str:
     return json.dumps(_job_fields(job))
 
 
-def read_journal(path: Path) -> dict[str, dict[str, Any]]:
-    """Finished runs of an interrupted study (``JOURNAL`` in its --out), by job; a torn last line is dropped."""
+def journal_runs(entries: list[Any]) -> dict[str, dict[str, Any]]:
+    """Finished runs of an interrupted study by job, from the entries of its journal (``JOURNAL`` in its --out,
+    read by :func:`moirs_gym.files.read_journal_lines`, which drops a torn last line)."""
     done: dict[str, dict[str, Any]] = {}
-    if path.is_file():
-        for line in path.read_text().splitlines():
-            try:
-                entry = json.loads(line)
-                done[json.dumps(entry["job"])] = entry["row"]
-            except (ValueError, KeyError, TypeError):
-                continue
+    for entry in entries:
+        try:
+            done[json.dumps(entry["job"])] = entry["row"]
+        except (KeyError, TypeError):
+            continue
     return done
 
 
@@ -990,13 +989,11 @@ def _digests(jobs: list[Job]) -> dict[str, str]:
     return {f: hashlib.sha256(Path(f).expanduser().read_bytes()).hexdigest() for f in sorted(files)}
 
 
-def _check_files_unchanged(journal: Path, digests: dict[str, str]) -> None:
+def _check_files_unchanged(entries: list[Any], digests: dict[str, str], journal: Path) -> None:
     """Refuse to resume a study whose policy, screen or fixed-arm file was replaced since its finished runs (a
-    policy retrained into the same path): its table would mix two policies' runs under one name. Journals of
-    earlier versions, which did not record the files, are resumed as before."""
-    from moirs_gym.files import read_journal_lines
-
-    for entry in read_journal_lines(journal):
+    policy retrained into the same path): its table would mix two policies' runs under one name. ``entries``:
+    the journal's. Journals of earlier versions, which did not record the files, are resumed as before."""
+    for entry in entries:
         recorded = entry.get("files") if isinstance(entry, dict) else None
         for path, digest in (recorded or {}).items() if isinstance(recorded, dict) else ():
             if path in digests and digests[path] != digest:
@@ -1032,12 +1029,13 @@ def run_agents(args: argparse.Namespace) -> int:
         args.out, TOOL, overwrite=args.overwrite, resume=resume, staged=False, owns=(*RESULT_FILES, JOURNAL)
     ) as claim:
         journal = claim.path / JOURNAL
-        done = read_journal(journal)
+        entries = read_journal_lines(journal)  # read once, for the runs and the files they were made with
+        done = journal_runs(entries)
         _check_one_study(done, {_job_key(j) for j in jobs}, journal)
         _check_tasks_unchanged(done, jobs, journal)
         _check_settings_unchanged(done, jobs, journal)
         digests = _digests(jobs)
-        _check_files_unchanged(journal, digests)
+        _check_files_unchanged(entries, digests, journal)
         todo = [j for j in jobs if _job_key(j) not in done]
         if len(todo) < len(jobs):
             reused = len(jobs) - len(todo)
