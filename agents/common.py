@@ -13,13 +13,13 @@ import math
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError, raise_if_interrupted
-from moirs_gym.evaluator import Evaluation, EvaluatorPool, Settings, untallied
+from moirs_gym.evaluator import Evaluation, EvaluatorPool, Settings, open_in_thread, untallied
 from moirs_gym.library import load_library
 from moirs_gym.limits import MAX_BUDGET, MAX_FORCED_WORKERS, check_count, check_seed, shown
 from moirs_gym.task import Task, as_task
@@ -111,19 +111,10 @@ def run_inputs(task: Task | str, budget: int | None = 1, seed: int = 0, workers:
 _SPENDING = threading.local()  # .open: this thread's open ledgers of spending()
 
 
-@contextmanager
-def spending() -> Iterator[dict[str, set[Design]]]:
+def spending() -> AbstractContextManager[dict[str, set[Design]]]:
     """The designs every :class:`Archive` evaluates in this thread while open, by task key: what a run spent,
     however many Archives it opened (runs side by side in threads each see their own)."""
-    ledger: dict[str, set[Design]] = {}
-    if not hasattr(_SPENDING, "open"):
-        _SPENDING.open = []
-    ledgers = _SPENDING.open
-    ledgers.append(ledger)
-    try:
-        yield ledger
-    finally:
-        del ledgers[next(i for i, c in enumerate(ledgers) if c is ledger)]  # by identity, as tally's
+    return open_in_thread(_SPENDING, {})
 
 
 class Archive:

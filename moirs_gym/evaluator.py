@@ -18,6 +18,7 @@ import time
 from collections import Counter, OrderedDict
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
+from typing import TypeVar
 
 import numpy as np
 import yaml
@@ -38,20 +39,27 @@ from moirs_gym.workers import AUTO, auto_workers
 _TALLY = threading.local()  # .open: this thread's tallies, .depth: how many untallied() it is in
 
 
+T = TypeVar("T")
+
+
 @contextlib.contextmanager
-def tally() -> Iterator[Counter]:
+def open_in_thread(registry: threading.local, item: T) -> Iterator[T]:
+    """``item`` in this thread's ``registry.open`` list while the block runs (a tally, a ledger of spending)."""
+    if not hasattr(registry, "open"):
+        registry.open = []
+    items = registry.open
+    items.append(item)
+    try:
+        yield item
+    finally:
+        # by identity: list.remove compares by value, and an equal item (two empty ones, nested) is another
+        del items[next(i for i, c in enumerate(items) if c is item)]
+
+
+def tally() -> contextlib.AbstractContextManager[Counter]:
     """Count, while open, the evaluations this thread asks of this process's evaluators (cache hits too), by
     task key; not those :func:`untallied` (an Archive's, which its budget counts)."""
-    counts: Counter = Counter()
-    if not hasattr(_TALLY, "open"):
-        _TALLY.open = []
-    tallies = _TALLY.open
-    tallies.append(counts)
-    try:
-        yield counts
-    finally:
-        # by identity: list.remove compares by value, and an equal tally (two empty ones, nested) is another
-        del tallies[next(i for i, c in enumerate(tallies) if c is counts)]
+    return open_in_thread(_TALLY, Counter())
 
 
 @contextlib.contextmanager
