@@ -219,7 +219,7 @@ def _task_refs(texts: Sequence[str]) -> list[tuple[str, ...]]:
         else:
             try:
                 ref = named_task(text)
-            except DistributionError as e:  # a family or an index that is not there
+            except DistributionError as e:  # a family that is not there (an index: its loading below)
                 raise UsageError(f"--tasks {named}: {e}") from None
             if ref is None:
                 raise UsageError(

@@ -433,7 +433,8 @@ TASK_NAME = re.compile(r"([A-Za-z0-9_-]+)/(train|test)/([0-9]{1,19})")
 
 def named_task(name: str | Path) -> tuple[str, str, int] | None:
     """(family, split, index) of a distribution task named ``family/split/index``; None for another name or
-    a file of that name. A name of no family or past its split is a DistributionError (not "no such file")."""
+    a file of that name. A name of no family is a DistributionError (not "no such file"); an index past its
+    split is the task's to refuse (:func:`task_by_index`)."""
     m = TASK_NAME.fullmatch(str(name))
     if m is None or os.path.exists(name):  # os.path's: a name too long for a file is none, not an OSError
         return None
@@ -442,8 +443,6 @@ def named_task(name: str | Path) -> tuple[str, str, int] | None:
         raise DistributionError(
             f"no task family {shown(family)} (expected one of {', '.join(DISTRIBUTIONS)}), and no such task file"
         )
-    if index >= SPLIT_SIZES[split]:
-        raise DistributionError(f"index {index} outside the {split} split of {family} (0..{SPLIT_SIZES[split] - 1})")
     return family, split, index
 
 
@@ -452,9 +451,9 @@ def load_any_task(name: str | Path) -> Task:
     a test task :func:`held_out`): what the CLI's ``--task`` takes."""
     try:
         ref = named_task(name)
+        return load_task(name) if ref is None else served_task(*ref)
     except DistributionError as e:
         raise DistributionError(f"{shown(str(name))}: {e}") from None
-    return load_task(name) if ref is None else served_task(*ref)
 
 
 def sample_task(name: str, rng: np.random.Generator, split: str = "train", num_tasks: int | None = None) -> Task:
