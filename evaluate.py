@@ -23,7 +23,8 @@ evaluations used), all atomically.
 Each finished run is appended to ``OUT/runs.partial.jsonl`` (removed when the files are written):
 rerunning the same command after a crash or Ctrl-C runs only the missing runs (another command into
 that folder is refused while the journal holds runs it does not ask for, and so is a rerun whose
-``--model``, ``--surrogate`` or ``--fixed`` file changed since the journalled runs).
+``--model``, ``--surrogate`` or ``--fixed`` file, task file or moirs-gym code changed since the
+journalled runs).
 ``--combine DIR ... --out DIR`` merges the runs of earlier output folders into one set of files (a
 study run in pieces: one table and one plot).
 
@@ -55,7 +56,7 @@ import numpy as np
 from moirs_gym import __version__, limits
 from moirs_gym.data import CASE_TASKS, ENVS_DIR, shipped
 from moirs_gym.errors import InputError, one_line, program_name, run_main, typed_command
-from moirs_gym.files import append_lines, read_journal_lines, write_atomic
+from moirs_gym.files import append_lines, code_digest, read_journal_lines, write_atomic
 from moirs_gym.outdir import claim_output, out_path
 
 TOOL = "evaluate.py"  # the tool --out manifests record, whichever name ran it
@@ -1003,6 +1004,21 @@ def _check_files_unchanged(entries: list[Any], digests: dict[str, str], journal:
                 )
 
 
+def _check_code_unchanged(entries: list[Any], journal: Path) -> None:
+    """Refuse to resume a study whose finished runs were made by other moirs-gym code (upgraded or edited
+    since): its table would mix two versions' runs. Journals of earlier versions, which did not record
+    the code, are resumed as before."""
+    now = code_digest(__file__)
+    other = [e for e in entries if isinstance(e, dict) and e.get("code", now) != now]
+    if other:
+        n = len(other)
+        raise UsageError(
+            f"--out {journal.parent}: {n} of its finished runs {'was' if n == 1 else 'were'} made by other "
+            f"moirs-gym code (version {other[0].get('moirs_gym')}, code {other[0]['code']}; this is "
+            f"{__version__}, code {now}): give another --out, or pass --overwrite to start again"
+        )
+
+
 def run_agents(args: argparse.Namespace) -> int:
     """Run the study; every finished run is journalled in --out, so a rerun after a crash skips it."""
     from moirs_gym import backends
@@ -1032,6 +1048,7 @@ def run_agents(args: argparse.Namespace) -> int:
         entries = read_journal_lines(journal)  # read once, for the runs and the files they were made with
         done = journal_runs(entries)
         _check_one_study(done, {_job_key(j) for j in jobs}, journal)
+        _check_code_unchanged(entries, journal)
         _check_tasks_unchanged(done, jobs, journal)
         _check_settings_unchanged(done, jobs, journal)
         digests = _digests(jobs)
@@ -1040,11 +1057,13 @@ def run_agents(args: argparse.Namespace) -> int:
         if len(todo) < len(jobs):
             reused = len(jobs) - len(todo)
             print(f"{PROG}: reusing {reused} finished run{'s' * (reused != 1)} from {journal}", file=sys.stderr)
+        code = {"moirs_gym": __version__, "code": code_digest(__file__)}
         with append_lines(journal) as write:
 
             def record(job: Job, row: dict[str, Any]) -> None:
                 files = {f: digests[f] for f in _job_files(job)}
-                write(json.dumps({"job": _job_fields(job), "row": row, **({"files": files} if files else {})}))
+                entry = {"job": _job_fields(job), "row": row, **({"files": files} if files else {}), **code}
+                write(json.dumps(entry))
                 done[_job_key(job)] = row
 
             run_jobs(todo, args.jobs, on_row=record, backend=backend)

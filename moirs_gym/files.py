@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import csv
 import fcntl
+import functools
+import hashlib
+import importlib.util
 import json
 import math
 import os
@@ -111,6 +114,25 @@ def read_csv_rows(path: str | Path) -> list[dict[str, str]]:
         rows = [r for r in reader if None not in r and None not in r.values()]
     # A row torn just after its last comma has every column, the last one empty (float('') in its readers).
     return [r for r in rows if r[reader.fieldnames[-1]] != ""] if rows else rows
+
+
+@functools.cache
+def code_digest(*scripts: str) -> str:
+    """A short sha256 of the code that makes results: moirs-gym's modules, its designers and their configs,
+    the module library, and ``scripts`` (paths of the running tools). The version string does not change
+    between commits, so a journal that keeps runs for a rerun records this instead."""
+    digest = hashlib.sha256()
+    files = sorted(Path(__file__).parent.glob("*.py"))
+    for package, patterns in (
+        ("moirs_gym.agents", ("*.py", "configs/*.yaml")),
+        ("moirs_gym.assets", ("library.yaml",)),
+    ):
+        spec = importlib.util.find_spec(package)
+        folder = Path(next(iter(spec.submodule_search_locations)))  # type: ignore[union-attr]
+        files += sorted(f for pattern in patterns for f in folder.glob(pattern))
+    for path in (*files, *map(Path, scripts)):
+        digest.update(f"{path.name}\0{len(data := path.read_bytes())}\0".encode() + data)
+    return digest.hexdigest()[:16]
 
 
 def _finite(obj: Any) -> Any:

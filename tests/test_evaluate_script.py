@@ -419,6 +419,18 @@ def test_a_rerun_refuses_runs_made_on_a_task_file_edited_since(tmp_path, capsys)
     assert evaluate.main(argv) == 0  # the same cell again: resumed
 
 
+def _interrupted_once_journalled(argv: list[str], out: Path, monkeypatch) -> str:
+    """Run the study with a Ctrl-C once all its runs are journalled, before its files: the journal's text."""
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as m:
+        m.setattr(evaluate, "write_results", interrupted)
+        assert evaluate.main(argv) == 130
+    return (out / evaluate.JOURNAL).read_text()
+
+
 def test_a_rerun_refuses_runs_made_with_a_policy_file_replaced_since(tmp_path, capsys, monkeypatch):
     """An interrupted study's --model (here its --fixed arms, read the same way) was replaced at the same path
     before the rerun (a policy retrained into it): the rerun mixed both files' runs in one row, named as one."""
@@ -430,14 +442,7 @@ def test_a_rerun_refuses_runs_made_with_a_policy_file_replaced_since(tmp_path, c
     out = tmp_path / "study"
     argv = ["--agents", "fixed-arm", "--fixed", str(fixed), "--distribution", "random-dense", "--n-tasks", "2"]
     argv += ["--out", str(out)]
-
-    def interrupted(*args, **kwargs):
-        raise KeyboardInterrupt
-
-    with monkeypatch.context() as m:  # interrupted once its runs are journalled
-        m.setattr(evaluate, "write_results", interrupted)
-        assert evaluate.main(argv) == 130
-    journal = (out / evaluate.JOURNAL).read_text()
+    journal = _interrupted_once_journalled(argv, out, monkeypatch)
     fixed.write_text(json.dumps({"fixed_arm": {"design": arms[1]}}))
     assert evaluate.main(argv) == 2
     err = capsys.readouterr().err
@@ -916,3 +921,25 @@ def test_a_task_index_of_thousands_of_digits_is_one_error_line(tmp_path, capsys)
     assert cli_main(design) == 2
     err = capsys.readouterr().err
     assert "moirs-gym: error: " in err and "Traceback" not in err, err
+
+
+def test_a_rerun_refuses_runs_made_by_other_moirs_gym_code(tmp_path, capsys, monkeypatch):
+    """An interrupted study resumed after an upgrade (or an edit of the code): its table would mix two
+    versions' runs, and the version string does not change between commits, so the journal records the code."""
+    out = tmp_path / "study"
+    argv = ["--agents", "random", "--tasks", CASES[0], "--budget", "2", "--seeds", "0,1", "--out", str(out)]
+    journal = _interrupted_once_journalled(argv, out, monkeypatch)
+    entries = [json.loads(line) for line in journal.splitlines()]
+    assert {e["code"] for e in entries} == {evaluate.code_digest(evaluate.__file__)}, entries
+    older = [{**e, "code": "0123456789abcdef"} for e in entries[:1]] + entries[1:]
+    (out / evaluate.JOURNAL).write_text("".join(json.dumps(e) + "\n" for e in older))
+    assert evaluate.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "1 of its finished runs was made by other moirs-gym code" in err and "0123456789abcdef" in err, err
+    assert evaluate.code_digest(evaluate.__file__) in err, err
+    (out / evaluate.JOURNAL).write_text(
+        "".join(json.dumps({k: v for k, v in e.items() if k != "code"}) + "\n" for e in entries)
+    )
+    assert evaluate.main(argv) == 0  # a journal of a version before the digest: resumed as before
+    (out / evaluate.JOURNAL).write_text("".join(json.dumps(e) + "\n" for e in older))
+    assert evaluate.main([*argv, "--overwrite"]) == 0  # the way out the message names
