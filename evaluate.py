@@ -762,7 +762,8 @@ def write_results(
     command = typed_command(TOOL, ENTRY_POINT, getattr(args, "argv", None))
     write_atomic(out / "results.csv", _csv_text(rows, RUN_COLUMNS))
     record = {"command": command, "seconds": round(seconds, 1), "summary": rounded(summary), "runs": rows}
-    record["moirs_gym"] = __version__  # the version that wrote the study
+    record["moirs_gym"] = __version__  # the version that wrote the study, and its code (one version, many commits)
+    record["code"] = code_digest(__file__)
     if sources is not None:
         record["combined"] = sources
     write_atomic(out / "results.json", json.dumps(record, indent=1) + "\n")

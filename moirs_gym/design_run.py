@@ -53,7 +53,7 @@ from moirs_gym.agents.common import (
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError
 from moirs_gym.evaluator import tally
-from moirs_gym.files import json_text, write_atomic
+from moirs_gym.files import code_digest, json_text, write_atomic
 from moirs_gym.limits import shown
 from moirs_gym.outdir import OutputClaim
 from moirs_gym.task import Task, as_task
@@ -416,6 +416,7 @@ def design_json(result: DesignResult, workers: int | str, command: str | None = 
             "params": params,
             "feasible": result.feasible,
             "moirs_gym": __version__,
+            "code": code_digest(),
             **({} if command is None else {"command": command}),
         },
     }

@@ -290,8 +290,9 @@ def run_markdown(run: dict) -> str:
     ]
     if run.get("prefer"):
         items.append(f"returned by `--prefer {run['prefer']}` among the verified designs")
+    code = f" (code {run['code']})" if "code" in run else ""  # a design.json of a version before the digest
     items.append(
-        f"moirs-gym {run['moirs_gym']}; the objective is the sum over joints of each joint's rms static torque "
+        f"moirs-gym {run['moirs_gym']}{code}; the objective is the sum over joints of each joint's rms static torque "
         "over the TSLs [Nm]; every setting is in `design.json` (`run`)"
     )
     return "\n## How this design was made\n\n" + "".join(f"- {item}\n" for item in items)

@@ -18,6 +18,7 @@ from PIL import Image
 from moirs_gym.cli import main
 from moirs_gym.design_run import EXIT_NO_DESIGN, EXIT_NOT_VERIFIED, EXIT_VERIFIED, PARETO_COLUMNS, choose
 from moirs_gym.errors import InputError
+from moirs_gym.files import code_digest
 from moirs_gym.task import blocked_base, load_task
 
 ENVS = Path(__file__).resolve().parents[1] / "envs"
@@ -73,7 +74,7 @@ def _assert_complete(out: Path, agent: str, budget: int) -> dict:
         made = f"- designer `{agent}`, seed {run['seed']} (`--seed`), budget {budget} evaluations"
         made += f" ({run['evaluations']} used"
         assert "## How this design was made" in report and made in report, report
-        assert f"moirs-gym {run['moirs_gym']}" in report
+        assert f"moirs-gym {run['moirs_gym']} (code {code_digest()})" in report and run["code"] == code_digest()
     return design
 
 

@@ -943,3 +943,4 @@ def test_a_rerun_refuses_runs_made_by_other_moirs_gym_code(tmp_path, capsys, mon
     assert evaluate.main(argv) == 0  # a journal of a version before the digest: resumed as before
     (out / evaluate.JOURNAL).write_text("".join(json.dumps(e) + "\n" for e in older))
     assert evaluate.main([*argv, "--overwrite"]) == 0  # the way out the message names
+    assert json.loads((out / "results.json").read_text())["code"] == evaluate.code_digest(evaluate.__file__)

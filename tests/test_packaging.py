@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from moirs_gym import data
+from moirs_gym.files import code_digest
 
 ROOT = Path(__file__).resolve().parents[1]
 # Not copied to build from: run outputs, caches and build leftovers (the build must not write into the checkout).
@@ -169,6 +170,7 @@ def test_the_installed_wheel_designs_and_makes_every_env_from_another_directory(
     design = json.loads((elsewhere / "ga" / "design.json").read_text())
     assert design["task"] == "case-I-A" and design["run"]["agent"] == "ga"
     assert design["run"]["moirs_gym"] == found["version"]
+    assert design["run"]["code"] == code_digest()  # the same files installed: the same digest as the checkout's
     assert sorted(p.name for p in (elsewhere / "ga" / "robot" / "meshes").iterdir())  # the library's meshes
 
     run(bin_ / "moirs-gym", "design", "--task", "case-II-A", "--agent", "ppo", "--model", found["policy"],
