@@ -528,15 +528,23 @@ _TORCH_RNG = threading.RLock()
 
 
 @contextlib.contextmanager
-def _seeded_torch(seed: int) -> Iterator[None]:
+def _seeded_rngs(seed: int) -> Iterator[None]:
     """torch's global generator seeded with ``seed`` for the policy's draws (SB3's ``predict`` samples from it),
-    then given back as it was: the caller's torch RNG is not reseeded, and designers in other threads wait,
-    so their draws do not interleave (the same seed gives the same designs in a thread as alone)."""
+    then given back as it was, with Python's and numpy's global ones (SB3's ``set_random_seed`` reseeds all
+    three): the caller's are not reseeded, and designers in other threads wait, so their draws do not
+    interleave (the same seed gives the same designs in a thread as alone)."""
+    import random
+
     import torch
 
     with _TORCH_RNG, torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        yield
+        python, numpy = random.getstate(), np.random.get_state()
+        try:
+            torch.manual_seed(seed)
+            yield
+        finally:
+            random.setstate(python)
+            np.random.set_state(numpy)
 
 
 def _act(model: Any, obs: dict, mask: np.ndarray, deterministic: bool, temperature: float) -> int:
@@ -838,7 +846,7 @@ def run_generalist(
     screen = load_surrogate(surrogate)
     history: list[dict] = []
     with (
-        _seeded_torch(seed),
+        _seeded_rngs(seed),
         Archive(task, min(samples, budget or samples), workers, eval_seed, settings, progress) as archive,
     ):
         if screen is None:
@@ -910,7 +918,7 @@ def run_ppo_ga(
     _check_candidates(candidates)
     policy = _policy_of(model, trust_model)
     screen = load_surrogate(surrogate)
-    with _seeded_torch(seed), Archive(task, budget, workers, eval_seed, settings, progress) as archive:
+    with _seeded_rngs(seed), Archive(task, budget, workers, eval_seed, settings, progress) as archive:
         history: list[dict] = []
         if screen is None:
             designs = sample_designs(policy, archive, min(samples, budget), temperature, history)
@@ -1009,7 +1017,7 @@ def run_search(
     objective_weight = float(search.pop("objective_weight", 0.0))
     history: list[dict] = []
 
-    with Archive(task, budget, workers, eval_seed, settings, progress) as archive:
+    with _seeded_rngs(seed), Archive(task, budget, workers, eval_seed, settings, progress) as archive:
         env = ArchiveEnv(archive, objective_weight)
         if model is not None:
             policy = load_model(model, env=env, trust_model=trust_model, **search)

@@ -624,3 +624,40 @@ def test_generalist_leaves_torch_rng_alone_and_threads_draw_as_alone():
         for thread in threads:
             thread.join()
         assert threaded == alone
+
+
+def test_search_leaves_the_global_rngs_alone_and_runs_in_a_thread_as_alone():
+    """SB3 reseeds Python's, numpy's and torch's global generators for a search: the caller's draws changed,
+    and a search in a thread beside a generalist drew from the generalist's torch generator."""
+    import random
+    import threading
+
+    import torch
+
+    model = load_model(POLICY)
+
+    def searched():
+        result = run_search(CASE_I_A, budget=4, seed=3)
+        return [row["best_composition"] for row in result.history], str(result.design)
+
+    def sampled():
+        return repr(run_generalist(CASE_I_A, model=model, samples=8, seed=1).ranked_by_dof)
+
+    def draws():
+        return random.random(), float(np.random.random()), float(torch.rand(1))
+
+    random.seed(5), np.random.seed(5), torch.manual_seed(5)
+    expected = draws()
+    random.seed(5), np.random.seed(5), torch.manual_seed(5)
+    alone = searched(), sampled()
+    assert draws() == expected  # the caller's generators are where they were
+    threaded: dict[str, object] = {}
+    threads = [
+        threading.Thread(target=lambda: threaded.update(search=searched())),
+        threading.Thread(target=lambda: threaded.update(generalist=sampled())),
+    ]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert (threaded["search"], threaded["generalist"]) == alone
