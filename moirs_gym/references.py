@@ -17,8 +17,10 @@ from __future__ import annotations
 import functools
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 
 from moirs_gym.data import CASE_TASKS, REFERENCE_FILE
 from moirs_gym.suite import SUITE_VERSION, SuiteError
@@ -53,8 +55,9 @@ def score(feasible: bool, objective: float | None, reference: float | None) -> f
 
 
 @functools.lru_cache(maxsize=4)
-def load_references(path: str | Path = REFERENCE_FILE) -> dict[str, Reference]:
-    """The references by task key; a file of another suite version or a corrupt one is a :class:`SuiteError`."""
+def load_references(path: str | Path = REFERENCE_FILE) -> Mapping[str, Reference]:
+    """The references by task key, read-only (cached per process: an edit would change every later score); a
+    file of another suite version or a corrupt one is a :class:`SuiteError`."""
     path = Path(path)
     if not path.is_file():
         raise SuiteError(f"{path}: no such reference file (recompute it with scripts/make_references.py)")
@@ -66,7 +69,7 @@ def load_references(path: str | Path = REFERENCE_FILE) -> dict[str, Reference]:
         raise SuiteError(f"{path}: not a readable reference file ({' '.join(str(e).split())[:120]})") from None
     if version != SUITE_VERSION:
         raise SuiteError(f"{path}: references for suite {version!r}, this moirs-gym's suite is {SUITE_VERSION!r}")
-    return refs
+    return MappingProxyType(refs)
 
 
 def task_by_name(name: str) -> Task:

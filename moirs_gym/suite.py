@@ -28,8 +28,10 @@ import functools
 import io
 import json
 import zipfile
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
@@ -116,7 +118,7 @@ class Suite:
 
     path: Path
     version: str
-    arrays: dict[str, np.ndarray]
+    arrays: Mapping[str, np.ndarray]
 
     def size(self, family: str, split: str) -> int:
         a = self.arrays.get(f"{family}/{split}/n_tsls")
@@ -168,7 +170,8 @@ class Suite:
 
 @functools.lru_cache(maxsize=4)
 def load_suite(path: str | Path = SUITE_FILE) -> Suite:
-    """Load a suite file (cached per process); a missing, corrupt or other-version file is a :class:`SuiteError`."""
+    """Load a suite file (cached per process, so its arrays are read-only: an edit would change every later
+    task); a missing, corrupt or other-version file is a :class:`SuiteError`."""
     path = Path(path)
     if not path.is_file():
         raise SuiteError(f"{path}: no such suite file (regenerate it with scripts/make_suite.py)")
@@ -180,7 +183,9 @@ def load_suite(path: str | Path = SUITE_FILE) -> Suite:
         raise SuiteError(f"{path}: not a readable suite file ({' '.join(str(e).split())[:120]})") from None
     if meta.get("version") != SUITE_VERSION:
         raise SuiteError(f"{path}: suite version {meta.get('version')!r}, this moirs-gym reads {SUITE_VERSION!r}")
-    return Suite(path, meta["version"], arrays)
+    for array in arrays.values():
+        array.setflags(write=False)
+    return Suite(path, meta["version"], MappingProxyType(arrays))
 
 
 def has_task(family: str, split: str, index: int) -> bool:

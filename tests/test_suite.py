@@ -205,3 +205,16 @@ def test_make_references_runs_resumes_and_improves(tmp_path):
         r for r in json.loads((out / "design_v1.references.json").read_text())["tasks"] if r["task"] == shipped.task
     )
     assert after["objective"] == pytest.approx(min(x for x in (before, shipped.objective) if x is not None))
+
+
+def test_the_cached_suite_and_references_cannot_be_edited_by_a_caller():
+    """Both are cached per process: a caller's edit changed every later task and score in that process."""
+    suite = load_suite()
+    with pytest.raises(TypeError):
+        suite.arrays["random-dense/test/n_tsls"] = np.zeros(200)  # type: ignore[index]
+    with pytest.raises(ValueError, match="read-only"):
+        suite.arrays["random-dense/test/box_size"][0] = 0
+    refs = load_references()
+    with pytest.raises(TypeError):
+        refs["key"] = next(iter(refs.values()))  # type: ignore[index]
+    assert load_suite() is suite and load_references() is refs  # still cached: no copy per call
