@@ -51,6 +51,7 @@ from moirs_gym.agents.ppo import (
     load_config,
     load_model,
     new_model,
+    read_config_file,
     save_model,
     versions,
 )
@@ -179,8 +180,8 @@ def ends_unfinished_run(path: Path, out: Path | None, timesteps: int) -> bool:
     if last is None or last[0].resolve() != path.resolve() or (out / RUN_FILES[0]).exists():
         return False
     try:
-        return int(yaml.safe_load((out / "config.yaml").read_text())["args"]["timesteps"]) == timesteps
-    except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError):
+        return int(read_config_file(out / "config.yaml")["args"]["timesteps"]) == timesteps
+    except (OSError, ValueError, KeyError, TypeError, InputError):
         return False
 
 

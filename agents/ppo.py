@@ -126,19 +126,23 @@ class ConfigLoader(TaskLoader):
     KIND = "a config"
 
 
-def load_config(path: str | Path | None = None) -> dict[str, Any]:
-    """The PPO config (``agents/configs/ppo.yaml`` by default): ``ppo``, ``policy``, ``env``, ``eval``, ... ."""
-    where = path or DEFAULT_CONFIG
+def read_config_file(where: str | Path) -> Any:
+    """The YAML document of a config file (a PPO config, or a run's ``config.yaml``), read as task files are:
+    bounded in size, no aliases or tags; a bad file is an :class:`InputError` naming it. OSError passes."""
     try:
         with open(where, "rb") as f:
             data = f.read(MAX_TASK_BYTES + 1)  # never more than a task file may hold
         if len(data) > MAX_TASK_BYTES:
             raise InputError(f"{where}: larger than a config may be ({MAX_TASK_BYTES} bytes)")
-        config = read_yaml(data.decode("utf-8"), ConfigLoader)
+        return read_yaml(data.decode("utf-8"), ConfigLoader)
     except (yaml.YAMLError, UnicodeDecodeError) as e:
         problem = _yaml_problem(e) if isinstance(e, yaml.YAMLError) else one_line(e)
         raise InputError(f"{where}: not a valid YAML config: {problem}") from None
-    return check_config(config, str(path or DEFAULT_CONFIG))
+
+
+def load_config(path: str | Path | None = None) -> dict[str, Any]:
+    """The PPO config (``agents/configs/ppo.yaml`` by default): ``ppo``, ``policy``, ``env``, ``eval``, ... ."""
+    return check_config(read_config_file(path or DEFAULT_CONFIG), str(path or DEFAULT_CONFIG))
 
 
 def check_config(config: Any, where: str) -> dict[str, Any]:
@@ -470,8 +474,7 @@ def export_policy(src: str | Path, dst: str | Path, *, trust_model: bool = False
         raise InputError(
             f"export_policy {src}: converting a stable-baselines3 zip needs record= (its run's config.yaml)"
         )
-    with open(record) as f:
-        run = yaml.safe_load(f)
+    run = read_config_file(record)
     if not isinstance(run, dict) or not isinstance(run.get("args"), dict) or "env" not in run["args"]:
         raise InputError(f"export_policy record {record}: not a train.py config.yaml (no args.env)")
     config = check_config(run.get("config"), f"{record} config")

@@ -427,3 +427,17 @@ def test_config_settings_are_checked_by_name():
     for config, message in bad:
         with pytest.raises(ValueError, match=message):
             check_config(config, "cfg.yaml")
+
+
+def test_export_policy_reads_its_record_as_configs_are_read(tmp_path):
+    """export_policy's record= (a run's config.yaml) was read with yaml.safe_load: aliases and all, so a few
+    hundred bytes of nested aliases could take gigabytes; now as a config is read, bounded and alias-free."""
+    from sb3_contrib import MaskablePPO
+
+    path = tmp_path / "run.zip"
+    MaskablePPO("MultiInputPolicy", DesignEnv(task=CASE), n_steps=8, batch_size=8, device="cpu").save(path)
+    record = tmp_path / "config.yaml"
+    record.write_text("args: &a {env: moirs/CaseIA-v0, timesteps: 8}\nconfig: {ppo: *a}\n")
+    with pytest.raises(InputError, match=f"{re.escape(str(record))}: not a valid YAML config: line 1: YAML anchors"):
+        export_policy(path, tmp_path / "x.policy.zip", trust_model=True, record=record)
+    assert not (tmp_path / "x.policy.zip").exists()
