@@ -200,6 +200,22 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
+def _read_seconds(path: Path) -> dict:
+    """seconds.json, the search time of each run so far (none yet: empty); a file edited into something else
+    is one error line, not a traceback in the tables."""
+    if not path.is_file():
+        return {}
+    try:
+        meta = json.loads(path.read_text())
+        if all(isinstance(v, dict) and isinstance(v["seconds"], (int, float)) for v in meta.values()):
+            return meta
+    except (ValueError, KeyError, AttributeError, TypeError):
+        pass
+    raise InputError(
+        f"{path}: not a seconds.json of this script (run: {{'seconds': S}}); remove it to go on without the times"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     limits.check_workers(args.workers, "--workers", args.force_workers)
     seeds = list(range(args.seeds))
@@ -209,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
         (out / RUNS).mkdir(exist_ok=True)
         (out / LOGS).mkdir(exist_ok=True)
         meta_path = out / "seconds.json"
-        meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+        meta = _read_seconds(meta_path)
         cases = [c for c in CASES if c.key in args.cases]
         if not args.table_only:
             for case in cases:

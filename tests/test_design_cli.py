@@ -398,6 +398,12 @@ def test_the_case_study_script_tabulates_a_run_of_the_earlier_front_format(tmp_p
     capsys.readouterr()
     assert design_study.main(["--out", str(out), "--table-only", "--cases", "I-A", "--seeds", "1"]) == 0
     assert any(line.startswith("| I-A |") for line in (out / "study.md").read_text().splitlines())
+    for text in ("[1, 2]", '{"I-A-seed0": 3}', "{"):  # seconds.json edited: one error line, not a traceback
+        (out / "seconds.json").write_text(text)
+        assert design_study.main(["--out", str(out), "--table-only", "--cases", "I-A", "--seeds", "1"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.endswith("seconds.json: not a seconds.json of this script (run: {'seconds': S}); remove it to go on "
+                            "without the times"), err  # fmt: skip
 
 
 @pytest.mark.parametrize("script", ["design_study", "ga_results"])
