@@ -104,11 +104,6 @@ class Library:
     tool_mass: float
     rules: Rules
 
-    def module_mass(self, variant: str) -> float:
-        """Mass of one joint module (twist unit + actuator + casing) of a variant."""
-        v = self.variants[variant]
-        return self.twist_unit.mass + v.actuator_mass + v.casing_mass
-
 
 def _tuple(values: list) -> tuple[float, ...]:
     return tuple(float(v) for v in values)
