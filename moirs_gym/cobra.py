@@ -33,13 +33,13 @@ from moirs_gym.kinematics import rpy_matrix
 from moirs_gym.limits import shown
 from moirs_gym.task import (
     MAX_COORDINATE,
-    MAX_TASK_BYTES,
     MAX_TOLERANCE_POSITION,
     MESH,
     Task,
     TaskError,
     _check_keys,
     _number,
+    read_task_bytes,
     task_from_dict,
 )
 
@@ -80,13 +80,7 @@ def read_cobra(path: str | Path) -> Any:
     p = Path(path)
     if not p.is_file():
         raise TaskError("file", f"{'not a regular file' if p.exists() else 'no such CoBRA task file'}: {shown(str(p))}")
-    try:
-        with open(p, "rb") as f:
-            data = f.read(MAX_TASK_BYTES + 1)
-    except OSError as e:
-        raise TaskError("file", f"cannot read {shown(str(p))}: {e.strerror}") from None
-    if len(data) > MAX_TASK_BYTES:
-        raise TaskError("file", f"{shown(str(p))} is larger than the task-file limit of {MAX_TASK_BYTES} bytes")
+    data = read_task_bytes(p)
     try:
         return json.loads(data.decode("utf-8"), object_pairs_hook=_no_duplicates, parse_constant=_no_constant)
     except UnicodeDecodeError as e:

@@ -792,6 +792,18 @@ def as_task(task: Task | str | Path, name: str = "task") -> Task:
     raise TaskError(name, f"expected a Task, a task file or a case name, got {shown(task)}")
 
 
+def read_task_bytes(p: Path) -> bytes:
+    """A task or CoBRA file's bytes; a TaskError if it cannot be read or is over :data:`MAX_TASK_BYTES`."""
+    try:
+        with open(p, "rb") as f:
+            data = f.read(MAX_TASK_BYTES + 1)  # never more than the limit, whatever the file claims
+    except OSError as e:
+        raise TaskError("file", f"cannot read {shown(str(p))}: {e.strerror}") from None
+    if len(data) > MAX_TASK_BYTES:
+        raise TaskError("file", f"{shown(str(p))} is larger than the task-file limit of {MAX_TASK_BYTES} bytes")
+    return data
+
+
 def load_task(path: str | Path) -> Task:
     """Load and validate a task file (YAML or JSON, UTF-8, at most :data:`MAX_TASK_BYTES`) or a case study by name.
 
@@ -810,13 +822,7 @@ def load_task(path: str | Path) -> Task:
         else:  # a mistyped name
             names = f" (nor a case study: {', '.join(CASE_TASKS)})"
         raise TaskError("file", f"{what}: {shown(str(p))}{names}")
-    try:
-        with open(p, "rb") as f:
-            data = f.read(MAX_TASK_BYTES + 1)  # never more than the limit, whatever the file claims
-    except OSError as e:
-        raise TaskError("file", f"cannot read {shown(str(p))}: {e.strerror}") from None
-    if len(data) > MAX_TASK_BYTES:
-        raise TaskError("file", f"{shown(str(p))} is larger than the task-file limit of {MAX_TASK_BYTES} bytes")
+    data = read_task_bytes(p)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as e:
