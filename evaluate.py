@@ -375,7 +375,7 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
     if bad:  # (an empty item is comma_items' error)
         raise UsageError(f"--agents {args.agents}: unknown {', '.join(bad)}; expected {', '.join(names)}")
     if args.trust_model and args.model is None:  # before the shipped default stands in for --model
-        raise UsageError("--trust-model lets --model be a stable-baselines3 zip: it needs --model")
+        raise UsageError(limits.trust_model_without("--model"))
     if args.model is None and "ppo-ga" in agents and not {"ppo", "ppo-search"} & set(agents):
         from moirs_gym.data import DENSE_POLICY
 

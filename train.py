@@ -161,7 +161,7 @@ def check_args(args: argparse.Namespace) -> None:
 
         check_source(config["pretrain"], args.env)
     if args.trust_model and args.resume is None:
-        raise UsageError("--trust-model lets --resume be a stable-baselines3 zip: it needs --resume")
+        raise UsageError(limits.trust_model_without("--resume"))
     if args.overwrite and args.resume is not None:  # --overwrite would delete the run, checkpoint and all
         raise UsageError("--overwrite replaces a run and --resume continues it: give one of them")
     if args.resume is not None:

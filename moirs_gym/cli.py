@@ -427,7 +427,7 @@ def _check_applies(args: argparse.Namespace) -> None:
     if args.min_dof_factor is not None and args.prefer != "min-dof":
         raise CLIError(f"--min-dof-factor is for --prefer min-dof, not --prefer {args.prefer}")
     if args.trust_model and args.model is None:
-        raise CLIError("--trust-model lets --model be a stable-baselines3 zip: it needs --model")
+        raise CLIError(limits.trust_model_without("--model"))
     args.verify_top = DEFAULT_VERIFY_TOP if args.verify_top is None else args.verify_top
     args.min_dof_factor = MIN_DOF_FACTOR if args.min_dof_factor is None else args.min_dof_factor
 

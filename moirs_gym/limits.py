@@ -193,6 +193,11 @@ def add_trust_model(parser: argparse.ArgumentParser, flag: str) -> None:
     )
 
 
+def trust_model_without(flag: str) -> str:
+    """The error of ``--trust-model`` given without ``flag``, the file it would let be a stable-baselines3 zip."""
+    return f"--trust-model lets {flag} be a stable-baselines3 zip: it needs {flag}"
+
+
 def argv_text(argv: Sequence[object]) -> list[object]:
     """A list a caller built in Python (``main([...])``) with each path (``os.PathLike``) as its text."""
     return [os.fspath(a) if isinstance(a, os.PathLike) else a for a in argv]
