@@ -35,6 +35,7 @@ from moirs_gym.task import (
     MAX_COORDINATE,
     MAX_TOLERANCE_POSITION,
     MESH,
+    TASK_DEFAULTS,
     Task,
     TaskError,
     _check_keys,
@@ -454,7 +455,7 @@ def cobra_to_task(doc: Any, path: str | Path) -> tuple[Task, list[str]]:
     if angles and "tolerance.angle_deg" in values:
         raise TaskError("header.tags", f"{TAG}tolerance.angle_deg is given, but goals set the angle tolerance")
     name = header.get("taskName") or task_id
-    angle = min(angles) if angles else values.get("tolerance.angle_deg", 3.0)
+    angle = min(angles) if angles else values.get("tolerance.angle_deg", TASK_DEFAULTS["tolerance_angle_deg"])
     kept = {k: v for k, v in header.items() if k not in ("tags", "taskName")} | {"tags": own_tags}
     d = {
         "name": name,

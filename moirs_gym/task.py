@@ -14,7 +14,7 @@ import json
 import math
 import os
 import re
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -283,6 +283,10 @@ class Task:
         return t
 
 
+# A task file's omitted fields take the Task's own defaults, so the two can never disagree.
+TASK_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(Task) if f.default is not MISSING}
+
+
 def _check_keys(d: Any, allowed: set[str], where: str, required: set[str] = frozenset()) -> dict:
     if not isinstance(d, dict):
         raise TaskError(where or "task", f"expected a mapping, got {shown(d)}")
@@ -541,22 +545,40 @@ def task_from_dict(d: Any, base_dir: str | Path | None = None) -> Task:
     extra = d.get("extra", {})
     if not isinstance(extra, dict):
         raise TaskError("extra", f"expected a mapping (`{{}}` for none), got {shown(extra)}")
-    position = _vec3(base["position"], "base.position", MAX_COORDINATE) if "position" in base else (0.0, 0.0, 0.0)
+    position = (
+        _vec3(base["position"], "base.position", MAX_COORDINATE)
+        if "position" in base
+        else TASK_DEFAULTS["base_position"]
+    )
     checked = dict(  # checked here, so that a bad one fails before any mesh is read
         name=name,
         description=description,
         base_position=position,
-        base_rpy_deg=_vec3(base["rpy_deg"], "base.rpy_deg", MAX_ANGLE_DEG) if "rpy_deg" in base else (0.0, 0.0, 0.0),
+        base_rpy_deg=(
+            _vec3(base["rpy_deg"], "base.rpy_deg", MAX_ANGLE_DEG)
+            if "rpy_deg" in base
+            else TASK_DEFAULTS["base_rpy_deg"]
+        ),
         tolerance_position=_number(
-            tol.get("position", 0.005), "tolerance.position", MAX_TOLERANCE_POSITION, positive=True
+            tol.get("position", TASK_DEFAULTS["tolerance_position"]),
+            "tolerance.position",
+            MAX_TOLERANCE_POSITION,
+            positive=True,
         ),
         tolerance_angle_deg=_number(
-            tol.get("angle_deg", 3.0), "tolerance.angle_deg", MAX_TOLERANCE_ANGLE_DEG, positive=True
+            tol.get("angle_deg", TASK_DEFAULTS["tolerance_angle_deg"]),
+            "tolerance.angle_deg",
+            MAX_TOLERANCE_ANGLE_DEG,
+            positive=True,
         ),
-        safety_margin=_number(d.get("safety_margin", 0.01), "safety_margin", MAX_SAFETY_MARGIN, nonnegative=True),
-        payload_kg=_number(d.get("payload_kg", 0.0), "payload_kg", MAX_PAYLOAD_KG, nonnegative=True),
-        floor=_bool(d.get("floor", True), "floor"),
-        conventional_only=_bool(d.get("conventional_only", False), "conventional_only"),
+        safety_margin=_number(
+            d.get("safety_margin", TASK_DEFAULTS["safety_margin"]), "safety_margin", MAX_SAFETY_MARGIN, nonnegative=True
+        ),
+        payload_kg=_number(
+            d.get("payload_kg", TASK_DEFAULTS["payload_kg"]), "payload_kg", MAX_PAYLOAD_KG, nonnegative=True
+        ),
+        floor=_bool(d.get("floor", TASK_DEFAULTS["floor"]), "floor"),
+        conventional_only=_bool(d.get("conventional_only", TASK_DEFAULTS["conventional_only"]), "conventional_only"),
         tsls=tuple(_tsl(t, f"tsls[{i}]") for i, t in enumerate(tsls)),
         extra=extra,
     )
