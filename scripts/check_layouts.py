@@ -30,16 +30,13 @@ from moirs_gym import limits  # noqa: E402
 from moirs_gym.design import Design, random_design  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.kinematics import build_chain, forward, jacobian  # noqa: E402
+from moirs_gym.paper import CASES as PAPER_CASES  # noqa: E402
 from moirs_gym.task import Obstacle, Task, load_task  # noqa: E402
 
-# Which random compositions to draw per case (DoF), and the composition the paper reports.
-CASES: dict[str, dict] = {
-    "case_I_A": {"dof": (3,), "paper": "H1-H4(-45,S2)-H3(45,C2)"},
-    "case_I_B": {"dof": (5, 6), "paper": "H1-H2(15)-L2-L1(-45)-L2(60)"},
-    "case_II_A": {"dof": (3,), "paper": "H1-H2(45)-L3(45,S1)"},
-    "case_II_B": {"dof": (5, 6), "paper": "H1-H1(45)-L2-L1(60)-L2(15)"},
-    "case_III": {"dof": (5, 6), "paper": "H1-H2-H4(S1)-L4(S1)-L1"},
-}
+# Which random compositions to draw per case (DoF), and the composition the paper reports (moirs_gym.paper's).
+_PAPER = {Path(c.file).stem: c.composition for c in PAPER_CASES}
+_DOFS = {"case_I_A": (3,), "case_I_B": (5, 6), "case_II_A": (3,), "case_II_B": (5, 6), "case_III": (5, 6)}
+CASES: dict[str, dict] = {stem: {"dof": dof, "paper": _PAPER[stem]} for stem, dof in _DOFS.items()}
 ROT_WEIGHT = 0.3  # metres per radian of tool-axis error in the IK's error vector
 
 

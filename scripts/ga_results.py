@@ -32,6 +32,7 @@ from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.evaluator import evaluate  # noqa: E402
 from moirs_gym.files import write_atomic  # noqa: E402
 from moirs_gym.outdir import claim_output, out_path  # noqa: E402
+from moirs_gym.paper import CASES as PAPER_CASES  # noqa: E402
 from moirs_gym.task import load_task  # noqa: E402
 
 PROG = "ga_results.py"
@@ -40,14 +41,16 @@ RECORDS, TABLES = "ga_results.json", "ga_results.md"  # in --out
 DOCS = ROOT / "docs" / "results.md"  # written only with --update-docs
 AGENTS = ("ga", "random")
 
-# SPEC §9: the paper's result per case. III's units 4 carry links the paper does not name: S1 here.
-CASES = {
-    "I-A": ("case_I_A.yaml", "H1-H4(-45,S2)-H3(45,C2)", "3 DoF, all H, max torque ≈ 4 Nm on the path"),
-    "I-B": ("case_I_B.yaml", "H1-H2(15)-L2-L1(-45)-L2(60)", "5 DoF, no links, max torque ≈ 3.5 Nm"),
-    "II-A": ("case_II_A.yaml", "H1-H2(45)-L3(45,S1)", "3 DoF, max torque ≈ 0.6 Nm"),
-    "II-B": ("case_II_B.yaml", "H1-H1(45)-L2-L1(60)-L2(15)", "5 DoF, no links, torque sum 4.12"),
-    "III": ("case_III.yaml", "H1-H2-H4(S1)-L4(S1)-L1", "5 DoF conventional, torque sum 6.076, error ≥ 0.05 m"),
+# SPEC §9: the paper's result per case (file and composition: moirs_gym.paper's), as this page sums it up.
+# III's units 4 carry links the paper does not name: S1 there.
+_FIGURES = {
+    "I-A": "3 DoF, all H, max torque ≈ 4 Nm on the path",
+    "I-B": "5 DoF, no links, max torque ≈ 3.5 Nm",
+    "II-A": "3 DoF, max torque ≈ 0.6 Nm",
+    "II-B": "5 DoF, no links, torque sum 4.12",
+    "III": "5 DoF conventional, torque sum 6.076, error ≥ 0.05 m",
 }
+CASES = {c.key: (c.file, c.composition, _FIGURES[c.key]) for c in PAPER_CASES}
 
 
 def _record(case: str, agent: str, seed: int, budget: int, workers: int) -> dict:
