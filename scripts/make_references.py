@@ -35,6 +35,7 @@ sys.path.insert(0, str(ROOT))
 
 from moirs_gym import backends, limits  # noqa: E402
 from moirs_gym.agents.ga import run_record  # noqa: E402
+from moirs_gym.data import CASE_TASKS, REFERENCE_FILE  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.files import append_lines, read_journal_lines, write_atomic  # noqa: E402
 from moirs_gym.outdir import out_path  # noqa: E402
@@ -42,9 +43,9 @@ from moirs_gym.references import task_by_name as task_named  # noqa: E402
 
 PROG = "make_references.py"
 JOURNAL = "references.partial.jsonl"
-OUTPUT = "design_v1.references.json"
+OUTPUT = REFERENCE_FILE.name  # the shipped file's name: a run's output can replace it
 RUNS = "results.json"  # the GA runs as an evaluate.py record, for `evaluate.py --combine`
-CASES = ("case-I-A", "case-I-B", "case-II-A", "case-II-B", "case-III")
+CASES = tuple(CASE_TASKS)
 
 
 def _best(rows: list[dict], names: list[str]) -> list[dict]:
@@ -156,7 +157,6 @@ def main(argv: list[str] | None = None) -> int:
         from tqdm import tqdm
 
         from moirs_gym.outdir import claim_output
-        from moirs_gym.references import REFERENCE_FILE
         from moirs_gym.suite import SUITE_FAMILIES, SUITE_SIZES, SUITE_VERSION, VALIDATION_FAMILY, VALIDATION_FIRST
 
         backend = backends.get(args.backend)
