@@ -167,7 +167,9 @@ def check_workers(workers: int | str, flag: str, force: bool) -> None:
 def add_force_workers(parser: argparse.ArgumentParser, flag: str) -> None:
     """The ``--force-workers`` flag of a tool whose ``flag`` starts worker processes."""
     parser.add_argument(
-        "--force-workers", action="store_true", help=f"allow {flag} above the number of cores (at most 256)"
+        "--force-workers",
+        action="store_true",
+        help=f"allow {flag} above the number of cores (at most {MAX_FORCED_WORKERS})",
     )
 
 
