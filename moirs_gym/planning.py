@@ -174,7 +174,8 @@ def checking_resolution(chain: Chain, margin: float) -> float:
     return min(0.01, step / extent)
 
 
-def _first_failure(e: Evaluation, margin: float) -> tuple[int, str] | None:
+def _first_failure(e: Evaluation) -> tuple[int, str] | None:
+    """The first TSL the evaluation fails at (its index and why), or None when every TSL passes."""
     for t in e.tsls:
         if not t.reached:
             return t.index, f"TSL {t.index + 1} not reached (error {t.position_error * 1000:.1f} mm)"
@@ -776,7 +777,7 @@ def verify(
             trajectory=traj,
         )
 
-    failure = _first_failure(evaluation, task.safety_margin)
+    failure = _first_failure(evaluation)
     if failure is not None:
         return result(False, f"design not feasible: {failure[1]}", [], tsl=failure[0])
     sim = Sim()
