@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from moirs_gym.evaluator import Evaluation
 from moirs_gym.files import write_atomic
 from moirs_gym.kinematics import Chain, forward
 from moirs_gym.planning import PlanResult
@@ -97,7 +98,7 @@ def path_figure(chain: Chain, task: Task, result: PlanResult, path: str | Path, 
     return save_png(render_scene(chain, task, qs, width, height, title=title, path=tool), path)
 
 
-def report_markdown(chain: Chain, task: Task, result: PlanResult, evaluation) -> str:
+def report_markdown(task: Task, result: PlanResult, evaluation: Evaluation) -> str:
     """report.md: what was checked, the outcome per segment and per joint, and the figures."""
     s = result.settings
     lines = [
@@ -207,7 +208,7 @@ def write_verification(
     if result.trajectory is not None:
         files["torques.png"] = torque_figure(result, out / "torques.png")
     files["path.png"] = path_figure(chain, task, result, out / "path.png")
-    text = report_markdown(chain, task, result, evaluation)
+    text = report_markdown(task, result, evaluation)
     text += (front_markdown(front) if front else "") + (tried_markdown(tried) if tried else "")
     text += runs_markdown(runs, design_seed) if runs else ""
     text += run_markdown(run) if run else ""

@@ -133,9 +133,7 @@ def test_a_path_over_the_nominal_torques_says_so_in_every_verdict(plan):
         tsls=tuple(TSL(tuple(map(float, p))) for p in forward(chain, np.array(plan.qs)).tool[:, :3, 3]),
     )
     e = evaluate(chain.design, task)
-    assert "**Result: path found, max |tau|/tau_nom 2.00: OVER the nominal torque" in report_markdown(
-        chain, task, over, e
-    )
+    assert "**Result: path found, max |tau|/tau_nom 2.00: OVER the nominal torque" in report_markdown(task, over, e)
     row = {"dof": 3, "composition": ARM, "objective": 1.0, "verified": True, "reason": "", "cycle_time": 1.0}
     row |= {"path_max_abs_torque": 3.0, "path_max_torque_ratio": 2.0, "path_within_nominal": False}
     row |= {"designs_checked": 1, "pareto": True, "returned": True}
@@ -153,7 +151,7 @@ def test_a_failed_verification_s_report_lists_only_what_was_done():
     assert not result.success and "no path within the planning budget of 50" in result.reason
     from moirs_gym.task import load_task
 
-    text = report_markdown(as_chain(design), load_task("case-I-A"), result, e)
+    text = report_markdown(load_task("case-I-A"), result, e)
     assert "simplifying, timing and the torques along the path: not done" in text
     assert "timed time-optimally" not in text and "PyBullet's inverse dynamics" not in text
     row = next(line for line in text.splitlines() if line.startswith("| 1 | TSL 1"))
@@ -193,5 +191,5 @@ def test_a_one_tsl_path_s_torque_figure_draws_its_sample():
         assert handle.get_marker() == "o"
     finally:
         plt.close(fig)
-    text = report_markdown(as_chain(arm), task, result, evaluate(arm, task))
+    text = report_markdown(task, result, evaluate(arm, task))
     assert "the evaluator's solutions at the 1 TSL (task-space locations" in text
