@@ -21,7 +21,7 @@ from moirs_gym.design import Design
 from moirs_gym.errors import InputError, raise_if_interrupted
 from moirs_gym.evaluator import Evaluation, EvaluatorPool, Settings, open_in_thread, untallied
 from moirs_gym.library import load_library
-from moirs_gym.limits import MAX_BUDGET, MAX_FORCED_WORKERS, check_count, check_seed, shown
+from moirs_gym.limits import MAX_BUDGET, MAX_FORCED_WORKERS, MAX_VERIFY_TOP, check_count, check_seed, shown
 from moirs_gym.task import Task, as_task
 from moirs_gym.workers import AUTO
 
@@ -93,7 +93,7 @@ def gc_paused() -> Iterator[None]:
             gc.enable()
 
 
-RANKED = 50  # feasible designs of each DoF a result keeps, ranked by objective
+RANKED = MAX_VERIFY_TOP  # feasible designs of each DoF a result keeps, ranked by objective (all --verify-top may check)
 
 
 def run_inputs(task: Task | str, budget: int | None = 1, seed: int = 0, workers: int | str = 1) -> Task:
