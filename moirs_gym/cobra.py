@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from moirs_gym import kinematics
 from moirs_gym.files import json_text
 from moirs_gym.kinematics import rpy_matrix
 from moirs_gym.limits import shown
@@ -45,7 +46,7 @@ from moirs_gym.task import (
 )
 
 GOAL_TYPES = ("reach", "at")  # the goals that are TSLs; CoBRA also has returnTo, pause, pick, place, follow, ...
-GRAVITY = (0.0, 0.0, -9.81)  # the only gravity our torques are computed under
+GRAVITY = (0.0, 0.0, -kinematics.GRAVITY)  # the only gravity our torques are computed under
 TAG = "moirs-gym:"
 TAG_FIELDS = ("safety_margin", "payload_kg", "floor", "conventional_only", "tolerance.angle_deg")
 # Constraints our evaluation always enforces (collisions, joint limits, torques at every TSL).
