@@ -27,13 +27,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from moirs_gym import backends, limits  # noqa: E402
+from moirs_gym.data import DENSE_SURROGATE  # noqa: E402
 from moirs_gym.errors import run_main  # noqa: E402
 from moirs_gym.files import append_lines, read_journal_lines  # noqa: E402
 from moirs_gym.outdir import out_path  # noqa: E402
 
 PROG = "make_surrogate.py"
 JOURNAL = "records.partial.jsonl"
-OUTPUT = "dense_v1.surrogate.npz"
+OUTPUT = DENSE_SURROGATE.name  # the shipped screen's name: copied to assets/policies/ it replaces that one
 FAMILY, SPLIT = "random-dense", "train"
 
 
