@@ -20,12 +20,12 @@ import argparse
 import time
 
 from moirs_gym.agents.ga import run_ga
-from moirs_gym.data import DENSE_SURROGATE
+from moirs_gym.data import CASE_TASKS, DENSE_SURROGATE
 from moirs_gym.design_run import DEFAULT_VERIFY_TOP, DESIGN_SCREEN_SHARE, choose, verified_front
 from moirs_gym.planning import DEFAULT_ALTERNATIVES
 from moirs_gym.task import as_task
 
-CASES = ("case-I-A", "case-I-B", "case-II-A", "case-II-B", "case-III")
+CASES = tuple(CASE_TASKS)
 
 
 def _quiet(line: str) -> None:
