@@ -11,6 +11,7 @@ evaluation. The observation encoding, limits and reward formula are documented i
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import astuple, dataclass
 from itertools import chain
 from numbers import Real
 from pathlib import Path
@@ -56,24 +57,29 @@ SUCCESS_BONUS = 2.0
 INVALID_ACTION_PENALTY = -3.0  # below the worst reward a completed design can get (-2)
 
 
-def _library_tables() -> dict[str, Any]:
-    lib = load_library()
-    tau_max_sum = sum(v.max_count * v.torque_nominal for v in lib.variants.values())
-    return {
-        "variants": list(lib.rules.order),
-        "units": list(lib.units),
-        "twists": list(lib.twist_angles_deg),
-        "links": [None, *lib.links],
-        "tau_nominal_max_sum": float(tau_max_sum),
-    }
+@dataclass(frozen=True)
+class _GeneValues:
+    """The values each gene field can take, in the order of its one-hot slot (links: None first, no link)."""
+
+    variants: tuple[str, ...]
+    units: tuple[int, ...]
+    twists: tuple[int, ...]
+    links: tuple[str | None, ...]
 
 
-_LIB = _library_tables()
-DESIGN_FEATURES = len(_LIB["variants"]) + len(_LIB["units"]) + len(_LIB["twists"]) + len(_LIB["links"]) + 1
+_LIBRARY = load_library()
+_GENE_VALUES = _GeneValues(
+    variants=tuple(_LIBRARY.rules.order),
+    units=tuple(_LIBRARY.units),
+    twists=tuple(_LIBRARY.twist_angles_deg),
+    links=(None, *_LIBRARY.links),
+)
+DESIGN_FEATURES = sum(len(values) for values in astuple(_GENE_VALUES)) + 1
 TSL_FEATURES = 3 + len(MODES) + 3 + 3 + 1  # position, mode one-hot, z axis, x axis, valid
 OBSTACLE_FEATURES = len(OBSTACLE_TYPES) + 3 + 3 + 1  # type one-hot, centre, AABB half-extents, valid
 TASK_FEATURES = 4  # conventional_only, payload, safety margin, position tolerance
-TAU_NOMINAL_MAX_SUM = _LIB["tau_nominal_max_sum"]  # Nm: the largest sum of tau_nom a valid design can have
+# Nm: the largest sum of tau_nom a valid design can have
+TAU_NOMINAL_MAX_SUM = float(sum(v.max_count * v.torque_nominal for v in _LIBRARY.variants.values()))
 MIN_OBJECTIVE = 1e-6  # Nm: floor of the objective inside the light_arm log
 
 
@@ -259,10 +265,10 @@ class _GeneTable:
             i = self.known[gene] = len(self._rows)
             row, offset = np.zeros(DESIGN_FEATURES, dtype=np.float32), 0
             for table, value in (
-                (_LIB["variants"], gene.variant),
-                (_LIB["units"], gene.unit),
-                (_LIB["twists"], gene.twist),
-                (_LIB["links"], gene.link),
+                (_GENE_VALUES.variants, gene.variant),
+                (_GENE_VALUES.units, gene.unit),
+                (_GENE_VALUES.twists, gene.twist),
+                (_GENE_VALUES.links, gene.link),
             ):
                 row[offset + table.index(value)] = 1.0
                 offset += len(table)
