@@ -56,11 +56,16 @@ class DistributionError(InputError):
     """An unknown distribution or split, or an index outside its split."""
 
 
+def _check_split(split: str) -> None:
+    """Refuse a split that is not one of :data:`SPLITS` (a DistributionError naming them)."""
+    if split not in SPLITS:
+        raise DistributionError(f"unknown split {split!r}; expected one of {list(SPLITS)}")
+
+
 def _generator(name: str, split: str, index: int) -> np.random.Generator:
     if name not in DISTRIBUTIONS:
         raise DistributionError(f"unknown task distribution {name!r}; expected one of {list(DISTRIBUTIONS)}")
-    if split not in SPLITS:
-        raise DistributionError(f"unknown split {split!r}; expected one of {list(SPLITS)}")
+    _check_split(split)
     size = SPLIT_SIZES[split]
     if not 0 <= int(index) < size:
         raise DistributionError(f"index {index} outside the {split} split of {name} (0..{size - 1})")
@@ -458,8 +463,7 @@ def load_any_task(name: str | Path) -> Task:
 
 def sample_task(name: str, rng: np.random.Generator, split: str = "train", num_tasks: int | None = None) -> Task:
     """A task of the split drawn with ``rng``: a uniform index among the first ``num_tasks`` (default all)."""
-    if split not in SPLITS:
-        raise DistributionError(f"unknown split {split!r}; expected one of {list(SPLITS)}")
+    _check_split(split)
     size = SPLIT_SIZES[split]
     limit = size if num_tasks is None else int(num_tasks)
     if not 1 <= limit <= size:
