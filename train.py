@@ -524,9 +524,9 @@ def make_callbacks(
             super().__init__()
             self.next_at = (model.num_timesteps // eval_every + 1) * eval_every
             self.start = time.perf_counter() - seconds_before
-            # The training reward (its light_arm weight), so eval/mean_reward is what PPO maximises.
-            weight = float((config.get("env") or {}).get("objective_weight", 0.0))
-            self.env = DesignEnv(task=tasks[0], objective_weight=weight)
+            # The training reward (its light_arm weight and other weights), so eval/mean_reward is what PPO maximises.
+            env = config.get("env") or {}
+            self.env = DesignEnv(task=tasks[0], **{k: env[k] for k in ("objective_weight", "reward") if k in env})
             # A resumed run's log may hold its final step already (stopped before its final model was written).
             rows = read_csv_rows(out / "eval.csv") if (out / "eval.csv").exists() else []
             self.due, self.last = False, int(rows[-1]["timesteps"]) if rows else None

@@ -10,7 +10,7 @@ evaluation. The observation encoding, limits and reward formula are documented i
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import astuple, dataclass
 from itertools import chain
 from numbers import Real
@@ -49,12 +49,43 @@ PAYLOAD_SCALE = 5.0  # kg
 MARGIN_SCALE = 0.1  # m
 TOLERANCE_SCALE = 0.05  # m
 
-# Reward (docs/env.md): weights and scales of the terms.
-W_REACH, W_ERROR, W_COLLISION, W_TORQUE, W_OBJECTIVE = 1.0, 0.5, 0.5, 0.5, 0.5
-ERROR_SCALE = 0.25  # m of worst position error for the full error penalty
-PENETRATION_SCALE = 0.05  # m of worst penetration (below the safety margin) for the full collision penalty
-SUCCESS_BONUS = 2.0
-INVALID_ACTION_PENALTY = -3.0  # below the worst reward a completed design can get (-2)
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """The weights and scales of the end-of-episode reward's terms (docs/env.md, "Reward"); a
+    :class:`DesignEnv`'s ``reward`` argument. The defaults are Design-v0's and Design-v1's reward."""
+
+    reach: float = 1.0
+    position_error: float = 0.5
+    collision: float = 0.5
+    torque: float = 0.5
+    objective: float = 0.5
+    success: float = 2.0
+    invalid_action: float = -3.0  # below the worst reward a completed design can get with the defaults (-2)
+    error_scale: float = 0.25  # m of worst position error for the full error penalty
+    penetration_scale: float = 0.05  # m of worst penetration (below the safety margin) for the full collision penalty
+
+    @classmethod
+    def of(cls, value: RewardWeights | Mapping[str, Any] | None) -> RewardWeights:
+        """``value`` as weights: None the defaults, a mapping overrides the fields it names (a config's
+        ``env: {reward: {success: 3.0}}``); an unknown field or a value that is not a finite number (a
+        scale: > 0) is a ValueError naming it."""
+        if value is None or isinstance(value, cls):
+            return value or cls()
+        if not isinstance(value, Mapping):
+            raise ValueError(f"reward must be a mapping of reward weights or RewardWeights, got {value!r}")
+        fields = list(cls.__dataclass_fields__)
+        for key, v in value.items():
+            if key not in fields:
+                raise ValueError(f"reward: {key!r} is not a reward weight; expected one of {', '.join(fields)}")
+            if not (isinstance(v, Real) and not isinstance(v, bool) and np.isfinite(float(v))):
+                raise ValueError(f"reward: {key} must be a finite number, got {v!r}")
+            if key.endswith("_scale") and not float(v) > 0:
+                raise ValueError(f"reward: {key} must be > 0 (metres), got {v!r}")
+        return cls(**{k: float(v) for k, v in value.items()})
+
+
+DEFAULT_REWARD = RewardWeights()
 
 
 @dataclass(frozen=True)
@@ -285,7 +316,9 @@ class _GeneTable:
 _GENE_ROWS = _GeneTable()
 
 
-def reward_terms(evaluation: Evaluation, objective_weight: float = 0.0) -> dict[str, float]:
+def reward_terms(
+    evaluation: Evaluation, objective_weight: float = 0.0, weights: RewardWeights = DEFAULT_REWARD
+) -> dict[str, float]:
     """The weighted terms of the end-of-episode reward (they sum to the reward; docs/env.md).
 
     ``objective_weight`` > 0 adds ``light_arm = objective_weight * ln(TAU_NOMINAL_MAX_SUM / objective)``
@@ -298,13 +331,14 @@ def reward_terms(evaluation: Evaluation, objective_weight: float = 0.0) -> dict[
     light = 0.0
     if objective_weight > 0 and e.feasible and e.objective is not None:
         light = objective_weight * float(np.log(TAU_NOMINAL_MAX_SUM / max(e.objective, MIN_OBJECTIVE)))
+    w = weights
     return {
-        "reach": W_REACH * e.reached / n,
-        "position_error": -W_ERROR * min(e.worst_position_error / ERROR_SCALE, 1.0),
-        "collision": -W_COLLISION * min(e.worst_penetration / PENETRATION_SCALE, 1.0),
-        "torque": -W_TORQUE * min(max(e.max_torque_ratio - 1.0, 0.0), 1.0),
-        "objective": -W_OBJECTIVE * objective,
-        "success": SUCCESS_BONUS if e.feasible else 0.0,
+        "reach": w.reach * e.reached / n,
+        "position_error": -w.position_error * min(e.worst_position_error / w.error_scale, 1.0),
+        "collision": -w.collision * min(e.worst_penetration / w.penetration_scale, 1.0),
+        "torque": -w.torque * min(max(e.max_torque_ratio - 1.0, 0.0), 1.0),
+        "objective": -w.objective * objective,
+        "success": w.success if e.feasible else 0.0,
         "light_arm": light,
     }
 
@@ -327,9 +361,37 @@ def benchmark_score(evaluation: Evaluation | None, task: Task) -> dict[str, floa
 class DesignEnv(gym.Env):
     """Design a MOIRs Mark-2 manipulator for a task, one gene per step.
 
-    The observation is in the robot's base frame: it does not say whether the task has a floor, how
-    high the base stands or how it is tilted relative to gravity (every shipped task has an upright
-    base at the origin on a floor; docs/env.md, "Encoding losses").
+    Description:
+        The agent composes an arm module by module for the episode's work-cell (its task-space
+        locations and obstacles); the finished design is evaluated (multi-start IK, collision with
+        the task's margin, torques) and rewarded once, at the end.
+
+    Action Space:
+        ``Discrete(201)``: one (variant, unit, twist, link) gene per action (``ACTION_GENES``) and
+        ``STOP`` (200). :meth:`action_masks` and ``info["action_mask"]`` mark the actions the assembly
+        rules allow now; any other ends the episode as invalid.
+
+    Observation Space:
+        A ``Dict`` of float32 boxes: ``design`` (the genes so far), ``tsls``, ``obstacles`` (fixed slots,
+        ``MAX_TSLS`` and ``MAX_OBSTACLES``), ``occupancy`` (a voxel grid) and ``task`` (payload, margin,
+        tolerances). It is in the robot's base frame: it does not say whether the task has a floor, how
+        high the base stands or how it is tilted relative to gravity (every shipped task has an upright
+        base at the origin on a floor; docs/env.md, "Encoding losses").
+
+    Rewards:
+        0 on every step but the last; then :func:`reward_terms` of the evaluation, weighted by ``reward``
+        (:class:`RewardWeights`) and ``objective_weight``; an invalid action ``reward.invalid_action``.
+
+    Termination:
+        STOP (allowed from 2 genes), a gene after which the rules allow nothing but STOP (the sixth, or
+        e.g. the third L of H1-L1-L1-L1), or an invalid action; the design is evaluated at the end unless
+        the action was invalid. Registered ids truncate at ``MAX_EPISODE_STEPS`` (7), which an episode
+        never reaches.
+
+    Registered Configurations:
+        ``moirs/Design-v0`` (random-clutter), ``moirs/Design-v1`` (random-dense, the suite's tasks, scored
+        in ``info["score"]``), ``moirs/DesignFarm-v0`` and one fixed case study each
+        (``moirs/CaseIA-v0`` ... ``moirs/CaseIII-v0``): ``moirs_gym.ENV_IDS``.
 
     Args:
         task: ``"random-clutter"`` or ``"random-farm"`` (a task drawn at each reset), a case name
@@ -344,6 +406,8 @@ class DesignEnv(gym.Env):
         render_size: (width, height) of rendered frames.
         objective_weight: weight of the ``light_arm`` reward term, ln(46.8 Nm / objective) for a
             feasible design (0: off, the Design-v0 reward; see :func:`reward_terms`).
+        reward: the other terms' weights and scales, :class:`RewardWeights` or a mapping of the fields
+            to change (``{"success": 3.0}``); None: the defaults.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
@@ -357,6 +421,7 @@ class DesignEnv(gym.Env):
         eval_seed: int = 0,
         render_size: tuple[int, int] = (320, 240),
         objective_weight: float = 0.0,
+        reward: RewardWeights | Mapping[str, Any] | None = None,
     ):
         if split not in SPLITS:
             raise ValueError(f"split must be one of {list(SPLITS)}, got {split!r}")
@@ -401,6 +466,7 @@ class DesignEnv(gym.Env):
         if not (number and 0.0 <= float(objective_weight) < float("inf")):
             raise ValueError(f"objective_weight must be a finite number >= 0, got {objective_weight!r}")
         self.objective_weight = float(objective_weight)
+        self.reward = RewardWeights.of(reward)
         self.action_space = spaces.Discrete(STOP + 1)
         self.observation_space = spaces.Dict(
             {
@@ -458,7 +524,7 @@ class DesignEnv(gym.Env):
         if not 0 <= a < len(mask) or not mask[a]:
             self._done = True
             info = self._info(invalid_action=True, is_success=False, **benchmark_score(None, self.task))
-            return self._obs(), INVALID_ACTION_PENALTY, True, False, info
+            return self._obs(), self.reward.invalid_action, True, False, info
         if a != STOP:
             self.genes = (*self.genes, ACTION_GENES[a])
             # The episode also ends when nothing but STOP is left: at the maximum DoF, or after the
@@ -468,7 +534,7 @@ class DesignEnv(gym.Env):
         self._done = True
         evaluation = self.evaluator.evaluate(Design(self.genes), self.task, self.eval_seed)
         self.evaluation = evaluation
-        terms = reward_terms(evaluation, self.objective_weight)
+        terms = reward_terms(evaluation, self.objective_weight, self.reward)
         info = self._info(
             invalid_action=False,
             is_success=bool(evaluation.feasible),

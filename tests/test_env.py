@@ -22,11 +22,10 @@ from moirs_gym.design import Design, can_stop, check_gene, random_design
 from moirs_gym.distributions import task_by_index
 from moirs_gym.env import (
     ACTION_GENES,
-    INVALID_ACTION_PENALTY,
+    DEFAULT_REWARD,
     MAX_OBSTACLES,
     MAX_TSLS,
     STOP,
-    SUCCESS_BONUS,
     DesignEnv,
     _gene_mask_of,
     encode_design,
@@ -214,7 +213,12 @@ def test_invalid_actions_end_the_episode_with_the_penalty(env_id):
     for bad in (STOP, first_masked_gene, STOP + 5, -1):  # STOP is masked before 2 modules
         obs, info = env.reset(seed=1)
         obs, reward, terminated, truncated, info = env.step(bad)
-        assert (reward, terminated, truncated, info["invalid_action"]) == (INVALID_ACTION_PENALTY, True, False, True)
+        assert (reward, terminated, truncated, info["invalid_action"]) == (
+            DEFAULT_REWARD.invalid_action,
+            True,
+            False,
+            True,
+        )
         assert info["is_success"] is False and "evaluation" not in info
         ref = reference_for(env.unwrapped.task)  # scored 0, as infeasible: a mean over final infos counts it
         assert (info.get("score"), info.get("reference_objective")) == ((0.0, ref.objective) if ref else (None, None))
@@ -349,9 +353,53 @@ def test_generating_design_solves_its_clutter_task_through_the_env():
             break
     if not terminated:
         _, reward, terminated, _, info = env.step(STOP)
-    assert terminated and info["is_success"] and info["reward_terms"]["success"] == SUCCESS_BONUS
+    assert terminated and info["is_success"] and info["reward_terms"]["success"] == DEFAULT_REWARD.success
     assert info["reward_terms"]["reach"] == 1.0 and info["reward_terms"]["collision"] == 0.0
-    assert reward == pytest.approx(sum(info["reward_terms"].values())) and reward > SUCCESS_BONUS
+    assert reward == pytest.approx(sum(info["reward_terms"].values())) and reward > DEFAULT_REWARD.success
+
+
+def _final_step(env, design: Design, bad_action: bool = False):
+    """Play ``design`` gene by gene (or one action its mask refuses) to the end: the last step's reward and info."""
+    _, info = env.reset(seed=0)
+    if bad_action:
+        _, reward, _, _, info = env.step(int(np.flatnonzero(~info["action_mask"])[0]))
+        return reward, info
+    for gene in design.genes:
+        _, reward, terminated, _, info = env.step(ACTION_GENES.index(gene))
+        if terminated:
+            return reward, info
+    _, reward, _, _, info = env.step(STOP)
+    return reward, info
+
+
+def test_the_reward_weights_are_an_argument_of_the_env_reachable_from_gym_make():
+    """The weights were module constants: a researcher could not change the reward without editing the package."""
+    task = task_by_index("random-clutter", "test", 3)
+    design = Design.parse(task.extra["generator"]["design"])
+    weights = {"success": 5.0, "reach": 0.0, "objective": 2.0, "invalid_action": -9.0}
+    default, changed = (gym.make("moirs/Design-v0", task=task, reward=r) for r in (None, weights))
+    (r0, i0), (r1, i1) = _final_step(default, design), _final_step(changed, design)
+    assert i0["is_success"] and i1["is_success"]
+    t0, t1 = i0["reward_terms"], i1["reward_terms"]
+    assert (t1["success"], t1["reach"]) == (5.0, 0.0) and t1["objective"] == pytest.approx(4 * t0["objective"])
+    assert t1["torque"] == t0["torque"] and r1 == pytest.approx(sum(t1.values())) and r1 != pytest.approx(r0)
+    assert _final_step(changed, design, bad_action=True)[0] == -9.0
+    assert changed.unwrapped.reward == DEFAULT_REWARD.__class__(**{**DEFAULT_REWARD.__dict__, **weights})
+
+
+@pytest.mark.parametrize(
+    ("reward", "message"),
+    [
+        ({"succes": 1.0}, "reward: 'succes' is not a reward weight; expected one of reach, position_error"),
+        ({"success": "2"}, "reward: success must be a finite number, got '2'"),
+        ({"torque": float("nan")}, "reward: torque must be a finite number, got nan"),
+        ({"error_scale": 0.0}, "reward: error_scale must be > 0 (metres), got 0.0"),
+        ([1.0], "reward must be a mapping of reward weights or RewardWeights, got [1.0]"),
+    ],
+)
+def test_bad_reward_weights_are_one_error_naming_the_field(reward, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        DesignEnv(task="case-I-A", reward=reward)
 
 
 def test_a_task_pinned_on_the_test_split_is_served_without_its_generating_arm():

@@ -346,7 +346,11 @@ def test_resume_needs_a_checkpoint_made_with_the_same_config(trained, tmp_path, 
 def test_bad_env_settings_in_the_config_are_one_line_before_any_work(tmp_path, capsys):
     """In the env processes they were a page of tracebacks ending in a lost connection."""
     base = yaml.safe_load((ROOT / "agents" / "configs" / "ppo.yaml").read_text())
-    for env, text in [({"foo": 3}, "unexpected keyword argument 'foo'"), ({"split": "val"}, "split must be one of")]:
+    for env, text in [
+        ({"foo": 3}, "unexpected keyword argument 'foo'"),
+        ({"split": "val"}, "split must be one of"),
+        ({"reward": {"sucess": 1.0}}, "reward: 'sucess' is not a reward weight"),
+    ]:
         config = tmp_path / "bad.yaml"
         config.write_text(yaml.safe_dump({**base, "env": env}))
         run = ["--env", "moirs/Design-v0", "--timesteps", "64", "--config", str(config), "--out", str(tmp_path / "t")]

@@ -122,6 +122,21 @@ def test_tiny_training_learns_saves_reloads_designs_and_resumes(tmp_path, capsys
     assert all(0.0 <= float(r["success_rate"]) <= 1.0 for r in rows)
 
 
+def test_the_held_out_episodes_get_the_configs_reward_weights(tmp_path):
+    """A config's ``env: {reward: ...}`` reaches the held-out episodes' env as the training envs' (gym.make's
+    keywords), so eval/mean_reward is the reward PPO maximises: every term weighted 0 here, so every reward 0."""
+    config = tiny_config(tmp_path)
+    cfg = yaml.safe_load(config.read_text())
+    zero = {k: 0.0 for k in ("reach", "position_error", "collision", "torque", "objective", "success")}
+    config.write_text(yaml.safe_dump({**cfg, "env": {"reward": zero}}))
+    out = tmp_path / "run"
+    argv = ["--env", "moirs/CaseIA-v0", "--n-envs", "1", "--timesteps", "64", "--config", str(config)]
+    assert train.main([*argv, "--out", str(out)]) == 0
+    rewards = [float(row["mean_reward"]) for row in csv.DictReader((out / "eval.csv").open())]
+    assert rewards and all(r == 0.0 for r in rewards), rewards
+    assert yaml.safe_load((out / "config.yaml").read_text())["config"]["env"]["reward"] == zero
+
+
 @pytest.mark.parametrize(("policy", "family"), [("ppo_design_v1", "random-clutter"), ("ppo_dense_v1", "random-dense")])
 def test_checkpoints_are_chosen_on_the_family_the_run_trained_on(policy, family, tmp_path, capsys):
     """A Design-v1 run was chosen on random-clutter cells, another benchmark, without a word."""
