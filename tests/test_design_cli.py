@@ -464,3 +464,31 @@ def test_a_designer_whose_history_rows_lack_the_plotted_columns_is_one_error_lin
     assert main([*argv, "--out", str(tmp_path / "rows")]) in (EXIT_NOT_VERIFIED, EXIT_NO_DESIGN)
     with open(tmp_path / "rows" / "history.csv") as f:
         assert [r["generation"] for r in csv.DictReader(f)] == ["1", "2", "3"]
+
+
+def test_design_help_states_the_designers_defaults_as_they_are(capsys):
+    """cli.py writes these numbers as literals (importing the designers would load torch for every command):
+    a designer's default changed without its help would tell users the old one."""
+    import inspect
+
+    from moirs_gym.agents import ga, ppo
+    from moirs_gym.env import MAX_OBSTACLES, MAX_TSLS
+
+    with pytest.raises(SystemExit):
+        main(["design", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    ppo_ga = inspect.signature(ppo.run_ppo_ga).parameters
+    assert ppo_ga["samples"].default == ppo.PPO_GA_POPULATION == ppo.DEFAULT_SAMPLES
+    assert inspect.signature(ga.GA).parameters["screen_factor"].default == ppo_ga["screen_factor"].default
+    for phrase in (
+        f"(default {ppo.DEFAULT_SAMPLES}; 1 = zero-shot",
+        f"start the GA (default {ppo_ga['samples'].default})",
+        f"at most {MAX_TSLS} TSLs and {MAX_OBSTACLES} obstacles",
+        f"of each {ppo_ga['screen_factor'].default} children bred",
+        f"final climb ({ga.SCREENED_LOCAL_FRACTION:.0%} of the budget)".replace("%", " %"),
+        f"of {ppo.DEFAULT_CANDIDATES} policy samples ({ppo.ZERO_SHOT_SCREEN[0]} for --samples 1)",
+        f"starts from the {ppo.PPO_GA_POPULATION} it ranks likeliest feasible",
+        f"(default {ppo.GENERALIST_REFINE[1]}; 0: rank the samples only",
+    ):
+        assert phrase in text, phrase
+    assert ppo.ZERO_SHOT_SCREEN[2] == ppo.GENERALIST_REFINE[1]  # one default rounds for both, as the help says
