@@ -162,8 +162,6 @@ def main(argv: list[str] | None = None) -> int:
         backend = backends.get(args.backend)
         if args.workers is None:
             args.workers = backend.cpus() if backend.name == "ray" else 1
-        if not 1 <= args.workers <= limits.MAX_FORCED_WORKERS:
-            raise InputError(f"--workers must be in 1..{limits.MAX_FORCED_WORKERS}, got {args.workers}")
         backend.check_workers(args.workers, "--workers", args.force_workers)
         seeds = args.seeds
         n_test = SUITE_SIZES["test"] if args.test_tasks is None else args.test_tasks

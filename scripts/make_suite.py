@@ -35,7 +35,12 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, help="the suite file to write (its folder is created)")
     p.add_argument("--overwrite", action="store_true", help="replace --out if the file exists")
-    p.add_argument("--workers", type=int, default=1, help="generator processes (default 1)")
+    p.add_argument(
+        "--workers",
+        type=limits.int_range(1, limits.MAX_FORCED_WORKERS),
+        default=1,
+        help="generator processes (default 1)",
+    )
     limits.add_force_workers(p, "--workers")
     most = limits.MAX_N_TASKS
     p.add_argument(
@@ -49,8 +54,6 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.out is None:
             raise InputError("--out is required")
-        if not 1 <= args.workers <= limits.MAX_FORCED_WORKERS:
-            raise InputError(f"--workers must be in 1..{limits.MAX_FORCED_WORKERS}, got {args.workers}")
         limits.check_workers(args.workers, "--workers", args.force_workers)
         out = claim_file(args.out, overwrite=args.overwrite, suffixes=(".npz",))  # after the checks: it makes folders
         sizes = {"test": args.test, "train": args.train}
