@@ -86,7 +86,7 @@ RUN_COLUMNS = (
     "surrogate",
 )
 DEFAULT_BUDGETS, DEFAULT_SPLIT, DEFAULT_N_TASKS = "16,200", "test", 20  # agent mode's
-MAX_RUNS = 100_000  # runs of one study (agents x seeds x tasks x budgets)
+MAX_STUDY_RUNS = 100_000  # runs of one study (agents x seeds x tasks x budgets)
 MAX_LIST = 100  # values of --budget / --seeds
 AGENT_MODE_OPTIONS = ("agents", "model", "surrogate", "tasks", "distribution", "split", "n_tasks")
 RESULT_FILES = ("results.csv", "results.json", "results.md", "success.png")
@@ -454,8 +454,8 @@ def make_jobs(args: argparse.Namespace) -> list[Job]:
         refs = [("dist", args.distribution, args.split, str(i)) for i in range(args.n_tasks)]
     runs_of = {"ppo": 1 + sum(b > 1 for b in budgets), **dict.fromkeys(FIXED_AGENTS, 1)}
     per_ref = sum(runs_of.get(a, len(budgets)) for a in agents)
-    if per_ref * len(seeds) * len(refs) > MAX_RUNS:
-        raise UsageError(f"{per_ref * len(seeds) * len(refs)} runs; a study has at most {MAX_RUNS}")
+    if per_ref * len(seeds) * len(refs) > MAX_STUDY_RUNS:
+        raise UsageError(f"{per_ref * len(seeds) * len(refs)} runs; a study has at most {MAX_STUDY_RUNS}")
     if args.tasks is not None:  # every task file is checked before the first run
         seen: dict[str, str] = {}
         named: dict[str, str] = {}  # task name -> its file
