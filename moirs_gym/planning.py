@@ -88,7 +88,9 @@ class SegmentResult:
     states: int  # interpolated states at the checking resolution
     planning_checks: int  # validity checks RRT-Connect used (the budget's unit)
     timing: str = ""  # how the segment was timed: "toppra (tau_nominal)", "trapezoid", ...
-    duration: float = 0.0  # s, the segment's cycle time
+    # s, the segment's cycle time; None until timed (a failed segment, or one planned before a failed one
+    # and so never timed: a 0 would read as a measured cycle time).
+    duration: float | None = None
     # Pairs of TSL solutions planned between (1: the first pair only) and the checks all of them used.
     attempts: int = 1
     checks_all_attempts: int = 0

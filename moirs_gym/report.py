@@ -154,7 +154,7 @@ def report_markdown(task: Task, result: PlanResult, evaluation: Evaluation) -> s
         ]
         for seg in result.segments:
             ok = seg.success  # a failed segment was neither simplified nor timed
-            simplify, cycle = (_cell(x if ok else None, 2) for x in (seg.simplify_seconds, seg.duration))
+            simplify, cycle = _cell(seg.simplify_seconds if ok else None, 2), _cell(seg.duration, 2)
             lines.append(
                 f"| {seg.index + 1} | TSL {seg.start_tsl + 1} → TSL {seg.goal_tsl + 1} | {seg.status} | "
                 f"{seg.planning_checks} | {seg.attempts} ({seg.checks_all_attempts}) | {seg.planning_seconds:.2f} | "

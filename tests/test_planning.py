@@ -13,6 +13,7 @@ from moirs_gym.errors import InputError
 from moirs_gym.evaluator import evaluate
 from moirs_gym.kinematics import forward, gravity_torques
 from moirs_gym.planning import NO_PATH, NOT_PLANNED_IN_TIME, checking_resolution, time_parametrise, verify
+from moirs_gym.report import report_markdown
 from moirs_gym.sim import Sim
 from moirs_gym.task import TSL, Obstacle, Task
 from moirs_gym.urdf import as_chain, write_urdf
@@ -230,6 +231,18 @@ def test_walled_off_goal_fails_cleanly_within_the_planning_budget():
     # A wall-clock stop before the budget is spent says so, and never claims that no path exists.
     timed = verify(chain, task, evaluation, planning_checks=10**9, time_limit=0.05)
     assert timed.segments[0].status.startswith(NOT_PLANNED_IN_TIME) and "no path" not in timed.reason
+    # A segment planned before the failing one was never timed either: its cycle time was 0.0 in path.json
+    # and "0.00" in report.md's segment table.
+    qs = [found[0] + np.array([0.0, 0.05, 0.0]), found[0], found[1]]
+    tool = forward(chain, np.stack(qs)).tool[:, :3, 3]
+    three = Task(name="walled, three TSLs", tsls=tuple(TSL(tuple(map(float, p))) for p in tool), obstacles=(wall,))
+    evaluation = _with_solutions(three, chain, qs)
+    result = verify(chain, three, evaluation, planning_checks=3000, alternatives=0)
+    first = result.segments[0]
+    assert result.failed_segment == 1 and first.success and first.timing == "" and first.duration is None
+    assert result.to_dict()["segments"][0]["duration"] is None
+    text = report_markdown(chain, three, result, evaluation)
+    assert next(line for line in text.splitlines() if line.startswith("| 1 | TSL 1")).endswith("| – | – |")
 
 
 def _path_json_of_a_fresh_verify(tmp_path: Path, arm: str, task: str, *flags: str) -> dict:
