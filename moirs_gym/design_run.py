@@ -576,7 +576,9 @@ def plot_pareto(result: DesignResult, front: list[FrontEntry], chosen: FrontEntr
         ax.set_xticks(range(2, 7))
         ax.set_xlim(1.5, 6.9)
         ax.set_ylabel("objective: sum of rms joint torques [Nm]")
-        if result.ranked_by_dof:
+        objectives = [obj for designs in result.ranked_by_dof.values() for _, obj in designs]
+        # Within a decade a log axis labels few of its ticks, or none: 7.9-8.6 Nm read no number at all.
+        if objectives and max(objectives) >= 10 * min(objectives):
             from matplotlib.ticker import FormatStrFormatter, FuncFormatter
 
             ax.set_yscale("log")

@@ -492,3 +492,34 @@ def test_design_help_states_the_designers_defaults_as_they_are(capsys):
     ):
         assert phrase in text, phrase
     assert ppo.ZERO_SHOT_SCREEN[2] == ppo.GENERALIST_REFINE[1]  # one default rounds for both, as the help says
+
+
+@pytest.mark.parametrize("objectives", [(7.919, 8.379, 8.587), (0.5, 1.3, 7.0)])
+def test_pareto_png_numbers_its_objective_axis(objectives, tmp_path, monkeypatch):
+    """A case-II-B run whose feasible designs all lay within 7.9-8.6 Nm drew a log axis without one
+    number on it: within a decade the objective axis is linear, and labelled either way."""
+    import matplotlib.figure
+
+    from moirs_gym.agents.common import DesignResult
+    from moirs_gym.design import Design
+    from moirs_gym.design_run import plot_pareto
+    from moirs_gym.evaluator import evaluate
+
+    names = ("H1-H2(15)-L2(90)-L3(90,S1)", "H1-H2(30)-L2(90)-L3(90,S1)", "H1-H2(45)-L2(90)-L3(90,S1)")
+    designs = [Design.parse(name) for name in names]
+    result = DesignResult("ga", designs[0], evaluate(designs[0], "case-I-A"), [], 3, 3, 0, 0.0)
+    result.ranked_by_dof = {4: list(zip(designs, objectives, strict=True))}
+    saved = []
+    save = matplotlib.figure.Figure.savefig
+    monkeypatch.setattr(
+        matplotlib.figure.Figure, "savefig", lambda fig, *a, **k: saved.append(fig) or save(fig, *a, **k)
+    )
+    plot_pareto(result, [], None, tmp_path / "pareto.png", "a narrow front")
+    ax = saved[0].axes[0]
+    saved[0].canvas.draw()
+    lo, hi = ax.get_ylim()
+    shown = [
+        t.get_text() for t in ax.yaxis.get_ticklabels(which="both") if t.get_text() and lo <= t.get_position()[1] <= hi
+    ]
+    assert len(shown) >= 2, shown
+    assert ax.get_yscale() == ("log" if max(objectives) >= 10 * min(objectives) else "linear")
