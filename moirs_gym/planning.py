@@ -584,12 +584,18 @@ def time_optimal(
     None when toppra finds no parametrisation (a static torque over ``tau_max`` on the path).
 
     toppra's constraints hold at its grid points only; with ``bound`` (the torques the samples must
-    keep, e.g. τ_nom when ``tau_max`` is 0.95 τ_nom) a timing whose samples pass it is made again on a
-    grid 4 × finer, up to twice (a long spline on 400 points reached 1.35 τ_nom; on 2000, 0.96).
+    keep, e.g. τ_nom when ``tau_max`` is 0.95 τ_nom) a timing whose samples pass it, or pass ``v_max``,
+    is made again on a grid 4 × finer, up to twice (a long spline on 400 points reached 1.35 τ_nom; on
+    2000, 0.96).
     """
     timed = _time_optimal(waypoints, v_max, tau_max, dynamics, dt, t0, check_step, gridpoints)
     for _ in range(2):
-        if timed is None or bound is None or (np.abs(dynamics(*timed[1:4])) <= bound).all():
+        if timed is None or bound is None:
+            break
+        # The speeds too: between grid points a spline's q'(s) can peak while its joint runs at the speed
+        # limit (case I-A's path: 1.006 x v_max at the samples, 1.033 between them). The time-optimal
+        # motion runs at that limit, so rounding of 1e-6 is let through.
+        if (np.abs(dynamics(*timed[1:4])) <= bound).all() and (np.abs(timed[2]) <= v_max * (1 + 1e-6)).all():
             break
         gridpoints *= 4
         timed = _time_optimal(waypoints, v_max, tau_max, dynamics, dt, t0, check_step, gridpoints) or timed

@@ -12,7 +12,14 @@ import pytest
 from moirs_gym.errors import InputError
 from moirs_gym.evaluator import evaluate
 from moirs_gym.kinematics import forward, gravity_torques
-from moirs_gym.planning import NO_PATH, NOT_PLANNED_IN_TIME, checking_resolution, time_parametrise, verify
+from moirs_gym.planning import (
+    NO_PATH,
+    NOT_PLANNED_IN_TIME,
+    checking_resolution,
+    time_optimal,
+    time_parametrise,
+    verify,
+)
 from moirs_gym.report import report_markdown
 from moirs_gym.sim import Sim
 from moirs_gym.task import TSL, Obstacle, Task
@@ -142,8 +149,8 @@ def test_time_optimal_trajectory_within_speed_and_torque_limits_at_rest_at_the_t
     (segment,) = result.segments
     assert segment.timing.startswith("toppra")
     assert np.all(np.diff(traj.t) > 0) and np.all(np.diff(traj.t) <= result.settings["dt"] + 1e-9)
-    # toppra's constraints hold at its grid points; between them the samples may exceed by a hair.
-    assert np.all(np.abs(traj.qd) <= chain.velocity_limit * 1.02)
+    # toppra's constraints hold at its grid points; a timing whose samples pass them is made again finer.
+    assert np.all(np.abs(traj.qd) <= chain.velocity_limit * (1 + 1e-4))
     assert np.all(np.abs(traj.tau) <= chain.torque_nominal) and result.within_nominal
     np.testing.assert_allclose(traj.q[[0, -1]], [evaluation.tsls[0].q, evaluation.tsls[1].q], atol=1e-9)
     np.testing.assert_allclose(traj.qd[[0, -1]], 0.0, atol=1e-9)
@@ -152,6 +159,21 @@ def test_time_optimal_trajectory_within_speed_and_torque_limits_at_rest_at_the_t
     d = result.to_dict()
     assert d["success"] and len(d["joints"]) == chain.dof and "path" not in d["segments"][0]
     assert d["max_torque"] == pytest.approx(np.abs(traj.tau).max(axis=0).tolist())
+
+
+def test_a_spline_whose_samples_pass_a_speed_limit_is_timed_again_on_a_finer_grid():
+    """toppra's speed constraint holds at its grid points only; between them a spline's slope can peak
+    while its joint runs at the limit. On 400 points these samples passed it by 0.4 % (case I-A's
+    path: 0.6 % at the samples, 3.3 % between them), though report.md says "within 1 x the speed limits"."""
+    waypoints = np.array([[0.0, 0.0, 0.0], [1.0, 0.8, -0.5], [0.2, 1.6, 0.4], [1.2, 2.0, -0.3]])
+    v_max, free = np.array([1.2, 1.2, 2.1]), np.full(3, 1e3)  # no torque binds: speeds only
+
+    def no_torque(q, qd, qdd):
+        return np.zeros_like(np.asarray(q, dtype=float))
+
+    t, q, qd, qdd, _ = time_optimal(waypoints, v_max, free, no_torque, 0.01, bound=free)
+    assert (np.abs(qd) <= v_max * (1 + 1e-4)).all(), (np.abs(qd) / v_max).max(axis=0)
+    np.testing.assert_allclose(q[[0, -1]], waypoints[[0, -1]], atol=1e-9)
 
 
 def test_trapezoid_timing_rests_at_every_waypoint(simple_case):
