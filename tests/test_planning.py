@@ -263,7 +263,7 @@ def test_walled_off_goal_fails_cleanly_within_the_planning_budget():
     first = result.segments[0]
     assert result.failed_segment == 1 and first.success and first.timing == "" and first.duration is None
     assert result.to_dict()["segments"][0]["duration"] is None
-    text = report_markdown(chain, three, result, evaluation)
+    text = report_markdown(three, result, evaluation)
     assert next(line for line in text.splitlines() if line.startswith("| 1 | TSL 1")).endswith("| – | – |")
 
 
