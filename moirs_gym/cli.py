@@ -219,7 +219,10 @@ def _args_verify(p: argparse.ArgumentParser) -> None:
         help="task file (YAML/JSON), case-study name (case-I-A, ...) or distribution task (random-dense/test/0)",
     )
     p.add_argument(
-        "--out", required=True, type=out_path, help="new folder for path.json, torques.png, path.png, report.md"
+        "--out",
+        required=True,
+        type=out_path,
+        help="new folder for path.json, trajectory.csv, torques.png, path.png, report.md",
     )
     p.add_argument("--seed", type=limits.seed, default=0, help="seed of the evaluation (default 0)")
     p.add_argument(

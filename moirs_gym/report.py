@@ -1,4 +1,4 @@
-"""The verification's files: path.json, torques.png, path.png and report.md (all written atomically)."""
+"""The verification's files: path.json, trajectory.csv, torques.png, path.png and report.md (all written atomically)."""
 
 from __future__ import annotations
 
@@ -196,7 +196,7 @@ def write_verification(
     design_seed: int | None = None,
     run: dict | None = None,
 ) -> dict:
-    """Write path.json, torques.png (when a path exists), path.png and report.md into ``out_dir``.
+    """Write path.json, trajectory.csv and torques.png (when a path exists), path.png and report.md into ``out_dir``.
 
     A design run adds ``front`` (its best design per DoF, the rows of design.json's ``front``) and
     ``tried`` (every design whose path it checked), listed in report.md; one of several runs
@@ -206,6 +206,7 @@ def write_verification(
     out = Path(out_dir)
     files = {"path.json": write_atomic(out / "path.json", json.dumps(result.to_dict(), indent=1) + "\n")}
     if result.trajectory is not None:
+        files["trajectory.csv"] = write_atomic(out / "trajectory.csv", trajectory_csv(result))
         files["torques.png"] = torque_figure(result, out / "torques.png")
     files["path.png"] = path_figure(chain, task, result, out / "path.png")
     text = report_markdown(task, result, evaluation)
@@ -214,6 +215,20 @@ def write_verification(
     text += run_markdown(run) if run else ""
     files["report.md"] = write_atomic(out / "report.md", text)
     return files
+
+
+def trajectory_csv(result: PlanResult) -> str:
+    """trajectory.csv: the timed path as it was sampled for its torques, one row a sample, so a controller or
+    a check outside moirs-gym can use the motion itself (path.json holds only the waypoints and their times)."""
+    traj = result.trajectory
+    assert traj is not None
+    n = traj.q.shape[1]
+    names = ["t"] + [f"{quantity}{j + 1}" for quantity in ("q", "qd", "qdd", "tau") for j in range(n)]
+    names += ["tool_x", "tool_y", "tool_z", "waypoint"]
+    data = np.column_stack([traj.t, traj.q, traj.qd, traj.qdd, traj.tau, traj.tool, traj.vertex.astype(float)])
+    buf = io.StringIO()
+    np.savetxt(buf, data, delimiter=",", fmt="%.9g", header=",".join(names), comments="")
+    return buf.getvalue()
 
 
 def failing_tsls(evaluation) -> str:

@@ -455,6 +455,31 @@ def test_time_parametrisation_is_a_synchronised_trapezoid():
     assert flags[0] and flags[-1] and flags.sum() == 2
 
 
+def _check_trajectory_csv(path: Path, plan: dict) -> None:
+    """trajectory.csv is the timed path path.json sums up: it starts and ends at the TSL solutions, its time
+    runs to the path's duration, its torques peak at path.json's max_torque and the waypoints are at rest."""
+    assert path.is_file() == plan["success"]
+    if not plan["success"]:
+        return
+    rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    header = path.read_text().splitlines()[0].split(",")
+    n = len(plan["joints"])
+    assert header == ["t", *(f"{k}{j}" for k in ("q", "qd", "qdd", "tau") for j in range(1, n + 1)),
+                      "tool_x", "tool_y", "tool_z", "waypoint"]  # fmt: skip
+    t, q, qd, tau, waypoint = (
+        rows[:, 0],
+        rows[:, 1 : 1 + n],
+        rows[:, 1 + n : 1 + 2 * n],
+        rows[:, 1 + 3 * n : 1 + 4 * n],
+        rows[:, -1],
+    )
+    assert t[0] == 0 and np.all(np.diff(t) >= 0) and t[-1] == pytest.approx(plan["duration"], rel=1e-6)
+    np.testing.assert_allclose(q[0], plan["qs"][0], atol=1e-8)
+    np.testing.assert_allclose(q[-1], plan["qs"][-1], atol=1e-8)
+    np.testing.assert_allclose(np.abs(tau).max(axis=0), plan["max_torque"], rtol=1e-6)
+    assert waypoint[0] == waypoint[-1] == 1 and np.abs(qd[waypoint == 1]).max() < 1e-6
+
+
 def test_cli_verify_writes_the_report(simple_case, tmp_path, capsys):
     import json
 
@@ -471,6 +496,7 @@ def test_cli_verify_writes_the_report(simple_case, tmp_path, capsys):
     assert status == (0 if out["success"] else 1)
     assert len(out["joints"]) == 3 and out["joints"][0]["torque_nominal"] > 0
     assert "![torques](torques.png)" in (tmp_path / "v" / "report.md").read_text() or not out["success"]
+    _check_trajectory_csv(tmp_path / "v" / "trajectory.csv", out)
     assert main(["verify", "--task", str(tmp_path / "task.yaml"), "--out", str(tmp_path / "w")]) == 2
     assert "COMPOSITION or --robot" in capsys.readouterr().err
 
