@@ -505,16 +505,3 @@ def test_study_joins_the_cluster_at_ray_address(tmp_path):
         current = Path("/tmp/ray/ray_current_cluster")  # where `ray start` recorded this cluster for ray.init()
         if current.is_file() and current.read_text().strip().endswith(f":{port}"):
             current.unlink()
-
-
-@pytest.mark.parametrize("workers", ["0", "257"])
-def test_make_suite_refuses_a_worker_count_out_of_range_before_any_work(workers, tmp_path, capsys):
-    """Its --workers is read as make_references.py's is (it had its own copy of the range check and message)."""
-    spec = importlib.util.spec_from_file_location("make_suite", ROOT / "scripts" / "make_suite.py")
-    make_suite = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(make_suite)
-    out = tmp_path / "suite.npz"
-    with pytest.raises(SystemExit) as e:
-        make_suite.main(["--test", "1", "--train", "1", "--workers", workers, "--out", str(out)])
-    assert e.value.code == 2 and not out.exists()
-    assert f"argument --workers: expected an integer in 1..256, got '{workers}'" in capsys.readouterr().err

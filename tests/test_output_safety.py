@@ -822,12 +822,10 @@ def test_the_suite_and_reference_scripts_refuse_more_workers_than_cores_unless_f
 
 def test_make_suite_checks_its_sizes_and_workers_before_making_any_folder(tmp_path, capsys):
     out = tmp_path / "a" / "b" / "s.npz"
-    for extra in (["--train", "-5"], ["--train", "0"], ["--test", "-1"]):  # argparse's own refusal
-        with pytest.raises(SystemExit) as stop:
+    for extra in (["--train", "-5"], ["--train", "0"], ["--test", "-1"], ["--workers", "0"], ["--workers", "257"]):
+        with pytest.raises(SystemExit) as stop:  # argparse's own refusal
             make_suite.main(["--out", str(out), *extra])
-        assert stop.value.code == 2 and extra[0] in capsys.readouterr().err
-    assert make_suite.main(["--out", str(out), "--workers", "0"]) == 2
-    assert "--workers" in capsys.readouterr().err
+        assert stop.value.code == 2 and f"argument {extra[0]}: expected an integer in" in capsys.readouterr().err
     assert not (tmp_path / "a").exists()  # refused before claim_file made the folders
 
 
