@@ -67,7 +67,7 @@ class Pool:
     def __enter__(self) -> Pool:
         return self
 
-    def __exit__(self, exc_type, *exc) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
         self.close(terminate=exc_type is not None)
 
 
@@ -105,7 +105,7 @@ class LocalPool(Pool):
     ``BrokenProcessPool``), where a ``multiprocessing.Pool`` would wait forever for the lost item.
     """
 
-    def __init__(self, workers: int, initializer: Callable | None = None, initargs: tuple = ()):
+    def __init__(self, workers: int, initializer: Callable | None = None, initargs: tuple = ()) -> None:
         self.workers = workers
         self._pool = None
         self._workers: dict[int, Any] = {}  # pid -> process, as the executor started them
@@ -125,6 +125,7 @@ class LocalPool(Pool):
         self._workers.update(getattr(self._pool, "_processes", None) or {})
 
     def map(self, fn: Callable, items: Sequence) -> list:
+        """``[fn(x) for x in items]``, in chunks over the processes; a dead worker raises :class:`WorkerDied`."""
         if self._pool is None:
             return [fn(x) for x in items]
         from concurrent.futures.process import BrokenProcessPool
@@ -137,6 +138,7 @@ class LocalPool(Pool):
             raise _died(self._workers.values()) from None
 
     def as_completed(self, fn: Callable, items: Sequence) -> Iterator[tuple[int, Any]]:
+        """``(i, fn(items[i]))`` as each finishes; leaving early cancels the items not yet started."""
         if self._pool is None:
             yield from ((i, fn(x)) for i, x in enumerate(items))
             return
@@ -155,6 +157,7 @@ class LocalPool(Pool):
                 future.cancel()
 
     def close(self, terminate: bool = False) -> None:
+        """Shut the processes down: after their work, or (``terminate``) killed at once."""
         if self._pool is not None:
             if terminate:
                 # The executor cannot stop running work (Python 3.14 adds terminate_workers): end its
@@ -168,7 +171,7 @@ class LocalPool(Pool):
 class _Actor:
     """A Ray actor's state: what ``initializer`` set up in its process (e.g. an evaluator)."""
 
-    def __init__(self, initializer: Callable, initargs: tuple):
+    def __init__(self, initializer: Callable, initargs: tuple) -> None:
         initializer(*initargs)
 
     def run(self, fn: Callable, chunk: list) -> list:
@@ -189,7 +192,9 @@ class RayPool(Pool):
     """``workers`` Ray actors (with an initializer), or at most ``workers`` Ray tasks at a time (without);
     each asks Ray for ``cpus`` CPUs, so Ray places them where the cores are free."""
 
-    def __init__(self, workers: int, initializer: Callable | None = None, initargs: tuple = (), cpus: float = 1):
+    def __init__(
+        self, workers: int, initializer: Callable | None = None, initargs: tuple = (), cpus: float = 1
+    ) -> None:
         import ray
 
         self.workers, self.cpus = workers, cpus
@@ -250,6 +255,7 @@ class RayPool(Pool):
             raise
 
     def map(self, fn: Callable, items: Sequence) -> list:
+        """``[fn(x) for x in items]``: chunks over the actors, or one Ray task per item without them."""
         results: list = [None] * len(items)
         size = _chunksize(len(items), self.workers) if self._actors else 1
         for start, chunk in self._chunks(fn, items, size):
@@ -257,10 +263,12 @@ class RayPool(Pool):
         return results
 
     def as_completed(self, fn: Callable, items: Sequence) -> Iterator[tuple[int, Any]]:
+        """``(i, fn(items[i]))`` for every item, one per call, in the order they finish."""
         for start, (result,) in self._chunks(fn, items, 1):
             yield start, result
 
     def close(self, terminate: bool = False) -> None:
+        """Kill the actors; with ``terminate`` also cancel the tasks still running."""
         import ray
 
         if terminate:
@@ -303,19 +311,23 @@ class RayBackend(Backend):
     name = "ray"
 
     def cpus(self) -> int:
+        """CPUs of the whole Ray cluster."""
         import ray
 
         return int(ray.cluster_resources().get("CPU", 0))
 
     def node_cpus(self) -> list[float]:
+        """CPUs of each live node of the cluster (an actor must fit on one node)."""
         import ray
 
         return [n["Resources"].get("CPU", 0) for n in ray.nodes() if n["Alive"]]
 
     def largest_node(self) -> int:
+        """CPUs of the cluster's largest live node: a task that asks for more never starts."""
         return int(max(self.node_cpus(), default=0))
 
     def check_workers(self, workers: int | str, flag: str, force: bool) -> None:
+        """Refuse more workers than the cluster's CPUs unless forced (auto asks for as many as it has)."""
         cpus = self.cpus()
         if isinstance(workers, int) and workers > cpus and not force:  # auto: the cluster's CPUs
             raise BackendError(
@@ -323,6 +335,7 @@ class RayBackend(Backend):
             )
 
     def pool(self, workers: int, initializer: Callable | None = None, initargs: tuple = (), cpus: int = 1) -> Pool:
+        """A :class:`RayPool`, each worker's CPUs capped so that it fits on a node (and all actors fit at once)."""
         from moirs_gym.jit import warm_up
 
         warm_up()  # the workers on this machine load the kernels from the cache instead of compiling at once

@@ -12,8 +12,9 @@ from __future__ import annotations
 import functools
 import math
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -25,12 +26,14 @@ GRAVITY = 9.81  # m/s^2, along -z (as PyBullet's setGravity(0, 0, -9.81))
 
 
 def trans(x: float, y: float, z: float) -> np.ndarray:
+    """Homogeneous 4x4 transform of a pure translation by (x, y, z) in metres."""
     t = np.eye(4)
     t[:3, 3] = (x, y, z)
     return t
 
 
 def rot_x(a: float) -> np.ndarray:
+    """Homogeneous 4x4 transform of a rotation by ``a`` radians about the x axis."""
     c, s = np.cos(a), np.sin(a)
     t = np.eye(4)
     t[1:3, 1:3] = [[c, -s], [s, c]]
@@ -38,6 +41,7 @@ def rot_x(a: float) -> np.ndarray:
 
 
 def rot_y(a: float) -> np.ndarray:
+    """Homogeneous 4x4 transform of a rotation by ``a`` radians about the y axis."""
     c, s = np.cos(a), np.sin(a)
     t = np.eye(4)
     t[0, 0], t[0, 2], t[2, 0], t[2, 2] = c, s, -s, c
@@ -45,6 +49,7 @@ def rot_y(a: float) -> np.ndarray:
 
 
 def rot_z(a: float) -> np.ndarray:
+    """Homogeneous 4x4 transform of a rotation by ``a`` radians about the z axis."""
     c, s = np.cos(a), np.sin(a)
     t = np.eye(4)
     t[:2, :2] = [[c, -s], [s, c]]
@@ -123,7 +128,7 @@ class RowTable:
 
     MAX_ROWS = 1 << 14  # past this many distinct objects the table starts afresh
 
-    def __init__(self, derive, shapes: tuple[tuple, ...], dtypes: tuple):
+    def __init__(self, derive: Callable[[Any], Iterable[Any]], shapes: tuple[tuple, ...], dtypes: tuple) -> None:
         self._derive, self._shapes, self._dtypes = derive, shapes, dtypes
         self._lock = threading.Lock()  # one table serves every evaluator of the process, in any thread
         self._clear()
@@ -159,7 +164,7 @@ class RowTable:
             for column, counts in zip(self._columns, self._counts, strict=True)
         ]
 
-    def _add(self, obj) -> None:
+    def _add(self, obj: object) -> None:
         row = len(self._objects)
         if row == len(self._columns[0]):  # full: double the rows
             self._columns = [np.concatenate([c, np.zeros_like(c)]) for c in self._columns]
@@ -197,6 +202,7 @@ class Chain:
 
     @property
     def dof(self) -> int:
+        """Number of joints (degrees of freedom) of the chain."""
         return len(self.joint_fixed)
 
 

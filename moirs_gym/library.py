@@ -36,6 +36,8 @@ class Variant:
 
 @dataclass(frozen=True)
 class TwistUnit:
+    """The twist unit on a module's input side: its inertial and box envelope (in its own frame, m and kg)."""
+
     mass: float
     inertia_principal: tuple[float, float, float]
     size: tuple[float, float, float]
@@ -44,6 +46,8 @@ class TwistUnit:
 
 @dataclass(frozen=True)
 class Casing:
+    """The actuator casing, a cylinder on the joint axis ending at the flange (dimensions in m)."""
+
     diameter: float
     length: float
     boss_diameter: float
@@ -70,6 +74,8 @@ class Unit:
 
 @dataclass(frozen=True)
 class Link:
+    """A link between modules: its shape and where its output port sits in the joint frame."""
+
     name: str
     kind: str  # "straight" or "curved"
     port: tuple[float, float, float]
@@ -79,6 +85,8 @@ class Link:
 
 @dataclass(frozen=True)
 class Rules:
+    """The assembly rules a valid design obeys: variant order, first and last variants, DoF range."""
+
     first_variant: str
     last_variant_above_dof: int
     last_variant: str
