@@ -34,8 +34,9 @@ import dataclasses
 import math
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -50,6 +51,10 @@ from moirs_gym.limits import check_count
 from moirs_gym.sim import Sim
 from moirs_gym.task import Task, as_task
 from moirs_gym.urdf import as_chain, write_urdf
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+    from ompl.base import PlannerTerminationCondition, State
 
 CAP_EXTRA = 0.005  # the validity checker measures distances only up to δ + this (enough to decide)
 # Planning budget per segment, in validity checks: case I-A's hardest segment needs ~16,000.
@@ -97,6 +102,7 @@ class SegmentResult:
     path: np.ndarray | None = field(default=None, repr=False)  # (states, n) interpolated path
 
     def to_dict(self) -> dict:
+        """The segment as JSON-ready fields, without the interpolated path (too long for path.json)."""
         d = asdict(self)
         d.pop("path")
         return d
@@ -143,6 +149,7 @@ class PlanResult:
     trajectory: Trajectory | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
+        """The result as ``path.json``'s fields: its segments as dicts and a row per joint, no trajectory."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "trajectory"}
         d["segments"] = [s.to_dict() for s in self.segments]
         peaks = self.max_torque or [None] * len(self.torque_nominal)
@@ -205,7 +212,7 @@ def _seed_ompl(seed: int) -> None:
 class _Planner:
     """OMPL RRT-Connect in a chain's joint space, with the PyBullet clearance as validity checker."""
 
-    def __init__(self, chain: Chain, task: Task, sim: Sim, resolution: float, seed: int = 0):
+    def __init__(self, chain: Chain, task: Task, sim: Sim, resolution: float, seed: int = 0) -> None:
         from ompl import base as ob
         from ompl import geometric as og
         from ompl import util as ou
@@ -234,12 +241,15 @@ class _Planner:
         c = self.sim.clearance(self.chain, frames, self.margin + CAP_EXTRA, stop_below=self.margin)
         return bool(c.minimum[0] >= self.margin)
 
-    def _state(self, q: np.ndarray):
+    def _state(self, q: np.ndarray) -> State:
+        """A new OMPL state of the joint space holding ``q``."""
         s = self.space.allocState()
         s[0 : self.n] = [float(v) for v in q]
         return s
 
-    def _budget(self, checks: int, seconds: float):
+    def _budget(
+        self, checks: int, seconds: float
+    ) -> tuple[PlannerTerminationCondition, PlannerTerminationCondition, PlannerTerminationCondition]:
         """Stop after ``checks`` more validity checks (the budget), or ``seconds`` (only a safety net)."""
         ob, first = self.ob, self.checks
         work = ob.PlannerTerminationCondition(lambda: self.checks - first >= checks)
@@ -251,8 +261,8 @@ class _Planner:
         index: int,
         start_tsl: int,
         goal_tsl: int,
-        qa,
-        qb,
+        qa: Sequence[float] | np.ndarray,
+        qb: Sequence[float] | np.ndarray,
         planning_checks: int,
         simplify_checks: int,
         time_limit: float,
@@ -510,7 +520,7 @@ class InverseDynamics:
     wall-mounted base got an upright arm's torques (a fixed base's position changes none).
     """
 
-    def __init__(self, chain: Chain, task: Task):
+    def __init__(self, chain: Chain, task: Task) -> None:
         gravity = task.base_matrix()[:3, :3].T @ np.array([0.0, 0.0, -9.81])
         with capture_c_output():
             self.client = BulletClient(connection_mode=p.DIRECT)
@@ -534,7 +544,7 @@ class InverseDynamics:
             client.disconnect()
             raise
 
-    def __call__(self, q, qd=None, qdd=None) -> np.ndarray:
+    def __call__(self, q: ArrayLike, qd: ArrayLike | None = None, qdd: ArrayLike | None = None) -> np.ndarray:
         """Torques (T, n) for rows of q, qd, qdd (zeros where None); a single row gives shape (n,)."""
         single = np.ndim(q) == 1
         q = np.atleast_2d(np.asarray(q, float))
@@ -546,12 +556,13 @@ class InverseDynamics:
         return out[0] if single else out
 
     def close(self) -> None:
+        """Disconnect the dynamics' own PyBullet client."""
         self.client.disconnect()
 
     def __enter__(self) -> InverseDynamics:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 
@@ -573,7 +584,7 @@ def time_optimal(
     check_step: float | None = None,
     gridpoints: int = TOPPRA_GRIDPOINTS,
     bound: np.ndarray | None = None,
-):
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """Time-optimal, rest-to-rest timing (toppra's TOPP-RA) along a cubic spline through ``waypoints``
     (a straight line for two), within |q̇| ≤ v_max and |τ| ≤ tau_max, τ from ``dynamics`` (gravity,
     inertia and Coriolis terms all count).
@@ -602,7 +613,16 @@ def time_optimal(
     return timed
 
 
-def _time_optimal(waypoints, v_max, tau_max, dynamics, dt, t0, check_step, gridpoints):
+def _time_optimal(
+    waypoints: np.ndarray,
+    v_max: np.ndarray,
+    tau_max: np.ndarray,
+    dynamics: InverseDynamics,
+    dt: float,
+    t0: float,
+    check_step: float | None,
+    gridpoints: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """One TOPP-RA timing on ``gridpoints`` (:func:`time_optimal`)."""
     import toppra as ta
     import toppra.algorithm as algo
@@ -648,7 +668,16 @@ def _time_optimal(waypoints, v_max, tau_max, dynamics, dt, t0, check_step, gridp
     return t0 + t, q, qd, qdd, checks
 
 
-def _toppra_segment(seg: SegmentResult, chain: Chain, v_max, share: float, dynamics, planner, dt: float, t0: float):
+def _toppra_segment(
+    seg: SegmentResult,
+    chain: Chain,
+    v_max: np.ndarray,
+    share: float,
+    dynamics: InverseDynamics,
+    planner: _Planner,
+    dt: float,
+    t0: float,
+) -> tuple[tuple[np.ndarray, ...] | None, str]:
     """toppra timing of a planned segment: a spline through its waypoints if that stays collision-free
     (checked at the planner's resolution), else the checked polyline with a stop at each waypoint;
     within τ_nom, else τ_peak. Returns (t, q, qd, qdd) or None, and how it was timed."""
@@ -760,7 +789,14 @@ def verify(
     other: set[int] = set()  # TSLs whose solution on the path is not the evaluator's
     nominal, peak = chain.torque_nominal.tolist(), chain.torque_peak.tolist()
 
-    def result(success: bool, reason: str, segments, seg=None, tsl=None, traj=None) -> PlanResult:
+    def result(
+        success: bool,
+        reason: str,
+        segments: list[SegmentResult],
+        seg: int | None = None,
+        tsl: int | None = None,
+        traj: Trajectory | None = None,
+    ) -> PlanResult:
         max_tau = np.abs(traj.tau).max(axis=0).tolist() if traj is not None else None
         ratio = float(np.max(np.asarray(max_tau) / chain.torque_nominal)) if traj is not None else None
         return PlanResult(

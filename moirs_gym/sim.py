@@ -46,7 +46,8 @@ def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
 
 
 @kernel
-def _quaternions(rotations):
+def _quaternions(rotations: np.ndarray) -> np.ndarray:
+    """Quaternions (N, 4) of rotation matrices (N, 3, 3), one :func:`_quaternion` each."""
     out = np.empty((rotations.shape[0], 4))
     for i in range(rotations.shape[0]):
         _quaternion(rotations[i], out[i])
@@ -54,7 +55,7 @@ def _quaternions(rotations):
 
 
 @kernel
-def _quaternion(m, out):
+def _quaternion(m: np.ndarray, out: np.ndarray) -> None:
     """The quaternion of rotation matrix ``m`` (its top-left 3x3) into ``out`` (x, y, z, w).
 
     Each component's size comes from the diagonal, its sign from the off-diagonal terms: those of x,
@@ -124,6 +125,7 @@ def _shape_args(prims: list[tuple[str, dict]]) -> dict:
 
 
 def obstacle_quaternion(o: Obstacle) -> list[float]:
+    """An obstacle's orientation as PyBullet's quaternion (x, y, z, w), from its ``rpy_deg``."""
     if not any(o.rpy_deg):  # most obstacles; the same quaternion matrix_to_quaternion gives, without its cost
         return [0.0, 0.0, 0.0, 1.0]
     return list(matrix_to_quaternion(o.rotation()))
@@ -157,6 +159,7 @@ class Clearance:
 
     @property
     def minimum(self) -> np.ndarray:
+        """Each configuration's nearest distance (B,): to obstacles, floor or itself."""
         return np.minimum(np.minimum(self.obstacles, self.floor), self.self)
 
     def row(self, b: int) -> tuple[float, float, float]:
@@ -198,6 +201,7 @@ class Sim:
         self._mesh_triangles = 0  # held by those shapes
 
     def close(self) -> None:
+        """Disconnect the PyBullet client, freeing its bodies and shapes."""
         self.client.disconnect()
 
     # -- obstacles -------------------------------------------------------------------------------
@@ -485,7 +489,17 @@ class Sim:
 
 
 @kernel
-def _gap(ca, ra, kind_a, half_a, cb, rb, kind_b, half_b, enough):
+def _gap(
+    ca: np.ndarray,
+    ra: np.ndarray,
+    kind_a: float,
+    half_a: np.ndarray,
+    cb: np.ndarray,
+    rb: np.ndarray,
+    kind_b: float,
+    half_b: np.ndarray,
+    enough: float,
+) -> float:
     """A lower bound of the signed distance between two primitives (centres, rotations, kinds, half
     extents): the largest gap between their projections onto the line of centres, the 3 + 3 axes of
     their frames and the 9 cross products of those axes (separating axes: the signed distance of two
@@ -522,7 +536,7 @@ def _gap(ca, ra, kind_a, half_a, cb, rb, kind_b, half_b, enough):
 
 
 @kernel
-def _by_bound(rows, bounds, first, last):
+def _by_bound(rows: np.ndarray, bounds: np.ndarray, first: int, last: int) -> None:
     """Sort ``rows[first:last]`` and ``bounds[first:last]`` in place, least bound first."""
     if last - first > 1:
         order = first + np.argsort(bounds[first:last])
@@ -531,7 +545,7 @@ def _by_bound(rows, bounds, first, last):
 
 
 @kernel
-def _box_gap2(box, c):
+def _box_gap2(box: np.ndarray, c: np.ndarray) -> float:
     """The squared distance from point ``c`` to the axis-aligned box ``box`` (lower and upper corners)."""
     d2 = 0.0
     for r in range(3):
@@ -541,14 +555,14 @@ def _box_gap2(box, c):
 
 
 @kernel
-def _separated(bound):
+def _separated(bound: float) -> float:
     """``bound`` where it shows the two sides apart, else -inf: in penetration PyBullet reports its own
     contact depths, which no geometric bound holds (they can exceed the true penetration depth)."""
     return bound if bound >= 0.0 else -np.inf
 
 
 @kernel
-def _support(r, kind, half, u0, u1, u2):
+def _support(r: np.ndarray, kind: float, half: np.ndarray, u0: float, u1: float, u2: float) -> float:
     """Half the width of a primitive (rotation ``r``, half extents) along the unit vector ``u``."""
     x = r[0, 0] * u0 + r[1, 0] * u1 + r[2, 0] * u2
     y = r[0, 1] * u0 + r[1, 1] * u1 + r[2, 1] * u2
@@ -560,22 +574,22 @@ def _support(r, kind, half, u0, u1, u2):
 
 @kernel
 def _broad_phase(
-    poses,
-    spheres,
-    s_count,
-    prims,
-    p_count,
-    hulls,
-    boxes,
-    t_start,
-    t_boxes,
-    floor,
-    joints,
-    reach,
-    slack,
-    nearest_first,
-    stand,
-):
+    poses: np.ndarray,
+    spheres: np.ndarray,
+    s_count: np.ndarray,
+    prims: np.ndarray,
+    p_count: np.ndarray,
+    hulls: np.ndarray,
+    boxes: np.ndarray,
+    t_start: np.ndarray,
+    t_boxes: np.ndarray,
+    floor: bool,
+    joints: np.ndarray,
+    reach: float,
+    slack: float,
+    nearest_first: bool,
+    stand: bool,
+) -> tuple[np.ndarray, ...]:
     """The plan of a clearance call: per configuration, the (part, target) queries against the
     obstacles and floor and the checked part pairs to query against each other, each with a lower bound
     of the distances its query can find, and every part's orientation as a PyBullet quaternion.
@@ -803,7 +817,7 @@ class _Robot:
 
 
 @kernel
-def _checked(joints, a, b):
+def _checked(joints: np.ndarray, a: int, b: int) -> bool:
     """Whether parts ``a`` and ``b`` (rows of :class:`_Robot` ``joints``) are checked for self-collision.
 
     Skipped: parts rigid with each other (same moving body), whose distance never changes; a
