@@ -91,37 +91,37 @@ class Agent:
     check: Callable[[dict], None] | None = None
 
 
-def _ga(task: Task, **kw) -> DesignResult:
+def _ga(task: Task, **kw: Any) -> DesignResult:
     from moirs_gym.agents.ga import run_ga
 
     return run_ga(task, **kw)
 
 
-def _random(task: Task, **kw) -> DesignResult:
+def _random(task: Task, **kw: Any) -> DesignResult:
     from moirs_gym.agents.random_search import run_random
 
     return run_random(task, **kw)
 
 
-def _tpe(task: Task, **kw) -> DesignResult:
+def _tpe(task: Task, **kw: Any) -> DesignResult:
     from moirs_gym.agents.tpe import run_tpe
 
     return run_tpe(task, **kw)
 
 
-def _ppo(task: Task, **kw) -> DesignResult:
+def _ppo(task: Task, **kw: Any) -> DesignResult:
     from moirs_gym.agents.ppo import run_ppo
 
     return run_ppo(task, **kw)
 
 
-def _ppo_search(task: Task, **kw) -> DesignResult:
+def _ppo_search(task: Task, **kw: Any) -> DesignResult:
     from moirs_gym.agents.ppo import run_search
 
     return run_search(task, **kw)
 
 
-def _ppo_ga(task: Task, **kw) -> DesignResult:
+def _ppo_ga(task: Task, **kw: Any) -> DesignResult:
     from moirs_gym.agents.ppo import run_ppo_ga
     from moirs_gym.data import DENSE_POLICY
 
@@ -170,7 +170,7 @@ def run_agent(
     seed: int = 0,
     workers: int | str = 1,
     progress: Progress | None = None,
-    **options,
+    **options: Any,
 ) -> DesignResult:
     """Run the registered designer ``agent`` on ``task``; options it does not take are an error, and so is a
     result that is not the run asked for (:func:`check_result`)."""
@@ -243,7 +243,7 @@ def unknown_options(agent: str, options: dict) -> list[str]:
     return sorted(set(options) - AGENTS[agent].options)
 
 
-def check_run(agent: str, budget: int = DEFAULT_BUDGET, workers: int | str = 1, **options) -> None:
+def check_run(agent: str, budget: int = DEFAULT_BUDGET, workers: int | str = 1, **options: Any) -> None:
     """Raise :class:`AgentError` for a run :func:`run_agent` cannot start (the CLI calls it before any work)."""
     if agent not in AGENTS:
         raise AgentError(f"unknown agent {agent!r}; expected one of {sorted(AGENTS)}")
@@ -317,7 +317,7 @@ def run_runs(
     seed: int = 0,
     workers: int | str = AUTO,
     progress: Progress | None = None,
-    **options,
+    **options: Any,
 ) -> DesignResult:
     """``runs`` independent runs of ``agent`` (seeds ``seed``, ``seed + 1``, ...), each at ``budget``, as
     one result (:func:`moirs_gym.agents.common.merge_results`): the best design of them all.
@@ -493,7 +493,7 @@ def plot_convergence(
         plt.close(fig)
 
 
-def _csv_value(value):
+def _csv_value(value: object) -> object:
     """A front field as a CSV cell: None empty; a list (path_other_solutions) its items space-separated,
     "none" when empty (not the empty cell of a design whose path was not found)."""
     if value is None:
@@ -513,13 +513,15 @@ def write_pareto(front: list[FrontEntry], chosen: FrontEntry | None, path: Path)
             w.writerow({k: _csv_value(row[k]) for k in PARETO_COLUMNS})
 
 
-def _minor_label(value: float, _position) -> str:
+def _minor_label(value: float, _position: int | None) -> str:
     """A log axis's minor label at 2, 3 and 5 of each decade only (at every one they crowd: 0.9 by 1)."""
     leading = round(value / 10 ** np.floor(np.log10(value))) if value > 0 else 0
     return f"{value:g}" if leading in (2, 3, 5) else ""
 
 
-def plot_pareto(result: DesignResult, front: list[FrontEntry], chosen: FrontEntry | None, path: Path, title: str):
+def plot_pareto(
+    result: DesignResult, front: list[FrontEntry], chosen: FrontEntry | None, path: Path, title: str
+) -> None:
     """pareto.png: the run's feasible designs (objective against DoF), each DoF's best checked one, the front."""
     import matplotlib
 
@@ -684,17 +686,21 @@ class FrontEntry:
 
     @property
     def dof(self) -> int:
+        """The design's degrees of freedom (the front has one entry per DoF)."""
         return self.design.dof
 
     @property
     def objective(self) -> float:
+        """The design's objective: the sum over joints of the rms static torque over the TSLs (Nm)."""
         return float(self.evaluation.objective)
 
     @property
     def verified(self) -> bool:
+        """Whether the design's path was checked and found."""
         return self.plan is not None and self.plan.success
 
     def to_dict(self, returned: bool) -> dict:
+        """The entry as a row of design.json's ``front`` and pareto.csv; ``returned``: the run's chosen design."""
         plan = self.plan
         ok = plan is not None and plan.success
         return {
@@ -732,6 +738,7 @@ class RunOutcome:
 
     @property
     def exit_code(self) -> int:
+        """The command's exit status for this verdict: verified, no verified path, or no feasible design."""
         if self.status == "verified":
             return EXIT_VERIFIED
         return EXIT_NO_DESIGN if self.status == "no feasible design" else EXIT_NOT_VERIFIED
@@ -749,7 +756,7 @@ def _evaluation(result: DesignResult, design: Design, task: Task) -> Evaluation:
 
 
 def verified_front(
-    result: DesignResult, task: Task, top: int, say=say, **verify_kw
+    result: DesignResult, task: Task, top: int, say: Callable[[str], None] = say, **verify_kw: Any
 ) -> tuple[list[FrontEntry], list[dict]]:
     """The front of a feasible run with the paths checked (``verify_kw``: :func:`moirs_gym.planning.verify`'s
     settings); return the entries (by DoF) and every try.
@@ -835,7 +842,7 @@ def finish_run(
     verify_top: int = DEFAULT_VERIFY_TOP,
     prefer: str = DEFAULT_PREFER,
     min_dof_factor: float = MIN_DOF_FACTOR,
-    say=say,
+    say: Callable[[str], None] = say,
     alternatives: int | None = None,
     command: str | None = None,
 ) -> RunOutcome:

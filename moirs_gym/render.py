@@ -16,8 +16,9 @@ import functools
 import io
 import math
 import uuid
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,6 +31,9 @@ from moirs_gym.kinematics import Chain, rpy_matrix
 from moirs_gym.limits import MAX_IMAGE_SIZE
 from moirs_gym.task import MESH, Obstacle, Task, as_task
 from moirs_gym.urdf import as_chain, matrix_to_rpy, write_urdf
+
+if TYPE_CHECKING:
+    from PIL import ImageDraw, ImageFont
 
 DEFAULT_CAMERA = {"azimuth": -50.0, "elevation": 35.0, "fov": 40.0}  # degrees
 _OBSTACLE_RGBA = [0.55, 0.62, 0.70, 1.0]
@@ -48,11 +52,12 @@ _ELEVATIONS = (DEFAULT_CAMERA["elevation"], 60.0, 80.0)  # degrees
 _OBSTACLE_GROUP = 1 << 6  # collision filter group of the obstacles alone (no default group uses the bit)
 
 
-def _quaternion(client, rotation: np.ndarray) -> Sequence[float]:
+def _quaternion(client: BulletClient, rotation: np.ndarray) -> Sequence[float]:
+    """PyBullet's quaternion of a rotation matrix, through the client's own Euler conversion."""
     return client.getQuaternionFromEuler(matrix_to_rpy(rotation))
 
 
-def _obstacle_shapes(client, o: Obstacle) -> tuple[int, int]:
+def _obstacle_shapes(client: BulletClient, o: Obstacle) -> tuple[int, int]:
     """The obstacle's visual shape (drawn) and collision shape (what the camera's sight lines test)."""
     if o.type == MESH:
         from moirs_gym.meshes import mesh_of
@@ -89,7 +94,7 @@ def _obstacle_radius(o: Obstacle) -> float:
 
 
 def _static_body(
-    client, shape: int, position: Sequence[float], rotation: np.ndarray | None = None, collision: int = -1
+    client: BulletClient, shape: int, position: Sequence[float], rotation: np.ndarray | None = None, collision: int = -1
 ) -> int:
     """A static body, drawn by its visual ``shape``; a ``collision`` shape only for the camera's sight lines."""
     orientation = (0, 0, 0, 1) if rotation is None else _quaternion(client, rotation)
@@ -102,11 +107,14 @@ def _static_body(
     )
 
 
-def _add_tsl(client, position: np.ndarray) -> None:
+def _add_tsl(client: BulletClient, position: np.ndarray) -> None:
+    """A small sphere marking a TSL's position in the scene (visual only)."""
     _static_body(client, client.createVisualShape(p.GEOM_SPHERE, radius=_TSL_RADIUS, rgbaColor=_TSL_RGBA), position)
 
 
-def _projector(view: Sequence[float], projection: Sequence[float], width: int, height: int):
+def _projector(
+    view: Sequence[float], projection: Sequence[float], width: int, height: int
+) -> Callable[[np.ndarray], np.ndarray]:
     """World points (N x 3) to pixel coordinates (N x 2) through PyBullet's (column-major) camera matrices."""
     m = np.asarray(projection, dtype=float).reshape(4, 4).T @ np.asarray(view, dtype=float).reshape(4, 4).T
 
@@ -120,7 +128,7 @@ def _projector(view: Sequence[float], projection: Sequence[float], width: int, h
 
 
 @functools.lru_cache(maxsize=8)
-def _font(size: int):
+def _font(size: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
     """DejaVu Sans, which matplotlib ships: Pillow's own font has no Greek (δ in a verdict drew as a box)."""
     import matplotlib
     from PIL import ImageFont
@@ -131,7 +139,9 @@ def _font(size: int):
         return ImageFont.load_default(size=size)
 
 
-def _arrow(draw, start: np.ndarray, end: np.ndarray, color, width: int) -> None:
+def _arrow(
+    draw: ImageDraw.ImageDraw, start: np.ndarray, end: np.ndarray, color: tuple[int, int, int], width: int
+) -> None:
     """A 2-D arrow from ``start`` to ``end`` (pixels) with a filled head, outlined in white (readable on
     the arm and on the cell alike)."""
     d = end - start
@@ -147,7 +157,7 @@ def _arrow(draw, start: np.ndarray, end: np.ndarray, color, width: int) -> None:
     draw.line([tuple(start), tuple(base)], fill=color, width=width)
 
 
-def _draw_markers(img: np.ndarray, task: Task, project, scale: int) -> np.ndarray:
+def _draw_markers(img: np.ndarray, task: Task, project: Callable[[np.ndarray], np.ndarray], scale: int) -> np.ndarray:
     """The TSLs over the rendered picture: numbered discs, and the direction arrows of axis and pose TSLs."""
     from PIL import Image, ImageDraw
 
@@ -274,7 +284,12 @@ class _Scene:
 
 
 def _build_scene(
-    client, chain: Chain, task: Task | None, qs: list[np.ndarray], path: np.ndarray | None, frame_cell: bool
+    client: BulletClient,
+    chain: Chain,
+    task: Task | None,
+    qs: list[np.ndarray],
+    path: np.ndarray | None,
+    frame_cell: bool,
 ) -> _Scene:
     """The arm at each of ``qs``, the task's obstacles, TSLs and a floor, in ``client``."""
     # URDFs are cached by file name; the name below is unique, and caching is off besides.
@@ -322,7 +337,7 @@ def _build_scene(
     return _Scene(robots, obstacles, framed, np.asarray(sights, dtype=float))
 
 
-def _view_camera(client, scene: _Scene, width: int, height: int, camera: dict) -> dict:
+def _view_camera(client: BulletClient, scene: _Scene, width: int, height: int, camera: dict) -> dict:
     """``camera`` (a complete one), turned to the candidate direction whose sight lines from the eye to
     ``scene.sights`` cross the fewest obstacles; the first such in order of preference (deterministic).
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -14,6 +15,11 @@ from moirs_gym.kinematics import Chain, forward
 from moirs_gym.planning import PlanResult
 from moirs_gym.render import render_scene, save_png
 from moirs_gym.task import Task
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from moirs_gym.design import Design
 
 
 def torque_figure(result: PlanResult, path: str | Path) -> Path:
@@ -29,7 +35,7 @@ def torque_figure(result: PlanResult, path: str | Path) -> Path:
     return write_atomic(path, buf.getvalue())
 
 
-def torque_plot(result: PlanResult):
+def torque_plot(result: PlanResult) -> Figure:
     """Each joint's torque along the timed path with ±τ_nom dashed (like the paper's torque figures).
 
     A joint whose τ_nom is far above its torques gets an axis scaled to the torques, without the
@@ -84,7 +90,9 @@ def torque_plot(result: PlanResult):
     return fig
 
 
-def path_figure(chain: Chain, task: Task, result: PlanResult, path: str | Path, width: int = 800, height: int = 600):
+def path_figure(
+    chain: Chain, task: Task, result: PlanResult, path: str | Path, width: int = 800, height: int = 600
+) -> Path:
     """The robot at every TSL in the cell with tool0's path drawn over it (TSLs marked), titled with the verdict."""
     qs = [np.asarray(q) for q in result.qs]
     tool = None  # without a path, no line: one between the TSLs would read as a path
@@ -188,7 +196,7 @@ def write_verification(
     chain: Chain,
     task: Task,
     result: PlanResult,
-    evaluation,
+    evaluation: Evaluation,
     out_dir: str | Path,
     tried: list[dict] | None = None,
     front: list[dict] | None = None,
@@ -231,7 +239,7 @@ def trajectory_csv(result: PlanResult) -> str:
     return buf.getvalue()
 
 
-def failing_tsls(evaluation) -> str:
+def failing_tsls(evaluation: Evaluation) -> str:
     """Which constraints an evaluation fails, each with the TSLs that fail it (1-based, as in the reports),
     e.g. ``reachability (TSL 3: 1.470 m off), collision (TSL 1)``."""
     checks = {
@@ -252,7 +260,11 @@ def failing_tsls(evaluation) -> str:
 
 
 def infeasible_markdown(
-    evaluation, task: Task, runs: list[dict] | None = None, design_seed: int | None = None, run: dict | None = None
+    evaluation: Evaluation,
+    task: Task,
+    runs: list[dict] | None = None,
+    design_seed: int | None = None,
+    run: dict | None = None,
 ) -> str:
     """report.md of a run that found no feasible design: its best design and, per TSL, what failed there."""
     e = evaluation
@@ -314,7 +326,7 @@ def run_markdown(run: dict) -> str:
     return "\n## How this design was made\n\n" + "".join(f"- {item}\n" for item in items)
 
 
-def _cell(x, digits: int = 3) -> str:
+def _cell(x: float | None, digits: int = 3) -> str:
     return "–" if x is None else f"{x:.{digits}f}"
 
 
@@ -399,7 +411,12 @@ def plan_summary(result: PlanResult) -> str:
 
 
 def verify_and_write(
-    design_or_chain, task: Task, out_dir: str | Path, evaluation=None, seed: int = 0, **kw
+    design_or_chain: Design | Chain | str,
+    task: Task,
+    out_dir: str | Path,
+    evaluation: Evaluation | None = None,
+    seed: int = 0,
+    **kw: Any,
 ) -> PlanResult:
     """Verify a design (:func:`moirs_gym.planning.verify`, ``kw`` its settings); write its files into ``out_dir``."""
     from moirs_gym.evaluator import evaluate
