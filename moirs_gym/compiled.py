@@ -11,17 +11,35 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from moirs_gym.jit import kernel
 from moirs_gym.kinematics import _FRAME_ORDER, GRAVITY, Chain, RowTable
 
+if TYPE_CHECKING:
+    from moirs_gym.ik import IKResult
+
 UNREACHED_ANGLE_WEIGHT = 0.3  # m per rad: how an unreached TSL's closest attempt weighs its angle error
 
 
 @kernel
-def _pose(jf, lf, base, q, codes, local, mass_com, payload, frames, cur, moment, poses, tau):
+def _pose(
+    jf: np.ndarray,
+    lf: np.ndarray,
+    base: np.ndarray,
+    q: np.ndarray,
+    codes: np.ndarray,
+    local: np.ndarray,
+    mass_com: np.ndarray,
+    payload: float,
+    frames: np.ndarray,
+    cur: np.ndarray,
+    moment: np.ndarray,
+    poses: np.ndarray,
+    tau: np.ndarray,
+) -> None:
     """One configuration ``q`` (n,): its part poses into ``poses`` (K, 4, 4), joint torques into ``tau`` (n,).
 
     ``codes``, ``local`` and ``mass_com`` are a chain's :class:`Tables`; ``frames`` (3n, 4, 4), ``cur``
@@ -80,7 +98,20 @@ def _pose(jf, lf, base, q, codes, local, mass_com, payload, frames, cur, moment,
 
 
 @kernel
-def _candidates(converged, perr, aerr, q, jf, lf, base, codes, local, mass_com, payload, nominal):
+def _candidates(
+    converged: np.ndarray,
+    perr: np.ndarray,
+    aerr: np.ndarray,
+    q: np.ndarray,
+    jf: np.ndarray,
+    lf: np.ndarray,
+    base: np.ndarray,
+    codes: np.ndarray,
+    local: np.ndarray,
+    mass_com: np.ndarray,
+    payload: float,
+    nominal: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The candidate solutions of every TSL and their poses, torques and order of preference.
 
     A TSL's candidates are its converged IK solutions or, when none converged, its closest attempt.
@@ -149,7 +180,7 @@ def _candidates(converged, perr, aerr, q, jf, lf, base, codes, local, mass_com, 
 
 
 @kernel
-def _prefer(within, effort, a, b):
+def _prefer(within: np.ndarray, effort: np.ndarray, a: int, b: int) -> bool:
     """Whether candidate ``a`` comes strictly before ``b``: within the torque limits first, then less effort."""
     if within[a] != within[b]:
         return within[a]
@@ -174,10 +205,11 @@ _ROWS = RowTable(
 
 @functools.lru_cache(maxsize=512)
 def tables(chain: Chain) -> Tables:
+    """The chain's per-part arrays, gathered from rows kept per part (cached per chain)."""
     return Tables(*_ROWS.of(chain.parts))
 
 
-def candidates(chain: Chain, ik, base: np.ndarray, payload_kg: float) -> tuple[np.ndarray, ...]:
+def candidates(chain: Chain, ik: IKResult, base: np.ndarray, payload_kg: float) -> tuple[np.ndarray, ...]:
     """:func:`_candidates` of an :class:`moirs_gym.ik.IKResult`."""
     t = tables(chain)
     return _candidates(

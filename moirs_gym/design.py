@@ -22,14 +22,14 @@ class DesignError(InputError):
         index: 1-based index of the offending module, or None when the rule concerns the whole arm.
     """
 
-    def __init__(self, rule: str, message: str, index: int | None = None):
+    def __init__(self, rule: str, message: str, index: int | None = None) -> None:
         where = f"module {index}: " if index is not None else ""
         super().__init__(f"{where}{message} [rule: {rule}]")
         self.rule = rule
         self.index = index
         self.message = message
 
-    def __reduce__(self):  # picklable, so a worker process can report it
+    def __reduce__(self) -> tuple[type[DesignError], tuple[str, str, int | None]]:  # picklable for workers' reports
         return type(self), (self.rule, self.message, self.index)
 
 
@@ -65,10 +65,12 @@ class Gene:
     def __hash__(self) -> int:
         return self._hash
 
-    def __reduce__(self):  # rebuilt (and re-hashed) where it is unpickled: str hashes differ per process
+    def __reduce__(self) -> tuple[type[Gene], tuple[str, int, int, str | None]]:
+        # Rebuilt (and re-hashed) where it is unpickled: str hashes differ per process.
         return type(self), (self.variant, self.unit, self.twist, self.link)
 
     def format(self) -> str:
+        """The gene in the paper's notation, e.g. ``H4(-45,S2)`` (a zero twist and no link are left out)."""
         args = [str(self.twist)] if self.twist != 0 else []
         if self.link is not None:
             args.append(self.link)
@@ -142,7 +144,8 @@ class Design:
     def __hash__(self) -> int:
         return self._hash
 
-    def __reduce__(self):  # rebuilt (and re-hashed) where it is unpickled: str hashes differ per process
+    def __reduce__(self) -> tuple[type[Design], tuple[tuple[Gene, ...]]]:
+        # Rebuilt (and re-hashed) where it is unpickled: str hashes differ per process.
         return type(self), (self.genes,)
 
     @classmethod
@@ -156,6 +159,7 @@ class Design:
 
     @property
     def dof(self) -> int:
+        """Degrees of freedom: one revolute joint per module."""
         return len(self.genes)
 
     @classmethod
@@ -180,6 +184,7 @@ class Design:
         return design
 
     def format(self) -> str:
+        """The design in the paper's notation, its genes joined by dashes (what :meth:`parse` reads)."""
         return "-".join(g.format() for g in self.genes)
 
     def __str__(self) -> str:

@@ -18,7 +18,7 @@ import time
 from collections import Counter, OrderedDict
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 import yaml
@@ -26,7 +26,7 @@ import yaml
 from moirs_gym.compiled import candidates
 from moirs_gym.design import Design, DesignError
 from moirs_gym.errors import ctrl_c_behind
-from moirs_gym.ik import Targets, solve
+from moirs_gym.ik import IKResult, Targets, solve
 from moirs_gym.kinematics import Chain, build_chain
 from moirs_gym.limits import MAX_FORCED_WORKERS, SEED_LIMIT, check_count, check_seed, shown
 from moirs_gym.sim import Sim
@@ -161,7 +161,7 @@ class Evaluation:
         return _plain(asdict(self))
 
 
-def _plain(value):
+def _plain(value: Any) -> Any:
     """Tuples as lists, recursively (YAML's safe dumper has no tuples)."""
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
@@ -184,7 +184,7 @@ class Evaluator:
     clients are not thread-safe). For evaluations side by side use :class:`EvaluatorPool`'s processes.
     """
 
-    def __init__(self, settings: Settings | None = None, cache_size: int = 20000):
+    def __init__(self, settings: Settings | None = None, cache_size: int = 20000) -> None:
         self._lock = threading.RLock()
         self.settings = settings or Settings()
         self._sim: Sim | None = None  # created on first use: importing costs no simulator
@@ -196,6 +196,7 @@ class Evaluator:
 
     @property
     def sim(self) -> Sim:
+        """The evaluator's PyBullet simulator, started on first use (so an idle evaluator holds no client)."""
         if self._sim is None:
             self._sim = Sim()
         return self._sim
@@ -210,7 +211,7 @@ class Evaluator:
     def __enter__(self) -> Evaluator:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     def evaluate(self, design: Design | Chain | str, task: Task | str, seed: int = 0) -> Evaluation:
@@ -294,7 +295,7 @@ class Evaluator:
             self._tasks[key] = (Targets.from_task(task), task.base_matrix())
         return self._tasks[key]
 
-    def _choose(self, chain: Chain, task: Task, ik, base: np.ndarray) -> tuple[list[TSLResult], float]:
+    def _choose(self, chain: Chain, task: Task, ik: IKResult, base: np.ndarray) -> tuple[list[TSLResult], float]:
         """Per TSL, the solution that is collision-free and within torque limits, least torque first.
 
         The candidates of all TSLs are checked in rounds (one batched clearance call per round). When a
@@ -358,7 +359,9 @@ class Evaluator:
             )
         return _same_at_repeats(results, task), cap
 
-    def _summarise(self, chain, task, seed, results, cap, seconds) -> Evaluation:
+    def _summarise(
+        self, chain: Chain, task: Task, seed: int, results: list[TSLResult], cap: float, seconds: float
+    ) -> Evaluation:
         reached = [r for r in results if r.reached]
         reach_ok = len(reached) == len(results)
         collision_ok = all(r.collision_free for r in results)
@@ -465,7 +468,9 @@ class EvaluatorPool:
     evaluation seeds itself from (design, task, seed)).
     """
 
-    def __init__(self, workers: int | str = 1, settings: Settings | None = None, evaluations: int | None = None):
+    def __init__(
+        self, workers: int | str = 1, settings: Settings | None = None, evaluations: int | None = None
+    ) -> None:
         from moirs_gym import backends
 
         if workers != AUTO:  # not 0, -1 or 1.5 made 1 (more than the cores is the caller's choice: Ray)
@@ -508,7 +513,7 @@ class EvaluatorPool:
     def __enter__(self) -> EvaluatorPool:
         return self
 
-    def __exit__(self, exc_type, *exc) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
         self.close(terminate=exc_type is not None)
 
 

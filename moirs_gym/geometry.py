@@ -13,11 +13,16 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from moirs_gym.errors import raise_if_interrupted
 from moirs_gym.library import Library, load_library
+
+if TYPE_CHECKING:
+    import trimesh
 
 
 @dataclass(frozen=True)
@@ -33,6 +38,8 @@ class Primitive:
 
 @dataclass(frozen=True)
 class Inertial:
+    """A part's mass (kg), centre of mass and inertia (kg m^2): what its URDF link and the dynamics use."""
+
     mass: float
     com: tuple[float, float, float]
     inertia: tuple[tuple[float, float, float], ...]  # 3x3 about the COM, in the part frame
@@ -68,6 +75,7 @@ def part_primitives(part: str, library: Library | None = None) -> tuple[Primitiv
 
 
 def part_names(library: Library | None = None) -> tuple[str, ...]:
+    """Every part the library's modules are made of: the twist unit, the casing and each link."""
     lib = library or load_library()
     return ("twist_unit", "casing", *lib.links)
 
@@ -83,7 +91,7 @@ def part_mass(part: str, variant: str | None = None, library: Library | None = N
     return lib.links[part].mass
 
 
-def import_trimesh():
+def import_trimesh() -> ModuleType:
     """trimesh, imported on first use (it is slow to import).
 
     Its import guards catch BaseException, so a Ctrl-C that lands in its import is swallowed: stop here.
@@ -94,7 +102,7 @@ def import_trimesh():
     return trimesh
 
 
-def primitive_mesh(p: Primitive):
+def primitive_mesh(p: Primitive) -> trimesh.Trimesh:
     """A trimesh mesh of one primitive, placed in its part frame."""
     trimesh = import_trimesh()
     if p.kind == "box":
@@ -106,7 +114,7 @@ def primitive_mesh(p: Primitive):
 
 
 @functools.cache
-def part_mesh(part: str):
+def part_mesh(part: str) -> trimesh.Trimesh:
     """The part's solid as one watertight trimesh mesh (the union of its primitives)."""
     trimesh = import_trimesh()
     meshes = [primitive_mesh(p) for p in part_primitives(part)]

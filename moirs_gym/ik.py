@@ -8,12 +8,16 @@ targets) nor the other listed libraries solve thousands of small problems per se
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from moirs_gym.jit import kernel
 from moirs_gym.kinematics import Chain, reach_bound
 from moirs_gym.pcg import uniform, words
+
+if TYPE_CHECKING:
+    from moirs_gym.task import Task
 
 MODE_CODES = {"position": 0, "axis": 1, "pose": 2}
 
@@ -27,7 +31,8 @@ class Targets:
     modes: np.ndarray
 
     @classmethod
-    def from_task(cls, task) -> Targets:
+    def from_task(cls, task: Task) -> Targets:
+        """The arrays of a task's TSLs, in the task's order (the kernels take no Python objects)."""
         return cls(
             positions=np.array([t.position for t in task.tsls], dtype=float),
             rotations=np.array([t.rotation() for t in task.tsls], dtype=float),
@@ -50,7 +55,17 @@ class IKResult:
 
 
 @kernel
-def _fk_tool(jf, lf, base, q, zs, ps, tool, j, f):
+def _fk_tool(
+    jf: np.ndarray,
+    lf: np.ndarray,
+    base: np.ndarray,
+    q: np.ndarray,
+    zs: np.ndarray,
+    ps: np.ndarray,
+    tool: np.ndarray,
+    j: np.ndarray,
+    f: np.ndarray,
+) -> None:
     """tool0 (4x4 into ``tool``) and each joint's axis z_i and origin p_i (into ``zs``, ``ps``); ``j`` and
     ``f`` (4, 4) are scratch space."""
     n = q.shape[0]
@@ -76,7 +91,9 @@ def _fk_tool(jf, lf, base, q, zs, ps, tool, j, f):
 
 
 @kernel
-def _measure_one(tool, pos_t, rot_t, mode):
+def _measure_one(tool: np.ndarray, pos_t: np.ndarray, rot_t: np.ndarray, mode: int) -> tuple[float, float]:
+    """Position error (m) and angle error (rad) of tool0 against one TSL; the angle counts in axis (1) and
+    pose (2) mode only."""
     dx, dy, dz = pos_t[0] - tool[0, 3], pos_t[1] - tool[1, 3], pos_t[2] - tool[2, 3]
     perr = np.sqrt(dx * dx + dy * dy + dz * dz)
     aerr = 0.0
@@ -93,32 +110,32 @@ def _measure_one(tool, pos_t, rot_t, mode):
 
 
 @kernel
-def _cross(a0, a1, a2, b0, b1, b2):
+def _cross(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float) -> tuple[float, float, float]:
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
 @kernel
 def _solve_batch(
-    jf,
-    lf,
-    base,
-    pos_t,
-    rot_t,
-    modes,
-    entropy,
-    seeds,
-    first_joint,
-    reach,
-    lo,
-    hi,
-    tol_p,
-    tol_a,
-    max_iter,
-    damping,
-    w,
-    max_step,
-    enough,
-):
+    jf: np.ndarray,
+    lf: np.ndarray,
+    base: np.ndarray,
+    pos_t: np.ndarray,
+    rot_t: np.ndarray,
+    modes: np.ndarray,
+    entropy: np.ndarray,
+    seeds: int,
+    first_joint: np.ndarray,
+    reach: float,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    tol_p: float,
+    tol_a: float,
+    max_iter: int,
+    damping: float,
+    w: float,
+    max_step: float,
+    enough: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
     """Every start of every TSL in turn; a TSL stops once ``enough`` starts have converged, and once one TSL
     has failed the others stop at their first success. A TSL farther than ``reach`` from ``first_joint``
     (the first joint's origin) gets a single start. The ``seeds`` starts of each TSL are uniform in the

@@ -22,7 +22,7 @@ _POOL = 4  # SeedSequence's default pool size (words)
 
 
 @kernel
-def _hashmix(value, hash_const):
+def _hashmix(value: np.uint64, hash_const: np.ndarray) -> np.uint64:
     """SeedSequence's hashmix of a 32-bit word; ``hash_const`` (1,) advances in place."""
     value = value ^ hash_const[0]
     hash_const[0] = (hash_const[0] * _MULT_A) & M32
@@ -31,13 +31,14 @@ def _hashmix(value, hash_const):
 
 
 @kernel
-def _mix(x, y):
+def _mix(x: np.uint64, y: np.uint64) -> np.uint64:
+    """SeedSequence's mix of two 32-bit words of its entropy pool."""
     result = (_MIX_L * x - _MIX_R * y) & M32
     return result ^ (result >> np.uint64(16))
 
 
 @kernel
-def _mul128(a_hi, a_lo, b_hi, b_lo):
+def _mul128(a_hi: np.uint64, a_lo: np.uint64, b_hi: np.uint64, b_lo: np.uint64) -> tuple[np.uint64, np.uint64]:
     """(a * b) mod 2**128 of 128-bit numbers given as (high, low) 64-bit halves."""
     a0, a1, b0, b1 = a_lo & M32, a_lo >> np.uint64(32), b_lo & M32, b_lo >> np.uint64(32)
     p00, p01, p10 = a0 * b0, a0 * b1, a1 * b0
@@ -48,13 +49,14 @@ def _mul128(a_hi, a_lo, b_hi, b_lo):
 
 
 @kernel
-def _add128(a_hi, a_lo, b_hi, b_lo):
+def _add128(a_hi: np.uint64, a_lo: np.uint64, b_hi: np.uint64, b_lo: np.uint64) -> tuple[np.uint64, np.uint64]:
+    """(a + b) mod 2**128 of 128-bit numbers given as (high, low) 64-bit halves."""
     lo = a_lo + b_lo
     return a_hi + b_hi + np.uint64(lo < a_lo), lo
 
 
 @kernel
-def _step(s_hi, s_lo, inc_hi, inc_lo):
+def _step(s_hi: np.uint64, s_lo: np.uint64, inc_hi: np.uint64, inc_lo: np.uint64) -> tuple[np.uint64, np.uint64]:
     """One PCG64 step: state * multiplier + increment (mod 2**128)."""
     hi, lo = _mul128(s_hi, s_lo, _PCG_MULT_HI, _PCG_MULT_LO)
     return _add128(hi, lo, inc_hi, inc_lo)
@@ -68,7 +70,7 @@ def words(entropy: int) -> np.ndarray:
 
 
 @kernel
-def uniform(entropy, n):
+def uniform(entropy: np.ndarray, n: int) -> np.ndarray:
     """``np.random.default_rng(e).random(n)`` for the entropy ``e`` of :func:`words` ``entropy``."""
     # SeedSequence(e): e as 32-bit words (one word below 2**32), mixed into the pool.
     words = entropy if entropy[1] > 0 else entropy[:1]

@@ -57,12 +57,12 @@ MAX_TASK_MESH_TRIANGLES = 200_000  # over a task's distinct meshes (each mesh: m
 class TaskError(InputError):
     """A bad task file or task field; the message names the field (a dotted path) and the value."""
 
-    def __init__(self, field_path: str, message: str):
+    def __init__(self, field_path: str, message: str) -> None:
         super().__init__(f"{field_path}: {message}")
         self.field = field_path
         self.message = message
 
-    def __reduce__(self):  # picklable, so a worker process can report it
+    def __reduce__(self) -> tuple[type[TaskError], tuple[str, str]]:  # picklable, so a worker process can report it
         return type(self), (self.field, self.message)
 
 
@@ -91,6 +91,7 @@ class TSL:
         _as_tuples(self, ("position", "rpy_deg"))  # its values are checked in its Task
 
     def rotation(self) -> np.ndarray:
+        """The orientation (3x3) asked of tool0, from ``rpy_deg`` (whether it counts depends on ``mode``)."""
         from moirs_gym.kinematics import rpy_matrix
 
         return rpy_matrix(np.radians(self.rpy_deg))
@@ -138,6 +139,7 @@ class Obstacle:
         raise ValueError(f"a {self.type} obstacle has no half-extents; use its mesh_bounds")
 
     def rotation(self) -> np.ndarray:
+        """The obstacle's orientation (3x3) in the world frame, from ``rpy_deg``."""
         from moirs_gym.kinematics import rpy_matrix
 
         return np.eye(3) if not any(self.rpy_deg) else rpy_matrix(np.radians(self.rpy_deg))
@@ -275,6 +277,7 @@ class Task:
         return [g for g in groups.values() if len(g) > 1]
 
     def base_matrix(self) -> np.ndarray:
+        """The robot base's pose (4x4) in the world frame, from ``base_position`` and ``base_rpy_deg``."""
         from moirs_gym.kinematics import rpy_matrix
 
         t = np.eye(4)
@@ -688,7 +691,7 @@ _YAML12_BOOLS = {"true": True, "True": True, "TRUE": True, "false": False, "Fals
 class _Refused(yaml.YAMLError):
     """YAML that parses but that a task file may not contain (aliases, duplicate keys, too many nodes)."""
 
-    def __init__(self, mark: yaml.Mark | None, message: str):
+    def __init__(self, mark: yaml.Mark | None, message: str) -> None:
         super().__init__(f"line {mark.line + 1}: {message}" if mark is not None else message)
 
 
@@ -706,7 +709,8 @@ class TaskLoader(yaml.SafeLoader):
         self._depth = 0
         self._nodes = 0
 
-    def compose_node(self, parent, index):
+    def compose_node(self, parent: yaml.Node | None, index: yaml.Node | int | None) -> yaml.Node | None:
+        """The base class's node, refused if it is an anchor or alias or goes past the node or depth limits."""
         event = self.peek_event()
         if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
             raise _Refused(event.start_mark, f"YAML anchors and aliases (& and *) are not allowed in {self.KIND}")
@@ -721,19 +725,22 @@ class TaskLoader(yaml.SafeLoader):
         finally:
             self._depth -= 1
 
-    def construct_int(self, node):
+    def construct_int(self, node: yaml.ScalarNode) -> int:
+        """An integer read as decimal digits only (YAML 1.2), refused when too long for Python to read."""
         try:
             return int(self.construct_scalar(node), 10)  # decimal, as YAML 1.2 and JSON: 010 is 10
         except ValueError:  # Python reads at most 4300 digits
             raise _Refused(node.start_mark, "an integer too long to read (or, tagged !!int, not decimal)") from None
 
     def construct_bool(self, node: yaml.Node) -> bool:
+        """A boolean from YAML 1.2's true or false only, never 1.1's yes, no, on or off."""
         text = self.construct_scalar(node)
         if text not in _YAML12_BOOLS:  # a !!bool tag would make YAML 1.1's "no" False again
             raise _Refused(node.start_mark, f"{shown(text)} tagged !!bool: only true and false are booleans")
         return _YAML12_BOOLS[text]
 
-    def construct_mapping(self, node, deep=False):
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        """The base class's mapping, refused when it has a merge key or a duplicate key."""
         seen = set()
         for key_node, _ in node.value:
             if key_node.tag == "tag:yaml.org,2002:merge":
