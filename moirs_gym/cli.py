@@ -14,6 +14,7 @@ import sys
 from collections.abc import Callable, Sequence
 from contextlib import nullcontext
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from moirs_gym import limits
 from moirs_gym.design import Design
@@ -21,7 +22,13 @@ from moirs_gym.distributions import DistributionError, load_any_task
 from moirs_gym.errors import InputError, interrupted, run_main, typed_command
 from moirs_gym.library import load_library
 from moirs_gym.outdir import OutputClaim, claim_file, claim_output, out_path
-from moirs_gym.task import TaskError, blocked_base, unreachable_tsl
+from moirs_gym.task import Task, TaskError, blocked_base, unreachable_tsl
+
+if TYPE_CHECKING:
+    from moirs_gym.agents.common import DesignResult
+    from moirs_gym.design_run import RunOutcome
+    from moirs_gym.evaluator import Evaluation
+    from moirs_gym.kinematics import Chain
 
 PROG = "moirs-gym"
 
@@ -30,7 +37,7 @@ class CLIError(InputError):
     """A bad argument value found after parsing (reported like an argparse error)."""
 
 
-def _task(text: str):
+def _task(text: str) -> Task:
     """``--task``: a task file, a case study or a distribution task; a missing file or task names the flag."""
     try:
         return load_any_task(text)
@@ -158,7 +165,7 @@ def _robot_names() -> tuple[str, ...]:
     return tuple(ROBOTS)
 
 
-def _design_or_robot(args: argparse.Namespace, task):
+def _design_or_robot(args: argparse.Namespace, task: Task) -> Design | Chain:
     """The composition argument, or the industrial robot of ``--robot`` (exactly one of them)."""
     if (args.composition is None) == (args.robot is None):
         raise CLIError("give a COMPOSITION or --robot, not both" if args.robot else "give a COMPOSITION or --robot")
@@ -270,7 +277,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return 0 if result.success else 1
 
 
-def format_evaluation(e) -> str:
+def format_evaluation(e: Evaluation) -> str:
     """A short human-readable report of an :class:`~moirs_gym.evaluator.Evaluation`."""
     objective = "n/a" if e.objective is None else f"{e.objective:.3f} Nm"
     lines = [
@@ -575,7 +582,7 @@ def _design_screen(agent: str, given: Path | None, none: bool, why: str | None) 
     return DENSE_SURROGATE
 
 
-def runs_summary(result) -> str:
+def runs_summary(result: DesignResult) -> str:
     """One line: each run's best objective by seed (``--runs``), and the first run that found the returned design."""
     runs = result.params["runs"]
     each = ", ".join(f"seed {r['seed']} " + (f"{r['objective']:.3f}" if r["feasible"] else "infeasible") for r in runs)
@@ -583,7 +590,7 @@ def runs_summary(result) -> str:
     return f"{len(runs)} runs, best objective [Nm]: {each}; the design returned was found by seed {seed}"
 
 
-def design_summary(outcome) -> str:
+def design_summary(outcome: RunOutcome) -> str:
     """One line: the returned design and its verdict (feasible, path verified or why not)."""
     from moirs_gym.report import failing_tsls, torque_verdict
 
@@ -605,7 +612,7 @@ def design_summary(outcome) -> str:
     return f"{head}; NO path verified for {checked} checked (this one: {chosen.plan.reason})"
 
 
-def front_summary(outcome) -> str:
+def front_summary(outcome: RunOutcome) -> str:
     """One line: the front, i.e. the best design per DoF, with its path check."""
     cells = []
     for f in outcome.front:
@@ -680,6 +687,7 @@ COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callab
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``moirs-gym`` parser: one subparser per row of :data:`COMMANDS`, each with its own flags."""
     parser = argparse.ArgumentParser(
         prog=PROG, description="Design modular manipulators from the MOIRs Mark-2 library."
     )

@@ -422,7 +422,7 @@ class DesignEnv(gym.Env):
         render_size: tuple[int, int] = (320, 240),
         objective_weight: float = 0.0,
         reward: RewardWeights | Mapping[str, Any] | None = None,
-    ):
+    ) -> None:
         if split not in SPLITS:
             raise ValueError(f"split must be one of {list(SPLITS)}, got {split!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -486,6 +486,7 @@ class DesignEnv(gym.Env):
 
     # -- Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        """Start an episode with no modules on a task: ``options["task"]`` if given, else the env's own or one drawn."""
         super().reset(seed=seed)
         # Until the new episode is set up the old one is over: a reset that raises (a bad option, a
         # task over the limits) has re-seeded np_random already, so step() must not continue the old one.
@@ -513,6 +514,8 @@ class DesignEnv(gym.Env):
         return self._obs(), self._info()
 
     def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
+        """Add the action's module, or end the episode: STOP (or no module left) evaluates the design for the
+        reward, a masked-out or malformed action ends it with the invalid-action penalty."""
         if self._done or self.task is None:
             raise RuntimeError("step() called on a finished episode; call reset() first")
         mask = self.action_masks()
@@ -570,6 +573,7 @@ class DesignEnv(gym.Env):
         return render_scene(build_chain(Design(self.genes)), self.task, qs=qs, width=width, height=height)
 
     def close(self) -> None:
+        """Free the evaluator's PyBullet client (a later episode starts a new one)."""
         if self._evaluator is not None:
             self._evaluator.close()
             self._evaluator = None
@@ -586,6 +590,7 @@ class DesignEnv(gym.Env):
 
     @property
     def design(self) -> Design:
+        """The design assembled so far in this episode."""
         return Design(self.genes)
 
     def _gene_mask(self) -> np.ndarray:
