@@ -23,6 +23,7 @@ import datetime
 import json
 import math
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,7 @@ from moirs_gym.task import (
     MAX_TOLERANCE_POSITION,
     MESH,
     TASK_DEFAULTS,
+    Obstacle,
     Task,
     TaskError,
     _check_keys,
@@ -495,14 +497,14 @@ def import_task(path: str | Path) -> tuple[Task, list[str]]:
 
 
 # -- export ---------------------------------------------------------------------------------------
-def _matrix(position, rpy_deg) -> list[list[float]]:
+def _matrix(position: Sequence[float], rpy_deg: Sequence[float]) -> list[list[float]]:
     m = np.eye(4)
     m[:3, :3] = rpy_matrix(np.radians(rpy_deg))
     m[:3, 3] = position
     return [[float(x) for x in row] for row in m]
 
 
-def _cobra_geometry(o, package: Path) -> dict:
+def _cobra_geometry(o: Obstacle, package: Path) -> dict:
     pose = _matrix(o.center, o.rpy_deg)
     if o.type == "box":
         params = dict(zip("xyz", o.size, strict=True))

@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Sequence
 from importlib.abc import MetaPathFinder
 from importlib.machinery import ModuleSpec
 from importlib.resources import files
 from importlib.util import find_spec, spec_from_file_location
 from pathlib import Path
+from types import ModuleType
 
 import moirs_gym
 
@@ -40,10 +42,12 @@ def _checkout() -> Path | None:
 class _CheckoutFinder(MetaPathFinder):
     """Finds the subpackages of :data:`CHECKOUT_FOLDERS` in the checkout (before any other moirs-gym install)."""
 
-    def __init__(self, root: Path):
+    def __init__(self, root: Path) -> None:
         self.root = root
 
-    def find_spec(self, name: str, path=None, target=None) -> ModuleSpec | None:
+    def find_spec(
+        self, name: str, path: Sequence[str] | None = None, target: ModuleType | None = None
+    ) -> ModuleSpec | None:
         if name not in CHECKOUT_FOLDERS:
             return None
         folder = self.root / CHECKOUT_FOLDERS[name]

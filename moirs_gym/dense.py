@@ -17,6 +17,8 @@ milliseconds each.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from moirs_gym.design import Design, random_design
@@ -45,7 +47,7 @@ _Q_BATCH = 96
 _ROUND = 4  # decimals of the positions and sizes stored in the task (0.1 mm), so the suite file holds it exactly
 
 
-def _in_region(region: str):
+def _in_region(region: str) -> Callable[[np.ndarray], np.ndarray]:
     """A mask of tool positions (B, 3) inside a TSL region (radial distance from the base axis, height)."""
     (r_lo, r_hi), (z_lo, z_hi) = REGIONS[region]
 
@@ -127,4 +129,5 @@ def _blocking(design: Design, task: Task, qs: list) -> set[Obstacle]:
 
 
 def task_description() -> str:
+    """The ``description`` every random-dense task carries: what the cell is and why it is solvable."""
     return "Random dense cell hugging the generating design in extra; solvable by construction."

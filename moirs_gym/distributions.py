@@ -16,6 +16,7 @@ import functools
 import math
 import os
 import re
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -112,7 +113,7 @@ def spread_configurations(
     rng: np.random.Generator,
     evaluator: Evaluator,
     margin: float,
-    in_region,
+    in_region: Callable[[np.ndarray], np.ndarray],
     batch: int,
     spread: float,
     torque_share: float,
@@ -258,7 +259,9 @@ def _clutter_task(rng: np.random.Generator, name: str, evaluator: Evaluator) -> 
             return confirmed
 
 
-def confirm_task(design: Design, task: Task, evaluator: Evaluator, blocking) -> Task | None:
+def confirm_task(
+    design: Design, task: Task, evaluator: Evaluator, blocking: Callable[[Design, Task, list], set[Obstacle]]
+) -> Task | None:
     """``task`` once its generating ``design`` is feasible on it under the evaluator, else None.
 
     The evaluator's IK may pick other solutions than the generating ones; a box in their way would
@@ -304,7 +307,7 @@ def _farm_task(rng: np.random.Generator, name: str) -> Task:
     post, thick = 0.03, 0.02
     obstacles: list[Obstacle] = []
 
-    def box(center, size) -> None:
+    def box(center: Sequence[float], size: Sequence[float]) -> None:
         obstacles.append(Obstacle(type="box", center=tuple(map(float, center)), size=tuple(map(float, size))))
 
     for x in (front + post / 2, back - post / 2):

@@ -17,7 +17,9 @@ import os
 import shutil
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numba
 from numba.core import event
@@ -53,7 +55,7 @@ _KERNELS: set = set()  # the dispatchers made by kernel()
 _noticed = False
 
 
-def kernel(fn=None, **options):
+def kernel(fn: Callable | None = None, **options: Any) -> Callable:
     """``numba.njit(cache=True, **options)``, as a bare decorator or with options."""
     if fn is None:
         return functools.partial(kernel, **options)

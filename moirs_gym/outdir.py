@@ -43,6 +43,7 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from moirs_gym.errors import InputError, raise_if_interrupted
 from moirs_gym.files import try_lock, write_atomic
@@ -185,7 +186,7 @@ class OutputClaim:
     def __enter__(self) -> OutputClaim:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     def close(self) -> None:
@@ -213,7 +214,7 @@ class OutputClaim:
         for fd in list(self._held):
             self._let_go(fd)
 
-    def write_manifest(self, files: Iterable[str] | None = None, folder: Path | None = None, **extra) -> None:
+    def write_manifest(self, files: Iterable[str] | None = None, folder: Path | None = None, **extra: Any) -> None:
         """Record the run's files (default: everything in the folder except the lock) in the manifest."""
         folder = folder or self.path
         names = sorted(_listing(folder) - {MANIFEST, LOCK}) if files is None else sorted(files)
@@ -442,7 +443,7 @@ def _fixed_entries(folder: Path) -> str | None:
     return "append-only" if flags & _APPEND_ONLY else "immutable" if flags & _IMMUTABLE else None
 
 
-def _earlier_run(out: Path, tool: str, flag: str, out_arg, allowed: bool, hint: str) -> bool:
+def _earlier_run(out: Path, tool: str, flag: str, out_arg: str | Path, allowed: bool, hint: str) -> bool:
     """Whether ``out`` holds an earlier run of ``tool`` that may be replaced or resumed (``allowed``); refuse
     a folder with anything else in it."""
     if not (out.is_dir() and _content(out)):

@@ -13,11 +13,13 @@ the portable command (:func:`paper_command`), never a local path.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import multiprocessing
 import re
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +31,7 @@ from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluation, EvaluatorPool, evaluate
 from moirs_gym.files import write_atomic
 from moirs_gym.outdir import claim_output
-from moirs_gym.planning import DEFAULT_TIME_LIMIT
+from moirs_gym.planning import DEFAULT_TIME_LIMIT, PlanResult
 from moirs_gym.report import verify_and_write, write_verification
 from moirs_gym.task import TSL, Task, load_task
 from moirs_gym.urdf import as_chain
@@ -87,7 +89,7 @@ def _neighbour_task(task: Task) -> Task:
     return dataclasses.replace(task, name=f"{task.name}-neighbours", tsls=(task.tsls[1], *extra))
 
 
-def _summary_row(key: str, evaluation: Evaluation, plan, seconds: float | None = None) -> dict:
+def _summary_row(key: str, evaluation: Evaluation, plan: PlanResult | None, seconds: float | None = None) -> dict:
     return {
         "case": key,
         "composition": evaluation.composition,
@@ -194,7 +196,7 @@ def reproduce(
     seed: int = 0,
     workers: int = PAPER_WORKERS,
     time_limit: float = DEFAULT_TIME_LIMIT,
-    progress=print,
+    progress: Callable[[str], None] = print,
 ) -> dict:
     """Run the whole reproduction into ``out_dir``; return the summary (also ``OUT/summary.json``)."""
     from moirs_gym.baselines import robot_chain
@@ -502,7 +504,7 @@ def write_docs(summary: dict, out: Path, docs: Path | None = DOCS_DIR) -> Path:
     return write_atomic(path, text)
 
 
-def main(args) -> int:
+def main(args: argparse.Namespace) -> int:
     """``python evaluate.py --paper --out DIR [--budget N] [--seeds S] [--jobs W] [--overwrite] [--update-docs]``.
 
     ``args.budget`` is the GA budget per case, ``args.seeds`` the GA seed and ``args.jobs`` the evaluator

@@ -8,6 +8,7 @@ within each task) is a few lines of numpy, as scipy has no stratified resampling
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,10 +26,11 @@ class Estimate:
     high: float
 
     def format(self, digits: int = 3) -> str:
+        """The estimate and its interval as text, e.g. ``0.812 [0.790, 0.833]``."""
         return f"{self.value:.{digits}f} [{self.low:.{digits}f}, {self.high:.{digits}f}]"
 
 
-def mean_ci(values, seed: int = 0) -> Estimate:
+def mean_ci(values: Sequence[float] | np.ndarray, seed: int = 0) -> Estimate:
     """The mean of per-task values with a percentile-bootstrap interval over tasks."""
     from scipy.stats import bootstrap
 
@@ -56,7 +58,7 @@ def iqm(scores: np.ndarray) -> float:
     return float(x[lo:hi].mean()) if hi > lo else float(x.mean())
 
 
-def iqm_ci(scores, seed: int = 0) -> Estimate:
+def iqm_ci(scores: Sequence[Sequence[float]] | np.ndarray, seed: int = 0) -> Estimate:
     """IQM of a (runs, tasks) score matrix with a stratified bootstrap: runs resampled per task."""
     s = np.asarray(scores, dtype=float)
     if s.ndim != 2 or s.size == 0:

@@ -28,7 +28,7 @@ import functools
 import io
 import json
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
@@ -55,7 +55,7 @@ class SuiteError(InputError):
     """A missing, corrupt or mismatched suite (or reference) file; the message names the file."""
 
 
-def _units(values, per: int, where: str) -> np.ndarray:
+def _units(values: Sequence[float] | np.ndarray, per: int, where: str) -> np.ndarray:
     scaled = np.round(np.asarray(values, dtype=float) * per)
     if not np.array_equal(scaled / per, np.asarray(values, dtype=float)) or np.abs(scaled).max(initial=0) > 32767:
         raise ValueError(f"{where}: values are not multiples of 1/{per} within the int16 range")
@@ -121,6 +121,7 @@ class Suite:
     arrays: Mapping[str, np.ndarray]
 
     def size(self, family: str, split: str) -> int:
+        """How many tasks the suite holds for a family's split (0 when it has none)."""
         a = self.arrays.get(f"{family}/{split}/n_tsls")
         return 0 if a is None else len(a)
 

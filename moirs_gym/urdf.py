@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import re
 import xml.etree.ElementTree as ET
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +52,7 @@ def _num(x: float) -> str:
     return "0" if abs(x) < 1e-15 else format(float(x), ".12g")
 
 
-def _vec(values) -> str:
+def _vec(values: Iterable[float]) -> str:
     return " ".join(_num(v) for v in values)
 
 
@@ -99,7 +100,7 @@ def _mesh_prefix(mesh_uri: str | None) -> str | None:
 class _Builder:
     """Accumulates links and joints with unique URDF-safe names."""
 
-    def __init__(self, robot: ET.Element, mesh_prefix: str | None, visuals: bool, frame_mass: float):
+    def __init__(self, robot: ET.Element, mesh_prefix: str | None, visuals: bool, frame_mass: float) -> None:
         self.robot = robot
         self.mesh_prefix = mesh_prefix
         self.visuals = visuals

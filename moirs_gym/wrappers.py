@@ -18,7 +18,7 @@ class ActionMaskObservation(gym.ObservationWrapper, gym.utils.RecordConstructorA
     :meth:`~moirs_gym.env.DesignEnv.action_masks`, the mask is never all zero.
     """
 
-    def __init__(self, env: gym.Env):
+    def __init__(self, env: gym.Env) -> None:
         gym.utils.RecordConstructorArgs.__init__(self)  # env.spec records the wrapper (gym.make can rebuild it)
         gym.ObservationWrapper.__init__(self, env)
         if not isinstance(env.observation_space, spaces.Dict) or "action_mask" in env.observation_space.spaces:
@@ -28,4 +28,5 @@ class ActionMaskObservation(gym.ObservationWrapper, gym.utils.RecordConstructorA
         )
 
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
+        """The env's observation with the current action mask added as ``action_mask`` (int8)."""
         return {**observation, "action_mask": self.env.get_wrapper_attr("action_masks")().astype(np.int8)}
