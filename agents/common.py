@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError, raise_if_interrupted
@@ -39,7 +39,7 @@ class Designer(Protocol):
     """
 
     def __call__(
-        self, task: Task, *, budget: int, seed: int, workers: int = 1, progress: Progress | None = None, **options
+        self, task: Task, *, budget: int, seed: int, workers: int = 1, progress: Progress | None = None, **options: Any
     ) -> DesignResult: ...
 
 
@@ -133,7 +133,7 @@ class Archive:
         eval_seed: int = 0,
         settings: Settings | None = None,
         progress: Progress | None = None,
-    ):
+    ) -> None:
         check_count(budget, "budget", 1, MAX_BUDGET)
         self.task, self.budget, self.eval_seed = as_task(task), int(budget), check_seed(eval_seed, "eval_seed")
         self.pool = EvaluatorPool(workers, settings, evaluations=self.budget)  # the budget: for workers=auto
@@ -155,6 +155,7 @@ class Archive:
 
     @property
     def seconds(self) -> float:
+        """Wall-clock seconds since the archive was opened (the run's time)."""
         return time.perf_counter() - self.start
 
     def evaluate(self, designs: Sequence[Design | str]) -> list[Evaluation | None]:
@@ -186,12 +187,14 @@ class Archive:
         return [self.evaluations.get(d) for d in designs]
 
     def status(self) -> str:
+        """The progress line's text: the best design so far and its objective (empty before any)."""
         if self.best is None:
             return ""
         e = self.evaluations[self.best]
         return f"best {e.composition} " + (f"f={e.objective:.3f}" if e.feasible else "infeasible")
 
     def best_feasible_objective(self) -> float | None:
+        """The best design's objective if it is feasible, else None (no feasible design yet)."""
         if self.best is None or not self.evaluations[self.best].feasible:
             return None
         return self.evaluations[self.best].objective
@@ -203,7 +206,7 @@ class Archive:
     def __enter__(self) -> Archive:
         return self
 
-    def __exit__(self, exc_type, *exc) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
         self.close(error=exc_type is not None)
 
 
@@ -268,6 +271,7 @@ class DesignResult:
 
     @property
     def feasible(self) -> bool:
+        """Whether the returned design meets every constraint of the task."""
         return self.evaluation.feasible
 
     @property

@@ -41,7 +41,7 @@ class SetFeatures(BaseFeaturesExtractor):
         heads: attention heads of the TSL -> obstacle attention.
     """
 
-    def __init__(self, observation_space: gym.spaces.Dict, dim: int = 64, heads: int = 4):
+    def __init__(self, observation_space: gym.spaces.Dict, dim: int = 64, heads: int = 4) -> None:
         n_design = observation_space["design"].shape[0]
         n_grid = observation_space["occupancy"].shape[0]
         n_task = observation_space["task"].shape[0]
@@ -57,6 +57,8 @@ class SetFeatures(BaseFeaturesExtractor):
         self.flags = nn.Sequential(nn.Linear(n_task, dim), nn.ReLU())
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Features (B, 8 * dim) of a batch of observations: pooled TSLs with the clutter they attend to, the
+        pooled obstacles, then the design, occupancy grid and task flags."""
         b = obs["tsls"].shape[0]
         obstacles = obs["obstacles"].view(b, MAX_OBSTACLES, OBSTACLE_FEATURES)
         tsls = obs["tsls"].view(b, MAX_TSLS, TSL_FEATURES)

@@ -57,7 +57,7 @@ import contextlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -80,6 +80,7 @@ SCREENED_LOCAL_FRACTION = 0.2
 
 
 def chromosome_length(library: Library | None = None) -> int:
+    """Integers in a chromosome: the DoF, then one slot of (v, u, a, l) per module the library allows."""
     return 1 + SLOT * (library or load_library()).rules.dof_max
 
 
@@ -334,7 +335,7 @@ class GA:
         screen: Callable[[Sequence[Design]], np.ndarray] | None = None,
         screen_factor: int = 4,
         screen_share: float = 1.0,
-    ):
+    ) -> None:
         if population < 2:
             raise InputError(f"population must be at least 2, got {population}")
         check_count(generations, "generations", 1)
@@ -479,12 +480,15 @@ class GA:
                 designs.append(d)
         return xs, designs
 
-    def _keep(self, xs, designs, evals) -> tuple[list[np.ndarray], list[Design], list[Evaluation]]:
+    def _keep(
+        self, xs: list[np.ndarray], designs: list[Design], evals: list[Evaluation | None]
+    ) -> tuple[list[np.ndarray], list[Design], list[Evaluation]]:
         """Drop the members the budget left unevaluated."""
         kept = [(x, d, e) for x, d, e in zip(xs, designs, evals, strict=True) if e is not None]
         return [k[0] for k in kept], [k[1] for k in kept], [k[2] for k in kept]
 
     def run(self) -> None:
+        """The whole run: the GA generations, the DoF passes, then the final climb, into the archive and history."""
         xs, designs = self._initial()
         xs, designs, evals = self._keep(xs, designs, self.archive.evaluate(designs))
         self.history.append(history_row(0, self.archive, evals, "ga"))
@@ -700,7 +704,7 @@ def run_ga(
     eval_seed: int = 0,
     settings: Settings | None = None,
     surrogate: str | Path | Surrogate | None = None,
-    **params,
+    **params: Any,
 ) -> DesignResult:
     """Run the GA on ``task`` until ``generations`` or ``budget`` unique evaluations; return the best design.
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,6 +30,9 @@ from moirs_gym.design import Design, DesignError
 from moirs_gym.env import ACTION_GENES, STOP, TASK_KEYS, DesignEnv, gene_mask
 from moirs_gym.errors import InputError
 from moirs_gym.task import Task
+
+if TYPE_CHECKING:
+    import torch
 
 SOURCES = ("suite-generators",)
 MAX_EPOCHS, MAX_BATCH = 10_000, 1 << 16
@@ -120,6 +123,7 @@ class Demonstrations:
         return len(self.actions)
 
     def observations(self, index: np.ndarray) -> dict[str, np.ndarray]:
+        """The env observations of steps ``index``: each step's design part with its task's fixed parts."""
         t = self.step_task[index]
         return {"design": self.design[index], **{k: v[t] for k, v in self.task_obs.items()}}
 
@@ -163,7 +167,7 @@ def demonstrations(tasks: Sequence[Task]) -> Demonstrations:
     )
 
 
-def _batch(demos: Demonstrations, index: np.ndarray):
+def _batch(demos: Demonstrations, index: np.ndarray) -> tuple[dict[str, torch.Tensor], torch.Tensor, np.ndarray]:
     import torch
 
     obs = {k: torch.as_tensor(v) for k, v in demos.observations(index).items()}

@@ -22,7 +22,7 @@ import math
 import threading
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -56,6 +56,9 @@ from moirs_gym.errors import InputError, one_line
 from moirs_gym.evaluator import Evaluation, Settings
 from moirs_gym.limits import MAX_SAMPLES, check_count, shown
 from moirs_gym.task import MAX_TASK_BYTES, Task, TaskLoader, _yaml_problem, read_yaml
+
+if TYPE_CHECKING:
+    from sb3_contrib import MaskablePPO
 
 # Safety stop of the per-task search: a converged policy repeats designs (free look-ups), so the
 # run also ends after this many episodes per unit of budget even if the budget is not spent.
@@ -267,7 +270,9 @@ def learning_rate(value: Any, name: str = "ppo.learning_rate") -> float | Any:
     return float(value)
 
 
-def new_model(env: Any, config: dict[str, Any], seed: int | None, tensorboard_log: str | None = None, verbose: int = 0):
+def new_model(
+    env: Any, config: dict[str, Any], seed: int | None, tensorboard_log: str | None = None, verbose: int = 0
+) -> MaskablePPO:
     """A fresh MaskablePPO with the config's hyper-parameters on ``env`` (a Gymnasium env or a VecEnv)."""
     from sb3_contrib import MaskablePPO
 
@@ -353,7 +358,7 @@ def load_model(
     seed: int | None = None,
     tensorboard_log: str | None = None,
     **ppo: Any,
-):
+) -> MaskablePPO:
     """Rebuild a MaskablePPO (CPU) from a policy file (:mod:`moirs_gym.agents.policy_file`); an SB3 zip only if trusted.
 
     Args:
@@ -457,7 +462,9 @@ def _features(policy: Any) -> dict[str, Any]:
     return {"features": "sets", "features_dim": extractor.dim} if isinstance(extractor, SetFeatures) else {}
 
 
-def export_policy(src: str | Path, dst: str | Path, *, trust_model: bool = False, record: str | Path | None = None):
+def export_policy(
+    src: str | Path, dst: str | Path, *, trust_model: bool = False, record: str | Path | None = None
+) -> Path:
     """Write ``src``'s policy without its optimiser state: the file to ship (Adam's moments are 2/3 of a checkpoint).
 
     The Adam moments are only needed to resume training exactly (``train.py --resume`` takes a
@@ -496,7 +503,7 @@ def export_policy(src: str | Path, dst: str | Path, *, trust_model: bool = False
 class _ArchiveEvaluator:
     """Stands in for the env's evaluator: every evaluation goes through (and is counted by) an archive."""
 
-    def __init__(self, archive: Archive):
+    def __init__(self, archive: Archive) -> None:
         self.archive = archive
 
     def evaluate(self, design: Design, task: Task, seed: int = 0) -> Evaluation:
@@ -518,12 +525,13 @@ class ArchiveEnv(DesignEnv):
     which a per-task search needs to tell good feasible designs from poor ones.
     """
 
-    def __init__(self, archive: Archive, objective_weight: float = 0.0):
+    def __init__(self, archive: Archive, objective_weight: float = 0.0) -> None:
         super().__init__(task=archive.task, eval_seed=archive.eval_seed, objective_weight=objective_weight)
         self._archive_evaluator = _ArchiveEvaluator(archive)
 
     @property
     def evaluator(self) -> _ArchiveEvaluator:  # type: ignore[override]
+        """The archive's stand-in evaluator, so every episode's evaluation counts against the run's budget."""
         return self._archive_evaluator
 
 

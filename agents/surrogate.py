@@ -23,7 +23,7 @@ import zipfile
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -34,6 +34,9 @@ from moirs_gym.env import LAYOUT_VERSION, TASK_KEYS, encode_design, encode_desig
 from moirs_gym.errors import InputError
 from moirs_gym.files import write_atomic
 from moirs_gym.task import Task
+
+if TYPE_CHECKING:
+    import torch
 
 FORMAT, FORMAT_VERSION = "moirs-gym-surrogate", 1
 # Nm: the floor of the fitted ln objective. A few recorded feasible arms hold with no torque; a floor
@@ -50,6 +53,7 @@ class SurrogateFileError(InputError):
 
 
 def cell_features(task: Task) -> np.ndarray:
+    """The network's cell input: the task's observation parts as one float32 vector, in ``TASK_KEYS`` order."""
     parts = encode_task(task)
     return np.concatenate([parts[k] for k in TASK_KEYS]).astype(np.float32)  # a file's features: in this order
 
@@ -87,7 +91,7 @@ def _net(cell: int, design: int, hidden: int, outputs: int = 1) -> Any:
                 nn.Linear(hidden, outputs),
             )
 
-        def forward(self, c, d):  # noqa: ANN001, ANN202 (torch tensors)
+        def forward(self, c: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
             import torch
 
             cell = self.cell(c)  # one cell row for many designs: embedded once (most of the work), then shared
@@ -128,6 +132,7 @@ class Surrogate:
 
     @classmethod
     def from_net(cls, net: Any, meta: dict[str, Any]) -> Surrogate:
+        """A surrogate of a trained torch network's weights (as float32 arrays): the screen runs in numpy."""
         return cls({k: v.detach().numpy().astype(np.float32) for k, v in net.state_dict().items()}, meta)
 
     def net(self) -> Any:
@@ -158,6 +163,7 @@ class Surrogate:
         return score
 
     def save(self, path: str | Path) -> Path:
+        """Write the weights and ``meta`` as one compressed ``.npz``, atomically; return the path."""
         import io
 
         arrays = {f"w/{k}": v.astype(np.float32) for k, v in self.weights.items()}
@@ -263,6 +269,7 @@ def misfit(task: Task) -> str | None:
 
 
 def load_surrogate(surrogate: str | Path | Surrogate | None) -> Surrogate | None:
+    """A surrogate given as a file, loaded; a :class:`Surrogate` or None (no screen) as it is."""
     return Surrogate.load(surrogate) if isinstance(surrogate, (str, Path)) else surrogate
 
 

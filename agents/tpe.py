@@ -10,19 +10,24 @@ told; a trial whose design repeats an evaluated one is told the archived fitness
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from moirs_gym.agents.common import Archive, DesignResult, Progress, fitness, history_row, result_from, run_inputs
 from moirs_gym.agents.ga import SLOT, chromosome_length, repair
 from moirs_gym.evaluator import Settings
-from moirs_gym.library import load_library
+from moirs_gym.library import Library, load_library
 from moirs_gym.task import Task
+
+if TYPE_CHECKING:
+    import optuna
 
 # A run ends when this many batches in a row bring no new design (TPE converged on a small space).
 MAX_STALE_BATCHES = 20
 
 
-def _suggest(trial, lib) -> np.ndarray:
+def _suggest(trial: optuna.Trial, lib: Library) -> np.ndarray:
     rules = lib.rules
     x = np.zeros(chromosome_length(lib), dtype=np.int64)
     x[0] = trial.suggest_int("dof", rules.dof_min, rules.dof_max)
