@@ -48,7 +48,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import moirs_gym  # noqa: F401  # isort: skip  (first: a Ctrl-C while the command loads is one line)
 import numpy as np
@@ -58,6 +58,9 @@ from moirs_gym.data import CASE_TASKS, ENVS_DIR, shipped
 from moirs_gym.errors import InputError, one_line, program_name, run_main, typed_command
 from moirs_gym.files import append_lines, code_digest, read_journal_lines, write_atomic
 from moirs_gym.outdir import claim_output, out_path
+
+if TYPE_CHECKING:
+    from moirs_gym.task import Task
 
 TOOL = "evaluate.py"  # the tool --out manifests record, whichever name ran it
 ENTRY_POINT = "moirs-gym-evaluate"  # the console script's name (pyproject.toml)
@@ -104,6 +107,7 @@ class UsageError(InputError):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """evaluate.py's flags: a study of designers on task sets, ``--combine`` of earlier ones, or ``--paper``."""
     p = argparse.ArgumentParser(prog=PROG, description="Compare designers on task sets, or reproduce the paper.")
     limits.add_version(p)
     p.add_argument("--paper", action="store_true", help="reproduce the paper's tables (moirs_gym.paper)")
@@ -251,7 +255,8 @@ class Job:
     surrogate: str | None = None  # SCREENED_AGENTS: the learned screen (agents/surrogate.py)
 
 
-def load_job_task(ref: tuple[str, ...]):
+def load_job_task(ref: tuple[str, ...]) -> Task:
+    """The task of a reference of :func:`_task_refs`: a task file, or a distribution task as designers are served it."""
     from moirs_gym.distributions import served_task
     from moirs_gym.task import load_task
 
@@ -918,6 +923,7 @@ def _check_same_tasks(rows: list[dict], folder: dict[tuple, Path]) -> None:
 
 
 def run_combine(args: argparse.Namespace) -> int:
+    """``--combine``: merge earlier studies' runs into one results folder at ``--out``; return the exit status."""
     if args.out is None:
         raise UsageError("--out is required")
     _refuse_options(args, "--combine (it merges earlier runs)", (*AGENT_MODE_OPTIONS, "budget", "seeds", "backend"))

@@ -36,8 +36,10 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from types import FrameType
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
@@ -77,6 +79,11 @@ from moirs_gym.jit import warm_up
 from moirs_gym.outdir import LOCK, MANIFEST, OutputClaim, claim_output, out_path
 from moirs_gym.workers import quiet_env_workers
 
+if TYPE_CHECKING:
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import VecEnv
+
 TOOL = "train.py"  # the tool --out manifests record, whichever name ran it
 ENTRY_POINT = "moirs-gym-train"  # the console script's name (pyproject.toml)
 PROG = program_name(TOOL, ENTRY_POINT)  # the name in messages: the one the user typed
@@ -100,6 +107,8 @@ class UsageError(InputError):
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """train.py's command line, parsed: each flag's type holds its value to :mod:`moirs_gym.limits`
+    (:func:`check_args` then checks them together, with the config file)."""
     p = argparse.ArgumentParser(prog=PROG, description="Train MaskablePPO on a moirs-gym design environment.")
     limits.add_version(p)
     p.add_argument("--env", default="moirs/Design-v0", help="a registered id (moirs_gym.ENV_IDS)")
@@ -356,15 +365,15 @@ def interrupted(out: Path, seed: int | None = None) -> str:
     return f"{PROG}: {run}interrupted before the first checkpoint, so there is none to resume from; {left}"
 
 
-def make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any], torch_threads: int = 1):
+def make_vec_env(env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any], torch_threads: int = 1) -> VecEnv:
     """``n_envs`` monitored envs: SubprocVecEnv for 2 or more (one evaluator per process, with ``torch_threads``
     torch threads), else DummyVecEnv."""
     import gymnasium as gym
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    def make(rank: int):
-        def thunk():
+    def make(rank: int) -> Callable[[], Monitor]:
+        def thunk() -> Monitor:
             import moirs_gym  # noqa: F401  (registers the ids in a spawned subprocess)
 
             if n_envs >= 2:  # an env process: Ctrl-C is for train.py, which stops it (stop_envs)
@@ -399,7 +408,7 @@ class CtrlCAtStep:
         self.pending = False
         self._previous = None
 
-    def _handler(self, signum, frame) -> None:
+    def _handler(self, signum: int, frame: FrameType | None) -> None:
         if self.pending:  # asked twice: at once
             raise KeyboardInterrupt
         self.pending = True
@@ -409,13 +418,13 @@ class CtrlCAtStep:
             self._previous = signal.signal(signal.SIGINT, self._handler)
         return self
 
-    def __exit__(self, exc_type, *exc) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
         if self._previous is not None:
             signal.signal(signal.SIGINT, self._previous)
         if self.pending and exc_type is None:
             raise KeyboardInterrupt
 
-    def callback(self):
+    def callback(self) -> BaseCallback:
         """The SB3 callback that raises the pending Ctrl-C."""
         from stable_baselines3.common.callbacks import BaseCallback
 
@@ -430,7 +439,7 @@ class CtrlCAtStep:
         return RaiseCtrlC()
 
 
-def stop_envs(vec) -> None:
+def stop_envs(vec: VecEnv) -> None:
     """Stop the env processes without SubprocVecEnv's close protocol: after Ctrl-C or an error a
     message to them may be half sent, and ``close()`` would then wait or fail."""
     processes = getattr(vec, "processes", None)
@@ -502,7 +511,7 @@ def make_callbacks(
     total: int,
     seconds_before: float = 0.0,
     label: str | None = None,
-):
+) -> CallbackList:
     """Held-out evaluation (TensorBoard + eval.csv), checkpoints with the step count, a tqdm progress bar.
 
     ``seconds_before``: the training seconds of the run before a resume, where eval.csv's clock goes on;
