@@ -295,9 +295,7 @@ def check_train_sections(config: dict[str, Any], config_path: Path) -> None:
             raise UsageError(f"{where}: {section}: expected a mapping, got {limits.shown(values)}")
         for key in values:
             if key not in keys:
-                plain = isinstance(key, str) and key.isprintable() and len(key) <= limits.MAX_SHOWN
-                label = key if plain else limits.shown(key)
-                raise UsageError(f"{where}: {section}.{label} is not a setting; expected one of {', '.join(keys)}")
+                raise UsageError(limits.not_a_setting(where, section, key, keys))
     eval_cfg = config.get("eval") or {}
     split = eval_cfg.get("split", "test")
     if not isinstance(split, str) or split not in SPLIT_SIZES:

@@ -29,6 +29,7 @@ import numpy as np
 from moirs_gym.design import Design, DesignError
 from moirs_gym.env import ACTION_GENES, STOP, TASK_KEYS, DesignEnv, gene_mask
 from moirs_gym.errors import InputError
+from moirs_gym.limits import not_a_setting
 from moirs_gym.task import Task
 
 if TYPE_CHECKING:
@@ -48,10 +49,8 @@ def check_pretrain(section: Any, where: str) -> dict[str, Any]:
         raise InputError(f"{where}: pretrain: expected a mapping, got {section!r}")
     unknown = set(section) - {*defaults, "learning_rate"}
     if unknown:
-        raise InputError(
-            f"{where}: pretrain.{sorted(unknown, key=str)[0]} is not a setting; expected one of "
-            f"{', '.join(sorted({*defaults, 'learning_rate'}))}"
-        )
+        key = sorted(unknown, key=str)[0]
+        raise InputError(not_a_setting(where, "pretrain", key, sorted({*defaults, "learning_rate"})))
     values = {**defaults, "learning_rate": 0.001, **section}
     if values["source"] not in SOURCES:
         raise InputError(f"{where}: pretrain.source: expected one of {', '.join(SOURCES)}, got {values['source']!r}")

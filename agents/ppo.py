@@ -54,7 +54,7 @@ from moirs_gym.env import (
 )
 from moirs_gym.errors import InputError, one_line
 from moirs_gym.evaluator import Evaluation, Settings
-from moirs_gym.limits import MAX_SAMPLES, check_count, shown
+from moirs_gym.limits import MAX_SAMPLES, check_count, not_a_setting, shown
 from moirs_gym.task import MAX_TASK_BYTES, Task, TaskLoader, _yaml_problem, read_yaml
 
 if TYPE_CHECKING:
@@ -158,9 +158,7 @@ def check_config(config: Any, where: str) -> dict[str, Any]:
             raise InputError(f"{where}: '{section}' should be a mapping, got {values!r}")
         for key, value in values.items():
             if key not in allowed:
-                raise InputError(
-                    f"{where}: {section}.{key} is not a setting; expected one of {', '.join(sorted(allowed))}"
-                )
+                raise InputError(not_a_setting(where, section, key, sorted(allowed)))
             _check_setting(f"{section}.{key}", value, where)
     policy_kwargs(config.get("policy") or {}, where)
     if config.get("pretrain") is not None:

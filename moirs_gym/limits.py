@@ -12,7 +12,7 @@ import argparse
 import math
 import os
 import reprlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +69,13 @@ def shown(value: object) -> str:
     """
     text = _REPR.repr(value)
     return text if len(text) <= MAX_SHOWN else text[: MAX_SHOWN - 3] + "..."
+
+
+def not_a_setting(where: str, section: str, key: object, allowed: Iterable[str]) -> str:
+    """The message for a config key no setting has: ``key`` as typed when it is a short printable string
+    (``ppo.n_step``), else :func:`shown` (a number, or text an error line should not print raw)."""
+    plain = isinstance(key, str) and key.isprintable() and len(key) <= MAX_SHOWN
+    return f"{where}: {section}.{key if plain else shown(key)} is not a setting; expected one of {', '.join(allowed)}"
 
 
 def int_range(lo: int, hi: int) -> Callable[[str], int]:

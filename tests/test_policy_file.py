@@ -427,6 +427,9 @@ def test_config_settings_are_checked_by_name():
         ({"ppo": {"learning_rate": {"initial": 10**400, "final": 0}}}, "initial and final should be numbers >= 0"),
         ({"ppo": {}, "pretrain": {1: 2, "x": 3}}, "pretrain.1 is not a setting"),  # sorted int and str: TypeError
         ({"ppo": {"learning_rate": {"initial": 0.1, 2: 0}}}, r"got keys \[2, 'initial'\]"),  # as well
+        # A key an error line should not print whole: cut, as train.py's eval and checkpoint keys are.
+        ({"ppo": {"x" * 5000: 1}}, r"ppo\.'x+\.\.\.x+' is not a setting"),
+        ({"ppo": {}, "pretrain": {"y" * 5000: 1}}, r"pretrain\.'y+\.\.\.y+' is not a setting"),
     ]
     for config, message in bad:
         with pytest.raises(ValueError, match=message):
