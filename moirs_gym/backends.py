@@ -188,6 +188,23 @@ def _shippable(fn: Callable) -> None:
         ray.cloudpickle.register_pickle_by_value(module)
 
 
+def _lost_errors(ray: Any) -> tuple[type[BaseException], ...]:
+    """What ``ray.get`` raises when the process or node running an item is gone (not the item's own error)."""
+    x = ray.exceptions
+    # Ray's memory monitor kills a task (max_retries=0) as OutOfMemoryError, and a node whose raylet died
+    # (the cluster stopped, the machine lost) fails its work as LocalRayletDiedError / NodeDiedError.
+    return (x.RayActorError, x.WorkerCrashedError, x.OutOfMemoryError, x.LocalRayletDiedError, x.NodeDiedError)
+
+
+def _why_lost(error: BaseException) -> str:
+    name = type(error).__name__
+    if name == "OutOfMemoryError":
+        return "killed by Ray's memory monitor, its node low on memory"
+    if name in ("LocalRayletDiedError", "NodeDiedError"):
+        return "its node's Ray stopped: the raylet died, or the cluster was stopped"
+    return "killed, or out of memory"
+
+
 class RayPool(Pool):
     """``workers`` Ray actors (with an initializer), or at most ``workers`` Ray tasks at a time (without);
     each asks Ray for ``cpus`` CPUs, so Ray places them where the cores are free."""
@@ -242,9 +259,9 @@ class RayPool(Pool):
                     if isinstance(cause, BaseException):
                         raise cause from e
                     raise
-                except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError) as e:
+                except _lost_errors(ray) as e:
                     raise WorkerDied(  # as a local worker's death: one line, not Ray's traceback
-                        f"a Ray worker died ({type(e).__name__}: killed, or out of memory); the work it held is lost"
+                        f"a Ray worker died ({type(e).__name__}: {_why_lost(e)}); the work it held is lost"
                     ) from None
                 chunk = next(queue, None)
                 if chunk is not None:

@@ -456,6 +456,52 @@ def test_a_seed_killed_on_ray_ends_the_run_with_how_to_resume_each_seed(local_ra
     assert f"--seed 3 --out {tmp_path / 'runs' / 'seed-3'} --resume " in err, err
 
 
+def _in_session(session: int, command: str) -> int | None:
+    """A process of ``session`` whose program ends with ``command`` (the study's local Ray stays in its session)."""
+    for proc in Path("/proc").iterdir():
+        try:
+            program = (proc / "cmdline").read_bytes().split(b"\0")[0].strip() if proc.name.isdigit() else b""
+            if program.endswith(command.encode()) and os.getsid(int(proc.name)) == session:
+                return int(proc.name)
+        except OSError:  # it ended meanwhile
+            pass
+    return None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("loss", ["memory-monitor", "raylet-killed"])
+def test_a_study_whose_ray_worker_or_node_is_lost_ends_with_one_line(loss, tmp_path):
+    """Ray's memory monitor killing a run's task (OutOfMemoryError), or the raylet dying under it
+    (LocalRayletDiedError: the cluster stopped), is the one WorkerDied line, not Ray's traceback."""
+    import subprocess
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    env.pop("RAY_ADDRESS", None)
+    if loss == "memory-monitor":  # every task is over a threshold of 1 % of the node's memory
+        env.update(RAY_memory_usage_threshold="0.01", RAY_memory_monitor_refresh_ms="100")
+    out = tmp_path / "study"
+    study = [sys.executable, str(ROOT / "evaluate.py"), "--agents", "ga", "--tasks", CASE, "--budget", "3000"]
+    study += ["--seeds", "0,1,2,3", "--backend", "ray", "--out", str(out)]
+    run = subprocess.Popen(study, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                           start_new_session=True)  # fmt: skip
+    try:
+        if loss == "raylet-killed":
+            deadline = time.monotonic() + 120  # a run under way, so the study waits on Ray's raylet
+            while not _in_session(run.pid, "ray::run_job") and run.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.2)
+            raylet = _in_session(run.pid, "/raylet")
+            assert raylet is not None, "no raylet of the study's local Ray"
+            os.kill(raylet, signal.SIGKILL)
+        _, err = run.communicate(timeout=240)
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+    last = err.strip().splitlines()[-1]
+    expected = "OutOfMemoryError" if loss == "memory-monitor" else "LocalRayletDiedError"
+    assert run.returncode == 2 and last.startswith(f"evaluate.py: error: a Ray worker died ({expected}: "), err[-3000:]
+    assert "Traceback" not in err, err[-3000:]
+
+
 @pytest.mark.slow
 def test_study_joins_the_cluster_at_ray_address(tmp_path):
     """A cluster started with ``ray start --head`` (on this machine, with its own token): evaluate.py joins it
