@@ -221,9 +221,14 @@ def run_main(prog: str, body: Callable[[], int], interrupted_line: str | Callabl
         return EXIT_BROKEN_PIPE
     except OSError as e:
         print(f"{prog}: error: {one_line(e)}", file=sys.stderr)
-        if e.errno in (errno.ENOSPC, errno.EDQUOT) and interrupted_line is not None:  # how to go on, as after Ctrl-C
-            full = "stopped (the disk is full: free some space first)"
-            print("\n".join(re.sub(r"\binterrupted\b", full, line, count=1) for line in said().splitlines()),
+        # How to go on, as after Ctrl-C: a full disk, or a worker process that died (backends.WorkerDied: a
+        # study's finished runs are journalled, so a rerun finishes it).
+        if e.errno in (errno.ENOSPC, errno.EDQUOT):
+            stopped = "stopped (the disk is full: free some space first)"
+        else:
+            stopped = "stopped (a worker died)" if isinstance(e, ChildProcessError) else None
+        if stopped is not None and interrupted_line is not None:
+            print("\n".join(re.sub(r"\binterrupted\b", stopped, line, count=1) for line in said().splitlines()),
                   file=sys.stderr)  # fmt: skip
         return EXIT_INPUT
     except KeyboardInterrupt:  # a command whose body has no Ctrl-C message of its own

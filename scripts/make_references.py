@@ -213,7 +213,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{solved}/{len(refs)} tasks solved; references in {out}")
         return 0
 
-    return run_main(PROG, body)
+    # the journal keeps each finished GA run: the same command runs only the others (--improve runs none)
+    again = f"{PROG}: interrupted; rerun the same command to finish (finished runs are kept)"
+    return run_main(PROG, body, interrupted_line=lambda: "" if args.improve else again)
 
 
 if __name__ == "__main__":

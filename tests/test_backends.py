@@ -469,25 +469,33 @@ def _in_session(session: int, command: str) -> int | None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("loss", ["memory-monitor", "raylet-killed"])
-def test_a_study_whose_ray_worker_or_node_is_lost_ends_with_one_line(loss, tmp_path):
+@pytest.mark.parametrize(
+    "tool, loss", [("evaluate", "memory-monitor"), ("evaluate", "raylet-killed"), ("references", "memory-monitor")]
+)
+def test_a_run_whose_ray_worker_or_node_is_lost_is_one_line_and_a_rerun_finishes(tool, loss, tmp_path):
     """Ray's memory monitor killing a run's task (OutOfMemoryError), or the raylet dying under it
-    (LocalRayletDiedError: the cluster stopped), is the one WorkerDied line, not Ray's traceback."""
+    (LocalRayletDiedError: the cluster stopped), is the one WorkerDied line, not Ray's traceback, and then,
+    as after a Ctrl-C, that the same command finishes the study (its journal keeps the finished runs)."""
     import subprocess
 
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
     env.pop("RAY_ADDRESS", None)
+    lossy = dict(env)
     if loss == "memory-monitor":  # every task is over a threshold of 1 % of the node's memory
-        env.update(RAY_memory_usage_threshold="0.01", RAY_memory_monitor_refresh_ms="100")
+        lossy.update(RAY_memory_usage_threshold="0.01", RAY_memory_monitor_refresh_ms="100")
     out = tmp_path / "study"
-    study = [sys.executable, str(ROOT / "evaluate.py"), "--agents", "ga", "--tasks", CASE, "--budget", "3000"]
-    study += ["--seeds", "0,1,2,3", "--backend", "ray", "--out", str(out)]
-    run = subprocess.Popen(study, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    if tool == "evaluate":
+        prog, script = "evaluate.py", [str(ROOT / "evaluate.py"), "--agents", "ga", "--tasks", CASE]
+    else:
+        prog, script = "make_references.py", [str(ROOT / "scripts" / "make_references.py"), "--test-tasks", "0"]
+    command = [sys.executable, *script, "--budget", "1000", "--seeds", "0,1,2,3", "--backend", "ray", "--out", str(out)]
+    run = subprocess.Popen(command, env=lossy, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                            start_new_session=True)  # fmt: skip
     try:
         if loss == "raylet-killed":
             deadline = time.monotonic() + 120  # a run under way, so the study waits on Ray's raylet
-            while not _in_session(run.pid, "ray::run_job") and run.poll() is None and time.monotonic() < deadline:
+            task = "ray::run_job" if tool == "evaluate" else "ray::run_record"
+            while not _in_session(run.pid, task) and run.poll() is None and time.monotonic() < deadline:
                 time.sleep(0.2)
             raylet = _in_session(run.pid, "/raylet")
             assert raylet is not None, "no raylet of the study's local Ray"
@@ -496,10 +504,14 @@ def test_a_study_whose_ray_worker_or_node_is_lost_ends_with_one_line(loss, tmp_p
     finally:
         if run.poll() is None:
             os.killpg(run.pid, signal.SIGKILL)
-    last = err.strip().splitlines()[-1]
-    expected = "OutOfMemoryError" if loss == "memory-monitor" else "LocalRayletDiedError"
-    assert run.returncode == 2 and last.startswith(f"evaluate.py: error: a Ray worker died ({expected}: "), err[-3000:]
-    assert "Traceback" not in err, err[-3000:]
+    lost = "OutOfMemoryError" if loss == "memory-monitor" else "LocalRayletDiedError"
+    assert run.returncode == 2 and "Traceback" not in err, err[-3000:]
+    error, how = err.strip().splitlines()[-2:]
+    assert error.startswith(f"{prog}: error: a Ray worker died ({lost}: "), err[-3000:]
+    assert how == f"{prog}: stopped (a worker died); rerun the same command to finish (finished runs are kept)"
+    if loss == "raylet-killed":
+        again = subprocess.run(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        assert again.returncode == 0 and len(_rows(out)) == 4, again.stderr[-3000:]
 
 
 @pytest.mark.slow
