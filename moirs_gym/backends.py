@@ -377,23 +377,49 @@ def actor_share(node_cpus: Sequence[float], workers: int) -> float:
     return max((x for x in shares if x > 0 and fits(x)), default=1.0)
 
 
-def _check_reachable(address: str) -> None:
-    """A ``host:port`` (or ``ray://host:port``) that accepts a connection, else a :class:`BackendError`.
+# The start of an HTTP/2 connection (RFC 9113 3.4): a client's preface and empty SETTINGS frame, which a
+# gRPC server such as Ray's GCS answers with a SETTINGS frame of its own (frame type 4, the 4th byte).
+_HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
 
-    ``ray.init`` retries an address where nothing listens for minutes; this fails in seconds.
+
+def _not_grpc(sock: socket.socket) -> bool:
+    """Whether the server on ``sock`` answers an HTTP/2 preface with anything but SETTINGS (or hangs up):
+    another service (a web server, Redis), where ``ray.init`` would retry for minutes. Silence is no answer."""
+    try:
+        sock.sendall(_HTTP2_PREFACE)
+        reply = sock.recv(9)
+    except TimeoutError:
+        return False  # a slow server: Ray's own connection tells
+    except OSError:
+        return True
+    return len(reply) < 4 or reply[3] != 4
+
+
+def _check_reachable(address: str) -> None:
+    """A ``host:port`` (or ``ray://host:port``) that accepts a connection and speaks gRPC, else a
+    :class:`BackendError`.
+
+    ``ray.init`` retries for minutes an address where nothing listens, or where another service does; this
+    fails in seconds.
     """
     hostport = address.removeprefix("ray://")
     host, sep, port = hostport.rpartition(":")
     if not sep or not port.isdigit() or "://" in hostport:
         return  # "auto", or a form Ray parses and reports itself
+    tls = os.environ.get("RAY_USE_TLS", "0").lower() in ("1", "true")  # its gRPC starts with a TLS handshake
     try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT):
-            pass
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT) as sock:
+            other = not tls and _not_grpc(sock)
     except OSError as e:
         raise BackendError(
             f"RAY_ADDRESS {address}: no Ray cluster reachable there ({one_line(e) or type(e).__name__}); start one "
             "with `ray start --head`, or unset RAY_ADDRESS to start a local Ray"
         ) from None
+    if other:
+        raise BackendError(
+            f"RAY_ADDRESS {address}: no Ray cluster there (something else listens: it does not answer as Ray's "
+            "GCS does); give the port `ray start --head` printed, or unset RAY_ADDRESS to start a local Ray"
+        )
 
 
 def _connect_ray() -> None:

@@ -122,6 +122,37 @@ def test_unreachable_ray_address_is_one_line(tool, tmp_path, capsys, monkeypatch
     assert "ray start --head" in line and not out.exists()
 
 
+@pytest.mark.parametrize("bind", ["127.0.0.1", "0.0.0.0"])
+def test_ray_address_of_another_service_is_one_line(bind, tmp_path, capsys, monkeypatch, no_ray_running):
+    """A port where a web server listens: ray.init retried it for minutes (to the node's own IP when the
+    address is 127.0.0.1, where a loopback-only service is not even reached), now refused in seconds."""
+    import http.server
+
+    import ray
+
+    def no_join(*args, **kwargs):
+        raise AssertionError("ray.init reached: it retries an address that is not Ray's for minutes")
+
+    class Quiet(http.server.BaseHTTPRequestHandler):
+        def log_message(self, *args) -> None:  # not on the command's stderr
+            pass
+
+    monkeypatch.setattr(ray, "init", no_join)
+    server = http.server.ThreadingHTTPServer((bind, 0), Quiet)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        address = f"127.0.0.1:{server.server_address[1]}"
+        monkeypatch.setenv("RAY_ADDRESS", address)
+        main, argv, prog, out = _commands(tmp_path)["evaluate"]
+        assert main([*argv, "--backend", "ray"]) == 2
+    finally:
+        server.shutdown()
+        server.server_close()
+    line = _error_line(capsys)
+    assert line.startswith(f"{prog}: error: RAY_ADDRESS {address}: no Ray cluster there (something else listens"), line
+    assert not out.exists()
+
+
 def test_backend_options_that_do_not_apply_are_errors(tmp_path, capsys):
     cfg = str(_tiny_config(tmp_path))
     one_run = ["--env", "moirs/CaseIA-v0", "--timesteps", "32", "--config", cfg, "--out", str(tmp_path / "o")]
