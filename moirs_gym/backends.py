@@ -25,8 +25,10 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import signal
 import socket
 import sys
+import threading
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
@@ -422,6 +424,21 @@ def _check_reachable(address: str) -> None:
         )
 
 
+def _init(**kwargs: Any) -> None:
+    """``ray.init``, keeping the command's SIGTERM handler (:func:`moirs_gym.errors.run_main`: as Ctrl-C, so
+    Ray's tasks are cancelled and the line says how to go on). Ray sets its own, which exits at once (1,
+    or the signal's number) with a crash report of its C++ core and no word of what was kept."""
+    import ray
+
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.getsignal(signal.SIGTERM) if main else None
+    try:
+        ray.init(**kwargs)
+    finally:
+        if callable(previous):  # a Python handler; else Ray's is the only one that stops its local Ray
+            signal.signal(signal.SIGTERM, previous)
+
+
 def _connect_ray() -> None:
     """Join ``RAY_ADDRESS``, or start a local Ray with this machine's cores; nothing if already connected."""
     try:
@@ -432,7 +449,7 @@ def _connect_ray() -> None:
         return
     address = os.environ.get("RAY_ADDRESS", "").strip()
     if not address:
-        ray.init(
+        _init(
             address="local",  # not a cluster `ray start` left running on this machine
             num_cpus=os.cpu_count() or 1,
             include_dashboard=False,
@@ -442,7 +459,7 @@ def _connect_ray() -> None:
         return
     _check_reachable(address)
     try:
-        ray.init(address=address, logging_level="ERROR")
+        _init(address=address, logging_level="ERROR")
     except (ConnectionError, ValueError, RuntimeError) as e:  # what ray.init raises for the address
         raise BackendError(
             f"RAY_ADDRESS {address}: cannot join the Ray cluster ({one_line(e)}); a cluster with token authentication "

@@ -546,6 +546,35 @@ def test_a_run_whose_ray_worker_or_node_is_lost_is_one_line_and_a_rerun_finishes
 
 
 @pytest.mark.slow
+def test_sigterm_stops_a_study_on_ray_as_ctrl_c_does(tmp_path):
+    """ray.init set Ray's own SIGTERM handler over the command's: the study ended with status 1 and a crash
+    report of Ray's C++ core, not the Ctrl-C line that says a rerun finishes it."""
+    import subprocess
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    env.pop("RAY_ADDRESS", None)
+    out = tmp_path / "study"
+    study = [sys.executable, str(ROOT / "evaluate.py"), "--agents", "ga", "--tasks", CASE, "--budget", "3000"]
+    study += ["--seeds", "0,1,2,3", "--backend", "ray", "--out", str(out)]
+    run = subprocess.Popen(study, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                           start_new_session=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while not _in_session(run.pid, "ray::run_job") and run.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        run.send_signal(signal.SIGTERM)
+        _, err = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+    assert run.returncode == 130, err[-3000:]
+    assert err.strip().splitlines()[-1] == (
+        "evaluate.py: interrupted; rerun the same command to finish (finished runs are kept)"
+    ), err[-3000:]
+    assert (out / "runs.partial.jsonl").is_file()
+
+
+@pytest.mark.slow
 def test_study_joins_the_cluster_at_ray_address(tmp_path):
     """A cluster started with ``ray start --head`` (on this machine, with its own token): evaluate.py joins it
     through RAY_ADDRESS, and gives the local pool's results."""
