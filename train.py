@@ -358,7 +358,8 @@ def interrupted(out: Path, seed: int | None = None) -> str:
     def entry(p: Path) -> str:
         return p.name if not p.is_dir() else p.name + ("/" if any(p.iterdir()) else "/ (empty)")
 
-    kept = [entry(p) for p in sorted(out.iterdir())] if out.is_dir() else []
+    # not the lock: a seed ended on Ray (its process killed) leaves the file, though the kernel freed the lock
+    kept = [entry(p) for p in sorted(out.iterdir()) if p.name != LOCK] if out.is_dir() else []
     left = f"{out} holds {', '.join(kept)}" if kept else f"nothing was written to {out}"
     return f"{PROG}: {run}interrupted before the first checkpoint, so there is none to resume from; {left}"
 

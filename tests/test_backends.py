@@ -16,6 +16,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -499,6 +500,33 @@ def _in_session(session: int, command: str) -> int | None:
     return None
 
 
+def _script_env(**extra: str) -> dict[str, str]:
+    """The environment of a checkout's script run in a subprocess: this checkout importable, no RAY_ADDRESS
+    (its own local Ray)."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    env.pop("RAY_ADDRESS", None)
+    return {**env, **extra}
+
+
+def _run_until(command: list[str], env: dict, ready: Callable[[int], bool], then: Callable[[int], None]):
+    """Run ``command`` in a session of its own; once ``ready(pid)`` (or it ended, or 120 s), ``then(pid)``.
+    Returns (exit status, stderr)."""
+    import subprocess
+
+    run = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                           start_new_session=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while not ready(run.pid) and run.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        then(run.pid)
+        _, err = run.communicate(timeout=240)
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+    return run.returncode, err
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "tool, loss", [("evaluate", "memory-monitor"), ("evaluate", "raylet-killed"), ("references", "memory-monitor")]
@@ -509,34 +537,31 @@ def test_a_run_whose_ray_worker_or_node_is_lost_is_one_line_and_a_rerun_finishes
     as after a Ctrl-C, that the same command finishes the study (its journal keeps the finished runs)."""
     import subprocess
 
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
-    env.pop("RAY_ADDRESS", None)
-    lossy = dict(env)
-    if loss == "memory-monitor":  # every task is over a threshold of 1 % of the node's memory
-        lossy.update(RAY_memory_usage_threshold="0.01", RAY_memory_monitor_refresh_ms="100")
+    env = _script_env()
+    # memory-monitor: every task is over a threshold of 1 % of the node's memory
+    lossy = (
+        _script_env(RAY_memory_usage_threshold="0.01", RAY_memory_monitor_refresh_ms="100")
+        if loss == "memory-monitor"
+        else env
+    )
     out = tmp_path / "study"
     if tool == "evaluate":
         prog, script = "evaluate.py", [str(ROOT / "evaluate.py"), "--agents", "ga", "--tasks", CASE]
     else:
         prog, script = "make_references.py", [str(ROOT / "scripts" / "make_references.py"), "--test-tasks", "0"]
     command = [sys.executable, *script, "--budget", "1000", "--seeds", "0,1,2,3", "--backend", "ray", "--out", str(out)]
-    run = subprocess.Popen(command, env=lossy, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                           start_new_session=True)  # fmt: skip
-    try:
+    task = "ray::run_job" if tool == "evaluate" else "ray::run_record"
+
+    def kill_raylet(pid: int) -> None:  # a run under way, so the study waits on Ray's raylet
         if loss == "raylet-killed":
-            deadline = time.monotonic() + 120  # a run under way, so the study waits on Ray's raylet
-            task = "ray::run_job" if tool == "evaluate" else "ray::run_record"
-            while not _in_session(run.pid, task) and run.poll() is None and time.monotonic() < deadline:
-                time.sleep(0.2)
-            raylet = _in_session(run.pid, "/raylet")
+            raylet = _in_session(pid, "/raylet")
             assert raylet is not None, "no raylet of the study's local Ray"
             os.kill(raylet, signal.SIGKILL)
-        _, err = run.communicate(timeout=240)
-    finally:
-        if run.poll() is None:
-            os.killpg(run.pid, signal.SIGKILL)
+
+    ready = (lambda pid: True) if loss == "memory-monitor" else (lambda pid: _in_session(pid, task) is not None)
+    code, err = _run_until(command, lossy, ready, kill_raylet)
     lost = "OutOfMemoryError" if loss == "memory-monitor" else "LocalRayletDiedError"
-    assert run.returncode == 2 and "Traceback" not in err, err[-3000:]
+    assert code == 2 and "Traceback" not in err, err[-3000:]
     error, how = err.strip().splitlines()[-2:]
     assert error.startswith(f"{prog}: error: a Ray worker died ({lost}: "), err[-3000:]
     assert how == f"{prog}: stopped (a worker died); rerun the same command to finish (finished runs are kept)"
@@ -549,29 +574,37 @@ def test_a_run_whose_ray_worker_or_node_is_lost_is_one_line_and_a_rerun_finishes
 def test_sigterm_stops_a_study_on_ray_as_ctrl_c_does(tmp_path):
     """ray.init set Ray's own SIGTERM handler over the command's: the study ended with status 1 and a crash
     report of Ray's C++ core, not the Ctrl-C line that says a rerun finishes it."""
-    import subprocess
-
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
-    env.pop("RAY_ADDRESS", None)
     out = tmp_path / "study"
     study = [sys.executable, str(ROOT / "evaluate.py"), "--agents", "ga", "--tasks", CASE, "--budget", "3000"]
     study += ["--seeds", "0,1,2,3", "--backend", "ray", "--out", str(out)]
-    run = subprocess.Popen(study, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                           start_new_session=True)  # fmt: skip
-    try:
-        deadline = time.monotonic() + 120
-        while not _in_session(run.pid, "ray::run_job") and run.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.2)
-        run.send_signal(signal.SIGTERM)
-        _, err = run.communicate(timeout=120)
-    finally:
-        if run.poll() is None:
-            os.killpg(run.pid, signal.SIGKILL)
-    assert run.returncode == 130, err[-3000:]
+    running = lambda pid: _in_session(pid, "ray::run_job") is not None  # noqa: E731
+    code, err = _run_until(study, _script_env(), running, lambda pid: os.kill(pid, signal.SIGTERM))
+    assert code == 130, err[-3000:]
     assert err.strip().splitlines()[-1] == (
         "evaluate.py: interrupted; rerun the same command to finish (finished runs are kept)"
     ), err[-3000:]
     assert (out / "runs.partial.jsonl").is_file()
+
+
+@pytest.mark.slow
+def test_seeds_interrupted_on_ray_before_a_checkpoint_name_only_their_files(tmp_path):
+    """A seed's Ray task, cancelled under a Ctrl-C, leaves its run folder's lock file (freed by the kernel):
+    the line of what the folder holds listed it among the run's files."""
+    import yaml
+
+    config = yaml.safe_load(_tiny_config(tmp_path).read_text())
+    config["checkpoint"]["freq"] = 10**6  # no checkpoint before the Ctrl-C
+    (tmp_path / "late.yaml").write_text(yaml.safe_dump(config))
+    runs = tmp_path / "runs"
+    command = [sys.executable, str(ROOT / "train.py"), "--env", "moirs/CaseIA-v0", "--timesteps", "20000"]
+    command += ["--n-envs", "1", "--config", str(tmp_path / "late.yaml"), "--seeds", "3,5", "--backend", "ray"]
+    started = lambda pid: (runs / "seed-5" / "tb").is_dir()  # noqa: E731
+    code, err = _run_until(
+        [*command, "--out", str(runs)], _script_env(), started, lambda pid: os.kill(pid, signal.SIGINT)
+    )
+    lines = [line for line in err.splitlines() if "interrupted before the first checkpoint" in line]
+    assert code == 130 and len(lines) == 2, err[-3000:]
+    assert all(LOCK not in line and MANIFEST in line for line in lines), lines
 
 
 @pytest.mark.slow
