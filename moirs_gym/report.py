@@ -90,6 +90,16 @@ def torque_plot(result: PlanResult) -> Figure:
     return fig
 
 
+def _short_reason(result: PlanResult) -> str:
+    """The failure for a picture's title: a segment's own status without what the other IK solutions gave
+    (a title of a few hundred characters shrank to an unreadable size; report.md has the whole reason)."""
+    k = result.failed_segment
+    if k is None or k >= len(result.segments):
+        return result.reason
+    short = f"segment {k + 1} (TSL {k + 1} -> TSL {k + 2}): {result.segments[k].status}"
+    return short if short == result.reason else f"{short} (more in report.md)"
+
+
 def path_figure(
     chain: Chain, task: Task, result: PlanResult, path: str | Path, width: int = 800, height: int = 600
 ) -> Path:
@@ -101,7 +111,7 @@ def path_figure(
     elif result.success:
         tool = forward(chain, np.array(qs), task.base_matrix()).tool[:, :3, 3]
     over = "" if result.within_nominal else ", OVER the nominal torque"
-    status = f"path found{over}" if result.success else f"NO PATH: {result.reason}"
+    status = f"path found{over}" if result.success else f"NO PATH: {_short_reason(result)}"
     title = f"{result.composition} on {result.task}: {status}"
     return save_png(render_scene(chain, task, qs, width, height, title=title, path=tool), path)
 

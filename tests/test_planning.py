@@ -20,7 +20,7 @@ from moirs_gym.planning import (
     time_parametrise,
     verify,
 )
-from moirs_gym.report import report_markdown
+from moirs_gym.report import _short_reason, report_markdown
 from moirs_gym.sim import Sim
 from moirs_gym.task import TSL, Obstacle, Task
 from moirs_gym.urdf import as_chain, write_urdf
@@ -265,6 +265,10 @@ def test_walled_off_goal_fails_cleanly_within_the_planning_budget():
     assert result.to_dict()["segments"][0]["duration"] is None
     text = report_markdown(three, result, evaluation)
     assert next(line for line in text.splitlines() if line.startswith("| 1 | TSL 1")).endswith("| – | – |")
+    # path.png's title: the failing segment's own status; what other IK solutions gave is left to report.md.
+    assert _short_reason(result) == result.reason  # alternatives=0: nothing more to say
+    longer = dataclasses.replace(result, reason=result.reason + ", nor between 8 other pairs of IK solutions")
+    assert _short_reason(longer) == f"{result.reason} (more in report.md)"
 
 
 def _path_json_of_a_fresh_verify(tmp_path: Path, arm: str, task: str, *flags: str) -> dict:
