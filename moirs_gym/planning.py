@@ -183,6 +183,11 @@ def checking_resolution(chain: Chain, margin: float) -> float:
     return min(0.01, step / extent)
 
 
+def segment_failure(k: int, status: str) -> str:
+    """How segment ``k`` (from 0) failed, as a result's reason begins: ``segment 2 (TSL 2 -> TSL 3): STATUS``."""
+    return f"segment {k + 1} (TSL {k + 1} -> TSL {k + 2}): {status}"
+
+
 def _first_failure(e: Evaluation) -> tuple[int, str] | None:
     """The first TSL the evaluation fails at (its index and why), or None when every TSL passes."""
     for t in e.tsls:
@@ -849,7 +854,7 @@ def verify(
                     other.update(t for t, i in ((k, a), (k + 1, b)) if i)
             segments.append(seg)
             if not seg.success:
-                reason = f"segment {k + 1} (TSL {k + 1} -> TSL {k + 2}): {seg.status}{tail}"
+                reason = segment_failure(k, seg.status) + tail
                 return result(False, reason, segments, seg=k)
         dynamics = InverseDynamics(chain, task)
         v_max = chain.velocity_limit * speed_scale

@@ -12,7 +12,7 @@ import numpy as np
 from moirs_gym.evaluator import Evaluation
 from moirs_gym.files import write_atomic
 from moirs_gym.kinematics import Chain, forward
-from moirs_gym.planning import PlanResult
+from moirs_gym.planning import PlanResult, segment_failure
 from moirs_gym.render import render_scene, save_png
 from moirs_gym.task import Task
 
@@ -96,7 +96,7 @@ def _short_reason(result: PlanResult) -> str:
     k = result.failed_segment
     if k is None or k >= len(result.segments):
         return result.reason
-    short = f"segment {k + 1} (TSL {k + 1} -> TSL {k + 2}): {result.segments[k].status}"
+    short = segment_failure(k, result.segments[k].status)
     return short if short == result.reason else f"{short} (more in report.md)"
 
 
