@@ -1003,7 +1003,9 @@ def _check_files_unchanged(entries: list[Any], digests: dict[str, str], journal:
     the journal's. Journals of earlier versions, which did not record the files, are resumed as before."""
     for entry in entries:
         recorded = entry.get("files") if isinstance(entry, dict) else None
-        for path, digest in (recorded or {}).items() if isinstance(recorded, dict) else ():
+        if not isinstance(recorded, dict):
+            continue
+        for path, digest in recorded.items():
             if path in digests and digests[path] != digest:
                 raise UsageError(
                     f"{path}: the file changed since {journal} recorded runs made with it: give another --out, "

@@ -533,7 +533,7 @@ class ArchiveEnv(DesignEnv):
         return self._archive_evaluator
 
 
-_TORCH_RNG = threading.RLock()
+_GLOBAL_RNGS_LOCK = threading.RLock()
 
 
 @contextlib.contextmanager
@@ -546,7 +546,7 @@ def _seeded_rngs(seed: int) -> Iterator[None]:
 
     import torch
 
-    with _TORCH_RNG, torch.random.fork_rng(devices=[]):
+    with _GLOBAL_RNGS_LOCK, torch.random.fork_rng(devices=[]):
         python, numpy = random.getstate(), np.random.get_state()
         try:
             torch.manual_seed(seed)

@@ -70,8 +70,10 @@ class RewardWeights:
         """``value`` as weights: None the defaults, a mapping overrides the fields it names (a config's
         ``env: {reward: {success: 3.0}}``); an unknown field or a value that is not a finite number (a
         scale: > 0) is a ValueError naming it."""
-        if value is None or isinstance(value, cls):
-            return value or cls()
+        if value is None:
+            return cls()
+        if isinstance(value, cls):
+            return value
         if not isinstance(value, Mapping):
             raise ValueError(f"reward must be a mapping of reward weights or RewardWeights, got {value!r}")
         fields = list(cls.__dataclass_fields__)
@@ -367,8 +369,8 @@ class DesignEnv(gym.Env):
         the task's margin, torques) and rewarded once, at the end.
 
     Action Space:
-        ``Discrete(201)``: one (variant, unit, twist, link) gene per action (``ACTION_GENES``) and
-        ``STOP`` (200). :meth:`action_masks` and ``info["action_mask"]`` mark the actions the assembly
+        ``Discrete(STOP + 1)``: one (variant, unit, twist, link) gene per action (``ACTION_GENES``), then
+        ``STOP``. :meth:`action_masks` and ``info["action_mask"]`` mark the actions the assembly
         rules allow now; any other ends the episode as invalid.
 
     Observation Space:
@@ -383,10 +385,10 @@ class DesignEnv(gym.Env):
         (:class:`RewardWeights`) and ``objective_weight``; an invalid action ``reward.invalid_action``.
 
     Termination:
-        STOP (allowed from 2 genes), a gene after which the rules allow nothing but STOP (the sixth, or
-        e.g. the third L of H1-L1-L1-L1), or an invalid action; the design is evaluated at the end unless
-        the action was invalid. Registered ids truncate at ``MAX_EPISODE_STEPS`` (7), which an episode
-        never reaches.
+        STOP (allowed from the library's least DoF on), a gene after which the rules allow nothing but
+        STOP (at the most DoF, or e.g. the third L of H1-L1-L1-L1), or an invalid action; the design is
+        evaluated at the end unless the action was invalid. Registered ids truncate at
+        ``moirs_gym.MAX_EPISODE_STEPS`` (the most genes and STOP), which an episode never reaches.
 
     Registered Configurations:
         ``moirs/Design-v0`` (random-clutter), ``moirs/Design-v1`` (random-dense, the suite's tasks, scored
