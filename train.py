@@ -306,7 +306,7 @@ def check_train_sections(config: dict[str, Any], config_path: Path) -> None:
         values = config.get(section) or {}
         value = values.get(key)
         if key in values and not (limits.is_int(value) and lo <= value <= hi):
-            raise UsageError(f"{where}: {section}.{key}: expected an integer in {lo}..{hi}, got {limits.shown(value)}")
+            raise UsageError(f"{where}: {limits.expected_integer(value, lo, hi, f'{section}.{key}')}")
     first, n_tasks = eval_cfg.get("first", 0), eval_cfg.get("n_tasks", 100)
     if first + n_tasks > SPLIT_SIZES[split]:
         raise UsageError(

@@ -29,7 +29,7 @@ import numpy as np
 from moirs_gym.design import Design, DesignError
 from moirs_gym.env import ACTION_GENES, STOP, TASK_KEYS, DesignEnv, gene_mask
 from moirs_gym.errors import InputError
-from moirs_gym.limits import not_a_setting
+from moirs_gym.limits import expected_integer, not_a_setting
 from moirs_gym.task import Task
 
 if TYPE_CHECKING:
@@ -57,7 +57,7 @@ def check_pretrain(section: Any, where: str) -> dict[str, Any]:
     for key, top in (("tasks", SUITE_SIZES["train"]), ("epochs", MAX_EPOCHS), ("batch_size", MAX_BATCH)):
         v = values[key]
         if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= top:
-            raise InputError(f"{where}: pretrain.{key}: expected an integer in 1..{top}, got {v!r}")
+            raise InputError(f"{where}: {expected_integer(v, 1, top, f'pretrain.{key}')}")
     lr = values["learning_rate"]
     if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not 0 < lr < 1:
         raise InputError(f"{where}: pretrain.learning_rate: expected a number in (0, 1), got {lr!r}")

@@ -54,7 +54,7 @@ from moirs_gym.env import (
 )
 from moirs_gym.errors import InputError, one_line
 from moirs_gym.evaluator import Evaluation, Settings
-from moirs_gym.limits import MAX_SAMPLES, check_count, not_a_setting, shown
+from moirs_gym.limits import MAX_SAMPLES, check_count, expected_integer, not_a_setting, shown
 from moirs_gym.task import MAX_TASK_BYTES, Task, TaskLoader, _yaml_problem, read_yaml
 
 if TYPE_CHECKING:
@@ -188,7 +188,7 @@ def _check_setting(name: str, value: Any, where: str) -> None:
             raise InputError(f"{where}: {e}") from None
     elif key in _INT_SETTINGS:
         if not (isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= _INT_SETTINGS[key]):
-            raise InputError(f"{where}: {name}: expected an integer in 1..{_INT_SETTINGS[key]}, got {value!r}")
+            raise InputError(f"{where}: {expected_integer(value, 1, _INT_SETTINGS[key], name)}")
     elif key == "normalize_advantage":
         if not isinstance(value, bool):
             raise InputError(f"{where}: {name}: expected true or false, got {value!r}")

@@ -10,6 +10,7 @@ from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 from moirs_gym.errors import InputError
+from moirs_gym.limits import expected_integer
 
 # torch's intra-op threads in a process that trains or runs a policy. One: on these small networks a
 # second thread only fights the env processes and the evaluator for the cores (docs/ppo.md "Threads",
@@ -31,7 +32,7 @@ def torch_thread_count(threads: int | None = None) -> int:
         except ValueError:
             threads = 0
         if not 1 <= threads <= MAX_TORCH_THREADS:
-            raise InputError(f"{TORCH_THREADS_VARIABLE}={text!r}: expected an integer in 1..{MAX_TORCH_THREADS}")
+            raise InputError(expected_integer(text, 1, MAX_TORCH_THREADS, TORCH_THREADS_VARIABLE))
     return threads
 
 

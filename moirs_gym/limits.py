@@ -78,6 +78,13 @@ def not_a_setting(where: str, section: str, key: object, allowed: Iterable[str])
     return f"{where}: {section}.{key if plain else shown(key)} is not a setting; expected one of {', '.join(allowed)}"
 
 
+def expected_integer(value: object, lo: int, hi: int | None = None, name: str | None = None) -> str:
+    """The message for ``value`` that is not an integer in ``lo..hi`` (``>= lo`` without ``hi``), led by
+    ``name`` when given (argparse leads with the option's name itself)."""
+    bound = f"in {lo}..{hi}" if hi is not None else f">= {lo}"
+    return f"{name + ': ' if name else ''}expected an integer {bound}, got {shown(value)}"
+
+
 def int_range(lo: int, hi: int) -> Callable[[str], int]:
     """An argparse type: an integer in ``lo..hi``."""
 
@@ -87,7 +94,7 @@ def int_range(lo: int, hi: int) -> Callable[[str], int]:
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected an integer, got {shown(text)}") from None
         if not lo <= value <= hi:
-            raise argparse.ArgumentTypeError(f"expected an integer in {lo}..{hi}, got {shown(text)}")
+            raise argparse.ArgumentTypeError(expected_integer(text, lo, hi))
         return value
 
     return parse
@@ -132,7 +139,7 @@ def is_int(value: object) -> bool:
 def check_seed(value: object, name: str = "seed") -> int:
     """A seed of the Python API as the CLI's ``--seed`` takes it: an integer in 0..2**32-1 (InputError)."""
     if not (is_int(value) and 0 <= value < SEED_LIMIT):
-        raise InputError(f"{name}: expected an integer in 0..{SEED_LIMIT - 1}, got {shown(value)}")
+        raise InputError(expected_integer(value, 0, SEED_LIMIT - 1, name))
     return int(value)
 
 
@@ -141,8 +148,7 @@ def check_count(value: object, name: str, minimum: int = 1, maximum: int | None 
     a float without a fraction (``2e4``; 2.5 is refused, not cut to 2)."""
     whole = isinstance(value, float | np.floating) and float(value).is_integer()
     if not ((is_int(value) or whole) and value >= minimum and (maximum is None or value <= maximum)):
-        bound = f"in {minimum}..{maximum}" if maximum is not None else f">= {minimum}"
-        raise InputError(f"{name}: expected an integer {bound}, got {shown(value)}")
+        raise InputError(expected_integer(value, minimum, maximum, name))
     return int(value)
 
 

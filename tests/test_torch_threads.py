@@ -22,8 +22,9 @@ def test_one_thread_unless_the_variable_or_the_caller_says_otherwise(monkeypatch
     assert torch_thread_count() == 3 and torch_thread_count(2) == 2
     for bad in ("0", "two", "1000"):
         monkeypatch.setenv(TORCH_THREADS_VARIABLE, bad)
-        with pytest.raises(InputError, match=TORCH_THREADS_VARIABLE):
+        with pytest.raises(InputError) as error:
             torch_thread_count()
+        assert str(error.value) == f"{TORCH_THREADS_VARIABLE}: expected an integer in 1..64, got {bad!r}"
 
 
 def test_a_designer_gives_torch_back_its_thread_count(monkeypatch):
