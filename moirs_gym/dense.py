@@ -22,11 +22,19 @@ from collections.abc import Callable
 import numpy as np
 
 from moirs_gym.design import Design, random_design
-from moirs_gym.distributions import arm_spheres, box_distances, confirm_task, spread_configurations, tool_tsls
+from moirs_gym.distributions import (
+    SAFETY_MARGIN,
+    TSL_COUNT,
+    arm_spheres,
+    box_distances,
+    confirm_task,
+    spread_configurations,
+    tool_tsls,
+)
 from moirs_gym.evaluator import Evaluator
 from moirs_gym.task import Obstacle, Task
 
-DENSE_MAX_BOXES = 48  # the environment's MAX_OBSTACLES
+DENSE_MAX_BOXES = 48  # also the environment's obstacle slots (env.MAX_OBSTACLES)
 DENSE_CANDIDATES = 600  # candidate boxes drawn per task
 DENSE_BOX_SIZE = (0.04, 0.2)  # m, edge lengths
 DENSE_CELL_XY = 1.0  # m, candidate box centres in |x|, |y| <= this
@@ -35,7 +43,6 @@ DENSE_CLEAR_EXTRA = 0.02  # m beyond the safety margin between the generating ar
 DENSE_NEAR_SCALE = 0.08  # m: a box's chance to be kept falls by e per this much distance from the arm
 DENSE_TSL_SPREAD = 0.15  # m, least distance between two TSLs of a task
 DENSE_TORQUE_SHARE = 0.9  # generating configurations keep |tau| <= this share of tau_nom
-SAFETY_MARGIN = 0.01
 # TSL regions (base frame): radial distance of the tool from the base axis and its height, in metres.
 REGIONS = {
     "near-low": ((0.2, 0.55), (0.05, 0.4)),
@@ -71,7 +78,7 @@ def dense_task(rng: np.random.Generator, name: str, evaluator: Evaluator) -> Tas
     margin = SAFETY_MARGIN + DENSE_CLEAR_EXTRA
     while True:  # an attempt fails only when a batch of configurations yields too few; draw anew
         design = random_design(rng)
-        n_tsls = int(rng.integers(2, 5))
+        n_tsls = int(rng.integers(TSL_COUNT[0], TSL_COUNT[1] + 1))
         region = str(rng.choice(list(REGIONS)))
         q = spread_configurations(
             design,

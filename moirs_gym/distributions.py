@@ -43,6 +43,9 @@ _ENTROPY = {
 # environment's normalised observation range (|x|, |y| <= 1, 0 <= z <= 1).
 CLUTTER_XY = 0.9
 CLUTTER_Z = (0.05, 0.9)
+# Both random families: each task's δ, and its number of TSLs (inclusive; the shipped suite was drawn so).
+SAFETY_MARGIN = 0.01  # m
+TSL_COUNT = (2, 4)
 CLUTTER_MAX_BOXES = 20
 CLUTTER_BOX_SIZE = (0.05, 0.15)
 CLUTTER_TSL_SPREAD = 0.15  # m, least distance between two TSLs of a task
@@ -223,11 +226,10 @@ def _random_boxes(rng: np.random.Generator, count: int) -> list[Obstacle]:
 
 
 def _clutter_task(rng: np.random.Generator, name: str, evaluator: Evaluator) -> Task:
-    safety_margin = 0.01
-    margin = safety_margin + CLUTTER_CLEAR_EXTRA
+    margin = SAFETY_MARGIN + CLUTTER_CLEAR_EXTRA
     while True:  # each attempt succeeds often; a failed one draws everything anew
         design = random_design(rng)
-        n_tsls = int(rng.integers(2, 5))
+        n_tsls = int(rng.integers(TSL_COUNT[0], TSL_COUNT[1] + 1))
         q = spread_configurations(
             design,
             n_tsls,
@@ -251,7 +253,7 @@ def _clutter_task(rng: np.random.Generator, name: str, evaluator: Evaluator) -> 
             description="Random cluttered cell; TSLs are forward kinematics of the generating design in extra.",
             tsls=tsls,
             obstacles=tuple(boxes[:CLUTTER_MAX_BOXES]),
-            safety_margin=safety_margin,
+            safety_margin=SAFETY_MARGIN,
             extra=extra,
         )
         confirmed = confirm_task(design, task, evaluator, functools.partial(_blocking_boxes, evaluator=evaluator))

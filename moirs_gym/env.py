@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from moirs_gym.dense import DENSE_MAX_BOXES
 from moirs_gym.design import Design, Gene, all_genes, can_append, can_stop
 from moirs_gym.distributions import (
     DISTRIBUTIONS,
@@ -42,7 +43,7 @@ from moirs_gym.task import MESH, MODES, OBSTACLE_TYPES, Task, TaskError
 # Observation limits and scales.
 MAX_MODULES = load_library().rules.dof_max
 MAX_TSLS = 4
-MAX_OBSTACLES = 48  # the case-II/III farms have 34 obstacles; the random farms at most 34
+MAX_OBSTACLES = DENSE_MAX_BOXES  # random-dense fills every slot; the case-II/III farms have 34 obstacles
 WORKSPACE_SCALE = 1.0  # m: base-frame positions are divided by this and clipped to [-1, 1]
 GRID_SHAPE = (16, 16, 8)  # occupancy cells over x, y in [-1, 1] m and z in [0, 1] m of the base frame
 PAYLOAD_SCALE = 5.0  # kg

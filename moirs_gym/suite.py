@@ -150,7 +150,8 @@ class Suite:
         q = a["q"][index]
         q = q[: len(tsls)]
         q = q[:, ~np.isnan(q).all(axis=0)]
-        from moirs_gym.dense import SAFETY_MARGIN, task_description
+        from moirs_gym.dense import task_description
+        from moirs_gym.distributions import SAFETY_MARGIN
 
         return Task(
             name=f"{family}/{split}/{index}",
