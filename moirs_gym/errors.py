@@ -94,7 +94,8 @@ os.register_at_fork(after_in_child=_default_sigterm)
 
 
 # The package's commands, by how they are run: a console script's name, ``python -m MODULE``'s module, a
-# checkout's top-level script (all of them say "NAME: interrupted" as run_main does).
+# checkout's top-level script (all of them say "NAME: interrupted" as run_main does). The console scripts'
+# names are pyproject.toml's (tests/test_tool_names.py holds the two together).
 COMMANDS = ("moirs-gym", "moirs-gym-train", "moirs-gym-evaluate")
 MODULES = {"moirs_gym": "moirs-gym", "moirs_gym.cli": "moirs-gym"}
 SCRIPTS = ("train.py", "evaluate.py")

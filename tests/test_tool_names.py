@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -13,9 +14,14 @@ from pathlib import Path
 import pytest
 import yaml
 
+from moirs_gym import errors
+
 ROOT = Path(__file__).resolve().parents[1]
-# pyproject.toml's [project.scripts] (test_packaging checks the wheel has them)
-ENTRY_POINTS = {"moirs-gym-train": "moirs_gym.tools.train:main", "moirs-gym-evaluate": "moirs_gym.tools.evaluate:main"}
+# pyproject.toml's console scripts (test_packaging checks the wheel has them)
+# (read by a pattern: tomllib is Python 3.11's, and the project runs on 3.10)
+PYPROJECT = (ROOT / "pyproject.toml").read_text()
+SCRIPTS_TABLE = re.search(r"^\[project\.scripts\]\n(.*?)(?:\n\[|\Z)", PYPROJECT, re.M | re.S)[1]
+ENTRY_POINTS = dict(re.findall(r'^([\w-]+) = "([\w.:]+)"$', SCRIPTS_TABLE, re.M))
 TASK = str(ROOT / "envs" / "case_I_A.yaml")
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
 
@@ -36,6 +42,12 @@ def script(name: str) -> list[str]:
 
 def run(argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run(argv, cwd=cwd, env=ENV, capture_output=True, text=True)
+
+
+def test_the_commands_the_errors_name_are_the_console_scripts():
+    # errors.COMMANDS (how a command knows it is one) repeats pyproject's names: a renamed script would
+    # otherwise lose its "NAME: interrupted" line without a test failing.
+    assert set(errors.COMMANDS) == set(ENTRY_POINTS) and len(ENTRY_POINTS) == 3
 
 
 # Per tool: a flag argparse refuses, and a value the tool itself refuses (one line through run_main).
