@@ -508,9 +508,13 @@ def cmd_design(args: argparse.Namespace) -> int:
         from moirs_gym.agents.ppo import check_policy
 
         check_policy(args.model, args.trust_model)
-    backend = backends.get(args.backend)  # joins or starts Ray for --backend ray
-    backend.check_workers(args.workers, "--workers", args.force_workers)
     claim = claim_output(args.out, "design", overwrite=args.overwrite)  # before the run: a bad --out fails now
+    try:  # Ray takes seconds to join or start: only once every check that needs no Ray has passed
+        backend = backends.get(args.backend)
+        backend.check_workers(args.workers, "--workers", args.force_workers)
+    except BaseException:
+        claim.close()
+        raise
     total = min(args.budget, args.samples) if args.samples and args.agent == "ppo" else args.budget * args.runs
     with claim, backends.using(backend):
         try:

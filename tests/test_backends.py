@@ -123,6 +123,18 @@ def test_unreachable_ray_address_is_one_line(tool, tmp_path, capsys, monkeypatch
     assert "ray start --head" in line and not out.exists()
 
 
+def test_design_refuses_its_out_before_it_starts_ray(tmp_path, capsys, no_ray_running):
+    """Ray takes seconds to start: a folder the run may not write is refused first, Ray left unstarted."""
+    main, argv, prog, out = _commands(tmp_path)["design"]
+    out.mkdir()
+    (out / "notes.txt").write_text("the user's")
+    assert main([*argv, "--backend", "ray"]) == 2
+    assert _error_line(capsys).startswith(f"{prog}: error: --out {out}: "), "not the --out refusal"
+    ray = sys.modules.get("ray")
+    assert ray is None or not ray.is_initialized()
+    assert os.listdir(out) == ["notes.txt"] and sorted(os.listdir(tmp_path)) == ["out", "tiny.yaml"]  # no stage left
+
+
 @pytest.mark.parametrize("bind", ["127.0.0.1", "0.0.0.0"])
 def test_ray_address_of_another_service_is_one_line(bind, tmp_path, capsys, monkeypatch, no_ray_running):
     """A port where a web server listens: ray.init retried it for minutes (to the node's own IP when the
