@@ -54,6 +54,7 @@ from moirs_gym.env import (
 )
 from moirs_gym.errors import InputError, one_line
 from moirs_gym.evaluator import Evaluation, Settings
+from moirs_gym.files import read_at_most
 from moirs_gym.limits import MAX_SAMPLES, check_count, expected_integer, not_a_setting, shown
 from moirs_gym.task import MAX_TASK_BYTES, Task, TaskLoader, _yaml_problem, read_yaml
 
@@ -133,9 +134,8 @@ def read_config_file(where: str | Path) -> Any:
     """The YAML document of a config file (a PPO config, or a run's ``config.yaml``), read as task files are:
     bounded in size, no aliases or tags; a bad file is an :class:`InputError` naming it. OSError passes."""
     try:
-        with open(where, "rb") as f:
-            data = f.read(MAX_TASK_BYTES + 1)  # never more than a task file may hold
-        if len(data) > MAX_TASK_BYTES:
+        data = read_at_most(where, MAX_TASK_BYTES)  # never more than a task file may hold
+        if data is None:
             raise InputError(f"{where}: larger than a config may be ({MAX_TASK_BYTES} bytes)")
         return read_yaml(data.decode("utf-8"), ConfigLoader)
     except (yaml.YAMLError, UnicodeDecodeError) as e:

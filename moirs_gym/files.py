@@ -94,6 +94,14 @@ def _torn(path: Path) -> bool:
         return f.read(1) != b"\n"
 
 
+def read_at_most(path: str | Path, limit: int) -> bytes | None:
+    """A file's bytes, or None when it holds more than ``limit``: never more than ``limit + 1`` bytes are
+    read, whatever the file claims to be (a FIFO, ``/dev/zero``). OSError passes."""
+    with open(path, "rb") as f:
+        data = f.read(limit + 1)
+    return data if len(data) <= limit else None
+
+
 def read_journal_lines(path: str | Path) -> list[Any]:
     """The JSON lines of an append-only journal; a torn line (a crash mid-write) is skipped."""
     path = Path(path)

@@ -23,6 +23,7 @@ import yaml
 
 from moirs_gym.data import CASE_TASKS, ENVS_DIR, shipped
 from moirs_gym.errors import InputError
+from moirs_gym.files import read_at_most
 from moirs_gym.limits import shown
 
 MODES = ("position", "axis", "pose")
@@ -824,11 +825,10 @@ def as_task(task: Task | str | Path, name: str = "task") -> Task:
 def read_task_bytes(p: Path) -> bytes:
     """A task or CoBRA file's bytes; a TaskError if it cannot be read or is over :data:`MAX_TASK_BYTES`."""
     try:
-        with open(p, "rb") as f:
-            data = f.read(MAX_TASK_BYTES + 1)  # never more than the limit, whatever the file claims
+        data = read_at_most(p, MAX_TASK_BYTES)
     except OSError as e:
         raise TaskError("file", f"cannot read {shown(str(p))}: {e.strerror}") from None
-    if len(data) > MAX_TASK_BYTES:
+    if data is None:
         raise TaskError("file", f"{shown(str(p))} is larger than the task-file limit of {MAX_TASK_BYTES} bytes")
     return data
 
