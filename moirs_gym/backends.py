@@ -461,9 +461,11 @@ def _connect_ray() -> None:
     try:
         _init(address=address, logging_level="ERROR")
     except (ConnectionError, ValueError, RuntimeError) as e:  # what ray.init raises for the address
+        why = one_line(e)
+        refused = type(e).__name__ == "AuthenticationError" or any(w in why.lower() for w in ("auth", "token"))
+        hint = "; a cluster with token authentication also needs RAY_AUTH_MODE=token and its token here"
         raise BackendError(
-            f"RAY_ADDRESS {address}: cannot join the Ray cluster ({one_line(e)}); a cluster with token authentication "
-            "also needs RAY_AUTH_MODE=token and its token here (docs/scale-out.md)"
+            f"RAY_ADDRESS {address}: cannot join the Ray cluster ({why}){hint if refused else ''} (docs/scale-out.md)"
         ) from None
 
 

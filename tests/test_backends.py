@@ -166,6 +166,25 @@ def test_ray_address_of_another_service_is_one_line(bind, tmp_path, capsys, monk
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    ("raised", "hinted"),
+    [(ConnectionError("GCS version 2.60, this Ray 2.61"), False), (ConnectionError("invalid auth token"), True)],
+)
+def test_a_refused_join_names_the_token_only_when_ray_says_so(raised, hinted, monkeypatch, no_ray_running):
+    pytest.importorskip("ray")
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:6379")
+    monkeypatch.setattr(backends, "_check_reachable", lambda address: None)
+
+    def init(**kwargs):
+        raise raised
+
+    monkeypatch.setattr(backends, "_init", init)
+    with pytest.raises(backends.BackendError) as error:
+        backends.get("ray")
+    assert str(error.value).startswith(f"RAY_ADDRESS 127.0.0.1:6379: cannot join the Ray cluster ({raised})")
+    assert ("RAY_AUTH_MODE=token" in str(error.value)) == hinted
+
+
 def test_backend_options_that_do_not_apply_are_errors(tmp_path, capsys):
     cfg = str(_tiny_config(tmp_path))
     one_run = ["--env", "moirs/CaseIA-v0", "--timesteps", "32", "--config", cfg, "--out", str(tmp_path / "o")]
@@ -662,6 +681,7 @@ def test_study_joins_the_cluster_at_ray_address(tmp_path):
                                  capture_output=True)  # fmt: skip
         assert refused.returncode == 2 and not (tmp_path / "x").exists()
         assert f"evaluate.py: error: RAY_ADDRESS 127.0.0.1:{port}: cannot join the Ray cluster" in refused.stderr
+        assert "needs RAY_AUTH_MODE=token and its token here" in refused.stderr, refused.stderr[-1000:]
     finally:
         head.send_signal(signal.SIGTERM)  # `ray start --block` stops the cluster's processes it started
         head.wait(timeout=120)
