@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 from moirs_gym import limits  # noqa: E402
 from moirs_gym.design import Design, random_design  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
-from moirs_gym.kinematics import build_chain, forward, jacobian  # noqa: E402
+from moirs_gym.kinematics import Chain, build_chain, forward, jacobian  # noqa: E402
 from moirs_gym.paper import CASES as PAPER_CASES  # noqa: E402
 from moirs_gym.task import Obstacle, Task, load_task  # noqa: E402
 
@@ -76,7 +76,9 @@ def obstacle_boxes(task: Task) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.array(centres).reshape(-1, 3), np.array(axes).reshape(-1, 3, 3), np.array(halves).reshape(-1, 3)
 
 
-def obb_overlap(ca, ra, ha, cb, rb, hb) -> np.ndarray:
+def obb_overlap(
+    ca: np.ndarray, ra: np.ndarray, ha: np.ndarray, cb: np.ndarray, rb: np.ndarray, hb: np.ndarray
+) -> np.ndarray:
     """Separating-axis test, every box of set A (K) against every box of set B (M): (K, M) bool."""
     t = cb[None, :, :] - ca[:, None, :]  # (K, M, 3)
     a_ax = np.swapaxes(ra, -1, -2)[:, None, :, :]  # (K, 1, 3, 3) rows = axes
@@ -112,7 +114,9 @@ def arm_boxes(design: Design, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
     return np.array(centres), np.array(axes), np.array(halves), np.array(floor_ok)
 
 
-def collision_free(design: Design, q: np.ndarray, task: Task, obstacles) -> bool:
+def collision_free(
+    design: Design, q: np.ndarray, task: Task, obstacles: tuple[np.ndarray, np.ndarray, np.ndarray]
+) -> bool:
     """Approximate: no arm primitive within δ of an obstacle or (but the first module's) of the floor."""
     ca, ra, ha, floor_ok = arm_boxes(design, q)
     if task.floor:
@@ -125,7 +129,7 @@ def collision_free(design: Design, q: np.ndarray, task: Task, obstacles) -> bool
 
 
 # ----------------------------------------------------------------------------- batched IK
-def stacked_chain(designs: list[Design]):
+def stacked_chain(designs: list[Design]) -> Chain:
     """One chain whose fixed transforms carry a design axis: forward() then runs all designs at once."""
     chains = [build_chain(d) for d in designs]
     jf = np.stack([c.joint_fixed for c in chains], axis=1)[:, :, None]  # (n, D, 1, 4, 4)
@@ -174,7 +178,9 @@ def solve_ik(
     return ok.reshape(d_count, t_count, restarts), q.reshape(d_count, t_count, restarts, n)
 
 
-def check_designs(designs: list[Design], task: Task, restarts: int, rng: np.random.Generator, chunk: int = 400):
+def check_designs(
+    designs: list[Design], task: Task, restarts: int, rng: np.random.Generator, chunk: int = 400
+) -> tuple[np.ndarray, np.ndarray]:
     """(reach, reach_free) bool arrays over designs: all TSLs reached, and reached collision-free (approx.)."""
     obstacles = obstacle_boxes(task)
     reach = np.zeros(len(designs), bool)
@@ -227,6 +233,7 @@ def case_stem(name: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the layout check on the cases named (all by default); exit 1 when a case looks unsolvable."""
     ap = argparse.ArgumentParser(prog="check_layouts.py", description=__doc__.splitlines()[0])
     ap.add_argument("cases", nargs="*", default=list(CASES), help="case file stems under envs/, or the case names")
     ap.add_argument("--samples", type=limits.int_range(1, 100_000), default=3000, help="random compositions per case")
@@ -247,6 +254,7 @@ def case_stems(names: list[str]) -> list[str]:
 
 
 def run(stems: list[str], args: argparse.Namespace) -> int:
+    """Check each case and print the table; 1 when a TSL is within 5 cm of an obstacle or no design is reach+free."""
     rows, bad = [], 0
     for stem in stems:
         t0 = time.perf_counter()

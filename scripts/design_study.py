@@ -44,7 +44,7 @@ from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.evaluator import evaluate  # noqa: E402
 from moirs_gym.files import write_atomic  # noqa: E402
 from moirs_gym.outdir import claim_output, out_path  # noqa: E402
-from moirs_gym.paper import CASES  # noqa: E402
+from moirs_gym.paper import CASES, PaperCase  # noqa: E402
 from moirs_gym.planning import DEFAULT_ALTERNATIVES  # noqa: E402
 from moirs_gym.task import load_task  # noqa: E402
 from moirs_gym.workers import die_with_parent  # noqa: E402
@@ -60,7 +60,7 @@ def _name(case: str, seed: int) -> str:
     return f"{case}-seed{seed}"
 
 
-def _run(case, seed: int, workers: int, out: Path) -> dict:
+def _run(case: PaperCase, seed: int, workers: int, out: Path) -> dict:
     """One ``moirs-gym design`` run in a fresh process; its exit status and wall-clock seconds."""
     folder, log = out / RUNS / _name(case.key, seed), out / LOGS / f"{_name(case.key, seed)}.log"
     cmd = [sys.executable, "-m", "moirs_gym.cli", "design", "--task", str(ROOT / "envs" / case.file)]
@@ -92,11 +92,11 @@ def _record(out: Path, case: str, seed: int) -> dict | None:
     return record
 
 
-def _fmt(x, digits: int = 3) -> str:
+def _fmt(x: float | None, digits: int = 3) -> str:
     return "–" if x is None else f"{x:.{digits}f}"
 
 
-def _static_torque(composition: str, case) -> float:
+def _static_torque(composition: str, case: PaperCase) -> float:
     """The largest |τ| of any joint at the evaluator's TSL solutions (gravity and payload, at rest)."""
     e = evaluate(composition, load_task(ROOT / "envs" / case.file))
     return max(abs(tau) for t in e.tsls for tau in t.torques)
@@ -115,7 +115,7 @@ def _share(share: float) -> str:
     return {0.5: "half", 1.0: "all"}.get(share, f"{share:g}")
 
 
-def tables(out: Path, cases: list, seeds: list[int], meta: dict) -> str:
+def tables(out: Path, cases: list[PaperCase], seeds: list[int], meta: dict) -> str:
     """The markdown: verified runs per case, the paper table, the per-run fronts."""
     which = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {seeds[0]}–{seeds[-1]}"
     lines = [
@@ -190,6 +190,7 @@ def tables(out: Path, cases: list, seeds: list[int], meta: dict) -> str:
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line, parsed; --workers beyond the cores needs --force-workers (checked in :func:`run`)."""
     ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=out_path, required=True, help="study folder (runs/, logs/, study.md); reruns resume")
     ap.add_argument("--seeds", type=limits.int_range(1, 100), default=5, help="GA seeds 0..N-1 (default 5)")
@@ -217,6 +218,7 @@ def _read_seconds(path: Path) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the design runs not done yet in --out (unless --table-only), then write and print the tables."""
     limits.check_workers(args.workers, "--workers", args.force_workers)
     seeds = list(range(args.seeds))
     owns = (f"{RUNS}/", f"{LOGS}/", TABLES, "seconds.json")
@@ -252,6 +254,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the study; bad input (an InputError or OSError about a path) is one error line and exit 2."""
     args = parse_args(argv)
     return run_main(PROG, lambda: run(args))
 

@@ -44,6 +44,7 @@ PROG = "fixed_arm.py"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line, parsed; flag combinations the run could not honour are usage errors here."""
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     tasks = limits.int_range(1, limits.MAX_N_TASKS)
     p.add_argument("--distribution", default="random-clutter", choices=DISTRIBUTIONS, help="the task family")
@@ -95,6 +96,7 @@ def greedy_portfolio(feasible: np.ndarray, k: int) -> list[int]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the baselines; bad input (an InputError or OSError about a path) is one error line and exit 2."""
     args = parse_args(argv)
     return run_main(PROG, lambda: run(args))
 

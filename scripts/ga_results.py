@@ -191,6 +191,7 @@ def write_section(path: Path, tables: str) -> None:
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line, parsed; the flags that conflict with each other are refused in :func:`run`."""
     ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     ap.add_argument("--budget", type=limits.int_range(1, limits.MAX_BUDGET), default=DEFAULT_BUDGET)
     ap.add_argument("--seeds", type=limits.int_range(1, 100), default=5, help="seeds 0..N-1")
@@ -259,6 +260,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the study; bad input (an InputError or OSError about a path) is one error line and exit 2."""
     args = parse_args(argv)
     return run_main(PROG, lambda: run(args))
 

@@ -33,6 +33,7 @@ def make_meshes(out_dir: Path) -> list[Path]:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Write the meshes into a new --out folder (staged, so no half-written one) or assets/meshes/; print the paths."""
     if args.update_assets:
         paths = make_meshes(MESH_DIR)
     else:
@@ -46,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Parse the command line and run; bad input (an InputError or OSError about a path) is one error line."""
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     where = parser.add_mutually_exclusive_group(required=True)
     where.add_argument("--out", type=out_path, help="a new folder for the meshes")

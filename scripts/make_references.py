@@ -131,6 +131,7 @@ def seed_list(text: str) -> list[int]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the GA runs not journalled yet (or --improve) and write the references; bad input is one error line."""
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     p.add_argument("--out", type=out_path, required=True, help="output folder (journal and the reference file)")
     p.add_argument(

@@ -23,15 +23,18 @@ from moirs_gym.distributions import generate_task  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.outdir import claim_file  # noqa: E402
 from moirs_gym.suite import SUITE_FAMILIES, SUITE_SIZES, SUITE_VERSION, encode_tasks, write_suite  # noqa: E402
+from moirs_gym.task import Task  # noqa: E402
 
 PROG = "make_suite.py"
 
 
-def _make(job: tuple[str, str, int]):
+def _make(job: tuple[str, str, int]) -> Task:
+    """One (family, split, index) task; at module level so the process pool can pickle it."""
     return generate_task(*job)
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Generate every task of the suite and write the file; bad input is one error line and exit 2."""
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, help="the suite file to write (its folder is created)")
     p.add_argument("--overwrite", action="store_true", help="replace --out if the file exists")

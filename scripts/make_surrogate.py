@@ -39,6 +39,7 @@ FAMILY, SPLIT = "random-dense", "train"
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Collect the cells not journalled yet, fit the screen and write it; bad input is one error line."""
     from moirs_gym.suite import SUITE_SIZES
 
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])

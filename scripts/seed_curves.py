@@ -80,6 +80,7 @@ def _recipe(text: str) -> tuple[str, list[Path]]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Plot and tabulate the recipes' curves into --out; bad input is one error line and exit 2."""
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=_recipe, action="append", required=True, help="LABEL=DIR[,DIR...] (repeatable)")
     p.add_argument("--column", default="mean_reward", help="eval.csv column to plot (default mean_reward)")

@@ -76,6 +76,7 @@ def trained_family(run: Path, policy: Path) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Parse the command line and run; bad input (an InputError or OSError about a path) is one error line."""
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     p.add_argument("run", type=Path, help="a train.py output folder")
     p.add_argument("--from-step", type=limits.int_range(0, limits.MAX_TIMESTEPS), default=0, help="skip earlier ones")
@@ -95,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Score every checkpoint on the validation tasks, print (and with --out write) the scores and the best."""
     if args.first + args.tasks > SPLIT_SIZES[args.split]:
         raise InputError(
             f"--first {args.first} --tasks {args.tasks}: past the {args.split} split's {SPLIT_SIZES[args.split]} tasks"

@@ -38,6 +38,7 @@ PROG = "validate_v1.py"
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """The command line, parsed (None: ``sys.argv``); the files it names are checked in the run."""
     p = argparse.ArgumentParser(prog=PROG, description="Score Design-v1 policies on validation cells.")
     p.add_argument("models", nargs="+", help="policy files (*.policy.zip), or 'ga' for the plain GA at 200")
     p.add_argument("--tasks", type=limits.int_range(1, 10_000), default=100, help="validation cells (default 100)")
@@ -145,6 +146,7 @@ def _body(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Score the models on the validation cells; bad input is one error line and exit 2."""
     args = parse_args(argv)
     return run_main(PROG, lambda: _body(args))
 
