@@ -21,7 +21,7 @@ import time
 
 from moirs_gym.agents.ga import run_ga
 from moirs_gym.data import CASE_TASKS, DENSE_SURROGATE
-from moirs_gym.design_run import DEFAULT_VERIFY_TOP, DESIGN_SCREEN_SHARE, choose, verified_front
+from moirs_gym.design_run import DEFAULT_VERIFY_TOP, DESIGN_SCREEN_SHARE, FrontEntry, choose, verified_front
 from moirs_gym.planning import DEFAULT_ALTERNATIVES
 from moirs_gym.task import as_task
 
@@ -32,7 +32,8 @@ def _quiet(line: str) -> None:
     """verified_front's progress lines: not shown."""
 
 
-def _summary(front) -> tuple[str, str, int]:
+def _summary(front: list[FrontEntry]) -> tuple[str, str, int]:
+    """A verified front's DoFs verified, the design ``--prefer objective`` returns, and the checks spent."""
     chosen = choose(front, "objective")
     verified = [f.dof for f in front if f.verified]
     checks = sum(s.checks_all_attempts for f in front if f.plan for s in f.plan.segments)
@@ -45,6 +46,7 @@ def _summary(front) -> tuple[str, str, int]:
 
 
 def main() -> None:
+    """Run the GA and verify its front on each case and seed at the --alternatives asked for; print the figures."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--budget", type=int, default=3000, help="GA evaluations a run (default 3000)")
     parser.add_argument("--seeds", default="0", help="GA seeds, comma-separated (default 0)")

@@ -47,6 +47,7 @@ def _study(backend: list[str], out: Path) -> float:
 
 
 def main() -> int:
+    """Time the study on the local pool and on Ray; exit 1 when their results differ."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=1, help="alternate the two studies N times, keep the best")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes of the local pool")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -23,12 +24,15 @@ RANDOM_IDS = ("moirs/Design-v0", "moirs/Design-v1", "moirs/DesignFarm-v0")
 DEFAULT_IDS = ["moirs/Design-v0", "moirs/Design-v1", "moirs/DesignFarm-v0", "moirs/CaseIA-v0", "moirs/CaseIIB-v0"]
 
 
-def _make(env_id: str, num_tasks: int | None):
+def _make(env_id: str, num_tasks: int | None) -> Callable[[], gym.Env]:
+    """A maker of the env (what SubprocVecEnv takes); ``num_tasks`` only when given."""
     kwargs = {"num_tasks": num_tasks} if num_tasks else {}
     return lambda: gym.make(env_id, **kwargs)
 
 
-def bench_single(env_ids: list[str], episodes: int, num_tasks: int | None, rounds: int = 10, seed: int = 0):
+def bench_single(
+    env_ids: list[str], episodes: int, num_tasks: int | None, rounds: int = 10, seed: int = 0
+) -> dict[str, tuple[float, float]]:
     """Episodes/s and steps/s of each id in one process, run in interleaved rounds.
 
     Each round gives every id ``episodes / rounds`` episodes, so a change in the machine's load hits
@@ -57,7 +61,10 @@ def bench_single(env_ids: list[str], episodes: int, num_tasks: int | None, round
     return {i: (per_round * rounds / seconds[i], steps[i] / seconds[i]) for i in env_ids}
 
 
-def bench_subproc(env_id: str, episodes: int, num_tasks: int | None, workers: int = 2, seed: int = 0):
+def bench_subproc(
+    env_id: str, episodes: int, num_tasks: int | None, workers: int = 2, seed: int = 0
+) -> tuple[float, float]:
+    """Episodes/s and steps/s of one id in SubprocVecEnv with ``workers`` envs (masks through ``env_method``)."""
     vec = SubprocVecEnv([_make(env_id, num_tasks) for _ in range(workers)])
     try:
         rng = np.random.default_rng(seed)
@@ -80,6 +87,7 @@ def bench_subproc(env_id: str, episodes: int, num_tasks: int | None, workers: in
 
 
 def main() -> None:
+    """Time every id asked for, in one process and (unless --no-subproc) in SubprocVecEnv; print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=300, help="episodes per configuration")
     parser.add_argument("--ids", nargs="+", default=DEFAULT_IDS, choices=moirs_gym.ENV_IDS)

@@ -29,6 +29,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -40,6 +41,10 @@ sys.path.insert(0, str(TREE))
 from moirs_gym.design import Design, random_design  # noqa: E402
 from moirs_gym.evaluator import Evaluator, EvaluatorPool  # noqa: E402
 from moirs_gym.task import load_task, task_from_dict  # noqa: E402
+
+if TYPE_CHECKING:  # for the hints only: with --serve, TREE (another revision) is what is imported
+    from moirs_gym.evaluator import Evaluation
+    from moirs_gym.task import Task
 
 CASES = ["case_I_A", "case_I_B", "case_II_A", "case_II_B", "case_III"]
 RANDOM = "random (4 TSLs, 20 boxes)"
@@ -75,11 +80,13 @@ def task_specs(rng: np.random.Generator, names: list[str] | None = None) -> dict
     return {keys[n]: specs[keys[n]] for n in (names or [RANDOM_KEY, *CASES])}
 
 
-def load_spec(spec: dict):
+def load_spec(spec: dict) -> Task:
+    """The task of a spec of :func:`task_specs`: from its mapping or its file."""
     return task_from_dict(spec["dict"]) if "dict" in spec else load_task(spec["path"])
 
 
-def rate(pool: EvaluatorPool, designs, task) -> tuple[float, int]:
+def rate(pool: EvaluatorPool, designs: list[Design], task: Task) -> tuple[float, int]:
+    """Evaluations per second of ``pool`` on ``designs``, and how many of them are feasible."""
     start = time.perf_counter()
     results = pool.map(designs, task)
     return len(designs) / (time.perf_counter() - start), sum(r.feasible for r in results)
@@ -107,12 +114,13 @@ def serve() -> None:
 class Server:
     """A ``--serve`` process of ``script`` (default this benchmark, evaluating) with the moirs_gym of ``tree``."""
 
-    def __init__(self, tree: Path, script: Path | None = None):
+    def __init__(self, tree: Path, script: Path | None = None) -> None:
         cmd = [sys.executable, str(script or Path(__file__).resolve()), "--serve", str(tree)]
         env = {**os.environ, "PYTHONPATH": str(tree)}  # its subprocesses (if any) import the same tree
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
 
-    def ask(self, **msg) -> dict:
+    def ask(self, **msg: Any) -> dict:
+        """Send ``msg`` as one JSON line and return the reply; an error if the process ended first."""
         self.proc.stdin.write(json.dumps(msg) + "\n")
         self.proc.stdin.flush()
         for line in self.proc.stdout:
@@ -121,6 +129,7 @@ class Server:
         raise RuntimeError(f"the --serve process ended (exit status {self.proc.wait()})")
 
     def close(self) -> None:
+        """End the server (its stdin closed ends its loop) and wait for it."""
         self.proc.stdin.close()
         self.proc.wait()
 
@@ -141,7 +150,7 @@ def extract(rev: str, into: Path) -> str:
     return commit
 
 
-def fingerprint(e) -> list[list]:
+def fingerprint(e: Evaluation) -> list[list]:
     """What two pipelines should agree on: the choices (verdicts, objective, per TSL the chosen joint angles
     and their torques), and the distances of those solutions."""
     choices = [e.feasible, e.reached, *e.constraints.values(), e.objective, e.max_torque_ratio]
@@ -165,6 +174,7 @@ def same(a: list, b: list) -> bool:
 
 
 def compare(rev: str, n_designs: int, batch: int, show: int, names: list[str] | None) -> None:
+    """``--compare REV``: time REV's evaluator against this tree's on the same designs and print the rows."""
     rng = np.random.default_rng(0)
     specs = task_specs(rng, names)
     with tempfile.TemporaryDirectory(prefix="bench-compare-") as tmp:
@@ -229,6 +239,7 @@ def _row(label: str, seconds: dict[str, np.ndarray], n: int, tail: str) -> None:
 
 
 def main() -> None:
+    """Time the evaluator on each task (one process, then a pool of 2), or --profile, --compare or --serve."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--designs", type=int, default=2000, help="designs per row (default 2000)")
     parser.add_argument("--profile", action="store_true")

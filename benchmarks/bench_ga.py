@@ -27,6 +27,7 @@ from moirs_gym.task import load_task  # noqa: E402
 
 
 def main() -> None:
+    """Print per case the ms per evaluation, the GA's operator cost per child and the seconds per run."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", nargs="*", default=["I_A"])
     ap.add_argument("--budget", type=int, default=3000)

@@ -27,13 +27,13 @@ sys.path.insert(0, str(ROOT))
 from moirs_gym.agents.ga import run_ga  # noqa: E402
 from moirs_gym.files import write_atomic  # noqa: E402
 from moirs_gym.outdir import claim_output, out_path  # noqa: E402
-from moirs_gym.paper import CASES  # noqa: E402
+from moirs_gym.paper import CASES, PaperCase  # noqa: E402
 from moirs_gym.task import load_task  # noqa: E402
 
 RECORDS = "front.json"
 
 
-def _record(case, seed: int, budget: int, params: dict) -> dict:
+def _record(case: PaperCase, seed: int, budget: int, params: dict) -> dict:
     task = load_task(ROOT / "envs" / case.file)
     start = time.perf_counter()
     r = run_ga(task, budget=budget, seed=seed, **params)
@@ -75,6 +75,7 @@ def _summary(records: list[dict], case: str) -> str:
 
 
 def main() -> None:
+    """Run the (case, seed) pairs not recorded yet in --out, then print each case's figures (and --baseline's)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=out_path, required=True, help=f"folder for {RECORDS} (a rerun resumes)")
     ap.add_argument("--cases", nargs="*", default=[c.key for c in CASES], choices=[c.key for c in CASES])

@@ -37,6 +37,7 @@ SETTINGS = {"zero-shot": screen_settings(1), "best-of-K": screen_settings(DEFAUL
 
 
 def main() -> None:
+    """Time sampling, ranking and beam search of both settings on the cells, and the unscreened zero-shot."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cells", type=int, default=10, help="Design-v1 test cells (default 10)")
     args = parser.parse_args()

@@ -66,10 +66,12 @@ NEAR = 1.2  # the issue's "near-best" factor
 
 
 def task_names(tasks: int) -> list[str]:
+    """The benchmark's tasks: test tasks 0..tasks-1 of each random family, then the case studies."""
     return [f"{f}/test/{i}" for f in FAMILIES for i in range(tasks)] + list(CASE_TASKS)
 
 
 def family(name: str) -> str:
+    """The family a task name belongs to, ``cases`` for a case study: what the report groups by."""
     return name.split("/")[0] if "/" in name else "cases"
 
 
@@ -165,6 +167,7 @@ def _ratio(single: dict, best: float | None) -> float | None:
 
 
 def summary(rows: list[dict], key: str) -> str:
+    """One line on the ratios in column ``key``: median, 90th percentile, share within :data:`NEAR`."""
     values = np.array([r[key] for r in rows if r[key] is not None], dtype=float)
     unsolved = sum(r[key] is None for r in rows)
     if not len(values):
@@ -206,6 +209,7 @@ def _ga_option(text: str) -> tuple[str, object]:
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line, parsed; the checks that need several flags or files are in :func:`run`."""
     ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", type=limits.int_range(0, 200), default=50, help="test tasks 0..N-1 of each family")
     ap.add_argument("--budget", type=limits.int_range(1, limits.MAX_BUDGET), default=DEFAULT_BUDGET)
@@ -250,6 +254,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the runs not recorded yet in --out, then print the ratios (and the options against the defaults)."""
     limits.check_workers(args.workers, "--workers", args.force_workers)
     if args.policy is not None:
         limits.readable_file(args.policy, "--policy")
@@ -310,6 +315,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark; bad input (an InputError or OSError about a path) is one error line and exit 2."""
     args = parse_args(argv)
     return run_main(PROG, lambda: run(args))
 

@@ -26,6 +26,7 @@ from moirs_gym.references import task_by_name  # noqa: E402
 
 
 def main() -> None:
+    """Time run_runs with 1 and with --workers processes in alternating rounds; print both and the ratio."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=4)
     parser.add_argument("--budget", type=int, default=3000)

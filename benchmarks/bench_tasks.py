@@ -27,17 +27,21 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 # First: with ``--serve TREE`` it puts TREE's moirs_gym first on sys.path.
 from bench_evaluate import REPLY, ROOT, Server, extract  # noqa: I001
 
 from moirs_gym.distributions import DISTRIBUTIONS, generate_task
 
+if TYPE_CHECKING:  # for the hints only: with --serve, TREE (another revision) is what is imported
+    from moirs_gym.task import Task
+
 FIRST = 10**6  # first train index timed (the suite holds 0 .. 8191)
 WARM = 3  # tasks per family generated before timing, at indices below FIRST
 
 
-def fingerprint(task) -> str:
+def fingerprint(task: Task) -> str:
     """A digest of the whole task (its mapping, extra included): the same in two trees iff the tasks are."""
     return hashlib.sha1(json.dumps(task.to_dict(), sort_keys=True).encode()).hexdigest()
 
@@ -54,6 +58,7 @@ def serve() -> None:
 
 
 def compare(rev: str, n_tasks: int, batch: int) -> None:
+    """``--compare REV``: time REV's task generator against this tree's on the same indices and print the rows."""
     with tempfile.TemporaryDirectory(prefix="bench-tasks-") as tmp:
         commit = extract(rev, Path(tmp))
         script = Path(__file__).resolve()
@@ -87,6 +92,7 @@ def compare(rev: str, n_tasks: int, batch: int) -> None:
 
 
 def main() -> None:
+    """Print ms per fresh task of each family, or --profile one, or --compare or --serve."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", type=int, default=40, help="tasks timed per family (default 40)")
     parser.add_argument("--compare", metavar="REV", help="time this tree against git revision REV in the same run")

@@ -16,7 +16,9 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,15 +28,22 @@ sys.path.insert(0, str(ROOT))
 from moirs_gym.agents.ppo import load_config, new_model  # noqa: E402
 from train import make_vec_env  # noqa: E402
 
+if TYPE_CHECKING:
+    from sb3_contrib import MaskablePPO
+    from stable_baselines3.common.vec_env import VecEnv
 
-def _timed(fn, repeats: int) -> float:
+
+def _timed(fn: Callable[[], object], repeats: int) -> float:
+    """Mean seconds of one call of ``fn`` over ``repeats`` calls."""
     start = time.perf_counter()
     for _ in range(repeats):
         fn()
     return (time.perf_counter() - start) / repeats
 
 
-def policy_costs(model, env, threads: list[int], blocks: int = 6) -> dict[int, tuple[float, float]]:
+def policy_costs(
+    model: MaskablePPO, env: VecEnv, threads: list[int], blocks: int = 6
+) -> dict[int, tuple[float, float]]:
     """Seconds of one predict and of one forward + backward pass over 128 observations, per thread count."""
     import torch
 
@@ -69,7 +78,7 @@ def policy_costs(model, env, threads: list[int], blocks: int = 6) -> dict[int, t
     return {t: (p, g) for t, (p, g) in times.items()}
 
 
-def learn_rates(model, threads: list[int], chunks: int) -> dict[int, float]:
+def learn_rates(model: MaskablePPO, threads: list[int], chunks: int) -> dict[int, float]:
     """Steps/s of ``model.learn`` per thread count, chunks of one rollout alternating between the counts."""
     import torch
 
@@ -86,6 +95,7 @@ def learn_rates(model, threads: list[int], chunks: int) -> dict[int, float]:
 
 
 def main() -> None:
+    """Time predict, the gradient step and model.learn per torch thread count; print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch thread counts (default 1 2)")
     parser.add_argument("--chunks", type=int, default=4, help="rollouts timed per thread count (default 4)")

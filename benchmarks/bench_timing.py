@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
+    """Plan the design's path once, time its waypoints with toppra and with trapezoids; print per segment."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--composition", default="H3(S1)-H2(30)-H3(45,S2)")
     ap.add_argument("--task", type=Path, default=ROOT / "envs" / "case_I_A.yaml")

@@ -26,6 +26,7 @@ from moirs_gym.task import load_task  # noqa: E402
 
 
 def main() -> None:
+    """Time batches of each size on a pool of 1 and of --workers in alternating rounds; print the ratios."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batches", type=int, nargs="+", default=[10, 40, 100, 400])
     parser.add_argument("--workers", type=int, default=2)

@@ -34,6 +34,7 @@ from moirs_gym.suite import VALIDATION_FAMILY, VALIDATION_FIRST
 
 
 def setting(text: str) -> tuple[int, int, int]:
+    """The argparse type of a --settings item: ``CANDIDATESxWIDTHxROUNDS`` as three ints."""
     parts = text.split("x")
     if len(parts) != 3 or not all(p.isdigit() for p in parts):
         raise argparse.ArgumentTypeError(f"{text!r}: expected CANDIDATESxWIDTHxROUNDS, e.g. 256x8x3")
@@ -41,6 +42,7 @@ def setting(text: str) -> tuple[int, int, int]:
 
 
 def main() -> None:
+    """Run every setting on the cells and seeds, interleaved; print each one's figures and its paired differences."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--split", choices=("validation", "test"), default="validation", help="(default validation)")
     parser.add_argument("--first", type=int, help=f"first cell (default {VALIDATION_FIRST} for validation, 0 for test)")
