@@ -46,6 +46,7 @@ from moirs_gym.task import (
     read_task_bytes,
     task_from_dict,
 )
+from moirs_gym.urdf import MAINTAINER_EMAIL
 
 GOAL_TYPES = ("reach", "at")  # the goals that are TSLs; CoBRA also has returnTo, pause, pick, place, follow, ...
 GRAVITY = (0.0, 0.0, -kinematics.GRAVITY)  # the only gravity our torques are computed under
@@ -562,7 +563,8 @@ def task_to_cobra(task: Task, out: str | Path) -> tuple[dict, list[str]]:
         "taskName": task.name,
         "author": old.get("author", ["moirs-gym"]),
         "affiliation": old.get("affiliation", [""]),
-        "email": old.get("email", []),  # the schema's items are email addresses: none, not ""
+        # The schema wants at least one address (minItems 1, format email): [] and [""] are invalid.
+        "email": old.get("email", [MAINTAINER_EMAIL]),
         "tags": tags,
         "date": old.get("date", datetime.date.today().isoformat()),
         "timeStepSize": old.get("timeStepSize", 0.01),

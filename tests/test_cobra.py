@@ -8,6 +8,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -354,8 +355,16 @@ def test_export_carries_what_cobra_cannot_say_in_tags(tmp_path):
     assert "description, extra.owner: not written, as CoBRA has no place for them" in notes
     alone = task_from_dict({"name": "described", "description": "mine", "tsls": [{"position": [0.3, 0, 0.4]}]})
     assert "description: not written, as CoBRA has no place for it" in task_to_cobra(alone, tmp_path / "d.json")[1]
-    assert doc["header"]["email"] == []  # the schema's items are addresses: none rather than ""
     assert cobra_to_task(json.loads(json.dumps(doc)), tmp_path / "tagged.json")[0].key() == task.key()
+
+
+def test_export_header_has_the_lists_the_schema_requires(tmp_path):
+    """TaskSchema.json requires author, affiliation and email, each with at least one item, emails
+    being addresses: a task of our own has no header to carry them, so export writes moirs-gym's."""
+    header = task_to_cobra(load_task(CASES[0]), tmp_path / "case.json")[0]["header"]
+    for key in ("author", "affiliation", "email"):
+        assert len(header[key]) >= 1 and all(isinstance(x, str) for x in header[key]), (key, header[key])
+    assert all(re.fullmatch(r"[^@\s]+@[^@\s]+\.[^@\s]+", x) for x in header["email"]), header["email"]
 
 
 def test_an_unevenly_scaled_mesh_exports_with_a_note(tmp_path):
