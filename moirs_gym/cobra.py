@@ -281,10 +281,14 @@ def _goal_tolerance(pose: dict, where: str, notes: list[str]) -> tuple[float, st
                 "0 < c, with a free Theta_R: a free rotation about the tool's z axis)",
             )
         tilt = 2.0 * math.acos(min(lo_z, 1.0))  # a rotation about such an axis tilts z by at most this
-        return radius, "axis", _angle_deg(tilt)
-    if theta >= FREE_ANGLE:
+        mode, angle, given = "axis", _angle_deg(tilt), f"N_z in {[lo_z, hi_z]}"
+    elif theta >= FREE_ANGLE:
         return radius, "position", None
-    return radius, "pose", _angle_deg(theta)
+    else:
+        mode, angle, given = "pose", _angle_deg(theta), f"Theta_R in {[lo_t, hi_t]}"
+    if angle == 0:  # else the task's check would name only 'goals', not this goal
+        raise TaskError(where, f"{given} is a rotation tolerance of 0, which cannot be met; moirs-gym needs one > 0")
+    return radius, mode, angle
 
 
 def _goal(g: Any, i: int, notes: list[str]) -> tuple[str, str, dict, float, float | None]:

@@ -190,6 +190,11 @@ AT = "goals[0] (ID 'pick').goalPose"  # how errors name it
          "N_z in [0.9, 0.99]"),
         ((*GOAL, "tolerance"), [[0, 0.005], [0.9, 1], [-0.1, 0.1]], f"{AT}",
          "with Theta_R up to 0.1 is not supported"),
+        # A rotation tolerance of 0 was refused as the task's angle tolerance, naming only 'goals'.
+        ((*GOAL, "tolerance"), [[0, 0.005], [1, 1], [-4, 4]], f"{AT}",
+         "N_z in [1.0, 1.0] is a rotation tolerance of 0, which cannot be met"),
+        (GOAL, {"nominal": DOWN, "toleranceProjection": ["r_sph", "Theta_R"], "tolerance": [[0, 0.005], [0, 0]]},
+         f"{AT}", "Theta_R in [0.0, 0.0] is a rotation tolerance of 0, which cannot be met"),
         ((*GOAL, "toleranceFrame"), ["nominal", "world", "nominal"], f"{AT}.tolerance[1] ('N_z')",
          "in the world frame is not supported"),
         ((*GOAL, "nominal"), [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]], f"{AT}.nominal",
