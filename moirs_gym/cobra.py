@@ -406,7 +406,8 @@ def cobra_to_task(doc: Any, path: str | Path) -> tuple[Task, list[str]]:
         raise TaskError("goals", f"goal IDs repeat: {shown(ids)}")
     if any(g.get("type") == "at" for g in goals):
         notes.append("'at' goals are TSLs like 'reach' goals: moirs-gym's evaluation is static")
-    origin = {"name": "header.taskName", "tolerance": "goals"}
+    # CoBRA's names for our fields (the longest prefix wins); the obstacles are the collision geometries.
+    origin = {"name": "header.taskName", "tolerance": "goals", "tsls": "goals", "obstacles": "obstacles[].collision"}
     origin |= {f"tsls[{i}]": where for i, (_, where, *_) in enumerate(parsed)}
 
     base = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))

@@ -223,6 +223,12 @@ AT = "goals[0] (ID 'pick').goalPose"  # how errors name it
         (("obstacles", 0, "collision", 0, "parameters", "file"), "meshes/gone.stl",
          "obstacles[0] (ID 'tray').collision[0]", "as moirs-gym obstacles[0].file: no such mesh file"),
         (("goals",), [], "goals", "no goals"),
+        # Our count limits named our fields (tsls, obstacles), which a CoBRA file does not have.
+        (("goals",), [{**CELL["goals"][0], "ID": str(i)} for i in range(33)], "goals",
+         "as moirs-gym tsls: 33 TSLs; a task has at most 32"),
+        (("obstacles",), [{"ID": str(i), "collision": [{"type": "sphere", "parameters": {"r": 0.01}}]}
+                          for i in range(257)],
+         "obstacles[].collision", "as moirs-gym obstacles: 257 obstacles; a task has at most 256"),
         # A base's tolerance was read unchecked: a number, or a projection that is no string, was a TypeError.
         (("constraints", 0, "pose", "tolerance"), 0, "constraints[0].pose.tolerance", "expected a list, got 0"),
         (("constraints", 0, "pose", "toleranceProjection"), "r_sph", "constraints[0].pose.toleranceProjection",
