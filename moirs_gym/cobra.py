@@ -376,6 +376,11 @@ def _tags(header: dict) -> tuple[list[str], dict[str, Any]]:
     return own, values
 
 
+def _description(task_id: str, tags: list[str]) -> str:
+    """The description import gives a task: export knows it as its own and does not note it as lost."""
+    return f"Imported from the CoBRA task {task_id}" + (f" ({', '.join(tags)})" if tags else "")
+
+
 def cobra_to_task(doc: Any, path: str | Path) -> tuple[Task, list[str]]:
     """A moirs-gym task from a CoBRA task document read from ``path``, and notes on what was approximated.
 
@@ -468,7 +473,7 @@ def cobra_to_task(doc: Any, path: str | Path) -> tuple[Task, list[str]]:
     kept = {k: v for k, v in header.items() if k not in ("tags", "taskName")} | {"tags": own_tags}
     d = {
         "name": name,
-        "description": f"Imported from the CoBRA task {task_id}" + (f" ({', '.join(own_tags)})" if own_tags else ""),
+        "description": _description(task_id, own_tags),
         "base": {"position": list(base[0]), "rpy_deg": list(base[1])},
         "tolerance": {"position": radius, "angle_deg": angle},
         # CoBRA has no safety margin, floor or payload: a collision is contact, the cell is its obstacles.
@@ -553,6 +558,7 @@ def task_to_cobra(task: Task, out: str | Path) -> tuple[dict, list[str]]:
     package = _package_dir(out, task_id)
     goals_oriented = any(t.mode != "position" for t in task.tsls)
     tags = [t for t in old.get("tags", []) if isinstance(t, str) and not t.startswith(TAG)]
+    described = task.description != (_description(old_id, tags) if old else "")  # import's own says nothing new
     settings = {
         "safety_margin": task.safety_margin,
         "payload_kg": task.payload_kg,
@@ -609,8 +615,8 @@ def task_to_cobra(task: Task, out: str | Path) -> tuple[dict, list[str]]:
             "free Theta_R): a CoBRA solver meets them more strictly than moirs-gym does"
         )
     own_extra = sorted(k for k in task.extra if k != "cobra")
-    if task.description or own_extra:
-        dropped = ["description"] * bool(task.description) + [f"extra.{k}" for k in own_extra]
+    if described or own_extra:
+        dropped = ["description"] * described + [f"extra.{k}" for k in own_extra]
         them = "them" if len(dropped) > 1 else "it"
         notes.append(f"{', '.join(dropped)}: not written, as CoBRA has no place for {them}")
     uneven = [i for i, o in enumerate(task.obstacles) if o.type == "mesh" and len(set(o.scale)) > 1]

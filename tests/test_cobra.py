@@ -6,6 +6,7 @@ format's schema, not copied from Timor's samples."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 import re
@@ -141,7 +142,11 @@ def test_a_mesh_task_round_trips_and_its_file_stays_found(tmp_path):
     task, _ = import_task(write_cell(tmp_path / "cell"))
     out = tmp_path / "exports" / "tray-cell.json"
     out.parent.mkdir()
-    doc, _ = task_to_cobra(task, out)
+    doc, notes = task_to_cobra(task, out)
+    # The description is import's own, made from the header that is written back: nothing is lost.
+    assert not any("description" in n for n in notes), notes
+    edited = task_to_cobra(dataclasses.replace(task, description="the tray on line 4"), out)[1]
+    assert "description: not written, as CoBRA has no place for it" in edited
     mesh = doc["obstacles"][0]["collision"][0]["parameters"]
     assert mesh == {"file": "../cell/meshes/tray.stl", "scale": 0.001}  # relative to the new file's folder
     out.write_text(json.dumps(doc))
