@@ -342,7 +342,8 @@ def _geometry(g: Any, where: str, package: Path) -> dict:
         _check_keys(params, {"r"}, w, {"r"})
         return {"type": kind, "center": list(center), "radius": params["r"]}
     elif kind == "cylinder":
-        names = ("radius", "length") if "radius" in params else ("r", "z")  # Timor reads either
+        # Timor reads r or radius, and z or length, each on its own: {"r", "length"} is a cylinder too.
+        names = ("radius" if "radius" in params else "r", "length" if "length" in params else "z")
         _check_keys(params, set(names), w, set(names))
         out["radius"], out["length"] = (params[k] for k in names)
     elif kind == MESH:

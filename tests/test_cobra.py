@@ -321,6 +321,26 @@ def test_cobra_defaults_and_what_is_noted(tmp_path):
     assert any("'at' goals" in n for n in notes) and any("base stands at the nominal pose" in n for n in notes)
 
 
+def test_primitive_obstacles_keep_their_sizes_and_poses(tmp_path):
+    """Box edges, sphere and cylinder radii and lengths as CoBRA writes them; the pose's rotation."""
+    turned = [[0, -1, 0, 1.0], [1, 0, 0, 0.5], [0, 0, 1, 0.2], [0, 0, 0, 1]]  # 90 degrees about z
+    geometries = [
+        {"type": "box", "parameters": {"x": 0.2, "y": 0.4, "z": 0.6}, "pose": turned},
+        {"type": "sphere", "parameters": {"r": 0.1}, "pose": translation(-1, 0, 0.3)},
+        {"type": "cylinder", "parameters": {"r": 0.05, "z": 0.5}, "pose": translation(0, 1, 0.3)},
+        {"type": "cylinder", "parameters": {"radius": 0.06, "length": 0.4}},
+        # Timor reads each of r/radius and z/length on its own; the mixed spelling was refused.
+        {"type": "cylinder", "parameters": {"r": 0.07, "length": 0.3}},
+    ]
+    task, _ = _import([_goal(["r_sph"], [[0, 0.01]])], tmp_path, obstacles=[{"ID": "o", "collision": geometries}])
+    box, sphere, *cylinders = task.obstacles
+    assert (box.type, box.size, box.center, box.rpy_deg) == ("box", (0.2, 0.4, 0.6), (1.0, 0.5, 0.2), (0.0, 0.0, 90.0))
+    assert (sphere.type, sphere.radius, sphere.center) == ("sphere", 0.1, (-1.0, 0.0, 0.3))
+    assert [(c.type, c.radius, c.length) for c in cylinders] == [("cylinder", 0.05, 0.5), ("cylinder", 0.06, 0.4),
+                                                                 ("cylinder", 0.07, 0.3)]  # fmt: skip
+    assert cylinders[0].center == (0.0, 1.0, 0.3) and cylinders[1].center == (0.0, 0.0, 0.0)
+
+
 def test_order_constraint_must_follow_the_goals(tmp_path):
     goals = [_goal(["r_sph"], [[0, 0.01]]), {**_goal(["r_sph"], [[0, 0.01]]), "ID": "b"}]
     ok = {"type": "allGoalsFulfilledInOrder", "order": ["1", "b"]}
