@@ -236,12 +236,17 @@ def _goal_tolerance(pose: dict, where: str, notes: list[str]) -> tuple[float, st
                 raise TaskError(
                     w, f"a lower bound above 0 ({lo:g}) excludes the nominal position; moirs-gym cannot map it"
                 )
+            if hi <= 0:
+                raise TaskError(w, f"the interval {[lo, hi]} is a position tolerance of 0; moirs-gym needs one > 0")
             radius = min(radius, hi)
             if name == "r_cyl":
                 inner.append(name)
         elif name in ("x", "y", "z"):
             if not lo <= 0 <= hi:
                 raise TaskError(w, f"the interval {[lo, hi]} excludes the nominal position; moirs-gym cannot map it")
+            if lo == 0 or hi == 0:
+                raise TaskError(w, f"the interval {[lo, hi]} has the nominal position on its edge: a ball about it "
+                                   "inside has radius 0; moirs-gym needs one > 0")  # fmt: skip
             radius = min(radius, -lo, hi)
             inner.append(name)
         elif name in ("N_x", "N_y", "N_z", "Theta_R"):
@@ -258,8 +263,6 @@ def _goal_tolerance(pose: dict, where: str, notes: list[str]) -> tuple[float, st
             )
     if radius == math.inf:
         raise TaskError(where, "no position tolerance (r_sph, r_cyl or x, y, z): a moirs-gym TSL needs one")
-    if radius <= 0:
-        raise TaskError(where, "a position tolerance of 0 cannot be met; moirs-gym needs one > 0")
     if inner:
         notes.append(f"{where}: the {'/'.join(dict.fromkeys(inner))} tolerance is taken as the largest ball inside it, "
                      f"radius {radius:g} m (stricter)")  # fmt: skip

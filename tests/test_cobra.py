@@ -195,6 +195,11 @@ AT = "goals[0] (ID 'pick').goalPose"  # how errors name it
          "N_z in [0.9, 0.99]"),
         ((*GOAL, "tolerance"), [[0, 0.005], [0.9, 1], [-0.1, 0.1]], f"{AT}",
          "with Theta_R up to 0.1 is not supported"),
+        # A position tolerance of 0 was refused naming the goal but neither the projection nor its interval.
+        ((*GOAL, "tolerance"), [[0, 0], [0.9, 1], [-4, 4]], f"{AT}.tolerance[0] ('r_sph')",
+         "the interval [0.0, 0.0] is a position tolerance of 0"),
+        (GOAL, {"nominal": DOWN, "toleranceProjection": ["z", "N_z", "Theta_R"], "tolerance": [[0, 0.05], [0.9, 1],
+         [-4, 4]]}, f"{AT}.tolerance[0] ('z')", "the interval [0.0, 0.05] has the nominal position on its edge"),
         # A rotation tolerance of 0 was refused as the task's angle tolerance, naming only 'goals'.
         ((*GOAL, "tolerance"), [[0, 0.005], [1, 1], [-4, 4]], f"{AT}",
          "N_z in [1.0, 1.0] is a rotation tolerance of 0, which cannot be met"),
