@@ -291,7 +291,7 @@ def _build_scene(
     path: np.ndarray | None,
     frame_cell: bool,
 ) -> _Scene:
-    """The arm at each of ``qs``, the task's obstacles, TSLs and a floor, in ``client``."""
+    """The arm at each of ``qs``, the task's obstacles, TSLs and its floor (if it has one), in ``client``."""
     # URDFs are cached by file name; the name below is unique, and caching is off besides.
     client.setPhysicsEngineParameter(enableFileCaching=0)
     base = np.eye(4) if task is None else task.base_matrix()
@@ -328,12 +328,14 @@ def _build_scene(
     if path is not None:
         framed.extend(np.asarray(path, dtype=float).reshape(-1, 3))
     framed = np.asarray(framed + (cell if frame_cell else []), dtype=float)
-    # The floor spans everything with a border; it is not framed (it would only shrink the arm).
-    every = np.concatenate([framed, np.asarray(cell, dtype=float).reshape(-1, 3)])
-    lo, hi = every.min(axis=0), every.max(axis=0)
-    half = np.maximum((hi - lo)[:2] / 2 + 0.15, 0.2)
-    floor = client.createVisualShape(p.GEOM_BOX, halfExtents=[*half, 0.002], rgbaColor=_FLOOR_RGBA)
-    _static_body(client, floor, [*((lo + hi)[:2] / 2), -0.002])
+    # The floor spans everything with a border; it is not framed (it would only shrink the arm). A cell
+    # without one (floor: false, every CoBRA import) has none drawn: the arm may reach below z = 0 there.
+    if task is None or task.floor:
+        every = np.concatenate([framed, np.asarray(cell, dtype=float).reshape(-1, 3)])
+        lo, hi = every.min(axis=0), every.max(axis=0)
+        half = np.maximum((hi - lo)[:2] / 2 + 0.15, 0.2)
+        floor = client.createVisualShape(p.GEOM_BOX, halfExtents=[*half, 0.002], rgbaColor=_FLOOR_RGBA)
+        _static_body(client, floor, [*((lo + hi)[:2] / 2), -0.002])
     return _Scene(robots, obstacles, framed, np.asarray(sights, dtype=float))
 
 

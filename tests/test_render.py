@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -139,3 +140,19 @@ def test_the_camera_looks_past_the_box_that_hid_the_arm():
     picture = render_scene(chain, task, qs, width, height)
     assert np.array_equal(picture, render_scene(chain, task, qs, width, height, camera=chosen))
     assert not np.array_equal(picture, render_scene(chain, task, qs, width, height, camera=robot_side))
+
+
+def test_a_cell_without_a_floor_is_drawn_without_one():
+    """A task with floor: false (every CoBRA import) has no floor to draw: one would hide the arm below z = 0."""
+    task = load_task(ENVS / "case_I_A.yaml")
+    chain = as_chain(Design.parse("H1-H2-L3(S1)"))
+    bodies = {}
+    for floor in (True, False):
+        with capture_c_output():
+            client = BulletClient(connection_mode=p.DIRECT)
+        try:
+            _build_scene(client, chain, dataclasses.replace(task, floor=floor), [np.zeros(3)], None, False)
+            bodies[floor] = client.getNumBodies()
+        finally:
+            client.disconnect()
+    assert bodies[True] == bodies[False] + 1 > 1
