@@ -473,6 +473,10 @@ def cobra_to_task(doc: Any, path: str | Path) -> tuple[Task, list[str]]:
     if angles and "tolerance.angle_deg" in values:
         raise TaskError("header.tags", f"{TAG}tolerance.angle_deg is given, but goals set the angle tolerance")
     name = header.get("taskName") or task_id
+    if not header.get("taskName") and not task_id.strip():  # else blamed on header.taskName, which it lacks
+        raise TaskError(
+            "header.ID", f"expected a non-empty ID when there is no taskName (the task's name), got {shown(task_id)}"
+        )
     angle = min(angles) if angles else values.get("tolerance.angle_deg", TASK_DEFAULTS["tolerance_angle_deg"])
     kept = {k: v for k, v in header.items() if k not in ("tags", "taskName")} | {"tags": own_tags}
     d = {

@@ -216,6 +216,9 @@ AT = "goals[0] (ID 'pick').goalPose"  # how errors name it
         ((*GOAL, "nominal"), translation(500, 0, 0), f"{AT}.nominal[0][3]", "within ±100"),
         (("header", "gravity"), [0, 0, -1.62], "header.gravity", "moirs-gym computes torques under [0.0, 0.0, -9.81]"),
         (("header", "ID"), DELETE, "header.ID", "required field is missing"),
+        # An empty ID names a task without a taskName: it was blamed on the taskName the file did not have.
+        (("header",), {k: v for k, v in CELL["header"].items() if k != "taskName"} | {"ID": ""}, "header.ID",
+         "expected a non-empty ID when there is no taskName (the task's name), got ''"),
         (("header", "author"), [["nested"]], "header.author", "expected at most 100 strings"),
         (("header", "timeStepSize"), 0, "header.timeStepSize", "must be > 0"),
         (("header", "tags"), ["moirs-gym:colour=1"], "header.tags[0] ('moirs-gym:colour=1')", "unknown moirs-gym tag"),
