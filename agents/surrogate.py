@@ -237,7 +237,8 @@ def refine(
             if not new:
                 break
             scored.update(zip(new, score(new), strict=True))
-            front = sorted({*front, *new}, key=scored.__getitem__, reverse=True)[:width]
+            # A list, not a set: ties keep this order, where a set's would follow the str hashes (per process).
+            front = sorted([*front, *new], key=scored.__getitem__, reverse=True)[:width]
         return sorted(scored, key=scored.__getitem__, reverse=True)
 
 

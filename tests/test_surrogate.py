@@ -467,6 +467,28 @@ def test_refine_climbs_the_score_over_neighbours_without_evaluating():
     assert top > score(pool).max() and np.isclose(top, score(best).max(), rtol=1e-5)
 
 
+def test_refine_ranks_ties_the_same_whatever_the_str_hash_seed():
+    """The beam keeps its ``width`` best: among designs of one score the same ones under any
+    PYTHONHASHSEED (a set's order would pick them by their hashes: another ranking per process)."""
+    import os
+    import subprocess
+
+    code = (
+        "import numpy as np; from moirs_gym.agents.surrogate import refine; "
+        "from moirs_gym.design import random_design; from moirs_gym.distributions import task_by_index; "
+        "pool = list(dict.fromkeys(random_design(np.random.default_rng(s)) for s in range(8))); "
+        "short = lambda ds: np.array([-float(d.dof) for d in ds]); "  # ties: every design of a DoF
+        "print(' '.join(map(str, refine(task_by_index('random-dense', 'train', 0), pool, short, 4, 2))))"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1"}
+    run = [sys.executable, "-c", code]
+    ranked = [
+        subprocess.run(run, env={**env, "PYTHONHASHSEED": seed}, capture_output=True, text=True, check=True).stdout
+        for seed in ("1", "2")
+    ]
+    assert ranked[0] and ranked[0] == ranked[1]
+
+
 def test_design_cli_sets_the_generalists_beam_rounds(tmp_path, capsys):
     from moirs_gym.cli import main as cli_main
 
