@@ -85,7 +85,9 @@ event.register("numba:compile", _Notice())
 @functools.cache
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel with the types the evaluator uses: one tiny evaluation."""
-    from moirs_gym.design import Design
+    import numpy as np
+
+    from moirs_gym.design import random_design
     from moirs_gym.evaluator import Evaluator
     from moirs_gym.task import TSL, Obstacle, Task
 
@@ -96,6 +98,7 @@ def warm_up() -> None:
     )
     evaluator = Evaluator()
     try:
-        evaluator.evaluate(Design.parse("H1-H4(-45,S2)-H3(45,S2)"), task)
+        # Any design compiles the same kernels; drawn from the library, as a fixed one may not be in it.
+        evaluator.evaluate(random_design(np.random.default_rng(0)), task)
     finally:
         evaluator.close()
