@@ -5,8 +5,10 @@ it runs whatever code the file names. A moirs-gym policy file (``*.policy.zip``,
 
 - ``policy.json``: what the policy is and how to rebuild it (:func:`moirs_gym.agents.ppo.load_model` does):
   ``format``, ``format_version``, ``algorithm``, ``policy_class``, ``env_id`` (trained on),
-  ``layout_version`` (:data:`moirs_gym.env.LAYOUT_VERSION`), ``observation_space`` (per key: shape,
-  dtype, low, high), ``action_space`` (``n``), ``policy_kwargs`` (``net_arch``, ``activation``),
+  ``layout_version`` (:data:`moirs_gym.env.LAYOUT_VERSION`), ``library`` (the module library's
+  :func:`moirs_gym.library.fingerprint`; files without it, the shipped ones, were made for the shipped
+  library), ``observation_space`` (per key: shape, dtype, low, high), ``action_space`` (``n``),
+  ``policy_kwargs`` (``net_arch``, ``activation``),
   ``config`` (the training config), ``num_timesteps``, ``versions`` and, in checkpoints, ``training``
   (``n_updates`` and, since it is recorded, the run's ``seed``);
 - ``weights.pt``: the policy's ``state_dict``, written by ``torch.save`` and read back with
@@ -31,6 +33,7 @@ from typing import Any
 
 from moirs_gym.errors import InputError
 from moirs_gym.files import write_atomic
+from moirs_gym.library import SHIPPED_FINGERPRINT, Library, differences, fingerprint
 
 FORMAT = "moirs-gym-policy"
 FORMAT_VERSION = 1
@@ -179,6 +182,9 @@ def _check_description(d: Any, path: Path) -> dict[str, Any]:
     for key, t in types.items():
         if not isinstance(d.get(key), t) or isinstance(d.get(key), bool):
             raise PolicyFileError(f"policy file {path}: {DESCRIPTION} field {key!r} should be a {t.__name__}")
+    library = d.get("library", SHIPPED_FINGERPRINT)  # files without one were made for the shipped library
+    if not (isinstance(library, dict) and all(isinstance(v, str) for v in library.values())):
+        raise PolicyFileError(f"policy file {path}: {DESCRIPTION} field 'library' should map library parts to hashes")
     training = d.get("training")
     if training is not None and not (isinstance(training, dict) and isinstance(training.get("n_updates"), int)):
         raise PolicyFileError(f"policy file {path}: {DESCRIPTION} field 'training' should hold n_updates")
@@ -230,8 +236,15 @@ def read(path: str | Path, optimizer: bool = False) -> PolicyFile:
     return PolicyFile(path, description, weights, opt)
 
 
-def check_layout(path: str | Path, description: dict[str, Any], observation_space: Any, action_space: Any) -> None:
-    """Refuse a policy made for another observation/action layout than the env's (both versions named)."""
+def check_layout(
+    path: str | Path,
+    description: dict[str, Any],
+    observation_space: Any,
+    action_space: Any,
+    library: Library | None = None,
+) -> None:
+    """Refuse a policy made for another observation/action layout than the env's (both versions named),
+    or for another module library than ``library`` (default: the shipped one; the parts that differ named)."""
     from moirs_gym import __version__
     from moirs_gym.env import LAYOUT_VERSION
 
@@ -241,6 +254,10 @@ def check_layout(path: str | Path, description: dict[str, Any], observation_spac
             f"policy file {path}: made for observation layout v{made} of {description['env_id']}, "
             f"this env (moirs-gym {__version__}) has layout v{LAYOUT_VERSION}"
         )
+    # Before the spaces: a library of as many twists or links has the same spaces, each slot meaning another part.
+    differ = differences(description.get("library", SHIPPED_FINGERPRINT), fingerprint(library))
+    if differ:
+        raise PolicyFileError(f"policy file {path}: made for another module library than this one ({differ})")
     here = space_layout(observation_space, action_space)
     for part in ("observation_space", "action_space"):
         if description[part] != here[part]:

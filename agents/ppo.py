@@ -55,6 +55,7 @@ from moirs_gym.env import (
 from moirs_gym.errors import InputError, one_line
 from moirs_gym.evaluator import Evaluation, Settings
 from moirs_gym.files import read_at_most
+from moirs_gym.library import fingerprint
 from moirs_gym.limits import MAX_SAMPLES, check_count, expected_integer, not_a_setting, shown
 from moirs_gym.task import MAX_TASK_BYTES, Task, TaskLoader, _yaml_problem, read_yaml
 
@@ -438,6 +439,7 @@ def save_model(model: Any, path: str | Path, *, env_id: str, config: dict[str, A
         "policy_class": POLICY_CLASS,
         "env_id": env_id,
         "layout_version": LAYOUT_VERSION,
+        "library": fingerprint(),
         **policy_file.space_layout(model.observation_space, model.action_space),
         "policy_kwargs": {"net_arch": p.net_arch, "activation": names[p.activation_fn.__name__], **_features(p)},
         "config": config,

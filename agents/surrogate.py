@@ -13,7 +13,9 @@ evaluations buys more likely-feasible, lighter designs. Only the order within a 
 
 File (``*.surrogate.npz``): the weights as float32 arrays and a ``meta`` JSON string, read with
 ``numpy.load(allow_pickle=False)`` so loading runs no code; ``meta`` names the format, the env's
-observation layout version and the feature sizes, and a file for another layout is refused.
+observation layout version, the module library's fingerprint (:func:`moirs_gym.library.fingerprint`;
+none in the shipped file, made for the shipped library) and the feature sizes, and a file for another
+layout or library is refused.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from moirs_gym.design import Design
 from moirs_gym.env import LAYOUT_VERSION, TASK_KEYS, encode_design, encode_designs, encode_task
 from moirs_gym.errors import InputError
 from moirs_gym.files import write_atomic
+from moirs_gym.library import SHIPPED_FINGERPRINT, Library, differences, fingerprint
 from moirs_gym.task import Task
 
 if TYPE_CHECKING:
@@ -50,6 +53,10 @@ OBJECTIVE_WEIGHT = 1.0
 
 class SurrogateFileError(InputError):
     """A surrogate file that cannot be read, or was made for another observation layout."""
+
+
+class LibraryMismatch(SurrogateFileError):
+    """A surrogate file made for another module library than the one in use."""
 
 
 def cell_features(task: Task) -> np.ndarray:
@@ -173,9 +180,10 @@ class Surrogate:
         return Path(path)
 
     @classmethod
-    def load(cls, path: str | Path) -> Surrogate:
+    def load(cls, path: str | Path, library: Library | None = None) -> Surrogate:
         """Read a surrogate file (a shipped one also by its checkout path, ``assets/policies/...``, from any
-        folder); a one-line :class:`SurrogateFileError` naming the file if it cannot be used."""
+        folder) made for ``library`` (default: the shipped one); a one-line :class:`SurrogateFileError`
+        naming the file if it cannot be used."""
         path = shipped(path)
         try:  # the arrays' unpacked sizes first: a few MB of zeros unpack to GB, all read before any check
             with zipfile.ZipFile(path) as zf:
@@ -204,6 +212,12 @@ class Surrogate:
                 f"surrogate file {path}: made for observation layout version {meta.get('layout_version')}, "
                 f"this moirs-gym has version {LAYOUT_VERSION}"
             )
+        made = meta.get("library", SHIPPED_FINGERPRINT)  # none in the shipped file: made for the shipped library
+        if not (isinstance(made, dict) and all(isinstance(v, str) for v in made.values())):
+            raise SurrogateFileError(f"surrogate file {path}: its 'library' should map library parts to hashes")
+        differ = differences(made, fingerprint(library))
+        if differ:
+            raise LibraryMismatch(f"surrogate file {path}: made for another module library than this one ({differ})")
         try:
             outputs = 2 if meta.get("objective") else 1  # files without an objective head rank by feasibility
             expected = _shapes(int(meta["cell_features"]), int(meta["design_features"]), int(meta["hidden"]), outputs)
@@ -367,6 +381,7 @@ def fit(
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "layout_version": LAYOUT_VERSION,
+        "library": fingerprint(),
         "cell_features": int(cells.shape[1]),
         "design_features": int(designs_t.shape[1]),
         "hidden": hidden,

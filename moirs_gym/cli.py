@@ -569,8 +569,8 @@ SCREENED_BY_DEFAULT = ("ga", "ppo-ga")
 
 def _design_screen(agent: str, given: Path | None, none: bool, why: str | None) -> Path | None:
     """The run's screen: ``--surrogate FILE``; by default for ``ga`` and ``ppo-ga`` the shipped one if it can
-    read the task (``why``: the task's misfit, None if it can; else the plain GA, said on stderr); None for
-    ``--surrogate none`` and the other agents' default."""
+    read the task (``why``: the task's misfit, None if it can) and was made for the library in use (else
+    the plain GA, said on stderr); None for ``--surrogate none`` and the other agents' default."""
     from moirs_gym.data import DENSE_SURROGATE
 
     if none or (given is None and agent not in SCREENED_BY_DEFAULT):
@@ -582,6 +582,13 @@ def _design_screen(agent: str, given: Path | None, none: bool, why: str | None) 
     if why:
         # Only the GA gets here: a policy agent cannot read such a task at all (cmd_design refuses it).
         print(f"{PROG}: the plain GA, unscreened: the shipped screen cannot read this task ({why})", file=sys.stderr)
+        return None
+    from moirs_gym.agents.surrogate import LibraryMismatch, Surrogate
+
+    try:
+        Surrogate.load(DENSE_SURROGATE)
+    except LibraryMismatch as e:  # a library of the user's own: the default screen does not apply, as above
+        print(f"{PROG}: the plain GA, unscreened: {e}", file=sys.stderr)
         return None
     return DENSE_SURROGATE
 

@@ -5,8 +5,12 @@ Every number of the library lives in that one YAML file; code reads it through :
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import hashlib
+import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -158,4 +162,72 @@ def load_library(path: str | Path = LIBRARY_FILE) -> Library:
             dof_min=int(rules["dof_min"]),
             dof_max=int(rules["dof_max"]),
         ),
+    )
+
+
+def fingerprint(library: Library | None = None) -> dict[str, str]:
+    """A short hash of each part of the library: a section (``twist_angles_deg``, ``rules``), one entry
+    of a keyed section (``variants.L``, ``links.S3``) or the order of its entries (``links order``).
+    The name is left out: it changes no design.
+
+    Policy and surrogate files record the fingerprint of the library they were made with, and are
+    refused with another, as their inputs and outputs index its parts (:func:`differences`).
+    """
+    lib = library or load_library()
+    record = {}
+    for field in dataclasses.fields(lib):
+        if field.name == "name":
+            continue
+        value = getattr(lib, field.name)
+        if isinstance(value, dict):  # the order of its entries too: the env's one-hots and action table follow it
+            record[f"{field.name} order"] = _digest(list(value))
+        for key, part in value.items() if isinstance(value, dict) else [(None, value)]:
+            plain = dataclasses.asdict(part) if dataclasses.is_dataclass(part) else part
+            record[field.name if key is None else f"{field.name}.{key}"] = _digest(plain)
+    return record
+
+
+def _digest(value: object) -> str:
+    return hashlib.sha256(json.dumps(value, sort_keys=True).encode()).hexdigest()[:12]
+
+
+# The fingerprint of the library the files made before fingerprints were recorded (the shipped
+# policies and surrogate of moirs-gym 0.1.0) were made with: the shipped assets/library.yaml.
+SHIPPED_FINGERPRINT = {
+    "variants order": "a7d1ebca845f",
+    "variants.H": "e290e0e5d58f",
+    "variants.L": "a69dbaf97e28",
+    "twist_unit": "5d0ce5b7d9bb",
+    "casing": "deb112e6839a",
+    "ports order": "8b14295d54fe",
+    "ports.Ip1": "f8bd58859f96",
+    "ports.Ip2": "d6bf33c5276a",
+    "units order": "d1be96124d99",
+    "units.1": "0196370e0f8a",
+    "units.2": "31ed562fdb8c",
+    "units.3": "718d7a7f3f22",
+    "units.4": "4831406abede",
+    "twist_angles_deg": "bcbf92d4847e",
+    "links order": "255fadbd6f88",
+    "links.S1": "aa39c2b8e1cc",
+    "links.S2": "6b845c5ca6d4",
+    "links.C1": "dface2e80fb2",
+    "links.C2": "2b5a2d36f363",
+    "link_sections order": "7d62d2229c5b",
+    "link_sections.straight": "da2acb5c49bc",
+    "link_sections.curved": "b9c7a88bf7e4",
+    "joint_limit": "f0a1b7875844",
+    "tool_mass": "1187132475a4",
+    "rules": "23f783d4986a",
+}
+
+
+def differences(made: Mapping[str, str], here: Mapping[str, str]) -> str:
+    """The parts in which two fingerprints differ, e.g. ``links.S3 added, twist_angles_deg changed``
+    (added: only in ``here``); empty when they agree."""
+    parts = dict.fromkeys([*made, *here])
+    return ", ".join(
+        f"{k} {'added' if k not in made else 'removed' if k not in here else 'changed'}"
+        for k in parts
+        if made.get(k) != here.get(k)
     )

@@ -4,18 +4,24 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 import yaml
 
-from moirs_gym import design, jit
-from moirs_gym.library import LIBRARY_FILE, Library, load_library
+from moirs_gym import cli, design, jit, library
+from moirs_gym.agents import policy_file
+from moirs_gym.agents.policy_file import PolicyFileError
+from moirs_gym.agents.surrogate import LibraryMismatch, Surrogate
+from moirs_gym.data import DENSE_SURROGATE, SHIPPED_POLICY
+from moirs_gym.env import DesignEnv
+from moirs_gym.library import LIBRARY_FILE, SHIPPED_FINGERPRINT, Library, fingerprint, load_library
+
+RAW = yaml.safe_load(LIBRARY_FILE.read_text())
 
 
 def edited_library(tmp_path: Path, **changes: object) -> Library:
     """The shipped library with top-level sections replaced (``twist_angles_deg=[...]``), from a temporary copy."""
-    raw = yaml.safe_load(LIBRARY_FILE.read_text())
-    raw.update(changes)
     path = tmp_path / "library.yaml"
-    path.write_text(yaml.safe_dump(raw))
+    path.write_text(yaml.safe_dump({**RAW, **changes}))
     return load_library(path)
 
 
@@ -24,3 +30,38 @@ def test_warm_up_evaluates_a_design_of_the_library_in_use(tmp_path, monkeypatch)
     lib = edited_library(tmp_path, twist_angles_deg=[-30, -15, 0, 15, 30, 45, 60, 75, 90])
     monkeypatch.setattr(design, "load_library", lambda: lib)
     jit.warm_up.__wrapped__()
+
+
+def test_the_shipped_library_is_the_one_the_shipped_policies_and_surrogate_were_made_for():
+    # Files without a fingerprint are taken as made for SHIPPED_FINGERPRINT: a change to
+    # assets/library.yaml must come with new policies and surrogate (and this constant).
+    assert fingerprint() == SHIPPED_FINGERPRINT
+
+
+@pytest.mark.parametrize(
+    ("changes", "named"),
+    [
+        ({"twist_angles_deg": [-30, -15, 0, 15, 30, 45, 60, 75, 90, 105]}, "twist_angles_deg changed"),  # same spaces
+        ({"links": {**RAW["links"], "S3": {**RAW["links"]["S2"], "port": [0.3, 0.0, -0.015]}}}, "links.S3 added"),
+        ({"variants": {**RAW["variants"], "L": {**RAW["variants"]["L"], "torque_nominal": 5.0}}}, "variants.L changed"),
+    ],
+)
+def test_shipped_policy_and_surrogate_are_refused_with_another_library(tmp_path, changes, named):
+    lib = edited_library(tmp_path, **changes)
+    env = DesignEnv()
+    description = policy_file.read_description(SHIPPED_POLICY)
+    with pytest.raises(PolicyFileError, match=f"made for another module library than this one \\(.*{named}"):
+        policy_file.check_layout(SHIPPED_POLICY, description, env.observation_space, env.action_space, lib)
+    with pytest.raises(LibraryMismatch, match=f"made for another module library than this one \\(.*{named}"):
+        Surrogate.load(DENSE_SURROGATE, lib)
+    policy_file.check_layout(SHIPPED_POLICY, description, env.observation_space, env.action_space)
+    Surrogate.load(DENSE_SURROGATE)
+
+
+def test_design_runs_the_plain_ga_when_the_default_screen_was_made_for_another_library(tmp_path, monkeypatch, capsys):
+    lib = edited_library(tmp_path, twist_angles_deg=[-30, -15, 0, 15, 30, 45, 60, 75, 90, 105])
+    monkeypatch.setattr(library, "load_library", lambda: lib)  # the library in use
+    assert cli._design_screen("ga", None, False, None) is None
+    assert "the plain GA, unscreened: surrogate file" in capsys.readouterr().err
+    with pytest.raises(LibraryMismatch):  # given explicitly, it is refused
+        Surrogate.load(DENSE_SURROGATE)
