@@ -23,6 +23,7 @@ from moirs_gym.data import MESH_DIR
 from moirs_gym.design import Design
 from moirs_gym.errors import InputError
 from moirs_gym.files import write_atomic
+from moirs_gym.geometry import part_mesh
 from moirs_gym.kinematics import Chain, Part, build_chain
 from moirs_gym.library import load_library
 from moirs_gym.limits import shown
@@ -30,6 +31,8 @@ from moirs_gym.limits import shown
 # A pure frame's tiny mass is given the inertia of a solid sphere of this radius, so that it is
 # positive definite (some loaders reject a zero inertia) and still negligible.
 FRAME_RADIUS = 0.01
+# m: a shipped mesh whose bounds are the part's solid's to this (float32 STL) is that solid.
+MESH_BOUNDS_TOLERANCE = 1e-5
 # Below this cos(pitch) the rotation is treated as gimbal-locked: either branch is then exact to ~1e-8.
 _GIMBAL_EPS = 1e-8
 _PART_RGBA = {"input": "0.75 0.75 0.78 1", "joint": "0.20 0.30 0.55 1", "flange": "0.90 0.55 0.15 1"}
@@ -76,15 +79,25 @@ def as_chain(design_or_chain: Design | Chain | str) -> Chain:
     return build_chain(design_or_chain)
 
 
-def mesh_files(chain: Chain) -> list[Path]:
-    """The mesh files the chain's visuals use (one per distinct part mesh), checked to exist."""
-    paths = []
+def mesh_files(chain: Chain) -> dict[str, bytes]:
+    """The STL files the chain's visuals use (``{part}.stl``, one per distinct part mesh): the shipped one
+    where it is the part's solid, else the solid written from the library (scripts/make_meshes.py's mesh),
+    as a link of your own has no shipped mesh and one whose size you changed a stale one."""
+    files = {}
     for stem in sorted({p.mesh for p in chain.parts if p.mesh}):
-        path = MESH_DIR / f"{stem}.stl"
-        if not path.is_file():
-            raise FileNotFoundError(f"missing mesh {path}; run scripts/make_meshes.py")
-        paths.append(path)
-    return paths
+        path, solid = MESH_DIR / f"{stem}.stl", part_mesh(stem)  # the solid is the inertial's, already built
+        shipped = path.read_bytes() if path.is_file() else b""
+        fits = shipped and np.allclose(stl_bounds(shipped), solid.bounds, rtol=0.0, atol=MESH_BOUNDS_TOLERANCE)
+        files[path.name] = shipped if fits else solid.export(file_type="stl")
+    return files
+
+
+def stl_bounds(data: bytes) -> np.ndarray:
+    """The (2, 3) bounding box, min then max, of a binary STL file's vertices."""
+    count = int.from_bytes(data[80:84], "little")
+    record = np.dtype([("normal", "<f4", 3), ("vertices", "<f4", (3, 3)), ("attribute", "<u2")])
+    vertices = np.frombuffer(data, dtype=record, count=count, offset=84)["vertices"].reshape(-1, 3)
+    return np.array([vertices.min(axis=0), vertices.max(axis=0)], dtype=float)
 
 
 def _mesh_prefix(mesh_uri: str | None) -> str | None:
@@ -214,8 +227,8 @@ def urdf_string(chain: Chain, mesh_uri: str | None = None, visuals: bool = True)
 
 
 def _copy_meshes(chain: Chain, out_dir: Path) -> None:
-    for src in mesh_files(chain):
-        write_atomic(out_dir / "meshes" / src.name, src.read_bytes())
+    for name, data in mesh_files(chain).items():
+        write_atomic(out_dir / "meshes" / name, data)
 
 
 def write_urdf(

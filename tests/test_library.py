@@ -7,11 +7,11 @@ from pathlib import Path
 import pytest
 import yaml
 
-from moirs_gym import cli, design, jit, library
+from moirs_gym import cli, design, geometry, jit, kinematics, library, urdf
 from moirs_gym.agents import policy_file
 from moirs_gym.agents.policy_file import PolicyFileError
 from moirs_gym.agents.surrogate import LibraryMismatch, Surrogate
-from moirs_gym.data import DENSE_SURROGATE, SHIPPED_POLICY
+from moirs_gym.data import DENSE_SURROGATE, MESH_DIR, SHIPPED_POLICY
 from moirs_gym.env import DesignEnv
 from moirs_gym.library import LIBRARY_FILE, SHIPPED_FINGERPRINT, Library, fingerprint, load_library
 
@@ -65,3 +65,31 @@ def test_design_runs_the_plain_ga_when_the_default_screen_was_made_for_another_l
     assert "the plain GA, unscreened: surrogate file" in capsys.readouterr().err
     with pytest.raises(LibraryMismatch):  # given explicitly, it is refused
         Surrogate.load(DENSE_SURROGATE)
+
+
+@pytest.fixture
+def in_use(monkeypatch):
+    """Make a library the one the chain, geometry and URDF read (their caches emptied before and after)."""
+    caches = (geometry.part_mesh, geometry.part_inertial, kinematics._module, kinematics.build_chain)
+
+    def use(lib: Library) -> None:
+        for module in (design, geometry, kinematics, urdf):
+            monkeypatch.setattr(module, "load_library", lambda *_: lib)
+        for cache in caches:
+            cache.cache_clear()
+
+    yield use
+    for cache in caches:
+        cache.cache_clear()
+
+
+def test_urdf_writes_the_mesh_of_a_new_link_and_of_a_resized_one(tmp_path, in_use):
+    s2 = RAW["links"]["S2"]
+    links = {**RAW["links"], "S2": {**s2, "port": [0.5, 0.0, -0.015]}, "S3": {**s2, "port": [0.3, 0.0, -0.015]}}
+    in_use(edited_library(tmp_path, links=links))
+    written = urdf.write_urdf("H1-H4(-45,S3)-H3(45,S2)", tmp_path / "robot")
+    for name, length in (("S3", 0.3), ("S2", 0.5)):  # no shipped S3.stl; the shipped S2.stl is 0.4 m long
+        bounds = urdf.stl_bounds((written.parent / "meshes" / f"{name}.stl").read_bytes())
+        assert bounds[1, 0] == pytest.approx(length, abs=1e-6)
+    shipped = (MESH_DIR / "C2.stl").read_bytes()  # a part the edit left as it was keeps its shipped mesh
+    assert urdf.mesh_files(urdf.as_chain("H1-H3(C2)"))["C2.stl"] == shipped
