@@ -54,6 +54,7 @@ from moirs_gym.design import Design
 from moirs_gym.errors import InputError
 from moirs_gym.evaluator import tally
 from moirs_gym.files import code_digest, json_text, write_atomic
+from moirs_gym.library import load_library
 from moirs_gym.limits import shown
 from moirs_gym.outdir import OutputClaim
 from moirs_gym.task import Task, as_task
@@ -483,8 +484,9 @@ def plot_convergence(
         ax2.step(gens, [r["best_dof"] for r in best], style, where="post", color=color)
         label = "DoF of the search's best" + ("" if len(runs) == 1 else f" of seed {seed} (dashed)")
         ax2.set_ylabel(label, color=color)
-        ax2.set_ylim(1.5, 6.5)
-        ax2.set_yticks(range(2, 7))
+        rules = load_library().rules
+        ax2.set_ylim(rules.dof_min - 0.5, rules.dof_max + 0.5)
+        ax2.set_yticks(range(rules.dof_min, rules.dof_max + 1))
         ax.set_title(title, fontsize=9)
         ax.grid(alpha=0.3)
         fig.tight_layout()
@@ -566,8 +568,9 @@ def plot_pareto(
                 [chosen.dof], [chosen.objective], s=260, facecolor="none", edgecolor="k", lw=1.5, zorder=4,
                 label=f"returned: {chosen.design.format()}",
             )  # fmt: skip
-        for f in front:  # the 6-DoF labels to the left, inside the axes
-            right = f.dof < 6
+        rules = load_library().rules
+        for f in front:  # the labels of the most DoF to the left, inside the axes
+            right = f.dof < rules.dof_max
             ax.annotate(
                 f.design.format(), (f.dof, f.objective), textcoords="offset points", xytext=(6 if right else -6, 4),
                 ha="left" if right else "right", fontsize=6,
@@ -575,8 +578,8 @@ def plot_pareto(
         if not result.ranked_by_dof:
             ax.text(0.5, 0.5, "no feasible design", transform=ax.transAxes, ha="center", va="center")
         ax.set_xlabel("DoF")
-        ax.set_xticks(range(2, 7))
-        ax.set_xlim(1.5, 6.9)
+        ax.set_xticks(range(rules.dof_min, rules.dof_max + 1))
+        ax.set_xlim(rules.dof_min - 0.5, rules.dof_max + 0.9)
         ax.set_ylabel("objective: sum of rms joint torques [Nm]")
         objectives = [obj for designs in result.ranked_by_dof.values() for _, obj in designs]
         # Within a decade a log axis labels few of its ticks, or none: 7.9-8.6 Nm read no number at all.

@@ -93,3 +93,20 @@ def test_urdf_writes_the_mesh_of_a_new_link_and_of_a_resized_one(tmp_path, in_us
         assert bounds[1, 0] == pytest.approx(length, abs=1e-6)
     shipped = (MESH_DIR / "C2.stl").read_bytes()  # a part the edit left as it was keeps its shipped mesh
     assert urdf.mesh_files(urdf.as_chain("H1-H3(C2)"))["C2.stl"] == shipped
+
+
+def test_pareto_png_spans_the_dof_of_the_library(tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    from moirs_gym import design_run
+    from moirs_gym.agents.common import DesignResult
+    from moirs_gym.evaluator import evaluate
+
+    lib = edited_library(tmp_path, rules={**RAW["rules"], "dof_min": 3, "dof_max": 5})
+    monkeypatch.setattr(design_run, "load_library", lambda: lib)
+    arm = design.Design.parse("H1-H4(-45,S2)-H3(45,C2)")
+    result = DesignResult("ga", arm, evaluate(arm, "case-I-A"), [], 1, 1, 0, 0.0)
+    saved = []
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda fig, *a, **k: saved.append(fig))
+    design_run.plot_pareto(result, [], None, tmp_path / "pareto.png", "t")
+    assert list(saved[0].axes[0].get_xticks()) == [3, 4, 5]
