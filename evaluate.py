@@ -732,9 +732,13 @@ def plot_success(summary: list[dict[str, Any]], path: Path, title: str) -> None:
 
 def scored(rows: list[dict]) -> list[dict]:
     """The rows with ``reference_objective`` and ``score`` (None where the task has no reference)."""
-    from moirs_gym.references import REFERENCE_FILE, load_references, score
+    from moirs_gym.references import REFERENCE_FILE, ReferenceLibraryError, load_references, score
 
-    refs = load_references() if REFERENCE_FILE.is_file() else {}  # by task key: the content, not the name
+    try:
+        refs = load_references() if REFERENCE_FILE.is_file() else {}  # by task key: the content, not the name
+    except ReferenceLibraryError as e:  # another library's best objectives: no scores, rather than wrong ones
+        print(f"{PROG}: no scores: {e}", file=sys.stderr)
+        refs = {}
     out = []
     for r in rows:
         ref = refs.get(r.get("task_key"))

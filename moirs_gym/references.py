@@ -23,10 +23,15 @@ from pathlib import Path
 from types import MappingProxyType
 
 from moirs_gym.data import CASE_TASKS, REFERENCE_FILE
+from moirs_gym.library import SHIPPED_FINGERPRINT, differences, fingerprint
 from moirs_gym.suite import SUITE_VERSION, SuiteError
 from moirs_gym.task import Task, load_task
 
 SCORE_RANGE = 100.0  # an objective this many times the reference scores 0
+
+
+class ReferenceLibraryError(SuiteError):
+    """A reference file made for another module library than the one in use."""
 
 
 @dataclass(frozen=True)
@@ -69,6 +74,16 @@ def load_references(path: str | Path = REFERENCE_FILE) -> Mapping[str, Reference
         raise SuiteError(f"{path}: not a readable reference file ({' '.join(str(e).split())[:120]})") from None
     if version != SUITE_VERSION:
         raise SuiteError(f"{path}: references for suite {version!r}, this moirs-gym's suite is {SUITE_VERSION!r}")
+    # The best objective known depends on the library; a file without a fingerprint (the shipped one) is the shipped's.
+    made = data.get("library", SHIPPED_FINGERPRINT)
+    if not (isinstance(made, dict) and all(isinstance(v, str) for v in made.values())):
+        raise SuiteError(f"{path}: its 'library' should map library parts to hashes")
+    differ = differences(made, fingerprint())
+    if differ:
+        raise ReferenceLibraryError(
+            f"{path}: references for another module library than this one ({differ}); "
+            "recompute them with scripts/make_references.py"
+        )
     return MappingProxyType(refs)
 
 
@@ -85,7 +100,13 @@ def task_by_name(name: str) -> Task:
 
 
 def reference_for(task: Task, path: str | Path = REFERENCE_FILE) -> Reference | None:
-    """The reference of ``task`` (matched by content, so a case file anywhere matches), or None."""
+    """The reference of ``task`` (matched by content, so a case file anywhere matches), or None; None too when
+    the shipped references were made for another library than the one in use (the env then gives no score)."""
     if Path(path) == REFERENCE_FILE and not REFERENCE_FILE.is_file():
         return None
-    return load_references(path).get(task.key())
+    try:
+        return load_references(path).get(task.key())
+    except ReferenceLibraryError:
+        if Path(path) != REFERENCE_FILE:
+            raise
+        return None

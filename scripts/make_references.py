@@ -38,6 +38,7 @@ from moirs_gym.agents.ga import run_record  # noqa: E402
 from moirs_gym.data import CASE_TASKS, REFERENCE_FILE  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.files import append_lines, read_journal_lines, write_atomic  # noqa: E402
+from moirs_gym.library import fingerprint  # noqa: E402
 from moirs_gym.outdir import out_path  # noqa: E402
 from moirs_gym.references import task_by_name as task_named  # noqa: E402
 
@@ -201,7 +202,13 @@ def main(argv: list[str] | None = None) -> int:
                 wanted = set(names)
                 rows = [r for r in rows if r["budget"] == args.budget and r["task"] in wanted and r["seed"] in seeds]
                 refs = _best(rows, names)
-            record = {"suite_version": SUITE_VERSION, "budget": args.budget, "seeds": seeds, "tasks": refs}
+            record = {
+                "suite_version": SUITE_VERSION,
+                "library": fingerprint(),
+                "budget": args.budget,
+                "seeds": seeds,
+                "tasks": refs,
+            }
             runs_too = not args.improve and args.validation is None
             kept = None if args.improve else claim.path / JOURNAL
             claim.check_unchanged([OUTPUT, RUNS] if runs_too else [OUTPUT], kept=kept)  # a file put there meanwhile

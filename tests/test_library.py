@@ -21,7 +21,7 @@ RAW = yaml.safe_load(LIBRARY_FILE.read_text())
 def edited_library(tmp_path: Path, **changes: object) -> Library:
     """The shipped library with top-level sections replaced (``twist_angles_deg=[...]``), from a temporary copy."""
     path = tmp_path / "library.yaml"
-    path.write_text(yaml.safe_dump({**RAW, **changes}))
+    path.write_text(yaml.safe_dump({**RAW, **changes}, sort_keys=False))  # the order of links and units counts
     return load_library(path)
 
 
@@ -110,3 +110,23 @@ def test_pareto_png_spans_the_dof_of_the_library(tmp_path, monkeypatch):
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda fig, *a, **k: saved.append(fig))
     design_run.plot_pareto(result, [], None, tmp_path / "pareto.png", "t")
     assert list(saved[0].axes[0].get_xticks()) == [3, 4, 5]
+
+
+def test_shipped_references_do_not_score_designs_of_another_library(tmp_path, monkeypatch):
+    from moirs_gym.references import REFERENCE_FILE, ReferenceLibraryError, load_references, reference_for
+    from moirs_gym.task import load_task
+
+    task = load_task("case-I-A")
+    assert reference_for(task) is not None
+    lib = edited_library(tmp_path, variants={**RAW["variants"], "L": {**RAW["variants"]["L"], "torque_nominal": 5.0}})
+    monkeypatch.setattr(library, "load_library", lambda: lib)
+    with pytest.raises(ReferenceLibraryError, match=r"another module library than this one \(variants.L changed\)"):
+        load_references.__wrapped__(REFERENCE_FILE)
+    load_references.cache_clear()
+    assert reference_for(task) is None  # the env gives no score rather than one against another library's best
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1]))  # evaluate.py is a top-level script
+    import evaluate
+
+    row = {"task_key": task.key(), "feasible": True, "objective": 1.0}
+    assert evaluate.scored([row])[0]["score"] is None  # a study's table too
+    load_references.cache_clear()
