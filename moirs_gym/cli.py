@@ -711,12 +711,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _read_library() -> int:
+    """Read the library first (exit status 0): modules read it as they are imported, the parser's too,
+    so a bad library file is one error line here, not a traceback from an import."""
+    load_library()
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status (0 ok, 2 bad usage or input).
 
     Only the project's own :class:`~moirs_gym.errors.InputError` (and OSError about a path) becomes
     one ``moirs-gym: error:`` line; anything else is a bug and keeps its traceback.
     """
+    status = run_main(PROG, _read_library)
+    if status:
+        return status
     args = limits.parse_argv(build_parser(), argv)
     args.argv = None if argv is None else limits.argv_text(argv)  # the call design.json records as its command
     return run_main(PROG, lambda: args.run(args))

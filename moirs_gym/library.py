@@ -17,6 +17,13 @@ from pathlib import Path
 import yaml
 
 from moirs_gym.data import LIBRARY_FILE
+from moirs_gym.errors import InputError
+
+LINK_KINDS = ("straight", "curved")  # the link shapes moirs_gym.geometry builds (from link_sections)
+
+
+class LibraryError(InputError):
+    """A library file whose parts name each other wrongly (a unit's port, a link's kind, a rule's variant)."""
 
 
 @dataclass(frozen=True)
@@ -126,43 +133,74 @@ def load_library(path: str | Path = LIBRARY_FILE) -> Library:
     """Load the library data file (cached: the library is immutable)."""
     raw = yaml.safe_load(Path(path).read_text())
     rules = raw["rules"]
-    return Library(
-        name=raw["name"],
-        variants={k: Variant(name=k, **v) for k, v in raw["variants"].items()},
-        twist_unit=TwistUnit(
-            mass=float(raw["twist_unit"]["mass"]),
-            inertia_principal=_tuple(raw["twist_unit"]["inertia_principal"]),
-            size=_tuple(raw["twist_unit"]["size"]),
-            center=_tuple(raw["twist_unit"]["center"]),
-        ),
-        casing=Casing(**{k: float(v) for k, v in raw["casing"].items()}),
-        ports={
-            k: Port(
-                name=k,
-                pivot_offset=_tuple(v["pivot_offset"]),
-                pivot_rotation_deg=float(v["pivot_rotation_deg"]),
-                joint_offset=float(v["joint_offset"]),
-            )
-            for k, v in raw["ports"].items()
-        },
-        units={int(k): Unit(number=int(k), port=v["port"], has_link=bool(v["link"])) for k, v in raw["units"].items()},
-        twist_angles_deg=tuple(int(a) for a in raw["twist_angles_deg"]),
-        links={
-            k: Link(name=k, kind=v["kind"], port=_tuple(v["port"]), mass=float(v["mass"]), source=v["source"])
-            for k, v in raw["links"].items()
-        },
-        link_sections={k: {kk: float(vv) for kk, vv in v.items()} for k, v in raw["link_sections"].items()},
-        joint_limit=math.radians(float(raw["joint"]["limit_deg"])),
-        tool_mass=float(raw["frames"]["tool_mass"]),
-        rules=Rules(
-            first_variant=rules["first_variant"],
-            last_variant_above_dof=int(rules["last_variant_above_dof"]["dof"]),
-            last_variant=rules["last_variant_above_dof"]["variant"],
-            order=tuple(rules["order"]),
-            dof_min=int(rules["dof_min"]),
-            dof_max=int(rules["dof_max"]),
+    return _checked(
+        path,
+        Library(
+            name=raw["name"],
+            variants={k: Variant(name=k, **v) for k, v in raw["variants"].items()},
+            twist_unit=TwistUnit(
+                mass=float(raw["twist_unit"]["mass"]),
+                inertia_principal=_tuple(raw["twist_unit"]["inertia_principal"]),
+                size=_tuple(raw["twist_unit"]["size"]),
+                center=_tuple(raw["twist_unit"]["center"]),
+            ),
+            casing=Casing(**{k: float(v) for k, v in raw["casing"].items()}),
+            ports={
+                k: Port(
+                    name=k,
+                    pivot_offset=_tuple(v["pivot_offset"]),
+                    pivot_rotation_deg=float(v["pivot_rotation_deg"]),
+                    joint_offset=float(v["joint_offset"]),
+                )
+                for k, v in raw["ports"].items()
+            },
+            units={
+                int(k): Unit(number=int(k), port=v["port"], has_link=bool(v["link"])) for k, v in raw["units"].items()
+            },
+            twist_angles_deg=tuple(int(a) for a in raw["twist_angles_deg"]),
+            links={
+                k: Link(name=k, kind=v["kind"], port=_tuple(v["port"]), mass=float(v["mass"]), source=v["source"])
+                for k, v in raw["links"].items()
+            },
+            link_sections={k: {kk: float(vv) for kk, vv in v.items()} for k, v in raw["link_sections"].items()},
+            joint_limit=math.radians(float(raw["joint"]["limit_deg"])),
+            tool_mass=float(raw["frames"]["tool_mass"]),
+            rules=Rules(
+                first_variant=rules["first_variant"],
+                last_variant_above_dof=int(rules["last_variant_above_dof"]["dof"]),
+                last_variant=rules["last_variant_above_dof"]["variant"],
+                order=tuple(rules["order"]),
+                dof_min=int(rules["dof_min"]),
+                dof_max=int(rules["dof_max"]),
+            ),
         ),
     )
+
+
+def _checked(path: str | Path, lib: Library) -> Library:
+    """``lib``, if every name in it is one of its parts: the code looks them up (a wrong port was a
+    KeyError deep in a command) or branches on them (a link kind ``Straight`` was built curved)."""
+    for number, unit in lib.units.items():
+        if unit.port not in lib.ports:
+            raise LibraryError(f"library {path}: units.{number}.port {unit.port!r} is none of ports {list(lib.ports)}")
+    for name, link in lib.links.items():
+        if link.kind not in LINK_KINDS or link.kind not in lib.link_sections:
+            kinds = [k for k in LINK_KINDS if k in lib.link_sections]
+            raise LibraryError(f"library {path}: links.{name}.kind {link.kind!r} is none of {kinds}")
+    rules = lib.rules
+    for field, value in (
+        ("first_variant", rules.first_variant),
+        ("last_variant_above_dof.variant", rules.last_variant),
+    ):
+        if value not in lib.variants:
+            raise LibraryError(f"library {path}: rules.{field} {value!r} is none of variants {list(lib.variants)}")
+    if sorted(rules.order) != sorted(lib.variants):
+        raise LibraryError(
+            f"library {path}: rules.order {list(rules.order)} must list each of {list(lib.variants)} once"
+        )
+    if 0 not in lib.twist_angles_deg:  # conventional_only tasks allow only 0, and the GA's repair falls back on it
+        raise LibraryError(f"library {path}: twist_angles_deg {list(lib.twist_angles_deg)} must hold 0")
+    return lib
 
 
 def fingerprint(library: Library | None = None) -> dict[str, str]:

@@ -130,3 +130,31 @@ def test_shipped_references_do_not_score_designs_of_another_library(tmp_path, mo
     row = {"task_key": task.key(), "feasible": True, "objective": 1.0}
     assert evaluate.scored([row])[0]["score"] is None  # a study's table too
     load_references.cache_clear()
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"units": {**RAW["units"], 3: {"port": "IP1", "link": True}}}, "units.3.port 'IP1' is none of ports"),
+        ({"links": {**RAW["links"], "S2": {**RAW["links"]["S2"], "kind": "Straight"}}}, "links.S2.kind 'Straight'"),
+        ({"rules": {**RAW["rules"], "first_variant": "M"}}, "rules.first_variant 'M' is none of variants"),
+        ({"rules": {**RAW["rules"], "order": ["H"]}}, "rules.order \\['H'\\] must list each of"),
+        ({"twist_angles_deg": [-45, 45, 90]}, "twist_angles_deg \\[-45, 45, 90\\] must hold 0"),
+    ],
+)
+def test_a_library_whose_parts_name_each_other_wrongly_is_refused(tmp_path, changes, message):
+    with pytest.raises(library.LibraryError, match=message):
+        edited_library(tmp_path, **changes)
+
+
+def test_the_command_line_says_a_bad_library_in_one_line(tmp_path, monkeypatch, capsys):
+    links = {**RAW["links"], "S2": {**RAW["links"]["S2"], "kind": "Straight"}}
+    with pytest.raises(library.LibraryError) as refused:
+        edited_library(tmp_path, links=links)
+
+    def bad(*_: object) -> Library:
+        raise refused.value
+
+    monkeypatch.setattr(cli, "load_library", bad)
+    assert cli.main(["evaluate", "H1-H3(S2)", "--task", "case-I-A"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [f"moirs-gym: error: {refused.value}"]
