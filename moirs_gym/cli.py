@@ -488,6 +488,11 @@ def cmd_design(args: argparse.Namespace) -> int:
     unworkable = blocked_base(task) or unreachable_tsl(task)
     if unworkable is not None:
         raise unworkable
+    if args.agent == "ppo-ga" and args.model is None:  # its shipped policy: refused now, not after the screen's note
+        from moirs_gym.agents.ppo import check_policy
+        from moirs_gym.data import DENSE_POLICY
+
+        check_policy(DENSE_POLICY)
     args.surrogate = _design_screen(args.agent, given, args.surrogate == "none", why)
     if args.surrogate is not None and args.agent == "ga" and args.screen_share is None:
         args.screen_share = DESIGN_SCREEN_SHARE

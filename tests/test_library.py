@@ -158,3 +158,13 @@ def test_the_command_line_says_a_bad_library_in_one_line(tmp_path, monkeypatch, 
     monkeypatch.setattr(cli, "load_library", bad)
     assert cli.main(["evaluate", "H1-H3(S2)", "--task", "case-I-A"]) == 2
     assert capsys.readouterr().err.strip().splitlines() == [f"moirs-gym: error: {refused.value}"]
+
+
+def test_ppo_ga_refuses_its_shipped_policy_with_another_library_before_any_work(tmp_path, monkeypatch, capsys):
+    lib = edited_library(tmp_path, twist_angles_deg=[-30, -15, 0, 15, 30, 45, 60, 75, 90, 105])
+    monkeypatch.setattr(library, "load_library", lambda: lib)  # the library in use
+    out = tmp_path / "out"
+    assert cli.main(["design", "--task", "case-I-A", "--agent", "ppo-ga", "--no-verify", "--out", str(out)]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()  # no "the plain GA, unscreened" note first
+    assert "ppo_dense_v1.policy.zip: made for another module library than this one (twist_angles_deg changed)" in line
+    assert not out.exists()
