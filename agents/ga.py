@@ -65,7 +65,7 @@ from moirs_gym.agents.common import Archive, DesignResult, Progress, fitness, hi
 from moirs_gym.design import Design, Gene, random_design
 from moirs_gym.errors import InputError
 from moirs_gym.evaluator import Evaluation, Settings
-from moirs_gym.library import Library, load_library
+from moirs_gym.library import Library, LibraryError, load_library
 from moirs_gym.limits import check_count
 from moirs_gym.task import Task
 
@@ -122,7 +122,8 @@ def _repair_tables(lib: Library) -> _RepairTables:
     if entry is None or entry[0] is not lib:
         rules, units, twists = lib.rules, sorted(lib.units), list(lib.twist_angles_deg)
         if len(rules.order) != 2 or rules.first_variant != rules.order[0] or rules.last_variant != rules.order[-1]:
-            raise ValueError("repair expects two variants, first variant first in the order and last variant last")
+            order = list(rules.order)
+            raise LibraryError(f"rules.order {order}: the GA's encoding takes two variants, first then last")
         # The bounds of n, then of each slot's codes; link 0 ("no link") becomes S1, dropped if unused.
         low = np.array([rules.dof_min, *(0, units[0], 0, 1) * rules.dof_max])
         high = np.array([rules.dof_max, *(1, units[-1], len(twists) - 1, len(lib.links)) * rules.dof_max])

@@ -7,6 +7,7 @@ import numpy as np
 from moirs_gym.agents.common import Archive, DesignResult, Progress, history_row, result_from, run_inputs
 from moirs_gym.design import random_design
 from moirs_gym.evaluator import Settings
+from moirs_gym.library import LibraryError, load_library
 from moirs_gym.task import Task
 
 
@@ -28,6 +29,9 @@ def run_random(
     and cost nothing; the run also ends if many draws in a row are repeats (a tiny design space).
     """
     task = run_inputs(task, budget, seed, workers)
+    order = load_library().rules.order
+    if len(order) != 2:  # random_design draws the first and the last variant only
+        raise LibraryError(f"rules.order {list(order)}: random search draws two variants")
     rng = np.random.default_rng(seed)
     history: list[dict] = []
     with Archive(task, budget, workers, eval_seed, settings, progress) as archive:

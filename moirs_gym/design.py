@@ -361,7 +361,11 @@ def random_design(
     conventional_only: bool = False,
     library: Library | None = None,
 ) -> Design:
-    """A uniformly drawn valid composition: DoF, then the H/L split, then each gene's unit, twist, link."""
+    """A uniformly drawn valid composition: DoF, then the H/L split, then each gene's unit, twist, link.
+
+    Only the first and the last variant of the rules' order are drawn: enough for the task generators'
+    arms; the random-search designer refuses a library of more variants.
+    """
     lib = library or load_library()
     rules = lib.rules
     n = int(rng.integers(rules.dof_min, rules.dof_max + 1)) if dof is None else dof

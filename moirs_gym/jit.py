@@ -85,9 +85,7 @@ event.register("numba:compile", _Notice())
 @functools.cache
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel with the types the evaluator uses: one tiny evaluation."""
-    import numpy as np
-
-    from moirs_gym.design import random_design
+    from moirs_gym.design import Design, all_genes, can_append, can_stop
     from moirs_gym.evaluator import Evaluator
     from moirs_gym.task import TSL, Obstacle, Task
 
@@ -96,9 +94,12 @@ def warm_up() -> None:
         tsls=(TSL((0.3, 0.0, 0.4)), TSL((0.0, 0.3, 0.4))),
         obstacles=(Obstacle(type="box", center=(0.6, 0.6, 0.1), size=(0.1, 0.1, 0.1)),),
     )
+    # Any design compiles the same kernels: the library's first valid one, as a fixed one may not be in it.
+    genes, prefix = all_genes(), ()
+    while not can_stop(prefix):
+        prefix = (*prefix, next(g for g in genes if can_append(prefix, g)))
     evaluator = Evaluator()
     try:
-        # Any design compiles the same kernels; drawn from the library, as a fixed one may not be in it.
-        evaluator.evaluate(random_design(np.random.default_rng(0)), task)
+        evaluator.evaluate(Design(prefix), task)
     finally:
         evaluator.close()

@@ -4,16 +4,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
 from moirs_gym import cli, design, geometry, jit, kinematics, library, urdf
-from moirs_gym.agents import policy_file
+from moirs_gym.agents import ga, policy_file, random_search
 from moirs_gym.agents.policy_file import PolicyFileError
 from moirs_gym.agents.surrogate import LibraryMismatch, Surrogate
 from moirs_gym.data import DENSE_SURROGATE, MESH_DIR, SHIPPED_POLICY
 from moirs_gym.env import DesignEnv
 from moirs_gym.library import LIBRARY_FILE, SHIPPED_FINGERPRINT, Library, fingerprint, load_library
+from moirs_gym.task import load_task
 
 RAW = yaml.safe_load(LIBRARY_FILE.read_text())
 
@@ -25,11 +27,30 @@ def edited_library(tmp_path: Path, **changes: object) -> Library:
     return load_library(path)
 
 
-def test_warm_up_evaluates_a_design_of_the_library_in_use(tmp_path, monkeypatch):
-    # The shipped twists without -45: a fixed warm-up composition with a -45 twist was refused.
-    lib = edited_library(tmp_path, twist_angles_deg=[-30, -15, 0, 15, 30, 45, 60, 75, 90])
+THREE_VARIANTS = {
+    "variants": {**RAW["variants"], "M": {**RAW["variants"]["L"], "torque_nominal": 7.0}},
+    "rules": {**RAW["rules"], "order": ["H", "M", "L"]},
+}
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [{"twist_angles_deg": [-30, -15, 0, 15, 30, 45, 60, 75, 90]}, THREE_VARIANTS],  # a fixed -45 was refused
+)
+def test_warm_up_evaluates_a_design_of_the_library_in_use(tmp_path, monkeypatch, changes):
+    lib = edited_library(tmp_path, **changes)
     monkeypatch.setattr(design, "load_library", lambda: lib)
     jit.warm_up.__wrapped__()
+
+
+def test_random_search_and_the_ga_refuse_a_third_variant_they_would_never_draw(tmp_path, monkeypatch):
+    lib = edited_library(tmp_path, **THREE_VARIANTS)
+    assert any(g.variant == "M" for g in design.all_genes(library=lib))  # the env's actions have it
+    monkeypatch.setattr(random_search, "load_library", lambda: lib)
+    with pytest.raises(library.LibraryError, match=r"rules.order \['H', 'M', 'L'\]: random search draws two"):
+        random_search.run_random(load_task("case-I-A"), budget=10)  # random_design draws only H and L
+    with pytest.raises(library.LibraryError, match=r"rules.order \['H', 'M', 'L'\]: the GA's encoding takes two"):
+        ga.repair(np.zeros(ga.chromosome_length(lib), dtype=int), library=lib)
 
 
 def test_the_shipped_library_is_the_one_the_shipped_policies_and_surrogate_were_made_for():
@@ -114,7 +135,6 @@ def test_pareto_png_spans_the_dof_of_the_library(tmp_path, monkeypatch):
 
 def test_shipped_references_do_not_score_designs_of_another_library(tmp_path, monkeypatch):
     from moirs_gym.references import REFERENCE_FILE, ReferenceLibraryError, load_references, reference_for
-    from moirs_gym.task import load_task
 
     task = load_task("case-I-A")
     assert reference_for(task) is not None
