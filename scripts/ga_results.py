@@ -31,6 +31,7 @@ from moirs_gym.design_run import DEFAULT_BUDGET, run_agent  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.evaluator import evaluate  # noqa: E402
 from moirs_gym.files import write_atomic  # noqa: E402
+from moirs_gym.library import load_library  # noqa: E402
 from moirs_gym.outdir import claim_output, out_path  # noqa: E402
 from moirs_gym.paper import CASES as PAPER_CASES  # noqa: E402
 from moirs_gym.task import load_task  # noqa: E402
@@ -153,12 +154,14 @@ def table(records: list[dict], papers: dict, budget: int, seeds: int, workers: i
             f"{', '.join(p['failing']) or '–'} | {p['reached']}/{p['tsls']} | {p['worst_position_error']:.3f} | "
             f"{p['worst_penetration']:.3f} |"
         )
+    rules = load_library().rules
+    dofs = range(rules.dof_min, rules.dof_max + 1)
     lines += [
         "",
         "Least objective per DoF among the feasible designs the GA evaluated (over all its seeds):",
         "",
-        "| case | " + " | ".join(f"{n} DoF" for n in range(2, 7)) + " |",
-        "|---|" + "---|" * 5,
+        "| case | " + " | ".join(f"{n} DoF" for n in dofs) + " |",
+        "|---|" + "---|" * len(dofs),
     ]
     for case in CASES:
         per: dict[int, tuple[str, float]] = {}
@@ -167,7 +170,7 @@ def table(records: list[dict], papers: dict, budget: int, seeds: int, workers: i
                 for k, (comp, obj) in r["best_by_dof"].items():
                     if int(k) not in per or obj < per[int(k)][1]:
                         per[int(k)] = (comp, obj)
-        cells = [f"{per[n][1]:.3f} `{per[n][0]}`" if n in per else "none" for n in range(2, 7)]
+        cells = [f"{per[n][1]:.3f} `{per[n][0]}`" if n in per else "none" for n in dofs]
         if any(r["case"] == case for r in records):
             lines.append(f"| {case} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -188,3 +188,14 @@ def test_ppo_ga_refuses_its_shipped_policy_with_another_library_before_any_work(
     (line,) = capsys.readouterr().err.strip().splitlines()  # no "the plain GA, unscreened" note first
     assert "ppo_dense_v1.policy.zip: made for another module library than this one (twist_angles_deg changed)" in line
     assert not out.exists()
+
+
+def test_ga_results_tables_the_dof_of_the_library(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "scripts"))
+    import ga_results
+
+    lib = edited_library(tmp_path, rules={**RAW["rules"], "dof_min": 3, "dof_max": 5})
+    monkeypatch.setattr(ga_results, "load_library", lambda: lib)
+    paper = {"feasible": True, "objective": 1.0, "failing": [], "reached": 4, "tsls": 4}
+    papers = {case: {**paper, "worst_position_error": 0.0, "worst_penetration": 0.0} for case in ga_results.CASES}
+    assert "| case | 3 DoF | 4 DoF | 5 DoF |\n|---|---|---|---|\n" in ga_results.table([], papers, 100, 1, 1)
