@@ -43,6 +43,7 @@ from moirs_gym.design_run import (  # noqa: E402
 from moirs_gym.errors import InputError, run_main  # noqa: E402
 from moirs_gym.evaluator import evaluate  # noqa: E402
 from moirs_gym.files import write_atomic  # noqa: E402
+from moirs_gym.library import load_library  # noqa: E402
 from moirs_gym.outdir import claim_output, out_path  # noqa: E402
 from moirs_gym.paper import CASES, PaperCase  # noqa: E402
 from moirs_gym.planning import DEFAULT_ALTERNATIVES  # noqa: E402
@@ -145,6 +146,7 @@ def tables(out: Path, cases: list[PaperCase], seeds: list[int], meta: dict) -> s
             + ", ".join("–" if p is None else f"{p['dof']} ({p['objective']:.3f})" for p in pick)
             + f" | {_fmt(statistics.median(seconds) if seconds else None, 0)} |"
         )
+    nominal = ", ".join(f"{v.torque_nominal:g} Nm for {name}" for name, v in load_library().variants.items())
     lines += [
         "",
         "The paper table: per case, over the seeds' fronts (the best design per DoF whose path was verified), "
@@ -152,7 +154,7 @@ def tables(out: Path, cases: list[PaperCase], seeds: list[int], meta: dict) -> s
         "least torque sum, beside the paper's. Torque sum = the objective, the sum over joints of the rms "
         "static torque over the TSLs; max |τ| on the path and the cycle time are along the planned path timed "
         "by toppra (docs/verification.md), which runs the path as fast as the torque and speed limits allow, so "
-        "its peak is usually 0.95 τ_nom of some joint (12 Nm for H, 3.6 Nm for L); above 1, the path passes "
+        f"its peak is usually 0.95 τ_nom of some joint ({nominal}); above 1, the path passes "
         "where even the static torque exceeds τ_nom (a path found, but not within the actuators' rating). The "
         "static max |τ| at the TSLs is the design's own figure.",
         "",

@@ -199,3 +199,13 @@ def test_ga_results_tables_the_dof_of_the_library(tmp_path, monkeypatch):
     paper = {"feasible": True, "objective": 1.0, "failing": [], "reached": 4, "tsls": 4}
     papers = {case: {**paper, "worst_position_error": 0.0, "worst_penetration": 0.0} for case in ga_results.CASES}
     assert "| case | 3 DoF | 4 DoF | 5 DoF |\n|---|---|---|---|\n" in ga_results.table([], papers, 100, 1, 1)
+
+
+def test_design_study_names_the_libraries_nominal_torques(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "scripts"))
+    import design_study
+
+    assert "(12 Nm for H, 3.6 Nm for L)" in design_study.tables(tmp_path, [], [0], {})  # the shipped library's
+    lib = edited_library(tmp_path, variants={**RAW["variants"], "L": {**RAW["variants"]["L"], "torque_nominal": 5.0}})
+    monkeypatch.setattr(design_study, "load_library", lambda: lib)
+    assert "(12 Nm for H, 5 Nm for L)" in design_study.tables(tmp_path, [], [0], {})
