@@ -6,7 +6,9 @@ intervals), constraints such as ``basePlacement``, and obstacles whose collision
 cylinders, spheres and meshes. The mapping, what is approximated and what is refused are in
 docs/task-format.md ("CoBRA task files"). In short:
 
-- ``reach`` and ``at`` goals become TSLs, in the goals' order; any other goal type is refused.
+- ``reach`` and ``at`` goals become TSLs, in the goals' order; a ``returnTo`` goal visits its goal's TSL
+  again (a repeated TSL, which an arm takes with one configuration, as CoBRA's return to the same joint
+  state asks), and a ``pause`` adds no TSL (noted); any other goal type is refused.
 - ``r_sph`` is our position tolerance; ``x``/``y``/``z`` boxes and ``r_cyl`` become the largest ball
   inside them (stricter). ``Theta_R`` is a ``pose`` TSL's angle; ``N_z`` ≥ c with a free ``Theta_R``
   (CoBRA's way to leave the rotation about the tool axis free) is an ``axis`` TSL with angle
@@ -48,7 +50,8 @@ from moirs_gym.task import (
 )
 from moirs_gym.urdf import MAINTAINER_EMAIL
 
-GOAL_TYPES = ("reach", "at")  # the goals that are TSLs; CoBRA also has returnTo, pause, pick, place, follow, ...
+GOAL_TYPES = ("reach", "at")  # the goals with a pose of their own; CoBRA also has pick, place, follow, ...
+RETURN_TO, PAUSE = "returnTo", "pause"  # a return to an earlier goal's joint state; standing still
 GRAVITY = (0.0, 0.0, -kinematics.GRAVITY)  # the only gravity our torques are computed under
 TAG = "moirs-gym:"
 TAG_FIELDS = ("safety_margin", "payload_kg", "floor", "conventional_only", "tolerance.angle_deg")
@@ -301,20 +304,55 @@ def _goal(g: Any, i: int, notes: list[str]) -> tuple[str, str, dict, float, floa
     gid = g.get("ID")
     where = f"goals[{i}]" + (f" (ID {shown(gid)})" if gid is not None else "")
     kind = g.get("type")
-    if kind not in GOAL_TYPES:
+    if kind not in (*GOAL_TYPES, RETURN_TO, PAUSE):
         raise TaskError(
             f"{where}.type",
-            f"goal type {shown(kind)} is not supported: moirs-gym maps only 'reach' and 'at' goals to TSLs",
+            f"goal type {shown(kind)} is not supported: moirs-gym maps 'reach' and 'at' goals to TSLs, and reads "
+            "'returnTo' and 'pause'",
         )
-    _check_keys(g, {"ID", "type", "constraints", "goalPose"}, where, {"ID", "goalPose"})
+    keys = {RETURN_TO: {"returnToGoal"}, PAUSE: {"duration"}}.get(kind, {"goalPose"})
+    _check_keys(g, {"ID", "type", "constraints", *keys}, where, {"ID", *keys - {"returnToGoal"}})
     gid = _id(gid, f"{where}.ID")
     for j, c in enumerate(_list(g.get("constraints", []), f"{where}.constraints")):
         _constraint(c, f"{where}.constraints[{j}]", goal_level=True)
+    if kind in (RETURN_TO, PAUSE):  # resolved by cobra_to_task, which knows the other goals
+        return gid, where, {"type": kind, **{k: g[k] for k in keys if k in g}}, math.inf, None
     pose = _check_keys(g["goalPose"], POSE_KEYS, f"{where}.goalPose", {"nominal"})
     position, rpy = _pose(pose["nominal"], f"{where}.goalPose.nominal")
     radius, mode, angle = _goal_tolerance(pose, f"{where}.goalPose", notes)
     tsl = {"position": list(position), "rpy_deg": list(rpy), "mode": mode}
     return gid, where, tsl, radius, angle
+
+
+def _visits(goals: list[tuple], notes: list[str]) -> list[tuple]:
+    """The TSL goals of :func:`_goal`'s ``goals``, in order: a ``returnTo`` as its goal's TSL again (none
+    named: the first, where moirs-gym's path starts), a ``pause`` left out (the path rests at every TSL)."""
+    visits, tsl_of = [], {}
+    for gid, where, tsl, radius, angle in goals:
+        kind = tsl.get("type")
+        if kind == PAUSE:
+            duration = tsl["duration"]
+            if isinstance(duration, bool) or not isinstance(duration, int | float) or not duration > 0:
+                raise TaskError(f"{where}.duration", f"expected a number > 0, got {shown(duration)}")
+            notes.append(f"{where}: a pause of {duration:g} s adds no TSL; the path rests at every TSL")
+            continue
+        if kind == RETURN_TO:
+            target = tsl.get("returnToGoal")
+            if target is None:
+                if not visits:
+                    raise TaskError(where, "a return to the start before any reach or at goal")
+                notes.append(f"{where}: returns to the start of the motion, which is the first TSL in moirs-gym")
+                target = visits[0][0]
+            target = _id(target, f"{where}.returnToGoal")
+            if target not in tsl_of:
+                raise TaskError(
+                    f"{where}.returnToGoal", f"names no earlier reach, at or returnTo goal: {shown(target)}"
+                )
+            visits.append((gid, where, *tsl_of[target]))
+        else:
+            visits.append((gid, where, tsl, radius, angle))
+        tsl_of[gid] = visits[-1][2:]
+    return visits
 
 
 # -- obstacles ------------------------------------------------------------------------------------
@@ -409,10 +447,13 @@ def cobra_to_task(doc: Any, path: str | Path) -> tuple[Task, list[str]]:
     goals = _list(doc["goals"], "goals")
     if not goals:
         raise TaskError("goals", "no goals: a moirs-gym task needs at least one reach or at goal")
-    parsed = [_goal(g, i, notes) for i, g in enumerate(goals)]
-    ids = [gid for gid, *_ in parsed]
+    every = [_goal(g, i, notes) for i, g in enumerate(goals)]
+    ids = [gid for gid, *_ in every]
     if len(set(ids)) != len(ids):
         raise TaskError("goals", f"goal IDs repeat: {shown(ids)}")
+    parsed = _visits(every, notes)
+    if not parsed:
+        raise TaskError("goals", "no reach or at goal: a moirs-gym task needs at least one TSL")
     if any(g.get("type") == "at" for g in goals):
         notes.append("'at' goals are TSLs like 'reach' goals: moirs-gym's evaluation is static")
     # CoBRA's names for our fields (the longest prefix wins); the obstacles are the collision geometries.
@@ -590,13 +631,17 @@ def task_to_cobra(task: Task, out: str | Path) -> tuple[dict, list[str]]:
         "gravity": list(GRAVITY),
     }
     ids = [str(i + 1) for i in range(len(task.tsls))]
+    # A TSL visited again is a return to its first visit's joint state, as moirs-gym evaluates it.
+    first_visit = {i: group[0] for group in task.repeats() for i in group[1:]}
     goals = [
-        {
+        {"ID": gid, "type": RETURN_TO, "returnToGoal": ids[first_visit[i]]}
+        if i in first_visit
+        else {
             "ID": gid,
             "type": "reach",
             "goalPose": {"nominal": _matrix(t.position, t.rpy_deg), **_tolerance(task, t.mode)},
         }
-        for gid, t in zip(ids, task.tsls, strict=True)
+        for i, (gid, t) in enumerate(zip(ids, task.tsls, strict=True))
     ]
     constraints = [
         {

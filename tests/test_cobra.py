@@ -162,8 +162,8 @@ def test_an_unsupported_goal_type_is_one_error_line_naming_the_goal(tmp_path, ca
     assert call(["task", "import", str(write_cell(tmp_path, doc)), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [
-        "moirs-gym: error: goals[1] (ID 'weld').type: goal type 'follow' is not supported: moirs-gym maps only "
-        "'reach' and 'at' goals to TSLs"
+        "moirs-gym: error: goals[1] (ID 'weld').type: goal type 'follow' is not supported: moirs-gym maps 'reach' "
+        "and 'at' goals to TSLs, and reads 'returnTo' and 'pause'"
     ]
     assert not out.exists()
 
@@ -179,7 +179,7 @@ AT = "goals[0] (ID 'pick').goalPose"  # how errors name it
 @pytest.mark.parametrize(
     "path, value, field, text",
     [
-        (("goals", 0, "type"), "pause", "goals[0] (ID 'pick').type", "goal type 'pause' is not supported"),
+        (("goals", 0, "type"), "pick", "goals[0] (ID 'pick').type", "goal type 'pick' is not supported"),
         (("goals", 0, "duration"), 2.0, "goals[0] (ID 'pick').duration", "unknown key"),
         ((*GOAL, "toleranceProjection"), ["phi_sph", "N_z", "Theta_R"], f"{AT}.tolerance[0] ('phi_sph')",
          "tolerance projection 'phi_sph' is not supported"),
@@ -358,6 +358,39 @@ def test_order_constraint_must_follow_the_goals(tmp_path):
     # Integer IDs are taken as Timor takes them, as strings.
     numbered = [{**goals[0], "ID": 7}, {**goals[1], "ID": 8}]
     assert len(_import(numbered, tmp_path, constraints=[{**ok, "order": [7, 8]}])[0].tsls) == 2
+
+
+def test_a_return_visits_its_goal_again_and_a_pause_adds_no_tsl(tmp_path):
+    """CoBRA's returnTo (the joint state of an earlier goal, or of the start) is a repeated TSL, which an arm takes
+    with one configuration; a pause stands still, which the path does at every TSL."""
+    a, b = _goal(["r_sph"], [[0, 0.01]], translation(0.3, 0.1, 0.4)), _goal(["r_sph"], [[0, 0.01]])
+    b = {**b, "ID": "b", "goalPose": {**b["goalPose"], "nominal": translation(0.2, -0.3, 0.5)}}
+    back = {"ID": "back", "type": "returnTo", "returnToGoal": "b"}
+    wait = {"ID": "wait", "type": "pause", "duration": 0.4}
+    order = {"type": "allGoalsFulfilledInOrder", "order": ["1", "b", "back"]}  # Timor's samples leave pauses out
+    task, notes = _import([a, b, wait, back, {"ID": "home", "type": "returnTo"}], tmp_path, constraints=[order])
+    assert [t.position for t in task.tsls] == [(0.3, 0.1, 0.4), (0.2, -0.3, 0.5), (0.2, -0.3, 0.5), (0.3, 0.1, 0.4)]
+    assert task.repeats() == [[0, 3], [1, 2]]
+    assert "goals[2] (ID 'wait'): a pause of 0.4 s adds no TSL; the path rests at every TSL" in notes
+    assert "goals[4] (ID 'home'): returns to the start of the motion, which is the first TSL in moirs-gym" in notes
+    # Exported, a repeated TSL is a return to its first visit; imported again, the same task.
+    doc, _ = task_to_cobra(task, tmp_path / "out.json")
+    assert [g["type"] for g in doc["goals"]] == ["reach", "reach", "returnTo", "returnTo"]
+    assert [g.get("returnToGoal") for g in doc["goals"]] == [None, None, "2", "1"]
+    assert cobra_to_task(doc, tmp_path / "out.json")[0].key() == task.key()
+    for goals, field, text in [
+        ([a, {**back, "returnToGoal": "later"}, {**b, "ID": "later"}], "goals[1] (ID 'back').returnToGoal",
+         "names no earlier reach, at or returnTo goal: 'later'"),
+        ([a, wait, {**back, "returnToGoal": "wait"}], "goals[2] (ID 'back').returnToGoal",
+         "names no earlier reach, at or returnTo goal: 'wait'"),
+        ([{"ID": "home", "type": "returnTo"}, a], "goals[0] (ID 'home')", "a return to the start before any reach"),
+        ([a, {**wait, "duration": 0}], "goals[1] (ID 'wait').duration", "expected a number > 0, got 0"),
+        ([a, {"ID": "wait", "type": "pause"}], "goals[1] (ID 'wait').duration", "required field is missing"),
+        ([wait], "goals", "no reach or at goal"),
+    ]:  # fmt: skip
+        with pytest.raises(TaskError) as e:
+            _import(goals, tmp_path)
+        assert e.value.field == field and text in str(e.value), str(e.value)
 
 
 def test_meshes_are_found_in_the_package_folder_of_a_namespaced_id(tmp_path):
