@@ -190,7 +190,7 @@ class Evaluator:
         self._sim: Sim | None = None  # created on first use: importing costs no simulator
         self._cache: OrderedDict[tuple, Evaluation] = OrderedDict()
         self.cache_size = cache_size
-        self._tasks: dict[str, tuple[Targets, np.ndarray]] = {}
+        self._tasks: dict[str, tuple[Targets, np.ndarray, list[list[int]]]] = {}
         self.calls = 0
         self.cache_hits = 0
 
@@ -269,7 +269,7 @@ class Evaluator:
     def _evaluate(self, chain: Chain, task: Task, seed: int) -> Evaluation:
         start = time.perf_counter()
         s = self.settings
-        targets, base = self._task_arrays(task)
+        targets, base, repeats = self._task_arrays(task)
         tol_angle = math.radians(task.tolerance_angle_deg)  # np.radians' product
         ik = solve(
             chain,
@@ -284,15 +284,16 @@ class Evaluator:
         )
         self.sim.set_task(task)
         results, cap = self._choose(chain, task, ik, base)
-        return self._summarise(chain, task, seed, results, cap, time.perf_counter() - start)
+        return self._summarise(chain, task, seed, _same_at_repeats(results, repeats), cap, time.perf_counter() - start)
 
-    def _task_arrays(self, task: Task) -> tuple[Targets, np.ndarray]:
-        """The task's TSLs as arrays and its base pose, computed once per task."""
+    def _task_arrays(self, task: Task) -> tuple[Targets, np.ndarray, list[list[int]]]:
+        """The task's TSLs as arrays, its base pose and its :meth:`~moirs_gym.task.Task.repeats`, computed once
+        per task."""
         key = task.key()
         if key not in self._tasks:  # (a Task's values were checked when it was built)
             if len(self._tasks) > 64:
                 self._tasks.clear()
-            self._tasks[key] = (Targets.from_task(task), task.base_matrix())
+            self._tasks[key] = (Targets.from_task(task), task.base_matrix(), task.repeats())
         return self._tasks[key]
 
     def _choose(self, chain: Chain, task: Task, ik: IKResult, base: np.ndarray) -> tuple[list[TSLResult], float]:
@@ -357,7 +358,7 @@ class Evaluator:
                     solutions=solutions[t],
                 )
             )
-        return _same_at_repeats(results, task), cap
+        return results, cap
 
     def _summarise(
         self, chain: Chain, task: Task, seed: int, results: list[TSLResult], cap: float, seconds: float
@@ -369,9 +370,10 @@ class Evaluator:
         objective = None
         ratio = 0.0
         if reached:
-            tau = np.array([r.torques for r in reached])
-            objective = torque_objective(tau)
-            ratio = float((np.abs(tau) / chain.torque_nominal).max())
+            tau = [r.torques for r in reached]
+            objective = _rms_sum(tau) if chain.dof > 1 else torque_objective(np.array(tau))
+            nominal = chain.torque_nominal.tolist()
+            ratio = max(abs(x) / m for row in tau for x, m in zip(row, nominal, strict=True))
         return Evaluation(
             composition=chain.name,
             dof=chain.dof,
@@ -399,11 +401,25 @@ def torque_objective(torques: np.ndarray) -> float:
     return float(np.sqrt((tau**2).mean(axis=0)).sum())
 
 
-def _same_at_repeats(results: list[TSLResult], task: Task) -> list[TSLResult]:
-    """One solution for a TSL the task repeats (a cycle's home, written first and last): the best of the
-    repeats' chosen ones, reached and valid first, then least torque. Their IK starts differ, so each found its own,
-    and the arm would end a cycle in another configuration than it started it."""
-    for group in task.repeats():
+def _rms_sum(torques: list[tuple[float, ...]]) -> float:
+    """:func:`torque_objective` of rows of two or more joints, to the last bit, in plain Python (numpy's
+    per-call cost is most of it for a few TSLs): numpy sums such columns row by row, as here, but a single
+    contiguous column pairwise."""
+    total = 0.0
+    for j in range(len(torques[0])):
+        squares = 0.0
+        for row in torques:
+            squares += row[j] * row[j]
+        total += math.sqrt(squares / len(torques))
+    return total
+
+
+def _same_at_repeats(results: list[TSLResult], repeats: list[list[int]]) -> list[TSLResult]:
+    """One solution for a TSL the task repeats (``repeats``: the task's :meth:`~moirs_gym.task.Task.repeats`, a
+    cycle's home, written first and last): the best of the repeats' chosen ones, reached and valid first, then least
+    torque. Their IK starts differ, so each found its own, and the arm would end a cycle in another configuration than
+    it started it."""
+    for group in repeats:
         best = min(
             (results[i] for i in group),
             key=lambda r: (not r.reached, not (r.collision_free and r.within_torque), sum(x * x for x in r.torques)),
