@@ -325,19 +325,18 @@ class Evaluator:
                 if not pending:
                     break
                 picks = [order[start[t] + r] for t in pending]
-                clr = self.sim.measure(chain, poses[picks], margin, stop_below=margin).minimum.tolist()
-                for t, pick, d in zip(pending, picks, clr, strict=True):
-                    if d >= margin:
+                clr = self.sim.distances(chain, poses[picks], margin, stop_below=margin)
+                for t, pick, *d in zip(pending, picks, *clr, strict=True):
+                    if min(d) >= margin:
                         chosen[t] = pick
         picks = [c if c >= 0 else order[start[t]] for t, c in enumerate(chosen)]
         # Measure the chosen solutions' distances in full (the search above only checked them).
-        clr = self.sim.measure(chain, poses[picks], cap)
+        obstacles, floor, self_ = self.sim.distances(chain, poses[picks], cap)
         starts = rows[picks]
         tsl = np.arange(n_tsl)
         position_error = ik.position_error[tsl, starts].tolist()
         angle_error = [math.degrees(a) for a in ik.angle_error[tsl, starts].tolist()]  # np.degrees' product
         qs, torques = ik.q[tsl, starts].tolist(), tau[picks].tolist()
-        obstacles, floor, self_ = clr.obstacles.tolist(), clr.floor.tolist(), clr.self.tolist()
         results = []
         for t, k in enumerate(picks):
             dmin = min(obstacles[t], floor[t], self_[t])

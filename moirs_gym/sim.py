@@ -408,6 +408,13 @@ class Sim:
         A configuration none of whose distances is under ``stop_below`` is thus measured in full (to
         ``reach``), and one that has such a distance reports an upper bound of its distances.
         """
+        return Clearance(*map(np.array, self.distances(chain, poses, reach, stop_below, stand)), reach)
+
+    def distances(
+        self, chain: Chain, poses: np.ndarray, reach: float, stop_below: float | None = None, stand: bool = True
+    ) -> tuple[list[float], list[float], list[float]]:
+        """:meth:`measure`'s obstacle, floor and self distances as lists, for the evaluator, which reads them
+        one by one (arrays made from them and read back cost more than the rest of a small batch's glue)."""
         cid = self.client._client
         robot = self._robot(chain)
         poses = np.ascontiguousarray(poses, dtype=float)
@@ -485,7 +492,7 @@ class Sim:
                 if d_self < stop:
                     break
             out_self[b] = d_self
-        return Clearance(np.array(out_obs), np.array(out_floor), np.array(out_self), reach)
+        return out_obs, out_floor, out_self
 
 
 @kernel
