@@ -222,7 +222,10 @@ def library_part(module: int, name: str, frame: str, local: np.ndarray, variant:
     )
 
 
-@functools.lru_cache(maxsize=1024)
+# Room for every (gene, position) of the library (200 genes at up to 6 positions): at 1024 a stream of new
+# designs kept evicting modules, and each miss rebuilt the module's parts, whose new primitives and rows the
+# geometry, shape and row caches downstream then derived again.
+@functools.lru_cache(maxsize=4096)
 def _module(gene: Gene, index: int) -> tuple[np.ndarray, np.ndarray, tuple[Part, ...], tuple[float, float, float], str]:
     """A module's fixed transforms, parts, actuator limits (nominal and peak torque, velocity) and its
     text in the notation (few distinct ones: cached, as design evaluation is hot)."""
