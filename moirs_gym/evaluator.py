@@ -161,6 +161,16 @@ class Evaluation:
         return _plain(asdict(self))
 
 
+def _made(cls: type[T], **fields: Any) -> T:
+    """``cls(**fields)`` of a frozen dataclass given every field, without its ``__init__``'s
+    ``object.__setattr__`` call per field: 3-4x the cost of this, for an object per TSL and evaluation."""
+    made = object.__new__(cls)
+    made.__dict__.update(fields)
+    if hasattr(cls, "__post_init__"):
+        made.__post_init__()
+    return made
+
+
 def _plain(value: Any) -> Any:
     """Tuples as lists, recursively (YAML's safe dumper has no tuples)."""
     if isinstance(value, dict):
@@ -341,7 +351,8 @@ class Evaluator:
         for t, k in enumerate(picks):
             dmin = min(obstacles[t], floor[t], self_[t])
             results.append(
-                TSLResult(
+                _made(
+                    TSLResult,
                     index=t,
                     reached=reached[t],
                     position_error=position_error[t],
@@ -373,7 +384,8 @@ class Evaluator:
             objective = _rms_sum(tau) if chain.dof > 1 else torque_objective(np.array(tau))
             nominal = chain.torque_nominal.tolist()
             ratio = max(abs(x) / m for row in tau for x, m in zip(row, nominal, strict=True))
-        return Evaluation(
+        return _made(
+            Evaluation,
             composition=chain.name,
             dof=chain.dof,
             task=task.name,

@@ -318,6 +318,17 @@ def test_deterministic_for_a_seed_and_cached():
     assert a == b
 
 
+def test_results_are_the_objects_their_constructors_make():
+    """The evaluator builds its results without their dataclasses' __init__ (_made): the same objects."""
+    rng = np.random.default_rng(5)
+    e = Evaluator().evaluate(random_design(rng, dof=4), task_from_dict(clutter_task(rng)))
+    for made in (e, *e.tsls):
+        fields = {f.name: getattr(made, f.name) for f in dataclasses.fields(made)}
+        built = type(made)(**fields)
+        assert vars(made) == vars(built)
+        assert {k: type(v) for k, v in vars(made).items()} == {k: type(v) for k, v in vars(built).items()}
+
+
 def test_a_result_is_read_only_since_the_cache_hands_it_out_again():
     rng = np.random.default_rng(3)
     task = task_from_dict(clutter_task(rng))
