@@ -318,7 +318,7 @@ class Evaluator:
         rows, start, poses, tau, within, order = candidates(chain, ik, base, task.payload_kg)
         n_tsl = len(start) - 1
         start, within, order = start.tolist(), within.tolist(), order.tolist()
-        solutions = ik.converged.sum(axis=1).tolist()
+        solutions = [sum(row) for row in ik.converged.tolist()]  # numpy's reduction costs more for (T, S)
         reached = [s > 0 for s in solutions]
         margin = task.safety_margin
         chosen = [-1] * n_tsl  # TSL -> candidate

@@ -372,7 +372,7 @@ class Sim:
             bodies.append(pool[i])
             shapes.append(shape)
         joints, hulls, (spheres, sphere_count), (primitives, primitive_count) = _ROBOT_ROWS.of(chain.parts)
-        fixed = tuple(np.flatnonzero(joints[:, 0] < 0).tolist())
+        fixed = tuple(k for k, joint in enumerate(joints[:, 0].tolist()) if joint < 0)  # flatnonzero costs more
         robot = _Robot(bodies, joints, spheres, sphere_count, primitives, primitive_count, hulls, tuple(shapes), fixed)
         if len(self._robots) > 256:
             self._robots.clear()
