@@ -266,6 +266,25 @@ def build_chain(design: Design) -> Chain:
     )
 
 
+# Hop lengths by their transforms' bytes: the library has ~100 pairs of a link and the next joint and 5 last links,
+# so a new chain's bound is a few look-ups, not numpy's (BLAS's) products, whose set-up is most of their cost.
+_HOPS: dict[bytes, float] = {}
+
+
+def _hop_length(link: np.ndarray, joint: np.ndarray | None = None) -> float:
+    """The distance (m) from a joint's origin to the next one's (``link`` @ ``joint``) or, without ``joint``, to
+    tool0 (``link``): computed as a chain's stacked products gave it, to the last bit, and remembered."""
+    key = link.tobytes() if joint is None else link.tobytes() + joint.tobytes()
+    length = _HOPS.get(key)
+    if length is None:
+        h = (link if joint is None else np.matmul(link, joint))[:3, 3]
+        length = math.sqrt(h @ h)  # np.linalg.norm's, without its overhead
+        if len(_HOPS) > 4096:
+            _HOPS.clear()
+        _HOPS[key] = length
+    return length
+
+
 @functools.lru_cache(maxsize=512)
 def reach_bound(chain: Chain) -> float:
     """An upper bound of tool0's distance from the first joint's origin over all configurations.
@@ -273,8 +292,8 @@ def reach_bound(chain: Chain) -> float:
     Consecutive joint origins (and the last one and tool0) are a fixed distance apart whatever the
     joint angles, so their sum bounds the reach (triangle inequality): farther TSLs are unreachable.
     """
-    hops = [*np.matmul(chain.link_fixed[:-1], chain.joint_fixed[1:])[:, :3, 3], chain.link_fixed[-1][:3, 3]]
-    return float(sum(math.sqrt(h @ h) for h in hops))  # np.linalg.norm's sum, without its overhead
+    links, joints = chain.link_fixed, chain.joint_fixed
+    return float(sum([*map(_hop_length, links[:-1], joints[1:]), _hop_length(links[-1])]))
 
 
 @functools.lru_cache(maxsize=1)
