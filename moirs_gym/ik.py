@@ -268,6 +268,23 @@ def _solve_batch(
     return q_out, perr_out, aerr_out, converged, iters
 
 
+# The first joint's origin by the bytes of the base pose and its transform: a task has one base and the library
+# ~20 first joints, so an evaluation looks it up instead of paying numpy's (BLAS's) 4x4 product, mostly set-up.
+_FIRST_JOINTS: dict[bytes, np.ndarray] = {}
+
+
+def _first_joint(base: np.ndarray, joint: np.ndarray) -> np.ndarray:
+    """The world position (3,) of a first joint's origin (``base`` @ ``joint``), remembered (read-only use)."""
+    key = base.tobytes() + joint.tobytes()
+    origin = _FIRST_JOINTS.get(key)
+    if origin is None:
+        origin = (base @ joint)[:3, 3]
+        if len(_FIRST_JOINTS) > 4096:
+            _FIRST_JOINTS.clear()
+        _FIRST_JOINTS[key] = origin
+    return origin
+
+
 def solve(
     chain: Chain,
     targets: Targets,
@@ -292,7 +309,7 @@ def solve(
     """
     base = np.eye(4) if base is None else np.asarray(base, dtype=float)
     # A TSL beyond the arm's reach gets a single start: enough for a graded "closest attempt".
-    first_joint, reach = (base @ chain.joint_fixed[0])[:3, 3], reach_bound(chain) + tol_position
+    first_joint, reach = _first_joint(base, chain.joint_fixed[0]), reach_bound(chain) + tol_position
     modes = np.asarray(targets.modes, dtype=np.int64)
     q, perr, aerr, converged, iters = _solve_batch(
         chain.joint_fixed, chain.link_fixed, base,
