@@ -317,7 +317,7 @@ class Evaluator:
         """
         rows, start, poses, tau, within, order = candidates(chain, ik, base, task.payload_kg)
         n_tsl = len(start) - 1
-        start, within, order = start.tolist(), within.tolist(), order.tolist()
+        rows, start, within, order = rows.tolist(), start.tolist(), within.tolist(), order.tolist()
         solutions = [sum(row) for row in ik.converged.tolist()]  # numpy's reduction costs more for (T, S)
         reached = [s > 0 for s in solutions]
         margin = task.safety_margin
@@ -342,11 +342,12 @@ class Evaluator:
         picks = [c if c >= 0 else order[start[t]] for t, c in enumerate(chosen)]
         # Measure the chosen solutions' distances in full (the search above only checked them).
         obstacles, floor, self_ = self.sim.distances(chain, poses[picks], cap)
-        starts = rows[picks]
-        tsl = np.arange(n_tsl)
-        position_error = ik.position_error[tsl, starts].tolist()
-        angle_error = [math.degrees(a) for a in ik.angle_error[tsl, starts].tolist()]  # np.degrees' product
-        qs, torques = ik.q[tsl, starts].tolist(), tau[picks].tolist()
+        # Each TSL's chosen start, and its figures read from lists: cheaper than numpy's indexing by two arrays.
+        starts = [rows[k] for k in picks]
+        position_error = [errors[s] for errors, s in zip(ik.position_error.tolist(), starts, strict=True)]
+        angle_error = [math.degrees(e[s]) for e, s in zip(ik.angle_error.tolist(), starts, strict=True)]
+        qs = [q[s].tolist() for q, s in zip(ik.q, starts, strict=True)]
+        torques = tau[picks].tolist()
         results = []
         for t, k in enumerate(picks):
             dmin = min(obstacles[t], floor[t], self_[t])
