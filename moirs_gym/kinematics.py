@@ -261,9 +261,15 @@ def build_chain(design: Design) -> Chain:
         torque_nominal=nominal,
         torque_peak=peak,
         velocity_limit=velocity,
-        joint_lower=np.full(n, -lib.joint_limit),
-        joint_upper=np.full(n, lib.joint_limit),
+        joint_lower=_filled(n, -lib.joint_limit).copy(),
+        joint_upper=_filled(n, lib.joint_limit).copy(),
     )
+
+
+@functools.lru_cache(maxsize=32)
+def _filled(n: int, value: float) -> np.ndarray:
+    """``np.full(n, value)``, kept to be copied: a copy costs a third of ``np.full``'s wrapper and fill."""
+    return np.full(n, value)
 
 
 # Hop lengths by their transforms' bytes: the library has ~100 pairs of a link and the next joint and 5 last links,
