@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from moirs_gym.jit import kernel
-from moirs_gym.kinematics import Chain, reach_bound
+from moirs_gym.kinematics import ArrayMemo, Chain, reach_bound
 from moirs_gym.pcg import uniform, words
 
 if TYPE_CHECKING:
@@ -268,21 +268,8 @@ def _solve_batch(
     return q_out, perr_out, aerr_out, converged, iters
 
 
-# The first joint's origin by the bytes of the base pose and its transform: a task has one base and the library
-# ~20 first joints, so an evaluation looks it up instead of paying numpy's (BLAS's) 4x4 product, mostly set-up.
-_FIRST_JOINTS: dict[bytes, np.ndarray] = {}
-
-
-def _first_joint(base: np.ndarray, joint: np.ndarray) -> np.ndarray:
-    """The world position (3,) of a first joint's origin (``base`` @ ``joint``), remembered (read-only use)."""
-    key = base.tobytes() + joint.tobytes()
-    origin = _FIRST_JOINTS.get(key)
-    if origin is None:
-        origin = (base @ joint)[:3, 3]
-        if len(_FIRST_JOINTS) > 4096:
-            _FIRST_JOINTS.clear()
-        _FIRST_JOINTS[key] = origin
-    return origin
+# The first joint's origin (``base`` @ ``joint``, its position): a task has one base and the library ~20 first joints.
+_first_joint = ArrayMemo(lambda base, joint: (base @ joint)[:3, 3])
 
 
 def solve(

@@ -272,23 +272,36 @@ def _filled(n: int, value: float) -> np.ndarray:
     return np.full(n, value)
 
 
-# Hop lengths by their transforms' bytes: the library has ~100 pairs of a link and the next joint and 5 last links,
-# so a new chain's bound is a few look-ups, not numpy's (BLAS's) products, whose set-up is most of their cost.
-_HOPS: dict[bytes, float] = {}
+class ArrayMemo:
+    """A function of small arrays whose values are remembered by the arrays' bytes: numpy arrays cannot key
+    functools' caches, and for the library's few distinct transforms a look-up costs less than numpy's (BLAS's)
+    small products, whose set-up is most of their cost. Callers must not change a returned array."""
+
+    LIMIT = 4096  # past this many keys it starts afresh
+
+    def __init__(self, compute: Callable[..., Any]) -> None:
+        self._compute, self._values = compute, {}
+
+    def __call__(self, *arrays: np.ndarray) -> Any:
+        key = b"".join([a.tobytes() for a in arrays])
+        value = self._values.get(key)
+        if value is None:
+            value = self._compute(*arrays)
+            if len(self._values) > self.LIMIT:
+                self._values.clear()
+            self._values[key] = value
+        return value
 
 
-def _hop_length(link: np.ndarray, joint: np.ndarray | None = None) -> float:
+def _hop(link: np.ndarray, joint: np.ndarray | None = None) -> float:
     """The distance (m) from a joint's origin to the next one's (``link`` @ ``joint``) or, without ``joint``, to
-    tool0 (``link``): computed as a chain's stacked products gave it, to the last bit, and remembered."""
-    key = link.tobytes() if joint is None else link.tobytes() + joint.tobytes()
-    length = _HOPS.get(key)
-    if length is None:
-        h = (link if joint is None else np.matmul(link, joint))[:3, 3]
-        length = math.sqrt(h @ h)  # np.linalg.norm's, without its overhead
-        if len(_HOPS) > 4096:
-            _HOPS.clear()
-        _HOPS[key] = length
-    return length
+    tool0 (``link``), as a chain's stacked products gave it, to the last bit."""
+    h = (link if joint is None else np.matmul(link, joint))[:3, 3]
+    return math.sqrt(h @ h)  # np.linalg.norm's, without its overhead
+
+
+# The library has ~100 pairs of a link and the next joint and 5 last links: a new chain's bound is a few look-ups.
+_hop_length = ArrayMemo(_hop)
 
 
 @functools.lru_cache(maxsize=512)
