@@ -33,7 +33,7 @@ from typing import Any
 
 from moirs_gym.errors import InputError
 from moirs_gym.files import write_atomic
-from moirs_gym.library import SHIPPED_FINGERPRINT, Library, differences, fingerprint
+from moirs_gym.library import Library, differences, fingerprint, recorded_fingerprint
 
 FORMAT = "moirs-gym-policy"
 FORMAT_VERSION = 1
@@ -182,8 +182,7 @@ def _check_description(d: Any, path: Path) -> dict[str, Any]:
     for key, t in types.items():
         if not isinstance(d.get(key), t) or isinstance(d.get(key), bool):
             raise PolicyFileError(f"policy file {path}: {DESCRIPTION} field {key!r} should be a {t.__name__}")
-    library = d.get("library", SHIPPED_FINGERPRINT)  # files without one were made for the shipped library
-    if not (isinstance(library, dict) and all(isinstance(v, str) for v in library.values())):
+    if recorded_fingerprint(d) is None:
         raise PolicyFileError(f"policy file {path}: {DESCRIPTION} field 'library' should map library parts to hashes")
     training = d.get("training")
     if training is not None and not (isinstance(training, dict) and isinstance(training.get("n_updates"), int)):
@@ -255,7 +254,7 @@ def check_layout(
             f"this env (moirs-gym {__version__}) has layout v{LAYOUT_VERSION}"
         )
     # Before the spaces: a library of as many twists or links has the same spaces, each slot meaning another part.
-    differ = differences(description.get("library", SHIPPED_FINGERPRINT), fingerprint(library))
+    differ = differences(recorded_fingerprint(description), fingerprint(library))
     if differ:
         raise PolicyFileError(f"policy file {path}: made for another module library than this one ({differ})")
     here = space_layout(observation_space, action_space)

@@ -35,7 +35,7 @@ from moirs_gym.design import Design
 from moirs_gym.env import LAYOUT_VERSION, TASK_KEYS, encode_design, encode_designs, encode_task
 from moirs_gym.errors import InputError
 from moirs_gym.files import write_atomic
-from moirs_gym.library import SHIPPED_FINGERPRINT, Library, differences, fingerprint
+from moirs_gym.library import Library, differences, fingerprint, recorded_fingerprint
 from moirs_gym.task import Task
 
 if TYPE_CHECKING:
@@ -212,8 +212,8 @@ class Surrogate:
                 f"surrogate file {path}: made for observation layout version {meta.get('layout_version')}, "
                 f"this moirs-gym has version {LAYOUT_VERSION}"
             )
-        made = meta.get("library", SHIPPED_FINGERPRINT)  # none in the shipped file: made for the shipped library
-        if not (isinstance(made, dict) and all(isinstance(v, str) for v in made.values())):
+        made = recorded_fingerprint(meta)  # none in the shipped file: made for the shipped library
+        if made is None:
             raise SurrogateFileError(f"surrogate file {path}: its 'library' should map library parts to hashes")
         differ = differences(made, fingerprint(library))
         if differ:

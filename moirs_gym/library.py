@@ -260,6 +260,15 @@ SHIPPED_FINGERPRINT = {
 }
 
 
+def recorded_fingerprint(record: Mapping[str, object]) -> dict[str, str] | None:
+    """The fingerprint a policy, surrogate or reference file's ``record`` holds under ``library``: the shipped
+    library's when it has none (files made before fingerprints were recorded), None when it is not one."""
+    made = record.get("library", SHIPPED_FINGERPRINT)
+    if isinstance(made, dict) and all(isinstance(v, str) for v in made.values()):
+        return made
+    return None
+
+
 def differences(made: Mapping[str, str], here: Mapping[str, str]) -> str:
     """The parts in which two fingerprints differ, e.g. ``links.S3 added, twist_angles_deg changed``
     (added: only in ``here``); empty when they agree."""

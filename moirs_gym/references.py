@@ -23,7 +23,7 @@ from pathlib import Path
 from types import MappingProxyType
 
 from moirs_gym.data import CASE_TASKS, REFERENCE_FILE
-from moirs_gym.library import SHIPPED_FINGERPRINT, differences, fingerprint
+from moirs_gym.library import differences, fingerprint, recorded_fingerprint
 from moirs_gym.suite import SUITE_VERSION, SuiteError
 from moirs_gym.task import Task, load_task
 
@@ -75,8 +75,8 @@ def load_references(path: str | Path = REFERENCE_FILE) -> Mapping[str, Reference
     if version != SUITE_VERSION:
         raise SuiteError(f"{path}: references for suite {version!r}, this moirs-gym's suite is {SUITE_VERSION!r}")
     # The best objective known depends on the library; a file without a fingerprint (the shipped one) is the shipped's.
-    made = data.get("library", SHIPPED_FINGERPRINT)
-    if not (isinstance(made, dict) and all(isinstance(v, str) for v in made.values())):
+    made = recorded_fingerprint(data)
+    if made is None:
         raise SuiteError(f"{path}: its 'library' should map library parts to hashes")
     differ = differences(made, fingerprint())
     if differ:
