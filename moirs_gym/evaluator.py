@@ -382,7 +382,7 @@ class Evaluator:
         ratio = 0.0
         if reached:
             tau = [r.torques for r in reached]
-            objective = _rms_sum(tau) if chain.dof > 1 else torque_objective(np.array(tau))
+            objective = torque_objective(np.array(tau))
             nominal = chain.torque_nominal.tolist()
             ratio = max(abs(x) / m for row in tau for x, m in zip(row, nominal, strict=True))
         return _made(
@@ -411,19 +411,6 @@ def torque_objective(torques: np.ndarray) -> float:
     """The objective of static torques (TSLs x joints): the sum over joints of each one's rms over the TSLs."""
     tau = np.asarray(torques, dtype=float)
     return float(np.sqrt((tau**2).mean(axis=0)).sum())
-
-
-def _rms_sum(torques: list[tuple[float, ...]]) -> float:
-    """:func:`torque_objective` of rows of two or more joints, to the last bit, in plain Python (numpy's
-    per-call cost is most of it for a few TSLs): numpy sums such columns row by row, as here, but a single
-    contiguous column pairwise."""
-    total = 0.0
-    for j in range(len(torques[0])):
-        squares = 0.0
-        for row in torques:
-            squares += row[j] * row[j]
-        total += math.sqrt(squares / len(torques))
-    return total
 
 
 def _same_at_repeats(results: list[TSLResult], repeats: list[list[int]]) -> list[TSLResult]:
