@@ -11,6 +11,7 @@ as PyBullet would otherwise give it 1 kg.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 import xml.etree.ElementTree as ET
@@ -83,13 +84,16 @@ def mesh_files(chain: Chain) -> dict[str, bytes]:
     """The STL files the chain's visuals use (``{part}.stl``, one per distinct part mesh): the shipped one
     where it is the part's solid, else the solid written from the library (scripts/make_meshes.py's mesh),
     as a link of your own has no shipped mesh and one whose size you changed a stale one."""
-    files = {}
-    for stem in sorted({p.mesh for p in chain.parts if p.mesh}):
-        path, solid = MESH_DIR / f"{stem}.stl", part_mesh(stem)  # the solid is the inertial's, already built
-        shipped = path.read_bytes() if path.is_file() else b""
-        fits = shipped and np.allclose(stl_bounds(shipped), solid.bounds, rtol=0.0, atol=MESH_BOUNDS_TOLERANCE)
-        files[path.name] = shipped if fits else solid.export(file_type="stl")
-    return files
+    return {f"{stem}.stl": _mesh_file(stem) for stem in sorted({p.mesh for p in chain.parts if p.mesh})}
+
+
+@functools.cache  # the library is read once per process, as part_mesh's solids are: read and compare once
+def _mesh_file(stem: str) -> bytes:
+    """One part's STL file for :func:`mesh_files`."""
+    path, solid = MESH_DIR / f"{stem}.stl", part_mesh(stem)  # the solid is the inertial's, already built
+    shipped = path.read_bytes() if path.is_file() else b""
+    fits = shipped and np.allclose(stl_bounds(shipped), solid.bounds, rtol=0.0, atol=MESH_BOUNDS_TOLERANCE)
+    return shipped if fits else solid.export(file_type="stl")
 
 
 def stl_bounds(data: bytes) -> np.ndarray:

@@ -91,7 +91,7 @@ def test_design_runs_the_plain_ga_when_the_default_screen_was_made_for_another_l
 @pytest.fixture
 def in_use(monkeypatch):
     """Make a library the one the chain, geometry and URDF read (their caches emptied before and after)."""
-    caches = (geometry.part_mesh, geometry.part_inertial, kinematics._module, kinematics.build_chain)
+    caches = (geometry.part_mesh, geometry.part_inertial, kinematics._module, kinematics.build_chain, urdf._mesh_file)
 
     def use(lib: Library) -> None:
         for module in (design, geometry, kinematics, urdf):
